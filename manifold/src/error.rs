@@ -1,0 +1,111 @@
+//! The error type of every manifold operation.
+
+/// Why a manifold operation or a point/tangent constructor refused its input.
+///
+/// Every variant names what was wrong so that a server can pass the message on to the client
+/// unchanged.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ManifoldError {
+    /// A vector or matrix had the wrong size.
+    #[error("{what}: expected {expected} values, got {got}")]
+    DimensionMismatch {
+        /// What was being read (e.g. "quaternion", "tangent coordinates").
+        what: &'static str,
+        /// The length the manifold needs.
+        expected: usize,
+        /// The length that was given.
+        got: usize,
+    },
+    /// An input contained NaN or ±∞.
+    #[error("{what} contains NaN or infinite values")]
+    NonFinite {
+        /// What was being read.
+        what: &'static str,
+    },
+    /// A quaternion whose norm is further from 1 than the tolerance.
+    #[error("quaternion is not unit: norm {norm} (tolerance {tolerance})")]
+    NotUnit {
+        /// The Euclidean norm of the 4-vector.
+        norm: f64,
+        /// The allowed deviation of the norm from 1.
+        tolerance: f64,
+    },
+    /// A matrix that is not symmetric within tolerance.
+    #[error("matrix is not symmetric: max |A - Aᵀ| = {asymmetry}")]
+    NotSymmetric {
+        /// The largest absolute difference between mirrored entries.
+        asymmetry: f64,
+    },
+    /// A symmetric matrix with an eigenvalue that is not (numerically) positive.
+    #[error("matrix is not positive definite: smallest eigenvalue {min_eigenvalue}")]
+    NotPositiveDefinite {
+        /// The smallest eigenvalue found.
+        min_eigenvalue: f64,
+    },
+    /// `log` or parallel transport between (numerically) antipodal points of a sphere, where
+    /// the minimising geodesic is not unique.
+    #[error("points are antipodal: the geodesic between them is not unique")]
+    Antipodal,
+    /// A vector that does not lie in the tangent space at its base point.
+    #[error("vector is not tangent at its base point: normal component {residual}")]
+    NotTangent {
+        /// The size of the component outside the tangent space.
+        residual: f64,
+    },
+    /// A result that cannot be represented in floating point (e.g. `expm` of a huge tangent).
+    #[error("{what}: result overflows floating point")]
+    Overflow {
+        /// The operation that overflowed.
+        what: &'static str,
+    },
+    /// A product-manifold point or tangent whose parts do not match the components.
+    #[error("component {index}: expected a {expected}, got a {got}")]
+    ComponentMismatch {
+        /// Index of the component in the product.
+        index: usize,
+        /// The kind of value the component needs.
+        expected: &'static str,
+        /// The kind of value that was given.
+        got: &'static str,
+    },
+    /// An error inside one component of a product manifold.
+    #[error("component {index}: {source}")]
+    InComponent {
+        /// Index of the component in the product.
+        index: usize,
+        /// The component's own error.
+        source: Box<ManifoldError>,
+    },
+}
+
+impl ManifoldError {
+    /// Wraps an error of component `index` of a product.
+    #[must_use]
+    pub fn in_component(self, index: usize) -> Self {
+        ManifoldError::InComponent {
+            index,
+            source: Box::new(self),
+        }
+    }
+}
+
+/// Checks that every value is finite.
+pub(crate) fn ensure_finite<'a>(
+    what: &'static str,
+    values: impl IntoIterator<Item = &'a f64>,
+) -> Result<(), ManifoldError> {
+    if values.into_iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(ManifoldError::NonFinite { what })
+    }
+}
+
+/// Checks a length.
+pub(crate) fn ensure_len(what: &'static str, expected: usize, got: usize) -> Result<(), ManifoldError> {
+    if expected == got {
+        Ok(())
+    } else {
+        Err(ManifoldError::DimensionMismatch { what, expected, got })
+    }
+}

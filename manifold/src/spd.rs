@@ -1,0 +1,330 @@
+//! SPD(d), symmetric positive-definite matrices with the affine-invariant metric.
+//!
+//! Formulas from Pennec, Fillard & Ayache, *A Riemannian Framework for Tensor Computing*
+//! (IJCV 2006) and the paper §IV-B, eqs. (17)–(20); every matrix function is evaluated through a
+//! symmetric eigendecomposition (see `linalg`).
+
+use crate::error::{ensure_finite, ensure_len};
+use crate::linalg::{asymmetry, congruence, sym_apply, sym_eigen, sym_fn, symmetrize};
+use crate::vectorize::{inverse_mandel, sym_dim, write_mandel};
+use crate::{Manifold, ManifoldError};
+use nalgebra::DMatrix;
+use rand::RngCore;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use std::sync::OnceLock;
+
+/// Relative tolerance on `|A − Aᵀ|` for a matrix given by a user (inside it, the matrix is
+/// symmetrised).
+pub const SYMMETRY_TOLERANCE: f64 = 1e-9;
+
+/// `Σ^{1/2}` and `Σ^{-1/2}`, computed once per point when first needed.
+#[derive(Debug, Clone)]
+struct Roots {
+    sqrt: DMatrix<f64>,
+    inv_sqrt: DMatrix<f64>,
+}
+
+impl Roots {
+    fn from_eigen(vals: &nalgebra::DVector<f64>, vecs: &DMatrix<f64>) -> Self {
+        Roots {
+            sqrt: sym_apply(vals, vecs, f64::sqrt),
+            inv_sqrt: sym_apply(vals, vecs, |l| 1.0 / l.sqrt()),
+        }
+    }
+}
+
+/// A symmetric positive-definite d×d matrix (column-major `DMatrix`), valid by construction.
+///
+/// The square root and inverse square root are cached after first use, so a point used as a
+/// base many times (the parameterization base P, a local base L) is factorised once.
+/// Serialised as its matrix (rows of columns as nalgebra does), re-validated on load.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(try_from = "DMatrix<f64>", into = "DMatrix<f64>")]
+pub struct SpdMatrix {
+    matrix: DMatrix<f64>,
+    #[serde(skip)]
+    roots: OnceLock<Roots>,
+}
+
+impl PartialEq for SpdMatrix {
+    fn eq(&self, other: &Self) -> bool {
+        self.matrix == other.matrix
+    }
+}
+
+impl SpdMatrix {
+    /// Checks that `m` is square, finite, symmetric within [`SYMMETRY_TOLERANCE`] (relative to
+    /// its largest entry) and positive definite, and symmetrises it.
+    pub fn try_new(m: DMatrix<f64>) -> Result<Self, ManifoldError> {
+        if m.nrows() != m.ncols() {
+            return Err(ManifoldError::DimensionMismatch {
+                what: "square matrix",
+                expected: m.nrows() * m.nrows(),
+                got: m.nrows() * m.ncols(),
+            });
+        }
+        ensure_finite("SPD matrix", m.iter())?;
+        let scale = m.amax().max(f64::MIN_POSITIVE);
+        let asym = asymmetry(&m);
+        if asym > SYMMETRY_TOLERANCE * scale {
+            return Err(ManifoldError::NotSymmetric { asymmetry: asym });
+        }
+        let m = symmetrize(&m);
+        let (vals, vecs) = sym_eigen(&m);
+        let min = vals.min();
+        if !(min > 0.0) {
+            return Err(ManifoldError::NotPositiveDefinite { min_eigenvalue: min });
+        }
+        let roots = OnceLock::new();
+        let _ = roots.set(Roots::from_eigen(&vals, &vecs));
+        Ok(SpdMatrix { matrix: m, roots })
+    }
+
+    /// A d×d SPD matrix from its entries in row-major order (length d²).
+    pub fn try_from_row_major(d: usize, entries: &[f64]) -> Result<Self, ManifoldError> {
+        ensure_len("SPD matrix entries", d * d, entries.len())?;
+        Self::try_new(DMatrix::from_row_slice(d, d, entries))
+    }
+
+    /// The d×d identity.
+    #[must_use]
+    pub fn identity(d: usize) -> Self {
+        Self::try_new(DMatrix::identity(d, d)).expect("the identity is SPD")
+    }
+
+    /// Wraps a matrix that the caller guarantees to be symmetric positive definite.
+    #[must_use]
+    pub fn new_unchecked(m: DMatrix<f64>) -> Self {
+        SpdMatrix {
+            matrix: m,
+            roots: OnceLock::new(),
+        }
+    }
+
+    /// The matrix.
+    #[must_use]
+    pub fn matrix(&self) -> &DMatrix<f64> {
+        &self.matrix
+    }
+
+    /// The size d.
+    #[must_use]
+    pub fn d(&self) -> usize {
+        self.matrix.nrows()
+    }
+
+    fn roots(&self) -> &Roots {
+        self.roots.get_or_init(|| {
+            let (vals, vecs) = sym_eigen(&self.matrix);
+            Roots::from_eigen(&vals.map(|l| l.max(f64::MIN_POSITIVE)), &vecs)
+        })
+    }
+
+    /// `Σ^{1/2}`, the symmetric square root.
+    #[must_use]
+    pub fn sqrt(&self) -> &DMatrix<f64> {
+        &self.roots().sqrt
+    }
+
+    /// `Σ^{-1/2}`.
+    #[must_use]
+    pub fn inv_sqrt(&self) -> &DMatrix<f64> {
+        &self.roots().inv_sqrt
+    }
+
+    /// Eigenvalues (ascending) and the matching orthonormal eigenvectors (columns).
+    #[must_use]
+    pub fn eigen(&self) -> (Vec<f64>, DMatrix<f64>) {
+        let (vals, vecs) = sym_eigen(&self.matrix);
+        let mut idx: Vec<usize> = (0..vals.len()).collect();
+        idx.sort_by(|&a, &b| vals[a].total_cmp(&vals[b]));
+        let sorted = DMatrix::from_fn(vecs.nrows(), vecs.ncols(), |r, c| vecs[(r, idx[c])]);
+        (idx.iter().map(|&i| vals[i]).collect(), sorted)
+    }
+}
+
+impl TryFrom<DMatrix<f64>> for SpdMatrix {
+    type Error = ManifoldError;
+    fn try_from(m: DMatrix<f64>) -> Result<Self, Self::Error> {
+        Self::try_new(m)
+    }
+}
+
+impl From<SpdMatrix> for DMatrix<f64> {
+    fn from(s: SpdMatrix) -> Self {
+        s.matrix
+    }
+}
+
+/// Which parallel transport [`Spd`] uses.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SpdTransport {
+    /// True parallel transport along the affine-invariant geodesic:
+    /// `Γ_{Σ→W}(V) = E V Eᵀ`, `E = (W Σ^{-1})^{1/2} = Σ^{1/2} (Σ^{-1/2} W Σ^{-1/2})^{1/2} Σ^{-1/2}`
+    /// (Sra & Hosseini 2015, *Conic geometric optimization on the manifold of positive definite
+    /// matrices*, eq. (3.4)).
+    #[default]
+    Parallel,
+    /// The map printed in the paper, eq. (19): `W^{1/2} Σ^{-1/2} V Σ^{-1/2} W^{1/2}`. It is an
+    /// isometry `T_Σ → T_W` but equals parallel transport only when Σ and W commute.
+    PaperIsometry,
+}
+
+/// The manifold SPD(d) with the affine-invariant metric `⟨U, V⟩_Σ = tr(Σ⁻¹ U Σ⁻¹ V)`.
+///
+/// Tangent vectors are symmetric d×d matrices. Intrinsic coordinates are the Mandel vector of
+/// the whitened tangent `Σ^{-1/2} V Σ^{-1/2}` (an orthonormal basis; see [`crate::vectorize`]).
+/// SPD(d) has no cut locus: `exp`/`log` are global inverses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Spd {
+    d: usize,
+    transport: SpdTransport,
+}
+
+impl Spd {
+    /// SPD(d) with true parallel transport.
+    #[must_use]
+    pub fn new(d: usize) -> Self {
+        Spd {
+            d,
+            transport: SpdTransport::Parallel,
+        }
+    }
+
+    /// SPD(d) with the chosen transport.
+    #[must_use]
+    pub fn with_transport(d: usize, transport: SpdTransport) -> Self {
+        Spd { d, transport }
+    }
+
+    /// The matrix size d.
+    #[must_use]
+    pub fn d(&self) -> usize {
+        self.d
+    }
+
+    /// The transport in use.
+    #[must_use]
+    pub fn transport_kind(&self) -> SpdTransport {
+        self.transport
+    }
+
+    /// Checks that a point has this manifold's size.
+    pub fn check_point(&self, p: &SpdMatrix) -> Result<(), ManifoldError> {
+        ensure_len("SPD matrix entries", self.d * self.d, p.d() * p.d())
+    }
+
+    /// The eigenvalues of `Σ^{-1/2} W Σ^{-1/2}` (the generalised eigenvalues of (W, Σ)).
+    fn whitened_eigen(&self, s: &SpdMatrix, w: &SpdMatrix) -> (nalgebra::DVector<f64>, DMatrix<f64>) {
+        sym_eigen(&congruence(s.inv_sqrt(), w.matrix()))
+    }
+}
+
+impl Manifold for Spd {
+    type Point = SpdMatrix;
+    type Tangent = DMatrix<f64>;
+
+    fn dim(&self) -> usize {
+        sym_dim(self.d)
+    }
+
+    /// `Exp_Σ(V) = Σ^{1/2} expm(Σ^{-1/2} V Σ^{-1/2}) Σ^{1/2}` (paper eq. (17)). An eigenvalue of
+    /// the whitened tangent above ~709 overflows `exp` and is an error.
+    fn exp(&self, base: &SpdMatrix, v: &DMatrix<f64>) -> Result<SpdMatrix, ManifoldError> {
+        ensure_finite("SPD tangent", v.iter())?;
+        let (vals, vecs) = sym_eigen(&congruence(base.inv_sqrt(), v));
+        let e = vals.map(f64::exp);
+        if e.iter().any(|x| !x.is_finite() || *x <= 0.0) {
+            return Err(ManifoldError::Overflow { what: "SPD exp" });
+        }
+        let inner = sym_apply(&e, &vecs, |x| x);
+        let out = congruence(base.sqrt(), &inner);
+        ensure_finite("SPD exp result", out.iter()).map_err(|_| ManifoldError::Overflow { what: "SPD exp" })?;
+        Ok(SpdMatrix::new_unchecked(out))
+    }
+
+    /// `Log_Σ(W) = Σ^{1/2} logm(Σ^{-1/2} W Σ^{-1/2}) Σ^{1/2}` (paper eq. (18)).
+    fn log(&self, base: &SpdMatrix, y: &SpdMatrix) -> Result<DMatrix<f64>, ManifoldError> {
+        let (vals, vecs) = self.whitened_eigen(base, y);
+        let l = sym_apply(&vals, &vecs, |x| x.max(f64::MIN_POSITIVE).ln());
+        Ok(congruence(base.sqrt(), &l))
+    }
+
+    /// `d(Σ, W) = ‖logm(Σ^{-1/2} W Σ^{-1/2})‖_F = sqrt(Σᵢ ln² λᵢ)` (paper eq. (20)).
+    fn dist(&self, x: &SpdMatrix, y: &SpdMatrix) -> f64 {
+        let (vals, _) = self.whitened_eigen(x, y);
+        vals.iter().map(|l| l.max(f64::MIN_POSITIVE).ln().powi(2)).sum::<f64>().sqrt()
+    }
+
+    /// See [`SpdTransport`] for the two formulas. Transport from a point to itself returns `v`.
+    fn transport(
+        &self,
+        from: &SpdMatrix,
+        to: &SpdMatrix,
+        v: &DMatrix<f64>,
+    ) -> Result<DMatrix<f64>, ManifoldError> {
+        if from.matrix == to.matrix {
+            return Ok(v.clone());
+        }
+        let e = match self.transport {
+            SpdTransport::Parallel => {
+                let mid = sym_fn(&congruence(from.inv_sqrt(), to.matrix()), |l| l.max(0.0).sqrt());
+                from.sqrt() * mid * from.inv_sqrt()
+            }
+            SpdTransport::PaperIsometry => to.sqrt() * from.inv_sqrt(),
+        };
+        Ok(symmetrize(&(&e * v * e.transpose())))
+    }
+
+    /// `⟨U, V⟩_Σ = tr(Σ⁻¹ U Σ⁻¹ V) = ⟨Σ^{-1/2} U Σ^{-1/2}, Σ^{-1/2} V Σ^{-1/2}⟩_F`.
+    fn inner(&self, base: &SpdMatrix, u: &DMatrix<f64>, v: &DMatrix<f64>) -> f64 {
+        let s = base.inv_sqrt();
+        congruence(s, u).dot(&congruence(s, v))
+    }
+
+    fn write_coords(&self, base: &SpdMatrix, v: &DMatrix<f64>, out: &mut [f64]) {
+        write_mandel(&congruence(base.inv_sqrt(), v), out);
+    }
+
+    fn from_coords(&self, base: &SpdMatrix, coords: &[f64]) -> Result<DMatrix<f64>, ManifoldError> {
+        let white = inverse_mandel(coords, self.d)?;
+        Ok(congruence(base.sqrt(), &white))
+    }
+
+    fn validate_point(&self, p: &SpdMatrix) -> Result<(), ManifoldError> {
+        self.check_point(p)?;
+        ensure_finite("SPD matrix", p.matrix.iter())?;
+        let asym = asymmetry(&p.matrix);
+        if asym != 0.0 {
+            return Err(ManifoldError::NotSymmetric { asymmetry: asym });
+        }
+        let min = sym_eigen(&p.matrix).0.min();
+        if !(min > 0.0) {
+            return Err(ManifoldError::NotPositiveDefinite { min_eigenvalue: min });
+        }
+        Ok(())
+    }
+
+    fn tangent_residual(&self, _base: &SpdMatrix, v: &DMatrix<f64>) -> f64 {
+        asymmetry(v)
+    }
+
+    fn injectivity_radius(&self) -> f64 {
+        f64::INFINITY
+    }
+
+    /// `Q diag(λ) Qᵀ` with a Haar-random rotation Q and `log₁₀ λ` uniform in [−1.5, 1.5], so the
+    /// condition number is at most 1e3.
+    fn random_point(&self, rng: &mut dyn RngCore) -> SpdMatrix {
+        let d = self.d;
+        let g = DMatrix::from_fn(d, d, |_, _| <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng));
+        let q = g.qr().q();
+        let lambdas: Vec<f64> = (0..d)
+            .map(|_| 10f64.powf(-1.5 + 3.0 * (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64))
+            .collect();
+        let m = &q * DMatrix::from_diagonal(&nalgebra::DVector::from_vec(lambdas)) * q.transpose();
+        SpdMatrix::try_new(symmetrize(&m)).expect("a well-conditioned random matrix is SPD")
+    }
+}

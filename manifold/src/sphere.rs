@@ -1,0 +1,339 @@
+//! The unit-quaternion sphere S³ ⊂ R⁴ with the round metric.
+//!
+//! Formulas are those of the paper (§IV-A, eqs. (13)–(16)), which match Absil et al.,
+//! *Optimization Algorithms on Matrix Manifolds* (2008), and geomstats' `Hypersphere`.
+
+use crate::error::{ensure_finite, ensure_len};
+use crate::{Manifold, ManifoldError};
+use nalgebra::Vector4;
+use rand::RngCore;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+/// How far the norm of a quaternion given by a user may be from 1 before it is rejected
+/// (inside it, the quaternion is re-normalised).
+pub const UNIT_NORM_TOLERANCE: f64 = 1e-6;
+
+/// Below this `‖y − (xᵀy)x‖` with `xᵀy < 0`, `x` and `y` count as antipodal.
+const ANTIPODAL_TOLERANCE: f64 = 1e-9;
+
+/// A unit quaternion, stored **scalar-first** `(w, x, y, z)` as in the paper, Hamilton product.
+///
+/// The norm is 1 up to rounding; constructors check it. Serialised as `[w, x, y, z]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "[f64; 4]", into = "[f64; 4]")]
+pub struct UnitQuat(Vector4<f64>);
+
+impl UnitQuat {
+    /// The identity rotation `(1, 0, 0, 0)`.
+    #[must_use]
+    pub fn identity() -> Self {
+        UnitQuat(Vector4::new(1.0, 0.0, 0.0, 0.0))
+    }
+
+    /// A unit quaternion from `(w, x, y, z)` whose norm is within [`UNIT_NORM_TOLERANCE`] of 1;
+    /// it is re-normalised exactly.
+    pub fn try_new(w: f64, x: f64, y: f64, z: f64) -> Result<Self, ManifoldError> {
+        Self::try_from_vector(Vector4::new(w, x, y, z))
+    }
+
+    /// Like [`UnitQuat::try_new`] from a scalar-first 4-vector.
+    pub fn try_from_vector(v: Vector4<f64>) -> Result<Self, ManifoldError> {
+        ensure_finite("quaternion", v.iter())?;
+        let norm = v.norm();
+        if (norm - 1.0).abs() > UNIT_NORM_TOLERANCE {
+            return Err(ManifoldError::NotUnit {
+                norm,
+                tolerance: UNIT_NORM_TOLERANCE,
+            });
+        }
+        Ok(UnitQuat(v / norm))
+    }
+
+    /// A unit quaternion from a slice `[w, x, y, z]` (length and norm checked).
+    pub fn try_from_slice(s: &[f64]) -> Result<Self, ManifoldError> {
+        ensure_len("quaternion", 4, s.len())?;
+        Self::try_new(s[0], s[1], s[2], s[3])
+    }
+
+    /// Normalises any finite non-zero 4-vector (the "normalisation" used by the GPP baseline).
+    pub fn new_normalize(v: Vector4<f64>) -> Result<Self, ManifoldError> {
+        ensure_finite("quaternion", v.iter())?;
+        let norm = v.norm();
+        if !(norm > f64::MIN_POSITIVE && norm.is_finite()) {
+            // Rescale before normalising to survive overflow of the squared norm.
+            let m = v.amax();
+            if m == 0.0 {
+                return Err(ManifoldError::NotUnit {
+                    norm,
+                    tolerance: UNIT_NORM_TOLERANCE,
+                });
+            }
+            let s = v / m;
+            return Ok(UnitQuat(s / s.norm()));
+        }
+        Ok(UnitQuat(v / norm))
+    }
+
+    /// Wraps a 4-vector that the caller guarantees to be unit (used inside this crate after
+    /// operations that preserve the norm; it is not re-checked).
+    #[must_use]
+    pub fn new_unchecked(v: Vector4<f64>) -> Self {
+        UnitQuat(v)
+    }
+
+    /// The rotation of `angle` radians about `axis` (normalised here):
+    /// `(cos(angle/2), sin(angle/2) axis)`.
+    pub fn from_axis_angle(axis: [f64; 3], angle: f64) -> Result<Self, ManifoldError> {
+        ensure_finite("axis-angle", axis.iter().chain([angle].iter()))?;
+        let a = nalgebra::Vector3::from(axis);
+        let n = a.norm();
+        if n == 0.0 {
+            return Ok(Self::identity());
+        }
+        let (s, c) = (angle / 2.0).sin_cos();
+        let u = a * (s / n);
+        Ok(UnitQuat(Vector4::new(c, u.x, u.y, u.z)))
+    }
+
+    /// The scalar part `w`.
+    #[must_use]
+    pub fn w(&self) -> f64 {
+        self.0[0]
+    }
+
+    /// The scalar-first 4-vector `(w, x, y, z)`.
+    #[must_use]
+    pub fn as_vector(&self) -> &Vector4<f64> {
+        &self.0
+    }
+
+    /// `[w, x, y, z]`.
+    #[must_use]
+    pub fn to_array(&self) -> [f64; 4] {
+        [self.0[0], self.0[1], self.0[2], self.0[3]]
+    }
+
+    /// `−q`, the same rotation on the other hemisphere.
+    #[must_use]
+    pub fn antipode(&self) -> Self {
+        UnitQuat(-self.0)
+    }
+
+    /// `q` or `−q`, whichever lies on the hemisphere of `base` (`baseᵀq ≥ 0`); the paper learns
+    /// on one hemisphere and flips predictions on the other (§IV-A).
+    #[must_use]
+    pub fn to_hemisphere_of(&self, base: &UnitQuat) -> Self {
+        if self.0.dot(&base.0) < 0.0 { self.antipode() } else { *self }
+    }
+
+    /// The Hamilton product `self ⊗ other`.
+    #[must_use]
+    pub fn mul(&self, other: &UnitQuat) -> UnitQuat {
+        UnitQuat(hamilton(&self.0, &other.0))
+    }
+
+    /// The conjugate (inverse rotation) `(w, −x, −y, −z)`.
+    #[must_use]
+    pub fn conjugate(&self) -> UnitQuat {
+        UnitQuat(Vector4::new(self.0[0], -self.0[1], -self.0[2], -self.0[3]))
+    }
+
+    /// Rotates a 3-vector: the vector part of `q ⊗ (0, v) ⊗ q*`.
+    #[must_use]
+    pub fn rotate(&self, v: &nalgebra::Vector3<f64>) -> nalgebra::Vector3<f64> {
+        let p = Vector4::new(0.0, v.x, v.y, v.z);
+        let r = hamilton(&hamilton(&self.0, &p), &self.conjugate().0);
+        nalgebra::Vector3::new(r[1], r[2], r[3])
+    }
+
+    /// The rotation distance used for orientation *tasks*: `arccos |q₁ᵀq₂|`, i.e. the S³
+    /// distance to the nearer of `±q₂`, so `q` and `−q` (the same rotation) are at distance 0.
+    #[must_use]
+    pub fn antipodal_dist(&self, other: &UnitQuat) -> f64 {
+        let c = self.0.dot(&other.0);
+        let s = (other.0 - self.0 * c).norm();
+        s.atan2(c.abs())
+    }
+}
+
+impl TryFrom<[f64; 4]> for UnitQuat {
+    type Error = ManifoldError;
+    fn try_from(a: [f64; 4]) -> Result<Self, Self::Error> {
+        Self::try_new(a[0], a[1], a[2], a[3])
+    }
+}
+
+impl From<UnitQuat> for [f64; 4] {
+    fn from(q: UnitQuat) -> Self {
+        q.to_array()
+    }
+}
+
+/// Hamilton product of scalar-first quaternions.
+fn hamilton(a: &Vector4<f64>, b: &Vector4<f64>) -> Vector4<f64> {
+    let (a0, a1, a2, a3) = (a[0], a[1], a[2], a[3]);
+    let (b0, b1, b2, b3) = (b[0], b[1], b[2], b[3]);
+    Vector4::new(
+        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
+    )
+}
+
+/// `sin(t)/t`, with its Taylor series near 0.
+fn sinc(t: f64) -> f64 {
+    if t.abs() < 1e-4 {
+        let t2 = t * t;
+        1.0 - t2 / 6.0 + t2 * t2 / 120.0
+    } else {
+        t.sin() / t
+    }
+}
+
+/// The 3-sphere of unit quaternions with the metric induced by R⁴.
+///
+/// Tangent vectors at `q` are 4-vectors orthogonal to `q`. Intrinsic coordinates use the
+/// orthonormal basis `q ⊗ i, q ⊗ j, q ⊗ k` (Hamilton product with the pure unit quaternions), so
+/// at the identity the coordinates are the vector part: `exp_1(c) = (cos‖c‖, sin‖c‖ ĉ)`, the
+/// rotation of angle `2‖c‖` about `ĉ`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Sphere3;
+
+impl Sphere3 {
+    /// The three orthonormal basis vectors of `T_q S³`: `q ⊗ i`, `q ⊗ j`, `q ⊗ k`.
+    #[must_use]
+    pub fn basis(q: &UnitQuat) -> [Vector4<f64>; 3] {
+        let [w, x, y, z] = q.to_array();
+        [
+            Vector4::new(-x, w, z, -y),
+            Vector4::new(-y, -z, w, x),
+            Vector4::new(-z, y, -x, w),
+        ]
+    }
+
+    /// Parallel transport exactly as printed in the paper (eq. (16)):
+    /// `Γ(v) = (−x sin‖u‖ ūᵀ + ū cos‖u‖ ūᵀ + (I − ūūᵀ)) v` with `u = Log_x(y)`, `ū = u/‖u‖`.
+    /// [`Manifold::transport`] uses the equivalent closed form; this is kept as a reference.
+    pub fn transport_paper(
+        &self,
+        from: &UnitQuat,
+        to: &UnitQuat,
+        v: &Vector4<f64>,
+    ) -> Result<Vector4<f64>, ManifoldError> {
+        let u = self.log(from, to)?;
+        let n = u.norm();
+        if n < 1e-15 {
+            return Ok(*v);
+        }
+        let ub = u / n;
+        let p = ub.dot(v);
+        let (s, c) = n.sin_cos();
+        Ok(v - ub * p + (-from.0 * s + ub * c) * p)
+    }
+}
+
+impl Manifold for Sphere3 {
+    type Point = UnitQuat;
+    type Tangent = Vector4<f64>;
+
+    fn dim(&self) -> usize {
+        3
+    }
+
+    /// `Exp_x(v) = x cos‖v‖ + (v/‖v‖) sin‖v‖` (paper eq. (15)), with `sin t / t` by its Taylor
+    /// series near 0; the result is re-normalised.
+    fn exp(&self, base: &UnitQuat, v: &Vector4<f64>) -> Result<UnitQuat, ManifoldError> {
+        ensure_finite("tangent vector", v.iter())?;
+        let n = v.norm();
+        let q = base.0 * n.cos() + v * sinc(n);
+        Ok(UnitQuat(q / q.norm()))
+    }
+
+    /// `Log_x(y) = (y − (xᵀy)x)/‖y − (xᵀy)x‖ · d(x, y)` (paper eq. (13)); the angle is taken as
+    /// `atan2(‖y − (xᵀy)x‖, xᵀy)`, which equals `arccos(xᵀy)` but stays accurate near 0 and π.
+    /// At the antipode `y = −x` it is an [`ManifoldError::Antipodal`] error.
+    fn log(&self, base: &UnitQuat, y: &UnitQuat) -> Result<Vector4<f64>, ManifoldError> {
+        let c = base.0.dot(&y.0);
+        let u = y.0 - base.0 * c;
+        let s = u.norm();
+        if c < 0.0 && s < ANTIPODAL_TOLERANCE {
+            return Err(ManifoldError::Antipodal);
+        }
+        let theta = s.atan2(c);
+        // θ / sin θ → 1 as θ → 0; here s = sin θ.
+        let scale = if s < 1e-12 { 1.0 } else { theta / s };
+        Ok(u * scale)
+    }
+
+    /// `d(x, y) = arccos(xᵀy)` (paper eq. (14)), computed as `atan2(‖y − (xᵀy)x‖, xᵀy)`.
+    fn dist(&self, x: &UnitQuat, y: &UnitQuat) -> f64 {
+        let c = x.0.dot(&y.0);
+        (y.0 - x.0 * c).norm().atan2(c)
+    }
+
+    /// Parallel transport along the minimising geodesic,
+    /// `Γ_{x→y}(v) = v − (yᵀv)/(1 + xᵀy) · (x + y)`.
+    ///
+    /// This is algebraically identical to the paper's eq. (16) for `v ⟂ x` (substitute
+    /// `y = x cos θ + ū sin θ`; see [`Sphere3::transport_paper`], checked equal in the tests) but
+    /// needs no `log`, trigonometry or small-angle branch. Antipodal `x, y` are an error.
+    fn transport(
+        &self,
+        from: &UnitQuat,
+        to: &UnitQuat,
+        v: &Vector4<f64>,
+    ) -> Result<Vector4<f64>, ManifoldError> {
+        let denom = 1.0 + from.0.dot(&to.0);
+        if denom < 0.5 * ANTIPODAL_TOLERANCE * ANTIPODAL_TOLERANCE {
+            return Err(ManifoldError::Antipodal);
+        }
+        Ok(v - (from.0 + to.0) * (to.0.dot(v) / denom))
+    }
+
+    fn inner(&self, _base: &UnitQuat, u: &Vector4<f64>, v: &Vector4<f64>) -> f64 {
+        u.dot(v)
+    }
+
+    fn write_coords(&self, base: &UnitQuat, v: &Vector4<f64>, out: &mut [f64]) {
+        for (o, e) in out.iter_mut().zip(Self::basis(base)) {
+            *o = e.dot(v);
+        }
+    }
+
+    fn from_coords(&self, base: &UnitQuat, coords: &[f64]) -> Result<Vector4<f64>, ManifoldError> {
+        ensure_len("S^3 tangent coordinates", 3, coords.len())?;
+        ensure_finite("S^3 tangent coordinates", coords.iter())?;
+        let [e1, e2, e3] = Self::basis(base);
+        Ok(e1 * coords[0] + e2 * coords[1] + e3 * coords[2])
+    }
+
+    fn validate_point(&self, p: &UnitQuat) -> Result<(), ManifoldError> {
+        ensure_finite("quaternion", p.0.iter())?;
+        let norm = p.0.norm();
+        if (norm - 1.0).abs() > 1e-12 {
+            return Err(ManifoldError::NotUnit { norm, tolerance: 1e-12 });
+        }
+        Ok(())
+    }
+
+    fn tangent_residual(&self, base: &UnitQuat, v: &Vector4<f64>) -> f64 {
+        base.0.dot(v).abs()
+    }
+
+    fn injectivity_radius(&self) -> f64 {
+        std::f64::consts::PI
+    }
+
+    /// Uniform on S³ (a normalised standard Gaussian 4-vector).
+    fn random_point(&self, rng: &mut dyn RngCore) -> UnitQuat {
+        loop {
+            let v = Vector4::from_fn(|_, _| <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng));
+            let n = v.norm();
+            if n > 1e-6 {
+                return UnitQuat(v / n);
+            }
+        }
+    }
+}
