@@ -1,0 +1,435 @@
+//! From a learner's Euclidean vector to a manifold action (DESIGN.md §4).
+//!
+//! An action space is a [`Product`] of components; each component has its own
+//! [`ComponentParam`], checked against the component's kind when an [`ActionMap`] is built:
+//!
+//! | component | parameterizations | learner values |
+//! |---|---|---|
+//! | S³ | [`ComponentParam::Grl`], [`ComponentParam::Gpp`] | 3 (grl), 4 (gpp) |
+//! | SPD(d) | [`ComponentParam::Grl`], [`ComponentParam::Cholesky`], [`ComponentParam::Mandel`] | d(d+1)/2 |
+//! | Rⁿ | [`ComponentParam::Passthrough`] | n |
+//!
+//! **G-RL** (paper Algorithm 1, lines 6–10): the learner's values are intrinsic coordinates of
+//! a tangent vector `a_P ∈ T_P M` at the fixed parameterization base P; it is parallel-transported
+//! to the local base L, `a_L = Γ_{P→L}(a_P)` (eq. (8)), and mapped with `a = Exp_L(a_L)`
+//! (eq. (9)). L is [`LocalBase::Fixed`] (L = P), [`LocalBase::PreviousAction`] (L₀ given, then
+//! `L_{t+1} = a_t`) or [`LocalBase::State`] (L = the matching part of the current state).
+//!
+//! **Baselines**, all centred at the same base P so that a zero learner output gives P under
+//! every parameterization (a fair common start):
+//! * GPP (normalisation): `q = (P + x)/‖P + x‖`;
+//! * Cholesky: `Σ = (U_P + X)ᵀ(U_P + X) + floor·I`, `U_P` the upper Cholesky factor of P and X the
+//!   upper triangle given row by row;
+//! * Mandel: `Σ = nearest_spd(P + mandel⁻¹(x), floor)`.
+//!
+//! Quaternion actions are returned on the hemisphere of their base (L for G-RL, P for GPP), as
+//! the paper learns on one hemisphere (§IV-A).
+
+use grl_manifold::vectorize::{cholesky_upper, inverse_mandel, nearest_spd, sym_dim, upper_from_vec};
+use grl_manifold::{Component, ComponentPoint, Manifold, ManifoldError, Product, SpdMatrix, UnitQuat};
+use nalgebra::{DMatrix, DVector, Vector4};
+use serde::{Deserialize, Serialize};
+
+/// Default eigenvalue floor of the Cholesky and Mandel baselines.
+pub const DEFAULT_SPD_FLOOR: f64 = 1e-6;
+
+/// Errors turning a learner output into an action.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MappingError {
+    /// The learner vector has the wrong length.
+    #[error("action vector: expected {expected} values, got {got}")]
+    InputLength {
+        /// Values the action map needs.
+        expected: usize,
+        /// Values given.
+        got: usize,
+    },
+    /// The learner vector contains NaN or ±∞.
+    #[error("action vector value #{index} is not finite")]
+    NonFinite {
+        /// Index of the first bad value.
+        index: usize,
+    },
+    /// A parameterization that does not fit its component, or an invalid base.
+    #[error("component {component}: {message}")]
+    InvalidConfig {
+        /// Index of the component.
+        component: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// A `state` local base needs the current state, which was not given or has the wrong kind.
+    #[error("component {component}: local base 'state' needs state part {state_index}: {message}")]
+    MissingState {
+        /// Index of the action component.
+        component: usize,
+        /// The state part it reads.
+        state_index: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// The geometry refused (e.g. an SPD exp that overflows).
+    #[error("component {component}: {source}")]
+    Manifold {
+        /// Index of the component.
+        component: usize,
+        /// The manifold error.
+        source: ManifoldError,
+    },
+}
+
+/// Where the local tangent space of a G-RL component sits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum LocalBase {
+    /// L = P, for single-action problems (Wahba).
+    Fixed,
+    /// `L₀ = initial` (P when `None`), then `L_{t+1} = a_t`, for trajectories.
+    PreviousAction {
+        /// The first local base; P when absent.
+        initial: Option<ComponentPoint>,
+    },
+    /// L = part `state_index` of the current state (which must be a point of the same manifold).
+    State {
+        /// Index of the state part.
+        state_index: usize,
+    },
+}
+
+/// How one component maps learner values to a point.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum ComponentParam {
+    /// G-RL: coordinates at P → transport to L → exp at L.
+    Grl {
+        /// The parameterization base P.
+        base: ComponentPoint,
+        /// The local base L.
+        local: LocalBase,
+    },
+    /// S³ only: `q = normalize(P + x)`, 4 values.
+    Gpp {
+        /// The centre P.
+        base: UnitQuat,
+    },
+    /// SPD only: `Σ = (U_P + X)ᵀ(U_P + X) + floor·I`.
+    Cholesky {
+        /// The centre P.
+        base: SpdMatrix,
+        /// Added to the diagonal so Σ stays positive definite.
+        floor: f64,
+    },
+    /// SPD only: `Σ = nearest_spd(P + mandel⁻¹(x), floor)`.
+    Mandel {
+        /// The centre P.
+        base: SpdMatrix,
+        /// Smallest eigenvalue after clipping.
+        floor: f64,
+    },
+    /// Rⁿ only: the values are the action.
+    Passthrough,
+}
+
+impl ComponentParam {
+    /// G-RL at the manifold's natural origin (identity quaternion, identity matrix, zero vector)
+    /// with the given local base.
+    #[must_use]
+    pub fn grl_at_origin(component: &Component, local: LocalBase) -> Self {
+        match component {
+            Component::Euclidean(_) => ComponentParam::Passthrough,
+            c => ComponentParam::Grl {
+                base: origin(c),
+                local,
+            },
+        }
+    }
+}
+
+/// The natural origin of a component: identity quaternion, identity matrix, zero vector.
+#[must_use]
+pub fn origin(component: &Component) -> ComponentPoint {
+    match component {
+        Component::Sphere3(_) => ComponentPoint::Quat(UnitQuat::identity()),
+        Component::Spd(s) => ComponentPoint::Spd(SpdMatrix::identity(s.d())),
+        Component::Euclidean(e) => ComponentPoint::Vector(DVector::zeros(e.dim())),
+    }
+}
+
+/// Precomputed per-component data that does not change during a session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+enum Prepared {
+    Grl { base: ComponentPoint, local: LocalBase },
+    Gpp { base: UnitQuat },
+    Cholesky { base_factor: DMatrix<f64>, floor: f64 },
+    Mandel { base: DMatrix<f64>, floor: f64 },
+    Passthrough,
+}
+
+/// The mapping of a whole action space: learner vector → product point.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActionMap {
+    space: Product,
+    params: Vec<Prepared>,
+    /// `offsets[i]..offsets[i + 1]` are component i's learner values.
+    offsets: Vec<usize>,
+}
+
+/// The per-episode state of an [`ActionMap`]: the current local base of every component.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LocalBases(Vec<Option<ComponentPoint>>);
+
+impl LocalBases {
+    /// The current local base of component `i` (`None` for components without one).
+    #[must_use]
+    pub fn get(&self, i: usize) -> Option<&ComponentPoint> {
+        self.0.get(i).and_then(Option::as_ref)
+    }
+}
+
+fn config_err(component: usize, message: impl Into<String>) -> MappingError {
+    MappingError::InvalidConfig {
+        component,
+        message: message.into(),
+    }
+}
+
+impl ActionMap {
+    /// Checks every parameterization against its component and precomputes what it can.
+    pub fn new(space: Product, params: Vec<ComponentParam>) -> Result<Self, MappingError> {
+        let comps = space.components().to_vec();
+        if params.len() != comps.len() {
+            return Err(config_err(
+                0,
+                format!("{} parameterizations for {} components", params.len(), comps.len()),
+            ));
+        }
+        let mut prepared = Vec::with_capacity(comps.len());
+        let mut offsets = vec![0];
+        for (i, (c, p)) in comps.iter().zip(params).enumerate() {
+            let (prep, width) = match (c, p) {
+                (c @ (Component::Sphere3(_) | Component::Spd(_)), ComponentParam::Grl { base, local }) => {
+                    c.check_point(&base).map_err(|e| config_err(i, format!("base P: {e}")))?;
+                    if let LocalBase::PreviousAction { initial: Some(l0) } = &local {
+                        c.check_point(l0).map_err(|e| config_err(i, format!("initial local base: {e}")))?;
+                    }
+                    (Prepared::Grl { base, local }, c.dim())
+                }
+                (Component::Sphere3(_), ComponentParam::Gpp { base }) => (Prepared::Gpp { base }, 4),
+                (Component::Spd(s), ComponentParam::Cholesky { base, floor }) => {
+                    check_spd_base(i, s.d(), &base, floor)?;
+                    let f = cholesky_upper(&base);
+                    let u = upper_from_vec(f.as_slice(), s.d()).map_err(|e| config_err(i, e.to_string()))?;
+                    (Prepared::Cholesky { base_factor: u, floor }, sym_dim(s.d()))
+                }
+                (Component::Spd(s), ComponentParam::Mandel { base, floor }) => {
+                    check_spd_base(i, s.d(), &base, floor)?;
+                    (Prepared::Mandel { base: base.matrix().clone(), floor }, sym_dim(s.d()))
+                }
+                (Component::Euclidean(e), ComponentParam::Passthrough) => (Prepared::Passthrough, e.dim()),
+                (c, p) => {
+                    return Err(config_err(
+                        i,
+                        format!("parameterization {} does not apply to a {}", param_name(&p), c.point_kind()),
+                    ));
+                }
+            };
+            prepared.push(prep);
+            offsets.push(offsets[i] + width);
+        }
+        Ok(ActionMap {
+            space,
+            params: prepared,
+            offsets,
+        })
+    }
+
+    /// The same parameterization kind for every component: G-RL at the origin with `local`,
+    /// passthrough for Rⁿ.
+    pub fn grl(space: Product, local: LocalBase) -> Result<Self, MappingError> {
+        let params = space.components().iter().map(|c| ComponentParam::grl_at_origin(c, local.clone())).collect();
+        Self::new(space, params)
+    }
+
+    /// The action space.
+    #[must_use]
+    pub fn space(&self) -> &Product {
+        &self.space
+    }
+
+    /// How many learner values one action takes.
+    #[must_use]
+    pub fn input_dim(&self) -> usize {
+        self.offsets.last().copied().unwrap_or(0)
+    }
+
+    /// The local bases at the start of an episode (`L₀`).
+    #[must_use]
+    pub fn start_episode(&self) -> LocalBases {
+        LocalBases(
+            self.params
+                .iter()
+                .map(|p| match p {
+                    Prepared::Grl { base, local: LocalBase::Fixed } => Some(base.clone()),
+                    Prepared::Grl {
+                        base,
+                        local: LocalBase::PreviousAction { initial },
+                    } => Some(initial.clone().unwrap_or_else(|| base.clone())),
+                    _ => None,
+                })
+                .collect(),
+        )
+    }
+
+    /// Maps one learner output `x` to an action and advances the local bases.
+    ///
+    /// `state` is the current state as a product point, needed only by [`LocalBase::State`]
+    /// components. On error nothing changes.
+    pub fn map(
+        &self,
+        x: &[f64],
+        bases: &mut LocalBases,
+        state: Option<&[ComponentPoint]>,
+    ) -> Result<Vec<ComponentPoint>, MappingError> {
+        if x.len() != self.input_dim() {
+            return Err(MappingError::InputLength {
+                expected: self.input_dim(),
+                got: x.len(),
+            });
+        }
+        if let Some(index) = x.iter().position(|v| !v.is_finite()) {
+            return Err(MappingError::NonFinite { index });
+        }
+        let comps = self.space.components();
+        let mut action = Vec::with_capacity(comps.len());
+        for (i, (c, p)) in comps.iter().zip(&self.params).enumerate() {
+            let xi = &x[self.offsets[i]..self.offsets[i + 1]];
+            let geo = |source| MappingError::Manifold { component: i, source };
+            let a = match p {
+                Prepared::Grl { base, local } => {
+                    let l = match local {
+                        LocalBase::State { state_index } => state_part(i, *state_index, c, state)?,
+                        _ => bases.0[i].as_ref().expect("grl components always have a local base"),
+                    };
+                    grl_map(c, base, l, xi).map_err(geo)?
+                }
+                Prepared::Gpp { base } => {
+                    let v = base.as_vector() + Vector4::new(xi[0], xi[1], xi[2], xi[3]);
+                    let q = UnitQuat::new_normalize(v).unwrap_or(*base);
+                    ComponentPoint::Quat(q.to_hemisphere_of(base))
+                }
+                Prepared::Cholesky { base_factor, floor } => {
+                    let d = base_factor.nrows();
+                    let u = base_factor + upper_from_vec(xi, d).map_err(geo)?;
+                    let s = u.transpose() * &u + DMatrix::identity(d, d) * *floor;
+                    ComponentPoint::Spd(spd_result(s, *floor).map_err(geo)?)
+                }
+                Prepared::Mandel { base, floor } => {
+                    let d = base.nrows();
+                    let s = base + inverse_mandel(xi, d).map_err(geo)?;
+                    let s = if s.iter().all(|v| v.is_finite()) {
+                        nearest_spd(&s, *floor).map_err(geo)?
+                    } else {
+                        return Err(geo(ManifoldError::Overflow { what: "Mandel matrix" }));
+                    };
+                    ComponentPoint::Spd(s)
+                }
+                Prepared::Passthrough => ComponentPoint::Vector(DVector::from_column_slice(xi)),
+            };
+            action.push(a);
+        }
+        for (i, p) in self.params.iter().enumerate() {
+            if let Prepared::Grl {
+                local: LocalBase::PreviousAction { .. },
+                ..
+            } = p
+            {
+                bases.0[i] = Some(action[i].clone());
+            }
+        }
+        Ok(action)
+    }
+
+    /// The G-RL inverse for a component's *target*: the learner values that map to `target`
+    /// from the local base `l` (`Γ_{L→P}(Log_L(target))` in P's coordinates). Used to express
+    /// states and to check the mapping; `None` for non-G-RL components.
+    pub fn grl_coords_of(
+        &self,
+        component: usize,
+        l: &ComponentPoint,
+        target: &ComponentPoint,
+    ) -> Option<Result<DVector<f64>, MappingError>> {
+        let c = self.space.components().get(component)?;
+        let Prepared::Grl { base, .. } = self.params.get(component)? else {
+            return None;
+        };
+        let geo = |source| MappingError::Manifold { component, source };
+        Some((|| {
+            let v = c.log(l, target).map_err(geo)?;
+            let back = c.transport(l, base, &v).map_err(geo)?;
+            Ok(c.to_coords(base, &back))
+        })())
+    }
+}
+
+/// `Exp_L(Γ_{P→L}(from_coords_P(x)))`, quaternions flipped to L's hemisphere.
+fn grl_map(c: &Component, p: &ComponentPoint, l: &ComponentPoint, x: &[f64]) -> Result<ComponentPoint, ManifoldError> {
+    let v_p = c.from_coords(p, x)?;
+    let v_l = c.transport(p, l, &v_p)?;
+    let a = c.exp(l, &v_l)?;
+    Ok(match (a, l) {
+        (ComponentPoint::Quat(q), ComponentPoint::Quat(lq)) => ComponentPoint::Quat(q.to_hemisphere_of(lq)),
+        (a, _) => a,
+    })
+}
+
+fn state_part<'a>(
+    component: usize,
+    state_index: usize,
+    c: &Component,
+    state: Option<&'a [ComponentPoint]>,
+) -> Result<&'a ComponentPoint, MappingError> {
+    let missing = |message: String| MappingError::MissingState {
+        component,
+        state_index,
+        message,
+    };
+    let s = state
+        .ok_or_else(|| missing("no state was given".into()))?
+        .get(state_index)
+        .ok_or_else(|| missing("the state has no such part".into()))?;
+    c.check_point(s).map_err(|e| missing(e.to_string()))?;
+    Ok(s)
+}
+
+fn check_spd_base(i: usize, d: usize, base: &SpdMatrix, floor: f64) -> Result<(), MappingError> {
+    if base.d() != d {
+        return Err(config_err(i, format!("base is {}x{}, component is SPD({d})", base.d(), base.d())));
+    }
+    if !(floor > 0.0 && floor.is_finite()) {
+        return Err(config_err(i, format!("floor must be positive and finite, got {floor}")));
+    }
+    Ok(())
+}
+
+/// Validates the Cholesky baseline's output `UᵀU + floor·I`: finite (else overflow) and SPD.
+/// For huge factors the floor can vanish in rounding; then the eigenvalues are clipped
+/// ([`nearest_spd`]) so the action is still a valid point.
+fn spd_result(s: DMatrix<f64>, floor: f64) -> Result<SpdMatrix, ManifoldError> {
+    if !s.iter().all(|v| v.is_finite()) {
+        return Err(ManifoldError::Overflow { what: "Cholesky product" });
+    }
+    match SpdMatrix::try_new(s.clone()) {
+        Err(ManifoldError::NotPositiveDefinite { .. }) => nearest_spd(&s, floor),
+        r => r,
+    }
+}
+
+fn param_name(p: &ComponentParam) -> &'static str {
+    match p {
+        ComponentParam::Grl { .. } => "grl",
+        ComponentParam::Gpp { .. } => "gpp",
+        ComponentParam::Cholesky { .. } => "cholesky",
+        ComponentParam::Mandel { .. } => "mandel",
+        ComponentParam::Passthrough => "passthrough",
+    }
+}
