@@ -79,12 +79,17 @@ pub enum ManifoldError {
 }
 
 impl ManifoldError {
-    /// Wraps an error of component `index` of a product.
+    /// Wraps an error of component `index` of a product. A [`ManifoldError::ComponentMismatch`]
+    /// (raised by a lone [`crate::Component`], which does not know its position) is not wrapped
+    /// but gets `index` as its own index, so that the message names the component only once,
+    /// and correctly.
     #[must_use]
     pub fn in_component(self, index: usize) -> Self {
-        ManifoldError::InComponent {
-            index,
-            source: Box::new(self),
+        match self {
+            ManifoldError::ComponentMismatch { expected, got, .. } => {
+                ManifoldError::ComponentMismatch { index, expected, got }
+            }
+            e => ManifoldError::InComponent { index, source: Box::new(e) },
         }
     }
 }
@@ -94,18 +99,10 @@ pub(crate) fn ensure_finite<'a>(
     what: &'static str,
     values: impl IntoIterator<Item = &'a f64>,
 ) -> Result<(), ManifoldError> {
-    if values.into_iter().all(|v| v.is_finite()) {
-        Ok(())
-    } else {
-        Err(ManifoldError::NonFinite { what })
-    }
+    if values.into_iter().all(|v| v.is_finite()) { Ok(()) } else { Err(ManifoldError::NonFinite { what }) }
 }
 
 /// Checks a length.
 pub(crate) fn ensure_len(what: &'static str, expected: usize, got: usize) -> Result<(), ManifoldError> {
-    if expected == got {
-        Ok(())
-    } else {
-        Err(ManifoldError::DimensionMismatch { what, expected, got })
-    }
+    if expected == got { Ok(()) } else { Err(ManifoldError::DimensionMismatch { what, expected, got }) }
 }

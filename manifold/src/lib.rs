@@ -61,7 +61,7 @@ pub use error::ManifoldError;
 pub use euclidean::Euclidean;
 pub use product::{Component, ComponentPoint, ComponentTangent, Product};
 pub use spd::{Spd, SpdMatrix, SpdTransport};
-pub use sphere::{Sphere3, UnitQuat, UNIT_NORM_TOLERANCE};
+pub use sphere::{Sphere3, UNIT_NORM_TOLERANCE, UnitQuat};
 
 use nalgebra::DVector;
 use rand::RngCore;
@@ -108,6 +108,7 @@ pub trait Manifold {
     fn write_coords(&self, base: &Self::Point, v: &Self::Tangent, out: &mut [f64]);
 
     /// The tangent vector at `base` with intrinsic coordinates `coords`.
+    #[allow(clippy::wrong_self_convention)] // the pair `to_coords` / `from_coords` reads best
     fn from_coords(&self, base: &Self::Point, coords: &[f64]) -> Result<Self::Tangent, ManifoldError>;
 
     /// Re-checks that `p` lies on the manifold to working precision (unit norm within 1e-12;
@@ -123,6 +124,19 @@ pub trait Manifold {
 
     /// A random point; for SPD the condition number is at most `1e3` (used by tests/benches).
     fn random_point(&self, rng: &mut dyn RngCore) -> Self::Point;
+
+    /// `Exp_to(Γ_{from→to}(v))`: transport `v ∈ T_from M` to `to` and follow the geodesic there —
+    /// the G-RL action map (paper eqs. (8)–(9)). Manifolds may override it with a fused formula
+    /// that is cheaper than the composition; the law suite checks that both agree.
+    fn exp_transported(
+        &self,
+        from: &Self::Point,
+        to: &Self::Point,
+        v: &Self::Tangent,
+    ) -> Result<Self::Point, ManifoldError> {
+        let w = self.transport(from, to, v)?;
+        self.exp(to, &w)
+    }
 
     /// Intrinsic coordinates of the tangent vector `v` at `base`.
     fn to_coords(&self, base: &Self::Point, v: &Self::Tangent) -> DVector<f64> {
@@ -142,7 +156,6 @@ pub trait Manifold {
         let coords: Vec<f64> = (0..self.dim())
             .map(|_| scale * <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng))
             .collect();
-        self.from_coords(base, &coords)
-            .expect("coordinates of the right length are always accepted")
+        self.from_coords(base, &coords).expect("coordinates of the right length are always accepted")
     }
 }

@@ -102,11 +102,7 @@ impl Component {
 }
 
 fn mismatch(expected: &'static str, got: &'static str) -> ManifoldError {
-    ManifoldError::ComponentMismatch {
-        index: 0,
-        expected,
-        got,
-    }
+    ManifoldError::ComponentMismatch { index: 0, expected, got }
 }
 
 fn tangent_kind(c: &Component) -> &'static str {
@@ -133,8 +129,12 @@ impl Manifold for Component {
         self.check_point(base)?;
         self.check_tangent_size(v)?;
         match (self, base, v) {
-            (Component::Sphere3(m), ComponentPoint::Quat(b), ComponentTangent::Quat(v)) => m.exp(b, v).map(ComponentPoint::Quat),
-            (Component::Spd(m), ComponentPoint::Spd(b), ComponentTangent::Spd(v)) => m.exp(b, v).map(ComponentPoint::Spd),
+            (Component::Sphere3(m), ComponentPoint::Quat(b), ComponentTangent::Quat(v)) => {
+                m.exp(b, v).map(ComponentPoint::Quat)
+            }
+            (Component::Spd(m), ComponentPoint::Spd(b), ComponentTangent::Spd(v)) => {
+                m.exp(b, v).map(ComponentPoint::Spd)
+            }
             (Component::Euclidean(m), ComponentPoint::Vector(b), ComponentTangent::Vector(v)) => {
                 m.exp(b, v).map(ComponentPoint::Vector)
             }
@@ -149,8 +149,12 @@ impl Manifold for Component {
         self.check_point(base)?;
         self.check_point(y)?;
         match (self, base, y) {
-            (Component::Sphere3(m), ComponentPoint::Quat(b), ComponentPoint::Quat(y)) => m.log(b, y).map(ComponentTangent::Quat),
-            (Component::Spd(m), ComponentPoint::Spd(b), ComponentPoint::Spd(y)) => m.log(b, y).map(ComponentTangent::Spd),
+            (Component::Sphere3(m), ComponentPoint::Quat(b), ComponentPoint::Quat(y)) => {
+                m.log(b, y).map(ComponentTangent::Quat)
+            }
+            (Component::Spd(m), ComponentPoint::Spd(b), ComponentPoint::Spd(y)) => {
+                m.log(b, y).map(ComponentTangent::Spd)
+            }
             (Component::Euclidean(m), ComponentPoint::Vector(b), ComponentPoint::Vector(y)) => {
                 m.log(b, y).map(ComponentTangent::Vector)
             }
@@ -190,9 +194,12 @@ impl Manifold for Component {
             (Component::Spd(m), ComponentPoint::Spd(a), ComponentPoint::Spd(b), ComponentTangent::Spd(v)) => {
                 m.transport(a, b, v).map(ComponentTangent::Spd)
             }
-            (Component::Euclidean(m), ComponentPoint::Vector(a), ComponentPoint::Vector(b), ComponentTangent::Vector(v)) => {
-                m.transport(a, b, v).map(ComponentTangent::Vector)
-            }
+            (
+                Component::Euclidean(m),
+                ComponentPoint::Vector(a),
+                ComponentPoint::Vector(b),
+                ComponentTangent::Vector(v),
+            ) => m.transport(a, b, v).map(ComponentTangent::Vector),
             (c, a, b, v) => {
                 self.check_point(a)?;
                 self.check_point(b)?;
@@ -201,13 +208,46 @@ impl Manifold for Component {
         }
     }
 
+    fn exp_transported(
+        &self,
+        from: &ComponentPoint,
+        to: &ComponentPoint,
+        v: &ComponentTangent,
+    ) -> Result<ComponentPoint, ManifoldError> {
+        self.check_point(from)?;
+        self.check_point(to)?;
+        self.check_tangent_size(v)?;
+        match (self, from, to, v) {
+            (Component::Sphere3(m), ComponentPoint::Quat(a), ComponentPoint::Quat(b), ComponentTangent::Quat(v)) => {
+                m.exp_transported(a, b, v).map(ComponentPoint::Quat)
+            }
+            (Component::Spd(m), ComponentPoint::Spd(a), ComponentPoint::Spd(b), ComponentTangent::Spd(v)) => {
+                m.exp_transported(a, b, v).map(ComponentPoint::Spd)
+            }
+            (
+                Component::Euclidean(m),
+                ComponentPoint::Vector(a),
+                ComponentPoint::Vector(b),
+                ComponentTangent::Vector(v),
+            ) => m.exp_transported(a, b, v).map(ComponentPoint::Vector),
+            (c, _, _, v) => Err(mismatch(tangent_kind(c), v.kind())),
+        }
+    }
+
     fn inner(&self, base: &ComponentPoint, u: &ComponentTangent, v: &ComponentTangent) -> f64 {
         match (self, base, u, v) {
-            (Component::Sphere3(m), ComponentPoint::Quat(b), ComponentTangent::Quat(u), ComponentTangent::Quat(v)) => m.inner(b, u, v),
-            (Component::Spd(m), ComponentPoint::Spd(b), ComponentTangent::Spd(u), ComponentTangent::Spd(v)) => m.inner(b, u, v),
-            (Component::Euclidean(m), ComponentPoint::Vector(b), ComponentTangent::Vector(u), ComponentTangent::Vector(v)) => {
+            (Component::Sphere3(m), ComponentPoint::Quat(b), ComponentTangent::Quat(u), ComponentTangent::Quat(v)) => {
                 m.inner(b, u, v)
             }
+            (Component::Spd(m), ComponentPoint::Spd(b), ComponentTangent::Spd(u), ComponentTangent::Spd(v)) => {
+                m.inner(b, u, v)
+            }
+            (
+                Component::Euclidean(m),
+                ComponentPoint::Vector(b),
+                ComponentTangent::Vector(u),
+                ComponentTangent::Vector(v),
+            ) => m.inner(b, u, v),
             _ => f64::NAN,
         }
     }
@@ -216,7 +256,9 @@ impl Manifold for Component {
         match (self, base, v) {
             (Component::Sphere3(m), ComponentPoint::Quat(b), ComponentTangent::Quat(v)) => m.write_coords(b, v, out),
             (Component::Spd(m), ComponentPoint::Spd(b), ComponentTangent::Spd(v)) => m.write_coords(b, v, out),
-            (Component::Euclidean(m), ComponentPoint::Vector(b), ComponentTangent::Vector(v)) => m.write_coords(b, v, out),
+            (Component::Euclidean(m), ComponentPoint::Vector(b), ComponentTangent::Vector(v)) => {
+                m.write_coords(b, v, out)
+            }
             _ => out.fill(f64::NAN),
         }
     }
@@ -225,7 +267,9 @@ impl Manifold for Component {
         match (self, base) {
             (Component::Sphere3(m), ComponentPoint::Quat(b)) => m.from_coords(b, coords).map(ComponentTangent::Quat),
             (Component::Spd(m), ComponentPoint::Spd(b)) => m.from_coords(b, coords).map(ComponentTangent::Spd),
-            (Component::Euclidean(m), ComponentPoint::Vector(b)) => m.from_coords(b, coords).map(ComponentTangent::Vector),
+            (Component::Euclidean(m), ComponentPoint::Vector(b)) => {
+                m.from_coords(b, coords).map(ComponentTangent::Vector)
+            }
             (c, b) => Err(mismatch(c.point_kind(), b.kind())),
         }
     }
@@ -243,7 +287,9 @@ impl Manifold for Component {
         match (self, base, v) {
             (Component::Sphere3(m), ComponentPoint::Quat(b), ComponentTangent::Quat(v)) => m.tangent_residual(b, v),
             (Component::Spd(m), ComponentPoint::Spd(b), ComponentTangent::Spd(v)) => m.tangent_residual(b, v),
-            (Component::Euclidean(m), ComponentPoint::Vector(b), ComponentTangent::Vector(v)) => m.tangent_residual(b, v),
+            (Component::Euclidean(m), ComponentPoint::Vector(b), ComponentTangent::Vector(v)) => {
+                m.tangent_residual(b, v)
+            }
             _ => f64::INFINITY,
         }
     }
@@ -350,12 +396,7 @@ impl Manifold for Product {
         if x.len() != self.components.len() || y.len() != self.components.len() {
             return f64::NAN;
         }
-        self.components
-            .iter()
-            .zip(x.iter().zip(y))
-            .map(|(c, (x, y))| c.dist(x, y).powi(2))
-            .sum::<f64>()
-            .sqrt()
+        self.components.iter().zip(x.iter().zip(y)).map(|(c, (x, y))| c.dist(x, y).powi(2)).sum::<f64>().sqrt()
     }
 
     fn transport(
@@ -372,10 +413,22 @@ impl Manifold for Product {
             .collect()
     }
 
-    fn inner(&self, base: &Self::Point, u: &Self::Tangent, v: &Self::Tangent) -> f64 {
+    fn exp_transported(
+        &self,
+        from: &Self::Point,
+        to: &Self::Point,
+        v: &Self::Tangent,
+    ) -> Result<Self::Point, ManifoldError> {
+        self.check_len("product point", from.len())?;
+        self.check_len("product point", to.len())?;
+        self.check_len("product tangent", v.len())?;
         (0..self.components.len())
-            .map(|i| self.components[i].inner(&base[i], &u[i], &v[i]))
-            .sum()
+            .map(|i| self.components[i].exp_transported(&from[i], &to[i], &v[i]).map_err(|e| e.in_component(i)))
+            .collect()
+    }
+
+    fn inner(&self, base: &Self::Point, u: &Self::Tangent, v: &Self::Tangent) -> f64 {
+        (0..self.components.len()).map(|i| self.components[i].inner(&base[i], &u[i], &v[i])).sum()
     }
 
     fn write_coords(&self, base: &Self::Point, v: &Self::Tangent, out: &mut [f64]) {
@@ -403,9 +456,7 @@ impl Manifold for Product {
     }
 
     fn tangent_residual(&self, base: &Self::Point, v: &Self::Tangent) -> f64 {
-        (0..self.components.len())
-            .map(|i| self.components[i].tangent_residual(&base[i], &v[i]))
-            .fold(0.0, f64::max)
+        (0..self.components.len()).map(|i| self.components[i].tangent_residual(&base[i], &v[i])).fold(0.0, f64::max)
     }
 
     fn injectivity_radius(&self) -> f64 {

@@ -27,10 +27,7 @@ struct Roots {
 
 impl Roots {
     fn from_eigen(vals: &nalgebra::DVector<f64>, vecs: &DMatrix<f64>) -> Self {
-        Roots {
-            sqrt: sym_apply(vals, vecs, f64::sqrt),
-            inv_sqrt: sym_apply(vals, vecs, |l| 1.0 / l.sqrt()),
-        }
+        Roots { sqrt: sym_apply(vals, vecs, f64::sqrt), inv_sqrt: sym_apply(vals, vecs, |l| 1.0 / l.sqrt()) }
     }
 }
 
@@ -44,7 +41,7 @@ impl Roots {
 pub struct SpdMatrix {
     matrix: DMatrix<f64>,
     #[serde(skip)]
-    roots: OnceLock<Roots>,
+    roots: OnceLock<Box<Roots>>,
 }
 
 impl PartialEq for SpdMatrix {
@@ -73,11 +70,11 @@ impl SpdMatrix {
         let m = symmetrize(&m);
         let (vals, vecs) = sym_eigen(&m);
         let min = vals.min();
-        if !(min > 0.0) {
+        if min.is_nan() || min <= 0.0 {
             return Err(ManifoldError::NotPositiveDefinite { min_eigenvalue: min });
         }
         let roots = OnceLock::new();
-        let _ = roots.set(Roots::from_eigen(&vals, &vecs));
+        let _ = roots.set(Box::new(Roots::from_eigen(&vals, &vecs)));
         Ok(SpdMatrix { matrix: m, roots })
     }
 
@@ -96,10 +93,7 @@ impl SpdMatrix {
     /// Wraps a matrix that the caller guarantees to be symmetric positive definite.
     #[must_use]
     pub fn new_unchecked(m: DMatrix<f64>) -> Self {
-        SpdMatrix {
-            matrix: m,
-            roots: OnceLock::new(),
-        }
+        SpdMatrix { matrix: m, roots: OnceLock::new() }
     }
 
     /// The matrix.
@@ -117,7 +111,7 @@ impl SpdMatrix {
     fn roots(&self) -> &Roots {
         self.roots.get_or_init(|| {
             let (vals, vecs) = sym_eigen(&self.matrix);
-            Roots::from_eigen(&vals.map(|l| l.max(f64::MIN_POSITIVE)), &vecs)
+            Box::new(Roots::from_eigen(&vals.map(|l| l.max(f64::MIN_POSITIVE)), &vecs))
         })
     }
 
@@ -187,10 +181,7 @@ impl Spd {
     /// SPD(d) with true parallel transport.
     #[must_use]
     pub fn new(d: usize) -> Self {
-        Spd {
-            d,
-            transport: SpdTransport::Parallel,
-        }
+        Spd { d, transport: SpdTransport::Parallel }
     }
 
     /// SPD(d) with the chosen transport.
@@ -222,6 +213,26 @@ impl Spd {
     }
 }
 
+/// `G expm(Ŵ) Gᵀ` for symmetric `Ŵ`, computed as `B Bᵀ` with `B = G U e^{Λ/2}` (`Ŵ = U Λ Uᵀ`), so
+/// the result is symmetric positive definite by construction. An eigenvalue of `Ŵ` above ~709
+/// overflows and is an error.
+fn exp_whitened(g: &DMatrix<f64>, white: &DMatrix<f64>) -> Result<SpdMatrix, ManifoldError> {
+    let (vals, vecs) = sym_eigen(white);
+    let mut b = g * vecs;
+    for (j, l) in vals.iter().enumerate() {
+        let e = (0.5 * l).exp();
+        if !(e.is_finite() && e * e > 0.0 && (e * e).is_finite()) {
+            return Err(ManifoldError::Overflow { what: "SPD exp" });
+        }
+        b.column_mut(j).scale_mut(e);
+    }
+    let out = symmetrize(&(&b * b.transpose()));
+    if !out.iter().all(|x| x.is_finite()) {
+        return Err(ManifoldError::Overflow { what: "SPD exp" });
+    }
+    Ok(SpdMatrix::new_unchecked(out))
+}
+
 impl Manifold for Spd {
     type Point = SpdMatrix;
     type Tangent = DMatrix<f64>;
@@ -234,15 +245,26 @@ impl Manifold for Spd {
     /// the whitened tangent above ~709 overflows `exp` and is an error.
     fn exp(&self, base: &SpdMatrix, v: &DMatrix<f64>) -> Result<SpdMatrix, ManifoldError> {
         ensure_finite("SPD tangent", v.iter())?;
-        let (vals, vecs) = sym_eigen(&congruence(base.inv_sqrt(), v));
-        let e = vals.map(f64::exp);
-        if e.iter().any(|x| !x.is_finite() || *x <= 0.0) {
-            return Err(ManifoldError::Overflow { what: "SPD exp" });
+        exp_whitened(base.sqrt(), &congruence(base.inv_sqrt(), v))
+    }
+
+    /// Fused G-RL map for [`SpdTransport::Parallel`]. With `M = P^{-1/2} L P^{-1/2}` and the
+    /// whitened tangent `Ŵ = P^{-1/2} V P^{-1/2}`,
+    /// `Exp_L(E V Eᵀ) = G expm(Ŵ) Gᵀ` with `G = P^{1/2} M^{1/2}`, because
+    /// `L^{-1/2} E P^{1/2}` is orthogonal. Two eigendecompositions (M and Ŵ) instead of four, and
+    /// L's own square roots are never needed.
+    fn exp_transported(&self, from: &SpdMatrix, to: &SpdMatrix, v: &DMatrix<f64>) -> Result<SpdMatrix, ManifoldError> {
+        ensure_finite("SPD tangent", v.iter())?;
+        if self.transport == SpdTransport::PaperIsometry {
+            let w = self.transport(from, to, v)?;
+            return self.exp(to, &w);
         }
-        let inner = sym_apply(&e, &vecs, |x| x);
-        let out = congruence(base.sqrt(), &inner);
-        ensure_finite("SPD exp result", out.iter()).map_err(|_| ManifoldError::Overflow { what: "SPD exp" })?;
-        Ok(SpdMatrix::new_unchecked(out))
+        let white = congruence(from.inv_sqrt(), v);
+        if from.matrix == to.matrix {
+            return exp_whitened(from.sqrt(), &white);
+        }
+        let m_sqrt = sym_fn(&congruence(from.inv_sqrt(), to.matrix()), |l| l.max(0.0).sqrt());
+        exp_whitened(&(from.sqrt() * m_sqrt), &white)
     }
 
     /// `Log_Σ(W) = Σ^{1/2} logm(Σ^{-1/2} W Σ^{-1/2}) Σ^{1/2}` (paper eq. (18)).
@@ -259,12 +281,7 @@ impl Manifold for Spd {
     }
 
     /// See [`SpdTransport`] for the two formulas. Transport from a point to itself returns `v`.
-    fn transport(
-        &self,
-        from: &SpdMatrix,
-        to: &SpdMatrix,
-        v: &DMatrix<f64>,
-    ) -> Result<DMatrix<f64>, ManifoldError> {
+    fn transport(&self, from: &SpdMatrix, to: &SpdMatrix, v: &DMatrix<f64>) -> Result<DMatrix<f64>, ManifoldError> {
         if from.matrix == to.matrix {
             return Ok(v.clone());
         }
@@ -301,7 +318,7 @@ impl Manifold for Spd {
             return Err(ManifoldError::NotSymmetric { asymmetry: asym });
         }
         let min = sym_eigen(&p.matrix).0.min();
-        if !(min > 0.0) {
+        if min.is_nan() || min <= 0.0 {
             return Err(ManifoldError::NotPositiveDefinite { min_eigenvalue: min });
         }
         Ok(())
@@ -321,9 +338,8 @@ impl Manifold for Spd {
         let d = self.d;
         let g = DMatrix::from_fn(d, d, |_, _| <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng));
         let q = g.qr().q();
-        let lambdas: Vec<f64> = (0..d)
-            .map(|_| 10f64.powf(-1.5 + 3.0 * (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64))
-            .collect();
+        let lambdas: Vec<f64> =
+            (0..d).map(|_| 10f64.powf(-1.5 + 3.0 * (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64)).collect();
         let m = &q * DMatrix::from_diagonal(&nalgebra::DVector::from_vec(lambdas)) * q.transpose();
         SpdMatrix::try_new(symmetrize(&m)).expect("a well-conditioned random matrix is SPD")
     }

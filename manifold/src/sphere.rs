@@ -42,10 +42,7 @@ impl UnitQuat {
         ensure_finite("quaternion", v.iter())?;
         let norm = v.norm();
         if (norm - 1.0).abs() > UNIT_NORM_TOLERANCE {
-            return Err(ManifoldError::NotUnit {
-                norm,
-                tolerance: UNIT_NORM_TOLERANCE,
-            });
+            return Err(ManifoldError::NotUnit { norm, tolerance: UNIT_NORM_TOLERANCE });
         }
         Ok(UnitQuat(v / norm))
     }
@@ -64,10 +61,7 @@ impl UnitQuat {
             // Rescale before normalising to survive overflow of the squared norm.
             let m = v.amax();
             if m == 0.0 {
-                return Err(ManifoldError::NotUnit {
-                    norm,
-                    tolerance: UNIT_NORM_TOLERANCE,
-                });
+                return Err(ManifoldError::NotUnit { norm, tolerance: UNIT_NORM_TOLERANCE });
             }
             let s = v / m;
             return Ok(UnitQuat(s / s.norm()));
@@ -206,11 +200,7 @@ impl Sphere3 {
     #[must_use]
     pub fn basis(q: &UnitQuat) -> [Vector4<f64>; 3] {
         let [w, x, y, z] = q.to_array();
-        [
-            Vector4::new(-x, w, z, -y),
-            Vector4::new(-y, -z, w, x),
-            Vector4::new(-z, y, -x, w),
-        ]
+        [Vector4::new(-x, w, z, -y), Vector4::new(-y, -z, w, x), Vector4::new(-z, y, -x, w)]
     }
 
     /// Parallel transport exactly as printed in the paper (eq. (16)):
@@ -278,17 +268,24 @@ impl Manifold for Sphere3 {
     ///
     /// This is algebraically identical to the paper's eq. (16) for `v ⟂ x` (substitute
     /// `y = x cos θ + ū sin θ`; see [`Sphere3::transport_paper`], checked equal in the tests) but
-    /// needs no `log`, trigonometry or small-angle branch. Antipodal `x, y` are an error.
-    fn transport(
-        &self,
-        from: &UnitQuat,
-        to: &UnitQuat,
-        v: &Vector4<f64>,
-    ) -> Result<Vector4<f64>, ManifoldError> {
-        let denom = 1.0 + from.0.dot(&to.0);
-        if denom < 0.5 * ANTIPODAL_TOLERANCE * ANTIPODAL_TOLERANCE {
-            return Err(ManifoldError::Antipodal);
-        }
+    /// needs no `log`, trigonometry or small-angle branch. Antipodal `x, y` (the same criterion as
+    /// [`Manifold::log`]) are an error.
+    ///
+    /// For `xᵀy < 0` the denominator is evaluated as `1 + cos θ = sin²θ / (1 − cos θ)` with
+    /// `sin θ = ‖y − (xᵀy)x‖`: near the antipode `1 + xᵀy` cancels, and the ~ε norm error of
+    /// `x` and `y` alone would give it a relative error `ε/(1 + cos θ)` (3e-4 absolute error in
+    /// the result at `θ = π − 1e-6`, against a reference); this form is accurate to `ε/sin θ`.
+    fn transport(&self, from: &UnitQuat, to: &UnitQuat, v: &Vector4<f64>) -> Result<Vector4<f64>, ManifoldError> {
+        let c = from.0.dot(&to.0);
+        let denom = if c >= 0.0 {
+            1.0 + c
+        } else {
+            let s = (to.0 - from.0 * c).norm();
+            if s < ANTIPODAL_TOLERANCE {
+                return Err(ManifoldError::Antipodal);
+            }
+            s * s / (1.0 - c)
+        };
         Ok(v - (from.0 + to.0) * (to.0.dot(v) / denom))
     }
 

@@ -107,6 +107,17 @@ impl<M: Manifold> Laws<M> {
         assert_coords_close(&self.m.to_coords(&y, &t), &(-back), "transport(log(x,y)) vs -log(y,x)");
     }
 
+    /// The (possibly fused) `exp_transported(x, y, v)` equals `exp(y, transport(x, y, v))`.
+    fn exp_transported_is_the_composition(&self, seed: u64) {
+        let (mut rng, x, y) = self.points(seed);
+        let v = self.m.random_tangent(&x, self.scale, &mut rng);
+        let fused = self.m.exp_transported(&x, &y, &v).unwrap();
+        let composed = self.m.exp(&y, &self.m.transport(&x, &y, &v).unwrap()).unwrap();
+        let d = self.m.dist(&fused, &composed);
+        assert!(d < TOL_POINT, "fused vs composed: {d:e}");
+        self.m.validate_point(&fused).unwrap();
+    }
+
     /// `Γ_{x→x}(v) = v`.
     fn transport_to_itself(&self, seed: u64) {
         let (mut rng, x, _) = self.points(seed);
@@ -176,6 +187,7 @@ impl<M: Manifold> Laws<M> {
         self.transport_is_isometry(seed);
         self.transport_of_log(seed);
         self.transport_to_itself(seed);
+        self.exp_transported_is_the_composition(seed);
         self.results_stay_on_manifold(seed);
         self.coordinates_are_orthonormal(seed);
         self.geodesic_speed(seed);
@@ -198,6 +210,7 @@ macro_rules! manifold_laws {
                 #[test] fn transport_is_isometry(seed in any::<u64>()) { laws().transport_is_isometry(seed) }
                 #[test] fn transport_of_log(seed in any::<u64>()) { laws().transport_of_log(seed) }
                 #[test] fn transport_to_itself(seed in any::<u64>()) { laws().transport_to_itself(seed) }
+                #[test] fn exp_transported_is_the_composition(seed in any::<u64>()) { laws().exp_transported_is_the_composition(seed) }
                 #[test] fn results_stay_on_manifold(seed in any::<u64>()) { laws().results_stay_on_manifold(seed) }
                 #[test] fn coordinates_are_orthonormal(seed in any::<u64>()) { laws().coordinates_are_orthonormal(seed) }
                 #[test] fn geodesic_speed(seed in any::<u64>()) { laws().geodesic_speed(seed) }
@@ -219,7 +232,11 @@ manifold_laws!(spd3, Spd::new(3), 0.8);
 manifold_laws!(euclidean5, Euclidean::new(5), 1.0);
 manifold_laws!(
     product_s3_spd3_r2,
-    Product::new(vec![Component::Sphere3(Sphere3), Component::Spd(Spd::new(3)), Component::Euclidean(Euclidean::new(2))]),
+    Product::new(vec![
+        Component::Sphere3(Sphere3),
+        Component::Spd(Spd::new(3)),
+        Component::Euclidean(Euclidean::new(2))
+    ]),
     0.5
 );
 

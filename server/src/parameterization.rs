@@ -137,10 +137,7 @@ impl ComponentParam {
     pub fn grl_at_origin(component: &Component, local: LocalBase) -> Self {
         match component {
             Component::Euclidean(_) => ComponentParam::Passthrough,
-            c => ComponentParam::Grl {
-                base: origin(c),
-                local,
-            },
+            c => ComponentParam::Grl { base: origin(c), local },
         }
     }
 }
@@ -187,10 +184,7 @@ impl LocalBases {
 }
 
 fn config_err(component: usize, message: impl Into<String>) -> MappingError {
-    MappingError::InvalidConfig {
-        component,
-        message: message.into(),
-    }
+    MappingError::InvalidConfig { component, message: message.into() }
 }
 
 impl ActionMap {
@@ -198,10 +192,7 @@ impl ActionMap {
     pub fn new(space: Product, params: Vec<ComponentParam>) -> Result<Self, MappingError> {
         let comps = space.components().to_vec();
         if params.len() != comps.len() {
-            return Err(config_err(
-                0,
-                format!("{} parameterizations for {} components", params.len(), comps.len()),
-            ));
+            return Err(config_err(0, format!("{} parameterizations for {} components", params.len(), comps.len())));
         }
         let mut prepared = Vec::with_capacity(comps.len());
         let mut offsets = vec![0];
@@ -236,11 +227,7 @@ impl ActionMap {
             prepared.push(prep);
             offsets.push(offsets[i] + width);
         }
-        Ok(ActionMap {
-            space,
-            params: prepared,
-            offsets,
-        })
+        Ok(ActionMap { space, params: prepared, offsets })
     }
 
     /// The same parameterization kind for every component: G-RL at the origin with `local`,
@@ -270,10 +257,9 @@ impl ActionMap {
                 .iter()
                 .map(|p| match p {
                     Prepared::Grl { base, local: LocalBase::Fixed } => Some(base.clone()),
-                    Prepared::Grl {
-                        base,
-                        local: LocalBase::PreviousAction { initial },
-                    } => Some(initial.clone().unwrap_or_else(|| base.clone())),
+                    Prepared::Grl { base, local: LocalBase::PreviousAction { initial } } => {
+                        Some(initial.clone().unwrap_or_else(|| base.clone()))
+                    }
                     _ => None,
                 })
                 .collect(),
@@ -291,10 +277,7 @@ impl ActionMap {
         state: Option<&[ComponentPoint]>,
     ) -> Result<Vec<ComponentPoint>, MappingError> {
         if x.len() != self.input_dim() {
-            return Err(MappingError::InputLength {
-                expected: self.input_dim(),
-                got: x.len(),
-            });
+            return Err(MappingError::InputLength { expected: self.input_dim(), got: x.len() });
         }
         if let Some(index) = x.iter().position(|v| !v.is_finite()) {
             return Err(MappingError::NonFinite { index });
@@ -338,11 +321,7 @@ impl ActionMap {
             action.push(a);
         }
         for (i, p) in self.params.iter().enumerate() {
-            if let Prepared::Grl {
-                local: LocalBase::PreviousAction { .. },
-                ..
-            } = p
-            {
+            if let Prepared::Grl { local: LocalBase::PreviousAction { .. }, .. } = p {
                 bases.0[i] = Some(action[i].clone());
             }
         }
@@ -374,8 +353,7 @@ impl ActionMap {
 /// `Exp_L(Γ_{P→L}(from_coords_P(x)))`, quaternions flipped to L's hemisphere.
 fn grl_map(c: &Component, p: &ComponentPoint, l: &ComponentPoint, x: &[f64]) -> Result<ComponentPoint, ManifoldError> {
     let v_p = c.from_coords(p, x)?;
-    let v_l = c.transport(p, l, &v_p)?;
-    let a = c.exp(l, &v_l)?;
+    let a = c.exp_transported(p, l, &v_p)?;
     Ok(match (a, l) {
         (ComponentPoint::Quat(q), ComponentPoint::Quat(lq)) => ComponentPoint::Quat(q.to_hemisphere_of(lq)),
         (a, _) => a,
@@ -388,11 +366,7 @@ fn state_part<'a>(
     c: &Component,
     state: Option<&'a [ComponentPoint]>,
 ) -> Result<&'a ComponentPoint, MappingError> {
-    let missing = |message: String| MappingError::MissingState {
-        component,
-        state_index,
-        message,
-    };
+    let missing = |message: String| MappingError::MissingState { component, state_index, message };
     let s = state
         .ok_or_else(|| missing("no state was given".into()))?
         .get(state_index)

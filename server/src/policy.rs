@@ -71,9 +71,9 @@ impl Features {
         match self {
             Features::OneHot { n } if *n == 0 => Err(PolicyError::InvalidFeatures("one_hot needs n ≥ 1".into())),
             Features::RbfTime { n, .. } if *n == 0 => Err(PolicyError::InvalidFeatures("rbf_time needs n ≥ 1".into())),
-            Features::RbfTime { width, .. } if !(width.is_finite() && *width > 0.0) => Err(PolicyError::InvalidFeatures(
-                format!("rbf_time width must be positive and finite, got {width}"),
-            )),
+            Features::RbfTime { width, .. } if !(width.is_finite() && *width > 0.0) => {
+                Err(PolicyError::InvalidFeatures(format!("rbf_time width must be positive and finite, got {width}")))
+            }
             _ => Ok(()),
         }
     }
@@ -98,7 +98,9 @@ impl Features {
                     )));
                 }
                 let s = if obs.horizon == 1 { 0.0 } else { obs.step as f64 / (obs.horizon - 1) as f64 };
-                let centre = |i: usize| if *n == 1 { 0.5 } else { i as f64 / (*n - 1) as f64 };
+                let centre = |i: usize| {
+                    if *n == 1 { 0.5 } else { i as f64 / (*n - 1) as f64 }
+                };
                 let psi = DVector::from_fn(*n, |i, _| (-(s - centre(i)).powi(2) / (2.0 * width * width)).exp());
                 let sum = psi.sum();
                 Ok(if sum > 0.0 { psi / sum } else { DVector::from_element(*n, 1.0 / *n as f64) })
@@ -175,10 +177,7 @@ impl LinearPolicy {
     /// `Wᵀ φ(obs)` with W read feature-major from θ.
     pub fn act(&self, theta: &[f64], obs: &Observation<'_>) -> Result<DVector<f64>, PolicyError> {
         if theta.len() != self.n_params() {
-            return Err(PolicyError::ParamLength {
-                expected: self.n_params(),
-                got: theta.len(),
-            });
+            return Err(PolicyError::ParamLength { expected: self.n_params(), got: theta.len() });
         }
         let phi = self.features.eval(obs)?;
         let mut a = DVector::zeros(self.out_dim);

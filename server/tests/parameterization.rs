@@ -74,7 +74,8 @@ fn grl_fixed_sphere_is_exp_at_p_in_closed_form() {
         let map = s3_map(LocalBase::Fixed, p);
         let c: [f64; 3] = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
         let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
-        let r = UnitQuat::new_unchecked(Vector4::new(n.cos(), c[0] / n * n.sin(), c[1] / n * n.sin(), c[2] / n * n.sin()));
+        let r =
+            UnitQuat::new_unchecked(Vector4::new(n.cos(), c[0] / n * n.sin(), c[1] / n * n.sin(), c[2] / n * n.sin()));
         let want = p.mul(&r).to_hemisphere_of(&p);
         let mut bases = map.start_episode();
         for _ in 0..3 {
@@ -122,7 +123,10 @@ fn grl_previous_action_walks_the_geodesic() {
     let s = Spd::new(3);
     for _ in 0..10 {
         let p = s.random_point(&mut rng);
-        let map = spd3_map(ComponentParam::Grl { base: ComponentPoint::Spd(p.clone()), local: LocalBase::PreviousAction { initial: None } });
+        let map = spd3_map(ComponentParam::Grl {
+            base: ComponentPoint::Spd(p.clone()),
+            local: LocalBase::PreviousAction { initial: None },
+        });
         let x = [0.1, -0.05, 0.08, 0.03, -0.02, 0.04];
         let v = s.from_coords(&p, &x).unwrap();
         let mut bases = map.start_episode();
@@ -160,7 +164,10 @@ fn grl_state_local_base_reads_the_state() {
     let err = map.map(&[0.0; 3], &mut map.start_episode(), None).unwrap_err();
     assert!(matches!(err, MappingError::MissingState { state_index: 1, .. }), "{err}");
     let wrong = vec![ComponentPoint::Quat(s)];
-    assert!(matches!(map.map(&[0.0; 3], &mut map.start_episode(), Some(&wrong)), Err(MappingError::MissingState { .. })));
+    assert!(matches!(
+        map.map(&[0.0; 3], &mut map.start_episode(), Some(&wrong)),
+        Err(MappingError::MissingState { .. })
+    ));
 }
 
 #[test]
@@ -210,7 +217,8 @@ fn baselines_stay_valid_on_extreme_inputs() {
     for (name, map) in baselines() {
         let n = map.input_dim();
         let m = map.space();
-        let mut inputs: Vec<Vec<f64>> = vec![vec![0.0; n], vec![1e6; n], vec![-1e6; n], vec![1e100; n], vec![1e-300; n]];
+        let mut inputs: Vec<Vec<f64>> =
+            vec![vec![0.0; n], vec![1e6; n], vec![-1e6; n], vec![1e100; n], vec![1e-300; n]];
         // The GPP zero crossing: x = −P exactly.
         if name == "gpp" {
             inputs.push(vec![-1.0, 0.0, 0.0, 0.0]);
@@ -246,7 +254,10 @@ fn grl_extreme_inputs_are_valid_or_typed_errors() {
         let a = s3.map(&x, &mut s3.start_episode(), None).unwrap();
         Sphere3.validate_point(&quat(&a[0])).unwrap();
     }
-    let spd = spd3_map(ComponentParam::Grl { base: ComponentPoint::Spd(SpdMatrix::identity(3)), local: LocalBase::PreviousAction { initial: None } });
+    let spd = spd3_map(ComponentParam::Grl {
+        base: ComponentPoint::Spd(SpdMatrix::identity(3)),
+        local: LocalBase::PreviousAction { initial: None },
+    });
     let mut bases = spd.start_episode();
     let before = bases.clone();
     let err = spd.map(&[1e3, 0.0, 0.0, 0.0, 0.0, 0.0], &mut bases, None).unwrap_err();

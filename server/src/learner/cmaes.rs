@@ -16,10 +16,12 @@
 //! σ   = σ exp(clip((c_σ/d_σ)(‖p_σ‖/E‖N(0,I)‖ − 1), −1, 1))
 //! ```
 //!
+//! Initially C = diag(exp(10⁻⁴ i/n)) ≈ I, p_c = p_σ = 0, as pycma.
+//!
 //! No active CMA (negative weights are zero), no mirrored sampling (pycma's default only for
 //! λ < 6, i.e. n = 1), no termination criteria (the learner runs until the session stops it).
-//! C is decomposed with [`SymmetricEigen`] whenever more than λ/(c_1 + c_μ)/n/10 evaluations
-//! passed since the last decomposition (every generation for n ≲ 60), as in the tutorial.
+//! C is decomposed with [`SymmetricEigen`] when at least 1/(c_1 + c_μ)/n/10 generations passed
+//! since the last decomposition (pycma's `lazy_update_gap`; every generation for n ≤ 80).
 //!
 //! Safeguards that pycma does not have by default (pycma stops instead): the condition number of
 //! C is kept ≤ 10¹⁴ by adding a multiple of I, and σ is kept within [1e-300, 1e300].
@@ -47,12 +49,7 @@ pub struct CmaesSettings {
 
 impl Default for CmaesSettings {
     fn default() -> Self {
-        CmaesSettings {
-            mean0: None,
-            sigma0: 0.3,
-            population: None,
-            seed: 0,
-        }
+        CmaesSettings { mean0: None, sigma0: 0.3, population: None, seed: 0 }
     }
 }
 
@@ -71,10 +68,11 @@ pub struct CmaesParameters {
     /// Cumulation constant of the σ path: c_σ = min(1/2, (μ_eff + 2)/(n + μ_eff + 3))
     /// (pycma; the tutorial has n + μ_eff + 5 and no cap).
     pub c_sigma: f64,
-    /// Damping of σ: d_σ = 1/2 + min(1, (λ_mirr/(0.159 λ) − 1)²)/2
-    /// + 2 max(0, a √((μ_eff − 1)/(n + 1)) − 1) + c_σ, with λ_mirr = 0 (no mirrors) and
-    /// a = max(1, 3 (1 − 2^{−n/9})) (pycma 4.6; the tutorial has a = 1, which coincides unless
-    /// μ_eff is large), i.e. 1 + 2 max(0, a √((μ_eff − 1)/(n + 1)) − 1) + c_σ.
+    /// Damping of σ, pycma 4.6's `compute_damps`:
+    /// d_σ = 1/2 + min(1, (λ_mirr/(0.159 λ) − 1)²)/2 + 2 max(0, a √((μ_eff − 1)/(n + 1)) − 1) + c_σ
+    /// with λ_mirr = 0 (no mirrors) and a = max(1, 3 (1 − 2^{−n/9})), that is
+    /// d_σ = 1 + 2 max(0, a √((μ_eff − 1)/(n + 1)) − 1) + c_σ. The tutorial has a = 1, which
+    /// gives the same value unless μ_eff is large (big populations).
     pub d_sigma: f64,
     /// Cumulation constant of the rank-one path: c_c = (4 + μ_eff/n)/(n + 4 + 2 μ_eff/n).
     pub c_c: f64,
@@ -94,9 +92,7 @@ impl CmaesParameters {
     /// (`None` = 4 + ⌊3 ln n⌋). Errors if n = 0 or λ < 2.
     pub fn default_for(n: usize, population: Option<usize>) -> Result<Self, LearnerError> {
         if n == 0 {
-            return Err(LearnerError::InvalidSettings(
-                "dim must be at least 1".into(),
-            ));
+            return Err(LearnerError::InvalidSettings("dim must be at least 1".into()));
         }
         let nf = n as f64;
         let lambda = match population {
@@ -104,15 +100,11 @@ impl CmaesParameters {
             None => 4 + (3.0 * nf.ln()).floor() as usize,
         };
         if lambda < 2 {
-            return Err(LearnerError::InvalidSettings(format!(
-                "population must be at least 2, got {lambda}"
-            )));
+            return Err(LearnerError::InvalidSettings(format!("population must be at least 2, got {lambda}")));
         }
         // Raw log weights; the positive ones are normalised to sum 1 (pycma RecombinationWeights).
         let lf = lambda as f64;
-        let raw: Vec<f64> = (1..=lambda)
-            .map(|i| ((lf + 1.0) / 2.0).ln() - (i as f64).ln())
-            .collect();
+        let raw: Vec<f64> = (1..=lambda).map(|i| ((lf + 1.0) / 2.0).ln() - (i as f64).ln()).collect();
         let mu = raw.iter().filter(|&&w| w > 0.0).count();
         let spos: f64 = raw[..mu].iter().sum();
         let weights: Vec<f64> = raw[..mu].iter().map(|w| w / spos).collect();
@@ -121,10 +113,8 @@ impl CmaesParameters {
         let c_c = (4.0 + mu_eff / nf) / (nf + (4.0 + 2.0 * mu_eff / nf));
         let c_1 = (lf / 6.0).min(1.0) * 2.0 / ((nf + 1.3).powi(2) + mu_eff);
         let alpha_cov = 2.0;
-        let c_mu = (1.0 - c_1).min(
-            alpha_cov * (0.25 + mu_eff + 1.0 / mu_eff - 2.0)
-                / ((nf + 2.0).powi(2) + alpha_cov * mu_eff / 2.0),
-        );
+        let c_mu = (1.0 - c_1)
+            .min(alpha_cov * (0.25 + mu_eff + 1.0 / mu_eff - 2.0) / ((nf + 2.0).powi(2) + alpha_cov * mu_eff / 2.0));
         let c_sigma = 0.5_f64.min((mu_eff + 2.0) / (nf + (mu_eff + 3.0)));
         // pycma CMAAdaptSigmaCSA.compute_damps with lam_mirr = 0.
         let damp_in = 3.0_f64;
@@ -135,18 +125,7 @@ impl CmaesParameters {
             + (lam_mirr / (0.159 * lf) - 1.0_f64).powi(2).min(1.0) / 2.0
             + 2.0 * (damp_in_eff * ((mu_eff - 1.0) / (nf + 1.0)).sqrt() - 1.0).max(0.0)
             + c_sigma;
-        Ok(CmaesParameters {
-            lambda,
-            mu,
-            weights,
-            mu_eff,
-            c_sigma,
-            d_sigma,
-            c_c,
-            c_1,
-            c_mu,
-            chi_n: chi_n(n),
-        })
+        Ok(CmaesParameters { lambda, mu, weights, mu_eff, c_sigma, d_sigma, c_c, c_1, c_mu, chi_n: chi_n(n) })
     }
 }
 
@@ -192,8 +171,8 @@ struct CmaesState {
     pc: DVector<f64>,
     #[serde(with = "exact")]
     ps: DVector<f64>,
-    /// Evaluations at the last eigendecomposition.
-    eigen_evaluations: u64,
+    /// Generation of the last eigendecomposition.
+    eigen_generation: u64,
     #[serde(with = "exact")]
     candidates: Vec<DVector<f64>>,
     /// Best candidate ever (empty before any return).
@@ -209,12 +188,12 @@ struct CmaesState {
 #[serde(try_from = "CmaesState", into = "CmaesState")]
 pub struct Cmaes {
     params: CmaesParameters,
-    s: CmaesState,
+    s: Box<CmaesState>,
 }
 
 impl From<Cmaes> for CmaesState {
     fn from(c: Cmaes) -> Self {
-        c.s
+        *c.s
     }
 }
 
@@ -238,7 +217,7 @@ impl TryFrom<CmaesState> for Cmaes {
         if !(s.sigma.is_finite() && s.sigma > 0.0) {
             return Err("inconsistent CMA-ES state: sigma must be finite and > 0".into());
         }
-        Ok(Cmaes { params, s })
+        Ok(Cmaes { params, s: Box::new(s) })
     }
 }
 
@@ -249,30 +228,31 @@ impl Cmaes {
         super::check_sigma0(settings.sigma0)?;
         if let Some(p) = settings.population {
             if p < 2 {
-                return Err(LearnerError::InvalidSettings(format!(
-                    "population must be at least 2, got {p}"
-                )));
+                return Err(LearnerError::InvalidSettings(format!("population must be at least 2, got {p}")));
             }
         }
         let params = CmaesParameters::default_for(dim, settings.population)?;
+        // As pycma: C₀ = diag(exp(10⁻⁴ i/n)), i = 0..n−1, a tiny perturbation of I that avoids
+        // exactly equal eigenvalues.
+        let c0 = DVector::from_fn(dim, |i, _| (1e-4 / dim as f64 * i as f64).exp());
         let mut c = Cmaes {
             params,
-            s: CmaesState {
+            s: Box::new(CmaesState {
                 dim,
                 population: settings.population,
                 mean,
                 sigma: settings.sigma0,
-                c: DMatrix::identity(dim, dim),
+                c: DMatrix::from_diagonal(&c0),
                 b: DMatrix::identity(dim, dim),
-                d: DVector::from_element(dim, 1.0),
+                d: c0.map(f64::sqrt),
                 pc: DVector::zeros(dim),
                 ps: DVector::zeros(dim),
-                eigen_evaluations: 0,
+                eigen_generation: 0,
                 candidates: Vec::new(),
                 best_theta: DVector::zeros(0),
                 stats: Stats::new(),
                 rng: ChaCha8Rng::seed_from_u64(settings.seed),
-            },
+            }),
         };
         c.sample();
         Ok(c)
@@ -295,7 +275,28 @@ impl Cmaes {
 
     /// The best candidate ever told and its return; `None` before the first generation.
     pub fn best(&self) -> Option<(&DVector<f64>, f64)> {
-        (self.s.stats.generation > 0).then(|| (&self.s.best_theta, self.s.stats.best_return))
+        (self.s.stats.generation > 0).then_some((&self.s.best_theta, self.s.stats.best_return))
+    }
+
+    /// Replaces the current generation by `candidates` (λ vectors of length `dim`), which are then
+    /// told like sampled ones. Meant for replaying a reference implementation's samples in tests.
+    #[doc(hidden)]
+    pub fn replace_candidates(&mut self, candidates: Vec<DVector<f64>>) -> Result<(), LearnerError> {
+        if candidates.len() != self.params.lambda
+            || candidates.iter().any(|x| x.len() != self.s.dim || x.iter().any(|v| !v.is_finite()))
+        {
+            return Err(LearnerError::InvalidSettings(format!(
+                "candidates must be {} finite vectors of length {}",
+                self.params.lambda, self.s.dim
+            )));
+        }
+        self.s.candidates = candidates;
+        Ok(())
+    }
+
+    /// The evolution paths (p_c, p_σ).
+    pub fn paths(&self) -> (&DVector<f64>, &DVector<f64>) {
+        (&self.s.pc, &self.s.ps)
     }
 
     /// Samples the next generation x_k = m + σ B D z_k.
@@ -344,7 +345,7 @@ impl Cmaes {
         s.c = c;
         s.b = eig.eigenvectors;
         s.d = values.map(|v| v.max(0.0).sqrt());
-        s.eigen_evaluations = s.stats.evaluations;
+        s.eigen_generation = s.stats.generation;
     }
 }
 
@@ -382,11 +383,7 @@ impl EpisodicLearner for Cmaes {
         let c_inv_sqrt_dm = &s.b * dinv_bt_dm;
         let cs = p.c_sigma;
         s.ps *= 1.0 - cs;
-        s.ps.axpy(
-            (cs * (2.0 - cs) * p.mu_eff).sqrt() / sigma,
-            &c_inv_sqrt_dm,
-            1.0,
-        );
+        s.ps.axpy((cs * (2.0 - cs) * p.mu_eff).sqrt() / sigma, &c_inv_sqrt_dm, 1.0);
 
         let g = s.stats.generation + 1;
         let ps2 = s.ps.norm_squared();
@@ -415,8 +412,9 @@ impl EpisodicLearner for Cmaes {
             s.best_theta = s.candidates[i].clone();
         }
 
-        let gap = p.lambda as f64 / (p.c_1 + p.c_mu) / nf / 10.0;
-        if (s.stats.evaluations - s.eigen_evaluations) as f64 > gap {
+        // pycma's lazy_update_gap (in generations); < 1 for n ≤ 80 (every generation).
+        let gap = 1.0 / (p.c_1 + p.c_mu + 1e-23) / nf / 10.0;
+        if (s.stats.generation - s.eigen_generation) as f64 >= gap {
             self.decompose(previous_c);
         } else {
             let s = &mut self.s;

@@ -71,7 +71,7 @@ pub struct LearnerStatus {
     #[serde(with = "lenient_f64")]
     pub mean_return: f64,
     /// Overall step size: CMA-ES's σ; for PoWER the RMS of the per-dimension standard deviations;
-    /// NaN for [`External`].
+    /// 0 for [`External`].
     #[serde(with = "lenient_f64")]
     pub sigma: f64,
 }
@@ -164,10 +164,7 @@ impl From<External> for Learner {
 /// Checks the number of returns and that they are finite.
 fn check_returns(returns: &[f64], expected: usize) -> Result<(), LearnerError> {
     if returns.len() != expected {
-        return Err(LearnerError::ReturnCount {
-            expected,
-            got: returns.len(),
-        });
+        return Err(LearnerError::ReturnCount { expected, got: returns.len() });
     }
     check_finite(returns)
 }
@@ -183,19 +180,16 @@ fn check_finite(returns: &[f64]) -> Result<(), LearnerError> {
 /// Validates an optional initial mean against `dim` and returns it (zeros if `None`).
 fn initial_mean(mean0: Option<&[f64]>, dim: usize) -> Result<DVector<f64>, LearnerError> {
     if dim == 0 {
-        return Err(LearnerError::InvalidSettings(
-            "dim must be at least 1".into(),
-        ));
+        return Err(LearnerError::InvalidSettings("dim must be at least 1".into()));
     }
     match mean0 {
         None => Ok(DVector::zeros(dim)),
-        Some(m) if m.len() != dim => Err(LearnerError::InvalidSettings(format!(
-            "mean0 has length {}, expected dim = {dim}",
-            m.len()
-        ))),
-        Some(m) if m.iter().any(|x| !x.is_finite()) => Err(LearnerError::InvalidSettings(
-            "mean0 must be finite".into(),
-        )),
+        Some(m) if m.len() != dim => {
+            Err(LearnerError::InvalidSettings(format!("mean0 has length {}, expected dim = {dim}", m.len())))
+        }
+        Some(m) if m.iter().any(|x| !x.is_finite()) => {
+            Err(LearnerError::InvalidSettings("mean0 must be finite".into()))
+        }
         Some(m) => Ok(DVector::from_column_slice(m)),
     }
 }
@@ -205,9 +199,7 @@ fn check_sigma0(sigma0: f64) -> Result<(), LearnerError> {
     if sigma0.is_finite() && sigma0 > 0.0 {
         Ok(())
     } else {
-        Err(LearnerError::InvalidSettings(format!(
-            "sigma0 must be finite and > 0, got {sigma0}"
-        )))
+        Err(LearnerError::InvalidSettings(format!("sigma0 must be finite and > 0, got {sigma0}")))
     }
 }
 
@@ -224,12 +216,7 @@ struct Stats {
 
 impl Stats {
     fn new() -> Self {
-        Stats {
-            generation: 0,
-            evaluations: 0,
-            best_return: f64::NEG_INFINITY,
-            mean_return: f64::NAN,
-        }
+        Stats { generation: 0, evaluations: 0, best_return: f64::NEG_INFINITY, mean_return: f64::NAN }
     }
 
     /// Records one generation of (finite, non-empty) returns; returns the index of the best one
@@ -303,8 +290,7 @@ mod exact {
             f.write_str("a floating-point number or its decimal string")
         }
         fn visit_str<E: de::Error>(self, v: &str) -> Result<f64, E> {
-            v.parse::<f64>()
-                .map_err(|_| E::invalid_value(de::Unexpected::Str(v), &self))
+            v.parse::<f64>().map_err(|_| E::invalid_value(de::Unexpected::Str(v), &self))
         }
         fn visit_f64<E: de::Error>(self, v: f64) -> Result<f64, E> {
             Ok(v)
@@ -369,9 +355,7 @@ mod exact {
         }
         fn de<'de, D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
             let v = Vec::<Vec<F64>>::deserialize(d)?;
-            Ok(v.into_iter()
-                .map(|x| DVector::from_vec(from_strs(x)))
-                .collect())
+            Ok(v.into_iter().map(|x| DVector::from_vec(from_strs(x))).collect())
         }
     }
 
@@ -385,22 +369,12 @@ mod exact {
 
     impl Exact for DMatrix<f64> {
         fn ser<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-            MatrixRepr {
-                rows: self.nrows(),
-                cols: self.ncols(),
-                data: to_strs(self.as_slice()),
-            }
-            .serialize(s)
+            MatrixRepr { rows: self.nrows(), cols: self.ncols(), data: to_strs(self.as_slice()) }.serialize(s)
         }
         fn de<'de, D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
             let m = MatrixRepr::deserialize(d)?;
             if m.rows.checked_mul(m.cols) != Some(m.data.len()) {
-                return Err(de::Error::custom(format!(
-                    "matrix of {}x{} has {} entries",
-                    m.rows,
-                    m.cols,
-                    m.data.len()
-                )));
+                return Err(de::Error::custom(format!("matrix of {}x{} has {} entries", m.rows, m.cols, m.data.len())));
             }
             Ok(DMatrix::from_vec(m.rows, m.cols, from_strs(m.data)))
         }
@@ -418,17 +392,8 @@ mod exact {
 
     impl Exact for ChaCha8Rng {
         fn ser<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-            let seed: String = self
-                .get_seed()
-                .iter()
-                .map(|b| format!("{b:02x}"))
-                .collect();
-            RngRepr {
-                seed,
-                stream: self.get_stream(),
-                word_pos: self.get_word_pos().to_string(),
-            }
-            .serialize(s)
+            let seed: String = self.get_seed().iter().map(|b| format!("{b:02x}")).collect();
+            RngRepr { seed, stream: self.get_stream(), word_pos: self.get_word_pos().to_string() }.serialize(s)
         }
         fn de<'de, D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
             use rand::SeedableRng;
@@ -441,10 +406,8 @@ mod exact {
             for (i, b) in seed.iter_mut().enumerate() {
                 *b = u8::from_str_radix(&r.seed[2 * i..2 * i + 2], 16).map_err(|_| bad_seed())?;
             }
-            let word_pos: u128 = r
-                .word_pos
-                .parse()
-                .map_err(|_| de::Error::custom("rng word_pos must be a decimal integer"))?;
+            let word_pos: u128 =
+                r.word_pos.parse().map_err(|_| de::Error::custom("rng word_pos must be a decimal integer"))?;
             let mut rng = ChaCha8Rng::from_seed(seed);
             rng.set_stream(r.stream);
             rng.set_word_pos(word_pos);
@@ -459,11 +422,7 @@ mod lenient_f64 {
     use serde::{Deserializer, Serializer};
 
     pub(crate) fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
-        if v.is_finite() {
-            s.serialize_f64(*v)
-        } else {
-            s.serialize_str(&format!("{v:?}"))
-        }
+        if v.is_finite() { s.serialize_f64(*v) } else { s.serialize_str(&format!("{v:?}")) }
     }
 
     pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
