@@ -1,5 +1,6 @@
 //! Criterion benchmarks of the manifold kernels: S³ exp/log/transport, SPD(3)
-//! exp/log/transport/dist. Run with `cargo bench -p grl-manifold`.
+//! exp/log/transport/dist, and the fused G-RL map `exp_transported_coords` (coordinates at P →
+//! transport to L → exp at L). Run with `cargo bench -p grl-manifold`.
 
 use criterion::{Criterion, black_box, criterion_group, criterion_main};
 use grl_manifold::{Manifold, Spd, Sphere3};
@@ -17,6 +18,8 @@ fn sphere(c: &mut Criterion) {
     g.bench_function("log", |b| b.iter(|| m.log(black_box(&x), black_box(&y))));
     g.bench_function("transport", |b| b.iter(|| m.transport(black_box(&x), black_box(&y), black_box(&v))));
     g.bench_function("dist", |b| b.iter(|| m.dist(black_box(&x), black_box(&y))));
+    let c = [0.1, -0.2, 0.3];
+    g.bench_function("grl_map", |b| b.iter(|| m.exp_transported_coords(black_box(&x), black_box(&y), black_box(&c))));
     g.finish();
 }
 
@@ -33,6 +36,11 @@ fn spd3(c: &mut Criterion) {
     g.bench_function("log", |b| b.iter(|| m.log(black_box(&x), black_box(&y))));
     g.bench_function("transport", |b| b.iter(|| m.transport(black_box(&x), black_box(&y), black_box(&v))));
     g.bench_function("dist", |b| b.iter(|| m.dist(black_box(&x), black_box(&y))));
+    let c = [0.1, -0.2, 0.3, 0.05, 0.0, -0.1];
+    g.bench_function("grl_map", |b| b.iter(|| m.exp_transported_coords(black_box(&x), black_box(&y), black_box(&c))));
+    g.bench_function("grl_map_fixed_base", |b| {
+        b.iter(|| m.exp_transported_coords(black_box(&x), black_box(&x), black_box(&c)))
+    });
     g.finish();
 }
 

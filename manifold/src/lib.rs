@@ -125,16 +125,18 @@ pub trait Manifold {
     /// A random point; for SPD the condition number is at most `1e3` (used by tests/benches).
     fn random_point(&self, rng: &mut dyn RngCore) -> Self::Point;
 
-    /// `Exp_to(Γ_{from→to}(v))`: transport `v ∈ T_from M` to `to` and follow the geodesic there —
-    /// the G-RL action map (paper eqs. (8)–(9)). Manifolds may override it with a fused formula
-    /// that is cheaper than the composition; the law suite checks that both agree.
-    fn exp_transported(
+    /// `Exp_to(Γ_{from→to}(v))` for the tangent `v ∈ T_from M` with intrinsic coordinates
+    /// `coords`: transport to `to` and follow the geodesic there — the G-RL action map (paper
+    /// eqs. (8)–(9), P = `from`, L = `to`). Manifolds may override it with a fused formula that
+    /// is cheaper than the composition; the law suite checks that both agree.
+    fn exp_transported_coords(
         &self,
         from: &Self::Point,
         to: &Self::Point,
-        v: &Self::Tangent,
+        coords: &[f64],
     ) -> Result<Self::Point, ManifoldError> {
-        let w = self.transport(from, to, v)?;
+        let v = self.from_coords(from, coords)?;
+        let w = self.transport(from, to, &v)?;
         self.exp(to, &w)
     }
 

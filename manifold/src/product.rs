@@ -208,29 +208,25 @@ impl Manifold for Component {
         }
     }
 
-    fn exp_transported(
+    fn exp_transported_coords(
         &self,
         from: &ComponentPoint,
         to: &ComponentPoint,
-        v: &ComponentTangent,
+        coords: &[f64],
     ) -> Result<ComponentPoint, ManifoldError> {
         self.check_point(from)?;
         self.check_point(to)?;
-        self.check_tangent_size(v)?;
-        match (self, from, to, v) {
-            (Component::Sphere3(m), ComponentPoint::Quat(a), ComponentPoint::Quat(b), ComponentTangent::Quat(v)) => {
-                m.exp_transported(a, b, v).map(ComponentPoint::Quat)
+        match (self, from, to) {
+            (Component::Sphere3(m), ComponentPoint::Quat(a), ComponentPoint::Quat(b)) => {
+                m.exp_transported_coords(a, b, coords).map(ComponentPoint::Quat)
             }
-            (Component::Spd(m), ComponentPoint::Spd(a), ComponentPoint::Spd(b), ComponentTangent::Spd(v)) => {
-                m.exp_transported(a, b, v).map(ComponentPoint::Spd)
+            (Component::Spd(m), ComponentPoint::Spd(a), ComponentPoint::Spd(b)) => {
+                m.exp_transported_coords(a, b, coords).map(ComponentPoint::Spd)
             }
-            (
-                Component::Euclidean(m),
-                ComponentPoint::Vector(a),
-                ComponentPoint::Vector(b),
-                ComponentTangent::Vector(v),
-            ) => m.exp_transported(a, b, v).map(ComponentPoint::Vector),
-            (c, _, _, v) => Err(mismatch(tangent_kind(c), v.kind())),
+            (Component::Euclidean(m), ComponentPoint::Vector(a), ComponentPoint::Vector(b)) => {
+                m.exp_transported_coords(a, b, coords).map(ComponentPoint::Vector)
+            }
+            (c, a, _) => Err(mismatch(c.point_kind(), a.kind())),
         }
     }
 
@@ -413,17 +409,21 @@ impl Manifold for Product {
             .collect()
     }
 
-    fn exp_transported(
+    fn exp_transported_coords(
         &self,
         from: &Self::Point,
         to: &Self::Point,
-        v: &Self::Tangent,
+        coords: &[f64],
     ) -> Result<Self::Point, ManifoldError> {
         self.check_len("product point", from.len())?;
         self.check_len("product point", to.len())?;
-        self.check_len("product tangent", v.len())?;
+        crate::error::ensure_len("product tangent coordinates", self.dim(), coords.len())?;
         (0..self.components.len())
-            .map(|i| self.components[i].exp_transported(&from[i], &to[i], &v[i]).map_err(|e| e.in_component(i)))
+            .map(|i| {
+                self.components[i]
+                    .exp_transported_coords(&from[i], &to[i], &coords[self.coord_range(i)])
+                    .map_err(|e| e.in_component(i))
+            })
             .collect()
     }
 

@@ -249,22 +249,32 @@ impl Manifold for Spd {
     }
 
     /// Fused G-RL map for [`SpdTransport::Parallel`]. With `M = P^{-1/2} L P^{-1/2}` and the
-    /// whitened tangent `Ŵ = P^{-1/2} V P^{-1/2}`,
-    /// `Exp_L(E V Eᵀ) = G expm(Ŵ) Gᵀ` with `G = P^{1/2} M^{1/2}`, because
-    /// `L^{-1/2} E P^{1/2}` is orthogonal. Two eigendecompositions (M and Ŵ) instead of four, and
-    /// L's own square roots are never needed.
-    fn exp_transported(&self, from: &SpdMatrix, to: &SpdMatrix, v: &DMatrix<f64>) -> Result<SpdMatrix, ManifoldError> {
-        ensure_finite("SPD tangent", v.iter())?;
+    /// whitened tangent `Ŵ = P^{-1/2} V P^{-1/2} = mandel⁻¹(coords)`,
+    /// `Exp_L(E V Eᵀ) = G expm(Ŵ) Gᵀ` with `G = P^{1/2} M^{1/2}`, because `L^{-1/2} E P^{1/2}` is
+    /// orthogonal. Two eigendecompositions (M and Ŵ) instead of four, and L's own square roots
+    /// are never needed.
+    fn exp_transported_coords(
+        &self,
+        from: &SpdMatrix,
+        to: &SpdMatrix,
+        coords: &[f64],
+    ) -> Result<SpdMatrix, ManifoldError> {
         if self.transport == SpdTransport::PaperIsometry {
-            let w = self.transport(from, to, v)?;
+            let v = self.from_coords(from, coords)?;
+            let w = self.transport(from, to, &v)?;
             return self.exp(to, &w);
         }
-        let white = congruence(from.inv_sqrt(), v);
+        let white = inverse_mandel(coords, self.d)?;
         if from.matrix == to.matrix {
             return exp_whitened(from.sqrt(), &white);
         }
-        let m_sqrt = sym_fn(&congruence(from.inv_sqrt(), to.matrix()), |l| l.max(0.0).sqrt());
-        exp_whitened(&(from.sqrt() * m_sqrt), &white)
+        let (vals, vecs) = sym_eigen(&congruence(from.inv_sqrt(), to.matrix()));
+        // G = P^{1/2} M^{1/2} = (P^{1/2} U) √Λ Uᵀ.
+        let mut pu = from.sqrt() * &vecs;
+        for (j, l) in vals.iter().enumerate() {
+            pu.column_mut(j).scale_mut(l.max(0.0).sqrt());
+        }
+        exp_whitened(&(pu * vecs.transpose()), &white)
     }
 
     /// `Log_Σ(W) = Σ^{1/2} logm(Σ^{-1/2} W Σ^{-1/2}) Σ^{1/2}` (paper eq. (18)).

@@ -117,6 +117,7 @@ impl UnitQuat {
     /// `q` or `−q`, whichever lies on the hemisphere of `base` (`baseᵀq ≥ 0`); the paper learns
     /// on one hemisphere and flips predictions on the other (§IV-A).
     #[must_use]
+    #[inline]
     pub fn to_hemisphere_of(&self, base: &UnitQuat) -> Self {
         if self.0.dot(&base.0) < 0.0 { self.antipode() } else { *self }
     }
@@ -176,14 +177,14 @@ fn hamilton(a: &Vector4<f64>, b: &Vector4<f64>) -> Vector4<f64> {
     )
 }
 
-/// `sin(t)/t`, with its Taylor series near 0.
-fn sinc(t: f64) -> f64 {
-    if t.abs() < 1e-4 {
-        let t2 = t * t;
-        1.0 - t2 / 6.0 + t2 * t2 / 120.0
-    } else {
-        t.sin() / t
-    }
+/// `x cos‖v‖ + v sin‖v‖/‖v‖` (Taylor series of `sin t / t` below 1e-4), re-normalised; `v` must be
+/// finite.
+fn exp_unchecked(base: &UnitQuat, v: &Vector4<f64>) -> UnitQuat {
+    let n = v.norm();
+    let (s, c) = n.sin_cos();
+    let sinc = if n < 1e-4 { 1.0 - n * n / 6.0 + n.powi(4) / 120.0 } else { s / n };
+    let q = base.0 * c + v * sinc;
+    UnitQuat(q * (1.0 / q.norm()))
 }
 
 /// The 3-sphere of unit quaternions with the metric induced by R⁴.
@@ -236,9 +237,7 @@ impl Manifold for Sphere3 {
     /// series near 0; the result is re-normalised.
     fn exp(&self, base: &UnitQuat, v: &Vector4<f64>) -> Result<UnitQuat, ManifoldError> {
         ensure_finite("tangent vector", v.iter())?;
-        let n = v.norm();
-        let q = base.0 * n.cos() + v * sinc(n);
-        Ok(UnitQuat(q / q.norm()))
+        Ok(exp_unchecked(base, v))
     }
 
     /// `Log_x(y) = (y − (xᵀy)x)/‖y − (xᵀy)x‖ · d(x, y)` (paper eq. (13)); the angle is taken as
@@ -291,6 +290,18 @@ impl Manifold for Sphere3 {
 
     fn inner(&self, _base: &UnitQuat, u: &Vector4<f64>, v: &Vector4<f64>) -> f64 {
         u.dot(v)
+    }
+
+    /// The composition `Exp_L(Γ_{P→L}(v))`, with the coordinates checked once.
+    fn exp_transported_coords(
+        &self,
+        from: &UnitQuat,
+        to: &UnitQuat,
+        coords: &[f64],
+    ) -> Result<UnitQuat, ManifoldError> {
+        let v = self.from_coords(from, coords)?;
+        let w = self.transport(from, to, &v)?;
+        Ok(exp_unchecked(to, &w))
     }
 
     fn write_coords(&self, base: &UnitQuat, v: &Vector4<f64>, out: &mut [f64]) {

@@ -107,11 +107,11 @@ impl<M: Manifold> Laws<M> {
         assert_coords_close(&self.m.to_coords(&y, &t), &(-back), "transport(log(x,y)) vs -log(y,x)");
     }
 
-    /// The (possibly fused) `exp_transported(x, y, v)` equals `exp(y, transport(x, y, v))`.
+    /// The (possibly fused) `exp_transported_coords(x, y, coords(v))` equals `exp(y, transport(x, y, v))`.
     fn exp_transported_is_the_composition(&self, seed: u64) {
         let (mut rng, x, y) = self.points(seed);
         let v = self.m.random_tangent(&x, self.scale, &mut rng);
-        let fused = self.m.exp_transported(&x, &y, &v).unwrap();
+        let fused = self.m.exp_transported_coords(&x, &y, self.m.to_coords(&x, &v).as_slice()).unwrap();
         let composed = self.m.exp(&y, &self.m.transport(&x, &y, &v).unwrap()).unwrap();
         let d = self.m.dist(&fused, &composed);
         assert!(d < TOL_POINT, "fused vs composed: {d:e}");

@@ -352,8 +352,7 @@ impl ActionMap {
 
 /// `Exp_L(Γ_{P→L}(from_coords_P(x)))`, quaternions flipped to L's hemisphere.
 fn grl_map(c: &Component, p: &ComponentPoint, l: &ComponentPoint, x: &[f64]) -> Result<ComponentPoint, ManifoldError> {
-    let v_p = c.from_coords(p, x)?;
-    let a = c.exp_transported(p, l, &v_p)?;
+    let a = c.exp_transported_coords(p, l, x)?;
     Ok(match (a, l) {
         (ComponentPoint::Quat(q), ComponentPoint::Quat(lq)) => ComponentPoint::Quat(q.to_hemisphere_of(lq)),
         (a, _) => a,
