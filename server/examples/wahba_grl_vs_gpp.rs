@@ -47,9 +47,11 @@ pub fn rollout(map: &ActionMap, policy: &LinearPolicy, theta: &[f64], targets: &
         .sum()
 }
 
-/// Trains for `episodes` rollouts; returns (episodes so far, return of the mean policy) after
-/// every generation.
-pub fn train(grl: bool, n_targets: usize, episodes: usize, seed: u64) -> Vec<(usize, f64)> {
+/// A learning curve: (episodes so far, return of the mean policy) after every generation.
+pub type Curve = Vec<(usize, f64)>;
+
+/// Trains for `episodes` rollouts and returns the learning curve.
+pub fn train(grl: bool, n_targets: usize, episodes: usize, seed: u64) -> Curve {
     let targets = targets(n_targets, seed);
     let map = action_map(grl);
     let policy = LinearPolicy::new(Features::OneHot { n: n_targets }, map.input_dim()).expect("valid features");
@@ -86,13 +88,13 @@ fn main() {
     let (n, episodes, seeds) =
         (*args.first().unwrap_or(&10), *args.get(1).unwrap_or(&3000), *args.get(2).unwrap_or(&5));
     println!("Wahba-quat, {n} targets, CMA-ES, {seeds} seeds; return of the mean policy (max {n})");
-    let curves: Vec<(bool, Vec<Vec<(usize, f64)>>)> =
-        [true, false].iter().map(|&g| (g, (0..seeds as u64).map(|s| train(g, n, episodes, s)).collect())).collect();
+    let curves: Vec<Vec<Curve>> =
+        [true, false].iter().map(|&g| (0..seeds as u64).map(|s| train(g, n, episodes, s)).collect()).collect();
     println!("{:>9} | {:>17} | {:>17}", "episodes", "grl mean ± std", "gpp mean ± std");
     for k in 0..=10 {
         let e = episodes * k / 10;
         let cell = |g: usize| {
-            let (m, s) = mean_std(&curves[g].1.iter().map(|c| at(c, e)).collect::<Vec<_>>());
+            let (m, s) = mean_std(&curves[g].iter().map(|c| at(c, e)).collect::<Vec<_>>());
             format!("{m:8.4} ± {s:6.4}")
         };
         println!("{e:>9} | {} | {}", cell(0), cell(1));
