@@ -1,0 +1,121 @@
+//! Zenoh key expressions of the operations.
+//!
+//! Session-less operations live at `grl/v1/<op>`; operations on one session at
+//! `grl/v1/sessions/<session_id>/<op>`, so that several servers can share a router and each
+//! answers only for its own sessions (`create_session` is answered by every server that listens;
+//! clients pick the first reply). Payloads are the protobuf-encoded request; replies carry the
+//! encoded response, errors a `reply_err` whose payload is an encoded [`crate::v1::Error`].
+
+/// Prefix of every key.
+pub const PREFIX: &str = "grl/v1";
+
+/// One operation of the service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Op {
+    /// `CreateSession`.
+    CreateSession,
+    /// `GetSession`.
+    GetSession,
+    /// `ListSessions`.
+    ListSessions,
+    /// `CloseSession`.
+    CloseSession,
+    /// `Act`.
+    Act,
+    /// `ActBatch`.
+    ActBatch,
+    /// `ReportReturn`.
+    ReportReturn,
+    /// `Checkpoint`.
+    Checkpoint,
+    /// `Echo` (benchmark floor).
+    Echo,
+}
+
+impl Op {
+    /// Every operation.
+    pub const ALL: [Op; 9] = [
+        Op::CreateSession,
+        Op::GetSession,
+        Op::ListSessions,
+        Op::CloseSession,
+        Op::Act,
+        Op::ActBatch,
+        Op::ReportReturn,
+        Op::Checkpoint,
+        Op::Echo,
+    ];
+
+    /// The last segment of the key, e.g. `report_return`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Op::CreateSession => "create_session",
+            Op::GetSession => "get_session",
+            Op::ListSessions => "list_sessions",
+            Op::CloseSession => "close_session",
+            Op::Act => "act",
+            Op::ActBatch => "act_batch",
+            Op::ReportReturn => "report_return",
+            Op::Checkpoint => "checkpoint",
+            Op::Echo => "echo",
+        }
+    }
+
+    /// Whether the key names a session (`grl/v1/sessions/<id>/<op>`).
+    #[must_use]
+    pub fn is_per_session(self) -> bool {
+        matches!(self, Op::GetSession | Op::CloseSession | Op::Act | Op::ReportReturn)
+    }
+
+    /// The operation with key segment `name`.
+    #[must_use]
+    pub fn from_name(name: &str) -> Option<Op> {
+        Op::ALL.into_iter().find(|op| op.name() == name)
+    }
+}
+
+/// The key of `op`; `session_id` is used by per-session operations.
+#[must_use]
+pub fn key(op: Op, session_id: &str) -> String {
+    if op.is_per_session() {
+        format!("{PREFIX}/sessions/{session_id}/{}", op.name())
+    } else {
+        format!("{PREFIX}/{}", op.name())
+    }
+}
+
+/// Parses a key back into `(op, session_id)` (`""` for session-less operations).
+#[must_use]
+pub fn parse(key: &str) -> Option<(Op, String)> {
+    let rest = key.strip_prefix(PREFIX)?.strip_prefix('/')?;
+    if let Some(s) = rest.strip_prefix("sessions/") {
+        let (id, op) = s.rsplit_once('/')?;
+        let op = Op::from_name(op)?;
+        (op.is_per_session() && !id.is_empty() && !id.contains('/')).then(|| (op, id.to_string()))
+    } else {
+        let op = Op::from_name(rest)?;
+        (!op.is_per_session()).then(|| (op, String::new()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_round_trip() {
+        for op in Op::ALL {
+            let k = key(op, "s-42");
+            let (back, id) = parse(&k).unwrap();
+            assert_eq!(back, op);
+            assert_eq!(id, if op.is_per_session() { "s-42" } else { "" });
+        }
+        assert_eq!(key(Op::Act, "abc"), "grl/v1/sessions/abc/act");
+        assert_eq!(key(Op::CreateSession, "ignored"), "grl/v1/create_session");
+        assert!(parse("grl/v1/sessions//act").is_none());
+        assert!(parse("grl/v1/act").is_none());
+        assert!(parse("grl/v1/sessions/x/create_session").is_none());
+        assert!(parse("other/v1/echo").is_none());
+    }
+}

@@ -1,0 +1,23 @@
+//! # grl-proto: the wire contract of the G-RL server
+//!
+//! The messages and the `Grl` gRPC service of `proto/grl/v1/grl.proto`, generated at build time
+//! with protox and tonic-prost-build (no system `protoc`). gRPC and Zenoh carry the same
+//! protobuf bytes; [`keys`] names the Zenoh key expression of every operation, and
+//! [`FILE_DESCRIPTOR_SET`] is the encoded descriptor set used for gRPC reflection and as the
+//! MCAP schemas.
+//!
+//! Conventions (see the proto comments): quaternions are scalar-first `(w, x, y, z)`; SPD
+//! matrices are row-major; tangent coordinates are intrinsic coordinates at the
+//! parameterization base P.
+#![deny(missing_docs)]
+
+/// Generated messages and service of package `grl.v1`.
+#[allow(missing_docs, clippy::all, clippy::pedantic)]
+pub mod v1 {
+    include!(concat!(env!("OUT_DIR"), "/grl.v1.rs"));
+}
+
+/// The encoded `google.protobuf.FileDescriptorSet` of every `grl.v1` file.
+pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/grl_descriptor.bin"));
+
+pub mod keys;
