@@ -16,6 +16,12 @@
 //! return is told to the learner when all candidates of the generation are back.
 #![deny(missing_docs)]
 
+pub mod config;
+pub mod convert;
+pub mod engine;
 pub mod learner;
 pub mod parameterization;
 pub mod policy;
+pub mod record;
+pub mod service;
+pub mod transport;

@@ -1,0 +1,276 @@
+//! Between the wire types of `grl-proto` and the library types, with validation: every failure
+//! is a message that names the field, turned into `INVALID_ARGUMENT` by the engine.
+
+use crate::learner::{Cmaes, CmaesSettings, External, Learner, Power, PowerSettings};
+use crate::parameterization::{ComponentParam, DEFAULT_SPD_FLOOR, LocalBase, origin};
+use crate::policy::Features;
+use grl_manifold::{Component, ComponentPoint, Euclidean, Product, Spd, SpdMatrix, SpdTransport, Sphere3, UnitQuat};
+use grl_proto::v1 as pb;
+use nalgebra::DVector;
+
+/// Largest SPD matrix size a session may use.
+pub const MAX_SPD_DIM: u32 = 32;
+/// Largest Euclidean component.
+pub const MAX_EUCLIDEAN_DIM: u32 = 4096;
+/// Most components in an action or state space.
+pub const MAX_COMPONENTS: usize = 64;
+/// Most features of a policy.
+pub const MAX_FEATURES: u32 = 100_000;
+/// Most parameters a server-side learner may search over (CMA-ES keeps an n×n covariance).
+pub const MAX_POLICY_PARAMS: usize = 4096;
+
+/// A validation failure: what was wrong, naming the field.
+pub type Invalid = String;
+
+/// A wire point → a library point.
+pub fn point_from_proto(p: &pb::ManifoldPoint, field: &str) -> Result<ComponentPoint, Invalid> {
+    match &p.point {
+        Some(pb::manifold_point::Point::Quaternion(q)) => {
+            UnitQuat::try_new(q.w, q.x, q.y, q.z).map(ComponentPoint::Quat).map_err(|e| format!("{field}: {e}"))
+        }
+        Some(pb::manifold_point::Point::Spd(m)) => {
+            if m.dim == 0 || m.dim > MAX_SPD_DIM {
+                return Err(format!("{field}: SPD dim must be in 1..={MAX_SPD_DIM}, got {}", m.dim));
+            }
+            SpdMatrix::try_from_row_major(m.dim as usize, &m.entries)
+                .map(ComponentPoint::Spd)
+                .map_err(|e| format!("{field}: {e}"))
+        }
+        Some(pb::manifold_point::Point::Euclidean(v)) => {
+            if let Some(i) = v.values.iter().position(|x| !x.is_finite()) {
+                return Err(format!("{field}: Euclidean value #{i} is not finite"));
+            }
+            Ok(ComponentPoint::Vector(DVector::from_column_slice(&v.values)))
+        }
+        None => Err(format!("{field}: no point given")),
+    }
+}
+
+/// A library point → a wire point.
+#[must_use]
+pub fn point_to_proto(p: &ComponentPoint) -> pb::ManifoldPoint {
+    let point = match p {
+        ComponentPoint::Quat(q) => {
+            let [w, x, y, z] = q.to_array();
+            pb::manifold_point::Point::Quaternion(pb::Quaternion { w, x, y, z })
+        }
+        ComponentPoint::Spd(s) => {
+            let d = s.d();
+            let m = s.matrix();
+            let entries = (0..d * d).map(|k| m[(k / d, k % d)]).collect();
+            pb::manifold_point::Point::Spd(pb::SpdMatrix { dim: d as u32, entries })
+        }
+        ComponentPoint::Vector(v) => pb::manifold_point::Point::Euclidean(pb::Vector { values: v.as_slice().to_vec() }),
+    };
+    pb::ManifoldPoint { point: Some(point) }
+}
+
+/// Several wire points (a product point), checked against `space` when given.
+pub fn product_point_from_proto(
+    points: &[pb::ManifoldPoint],
+    field: &str,
+    space: Option<&Product>,
+) -> Result<Vec<ComponentPoint>, Invalid> {
+    let pts = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| point_from_proto(p, &format!("{field}[{i}]")))
+        .collect::<Result<Vec<_>, _>>()?;
+    if let Some(space) = space {
+        space.check_point(&pts).map_err(|e| format!("{field}: {e}"))?;
+    }
+    Ok(pts)
+}
+
+/// A wire manifold → a component.
+pub fn manifold_from_proto(m: Option<&pb::ManifoldSpec>, field: &str) -> Result<Component, Invalid> {
+    match m.and_then(|m| m.kind.as_ref()) {
+        Some(pb::manifold_spec::Kind::Sphere3(_)) => Ok(Component::Sphere3(Sphere3)),
+        Some(pb::manifold_spec::Kind::Spd(s)) => {
+            if s.dim == 0 || s.dim > MAX_SPD_DIM {
+                return Err(format!("{field}: SPD dim must be in 1..={MAX_SPD_DIM}, got {}", s.dim));
+            }
+            let transport = match pb::SpdTransport::try_from(s.transport) {
+                Ok(pb::SpdTransport::Parallel) => SpdTransport::Parallel,
+                Ok(pb::SpdTransport::PaperIsometry) => SpdTransport::PaperIsometry,
+                Err(_) => return Err(format!("{field}: unknown SPD transport {}", s.transport)),
+            };
+            Ok(Component::Spd(Spd::with_transport(s.dim as usize, transport)))
+        }
+        Some(pb::manifold_spec::Kind::Euclidean(e)) => {
+            if e.dim == 0 || e.dim > MAX_EUCLIDEAN_DIM {
+                return Err(format!("{field}: Euclidean dim must be in 1..={MAX_EUCLIDEAN_DIM}, got {}", e.dim));
+            }
+            Ok(Component::Euclidean(Euclidean::new(e.dim as usize)))
+        }
+        None => Err(format!("{field}: no manifold given")),
+    }
+}
+
+fn spd_base(base: Option<&pb::SpdMatrix>, c: &Component, field: &str) -> Result<SpdMatrix, Invalid> {
+    match base {
+        None => match origin(c) {
+            ComponentPoint::Spd(s) => Ok(s),
+            _ => Err(format!("{field}: an SPD base needs an SPD component")),
+        },
+        Some(m) => match point_from_proto(
+            &pb::ManifoldPoint { point: Some(pb::manifold_point::Point::Spd(m.clone())) },
+            field,
+        )? {
+            ComponentPoint::Spd(s) => Ok(s),
+            _ => unreachable!("an SPD wire point converts to an SPD point"),
+        },
+    }
+}
+
+fn floor_or_default(floor: f64, field: &str) -> Result<f64, Invalid> {
+    if floor == 0.0 {
+        Ok(DEFAULT_SPD_FLOOR)
+    } else if floor.is_finite() && floor > 0.0 {
+        Ok(floor)
+    } else {
+        Err(format!("{field}: floor must be positive and finite, got {floor}"))
+    }
+}
+
+/// A wire parameterization → the library's (the kind/manifold fit is checked by `ActionMap`).
+pub fn param_from_proto(
+    c: &Component,
+    p: Option<&pb::Parameterization>,
+    field: &str,
+) -> Result<ComponentParam, Invalid> {
+    use pb::parameterization::Kind;
+    let Some(kind) = p.and_then(|p| p.kind.as_ref()) else {
+        return Ok(ComponentParam::grl_at_origin(c, LocalBase::Fixed));
+    };
+    Ok(match kind {
+        Kind::Grl(g) => {
+            let base = match &g.base {
+                Some(b) => point_from_proto(b, &format!("{field}.grl.base"))?,
+                None => origin(c),
+            };
+            let local = match g.local.as_ref().and_then(|l| l.kind.as_ref()) {
+                None | Some(pb::local_base::Kind::Fixed(_)) => LocalBase::Fixed,
+                Some(pb::local_base::Kind::PreviousAction(pa)) => LocalBase::PreviousAction {
+                    initial: pa
+                        .initial
+                        .as_ref()
+                        .map(|p| point_from_proto(p, &format!("{field}.grl.local.previous_action.initial")))
+                        .transpose()?,
+                },
+                Some(pb::local_base::Kind::State(s)) => LocalBase::State { state_index: s.state_index as usize },
+            };
+            if matches!(c, Component::Euclidean(_)) {
+                ComponentParam::Passthrough
+            } else {
+                ComponentParam::Grl { base, local }
+            }
+        }
+        Kind::Gpp(g) => ComponentParam::Gpp {
+            base: match &g.base {
+                Some(q) => UnitQuat::try_new(q.w, q.x, q.y, q.z).map_err(|e| format!("{field}.gpp.base: {e}"))?,
+                None => UnitQuat::identity(),
+            },
+        },
+        Kind::Cholesky(ch) => ComponentParam::Cholesky {
+            base: spd_base(ch.base.as_ref(), c, &format!("{field}.cholesky.base"))?,
+            floor: floor_or_default(ch.floor, &format!("{field}.cholesky.floor"))?,
+        },
+        Kind::Mandel(m) => ComponentParam::Mandel {
+            base: spd_base(m.base.as_ref(), c, &format!("{field}.mandel.base"))?,
+            floor: floor_or_default(m.floor, &format!("{field}.mandel.floor"))?,
+        },
+        Kind::Passthrough(_) => ComponentParam::Passthrough,
+    })
+}
+
+/// The state space and base of `state` features.
+pub type StateSpace = (Product, Vec<ComponentPoint>);
+
+/// A wire policy → features (and the state space of `state` features).
+pub fn features_from_proto(
+    p: Option<&pb::PolicySpec>,
+    horizon: u32,
+) -> Result<(Features, Option<StateSpace>), Invalid> {
+    use pb::policy_spec::Features as F;
+    match p.and_then(|p| p.features.as_ref()) {
+        None => Err("spec.policy: a server-side learner needs a policy (one_hot, rbf_time or state)".into()),
+        Some(F::OneHot(o)) => {
+            if o.n == 0 || o.n > MAX_FEATURES {
+                return Err(format!("spec.policy.one_hot.n must be in 1..={MAX_FEATURES}, got {}", o.n));
+            }
+            Ok((Features::OneHot { n: o.n as usize }, None))
+        }
+        Some(F::RbfTime(r)) => {
+            if r.n == 0 || r.n > MAX_FEATURES {
+                return Err(format!("spec.policy.rbf_time.n must be in 1..={MAX_FEATURES}, got {}", r.n));
+            }
+            if horizon == 0 {
+                return Err("spec.horizon: rbf_time features need the episode length (horizon > 0)".into());
+            }
+            let width = if r.width == 0.0 { 0.5 / r.n as f64 } else { r.width };
+            if !(width.is_finite() && width > 0.0) {
+                return Err(format!("spec.policy.rbf_time.width must be positive and finite, got {}", r.width));
+            }
+            Ok((Features::RbfTime { n: r.n as usize, width }, None))
+        }
+        Some(F::State(s)) => {
+            if s.state_space.is_empty() || s.state_space.len() > MAX_COMPONENTS {
+                return Err(format!("spec.policy.state.state_space needs 1..={MAX_COMPONENTS} parts"));
+            }
+            let comps = s
+                .state_space
+                .iter()
+                .enumerate()
+                .map(|(i, m)| manifold_from_proto(Some(m), &format!("spec.policy.state.state_space[{i}]")))
+                .collect::<Result<Vec<_>, _>>()?;
+            let space = Product::new(comps);
+            let base = if s.base.is_empty() {
+                space.components().iter().map(origin).collect()
+            } else {
+                product_point_from_proto(&s.base, "spec.policy.state.base", Some(&space))?
+            };
+            Ok((Features::State { dim: grl_manifold::Manifold::dim(&space) }, Some((space, base))))
+        }
+    }
+}
+
+fn mean0(v: &[f64]) -> Option<Vec<f64>> {
+    (!v.is_empty()).then(|| v.to_vec())
+}
+
+/// A wire learner → a learner over `dim` parameters.
+pub fn learner_from_proto(l: Option<&pb::LearnerSpec>, dim: usize, seed: u64) -> Result<Learner, Invalid> {
+    use pb::learner_spec::Kind;
+    let err = |e: crate::learner::LearnerError| format!("spec.learner: {e}");
+    match l.and_then(|l| l.kind.as_ref()) {
+        None => Err("spec.learner: no learner given (cmaes, power or external)".into()),
+        Some(Kind::External(_)) => Ok(Learner::External(External::new())),
+        Some(Kind::Cmaes(c)) => {
+            let settings = CmaesSettings {
+                mean0: mean0(&c.mean0),
+                sigma0: if c.sigma0 == 0.0 { CmaesSettings::default().sigma0 } else { c.sigma0 },
+                population: (c.population != 0).then_some(c.population as usize),
+                seed,
+            };
+            Cmaes::new(dim, &settings).map(Learner::Cmaes).map_err(err)
+        }
+        Some(Kind::Power(p)) => {
+            let d = PowerSettings::default();
+            let settings = PowerSettings {
+                mean0: mean0(&p.mean0),
+                sigma0: if p.sigma0 == 0.0 { d.sigma0 } else { p.sigma0 },
+                rollouts_per_generation: if p.rollouts_per_generation == 0 {
+                    d.rollouts_per_generation
+                } else {
+                    p.rollouts_per_generation as usize
+                },
+                n_best: if p.n_best == 0 { d.n_best } else { p.n_best as usize },
+                variance_update: !p.fixed_variance,
+                min_sigma: if p.min_sigma == 0.0 { d.min_sigma } else { p.min_sigma },
+                seed,
+            };
+            Power::new(dim, &settings).map(Learner::Power).map_err(err)
+        }
+    }
+}

@@ -1,0 +1,123 @@
+//! The service: one trait with one method per RPC, implemented once ([`crate::engine::Engine`])
+//! and served by thin transport adapters (`transport::grpc`, `transport::zenoh`, and in-process
+//! calls). Methods are synchronous — each is microseconds of CPU work under a per-session lock —
+//! so adapters call them directly from their async handlers.
+
+use grl_proto::v1::{
+    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
+    CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
+    GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, ReportReturnRequest,
+    ReportReturnResponse,
+};
+
+/// The kind of a [`ServiceError`], with gRPC's numbering.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Code {
+    /// 3: the request is malformed or its values are invalid (wrong dimension, NaN, a
+    /// non-unit quaternion, a non-SPD matrix, garbage bytes).
+    InvalidArgument,
+    /// 5: no such session or episode.
+    NotFound,
+    /// 8: a limit was reached (message size, number of sessions).
+    ResourceExhausted,
+    /// 9: the request is valid but not now (e.g. a step out of order).
+    FailedPrecondition,
+    /// 13: a server fault (I/O while checkpointing).
+    Internal,
+    /// 14: try again later (every candidate of the generation is in flight).
+    Unavailable,
+}
+
+impl Code {
+    /// gRPC's number for the code.
+    #[must_use]
+    pub fn number(self) -> u32 {
+        match self {
+            Code::InvalidArgument => 3,
+            Code::NotFound => 5,
+            Code::ResourceExhausted => 8,
+            Code::FailedPrecondition => 9,
+            Code::Internal => 13,
+            Code::Unavailable => 14,
+        }
+    }
+
+    /// The code with gRPC number `n` (unknown numbers are `Internal`).
+    #[must_use]
+    pub fn from_number(n: u32) -> Code {
+        match n {
+            3 => Code::InvalidArgument,
+            5 => Code::NotFound,
+            8 => Code::ResourceExhausted,
+            9 => Code::FailedPrecondition,
+            14 => Code::Unavailable,
+            _ => Code::Internal,
+        }
+    }
+}
+
+/// A typed failure of an RPC: a code and a message that says what was wrong (naming the field).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{code:?}: {message}")]
+pub struct ServiceError {
+    /// The kind of failure.
+    pub code: Code,
+    /// What was wrong, for people.
+    pub message: String,
+}
+
+impl ServiceError {
+    /// An error with code `code`.
+    pub fn new(code: Code, message: impl Into<String>) -> Self {
+        ServiceError { code, message: message.into() }
+    }
+
+    /// `INVALID_ARGUMENT`.
+    pub fn invalid(message: impl Into<String>) -> Self {
+        Self::new(Code::InvalidArgument, message)
+    }
+
+    /// `NOT_FOUND`.
+    pub fn not_found(message: impl Into<String>) -> Self {
+        Self::new(Code::NotFound, message)
+    }
+
+    /// The wire form, as carried by `ActBatch` results and Zenoh error replies.
+    #[must_use]
+    pub fn to_proto(&self) -> grl_proto::v1::Error {
+        grl_proto::v1::Error { code: self.code.number(), message: self.message.clone() }
+    }
+
+    /// Back from the wire form.
+    #[must_use]
+    pub fn from_proto(e: &grl_proto::v1::Error) -> Self {
+        ServiceError { code: Code::from_number(e.code), message: e.message.clone() }
+    }
+}
+
+/// Result of a service method.
+pub type ServiceResult<T> = Result<T, ServiceError>;
+
+/// The G-RL training service: one method per RPC of `grl.v1.GrlService`.
+pub trait GrlService: Send + Sync + 'static {
+    /// Creates a session from its spec.
+    fn create_session(&self, req: CreateSessionRequest) -> ServiceResult<CreateSessionResponse>;
+    /// One session's info.
+    fn get_session(&self, req: GetSessionRequest) -> ServiceResult<GetSessionResponse>;
+    /// Every session's info.
+    fn list_sessions(&self, req: ListSessionsRequest) -> ServiceResult<ListSessionsResponse>;
+    /// Closes a session (its state is dropped; it stays in the recording).
+    fn close_session(&self, req: CloseSessionRequest) -> ServiceResult<CloseSessionResponse>;
+    /// One step of one episode.
+    fn act(&self, req: ActRequest) -> ServiceResult<ActResponse>;
+    /// Several steps, one result each.
+    fn act_batch(&self, req: ActBatchRequest) -> ServiceResult<ActBatchResponse>;
+    /// Closes an episode with its return.
+    fn report_return(&self, req: ReportReturnRequest) -> ServiceResult<ReportReturnResponse>;
+    /// Writes every session's state to the checkpoint file.
+    fn checkpoint(&self, req: CheckpointRequest) -> ServiceResult<CheckpointResponse>;
+    /// Returns the payload (the benchmark floor).
+    fn echo(&self, req: EchoRequest) -> ServiceResult<EchoResponse> {
+        Ok(EchoResponse { payload: req.payload })
+    }
+}

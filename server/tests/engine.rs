@@ -1,0 +1,425 @@
+//! The engine's session semantics, called in-process (the transport tests repeat the key
+//! scenarios over gRPC and Zenoh).
+
+use grl_manifold::{Component, ComponentPoint, Manifold, Product, Spd, SpdMatrix, Sphere3, UnitQuat};
+use grl_proto::v1 as pb;
+use grl_server::convert::{point_from_proto, point_to_proto};
+use grl_server::engine::{Engine, EngineConfig};
+use grl_server::parameterization::{ActionMap, ComponentParam, LocalBase};
+use grl_server::service::{Code, GrlService};
+use prost::Message;
+use std::time::Duration;
+
+const TARGETS: usize = 3;
+
+fn s3() -> pb::ManifoldSpec {
+    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Sphere3(pb::Sphere3 {})) }
+}
+
+fn spd(d: u32) -> pb::ManifoldSpec {
+    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Spd(pb::Spd { dim: d, transport: 0 })) }
+}
+
+fn targets() -> Vec<UnitQuat> {
+    (0..TARGETS).map(|k| UnitQuat::from_axis_angle([1.0, k as f64, 0.5], 0.4 + 0.3 * k as f64).unwrap()).collect()
+}
+
+/// A CMA-ES session over one S³ component with G-RL, one-hot over the targets.
+fn cmaes_spec(seed: u64) -> pb::SessionSpec {
+    pb::SessionSpec {
+        name: "wahba".into(),
+        action_space: vec![pb::ComponentSpec { manifold: Some(s3()), parameterization: None }],
+        policy: Some(pb::PolicySpec {
+            features: Some(pb::policy_spec::Features::OneHot(pb::OneHot { n: TARGETS as u32 })),
+        }),
+        learner: Some(pb::LearnerSpec {
+            kind: Some(pb::learner_spec::Kind::Cmaes(pb::CmaesSpec { sigma0: 0.3, population: 0, mean0: vec![] })),
+        }),
+        seed,
+        horizon: TARGETS as u32,
+    }
+}
+
+fn create(e: &Engine, spec: pb::SessionSpec) -> pb::SessionInfo {
+    e.create_session(pb::CreateSessionRequest { spec: Some(spec) }).unwrap().session.unwrap()
+}
+
+fn info(e: &Engine, id: &str) -> pb::SessionInfo {
+    e.get_session(pb::GetSessionRequest { session_id: id.into() }).unwrap().session.unwrap()
+}
+
+fn quat(p: &pb::ManifoldPoint) -> UnitQuat {
+    match point_from_proto(p, "action").unwrap() {
+        ComponentPoint::Quat(q) => q,
+        other => panic!("{other:?}"),
+    }
+}
+
+/// Runs one whole episode; returns (episode id, return, candidate).
+fn episode(e: &Engine, id: &str) -> (String, f64, u32) {
+    let t = targets();
+    let mut ep = String::new();
+    let mut ret = 0.0;
+    let mut cand = 0;
+    for k in 0..TARGETS {
+        let r = e
+            .act(pb::ActRequest { session_id: id.into(), episode_id: ep.clone(), step: k as u32, ..Default::default() })
+            .unwrap();
+        ep = r.episode_id.clone();
+        cand = r.candidate;
+        ret += (-quat(&r.action[0]).antipodal_dist(&t[k])).exp();
+    }
+    (ep, ret, cand)
+}
+
+fn report(e: &Engine, id: &str, ep: &str, ret: f64) -> pb::ReportReturnResponse {
+    e.report_return(pb::ReportReturnRequest {
+        session_id: id.into(),
+        episode_id: ep.into(),
+        episode_return: Some(ret),
+        rewards: vec![],
+    })
+    .unwrap()
+}
+
+#[test]
+fn generations_advance_when_every_candidate_reports() {
+    let e = Engine::new(EngineConfig::default());
+    let s = create(&e, cmaes_spec(1));
+    let lambda = s.status.unwrap().generation_size;
+    assert_eq!(lambda, 4 + (3.0 * 9f64.ln()).floor() as u32, "pycma's population for n = 9");
+    // Start every episode of the generation before reporting any (workers in parallel).
+    let eps: Vec<_> = (0..lambda).map(|_| episode(&e, &s.session_id)).collect();
+    let mut cands: Vec<u32> = eps.iter().map(|x| x.2).collect();
+    cands.sort_unstable();
+    assert_eq!(cands, (0..lambda).collect::<Vec<_>>(), "each candidate is handed out once");
+    let before = info(&e, &s.session_id).mean;
+    for (i, (ep, ret, _)) in eps.iter().enumerate() {
+        let r = report(&e, &s.session_id, ep, *ret);
+        assert_eq!(r.generation_advanced, i + 1 == lambda as usize);
+    }
+    let after = info(&e, &s.session_id);
+    assert_eq!(after.status.as_ref().unwrap().generation, 1);
+    assert_eq!(after.status.as_ref().unwrap().pending, lambda);
+    assert_ne!(after.mean, before, "the learner updated its mean");
+}
+
+#[test]
+fn concurrent_workers_train_one_session() {
+    let e = Engine::new(EngineConfig::default());
+    let s = create(&e, cmaes_spec(2));
+    let id = s.session_id.clone();
+    let start_return: f64 = {
+        let t = targets();
+        t.iter().map(|q| (-q.antipodal_dist(&UnitQuat::identity())).exp()).sum()
+    };
+    std::thread::scope(|scope| {
+        for _ in 0..4 {
+            scope.spawn(|| {
+                let mut done = 0;
+                while done < 60 {
+                    // Retry while every candidate is in flight.
+                    let first = e.act(pb::ActRequest { session_id: id.clone(), ..Default::default() });
+                    match first {
+                        Err(err) if err.code == Code::Unavailable => std::thread::yield_now(),
+                        Err(err) => panic!("{err}"),
+                        Ok(r0) => {
+                            let t = targets();
+                            let mut ret = (-quat(&r0.action[0]).antipodal_dist(&t[0])).exp();
+                            for k in 1..TARGETS {
+                                let r = e
+                                    .act(pb::ActRequest {
+                                        session_id: id.clone(),
+                                        episode_id: r0.episode_id.clone(),
+                                        step: k as u32,
+                                        ..Default::default()
+                                    })
+                                    .unwrap();
+                                assert_eq!(r.candidate, r0.candidate, "an episode keeps its candidate");
+                                ret += (-quat(&r.action[0]).antipodal_dist(&t[k])).exp();
+                            }
+                            report(&e, &id, &r0.episode_id, ret);
+                            done += 1;
+                        }
+                    }
+                }
+            });
+        }
+    });
+    let st = info(&e, &id).status.unwrap();
+    assert_eq!(st.evaluations + (st.generation_size - st.pending) as u64, 240, "every report counted once");
+    assert!(st.generation >= 240 / st.generation_size as u64 - 1);
+    assert!(st.best_return > start_return, "training improved on the start ({} vs {start_return})", st.best_return);
+}
+
+#[test]
+fn steps_are_ordered_and_retries_are_idempotent() {
+    let e = Engine::new(EngineConfig::default());
+    let s = create(&e, cmaes_spec(3));
+    let id = &s.session_id;
+    let r0 = e.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).unwrap();
+    let again = e
+        .act(pb::ActRequest {
+            session_id: id.clone(),
+            episode_id: r0.episode_id.clone(),
+            step: 0,
+            ..Default::default()
+        })
+        .unwrap();
+    assert_eq!(again, r0, "repeating the last step returns the same response");
+    let skip = e
+        .act(pb::ActRequest {
+            session_id: id.clone(),
+            episode_id: r0.episode_id.clone(),
+            step: 2,
+            ..Default::default()
+        })
+        .unwrap_err();
+    assert_eq!(skip.code, Code::FailedPrecondition, "{}", skip.message);
+    let late = e.act(pb::ActRequest { session_id: id.clone(), step: 1, ..Default::default() }).unwrap_err();
+    assert_eq!(late.code, Code::InvalidArgument, "{}", late.message);
+}
+
+#[test]
+fn expired_episodes_hand_their_candidate_out_again() {
+    let e = Engine::new(EngineConfig { lease: Duration::from_millis(150), ..EngineConfig::default() });
+    let s = create(&e, cmaes_spec(4));
+    let id = &s.session_id;
+    let lambda = s.status.unwrap().generation_size;
+    let eps: Vec<pb::ActResponse> =
+        (0..lambda).map(|_| e.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).unwrap()).collect();
+    let full = e.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).unwrap_err();
+    assert_eq!(full.code, Code::Unavailable, "{}", full.message);
+    std::thread::sleep(Duration::from_millis(300));
+    let again = e.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).unwrap();
+    let original = eps.iter().find(|r| r.candidate == again.candidate).unwrap();
+    assert_eq!(again.tangent_action, original.tangent_action, "the same candidate θ, reissued");
+    assert_ne!(again.episode_id, original.episode_id);
+    let stale = e
+        .report_return(pb::ReportReturnRequest {
+            session_id: id.clone(),
+            episode_id: original.episode_id.clone(),
+            episode_return: Some(1.0),
+            rewards: vec![],
+        })
+        .unwrap_err();
+    assert_eq!(stale.code, Code::NotFound, "{}", stale.message);
+}
+
+#[test]
+fn external_sessions_map_client_actions_like_the_library() {
+    let e = Engine::new(EngineConfig::default());
+    let l0 = UnitQuat::from_axis_angle([0.0, 0.0, 1.0], 0.5).unwrap();
+    let spec = pb::SessionSpec {
+        name: "sb3".into(),
+        action_space: vec![
+            pb::ComponentSpec {
+                manifold: Some(s3()),
+                parameterization: Some(pb::Parameterization {
+                    kind: Some(pb::parameterization::Kind::Grl(pb::Grl {
+                        base: None,
+                        local: Some(pb::LocalBase {
+                            kind: Some(pb::local_base::Kind::PreviousAction(pb::PreviousActionBase {
+                                initial: Some(point_to_proto(&ComponentPoint::Quat(l0))),
+                            })),
+                        }),
+                    })),
+                }),
+            },
+            pb::ComponentSpec {
+                manifold: Some(spd(3)),
+                parameterization: Some(pb::Parameterization {
+                    kind: Some(pb::parameterization::Kind::Grl(pb::Grl {
+                        base: None,
+                        local: Some(pb::LocalBase {
+                            kind: Some(pb::local_base::Kind::PreviousAction(pb::PreviousActionBase { initial: None })),
+                        }),
+                    })),
+                }),
+            },
+        ],
+        learner: Some(pb::LearnerSpec { kind: Some(pb::learner_spec::Kind::External(pb::ExternalSpec {})) }),
+        ..Default::default()
+    };
+    let s = create(&e, spec);
+    assert_eq!(s.action_dim, 9);
+    let map = ActionMap::new(
+        Product::new(vec![Component::Sphere3(Sphere3), Component::Spd(Spd::new(3))]),
+        vec![
+            ComponentParam::Grl {
+                base: ComponentPoint::Quat(UnitQuat::identity()),
+                local: LocalBase::PreviousAction { initial: Some(ComponentPoint::Quat(l0)) },
+            },
+            ComponentParam::Grl {
+                base: ComponentPoint::Spd(SpdMatrix::identity(3)),
+                local: LocalBase::PreviousAction { initial: None },
+            },
+        ],
+    )
+    .unwrap();
+    let mut bases = map.start_episode();
+    let mut ep = String::new();
+    for t in 0..5u32 {
+        let x: Vec<f64> = (0..9).map(|i| 0.05 * ((i as f64) - 4.0) + 0.01 * t as f64).collect();
+        let r = e
+            .act(pb::ActRequest {
+                session_id: s.session_id.clone(),
+                episode_id: ep.clone(),
+                step: t,
+                tangent_action: x.clone(),
+                ..Default::default()
+            })
+            .unwrap();
+        ep = r.episode_id.clone();
+        let want = map.map(&x, &mut bases, None).unwrap();
+        let got: Vec<ComponentPoint> = r.action.iter().map(|p| point_from_proto(p, "action").unwrap()).collect();
+        assert!(map.space().dist(&got, &want) < 1e-12, "step {t}");
+    }
+    let r = report(&e, &s.session_id, &ep, -2.5);
+    assert!(r.generation_advanced);
+    assert_eq!(r.status.unwrap().best_return, -2.5);
+}
+
+#[test]
+fn bad_input_is_rejected_and_changes_nothing() {
+    let e = Engine::new(EngineConfig::default());
+    let s = create(&e, cmaes_spec(5));
+    let id = s.session_id.clone();
+    let r0 = e.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).unwrap();
+    let before = info(&e, &id);
+    let bad_q = pb::ManifoldPoint {
+        point: Some(pb::manifold_point::Point::Quaternion(pb::Quaternion { w: 1.0, x: 0.5, y: 0.0, z: 0.0 })),
+    };
+    let cases: Vec<(pb::ActRequest, Code, &str)> = vec![
+        (pb::ActRequest { session_id: "nope".into(), ..Default::default() }, Code::NotFound, "session 'nope'"),
+        (
+            pb::ActRequest { session_id: id.clone(), episode_id: "e-x".into(), step: 1, ..Default::default() },
+            Code::NotFound,
+            "episode 'e-x'",
+        ),
+        (
+            pb::ActRequest { session_id: id.clone(), state: vec![bad_q], ..Default::default() },
+            Code::InvalidArgument,
+            "not unit",
+        ),
+        (
+            pb::ActRequest { session_id: id.clone(), tangent_action: vec![0.1; 3], ..Default::default() },
+            Code::InvalidArgument,
+            "only for external",
+        ),
+        (
+            pb::ActRequest { session_id: id.clone(), discrete_state: Some(7), ..Default::default() },
+            Code::InvalidArgument,
+            "out of range",
+        ),
+    ];
+    for (req, code, needle) in cases {
+        let err = e.act(req).unwrap_err();
+        assert_eq!(err.code, code, "{}", err.message);
+        assert!(err.message.contains(needle), "'{}' should mention '{needle}'", err.message);
+    }
+    let nan = e
+        .report_return(pb::ReportReturnRequest {
+            session_id: id.clone(),
+            episode_id: r0.episode_id.clone(),
+            episode_return: Some(f64::NAN),
+            rewards: vec![],
+        })
+        .unwrap_err();
+    assert_eq!(nan.code, Code::InvalidArgument);
+    let after = info(&e, &id);
+    // Compare encodings: mean_return is NaN before the first generation.
+    assert_eq!(after.encode_to_vec(), before.encode_to_vec(), "the session and its learner did not change");
+    assert_eq!(after.mean, before.mean);
+    assert_eq!(after.open_episodes, 1, "the valid episode is still open");
+    // Invalid specs.
+    let mut bad = cmaes_spec(0);
+    bad.action_space[0].parameterization = Some(pb::Parameterization {
+        kind: Some(pb::parameterization::Kind::Cholesky(pb::Cholesky { base: None, floor: 0.0 })),
+    });
+    let err = e.create_session(pb::CreateSessionRequest { spec: Some(bad) }).unwrap_err();
+    assert_eq!(err.code, Code::InvalidArgument);
+    assert!(err.message.contains("cholesky"), "{}", err.message);
+    let mut non_spd = cmaes_spec(0);
+    non_spd.action_space = vec![pb::ComponentSpec {
+        manifold: Some(spd(2)),
+        parameterization: Some(pb::Parameterization {
+            kind: Some(pb::parameterization::Kind::Mandel(pb::Mandel {
+                base: Some(pb::SpdMatrix { dim: 2, entries: vec![1.0, 2.0, 2.0, 1.0] }),
+                floor: 0.0,
+            })),
+        }),
+    }];
+    let err = e.create_session(pb::CreateSessionRequest { spec: Some(non_spd) }).unwrap_err();
+    assert!(err.message.contains("positive definite"), "{}", err.message);
+}
+
+#[test]
+fn power_rejects_negative_returns() {
+    let e = Engine::new(EngineConfig::default());
+    let mut spec = cmaes_spec(6);
+    spec.learner = Some(pb::LearnerSpec { kind: Some(pb::learner_spec::Kind::Power(pb::PowerSpec::default())) });
+    let s = create(&e, spec);
+    assert_eq!(s.status.unwrap().generation_size, 10);
+    let (ep, _, _) = episode(&e, &s.session_id);
+    let err = e
+        .report_return(pb::ReportReturnRequest {
+            session_id: s.session_id.clone(),
+            episode_id: ep.clone(),
+            episode_return: Some(-1.0),
+            rewards: vec![],
+        })
+        .unwrap_err();
+    assert!(err.message.contains("PoWER"), "{}", err.message);
+    report(&e, &s.session_id, &ep, 1.0);
+}
+
+/// Runs `episodes` sequential episodes on session `id`.
+fn run(e: &Engine, id: &str, episodes: usize) {
+    for _ in 0..episodes {
+        let (ep, ret, _) = episode(e, id);
+        report(e, id, &ep, ret);
+    }
+}
+
+#[test]
+fn checkpoint_resume_continues_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt.json");
+    let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
+    // Reference: 100 episodes without interruption.
+    let reference = Engine::new(EngineConfig::default());
+    let r = create(&reference, cmaes_spec(9));
+    run(&reference, &r.session_id, 100);
+    // Interrupted: 47 episodes (mid-generation), a checkpoint, an episode left running, then a
+    // fresh engine resumes and runs the remaining 53.
+    let first = Engine::new(cfg());
+    let s = create(&first, cmaes_spec(9));
+    run(&first, &s.session_id, 47);
+    let _running = first.act(pb::ActRequest { session_id: s.session_id.clone(), ..Default::default() }).unwrap();
+    first.checkpoint(pb::CheckpointRequest {}).unwrap();
+    drop(first);
+    let second = Engine::resume(cfg(), &path).unwrap();
+    let resumed = info(&second, &s.session_id);
+    assert_eq!(resumed.open_episodes, 0, "running episodes do not survive a restart");
+    run(&second, &s.session_id, 53);
+    let a = info(&reference, &r.session_id);
+    let b = info(&second, &s.session_id);
+    assert_eq!(a.status, b.status);
+    assert_eq!(a.mean, b.mean, "the resumed run equals the uninterrupted one, bit for bit");
+}
+
+#[test]
+fn sessions_are_isolated() {
+    let e = Engine::new(EngineConfig::default());
+    let a = create(&e, cmaes_spec(10));
+    let b = create(&e, cmaes_spec(10));
+    assert_ne!(a.session_id, b.session_id);
+    run(&e, &a.session_id, 30);
+    let bi = info(&e, &b.session_id);
+    assert_eq!(bi.status.unwrap().generation, 0);
+    assert_eq!(bi.mean, b.mean);
+    assert_eq!(e.list_sessions(pb::ListSessionsRequest {}).unwrap().sessions.len(), 2);
+    e.close_session(pb::CloseSessionRequest { session_id: a.session_id.clone() }).unwrap();
+    assert_eq!(e.get_session(pb::GetSessionRequest { session_id: a.session_id }).unwrap_err().code, Code::NotFound);
+}
