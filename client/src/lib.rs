@@ -18,6 +18,7 @@ use grl_proto::v1::{
 };
 use std::future::Future;
 
+pub mod bench;
 pub mod grpc;
 #[cfg(feature = "embedded")]
 pub mod inprocess;

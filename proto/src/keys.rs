@@ -1,10 +1,14 @@
 //! Zenoh key expressions of the operations.
 //!
 //! Session-less operations live at `grl/v1/<op>`; operations on one session at
-//! `grl/v1/sessions/<session_id>/<op>`, so that several servers can share a router and each
-//! answers only for its own sessions (`create_session` is answered by every server that listens;
-//! clients pick the first reply). Payloads are the protobuf-encoded request; replies carry the
-//! encoded response, errors a `reply_err` whose payload is an encoded [`crate::v1::Error`].
+//! `grl/v1/sessions/<session_id>/<op>`. Payloads are the protobuf-encoded request; replies carry
+//! the encoded response, errors a `reply_err` whose payload is an encoded [`crate::v1::Error`].
+//!
+//! Several servers may share one Zenoh router. Every server answers every query it receives;
+//! one that does not hold the session answers `NOT_FOUND`, and the client (`grl-client`'s Zenoh
+//! transport) keeps the first reply that is not `NOT_FOUND`. `create_session` keeps the first
+//! success and closes any duplicate that another server created; `list_sessions`, `act_batch`
+//! and `checkpoint` merge the servers' replies.
 
 /// Prefix of every key.
 pub const PREFIX: &str = "grl/v1";

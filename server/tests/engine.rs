@@ -61,13 +61,13 @@ fn episode(e: &Engine, id: &str) -> (String, f64, u32) {
     let mut ep = String::new();
     let mut ret = 0.0;
     let mut cand = 0;
-    for k in 0..TARGETS {
+    for (k, target) in t.iter().enumerate() {
         let r = e
             .act(pb::ActRequest { session_id: id.into(), episode_id: ep.clone(), step: k as u32, ..Default::default() })
             .unwrap();
         ep = r.episode_id.clone();
         cand = r.candidate;
-        ret += (-quat(&r.action[0]).antipodal_dist(&t[k])).exp();
+        ret += (-quat(&r.action[0]).antipodal_dist(target)).exp();
     }
     (ep, ret, cand)
 }
@@ -126,7 +126,7 @@ fn concurrent_workers_train_one_session() {
                         Ok(r0) => {
                             let t = targets();
                             let mut ret = (-quat(&r0.action[0]).antipodal_dist(&t[0])).exp();
-                            for k in 1..TARGETS {
+                            for (k, target) in t.iter().enumerate().skip(1) {
                                 let r = e
                                     .act(pb::ActRequest {
                                         session_id: id.clone(),
@@ -136,7 +136,7 @@ fn concurrent_workers_train_one_session() {
                                     })
                                     .unwrap();
                                 assert_eq!(r.candidate, r0.candidate, "an episode keeps its candidate");
-                                ret += (-quat(&r.action[0]).antipodal_dist(&t[k])).exp();
+                                ret += (-quat(&r.action[0]).antipodal_dist(target)).exp();
                             }
                             report(&e, &id, &r0.episode_id, ret);
                             done += 1;

@@ -1,0 +1,393 @@
+//! The Zenoh transport: [`ZenohClient`] sends each call as a zenoh query carrying the encoded
+//! request, on the key of [`grl_proto::keys`].
+//!
+//! A success is a reply carrying the encoded response; a server error is an error reply whose
+//! payload is an encoded [`grl_proto::v1::Error`], returned as [`ClientError::Status`] with the
+//! server's code and message. No answer within the timeout (default [`DEFAULT_TIMEOUT`]) is a
+//! [`ClientError::Transport`].
+//!
+//! Several servers may share a router; each call picks or merges the replies of the servers it
+//! reaches (this is the routing rule, see also `grl_server::transport::zenoh`):
+//!
+//! - `get_session`, `close_session`, `act`, `report_return` (target `All`): the first reply that
+//!   is not `NOT_FOUND` — the server holding the session — returned as soon as it arrives; else
+//!   `NOT_FOUND`.
+//! - `echo` (`BestMatching`): the first reply.
+//! - `create_session` (`BestMatching`): the first success; sessions that other servers created
+//!   for the same call are closed before returning.
+//! - `list_sessions` (`All`): the sessions of every server.
+//! - `act_batch` (`All`): per item, the first result that is not `NOT_FOUND`.
+//! - `checkpoint` (`All`): any server's error, else the total `sessions` and the paths joined
+//!   with `"; "`.
+//!
+//! Calls that merge wait until every reached server has answered; with one server that is its
+//! single reply, so nothing waits longer than over gRPC. No consolidation is applied, and
+//! session ids must be one key segment without wildcards (`/ * $ ? #` are refused locally with
+//! `INVALID_ARGUMENT`).
+
+use crate::{ClientError, ClientResult, GrlClient, code};
+use grl_proto::keys::{self, Op};
+use grl_proto::v1::act_result;
+use grl_proto::v1::{
+    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, ActResult, CheckpointRequest, CheckpointResponse,
+    CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
+    GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, ReportReturnRequest,
+    ReportReturnResponse,
+};
+use prost::Message;
+use std::str::FromStr;
+use std::time::Duration;
+use zenoh::bytes::Encoding;
+use zenoh::query::{ConsolidationMode, QueryTarget, Reply};
+
+/// How long a call waits for its reply unless [`ZenohClient::with_timeout`] says otherwise.
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// A client of the G-RL server over Zenoh. Cloning is cheap; clones share one zenoh session.
+#[derive(Debug, Clone)]
+pub struct ZenohClient {
+    session: zenoh::Session,
+    timeout: Duration,
+}
+
+impl ZenohClient {
+    /// Opens a zenoh session in client mode connected to one of `endpoints` (a server in peer or
+    /// router mode, or a zenoh router), e.g. `["tcp/127.0.0.1:7447"]`, with multicast scouting
+    /// off. Fails with [`ClientError::Transport`] if an endpoint is malformed (only `tcp/` is
+    /// compiled in) or none can be reached. Needs a multi-threaded tokio runtime.
+    pub async fn connect(endpoints: &[String]) -> ClientResult<Self> {
+        let config = client_config(endpoints)?;
+        let session = zenoh::open(config)
+            .await
+            .map_err(|e| ClientError::Transport(format!("cannot connect to zenoh at {endpoints:?}: {e}")))?;
+        tracing::debug!(?endpoints, zid = %session.zid(), "zenoh client connected");
+        Ok(Self::from_session(session))
+    }
+
+    /// A client over an existing session (any mode; it must reach the servers).
+    #[must_use]
+    pub fn from_session(session: zenoh::Session) -> Self {
+        ZenohClient { session, timeout: DEFAULT_TIMEOUT }
+    }
+
+    /// Sets how long each call waits for its reply.
+    #[must_use]
+    pub fn with_timeout(mut self, timeout: Duration) -> Self {
+        self.timeout = timeout;
+        self
+    }
+
+    /// How long each call waits for its reply.
+    #[must_use]
+    pub fn timeout(&self) -> Duration {
+        self.timeout
+    }
+
+    /// The underlying zenoh session.
+    #[must_use]
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// Closes the zenoh session (for every clone of this client).
+    pub async fn close(self) -> ClientResult<()> {
+        self.session.close().await.map_err(|e| ClientError::Transport(format!("closing the zenoh session: {e}")))
+    }
+
+    /// Sends one query for `op` and collects its decoded replies in arrival order, until the
+    /// reply stream ends (every reached server has answered), the timeout passes, or `enough`
+    /// says the last reply settles the call.
+    async fn gather<Req: Message, Resp: Message + Default>(
+        &self,
+        op: Op,
+        session_id: &str,
+        req: &Req,
+        target: QueryTarget,
+        enough: fn(&ClientResult<Resp>) -> bool,
+    ) -> ClientResult<Gathered<Resp>> {
+        if op.is_per_session() {
+            check_session_id(op, session_id)?;
+        }
+        let key = keys::key(op, session_id);
+        let replies = self
+            .session
+            .get(key.as_str())
+            .payload(req.encode_to_vec())
+            .encoding(Encoding::APPLICATION_PROTOBUF)
+            .target(target)
+            .consolidation(ConsolidationMode::None)
+            .timeout(self.timeout)
+            .await
+            .map_err(|e| ClientError::Transport(format!("cannot query {key}: {e}")))?;
+        // Zenoh ends the stream itself after its timeout; the deadline only guards against a
+        // stream that never ends.
+        let deadline = tokio::time::Instant::now() + self.timeout + Duration::from_secs(1);
+        let mut answers = Vec::new();
+        while let Ok(Ok(reply)) = tokio::time::timeout_at(deadline, replies.recv_async()).await {
+            match decode_reply::<Resp>(&key, reply) {
+                Outcome::Answer(answer) => {
+                    let settled = enough(&answer);
+                    answers.push(answer);
+                    if settled {
+                        break;
+                    }
+                }
+                Outcome::TimedOut => break,
+            }
+        }
+        Ok(Gathered { key, timeout: self.timeout, answers })
+    }
+
+    /// A per-session call or `echo`: the first useful answer (see [`Gathered::choose`]).
+    async fn first<Req: Message, Resp: Message + Default>(
+        &self,
+        op: Op,
+        session_id: &str,
+        req: &Req,
+    ) -> ClientResult<Resp> {
+        let target = if op.is_per_session() { QueryTarget::All } else { QueryTarget::BestMatching };
+        self.gather(op, session_id, req, target, |a| !is_not_found(a)).await?.choose()
+    }
+}
+
+/// The answers to one query.
+struct Gathered<Resp> {
+    key: String,
+    timeout: Duration,
+    answers: Vec<ClientResult<Resp>>,
+}
+
+impl<Resp> Gathered<Resp> {
+    /// The first answer that is not `NOT_FOUND` (a success or another error); else the first
+    /// `NOT_FOUND`; else "no reply".
+    fn choose(self) -> ClientResult<Resp> {
+        let no_reply = ClientError::Transport(format!("no reply from {} within {:?}", self.key, self.timeout));
+        let mut not_found = None;
+        for answer in self.answers {
+            match answer {
+                Err(e) if e.code() == Some(code::NOT_FOUND) => {
+                    not_found.get_or_insert(e);
+                }
+                other => return other,
+            }
+        }
+        Err(not_found.unwrap_or(no_reply))
+    }
+
+    /// The successful answers, or the chosen error when there are none.
+    fn successes(self) -> ClientResult<Vec<Resp>> {
+        if self.answers.iter().any(Result::is_ok) {
+            Ok(self.answers.into_iter().filter_map(Result::ok).collect())
+        } else {
+            self.choose().map(|r| vec![r])
+        }
+    }
+}
+
+fn item_not_found(r: &ActResult) -> bool {
+    matches!(&r.result, Some(act_result::Result::Error(e)) if e.code == code::NOT_FOUND)
+}
+
+fn is_not_found<T>(answer: &ClientResult<T>) -> bool {
+    matches!(answer, Err(e) if e.code() == Some(code::NOT_FOUND))
+}
+
+/// What one reply means.
+enum Outcome<T> {
+    /// A server's answer: the response, its error, or a reply that cannot be decoded.
+    Answer(ClientResult<T>),
+    /// Zenoh's own timeout marker.
+    TimedOut,
+}
+
+fn decode_reply<Resp: Message + Default>(key: &str, reply: Reply) -> Outcome<Resp> {
+    match reply.into_result() {
+        Ok(sample) => Outcome::Answer(
+            Resp::decode(&*sample.payload().to_bytes())
+                .map_err(|e| ClientError::Decode(format!("reply from {key}: {e}"))),
+        ),
+        Err(err) => {
+            let bytes = err.payload().to_bytes();
+            if *err.encoding() != Encoding::APPLICATION_PROTOBUF {
+                // Zenoh's timeout reply is the string "Timeout"; anything else is not a G-RL server.
+                if bytes.as_ref() == b"Timeout" {
+                    return Outcome::TimedOut;
+                }
+                return Outcome::Answer(Err(ClientError::Decode(format!(
+                    "error reply from {key} is not a G-RL error ({}): {}",
+                    err.encoding(),
+                    String::from_utf8_lossy(&bytes)
+                ))));
+            }
+            Outcome::Answer(match grl_proto::v1::Error::decode(&*bytes) {
+                Ok(e) => Err(ClientError::Status { code: e.code, message: e.message }),
+                Err(e) => Err(ClientError::Decode(format!("error reply from {key}: {e}"))),
+            })
+        }
+    }
+}
+
+/// A session id must be one key segment without wildcards (or it would address other sessions).
+fn check_session_id(op: Op, id: &str) -> ClientResult<()> {
+    let bad = if id.is_empty() {
+        Some("is empty")
+    } else if id.contains(['/', '*', '$', '?', '#']) {
+        Some("contains one of / * $ ? #")
+    } else {
+        None
+    };
+    match bad {
+        Some(why) => Err(ClientError::Status {
+            code: code::INVALID_ARGUMENT,
+            message: format!("{}: session_id '{id}' {why}", op.name()),
+        }),
+        None => Ok(()),
+    }
+}
+
+/// The client-mode config: connect to `endpoints`, no listening, no multicast scouting.
+fn client_config(endpoints: &[String]) -> ClientResult<zenoh::Config> {
+    if endpoints.is_empty() {
+        return Err(ClientError::Transport("no zenoh endpoint given (e.g. tcp/127.0.0.1:7447)".into()));
+    }
+    let mut quoted = Vec::with_capacity(endpoints.len());
+    for endpoint in endpoints {
+        let bad = |why: String| ClientError::Transport(format!("bad zenoh endpoint '{endpoint}': {why}"));
+        if endpoint.chars().any(|c| c == '"' || c == '\\' || c.is_whitespace() || c.is_control()) {
+            return Err(bad("contains a quote, backslash, space or control character".into()));
+        }
+        let ep = zenoh::config::EndPoint::from_str(endpoint)
+            .map_err(|e| bad(format!("expected tcp/<host>:<port> ({e})")))?;
+        if ep.protocol().as_str() != "tcp" {
+            return Err(bad(format!("protocol '{}' is not compiled in; use tcp/<host>:<port>", ep.protocol())));
+        }
+        let port = ep.address().as_str().rsplit_once(':').and_then(|(_, p)| p.parse::<u16>().ok());
+        if !matches!(port, Some(p) if p != 0) {
+            return Err(bad("expected tcp/<host>:<port> with a port in 1..=65535".into()));
+        }
+        quoted.push(format!("\"{endpoint}\""));
+    }
+    let mut config = zenoh::Config::default();
+    let settings = [
+        ("mode", "\"client\"".to_string()),
+        ("connect/endpoints", format!("[{}]", quoted.join(","))),
+        ("listen/endpoints", "[]".to_string()),
+        ("scouting/multicast/enabled", "false".to_string()),
+        ("adminspace/enabled", "false".to_string()),
+    ];
+    for (key, value) in settings {
+        config
+            .insert_json5(key, &value)
+            .map_err(|e| ClientError::Transport(format!("zenoh config {key} = {value}: {e}")))?;
+    }
+    Ok(config)
+}
+
+impl GrlClient for ZenohClient {
+    /// Goes to one server where zenoh can tell (`BestMatching` on complete queryables); if
+    /// several still create a session, the first success is kept and the others are closed.
+    async fn create_session(&self, req: CreateSessionRequest) -> ClientResult<CreateSessionResponse> {
+        let gathered: Gathered<CreateSessionResponse> =
+            self.gather(Op::CreateSession, "", &req, QueryTarget::BestMatching, |_| false).await?;
+        let mut created = gathered.successes()?.into_iter();
+        let kept = created.next().ok_or_else(|| ClientError::Transport("create_session: no answer".into()))?;
+        for extra in created.filter_map(|r| r.session.map(|s| s.session_id)) {
+            tracing::debug!(session = %extra, "closing a duplicate session created by a second server");
+            if let Err(e) = self.close_session(CloseSessionRequest { session_id: extra.clone() }).await {
+                tracing::warn!(session = %extra, error = %e, "cannot close a duplicate session");
+            }
+        }
+        Ok(kept)
+    }
+
+    async fn get_session(&self, req: GetSessionRequest) -> ClientResult<GetSessionResponse> {
+        self.first(Op::GetSession, &req.session_id, &req).await
+    }
+
+    /// The sessions of every server that answers.
+    async fn list_sessions(&self, req: ListSessionsRequest) -> ClientResult<ListSessionsResponse> {
+        let lists: Vec<ListSessionsResponse> =
+            self.gather(Op::ListSessions, "", &req, QueryTarget::All, |_| false).await?.successes()?;
+        let mut seen = std::collections::HashSet::new();
+        let sessions =
+            lists.into_iter().flat_map(|l| l.sessions).filter(|s| seen.insert(s.session_id.clone())).collect();
+        Ok(ListSessionsResponse { sessions })
+    }
+
+    async fn close_session(&self, req: CloseSessionRequest) -> ClientResult<CloseSessionResponse> {
+        self.first(Op::CloseSession, &req.session_id, &req).await
+    }
+
+    async fn act(&self, req: ActRequest) -> ClientResult<ActResponse> {
+        self.first(Op::Act, &req.session_id, &req).await
+    }
+
+    /// Every server sees the batch; item `i` is the first result for it that is not `NOT_FOUND`
+    /// (that of the server holding its session).
+    async fn act_batch(&self, req: ActBatchRequest) -> ClientResult<ActBatchResponse> {
+        let gathered: Gathered<ActBatchResponse> =
+            self.gather(Op::ActBatch, "", &req, QueryTarget::All, |_| false).await?;
+        let key = gathered.key.clone();
+        let batches = gathered.successes()?;
+        let n = req.requests.len();
+        if let Some(bad) = batches.iter().find(|b| b.results.len() != n) {
+            return Err(ClientError::Decode(format!(
+                "reply from {key}: {} results for {n} requests",
+                bad.results.len()
+            )));
+        }
+        let mut columns: Vec<_> = batches.into_iter().map(|b| b.results.into_iter()).collect();
+        let results = (0..n)
+            .map(|_| {
+                let row: Vec<ActResult> = columns.iter_mut().filter_map(Iterator::next).collect();
+                let pick = row.iter().position(|r| !item_not_found(r)).unwrap_or(0);
+                row.into_iter().nth(pick).unwrap_or_default()
+            })
+            .collect();
+        Ok(ActBatchResponse { results })
+    }
+
+    async fn report_return(&self, req: ReportReturnRequest) -> ClientResult<ReportReturnResponse> {
+        self.first(Op::ReportReturn, &req.session_id, &req).await
+    }
+
+    /// Every server writes its checkpoint; any failure is returned, else `sessions` is the total
+    /// and `path` the servers' paths joined with `"; "`.
+    async fn checkpoint(&self, req: CheckpointRequest) -> ClientResult<CheckpointResponse> {
+        let mut gathered: Gathered<CheckpointResponse> =
+            self.gather(Op::Checkpoint, "", &req, QueryTarget::All, |_| false).await?;
+        if let Some(i) = gathered.answers.iter().position(|a| a.is_err() && !is_not_found(a)) {
+            return gathered.answers.swap_remove(i);
+        }
+        let done = gathered.successes()?;
+        let paths: Vec<&str> = done.iter().map(|c| c.path.as_str()).collect();
+        Ok(CheckpointResponse { path: paths.join("; "), sessions: done.iter().map(|c| c.sessions).sum() })
+    }
+
+    async fn echo(&self, req: EchoRequest) -> ClientResult<EchoResponse> {
+        self.first(Op::Echo, "", &req).await
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn session_ids_are_one_segment() {
+        assert!(check_session_id(Op::Act, "s-1").is_ok());
+        for bad in ["", "a/b", "*", "a$*", "x?y", "x#y"] {
+            let e = check_session_id(Op::Act, bad).unwrap_err();
+            assert_eq!(e.code(), Some(code::INVALID_ARGUMENT), "{bad}");
+        }
+    }
+
+    #[test]
+    fn endpoints_are_checked() {
+        assert!(client_config(&["tcp/127.0.0.1:7447".into()]).is_ok());
+        for bad in ["", "udp/127.0.0.1:7447", "tcp/127.0.0.1", "tcp/127.0.0.1:0", "tcp/\"x\":1"] {
+            assert!(matches!(client_config(&[bad.into()]), Err(ClientError::Transport(_))), "{bad}");
+        }
+        assert!(client_config(&[]).is_err());
+    }
+}

@@ -1,0 +1,491 @@
+//! One test body, three transports: every scenario runs over the in-process client, gRPC and
+//! Zenoh against the real engine, on loopback with ephemeral ports.
+
+use grl_client::grpc::GrpcClient;
+use grl_client::inprocess::InProcessClient;
+use grl_client::zenoh::ZenohClient;
+use grl_client::{ClientError, GrlClient, code};
+use grl_manifold::{Component, ComponentPoint, Manifold, Product, Spd, SpdMatrix, Sphere3, UnitQuat};
+use grl_proto::v1 as pb;
+use grl_server::convert::{point_from_proto, point_to_proto};
+use grl_server::engine::{Engine, EngineConfig};
+use grl_server::parameterization::{ActionMap, ComponentParam, LocalBase};
+use grl_server::service::GrlService;
+use grl_server::transport::zenoh::{ZenohServer, ZenohSettings};
+use prost::Message;
+use std::sync::Arc;
+use std::time::Duration;
+
+const TARGETS: usize = 3;
+/// Short, so the expiry scenario is quick; long enough for every other scenario's episodes.
+const LEASE: Duration = Duration::from_millis(600);
+/// The servers' request limit in these tests.
+const MAX_BYTES: usize = 64 * 1024;
+
+/// An engine served over gRPC and Zenoh on ephemeral loopback ports.
+struct Servers {
+    engine: Arc<Engine>,
+    grpc_addr: String,
+    zenoh: Option<ZenohServer>,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+}
+
+impl Servers {
+    async fn start() -> Servers {
+        let engine = Arc::new(Engine::new(EngineConfig { lease: LEASE, ..EngineConfig::default() }));
+        let service: Arc<dyn GrlService> = engine.clone();
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let grpc_addr = listener.local_addr().unwrap().to_string();
+        let (stop, rx) = tokio::sync::oneshot::channel::<()>();
+        let svc = service.clone();
+        tokio::spawn(async move {
+            grl_server::transport::grpc::serve_with_listener(svc, listener, MAX_BYTES, async move {
+                let _ = rx.await;
+            })
+            .await
+            .unwrap();
+        });
+        let settings = ZenohSettings {
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            max_message_bytes: MAX_BYTES,
+            ..ZenohSettings::default()
+        };
+        let zenoh = grl_server::transport::zenoh::start(service, &settings).await.unwrap();
+        Servers { engine, grpc_addr, zenoh: Some(zenoh), stop: Some(stop) }
+    }
+
+    fn zenoh_endpoints(&self) -> Vec<String> {
+        self.zenoh.as_ref().unwrap().locators().to_vec()
+    }
+
+    async fn stop(mut self) {
+        if let Some(s) = self.stop.take() {
+            let _ = s.send(());
+        }
+        if let Some(z) = self.zenoh.take() {
+            z.close().await.unwrap();
+        }
+    }
+}
+
+fn s3() -> pb::ManifoldSpec {
+    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Sphere3(pb::Sphere3 {})) }
+}
+
+fn spd(d: u32) -> pb::ManifoldSpec {
+    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Spd(pb::Spd { dim: d, transport: 0 })) }
+}
+
+fn targets() -> Vec<UnitQuat> {
+    (0..TARGETS).map(|k| UnitQuat::from_axis_angle([1.0, k as f64, 0.5], 0.4 + 0.3 * k as f64).unwrap()).collect()
+}
+
+fn cmaes_spec(seed: u64) -> pb::SessionSpec {
+    pb::SessionSpec {
+        name: "wahba".into(),
+        action_space: vec![pb::ComponentSpec { manifold: Some(s3()), parameterization: None }],
+        policy: Some(pb::PolicySpec {
+            features: Some(pb::policy_spec::Features::OneHot(pb::OneHot { n: TARGETS as u32 })),
+        }),
+        learner: Some(pb::LearnerSpec {
+            kind: Some(pb::learner_spec::Kind::Cmaes(pb::CmaesSpec { sigma0: 0.3, population: 0, mean0: vec![] })),
+        }),
+        seed,
+        horizon: TARGETS as u32,
+    }
+}
+
+fn quat(p: &pb::ManifoldPoint) -> UnitQuat {
+    match point_from_proto(p, "action").unwrap() {
+        ComponentPoint::Quat(q) => q,
+        other => panic!("{other:?}"),
+    }
+}
+
+async fn create<C: GrlClient>(c: &C, spec: pb::SessionSpec) -> pb::SessionInfo {
+    c.create_session(pb::CreateSessionRequest { spec: Some(spec) }).await.unwrap().session.unwrap()
+}
+
+async fn info<C: GrlClient>(c: &C, id: &str) -> pb::SessionInfo {
+    c.get_session(pb::GetSessionRequest { session_id: id.into() }).await.unwrap().session.unwrap()
+}
+
+/// One whole episode with retries while every candidate is in flight; returns its return.
+async fn episode<C: GrlClient>(c: &C, id: &str) -> f64 {
+    let t = targets();
+    let first = loop {
+        match c.act(pb::ActRequest { session_id: id.into(), ..Default::default() }).await {
+            Ok(r) => break r,
+            Err(e) if e.code() == Some(code::UNAVAILABLE) => tokio::time::sleep(Duration::from_millis(2)).await,
+            Err(e) => panic!("{e}"),
+        }
+    };
+    let mut ret = (-quat(&first.action[0]).antipodal_dist(&t[0])).exp();
+    for (k, target) in t.iter().enumerate().skip(1) {
+        let r = c
+            .act(pb::ActRequest {
+                session_id: id.into(),
+                episode_id: first.episode_id.clone(),
+                step: k as u32,
+                ..Default::default()
+            })
+            .await
+            .unwrap();
+        assert_eq!(r.candidate, first.candidate);
+        ret += (-quat(&r.action[0]).antipodal_dist(target)).exp();
+    }
+    c.report_return(pb::ReportReturnRequest {
+        session_id: id.into(),
+        episode_id: first.episode_id,
+        episode_return: Some(ret),
+        rewards: vec![],
+    })
+    .await
+    .unwrap();
+    ret
+}
+
+/// Several tasks run episodes of one session concurrently until it has completed 3 generations.
+async fn concurrent_episodes_advance_generations<C: GrlClient + 'static>(c: Arc<C>) {
+    let s = create(&*c, cmaes_spec(1)).await;
+    let id = s.session_id.clone();
+    let lambda = s.status.unwrap().generation_size as u64;
+    let mut tasks = tokio::task::JoinSet::new();
+    for _ in 0..4 {
+        let (c, id) = (c.clone(), id.clone());
+        tasks.spawn(async move {
+            let mut n = 0u64;
+            loop {
+                let st = info(&*c, &id).await.status.unwrap();
+                if st.generation >= 3 {
+                    return n;
+                }
+                episode(&*c, &id).await;
+                n += 1;
+            }
+        });
+    }
+    let mut total = 0;
+    while let Some(n) = tasks.join_next().await {
+        total += n.unwrap();
+    }
+    let st = info(&*c, &id).await.status.unwrap();
+    assert!(st.generation >= 3, "{st:?}");
+    assert_eq!(st.evaluations + (st.generation_size - st.pending) as u64, total, "every return counted exactly once");
+    assert_eq!(st.evaluations, st.generation * lambda);
+}
+
+/// An external session maps the client's tangent actions exactly as the library does.
+async fn external_session_maps_like_the_library<C: GrlClient + 'static>(c: Arc<C>) {
+    let l0 = UnitQuat::from_axis_angle([0.0, 0.0, 1.0], 0.5).unwrap();
+    let grl = |initial: Option<pb::ManifoldPoint>| pb::Parameterization {
+        kind: Some(pb::parameterization::Kind::Grl(pb::Grl {
+            base: None,
+            local: Some(pb::LocalBase {
+                kind: Some(pb::local_base::Kind::PreviousAction(pb::PreviousActionBase { initial })),
+            }),
+        })),
+    };
+    let spec = pb::SessionSpec {
+        name: "external".into(),
+        action_space: vec![
+            pb::ComponentSpec {
+                manifold: Some(s3()),
+                parameterization: Some(grl(Some(point_to_proto(&ComponentPoint::Quat(l0))))),
+            },
+            pb::ComponentSpec { manifold: Some(spd(3)), parameterization: Some(grl(None)) },
+        ],
+        learner: Some(pb::LearnerSpec { kind: Some(pb::learner_spec::Kind::External(pb::ExternalSpec {})) }),
+        ..Default::default()
+    };
+    let s = create(&*c, spec).await;
+    let map = ActionMap::new(
+        Product::new(vec![Component::Sphere3(Sphere3), Component::Spd(Spd::new(3))]),
+        vec![
+            ComponentParam::Grl {
+                base: ComponentPoint::Quat(UnitQuat::identity()),
+                local: LocalBase::PreviousAction { initial: Some(ComponentPoint::Quat(l0)) },
+            },
+            ComponentParam::Grl {
+                base: ComponentPoint::Spd(SpdMatrix::identity(3)),
+                local: LocalBase::PreviousAction { initial: None },
+            },
+        ],
+    )
+    .unwrap();
+    let mut bases = map.start_episode();
+    let mut ep = String::new();
+    for t in 0..4u32 {
+        let x: Vec<f64> = (0..9).map(|i| 0.04 * (i as f64 - 4.0) + 0.02 * t as f64).collect();
+        let r = c
+            .act(pb::ActRequest {
+                session_id: s.session_id.clone(),
+                episode_id: ep.clone(),
+                step: t,
+                tangent_action: x.clone(),
+                ..Default::default()
+            })
+            .await
+            .unwrap();
+        ep = r.episode_id.clone();
+        let want = map.map(&x, &mut bases, None).unwrap();
+        let got: Vec<ComponentPoint> = r.action.iter().map(|p| point_from_proto(p, "action").unwrap()).collect();
+        assert!(map.space().dist(&got, &want) < 1e-12, "step {t}");
+    }
+}
+
+/// A candidate whose episode exceeded its lease is handed out again.
+async fn expired_episode_is_reissued<C: GrlClient + 'static>(c: Arc<C>) {
+    let s = create(&*c, cmaes_spec(2)).await;
+    let id = s.session_id.clone();
+    let lambda = s.status.unwrap().generation_size;
+    let mut first = Vec::new();
+    for _ in 0..lambda {
+        first.push(c.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).await.unwrap());
+    }
+    let err = c.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).await.unwrap_err();
+    assert_eq!(err.code(), Some(code::UNAVAILABLE), "{err}");
+    tokio::time::sleep(LEASE * 2).await;
+    let again = c.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).await.unwrap();
+    let original = first.iter().find(|r| r.candidate == again.candidate).unwrap();
+    assert_eq!(again.tangent_action, original.tangent_action, "the same θ again");
+    let stale = c
+        .report_return(pb::ReportReturnRequest {
+            session_id: id.clone(),
+            episode_id: original.episode_id.clone(),
+            episode_return: Some(1.0),
+            rewards: vec![],
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(stale.code(), Some(code::NOT_FOUND), "{stale}");
+}
+
+fn expect_status(r: Result<impl std::fmt::Debug, ClientError>, want: u32, needle: &str) {
+    match r {
+        Err(ClientError::Status { code, message }) => {
+            assert_eq!(code, want, "{message}");
+            assert!(message.contains(needle), "'{message}' should mention '{needle}'");
+        }
+        other => panic!("expected status {want} ({needle}), got {other:?}"),
+    }
+}
+
+/// Invalid input gets the right code and a message naming what was wrong; the session keeps
+/// working and its learner is unchanged.
+async fn bad_input_is_rejected<C: GrlClient + 'static>(c: Arc<C>) {
+    let s = create(&*c, cmaes_spec(3)).await;
+    let id = s.session_id.clone();
+    let open = c.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).await.unwrap();
+    let before = info(&*c, &id).await;
+    let q = |w, x| pb::ManifoldPoint {
+        point: Some(pb::manifold_point::Point::Quaternion(pb::Quaternion { w, x, y: 0.0, z: 0.0 })),
+    };
+    let act = |req: pb::ActRequest| {
+        let c = c.clone();
+        async move { c.act(req).await }
+    };
+    expect_status(
+        act(pb::ActRequest { session_id: "nope".into(), ..Default::default() }).await,
+        code::NOT_FOUND,
+        "nope",
+    );
+    expect_status(
+        act(pb::ActRequest { session_id: id.clone(), episode_id: "e-x".into(), step: 1, ..Default::default() }).await,
+        code::NOT_FOUND,
+        "e-x",
+    );
+    expect_status(
+        act(pb::ActRequest { session_id: id.clone(), state: vec![q(1.0, 0.5)], ..Default::default() }).await,
+        code::INVALID_ARGUMENT,
+        "not unit",
+    );
+    expect_status(
+        act(pb::ActRequest { session_id: id.clone(), state: vec![q(f64::NAN, 0.0)], ..Default::default() }).await,
+        code::INVALID_ARGUMENT,
+        "NaN",
+    );
+    expect_status(
+        act(pb::ActRequest { session_id: id.clone(), tangent_action: vec![0.0; 3], ..Default::default() }).await,
+        code::INVALID_ARGUMENT,
+        "only for external",
+    );
+    expect_status(
+        c.report_return(pb::ReportReturnRequest {
+            session_id: id.clone(),
+            episode_id: open.episode_id.clone(),
+            episode_return: Some(f64::INFINITY),
+            rewards: vec![],
+        })
+        .await,
+        code::INVALID_ARGUMENT,
+        "not finite",
+    );
+    // Wrong dimension of an external action, and a non-SPD base in a spec.
+    let ext = create(
+        &*c,
+        pb::SessionSpec {
+            action_space: vec![pb::ComponentSpec { manifold: Some(s3()), parameterization: None }],
+            learner: Some(pb::LearnerSpec { kind: Some(pb::learner_spec::Kind::External(pb::ExternalSpec {})) }),
+            ..Default::default()
+        },
+    )
+    .await;
+    expect_status(
+        act(pb::ActRequest { session_id: ext.session_id.clone(), tangent_action: vec![0.0; 4], ..Default::default() })
+            .await,
+        code::INVALID_ARGUMENT,
+        "expected 3 values, got 4",
+    );
+    let mut non_spd = cmaes_spec(0);
+    non_spd.action_space = vec![pb::ComponentSpec {
+        manifold: Some(spd(2)),
+        parameterization: Some(pb::Parameterization {
+            kind: Some(pb::parameterization::Kind::Mandel(pb::Mandel {
+                base: Some(pb::SpdMatrix { dim: 2, entries: vec![1.0, 2.0, 2.0, 1.0] }),
+                floor: 0.0,
+            })),
+        }),
+    }];
+    expect_status(
+        c.create_session(pb::CreateSessionRequest { spec: Some(non_spd) }).await,
+        code::INVALID_ARGUMENT,
+        "positive definite",
+    );
+    // Nothing changed, and the open episode still works to the end.
+    let after = info(&*c, &id).await;
+    assert_eq!(after.encode_to_vec(), before.encode_to_vec(), "session unchanged");
+    c.act(pb::ActRequest {
+        session_id: id.clone(),
+        episode_id: open.episode_id.clone(),
+        step: 1,
+        ..Default::default()
+    })
+    .await
+    .unwrap();
+}
+
+macro_rules! three_transports {
+    ($scenario:ident) => {
+        mod $scenario {
+            use super::*;
+
+            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+            async fn in_process() {
+                let servers = Servers::start().await;
+                let c = Arc::new(InProcessClient::new(servers.engine.clone()));
+                super::$scenario(c).await;
+                servers.stop().await;
+            }
+
+            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+            async fn grpc() {
+                let servers = Servers::start().await;
+                let c = Arc::new(GrpcClient::connect(&servers.grpc_addr).await.unwrap());
+                super::$scenario(c).await;
+                servers.stop().await;
+            }
+
+            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+            async fn zenoh() {
+                let servers = Servers::start().await;
+                let c = Arc::new(ZenohClient::connect(&servers.zenoh_endpoints()).await.unwrap());
+                super::$scenario(c.clone()).await;
+                servers.stop().await;
+            }
+        }
+    };
+}
+
+three_transports!(concurrent_episodes_advance_generations);
+three_transports!(external_session_maps_like_the_library);
+three_transports!(expired_episode_is_reissued);
+three_transports!(bad_input_is_rejected);
+
+/// A codec that sends and receives raw bytes, to put garbage on the gRPC wire.
+#[derive(Clone, Default)]
+struct RawCodec;
+
+impl tonic::codec::Codec for RawCodec {
+    type Encode = Vec<u8>;
+    type Decode = Vec<u8>;
+    type Encoder = RawCodec;
+    type Decoder = RawCodec;
+    fn encoder(&mut self) -> Self::Encoder {
+        RawCodec
+    }
+    fn decoder(&mut self) -> Self::Decoder {
+        RawCodec
+    }
+}
+
+impl tonic::codec::Encoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn encode(&mut self, item: Vec<u8>, dst: &mut tonic::codec::EncodeBuf<'_>) -> Result<(), tonic::Status> {
+        use bytes::BufMut;
+        dst.put_slice(&item);
+        Ok(())
+    }
+}
+
+impl tonic::codec::Decoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn decode(&mut self, src: &mut tonic::codec::DecodeBuf<'_>) -> Result<Option<Vec<u8>>, tonic::Status> {
+        use bytes::Buf;
+        let mut v = vec![0; src.remaining()];
+        src.copy_to_slice(&mut v);
+        Ok(Some(v))
+    }
+}
+
+async fn raw_grpc(addr: &str, path: &'static str, body: Vec<u8>) -> Result<Vec<u8>, tonic::Status> {
+    let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}")).unwrap().connect().await.unwrap();
+    let mut grpc = tonic::client::Grpc::new(channel);
+    grpc.ready().await.unwrap();
+    grpc.unary(tonic::Request::new(body), tonic::codegen::http::uri::PathAndQuery::from_static(path), RawCodec)
+        .await
+        .map(tonic::Response::into_inner)
+}
+
+/// Garbage bytes and oversize messages on both wires get typed errors, and the server goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn garbage_and_oversize_requests_over_grpc_and_zenoh() {
+    let servers = Servers::start().await;
+    let grpc = GrpcClient::connect(&servers.grpc_addr).await.unwrap().with_max_message_bytes(16 * MAX_BYTES);
+    let zenoh = ZenohClient::connect(&servers.zenoh_endpoints()).await.unwrap();
+    let s = create(&grpc, cmaes_spec(4)).await;
+    let before = info(&grpc, &s.session_id).await;
+
+    // gRPC: bytes that are not an ActRequest.
+    let err = raw_grpc(&servers.grpc_addr, "/grl.v1.GrlService/Act", vec![0xff, 0xff, 0xff, 0x0f]).await.unwrap_err();
+    assert_eq!(err.code(), tonic::Code::InvalidArgument, "{}", err.message());
+    // Zenoh: the same garbage as a query payload.
+    let key = grl_proto::keys::key(grl_proto::keys::Op::Act, &s.session_id);
+    let replies = zenoh.session().get(key.as_str()).payload(vec![0xffu8, 0xff, 0xff, 0x0f]).await.unwrap();
+    let reply = replies.recv_async().await.unwrap();
+    let err_bytes = reply.result().expect_err("garbage must get an error reply").payload().to_bytes();
+    let e = pb::Error::decode(err_bytes.as_ref()).unwrap();
+    assert_eq!(e.code, code::INVALID_ARGUMENT, "{}", e.message);
+
+    // Oversize: an ActBatch larger than the servers' limit.
+    let big = pb::ActBatchRequest {
+        requests: (0..4000)
+            .map(|_| pb::ActRequest { session_id: s.session_id.clone(), ..Default::default() })
+            .collect(),
+    };
+    assert!(big.encoded_len() > MAX_BYTES);
+    let e = grpc.act_batch(big.clone()).await.unwrap_err();
+    assert_eq!(e.code(), Some(code::RESOURCE_EXHAUSTED), "{e}");
+    let e = zenoh.act_batch(big).await.unwrap_err();
+    assert_eq!(e.code(), Some(code::RESOURCE_EXHAUSTED), "{e}");
+
+    // Both transports still serve the untouched session.
+    let after = info(&zenoh, &s.session_id).await;
+    assert_eq!(after.encode_to_vec(), before.encode_to_vec());
+    episode(&grpc, &s.session_id).await;
+    episode(&zenoh, &s.session_id).await;
+    zenoh.close().await.unwrap();
+    servers.stop().await;
+}

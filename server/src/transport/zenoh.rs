@@ -1,0 +1,514 @@
+//! The Zenoh transport: one queryable on `grl/v1/**` answering the operations of
+//! [`grl_proto::keys`] with the same protobuf bytes as gRPC.
+//!
+//! # Keys and payloads
+//!
+//! Session-less operations are queried at `grl/v1/<op>` (`create_session`, `list_sessions`,
+//! `act_batch`, `checkpoint`, `echo`), operations on one session at
+//! `grl/v1/sessions/<session_id>/<op>` (`get_session`, `close_session`, `act`, `report_return`).
+//! The query payload is the encoded request (no payload decodes as the empty message); a success
+//! is a `reply` on the query's key carrying the encoded response, a failure a `reply_err` whose
+//! payload is an encoded [`grl_proto::v1::Error`] (gRPC code + message). Both use the encoding
+//! `application/protobuf`, which tells them apart from zenoh's own `Timeout` error replies. Keys
+//! under `grl/v1` that name no operation (or contain wildcards) get `INVALID_ARGUMENT` naming the
+//! key; a payload over [`ZenohSettings::max_message_bytes`] gets `RESOURCE_EXHAUSTED`. Nothing
+//! a peer sends can panic the server.
+//!
+//! # Several servers on one router
+//!
+//! Every server declares the same queryable, `grl/v1/**`, marked *complete*, and answers every
+//! query it receives — the servers that do not hold a session answer its per-session queries
+//! with `NOT_FOUND`. Servers never stay silent, so a client never waits out its timeout because
+//! of routing. The client (`grl-client`'s `ZenohClient`) then applies one rule: **the first reply
+//! that is not `NOT_FOUND` wins** (the server that holds the session), and `NOT_FOUND` is the
+//! answer only when every server says so. Per-session operations are queried with
+//! `QueryTarget::All` and no consolidation, and return as soon as the winning reply arrives;
+//! with one server this is exactly gRPC's behaviour.
+//!
+//! Session-less operations: `echo` and `create_session` use `BestMatching`, which with complete
+//! queryables reaches one server per zenoh routing region (zenoh 1.10 applies it per region, so
+//! two servers can still both see a `create_session`; the client keeps the first session and
+//! closes the others). `list_sessions`, `act_batch` and `checkpoint` go to every server and the
+//! client merges the replies (all sessions; per item the first result that is not `NOT_FOUND`;
+//! every server's checkpoint). Session ids are random, so they do not collide across servers.
+//!
+//! # Configuration and listening locators
+//!
+//! [`zenoh_config`] turns [`ZenohSettings`] into a `zenoh::Config`: the mode, the listen and
+//! connect endpoints (validated; only `tcp/` is compiled in), multicast scouting off unless asked
+//! for, gossip only when connecting to someone, loopback listening by default, and a receive limit
+//! per message of twice `max_message_bytes` plus 64 KiB (bigger messages are dropped by zenoh
+//! itself, so they time out instead of getting `RESOURCE_EXHAUSTED`; this bounds the memory a
+//! peer can make the server allocate).
+//!
+//! Zenoh's stable API does not tell which locators a session is bound to
+//! (`SessionInfo::locators` needs the `unstable` feature, and the admin space filters loopback
+//! addresses and is off by default). So [`start`] resolves a listen endpoint with port 0 itself:
+//! it binds a throw-away `std::net::TcpListener` to that address, reads the port the OS chose,
+//! closes it and gives zenoh the concrete port. [`ZenohServer::locators`] are the listen
+//! endpoints as given to zenoh. (Another process could take the port in between; zenoh's open then
+//! fails with a clear "address in use" error rather than binding elsewhere.)
+//!
+//! Zenoh needs a multi-threaded tokio runtime (`#[tokio::main]`, or
+//! `#[tokio::test(flavor = "multi_thread")]`).
+
+use crate::service::{Code, GrlService, ServiceError, ServiceResult};
+use crate::transport::{DEFAULT_MAX_MESSAGE_BYTES, dispatch};
+use grl_proto::keys::{self, Op};
+use prost::Message;
+use std::future::Future;
+use std::str::FromStr;
+use std::sync::Arc;
+use zenoh::bytes::Encoding;
+use zenoh::config::EndPoint;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::query::{Query, Queryable};
+
+/// The settings of the Zenoh transport (the `[zenoh]` table of the server configuration).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohSettings {
+    /// Whether the server serves Zenoh at all ([`serve`] only waits for shutdown when off).
+    pub enabled: bool,
+    /// Zenoh mode: `"peer"` (default), `"client"` (join a router or peer given in `connect`), or
+    /// `"router"` (act as a router other servers and workers connect to).
+    pub mode: String,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (port 0: any free port). Not used in
+    /// client mode.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (routers or peers), e.g. `tcp/10.0.0.5:7447`.
+    pub connect: Vec<String>,
+    /// Whether to discover other zenoh nodes by UDP multicast (off: only explicit endpoints).
+    pub multicast_scouting: bool,
+    /// Largest accepted request payload, in bytes; bigger requests get `RESOURCE_EXHAUSTED`.
+    pub max_message_bytes: usize,
+}
+
+impl Default for ZenohSettings {
+    fn default() -> Self {
+        ZenohSettings {
+            enabled: true,
+            mode: "peer".to_string(),
+            listen: vec!["tcp/127.0.0.1:7447".to_string()],
+            connect: Vec::new(),
+            multicast_scouting: false,
+            max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+        }
+    }
+}
+
+/// Why the Zenoh transport could not be configured, started or stopped.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ZenohError {
+    /// A setting is invalid (unknown mode, malformed or unsupported endpoint, zero limit); the
+    /// message names the setting and the value.
+    #[error("invalid zenoh settings: {0}")]
+    Config(String),
+    /// Zenoh could not open the session (e.g. the listen address is in use).
+    #[error("cannot open the zenoh session: {0}")]
+    Open(String),
+    /// Zenoh could not declare the queryable.
+    #[error("cannot declare the zenoh queryable on '{key}': {message}")]
+    Declare {
+        /// The key expression.
+        key: String,
+        /// Zenoh's error.
+        message: String,
+    },
+    /// Zenoh reported an error while closing the session.
+    #[error("cannot close the zenoh session: {0}")]
+    Close(String),
+}
+
+/// The only link protocol compiled into the build (`zenoh` with `transport_tcp`).
+const PROTOCOL: &str = "tcp";
+
+/// Checks one endpoint string; `listen` allows port 0.
+fn check_endpoint(field: &str, endpoint: &str, listen: bool) -> Result<EndPoint, ZenohError> {
+    let err = |why: String| ZenohError::Config(format!("zenoh {field} endpoint '{endpoint}': {why}"));
+    if endpoint.chars().any(|c| c == '"' || c == '\\' || c.is_whitespace() || c.is_control()) {
+        return Err(err("contains a quote, backslash, space or control character".into()));
+    }
+    let ep = EndPoint::from_str(endpoint).map_err(|e| err(format!("expected <protocol>/<host>:<port> ({e})")))?;
+    let protocol = ep.protocol().as_str().to_owned();
+    if protocol != PROTOCOL {
+        return Err(err(format!(
+            "protocol '{protocol}' is not compiled in; use {PROTOCOL}/<host>:<port>, e.g. {PROTOCOL}/127.0.0.1:7447"
+        )));
+    }
+    let address = ep.address().as_str().to_owned();
+    let (host, port) = address.rsplit_once(':').ok_or_else(|| err("expected <host>:<port> after 'tcp/'".into()))?;
+    if host.is_empty() || host == "[]" {
+        return Err(err("the host is empty".into()));
+    }
+    let port: u16 = port.parse().map_err(|_| err(format!("port '{port}' is not a number in 0..=65535")))?;
+    if port == 0 && !listen {
+        return Err(err("port 0 only makes sense for listening".into()));
+    }
+    Ok(ep)
+}
+
+/// A JSON5 string literal of an already checked value (no quotes or backslashes in it).
+fn json_str(s: &str) -> String {
+    format!("\"{s}\"")
+}
+
+/// A JSON5 list of checked strings.
+fn json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|s| json_str(s)).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+fn insert(config: &mut zenoh::Config, key: &str, value: &str) -> Result<(), ZenohError> {
+    config.insert_json5(key, value).map_err(|e| ZenohError::Config(format!("zenoh config {key} = {value}: {e}")))
+}
+
+/// Zenoh's per-message receive limit for a request limit of `max_message_bytes`.
+fn rx_limit(max_message_bytes: usize) -> usize {
+    max_message_bytes.saturating_mul(2).saturating_add(64 * 1024)
+}
+
+/// The `zenoh::Config` of `settings`: mode, listen and connect endpoints (validated), multicast
+/// scouting as asked (off by default), gossip only when connecting, admin space off, and a
+/// receive limit of `2 × max_message_bytes + 64 KiB` per message. `enabled` is not consulted.
+///
+/// # Errors
+///
+/// [`ZenohError::Config`] naming the setting: an unknown mode, an endpoint that is not
+/// `tcp/<host>:<port>`, port 0 in `connect`, client mode without a `connect` endpoint, a peer or
+/// router with neither `listen` nor `connect`, or `max_message_bytes == 0`.
+pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, ZenohError> {
+    let mode = settings.mode.as_str();
+    if !matches!(mode, "peer" | "client" | "router") {
+        return Err(ZenohError::Config(format!("zenoh mode '{mode}': expected \"peer\", \"client\" or \"router\"")));
+    }
+    for endpoint in &settings.listen {
+        check_endpoint("listen", endpoint, true)?;
+    }
+    for endpoint in &settings.connect {
+        check_endpoint("connect", endpoint, false)?;
+    }
+    if settings.max_message_bytes == 0 {
+        return Err(ZenohError::Config("zenoh max_message_bytes must be positive".into()));
+    }
+    let listen: &[String] = if mode == "client" {
+        if settings.connect.is_empty() {
+            return Err(ZenohError::Config(
+                "zenoh mode 'client' needs at least one connect endpoint (the router or peer to join)".into(),
+            ));
+        }
+        if !settings.listen.is_empty() {
+            tracing::warn!(listen = ?settings.listen, "zenoh client mode does not listen; listen endpoints ignored");
+        }
+        &[]
+    } else {
+        if settings.listen.is_empty() && settings.connect.is_empty() && !settings.multicast_scouting {
+            return Err(ZenohError::Config(format!(
+                "zenoh mode '{mode}' with no listen and no connect endpoints (and no multicast scouting) is unreachable"
+            )));
+        }
+        &settings.listen
+    };
+
+    let mut config = zenoh::Config::default();
+    insert(&mut config, "mode", &json_str(mode))?;
+    insert(&mut config, "listen/endpoints", &json_list(listen))?;
+    insert(&mut config, "listen/exit_on_failure", "true")?;
+    insert(&mut config, "connect/endpoints", &json_list(&settings.connect))?;
+    insert(&mut config, "scouting/multicast/enabled", if settings.multicast_scouting { "true" } else { "false" })?;
+    insert(&mut config, "scouting/gossip/enabled", if settings.connect.is_empty() { "false" } else { "true" })?;
+    insert(&mut config, "adminspace/enabled", "false")?;
+    insert(&mut config, "transport/link/rx/max_message_size", &rx_limit(settings.max_message_bytes).to_string())?;
+    Ok(config)
+}
+
+/// `endpoint` with port 0 replaced by a port that was free a moment ago (see the module docs).
+fn resolve_port_zero(endpoint: &str) -> Result<String, ZenohError> {
+    let ep = check_endpoint("listen", endpoint, true)?;
+    let address = ep.address().as_str().to_owned();
+    let Some((host, "0")) = address.rsplit_once(':') else {
+        return Ok(endpoint.to_string());
+    };
+    let err = |why: String| ZenohError::Config(format!("zenoh listen endpoint '{endpoint}': {why}"));
+    let probe =
+        std::net::TcpListener::bind(address.as_str()).map_err(|e| err(format!("cannot bind {address}: {e}")))?;
+    let port = probe.local_addr().map_err(|e| err(format!("no local address: {e}")))?.port();
+    drop(probe);
+    let (protocol, _, metadata, config) = ep.split();
+    let resolved = EndPoint::new(protocol.as_str(), format!("{host}:{port}"), metadata.as_str(), config.as_str())
+        .map_err(|e| err(e.to_string()))?;
+    Ok(resolved.to_string())
+}
+
+/// A running Zenoh transport: the open session and the task answering queries.
+#[derive(Debug)]
+pub struct ZenohServer {
+    session: zenoh::Session,
+    locators: Vec<String>,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl ZenohServer {
+    /// The zenoh session the queryable is declared on.
+    #[must_use]
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// The endpoints the session listens on, with any port 0 resolved to the real port (empty in
+    /// client mode), e.g. `["tcp/127.0.0.1:40213"]`.
+    #[must_use]
+    pub fn locators(&self) -> &[String] {
+        &self.locators
+    }
+
+    /// Stops answering queries, undeclares the queryable and closes the session. (Dropping the
+    /// handle also stops the server, without waiting.)
+    ///
+    /// # Errors
+    ///
+    /// [`ZenohError::Close`] when zenoh fails to close the session.
+    pub async fn close(mut self) -> Result<(), ZenohError> {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(task) = self.task.take() {
+            if let Err(e) = task.await {
+                tracing::warn!(error = %e, "zenoh query task ended abnormally");
+            }
+        }
+        self.session.close().await.map_err(|e| ZenohError::Close(e.to_string()))?;
+        tracing::info!("zenoh transport closed");
+        Ok(())
+    }
+}
+
+/// Opens a zenoh session for `settings` (ignoring `enabled`), declares the queryable on
+/// `grl/v1/**` and answers queries with `service` until [`ZenohServer::close`].
+///
+/// # Errors
+///
+/// [`ZenohError::Config`] for invalid settings, [`ZenohError::Open`] when zenoh cannot open the
+/// session (e.g. the listen port is taken), [`ZenohError::Declare`] when the queryable cannot be
+/// declared.
+pub async fn start(service: Arc<dyn GrlService>, settings: &ZenohSettings) -> Result<ZenohServer, ZenohError> {
+    let mut resolved = settings.clone();
+    if resolved.mode != "client" {
+        resolved.listen = settings.listen.iter().map(|e| resolve_port_zero(e)).collect::<Result<_, _>>()?;
+    }
+    let config = zenoh_config(&resolved)?;
+    let locators = if resolved.mode == "client" { Vec::new() } else { resolved.listen.clone() };
+    let session = zenoh::open(config).await.map_err(|e| ZenohError::Open(e.to_string()))?;
+    let key = format!("{}/**", keys::PREFIX);
+    let queryable = match session.declare_queryable(key.as_str()).complete(true).await {
+        Ok(q) => q,
+        Err(e) => {
+            let _ = session.close().await;
+            return Err(ZenohError::Declare { key, message: e.to_string() });
+        }
+    };
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel();
+    let task = tokio::spawn(answer_queries(service, queryable, resolved.max_message_bytes, stop_rx));
+    tracing::info!(
+        mode = %resolved.mode,
+        locators = ?locators,
+        connect = ?resolved.connect,
+        zid = %session.zid(),
+        "zenoh transport serving {key}"
+    );
+    Ok(ZenohServer { session, locators, stop: Some(stop_tx), task: Some(task) })
+}
+
+/// Serves Zenoh until `shutdown` resolves, then closes the session. When `settings.enabled` is
+/// false nothing is opened and this just waits for `shutdown` (so it can sit in a `select!` or
+/// `join!` beside the other transports).
+///
+/// # Errors
+///
+/// As [`start`] and [`ZenohServer::close`].
+pub async fn serve(
+    service: Arc<dyn GrlService>,
+    settings: &ZenohSettings,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ZenohError> {
+    if !settings.enabled {
+        tracing::info!("zenoh transport disabled");
+        shutdown.await;
+        return Ok(());
+    }
+    let server = start(service, settings).await?;
+    shutdown.await;
+    server.close().await
+}
+
+/// The query loop: one query at a time inline (service calls are microseconds), `Checkpoint` on
+/// the blocking pool (file I/O).
+async fn answer_queries(
+    service: Arc<dyn GrlService>,
+    queryable: Queryable<FifoChannelHandler<Query>>,
+    max_bytes: usize,
+    mut stop: tokio::sync::oneshot::Receiver<()>,
+) {
+    loop {
+        let query = tokio::select! {
+            _ = &mut stop => break,
+            query = queryable.recv_async() => match query {
+                Ok(query) => query,
+                Err(_) => break,
+            },
+        };
+        let key = query.key_expr().as_str().to_owned();
+        let (op, result) = match route(&key) {
+            Err(e) => (None, Err(e)),
+            Ok((Op::Checkpoint, session_id)) => {
+                let service = Arc::clone(&service);
+                tokio::spawn(async move {
+                    let bytes = payload(&query);
+                    let result = tokio::task::spawn_blocking(move || {
+                        call(&*service, Op::Checkpoint, &session_id, bytes.as_deref(), max_bytes)
+                    })
+                    .await
+                    .unwrap_or_else(|e| Err(ServiceError::new(Code::Internal, format!("checkpoint task failed: {e}"))));
+                    respond(&query, &key, Some(Op::Checkpoint), result).await;
+                });
+                continue;
+            }
+            Ok((op, session_id)) => {
+                let bytes = payload(&query);
+                (Some(op), call(&*service, op, &session_id, bytes.as_deref(), max_bytes))
+            }
+        };
+        respond(&query, &key, op, result).await;
+    }
+    if let Err(e) = queryable.undeclare().await {
+        tracing::debug!(error = %e, "undeclaring the zenoh queryable");
+    }
+}
+
+/// The operation and session of a query's key, or `INVALID_ARGUMENT` naming the key.
+fn route(key: &str) -> ServiceResult<(Op, String)> {
+    if key.contains('*') || key.contains('$') {
+        return Err(ServiceError::invalid(format!(
+            "key '{key}' is a wildcard expression, not an operation; query grl/v1/<op> or grl/v1/sessions/<id>/<op>"
+        )));
+    }
+    keys::parse(key).ok_or_else(|| {
+        let names = |per_session: bool| -> String {
+            let names: Vec<&str> =
+                Op::ALL.into_iter().filter(|op| op.is_per_session() == per_session).map(Op::name).collect();
+            names.join(", ")
+        };
+        ServiceError::invalid(format!(
+            "unknown key '{key}': expected grl/v1/<op> ({}) or grl/v1/sessions/<id>/<op> ({})",
+            names(false),
+            names(true)
+        ))
+    })
+}
+
+/// The query's payload as one contiguous buffer (`None`: the query had none). Its size is bounded
+/// by zenoh's receive limit; the request limit is checked by [`dispatch`].
+fn payload(query: &Query) -> Option<Vec<u8>> {
+    query.payload().map(|p| p.to_bytes().into_owned())
+}
+
+/// Checks the size and dispatches; no payload is the empty message.
+fn call(
+    service: &dyn GrlService,
+    op: Op,
+    session_id: &str,
+    bytes: Option<&[u8]>,
+    max: usize,
+) -> ServiceResult<Vec<u8>> {
+    dispatch(service, op, session_id, bytes.unwrap_or_default(), max)
+}
+
+/// Sends the reply (or the error reply) of one query.
+async fn respond(query: &Query, key: &str, op: Option<Op>, result: ServiceResult<Vec<u8>>) {
+    let sent = match result {
+        Ok(bytes) => {
+            tracing::debug!(key, op = op.map(Op::name), bytes = bytes.len(), "zenoh query answered");
+            query.reply(query.key_expr().clone(), bytes).encoding(Encoding::APPLICATION_PROTOBUF).await
+        }
+        Err(e) => {
+            let code = e.code.number();
+            tracing::debug!(key, op = op.map(Op::name), code, message = %e.message, "zenoh query failed");
+            query.reply_err(e.to_proto().encode_to_vec()).encoding(Encoding::APPLICATION_PROTOBUF).await
+        }
+    };
+    if let Err(e) = sent {
+        tracing::warn!(key, error = %e, "cannot send the zenoh reply");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_settings_make_a_config() {
+        let s = ZenohSettings::default();
+        assert_eq!(s.mode, "peer");
+        assert_eq!(s.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
+        assert!(!s.multicast_scouting);
+        assert_eq!(s.max_message_bytes, 4 * 1024 * 1024);
+        let c = zenoh_config(&s).unwrap();
+        assert_eq!(c.get_json("mode").unwrap(), "\"peer\"");
+        assert_eq!(c.get_json("listen/endpoints").unwrap(), "[\"tcp/127.0.0.1:7447\"]");
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(c.get_json("scouting/gossip/enabled").unwrap(), "false");
+    }
+
+    #[test]
+    fn bad_settings_are_named() {
+        let bad = |f: &dyn Fn(&mut ZenohSettings)| {
+            let mut s = ZenohSettings::default();
+            f(&mut s);
+            match zenoh_config(&s) {
+                Err(ZenohError::Config(m)) => m,
+                other => panic!("expected a config error, got {other:?}"),
+            }
+        };
+        assert!(bad(&|s| s.mode = "server".into()).contains("'server'"));
+        assert!(bad(&|s| s.listen = vec!["udp/127.0.0.1:7447".into()]).contains("protocol 'udp'"));
+        assert!(bad(&|s| s.listen = vec!["127.0.0.1:7447".into()]).contains("listen endpoint '127.0.0.1:7447'"));
+        assert!(bad(&|s| s.listen = vec!["tcp/127.0.0.1".into()]).contains("<host>:<port>"));
+        assert!(bad(&|s| s.listen = vec!["tcp/127.0.0.1:99999".into()]).contains("port '99999'"));
+        assert!(bad(&|s| s.connect = vec!["tcp/127.0.0.1:0".into()]).contains("port 0"));
+        assert!(bad(&|s| s.connect = vec!["tcp/\"x\":1".into()]).contains("quote"));
+        assert!(bad(&|s| s.mode = "client".into()).contains("connect endpoint"));
+        assert!(bad(&|s| s.listen.clear()).contains("unreachable"));
+        assert!(bad(&|s| s.max_message_bytes = 0).contains("max_message_bytes"));
+    }
+
+    #[test]
+    fn client_mode_and_connect() {
+        let s = ZenohSettings {
+            mode: "client".into(),
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            ..ZenohSettings::default()
+        };
+        let c = zenoh_config(&s).unwrap();
+        assert_eq!(c.get_json("listen/endpoints").unwrap(), "[]");
+        assert_eq!(c.get_json("scouting/gossip/enabled").unwrap(), "true");
+    }
+
+    #[test]
+    fn port_zero_is_resolved() {
+        let e = resolve_port_zero("tcp/127.0.0.1:0").unwrap();
+        let port: u16 = e.rsplit_once(':').unwrap().1.parse().unwrap();
+        assert_ne!(port, 0);
+        assert_eq!(resolve_port_zero("tcp/127.0.0.1:7447").unwrap(), "tcp/127.0.0.1:7447");
+    }
+
+    #[test]
+    fn routes() {
+        assert_eq!(route("grl/v1/sessions/s1/act").unwrap(), (Op::Act, "s1".to_string()));
+        assert_eq!(route("grl/v1/echo").unwrap(), (Op::Echo, String::new()));
+        let e = route("grl/v1/nope").unwrap_err();
+        assert_eq!(e.code, Code::InvalidArgument);
+        assert!(e.message.contains("'grl/v1/nope'"), "{}", e.message);
+        assert!(route("grl/v1/sessions/*/act").unwrap_err().message.contains("wildcard"));
+    }
+}

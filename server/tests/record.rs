@@ -1,0 +1,610 @@
+//! The MCAP recorder: round trip through the `mcap` crate's readers, rotation, readability of a
+//! file cut by a crash, the flush tick, concurrent recording, and the Python reference reader.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use grl_proto::v1 as pb;
+use grl_server::record::{
+    MESSAGE_ENCODING, RecordError, RecordedMessage, Recorder, RecorderConfig, SCHEMA_ENCODING, Topic, read_messages,
+    read_recording, read_recording_bytes,
+};
+use prost::Message as _;
+
+const T0: u64 = 1_700_000_000_000_000_000;
+
+/// A message of one of the four recorded types.
+#[derive(Debug, Clone, PartialEq)]
+enum Sample {
+    Session(pb::SessionRecord),
+    Act(pb::ActRecord),
+    Return(pb::ReturnRecord),
+    Learner(pb::LearnerUpdate),
+}
+
+impl Sample {
+    fn topic(&self) -> Topic {
+        match self {
+            Sample::Session(_) => Topic::Sessions,
+            Sample::Act(_) => Topic::Act,
+            Sample::Return(_) => Topic::Returns,
+            Sample::Learner(_) => Topic::Learner,
+        }
+    }
+
+    fn record(&self, recorder: &Recorder, log_time: u64) {
+        match self {
+            Sample::Session(m) => recorder.record(Topic::Sessions, log_time, m),
+            Sample::Act(m) => recorder.record(Topic::Act, log_time, m),
+            Sample::Return(m) => recorder.record(Topic::Returns, log_time, m),
+            Sample::Learner(m) => recorder.record(Topic::Learner, log_time, m),
+        }
+    }
+
+    /// Decodes `data` as this sample's type.
+    fn decode_like(&self, data: &[u8]) -> Sample {
+        match self {
+            Sample::Session(_) => Sample::Session(pb::SessionRecord::decode(data).expect("SessionRecord")),
+            Sample::Act(_) => Sample::Act(pb::ActRecord::decode(data).expect("ActRecord")),
+            Sample::Return(_) => Sample::Return(pb::ReturnRecord::decode(data).expect("ReturnRecord")),
+            Sample::Learner(_) => Sample::Learner(pb::LearnerUpdate::decode(data).expect("LearnerUpdate")),
+        }
+    }
+}
+
+fn status(i: u32) -> pb::LearnerStatus {
+    pb::LearnerStatus {
+        generation: u64::from(i / 10),
+        evaluations: u64::from(i),
+        best_return: -100.0 + f64::from(i),
+        mean_return: -200.0 + 0.5 * f64::from(i),
+        sigma: 1.0 / (1.0 + f64::from(i)),
+        generation_size: 10,
+        pending: 10 - i % 10,
+    }
+}
+
+fn session(i: u32) -> Sample {
+    use pb::session_record::Event;
+    let event = [Event::Created, Event::Closed, Event::Resumed][i as usize % 3];
+    Sample::Session(pb::SessionRecord {
+        event: event as i32,
+        session: Some(pb::SessionInfo {
+            session_id: format!("session-{i}"),
+            spec: None,
+            status: Some(status(i)),
+            action_dim: 3 + i % 4,
+            policy_params: 12 * (1 + i % 3),
+            open_episodes: i % 5,
+            mean: (0..6).map(|k| f64::from(i) * 0.01 + f64::from(k)).collect(),
+        }),
+        time_unix_ns: T0 + u64::from(i),
+    })
+}
+
+fn act(i: u32) -> Sample {
+    let q = pb::ManifoldPoint {
+        point: Some(pb::manifold_point::Point::Quaternion(pb::Quaternion {
+            w: (f64::from(i) * 0.1).cos(),
+            x: (f64::from(i) * 0.1).sin(),
+            y: 0.0,
+            z: 0.0,
+        })),
+    };
+    let spd = pb::ManifoldPoint {
+        point: Some(pb::manifold_point::Point::Spd(pb::SpdMatrix {
+            dim: 2,
+            entries: vec![2.0 + f64::from(i), 0.5, 0.5, 1.0 + f64::from(i) * 0.25],
+        })),
+    };
+    let failed = i % 13 == 7;
+    Sample::Act(pb::ActRecord {
+        request: Some(pb::ActRequest {
+            session_id: format!("session-{}", i % 3),
+            episode_id: format!("episode-{}", i / 20),
+            step: i % 20,
+            state: vec![q.clone()],
+            tangent_action: vec![],
+            discrete_state: (i % 2 == 0).then_some(i % 7),
+        }),
+        response: (!failed).then(|| pb::ActResponse {
+            episode_id: format!("episode-{}", i / 20),
+            step: i % 20,
+            action: vec![q, spd],
+            tangent_action: vec![f64::from(i) * 0.5, -1.0, 1e-3 * f64::from(i)],
+            generation: u64::from(i / 100),
+            candidate: i % 10,
+        }),
+        error: failed.then(|| pb::Error { code: 9, message: format!("episode {i} is closed") }),
+        time_unix_ns: T0 + u64::from(i),
+    })
+}
+
+fn ret(i: u32) -> Sample {
+    let failed = i % 17 == 3;
+    Sample::Return(pb::ReturnRecord {
+        request: Some(pb::ReportReturnRequest {
+            session_id: format!("session-{}", i % 3),
+            episode_id: format!("episode-{i}"),
+            episode_return: (i % 2 == 1).then_some(-f64::from(i)),
+            rewards: (0..(i % 5)).map(|k| f64::from(k) - f64::from(i)).collect(),
+        }),
+        response: (!failed)
+            .then(|| pb::ReportReturnResponse { status: Some(status(i)), generation_advanced: i % 10 == 9 }),
+        error: failed.then(|| pb::Error { code: 5, message: format!("no episode {i}") }),
+        time_unix_ns: T0 + u64::from(i),
+    })
+}
+
+fn learner(i: u32) -> Sample {
+    Sample::Learner(pb::LearnerUpdate {
+        session_id: format!("session-{}", i % 3),
+        status: Some(status(i)),
+        mean: (0..8).map(|k| f64::from(i) + 0.125 * f64::from(k)).collect(),
+        returns: (0..10).map(|k| -f64::from(i * 10 + k)).collect(),
+        time_unix_ns: T0 + u64::from(i),
+    })
+}
+
+/// `n` rounds of one message per topic, with distinct contents and log times.
+fn samples(n: u32) -> Vec<(u64, Sample)> {
+    let mut out = Vec::new();
+    for i in 0..n {
+        for (k, s) in [session(i), act(i), ret(i), learner(i)].into_iter().enumerate() {
+            out.push((T0 + u64::from(i) * 1000 + k as u64, s));
+        }
+    }
+    out
+}
+
+fn config(dir: &Path) -> RecorderConfig {
+    RecorderConfig { dir: dir.to_path_buf(), ..RecorderConfig::default() }
+}
+
+fn record_all(recorder: &Recorder, samples: &[(u64, Sample)]) {
+    for (t, s) in samples {
+        s.record(recorder, *t);
+    }
+}
+
+/// Checks that `read` are exactly `expected` (same order), with the right channels, schemas,
+/// times and per-topic sequence numbers counted from `first_sequence`.
+fn assert_messages(read: &[RecordedMessage], expected: &[(u64, Sample)], first_sequence: &mut BTreeMap<Topic, u32>) {
+    assert_eq!(read.len(), expected.len(), "message count");
+    for (i, (m, (t, s))) in read.iter().zip(expected).enumerate() {
+        let topic = s.topic();
+        assert_eq!(m.topic(), Some(topic), "message {i}");
+        assert_eq!(m.topic, topic.name());
+        assert_eq!(m.schema_name, topic.schema_name());
+        assert_eq!(m.schema_encoding, SCHEMA_ENCODING);
+        assert_eq!(m.message_encoding, MESSAGE_ENCODING);
+        assert_eq!((m.log_time, m.publish_time), (*t, *t), "message {i}");
+        let seq = first_sequence.entry(topic).or_insert(0);
+        assert_eq!(m.sequence, *seq, "sequence of message {i} on {}", topic.name());
+        *seq += 1;
+        assert_eq!(&s.decode_like(&m.data), s, "message {i} decodes back");
+    }
+}
+
+fn descriptor_names(data: &[u8]) -> Vec<String> {
+    let fds = prost_types::FileDescriptorSet::decode(data).expect("schema data is a FileDescriptorSet");
+    let mut names = Vec::new();
+    for file in &fds.file {
+        for m in &file.message_type {
+            names.push(format!("{}.{}", file.package(), m.name()));
+        }
+    }
+    names
+}
+
+fn is_recording_name(path: &Path, index: u32) -> bool {
+    let name = path.file_name().unwrap().to_str().unwrap();
+    let parts: Vec<&str> = name.strip_suffix(".mcap").unwrap_or("").split('-').collect();
+    parts.len() == 4
+        && parts[0] == "grl"
+        && parts[1].len() == 16
+        && parts[1].as_bytes()[8] == b'T'
+        && parts[1].ends_with('Z')
+        && parts[2] == std::process::id().to_string()
+        && parts[3] == format!("{index:03}")
+}
+
+#[test]
+fn round_trip_through_the_mcap_readers() {
+    fn send_sync<T: Send + Sync + Clone + 'static>() {}
+    send_sync::<Recorder>();
+    let dir = tempfile::tempdir().unwrap();
+    let recorder = Recorder::start(config(dir.path())).unwrap();
+    let expected = samples(200);
+    record_all(&recorder, &expected);
+    let summary = recorder.finish().unwrap();
+    assert_eq!(summary.files.len(), 1);
+    assert!(is_recording_name(&summary.files[0], 0), "{}", summary.files[0].display());
+    assert_eq!(summary.messages, 800);
+    assert_eq!(summary.dropped, 0);
+    assert_eq!(recorder.files(), summary.files);
+
+    let bytes = std::fs::read(&summary.files[0]).unwrap();
+    println!("800 messages (200 per topic): {} bytes", bytes.len());
+
+    // The mcap crate's streaming reader: every message with its channel and schema.
+    let stream: Vec<mcap::Message> =
+        mcap::MessageStream::new(&bytes).unwrap().collect::<Result<_, _>>().expect("the file reads without errors");
+    assert_eq!(stream.len(), expected.len());
+    let mut seq = BTreeMap::new();
+    for (m, (t, s)) in stream.iter().zip(&expected) {
+        let topic = s.topic();
+        assert_eq!(m.channel.topic, topic.name());
+        assert_eq!(m.channel.message_encoding, "protobuf");
+        let schema = m.channel.schema.as_ref().expect("every channel has a schema");
+        assert_eq!(schema.name, topic.schema_name());
+        assert_eq!(schema.encoding, "protobuf");
+        assert_eq!(schema.data.as_ref(), grl_proto::FILE_DESCRIPTOR_SET);
+        assert_eq!((m.log_time, m.publish_time), (*t, *t));
+        let next = seq.entry(topic).or_insert(0u32);
+        assert_eq!(m.sequence, *next);
+        *next += 1;
+        assert_eq!(&s.decode_like(&m.data), s);
+    }
+
+    // The summary: statistics, zstd chunks, and the four schemas and channels.
+    let mcap_summary = mcap::Summary::read(&bytes).unwrap().expect("the file has a summary");
+    let stats = mcap_summary.stats.as_ref().expect("statistics");
+    assert_eq!(stats.message_count, 800);
+    assert_eq!(stats.channel_count, 4);
+    assert_eq!(stats.schema_count, 4);
+    assert!(stats.channel_message_counts.values().all(|&n| n == 200), "{:?}", stats.channel_message_counts);
+    assert_eq!(stats.message_start_time, expected[0].0);
+    assert_eq!(stats.message_end_time, expected.last().unwrap().0);
+    assert!(!mcap_summary.chunk_indexes.is_empty());
+    assert!(mcap_summary.chunk_indexes.iter().all(|c| c.compression == "zstd"));
+    assert_eq!(mcap_summary.channels.len(), 4);
+    for channel in mcap_summary.channels.values() {
+        let topic = Topic::from_name(&channel.topic).expect("a server topic");
+        let schema = channel.schema.as_ref().unwrap();
+        assert_eq!((schema.name.as_str(), schema.encoding.as_str()), (topic.schema_name(), "protobuf"));
+        let names = descriptor_names(&schema.data);
+        assert!(names.iter().any(|n| n == topic.schema_name()), "{} not in {names:?}", topic.schema_name());
+    }
+    // The indexed path reads the same messages, chunk by chunk.
+    let mut indexed = 0;
+    for chunk in &mcap_summary.chunk_indexes {
+        indexed += mcap_summary.stream_chunk(&bytes, chunk).unwrap().collect::<Result<Vec<_>, _>>().unwrap().len();
+    }
+    assert_eq!(indexed, 800);
+
+    // Our sequential reader agrees.
+    let recording = read_recording(&summary.files[0]).unwrap();
+    assert!(recording.complete && recording.truncation.is_none());
+    assert_eq!(recording.valid_bytes, bytes.len() as u64);
+    assert_messages(&recording.messages, &expected, &mut BTreeMap::new());
+    assert_eq!(read_messages(&summary.files[0]).unwrap(), recording.messages);
+
+    // After finish: records are dropped and counted, finish is idempotent, flush is a no-op.
+    recorder.record(Topic::Act, T0, &pb::ActRecord::default());
+    recorder.record_encoded(Topic::Act, T0, vec![]);
+    let again = recorder.finish().unwrap();
+    assert_eq!((again.messages, again.dropped, again.files), (800, 2, summary.files.clone()));
+    recorder.flush().unwrap();
+    assert_eq!(std::fs::read(&summary.files[0]).unwrap(), bytes, "nothing is written after finish");
+}
+
+#[test]
+fn rotation_by_size_gives_independent_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let recorder =
+        Recorder::start(RecorderConfig { max_file_bytes: 64 * 1024, chunk_bytes: 16 * 1024, ..config(dir.path()) })
+            .unwrap();
+    let expected = samples(1500);
+    record_all(&recorder, &expected);
+    let summary = recorder.finish().unwrap();
+    assert!(summary.files.len() >= 2, "{:?}", summary.files);
+    assert_eq!(summary.messages, expected.len() as u64);
+    assert_eq!(summary.dropped, 0);
+    let mut on_disk: Vec<PathBuf> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).collect();
+    on_disk.sort();
+    assert_eq!(on_disk, summary.files, "files() lists every file, in order");
+
+    let mut all = Vec::new();
+    for (index, file) in summary.files.iter().enumerate() {
+        assert!(is_recording_name(file, index as u32), "{}", file.display());
+        let bytes = std::fs::read(file).unwrap();
+        // Each file reads on its own: its own schemas and channels, summary and footer.
+        let n = mcap::MessageStream::new(&bytes).unwrap().collect::<Result<Vec<_>, _>>().unwrap().len();
+        let s = mcap::Summary::read(&bytes).unwrap().expect("summary");
+        assert_eq!(s.channels.len(), 4, "{}: every channel registered", file.display());
+        assert_eq!(s.schemas.len(), 4);
+        assert_eq!(s.stats.as_ref().unwrap().message_count, n as u64);
+        assert!(n > 0, "{}: no empty files", file.display());
+        let recording = read_recording(file).unwrap();
+        assert!(recording.complete);
+        assert_eq!(recording.messages.len(), n);
+        println!("{}: {} bytes, {n} messages", file.file_name().unwrap().to_string_lossy(), bytes.len());
+        all.extend(recording.messages);
+    }
+    // Together: every message exactly once, in order, sequence numbers continuing across files.
+    assert_messages(&all, &expected, &mut BTreeMap::new());
+}
+
+#[test]
+fn a_crashed_recording_reads_up_to_its_last_flush() {
+    let dir = tempfile::tempdir().unwrap();
+    // No flush tick during the test: only the explicit flush puts chunks on disk.
+    let recorder =
+        Recorder::start(RecorderConfig { flush_interval: Duration::from_secs(3600), ..config(dir.path()) }).unwrap();
+    let path = recorder.files()[0].clone();
+    let expected = samples(300);
+    let (before, after) = expected.split_at(600);
+    record_all(&recorder, before);
+    recorder.flush().unwrap();
+    // A copy taken while the writer is still open reads the same as the abandoned file below.
+    let copy = std::fs::read(&path).unwrap();
+    record_all(&recorder, after);
+    recorder.abandon_for_test();
+    assert!(matches!(recorder.finish(), Err(RecordError::Closed)));
+    assert!(matches!(recorder.flush(), Err(RecordError::Closed)));
+
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(bytes, copy, "nothing reached the file after the flush");
+    for recording in [read_recording(&path).unwrap(), read_recording_bytes(&copy).unwrap()] {
+        // The reader stops at the cut without an error and says so.
+        assert!(!recording.complete);
+        let why = recording.truncation.as_deref().expect("truncation reported");
+        println!("crash cut: {why}; {} messages from {} bytes", recording.messages.len(), recording.file_bytes);
+        assert_eq!(recording.valid_bytes, bytes.len() as u64, "the file ends at a record boundary");
+        assert_messages(&recording.messages, before, &mut BTreeMap::new());
+    }
+
+    // The mcap crate's stream yields the same messages and then reports the missing end: the
+    // error after the last complete chunk is expected (and visible), not hidden.
+    let items: Vec<_> = mcap::MessageStream::new(&bytes).unwrap().collect();
+    let (ok, err): (Vec<_>, Vec<_>) = items.into_iter().partition(|m| m.is_ok());
+    assert_eq!(ok.len(), before.len());
+    assert_eq!(err.len(), 1, "one error, at the end");
+    println!("mcap::MessageStream at the cut: {}", err[0].as_ref().unwrap_err());
+    assert!(mcap::Summary::read(&bytes).is_err(), "no footer");
+}
+
+#[test]
+fn a_file_cut_anywhere_reads_its_complete_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let recorder = Recorder::start(RecorderConfig { chunk_bytes: 4 * 1024, ..config(dir.path()) }).unwrap();
+    let expected = samples(150);
+    record_all(&recorder, &expected);
+    let summary = recorder.finish().unwrap();
+    let bytes = std::fs::read(&summary.files[0]).unwrap();
+    let index = mcap::Summary::read(&bytes).unwrap().unwrap();
+    // (end offset, messages) of each chunk, in file order.
+    let mut chunks: Vec<(u64, usize)> = index
+        .chunk_indexes
+        .iter()
+        .map(|c| (c.chunk_start_offset + c.chunk_length, index.stream_chunk(&bytes, c).unwrap().count()))
+        .collect();
+    chunks.sort();
+    assert!(chunks.len() >= 5, "{} chunks", chunks.len());
+
+    let mut cuts: Vec<usize> = (0..bytes.len()).step_by(41).collect();
+    for &(end, _) in &chunks {
+        let end = end as usize;
+        cuts.extend([end - 1, end, end + 1]);
+    }
+    cuts.push(bytes.len());
+    for cut in cuts {
+        let recording = read_recording_bytes(&bytes[..cut]).unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
+        let in_complete_chunks: usize = chunks.iter().filter(|(end, _)| *end as usize <= cut).map(|(_, n)| n).sum();
+        assert_eq!(recording.messages.len(), in_complete_chunks, "cut at {cut}");
+        assert_eq!(recording.complete, cut == bytes.len(), "cut at {cut}");
+        assert!(recording.valid_bytes <= cut as u64);
+        assert_messages(&recording.messages, &expected[..in_complete_chunks], &mut BTreeMap::new());
+    }
+}
+
+#[test]
+fn the_flush_tick_puts_idle_messages_on_disk() {
+    let dir = tempfile::tempdir().unwrap();
+    let recorder =
+        Recorder::start(RecorderConfig { flush_interval: Duration::from_millis(50), ..config(dir.path()) }).unwrap();
+    let path = recorder.files()[0].clone();
+    let expected = samples(5);
+    record_all(&recorder, &expected);
+    // No flush call: the writer thread's tick ends the chunk while the recorder is idle.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let read = loop {
+        let read = read_recording_bytes(&std::fs::read(&path).unwrap()).unwrap();
+        if read.messages.len() == expected.len() || Instant::now() > deadline {
+            break read;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(!read.complete);
+    assert_messages(&read.messages, &expected, &mut BTreeMap::new());
+    recorder.finish().unwrap();
+}
+
+#[test]
+fn dropping_the_last_handle_finishes_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let recorder = Recorder::start(config(dir.path())).unwrap();
+    let path = recorder.files()[0].clone();
+    let clone = recorder.clone();
+    let expected = samples(10);
+    record_all(&clone, &expected);
+    drop(recorder);
+    record_all(&clone, &samples(1));
+    drop(clone);
+    let recording = read_recording(&path).unwrap();
+    assert!(recording.complete);
+    assert_eq!(recording.messages.len(), 44);
+    assert!(mcap::Summary::read(&std::fs::read(&path).unwrap()).unwrap().is_some());
+}
+
+#[test]
+fn concurrent_recording_and_finish_lose_nothing_silently() {
+    let dir = tempfile::tempdir().unwrap();
+    let recorder = Recorder::start(RecorderConfig { chunk_bytes: 8 * 1024, ..config(dir.path()) }).unwrap();
+    let threads: Vec<_> = (0..4u32)
+        .map(|k| {
+            let r = recorder.clone();
+            std::thread::spawn(move || {
+                for i in 0..2000u32 {
+                    let Sample::Act(m) = act(k * 10_000 + i) else { unreachable!() };
+                    r.record(Topic::Act, T0 + u64::from(k * 10_000 + i), &m);
+                }
+            })
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(2));
+    let summary = recorder.finish().unwrap();
+    for t in threads {
+        t.join().unwrap();
+    }
+    let summary_later = recorder.finish().unwrap();
+    assert_eq!(summary_later.messages, summary.messages);
+    // Every message was either written or counted as dropped.
+    assert_eq!(summary_later.messages + summary_later.dropped, 8000);
+    let read = read_messages(&summary.files[0]).unwrap();
+    assert_eq!(read.len() as u64, summary.messages);
+    // Each thread's messages are in its own order.
+    let mut last = [None::<u64>; 4];
+    for m in &read {
+        let k = ((m.log_time - T0) / 10_000) as usize;
+        assert!(last[k].is_none_or(|l| l < m.log_time));
+        last[k] = Some(m.log_time);
+    }
+    println!("finish during recording: {} written, {} dropped", summary_later.messages, summary_later.dropped);
+}
+
+#[test]
+fn throughput_of_small_act_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let recorder = Recorder::start(config(dir.path())).unwrap();
+    let n = 100_000u32;
+    let msgs: Vec<pb::ActRecord> = (0..n)
+        .map(|i| pb::ActRecord {
+            request: Some(pb::ActRequest {
+                session_id: "s".into(),
+                episode_id: format!("e{}", i / 50),
+                step: i % 50,
+                ..Default::default()
+            }),
+            response: Some(pb::ActResponse {
+                episode_id: format!("e{}", i / 50),
+                step: i % 50,
+                tangent_action: vec![f64::from(i) * 1e-3, 0.5, -0.25],
+                generation: u64::from(i / 500),
+                candidate: (i / 50) % 10,
+                ..Default::default()
+            }),
+            error: None,
+            time_unix_ns: T0 + u64::from(i),
+        })
+        .collect();
+    let bytes_each = msgs[n as usize / 2].encoded_len();
+    let start = Instant::now();
+    for (i, m) in msgs.iter().enumerate() {
+        recorder.record(Topic::Act, T0 + i as u64, m);
+    }
+    let recorded = start.elapsed();
+    let summary = recorder.finish().unwrap();
+    let total = start.elapsed();
+    assert_eq!(summary.messages, u64::from(n));
+    let size = std::fs::metadata(&summary.files[0]).unwrap().len();
+    println!(
+        "{n} Act records of ~{bytes_each} B: record() {:.0} msg/s ({:.2} us each), through finish() {:.0} msg/s; \
+         file {size} B ({:.1} B/msg)",
+        f64::from(n) / recorded.as_secs_f64(),
+        recorded.as_secs_f64() * 1e6 / f64::from(n),
+        f64::from(n) / total.as_secs_f64(),
+        size as f64 / f64::from(n),
+    );
+}
+
+#[test]
+fn python_reader_decodes_every_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let recorder =
+        Recorder::start(RecorderConfig { max_file_bytes: 48 * 1024, chunk_bytes: 16 * 1024, ..config(dir.path()) })
+            .unwrap();
+    // Uneven counts per topic, so the totals tell the topics apart.
+    let mut counts = BTreeMap::new();
+    for i in 0..1200u32 {
+        let mut batch = vec![act(i)];
+        if i % 2 == 0 {
+            batch.push(ret(i));
+        }
+        if i % 5 == 0 {
+            batch.push(learner(i));
+        }
+        if i % 40 == 0 {
+            batch.push(session(i));
+        }
+        for s in batch {
+            s.record(&recorder, T0 + u64::from(i));
+            *counts.entry(s.topic().name().to_string()).or_insert(0u64) += 1;
+        }
+    }
+    let summary = recorder.finish().unwrap();
+    assert!(summary.files.len() >= 2, "rotated files are checked too");
+
+    let report = check_mcap(&[], &summary.files, true);
+    let topics: BTreeMap<String, u64> = serde_json::from_value(report["topics"].clone()).unwrap();
+    assert_eq!(topics, counts);
+    assert_eq!(report["messages"].as_u64(), Some(counts.values().sum()));
+    for file in &summary.files {
+        let per_file: BTreeMap<String, u64> =
+            serde_json::from_value(report["files"][file.to_str().unwrap()].clone()).unwrap();
+        let mut ours = BTreeMap::new();
+        for m in read_messages(file).unwrap() {
+            *ours.entry(m.topic).or_insert(0u64) += 1;
+        }
+        assert_eq!(per_file, ours, "{}", file.display());
+    }
+    assert_eq!(report["truncated"], serde_json::json!([]));
+}
+
+#[test]
+fn python_reader_reads_a_crashed_file_sequentially() {
+    let dir = tempfile::tempdir().unwrap();
+    let recorder =
+        Recorder::start(RecorderConfig { flush_interval: Duration::from_secs(3600), ..config(dir.path()) }).unwrap();
+    let path = recorder.files()[0].clone();
+    record_all(&recorder, &samples(100));
+    recorder.flush().unwrap();
+    record_all(&recorder, &samples(50));
+    recorder.abandon_for_test();
+    let files = [path];
+
+    // Sequentially, without log-time ordering, the reference reader gets every flushed message.
+    let report = check_mcap(&["--allow-truncated"], &files, true);
+    let topics: BTreeMap<String, u64> = serde_json::from_value(report["topics"].clone()).unwrap();
+    assert_eq!(topics, Topic::ALL.iter().map(|t| (t.name().to_string(), 100)).collect());
+    assert_eq!(report["truncated"], serde_json::json!([files[0].to_str().unwrap()]));
+    // Through the summary (the default), a file without a footer cannot be read.
+    check_mcap(&[], &files, false);
+}
+
+/// Runs `$GRL_PYTHON scripts/check_mcap.py`, asserts its exit status, returns its JSON report.
+fn check_mcap(flags: &[&str], files: &[PathBuf], expect_success: bool) -> serde_json::Value {
+    let python = std::env::var("GRL_PYTHON").unwrap_or_else(|_| "python3".into());
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/check_mcap.py");
+    let output = Command::new(&python)
+        .arg(script)
+        .args(flags)
+        .args(files)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {python} (set GRL_PYTHON): {e}"));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(
+        output.status.success(),
+        expect_success,
+        "{python} {script} {flags:?}: {}; needs `pip install mcap mcap-protobuf-support`\nstdout: {stdout}\nstderr: {stderr}",
+        output.status
+    );
+    if !expect_success {
+        assert_eq!(output.status.code(), Some(1), "a failed check, not a missing package\nstderr: {stderr}");
+    }
+    serde_json::from_str(stdout.trim()).expect("JSON on stdout")
+}

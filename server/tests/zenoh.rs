@@ -1,0 +1,367 @@
+//! The Zenoh transport end to end on loopback: a fake service served with
+//! `grl_server::transport::zenoh::start`, called through `grl_client::zenoh::ZenohClient` and raw
+//! zenoh queries.
+
+use grl_client::zenoh::ZenohClient;
+use grl_client::{ClientError, GrlClient, code};
+use grl_proto::v1::*;
+use grl_server::service::{GrlService, ServiceError, ServiceResult};
+use grl_server::transport::zenoh::{ZenohServer, ZenohSettings, start};
+use prost::Message;
+use std::collections::HashSet;
+use std::future::Future;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// Every test is bounded by this.
+const TEST_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// A fake service: sessions are ids in a set, `act` rejects episode "bad", `report_return`
+/// always fails, everything else succeeds.
+struct Fake {
+    prefix: &'static str,
+    sessions: Mutex<HashSet<String>>,
+    created: AtomicUsize,
+}
+
+impl Fake {
+    fn new(prefix: &'static str, sessions: &[&str]) -> Arc<Self> {
+        Arc::new(Fake {
+            prefix,
+            sessions: Mutex::new(sessions.iter().map(|s| s.to_string()).collect()),
+            created: AtomicUsize::new(0),
+        })
+    }
+
+    fn info(&self, id: &str) -> ServiceResult<SessionInfo> {
+        if self.sessions.lock().unwrap().contains(id) {
+            Ok(SessionInfo { session_id: id.to_string(), ..Default::default() })
+        } else {
+            Err(ServiceError::not_found(format!("no session '{id}' on {}", self.prefix)))
+        }
+    }
+}
+
+impl GrlService for Fake {
+    fn create_session(&self, _req: CreateSessionRequest) -> ServiceResult<CreateSessionResponse> {
+        let n = self.created.fetch_add(1, Ordering::SeqCst);
+        let id = format!("{}-new-{n}", self.prefix);
+        self.sessions.lock().unwrap().insert(id.clone());
+        Ok(CreateSessionResponse { session: Some(SessionInfo { session_id: id, ..Default::default() }) })
+    }
+    fn get_session(&self, req: GetSessionRequest) -> ServiceResult<GetSessionResponse> {
+        Ok(GetSessionResponse { session: Some(self.info(&req.session_id)?) })
+    }
+    fn list_sessions(&self, _req: ListSessionsRequest) -> ServiceResult<ListSessionsResponse> {
+        let mut ids: Vec<String> = self.sessions.lock().unwrap().iter().cloned().collect();
+        ids.sort();
+        let sessions = ids.into_iter().map(|session_id| SessionInfo { session_id, ..Default::default() }).collect();
+        Ok(ListSessionsResponse { sessions })
+    }
+    fn close_session(&self, req: CloseSessionRequest) -> ServiceResult<CloseSessionResponse> {
+        let info = self.info(&req.session_id)?;
+        self.sessions.lock().unwrap().remove(&req.session_id);
+        Ok(CloseSessionResponse { session: Some(info) })
+    }
+    fn act(&self, req: ActRequest) -> ServiceResult<ActResponse> {
+        self.info(&req.session_id)?;
+        if req.episode_id == "bad" {
+            return Err(ServiceError::invalid("act: episode_id 'bad' is not an episode of this session"));
+        }
+        Ok(ActResponse { episode_id: req.episode_id, step: req.step, ..Default::default() })
+    }
+    fn act_batch(&self, req: ActBatchRequest) -> ServiceResult<ActBatchResponse> {
+        let results = req
+            .requests
+            .into_iter()
+            .map(|r| ActResult {
+                result: Some(match self.act(r) {
+                    Ok(resp) => act_result::Result::Response(resp),
+                    Err(e) => act_result::Result::Error(e.to_proto()),
+                }),
+            })
+            .collect();
+        Ok(ActBatchResponse { results })
+    }
+    fn report_return(&self, req: ReportReturnRequest) -> ServiceResult<ReportReturnResponse> {
+        self.info(&req.session_id)?;
+        Err(ServiceError::new(grl_server::service::Code::FailedPrecondition, "report_return: episode is still open"))
+    }
+    fn checkpoint(&self, _req: CheckpointRequest) -> ServiceResult<CheckpointResponse> {
+        std::thread::sleep(Duration::from_millis(20));
+        Ok(CheckpointResponse { path: format!("/nowhere/{}.ckpt", self.prefix), sessions: 0 })
+    }
+}
+
+/// Loopback settings on a free port.
+fn settings() -> ZenohSettings {
+    ZenohSettings { listen: vec!["tcp/127.0.0.1:0".into()], ..ZenohSettings::default() }
+}
+
+async fn serve_fake(fake: Arc<Fake>, settings: &ZenohSettings) -> ZenohServer {
+    let server = start(fake, settings).await.expect("zenoh server starts");
+    assert_eq!(server.locators().len(), 1);
+    assert!(!server.locators()[0].ends_with(":0"), "port 0 resolved: {:?}", server.locators());
+    server
+}
+
+async fn bounded<F: Future<Output = ()>>(f: F) {
+    tokio::time::timeout(TEST_TIMEOUT, f).await.expect("test finished in time");
+}
+
+/// A raw query; returns the first reply as `Ok(bytes)` or `Err(decoded Error)`.
+async fn raw_get(session: &zenoh::Session, key: &str, payload: Option<Vec<u8>>) -> Result<Vec<u8>, Error> {
+    let mut get = session.get(key).timeout(Duration::from_secs(5));
+    if let Some(p) = payload {
+        get = get.payload(p);
+    }
+    let replies = get.await.expect("query sent");
+    let reply = replies.recv_async().await.expect("a reply");
+    match reply.into_result() {
+        Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
+        Err(e) => Err(Error::decode(&*e.payload().to_bytes()).expect("error replies carry a grl.v1.Error")),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn round_trip_and_not_found() {
+    bounded(async {
+        let fake = Fake::new("a", &["s-1"]);
+        let server = serve_fake(Arc::clone(&fake), &settings()).await;
+        let client = ZenohClient::connect(server.locators()).await.unwrap().with_timeout(Duration::from_secs(5));
+
+        let echo = client.echo(EchoRequest { payload: b"hello".to_vec() }).await.unwrap();
+        assert_eq!(echo.payload, b"hello");
+
+        let created = client.create_session(CreateSessionRequest::default()).await.unwrap();
+        assert_eq!(created.session.unwrap().session_id, "a-new-0");
+        assert_eq!(fake.created.load(Ordering::SeqCst), 1);
+
+        let got = client.get_session(GetSessionRequest { session_id: "s-1".into() }).await.unwrap();
+        assert_eq!(got.session.unwrap().session_id, "s-1");
+        let act =
+            client.act(ActRequest { session_id: "s-1".into(), episode_id: "e".into(), step: 3, ..Default::default() });
+        assert_eq!(act.await.unwrap().step, 3);
+        let listed = client.list_sessions(ListSessionsRequest {}).await.unwrap();
+        assert_eq!(listed.sessions.len(), 2);
+        let ckpt = client.checkpoint(CheckpointRequest {}).await.unwrap();
+        assert_eq!(ckpt.path, "/nowhere/a.ckpt");
+
+        let missing = client.get_session(GetSessionRequest { session_id: "nope".into() }).await.unwrap_err();
+        assert_eq!(missing, ClientError::Status { code: code::NOT_FOUND, message: "no session 'nope' on a".into() });
+        let closed = client.close_session(CloseSessionRequest { session_id: "s-1".into() }).await.unwrap();
+        assert_eq!(closed.session.unwrap().session_id, "s-1");
+        let again = client.close_session(CloseSessionRequest { session_id: "s-1".into() }).await.unwrap_err();
+        assert_eq!(again.code(), Some(code::NOT_FOUND));
+
+        client.close().await.unwrap();
+        server.close().await.unwrap();
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn error_code_and_message_survive() {
+    bounded(async {
+        let server = serve_fake(Fake::new("a", &["s-1"]), &settings()).await;
+        let client = ZenohClient::connect(server.locators()).await.unwrap().with_timeout(Duration::from_secs(5));
+
+        let bad = ActRequest { session_id: "s-1".into(), episode_id: "bad".into(), ..Default::default() };
+        assert_eq!(
+            client.act(bad).await.unwrap_err(),
+            ClientError::Status {
+                code: code::INVALID_ARGUMENT,
+                message: "act: episode_id 'bad' is not an episode of this session".into()
+            }
+        );
+        let ret = client.report_return(ReportReturnRequest { session_id: "s-1".into(), ..Default::default() });
+        assert_eq!(
+            ret.await.unwrap_err(),
+            ClientError::Status {
+                code: code::FAILED_PRECONDITION,
+                message: "report_return: episode is still open".into()
+            }
+        );
+        // The key's session and the request's must agree.
+        let req = ActRequest { session_id: "s-1".into(), ..Default::default() };
+        let err = raw_get(client.session(), "grl/v1/sessions/other/act", Some(req.encode_to_vec())).await.unwrap_err();
+        assert_eq!(err.code, code::INVALID_ARGUMENT);
+        assert!(err.message.contains("does not match"), "{}", err.message);
+        // Ids that would make a wildcard key are refused before sending.
+        let star = client.get_session(GetSessionRequest { session_id: "*".into() }).await.unwrap_err();
+        assert_eq!(star.code(), Some(code::INVALID_ARGUMENT));
+
+        client.close().await.unwrap();
+        server.close().await.unwrap();
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn garbage_unknown_keys_and_empty_payloads() {
+    bounded(async {
+        let server = serve_fake(Fake::new("a", &["x"]), &settings()).await;
+        let client = ZenohClient::connect(server.locators()).await.unwrap().with_timeout(Duration::from_secs(5));
+        let session = client.session();
+
+        let garbage = raw_get(session, "grl/v1/sessions/x/act", Some(vec![0xff, 0xff, 0xff])).await.unwrap_err();
+        assert_eq!(garbage.code, code::INVALID_ARGUMENT);
+        assert!(garbage.message.contains("act: malformed request bytes"), "{}", garbage.message);
+
+        for key in ["grl/v1/nope", "grl/v1/sessions/x/create_session", "grl/v1/sessions/x/act/more", "grl/v1/act"] {
+            let err = raw_get(session, key, None).await.unwrap_err();
+            assert_eq!(err.code, code::INVALID_ARGUMENT, "{key}");
+            assert!(err.message.contains(&format!("'{key}'")), "{key}: {}", err.message);
+        }
+
+        // No payload decodes as the empty message.
+        let listed = raw_get(session, "grl/v1/list_sessions", None).await.unwrap();
+        assert_eq!(ListSessionsResponse::decode(&*listed).unwrap().sessions.len(), 1);
+        let got = raw_get(session, "grl/v1/sessions/x/get_session", None).await.unwrap();
+        assert_eq!(GetSessionResponse::decode(&*got).unwrap().session.unwrap().session_id, "x");
+
+        // The server still answers.
+        assert_eq!(client.echo(EchoRequest { payload: vec![1] }).await.unwrap().payload, vec![1]);
+        client.close().await.unwrap();
+        server.close().await.unwrap();
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn oversize_requests_are_refused_and_the_server_goes_on() {
+    bounded(async {
+        let settings = ZenohSettings { max_message_bytes: 1024, ..settings() };
+        let server = serve_fake(Fake::new("a", &[]), &settings).await;
+        let client = ZenohClient::connect(server.locators()).await.unwrap().with_timeout(Duration::from_secs(5));
+
+        let big = client.echo(EchoRequest { payload: vec![7; 4000] }).await.unwrap_err();
+        match &big {
+            ClientError::Status { code, message } => {
+                assert_eq!(*code, code::RESOURCE_EXHAUSTED);
+                assert!(message.contains("exceeds the limit of 1024"), "{message}");
+            }
+            other => panic!("expected RESOURCE_EXHAUSTED, got {other:?}"),
+        }
+        assert_eq!(client.echo(EchoRequest { payload: vec![7; 1000] }).await.unwrap().payload.len(), 1000);
+
+        client.close().await.unwrap();
+        server.close().await.unwrap();
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_servers_share_a_router() {
+    bounded(async {
+        // Server A is the router; server B joins it as a peer; the client talks to A only.
+        let fake_a = Fake::new("a", &["a-1"]);
+        let fake_b = Fake::new("b", &["b-1"]);
+        let a = serve_fake(Arc::clone(&fake_a), &ZenohSettings { mode: "router".into(), ..settings() }).await;
+        let b_settings = ZenohSettings { connect: a.locators().to_vec(), ..settings() };
+        let b = serve_fake(Arc::clone(&fake_b), &b_settings).await;
+        let client = ZenohClient::connect(a.locators()).await.unwrap().with_timeout(Duration::from_secs(5));
+
+        // B's queryable reaches the router shortly after B connects.
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+        loop {
+            match client.get_session(GetSessionRequest { session_id: "b-1".into() }).await {
+                Ok(r) => {
+                    assert_eq!(r.session.unwrap().session_id, "b-1");
+                    break;
+                }
+                Err(e) if e.code() == Some(code::NOT_FOUND) && tokio::time::Instant::now() < deadline => {
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                Err(e) => panic!("b-1 never found: {e}"),
+            }
+        }
+        let a1 = client.get_session(GetSessionRequest { session_id: "a-1".into() }).await.unwrap();
+        assert_eq!(a1.session.unwrap().session_id, "a-1");
+        let err = client.act(ActRequest { session_id: "b-1".into(), episode_id: "bad".into(), ..Default::default() });
+        assert_eq!(err.await.unwrap_err().code(), Some(code::INVALID_ARGUMENT), "B's error wins over A's NOT_FOUND");
+        let missing = client.get_session(GetSessionRequest { session_id: "c-1".into() }).await.unwrap_err();
+        assert_eq!(missing.code(), Some(code::NOT_FOUND));
+
+        // A create keeps one session even if both servers saw it (the duplicates are closed).
+        for _ in 0..3 {
+            client.create_session(CreateSessionRequest::default()).await.unwrap();
+        }
+        let open = fake_a.sessions.lock().unwrap().len() + fake_b.sessions.lock().unwrap().len();
+        assert_eq!(open, 2 + 3);
+        // The list is every server's.
+        let listed = client.list_sessions(ListSessionsRequest {}).await.unwrap();
+        assert_eq!(listed.sessions.len(), 5);
+        assert!(
+            listed.sessions.iter().any(|s| s.session_id == "a-1")
+                && listed.sessions.iter().any(|s| s.session_id == "b-1")
+        );
+        // A batch is answered per item by the server that holds the item's session.
+        let step =
+            |id: &str, ep: &str| ActRequest { session_id: id.into(), episode_id: ep.into(), ..Default::default() };
+        let batch = ActBatchRequest {
+            requests: vec![step("b-1", "e1"), step("a-1", "e2"), step("c-1", "e3"), step("b-1", "bad")],
+        };
+        let results = client.act_batch(batch).await.unwrap().results;
+        let codes: Vec<u32> = results
+            .iter()
+            .map(|r| match r.result.as_ref().unwrap() {
+                act_result::Result::Response(_) => 0,
+                act_result::Result::Error(e) => e.code,
+            })
+            .collect();
+        assert_eq!(codes, vec![0, 0, code::NOT_FOUND, code::INVALID_ARGUMENT]);
+        // Every server checkpoints.
+        let ckpt = client.checkpoint(CheckpointRequest {}).await.unwrap();
+        assert!(ckpt.path.contains("/nowhere/a.ckpt") && ckpt.path.contains("/nowhere/b.ckpt"), "{}", ckpt.path);
+
+        client.close().await.unwrap();
+        b.close().await.unwrap();
+        a.close().await.unwrap();
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn no_server_is_a_transport_error() {
+    bounded(async {
+        // Nothing listens on a port that was just free: connecting fails fast.
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let err = ZenohClient::connect(&[format!("tcp/127.0.0.1:{port}")]).await.unwrap_err();
+        assert!(matches!(err, ClientError::Transport(_)), "{err:?}");
+
+        // A session that reaches no server: the call ends with "no reply", without waiting out the timeout.
+        let mut config = zenoh::Config::default();
+        for (k, v) in
+            [("listen/endpoints", "[]"), ("scouting/multicast/enabled", "false"), ("scouting/gossip/enabled", "false")]
+        {
+            config.insert_json5(k, v).unwrap();
+        }
+        let lonely = zenoh::open(config).await.unwrap();
+        let client = ZenohClient::from_session(lonely).with_timeout(Duration::from_secs(20));
+        let started = std::time::Instant::now();
+        let err = client.echo(EchoRequest::default()).await.unwrap_err();
+        match &err {
+            ClientError::Transport(m) => assert!(m.contains("no reply from grl/v1/echo"), "{m}"),
+            other => panic!("expected a transport error, got {other:?}"),
+        }
+        assert!(started.elapsed() < Duration::from_secs(10), "no queryable: the query ends at once");
+        client.close().await.unwrap();
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_taken_port_is_an_open_error() {
+    bounded(async {
+        let first = serve_fake(Fake::new("a", &[]), &settings()).await;
+        let taken = ZenohSettings { listen: first.locators().to_vec(), ..ZenohSettings::default() };
+        match start(Fake::new("b", &[]), &taken).await {
+            Err(grl_server::transport::zenoh::ZenohError::Open(_)) => {}
+            other => panic!("expected an open error, got {:?}", other.map(|s| s.locators().to_vec())),
+        }
+        first.close().await.unwrap();
+    })
+    .await;
+}
