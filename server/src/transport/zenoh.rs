@@ -52,7 +52,7 @@
 //! Zenoh needs a multi-threaded tokio runtime (`#[tokio::main]`, or
 //! `#[tokio::test(flavor = "multi_thread")]`).
 
-use crate::service::{Code, GrlService, ServiceError, ServiceResult};
+use crate::service::{GrlService, ServiceError, ServiceResult};
 use crate::transport::{DEFAULT_MAX_MESSAGE_BYTES, dispatch};
 use grl_proto::keys::{self, Op};
 use prost::Message;
@@ -61,7 +61,6 @@ use std::str::FromStr;
 use std::sync::Arc;
 use zenoh::bytes::Encoding;
 use zenoh::config::EndPoint;
-use zenoh::handlers::FifoChannelHandler;
 use zenoh::query::{Query, Queryable};
 
 /// The settings of the Zenoh transport (the `[zenoh]` table of the server configuration).
@@ -245,8 +244,7 @@ fn resolve_port_zero(endpoint: &str) -> Result<String, ZenohError> {
 pub struct ZenohServer {
     session: zenoh::Session,
     locators: Vec<String>,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    task: Option<tokio::task::JoinHandle<()>>,
+    queryable: Option<Queryable<()>>,
 }
 
 impl ZenohServer {
@@ -270,12 +268,9 @@ impl ZenohServer {
     ///
     /// [`ZenohError::Close`] when zenoh fails to close the session.
     pub async fn close(mut self) -> Result<(), ZenohError> {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
-        }
-        if let Some(task) = self.task.take() {
-            if let Err(e) = task.await {
-                tracing::warn!(error = %e, "zenoh query task ended abnormally");
+        if let Some(q) = self.queryable.take() {
+            if let Err(e) = q.undeclare().await {
+                tracing::debug!(error = %e, "undeclaring the zenoh queryable");
             }
         }
         self.session.close().await.map_err(|e| ZenohError::Close(e.to_string()))?;
@@ -301,15 +296,18 @@ pub async fn start(service: Arc<dyn GrlService>, settings: &ZenohSettings) -> Re
     let locators = if resolved.mode == "client" { Vec::new() } else { resolved.listen.clone() };
     let session = zenoh::open(config).await.map_err(|e| ZenohError::Open(e.to_string()))?;
     let key = format!("{}/**", keys::PREFIX);
-    let queryable = match session.declare_queryable(key.as_str()).complete(true).await {
+    // Queries are answered in zenoh's callback, on zenoh's own threads: no channel or task hop
+    // on the request path. Only checkpoints (file I/O) move to tokio's blocking pool.
+    let runtime = tokio::runtime::Handle::current();
+    let max_bytes = resolved.max_message_bytes;
+    let handler = move |query: Query| answer(&service, &runtime, query, max_bytes);
+    let queryable = match session.declare_queryable(key.as_str()).complete(true).callback(handler).await {
         Ok(q) => q,
         Err(e) => {
             let _ = session.close().await;
             return Err(ZenohError::Declare { key, message: e.to_string() });
         }
     };
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel();
-    let task = tokio::spawn(answer_queries(service, queryable, resolved.max_message_bytes, stop_rx));
     tracing::info!(
         mode = %resolved.mode,
         locators = ?locators,
@@ -317,7 +315,7 @@ pub async fn start(service: Arc<dyn GrlService>, settings: &ZenohSettings) -> Re
         zid = %session.zid(),
         "zenoh transport serving {key}"
     );
-    Ok(ZenohServer { session, locators, stop: Some(stop_tx), task: Some(task) })
+    Ok(ZenohServer { session, locators, queryable: Some(queryable) })
 }
 
 /// Serves Zenoh until `shutdown` resolves, then closes the session. When `settings.enabled` is
@@ -342,47 +340,24 @@ pub async fn serve(
     server.close().await
 }
 
-/// The query loop: one query at a time inline (service calls are microseconds), `Checkpoint` on
-/// the blocking pool (file I/O).
-async fn answer_queries(
-    service: Arc<dyn GrlService>,
-    queryable: Queryable<FifoChannelHandler<Query>>,
-    max_bytes: usize,
-    mut stop: tokio::sync::oneshot::Receiver<()>,
-) {
-    loop {
-        let query = tokio::select! {
-            _ = &mut stop => break,
-            query = queryable.recv_async() => match query {
-                Ok(query) => query,
-                Err(_) => break,
-            },
-        };
-        let key = query.key_expr().as_str().to_owned();
-        let (op, result) = match route(&key) {
-            Err(e) => (None, Err(e)),
-            Ok((Op::Checkpoint, session_id)) => {
-                let service = Arc::clone(&service);
-                tokio::spawn(async move {
-                    let bytes = payload(&query);
-                    let result = tokio::task::spawn_blocking(move || {
-                        call(&*service, Op::Checkpoint, &session_id, bytes.as_deref(), max_bytes)
-                    })
-                    .await
-                    .unwrap_or_else(|e| Err(ServiceError::new(Code::Internal, format!("checkpoint task failed: {e}"))));
-                    respond(&query, &key, Some(Op::Checkpoint), result).await;
-                });
-                continue;
-            }
-            Ok((op, session_id)) => {
+/// Answers one query (called by zenoh for every query on `grl/v1/**`).
+fn answer(service: &Arc<dyn GrlService>, runtime: &tokio::runtime::Handle, query: Query, max_bytes: usize) {
+    let key = query.key_expr().as_str().to_owned();
+    match route(&key) {
+        Err(e) => respond(&query, &key, None, Err(e)),
+        Ok((Op::Checkpoint, session_id)) => {
+            let service = Arc::clone(service);
+            runtime.spawn_blocking(move || {
                 let bytes = payload(&query);
-                (Some(op), call(&*service, op, &session_id, bytes.as_deref(), max_bytes))
-            }
-        };
-        respond(&query, &key, op, result).await;
-    }
-    if let Err(e) = queryable.undeclare().await {
-        tracing::debug!(error = %e, "undeclaring the zenoh queryable");
+                let result = call(&*service, Op::Checkpoint, &session_id, bytes.as_deref(), max_bytes);
+                respond(&query, &key, Some(Op::Checkpoint), result);
+            });
+        }
+        Ok((op, session_id)) => {
+            let bytes = payload(&query);
+            let result = call(&**service, op, &session_id, bytes.as_deref(), max_bytes);
+            respond(&query, &key, Some(op), result);
+        }
     }
 }
 
@@ -425,16 +400,17 @@ fn call(
 }
 
 /// Sends the reply (or the error reply) of one query.
-async fn respond(query: &Query, key: &str, op: Option<Op>, result: ServiceResult<Vec<u8>>) {
+fn respond(query: &Query, key: &str, op: Option<Op>, result: ServiceResult<Vec<u8>>) {
+    use zenoh::Wait;
     let sent = match result {
         Ok(bytes) => {
             tracing::debug!(key, op = op.map(Op::name), bytes = bytes.len(), "zenoh query answered");
-            query.reply(query.key_expr().clone(), bytes).encoding(Encoding::APPLICATION_PROTOBUF).await
+            query.reply(query.key_expr().clone(), bytes).encoding(Encoding::APPLICATION_PROTOBUF).wait()
         }
         Err(e) => {
             let code = e.code.number();
             tracing::debug!(key, op = op.map(Op::name), code, message = %e.message, "zenoh query failed");
-            query.reply_err(e.to_proto().encode_to_vec()).encoding(Encoding::APPLICATION_PROTOBUF).await
+            query.reply_err(e.to_proto().encode_to_vec()).encoding(Encoding::APPLICATION_PROTOBUF).wait()
         }
     };
     if let Err(e) = sent {
