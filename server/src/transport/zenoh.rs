@@ -421,6 +421,7 @@ fn respond(query: &Query, key: &str, op: Option<Op>, result: ServiceResult<Vec<u
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::service::Code;
 
     #[test]
     fn default_settings_make_a_config() {

@@ -1,0 +1,179 @@
+//! The gRPC transport: [`GrpcClient`] over a tonic [`Channel`].
+
+use crate::{ClientError, ClientResult, GrlClient, code};
+use grl_proto::v1::grl_service_client::GrlServiceClient;
+use grl_proto::v1::{
+    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
+    CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
+    GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, ReportReturnRequest,
+    ReportReturnResponse,
+};
+use prost::Message;
+use std::time::Duration;
+use tonic::transport::{Channel, Endpoint};
+
+/// Default limit on an encoded request or response, in bytes (4 MiB, gRPC's default and the
+/// server's).
+pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 4 * 1024 * 1024;
+
+/// How long [`GrpcClient::connect`] waits for the TCP connection.
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// A client of `grl.v1.GrlService` over gRPC. Cloning is cheap and clones share one HTTP/2
+/// connection (which reconnects by itself after the server restarts).
+#[derive(Debug, Clone)]
+pub struct GrpcClient {
+    inner: GrlServiceClient<Channel>,
+    max_message_bytes: usize,
+}
+
+impl GrpcClient {
+    /// Connects to `addr`: `host:port` (e.g. `127.0.0.1:50051`) or a URI (`http://host:port`).
+    /// Fails with [`ClientError::Transport`] if the address is malformed or nothing answers.
+    pub async fn connect(addr: &str) -> ClientResult<Self> {
+        let uri = if addr.contains("://") { addr.to_string() } else { format!("http://{addr}") };
+        let endpoint = Endpoint::from_shared(uri)
+            .map_err(|e| ClientError::Transport(format!("bad gRPC address '{addr}': {}", error_chain(&e))))?
+            .tcp_nodelay(true)
+            .connect_timeout(CONNECT_TIMEOUT);
+        let channel = endpoint.connect().await.map_err(|e| {
+            ClientError::Transport(format!("cannot connect to gRPC server {addr}: {}", error_chain(&e)))
+        })?;
+        Ok(Self::new(channel))
+    }
+
+    /// A client over an existing channel (e.g. one made with `Endpoint::connect_lazy`).
+    #[must_use]
+    pub fn new(channel: Channel) -> Self {
+        GrpcClient { inner: GrlServiceClient::new(channel), max_message_bytes: 0 }
+            .with_max_message_bytes(DEFAULT_MAX_MESSAGE_BYTES)
+    }
+
+    /// Sets the largest request this client sends and the largest response it accepts, in bytes.
+    /// A larger request fails locally with `RESOURCE_EXHAUSTED` without being sent; the server has
+    /// its own limit.
+    #[must_use]
+    pub fn with_max_message_bytes(mut self, max_message_bytes: usize) -> Self {
+        self.max_message_bytes = max_message_bytes;
+        self.inner =
+            self.inner.max_decoding_message_size(max_message_bytes).max_encoding_message_size(max_message_bytes);
+        self
+    }
+
+    /// The current message-size limit, in bytes.
+    #[must_use]
+    pub fn max_message_bytes(&self) -> usize {
+        self.max_message_bytes
+    }
+
+    fn check_size(&self, op: &str, req: &impl Message) -> ClientResult<()> {
+        let len = req.encoded_len();
+        if len > self.max_message_bytes {
+            return Err(ClientError::Status {
+                code: code::RESOURCE_EXHAUSTED,
+                message: format!(
+                    "{op}: request of {len} bytes exceeds the client's limit of {}",
+                    self.max_message_bytes
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// `e` and its sources, joined by `": "` (tonic's own `Display` is often just "transport error").
+fn error_chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        let text = s.to_string();
+        if !out.contains(&text) {
+            out.push_str(": ");
+            out.push_str(&text);
+        }
+        source = s.source();
+    }
+    out
+}
+
+/// Maps a tonic [`tonic::Status`] to a [`ClientError`]: a status the server sent keeps its code
+/// and message; one that tonic made from an I/O or HTTP/2 failure (it carries a source error) is
+/// a [`ClientError::Transport`]. tonic's local `OUT_OF_RANGE` "message length too large" (a
+/// response over this client's limit) is reported as `RESOURCE_EXHAUSTED`, like the server does.
+#[must_use]
+pub fn from_status(status: tonic::Status) -> ClientError {
+    use std::error::Error as _;
+    if let Some(source) = status.source() {
+        return ClientError::Transport(format!("{:?}: {}: {}", status.code(), status.message(), error_chain(source)));
+    }
+    let number = i32::from(status.code()) as u32;
+    if status.code() == tonic::Code::OutOfRange && status.message().contains("message length too large") {
+        return ClientError::Status { code: code::RESOURCE_EXHAUSTED, message: status.message().to_string() };
+    }
+    ClientError::Status { code: number, message: status.message().to_string() }
+}
+
+macro_rules! unary {
+    ($($name:ident($req:ty) -> $resp:ty;)*) => {
+        impl GrlClient for GrpcClient {
+            $(
+                async fn $name(&self, req: $req) -> ClientResult<$resp> {
+                    self.check_size(stringify!($name), &req)?;
+                    let mut inner = self.inner.clone();
+                    inner.$name(req).await.map(tonic::Response::into_inner).map_err(from_status)
+                }
+            )*
+        }
+    };
+}
+
+unary! {
+    create_session(CreateSessionRequest) -> CreateSessionResponse;
+    get_session(GetSessionRequest) -> GetSessionResponse;
+    list_sessions(ListSessionsRequest) -> ListSessionsResponse;
+    close_session(CloseSessionRequest) -> CloseSessionResponse;
+    act(ActRequest) -> ActResponse;
+    act_batch(ActBatchRequest) -> ActBatchResponse;
+    report_return(ReportReturnRequest) -> ReportReturnResponse;
+    checkpoint(CheckpointRequest) -> CheckpointResponse;
+    echo(EchoRequest) -> EchoResponse;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_mapping() {
+        let e = from_status(tonic::Status::invalid_argument("state part 0: not unit"));
+        assert_eq!(e, ClientError::Status { code: code::INVALID_ARGUMENT, message: "state part 0: not unit".into() });
+        let e = from_status(tonic::Status::unavailable("every candidate is in flight"));
+        assert_eq!(e.code(), Some(code::UNAVAILABLE));
+        let e = from_status(tonic::Status::out_of_range(
+            "Error, decoded message length too large: found 9 bytes, the limit is: 8 bytes",
+        ));
+        assert_eq!(e.code(), Some(code::RESOURCE_EXHAUSTED));
+        let io = std::io::Error::new(std::io::ErrorKind::ConnectionReset, "reset by peer");
+        let e = from_status(tonic::Status::from_error(Box::new(io)));
+        assert!(matches!(&e, ClientError::Transport(m) if m.contains("reset by peer")), "{e:?}");
+    }
+
+    #[tokio::test]
+    async fn connect_failures_are_transport_errors() {
+        // Bind and drop to get a port nobody listens on.
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let e = GrpcClient::connect(&format!("127.0.0.1:{port}")).await.unwrap_err();
+        assert!(matches!(e, ClientError::Transport(_)), "{e:?}");
+        let e = GrpcClient::connect("http://[not an address").await.unwrap_err();
+        assert!(matches!(e, ClientError::Transport(_)), "{e:?}");
+    }
+
+    #[tokio::test]
+    async fn oversize_requests_fail_locally() {
+        let channel = Endpoint::from_static("http://127.0.0.1:9").connect_lazy();
+        let client = GrpcClient::new(channel).with_max_message_bytes(16);
+        assert_eq!(client.max_message_bytes(), 16);
+        let e = client.echo(EchoRequest { payload: vec![0; 64] }).await.unwrap_err();
+        assert_eq!(e.code(), Some(code::RESOURCE_EXHAUSTED), "{e:?}");
+    }
+}

@@ -1,0 +1,462 @@
+//! `grl-server`: the G-RL training server (a thin binary over the `grl-server` library).
+
+use anyhow::{Context as _, bail};
+use clap::Parser;
+use grl_server::config::{ServerConfig, ZENOH_MODES};
+use grl_server::engine::{Engine, EngineConfig};
+use grl_server::record::{Recorder, RecorderConfig};
+use grl_server::service::GrlService;
+use grl_server::transport::{grpc, zenoh};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use tokio::sync::watch;
+use tracing_subscriber::EnvFilter;
+
+const ABOUT: &str = "G-RL training server: learns manifold-valued actions (unit quaternions, SPD matrices) \
+                     for rollout workers over gRPC and Zenoh";
+
+const LONG_ABOUT: &str = "\
+G-RL training server. It keeps training sessions -- an action space that is a product of
+S^3 (unit quaternions), SPD(d) and R^n, a linear policy and a learner (CMA-ES, PoWER, or
+`external` for an algorithm the client runs, such as SB3's SAC/PPO) -- and serves
+Act / ReportReturn to rollout workers anywhere.
+
+Transports (both serve the same grl.v1.GrlService with the same protobuf messages):
+  gRPC   grl.v1.GrlService on --grpc-listen (default 127.0.0.1:50051), with grpc.health.v1
+         and server reflection, so `grpcurl -plaintext 127.0.0.1:50051 list` works.
+  Zenoh  queryables on the key expressions grl/v1/<op> (create_session, list_sessions,
+         act_batch, checkpoint, echo) and grl/v1/sessions/<session_id>/<op> (act,
+         report_return, get_session, close_session); errors are reply_err carrying an encoded
+         grl.v1.Error. Mode peer, client or router; across machines, point workers and
+         servers at a zenoh router with --zenoh-connect.
+
+Recordings: one MCAP file per run (rotated by size) in --record-dir (default ./recordings),
+with every session event, act, return and learner update and their protobuf schemas (open it
+in Foxglove or with Python's mcap reader). Checkpoints of all sessions go to --checkpoint
+(default <record dir>/checkpoint.json) every --checkpoint-interval seconds, after each
+learner generation, and on shutdown; --resume FILE continues the sessions of a checkpoint.
+
+Settings come from --config FILE (TOML, every key optional) and the flags below, which
+override it. Each listening endpoint is printed to stdout as
+`grl-server: gRPC listening on ADDR` / `grl-server: zenoh listening on ENDPOINT`; logs go to
+stderr. SIGINT/SIGTERM stops accepting, writes a final checkpoint, closes the recording and
+exits 0 (a second signal exits at once).";
+
+/// Command line; every flag overrides the config file.
+#[derive(Debug, Parser)]
+#[command(name = "grl-server", version, about = ABOUT, long_about = LONG_ABOUT)]
+struct Cli {
+    /// TOML config file (keys: log, [grpc], [zenoh], [recording], [sessions]).
+    #[arg(long, short = 'c', value_name = "FILE", env = "GRL_SERVER_CONFIG")]
+    config: Option<PathBuf>,
+
+    /// gRPC listen address (port 0 picks a free port; the real one is printed).
+    #[arg(long, value_name = "ADDR", conflicts_with = "no_grpc")]
+    grpc_listen: Option<SocketAddr>,
+
+    /// Do not serve gRPC.
+    #[arg(long)]
+    no_grpc: bool,
+
+    /// Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; replaces the config's list).
+    #[arg(long, value_name = "ENDPOINT", conflicts_with = "no_zenoh")]
+    zenoh_listen: Vec<String>,
+
+    /// Zenoh endpoint (router or peer) to connect to (repeatable; replaces the config's list).
+    #[arg(long, value_name = "ENDPOINT", conflicts_with = "no_zenoh")]
+    zenoh_connect: Vec<String>,
+
+    /// Zenoh session mode.
+    #[arg(long, value_name = "MODE", value_parser = ZENOH_MODES, conflicts_with = "no_zenoh")]
+    zenoh_mode: Option<String>,
+
+    /// Do not serve Zenoh.
+    #[arg(long)]
+    no_zenoh: bool,
+
+    /// Directory for the MCAP recordings (created if missing).
+    #[arg(long, value_name = "DIR", conflicts_with = "no_record")]
+    record_dir: Option<PathBuf>,
+
+    /// Do not record.
+    #[arg(long)]
+    no_record: bool,
+
+    /// Episode lease in seconds: an episode silent this long is abandoned and its candidate reissued.
+    #[arg(long, value_name = "SECS")]
+    lease: Option<f64>,
+
+    /// Checkpoint file (default: <record dir>/checkpoint.json).
+    #[arg(long, value_name = "FILE")]
+    checkpoint: Option<PathBuf>,
+
+    /// Seconds between periodic checkpoints (0 = only after generations and on shutdown).
+    #[arg(long, value_name = "SECS")]
+    checkpoint_interval: Option<f64>,
+
+    /// Continue the sessions saved in this checkpoint file.
+    #[arg(long, value_name = "FILE")]
+    resume: Option<PathBuf>,
+
+    /// Log filter, e.g. info, debug, grl_server=debug,warn (default: RUST_LOG, else the config's `log`).
+    #[arg(long, value_name = "LEVEL")]
+    log: Option<String>,
+}
+
+impl Cli {
+    /// The config file's settings with the flags applied, validated.
+    fn config(&self) -> anyhow::Result<ServerConfig> {
+        let mut c = ServerConfig::load(self.config.as_deref())?;
+        if let Some(addr) = self.grpc_listen {
+            c.grpc.listen = addr;
+            c.grpc.enabled = true;
+        }
+        if self.no_grpc {
+            c.grpc.enabled = false;
+        }
+        if !self.zenoh_listen.is_empty() {
+            c.zenoh.listen.clone_from(&self.zenoh_listen);
+            c.zenoh.enabled = true;
+        }
+        if !self.zenoh_connect.is_empty() {
+            c.zenoh.connect.clone_from(&self.zenoh_connect);
+            c.zenoh.enabled = true;
+        }
+        if let Some(mode) = &self.zenoh_mode {
+            c.zenoh.mode.clone_from(mode);
+            c.zenoh.enabled = true;
+            if mode == "client" && self.zenoh_listen.is_empty() {
+                // A zenoh client does not listen; drop the default endpoint rather than warn.
+                c.zenoh.listen.clear();
+            }
+        }
+        if self.no_zenoh {
+            c.zenoh.enabled = false;
+        }
+        if let Some(dir) = &self.record_dir {
+            c.recording.dir.clone_from(dir);
+            c.recording.enabled = true;
+        }
+        if self.no_record {
+            c.recording.enabled = false;
+        }
+        if let Some(lease) = self.lease {
+            c.sessions.lease_secs = lease;
+        }
+        if let Some(path) = &self.checkpoint {
+            c.sessions.checkpoint_path = Some(path.clone());
+        }
+        if let Some(secs) = self.checkpoint_interval {
+            c.sessions.checkpoint_interval_secs = secs;
+        }
+        if let Some(log) = &self.log {
+            c.log.clone_from(log);
+        }
+        c.validate().map_err(|m| anyhow::anyhow!("invalid settings: {m}"))?;
+        if !c.grpc.enabled && !c.zenoh.enabled {
+            bail!("both transports are disabled (--no-grpc and --no-zenoh): nothing to serve");
+        }
+        Ok(c)
+    }
+}
+
+/// The log filter: `--log`, else `RUST_LOG`, else the config's `log`.
+fn init_tracing(flag: Option<&str>, config_log: &str) -> anyhow::Result<()> {
+    let filter = match (flag, std::env::var("RUST_LOG").ok().filter(|s| !s.trim().is_empty())) {
+        (Some(f), _) => EnvFilter::try_new(f).with_context(|| format!("bad --log filter '{f}'"))?,
+        (None, Some(env)) => EnvFilter::try_new(&env).with_context(|| format!("bad RUST_LOG filter '{env}'"))?,
+        (None, None) => EnvFilter::try_new(config_log).with_context(|| format!("bad log filter '{config_log}'"))?,
+    };
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_target(false)
+        .init();
+    Ok(())
+}
+
+/// SIGINT and SIGTERM, installed up front so that a signal arriving right after the listening
+/// lines are printed is already handled (not the default "terminate").
+struct Signals {
+    #[cfg(unix)]
+    interrupt: tokio::signal::unix::Signal,
+    #[cfg(unix)]
+    terminate: tokio::signal::unix::Signal,
+}
+
+impl Signals {
+    fn install() -> anyhow::Result<Signals> {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{SignalKind, signal};
+            Ok(Signals {
+                interrupt: signal(SignalKind::interrupt()).context("cannot handle SIGINT")?,
+                terminate: signal(SignalKind::terminate()).context("cannot handle SIGTERM")?,
+            })
+        }
+        #[cfg(not(unix))]
+        Ok(Signals {})
+    }
+
+    /// The next signal's name.
+    async fn next(&mut self) -> &'static str {
+        #[cfg(unix)]
+        {
+            tokio::select! {
+                _ = self.interrupt.recv() => "SIGINT",
+                _ = self.terminate.recv() => "SIGTERM",
+            }
+        }
+        #[cfg(not(unix))]
+        {
+            let _ = tokio::signal::ctrl_c().await;
+            "Ctrl-C"
+        }
+    }
+}
+
+/// Writes a checkpoint off the async threads, unless no session ever existed in this run (so a
+/// restart without `--resume` does not overwrite the previous run's checkpoint with nothing).
+async fn checkpoint(engine: &Arc<Engine>, had_sessions: &AtomicBool, why: &str) {
+    let engine = Arc::clone(engine);
+    let any_now = tokio::task::spawn_blocking({
+        let engine = Arc::clone(&engine);
+        move || engine.list_sessions(grl_proto::v1::ListSessionsRequest {}).is_ok_and(|r| !r.sessions.is_empty())
+    })
+    .await
+    .unwrap_or(false);
+    if any_now {
+        had_sessions.store(true, Ordering::Relaxed);
+    }
+    if !had_sessions.load(Ordering::Relaxed) {
+        tracing::debug!("{why} checkpoint skipped: no sessions yet");
+        return;
+    }
+    match tokio::task::spawn_blocking(move || engine.write_checkpoint()).await {
+        Ok(Ok(r)) => tracing::info!(path = %r.path, sessions = r.sessions, "{why} checkpoint written"),
+        Ok(Err(e)) => tracing::warn!("{why} checkpoint failed: {e}"),
+        Err(e) => tracing::warn!("{why} checkpoint task failed: {e}"),
+    }
+}
+
+fn create_dir(dir: &Path, what: &str) -> anyhow::Result<()> {
+    if dir.as_os_str().is_empty() {
+        return Ok(());
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the {what} directory {}", dir.display()))
+}
+
+async fn run(cli: Cli, config: ServerConfig) -> anyhow::Result<()> {
+    let signals = Signals::install()?;
+    // Bind first: a port in use is reported before anything is created on disk.
+    let grpc_listener = if config.grpc.enabled {
+        let addr = config.grpc.listen;
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("cannot listen for gRPC on {addr} (use --grpc-listen ADDR, or --no-grpc)"))?;
+        Some(listener)
+    } else {
+        None
+    };
+
+    let checkpoint_path = config.checkpoint_path();
+    if let Some(parent) = checkpoint_path.parent() {
+        create_dir(parent, "checkpoint")?;
+    }
+    if cli.resume.is_none() && checkpoint_path.exists() {
+        tracing::warn!(
+            "{} exists and will be overwritten once this run has sessions; use --resume {} to continue it",
+            checkpoint_path.display(),
+            checkpoint_path.display()
+        );
+    }
+
+    let recorder = if config.recording.enabled {
+        create_dir(&config.recording.dir, "recording")?;
+        let recorder = Recorder::start(RecorderConfig {
+            dir: config.recording.dir.clone(),
+            max_file_bytes: config.max_file_bytes(),
+            flush_interval: Duration::from_millis(config.recording.flush_interval_ms),
+            ..RecorderConfig::default()
+        })
+        .with_context(|| format!("cannot start recording in {}", config.recording.dir.display()))?;
+        println!("grl-server: recording to {}", config.recording.dir.display());
+        Some(recorder)
+    } else {
+        None
+    };
+
+    // From here on the recording is finished whatever happens.
+    let result = serve(&cli, &config, signals, grpc_listener, checkpoint_path, recorder.clone()).await;
+    if let Some(recorder) = recorder {
+        let finished = tokio::task::spawn_blocking(move || recorder.finish()).await.context("recorder task")?;
+        match finished {
+            Ok(summary) => {
+                let files: Vec<String> = summary.files.iter().map(|f| f.display().to_string()).collect();
+                tracing::info!(messages = summary.messages, dropped = summary.dropped, ?files, "recording finished");
+            }
+            Err(e) => {
+                let e = anyhow::anyhow!(e).context("cannot finish the recording");
+                return Err(match result {
+                    Ok(()) => e,
+                    Err(first) => first.context(format!("{e:#}")),
+                });
+            }
+        }
+    }
+    if result.is_ok() {
+        println!("grl-server: stopped");
+    }
+    result
+}
+
+/// Builds the engine, runs the transports until a signal or a failure, and writes the final
+/// checkpoint.
+async fn serve(
+    cli: &Cli,
+    config: &ServerConfig,
+    mut signals: Signals,
+    grpc_listener: Option<tokio::net::TcpListener>,
+    checkpoint_path: PathBuf,
+    recorder: Option<Recorder>,
+) -> anyhow::Result<()> {
+    let engine_config = EngineConfig {
+        lease: Duration::from_secs_f64(config.sessions.lease_secs),
+        checkpoint_path: Some(checkpoint_path.clone()),
+        checkpoint_on_generation: config.sessions.checkpoint_on_generation,
+        max_sessions: config.sessions.max_sessions,
+        recorder,
+    };
+    let engine = match &cli.resume {
+        Some(from) => {
+            let engine = Engine::resume(engine_config, from)
+                .map_err(|e| anyhow::anyhow!("cannot resume from {}: {}", from.display(), e.message))?;
+            let n = engine.list_sessions(grl_proto::v1::ListSessionsRequest {}).map_or(0, |r| r.sessions.len());
+            println!("grl-server: resumed {n} session(s) from {}", from.display());
+            engine
+        }
+        None => Engine::new(engine_config),
+    };
+    let engine = Arc::new(engine);
+    let service: Arc<dyn GrlService> = engine.clone();
+    let had_sessions = Arc::new(AtomicBool::new(cli.resume.is_some()));
+
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let stopped = move || {
+        let mut rx = stop_rx.clone();
+        async move {
+            let _ = rx.wait_for(|stop| *stop).await;
+        }
+    };
+
+    let mut servers = tokio::task::JoinSet::new();
+    if config.zenoh.enabled {
+        let zenoh_server = zenoh::start(Arc::clone(&service), &config.zenoh).await.context("cannot start Zenoh")?;
+        for endpoint in zenoh_server.locators() {
+            println!("grl-server: zenoh listening on {endpoint}");
+        }
+        for endpoint in &config.zenoh.connect {
+            println!("grl-server: zenoh connecting to {endpoint}");
+        }
+        let stop = stopped();
+        servers.spawn(async move {
+            stop.await;
+            zenoh_server.close().await.context("Zenoh")
+        });
+    }
+    if let Some(listener) = grpc_listener {
+        let addr = listener.local_addr().context("gRPC listener address")?;
+        let (service, max, stop) = (Arc::clone(&service), config.grpc.max_message_bytes, stopped());
+        servers.spawn(async move { grpc::serve_with_listener(service, listener, max, stop).await.context("gRPC") });
+        println!("grl-server: gRPC listening on {addr}");
+    }
+
+    let periodic = (config.sessions.checkpoint_interval_secs > 0.0).then(|| {
+        let (engine, had_sessions) = (Arc::clone(&engine), Arc::clone(&had_sessions));
+        let every = Duration::from_secs_f64(config.sessions.checkpoint_interval_secs);
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            loop {
+                tick.tick().await;
+                checkpoint(&engine, &had_sessions, "periodic").await;
+            }
+        })
+    });
+
+    // Run until a signal, or until a transport fails (then shut down the rest the same way).
+    let mut failure: Option<anyhow::Error> = None;
+    tokio::select! {
+        signal = signals.next() => tracing::info!("{signal}: shutting down"),
+        Some(done) = servers.join_next() => {
+            failure = Some(match done {
+                Ok(Ok(())) => anyhow::anyhow!("a transport stopped unexpectedly"),
+                Ok(Err(e)) => e,
+                Err(e) => anyhow::anyhow!("a transport task failed: {e}"),
+            });
+        }
+    }
+    tokio::spawn(async move {
+        signals.next().await;
+        eprintln!("grl-server: second signal, exiting without a final checkpoint");
+        std::process::exit(130);
+    });
+
+    let _ = stop_tx.send(true);
+    if let Some(p) = periodic {
+        p.abort();
+    }
+    let drain = async {
+        while let Some(done) = servers.join_next().await {
+            match done {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => tracing::warn!("{e:#}"),
+                Err(e) => tracing::warn!("transport task: {e}"),
+            }
+        }
+    };
+    if tokio::time::timeout(Duration::from_secs(10), drain).await.is_err() {
+        tracing::warn!("transports did not stop within 10 s; continuing shutdown");
+        servers.abort_all();
+    }
+
+    checkpoint(&engine, &had_sessions, "final").await;
+    failure.map_or(Ok(()), Err)
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let config = match cli.config() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("grl-server: {e:#}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Err(e) = init_tracing(cli.log.as_deref(), &config.log) {
+        eprintln!("grl-server: {e:#}");
+        return ExitCode::from(2);
+    }
+    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("grl-server: cannot start the async runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = runtime.block_on(run(cli, config));
+    // Do not wait for stray blocking tasks (a stuck checkpoint write) at exit.
+    runtime.shutdown_timeout(Duration::from_secs(1));
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("grl-server: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,431 @@
+//! The server's configuration: a TOML file (every key optional, unknown keys rejected) whose
+//! values the `grl-server` flags override.
+//!
+//! ```toml
+//! log = "info"
+//!
+//! [grpc]
+//! enabled = true
+//! listen = "127.0.0.1:50051"
+//! max_message_bytes = 4194304
+//!
+//! [zenoh]
+//! enabled = true
+//! mode = "peer"                      # or "client", "router"
+//! listen = ["tcp/127.0.0.1:7447"]
+//! connect = []
+//! multicast_scouting = false
+//! max_message_bytes = 4194304
+//!
+//! [recording]
+//! enabled = true
+//! dir = "recordings"
+//! max_file_mb = 256
+//! flush_interval_ms = 1000
+//!
+//! [sessions]
+//! lease_secs = 30.0
+//! max_sessions = 1024
+//! # checkpoint_path = "recordings/checkpoint.json"   # default: <recording.dir>/checkpoint.json
+//! checkpoint_interval_secs = 10.0
+//! checkpoint_on_generation = true
+//! ```
+
+use crate::transport::DEFAULT_MAX_MESSAGE_BYTES;
+use serde::Deserialize;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+/// Everything the `grl-server` binary needs to run.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerConfig {
+    /// The gRPC transport.
+    pub grpc: GrpcConfig,
+    /// The Zenoh transport.
+    pub zenoh: ZenohConfig,
+    /// The MCAP recording of everything that crosses the server.
+    pub recording: RecordingConfig,
+    /// Session limits, leases and checkpoints.
+    pub sessions: SessionsConfig,
+    /// The log filter, in `RUST_LOG` syntax (`info`, `grl_server=debug,warn`, …); `RUST_LOG`
+    /// overrides it.
+    pub log: String,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            grpc: GrpcConfig::default(),
+            zenoh: ZenohConfig::default(),
+            recording: RecordingConfig::default(),
+            sessions: SessionsConfig::default(),
+            log: "info".to_string(),
+        }
+    }
+}
+
+/// The gRPC transport (tonic, with `grpc.health.v1` and server reflection).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GrpcConfig {
+    /// Serve gRPC at all.
+    pub enabled: bool,
+    /// The address to listen on (loopback by default; port 0 picks a free port).
+    pub listen: SocketAddr,
+    /// Largest request or response, in bytes; a larger request fails with `RESOURCE_EXHAUSTED`.
+    pub max_message_bytes: usize,
+}
+
+impl Default for GrpcConfig {
+    fn default() -> Self {
+        GrpcConfig {
+            enabled: true,
+            listen: SocketAddr::from(([127, 0, 0, 1], 50051)),
+            max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+        }
+    }
+}
+
+/// The Zenoh transport (queryables on `grl/v1/<op>` and `grl/v1/sessions/<id>/<op>`): the
+/// transport's own settings type, so the `[zenoh]` table is exactly what
+/// [`crate::transport::zenoh::serve`] takes. Keys: `enabled` (true), `mode` (`"peer"`, or
+/// `"client"`, `"router"`), `listen` (`["tcp/127.0.0.1:7447"]`), `connect` (`[]`),
+/// `multicast_scouting` (false), `max_message_bytes` (4 MiB).
+pub use crate::transport::zenoh::ZenohSettings as ZenohConfig;
+
+/// The Zenoh session modes the server accepts.
+pub const ZENOH_MODES: [&str; 3] = ["peer", "client", "router"];
+
+/// The MCAP recording.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecordingConfig {
+    /// Record at all.
+    pub enabled: bool,
+    /// The directory that receives one MCAP file per run (rotated by size); created if missing.
+    pub dir: PathBuf,
+    /// Start a new file when the current one reaches this size, in MiB.
+    pub max_file_mb: u64,
+    /// Flush buffered messages to disk at least this often, in milliseconds.
+    pub flush_interval_ms: u64,
+}
+
+impl Default for RecordingConfig {
+    fn default() -> Self {
+        RecordingConfig { enabled: true, dir: PathBuf::from("recordings"), max_file_mb: 256, flush_interval_ms: 1000 }
+    }
+}
+
+/// Sessions: limits, leases and checkpoints.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SessionsConfig {
+    /// An episode that sees no `Act` or `ReportReturn` for this long, in seconds, is abandoned and
+    /// its candidate handed to another worker.
+    pub lease_secs: f64,
+    /// At most this many open sessions; `CreateSession` beyond it fails with
+    /// `RESOURCE_EXHAUSTED`.
+    pub max_sessions: usize,
+    /// Where checkpoints are written; `<recording.dir>/checkpoint.json` when absent.
+    pub checkpoint_path: Option<PathBuf>,
+    /// Write a checkpoint this often, in seconds (0 turns periodic checkpoints off).
+    pub checkpoint_interval_secs: f64,
+    /// Also write a checkpoint whenever a learner completes a generation.
+    pub checkpoint_on_generation: bool,
+}
+
+impl Default for SessionsConfig {
+    fn default() -> Self {
+        SessionsConfig {
+            lease_secs: 30.0,
+            max_sessions: 1024,
+            checkpoint_path: None,
+            checkpoint_interval_secs: 10.0,
+            checkpoint_on_generation: true,
+        }
+    }
+}
+
+/// Why a configuration could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {}: {source}", .path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or does not match the schema (unknown key, wrong type).
+    #[error("{}:{line}:{column}: {message}", .path.display())]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line of the offending text (0 when unknown).
+        line: usize,
+        /// 1-based column of the offending text (0 when unknown).
+        column: usize,
+        /// What was wrong and the offending line, e.g.
+        /// ``unknown field `foo`, expected one of … (in `foo = 1`)``.
+        message: String,
+    },
+    /// The values parse but make no sense (e.g. a negative lease).
+    #[error("{}: {message}", .path.as_deref().map_or_else(|| "config".into(), |p| p.display().to_string()))]
+    Invalid {
+        /// The file, if one was read.
+        path: Option<PathBuf>,
+        /// What was wrong, naming the key.
+        message: String,
+    },
+}
+
+impl ServerConfig {
+    /// Loads `path` (every key optional), or the defaults when `path` is `None`, and validates
+    /// the result.
+    ///
+    /// # Errors
+    ///
+    /// [`ConfigError::Read`] when the file cannot be read, [`ConfigError::Parse`] (file, line,
+    /// column, and the offending line) for invalid TOML, an unknown key or a wrong type, and
+    /// [`ConfigError::Invalid`] for values out of range.
+    pub fn load(path: Option<&Path>) -> Result<ServerConfig, ConfigError> {
+        let Some(path) = path else {
+            let config = ServerConfig::default();
+            config.validate().map_err(|message| ConfigError::Invalid { path: None, message })?;
+            return Ok(config);
+        };
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        let config = ServerConfig::parse(&text).map_err(|e| match e {
+            ConfigError::Parse { line, column, message, .. } => {
+                ConfigError::Parse { path: path.to_path_buf(), line, column, message }
+            }
+            ConfigError::Invalid { message, .. } => ConfigError::Invalid { path: Some(path.to_path_buf()), message },
+            read @ ConfigError::Read { .. } => read,
+        })?;
+        Ok(config)
+    }
+
+    /// Parses and validates TOML text (errors name the file as `<config>`).
+    ///
+    /// # Errors
+    ///
+    /// As [`ServerConfig::load`], without `Read`.
+    pub fn parse(text: &str) -> Result<ServerConfig, ConfigError> {
+        let config: ServerConfig = toml::from_str(text).map_err(|e| {
+            let (line, column) = e.span().map_or((0, 0), |span| line_column(text, span.start));
+            let mut message = e.message().trim().to_string();
+            // Name the key: type errors ("invalid socket address syntax") do not.
+            if let Some(source) = line.checked_sub(1).and_then(|i| text.lines().nth(i)).map(str::trim)
+                && !source.is_empty()
+            {
+                message = format!("{message} (in `{source}`)");
+            }
+            ConfigError::Parse { path: PathBuf::from("<config>"), line, column, message }
+        })?;
+        config.validate().map_err(|message| ConfigError::Invalid { path: None, message })?;
+        Ok(config)
+    }
+
+    /// Checks the values that TOML's types cannot (ranges; the Zenoh mode and endpoints, when
+    /// Zenoh is enabled).
+    ///
+    /// # Errors
+    ///
+    /// A message naming the first bad key and its value.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.grpc.max_message_bytes == 0 {
+            return Err("grpc.max_message_bytes must be > 0".into());
+        }
+        if self.zenoh.enabled {
+            crate::transport::zenoh::zenoh_config(&self.zenoh).map_err(|e| format!("[zenoh] {e}"))?;
+        }
+        if !(self.sessions.lease_secs.is_finite() && self.sessions.lease_secs > 0.0) {
+            return Err(format!("sessions.lease_secs is {}; expected a positive number", self.sessions.lease_secs));
+        }
+        if !(self.sessions.checkpoint_interval_secs.is_finite() && self.sessions.checkpoint_interval_secs >= 0.0) {
+            return Err(format!(
+                "sessions.checkpoint_interval_secs is {}; expected a number >= 0 (0 = off)",
+                self.sessions.checkpoint_interval_secs
+            ));
+        }
+        if self.sessions.max_sessions == 0 {
+            return Err("sessions.max_sessions must be > 0".into());
+        }
+        if self.recording.max_file_mb == 0 {
+            return Err("recording.max_file_mb must be > 0".into());
+        }
+        if self.recording.flush_interval_ms == 0 {
+            return Err("recording.flush_interval_ms must be > 0".into());
+        }
+        Ok(())
+    }
+
+    /// Where checkpoints go: `sessions.checkpoint_path`, else `<recording.dir>/checkpoint.json`.
+    #[must_use]
+    pub fn checkpoint_path(&self) -> PathBuf {
+        self.sessions.checkpoint_path.clone().unwrap_or_else(|| self.recording.dir.join("checkpoint.json"))
+    }
+
+    /// The recording's size limit per file, in bytes.
+    #[must_use]
+    pub fn max_file_bytes(&self) -> u64 {
+        self.recording.max_file_mb.saturating_mul(1024 * 1024)
+    }
+}
+
+/// 1-based line and column (in characters) of byte offset `at` in `text`.
+fn line_column(text: &str, at: usize) -> (usize, usize) {
+    let before = text.get(..at).unwrap_or(text);
+    let line = before.matches('\n').count() + 1;
+    let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, column)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults() {
+        let c = ServerConfig::default();
+        assert!(c.grpc.enabled);
+        assert_eq!(c.grpc.listen, "127.0.0.1:50051".parse::<SocketAddr>().unwrap());
+        assert_eq!(c.grpc.max_message_bytes, 4 * 1024 * 1024);
+        assert!(c.zenoh.enabled);
+        assert_eq!(c.zenoh.mode, "peer");
+        assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
+        assert!(c.zenoh.connect.is_empty());
+        assert!(!c.zenoh.multicast_scouting);
+        assert_eq!(c.zenoh.max_message_bytes, 4 * 1024 * 1024);
+        assert!(c.recording.enabled);
+        assert_eq!(c.recording.dir, PathBuf::from("recordings"));
+        assert_eq!(c.recording.max_file_mb, 256);
+        assert_eq!(c.recording.flush_interval_ms, 1000);
+        assert_eq!(c.sessions.lease_secs, 30.0);
+        assert_eq!(c.sessions.max_sessions, 1024);
+        assert_eq!(c.sessions.checkpoint_path, None);
+        assert_eq!(c.sessions.checkpoint_interval_secs, 10.0);
+        assert!(c.sessions.checkpoint_on_generation);
+        assert_eq!(c.log, "info");
+        assert_eq!(c.checkpoint_path(), PathBuf::from("recordings/checkpoint.json"));
+        assert_eq!(c.max_file_bytes(), 256 * 1024 * 1024);
+        // No file, an empty file and an empty table all give the defaults.
+        assert_eq!(ServerConfig::load(None).unwrap(), c);
+        assert_eq!(ServerConfig::parse("").unwrap(), c);
+        assert_eq!(ServerConfig::parse("[grpc]\n").unwrap(), c);
+    }
+
+    const FULL: &str = r#"
+log = "grl_server=debug,warn"
+
+[grpc]
+enabled = false
+listen = "0.0.0.0:6000"
+max_message_bytes = 1048576
+
+[zenoh]
+enabled = true
+mode = "client"
+listen = []
+connect = ["tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447"]
+multicast_scouting = true
+max_message_bytes = 2097152
+
+[recording]
+enabled = false
+dir = "/var/lib/grl/rec"
+max_file_mb = 64
+flush_interval_ms = 250
+
+[sessions]
+lease_secs = 5.5
+max_sessions = 16
+checkpoint_path = "/var/lib/grl/ckpt.json"
+checkpoint_interval_secs = 0
+checkpoint_on_generation = false
+"#;
+
+    #[test]
+    fn full_example_parses() {
+        let c = ServerConfig::parse(FULL).unwrap();
+        assert_eq!(c.log, "grl_server=debug,warn");
+        assert!(!c.grpc.enabled);
+        assert_eq!(c.grpc.listen, "0.0.0.0:6000".parse::<SocketAddr>().unwrap());
+        assert_eq!(c.grpc.max_message_bytes, 1 << 20);
+        assert_eq!(c.zenoh.mode, "client");
+        assert!(c.zenoh.listen.is_empty());
+        assert_eq!(c.zenoh.connect, vec!["tcp/10.0.0.2:7447".to_string(), "tcp/10.0.0.3:7447".to_string()]);
+        assert!(c.zenoh.multicast_scouting);
+        assert_eq!(c.zenoh.max_message_bytes, 2 << 20);
+        assert!(!c.recording.enabled);
+        assert_eq!(c.recording.dir, PathBuf::from("/var/lib/grl/rec"));
+        assert_eq!(c.recording.max_file_mb, 64);
+        assert_eq!(c.recording.flush_interval_ms, 250);
+        assert_eq!(c.sessions.lease_secs, 5.5);
+        assert_eq!(c.sessions.max_sessions, 16);
+        assert_eq!(c.checkpoint_path(), PathBuf::from("/var/lib/grl/ckpt.json"));
+        assert_eq!(c.sessions.checkpoint_interval_secs, 0.0);
+        assert!(!c.sessions.checkpoint_on_generation);
+    }
+
+    #[test]
+    fn the_module_doc_example_parses_to_the_defaults() {
+        let doc = include_str!("config.rs");
+        let example: String = doc
+            .lines()
+            .skip_while(|l| !l.starts_with("//! ```toml"))
+            .skip(1)
+            .take_while(|l| !l.starts_with("//! ```"))
+            .map(|l| l.strip_prefix("//! ").or_else(|| l.strip_prefix("//!")).unwrap_or(l).to_string() + "\n")
+            .collect();
+        assert!(example.contains("[sessions]"));
+        assert_eq!(ServerConfig::parse(&example).unwrap(), ServerConfig::default());
+    }
+
+    #[test]
+    fn unknown_key_is_rejected_with_its_name_and_line() {
+        let text = "[grpc]\nlisten = \"127.0.0.1:1\"\nlisen_port = 3\n";
+        let err = ServerConfig::parse(text).unwrap_err();
+        let shown = err.to_string();
+        assert!(shown.contains("lisen_port"), "{shown}");
+        match err {
+            ConfigError::Parse { line, column, .. } => assert_eq!((line, column), (3, 1), "{shown}"),
+            other => panic!("expected a parse error, got {other:?}"),
+        }
+        let top = ServerConfig::parse("loglevel = \"debug\"\n").unwrap_err().to_string();
+        assert!(top.contains("loglevel"), "{top}");
+    }
+
+    #[test]
+    fn load_names_the_file_and_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("grl.toml");
+        std::fs::write(&path, "[sessions]\nlease_secs = \"long\"\n").unwrap();
+        let shown = ServerConfig::load(Some(&path)).unwrap_err().to_string();
+        assert!(shown.starts_with(&format!("{}:2:", path.display())), "{shown}");
+        let missing = ServerConfig::load(Some(&dir.path().join("nope.toml"))).unwrap_err();
+        assert!(matches!(missing, ConfigError::Read { .. }), "{missing}");
+        std::fs::write(&path, "[grpc]\nlisten = \"127.0.0.1:7000\"\n").unwrap();
+        assert_eq!(ServerConfig::load(Some(&path)).unwrap().grpc.listen.port(), 7000);
+    }
+
+    #[test]
+    fn bad_values_are_rejected() {
+        for (text, needle) in [
+            ("[zenoh]\nmode = \"mesh\"\n", "zenoh mode 'mesh'"),
+            ("[zenoh]\nmode = \"client\"\n", "connect endpoint"),
+            ("[zenoh]\nlisten = [\"udp/1.2.3.4:5\"]\n", "udp"),
+            ("[zenoh]\nenabled = false\nmode = \"mesh\"\n[grpc]\nmax_message_bytes = 0\n", "grpc.max_message_bytes"),
+            ("[sessions]\nlease_secs = -1.0\n", "sessions.lease_secs"),
+            ("[sessions]\ncheckpoint_interval_secs = nan\n", "checkpoint_interval_secs"),
+            ("[grpc]\nmax_message_bytes = 0\n", "grpc.max_message_bytes"),
+            ("[grpc]\nlisten = \"localhost\"\n", "listen"),
+        ] {
+            let shown = ServerConfig::parse(text).unwrap_err().to_string();
+            assert!(shown.contains(needle), "{text:?} -> {shown}");
+        }
+    }
+}

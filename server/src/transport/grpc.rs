@@ -1,0 +1,258 @@
+//! The gRPC adapter: `grl.v1.GrlService` over tonic, plus `grpc.health.v1` and server
+//! reflection (v1 and v1alpha) so that `grpcurl -plaintext 127.0.0.1:50051 list` works.
+//!
+//! Every handler calls the [`GrlService`] directly (microseconds of CPU work); only `Checkpoint`,
+//! which writes a file, runs on tokio's blocking pool. A [`ServiceError`] becomes a
+//! [`tonic::Status`] with the same code number and message. Requests larger than the configured
+//! limit are refused with `RESOURCE_EXHAUSTED` and undecodable ones with `INVALID_ARGUMENT`, as
+//! on Zenoh (tonic itself says `OUT_OF_RANGE` and `INTERNAL`; see [`GrlStatusCodes`]), and the
+//! connection keeps serving.
+
+use crate::service::{GrlService, ServiceError};
+use grl_proto::v1::grl_service_server::{self, GrlServiceServer};
+use grl_proto::v1::{
+    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
+    CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
+    GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, ReportReturnRequest,
+    ReportReturnResponse,
+};
+use std::convert::Infallible;
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::task::{Context, Poll};
+use tonic::codegen::http::{Request as HttpRequest, Response as HttpResponse};
+use tonic::codegen::{BoxFuture, Service};
+use tonic::server::NamedService;
+use tonic::transport::server::TcpIncoming;
+use tonic::{Request, Response, Status};
+
+/// The fully-qualified gRPC name of the service (`grl.v1.GrlService`).
+pub const SERVICE_NAME: &str = grl_service_server::SERVICE_NAME;
+
+/// Why the gRPC server could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum GrpcError {
+    /// The listen address could not be bound (in use, not local, no permission).
+    #[error("cannot listen for gRPC on {addr}: {source}")]
+    Bind {
+        /// The address.
+        addr: SocketAddr,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The reflection service could not be built from the descriptor set.
+    #[error("gRPC reflection: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    /// The server failed while running.
+    #[error("gRPC server: {0}")]
+    Serve(#[from] tonic::transport::Error),
+}
+
+/// `ServiceError` → `Status`, same code number and message.
+#[must_use]
+pub fn to_status(e: ServiceError) -> Status {
+    Status::new(tonic::Code::from_i32(i32::try_from(e.code.number()).unwrap_or(13)), e.message)
+}
+
+/// Serves a [`GrlService`] as tonic's generated `grl.v1.GrlService` server trait.
+#[derive(Clone)]
+pub struct GrpcAdapter {
+    service: Arc<dyn GrlService>,
+}
+
+impl GrpcAdapter {
+    /// An adapter over `service`.
+    pub fn new(service: Arc<dyn GrlService>) -> Self {
+        GrpcAdapter { service }
+    }
+
+    /// The tonic service, with both message-size limits set to `max_message_bytes`, oversize
+    /// requests answered with `RESOURCE_EXHAUSTED` and undecodable ones with `INVALID_ARGUMENT`.
+    #[must_use]
+    pub fn into_server(self, max_message_bytes: usize) -> GrlStatusCodes<GrlServiceServer<GrpcAdapter>> {
+        GrlStatusCodes::new(
+            GrlServiceServer::new(self)
+                .max_decoding_message_size(max_message_bytes)
+                .max_encoding_message_size(max_message_bytes),
+        )
+    }
+}
+
+/// The generated trait's impl: every method but `checkpoint` calls the service directly.
+/// (`async_trait` must see the expanded methods, so the macro emits the whole impl.)
+macro_rules! adapter_impl {
+    ($($name:ident($req:ty) -> $resp:ty;)*) => {
+        #[tonic::async_trait]
+        impl grl_service_server::GrlService for GrpcAdapter {
+            $(
+                async fn $name(&self, request: Request<$req>) -> Result<Response<$resp>, Status> {
+                    self.service.$name(request.into_inner()).map(Response::new).map_err(to_status)
+                }
+            )*
+
+            async fn checkpoint(
+                &self,
+                request: Request<CheckpointRequest>,
+            ) -> Result<Response<CheckpointResponse>, Status> {
+                let service = Arc::clone(&self.service);
+                let req = request.into_inner();
+                match tokio::task::spawn_blocking(move || service.checkpoint(req)).await {
+                    Ok(result) => result.map(Response::new).map_err(to_status),
+                    Err(e) => Err(Status::internal(format!("checkpoint task failed: {e}"))),
+                }
+            }
+        }
+    };
+}
+
+adapter_impl! {
+    create_session(CreateSessionRequest) -> CreateSessionResponse;
+    get_session(GetSessionRequest) -> GetSessionResponse;
+    list_sessions(ListSessionsRequest) -> ListSessionsResponse;
+    close_session(CloseSessionRequest) -> CloseSessionResponse;
+    act(ActRequest) -> ActResponse;
+    act_batch(ActBatchRequest) -> ActBatchResponse;
+    report_return(ReportReturnRequest) -> ReportReturnResponse;
+    echo(EchoRequest) -> EchoResponse;
+}
+
+/// Wraps a tonic service so that the errors tonic raises before a handler runs get the codes
+/// the rest of the server (the [`crate::transport::dispatch`] used by Zenoh) gives them:
+///
+/// - an oversize request: tonic's `OUT_OF_RANGE` "decoded message length too large" becomes
+///   `RESOURCE_EXHAUSTED` (what gRPC's own status-code table and other implementations use);
+/// - bytes that do not decode as the request message: tonic-prost's `INTERNAL` "failed to decode
+///   Protobuf message" becomes `INVALID_ARGUMENT` (the client sent garbage; the server is fine).
+///
+/// Both come back as trailers-only responses (tonic refuses an oversize request from its length
+/// prefix, before reading the body); only such a response's `grpc-status`/`grpc-message` headers
+/// are rewritten, and the message gains the method path. Handlers never produce `OUT_OF_RANGE`,
+/// and their `INTERNAL` messages do not start with prost's wording, so they pass unchanged.
+#[derive(Debug, Clone)]
+pub struct GrlStatusCodes<S> {
+    inner: S,
+}
+
+impl<S> GrlStatusCodes<S> {
+    /// Wraps `inner`.
+    pub fn new(inner: S) -> Self {
+        GrlStatusCodes { inner }
+    }
+}
+
+impl<S: NamedService> NamedService for GrlStatusCodes<S> {
+    const NAME: &'static str = S::NAME;
+}
+
+impl<S, B, RB> Service<HttpRequest<B>> for GrlStatusCodes<S>
+where
+    S: Service<HttpRequest<B>, Response = HttpResponse<RB>, Error = Infallible>,
+    S::Future: Send + 'static,
+    RB: Send + 'static,
+{
+    type Response = HttpResponse<RB>;
+    type Error = Infallible;
+    type Future = BoxFuture<Self::Response, Self::Error>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, req: HttpRequest<B>) -> Self::Future {
+        let path = req.uri().path().to_string();
+        let fut = self.inner.call(req);
+        Box::pin(async move {
+            let mut response = fut.await?;
+            let headers = response.headers_mut();
+            let code = headers.get("grpc-status").map(|v| v.as_bytes().to_vec());
+            let rewritten = match code.as_deref() {
+                Some(b"11") | Some(b"13") => Status::from_header_map(headers).and_then(|status| {
+                    let message = status.message();
+                    if status.code() == tonic::Code::OutOfRange && message.contains("message length too large") {
+                        let what = message.replace("Error, decoded message length too large", "request too large");
+                        Some(Status::resource_exhausted(format!("{path}: {what}")))
+                    } else if status.code() == tonic::Code::Internal
+                        && message.starts_with("failed to decode Protobuf message")
+                    {
+                        Some(Status::invalid_argument(format!("{path}: malformed request bytes: {message}")))
+                    } else {
+                        None
+                    }
+                }),
+                _ => None,
+            };
+            if let Some(status) = rewritten {
+                headers.remove("grpc-message");
+                headers.remove("grpc-status-details-bin");
+                // Only fails for a message that cannot be percent-encoded, which ours can.
+                let _ = status.add_header(headers);
+            }
+            Ok(response)
+        })
+    }
+}
+
+/// Binds `addr` and serves `service` there until `shutdown` completes (see
+/// [`serve_with_listener`]).
+///
+/// # Errors
+///
+/// [`GrpcError::Bind`] when `addr` cannot be bound (e.g. the port is in use); otherwise as
+/// [`serve_with_listener`].
+pub async fn serve(
+    service: Arc<dyn GrlService>,
+    addr: SocketAddr,
+    max_message_bytes: usize,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), GrpcError> {
+    let listener = tokio::net::TcpListener::bind(addr).await.map_err(|source| GrpcError::Bind { addr, source })?;
+    serve_with_listener(service, listener, max_message_bytes, shutdown).await
+}
+
+/// Serves `service` on an already-bound `listener` until `shutdown` completes: `grl.v1.GrlService`
+/// (both message limits `max_message_bytes`), `grpc.health.v1.Health` (`grl.v1.GrlService` and
+/// the server as a whole SERVING until shutdown begins) and server reflection v1 and v1alpha over
+/// the `grl.v1` and health descriptors. `TCP_NODELAY` is on. On shutdown the server stops
+/// accepting, lets in-flight calls finish, and returns.
+///
+/// # Errors
+///
+/// [`GrpcError::Reflection`] if the descriptor set is unusable, [`GrpcError::Serve`] if the server
+/// fails while running.
+pub async fn serve_with_listener(
+    service: Arc<dyn GrlService>,
+    listener: tokio::net::TcpListener,
+    max_message_bytes: usize,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), GrpcError> {
+    let local = listener.local_addr().map_or_else(|_| "?".to_string(), |a| a.to_string());
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_service_status(SERVICE_NAME, tonic_health::ServingStatus::Serving).await;
+
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(grl_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_v1 = reflection().build_v1()?;
+    let reflection_v1alpha = reflection().build_v1alpha()?;
+
+    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    let addr = local.clone();
+    let shutdown = async move {
+        shutdown.await;
+        tracing::info!(%addr, "gRPC: shutting down");
+        health.set_service_status(SERVICE_NAME, tonic_health::ServingStatus::NotServing).await;
+        health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
+    };
+    tracing::info!(addr = %local, max_message_bytes, "gRPC: serving {SERVICE_NAME}");
+    tonic::transport::Server::builder()
+        .add_service(health_service)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(GrpcAdapter::new(service).into_server(max_message_bytes))
+        .serve_with_incoming_shutdown(incoming, shutdown)
+        .await?;
+    Ok(())
+}
