@@ -242,13 +242,18 @@ impl ServerConfig {
         if self.zenoh.enabled {
             crate::transport::zenoh::zenoh_config(&self.zenoh).map_err(|e| format!("[zenoh] {e}"))?;
         }
-        if !(self.sessions.lease_secs.is_finite() && self.sessions.lease_secs > 0.0) {
-            return Err(format!("sessions.lease_secs is {}; expected a positive number", self.sessions.lease_secs));
-        }
-        if !(self.sessions.checkpoint_interval_secs.is_finite() && self.sessions.checkpoint_interval_secs >= 0.0) {
+        // Both become `Duration`s: between 1 ms and 1e9 s (about 30 years).
+        let usable = |x: f64| (1e-3..=1e9).contains(&x);
+        if !usable(self.sessions.lease_secs) {
             return Err(format!(
-                "sessions.checkpoint_interval_secs is {}; expected a number >= 0 (0 = off)",
-                self.sessions.checkpoint_interval_secs
+                "sessions.lease_secs is {}; expected seconds between 0.001 and 1e9",
+                self.sessions.lease_secs
+            ));
+        }
+        let interval = self.sessions.checkpoint_interval_secs;
+        if !(interval == 0.0 || usable(interval)) {
+            return Err(format!(
+                "sessions.checkpoint_interval_secs is {interval}; expected 0 (off) or seconds between 0.001 and 1e9"
             ));
         }
         if self.sessions.max_sessions == 0 {
@@ -421,6 +426,8 @@ checkpoint_on_generation = false
             ("[zenoh]\nenabled = false\nmode = \"mesh\"\n[grpc]\nmax_message_bytes = 0\n", "grpc.max_message_bytes"),
             ("[sessions]\nlease_secs = -1.0\n", "sessions.lease_secs"),
             ("[sessions]\ncheckpoint_interval_secs = nan\n", "checkpoint_interval_secs"),
+            ("[sessions]\nlease_secs = 1e300\n", "sessions.lease_secs"),
+            ("[sessions]\ncheckpoint_interval_secs = 1e-12\n", "checkpoint_interval_secs"),
             ("[grpc]\nmax_message_bytes = 0\n", "grpc.max_message_bytes"),
             ("[grpc]\nlisten = \"localhost\"\n", "listen"),
         ] {

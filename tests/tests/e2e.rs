@@ -1,0 +1,19 @@
+//! End-to-end tests: each starts the real `grl-server` binary (see `grl_tests::ServerProcess`) on
+//! ephemeral loopback ports and drives it over gRPC and Zenoh with the real clients.
+//!
+//! - `training`: a CMA-ES session trained by concurrent workers to completion over each transport,
+//!   and seen identically through the other transport.
+//! - `resume`: SIGKILL mid-generation and `--resume` lose and double-count nothing (the final
+//!   learner state equals an uninterrupted run's bit for bit).
+//! - `recording`: the MCAP recording survives SIGKILL up to the last `Checkpoint` and is complete
+//!   after SIGTERM (read by the server's reader and by Python's `mcap`).
+//! - `health`: `grpc.health.v1` reports the service SERVING; a bad config file fails the start.
+
+#[path = "e2e/health.rs"]
+mod health;
+#[path = "e2e/recording.rs"]
+mod recording;
+#[path = "e2e/resume.rs"]
+mod resume;
+#[path = "e2e/training.rs"]
+mod training;
