@@ -35,20 +35,14 @@ pub struct BenchPlan {
 /// every `Act` transports to a new L and maps with exp there.
 #[must_use]
 pub fn s3_external_spec() -> pb::SessionSpec {
+    use crate::spec;
     pb::SessionSpec {
         name: "bench-s3-grl".into(),
         action_space: vec![pb::ComponentSpec {
-            manifold: Some(pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Sphere3(pb::Sphere3 {})) }),
-            parameterization: Some(pb::Parameterization {
-                kind: Some(pb::parameterization::Kind::Grl(pb::Grl {
-                    base: None,
-                    local: Some(pb::LocalBase {
-                        kind: Some(pb::local_base::Kind::PreviousAction(pb::PreviousActionBase { initial: None })),
-                    }),
-                })),
-            }),
+            manifold: Some(spec::sphere3()),
+            parameterization: Some(spec::grl_previous_action(None)),
         }],
-        learner: Some(pb::LearnerSpec { kind: Some(pb::learner_spec::Kind::External(pb::ExternalSpec {})) }),
+        learner: Some(spec::external()),
         ..Default::default()
     }
 }

@@ -22,6 +22,7 @@ pub mod bench;
 pub mod grpc;
 #[cfg(feature = "embedded")]
 pub mod inprocess;
+pub mod spec;
 pub mod zenoh;
 
 /// gRPC status numbers the server uses.

@@ -3,6 +3,7 @@
 
 use grl_client::grpc::GrpcClient;
 use grl_client::inprocess::InProcessClient;
+use grl_client::spec::{self, spd, sphere3 as s3};
 use grl_client::zenoh::ZenohClient;
 use grl_client::{ClientError, GrlClient, code};
 use grl_manifold::{Component, ComponentPoint, Manifold, Product, Spd, SpdMatrix, Sphere3, UnitQuat};
@@ -68,31 +69,12 @@ impl Servers {
     }
 }
 
-fn s3() -> pb::ManifoldSpec {
-    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Sphere3(pb::Sphere3 {})) }
-}
-
-fn spd(d: u32) -> pb::ManifoldSpec {
-    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Spd(pb::Spd { dim: d, transport: 0 })) }
-}
-
 fn targets() -> Vec<UnitQuat> {
     (0..TARGETS).map(|k| UnitQuat::from_axis_angle([1.0, k as f64, 0.5], 0.4 + 0.3 * k as f64).unwrap()).collect()
 }
 
 fn cmaes_spec(seed: u64) -> pb::SessionSpec {
-    pb::SessionSpec {
-        name: "wahba".into(),
-        action_space: vec![pb::ComponentSpec { manifold: Some(s3()), parameterization: None }],
-        policy: Some(pb::PolicySpec {
-            features: Some(pb::policy_spec::Features::OneHot(pb::OneHot { n: TARGETS as u32 })),
-        }),
-        learner: Some(pb::LearnerSpec {
-            kind: Some(pb::learner_spec::Kind::Cmaes(pb::CmaesSpec { sigma0: 0.3, population: 0, mean0: vec![] })),
-        }),
-        seed,
-        horizon: TARGETS as u32,
-    }
+    spec::wahba_cmaes("wahba", TARGETS as u32, seed)
 }
 
 fn quat(p: &pb::ManifoldPoint) -> UnitQuat {
@@ -178,24 +160,16 @@ async fn concurrent_episodes_advance_generations<C: GrlClient + 'static>(c: Arc<
 /// An external session maps the client's tangent actions exactly as the library does.
 async fn external_session_maps_like_the_library<C: GrlClient + 'static>(c: Arc<C>) {
     let l0 = UnitQuat::from_axis_angle([0.0, 0.0, 1.0], 0.5).unwrap();
-    let grl = |initial: Option<pb::ManifoldPoint>| pb::Parameterization {
-        kind: Some(pb::parameterization::Kind::Grl(pb::Grl {
-            base: None,
-            local: Some(pb::LocalBase {
-                kind: Some(pb::local_base::Kind::PreviousAction(pb::PreviousActionBase { initial })),
-            }),
-        })),
-    };
     let spec = pb::SessionSpec {
         name: "external".into(),
         action_space: vec![
             pb::ComponentSpec {
                 manifold: Some(s3()),
-                parameterization: Some(grl(Some(point_to_proto(&ComponentPoint::Quat(l0))))),
+                parameterization: Some(spec::grl_previous_action(Some(point_to_proto(&ComponentPoint::Quat(l0))))),
             },
-            pb::ComponentSpec { manifold: Some(spd(3)), parameterization: Some(grl(None)) },
+            pb::ComponentSpec { manifold: Some(spd(3)), parameterization: Some(spec::grl_previous_action(None)) },
         ],
-        learner: Some(pb::LearnerSpec { kind: Some(pb::learner_spec::Kind::External(pb::ExternalSpec {})) }),
+        learner: Some(spec::external()),
         ..Default::default()
     };
     let s = create(&*c, spec).await;
@@ -326,7 +300,7 @@ async fn bad_input_is_rejected<C: GrlClient + 'static>(c: Arc<C>) {
         &*c,
         pb::SessionSpec {
             action_space: vec![pb::ComponentSpec { manifold: Some(s3()), parameterization: None }],
-            learner: Some(pb::LearnerSpec { kind: Some(pb::learner_spec::Kind::External(pb::ExternalSpec {})) }),
+            learner: Some(spec::external()),
             ..Default::default()
         },
     )

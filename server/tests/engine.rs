@@ -1,6 +1,7 @@
 //! The engine's session semantics, called in-process (the transport tests repeat the key
 //! scenarios over gRPC and Zenoh).
 
+use grl_client::spec::{self, spd, sphere3 as s3};
 use grl_manifold::{Component, ComponentPoint, Manifold, Product, Spd, SpdMatrix, Sphere3, UnitQuat};
 use grl_proto::v1 as pb;
 use grl_server::convert::{point_from_proto, point_to_proto};
@@ -12,32 +13,13 @@ use std::time::Duration;
 
 const TARGETS: usize = 3;
 
-fn s3() -> pb::ManifoldSpec {
-    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Sphere3(pb::Sphere3 {})) }
-}
-
-fn spd(d: u32) -> pb::ManifoldSpec {
-    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Spd(pb::Spd { dim: d, transport: 0 })) }
-}
-
 fn targets() -> Vec<UnitQuat> {
     (0..TARGETS).map(|k| UnitQuat::from_axis_angle([1.0, k as f64, 0.5], 0.4 + 0.3 * k as f64).unwrap()).collect()
 }
 
 /// A CMA-ES session over one S³ component with G-RL, one-hot over the targets.
 fn cmaes_spec(seed: u64) -> pb::SessionSpec {
-    pb::SessionSpec {
-        name: "wahba".into(),
-        action_space: vec![pb::ComponentSpec { manifold: Some(s3()), parameterization: None }],
-        policy: Some(pb::PolicySpec {
-            features: Some(pb::policy_spec::Features::OneHot(pb::OneHot { n: TARGETS as u32 })),
-        }),
-        learner: Some(pb::LearnerSpec {
-            kind: Some(pb::learner_spec::Kind::Cmaes(pb::CmaesSpec { sigma0: 0.3, population: 0, mean0: vec![] })),
-        }),
-        seed,
-        horizon: TARGETS as u32,
-    }
+    spec::wahba_cmaes("wahba", TARGETS as u32, seed)
 }
 
 fn create(e: &Engine, spec: pb::SessionSpec) -> pb::SessionInfo {

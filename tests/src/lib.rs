@@ -533,11 +533,7 @@ pub fn targets() -> [[f64; 4]; TARGETS] {
     })
 }
 
-/// The S³ manifold.
-#[must_use]
-pub fn sphere3() -> pb::ManifoldSpec {
-    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Sphere3(pb::Sphere3 {})) }
-}
+pub use grl_client::spec::sphere3;
 
 /// The session: one S³ component with G-RL at a fixed base (the identity, given explicitly), a
 /// `one_hot` policy over [`TARGETS`] states, CMA-ES with σ₀ = 0.3 and the default λ, `seed`.

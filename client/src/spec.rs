@@ -1,0 +1,64 @@
+//! Builders for the common parts of a `SessionSpec`, so that workers, tests and benchmarks
+//! spell a session the same way.
+
+use grl_proto::v1 as pb;
+
+/// The unit-quaternion sphere S³.
+#[must_use]
+pub fn sphere3() -> pb::ManifoldSpec {
+    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Sphere3(pb::Sphere3 {})) }
+}
+
+/// SPD(d) with true parallel transport.
+#[must_use]
+pub fn spd(d: u32) -> pb::ManifoldSpec {
+    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Spd(pb::Spd { dim: d, transport: 0 })) }
+}
+
+/// G-RL at the origin with the local base following the previous action (`initial`: L₀, the
+/// origin when `None`).
+#[must_use]
+pub fn grl_previous_action(initial: Option<pb::ManifoldPoint>) -> pb::Parameterization {
+    pb::Parameterization {
+        kind: Some(pb::parameterization::Kind::Grl(pb::Grl {
+            base: None,
+            local: Some(pb::LocalBase {
+                kind: Some(pb::local_base::Kind::PreviousAction(pb::PreviousActionBase { initial })),
+            }),
+        })),
+    }
+}
+
+/// A one-hot (table) policy over `n` discrete states.
+#[must_use]
+pub fn one_hot(n: u32) -> pb::PolicySpec {
+    pb::PolicySpec { features: Some(pb::policy_spec::Features::OneHot(pb::OneHot { n })) }
+}
+
+/// CMA-ES with pycma's default population and initial step size `sigma0`.
+#[must_use]
+pub fn cmaes(sigma0: f64) -> pb::LearnerSpec {
+    pb::LearnerSpec {
+        kind: Some(pb::learner_spec::Kind::Cmaes(pb::CmaesSpec { sigma0, population: 0, mean0: vec![] })),
+    }
+}
+
+/// The client's own learner.
+#[must_use]
+pub fn external() -> pb::LearnerSpec {
+    pb::LearnerSpec { kind: Some(pb::learner_spec::Kind::External(pb::ExternalSpec {})) }
+}
+
+/// A quaternion Wahba session: one S³ component with G-RL at the identity (fixed local base), a
+/// one-hot policy over `targets` (one step per target), CMA-ES with σ₀ = 0.3.
+#[must_use]
+pub fn wahba_cmaes(name: &str, targets: u32, seed: u64) -> pb::SessionSpec {
+    pb::SessionSpec {
+        name: name.into(),
+        action_space: vec![pb::ComponentSpec { manifold: Some(sphere3()), parameterization: None }],
+        policy: Some(one_hot(targets)),
+        learner: Some(cmaes(0.3)),
+        seed,
+        horizon: targets,
+    }
+}
