@@ -375,6 +375,9 @@ impl Engine {
         } else {
             Some(convert::product_point_from_proto(&req.state, "state", None).map_err(invalid)?)
         };
+        if !req.reference.is_empty() {
+            convert::product_point_from_proto(&req.reference, "reference", Some(s.map.space())).map_err(invalid)?;
+        }
         let (episode_id, candidate, mut bases, step) = if req.episode_id.is_empty() {
             if req.step != 0 {
                 return Err(ServiceError::invalid(format!("a new episode starts at step 0, got step {}", req.step)));

@@ -280,7 +280,7 @@ fn bad_input_is_rejected_and_changes_nothing() {
             "episode 'e-x'",
         ),
         (
-            pb::ActRequest { session_id: id.clone(), state: vec![bad_q], ..Default::default() },
+            pb::ActRequest { session_id: id.clone(), state: vec![bad_q.clone()], ..Default::default() },
             Code::InvalidArgument,
             "not unit",
         ),
@@ -293,6 +293,20 @@ fn bad_input_is_rejected_and_changes_nothing() {
             pb::ActRequest { session_id: id.clone(), discrete_state: Some(7), ..Default::default() },
             Code::InvalidArgument,
             "out of range",
+        ),
+        (
+            pb::ActRequest { session_id: id.clone(), reference: vec![bad_q.clone()], ..Default::default() },
+            Code::InvalidArgument,
+            "reference[0]",
+        ),
+        (
+            pb::ActRequest {
+                session_id: id.clone(),
+                reference: vec![point_to_proto(&ComponentPoint::Quat(UnitQuat::identity())); 2],
+                ..Default::default()
+            },
+            Code::InvalidArgument,
+            "reference",
         ),
     ];
     for (req, code, needle) in cases {
