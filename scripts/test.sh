@@ -26,3 +26,8 @@ cargo test --workspace --profile test --locked 2>&1 | tee "$log"
 # binary with no tests).
 awk '/^test result:/ { for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += $i; if ($(i+1) ~ /^failed/) f += $i } }
      END { printf "workspace tests: %d passed, %d failed\n", p, f }' "$log"
+
+# The Python package (client/python): gRPC/Zenoh client, Gymnasium wrappers, Bingham policy,
+# SB3 training smoke tests, against a grl-server binary the tests start.
+echo "== Python package tests"
+bash scripts/test-python.sh

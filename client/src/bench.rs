@@ -60,11 +60,13 @@ struct Worker {
     session: String,
     episode: String,
     step: u32,
+    /// Also send a per-step reference (what the dashboard draws beside the action).
+    reference: bool,
 }
 
 impl Worker {
     fn new(call: Call, session: &str) -> Self {
-        Worker { call, session: session.to_string(), episode: String::new(), step: 0 }
+        Worker { call, session: session.to_string(), episode: String::new(), step: 0, reference: false }
     }
 
     async fn call<C: GrlClient>(&mut self, c: &C) -> ClientResult<()> {
@@ -78,12 +80,27 @@ impl Worker {
                 episode_id: self.episode.clone(),
                 step: self.step,
                 tangent_action: vec![x, -x, 0.5 * x],
+                reference: if self.reference { vec![bench_reference(self.step)] } else { Vec::new() },
                 ..Default::default()
             })
             .await?;
         self.episode = r.episode_id;
         self.step += 1;
         Ok(())
+    }
+}
+
+/// The reference sent with `Act` by [`act_only`] when asked: a rotation about z that turns with
+/// the step.
+fn bench_reference(step: u32) -> pb::ManifoldPoint {
+    let half = 0.05 * f64::from(step % 64);
+    pb::ManifoldPoint {
+        point: Some(pb::manifold_point::Point::Quaternion(pb::Quaternion {
+            w: half.cos(),
+            x: 0.0,
+            y: 0.0,
+            z: half.sin(),
+        })),
     }
 }
 
@@ -96,9 +113,11 @@ async fn measure<C: GrlClient + 'static>(
     plan: BenchPlan,
     call: Call,
     session: &str,
+    reference: bool,
 ) -> ClientResult<Measurement> {
+    let worker = |call, session| Worker { reference, ..Worker::new(call, session) };
     // Latency: one call in flight.
-    let mut w = Worker::new(call, session);
+    let mut w = worker(call, session);
     for _ in 0..plan.warmup {
         w.call(&**c).await?;
     }
@@ -113,7 +132,7 @@ async fn measure<C: GrlClient + 'static>(
     let mut tasks = tokio::task::JoinSet::new();
     let start = Instant::now();
     for _ in 0..plan.concurrency {
-        let (c, mut w) = (c.clone(), Worker::new(call, session));
+        let (c, mut w) = (c.clone(), worker(call, session));
         tasks.spawn(async move {
             for _ in 0..plan.throughput_requests {
                 w.call(&*c).await?;
@@ -134,17 +153,56 @@ pub async fn echo_vs_act<C: GrlClient + 'static>(
     c: Arc<C>,
     plan: BenchPlan,
 ) -> ClientResult<(Measurement, Measurement)> {
-    let echo = measure(&c, plan, Call::Echo, "").await?;
+    let echo = measure(&c, plan, Call::Echo, "", false).await?;
     let session = c
         .create_session(pb::CreateSessionRequest { spec: Some(s3_external_spec()) })
         .await?
         .session
         .map(|s| s.session_id)
         .unwrap_or_default();
-    let act = measure(&c, plan, Call::Act, &session).await?;
+    let act = measure(&c, plan, Call::Act, &session, false).await?;
     c.close_session(pb::CloseSessionRequest { session_id: session }).await?;
     Ok((echo, act))
 }
+
+/// Measures `Act` alone on a fresh S³ G-RL session (as in [`echo_vs_act`]), each call with a
+/// per-step reference when `reference` is set: one side of the dashboard-on / dashboard-off
+/// comparison of `grl-client bench --dashboard`.
+pub async fn act_only<C: GrlClient + 'static>(
+    c: Arc<C>,
+    plan: BenchPlan,
+    reference: bool,
+) -> ClientResult<Measurement> {
+    let session = c
+        .create_session(pb::CreateSessionRequest { spec: Some(s3_external_spec()) })
+        .await?
+        .session
+        .map(|s| s.session_id)
+        .unwrap_or_default();
+    let act = measure(&c, plan, Call::Act, &session, reference).await?;
+    c.close_session(pb::CloseSessionRequest { session_id: session }).await?;
+    Ok(act)
+}
+
+/// One line of the dashboard comparison: Act with the dashboard off and on (same transport,
+/// same run), and the on/off throughput ratio (1 = no cost; the target is ≥ 0.9).
+#[must_use]
+pub fn format_dashboard_row(label: &str, off: &Measurement, on: &Measurement) -> String {
+    let us = |d: Duration| d.as_secs_f64() * 1e6;
+    format!(
+        "| {label:<12} | {:>8.1} | {:>8.1} | {:>10.0} | {:>8.1} | {:>8.1} | {:>10.0} | {:>5.3} |",
+        us(off.p50),
+        us(off.p99),
+        off.throughput,
+        us(on.p50),
+        us(on.p99),
+        on.throughput,
+        on.throughput / off.throughput,
+    )
+}
+
+/// The header of [`format_dashboard_row`]'s table.
+pub const DASHBOARD_TABLE_HEADER: &str = "| transport / round | off p50 µs | off p99 µs | off calls/s | on p50 µs | on p99 µs | on calls/s | on/off throughput |\n|---|---:|---:|---:|---:|---:|---:|---:|";
 
 /// One line of the results table.
 #[must_use]

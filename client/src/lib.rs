@@ -19,10 +19,19 @@ use grl_proto::v1::{
 use std::future::Future;
 
 pub mod bench;
+#[cfg(feature = "embedded")]
+pub mod cli;
 pub mod grpc;
 #[cfg(feature = "embedded")]
 pub mod inprocess;
+pub mod report;
+#[cfg(feature = "embedded")]
+pub mod reproduce;
+#[cfg(feature = "embedded")]
+pub mod runner;
 pub mod spec;
+#[cfg(feature = "embedded")]
+pub mod tasks;
 pub mod zenoh;
 
 /// gRPC status numbers the server uses.

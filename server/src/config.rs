@@ -29,6 +29,14 @@
 //! # checkpoint_path = "recordings/checkpoint.json"   # default: <recording.dir>/checkpoint.json
 //! checkpoint_interval_secs = 10.0
 //! checkpoint_on_generation = true
+//!
+//! [dashboard]                        # live Rerun dashboard (crate::dashboard)
+//! sink = "off"                       # off | spawn | connect | serve | save
+//! url = "rerun+http://127.0.0.1:9876/proxy"
+//! listen = "127.0.0.1:9876"
+//! path = "dashboard.rrd"
+//! queue = 65536
+//! memory_limit_mb = 512
 //! ```
 
 use crate::transport::DEFAULT_MAX_MESSAGE_BYTES;
@@ -48,6 +56,8 @@ pub struct ServerConfig {
     pub recording: RecordingConfig,
     /// Session limits, leases and checkpoints.
     pub sessions: SessionsConfig,
+    /// The live Rerun dashboard.
+    pub dashboard: DashboardConfig,
     /// The log filter, in `RUST_LOG` syntax (`info`, `grl_server=debug,warn`, …); `RUST_LOG`
     /// overrides it.
     pub log: String,
@@ -60,6 +70,7 @@ impl Default for ServerConfig {
             zenoh: ZenohConfig::default(),
             recording: RecordingConfig::default(),
             sessions: SessionsConfig::default(),
+            dashboard: DashboardConfig::default(),
             log: "info".to_string(),
         }
     }
@@ -93,6 +104,10 @@ impl Default for GrpcConfig {
 /// `"client"`, `"router"`), `listen` (`["tcp/127.0.0.1:7447"]`), `connect` (`[]`),
 /// `multicast_scouting` (false), `max_message_bytes` (4 MiB).
 pub use crate::transport::zenoh::ZenohSettings as ZenohConfig;
+
+/// The live Rerun dashboard (`[dashboard]`: `sink`, `url`, `listen`, `path`, `queue`,
+/// `memory_limit_mb`); see [`crate::dashboard`].
+pub use crate::dashboard::DashboardConfig;
 
 /// The Zenoh session modes the server accepts.
 pub const ZENOH_MODES: [&str; 3] = ["peer", "client", "router"];
@@ -265,6 +280,7 @@ impl ServerConfig {
         if self.recording.flush_interval_ms == 0 {
             return Err("recording.flush_interval_ms must be > 0".into());
         }
+        self.dashboard.resolve().map_err(|e| format!("[dashboard] {e}"))?;
         Ok(())
     }
 

@@ -18,6 +18,7 @@
 //!   after [`Engine::resume`]), so a resumed run hands out the same candidates for the same seed.
 
 use crate::convert::{self, Invalid};
+use crate::dashboard::{Dashboard, Event as DashEvent, SessionEvent};
 use crate::learner::{EpisodicLearner, Learner, LearnerStatus};
 use crate::parameterization::{ActionMap, LocalBases};
 use crate::policy::{LinearPolicy, Observation, StateEncoder};
@@ -46,6 +47,9 @@ pub struct EngineConfig {
     pub max_sessions: usize,
     /// Where operations are recorded (`None`: not recorded).
     pub recorder: Option<Recorder>,
+    /// The live dashboard (`None`: off); it gets the same events as the recorder, without
+    /// blocking (see [`Dashboard::send`]).
+    pub dashboard: Option<Dashboard>,
 }
 
 impl Default for EngineConfig {
@@ -56,6 +60,7 @@ impl Default for EngineConfig {
             checkpoint_on_generation: false,
             max_sessions: 1024,
             recorder: None,
+            dashboard: None,
         }
     }
 }
@@ -249,6 +254,7 @@ impl Engine {
                         time_unix_ns: now_ns(),
                     },
                 );
+                engine.dash(|| DashEvent::Session { event: SessionEvent::Resumed, info: Box::new(s.info()) });
                 tracing::info!(session = %s.id, generation = s.learner.status().generation, "resumed session");
                 map.insert(s.id.clone(), Arc::new(Mutex::new(s)));
             }
@@ -259,6 +265,13 @@ impl Engine {
     fn record<M: Message>(&self, topic: Topic, msg: &M) {
         if let Some(r) = &self.config.recorder {
             r.record(topic, now_ns(), msg);
+        }
+    }
+
+    /// Hands the dashboard an event (built only when there is a dashboard); never blocks.
+    fn dash(&self, event: impl FnOnce() -> DashEvent) {
+        if let Some(d) = &self.config.dashboard {
+            d.send(event());
         }
     }
 
@@ -559,6 +572,7 @@ impl GrlService for Engine {
             map.insert(session.id.clone(), Arc::new(Mutex::new(session)));
         }
         tracing::info!(session = %info.session_id, name = %spec.name, "session created");
+        self.dash(|| DashEvent::Session { event: SessionEvent::Created, info: Box::new(info.clone()) });
         self.record(
             Topic::Sessions,
             &pb::SessionRecord {
@@ -591,6 +605,7 @@ impl GrlService for Engine {
             .ok_or_else(|| ServiceError::not_found(format!("session '{}' not found", req.session_id)))?;
         let info = lock(&s).info();
         tracing::info!(session = %info.session_id, "session closed");
+        self.dash(|| DashEvent::Session { event: SessionEvent::Closed, info: Box::new(info.clone()) });
         self.record(
             Topic::Sessions,
             &pb::SessionRecord {
@@ -605,6 +620,13 @@ impl GrlService for Engine {
     fn act(&self, req: pb::ActRequest) -> ServiceResult<pb::ActResponse> {
         let time = now_ns();
         let result = self.session(&req.session_id).and_then(|s| self.act_locked(&mut lock(&s), &req));
+        if let Ok(response) = &result {
+            self.dash(|| DashEvent::Act {
+                session_id: req.session_id.clone(),
+                reference: req.reference.clone(),
+                response: response.clone(),
+            });
+        }
         self.record(
             Topic::Act,
             &pb::ActRecord {
@@ -643,12 +665,19 @@ impl GrlService for Engine {
                     "generation complete"
                 );
                 self.record(Topic::Learner, u);
+                self.dash(|| DashEvent::Learner(Box::new(u.clone())));
                 if self.config.checkpoint_on_generation && self.config.checkpoint_path.is_some() {
                     if let Err(e) = self.write_checkpoint() {
                         tracing::error!("checkpoint after generation update failed: {}", e.message);
                     }
                 }
             }
+            self.dash(|| DashEvent::Return {
+                session_id: req.session_id.clone(),
+                episode_id: req.episode_id.clone(),
+                // What `report_locked` accepted: the return, else the sum of the rewards.
+                episode_return: req.episode_return.unwrap_or_else(|| req.rewards.iter().sum()),
+            });
             resp
         });
         self.record(

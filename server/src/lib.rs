@@ -18,6 +18,7 @@
 
 pub mod config;
 pub mod convert;
+pub mod dashboard;
 pub mod engine;
 pub mod learner;
 pub mod parameterization;

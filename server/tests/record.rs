@@ -108,6 +108,7 @@ fn act(i: u32) -> Sample {
             state: vec![q.clone()],
             tangent_action: vec![],
             discrete_state: (i % 2 == 0).then_some(i % 7),
+            reference: vec![q.clone()],
         }),
         response: (!failed).then(|| pb::ActResponse {
             episode_id: format!("episode-{}", i / 20),

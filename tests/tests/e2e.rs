@@ -7,8 +7,12 @@
 //!   learner state equals an uninterrupted run's bit for bit).
 //! - `recording`: the MCAP recording survives SIGKILL up to the last `Checkpoint` and is complete
 //!   after SIGTERM (read by the server's reader and by Python's `mcap`).
+//! - `dashboard`: `--dashboard save=FILE.rrd` writes a file that the `rerun` CLI of the matching
+//!   version verifies and lists with every expected entity.
 //! - `health`: `grpc.health.v1` reports the service SERVING; a bad config file fails the start.
 
+#[path = "e2e/dashboard.rs"]
+mod dashboard;
 #[path = "e2e/health.rs"]
 mod health;
 #[path = "e2e/recording.rs"]

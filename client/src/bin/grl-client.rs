@@ -1,7 +1,9 @@
 //! `grl-client`: command-line client of the G-RL training server.
 //!
-//! `grl-client bench` measures `Act` round trips against an empty `Echo` on gRPC and Zenoh.
-//! Without `--grpc` / `--zenoh` it starts an embedded server on loopback ports in this process.
+//! `grl-client run` trains one method on one simulated task, `grl-client reproduce` runs the
+//! paper's PoWER/CMA-ES experiments (both in `grl_client::cli`), `grl-client bench` measures `Act`
+//! round trips against an empty `Echo` on gRPC and Zenoh. Without `--grpc` / `--zenoh` they use
+//! an embedded server in this process.
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -46,7 +48,26 @@ enum Command {
         /// Calls per concurrent caller.
         #[arg(long, default_value_t = 10_000)]
         throughput_requests: usize,
+        /// Instead of Echo vs Act: Act throughput with the server's live Rerun dashboard off vs on,
+        /// in the same run (two embedded servers, measured alternately for --rounds rounds; every
+        /// Act carries a reference, so the dashboard draws action and target). The value is the
+        /// dashboard sink (default: save to a temporary .rrd file, deleted afterwards).
+        #[arg(long, value_name = "SINK", num_args = 0..=1, default_missing_value = "save-temp")]
+        dashboard: Option<String>,
+        /// Alternating off/on rounds of the --dashboard comparison (the ratio is of the medians).
+        #[arg(long, default_value_t = 3)]
+        rounds: usize,
     },
+    /// Train one method on one simulated task (wahba-quat, wahba-spd, track-quat, track-spd) and
+    /// write every rollout's return and per-step distance as CSV.
+    ///
+    /// Runs against an embedded server unless --grpc or --zenoh names one; every Act carries
+    /// the task's target as `reference`, so a server dashboard shows target beside action.
+    Run(grl_client::cli::RunArgs),
+    /// Reproduce the paper's PoWER and CMA-ES experiments: Wahba (S³ sizes 10–16, SPD sizes
+    /// 3–12) and both tracking tasks, 5 seeds each; writes a PNG per experiment, the CSVs and
+    /// results.md (final return mean ± std, rollouts to 90 %, Welch p-values).
+    Reproduce(grl_client::cli::ReproduceArgs),
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -57,15 +78,30 @@ async fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Bench { grpc, zenoh, transport, requests, warmup, concurrency, throughput_requests } => {
+        Command::Run(args) => grl_client::cli::run(args).await?,
+        Command::Reproduce(args) => grl_client::cli::reproduce(args).await?,
+        Command::Bench {
+            grpc,
+            zenoh,
+            transport,
+            requests,
+            warmup,
+            concurrency,
+            throughput_requests,
+            dashboard,
+            rounds,
+        } => {
             let plan = BenchPlan { requests, warmup, concurrency, throughput_requests };
+            if let Some(sink) = dashboard {
+                return dashboard_bench(&transport, &sink, plan, rounds).await;
+            }
             let (want_grpc, want_zenoh) = match transport.as_str() {
                 "both" => (true, true),
                 "grpc" => (true, false),
                 "zenoh" => (false, true),
                 other => anyhow::bail!("--transport must be grpc, zenoh or both, not '{other}'"),
             };
-            let embedded = if grpc.is_none() || zenoh.is_none() { Some(embedded::start().await?) } else { None };
+            let embedded = if grpc.is_none() || zenoh.is_none() { Some(embedded::start(None).await?) } else { None };
             println!("{TABLE_HEADER}");
             if want_grpc {
                 let addr = grpc
@@ -93,6 +129,66 @@ async fn main() -> Result<()> {
     Ok(())
 }
 
+/// `bench --dashboard`: Act throughput against an embedded server without a dashboard and one
+/// with the dashboard on `sink`, alternately, `rounds` times per transport; prints each round and
+/// the ratio of the median throughputs (on / off).
+async fn dashboard_bench(transport: &str, sink: &str, plan: BenchPlan, rounds: usize) -> Result<()> {
+    use grl_client::bench::{DASHBOARD_TABLE_HEADER, Measurement, act_only, format_dashboard_row};
+    use grl_server::dashboard::{Dashboard, DashboardConfig};
+    let temp = std::env::temp_dir().join(format!("grl-bench-dashboard-{}.rrd", std::process::id()));
+    let mut config = DashboardConfig::default();
+    if sink == "save-temp" {
+        config.apply_flag(&format!("save={}", temp.display()))?;
+    } else {
+        config.apply_flag(sink)?;
+    }
+    let dashboard = Dashboard::start(&config)?.context("the dashboard sink is off: nothing to compare")?;
+    let sink_name = config.resolve()?.to_string();
+    let off = embedded::start(None).await?;
+    let on = embedded::start(Some(dashboard.clone())).await?;
+    let transports: Vec<&str> = match transport {
+        "both" => vec!["gRPC", "Zenoh"],
+        "grpc" => vec!["gRPC"],
+        "zenoh" => vec!["Zenoh"],
+        other => anyhow::bail!("--transport must be grpc, zenoh or both, not '{other}'"),
+    };
+    println!("dashboard sink: {sink_name}");
+    println!("{DASHBOARD_TABLE_HEADER}");
+    let median = |v: &mut Vec<Measurement>| {
+        v.sort_by(|a, b| a.throughput.total_cmp(&b.throughput));
+        v[v.len() / 2]
+    };
+    for t in transports {
+        let (mut offs, mut ons) = (Vec::new(), Vec::new());
+        for round in 0..rounds.max(1) {
+            for (server, out) in [(&off, &mut offs), (&on, &mut ons)] {
+                let m = if t == "gRPC" {
+                    act_only(Arc::new(GrpcClient::connect(&server.grpc_addr).await?), plan, true).await?
+                } else {
+                    act_only(
+                        Arc::new(ZenohClient::connect(std::slice::from_ref(&server.zenoh_endpoint)).await?),
+                        plan,
+                        true,
+                    )
+                    .await?
+                };
+                out.push(m);
+            }
+            println!("{}", format_dashboard_row(&format!("{t} #{}", round + 1), &offs[round], &ons[round]));
+        }
+        let (o, n) = (median(&mut offs), median(&mut ons));
+        println!("{}", format_dashboard_row(&format!("{t} median"), &o, &n));
+    }
+    off.stop().await;
+    on.stop().await;
+    let stats = tokio::task::spawn_blocking(move || dashboard.finish()).await?;
+    println!("dashboard: {} events logged, {} dropped (queue full)", stats.logged, stats.dropped);
+    if sink == "save-temp" {
+        let _ = std::fs::remove_file(&temp);
+    }
+    Ok(())
+}
+
 /// An embedded server on loopback ephemeral ports (recording off).
 mod embedded {
     use anyhow::Result;
@@ -108,8 +204,9 @@ mod embedded {
         stop: tokio::sync::oneshot::Sender<()>,
     }
 
-    pub async fn start() -> Result<Embedded> {
-        let service: Arc<dyn GrlService> = Arc::new(Engine::new(EngineConfig::default()));
+    /// With the live dashboard when given.
+    pub async fn start(dashboard: Option<grl_server::dashboard::Dashboard>) -> Result<Embedded> {
+        let service: Arc<dyn GrlService> = Arc::new(Engine::new(EngineConfig { dashboard, ..EngineConfig::default() }));
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
         let grpc_addr = listener.local_addr()?.to_string();
         let (stop, rx) = tokio::sync::oneshot::channel::<()>();

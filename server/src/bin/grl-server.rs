@@ -3,6 +3,7 @@
 use anyhow::{Context as _, bail};
 use clap::Parser;
 use grl_server::config::{ServerConfig, ZENOH_MODES};
+use grl_server::dashboard::Dashboard;
 use grl_server::engine::{Engine, EngineConfig};
 use grl_server::record::{Recorder, RecorderConfig};
 use grl_server::service::GrlService;
@@ -44,13 +45,24 @@ Settings come from --config FILE (TOML, every key optional) and the flags below,
 override it. Each listening endpoint is printed to stdout as
 `grl-server: gRPC listening on ADDR` / `grl-server: zenoh listening on ENDPOINT`; logs go to
 stderr. SIGINT/SIGTERM stops accepting, writes a final checkpoint, closes the recording and
-exits 0 (a second signal exits at once).";
+exits 0 (a second signal exits at once).
+
+Dashboard: --dashboard SINK streams every session live to the Rerun viewer (returns and the
+generation's mean/best/sigma as time series, every action as 3-D frames / ellipsoids / points
+beside the client's reference, the session log). SINK is one of
+  off                    no dashboard (default)
+  spawn                  start a local viewer (`rerun` on PATH: pip install rerun-sdk==0.36.3)
+  connect[=URL]          stream to a running viewer (default rerun+http://127.0.0.1:9876/proxy)
+  serve[=ADDR:PORT]      serve for viewers to connect (default 127.0.0.1:9876, loopback);
+                         then `rerun --connect rerun+http://127.0.0.1:9876/proxy`
+  save=FILE.rrd          write a recording; open it later with `rerun FILE.rrd`
+Logging runs on its own thread behind a bounded queue: the RPCs never wait for it.";
 
 /// Command line; every flag overrides the config file.
 #[derive(Debug, Parser)]
 #[command(name = "grl-server", version, about = ABOUT, long_about = LONG_ABOUT)]
 struct Cli {
-    /// TOML config file (keys: log, [grpc], [zenoh], [recording], [sessions]).
+    /// TOML config file (keys: log, [grpc], [zenoh], [recording], [sessions], [dashboard]).
     #[arg(long, short = 'c', value_name = "FILE", env = "GRL_SERVER_CONFIG")]
     config: Option<PathBuf>,
 
@@ -101,6 +113,11 @@ struct Cli {
     /// Continue the sessions saved in this checkpoint file.
     #[arg(long, value_name = "FILE")]
     resume: Option<PathBuf>,
+
+    /// Live Rerun dashboard: off, spawn, connect[=URL], serve[=ADDR:PORT] (loopback 127.0.0.1:9876
+    /// by default) or save=FILE.rrd (config `[dashboard] sink`).
+    #[arg(long, value_name = "SINK")]
+    dashboard: Option<String>,
 
     /// Log filter, e.g. info, debug, grl_server=debug,warn (default: RUST_LOG, else the config's `log`).
     #[arg(long, value_name = "LEVEL")]
@@ -155,6 +172,9 @@ impl Cli {
         }
         if let Some(log) = &self.log {
             c.log.clone_from(log);
+        }
+        if let Some(sink) = &self.dashboard {
+            c.dashboard.apply_flag(sink).map_err(|e| anyhow::anyhow!("--dashboard: {e}"))?;
         }
         c.validate().map_err(|m| anyhow::anyhow!("invalid settings: {m}"))?;
         if !c.grpc.enabled && !c.zenoh.enabled {
@@ -291,8 +311,19 @@ async fn run(cli: Cli, config: ServerConfig) -> anyhow::Result<()> {
         None
     };
 
+    let dashboard = Dashboard::start(&config.dashboard).context("cannot start the dashboard")?;
+    if let Some(d) = &dashboard {
+        println!("grl-server: dashboard {}", config.dashboard.resolve().map(|s| s.to_string()).unwrap_or_default());
+        tracing::debug!(?d, "dashboard");
+    }
+
     // From here on the recording is finished whatever happens.
-    let result = serve(&cli, &config, signals, grpc_listener, checkpoint_path, recorder.clone()).await;
+    let result =
+        serve(&cli, &config, signals, grpc_listener, checkpoint_path, recorder.clone(), dashboard.clone()).await;
+    if let Some(d) = dashboard {
+        let stats = tokio::task::spawn_blocking(move || d.finish()).await.context("dashboard task")?;
+        tracing::info!(logged = stats.logged, dropped = stats.dropped, "dashboard finished");
+    }
     if let Some(recorder) = recorder {
         let finished = tokio::task::spawn_blocking(move || recorder.finish()).await.context("recorder task")?;
         match finished {
@@ -324,6 +355,7 @@ async fn serve(
     grpc_listener: Option<tokio::net::TcpListener>,
     checkpoint_path: PathBuf,
     recorder: Option<Recorder>,
+    dashboard: Option<Dashboard>,
 ) -> anyhow::Result<()> {
     let engine_config = EngineConfig {
         lease: Duration::from_secs_f64(config.sessions.lease_secs),
@@ -331,6 +363,7 @@ async fn serve(
         checkpoint_on_generation: config.sessions.checkpoint_on_generation,
         max_sessions: config.sessions.max_sessions,
         recorder,
+        dashboard,
     };
     let engine = match &cli.resume {
         Some(from) => {

@@ -1,0 +1,58 @@
+"""Python client of the G-RL training server.
+
+* :mod:`grl_client.client` — :class:`GrpcClient` and :class:`ZenohClient` with the server's
+  operations (``create_session``, ``act``, ``act_batch``, ``report_return``, ...).
+* :mod:`grl_client.errors` — typed exceptions carrying the server's status code and message.
+* :mod:`grl_client.spec` — session specs and ``ManifoldPoint`` conversions.
+* :mod:`grl_client.geometry` — the server's geometry conventions in numpy.
+* :mod:`grl_client.wrapper` — Gymnasium / SB3 VecEnv wrappers putting the server's G-RL mapping
+  between an SB3 algorithm and an env whose action is a manifold point (needs ``[rl]``).
+* :mod:`grl_client.envs` — the quaternion and SPD Wahba problems (needs ``[rl]``).
+* :mod:`grl_client.bingham` — the Bingham distribution and SB3 policies (BPP; needs ``[rl]``).
+"""
+
+from . import errors, geometry, spec
+from ._gen import grl_pb2 as pb
+from .client import Client, GrpcClient, ZenohClient, act_request, connect, unwrap_result
+from .errors import (
+    DecodeError,
+    FailedPrecondition,
+    GrlError,
+    Internal,
+    InvalidArgument,
+    NotFound,
+    ResourceExhausted,
+    StatusError,
+    TransportError,
+    Unavailable,
+)
+from .spec import Component, Euclidean, Sphere3, Spd
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Client",
+    "Component",
+    "DecodeError",
+    "Euclidean",
+    "FailedPrecondition",
+    "GrlError",
+    "GrpcClient",
+    "Internal",
+    "InvalidArgument",
+    "NotFound",
+    "ResourceExhausted",
+    "Spd",
+    "Sphere3",
+    "StatusError",
+    "TransportError",
+    "Unavailable",
+    "ZenohClient",
+    "act_request",
+    "connect",
+    "errors",
+    "geometry",
+    "pb",
+    "spec",
+    "unwrap_result",
+]

@@ -1,0 +1,411 @@
+"""Clients of the G-RL server: one interface, :class:`Client`, over gRPC (:class:`GrpcClient`)
+and Zenoh (:class:`ZenohClient`), carrying the messages of ``proto/grl/v1/grl.proto``.
+
+Every method takes and returns the generated protobuf messages (``grl_client.pb``), or builds
+the request from keyword arguments. A server refusal raises the typed
+:class:`~grl_client.errors.StatusError` subclass of its code with the server's message; no
+answer within ``timeout`` raises :class:`~grl_client.errors.TransportError`.
+
+Zenoh mirrors the Rust ``grl_client::zenoh::ZenohClient``: a client-mode zenoh session connected
+to the given endpoints with multicast scouting off; each call is a ``get`` on
+``grl/v1/<op>`` (session-less ops) or ``grl/v1/sessions/<session_id>/<op>`` (``act``,
+``report_return``, ``get_session``, ``close_session``) whose payload is the encoded request. A
+success reply carries the encoded response; an error reply an encoded ``grl.v1.Error``. When
+several servers share a router: per-session ops keep the first reply that is not ``NOT_FOUND``;
+``create_session`` keeps the first success and closes duplicates; ``list_sessions``,
+``act_batch`` and ``checkpoint`` merge the replies.
+
+Each client counts its calls per operation in :attr:`Client.calls` (a
+``collections.Counter``), so a caller can check how many round trips it made.
+"""
+
+from __future__ import annotations
+
+import collections
+import re
+import threading
+from typing import Iterable, Sequence
+
+from . import errors
+from ._gen import grl_pb2 as pb
+
+#: Seconds a call waits for its answer unless told otherwise (the Rust clients' default).
+DEFAULT_TIMEOUT = 10.0
+
+PREFIX = "grl/v1"
+PER_SESSION_OPS = frozenset({"get_session", "close_session", "act", "report_return"})
+
+
+def zenoh_key(op: str, session_id: str = "") -> str:
+    """The Zenoh key of ``op`` (see ``proto/src/keys.rs``)."""
+    if op in PER_SESSION_OPS:
+        return f"{PREFIX}/sessions/{session_id}/{op}"
+    return f"{PREFIX}/{op}"
+
+
+def act_request(
+    session_id: str,
+    episode_id: str = "",
+    step: int = 0,
+    tangent_action: Sequence[float] | None = None,
+    state: Sequence[pb.ManifoldPoint] | None = None,
+    discrete_state: int | None = None,
+    reference: Sequence[pb.ManifoldPoint] | None = None,
+) -> pb.ActRequest:
+    """An ``ActRequest`` from plain values (``tangent_action`` as floats)."""
+    req = pb.ActRequest(session_id=session_id, episode_id=episode_id, step=int(step))
+    if tangent_action is not None:
+        req.tangent_action.extend(float(v) for v in tangent_action)
+    if state:
+        req.state.extend(state)
+    if discrete_state is not None:
+        req.discrete_state = int(discrete_state)
+    if reference:
+        req.reference.extend(reference)
+    return req
+
+
+class Client:
+    """The server's operations; subclasses implement :meth:`_call`."""
+
+    def __init__(self) -> None:
+        self.calls: collections.Counter[str] = collections.Counter()
+        self._lock = threading.Lock()
+
+    # -- plumbing ------------------------------------------------------------------------
+    def _call(self, op: str, session_id: str, request, response_type):  # pragma: no cover
+        raise NotImplementedError
+
+    def _count(self, op: str) -> None:
+        with self._lock:
+            self.calls[op] += 1
+
+    def close(self) -> None:
+        """Releases the connection."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- operations ----------------------------------------------------------------------
+    def create_session(self, spec: pb.SessionSpec) -> pb.SessionInfo:
+        """Creates a session; returns its info (``session_id``, ``action_dim``, ...)."""
+        return self._call("create_session", "", pb.CreateSessionRequest(spec=spec), pb.CreateSessionResponse).session
+
+    def get_session(self, session_id: str) -> pb.SessionInfo:
+        return self._call("get_session", session_id, pb.GetSessionRequest(session_id=session_id), pb.GetSessionResponse).session
+
+    def list_sessions(self) -> list[pb.SessionInfo]:
+        return list(self._call("list_sessions", "", pb.ListSessionsRequest(), pb.ListSessionsResponse).sessions)
+
+    def close_session(self, session_id: str) -> pb.SessionInfo:
+        return self._call("close_session", session_id, pb.CloseSessionRequest(session_id=session_id), pb.CloseSessionResponse).session
+
+    def act(self, request: pb.ActRequest | None = None, **kwargs) -> pb.ActResponse:
+        """One step: ``act(pb.ActRequest(...))`` or ``act(session_id=..., tangent_action=...)``
+        (keywords of :func:`act_request`)."""
+        if request is None:
+            request = act_request(**kwargs)
+        return self._call("act", request.session_id, request, pb.ActResponse)
+
+    def act_batch(self, requests: Iterable[pb.ActRequest]) -> list[pb.ActResult]:
+        """Many steps in one round trip; one ``ActResult`` (response or error) per request, in
+        order. Use :func:`unwrap_result` to turn an item into its response or exception."""
+        req = pb.ActBatchRequest(requests=list(requests))
+        return list(self._call("act_batch", "", req, pb.ActBatchResponse).results)
+
+    def report_return(
+        self,
+        session_id: str,
+        episode_id: str,
+        episode_return: float | None = None,
+        rewards: Sequence[float] | None = None,
+    ) -> pb.ReportReturnResponse:
+        """Closes an episode with its return (the sum of ``rewards`` when ``episode_return`` is
+        None)."""
+        req = pb.ReportReturnRequest(session_id=session_id, episode_id=episode_id)
+        if episode_return is not None:
+            req.episode_return = float(episode_return)
+        if rewards is not None:
+            req.rewards.extend(float(r) for r in rewards)
+        return self._call("report_return", session_id, req, pb.ReportReturnResponse)
+
+    def checkpoint(self) -> pb.CheckpointResponse:
+        return self._call("checkpoint", "", pb.CheckpointRequest(), pb.CheckpointResponse)
+
+    def echo(self, payload: bytes = b"") -> bytes:
+        """An empty round trip (the benchmark floor)."""
+        return self._call("echo", "", pb.EchoRequest(payload=payload), pb.EchoResponse).payload
+
+
+def unwrap_result(result: pb.ActResult, op: str = "act_batch") -> pb.ActResponse:
+    """The response of one ``ActBatch`` item, or its typed exception."""
+    which = result.WhichOneof("result")
+    if which == "response":
+        return result.response
+    if which == "error":
+        raise errors.status_error(result.error.code, result.error.message, op)
+    raise errors.DecodeError(f"{op}: an ActResult with neither response nor error")
+
+
+# ---------------------------------------------------------------------------------------------
+# gRPC
+
+
+class GrpcClient(Client):
+    """A client over gRPC (``grl.v1.GrlService``) at ``address`` (``host:port``)."""
+
+    _METHODS = {
+        "create_session": "CreateSession",
+        "get_session": "GetSession",
+        "list_sessions": "ListSessions",
+        "close_session": "CloseSession",
+        "act": "Act",
+        "act_batch": "ActBatch",
+        "report_return": "ReportReturn",
+        "checkpoint": "Checkpoint",
+        "echo": "Echo",
+    }
+
+    def __init__(self, address: str, timeout: float = DEFAULT_TIMEOUT, max_message_bytes: int = 4 * 1024 * 1024) -> None:
+        import grpc
+
+        from ._gen import grl_pb2_grpc
+
+        super().__init__()
+        self._grpc = grpc
+        self.address = address
+        self.timeout = float(timeout)
+        self._channel = grpc.insecure_channel(
+            address,
+            options=[
+                ("grpc.max_send_message_length", max_message_bytes),
+                ("grpc.max_receive_message_length", max_message_bytes),
+                # Loopback workers: no proxy, and Nagle off is gRPC's default already.
+                ("grpc.enable_http_proxy", 0),
+            ],
+        )
+        self._stub = grl_pb2_grpc.GrlServiceStub(self._channel)
+
+    def _error(self, op: str, e) -> errors.GrlError:
+        """The typed exception for a ``grpc.RpcError`` (a ``grpc.Call`` with code/details)."""
+        code = e.code()
+        details = e.details() or ""
+        if code == self._grpc.StatusCode.DEADLINE_EXCEEDED:
+            return errors.TransportError(f"{op}: no answer from {self.address} within {self.timeout} s")
+        if code == self._grpc.StatusCode.UNAVAILABLE and ("connect" in details.lower() or "unreachable" in details.lower()):
+            return errors.TransportError(f"{op}: cannot reach {self.address}: {details}")
+        return errors.status_error(code.value[0], details, op)
+
+    def _call(self, op, session_id, request, response_type):
+        self._count(op)
+        method = getattr(self._stub, self._METHODS[op])
+        try:
+            return method(request, timeout=self.timeout)
+        except self._grpc.RpcError as e:
+            raise self._error(op, e) from None
+
+    def report_return_future(self, session_id: str, episode_id: str, rewards: Sequence[float]) -> "GrpcFuture":
+        """``ReportReturn`` without waiting: gRPC's own threads carry it; ``result()`` gives the
+        response or raises the typed error (used by the wrappers' background reports)."""
+        self._count("report_return")
+        req = pb.ReportReturnRequest(session_id=session_id, episode_id=episode_id, rewards=[float(r) for r in rewards])
+        return GrpcFuture(self, "report_return", self._stub.ReportReturn.future(req, timeout=self.timeout))
+
+    def close(self) -> None:
+        self._channel.close()
+
+
+class GrpcFuture:
+    """A pending gRPC call; ``result()`` returns its response or raises its typed error."""
+
+    def __init__(self, client: GrpcClient, op: str, future) -> None:
+        self._client, self._op, self._future = client, op, future
+
+    def done(self) -> bool:
+        return self._future.done()
+
+    def result(self):
+        try:
+            return self._future.result()
+        except self._client._grpc.RpcError as e:
+            raise self._client._error(self._op, e) from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Zenoh
+
+_ENDPOINT = re.compile(r"^tcp/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):([0-9]{1,5})$")
+_BAD_SESSION_ID = re.compile(r"[/*$?#]")
+
+
+def _check_endpoint(endpoint: str) -> None:
+    m = _ENDPOINT.match(endpoint)
+    if not m or not (1 <= int(m.group(2)) <= 65535):
+        raise errors.TransportError(f"bad zenoh endpoint '{endpoint}': expected tcp/<host>:<port> with a port in 1..=65535")
+
+
+class ZenohClient(Client):
+    """A client over Zenoh, connected in client mode to ``endpoints`` (e.g.
+    ``["tcp/127.0.0.1:7447"]``, a server in peer/router mode or a zenoh router); multicast
+    scouting off, nothing listened on."""
+
+    def __init__(self, endpoints: str | Sequence[str], timeout: float = DEFAULT_TIMEOUT) -> None:
+        import json
+
+        import zenoh
+
+        super().__init__()
+        if isinstance(endpoints, str):
+            endpoints = [endpoints]
+        endpoints = list(endpoints)
+        if not endpoints:
+            raise errors.TransportError("no zenoh endpoint given (e.g. tcp/127.0.0.1:7447)")
+        for ep in endpoints:
+            _check_endpoint(ep)
+        self._zenoh = zenoh
+        self.endpoints = endpoints
+        self.timeout = float(timeout)
+        conf = zenoh.Config()
+        for key, value in (
+            ("mode", '"client"'),
+            ("connect/endpoints", json.dumps(endpoints)),
+            ("listen/endpoints", "[]"),
+            ("scouting/multicast/enabled", "false"),
+            ("adminspace/enabled", "false"),
+        ):
+            conf.insert_json5(key, value)
+        try:
+            self._session = zenoh.open(conf)
+        except Exception as e:  # zenoh.ZError
+            raise errors.TransportError(f"cannot connect to zenoh at {endpoints}: {e}") from None
+        self._encoding = zenoh.Encoding.APPLICATION_PROTOBUF
+
+    def close(self) -> None:
+        try:
+            self._session.close()
+        except Exception:  # already closed
+            pass
+
+    def _gather(self, op: str, session_id: str, request, response_type, target, enough) -> tuple[str, list]:
+        """Sends one query and collects the decoded answers (a response or a StatusError /
+        DecodeError) until the stream ends, or ``enough(answer)`` settles the call."""
+        zenoh = self._zenoh
+        if op in PER_SESSION_OPS:
+            if not session_id or _BAD_SESSION_ID.search(session_id):
+                why = "is empty" if not session_id else "contains one of / * $ ? #"
+                raise errors.InvalidArgument(errors.INVALID_ARGUMENT, f"{op}: session_id '{session_id}' {why}", op)
+        key = zenoh_key(op, session_id)
+        self._count(op)
+        try:
+            replies = self._session.get(
+                key,
+                payload=request.SerializeToString(),
+                encoding=self._encoding,
+                target=target,
+                consolidation=zenoh.ConsolidationMode.NONE,
+                timeout=self.timeout,
+            )
+        except Exception as e:
+            raise errors.TransportError(f"cannot query {key}: {e}") from None
+        answers: list = []
+        for reply in replies:
+            ok = reply.ok
+            if ok is not None:
+                try:
+                    answer = response_type.FromString(ok.payload.to_bytes())
+                except Exception as e:
+                    answer = errors.DecodeError(f"reply from {key}: {e}")
+            else:
+                err = reply.err
+                data = err.payload.to_bytes()
+                if str(err.encoding) != str(self._encoding):
+                    if data == b"Timeout":
+                        break
+                    answer = errors.DecodeError(f"error reply from {key} is not a G-RL error ({err.encoding}): {data!r}")
+                else:
+                    try:
+                        e = pb.Error.FromString(data)
+                        answer = errors.status_error(e.code, e.message, op)
+                    except Exception as ex:
+                        answer = errors.DecodeError(f"error reply from {key}: {ex}")
+            answers.append(answer)
+            if enough(answer):
+                break
+        return key, answers
+
+    def _choose(self, key: str, answers: list):
+        """The first answer that is not NOT_FOUND; else the first NOT_FOUND; else no reply."""
+        not_found = None
+        for a in answers:
+            if isinstance(a, errors.NotFound):
+                not_found = not_found or a
+                continue
+            if isinstance(a, Exception):
+                raise a
+            return a
+        if not_found is not None:
+            raise not_found
+        raise errors.TransportError(f"no reply from {key} within {self.timeout} s")
+
+    def _successes(self, key: str, answers: list) -> list:
+        ok = [a for a in answers if not isinstance(a, Exception)]
+        return ok if ok else [self._choose(key, answers)]
+
+    def _call(self, op, session_id, request, response_type):
+        T = self._zenoh.QueryTarget
+        if op == "create_session":
+            key, answers = self._gather(op, "", request, response_type, T.BEST_MATCHING, lambda a: False)
+            created = self._successes(key, answers)
+            for extra in created[1:]:
+                try:
+                    self.close_session(extra.session.session_id)
+                except errors.GrlError:
+                    pass
+            return created[0]
+        if op == "list_sessions":
+            key, answers = self._gather(op, "", request, response_type, T.ALL, lambda a: False)
+            seen, merged = set(), []
+            for lst in self._successes(key, answers):
+                for s in lst.sessions:
+                    if s.session_id not in seen:
+                        seen.add(s.session_id)
+                        merged.append(s)
+            return pb.ListSessionsResponse(sessions=merged)
+        if op == "act_batch":
+            key, answers = self._gather(op, "", request, response_type, T.ALL, lambda a: False)
+            batches = self._successes(key, answers)
+            n = len(request.requests)
+            if any(len(b.results) != n for b in batches):
+                raise errors.DecodeError(f"reply from {key}: a batch answer does not have {n} results")
+            out = []
+            for i in range(n):
+                row = [b.results[i] for b in batches]
+                pick = next(
+                    (r for r in row if not (r.WhichOneof("result") == "error" and r.error.code == errors.NOT_FOUND)),
+                    row[0],
+                )
+                out.append(pick)
+            return pb.ActBatchResponse(results=out)
+        if op == "checkpoint":
+            key, answers = self._gather(op, "", request, response_type, T.ALL, lambda a: False)
+            for a in answers:
+                if isinstance(a, Exception) and not isinstance(a, errors.NotFound):
+                    raise a
+            done = self._successes(key, answers)
+            return pb.CheckpointResponse(path="; ".join(c.path for c in done), sessions=sum(c.sessions for c in done))
+        target = T.ALL if op in PER_SESSION_OPS else T.BEST_MATCHING
+        key, answers = self._gather(op, session_id, request, response_type, target, lambda a: not isinstance(a, errors.NotFound))
+        return self._choose(key, answers)
+
+
+def connect(url: str, timeout: float = DEFAULT_TIMEOUT) -> Client:
+    """A client from a URL: ``grpc://HOST:PORT`` or ``zenoh://tcp/HOST:PORT`` (several zenoh
+    endpoints separated by commas)."""
+    if url.startswith("grpc://"):
+        return GrpcClient(url[len("grpc://") :], timeout=timeout)
+    if url.startswith("zenoh://"):
+        return ZenohClient(url[len("zenoh://") :].split(","), timeout=timeout)
+    raise ValueError(f"unknown server URL '{url}': expected grpc://HOST:PORT or zenoh://tcp/HOST:PORT")

@@ -1,0 +1,115 @@
+"""Typed exceptions. Every server error carries the server's gRPC status code and its message
+unchanged (the message names the offending field, e.g. ``act: tangent_action has 2 values,
+expected 3``), over gRPC and over Zenoh alike.
+
+``GrlError`` is the root; ``StatusError`` is a server's answer (one subclass per code the
+server uses, see ``proto/grl/v1/grl.proto`` ``Error``); ``TransportError`` means no answer
+(unreachable, timed out); ``DecodeError`` an answer that is not a G-RL message.
+"""
+
+from __future__ import annotations
+
+# gRPC status codes (https://grpc.github.io/grpc/core/md_doc_statuscodes.html).
+OK = 0
+CANCELLED = 1
+UNKNOWN = 2
+INVALID_ARGUMENT = 3
+DEADLINE_EXCEEDED = 4
+NOT_FOUND = 5
+ALREADY_EXISTS = 6
+PERMISSION_DENIED = 7
+RESOURCE_EXHAUSTED = 8
+FAILED_PRECONDITION = 9
+ABORTED = 10
+OUT_OF_RANGE = 11
+UNIMPLEMENTED = 12
+INTERNAL = 13
+UNAVAILABLE = 14
+
+
+class GrlError(Exception):
+    """Any failure of a call to the G-RL server."""
+
+
+class TransportError(GrlError):
+    """The call got no answer: the server is unreachable, the connection broke, or the timeout
+    passed."""
+
+
+class DecodeError(GrlError):
+    """An answer arrived but is not a valid G-RL message."""
+
+
+class StatusError(GrlError):
+    """The server refused the call with a status ``code`` and a ``message`` (unchanged)."""
+
+    #: The gRPC status code this class stands for (``None`` on the base class).
+    CODE: int | None = None
+
+    def __init__(self, code: int, message: str, op: str = "") -> None:
+        self.code = int(code)
+        self.message = message
+        self.op = op
+        super().__init__(f"{_CODE_NAMES.get(self.code, str(self.code))}: {message}")
+
+
+class InvalidArgument(StatusError):
+    """Bad input: wrong dimension, NaN/inf, a non-unit quaternion, a non-SPD matrix, bad bytes."""
+
+    CODE = INVALID_ARGUMENT
+
+
+class NotFound(StatusError):
+    """Unknown session or episode."""
+
+    CODE = NOT_FOUND
+
+
+class ResourceExhausted(StatusError):
+    """A message over the size limit, or too many sessions."""
+
+    CODE = RESOURCE_EXHAUSTED
+
+
+class FailedPrecondition(StatusError):
+    """A step out of order."""
+
+    CODE = FAILED_PRECONDITION
+
+
+class Internal(StatusError):
+    """A server bug."""
+
+    CODE = INTERNAL
+
+
+class Unavailable(StatusError):
+    """Try again later (e.g. every candidate of the generation is in flight)."""
+
+    CODE = UNAVAILABLE
+
+
+_CODE_NAMES = {
+    CANCELLED: "CANCELLED",
+    UNKNOWN: "UNKNOWN",
+    INVALID_ARGUMENT: "INVALID_ARGUMENT",
+    DEADLINE_EXCEEDED: "DEADLINE_EXCEEDED",
+    NOT_FOUND: "NOT_FOUND",
+    ALREADY_EXISTS: "ALREADY_EXISTS",
+    PERMISSION_DENIED: "PERMISSION_DENIED",
+    RESOURCE_EXHAUSTED: "RESOURCE_EXHAUSTED",
+    FAILED_PRECONDITION: "FAILED_PRECONDITION",
+    ABORTED: "ABORTED",
+    OUT_OF_RANGE: "OUT_OF_RANGE",
+    UNIMPLEMENTED: "UNIMPLEMENTED",
+    INTERNAL: "INTERNAL",
+    UNAVAILABLE: "UNAVAILABLE",
+}
+
+_BY_CODE = {cls.CODE: cls for cls in (InvalidArgument, NotFound, ResourceExhausted, FailedPrecondition, Internal, Unavailable)}
+
+
+def status_error(code: int, message: str, op: str = "") -> StatusError:
+    """The typed exception for a server status ``code`` (``StatusError`` for other codes)."""
+    cls = _BY_CODE.get(int(code), StatusError)
+    return cls(code, message, op)

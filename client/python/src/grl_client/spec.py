@@ -1,0 +1,218 @@
+"""Builders for ``SessionSpec`` and conversions between numpy values and ``ManifoldPoint``.
+
+A component is a manifold plus a parameterization name:
+
+==============  ===========  ==============================  =====================================
+manifold        name         learner values per step          action
+==============  ===========  ==============================  =====================================
+``Sphere3()``   ``grl``      3 (coordinates at P)             ``Exp_L(Γ_{P→L}(v_P))``
+``Sphere3()``   ``gpp``      4                                ``normalise(P + x)``
+``Spd(d)``      ``grl``      d(d+1)/2 (whitened Mandel)       ``Exp_L(Γ_{P→L}(v_P))``
+``Spd(d)``      ``cholesky`` d(d+1)/2 (upper triangle)        ``(U_P + X)ᵀ(U_P + X) + floor·I``
+``Spd(d)``      ``mandel``   d(d+1)/2                         ``nearest_spd(P + mandel⁻¹(x))``
+``Euclidean(n)`` ``passthrough`` n                            ``x``
+==============  ===========  ==============================  =====================================
+
+(README "Parameterizations"; every one is centred at the same base P, the identity by default.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence, Union
+
+import numpy as np
+
+from ._gen import grl_pb2 as pb
+
+PARAMETERIZATIONS = ("grl", "gpp", "cholesky", "mandel", "passthrough")
+
+
+@dataclass(frozen=True)
+class Sphere3:
+    """The unit-quaternion sphere S³ (points ``(w, x, y, z)``)."""
+
+    @property
+    def intrinsic_dim(self) -> int:
+        return 3
+
+    def to_proto(self) -> pb.ManifoldSpec:
+        return pb.ManifoldSpec(sphere3=pb.Sphere3())
+
+
+@dataclass(frozen=True)
+class Spd:
+    """SPD(dim), affine-invariant (points ``dim × dim`` matrices)."""
+
+    dim: int = 3
+    paper_transport: bool = False
+
+    @property
+    def intrinsic_dim(self) -> int:
+        return self.dim * (self.dim + 1) // 2
+
+    def to_proto(self) -> pb.ManifoldSpec:
+        t = pb.SPD_TRANSPORT_PAPER_ISOMETRY if self.paper_transport else pb.SPD_TRANSPORT_PARALLEL
+        return pb.ManifoldSpec(spd=pb.Spd(dim=self.dim, transport=t))
+
+
+@dataclass(frozen=True)
+class Euclidean:
+    """Rⁿ."""
+
+    dim: int
+
+    @property
+    def intrinsic_dim(self) -> int:
+        return self.dim
+
+    def to_proto(self) -> pb.ManifoldSpec:
+        return pb.ManifoldSpec(euclidean=pb.Euclidean(dim=self.dim))
+
+
+Manifold = Union[Sphere3, Spd, Euclidean]
+
+
+def origin(m: Manifold) -> np.ndarray:
+    """The identity quaternion, the identity matrix, or zeros."""
+    if isinstance(m, Sphere3):
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    if isinstance(m, Spd):
+        return np.eye(m.dim)
+    return np.zeros(m.dim)
+
+
+def to_point(m: Manifold, value) -> pb.ManifoldPoint:
+    """A ``ManifoldPoint`` of ``m`` from a numpy value ((4,), (d, d) or (n,))."""
+    v = np.asarray(value, dtype=float)
+    if isinstance(m, Sphere3):
+        if v.shape != (4,):
+            raise ValueError(f"a quaternion has shape (4,), got {v.shape}")
+        return pb.ManifoldPoint(quaternion=pb.Quaternion(w=v[0], x=v[1], y=v[2], z=v[3]))
+    if isinstance(m, Spd):
+        if v.shape != (m.dim, m.dim):
+            raise ValueError(f"an SPD({m.dim}) point has shape ({m.dim}, {m.dim}), got {v.shape}")
+        return pb.ManifoldPoint(spd=pb.SpdMatrix(dim=m.dim, entries=v.reshape(-1).tolist()))
+    if v.shape != (m.dim,):
+        raise ValueError(f"an R^{m.dim} point has shape ({m.dim},), got {v.shape}")
+    return pb.ManifoldPoint(euclidean=pb.Vector(values=v.tolist()))
+
+
+def from_point(p: pb.ManifoldPoint) -> np.ndarray:
+    """The numpy value of a ``ManifoldPoint``."""
+    which = p.WhichOneof("point")
+    if which == "quaternion":
+        q = p.quaternion
+        return np.array([q.w, q.x, q.y, q.z])
+    if which == "spd":
+        d = p.spd.dim
+        return np.array(p.spd.entries, dtype=float).reshape(d, d)
+    if which == "euclidean":
+        return np.array(p.euclidean.values, dtype=float)
+    raise ValueError("an empty ManifoldPoint")
+
+
+@dataclass(frozen=True)
+class Component:
+    """One factor of the action space: a manifold, a parameterization and its settings."""
+
+    manifold: Manifold
+    parameterization: str = "grl"
+    #: The base P (numpy value); the origin when None.
+    base: object = None
+    #: For ``grl``: ``"fixed"`` (L = P) or ``"previous_action"`` (L follows the rollout).
+    local: str = "fixed"
+    #: For ``cholesky`` / ``mandel`` (the server's 1e-6 when 0).
+    floor: float = 0.0
+
+    def __post_init__(self) -> None:
+        name = self.parameterization
+        if name not in PARAMETERIZATIONS:
+            raise ValueError(f"unknown parameterization '{name}'; expected one of {PARAMETERIZATIONS}")
+        m = self.manifold
+        ok = {
+            Sphere3: ("grl", "gpp"),
+            Spd: ("grl", "cholesky", "mandel"),
+            Euclidean: ("passthrough",),
+        }[type(m)]
+        if name not in ok:
+            raise ValueError(f"parameterization '{name}' does not fit {m}; expected one of {ok}")
+        if self.local not in ("fixed", "previous_action"):
+            raise ValueError(f"unknown local base '{self.local}'; expected fixed or previous_action")
+
+    @property
+    def learner_dim(self) -> int:
+        """Learner values per step."""
+        if self.parameterization == "gpp":
+            return 4
+        return self.manifold.intrinsic_dim
+
+    def base_value(self) -> np.ndarray:
+        return origin(self.manifold) if self.base is None else np.asarray(self.base, float)
+
+    def to_proto(self) -> pb.ComponentSpec:
+        m = self.manifold
+        name = self.parameterization
+        param = pb.Parameterization()
+        base = None if self.base is None else to_point(m, self.base)
+        if name == "grl":
+            g = pb.Grl()
+            if base is not None:
+                g.base.CopyFrom(base)
+            if self.local == "previous_action":
+                g.local.previous_action.SetInParent()
+            else:
+                g.local.fixed.SetInParent()
+            param.grl.CopyFrom(g)
+        elif name == "gpp":
+            g = pb.Gpp()
+            if base is not None:
+                g.base.CopyFrom(base.quaternion)
+            param.gpp.CopyFrom(g)
+        elif name == "cholesky":
+            c = pb.Cholesky(floor=self.floor)
+            if base is not None:
+                c.base.CopyFrom(base.spd)
+            param.cholesky.CopyFrom(c)
+        elif name == "mandel":
+            c = pb.Mandel(floor=self.floor)
+            if base is not None:
+                c.base.CopyFrom(base.spd)
+            param.mandel.CopyFrom(c)
+        else:
+            param.passthrough.SetInParent()
+        return pb.ComponentSpec(manifold=m.to_proto(), parameterization=param)
+
+
+def default_parameterization(m: Manifold, name: str) -> str:
+    """``name`` for the manifold parts it fits; R^n parts are always ``passthrough``."""
+    return "passthrough" if isinstance(m, Euclidean) else name
+
+
+def external_session(
+    components: Sequence[Component],
+    name: str = "",
+    seed: int = 0,
+    horizon: int = 0,
+) -> pb.SessionSpec:
+    """A ``SessionSpec`` for an ``external`` learner (the client's own algorithm, e.g. SB3)."""
+    spec = pb.SessionSpec(name=name, seed=int(seed), horizon=int(horizon))
+    spec.action_space.extend(c.to_proto() for c in components)
+    spec.learner.external.SetInParent()
+    return spec
+
+
+def cmaes_session(
+    components: Sequence[Component],
+    n_features: int,
+    name: str = "",
+    seed: int = 0,
+    sigma0: float = 0.3,
+    horizon: int = 0,
+) -> pb.SessionSpec:
+    """A CMA-ES session with a ``one_hot`` policy over ``n_features`` discrete states."""
+    spec = pb.SessionSpec(name=name, seed=int(seed), horizon=int(horizon))
+    spec.action_space.extend(c.to_proto() for c in components)
+    spec.policy.one_hot.n = int(n_features)
+    spec.learner.cmaes.sigma0 = float(sigma0)
+    return spec

@@ -1,0 +1,486 @@
+"""Gymnasium and SB3 VecEnv wrappers that put the server's G-RL mapping between any SB3
+algorithm and an env whose action is a manifold point.
+
+The wrapped env declares what its actions are with an attribute ``action_manifolds`` (a list
+of :mod:`grl_client.spec` manifolds, e.g. ``[Sphere3()]`` or ``[Spd(3)]``, one per action part;
+a single part is passed to ``env.step`` as one array, several as a tuple). Optionally:
+
+* ``observation_manifolds``: the observation is a tuple with one part per listed manifold; the
+  wrapper flattens it into tangent coordinates at ``observation_bases`` (the origins by default;
+  S³: ``log_P`` on P's hemisphere, SPD: whitened Mandel log, Rⁿ: as is) — see
+  :class:`ObservationMapper`.
+* a reference (the task's target), shown beside the action by the server's dashboard and
+  recordings: ``info["reference"]`` from ``reset``/``step`` (one value per action part, or a
+  single value for one part), or a method ``env.reference()``.
+
+:class:`GrlActionWrapper` (one env) exposes a ``Box`` of the session's learner dimension (3 for
+S³ with ``grl``, 6 for SPD(3), 4 for S³ with ``gpp``, plus the Rⁿ parts), sends each action to
+an ``external`` session as ``tangent_action`` with ``Act`` and passes the returned manifold
+action to the env. :class:`GrlVecEnvWrapper` does the same for an SB3 ``VecEnv`` with one
+``ActBatch`` round trip per vector step. Finished episodes are reported with ``ReportReturn``
+(per-step rewards and the return), so the server records and dashboards SB3 training; by default
+off the step's path — as gRPC futures over gRPC, from a background thread over Zenoh
+(``flush()`` waits for them and re-raises a failure; ``close()`` flushes).
+
+The parameterization ``"bpp"`` is for policies that output quaternions themselves (the Bingham
+policy, :mod:`grl_client.bingham`): the action space is ``Box(-1, 1, (4,))``, the action is
+normalised to ``q`` and sent to a ``gpp`` session as ``x = q − P``, so the server's
+``normalise(P + x)`` returns ``q`` exactly and records it.
+
+:class:`LocalMapWrapper` is the same mapping in numpy inside the process, without a server (the
+"plain normalisation inside the env" baseline of the overhead measurement).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from . import geometry as geo
+from .client import Client, act_request, unwrap_result
+from .spec import Component, Spd, Sphere3, default_parameterization, external_session, from_point, origin, to_point
+
+#: Default half-width of the action Box per parameterization: π/2 in S³ coordinates reaches
+#: every rotation (exp rotates by 2‖c‖); gpp offsets of ±1 around the identity reach every
+#: rotation's hemisphere; 2 covers SPD targets with log-eigenvalues within ±1 (Wahba-SPD).
+DEFAULT_BOUND = {"grl_sphere": np.pi / 2, "gpp": 1.0, "grl_spd": 2.0, "cholesky": 2.0, "mandel": 2.0, "passthrough": 1.0, "bpp": 1.0}
+
+
+def _bound(c: Component, bpp: bool) -> float:
+    if bpp:
+        return DEFAULT_BOUND["bpp"]
+    if c.parameterization == "grl":
+        return DEFAULT_BOUND["grl_sphere" if isinstance(c.manifold, Sphere3) else "grl_spd"]
+    return DEFAULT_BOUND[c.parameterization]
+
+
+def make_components(manifolds: Sequence, parameterization: str | Sequence[str], bases=None) -> tuple[list[Component], bool]:
+    """Components for ``manifolds`` with ``parameterization`` (one name for every manifold part,
+    or one per part). Returns ``(components, bpp)``."""
+    names = [parameterization] * len(manifolds) if isinstance(parameterization, str) else list(parameterization)
+    if len(names) != len(manifolds):
+        raise ValueError(f"{len(names)} parameterizations for {len(manifolds)} action parts")
+    bases = [None] * len(manifolds) if bases is None else list(bases)
+    bpp = any(n == "bpp" for n in names)
+    if bpp and not (len(manifolds) == 1 and isinstance(manifolds[0], Sphere3)):
+        raise ValueError("'bpp' needs a single S^3 action part")
+    comps = []
+    for m, n, b in zip(manifolds, names, bases):
+        n = "gpp" if n == "bpp" else default_parameterization(m, n)
+        comps.append(Component(m, n, base=b))
+    return comps, bpp
+
+
+def _action_space(comps: Sequence[Component], bpp: bool, bound: float | Sequence[float] | None) -> gym.spaces.Box:
+    dims = [c.learner_dim for c in comps]
+    if bound is None:
+        highs = np.concatenate([np.full(d, _bound(c, bpp)) for c, d in zip(comps, dims)])
+    else:
+        highs = np.broadcast_to(np.asarray(bound, float), (sum(dims),)).copy()
+    return gym.spaces.Box(-highs.astype(np.float32), highs.astype(np.float32), dtype=np.float32)
+
+
+def _bpp_values(action: np.ndarray, comp: Component) -> np.ndarray:
+    """A quaternion-valued policy output → gpp values ``x = q − P`` with ``q = a/‖a‖``."""
+    a = np.asarray(action, float)
+    n = np.linalg.norm(a)
+    q = comp.base_value() if n == 0.0 else a / n
+    return q - comp.base_value()
+
+
+def _env_action(manifold_values: list[np.ndarray]):
+    return manifold_values[0] if len(manifold_values) == 1 else tuple(manifold_values)
+
+
+def _reference_points(comps: Sequence[Component], ref) -> list:
+    """``ManifoldPoint``s of a reference: for one action part its value (or a 1-tuple), for
+    several a tuple/list with one value per part; ``None`` for no reference."""
+    if ref is None:
+        return []
+    if len(comps) == 1:
+        values = list(ref) if isinstance(ref, (list, tuple)) and len(ref) == 1 else [ref]
+    else:
+        values = list(ref)
+        if len(values) != len(comps):
+            raise ValueError(f"a reference has {len(values)} parts for {len(comps)} action parts")
+    return [to_point(c.manifold, v) for c, v in zip(comps, values)]
+
+
+class ObservationMapper:
+    """Flattens an observation tuple of manifold parts into tangent coordinates at fixed bases
+    (and back): S³ → 3 (``log_P`` on P's hemisphere), SPD(d) → d(d+1)/2 (whitened Mandel log),
+    Rⁿ → n."""
+
+    def __init__(self, manifolds: Sequence, bases: Sequence | None = None) -> None:
+        self.manifolds = list(manifolds)
+        self.bases = [origin(m) if b is None else np.asarray(b, float) for m, b in zip(self.manifolds, bases or [None] * len(self.manifolds))]
+        self.dims = [m.intrinsic_dim for m in self.manifolds]
+        self.space = gym.spaces.Box(-np.inf, np.inf, (sum(self.dims),), dtype=np.float32)
+
+    def map(self, obs) -> np.ndarray:
+        if len(obs) != len(self.manifolds):
+            raise ValueError(f"an observation with {len(obs)} parts for {len(self.manifolds)} manifolds")
+        out = []
+        for m, b, part in zip(self.manifolds, self.bases, obs):
+            if isinstance(m, Sphere3):
+                out.append(geo.sphere_log_coords(b, part))
+            elif isinstance(m, Spd):
+                out.append(geo.spd_log_coords(b, part))
+            else:
+                out.append(np.asarray(part, float).reshape(-1))
+        return np.concatenate(out).astype(np.float32)
+
+    def unmap(self, coords: np.ndarray) -> tuple:
+        parts, k = [], 0
+        coords = np.asarray(coords, float)
+        for m, b, d in zip(self.manifolds, self.bases, self.dims):
+            c = coords[k : k + d]
+            k += d
+            if isinstance(m, Sphere3):
+                parts.append(geo.sphere_exp_coords(b, c))
+            elif isinstance(m, Spd):
+                parts.append(geo.spd_exp_coords(b, c))
+            else:
+                parts.append(c.copy())
+        return tuple(parts)
+
+
+class ManifoldObservationWrapper(gym.ObservationWrapper):
+    """Maps an env's observation tuple (parts on ``env.unwrapped.observation_manifolds``) to
+    tangent coordinates with :class:`ObservationMapper` (for sub-envs of a VecEnv)."""
+
+    def __init__(self, env: gym.Env, bases=None) -> None:
+        super().__init__(env)
+        self.mapper = ObservationMapper(env.unwrapped.observation_manifolds, bases)
+        self.observation_space = self.mapper.space
+
+    def observation(self, observation):
+        return self.mapper.map(observation)
+
+
+class _Reporter:
+    """Sends ``ReportReturn`` calls: synchronously, or without blocking the step — as gRPC
+    futures when the client has ``report_return_future`` (gRPC's threads carry them), else from
+    one background thread (in order). ``check()`` re-raises the first failure."""
+
+    def __init__(self, client: Client, asynchronous: bool) -> None:
+        self.client = client
+        self.asynchronous = asynchronous
+        self.error: BaseException | None = None
+        self._futures: list = []
+        self._use_futures = asynchronous and hasattr(client, "report_return_future")
+        self._thread = None
+        if asynchronous and not self._use_futures:
+            self._q: queue.Queue = queue.Queue()
+            self._thread = threading.Thread(target=self._run, name="grl-report-return", daemon=True)
+            self._thread.start()
+
+    def _send(self, item) -> None:
+        session_id, episode_id, rewards = item
+        self.client.report_return(session_id, episode_id, rewards=rewards)
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            try:
+                if item is None:
+                    return
+                if self.error is None:
+                    self._send(item)
+            except BaseException as e:  # re-raised by check()
+                self.error = e
+            finally:
+                self._q.task_done()
+
+    def _reap(self, wait: bool) -> None:
+        keep = []
+        for f in self._futures:
+            if wait or f.done():
+                try:
+                    f.result()
+                except BaseException as e:
+                    self.error = self.error or e
+            else:
+                keep.append(f)
+        self._futures = keep
+
+    def submit(self, session_id: str, episode_id: str, rewards: list[float]) -> None:
+        self.check()
+        if self._use_futures:
+            self._futures.append(self.client.report_return_future(session_id, episode_id, list(rewards)))
+        elif self.asynchronous:
+            self._q.put((session_id, episode_id, list(rewards)))
+        else:
+            self._send((session_id, episode_id, rewards))
+
+    def check(self) -> None:
+        if self._futures:
+            self._reap(wait=False)
+        if self.error is not None:
+            e, self.error = self.error, None
+            raise e
+
+    def flush(self) -> None:
+        if self._use_futures:
+            self._reap(wait=True)
+        elif self.asynchronous:
+            self._q.join()
+        self.check()
+
+    def close(self) -> None:
+        if self._thread is not None and self._thread.is_alive():
+            self._q.put(None)
+            self._thread.join(timeout=30)
+
+
+def _session_for(client: Client, comps, name: str, seed: int, horizon: int):
+    return client.create_session(external_session(comps, name=name, seed=seed, horizon=horizon))
+
+
+class GrlActionWrapper(gym.Wrapper):
+    """One env behind the server's mapping (see the module docs).
+
+    ``client``: a connected :class:`~grl_client.client.Client`. ``parameterization``: ``grl``,
+    ``gpp``, ``cholesky``, ``mandel`` (one name, or one per action part; Rⁿ parts are
+    passthrough) or ``bpp``. ``bases``: the parameterization base per part (origins by default).
+    ``action_bound``: half-width of the exposed Box (see :data:`DEFAULT_BOUND`).
+    ``session_id``: reuse an existing external session instead of creating one.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        client: Client,
+        parameterization: str | Sequence[str] = "grl",
+        bases=None,
+        action_bound: float | None = None,
+        session_name: str = "",
+        seed: int = 0,
+        report_async: bool = True,
+        session_id: str | None = None,
+        observation_bases=None,
+    ) -> None:
+        super().__init__(env)
+        manifolds = getattr(env.unwrapped, "action_manifolds", None)
+        if not manifolds:
+            raise ValueError("the env must declare `action_manifolds` (e.g. [Sphere3()])")
+        self.components, self.bpp = make_components(manifolds, parameterization, bases)
+        self.client = client
+        if session_id is None:
+            name = session_name or f"sb3 {env.spec.id if env.spec else type(env.unwrapped).__name__} {parameterization}"
+            info = _session_for(client, self.components, name, seed, getattr(env.unwrapped, "horizon", 0) or 0)
+            session_id = info.session_id
+        self.session_id = session_id
+        self.action_space = _action_space(self.components, self.bpp, action_bound)
+        obs_manifolds = getattr(env.unwrapped, "observation_manifolds", None)
+        self.obs_mapper = ObservationMapper(obs_manifolds, observation_bases) if obs_manifolds else None
+        if self.obs_mapper is not None:
+            self.observation_space = self.obs_mapper.space
+        self._reporter = _Reporter(client, report_async)
+        self._episode_id = ""
+        self._step = 0
+        self._rewards: list[float] = []
+        self._reference = None
+        self.last_response = None
+
+    def _obs(self, obs):
+        return self.obs_mapper.map(obs) if self.obs_mapper is not None else obs
+
+    def _update_reference(self, info: dict) -> None:
+        ref_fn = getattr(self.env.unwrapped, "reference", None)
+        if callable(ref_fn):
+            self._reference = ref_fn()
+        else:
+            self._reference = info.get("reference")
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._episode_id, self._step, self._rewards = "", 0, []
+        self._update_reference(info)
+        return self._obs(obs), info
+
+    def learner_values(self, action) -> np.ndarray:
+        """The values sent as ``tangent_action`` for a policy action."""
+        a = np.asarray(action, dtype=float).reshape(-1)
+        if self.bpp:
+            return _bpp_values(a, self.components[0])
+        return a
+
+    def step(self, action):
+        req = act_request(
+            self.session_id,
+            self._episode_id,
+            self._step,
+            tangent_action=self.learner_values(action),
+            reference=_reference_points(self.components, self._reference),
+        )
+        resp = self.client.act(req)
+        self.last_response = resp
+        self._episode_id = resp.episode_id
+        values = [from_point(p) for p in resp.action]
+        obs, reward, terminated, truncated, info = self.env.step(_env_action(values))
+        info = dict(info)
+        info["manifold_action"] = _env_action(values)
+        self._rewards.append(float(reward))
+        self._step += 1
+        if terminated or truncated:
+            self._reporter.submit(self.session_id, self._episode_id, self._rewards)
+            self._episode_id, self._rewards = "", []
+        else:
+            self._update_reference(info)
+        return self._obs(obs), reward, terminated, truncated, info
+
+    def flush(self) -> None:
+        """Waits until every finished episode is reported; re-raises a failed report."""
+        self._reporter.flush()
+
+    def close(self) -> None:
+        try:
+            self._reporter.flush()
+        finally:
+            self._reporter.close()
+            super().close()
+
+
+class LocalMapWrapper(gym.Wrapper):
+    """The same mapping as :class:`GrlActionWrapper` computed in numpy in this process, no
+    server (``gpp``: ``normalise(P + x)``; ``grl`` with a fixed base: ``exp_P(c)``, both on
+    P's hemisphere; ``cholesky``: ``(U_P + X)ᵀ(U_P + X) + 1e-6 I``; ``bpp``: ``a/‖a‖``)."""
+
+    def __init__(self, env: gym.Env, parameterization: str | Sequence[str] = "gpp", bases=None, action_bound: float | None = None) -> None:
+        super().__init__(env)
+        self.components, self.bpp = make_components(env.unwrapped.action_manifolds, parameterization, bases)
+        for c in self.components:
+            if c.parameterization == "mandel":
+                raise ValueError("LocalMapWrapper does not implement 'mandel'")
+        self.action_space = _action_space(self.components, self.bpp, action_bound)
+
+    def map(self, action) -> list[np.ndarray]:
+        a = np.asarray(action, float).reshape(-1)
+        out, k = [], 0
+        for c in self.components:
+            d = c.learner_dim
+            x, k = a[k : k + d], k + d
+            p = c.base_value()
+            if self.bpp:
+                out.append(geo.gpp(p, _bpp_values(x, c)))
+            elif c.parameterization == "gpp":
+                out.append(geo.gpp(p, x))
+            elif c.parameterization == "grl":
+                if isinstance(c.manifold, Sphere3):
+                    out.append(geo.to_hemisphere(geo.sphere_exp_coords(p, x), p))
+                else:
+                    out.append(geo.spd_exp_coords(p, x))
+            elif c.parameterization == "cholesky":
+                out.append(geo.cholesky_param(p, x, c.floor or 1e-6))
+            else:
+                out.append(x.copy())
+        return out
+
+    def step(self, action):
+        values = self.map(action)
+        obs, reward, terminated, truncated, info = self.env.step(_env_action(values))
+        info = dict(info)
+        info["manifold_action"] = _env_action(values)
+        return obs, reward, terminated, truncated, info
+
+
+try:  # the VecEnv wrapper needs stable-baselines3
+    from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+except ImportError:  # pragma: no cover
+    VecEnvWrapper = object  # type: ignore[assignment,misc]
+
+
+class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
+    """An SB3 ``VecEnv`` behind the server's mapping: one ``ActBatch`` round trip per vector
+    step (one item per sub-env, all in one external session), then the sub-envs step with the
+    manifold actions. Same arguments as :class:`GrlActionWrapper`; references come from the
+    sub-envs' ``info["reference"]`` (reset infos after an auto-reset). For observations with
+    manifold parts, wrap each sub-env in :class:`ManifoldObservationWrapper` first."""
+
+    def __init__(
+        self,
+        venv: "VecEnv",
+        client: Client,
+        parameterization: str | Sequence[str] = "grl",
+        bases=None,
+        action_bound: float | None = None,
+        session_name: str = "",
+        seed: int = 0,
+        report_async: bool = True,
+        session_id: str | None = None,
+    ) -> None:
+        manifolds = venv.get_attr("action_manifolds", [0])[0]
+        comps, bpp = make_components(manifolds, parameterization, bases)
+        super().__init__(venv, action_space=_action_space(comps, bpp, action_bound))
+        self.components, self.bpp = comps, bpp
+        self.client = client
+        if session_id is None:
+            info = _session_for(client, comps, session_name or f"sb3 vec x{venv.num_envs} {parameterization}", seed, 0)
+            session_id = info.session_id
+        self.session_id = session_id
+        self._reporter = _Reporter(client, report_async)
+        n = venv.num_envs
+        self._episode_ids = [""] * n
+        self._steps = [0] * n
+        self._rewards: list[list[float]] = [[] for _ in range(n)]
+        self._refs: list[Any] = [None] * n
+        self._actions = None
+
+    def _ref_from_reset(self, i: int) -> None:
+        infos = getattr(self.venv, "reset_infos", None)
+        self._refs[i] = infos[i].get("reference") if infos and i < len(infos) and infos[i] else None
+
+    def reset(self):
+        obs = self.venv.reset()
+        n = self.num_envs
+        self._episode_ids, self._steps, self._rewards = [""] * n, [0] * n, [[] for _ in range(n)]
+        for i in range(n):
+            self._ref_from_reset(i)
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        acts = np.asarray(actions, float).reshape(self.num_envs, -1)
+        reqs = []
+        for i in range(self.num_envs):
+            values = _bpp_values(acts[i], self.components[0]) if self.bpp else acts[i]
+            reqs.append(act_request(self.session_id, self._episode_ids[i], self._steps[i], tangent_action=values, reference=_reference_points(self.components, self._refs[i])))
+        results = self.client.act_batch(reqs)
+        manifold_actions = []
+        for i, r in enumerate(results):
+            resp = unwrap_result(r)
+            self._episode_ids[i] = resp.episode_id
+            manifold_actions.append(_env_action([from_point(p) for p in resp.action]))
+        self._last_manifold_actions = manifold_actions
+        if all(isinstance(a, np.ndarray) for a in manifold_actions):
+            self.venv.step_async(np.stack(manifold_actions))
+        else:
+            self.venv.step_async(manifold_actions)
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        for i in range(self.num_envs):
+            infos[i]["manifold_action"] = self._last_manifold_actions[i]
+            self._rewards[i].append(float(rewards[i]))
+            self._steps[i] += 1
+            if dones[i]:
+                self._reporter.submit(self.session_id, self._episode_ids[i], self._rewards[i])
+                self._episode_ids[i], self._steps[i], self._rewards[i] = "", 0, []
+                self._ref_from_reset(i)
+            else:
+                self._refs[i] = infos[i].get("reference")
+        return obs, rewards, dones, infos
+
+    def flush(self) -> None:
+        self._reporter.flush()
+
+    def close(self) -> None:
+        try:
+            self._reporter.flush()
+        finally:
+            self._reporter.close()
+            self.venv.close()

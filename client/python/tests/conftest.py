@@ -1,0 +1,63 @@
+"""Fixtures: a real ``grl-server`` binary started once per test session on ephemeral loopback
+ports (gRPC and Zenoh), and clients over both transports.
+
+The binary is ``$GRL_SERVER_BIN`` if set, else ``$CARGO_TARGET_DIR/debug/grl-server`` (default
+target dir ``<repo>/target``); ``scripts/test-python.sh`` builds it first. The server prints
+``grl-server: gRPC listening on ADDR`` and ``grl-server: zenoh listening on EP`` on stdout;
+:class:`grl_client.server.LocalServer` waits (bounded) for both lines, and the fixture stops
+the server with SIGTERM at the end and checks that it exits 0.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from grl_client.server import LocalServer, find_binary
+
+REPO = Path(__file__).resolve().parents[3]
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+try:
+    import torch
+
+    torch.set_num_threads(1)
+except ImportError:  # pragma: no cover
+    pass
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory):
+    try:
+        binary = find_binary(REPO)
+    except FileNotFoundError as e:
+        pytest.fail(str(e))
+    s = LocalServer(binary, tmp_path_factory.mktemp("grl-server"))
+    yield s
+    assert s.stop() == 0, "grl-server did not exit cleanly on SIGTERM"
+
+
+@pytest.fixture(scope="session")
+def grpc_client(server):
+    from grl_client import GrpcClient
+
+    c = GrpcClient(server.grpc_addr)
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="session")
+def zenoh_client(server):
+    from grl_client import ZenohClient
+
+    c = ZenohClient([server.zenoh_endpoint])
+    yield c
+    c.close()
+
+
+@pytest.fixture(params=["grpc", "zenoh"])
+def client(request, grpc_client, zenoh_client):
+    """The same test over gRPC and over Zenoh."""
+    return grpc_client if request.param == "grpc" else zenoh_client

@@ -1,0 +1,468 @@
+//! Figures in the paper's style, drawn with `plotters` into an RGB buffer and encoded with the
+//! `png` crate (pure Rust: the text font, DejaVu Sans, is embedded and registered with plotters'
+//! `ab_glyph` backend — no system fonts or libraries).
+//!
+//! Colours: G-RL blue, GPP red, Cholesky green, Mandel orange (matplotlib's "tab" palette), black
+//! dashed for the ground truth, gray for target ellipses; a white background.
+//!
+//! - Learning curve ([`learning_curve_png`], 1200×800): x = rollout (1-based), y = return. Every
+//!   run's per-rollout returns are smoothed by a trailing moving average over
+//!   [`ExperimentResult::smoothing_window`] rollouts (10, or 1 % of the longest run when that is
+//!   more); per method the mean over seeds is the line and ±1 sample std
+//!   the shaded band; a dotted black line marks the maximal return.
+//! - Trajectory figure ([`trajectory_png`], 1200×1800, three panels stacked):
+//!   top — TrackQuat: the quaternion components w, x, y, z against the step, ground truth black
+//!   dashed and each method's final mean-policy trajectory from its median-final-return seed
+//!   (sorted by final return, index ⌊(n−1)/2⌋); every quaternion is drawn on the hemisphere of the
+//!   previous target (q and −q are the same rotation), so the curves are continuous.
+//!   TrackSpd: the path in the x–y plane (black dots) with ellipses at every k-th point
+//!   (k = ⌈T/12⌉): the target (gray) and each method's final action (median seed, its colour).
+//!   The ellipse of a 3×3 SPD matrix M is the x–y shadow of the ellipsoid {M^{1/2}u : ‖u‖ ≤ 1},
+//!   i.e. the ellipse of M's top-left 2×2 block (half-axes √λᵢ along its eigenvectors), scaled by
+//!   `s = 0.45 · (path length / number of ellipses) / (largest target half-axis)` so the target
+//!   ellipses do not overlap; `s` is printed in the panel caption. Axes have equal scale; an
+//!   action ellipse reaching outside the view is clamped to its border.
+//!   middle — the distance to the target per step of the final mean policy, mean ± std over
+//!   seeds; bottom — the learning curve.
+
+use super::{ExperimentKind, ExperimentResult, ReportError, band, create, learning_curve, method_label};
+use grl_manifold::{ComponentPoint, SpdMatrix, UnitQuat};
+use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::OnceLock;
+
+/// The embedded text font (DejaVu Sans; licence in `client/assets/LICENSE_DEJAVU`).
+static FONT_BYTES: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+/// Font family name the figures use (registered with the embedded font).
+const FONT: &str = "sans-serif";
+
+/// Learning-curve figure size in pixels.
+pub const CURVE_SIZE: (u32, u32) = (1200, 800);
+/// Trajectory figure size in pixels (three panels of 1200×600).
+pub const TRAJECTORY_SIZE: (u32, u32) = (1200, 1800);
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+type DrawResult = Result<(), Box<dyn std::error::Error>>;
+type Chart<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Registers the embedded font with plotters once per process.
+fn ensure_font() -> Result<(), String> {
+    static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
+    REGISTERED
+        .get_or_init(|| {
+            plotters::style::register_font(FONT, FontStyle::Normal, FONT_BYTES)
+                .map_err(|_| "the embedded DejaVuSans.ttf is not a usable font".to_string())
+        })
+        .clone()
+}
+
+/// The colour of a method: grl blue, gpp red, cholesky green, mandel orange; others purple,
+/// brown, pink, olive in turn.
+#[must_use]
+pub fn method_color(method: &str, index: usize) -> RGBColor {
+    match method {
+        "grl" => RGBColor(31, 119, 180),
+        "gpp" => RGBColor(214, 39, 40),
+        "cholesky" => RGBColor(44, 160, 44),
+        "mandel" => RGBColor(255, 127, 14),
+        _ => {
+            [RGBColor(148, 103, 189), RGBColor(140, 86, 75), RGBColor(227, 119, 194), RGBColor(188, 189, 34)][index % 4]
+        }
+    }
+}
+
+const GRAY: RGBColor = RGBColor(128, 128, 128);
+
+/// Draws into a white `w`×`h` RGB buffer and writes it as an 8-bit RGB PNG.
+fn render(path: &Path, (w, h): (u32, u32), draw: impl FnOnce(&Area<'_>) -> DrawResult) -> Result<(), ReportError> {
+    let plot_err = |message: String| ReportError::Plot { path: path.to_path_buf(), message };
+    ensure_font().map_err(plot_err)?;
+    let mut buf = vec![255u8; w as usize * h as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        let res: DrawResult = (|| {
+            root.fill(&WHITE)?;
+            draw(&root)?;
+            root.present()?;
+            Ok(())
+        })();
+        res.map_err(|e| plot_err(e.to_string()))?;
+    }
+    let file = create(path)?;
+    let mut enc = png::Encoder::new(file, w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let encode = || -> Result<(), png::EncodingError> {
+        let mut writer = enc.write_header()?;
+        writer.write_image_data(&buf)?;
+        writer.finish()
+    };
+    encode().map_err(|e| match e {
+        png::EncodingError::IoError(source) => ReportError::Io { path: path.to_path_buf(), source },
+        other => plot_err(format!("PNG encoding: {other}")),
+    })
+}
+
+/// A tick label: at most 3 decimals, trailing zeros and "-0" removed.
+fn tick(x: f64) -> String {
+    let s = format!("{x:.3}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" { "0".into() } else { s.into() }
+}
+
+/// `[lo, hi]` padded by 5 % of its width (±0.5 around a single value).
+fn padded(lo: f64, hi: f64) -> (f64, f64) {
+    if !(lo.is_finite() && hi.is_finite()) {
+        return (0.0, 1.0);
+    }
+    let span = hi - lo;
+    if span <= f64::EPSILON * hi.abs().max(1.0) {
+        return (lo - 0.5, hi + 0.5);
+    }
+    (lo - 0.05 * span, hi + 0.05 * span)
+}
+
+/// Draws mean lines and ±1 std bands, one per (label, colour, x offset, curve).
+fn draw_bands<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, curves: &[(String, RGBColor, f64, super::Curve)]) -> DrawResult {
+    for (_, color, x0, c) in curves {
+        let upper = c.mean.iter().zip(&c.std).enumerate().map(|(i, (m, s))| (x0 + i as f64, m + s));
+        let lower = c.mean.iter().zip(&c.std).enumerate().map(|(i, (m, s))| (x0 + i as f64, m - s)).rev();
+        let poly: Vec<(f64, f64)> = upper.chain(lower).collect();
+        chart.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.18).filled())))?;
+    }
+    for (label, color, x0, c) in curves {
+        let color = *color;
+        chart
+            .draw_series(LineSeries::new(
+                c.mean.iter().enumerate().map(|(i, m)| (x0 + i as f64, *m)),
+                color.stroke_width(2),
+            ))?
+            .label(label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], color.stroke_width(3)));
+    }
+    Ok(())
+}
+
+fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, position: SeriesLabelPosition) -> DrawResult {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FONT, 20))
+        .draw()?;
+    Ok(())
+}
+
+/// The learning-curve panel (see the module docs).
+fn draw_learning_curve(area: &Area<'_>, exp: &ExperimentResult, caption: &str) -> DrawResult {
+    let curves: Vec<(String, RGBColor, f64, super::Curve)> = exp
+        .methods
+        .iter()
+        .enumerate()
+        .map(|(i, m)| (method_label(m), method_color(m, i), 1.0, learning_curve(exp, m)))
+        .collect();
+    let len = curves.iter().map(|c| c.3.mean.len()).max().unwrap_or(1).max(2);
+    let lo =
+        curves.iter().flat_map(|c| c.3.mean.iter().zip(&c.3.std).map(|(m, s)| m - s)).fold(exp.max_return, f64::min);
+    let hi =
+        curves.iter().flat_map(|c| c.3.mean.iter().zip(&c.3.std).map(|(m, s)| m + s)).fold(exp.max_return, f64::max);
+    let (y0, y1) = padded(lo, hi);
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, (FONT, 28))
+        .margin(20)
+        .x_label_area_size(60)
+        .y_label_area_size(90)
+        .build_cartesian_2d(1.0..len as f64, y0..y1)?;
+    chart
+        .configure_mesh()
+        .x_desc("rollouts")
+        .y_desc(format!("return (moving average of {})", exp.smoothing_window()))
+        .axis_desc_style((FONT, 22))
+        .label_style((FONT, 18))
+        .light_line_style(RGBColor(240, 240, 240))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .x_label_formatter(&|x| tick(*x))
+        .y_label_formatter(&|y| tick(*y))
+        .draw()?;
+    draw_bands(&mut chart, &curves)?;
+    chart
+        .draw_series(DashedLineSeries::new(
+            vec![(1.0, exp.max_return), (len as f64, exp.max_return)],
+            3,
+            5,
+            BLACK.stroke_width(2),
+        ))?
+        .label("max return")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], BLACK.stroke_width(1)));
+    draw_legend(&mut chart, SeriesLabelPosition::LowerRight)
+}
+
+/// Writes the learning-curve PNG of `exp` to `path` (1200×800). The input must be valid
+/// ([`ExperimentResult::validate`]).
+pub fn learning_curve_png(path: &Path, exp: &ExperimentResult) -> Result<(), ReportError> {
+    exp.validate()?;
+    render(path, CURVE_SIZE, |root| draw_learning_curve(root, exp, &exp.title))
+}
+
+/// Writes the three-panel trajectory PNG of a TrackQuat or TrackSpd experiment (1200×1800).
+pub fn trajectory_png(path: &Path, exp: &ExperimentResult) -> Result<(), ReportError> {
+    exp.validate()?;
+    if exp.kind == ExperimentKind::Wahba {
+        return Err(ReportError::Inconsistent {
+            id: exp.id.clone(),
+            what: "a trajectory figure needs a trajectory experiment".into(),
+        });
+    }
+    render(path, TRAJECTORY_SIZE, |root| {
+        let root = root.titled(&exp.title, (FONT, 32))?;
+        let panels = root.split_evenly((3, 1));
+        match exp.kind {
+            ExperimentKind::TrackQuat => draw_quat_components(&panels[0], exp)?,
+            _ => draw_ellipses(&panels[0], exp)?,
+        }
+        draw_errors(&panels[1], exp)?;
+        draw_learning_curve(&panels[2], exp, "learning curve")
+    })
+}
+
+/// The run of `method` with the median final return (index ⌊(n−1)/2⌋ after sorting by final
+/// return, ties by seed).
+fn median_run<'a>(exp: &'a ExperimentResult, method: &str) -> Option<&'a super::RunResult> {
+    let mut runs: Vec<_> = exp.runs.iter().filter(|r| r.method == method).collect();
+    runs.sort_by(|a, b| a.final_return.total_cmp(&b.final_return).then(a.seed.cmp(&b.seed)));
+    runs.get(runs.len().saturating_sub(1) / 2).copied()
+}
+
+fn quat(p: &ComponentPoint) -> Option<&UnitQuat> {
+    match p {
+        ComponentPoint::Quat(q) => Some(q),
+        _ => None,
+    }
+}
+
+fn spd(p: &ComponentPoint) -> Option<&SpdMatrix> {
+    match p {
+        ComponentPoint::Spd(m) => Some(m),
+        _ => None,
+    }
+}
+
+/// Top panel of TrackQuat: quaternion components against the step.
+fn draw_quat_components(area: &Area<'_>, exp: &ExperimentResult) -> DrawResult {
+    // Targets made continuous: each on the hemisphere of the previous one.
+    let mut targets: Vec<UnitQuat> = Vec::with_capacity(exp.targets.len());
+    for t in exp.targets.iter().filter_map(quat) {
+        let q = match targets.last() {
+            Some(prev) => t.to_hemisphere_of(prev),
+            None => *t,
+        };
+        targets.push(q);
+    }
+    let steps = targets.len().max(2);
+    let mut chart = ChartBuilder::on(area)
+        .caption("quaternion components (final mean policy, median seed)", (FONT, 24))
+        .margin(20)
+        .x_label_area_size(60)
+        .y_label_area_size(90)
+        .build_cartesian_2d(0.0..(steps - 1) as f64, -1.1..1.1)?;
+    chart
+        .configure_mesh()
+        .x_desc("step")
+        .y_desc("w, x, y, z")
+        .axis_desc_style((FONT, 22))
+        .label_style((FONT, 18))
+        .light_line_style(RGBColor(240, 240, 240))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .x_label_formatter(&|x| tick(*x))
+        .y_label_formatter(&|y| tick(*y))
+        .draw()?;
+    for (i, m) in exp.methods.iter().enumerate() {
+        let Some(run) = median_run(exp, m) else { continue };
+        let color = method_color(m, i);
+        let actions: Vec<[f64; 4]> = run
+            .final_actions
+            .iter()
+            .zip(&targets)
+            .filter_map(|(a, t)| quat(a).map(|a| a.to_hemisphere_of(t).to_array()))
+            .collect();
+        for c in 0..4 {
+            let series = chart.draw_series(LineSeries::new(
+                actions.iter().enumerate().map(|(s, q)| (s as f64, q[c])),
+                color.stroke_width(2),
+            ))?;
+            if c == 0 {
+                series
+                    .label(format!("{} (seed {})", method_label(m), run.seed))
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], color.stroke_width(3)));
+            }
+        }
+    }
+    for c in 0..4 {
+        let series = chart.draw_series(DashedLineSeries::new(
+            targets.iter().enumerate().map(|(s, q)| (s as f64, q.to_array()[c])).collect::<Vec<_>>(),
+            8,
+            6,
+            BLACK.stroke_width(2),
+        ))?;
+        if c == 0 {
+            series
+                .label("ground truth")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], BLACK.stroke_width(2)));
+        }
+        if let Some(q0) = targets.first() {
+            let name = ["w", "x", "y", "z"][c];
+            chart.draw_series(std::iter::once(Text::new(name, (0.0, q0.to_array()[c] + 0.04), (FONT, 20))))?;
+        }
+    }
+    draw_legend(&mut chart, SeriesLabelPosition::UpperRight)
+}
+
+/// Middle panel: the distance to the target per step, mean ± std over seeds.
+fn draw_errors(area: &Area<'_>, exp: &ExperimentResult) -> DrawResult {
+    let curves: Vec<(String, RGBColor, f64, super::Curve)> = exp
+        .methods
+        .iter()
+        .enumerate()
+        .map(|(i, m)| {
+            let rows: Vec<&[f64]> = exp.runs_of(m).map(|r| r.final_errors.as_slice()).collect();
+            (method_label(m), method_color(m, i), 0.0, band(&rows, 1))
+        })
+        .collect();
+    let steps = exp.targets.len().max(2);
+    let hi = curves.iter().flat_map(|c| c.3.mean.iter().zip(&c.3.std).map(|(m, s)| m + s)).fold(0.0, f64::max);
+    let hi = if hi > 0.0 { hi * 1.08 } else { 1.0 };
+    let mut chart = ChartBuilder::on(area)
+        .caption("error of the final mean policy (mean ± std over seeds)", (FONT, 24))
+        .margin(20)
+        .x_label_area_size(60)
+        .y_label_area_size(90)
+        .build_cartesian_2d(0.0..(steps - 1) as f64, 0.0..hi)?;
+    chart
+        .configure_mesh()
+        .x_desc("step")
+        .y_desc("distance to target")
+        .axis_desc_style((FONT, 22))
+        .label_style((FONT, 18))
+        .light_line_style(RGBColor(240, 240, 240))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .x_label_formatter(&|x| tick(*x))
+        .y_label_formatter(&|y| tick(*y))
+        .draw()?;
+    draw_bands(&mut chart, &curves)?;
+    draw_legend(&mut chart, SeriesLabelPosition::UpperRight)
+}
+
+/// The x–y shadow ellipse of an SPD matrix: `(λ₁, λ₂, θ)` of its top-left 2×2 block
+/// `[[a, b], [b, c]]` — eigenvalues `λ = (a+c)/2 ± √(((a−c)/2)² + b²)` (λ₁ ≥ λ₂, clipped at 0)
+/// and the angle `θ = ½ atan2(2b, a − c)` of the λ₁ eigenvector.
+#[must_use]
+pub fn shadow_ellipse(m: &SpdMatrix) -> (f64, f64, f64) {
+    let mm = m.matrix();
+    let (a, b, c) = (mm[(0, 0)], 0.5 * (mm[(0, 1)] + mm[(1, 0)]), mm[(1, 1)]);
+    let mid = 0.5 * (a + c);
+    let r = (0.25 * (a - c) * (a - c) + b * b).sqrt();
+    ((mid + r).max(0.0), (mid - r).max(0.0), 0.5 * (2.0 * b).atan2(a - c))
+}
+
+/// Outline of the ellipse `center + s(√λ₁ cos φ u₁ + √λ₂ sin φ u₂)`, 72 points, closed.
+fn ellipse_points(center: (f64, f64), (l1, l2, theta): (f64, f64, f64), s: f64) -> Vec<(f64, f64)> {
+    let (r1, r2) = (s * l1.sqrt(), s * l2.sqrt());
+    let (ct, st) = (theta.cos(), theta.sin());
+    (0..=72)
+        .map(|k| {
+            let phi = std::f64::consts::TAU * k as f64 / 72.0;
+            let (u, v) = (r1 * phi.cos(), r2 * phi.sin());
+            (center.0 + u * ct - v * st, center.1 + u * st + v * ct)
+        })
+        .collect()
+}
+
+/// Top panel of TrackSpd: the path in the x–y plane with target and action ellipses.
+fn draw_ellipses(area: &Area<'_>, exp: &ExperimentResult) -> DrawResult {
+    let xy: Vec<(f64, f64)> = exp.path.iter().map(|p| (p[0], p[1])).collect();
+    let t = xy.len();
+    let k = t.div_ceil(12).max(1);
+    let drawn: Vec<usize> = (0..t).step_by(k).collect();
+    let length: f64 = xy.windows(2).map(|w| ((w[1].0 - w[0].0).powi(2) + (w[1].1 - w[0].1).powi(2)).sqrt()).sum();
+    let spacing = if length > 0.0 { length / drawn.len() as f64 } else { 1.0 };
+    let r_max =
+        drawn.iter().filter_map(|&i| spd(&exp.targets[i])).map(|m| shadow_ellipse(m).0.sqrt()).fold(0.0, f64::max);
+    let s = if r_max > 0.0 { 0.45 * spacing / r_max } else { 1.0 };
+
+    // View: the path's bounding box plus the largest target ellipse, then equal axis scales.
+    let margin = s * r_max * 1.15 + 1e-9;
+    let (mut x0, mut x1, mut y0, mut y1) =
+        xy.iter().fold((f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY), |(a, b, c, d), p| {
+            (a.min(p.0), b.max(p.0), c.min(p.1), d.max(p.1))
+        });
+    x0 -= margin;
+    x1 += margin;
+    y0 -= margin;
+    y1 += margin;
+    let (w, h) = area.dim_in_pixel();
+    // Plotting-area pixels: total minus the margins (2·20), y labels (90), x labels (60) and
+    // the caption (~40).
+    let (pw, ph) = ((w as f64 - 130.0).max(1.0), (h as f64 - 140.0).max(1.0));
+    let (sx, sy) = ((x1 - x0) / pw, (y1 - y0) / ph);
+    if sx > sy {
+        let extra = 0.5 * (sx * ph - (y1 - y0));
+        y0 -= extra;
+        y1 += extra;
+    } else {
+        let extra = 0.5 * (sy * pw - (x1 - x0));
+        x0 -= extra;
+        x1 += extra;
+    }
+    let clamp = |p: (f64, f64)| (p.0.clamp(x0, x1), p.1.clamp(y0, y1));
+
+    let mut chart = ChartBuilder::on(area)
+        .caption(format!("manipulability ellipses along the path (x–y shadow, half-axes = {s:.3}·√λ)"), (FONT, 24))
+        .margin(20)
+        .x_label_area_size(60)
+        .y_label_area_size(90)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .axis_desc_style((FONT, 22))
+        .label_style((FONT, 18))
+        .light_line_style(RGBColor(240, 240, 240))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .x_label_formatter(&|x| tick(*x))
+        .y_label_formatter(&|y| tick(*y))
+        .draw()?;
+    chart
+        .draw_series(xy.iter().map(|&p| Circle::new(p, 3, BLACK.filled())))?
+        .label("path")
+        .legend(|(x, y)| Circle::new((x + 14, y), 4, BLACK.filled()));
+    let target_ellipses = drawn.iter().filter_map(|&i| {
+        spd(&exp.targets[i]).map(|m| Polygon::new(ellipse_points(xy[i], shadow_ellipse(m), s), GRAY.mix(0.25).filled()))
+    });
+    chart.draw_series(target_ellipses)?;
+    chart
+        .draw_series(drawn.iter().filter_map(|&i| {
+            spd(&exp.targets[i])
+                .map(|m| PathElement::new(ellipse_points(xy[i], shadow_ellipse(m), s), GRAY.stroke_width(3)))
+        }))?
+        .label("target")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], GRAY.stroke_width(3)));
+    for (mi, m) in exp.methods.iter().enumerate() {
+        let Some(run) = median_run(exp, m) else { continue };
+        let color = method_color(m, mi);
+        chart
+            .draw_series(drawn.iter().filter_map(|&i| {
+                run.final_actions.get(i).and_then(spd).map(|a| {
+                    let pts: Vec<(f64, f64)> =
+                        ellipse_points(xy[i], shadow_ellipse(a), s).into_iter().map(clamp).collect();
+                    PathElement::new(pts, color.stroke_width(2))
+                })
+            }))?
+            .label(format!("{} (seed {})", method_label(m), run.seed))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], color.stroke_width(3)));
+    }
+    draw_legend(&mut chart, SeriesLabelPosition::UpperRight)
+}

@@ -1,0 +1,344 @@
+//! The rollout runner: trains one method on one [`Task`] through any [`GrlClient`].
+//!
+//! The runner opens a session with the task's spec, then `workers` concurrent workers each loop
+//! *claim a rollout → Act step by step (state, reference) → compute rewards → ReportReturn* until
+//! the rollout budget is spent. A worker that finds every candidate of the generation in flight
+//! (`UNAVAILABLE`) waits a millisecond and asks again. Server-side learners explore in parameter
+//! space, so a candidate's return does not depend on which worker rolled it out: sorting the
+//! rollouts by (generation, candidate) makes the output identical for any number of workers.
+//!
+//! At the end the learner's mean θ (the greedy policy) is evaluated once without exploration:
+//! the runner computes the policy's tangent values with the server library's own `LinearPolicy`
+//! and sends them to an `external` session with the same action space, so the server maps them
+//! exactly as in training.
+
+use crate::tasks::{LearnerKind, Method, Task, TaskError};
+use crate::{ClientError, GrlClient, code};
+use grl_manifold::ComponentPoint;
+use grl_proto::v1 as pb;
+use grl_server::convert::{features_from_proto, point_from_proto, point_to_proto};
+use grl_server::policy::{LinearPolicy, Observation};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Errors of a run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The server refused a call or the transport failed.
+    #[error("server: {0}")]
+    Client(#[from] ClientError),
+    /// The task rejected an action or a setting.
+    #[error(transparent)]
+    Task(#[from] TaskError),
+    /// The server's answer does not fit the task (wrong number of components, bad point).
+    #[error("unexpected answer: {0}")]
+    Protocol(String),
+    /// A setting that cannot run (no rollouts, no workers).
+    #[error("invalid setting: {0}")]
+    Setting(String),
+}
+
+/// What to train.
+#[derive(Debug, Clone)]
+pub struct RunSettings {
+    /// The parameterization.
+    pub method: Method,
+    /// The learner.
+    pub learner: LearnerKind,
+    /// The learner's seed.
+    pub seed: u64,
+    /// Rollouts (episodes) to spend.
+    pub rollouts: usize,
+    /// Concurrent workers.
+    pub workers: usize,
+    /// Keep every rollout's per-step distances (for `errors.csv`).
+    pub record_errors: bool,
+    /// The initial exploration step size; the task's default ([`Task::sigma0`]) when `None`.
+    pub sigma0: Option<f64>,
+}
+
+/// One finished rollout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rollout {
+    /// The learner generation it belonged to.
+    pub generation: u64,
+    /// Its candidate within the generation.
+    pub candidate: u32,
+    /// Σₜ exp(−dₜ).
+    pub episode_return: f64,
+    /// dₜ per step (empty unless `record_errors`).
+    pub errors: Vec<f64>,
+}
+
+/// The greedy policy's episode.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    /// Σₜ exp(−dₜ).
+    pub episode_return: f64,
+    /// The action at every step.
+    pub actions: Vec<ComponentPoint>,
+    /// dₜ per step.
+    pub errors: Vec<f64>,
+}
+
+/// Everything a run produced.
+#[derive(Debug, Clone)]
+pub struct RunOutcome {
+    /// The training session's id.
+    pub session_id: String,
+    /// Every rollout, ordered by (generation, candidate).
+    pub rollouts: Vec<Rollout>,
+    /// The learner's mean policy, evaluated without exploration.
+    pub final_policy: Evaluation,
+    /// The learner's status at the end.
+    pub status: pb::LearnerStatus,
+    /// Wall time of the training loop.
+    pub elapsed: Duration,
+}
+
+fn one_point(resp: &pb::ActResponse) -> Result<ComponentPoint, RunError> {
+    match resp.action.as_slice() {
+        [p] => point_from_proto(p, "action").map_err(RunError::Protocol),
+        other => Err(RunError::Protocol(format!("expected one action component, got {}", other.len()))),
+    }
+}
+
+/// One episode through `act` (the caller's choice of tangent values for external sessions).
+async fn episode<C: GrlClient>(
+    client: &C,
+    task: &Task,
+    session_id: &str,
+    tangent: impl Fn(usize) -> Vec<f64>,
+    record_errors: bool,
+) -> Result<(pb::ActResponse, f64, Vec<f64>, Vec<ComponentPoint>), RunError> {
+    let mut episode_id = String::new();
+    let mut previous: Option<ComponentPoint> = None;
+    let mut ret = 0.0;
+    let mut errors = Vec::new();
+    let mut actions = Vec::new();
+    let mut first = None;
+    for t in 0..task.horizon() {
+        let req = pb::ActRequest {
+            session_id: session_id.to_string(),
+            episode_id: episode_id.clone(),
+            step: t as u32,
+            state: task.state_at(t, previous.as_ref()).iter().map(point_to_proto).collect(),
+            tangent_action: tangent(t),
+            discrete_state: None,
+            reference: vec![point_to_proto(&task.targets[t])],
+        };
+        let resp = loop {
+            match client.act(req.clone()).await {
+                Ok(r) => break r,
+                Err(ClientError::Status { code: code::UNAVAILABLE, .. }) if t == 0 => {
+                    tokio::time::sleep(Duration::from_millis(1)).await;
+                }
+                Err(e) => return Err(e.into()),
+            }
+        };
+        let a = one_point(&resp)?;
+        let d = task.distance(t, &a)?;
+        ret += (-d).exp();
+        if record_errors {
+            errors.push(d);
+        }
+        if t == 0 {
+            episode_id = resp.episode_id.clone();
+            first = Some(resp);
+        }
+        actions.push(a.clone());
+        previous = Some(a);
+    }
+    client
+        .report_return(pb::ReportReturnRequest {
+            session_id: session_id.to_string(),
+            episode_id,
+            episode_return: Some(ret),
+            rewards: vec![],
+        })
+        .await?;
+    Ok((first.expect("horizon ≥ 1"), ret, errors, actions))
+}
+
+/// Trains `settings.method` on `task`; `on_rollout` is called after every rollout (progress).
+///
+/// # Errors
+/// [`RunError`] from the server, the task or the settings. The training session is closed in
+/// every case where the server can still be reached.
+pub async fn run<C: GrlClient + 'static>(
+    client: Arc<C>,
+    task: Arc<Task>,
+    settings: &RunSettings,
+    on_rollout: Arc<dyn Fn() + Send + Sync>,
+) -> Result<RunOutcome, RunError> {
+    if settings.rollouts == 0 || settings.workers == 0 {
+        return Err(RunError::Setting(format!(
+            "rollouts ({}) and workers ({}) must be at least 1",
+            settings.rollouts, settings.workers
+        )));
+    }
+    let sigma0 = settings.sigma0.unwrap_or(task.sigma0());
+    let spec = task.session_spec_with_sigma0(settings.method, settings.learner, settings.seed, sigma0)?;
+    let info = client
+        .create_session(pb::CreateSessionRequest { spec: Some(spec.clone()) })
+        .await?
+        .session
+        .ok_or_else(|| RunError::Protocol("CreateSession returned no session".into()))?;
+    let session_id = info.session_id.clone();
+    let result = train(&client, &task, settings, &session_id, on_rollout).await;
+    let outcome = match result {
+        Ok((rollouts, elapsed)) => finish(&client, &task, &spec, &session_id, rollouts, elapsed).await,
+        Err(e) => Err(e),
+    };
+    // Best effort: the session is of no further use either way.
+    let _ = client.close_session(pb::CloseSessionRequest { session_id: session_id.clone() }).await;
+    outcome
+}
+
+async fn train<C: GrlClient + 'static>(
+    client: &Arc<C>,
+    task: &Arc<Task>,
+    settings: &RunSettings,
+    session_id: &str,
+    on_rollout: Arc<dyn Fn() + Send + Sync>,
+) -> Result<(Vec<Rollout>, Duration), RunError> {
+    let started = Instant::now();
+    let claimed = Arc::new(AtomicUsize::new(0));
+    let done = Arc::new(Mutex::new(Vec::with_capacity(settings.rollouts)));
+    let mut workers = tokio::task::JoinSet::new();
+    for _ in 0..settings.workers.min(settings.rollouts) {
+        let (client, task, claimed, done, on_rollout) =
+            (client.clone(), task.clone(), claimed.clone(), done.clone(), on_rollout.clone());
+        let (session_id, budget, record) = (session_id.to_string(), settings.rollouts, settings.record_errors);
+        workers.spawn(async move {
+            while claimed.fetch_add(1, Ordering::Relaxed) < budget {
+                let (first, ret, errors, _) = episode(&*client, &task, &session_id, |_| vec![], record).await?;
+                done.lock().expect("rollout list").push(Rollout {
+                    generation: first.generation,
+                    candidate: first.candidate,
+                    episode_return: ret,
+                    errors,
+                });
+                on_rollout();
+            }
+            Ok::<(), RunError>(())
+        });
+    }
+    while let Some(joined) = workers.join_next().await {
+        match joined {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                workers.abort_all();
+                return Err(e);
+            }
+            Err(e) => return Err(RunError::Protocol(format!("worker failed: {e}"))),
+        }
+    }
+    let mut rollouts = std::mem::take(&mut *done.lock().expect("rollout list"));
+    rollouts.sort_by_key(|r| (r.generation, r.candidate));
+    Ok((rollouts, started.elapsed()))
+}
+
+async fn finish<C: GrlClient + 'static>(
+    client: &Arc<C>,
+    task: &Task,
+    spec: &pb::SessionSpec,
+    session_id: &str,
+    rollouts: Vec<Rollout>,
+    elapsed: Duration,
+) -> Result<RunOutcome, RunError> {
+    let info = client
+        .get_session(pb::GetSessionRequest { session_id: session_id.to_string() })
+        .await?
+        .session
+        .ok_or_else(|| RunError::Protocol("GetSession returned no session".into()))?;
+    let final_policy = evaluate_mean(client.as_ref(), task, spec, &info).await?;
+    Ok(RunOutcome {
+        session_id: session_id.to_string(),
+        rollouts,
+        final_policy,
+        status: info.status.unwrap_or_default(),
+        elapsed,
+    })
+}
+
+/// Runs the greedy policy θ = `info.mean` once through an external session.
+async fn evaluate_mean<C: GrlClient>(
+    client: &C,
+    task: &Task,
+    spec: &pb::SessionSpec,
+    info: &pb::SessionInfo,
+) -> Result<Evaluation, RunError> {
+    let (features, _) = features_from_proto(spec.policy.as_ref(), spec.horizon).map_err(RunError::Protocol)?;
+    let policy =
+        LinearPolicy::new(features, info.action_dim as usize).map_err(|e| RunError::Protocol(e.to_string()))?;
+    let theta = info.mean.clone();
+    let horizon = task.horizon();
+    let values: Vec<Vec<f64>> = (0..horizon)
+        .map(|t| {
+            let obs = Observation { step: t, horizon, discrete: None, state_coords: None };
+            policy.act(&theta, &obs).map(|x| x.as_slice().to_vec()).map_err(|e| RunError::Protocol(e.to_string()))
+        })
+        .collect::<Result<_, _>>()?;
+    let eval_spec = pb::SessionSpec {
+        name: format!("{}-greedy", spec.name),
+        action_space: spec.action_space.clone(),
+        policy: None,
+        learner: Some(crate::spec::external()),
+        seed: spec.seed,
+        horizon: spec.horizon,
+    };
+    let eval = client
+        .create_session(pb::CreateSessionRequest { spec: Some(eval_spec) })
+        .await?
+        .session
+        .ok_or_else(|| RunError::Protocol("CreateSession returned no session".into()))?;
+    let result = episode(client, task, &eval.session_id, |t| values[t].clone(), true).await;
+    let _ = client.close_session(pb::CloseSessionRequest { session_id: eval.session_id.clone() }).await;
+    let (_, episode_return, errors, actions) = result?;
+    Ok(Evaluation { episode_return, actions, errors })
+}
+
+/// `returns.csv`: one row per rollout.
+pub const RETURNS_HEADER: &str = "task,size,method,learner,seed,rollout,generation,candidate,return";
+
+/// Appends the rows of `outcome` to a `returns.csv` body.
+pub fn returns_rows(out: &mut String, task: &Task, settings: &RunSettings, outcome: &RunOutcome) {
+    use std::fmt::Write;
+    for (i, r) in outcome.rollouts.iter().enumerate() {
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{},{},{}",
+            task.kind,
+            task.size,
+            settings.method,
+            settings.learner,
+            settings.seed,
+            i + 1,
+            r.generation,
+            r.candidate,
+            r.episode_return
+        );
+    }
+}
+
+/// `errors.csv`: one row per rollout and step (rollout 0 is the final greedy policy).
+pub const ERRORS_HEADER: &str = "task,size,method,learner,seed,rollout,step,distance";
+
+/// Appends the per-step distances of `outcome` (rollout 0 = the greedy policy) to an
+/// `errors.csv` body.
+pub fn error_rows(out: &mut String, task: &Task, settings: &RunSettings, outcome: &RunOutcome) {
+    use std::fmt::Write;
+    let greedy = std::iter::once((0, &outcome.final_policy.errors));
+    let rollouts = outcome.rollouts.iter().enumerate().map(|(i, r)| (i + 1, &r.errors));
+    for (i, errors) in greedy.chain(rollouts) {
+        for (t, d) in errors.iter().enumerate() {
+            let _ = writeln!(
+                out,
+                "{},{},{},{},{},{},{},{}",
+                task.kind, task.size, settings.method, settings.learner, settings.seed, i, t, d
+            );
+        }
+    }
+}

@@ -1,0 +1,225 @@
+//! The simulated tasks: targets are valid points, rewards peak at the target, generation is
+//! deterministic per seed, the data agree with independent estimators, and the TM5-900
+//! kinematics obey their own geometry and finite differences.
+
+use grl_client::tasks::{self, LearnerKind, Method, Task, TaskError, TaskKind, tm5};
+use grl_manifold::{Component, ComponentPoint, Manifold, Spd, SpdMatrix, Sphere3, UnitQuat};
+use grl_proto::v1 as pb;
+use grl_server::engine::{Engine, EngineConfig};
+use grl_server::service::GrlService;
+use nalgebra::{Matrix3, Vector3, Vector6};
+
+fn all_tasks() -> Vec<Task> {
+    let mut out = vec![];
+    for kind in TaskKind::ALL.iter().copied() {
+        for seed in [0, 7] {
+            out.push(Task::generate(kind, kind.default_size(), seed).unwrap());
+        }
+    }
+    out.push(Task::generate(TaskKind::WahbaQuat, 16, 3).unwrap());
+    out.push(Task::generate(TaskKind::WahbaSpd, 12, 3).unwrap());
+    out
+}
+
+fn component(p: &ComponentPoint) -> Component {
+    match p {
+        ComponentPoint::Quat(_) => Component::Sphere3(Sphere3),
+        ComponentPoint::Spd(m) => Component::Spd(Spd::new(m.d())),
+        ComponentPoint::Vector(v) => Component::Euclidean(grl_manifold::Euclidean::new(v.len())),
+    }
+}
+
+#[test]
+fn targets_are_valid_points_and_the_reward_peaks_at_the_target() {
+    for task in all_tasks() {
+        assert_eq!(task.horizon(), task.size, "{}", task.kind);
+        let mut ret = 0.0;
+        for (t, target) in task.targets.iter().enumerate() {
+            component(target).validate_point(target).unwrap_or_else(|e| panic!("{} step {t}: {e}", task.kind));
+            assert!(task.distance(t, target).unwrap().abs() < 1e-7, "{} step {t}", task.kind);
+            ret += task.reward(t, target).unwrap();
+            // Any other point is worse.
+            let other = &task.targets[(t + 1) % task.horizon()];
+            if task.distance(t, other).unwrap() > 1e-6 {
+                assert!(task.reward(t, other).unwrap() < 1.0);
+            }
+        }
+        assert!((ret - task.max_return()).abs() < 1e-6, "{}: perfect return {ret}", task.kind);
+    }
+}
+
+#[test]
+fn the_rotation_distance_ignores_the_quaternion_sign() {
+    let task = Task::generate(TaskKind::WahbaQuat, 10, 1).unwrap();
+    let ComponentPoint::Quat(q) = &task.targets[0] else { panic!() };
+    assert!(task.distance(0, &ComponentPoint::Quat(q.antipode())).unwrap() < 1e-7);
+    // Half a turn away about any axis: distance π/2 on the hemisphere.
+    let flip = q.mul(&UnitQuat::from_axis_angle([0.0, 0.0, 1.0], std::f64::consts::PI).unwrap());
+    let d = task.distance(0, &ComponentPoint::Quat(flip)).unwrap();
+    assert!((d - std::f64::consts::FRAC_PI_2).abs() < 1e-9, "{d}");
+}
+
+#[test]
+fn generation_is_deterministic_per_seed() {
+    for kind in TaskKind::ALL.iter().copied() {
+        let a = Task::generate(kind, kind.default_size(), 11).unwrap();
+        let b = Task::generate(kind, kind.default_size(), 11).unwrap();
+        let c = Task::generate(kind, kind.default_size(), 12).unwrap();
+        assert_eq!(a.targets, b.targets, "{kind}");
+        assert_eq!(a.observations, b.observations, "{kind}");
+        assert_eq!(a.path, b.path, "{kind}");
+        assert_ne!(a.targets, c.targets, "{kind}: another seed, another instance");
+    }
+}
+
+#[test]
+fn wahba_observations_agree_with_least_squares_estimators() {
+    // Markley's SVD solution of the noisy vector pairs recovers each target rotation (noise σ =
+    // 0.01 on 10 unit vectors → errors of a few milliradians).
+    let task = Task::generate(TaskKind::WahbaQuat, 16, 5).unwrap();
+    for (obs, target) in task.observations.iter().zip(&task.targets) {
+        let ComponentPoint::Quat(q) = target else { panic!() };
+        let r = tasks::wahba_svd(obs);
+        let err = (r.transpose() * tasks::rotation_matrix(q) - Matrix3::identity()).norm();
+        assert!(err < 0.03, "rotation error {err}");
+        assert_eq!(obs.inputs.len(), tasks::WAHBA_VECTORS);
+    }
+    // Least squares on displacement/force pairs recovers each stiffness.
+    let task = Task::generate(TaskKind::WahbaSpd, 12, 5).unwrap();
+    for (obs, target) in task.observations.iter().zip(&task.targets) {
+        let ComponentPoint::Spd(k) = target else { panic!() };
+        let km = k.matrix().fixed_view::<3, 3>(0, 0).into_owned();
+        let est = tasks::stiffness_least_squares(obs);
+        assert!((est - km).norm() / km.norm() < 0.25, "stiffness estimate off by {}", (est - km).norm());
+        let (eig, _) = k.eigen();
+        assert!(eig.iter().all(|&l| (0.5..3.0).contains(&l)), "{eig:?}");
+    }
+}
+
+#[test]
+fn the_orientation_trajectory_is_smooth_and_starts_at_its_start() {
+    for seed in 0..5 {
+        let task = Task::generate(TaskKind::TrackQuat, 60, seed).unwrap();
+        let s3 = Sphere3;
+        let mut prev = match task.start.clone().unwrap() {
+            ComponentPoint::Quat(q) => q,
+            _ => panic!(),
+        };
+        let mut total = 0.0;
+        for target in &task.targets {
+            let ComponentPoint::Quat(q) = target else { panic!() };
+            let step = s3.dist(&prev, q);
+            assert!(step > 0.0 && step < 0.2, "step {step}");
+            total += step;
+            prev = *q;
+        }
+        assert!(total > 0.3 && total < 4.0, "seed {seed}: path length {total} rad on S³");
+    }
+}
+
+#[test]
+fn manipulability_targets_are_spd_along_the_whole_path() {
+    for seed in 0..5 {
+        let task = Task::generate(TaskKind::TrackSpd, 80, seed).unwrap();
+        assert_eq!(task.path.len(), task.horizon());
+        for (t, target) in task.targets.iter().enumerate() {
+            let ComponentPoint::Spd(m) = target else { panic!() };
+            let a = m.matrix();
+            assert!((a - a.transpose()).norm() < 1e-12, "symmetric at {t}");
+            let (eig, _) = m.eigen();
+            let (lo, hi) = eig.iter().fold((f64::MAX, 0.0f64), |(lo, hi), &l| (lo.min(l), hi.max(l)));
+            assert!(lo > 1e-3, "seed {seed} step {t}: smallest eigenvalue {lo} (near a singularity)");
+            assert!(hi / lo < 1e4, "condition {}", hi / lo);
+        }
+        // The C: 270° of a circle, so the first and last points are a quarter-turn chord apart and
+        // the path is closed to within its radius.
+        let (a, b) = (task.path[0], *task.path.last().unwrap());
+        let chord = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+        assert!(chord > 0.1 && chord < 0.3, "chord {chord}");
+    }
+}
+
+#[test]
+fn tm5_kinematics_keep_link_lengths_and_match_finite_differences() {
+    let configs = [
+        Vector6::from_column_slice(&tm5::HOME),
+        Vector6::new(0.3, -0.2, 1.1, 0.4, 1.2, -0.7),
+        Vector6::new(-1.0, 0.8, 0.5, -0.3, 2.0, 0.1),
+    ];
+    for q in &configs {
+        let f = tm5::frames(q);
+        let o = |i: usize| f[i].fixed_view::<3, 1>(0, 3).into_owned();
+        // Base to shoulder is d₁ along z; upper arm and forearm have the published lengths.
+        assert!((o(1) - Vector3::new(0.0, 0.0, 0.1452)).norm() < 1e-12);
+        assert!(((o(2) - o(1)).norm() - 0.429).abs() < 1e-12);
+        assert!(((o(3) - o(2)).norm() - 0.4115).abs() < 1e-12);
+        assert!(((o(6) - o(5)).norm() - 0.11315).abs() < 1e-12);
+        // Rotations stay orthonormal.
+        let r = f[6].fixed_view::<3, 3>(0, 0).into_owned();
+        assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-12);
+        // The analytic position Jacobian equals central differences of the forward kinematics.
+        let j = tm5::position_jacobian(q);
+        for i in 0..6 {
+            let h = 1e-6;
+            let mut qp = *q;
+            let mut qm = *q;
+            qp[i] += h;
+            qm[i] -= h;
+            let fd = (tm5::forward(&qp) - tm5::forward(&qm)) / (2.0 * h);
+            assert!((fd - j.column(i)).norm() < 1e-8, "joint {i}: {fd} vs {}", j.column(i));
+        }
+    }
+}
+
+#[test]
+fn inverse_kinematics_reaches_every_path_point() {
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(3);
+    let path = tm5::c_path(&mut rng, 40);
+    let mut q = Vector6::from_column_slice(&tm5::HOME);
+    for p in &path {
+        let target = Vector3::new(p[0], p[1], p[2]);
+        let next = tm5::inverse_position(&target, &q).unwrap();
+        assert!((tm5::forward(&next) - target).norm() < 1e-8);
+        // Warm-started IK moves the joints a little between neighbouring points.
+        assert!((next - q).norm() < 0.5, "joint jump {}", (next - q).norm());
+        q = next;
+    }
+    assert!(tm5::inverse_position(&Vector3::new(3.0, 0.0, 0.0), &q).is_err(), "3 m is out of reach");
+}
+
+#[test]
+fn bad_settings_are_typed_errors() {
+    assert!(matches!(Task::generate(TaskKind::WahbaQuat, 0, 0), Err(TaskError::Size { .. })));
+    assert!(matches!(Task::generate(TaskKind::TrackSpd, 100_000, 0), Err(TaskError::Size { .. })));
+    let quat = Task::generate(TaskKind::WahbaQuat, 4, 0).unwrap();
+    assert!(matches!(quat.action_space(Method::Cholesky), Err(TaskError::UnsupportedMethod { .. })));
+    let spd = ComponentPoint::Spd(SpdMatrix::identity(3));
+    assert!(matches!(quat.distance(0, &spd), Err(TaskError::Action { .. })));
+    assert!(matches!(quat.distance(4, &quat.targets[0]), Err(TaskError::Action { .. })));
+    let e = "wahba".parse::<TaskKind>().unwrap_err();
+    assert!(e.to_string().contains("wahba-quat"), "{e}");
+    assert!("bpp".parse::<Method>().is_err());
+    assert_eq!("power".parse::<LearnerKind>().unwrap(), LearnerKind::Power);
+}
+
+#[test]
+fn every_task_method_and_learner_makes_a_session_the_server_accepts() {
+    let engine = Engine::new(EngineConfig::default());
+    for task in all_tasks() {
+        for &method in task.kind.methods() {
+            for learner in LearnerKind::ALL.iter().copied() {
+                let spec = task.session_spec(method, learner, 1).unwrap();
+                let info = engine
+                    .create_session(pb::CreateSessionRequest { spec: Some(spec) })
+                    .unwrap_or_else(|e| panic!("{} {method} {learner}: {}", task.kind, e.message))
+                    .session
+                    .unwrap();
+                // The zero policy acts at the centre P: the start (tracking) or the origin.
+                let r =
+                    engine.act(pb::ActRequest { session_id: info.session_id.clone(), ..Default::default() }).unwrap();
+                assert_eq!(r.action.len(), 1);
+                engine.close_session(pb::CloseSessionRequest { session_id: info.session_id }).unwrap();
+            }
+        }
+    }
+}

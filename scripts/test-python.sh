@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The Python package's tests (client/python): installs it with its test extras into a virtual
+# environment kept outside the clone (${GRL_VENV:-$HOME/.cache/grl-venv}, created if missing;
+# from nothing this downloads torch and the CUDA libraries PyPI's Linux torch wheel depends on,
+# ~2.5 minutes here), makes sure a grl-server binary exists, and runs pytest against it (the
+# tests start the server themselves on ephemeral loopback ports). Extra arguments go to pytest.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+venv="${GRL_VENV:-$HOME/.cache/grl-venv}"
+if [ ! -x "$venv/bin/python" ]; then
+  echo "== creating $venv"
+  python3 -m venv "$venv"
+fi
+echo "== pip install -e client/python[test]"
+start=$(date +%s)
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "client/python[test]"
+echo "   ($(( $(date +%s) - start )) s)"
+
+if [ -z "${GRL_SERVER_BIN:-}" ]; then
+  export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
+  echo "== cargo build -p grl-server --bin grl-server --profile test"
+  cargo build -p grl-server --bin grl-server --profile test --locked
+  export GRL_SERVER_BIN="$CARGO_TARGET_DIR/debug/grl-server"
+fi
+
+echo "== pytest (client/python, server $GRL_SERVER_BIN)"
+cd client/python
+# One BLAS / torch thread: the machine's cores are shared with the server under test.
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
+exec "$venv/bin/python" -m pytest -q -p no:cacheprovider "$@"
