@@ -8,6 +8,7 @@ use crate::tasks::{LearnerKind, Method, Task, TaskKind};
 use crate::zenoh::ZenohClient;
 use crate::{GrlClient, report};
 use anyhow::{Context, Result};
+use grl_server::dashboard::{Dashboard, DashboardConfig};
 use grl_server::engine::{Engine, EngineConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
@@ -23,6 +24,10 @@ pub struct ServerArgs {
     /// Train on the server behind this Zenoh endpoint (e.g. tcp/127.0.0.1:7447).
     #[arg(long)]
     pub zenoh: Option<String>,
+    /// Live dashboard of the embedded server, as `grl-server --dashboard`: off, spawn,
+    /// connect[=URL], serve[=ADDR:PORT] or save=FILE.rrd (a remote server has its own).
+    #[arg(long, default_value = "off", conflicts_with_all = ["grpc", "zenoh"])]
+    pub dashboard: String,
 }
 
 /// `grl-client run`: one task, method and learner, over one or more seeds.
@@ -96,8 +101,13 @@ fn progress(total: u64, what: &str) -> ProgressBar {
     bar
 }
 
-fn embedded_client() -> Arc<InProcessClient> {
-    Arc::new(InProcessClient::new(Arc::new(Engine::new(EngineConfig::default()))))
+/// The embedded server (with its dashboard when asked for) and a client of it.
+fn embedded_client(dashboard: &str) -> Result<(Arc<InProcessClient>, Option<Dashboard>)> {
+    let mut config = DashboardConfig::default();
+    config.apply_flag(dashboard)?;
+    let dashboard = Dashboard::start(&config)?;
+    let engine = Engine::new(EngineConfig { dashboard: dashboard.clone(), ..EngineConfig::default() });
+    Ok((Arc::new(InProcessClient::new(Arc::new(engine))), dashboard))
 }
 
 /// Calls `$body` with `$client` bound to the client `$server` names.
@@ -113,8 +123,14 @@ macro_rules! with_client {
             );
             $body.await
         } else {
-            let $client = embedded_client();
-            $body.await
+            let ($client, dashboard) = embedded_client(&server.dashboard)?;
+            let result = $body.await;
+            if let Some(d) = dashboard {
+                // Drain the queue and flush the sink (a saved .rrd is complete).
+                let stats = d.finish();
+                tracing::info!(?stats, "dashboard finished");
+            }
+            result
         }
     }};
 }
