@@ -102,6 +102,12 @@ fn progress(total: u64, what: &str) -> ProgressBar {
 }
 
 /// The embedded server (with its dashboard when asked for) and a client of it.
+/// A per-rollout callback that advances `bar`.
+fn tick_of(bar: &ProgressBar) -> Arc<dyn Fn() + Send + Sync> {
+    let bar = bar.clone();
+    Arc::new(move || bar.inc(1))
+}
+
 fn embedded_client(dashboard: &str) -> Result<(Arc<InProcessClient>, Option<Dashboard>)> {
     let mut config = DashboardConfig::default();
     config.apply_flag(dashboard)?;
@@ -150,10 +156,7 @@ async fn run_with<C: GrlClient + 'static>(client: Arc<C>, args: &RunArgs) -> Res
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let bar =
         progress((args.rollouts * args.seeds.len()) as u64, &format!("{} {} {}", args.task, args.method, args.learner));
-    let tick = {
-        let bar = bar.clone();
-        Arc::new(move || bar.inc(1)) as Arc<dyn Fn() + Send + Sync>
-    };
+    let tick = tick_of(&bar);
     let mut returns = format!("{}\n", runner::RETURNS_HEADER);
     let mut errors = format!("{}\n", runner::ERRORS_HEADER);
     let mut summary = Vec::new();
@@ -216,10 +219,7 @@ async fn reproduce_with<C: GrlClient + 'static>(client: Arc<C>, args: &Reproduce
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let started = Instant::now();
     let bar = progress(reproduce::total_rollouts(&plan, seeds as usize), "");
-    let tick = {
-        let bar = bar.clone();
-        Arc::new(move || bar.inc(1)) as Arc<dyn Fn() + Send + Sync>
-    };
+    let tick = tick_of(&bar);
     let mut results = Vec::new();
     for e in &plan {
         bar.set_message(e.id());

@@ -259,7 +259,7 @@ fn random_quat(rng: &mut ChaCha8Rng) -> UnitQuat {
 /// A random stiffness matrix K = R diag(k) Rᵀ with k ∈ [0.5, 3] (a spring up to six times stiffer
 /// along one axis than another) and a uniformly random R.
 fn random_stiffness(rng: &mut ChaCha8Rng) -> SpdMatrix {
-    let r = random_quat(rng).to_rotation_matrix();
+    let r = rotation_matrix(&random_quat(rng));
     let k = Matrix3::from_diagonal(&Vector3::new(
         rng.random_range(0.5..3.0),
         rng.random_range(0.5..3.0),
@@ -504,17 +504,6 @@ fn smooth_orientation_trajectory(rng: &mut ChaCha8Rng, steps: usize) -> (UnitQua
     (start, out)
 }
 
-/// Extension used by the task generators.
-trait ToRotationMatrix {
-    fn to_rotation_matrix(&self) -> Matrix3<f64>;
-}
-
-impl ToRotationMatrix for UnitQuat {
-    fn to_rotation_matrix(&self) -> Matrix3<f64> {
-        Matrix3::from_columns(&[self.rotate(&Vector3::x()), self.rotate(&Vector3::y()), self.rotate(&Vector3::z())])
-    }
-}
-
 /// The least-squares rotation of Wahba's problem from vector pairs (Markley's SVD method,
 /// Markley 1988): B = Σ zₖ yₖᵀ = U S Vᵀ, R = U diag(1, 1, det U det V) Vᵀ. Used to check that a
 /// target is what its observations say.
@@ -533,7 +522,7 @@ pub fn wahba_svd(obs: &WahbaObservation) -> Matrix3<f64> {
 /// The rotation matrix of a unit quaternion (columns are the rotated axes).
 #[must_use]
 pub fn rotation_matrix(q: &UnitQuat) -> Matrix3<f64> {
-    q.to_rotation_matrix()
+    Matrix3::from_columns(&[q.rotate(&Vector3::x()), q.rotate(&Vector3::y()), q.rotate(&Vector3::z())])
 }
 
 /// The least-squares stiffness from displacement/force pairs, K = F Xᵀ (X Xᵀ)⁻¹, symmetrised —
