@@ -28,6 +28,10 @@ pub struct ServerArgs {
     /// connect[=URL], serve[=ADDR:PORT] or save=FILE.rrd (a remote server has its own).
     #[arg(long, default_value = "off", conflicts_with_all = ["grpc", "zenoh"])]
     pub dashboard: String,
+    /// Most Acts per session and second whose action the embedded dashboard draws (0: every
+    /// Act); every return is logged regardless.
+    #[arg(long, default_value_t = grl_server::dashboard::DEFAULT_ACTIONS_PER_SECOND)]
+    pub dashboard_actions_per_second: f64,
 }
 
 /// `grl-client run`: one task, method and learner, over one or more seeds.
@@ -108,9 +112,9 @@ fn tick_of(bar: &ProgressBar) -> Arc<dyn Fn() + Send + Sync> {
     Arc::new(move || bar.inc(1))
 }
 
-fn embedded_client(dashboard: &str) -> Result<(Arc<InProcessClient>, Option<Dashboard>)> {
-    let mut config = DashboardConfig::default();
-    config.apply_flag(dashboard)?;
+fn embedded_client(server: &ServerArgs) -> Result<(Arc<InProcessClient>, Option<Dashboard>)> {
+    let mut config = DashboardConfig { actions_per_second: server.dashboard_actions_per_second, ..Default::default() };
+    config.apply_flag(&server.dashboard)?;
     let dashboard = Dashboard::start(&config)?;
     let engine = Engine::new(EngineConfig { dashboard: dashboard.clone(), ..EngineConfig::default() });
     Ok((Arc::new(InProcessClient::new(Arc::new(engine))), dashboard))
@@ -129,7 +133,7 @@ macro_rules! with_client {
             );
             $body.await
         } else {
-            let ($client, dashboard) = embedded_client(&server.dashboard)?;
+            let ($client, dashboard) = embedded_client(server)?;
             let result = $body.await;
             if let Some(d) = dashboard {
                 // Drain the queue and flush the sink (a saved .rrd is complete).

@@ -27,13 +27,13 @@
 
 use crate::{ClientError, ClientResult, GrlClient, code};
 use grl_proto::keys::{self, Op};
-use grl_proto::v1::act_result;
 use grl_proto::v1::{
-    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, ActResult, CheckpointRequest, CheckpointResponse,
+    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
     CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
     GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, ReportReturnRequest,
     ReportReturnResponse,
 };
+use grl_proto::v1::{act_result, return_result};
 use prost::Message;
 use std::str::FromStr;
 use std::time::Duration;
@@ -184,8 +184,18 @@ impl<Resp> Gathered<Resp> {
     }
 }
 
-fn item_not_found(r: &ActResult) -> bool {
-    matches!(&r.result, Some(act_result::Result::Error(e)) if e.code == code::NOT_FOUND)
+/// Item `i` of several servers' equally long answers: the first that is not `NOT_FOUND` (that
+/// of the server holding its session), else the first server's.
+fn merge_items<T: Default>(answers: Vec<Vec<T>>, not_found: impl Fn(&T) -> bool) -> Vec<T> {
+    let n = answers.first().map_or(0, Vec::len);
+    let mut columns: Vec<_> = answers.into_iter().map(Vec::into_iter).collect();
+    (0..n)
+        .map(|_| {
+            let row: Vec<T> = columns.iter_mut().filter_map(Iterator::next).collect();
+            let pick = row.iter().position(|r| !not_found(r)).unwrap_or(0);
+            row.into_iter().nth(pick).unwrap_or_default()
+        })
+        .collect()
 }
 
 fn is_not_found<T>(answer: &ClientResult<T>) -> bool {
@@ -329,22 +339,25 @@ impl GrlClient for ZenohClient {
             self.gather(Op::ActBatch, "", &req, QueryTarget::All, |_| false).await?;
         let key = gathered.key.clone();
         let batches = gathered.successes()?;
-        let n = req.requests.len();
-        if let Some(bad) = batches.iter().find(|b| b.results.len() != n) {
+        let (n, m) = (req.requests.len(), req.returns.len());
+        if let Some(bad) = batches.iter().find(|b| b.results.len() != n || b.returns.len() != m) {
             return Err(ClientError::Decode(format!(
-                "reply from {key}: {} results for {n} requests",
-                bad.results.len()
+                "reply from {key}: {} results for {n} requests and {} for {m} returns",
+                bad.results.len(),
+                bad.returns.len()
             )));
         }
-        let mut columns: Vec<_> = batches.into_iter().map(|b| b.results.into_iter()).collect();
-        let results = (0..n)
-            .map(|_| {
-                let row: Vec<ActResult> = columns.iter_mut().filter_map(Iterator::next).collect();
-                let pick = row.iter().position(|r| !item_not_found(r)).unwrap_or(0);
-                row.into_iter().nth(pick).unwrap_or_default()
-            })
-            .collect();
-        Ok(ActBatchResponse { results })
+        let (results, returns): (Vec<_>, Vec<_>) = batches.into_iter().map(|b| (b.results, b.returns)).unzip();
+        Ok(ActBatchResponse {
+            results: merge_items(
+                results,
+                |r| matches!(&r.result, Some(act_result::Result::Error(e)) if e.code == code::NOT_FOUND),
+            ),
+            returns: merge_items(
+                returns,
+                |r| matches!(&r.result, Some(return_result::Result::Error(e)) if e.code == code::NOT_FOUND),
+            ),
+        })
     }
 
     async fn report_return(&self, req: ReportReturnRequest) -> ClientResult<ReportReturnResponse> {

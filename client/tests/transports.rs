@@ -339,6 +339,65 @@ async fn bad_input_is_rejected<C: GrlClient + 'static>(c: Arc<C>) {
     .unwrap();
 }
 
+/// `ActBatch.returns` are reported before the batch acts: the returns that complete a
+/// generation update the learner, so the batch's new episode rolls out the next generation; a bad
+/// return is one typed error item among successes; a batch of returns only is a batched
+/// `ReportReturn`.
+async fn act_batch_reports_returns_first<C: GrlClient + 'static>(c: Arc<C>) {
+    let s = create(&*c, cmaes_spec(4)).await;
+    let id = s.session_id.clone();
+    let lambda = s.status.unwrap().generation_size as usize;
+    let new_episode = || pb::ActRequest { session_id: id.clone(), ..Default::default() };
+    let unwrap_act = |r: &pb::ActResult| match r.result.as_ref().unwrap() {
+        pb::act_result::Result::Response(resp) => resp.clone(),
+        pb::act_result::Result::Error(e) => panic!("act item failed: {e:?}"),
+    };
+    let first =
+        c.act_batch(pb::ActBatchRequest { requests: vec![new_episode(); lambda], returns: vec![] }).await.unwrap();
+    assert!(first.returns.is_empty());
+    let episodes: Vec<pb::ActResponse> = first.results.iter().map(unwrap_act).collect();
+    assert!(episodes.iter().all(|e| e.generation == 0));
+    let report = |episode_id: &str, r: f64| pb::ReportReturnRequest {
+        session_id: id.clone(),
+        episode_id: episode_id.into(),
+        episode_return: Some(r),
+        rewards: vec![],
+    };
+    let mut returns: Vec<_> = episodes.iter().enumerate().map(|(k, e)| report(&e.episode_id, k as f64)).collect();
+    returns.insert(1, report("no-such-episode", 0.0));
+    let batch = c.act_batch(pb::ActBatchRequest { requests: vec![new_episode()], returns }).await.unwrap();
+    assert_eq!(batch.returns.len(), lambda + 1);
+    let advanced: Vec<Option<bool>> = batch
+        .returns
+        .iter()
+        .map(|r| match r.result.as_ref().unwrap() {
+            pb::return_result::Result::Response(resp) => Some(resp.generation_advanced),
+            pb::return_result::Result::Error(e) => {
+                assert_eq!(e.code, code::NOT_FOUND, "{e:?}");
+                assert!(e.message.contains("no-such-episode"), "{e:?}");
+                None
+            }
+        })
+        .collect();
+    let mut want = vec![Some(false); lambda + 1];
+    want[1] = None;
+    want[lambda] = Some(true);
+    assert_eq!(advanced, want, "the bad item fails alone; the λ-th return completes the generation");
+    let next = unwrap_act(&batch.results[0]);
+    assert_eq!(next.generation, 1, "the act ran after the returns updated the learner");
+    assert_eq!(info(&*c, &id).await.status.unwrap().generation, 1);
+    // Returns only.
+    let only = c
+        .act_batch(pb::ActBatchRequest { requests: vec![], returns: vec![report(&next.episode_id, 1.0)] })
+        .await
+        .unwrap();
+    assert!(only.results.is_empty());
+    assert!(matches!(only.returns[0].result, Some(pb::return_result::Result::Response(_))), "{only:?}");
+    // It was reported: the episode is closed, a second report of it is NOT_FOUND.
+    let again = c.report_return(report(&next.episode_id, 1.0)).await.unwrap_err();
+    assert_eq!(again.code(), Some(code::NOT_FOUND), "{again}");
+}
+
 macro_rules! three_transports {
     ($scenario:ident) => {
         mod $scenario {
@@ -375,6 +434,7 @@ three_transports!(concurrent_episodes_advance_generations);
 three_transports!(external_session_maps_like_the_library);
 three_transports!(expired_episode_is_reissued);
 three_transports!(bad_input_is_rejected);
+three_transports!(act_batch_reports_returns_first);
 
 /// A codec that sends and receives raw bytes, to put garbage on the gRPC wire.
 #[derive(Clone, Default)]
@@ -448,6 +508,7 @@ async fn garbage_and_oversize_requests_over_grpc_and_zenoh() {
         requests: (0..4000)
             .map(|_| pb::ActRequest { session_id: s.session_id.clone(), ..Default::default() })
             .collect(),
+        returns: vec![],
     };
     assert!(big.encoded_len() > MAX_BYTES);
     let e = grpc.act_batch(big.clone()).await.unwrap_err();

@@ -37,6 +37,7 @@
 //! path = "dashboard.rrd"
 //! queue = 65536
 //! memory_limit_mb = 512
+//! actions_per_second = 60.0           # Acts drawn per session and second; 0 = every Act
 //! ```
 
 use crate::transport::DEFAULT_MAX_MESSAGE_BYTES;

@@ -19,12 +19,17 @@
 //!
 //! | entity | archetype | timelines |
 //! |---|---|---|
-//! | `log` | `TextLog`: the session's configuration when created/resumed/closed, every learner update | — |
+//! | `log` | `TextLog`: the session's configuration when created/resumed/closed, every learner update | `episode`, `generation` |
 //! | `returns` | `Scalars`: the return of every reported episode | `episode`, `generation` |
-//! | `generation/mean`, `generation/best`, `generation/sigma` | `Scalars`: mean and best of the generation's returns, the learner's σ after it | `generation` |
+//! | `generation/mean`, `generation/best`, `generation/sigma` | `Scalars`: mean and best of the generation's returns, the learner's σ after it | `generation`, and `episode` (the episode whose return completed it) |
 //! | `action/<i>` (component i) | S³: `Transform3D` (the rotation) + `TransformAxes3D` + `Boxes3D`; SPD(d ≤ 3): `Ellipsoids3D`; Rⁿ: `Points3D` (first 3 coordinates) | `episode`, `step`, `generation` |
 //! | `reference/<i>` | the same archetypes for the client's per-step target (`ActRequest.reference`), drawn as wireframes at the same place | `episode`, `step`, `generation` |
 //! | `tracking_error/<i>` | `Scalars`: the geodesic distance between action and reference (S³: `antipodal_dist`, the rotation angle / 2; SPD: affine-invariant `‖log(A^{-1/2} R A^{-1/2})‖_F`; Rⁿ: Euclidean) | `episode`, `step`, `generation` |
+//!
+//! **Thinning.** Returns, generation series and the text log are logged for every episode and
+//! generation. Actions (with their reference and tracking error) are drawn for at most
+//! [`DashboardConfig::actions_per_second`] `Act`s per session and second (default
+//! [`DEFAULT_ACTIONS_PER_SECOND`]; `0` draws every `Act`), see [`ActionSampler`].
 //!
 //! `episode` counts the session's episodes in the order the dashboard first saw them (from 0);
 //! `step` is the `Act` step; `generation` is the 0-based generation the episode rolled out
@@ -56,6 +61,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 /// The Rerun application id of the server's recording.
 pub const APPLICATION_ID: &str = "grl-server";
@@ -170,6 +176,7 @@ fn check_url(url: &str) -> Result<(), String> {
 /// path = "dashboard.rrd"       # for save
 /// queue = 65536                # events waiting for the logging thread; more are dropped
 /// memory_limit_mb = 512        # serve: data kept for viewers that connect late
+/// actions_per_second = 60      # most actions drawn per session per second; 0 = every Act
 /// ```
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -188,6 +195,10 @@ pub struct DashboardConfig {
     pub queue: usize,
     /// `serve` keeps at most this much data (MiB) for viewers that connect late.
     pub memory_limit_mb: u64,
+    /// The most `Act`s per session and second whose action (and reference, tracking error)
+    /// are drawn; `0` draws every `Act`. Returns, generation series and the text log are never
+    /// thinned. See [`ActionSampler`].
+    pub actions_per_second: f64,
 }
 
 impl Default for DashboardConfig {
@@ -199,6 +210,7 @@ impl Default for DashboardConfig {
             path: PathBuf::from("dashboard.rrd"),
             queue: 65_536,
             memory_limit_mb: 512,
+            actions_per_second: DEFAULT_ACTIONS_PER_SECOND,
         }
     }
 }
@@ -209,11 +221,13 @@ impl DashboardConfig {
     ///
     /// # Errors
     ///
-    /// [`DashboardError::BadSink`] naming the value, or [`DashboardError::BadQueue`].
+    /// [`DashboardError::BadSink`] naming the value, [`DashboardError::BadQueue`] or
+    /// [`DashboardError::BadActionRate`].
     pub fn resolve(&self) -> Result<DashboardSink, DashboardError> {
         if self.queue == 0 {
             return Err(DashboardError::BadQueue);
         }
+        ActionSampler::new(self.actions_per_second)?;
         Ok(match self.sink.trim() {
             "connect" => {
                 check_url(&self.url)
@@ -268,6 +282,9 @@ pub enum DashboardError {
     /// `queue = 0`.
     #[error("dashboard.queue must be > 0")]
     BadQueue,
+    /// `actions_per_second` negative, NaN or infinite.
+    #[error("dashboard.actions_per_second must be a finite number ≥ 0 (0 = every Act), not {0}")]
+    BadActionRate(f64),
     /// Rerun could not open the sink (no `rerun` executable to spawn, a port in use, a file
     /// that cannot be created, …).
     #[error("cannot start the Rerun {sink} sink: {message}")]
@@ -318,6 +335,8 @@ pub enum Event {
         session_id: String,
         /// The episode that ended.
         episode_id: String,
+        /// The generation it rolled out.
+        generation: u64,
         /// Its return (`episode_return`, or the sum of `rewards`).
         episode_return: f64,
     },
@@ -334,6 +353,8 @@ pub struct DashboardStats {
     pub dropped: u64,
     /// Events the logging thread has turned into Rerun data.
     pub logged: u64,
+    /// `Act`s not drawn because of [`DashboardConfig::actions_per_second`].
+    pub thinned: u64,
 }
 
 enum Command {
@@ -346,6 +367,7 @@ struct Counters {
     queued: AtomicU64,
     dropped: AtomicU64,
     logged: AtomicU64,
+    thinned: AtomicU64,
 }
 
 struct Inner {
@@ -355,6 +377,7 @@ struct Inner {
     counters: Arc<Counters>,
     thread: Mutex<Option<JoinHandle<()>>>,
     sink: String,
+    sampler: ActionSampler,
 }
 
 impl Drop for Inner {
@@ -402,6 +425,7 @@ impl Dashboard {
         if sink == DashboardSink::Off {
             return Ok(None);
         }
+        let sampler = ActionSampler::new(config.actions_per_second)?;
         let memory_limit = config.memory_limit_mb.saturating_mul(1024 * 1024);
         let name = sink.to_string();
         let (ready_tx, ready_rx) = mpsc::sync_channel::<Result<(), DashboardError>>(1);
@@ -454,30 +478,52 @@ impl Dashboard {
                 return Err(DashboardError::Rerun { sink: name, message: "the dashboard thread panicked".into() });
             }
         }
-        tracing::info!(sink = %name, "dashboard started");
-        Ok(Some(Dashboard::from_parts(tx, counters, thread, name)))
+        tracing::info!(sink = %name, actions_per_second = config.actions_per_second, "dashboard started");
+        Ok(Some(Dashboard::from_parts(tx, counters, thread, name, sampler)))
     }
 
     /// A dashboard that logs to a recording stream made by the caller (e.g.
     /// `RecordingStreamBuilder::new("grl-server").memory()` in tests), with room for `queue`
-    /// waiting events.
+    /// waiting events, drawing every `Act` (see [`Dashboard::with_stream_thinned`]).
     ///
     /// # Errors
     ///
     /// [`DashboardError::BadQueue`] for `queue = 0`, or the thread could not be started.
     pub fn with_stream(rec: RecordingStream, queue: usize) -> Result<Dashboard, DashboardError> {
+        Dashboard::with_stream_thinned(rec, queue, 0.0)
+    }
+
+    /// As [`Dashboard::with_stream`], drawing at most `actions_per_second` `Act`s per session
+    /// and second (`0`: every one).
+    ///
+    /// # Errors
+    ///
+    /// [`DashboardError::BadQueue`], [`DashboardError::BadActionRate`], or the thread could not
+    /// be started.
+    pub fn with_stream_thinned(
+        rec: RecordingStream,
+        queue: usize,
+        actions_per_second: f64,
+    ) -> Result<Dashboard, DashboardError> {
         if queue == 0 {
             return Err(DashboardError::BadQueue);
         }
+        let sampler = ActionSampler::new(actions_per_second)?;
         let (tx, rx) = mpsc::sync_channel(queue);
         let counters = Arc::new(Counters::default());
         let thread_counters = Arc::clone(&counters);
         let thread =
             std::thread::Builder::new().name("grl-dashboard".into()).spawn(move || run(&rec, &rx, &thread_counters))?;
-        Ok(Dashboard::from_parts(tx, counters, thread, "stream".into()))
+        Ok(Dashboard::from_parts(tx, counters, thread, "stream".into(), sampler))
     }
 
-    fn from_parts(tx: SyncSender<Command>, counters: Arc<Counters>, thread: JoinHandle<()>, sink: String) -> Dashboard {
+    fn from_parts(
+        tx: SyncSender<Command>,
+        counters: Arc<Counters>,
+        thread: JoinHandle<()>,
+        sink: String,
+        sampler: ActionSampler,
+    ) -> Dashboard {
         Dashboard {
             inner: Arc::new(Inner {
                 fast: std::sync::RwLock::new(Some(tx.clone())),
@@ -485,13 +531,27 @@ impl Dashboard {
                 counters,
                 thread: Mutex::new(Some(thread)),
                 sink,
+                sampler,
             }),
         }
+    }
+
+    /// Whether this `Act` of `session_id` is to be drawn ([`DashboardConfig::actions_per_second`]);
+    /// the engine asks before it builds the [`Event::Act`], so a thinned `Act` costs one lock.
+    pub fn wants_action(&self, session_id: &str) -> bool {
+        let drawn = self.inner.sampler.take(session_id, Instant::now());
+        if !drawn {
+            self.inner.counters.thinned.fetch_add(1, Ordering::Relaxed);
+        }
+        drawn
     }
 
     /// Queues an event for logging; never blocks. When the queue is full (or the dashboard has
     /// finished) the event is dropped and counted.
     pub fn send(&self, event: Event) {
+        if let Event::Session { event: SessionEvent::Closed, info } = &event {
+            self.inner.sampler.forget(&info.session_id);
+        }
         let fast = self.inner.fast.read().unwrap_or_else(PoisonError::into_inner);
         let c = &self.inner.counters;
         let sent = match fast.as_ref() {
@@ -538,7 +598,61 @@ impl Dashboard {
             queued: c.queued.load(Ordering::Relaxed),
             dropped: c.dropped.load(Ordering::Relaxed),
             logged: c.logged.load(Ordering::Relaxed),
+            thinned: c.thinned.load(Ordering::Relaxed),
         }
+    }
+}
+
+/// The default of [`DashboardConfig::actions_per_second`]: about a viewer's frame rate.
+pub const DEFAULT_ACTIONS_PER_SECOND: f64 = 60.0;
+
+/// Thins the drawn actions to at most `rate` per session and second: an `Act` is drawn when
+/// none of its session was drawn in the last `1/rate` seconds (the first `Act` of a session
+/// always is). Drawing every action of a 10 000 `Act`/s run would cost the logging thread more
+/// CPU than the RPC path it watches (on 2 cores, 0.70 of the throughput) and show nothing a
+/// viewer at 60 frames/s could not; on the `step` timeline the drawn actions of many episodes
+/// still trace the whole trajectory.
+#[derive(Debug)]
+pub struct ActionSampler {
+    /// `None`: every `Act` is drawn.
+    min_interval: Option<Duration>,
+    last_drawn: Mutex<HashMap<String, Instant>>,
+}
+
+impl ActionSampler {
+    /// At most `rate` drawn `Act`s per session and second; `0` draws all.
+    ///
+    /// # Errors
+    ///
+    /// [`DashboardError::BadActionRate`] for a negative, NaN or infinite rate.
+    pub fn new(rate: f64) -> Result<ActionSampler, DashboardError> {
+        if !rate.is_finite() || rate < 0.0 {
+            return Err(DashboardError::BadActionRate(rate));
+        }
+        let min_interval = (rate > 0.0).then(|| Duration::from_secs_f64(1.0 / rate));
+        Ok(ActionSampler { min_interval, last_drawn: Mutex::new(HashMap::new()) })
+    }
+
+    /// Whether an `Act` of `session_id` at `now` is drawn (and if so, remembers `now`).
+    pub fn take(&self, session_id: &str, now: Instant) -> bool {
+        let Some(min) = self.min_interval else { return true };
+        let mut last = self.last_drawn.lock().unwrap_or_else(PoisonError::into_inner);
+        match last.get_mut(session_id) {
+            Some(t) if now.saturating_duration_since(*t) < min => false,
+            Some(t) => {
+                *t = now;
+                true
+            }
+            None => {
+                last.insert(session_id.to_string(), now);
+                true
+            }
+        }
+    }
+
+    /// Forgets a closed session.
+    pub fn forget(&self, session_id: &str) {
+        self.last_drawn.lock().unwrap_or_else(PoisonError::into_inner).remove(session_id);
     }
 }
 
@@ -574,6 +688,8 @@ struct SessionView {
     /// Episode id → (episode index, generation).
     episodes: HashMap<String, (u64, u64)>,
     next_episode: u64,
+    /// The index of the last episode whose return was logged.
+    last_returned: Option<u64>,
 }
 
 impl SessionView {
@@ -607,8 +723,8 @@ impl Logger<'_> {
         tracing::debug!("dashboard: cannot log {what}: {e}");
     }
 
+    /// A text line at the times already set.
     fn text(&self, session_id: &str, level: &'static str, text: String) {
-        self.rec.reset_time();
         let log = rerun::TextLog::new(text).with_level(level);
         if let Err(e) = self.rec.log(entity(session_id, "log"), &log) {
             self.warn("a text log", e);
@@ -625,10 +741,11 @@ impl Logger<'_> {
         match event {
             Event::Session { event, info } => self.session(event, &info),
             Event::Act { session_id, reference, response } => self.act(&session_id, &reference, &response),
-            Event::Return { session_id, episode_id, episode_return } => {
+            Event::Return { session_id, episode_id, generation, episode_return } => {
                 let view = self.sessions.entry(session_id.clone()).or_default();
-                let (episode, generation) = view.episode(&episode_id, 0);
+                let (episode, _) = view.episode(&episode_id, generation);
                 view.episodes.remove(&episode_id);
+                view.last_returned = Some(episode);
                 self.rec.reset_time();
                 self.rec.set_time_sequence("episode", to_i64(episode));
                 self.rec.set_time_sequence("generation", to_i64(generation));
@@ -659,12 +776,17 @@ impl Logger<'_> {
             status.best_return,
             status.mean_return
         );
+        self.rec.reset_time();
+        self.rec.set_time_sequence("generation", to_i64(status.generation));
         match event {
             SessionEvent::Created | SessionEvent::Resumed => {
-                self.sessions.entry(id.clone()).or_default();
+                let view = self.sessions.entry(id.clone()).or_default();
+                self.rec.set_time_sequence("episode", to_i64(view.next_episode));
             }
             SessionEvent::Closed => {
-                self.sessions.remove(id);
+                if let Some(view) = self.sessions.remove(id) {
+                    self.rec.set_time_sequence("episode", to_i64(view.next_episode));
+                }
             }
         }
         self.text(id, "INFO", text);
@@ -679,6 +801,11 @@ impl Logger<'_> {
         self.rec.reset_time();
         self.rec.set_time_sequence("generation", to_i64(generation));
         let id = &u.session_id;
+        // Also on the `episode` timeline (at the episode that completed the generation), so a
+        // viewer on `episode` shows the generation series and the log beside the returns.
+        if let Some(episode) = self.sessions.get(id).and_then(|v| v.last_returned) {
+            self.rec.set_time_sequence("episode", to_i64(episode));
+        }
         self.scalar(entity(id, "generation/mean"), mean);
         self.scalar(entity(id, "generation/best"), best);
         self.scalar(entity(id, "generation/sigma"), status.sigma);

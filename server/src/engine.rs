@@ -77,6 +77,17 @@ enum Slot {
     Done { episode_return: f64 },
 }
 
+/// What an accepted `ReportReturn` did.
+struct Reported {
+    response: pb::ReportReturnResponse,
+    /// The learner update when the report completed a generation.
+    update: Option<pb::LearnerUpdate>,
+    /// The generation the episode rolled out.
+    generation: u64,
+    /// The return accepted: `episode_return`, else the sum of `rewards`.
+    episode_return: f64,
+}
+
 /// A running episode (not checkpointed).
 #[derive(Debug, Clone)]
 struct Episode {
@@ -492,11 +503,7 @@ impl Engine {
     }
 
     /// Returns the response, whether a generation completed, and the learner update to record.
-    fn report_locked(
-        &self,
-        s: &mut Session,
-        req: &pb::ReportReturnRequest,
-    ) -> ServiceResult<(pb::ReportReturnResponse, Option<pb::LearnerUpdate>)> {
+    fn report_locked(&self, s: &mut Session, req: &pb::ReportReturnRequest) -> ServiceResult<Reported> {
         s.expire(self.config.lease, Instant::now());
         if let Some(i) = req.rewards.iter().position(|r| !r.is_finite()) {
             return Err(ServiceError::invalid(format!("rewards[{i}] is not finite")));
@@ -519,6 +526,7 @@ impl Engine {
             )));
         };
         let candidate = ep.candidate;
+        let generation = ep.last.as_ref().map_or(0, |r| r.generation);
         let mut update = None;
         match candidate {
             None => {
@@ -552,7 +560,8 @@ impl Engine {
             }
         }
         let advanced = update.is_some() || candidate.is_none();
-        Ok((pb::ReportReturnResponse { status: Some(s.status()), generation_advanced: advanced }, update))
+        let response = pb::ReportReturnResponse { status: Some(s.status()), generation_advanced: advanced };
+        Ok(Reported { response, update, generation, episode_return: ret })
     }
 }
 
@@ -620,12 +629,14 @@ impl GrlService for Engine {
     fn act(&self, req: pb::ActRequest) -> ServiceResult<pb::ActResponse> {
         let time = now_ns();
         let result = self.session(&req.session_id).and_then(|s| self.act_locked(&mut lock(&s), &req));
-        if let Ok(response) = &result {
-            self.dash(|| DashEvent::Act {
-                session_id: req.session_id.clone(),
-                reference: req.reference.clone(),
-                response: response.clone(),
-            });
+        if let (Ok(response), Some(d)) = (&result, &self.config.dashboard) {
+            if d.wants_action(&req.session_id) {
+                d.send(DashEvent::Act {
+                    session_id: req.session_id.clone(),
+                    reference: req.reference.clone(),
+                    response: response.clone(),
+                });
+            }
         }
         self.record(
             Topic::Act,
@@ -640,6 +651,16 @@ impl GrlService for Engine {
     }
 
     fn act_batch(&self, req: pb::ActBatchRequest) -> ServiceResult<pb::ActBatchResponse> {
+        let returns = req
+            .returns
+            .into_iter()
+            .map(|r| pb::ReturnResult {
+                result: Some(match self.report_return(r) {
+                    Ok(resp) => pb::return_result::Result::Response(resp),
+                    Err(e) => pb::return_result::Result::Error(e.to_proto()),
+                }),
+            })
+            .collect();
         let results = req
             .requests
             .into_iter()
@@ -650,13 +671,21 @@ impl GrlService for Engine {
                 }),
             })
             .collect();
-        Ok(pb::ActBatchResponse { results })
+        Ok(pb::ActBatchResponse { results, returns })
     }
 
     fn report_return(&self, req: pb::ReportReturnRequest) -> ServiceResult<pb::ReportReturnResponse> {
         let time = now_ns();
         let result = self.session(&req.session_id).and_then(|s| self.report_locked(&mut lock(&s), &req));
-        let result = result.map(|(resp, update)| {
+        let result = result.map(|Reported { response: resp, update, generation, episode_return }| {
+            // Before the learner update it completed: the dashboard logs the generation at
+            // this episode.
+            self.dash(|| DashEvent::Return {
+                session_id: req.session_id.clone(),
+                episode_id: req.episode_id.clone(),
+                generation,
+                episode_return,
+            });
             if let Some(u) = &update {
                 tracing::info!(
                     session = %u.session_id,
@@ -672,12 +701,6 @@ impl GrlService for Engine {
                     }
                 }
             }
-            self.dash(|| DashEvent::Return {
-                session_id: req.session_id.clone(),
-                episode_id: req.episode_id.clone(),
-                // What `report_locked` accepted: the return, else the sum of the rewards.
-                episode_return: req.episode_return.unwrap_or_else(|| req.rewards.iter().sum()),
-            });
             resp
         });
         self.record(

@@ -8,7 +8,8 @@ use grl_client::spec;
 use grl_proto::v1 as pb;
 use grl_server::config::ServerConfig;
 use grl_server::dashboard::{
-    Dashboard, DashboardConfig, DashboardError, DashboardSink, Event, FLAT_HALF_SIZE, rotation_to_quaternion,
+    ActionSampler, Dashboard, DashboardConfig, DashboardError, DashboardSink, Event, FLAT_HALF_SIZE,
+    rotation_to_quaternion,
 };
 use grl_server::engine::{Engine, EngineConfig};
 use grl_server::service::GrlService;
@@ -19,6 +20,7 @@ use rerun::{Component, ComponentDescriptor, EntityPath, TimelineName};
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 // ---------------------------------------------------------------------------------------------
 // Reading a memory sink back
@@ -289,6 +291,7 @@ fn quaternion_session_logs_frames_references_returns_and_generation_series() {
         assert_eq!(s.len(), generations.len(), "{name}");
         for (g, (times, v)) in s.iter().enumerate() {
             assert_eq!(times["generation"], g as i64);
+            assert_eq!(times["episode"], (g as i64 + 1) * lambda - 1, "{name}[{g}]: at the episode completing it");
             let want = [generations[g].0, generations[g].1, generations[g].2][k];
             assert!((v - want).abs() <= 1e-12 * want.abs().max(1.0), "{name}[{g}] = {v}, want {want}");
         }
@@ -610,8 +613,12 @@ fn the_dashboard_table_of_the_config_file() {
 fn the_queue_never_blocks_and_counts_what_it_drops() {
     let (rec, storage) = rerun::RecordingStreamBuilder::new("grl-test").memory().unwrap();
     let dashboard = Dashboard::with_stream(rec, 2).unwrap();
-    let event =
-        |k: usize| Event::Return { session_id: "s".into(), episode_id: format!("e{k}"), episode_return: k as f64 };
+    let event = |k: usize| Event::Return {
+        session_id: "s".into(),
+        episode_id: format!("e{k}"),
+        generation: 0,
+        episode_return: k as f64,
+    };
     let sent = 20_000;
     for k in 0..sent {
         dashboard.send(event(k));
@@ -639,7 +646,12 @@ fn save_sink_writes_an_rrd_file() {
     let config = DashboardConfig { sink: "save".into(), path: path.clone(), ..DashboardConfig::default() };
     let dashboard = Dashboard::start(&config).unwrap().expect("a dashboard");
     for k in 0..10 {
-        dashboard.send(Event::Return { session_id: "s".into(), episode_id: format!("e{k}"), episode_return: k as f64 });
+        dashboard.send(Event::Return {
+            session_id: "s".into(),
+            episode_id: format!("e{k}"),
+            generation: 0,
+            episode_return: k as f64,
+        });
     }
     let stats = dashboard.finish();
     assert_eq!(stats.logged, 10);
@@ -654,4 +666,87 @@ fn save_sink_writes_an_rrd_file() {
         Err(DashboardError::Rerun { sink, .. }) => assert!(sink.starts_with("save="), "{sink}"),
         other => panic!("expected a Rerun error, got {other:?}"),
     }
+}
+
+#[test]
+fn the_action_sampler_draws_at_most_one_act_per_interval_and_session() {
+    let sampler = ActionSampler::new(10.0).unwrap(); // one per 100 ms
+    let t0 = Instant::now();
+    let at = |ms: u64| t0 + Duration::from_millis(ms);
+    assert!(sampler.take("a", at(0)), "a session's first Act is drawn");
+    assert!(!sampler.take("a", at(50)));
+    assert!(!sampler.take("a", at(99)));
+    assert!(sampler.take("b", at(50)), "sessions are thinned independently");
+    assert!(sampler.take("a", at(100)), "100 ms after the last drawn one");
+    assert!(!sampler.take("a", at(150)));
+    assert!(sampler.take("a", at(260)));
+    assert!(!sampler.take("b", at(120)));
+    sampler.forget("b");
+    assert!(sampler.take("b", at(121)), "a forgotten (closed) session starts afresh");
+    // Over 10 simulated seconds of an Act every millisecond: 100 drawn (one per 100 ms).
+    let s = ActionSampler::new(10.0).unwrap();
+    let drawn = (0..10_000).filter(|&ms| s.take("c", at(ms))).count();
+    assert_eq!(drawn, 100);
+    let all = ActionSampler::new(0.0).unwrap();
+    assert!((0..1000).all(|_| all.take("a", t0)), "rate 0 draws every Act");
+    for bad in [-1.0, f64::NAN, f64::INFINITY] {
+        assert!(matches!(ActionSampler::new(bad), Err(DashboardError::BadActionRate(_))));
+        let c = DashboardConfig { sink: "save".into(), actions_per_second: bad, ..DashboardConfig::default() };
+        assert!(matches!(c.resolve(), Err(DashboardError::BadActionRate(_))), "{bad}");
+    }
+}
+
+#[test]
+fn thinned_actions_still_log_every_return_with_its_generation() {
+    let (rec, storage) = rerun::RecordingStreamBuilder::new("grl-test").memory().unwrap();
+    // One drawn Act per hour: only each session's first Act is drawn in this test.
+    let dashboard = Dashboard::with_stream_thinned(rec, 1 << 16, 1.0 / 3600.0).unwrap();
+    let engine = Engine::new(EngineConfig { dashboard: Some(dashboard.clone()), ..EngineConfig::default() });
+    let spec = pb::SessionSpec {
+        name: "thin".into(),
+        action_space: vec![pb::ComponentSpec { manifold: Some(spec::sphere3()), parameterization: None }],
+        policy: Some(spec::one_hot(1)),
+        learner: Some(spec::cmaes(0.3)),
+        seed: 3,
+        horizon: 1,
+    };
+    let info = engine.create_session(pb::CreateSessionRequest { spec: Some(spec) }).unwrap().session.unwrap();
+    let id = info.session_id.clone();
+    let lambda = u64::from(info.status.as_ref().unwrap().generation_size);
+    let episodes = 3 * lambda;
+    let mut returns = Vec::new();
+    for k in 0..episodes {
+        let r = engine
+            .act(pb::ActRequest {
+                session_id: id.clone(),
+                reference: vec![quat_point([1.0, 0.0, 0.0, 0.0])],
+                ..Default::default()
+            })
+            .unwrap();
+        assert_eq!(r.generation, k / lambda);
+        let ret = -(k as f64) / 10.0;
+        engine
+            .report_return(pb::ReportReturnRequest {
+                session_id: id.clone(),
+                episode_id: r.episode_id,
+                episode_return: Some(ret),
+                rewards: vec![],
+            })
+            .unwrap();
+        returns.push(ret);
+    }
+    dashboard.flush();
+    let stats = dashboard.stats();
+    assert_eq!(stats.thinned, episodes - 1, "all Acts but the first are thinned");
+    let chunks = take_chunks(&storage);
+    let e = |p: &str| format!("sessions/{id}/{p}");
+    assert_eq!(scalars(&chunks, &e("tracking_error/0")).len(), 1, "one drawn Act");
+    let logged = scalars(&chunks, &e("returns"));
+    let values: Vec<f64> = logged.iter().map(|(_, v)| *v).collect();
+    assert_eq!(values, returns, "every return is logged, in order");
+    for (k, (times, _)) in logged.iter().enumerate() {
+        assert_eq!(times["generation"], (k as u64 / lambda) as i64, "return {k}: its episode's generation");
+        assert_eq!(times["episode"], k as i64);
+    }
+    assert_eq!(scalars(&chunks, &e("generation/mean")).len(), 3, "every generation's series");
 }

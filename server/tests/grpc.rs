@@ -53,7 +53,7 @@ impl GrlService for Fake {
             .into_iter()
             .map(|r| ActResult { result: Some(act_result::Result::Error(self.act(r).unwrap_err().to_proto())) })
             .collect();
-        Ok(ActBatchResponse { results })
+        Ok(ActBatchResponse { results, returns: vec![] })
     }
     fn report_return(&self, _: ReportReturnRequest) -> ServiceResult<ReportReturnResponse> {
         Err(ServiceError::new(Code::Unavailable, "try again"))
@@ -172,7 +172,10 @@ async fn error_codes_and_messages_survive() {
         assert_eq!((c, m.as_str()), (code::INVALID_ARGUMENT, "spec: missing"));
         // (The act message above is not ASCII: it survives grpc-message's percent-encoding.)
         // Per-item errors travel inside a successful ActBatch.
-        let batch = client.act_batch(ActBatchRequest { requests: vec![ActRequest::default(); 2] }).await.unwrap();
+        let batch = client
+            .act_batch(ActBatchRequest { requests: vec![ActRequest::default(); 2], returns: vec![] })
+            .await
+            .unwrap();
         assert_eq!(batch.results.len(), 2);
         for r in batch.results {
             let Some(act_result::Result::Error(e)) = r.result else { panic!("expected an item error") };

@@ -82,7 +82,7 @@ impl GrlService for Fake {
                 }),
             })
             .collect();
-        Ok(ActBatchResponse { results })
+        Ok(ActBatchResponse { results, returns: vec![] })
     }
     fn report_return(&self, req: ReportReturnRequest) -> ServiceResult<ReportReturnResponse> {
         self.info(&req.session_id)?;
@@ -302,6 +302,7 @@ async fn two_servers_share_a_router() {
             |id: &str, ep: &str| ActRequest { session_id: id.into(), episode_id: ep.into(), ..Default::default() };
         let batch = ActBatchRequest {
             requests: vec![step("b-1", "e1"), step("a-1", "e2"), step("c-1", "e3"), step("b-1", "bad")],
+            returns: vec![],
         };
         let results = client.act_batch(batch).await.unwrap().results;
         let codes: Vec<u32> = results

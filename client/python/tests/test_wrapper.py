@@ -67,7 +67,7 @@ def test_action_space_is_the_intrinsic_dimension(grpc_client, env_fn, param, dim
 
 @pytest.mark.parametrize("param", ["grl", "gpp", "bpp"])
 def test_quat_wrapper_actions_equal_the_servers_mapping(client, param):
-    env = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=5), client, param, bases=[CENTER], report_async=False)
+    env = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=5), client, param, bases=[CENTER], report="sync")
     name = "gpp" if param == "bpp" else param
     direct = client.create_session(spec.external_session([spec.Component(spec.Sphere3(), name, base=CENTER)])).session_id
     rng = np.random.default_rng(7)
@@ -184,17 +184,19 @@ def test_bad_reference_is_refused_by_the_server(client):
     w.close()
 
 
-@pytest.mark.parametrize("param", ["grl", "bpp"])
-def test_vec_wrapper_one_request_per_vector_step(client, param):
+@pytest.mark.parametrize("param,report", [("grl", "batched"), ("bpp", "batched"), ("grl", "async")])
+def test_vec_wrapper_one_request_per_vector_step(client, param, report):
     n, steps = 4, 10
-    venv = wrapper.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=5)] * n), client, param)
+    venv = wrapper.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=5)] * n), client, param, report=report)
     venv.seed(11)
     venv.reset()
     before = dict(client.calls)
     rng = np.random.default_rng(0)
+    all_rewards = []
     for _ in range(steps):
         actions = rng.uniform(-1, 1, (n, venv.action_space.shape[0])).astype(np.float32)
         _, rewards, dones, infos = venv.step(actions)
+        all_rewards.extend(float(r) for r in rewards)
         assert dones.all()
         for i in range(n):
             q = infos[i]["manifold_action"]
@@ -204,12 +206,35 @@ def test_vec_wrapper_one_request_per_vector_step(client, param):
             else:
                 want = geo.to_hemisphere(actions[i].astype(float) / np.linalg.norm(actions[i].astype(float)), geo.IDENTITY_QUAT)
             np.testing.assert_allclose(q, want, atol=1e-7)
+    calls = lambda op: client.calls[op] - before.get(op, 0)  # noqa: E731
+    assert calls("act_batch") == steps  # one round trip per vector step
     venv.flush()
-    assert client.calls["act_batch"] - before.get("act_batch", 0) == steps  # one round trip per vector step
-    assert client.calls["act"] - before.get("act", 0) == 0
-    assert client.calls["report_return"] - before.get("report_return", 0) == n * steps  # one per finished episode
-    assert client.get_session(venv.session_id).status.evaluations == n * steps
+    assert calls("act") == 0
+    if report == "batched":
+        # Each step's returns rode in the next ActBatch; flush sent the last step's.
+        assert calls("act_batch") == steps + 1
+        assert calls("report_return") == 0
+    else:
+        assert calls("report_return") == n * steps  # one per finished episode
+    status = client.get_session(venv.session_id).status
+    assert status.evaluations == n * steps
+    assert status.best_return == pytest.approx(max(all_rewards), abs=1e-12)
+    venv.flush()
+    assert calls("act_batch") == (steps + 1 if report == "batched" else steps), "nothing left to send"
     venv.close()
+
+
+def test_vec_wrapper_batched_returns_are_typed_errors(grpc_client):
+    venv = wrapper.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=5)] * 2), grpc_client, "grl")
+    venv.reset()
+    venv.step(np.zeros((2, 3), np.float32))
+    grpc_client.close_session(venv.session_id)  # the pending returns' session is gone
+    with pytest.raises(g.NotFound) as e:
+        venv.flush()
+    assert venv.session_id in e.value.message
+    with pytest.raises(ValueError, match="report must be"):
+        wrapper.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=5)]), grpc_client, "grl", report="later")
+    venv.venv.close()
 
 
 def test_vec_wrapper_matches_the_single_env_wrapper(grpc_client):
@@ -256,11 +281,12 @@ def test_wrapper_refuses_bad_configuration(grpc_client):
         wrapper.GrlActionWrapper(gym.make("CartPole-v1"), grpc_client, "grl")
 
 
-def test_a_failed_background_report_is_raised(client):
-    w = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl")
+@pytest.mark.parametrize("report", ["batched", "async"])
+def test_a_failed_background_report_is_raised(client, report):
+    w = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl", report=report)
     w.reset(seed=0)
-    w.step(np.zeros(3))  # a real episode, reported in the background
-    w._reporter.submit(w.session_id, "no-such-episode", [1.0])
+    w.step(np.zeros(3))  # a real episode, reported with the next step or in the background
+    w._returns.finished(w.session_id, "no-such-episode", [1.0])
     with pytest.raises(g.NotFound):
         w.flush()
     w.flush()  # raised once; the wrapper keeps working
@@ -268,3 +294,24 @@ def test_a_failed_background_report_is_raised(client):
     w.step(np.zeros(3))
     w.close()
     assert client.get_session(w.session_id).status.evaluations == 2
+
+
+def test_single_env_wrapper_one_round_trip_per_step(client):
+    """Batched reports: each step is one ActBatch carrying the previous episode's return."""
+    w = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl")
+    before = dict(client.calls)
+    calls = lambda op: client.calls[op] - before.get(op, 0)  # noqa: E731
+    rewards = []
+    w.reset(seed=1)
+    for _ in range(5):
+        _, r, terminated, _, _ = w.step(np.full(3, 0.1))
+        assert terminated  # one-step episodes
+        rewards.append(r)
+        w.reset()
+    assert (calls("act_batch"), calls("act"), calls("report_return")) == (5, 0, 0)
+    w.flush()
+    assert calls("act_batch") == 6
+    status = client.get_session(w.session_id).status
+    assert status.evaluations == 5
+    assert status.best_return == pytest.approx(max(rewards), abs=1e-12)
+    w.close()

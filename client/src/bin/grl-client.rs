@@ -57,6 +57,9 @@ enum Command {
         /// Alternating off/on rounds of the --dashboard comparison (the ratio is of the medians).
         #[arg(long, default_value_t = 3)]
         rounds: usize,
+        /// With --dashboard: most Acts per second whose action is drawn (0: every Act).
+        #[arg(long, default_value_t = grl_server::dashboard::DEFAULT_ACTIONS_PER_SECOND)]
+        dashboard_actions_per_second: f64,
     },
     /// Train one method on one simulated task (wahba-quat, wahba-spd, track-quat, track-spd) and
     /// write every rollout's return and per-step distance as CSV.
@@ -90,10 +93,11 @@ async fn main() -> Result<()> {
             throughput_requests,
             dashboard,
             rounds,
+            dashboard_actions_per_second,
         } => {
             let plan = BenchPlan { requests, warmup, concurrency, throughput_requests };
             if let Some(sink) = dashboard {
-                return dashboard_bench(&transport, &sink, plan, rounds).await;
+                return dashboard_bench(&transport, &sink, dashboard_actions_per_second, plan, rounds).await;
             }
             let (want_grpc, want_zenoh) = match transport.as_str() {
                 "both" => (true, true),
@@ -132,11 +136,11 @@ async fn main() -> Result<()> {
 /// `bench --dashboard`: Act throughput against an embedded server without a dashboard and one
 /// with the dashboard on `sink`, alternately, `rounds` times per transport; prints each round and
 /// the ratio of the median throughputs (on / off).
-async fn dashboard_bench(transport: &str, sink: &str, plan: BenchPlan, rounds: usize) -> Result<()> {
+async fn dashboard_bench(transport: &str, sink: &str, rate: f64, plan: BenchPlan, rounds: usize) -> Result<()> {
     use grl_client::bench::{DASHBOARD_TABLE_HEADER, Measurement, act_only, format_dashboard_row};
     use grl_server::dashboard::{Dashboard, DashboardConfig};
     let temp = std::env::temp_dir().join(format!("grl-bench-dashboard-{}.rrd", std::process::id()));
-    let mut config = DashboardConfig::default();
+    let mut config = DashboardConfig { actions_per_second: rate, ..Default::default() };
     if sink == "save-temp" {
         config.apply_flag(&format!("save={}", temp.display()))?;
     } else {
@@ -182,7 +186,13 @@ async fn dashboard_bench(transport: &str, sink: &str, plan: BenchPlan, rounds: u
     off.stop().await;
     on.stop().await;
     let stats = tokio::task::spawn_blocking(move || dashboard.finish()).await?;
-    println!("dashboard: {} events logged, {} dropped (queue full)", stats.logged, stats.dropped);
+    println!(
+        "dashboard: {} events logged, {} dropped (queue full), {} actions not drawn (at most {rate}/s per session{})",
+        stats.logged,
+        stats.dropped,
+        stats.thinned,
+        if rate == 0.0 { ", i.e. every Act" } else { "" }
+    );
     if sink == "save-temp" {
         let _ = std::fs::remove_file(&temp);
     }

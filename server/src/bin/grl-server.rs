@@ -48,7 +48,7 @@ stderr. SIGINT/SIGTERM stops accepting, writes a final checkpoint, closes the re
 exits 0 (a second signal exits at once).
 
 Dashboard: --dashboard SINK streams every session live to the Rerun viewer (returns and the
-generation's mean/best/sigma as time series, every action as 3-D frames / ellipsoids / points
+generation's mean/best/sigma as time series, actions as 3-D frames / ellipsoids / points
 beside the client's reference, the session log). SINK is one of
   off                    no dashboard (default)
   spawn                  start a local viewer (`rerun` on PATH: pip install rerun-sdk==0.36.3)
@@ -56,7 +56,9 @@ beside the client's reference, the session log). SINK is one of
   serve[=ADDR:PORT]      serve for viewers to connect (default 127.0.0.1:9876, loopback);
                          then `rerun --connect rerun+http://127.0.0.1:9876/proxy`
   save=FILE.rrd          write a recording; open it later with `rerun FILE.rrd`
-Logging runs on its own thread behind a bounded queue: the RPCs never wait for it.";
+Logging runs on its own thread behind a bounded queue: the RPCs never wait for it. Every
+return is logged; actions are drawn for at most --dashboard-actions-per-second Acts per session
+and second (default 60, 0 = every Act), so a fast run does not spend its CPU on drawing.";
 
 /// Command line; every flag overrides the config file.
 #[derive(Debug, Parser)]
@@ -119,6 +121,11 @@ struct Cli {
     #[arg(long, value_name = "SINK")]
     dashboard: Option<String>,
 
+    /// Most Acts per session and second whose action the dashboard draws; 0 draws every Act
+    /// (config `[dashboard] actions_per_second`, default 60).
+    #[arg(long, value_name = "RATE")]
+    dashboard_actions_per_second: Option<f64>,
+
     /// Log filter, e.g. info, debug, grl_server=debug,warn (default: RUST_LOG, else the config's `log`).
     #[arg(long, value_name = "LEVEL")]
     log: Option<String>,
@@ -175,6 +182,9 @@ impl Cli {
         }
         if let Some(sink) = &self.dashboard {
             c.dashboard.apply_flag(sink).map_err(|e| anyhow::anyhow!("--dashboard: {e}"))?;
+        }
+        if let Some(rate) = self.dashboard_actions_per_second {
+            c.dashboard.actions_per_second = rate;
         }
         c.validate().map_err(|m| anyhow::anyhow!("invalid settings: {m}"))?;
         if !c.grpc.enabled && !c.zenoh.enabled {

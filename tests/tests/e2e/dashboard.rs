@@ -105,7 +105,15 @@ fn spd_distance_reward(action: &pb::ManifoldPoint, reference: &pb::ManifoldPoint
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn saved_rrd_is_read_back_by_the_rerun_cli() {
     bounded("dashboard .rrd from a short run", Duration::from_secs(240), async {
-        let mut server = ServerProcess::spawn(&["--no-zenoh", "--no-record", "--dashboard", "save=dashboard/run.rrd"]);
+        let mut server = ServerProcess::spawn(&[
+            "--no-zenoh",
+            "--no-record",
+            "--dashboard",
+            "save=dashboard/run.rrd",
+            // Every Act drawn, so the file has one action row per Act.
+            "--dashboard-actions-per-second",
+            "0",
+        ]);
         assert!(server.stdout().contains("grl-server: dashboard save=dashboard/run.rrd"), "{}", server.output());
         let c = server.grpc().await;
 

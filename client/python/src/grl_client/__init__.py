@@ -13,7 +13,7 @@
 
 from . import errors, geometry, spec
 from ._gen import grl_pb2 as pb
-from .client import Client, GrpcClient, ZenohClient, act_request, connect, unwrap_result
+from .client import Client, GrpcClient, ZenohClient, act_request, connect, return_request, unwrap_result
 from .errors import (
     DecodeError,
     FailedPrecondition,
@@ -54,5 +54,6 @@ __all__ = [
     "geometry",
     "pb",
     "spec",
+    "return_request",
     "unwrap_result",
 ]

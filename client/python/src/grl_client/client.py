@@ -65,6 +65,18 @@ def act_request(
     return req
 
 
+def return_request(
+    session_id: str, episode_id: str, episode_return: float | None = None, rewards: Sequence[float] | None = None
+) -> pb.ReportReturnRequest:
+    """A ``ReportReturnRequest``: the episode's return, or (when None) the sum of ``rewards``."""
+    req = pb.ReportReturnRequest(session_id=session_id, episode_id=episode_id)
+    if episode_return is not None:
+        req.episode_return = float(episode_return)
+    if rewards is not None:
+        req.rewards.extend(float(r) for r in rewards)
+    return req
+
+
 class Client:
     """The server's operations; subclasses implement :meth:`_call`."""
 
@@ -116,6 +128,25 @@ class Client:
         req = pb.ActBatchRequest(requests=list(requests))
         return list(self._call("act_batch", "", req, pb.ActBatchResponse).results)
 
+    def report_and_act(
+        self, returns: Iterable[pb.ReportReturnRequest], requests: Iterable[pb.ActRequest]
+    ) -> tuple[list[pb.ReturnResult], list[pb.ActResult]]:
+        """One ``ActBatch`` round trip that first reports ``returns`` (each as ``ReportReturn``,
+        in order: a report that completes a generation updates the learner before the steps act)
+        and then acts ``requests``. One result per item of each, in order (:func:`unwrap_result`
+        turns an item into its response or typed exception); with no ``requests`` it is a batched
+        ``ReportReturn``."""
+        req = pb.ActBatchRequest(requests=list(requests), returns=list(returns))
+        resp = self._call("act_batch", "", req, pb.ActBatchResponse)
+        if len(resp.returns) != len(req.returns) or len(resp.results) != len(req.requests):
+            # A server older than `ActBatchRequest.returns` ignores the field: say so, never
+            # lose the returns silently.
+            raise errors.DecodeError(
+                f"act_batch: {len(resp.returns)} return results for {len(req.returns)} returns and "
+                f"{len(resp.results)} results for {len(req.requests)} requests (a server without batched returns?)"
+            )
+        return list(resp.returns), list(resp.results)
+
     def report_return(
         self,
         session_id: str,
@@ -125,11 +156,7 @@ class Client:
     ) -> pb.ReportReturnResponse:
         """Closes an episode with its return (the sum of ``rewards`` when ``episode_return`` is
         None)."""
-        req = pb.ReportReturnRequest(session_id=session_id, episode_id=episode_id)
-        if episode_return is not None:
-            req.episode_return = float(episode_return)
-        if rewards is not None:
-            req.rewards.extend(float(r) for r in rewards)
+        req = return_request(session_id, episode_id, episode_return, rewards)
         return self._call("report_return", session_id, req, pb.ReportReturnResponse)
 
     def checkpoint(self) -> pb.CheckpointResponse:
@@ -140,14 +167,15 @@ class Client:
         return self._call("echo", "", pb.EchoRequest(payload=payload), pb.EchoResponse).payload
 
 
-def unwrap_result(result: pb.ActResult, op: str = "act_batch") -> pb.ActResponse:
-    """The response of one ``ActBatch`` item, or its typed exception."""
+def unwrap_result(result, op: str = "act_batch"):
+    """The response of one ``ActBatch`` item (an ``ActResult`` or a ``ReturnResult``), or its
+    typed exception."""
     which = result.WhichOneof("result")
     if which == "response":
         return result.response
     if which == "error":
         raise errors.status_error(result.error.code, result.error.message, op)
-    raise errors.DecodeError(f"{op}: an ActResult with neither response nor error")
+    raise errors.DecodeError(f"{op}: a {type(result).__name__} with neither response nor error")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -245,6 +273,15 @@ def _check_endpoint(endpoint: str) -> None:
     m = _ENDPOINT.match(endpoint)
     if not m or not (1 <= int(m.group(2)) <= 65535):
         raise errors.TransportError(f"bad zenoh endpoint '{endpoint}': expected tcp/<host>:<port> with a port in 1..=65535")
+
+
+def _merge_items(answers: list) -> list:
+    """Item i of several servers' equally long answers: the first that is not ``NOT_FOUND``
+    (that of the server holding its session), else the first server's."""
+    def found(r) -> bool:
+        return not (r.WhichOneof("result") == "error" and r.error.code == errors.NOT_FOUND)
+
+    return [next((r for r in row if found(r)), row[0]) for row in zip(*answers)]
 
 
 class ZenohClient(Client):
@@ -377,18 +414,13 @@ class ZenohClient(Client):
         if op == "act_batch":
             key, answers = self._gather(op, "", request, response_type, T.ALL, lambda a: False)
             batches = self._successes(key, answers)
-            n = len(request.requests)
-            if any(len(b.results) != n for b in batches):
-                raise errors.DecodeError(f"reply from {key}: a batch answer does not have {n} results")
-            out = []
-            for i in range(n):
-                row = [b.results[i] for b in batches]
-                pick = next(
-                    (r for r in row if not (r.WhichOneof("result") == "error" and r.error.code == errors.NOT_FOUND)),
-                    row[0],
-                )
-                out.append(pick)
-            return pb.ActBatchResponse(results=out)
+            n, m = len(request.requests), len(request.returns)
+            if any(len(b.results) != n or len(b.returns) != m for b in batches):
+                raise errors.DecodeError(f"reply from {key}: a batch answer does not have {n} results and {m} return results")
+            return pb.ActBatchResponse(
+                results=_merge_items([b.results for b in batches]),
+                returns=_merge_items([b.returns for b in batches]),
+            )
         if op == "checkpoint":
             key, answers = self._gather(op, "", request, response_type, T.ALL, lambda a: False)
             for a in answers:

@@ -41,7 +41,7 @@ import gymnasium as gym
 import numpy as np
 
 from . import geometry as geo
-from .client import Client, act_request, unwrap_result
+from .client import Client, act_request, return_request, unwrap_result
 from .spec import Component, Spd, Sphere3, default_parameterization, external_session, from_point, origin, to_point
 
 #: Default half-width of the action Box per parameterization: π/2 in S³ coordinates reaches
@@ -237,6 +237,68 @@ class _Reporter:
             self._thread.join(timeout=30)
 
 
+#: How the wrappers send finished episodes' returns (their ``report`` argument).
+REPORT_MODES = ("batched", "async", "sync")
+
+
+class _Returns:
+    """Finished episodes' returns on their way to the server, and the steps that carry them.
+
+    ``"batched"`` (default): a return waits for the wrapper's next step and rides in the same
+    ``ActBatch`` (``ActBatchRequest.returns``, reported before the step acts), so each step is
+    one round trip even when every episode is one step long; :meth:`flush` sends what is left.
+    ``"async"``: each return is its own ``ReportReturn``, sent without waiting (gRPC futures or
+    a background thread). ``"sync"``: each ``ReportReturn`` is waited for."""
+
+    def __init__(self, client: Client, mode: str) -> None:
+        if mode not in REPORT_MODES:
+            raise ValueError(f"report must be one of {', '.join(REPORT_MODES)}, not {mode!r}")
+        self.client, self.mode = client, mode
+        self._pending: list = []
+        self._reporter = None if mode == "batched" else _Reporter(client, mode == "async")
+
+    def finished(self, session_id: str, episode_id: str, rewards: list[float]) -> None:
+        if self._reporter is None:
+            self._pending.append(return_request(session_id, episode_id, rewards=rewards))
+        else:
+            self._reporter.submit(session_id, episode_id, rewards)
+
+    def _send_pending(self, requests: list) -> list:
+        returns, self._pending = self._pending, []
+        return_results, results = self.client.report_and_act(returns, requests)
+        for r in return_results:
+            unwrap_result(r, "act_batch (returns)")
+        return results
+
+    def act_batch(self, requests: list) -> list:
+        """The steps' ``ActResult``s, in one round trip (with the pending returns when batched)."""
+        if self._reporter is None:
+            return self._send_pending(requests)
+        self._reporter.check()
+        return self.client.act_batch(requests)
+
+    def act(self, request):
+        """One step's response (an ``ActBatch`` of one when batched, else ``Act``)."""
+        if self._reporter is None:
+            return unwrap_result(self._send_pending([request])[0], "act")
+        self._reporter.check()
+        return self.client.act(request)
+
+    def flush(self) -> None:
+        """Every finished episode's return has reached the server; re-raises a failed one."""
+        if self._reporter is not None:
+            self._reporter.flush()
+        elif self._pending:
+            self._send_pending([])
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        finally:
+            if self._reporter is not None:
+                self._reporter.close()
+
+
 def _session_for(client: Client, comps, name: str, seed: int, horizon: int):
     return client.create_session(external_session(comps, name=name, seed=seed, horizon=horizon))
 
@@ -249,6 +311,9 @@ class GrlActionWrapper(gym.Wrapper):
     passthrough) or ``bpp``. ``bases``: the parameterization base per part (origins by default).
     ``action_bound``: half-width of the exposed Box (see :data:`DEFAULT_BOUND`).
     ``session_id``: reuse an existing external session instead of creating one.
+    ``report``: how returns reach the server — ``"batched"`` (default: with the next step, one
+    round trip per step), ``"async"`` or ``"sync"`` (own ``ReportReturn`` calls); see
+    :class:`_Returns`.
     """
 
     def __init__(
@@ -260,11 +325,12 @@ class GrlActionWrapper(gym.Wrapper):
         action_bound: float | None = None,
         session_name: str = "",
         seed: int = 0,
-        report_async: bool = True,
+        report: str = "batched",
         session_id: str | None = None,
         observation_bases=None,
     ) -> None:
         super().__init__(env)
+        self._returns = _Returns(client, report)
         manifolds = getattr(env.unwrapped, "action_manifolds", None)
         if not manifolds:
             raise ValueError("the env must declare `action_manifolds` (e.g. [Sphere3()])")
@@ -280,7 +346,6 @@ class GrlActionWrapper(gym.Wrapper):
         self.obs_mapper = ObservationMapper(obs_manifolds, observation_bases) if obs_manifolds else None
         if self.obs_mapper is not None:
             self.observation_space = self.obs_mapper.space
-        self._reporter = _Reporter(client, report_async)
         self._episode_id = ""
         self._step = 0
         self._rewards: list[float] = []
@@ -318,7 +383,7 @@ class GrlActionWrapper(gym.Wrapper):
             tangent_action=self.learner_values(action),
             reference=_reference_points(self.components, self._reference),
         )
-        resp = self.client.act(req)
+        resp = self._returns.act(req)
         self.last_response = resp
         self._episode_id = resp.episode_id
         values = [from_point(p) for p in resp.action]
@@ -328,7 +393,7 @@ class GrlActionWrapper(gym.Wrapper):
         self._rewards.append(float(reward))
         self._step += 1
         if terminated or truncated:
-            self._reporter.submit(self.session_id, self._episode_id, self._rewards)
+            self._returns.finished(self.session_id, self._episode_id, self._rewards)
             self._episode_id, self._rewards = "", []
         else:
             self._update_reference(info)
@@ -336,13 +401,12 @@ class GrlActionWrapper(gym.Wrapper):
 
     def flush(self) -> None:
         """Waits until every finished episode is reported; re-raises a failed report."""
-        self._reporter.flush()
+        self._returns.flush()
 
     def close(self) -> None:
         try:
-            self._reporter.flush()
+            self._returns.close()
         finally:
-            self._reporter.close()
             super().close()
 
 
@@ -397,9 +461,10 @@ except ImportError:  # pragma: no cover
 
 class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
     """An SB3 ``VecEnv`` behind the server's mapping: one ``ActBatch`` round trip per vector
-    step (one item per sub-env, all in one external session), then the sub-envs step with the
-    manifold actions. Same arguments as :class:`GrlActionWrapper`; references come from the
-    sub-envs' ``info["reference"]`` (reset infos after an auto-reset). For observations with
+    step (one item per sub-env, all in one external session, carrying the returns of the
+    episodes the previous step finished), then the sub-envs step with the manifold actions.
+    Same arguments as :class:`GrlActionWrapper`; references come from the sub-envs'
+    ``info["reference"]`` (reset infos after an auto-reset). For observations with
     manifold parts, wrap each sub-env in :class:`ManifoldObservationWrapper` first."""
 
     def __init__(
@@ -411,9 +476,10 @@ class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
         action_bound: float | None = None,
         session_name: str = "",
         seed: int = 0,
-        report_async: bool = True,
+        report: str = "batched",
         session_id: str | None = None,
     ) -> None:
+        returns = _Returns(client, report)
         manifolds = venv.get_attr("action_manifolds", [0])[0]
         comps, bpp = make_components(manifolds, parameterization, bases)
         super().__init__(venv, action_space=_action_space(comps, bpp, action_bound))
@@ -423,7 +489,7 @@ class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
             info = _session_for(client, comps, session_name or f"sb3 vec x{venv.num_envs} {parameterization}", seed, 0)
             session_id = info.session_id
         self.session_id = session_id
-        self._reporter = _Reporter(client, report_async)
+        self._returns = returns
         n = venv.num_envs
         self._episode_ids = [""] * n
         self._steps = [0] * n
@@ -449,7 +515,7 @@ class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
         for i in range(self.num_envs):
             values = _bpp_values(acts[i], self.components[0]) if self.bpp else acts[i]
             reqs.append(act_request(self.session_id, self._episode_ids[i], self._steps[i], tangent_action=values, reference=_reference_points(self.components, self._refs[i])))
-        results = self.client.act_batch(reqs)
+        results = self._returns.act_batch(reqs)
         manifold_actions = []
         for i, r in enumerate(results):
             resp = unwrap_result(r)
@@ -468,7 +534,7 @@ class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
             self._rewards[i].append(float(rewards[i]))
             self._steps[i] += 1
             if dones[i]:
-                self._reporter.submit(self.session_id, self._episode_ids[i], self._rewards[i])
+                self._returns.finished(self.session_id, self._episode_ids[i], self._rewards[i])
                 self._episode_ids[i], self._steps[i], self._rewards[i] = "", 0, []
                 self._ref_from_reset(i)
             else:
@@ -476,11 +542,11 @@ class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
         return obs, rewards, dones, infos
 
     def flush(self) -> None:
-        self._reporter.flush()
+        """Waits until every finished episode is reported; re-raises a failed report."""
+        self._returns.flush()
 
     def close(self) -> None:
         try:
-            self._reporter.flush()
+            self._returns.close()
         finally:
-            self._reporter.close()
             self.venv.close()
