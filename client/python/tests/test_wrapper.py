@@ -315,3 +315,30 @@ def test_single_env_wrapper_one_round_trip_per_step(client):
     assert status.evaluations == 5
     assert status.best_return == pytest.approx(max(rewards), abs=1e-12)
     w.close()
+
+
+def test_a_batched_return_does_not_wait_for_a_step_that_never_comes(client):
+    """An eval env's last return is sent alone after report_max_delay, well inside the lease."""
+    import time
+
+    w = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl", report_max_delay=0.2)
+    w.reset(seed=3)
+    _, r, terminated, _, _ = w.step(np.zeros(3))
+    assert terminated
+    deadline = time.monotonic() + 10.0
+    while client.get_session(w.session_id).status.evaluations == 0:
+        assert time.monotonic() < deadline, "the pending return was never sent"
+        time.sleep(0.05)
+    assert client.get_session(w.session_id).status.best_return == pytest.approx(r, abs=1e-12)
+    w.close()
+    with pytest.raises(ValueError, match="max_delay"):
+        wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl", report_max_delay=0)
+
+
+def test_status_errors_survive_pickling():
+    """Raised in a multiprocessing worker, they reach the parent intact."""
+    import pickle
+
+    e = pickle.loads(pickle.dumps(g.NotFound(5, "episode 'x' not found", "report_return")))
+    assert isinstance(e, g.NotFound) and (e.code, e.message, e.op) == (5, "episode 'x' not found", "report_return")
+    assert str(e) == str(g.NotFound(5, "episode 'x' not found", "report_return"))

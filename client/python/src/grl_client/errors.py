@@ -52,6 +52,10 @@ class StatusError(GrlError):
         self.op = op
         super().__init__(f"{_CODE_NAMES.get(self.code, str(self.code))}: {message}")
 
+    def __reduce__(self):
+        # Picklable (e.g. raised in a multiprocessing worker): rebuilt from its parts.
+        return (type(self), (self.code, self.message, self.op))
+
 
 class InvalidArgument(StatusError):
     """Bad input: wrong dimension, NaN/inf, a non-unit quaternion, a non-SPD matrix, bad bytes."""

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 from typing import Any, Sequence
 
 import gymnasium as gym
@@ -246,41 +247,73 @@ class _Returns:
 
     ``"batched"`` (default): a return waits for the wrapper's next step and rides in the same
     ``ActBatch`` (``ActBatchRequest.returns``, reported before the step acts), so each step is
-    one round trip even when every episode is one step long; :meth:`flush` sends what is left.
-    ``"async"``: each return is its own ``ReportReturn``, sent without waiting (gRPC futures or
-    a background thread). ``"sync"``: each ``ReportReturn`` is waited for."""
+    one round trip even when every episode is one step long. A return never waits longer than
+    ``max_delay`` seconds (default 1 s, far below the server's episode lease): when no step
+    comes — an evaluation env between evaluations, PPO's update phase — a background thread
+    sends it alone. :meth:`flush` sends what is left. ``"async"``: each return is its own
+    ``ReportReturn``, sent without waiting (gRPC futures or a background thread). ``"sync"``:
+    each ``ReportReturn`` is waited for. A failed report is raised by the next step or flush."""
 
-    def __init__(self, client: Client, mode: str) -> None:
+    def __init__(self, client: Client, mode: str, max_delay: float = 1.0) -> None:
         if mode not in REPORT_MODES:
             raise ValueError(f"report must be one of {', '.join(REPORT_MODES)}, not {mode!r}")
-        self.client, self.mode = client, mode
+        if not max_delay > 0:
+            raise ValueError(f"max_delay must be > 0 seconds, not {max_delay!r}")
+        self.client, self.mode, self.max_delay = client, mode, float(max_delay)
         self._pending: list = []
+        self._oldest: float | None = None  # time.monotonic() of the oldest pending return
+        self._error: BaseException | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
         self._reporter = None if mode == "batched" else _Reporter(client, mode == "async")
+        self._ager = None
+        if mode == "batched":
+            self._ager = threading.Thread(target=self._age_out, name="grl-batched-returns", daemon=True)
+            self._ager.start()
 
-    def finished(self, session_id: str, episode_id: str, rewards: list[float]) -> None:
-        if self._reporter is None:
-            self._pending.append(return_request(session_id, episode_id, rewards=rewards))
-        else:
-            self._reporter.submit(session_id, episode_id, rewards)
+    def _age_out(self) -> None:
+        while not self._stop.wait(self.max_delay / 4):
+            with self._lock:
+                if self._oldest is not None and time.monotonic() - self._oldest >= self.max_delay:
+                    try:
+                        self._send_locked([])
+                    except BaseException as e:  # raised by the next step or flush
+                        self._error = self._error or e
 
-    def _send_pending(self, requests: list) -> list:
-        returns, self._pending = self._pending, []
+    def _send_locked(self, requests: list) -> list:
+        returns, self._pending, self._oldest = self._pending, [], None
         return_results, results = self.client.report_and_act(returns, requests)
         for r in return_results:
             unwrap_result(r, "act_batch (returns)")
         return results
 
+    def _raise_error_locked(self) -> None:
+        if self._error is not None:
+            e, self._error = self._error, None
+            raise e
+
+    def finished(self, session_id: str, episode_id: str, rewards: list[float]) -> None:
+        if self._reporter is not None:
+            self._reporter.submit(session_id, episode_id, rewards)
+            return
+        with self._lock:
+            self._pending.append(return_request(session_id, episode_id, rewards=rewards))
+            if self._oldest is None:
+                self._oldest = time.monotonic()
+
     def act_batch(self, requests: list) -> list:
         """The steps' ``ActResult``s, in one round trip (with the pending returns when batched)."""
         if self._reporter is None:
-            return self._send_pending(requests)
+            with self._lock:
+                self._raise_error_locked()
+                return self._send_locked(requests)
         self._reporter.check()
         return self.client.act_batch(requests)
 
     def act(self, request):
         """One step's response (an ``ActBatch`` of one when batched, else ``Act``)."""
         if self._reporter is None:
-            return unwrap_result(self._send_pending([request])[0], "act")
+            return unwrap_result(self.act_batch([request])[0], "act")
         self._reporter.check()
         return self.client.act(request)
 
@@ -288,13 +321,19 @@ class _Returns:
         """Every finished episode's return has reached the server; re-raises a failed one."""
         if self._reporter is not None:
             self._reporter.flush()
-        elif self._pending:
-            self._send_pending([])
+            return
+        with self._lock:
+            self._raise_error_locked()
+            if self._pending:
+                self._send_locked([])
 
     def close(self) -> None:
         try:
             self.flush()
         finally:
+            self._stop.set()
+            if self._ager is not None and self._ager is not threading.current_thread():
+                self._ager.join(timeout=5)
             if self._reporter is not None:
                 self._reporter.close()
 
@@ -312,8 +351,8 @@ class GrlActionWrapper(gym.Wrapper):
     ``action_bound``: half-width of the exposed Box (see :data:`DEFAULT_BOUND`).
     ``session_id``: reuse an existing external session instead of creating one.
     ``report``: how returns reach the server — ``"batched"`` (default: with the next step, one
-    round trip per step), ``"async"`` or ``"sync"`` (own ``ReportReturn`` calls); see
-    :class:`_Returns`.
+    round trip per step, or alone after ``report_max_delay`` seconds without a step), ``"async"``
+    or ``"sync"`` (own ``ReportReturn`` calls); see :class:`_Returns`.
     """
 
     def __init__(
@@ -326,11 +365,12 @@ class GrlActionWrapper(gym.Wrapper):
         session_name: str = "",
         seed: int = 0,
         report: str = "batched",
+        report_max_delay: float = 1.0,
         session_id: str | None = None,
         observation_bases=None,
     ) -> None:
         super().__init__(env)
-        self._returns = _Returns(client, report)
+        self._returns = _Returns(client, report, report_max_delay)
         manifolds = getattr(env.unwrapped, "action_manifolds", None)
         if not manifolds:
             raise ValueError("the env must declare `action_manifolds` (e.g. [Sphere3()])")
@@ -477,9 +517,10 @@ class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
         session_name: str = "",
         seed: int = 0,
         report: str = "batched",
+        report_max_delay: float = 1.0,
         session_id: str | None = None,
     ) -> None:
-        returns = _Returns(client, report)
+        returns = _Returns(client, report, report_max_delay)
         manifolds = venv.get_attr("action_manifolds", [0])[0]
         comps, bpp = make_components(manifolds, parameterization, bases)
         super().__init__(venv, action_space=_action_space(comps, bpp, action_bound))
