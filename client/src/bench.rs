@@ -154,14 +154,7 @@ pub async fn echo_vs_act<C: GrlClient + 'static>(
     plan: BenchPlan,
 ) -> ClientResult<(Measurement, Measurement)> {
     let echo = measure(&c, plan, Call::Echo, "", false).await?;
-    let session = c
-        .create_session(pb::CreateSessionRequest { spec: Some(s3_external_spec()) })
-        .await?
-        .session
-        .map(|s| s.session_id)
-        .unwrap_or_default();
-    let act = measure(&c, plan, Call::Act, &session, false).await?;
-    c.close_session(pb::CloseSessionRequest { session_id: session }).await?;
+    let act = act_only(c, plan, false).await?;
     Ok((echo, act))
 }
 
