@@ -12,6 +12,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let fds = protox::compile(protos, ["."])?;
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
     std::fs::write(out.join("grl_descriptor.bin"), fds.encode_to_vec())?;
-    tonic_prost_build::configure().build_client(true).build_server(true).compile_fds(fds)?;
+    // No transport code (`connect`): the client builds its own `Channel`, and this crate need not
+    // pull tonic's transport.
+    tonic_prost_build::configure().build_client(true).build_server(true).build_transport(false).compile_fds(fds)?;
     Ok(())
 }

@@ -1,33 +1,73 @@
 #!/usr/bin/env bash
 # Runs every check and test of the project from a fresh clone: formatting, clippy (warnings are
-# errors), and the whole workspace's tests. Cargo fetches every crate it needs.
+# errors), the whole workspace's tests, then the Python package's tests. Cargo and pip fetch
+# everything they need. Prints the time of each stage and a total at the end.
+#
+# One build for clippy and tests: instead of `cargo clippy` (a check build of every dependency)
+# followed by `cargo test` (a second, full build of every dependency), the test build itself runs
+# the workspace's crates through clippy-driver (RUSTC_WORKSPACE_WRAPPER, which is what
+# `cargo clippy` does too) with warnings as errors. Dependencies are compiled once; lints are the
+# same as `cargo clippy --workspace --all-targets -- -D warnings`. Set GRL_SEPARATE_CLIPPY=1 to
+# run the classic two commands instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# Python tools used by the tests (the MCAP reader that checks recordings decode outside Rust),
-# in a virtual environment kept outside the clone.
+t0=$SECONDS
+stage_start=$SECONDS
+timings=()
+stage() { # stage NAME: closes the previous stage's clock and starts a new one
+  local now=$SECONDS
+  if [[ -n ${stage_name:-} ]]; then timings+=("$(printf '%-44s %5d s' "$stage_name" $((now - stage_start)))"); fi
+  stage_name=$1 stage_start=$now
+  echo "== $1"
+}
+report_timings() {
+  stage ""
+  echo "== stage times"
+  printf '   %s\n' "${timings[@]}"
+  printf '   %-44s %5d s\n' "total" $((SECONDS - t0))
+}
+
+# Python tools used by the Rust tests (the MCAP reader that checks recordings decode outside
+# Rust), in a virtual environment kept outside the clone.
 venv="${GRL_VENV:-$HOME/.cache/grl-venv}"
+stage "python venv + test tools ($venv)"
 if [ ! -x "$venv/bin/python" ]; then
-  echo "== creating $venv"
   python3 -m venv "$venv"
 fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r scripts/requirements-test.txt
 export GRL_PYTHON="$venv/bin/python"
 
-echo "== cargo fmt --check"
+stage "cargo fmt --check"
 cargo fmt --all -- --check
-echo "== cargo clippy -D warnings"
-cargo clippy --workspace --all-targets --locked -- -D warnings
-echo "== cargo test"
+
 log="$(mktemp)"
 trap 'rm -f "$log"' EXIT
+if [[ ${GRL_SEPARATE_CLIPPY:-0} == 1 ]]; then
+  stage "cargo clippy -D warnings"
+  cargo clippy --workspace --all-targets --locked -- -D warnings
+  stage "cargo test (build)"
+  cargo test --workspace --all-targets --profile test --locked --no-run
+else
+  clippy_driver="$(rustup which clippy-driver 2>/dev/null || command -v clippy-driver)"
+  export RUSTC_WORKSPACE_WRAPPER="$clippy_driver"
+  # cargo-clippy hands its lint flags to clippy-driver this way.
+  export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
+  stage "cargo test build, linted by clippy -D warnings"
+  cargo test --workspace --all-targets --profile test --locked --no-run
+fi
+stage "cargo test (run)"
 cargo test --workspace --profile test --locked 2>&1 | tee "$log"
 # One closing line for the whole run (cargo prints one per test binary, the last often a doc-test
 # binary with no tests).
 awk '/^test result:/ { for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += $i; if ($(i+1) ~ /^failed/) f += $i } }
-     END { printf "workspace tests: %d passed, %d failed\n", p, f }' "$log"
+     END { printf "workspace: %d passed, %d failed\n", p, f }' "$log"
 
 # The Python package (client/python): gRPC/Zenoh client, Gymnasium wrappers, Bingham policy,
-# SB3 training smoke tests, against a grl-server binary the tests start.
-echo "== Python package tests"
+# SB3 training smoke tests, against the grl-server binary the workspace test build just made
+# (building it alone would recompile shared dependencies with other features).
+target_dir="${CARGO_TARGET_DIR:-$PWD/target}"
+export GRL_SERVER_BIN="${GRL_SERVER_BIN:-$target_dir/debug/grl-server}"
+stage "Python package tests"
 bash scripts/test-python.sh
+report_timings

@@ -1,6 +1,7 @@
 //! The gRPC transport: [`GrpcClient`] over a tonic [`Channel`].
 
 use crate::{ClientError, ClientResult, GrlClient, code};
+use grl_proto::prost::Message;
 use grl_proto::v1::grl_service_client::GrlServiceClient;
 use grl_proto::v1::{
     ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
@@ -8,13 +9,10 @@ use grl_proto::v1::{
     GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, ReportReturnRequest,
     ReportReturnResponse,
 };
-use prost::Message;
 use std::time::Duration;
 use tonic::transport::{Channel, Endpoint};
 
-/// Default limit on an encoded request or response, in bytes (4 MiB, gRPC's default and the
-/// server's).
-pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 4 * 1024 * 1024;
+pub use grl_proto::DEFAULT_MAX_MESSAGE_BYTES;
 
 /// How long [`GrpcClient::connect`] waits for the TCP connection.
 pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);

@@ -1,13 +1,38 @@
 //! # grl-client: talk to a G-RL server over any transport
 //!
-//! [`GrlClient`] is one async trait with one method per RPC of `grl.v1.GrlService`; it is
-//! implemented by [`grpc::GrpcClient`] (tonic), [`zenoh::ZenohClient`] (Zenoh queries carrying the
-//! same protobuf bytes) and, with the default `embedded` feature, [`inprocess::InProcessClient`],
-//! which runs the server library inside the caller (the default when no server address is given,
-//! and what tests use). Code written against the trait runs unchanged on all three.
+//! [`GrlClient`] is one async trait with one method per RPC of `grl.v1.GrlService`. Each
+//! transport is a feature, so a robot bridge or a simulator links only what it talks over:
+//!
+//! | feature | type | what it links |
+//! |---|---|---|
+//! | `grpc` (default) | [`grpc::GrpcClient`] | tonic's client channel (hyper, h2) |
+//! | `zenoh` | [`zenoh::ZenohClient`] | zenoh with TCP links |
+//! | `inprocess` | [`inprocess::InProcessClient`] | the whole server library (tests, embedded runs) |
+//! | `manifold` | [`convert`] | `grl-manifold`: typed points (unit quaternions, SPD matrices) |
+//!
+//! Code written against the trait runs unchanged on every transport. Nothing here depends on the
+//! server except the optional in-process transport; requests are the `grl-proto` messages, and
+//! [`spec`] builds the common parts of a session spec.
 //!
 //! Errors are a [`ClientError`]: the server's typed status (gRPC code + message, e.g.
 //! `INVALID_ARGUMENT: state part 0: quaternion is not unit …`) or a transport failure.
+//!
+//! ```no_run
+//! # #[cfg(feature = "grpc")]
+//! # async fn demo() -> grl_client::ClientResult<()> {
+//! use grl_client::{GrlClient, grpc::GrpcClient, spec};
+//! use grl_proto::v1 as pb;
+//!
+//! let client = GrpcClient::connect("127.0.0.1:50051").await?;
+//! let created = client
+//!     .create_session(pb::CreateSessionRequest { spec: Some(spec::wahba_cmaes("demo", 3, 7)) })
+//!     .await?;
+//! let session_id = created.session.map(|s| s.session_id).unwrap_or_default();
+//! let step = client.act(pb::ActRequest { session_id, ..Default::default() }).await?;
+//! println!("episode {} action {:?}", step.episode_id, step.action);
+//! # Ok(())
+//! # }
+//! ```
 #![deny(missing_docs)]
 
 use grl_proto::v1::{
@@ -18,37 +43,16 @@ use grl_proto::v1::{
 };
 use std::future::Future;
 
-pub mod bench;
-#[cfg(feature = "embedded")]
-pub mod cli;
+#[cfg(feature = "grpc")]
 pub mod grpc;
-#[cfg(feature = "embedded")]
+#[cfg(feature = "inprocess")]
 pub mod inprocess;
-pub mod report;
-#[cfg(feature = "embedded")]
-pub mod reproduce;
-#[cfg(feature = "embedded")]
-pub mod runner;
-pub mod spec;
-#[cfg(feature = "embedded")]
-pub mod tasks;
+#[cfg(feature = "zenoh")]
 pub mod zenoh;
 
-/// gRPC status numbers the server uses.
-pub mod code {
-    /// The request's values are invalid.
-    pub const INVALID_ARGUMENT: u32 = 3;
-    /// No such session or episode.
-    pub const NOT_FOUND: u32 = 5;
-    /// A size or count limit was hit.
-    pub const RESOURCE_EXHAUSTED: u32 = 8;
-    /// Valid, but not in the current state.
-    pub const FAILED_PRECONDITION: u32 = 9;
-    /// A server fault.
-    pub const INTERNAL: u32 = 13;
-    /// Try again later.
-    pub const UNAVAILABLE: u32 = 14;
-}
+#[cfg(feature = "manifold")]
+pub use grl_proto::convert;
+pub use grl_proto::{code, spec};
 
 /// Why a call failed.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -27,6 +27,7 @@
 
 use crate::{ClientError, ClientResult, GrlClient, code};
 use grl_proto::keys::{self, Op};
+use grl_proto::prost::Message;
 use grl_proto::v1::{
     ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
     CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
@@ -34,7 +35,6 @@ use grl_proto::v1::{
     ReportReturnResponse,
 };
 use grl_proto::v1::{act_result, return_result};
-use prost::Message;
 use std::str::FromStr;
 use std::time::Duration;
 use zenoh::bytes::Encoding;

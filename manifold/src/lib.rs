@@ -1,7 +1,8 @@
 //! # grl-manifold: the Riemannian geometry of G-RL
 //!
-//! Geometric Reinforcement Learning (G-RL, Alhousani et al., see `shared/paper/geometric-rl.tex`)
-//! lets a Euclidean learner act on a Riemannian manifold without approximation: the learner's
+//! Geometric Reinforcement Learning (G-RL; N. Alhousani, M. Saveriano, I. Sevinc, T. Abdulkuddus,
+//! H. Kose, F. J. Abu-Dakka, "Geometric Reinforcement Learning for Robotic Manipulation", IEEE
+//! Access 11, 2023, doi:10.1109/ACCESS.2023.3322654, arXiv:2210.08126 — "the paper" below) lets a Euclidean learner act on a Riemannian manifold without approximation: the learner's
 //! output is a tangent vector in a *fixed* tangent space at P, which is parallel-transported to
 //! a *local* tangent space at L and mapped onto the manifold with the exponential map there
 //! (paper, Algorithm 1 and eqs. (8)–(10)). This crate is the pure math behind it.
@@ -55,6 +56,7 @@ mod linalg;
 mod product;
 mod spd;
 mod sphere;
+pub mod tm5;
 pub mod vectorize;
 
 pub use error::ManifoldError;

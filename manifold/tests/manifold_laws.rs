@@ -40,7 +40,7 @@ fn tangent_within<M: Manifold>(m: &M, x: &M::Point, scale: f64, radius: f64, rng
     }
 }
 
-/// The laws of DESIGN.md §3, generic over the manifold.
+/// The laws of docs/geometry.md ("Invariants"), generic over the manifold.
 struct Laws<M: Manifold> {
     m: M,
     /// Standard deviation of random tangent coordinates.

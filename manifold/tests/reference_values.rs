@@ -240,7 +240,7 @@ fn spd_matches_reference() {
 }
 
 /// The reference's commuting cases really commute, and for them the paper's transport agrees
-/// with parallel transport (so the two reference columns are consistent with DESIGN.md §3), while
+/// with parallel transport (so the two reference columns are consistent with the conventions of docs/geometry.md), while
 /// for the generic κ = 1e3 cases they differ — the comparison above would notice a swap.
 #[test]
 fn reference_transports_differ_only_for_non_commuting_cases() {

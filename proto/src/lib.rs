@@ -6,6 +6,11 @@
 //! [`FILE_DESCRIPTOR_SET`] is the encoded descriptor set used for gRPC reflection and as the
 //! MCAP schemas.
 //!
+//! [`code`] lists the status numbers the server answers with (gRPC's numbering; the Zenoh
+//! transport carries them in a [`v1::Error`]); [`spec`] builds the common parts of a
+//! `SessionSpec`; with the `manifold` feature, [`convert`] turns wire points into
+//! `grl-manifold` points and back, validated, for server and clients alike.
+//!
 //! Conventions (see the proto comments): quaternions are scalar-first `(w, x, y, z)`; SPD
 //! matrices are row-major; tangent coordinates are intrinsic coordinates at the
 //! parameterization base P.
@@ -20,4 +25,15 @@ pub mod v1 {
 /// The encoded `google.protobuf.FileDescriptorSet` of every `grl.v1` file.
 pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/grl_descriptor.bin"));
 
+/// The protobuf runtime the generated types are built on (so that users need not name a version).
+pub use prost;
+
+pub mod code;
+#[cfg(feature = "manifold")]
+pub mod convert;
 pub mod keys;
+pub mod spec;
+
+/// The largest encoded request or response either transport accepts by default (4 MiB, gRPC's
+/// customary limit); a server's `max_message_bytes` setting overrides it.
+pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 4 * 1024 * 1024;

@@ -1,5 +1,5 @@
 //! The live dashboard: what the server does, streamed to the [Rerun](https://rerun.io) viewer
-//! (issue 6, DESIGN.md §8).
+//! (docs/dashboard.md).
 //!
 //! A [`Dashboard`] owns one Rerun recording stream and one logging thread. The engine hands it
 //! [`Event`]s (session created/resumed/closed, every successful `Act`, every returned episode,

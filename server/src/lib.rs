@@ -16,6 +16,7 @@
 //! return is told to the learner when all candidates of the generation are back.
 #![deny(missing_docs)]
 
+pub mod app;
 pub mod config;
 pub mod convert;
 pub mod dashboard;

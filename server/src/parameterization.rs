@@ -1,4 +1,4 @@
-//! From a learner's Euclidean vector to a manifold action (DESIGN.md §4).
+//! From a learner's Euclidean vector to a manifold action (docs/architecture.md, "Parameterizations").
 //!
 //! An action space is a [`Product`] of components; each component has its own
 //! [`ComponentParam`], checked against the component's kind when an [`ActionMap`] is built:

@@ -1,4 +1,4 @@
-//! Linear-in-features policies `a_P = Wᵀ φ(s)` (DESIGN.md §5).
+//! Linear-in-features policies `a_P = Wᵀ φ(s)` (docs/architecture.md, "Policies and learners").
 //!
 //! θ is W stored **feature-major**: `θ[i · out_dim + j] = W_ij`, so for a one-hot table row i of
 //! θ is the action for discrete state i. The policy output lives in the parameterization tangent

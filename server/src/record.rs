@@ -1,4 +1,4 @@
-//! MCAP recording of what the server does (DESIGN.md §8).
+//! MCAP recording of what the server does (docs/recording.md).
 //!
 //! A [`Recorder`] writes four protobuf channels ([`Topic`]) to MCAP files in
 //! [`RecorderConfig::dir`]: session events, every Act, every returned episode and every learner

@@ -32,25 +32,27 @@ impl Code {
     /// gRPC's number for the code.
     #[must_use]
     pub fn number(self) -> u32 {
+        use grl_proto::code;
         match self {
-            Code::InvalidArgument => 3,
-            Code::NotFound => 5,
-            Code::ResourceExhausted => 8,
-            Code::FailedPrecondition => 9,
-            Code::Internal => 13,
-            Code::Unavailable => 14,
+            Code::InvalidArgument => code::INVALID_ARGUMENT,
+            Code::NotFound => code::NOT_FOUND,
+            Code::ResourceExhausted => code::RESOURCE_EXHAUSTED,
+            Code::FailedPrecondition => code::FAILED_PRECONDITION,
+            Code::Internal => code::INTERNAL,
+            Code::Unavailable => code::UNAVAILABLE,
         }
     }
 
     /// The code with gRPC number `n` (unknown numbers are `Internal`).
     #[must_use]
     pub fn from_number(n: u32) -> Code {
+        use grl_proto::code;
         match n {
-            3 => Code::InvalidArgument,
-            5 => Code::NotFound,
-            8 => Code::ResourceExhausted,
-            9 => Code::FailedPrecondition,
-            14 => Code::Unavailable,
+            code::INVALID_ARGUMENT => Code::InvalidArgument,
+            code::NOT_FOUND => Code::NotFound,
+            code::RESOURCE_EXHAUSTED => Code::ResourceExhausted,
+            code::FAILED_PRECONDITION => Code::FailedPrecondition,
+            code::UNAVAILABLE => Code::Unavailable,
             _ => Code::Internal,
         }
     }

@@ -588,9 +588,10 @@ fn python_reader_reads_a_crashed_file_sequentially() {
 
 /// Runs `$GRL_PYTHON scripts/check_mcap.py`, asserts its exit status, returns its JSON report.
 fn check_mcap(flags: &[&str], files: &[PathBuf], expect_success: bool) -> serde_json::Value {
-    let python = std::env::var("GRL_PYTHON").unwrap_or_else(|_| "python3".into());
+    let python = grl_tests::python();
+    let python = python.to_string_lossy();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/check_mcap.py");
-    let output = Command::new(&python)
+    let output = Command::new(&*python)
         .arg(script)
         .args(flags)
         .args(files)

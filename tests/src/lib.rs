@@ -756,10 +756,23 @@ pub fn error_code<T: std::fmt::Debug>(result: ClientResult<T>) -> u32 {
 // ---------------------------------------------------------------------------------------------
 // Checking recordings with the Python reader
 
-/// The Python interpreter for `scripts/check_mcap.py`: `$GRL_PYTHON`, else `python3`.
+/// The Python interpreter for `scripts/check_mcap.py` and the `rerun` CLI: `$GRL_PYTHON`, else
+/// the project's test venv that `scripts/test.sh` creates (`$GRL_VENV`, default
+/// `~/.cache/grl-venv`) when it exists, else `python3`. So a plain `cargo test` after one
+/// `scripts/test.sh` finds the Python packages without further set-up.
 #[must_use]
 pub fn python() -> OsString {
-    std::env::var_os("GRL_PYTHON").filter(|p| !p.is_empty()).unwrap_or_else(|| "python3".into())
+    if let Some(p) = std::env::var_os("GRL_PYTHON").filter(|p| !p.is_empty()) {
+        return p;
+    }
+    let venv = std::env::var_os("GRL_VENV")
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".cache/grl-venv")));
+    match venv.map(|v| v.join("bin/python")) {
+        Some(p) if p.is_file() => p.into_os_string(),
+        _ => "python3".into(),
+    }
 }
 
 /// Runs `scripts/check_mcap.py` (with `--allow-truncated` when asked) on `files` and returns

@@ -2,19 +2,12 @@
 
 use anyhow::{Context as _, bail};
 use clap::Parser;
+use grl_server::app::{self, ServerOptions};
 use grl_server::config::{ServerConfig, ZENOH_MODES};
-use grl_server::dashboard::Dashboard;
-use grl_server::engine::{Engine, EngineConfig};
-use grl_server::record::{Recorder, RecorderConfig};
-use grl_server::service::GrlService;
-use grl_server::transport::{grpc, zenoh};
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
-use tokio::sync::watch;
 use tracing_subscriber::EnvFilter;
 
 const ABOUT: &str = "G-RL training server: learns manifold-valued actions (unit quaternions, SPD matrices) \
@@ -250,226 +243,57 @@ impl Signals {
     }
 }
 
-/// Writes a checkpoint off the async threads, unless no session ever existed in this run (so a
-/// restart without `--resume` does not overwrite the previous run's checkpoint with nothing).
-async fn checkpoint(engine: &Arc<Engine>, had_sessions: &AtomicBool, why: &str) {
-    let engine = Arc::clone(engine);
-    let any_now = tokio::task::spawn_blocking({
-        let engine = Arc::clone(&engine);
-        move || engine.list_sessions(grl_proto::v1::ListSessionsRequest {}).is_ok_and(|r| !r.sessions.is_empty())
-    })
-    .await
-    .unwrap_or(false);
-    if any_now {
-        had_sessions.store(true, Ordering::Relaxed);
-    }
-    if !had_sessions.load(Ordering::Relaxed) {
-        tracing::debug!("{why} checkpoint skipped: no sessions yet");
-        return;
-    }
-    match tokio::task::spawn_blocking(move || engine.write_checkpoint()).await {
-        Ok(Ok(r)) => tracing::info!(path = %r.path, sessions = r.sessions, "{why} checkpoint written"),
-        Ok(Err(e)) => tracing::warn!("{why} checkpoint failed: {e}"),
-        Err(e) => tracing::warn!("{why} checkpoint task failed: {e}"),
-    }
-}
-
-fn create_dir(dir: &Path, what: &str) -> anyhow::Result<()> {
-    if dir.as_os_str().is_empty() {
-        return Ok(());
-    }
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the {what} directory {}", dir.display()))
-}
-
 async fn run(cli: Cli, config: ServerConfig) -> anyhow::Result<()> {
-    let signals = Signals::install()?;
-    // Bind first: a port in use is reported before anything is created on disk.
-    let grpc_listener = if config.grpc.enabled {
-        let addr = config.grpc.listen;
-        let listener = tokio::net::TcpListener::bind(addr)
-            .await
-            .with_context(|| format!("cannot listen for gRPC on {addr} (use --grpc-listen ADDR, or --no-grpc)"))?;
-        Some(listener)
-    } else {
-        None
-    };
-
-    let checkpoint_path = config.checkpoint_path();
-    if let Some(parent) = checkpoint_path.parent() {
-        create_dir(parent, "checkpoint")?;
-    }
-    if cli.resume.is_none() && checkpoint_path.exists() {
-        tracing::warn!(
-            "{} exists and will be overwritten once this run has sessions; use --resume {} to continue it",
-            checkpoint_path.display(),
-            checkpoint_path.display()
-        );
-    }
-
-    let recorder = if config.recording.enabled {
-        create_dir(&config.recording.dir, "recording")?;
-        let recorder = Recorder::start(RecorderConfig {
-            dir: config.recording.dir.clone(),
-            max_file_bytes: config.max_file_bytes(),
-            flush_interval: Duration::from_millis(config.recording.flush_interval_ms),
-            ..RecorderConfig::default()
-        })
-        .with_context(|| format!("cannot start recording in {}", config.recording.dir.display()))?;
+    let mut signals = Signals::install()?;
+    let options = ServerOptions { config: config.clone(), resume: cli.resume.clone(), dashboard: None };
+    let mut server = app::start(options).await.map_err(|e| match e {
+        app::AppError::Bind { .. } => anyhow::anyhow!("{e} (use --grpc-listen ADDR, or --no-grpc)"),
+        e => e.into(),
+    })?;
+    if server.is_recording() {
         println!("grl-server: recording to {}", config.recording.dir.display());
-        Some(recorder)
-    } else {
-        None
-    };
-
-    let dashboard = Dashboard::start(&config.dashboard).context("cannot start the dashboard")?;
-    if let Some(d) = &dashboard {
+    }
+    if server.has_dashboard() {
         println!("grl-server: dashboard {}", config.dashboard.resolve().map(|s| s.to_string()).unwrap_or_default());
-        tracing::debug!(?d, "dashboard");
     }
-
-    // From here on the recording is finished whatever happens.
-    let result =
-        serve(&cli, &config, signals, grpc_listener, checkpoint_path, recorder.clone(), dashboard.clone()).await;
-    if let Some(d) = dashboard {
-        let stats = tokio::task::spawn_blocking(move || d.finish()).await.context("dashboard task")?;
-        tracing::info!(logged = stats.logged, dropped = stats.dropped, "dashboard finished");
+    if let Some(from) = &cli.resume {
+        println!("grl-server: resumed {} session(s) from {}", server.resumed_sessions(), from.display());
     }
-    if let Some(recorder) = recorder {
-        let finished = tokio::task::spawn_blocking(move || recorder.finish()).await.context("recorder task")?;
-        match finished {
-            Ok(summary) => {
-                let files: Vec<String> = summary.files.iter().map(|f| f.display().to_string()).collect();
-                tracing::info!(messages = summary.messages, dropped = summary.dropped, ?files, "recording finished");
-            }
-            Err(e) => {
-                let e = anyhow::anyhow!(e).context("cannot finish the recording");
-                return Err(match result {
-                    Ok(()) => e,
-                    Err(first) => first.context(format!("{e:#}")),
-                });
-            }
-        }
+    for endpoint in server.zenoh_locators() {
+        println!("grl-server: zenoh listening on {endpoint}");
     }
-    if result.is_ok() {
-        println!("grl-server: stopped");
-    }
-    result
-}
-
-/// Builds the engine, runs the transports until a signal or a failure, and writes the final
-/// checkpoint.
-async fn serve(
-    cli: &Cli,
-    config: &ServerConfig,
-    mut signals: Signals,
-    grpc_listener: Option<tokio::net::TcpListener>,
-    checkpoint_path: PathBuf,
-    recorder: Option<Recorder>,
-    dashboard: Option<Dashboard>,
-) -> anyhow::Result<()> {
-    let engine_config = EngineConfig {
-        lease: Duration::from_secs_f64(config.sessions.lease_secs),
-        checkpoint_path: Some(checkpoint_path.clone()),
-        checkpoint_on_generation: config.sessions.checkpoint_on_generation,
-        max_sessions: config.sessions.max_sessions,
-        recorder,
-        dashboard,
-    };
-    let engine = match &cli.resume {
-        Some(from) => {
-            let engine = Engine::resume(engine_config, from)
-                .map_err(|e| anyhow::anyhow!("cannot resume from {}: {}", from.display(), e.message))?;
-            let n = engine.list_sessions(grl_proto::v1::ListSessionsRequest {}).map_or(0, |r| r.sessions.len());
-            println!("grl-server: resumed {n} session(s) from {}", from.display());
-            engine
-        }
-        None => Engine::new(engine_config),
-    };
-    let engine = Arc::new(engine);
-    let service: Arc<dyn GrlService> = engine.clone();
-    let had_sessions = Arc::new(AtomicBool::new(cli.resume.is_some()));
-
-    let (stop_tx, stop_rx) = watch::channel(false);
-    let stopped = move || {
-        let mut rx = stop_rx.clone();
-        async move {
-            let _ = rx.wait_for(|stop| *stop).await;
-        }
-    };
-
-    let mut servers = tokio::task::JoinSet::new();
     if config.zenoh.enabled {
-        let zenoh_server = zenoh::start(Arc::clone(&service), &config.zenoh).await.context("cannot start Zenoh")?;
-        for endpoint in zenoh_server.locators() {
-            println!("grl-server: zenoh listening on {endpoint}");
-        }
         for endpoint in &config.zenoh.connect {
             println!("grl-server: zenoh connecting to {endpoint}");
         }
-        let stop = stopped();
-        servers.spawn(async move {
-            stop.await;
-            zenoh_server.close().await.context("Zenoh")
-        });
     }
-    if let Some(listener) = grpc_listener {
-        let addr = listener.local_addr().context("gRPC listener address")?;
-        let (service, max, stop) = (Arc::clone(&service), config.grpc.max_message_bytes, stopped());
-        servers.spawn(async move { grpc::serve_with_listener(service, listener, max, stop).await.context("gRPC") });
+    if let Some(addr) = server.grpc_addr() {
         println!("grl-server: gRPC listening on {addr}");
     }
 
-    let periodic = (config.sessions.checkpoint_interval_secs > 0.0).then(|| {
-        let (engine, had_sessions) = (Arc::clone(&engine), Arc::clone(&had_sessions));
-        let every = Duration::from_secs_f64(config.sessions.checkpoint_interval_secs);
-        tokio::spawn(async move {
-            let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
-            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-            loop {
-                tick.tick().await;
-                checkpoint(&engine, &had_sessions, "periodic").await;
-            }
-        })
-    });
-
     // Run until a signal, or until a transport fails (then shut down the rest the same way).
-    let mut failure: Option<anyhow::Error> = None;
-    tokio::select! {
-        signal = signals.next() => tracing::info!("{signal}: shutting down"),
-        Some(done) = servers.join_next() => {
-            failure = Some(match done {
-                Ok(Ok(())) => anyhow::anyhow!("a transport stopped unexpectedly"),
-                Ok(Err(e)) => e,
-                Err(e) => anyhow::anyhow!("a transport task failed: {e}"),
-            });
+    let failure = tokio::select! {
+        signal = signals.next() => {
+            tracing::info!("{signal}: shutting down");
+            None
         }
-    }
+        e = server.failed() => Some(e),
+    };
     tokio::spawn(async move {
         signals.next().await;
         eprintln!("grl-server: second signal, exiting without a final checkpoint");
         std::process::exit(130);
     });
-
-    let _ = stop_tx.send(true);
-    if let Some(p) = periodic {
-        p.abort();
-    }
-    let drain = async {
-        while let Some(done) = servers.join_next().await {
-            match done {
-                Ok(Ok(())) => {}
-                Ok(Err(e)) => tracing::warn!("{e:#}"),
-                Err(e) => tracing::warn!("transport task: {e}"),
-            }
+    let finished = server.shutdown().await;
+    match (failure, finished) {
+        (None, Ok(_)) => {
+            println!("grl-server: stopped");
+            Ok(())
         }
-    };
-    if tokio::time::timeout(Duration::from_secs(10), drain).await.is_err() {
-        tracing::warn!("transports did not stop within 10 s; continuing shutdown");
-        servers.abort_all();
+        (Some(first), Ok(_)) => Err(first.into()),
+        (None, Err(e)) => Err(anyhow::anyhow!(e).context("cannot finish the recording")),
+        (Some(first), Err(e)) => Err(anyhow::anyhow!(first).context(format!("cannot finish the recording: {e}"))),
     }
-
-    checkpoint(&engine, &had_sessions, "final").await;
-    failure.map_or(Ok(()), Err)
 }
 
 fn main() -> ExitCode {

@@ -8,8 +8,7 @@ use prost::Message;
 pub mod grpc;
 pub mod zenoh;
 
-/// Default limit on an encoded request, in bytes (4 MiB, gRPC's default).
-pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 4 * 1024 * 1024;
+pub use grl_proto::DEFAULT_MAX_MESSAGE_BYTES;
 
 fn decode<M: Message + Default>(op: Op, bytes: &[u8]) -> ServiceResult<M> {
     M::decode(bytes).map_err(|e| ServiceError::invalid(format!("{}: malformed request bytes: {e}", op.name())))

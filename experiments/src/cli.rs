@@ -1,13 +1,14 @@
 //! The `run` and `reproduce` subcommands of `grl-client` (the binary only parses and calls these).
 
-use crate::grpc::GrpcClient;
-use crate::inprocess::InProcessClient;
+use crate::report;
 use crate::reproduce::{self, ExperimentPlan, ReproduceSettings};
 use crate::runner::{self, RunSettings};
 use crate::tasks::{LearnerKind, Method, Task, TaskKind};
-use crate::zenoh::ZenohClient;
-use crate::{GrlClient, report};
 use anyhow::{Context, Result};
+use grl_client::GrlClient;
+use grl_client::grpc::GrpcClient;
+use grl_client::inprocess::InProcessClient;
+use grl_client::zenoh::ZenohClient;
 use grl_server::dashboard::{Dashboard, DashboardConfig};
 use grl_server::engine::{Engine, EngineConfig};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -61,7 +62,7 @@ pub struct RunArgs {
     /// Concurrent rollout workers.
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
-    /// Initial exploration step size σ₀ (default: the task's, 0.3 Wahba, 0.1 tracking).
+    /// Initial exploration step size σ₀ (default: the task's, 0.3 Wahba, 0.03 tracking).
     #[arg(long)]
     pub sigma0: Option<f64>,
     /// Directory for returns.csv and errors.csv.

@@ -13,10 +13,11 @@
 //! exactly as in training.
 
 use crate::tasks::{LearnerKind, Method, Task, TaskError};
-use crate::{ClientError, GrlClient, code};
+use grl_client::{ClientError, GrlClient, code};
 use grl_manifold::ComponentPoint;
+use grl_proto::convert::{point_from_proto, point_to_proto};
 use grl_proto::v1 as pb;
-use grl_server::convert::{features_from_proto, point_from_proto, point_to_proto};
+use grl_server::convert::features_from_proto;
 use grl_server::policy::{LinearPolicy, Observation};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
@@ -285,7 +286,7 @@ async fn evaluate_mean<C: GrlClient>(
         name: format!("{}-greedy", spec.name),
         action_space: spec.action_space.clone(),
         policy: None,
-        learner: Some(crate::spec::external()),
+        learner: Some(grl_proto::spec::external()),
         seed: spec.seed,
         horizon: spec.horizon,
     };

@@ -1,15 +1,15 @@
 //! `grl-client`: command-line client of the G-RL training server.
 //!
 //! `grl-client run` trains one method on one simulated task, `grl-client reproduce` runs the
-//! paper's PoWER/CMA-ES experiments (both in `grl_client::cli`), `grl-client bench` measures `Act`
+//! paper's PoWER/CMA-ES experiments (both in `grl_experiments::cli`), `grl-client bench` measures `Act`
 //! round trips against an empty `Echo` on gRPC and Zenoh. Without `--grpc` / `--zenoh` they use
 //! an embedded server in this process.
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use grl_client::bench::{BenchPlan, TABLE_HEADER, echo_vs_act, format_row};
 use grl_client::grpc::GrpcClient;
 use grl_client::zenoh::ZenohClient;
+use grl_experiments::bench::{BenchPlan, TABLE_HEADER, echo_vs_act, format_row};
 use std::sync::Arc;
 
 #[derive(Parser)]
@@ -66,11 +66,11 @@ enum Command {
     ///
     /// Runs against an embedded server unless --grpc or --zenoh names one; every Act carries
     /// the task's target as `reference`, so a server dashboard shows target beside action.
-    Run(grl_client::cli::RunArgs),
+    Run(grl_experiments::cli::RunArgs),
     /// Reproduce the paper's PoWER and CMA-ES experiments: Wahba (S³ sizes 10–16, SPD sizes
     /// 3–12) and both tracking tasks, 5 seeds each; writes a PNG per experiment, the CSVs and
     /// results.md (final return mean ± std, rollouts to 90 %, Welch p-values).
-    Reproduce(grl_client::cli::ReproduceArgs),
+    Reproduce(grl_experiments::cli::ReproduceArgs),
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -81,8 +81,8 @@ async fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Run(args) => grl_client::cli::run(args).await?,
-        Command::Reproduce(args) => grl_client::cli::reproduce(args).await?,
+        Command::Run(args) => grl_experiments::cli::run(args).await?,
+        Command::Reproduce(args) => grl_experiments::cli::reproduce(args).await?,
         Command::Bench {
             grpc,
             zenoh,
@@ -137,7 +137,7 @@ async fn main() -> Result<()> {
 /// with the dashboard on `sink`, alternately, `rounds` times per transport; prints each round and
 /// the ratio of the median throughputs (on / off).
 async fn dashboard_bench(transport: &str, sink: &str, rate: f64, plan: BenchPlan, rounds: usize) -> Result<()> {
-    use grl_client::bench::{DASHBOARD_TABLE_HEADER, Measurement, act_only, format_dashboard_row};
+    use grl_experiments::bench::{DASHBOARD_TABLE_HEADER, Measurement, act_only, format_dashboard_row};
     use grl_server::dashboard::{Dashboard, DashboardConfig};
     let temp = std::env::temp_dir().join(format!("grl-bench-dashboard-{}.rrd", std::process::id()));
     let mut config = DashboardConfig { actions_per_second: rate, ..Default::default() };
@@ -199,46 +199,30 @@ async fn dashboard_bench(transport: &str, sink: &str, rate: f64, plan: BenchPlan
     Ok(())
 }
 
-/// An embedded server on loopback ephemeral ports (recording off).
+/// An embedded server on loopback ephemeral ports (recording off), as `grl_server::app` builds it.
 mod embedded {
-    use anyhow::Result;
-    use grl_server::engine::{Engine, EngineConfig};
-    use grl_server::service::GrlService;
-    use grl_server::transport::zenoh::{ZenohServer, ZenohSettings};
-    use std::sync::Arc;
+    use anyhow::{Context as _, Result};
+    use grl_server::app::{self, RunningServer, ServerOptions};
 
     pub struct Embedded {
         pub grpc_addr: String,
         pub zenoh_endpoint: String,
-        zenoh: ZenohServer,
-        stop: tokio::sync::oneshot::Sender<()>,
+        server: RunningServer,
     }
 
     /// With the live dashboard when given.
     pub async fn start(dashboard: Option<grl_server::dashboard::Dashboard>) -> Result<Embedded> {
-        let service: Arc<dyn GrlService> = Arc::new(Engine::new(EngineConfig { dashboard, ..EngineConfig::default() }));
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-        let grpc_addr = listener.local_addr()?.to_string();
-        let (stop, rx) = tokio::sync::oneshot::channel::<()>();
-        let svc = service.clone();
-        tokio::spawn(async move {
-            let shutdown = async move {
-                let _ = rx.await;
-            };
-            if let Err(e) = grl_server::transport::grpc::serve_with_listener(svc, listener, 4 << 20, shutdown).await {
-                eprintln!("grl-client: embedded gRPC server failed: {e}");
-            }
-        });
-        let settings = ZenohSettings { listen: vec!["tcp/127.0.0.1:0".into()], ..ZenohSettings::default() };
-        let zenoh = grl_server::transport::zenoh::start(service, &settings).await?;
-        let zenoh_endpoint = zenoh.locators().first().cloned().unwrap_or_default();
-        Ok(Embedded { grpc_addr, zenoh_endpoint, zenoh, stop })
+        let server = app::start(ServerOptions { dashboard, ..ServerOptions::loopback() }).await?;
+        let grpc_addr = server.grpc_addr().context("the embedded server has no gRPC address")?.to_string();
+        let zenoh_endpoint = server.zenoh_locators().first().cloned().unwrap_or_default();
+        Ok(Embedded { grpc_addr, zenoh_endpoint, server })
     }
 
     impl Embedded {
         pub async fn stop(self) {
-            let _ = self.stop.send(());
-            let _ = self.zenoh.close().await;
+            if let Err(e) = self.server.shutdown().await {
+                eprintln!("grl-client: embedded server: {e}");
+            }
         }
     }
 }

@@ -2,7 +2,7 @@
 //! deterministic per seed, the data agree with independent estimators, and the TM5-900
 //! kinematics obey their own geometry and finite differences.
 
-use grl_client::tasks::{self, LearnerKind, Method, Task, TaskError, TaskKind, tm5};
+use grl_experiments::tasks::{self, LearnerKind, Method, Task, TaskError, TaskKind, tm5};
 use grl_manifold::{Component, ComponentPoint, Manifold, Spd, SpdMatrix, Sphere3, UnitQuat};
 use grl_proto::v1 as pb;
 use grl_server::engine::{Engine, EngineConfig};

@@ -15,10 +15,10 @@
 //! each for CMA-ES and PoWER, with five learner seeds. `--quick` keeps one size per task, fewer
 //! rollouts and two seeds.
 
-use crate::GrlClient;
 use crate::report::{ExperimentKind, ExperimentResult, RunResult};
 use crate::runner::{RunError, RunSettings, run};
 use crate::tasks::{LearnerKind, Task, TaskKind};
+use grl_client::GrlClient;
 use std::sync::Arc;
 
 /// One experiment to run.

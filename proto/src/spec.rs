@@ -1,7 +1,7 @@
 //! Builders for the common parts of a `SessionSpec`, so that workers, tests and benchmarks
 //! spell a session the same way.
 
-use grl_proto::v1 as pb;
+use crate::v1 as pb;
 
 /// The unit-quaternion sphere S³.
 #[must_use]

@@ -17,10 +17,10 @@
 
 pub mod tm5;
 
-use crate::spec;
 use grl_manifold::{ComponentPoint, Manifold, Spd, SpdMatrix, UnitQuat};
+use grl_proto::convert::point_to_proto;
+use grl_proto::spec;
 use grl_proto::v1 as pb;
-use grl_server::convert::point_to_proto;
 use nalgebra::{DMatrix, Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

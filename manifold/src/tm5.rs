@@ -1,4 +1,6 @@
-//! Kinematics of the Techman TM5-900 for the manipulability-tracking task.
+//! Kinematics of the Techman TM5-900: forward kinematics, the position Jacobian, translational
+//! manipulability and damped-least-squares IK — shared by the simulated manipulability-tracking
+//! task and the robot bridge. Pure math on nalgebra, like the rest of this crate.
 //!
 //! The arm is described by Techman's published standard Denavit–Hartenberg table (the values of
 //! TM's robot description for the TM5-900; the TM5-700 differs only in a₂ = 0.329 m and
@@ -15,15 +17,14 @@
 //!
 //! with `ᶦ⁻¹Tᵢ = Rz(θᵢ + offsetᵢ) Tz(dᵢ) Tx(aᵢ) Rx(αᵢ)`. The translational manipulability
 //! ellipsoid at a configuration q is `M = J_p(q) J_p(q)ᵀ` (Yoshikawa 1985), where the column of
-//! revolute joint i of the position Jacobian is `zᵢ₋₁ × (p − oᵢ₋₁)`. The task follows a
-//! C-shaped Cartesian path with damped-least-squares inverse kinematics (Wampler 1986), warm
-//! started from the previous point so the joint trajectory — and so the ellipsoids — are smooth.
+//! revolute joint i of the position Jacobian is `zᵢ₋₁ × (p − oᵢ₋₁)`. Along a Cartesian
+//! path, [`manipulability_along`] solves damped-least-squares inverse kinematics (Wampler 1986)
+//! warm started from the previous point, so the joint trajectory — and so the ellipsoids — are
+//! smooth.
 
-use grl_manifold::SpdMatrix;
+use crate::SpdMatrix;
 use nalgebra::{DMatrix, Matrix3, Matrix3x6, Matrix4, Vector3, Vector6};
-use rand::Rng;
-use rand_chacha::ChaCha8Rng;
-use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+use std::f64::consts::FRAC_PI_2;
 
 /// One row of a standard DH table.
 #[derive(Debug, Clone, Copy)]
@@ -112,24 +113,6 @@ pub fn inverse_position(target: &Vector3<f64>, guess: &Vector6<f64>) -> Result<V
         q += j.transpose() * y;
     }
     Err(format!("did not reach {:?} (residual {:.2e} m)", target.as_slice(), (target - forward(&q)).norm()))
-}
-
-/// A C-shaped path of `points` points in the horizontal plane z = 0.35 m in front of the robot:
-/// an arc of 270° (opening towards +x) around a centre near (0.45, 0, 0.35) m with radius near
-/// 0.15 m; the seed moves the centre by up to ±3 cm, the radius by ±2 cm and the arc's start by
-/// ±0.1 rad.
-pub fn c_path(rng: &mut ChaCha8Rng, points: usize) -> Vec<[f64; 3]> {
-    let cx = 0.45 + rng.random_range(-0.03..0.03);
-    let cy = rng.random_range(-0.03..0.03);
-    let r = 0.15 + rng.random_range(-0.02..0.02);
-    let phi0 = FRAC_PI_4 + rng.random_range(-0.1..0.1);
-    let span = 1.5 * PI;
-    (0..points)
-        .map(|i| {
-            let phi = phi0 + span * i as f64 / (points - 1).max(1) as f64;
-            [cx + r * phi.cos(), cy + r * phi.sin(), 0.35]
-        })
-        .collect()
 }
 
 /// The manipulability ellipsoid at every point of `path`, following it with IK from [`HOME`].

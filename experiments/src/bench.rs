@@ -2,7 +2,7 @@
 //! same transport, measured in the same run, so the ratio shows what the G-RL work and the
 //! session bookkeeping add over the transport's own floor.
 
-use crate::{ClientResult, GrlClient};
+use grl_client::{ClientResult, GrlClient};
 use grl_proto::v1 as pb;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -35,7 +35,7 @@ pub struct BenchPlan {
 /// every `Act` transports to a new L and maps with exp there.
 #[must_use]
 pub fn s3_external_spec() -> pb::SessionSpec {
-    use crate::spec;
+    use grl_proto::spec;
     pb::SessionSpec {
         name: "bench-s3-grl".into(),
         action_space: vec![pb::ComponentSpec {
@@ -141,7 +141,7 @@ async fn measure<C: GrlClient + 'static>(
         });
     }
     while let Some(r) = tasks.join_next().await {
-        r.map_err(|e| crate::ClientError::Transport(format!("bench task: {e}")))??;
+        r.map_err(|e| grl_client::ClientError::Transport(format!("bench task: {e}")))??;
     }
     let throughput = (plan.concurrency * plan.throughput_requests) as f64 / start.elapsed().as_secs_f64();
     Ok(Measurement { p50: percentile(&samples, 0.5), p99: percentile(&samples, 0.99), throughput })

@@ -1,13 +1,13 @@
-//! Tests of `grl_client::report`: the statistics against scipy, threshold search on hand-made
+//! Tests of `grl_experiments::report`: the statistics against scipy, threshold search on hand-made
 //! curves, the figures and CSVs written for every experiment kind, the results table, and typed
 //! errors for bad input.
 
-use grl_client::report::plot::shadow_ellipse;
-use grl_client::report::stats::{
+use grl_experiments::report::plot::shadow_ellipse;
+use grl_experiments::report::stats::{
     ln_gamma, mean_std, moving_average, regularized_incomplete_beta, rollouts_to_reach, rollouts_to_reach_with_window,
     smoothing_window, student_t_cdf, welch_t_test,
 };
-use grl_client::report::{
+use grl_experiments::report::{
     ExperimentKind, ExperimentResult, ReportError, RunResult, format_p, results_markdown, summarize, write_experiment,
 };
 use grl_manifold::{ComponentPoint, SpdMatrix, UnitQuat};

@@ -33,7 +33,7 @@ use plotters::prelude::*;
 use std::path::Path;
 use std::sync::OnceLock;
 
-/// The embedded text font (DejaVu Sans; licence in `client/assets/LICENSE_DEJAVU`).
+/// The embedded text font (DejaVu Sans; licence in `experiments/assets/LICENSE_DEJAVU`).
 static FONT_BYTES: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 /// Font family name the figures use (registered with the embedded font).
 const FONT: &str = "sans-serif";

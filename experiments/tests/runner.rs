@@ -1,10 +1,10 @@
 //! The rollout runner and `reproduce --quick` end to end over the embedded server.
 
 use grl_client::inprocess::InProcessClient;
-use grl_client::report;
-use grl_client::reproduce::{self, ReproduceSettings};
-use grl_client::runner::{self, RunSettings};
-use grl_client::tasks::{LearnerKind, Method, Task, TaskKind};
+use grl_experiments::report;
+use grl_experiments::reproduce::{self, ReproduceSettings};
+use grl_experiments::runner::{self, RunSettings};
+use grl_experiments::tasks::{LearnerKind, Method, Task, TaskKind};
 use grl_server::engine::{Engine, EngineConfig};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};

@@ -1,0 +1,21 @@
+//! # grl-experiments: the paper's simulated experiments, run through a G-RL server
+//!
+//! Everything here is a *user* of the server: rollout workers that talk to it only through a
+//! [`grl_client::GrlClient`], over gRPC, Zenoh or an embedded in-process server.
+//!
+//! - [`tasks`]: the simulated problems of the paper's section V — Wahba on S³ and SPD(3),
+//!   orientation tracking and TM5-900 manipulability tracking — with their rewards `exp(−d)`;
+//! - [`runner`]: runs one experiment (task × method × learner × seeds) with parallel workers,
+//!   deterministic for any worker count, and evaluates the greedy mean policy;
+//! - [`reproduce`]: the paper's PoWER and CMA-ES comparison, every experiment × 5 seeds;
+//! - [`report`]: figures (PNG), CSVs and the markdown results table with Welch tests;
+//! - [`bench`]: `Act` round-trip and throughput against the empty `Echo` RPC;
+//! - [`cli`]: the `grl-client` command (`run`, `reproduce`, `bench`) and its embedded server.
+#![deny(missing_docs)]
+
+pub mod bench;
+pub mod cli;
+pub mod report;
+pub mod reproduce;
+pub mod runner;
+pub mod tasks;

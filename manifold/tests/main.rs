@@ -1,0 +1,11 @@
+//! Tests of `grl-manifold`: the generic law suite, independent reference values, vectorisations and errors.
+//!
+//! One test binary for the crate (every binary links the whole dependency tree); each module
+//! is one topic:
+//! - `manifold_laws`
+//! - `reference_values`
+//! - `vectorize_and_errors`
+
+mod manifold_laws;
+mod reference_values;
+mod vectorize_and_errors;

@@ -1,0 +1,463 @@
+//! A whole server assembled from a [`ServerConfig`]: recorder, dashboard, engine, transports,
+//! periodic checkpoints and an orderly shutdown. The `grl-server` binary, the embedded server of
+//! `grl-client` (experiments) and the tests start servers only through this module.
+//!
+//! Start-up order (each step fails with a typed [`AppError`] before the next begins):
+//! 1. bind the gRPC listener — a port in use is reported before anything is created on disk;
+//! 2. create the checkpoint directory (warn if a checkpoint exists and is not being resumed);
+//! 3. start the MCAP recorder and the dashboard;
+//! 4. build the engine, new or resumed from a checkpoint;
+//! 5. start Zenoh, then gRPC, then the periodic checkpoint task.
+//!
+//! [`RunningServer::shutdown`] stops the transports (in-flight calls finish, at most
+//! [`DRAIN_TIMEOUT`]), writes the final checkpoint (unless no session ever existed in this run, so
+//! a restart without `--resume` does not overwrite the previous checkpoint with nothing), then
+//! finishes the dashboard and the recording — in that order, so the recording holds everything
+//! the transports acknowledged.
+
+use crate::config::ServerConfig;
+use crate::dashboard::{Dashboard, DashboardError, DashboardStats};
+use crate::engine::{Engine, EngineConfig};
+use crate::record::{RecordError, RecordSummary, Recorder, RecorderConfig};
+use crate::service::GrlService;
+use crate::transport::{grpc, zenoh};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use tokio::sync::watch;
+use tokio::task::JoinSet;
+
+/// How long the transports may take to finish their in-flight calls at shutdown.
+pub const DRAIN_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Why a server could not start, or failed while running.
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    /// The gRPC address could not be bound (in use, not local, no permission).
+    #[error("cannot listen for gRPC on {addr}: {source}")]
+    Bind {
+        /// The address asked for.
+        addr: SocketAddr,
+        /// The operating system's reason.
+        source: std::io::Error,
+    },
+    /// A directory (recordings, checkpoints) could not be created.
+    #[error("cannot create the {what} directory {}: {source}", path.display())]
+    CreateDir {
+        /// Which directory: `recording` or `checkpoint`.
+        what: &'static str,
+        /// Its path.
+        path: PathBuf,
+        /// The operating system's reason.
+        source: std::io::Error,
+    },
+    /// The recorder could not start (or finish).
+    #[error("recording in {}: {source}", dir.display())]
+    Record {
+        /// The recording directory.
+        dir: PathBuf,
+        /// What went wrong.
+        source: RecordError,
+    },
+    /// The dashboard sink could not start.
+    #[error("cannot start the dashboard: {0}")]
+    Dashboard(#[from] DashboardError),
+    /// The checkpoint to resume from is missing or unusable.
+    #[error("cannot resume from {}: {message}", path.display())]
+    Resume {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// The engine's reason.
+        message: String,
+    },
+    /// The Zenoh transport could not start or failed.
+    #[error("Zenoh: {0}")]
+    Zenoh(#[from] zenoh::ZenohError),
+    /// The gRPC transport failed while serving.
+    #[error("gRPC: {0}")]
+    Grpc(#[from] grpc::GrpcError),
+    /// A transport stopped although no shutdown was asked for.
+    #[error("a transport stopped unexpectedly")]
+    TransportStopped,
+    /// A transport or shutdown task panicked or was cancelled.
+    #[error("{what} task failed: {message}")]
+    Task {
+        /// Which task.
+        what: &'static str,
+        /// The join error.
+        message: String,
+    },
+}
+
+/// What a server is built from: its settings, and optionally a checkpoint to resume and a
+/// dashboard built by the caller (which then shares it, e.g. between two servers of a benchmark).
+#[derive(Debug, Clone)]
+pub struct ServerOptions {
+    /// The settings (transports, recording, sessions, dashboard).
+    pub config: ServerConfig,
+    /// Continue the sessions of this checkpoint file.
+    pub resume: Option<PathBuf>,
+    /// Use this dashboard instead of starting one from `config.dashboard`.
+    pub dashboard: Option<Dashboard>,
+}
+
+impl ServerOptions {
+    /// A server with these settings, nothing resumed.
+    #[must_use]
+    pub fn new(config: ServerConfig) -> Self {
+        ServerOptions { config, resume: None, dashboard: None }
+    }
+
+    /// An embedded server for one process: gRPC on `127.0.0.1:0`, Zenoh peer on
+    /// `tcp/127.0.0.1:0`, no recording, no checkpoint file, no dashboard unless given.
+    #[must_use]
+    pub fn loopback() -> Self {
+        let mut config = ServerConfig::default();
+        config.grpc.enabled = true;
+        config.grpc.listen = SocketAddr::from(([127, 0, 0, 1], 0));
+        config.zenoh.enabled = true;
+        config.zenoh.listen = vec!["tcp/127.0.0.1:0".into()];
+        config.zenoh.connect.clear();
+        config.recording.enabled = false;
+        config.sessions.checkpoint_interval_secs = 0.0;
+        ServerOptions { config, resume: None, dashboard: None }
+    }
+}
+
+/// A started server. Dropping it without [`RunningServer::shutdown`] aborts its tasks but writes
+/// no final checkpoint and leaves the recording to its last flush.
+pub struct RunningServer {
+    engine: Arc<Engine>,
+    grpc_addr: Option<SocketAddr>,
+    zenoh_locators: Vec<String>,
+    recorder: Option<Recorder>,
+    record_dir: PathBuf,
+    dashboard: Option<Dashboard>,
+    transports: JoinSet<Result<(), AppError>>,
+    periodic: Option<tokio::task::JoinHandle<()>>,
+    stop: watch::Sender<bool>,
+    had_sessions: Arc<AtomicBool>,
+    resumed: usize,
+}
+
+/// What a server did at shutdown.
+#[derive(Debug, Default)]
+pub struct ShutdownSummary {
+    /// The recording's files and message counts, if recording was on.
+    pub recording: Option<RecordSummary>,
+    /// The dashboard's counters, if it was on.
+    pub dashboard: Option<DashboardStats>,
+}
+
+impl std::fmt::Debug for RunningServer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunningServer")
+            .field("grpc_addr", &self.grpc_addr)
+            .field("zenoh_locators", &self.zenoh_locators)
+            .field("recording", &self.recorder.is_some())
+            .field("dashboard", &self.dashboard.is_some())
+            .finish_non_exhaustive()
+    }
+}
+
+fn create_dir(dir: &Path, what: &'static str) -> Result<(), AppError> {
+    if dir.as_os_str().is_empty() {
+        return Ok(());
+    }
+    std::fs::create_dir_all(dir).map_err(|source| AppError::CreateDir { what, path: dir.to_path_buf(), source })
+}
+
+/// Starts a server (see the module docs for the order). Needs a multi-threaded tokio runtime.
+///
+/// # Errors
+///
+/// The first step that fails, as an [`AppError`]; nothing started by earlier steps is left
+/// running (the recorder is finished, listeners are closed).
+pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
+    let ServerOptions { config, resume, dashboard } = options;
+    let grpc_listener = if config.grpc.enabled {
+        let addr = config.grpc.listen;
+        Some(tokio::net::TcpListener::bind(addr).await.map_err(|source| AppError::Bind { addr, source })?)
+    } else {
+        None
+    };
+
+    let checkpoint_path = config.checkpoint_path();
+    if let Some(parent) = checkpoint_path.parent() {
+        create_dir(parent, "checkpoint")?;
+    }
+    if resume.is_none() && checkpoint_path.exists() {
+        tracing::warn!(
+            "{} exists and will be overwritten once this run has sessions; use --resume {} to continue it",
+            checkpoint_path.display(),
+            checkpoint_path.display()
+        );
+    }
+
+    let recorder = if config.recording.enabled {
+        create_dir(&config.recording.dir, "recording")?;
+        let recorder = Recorder::start(RecorderConfig {
+            dir: config.recording.dir.clone(),
+            max_file_bytes: config.max_file_bytes(),
+            flush_interval: Duration::from_millis(config.recording.flush_interval_ms),
+            ..RecorderConfig::default()
+        })
+        .map_err(|source| AppError::Record { dir: config.recording.dir.clone(), source })?;
+        Some(recorder)
+    } else {
+        None
+    };
+    let dashboard = match dashboard {
+        Some(d) => Some(d),
+        None => match Dashboard::start(&config.dashboard) {
+            Ok(d) => d,
+            Err(e) => {
+                finish_recorder(recorder).await;
+                return Err(e.into());
+            }
+        },
+    };
+
+    match assemble(&config, resume.as_deref(), grpc_listener, checkpoint_path, recorder.clone(), dashboard.clone())
+        .await
+    {
+        Ok(server) => Ok(server),
+        Err(e) => {
+            if let Some(d) = dashboard {
+                let _ = tokio::task::spawn_blocking(move || d.finish()).await;
+            }
+            finish_recorder(recorder).await;
+            Err(e)
+        }
+    }
+}
+
+async fn finish_recorder(recorder: Option<Recorder>) {
+    if let Some(r) = recorder {
+        let _ = tokio::task::spawn_blocking(move || r.finish()).await;
+    }
+}
+
+async fn assemble(
+    config: &ServerConfig,
+    resume: Option<&Path>,
+    grpc_listener: Option<tokio::net::TcpListener>,
+    checkpoint_path: PathBuf,
+    recorder: Option<Recorder>,
+    dashboard: Option<Dashboard>,
+) -> Result<RunningServer, AppError> {
+    let engine_config = EngineConfig {
+        lease: Duration::from_secs_f64(config.sessions.lease_secs),
+        checkpoint_path: Some(checkpoint_path),
+        checkpoint_on_generation: config.sessions.checkpoint_on_generation,
+        max_sessions: config.sessions.max_sessions,
+        recorder: recorder.clone(),
+        dashboard: dashboard.clone(),
+    };
+    let (engine, resumed) = match resume {
+        Some(from) => {
+            let engine = Engine::resume(engine_config, from)
+                .map_err(|e| AppError::Resume { path: from.to_path_buf(), message: e.message })?;
+            let n = engine.list_sessions(grl_proto::v1::ListSessionsRequest {}).map_or(0, |r| r.sessions.len());
+            (engine, n)
+        }
+        None => (Engine::new(engine_config), 0),
+    };
+    let engine = Arc::new(engine);
+    let service: Arc<dyn GrlService> = engine.clone();
+    let had_sessions = Arc::new(AtomicBool::new(resume.is_some()));
+
+    let (stop, stop_rx) = watch::channel(false);
+    let stopped = move || {
+        let mut rx = stop_rx.clone();
+        async move {
+            let _ = rx.wait_for(|stop| *stop).await;
+        }
+    };
+
+    let mut transports = JoinSet::new();
+    let mut zenoh_locators = Vec::new();
+    if config.zenoh.enabled {
+        let zenoh_server = zenoh::start(Arc::clone(&service), &config.zenoh).await?;
+        zenoh_locators = zenoh_server.locators().to_vec();
+        let stop = stopped();
+        transports.spawn(async move {
+            stop.await;
+            zenoh_server.close().await.map_err(AppError::from)
+        });
+    }
+    let mut grpc_addr = None;
+    if let Some(listener) = grpc_listener {
+        grpc_addr = listener.local_addr().ok();
+        let (service, max, stop) = (Arc::clone(&service), config.grpc.max_message_bytes, stopped());
+        transports.spawn(async move {
+            grpc::serve_with_listener(service, listener, max, stop).await.map_err(AppError::from)
+        });
+    }
+
+    let periodic = (config.sessions.checkpoint_interval_secs > 0.0).then(|| {
+        let (engine, had_sessions) = (Arc::clone(&engine), Arc::clone(&had_sessions));
+        let every = Duration::from_secs_f64(config.sessions.checkpoint_interval_secs);
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            loop {
+                tick.tick().await;
+                checkpoint(&engine, &had_sessions, "periodic").await;
+            }
+        })
+    });
+
+    Ok(RunningServer {
+        engine,
+        grpc_addr,
+        zenoh_locators,
+        recorder,
+        record_dir: config.recording.dir.clone(),
+        dashboard,
+        transports,
+        periodic,
+        stop,
+        had_sessions,
+        resumed,
+    })
+}
+
+/// Writes a checkpoint off the async threads, unless no session ever existed in this run.
+async fn checkpoint(engine: &Arc<Engine>, had_sessions: &AtomicBool, why: &str) {
+    let any_now = tokio::task::spawn_blocking({
+        let engine = Arc::clone(engine);
+        move || engine.list_sessions(grl_proto::v1::ListSessionsRequest {}).is_ok_and(|r| !r.sessions.is_empty())
+    })
+    .await
+    .unwrap_or(false);
+    if any_now {
+        had_sessions.store(true, Ordering::Relaxed);
+    }
+    if !had_sessions.load(Ordering::Relaxed) {
+        tracing::debug!("{why} checkpoint skipped: no sessions yet");
+        return;
+    }
+    let engine = Arc::clone(engine);
+    match tokio::task::spawn_blocking(move || engine.write_checkpoint()).await {
+        Ok(Ok(r)) => tracing::info!(path = %r.path, sessions = r.sessions, "{why} checkpoint written"),
+        Ok(Err(e)) => tracing::warn!("{why} checkpoint failed: {e}"),
+        Err(e) => tracing::warn!("{why} checkpoint task failed: {e}"),
+    }
+}
+
+impl RunningServer {
+    /// The engine (for in-process clients and inspection).
+    #[must_use]
+    pub fn engine(&self) -> &Arc<Engine> {
+        &self.engine
+    }
+
+    /// The engine as the service trait (what `grl_client::inprocess::InProcessClient` takes).
+    #[must_use]
+    pub fn service(&self) -> Arc<dyn GrlService> {
+        self.engine.clone()
+    }
+
+    /// The bound gRPC address (the real port when the config asked for port 0).
+    #[must_use]
+    pub fn grpc_addr(&self) -> Option<SocketAddr> {
+        self.grpc_addr
+    }
+
+    /// The Zenoh endpoints this server listens on (real ports).
+    #[must_use]
+    pub fn zenoh_locators(&self) -> &[String] {
+        &self.zenoh_locators
+    }
+
+    /// How many sessions were resumed from the checkpoint (0 without `resume`).
+    #[must_use]
+    pub fn resumed_sessions(&self) -> usize {
+        self.resumed
+    }
+
+    /// Whether a recorder is running.
+    #[must_use]
+    pub fn is_recording(&self) -> bool {
+        self.recorder.is_some()
+    }
+
+    /// Whether a dashboard is attached.
+    #[must_use]
+    pub fn has_dashboard(&self) -> bool {
+        self.dashboard.is_some()
+    }
+
+    /// Resolves when a transport stops on its own (a failure, or an unexpected end); pending
+    /// forever while they all run. Cancel-safe.
+    pub async fn failed(&mut self) -> AppError {
+        match self.transports.join_next().await {
+            Some(Ok(Ok(()))) => AppError::TransportStopped,
+            Some(Ok(Err(e))) => e,
+            Some(Err(e)) => AppError::Task { what: "transport", message: e.to_string() },
+            None => std::future::pending().await,
+        }
+    }
+
+    /// Stops the server as the module docs describe and reports what the recorder and the
+    /// dashboard did.
+    ///
+    /// # Errors
+    ///
+    /// [`AppError::Record`] when the recording cannot be finished; transport errors during the
+    /// drain are only logged.
+    pub async fn shutdown(mut self) -> Result<ShutdownSummary, AppError> {
+        let _ = self.stop.send(true);
+        if let Some(p) = self.periodic.take() {
+            p.abort();
+        }
+        let mut transports = std::mem::take(&mut self.transports);
+        let drain = async {
+            while let Some(done) = transports.join_next().await {
+                match done {
+                    Ok(Ok(())) => {}
+                    Ok(Err(e)) => tracing::warn!("{e}"),
+                    Err(e) => tracing::warn!("transport task: {e}"),
+                }
+            }
+        };
+        if tokio::time::timeout(DRAIN_TIMEOUT, drain).await.is_err() {
+            tracing::warn!("transports did not stop within {DRAIN_TIMEOUT:?}; continuing shutdown");
+            transports.abort_all();
+        }
+        checkpoint(&self.engine, &self.had_sessions, "final").await;
+
+        let mut summary = ShutdownSummary::default();
+        if let Some(d) = self.dashboard.take() {
+            let stats = tokio::task::spawn_blocking(move || d.finish())
+                .await
+                .map_err(|e| AppError::Task { what: "dashboard", message: e.to_string() })?;
+            tracing::info!(logged = stats.logged, dropped = stats.dropped, "dashboard finished");
+            summary.dashboard = Some(stats);
+        }
+        if let Some(recorder) = self.recorder.take() {
+            let dir = self.record_dir.clone();
+            let finished = tokio::task::spawn_blocking(move || recorder.finish())
+                .await
+                .map_err(|e| AppError::Task { what: "recorder", message: e.to_string() })?;
+            let rec = finished.map_err(|source| AppError::Record { dir, source })?;
+            let files: Vec<String> = rec.files.iter().map(|f| f.display().to_string()).collect();
+            tracing::info!(messages = rec.messages, dropped = rec.dropped, ?files, "recording finished");
+            summary.recording = Some(rec);
+        }
+        Ok(summary)
+    }
+}
+
+impl Drop for RunningServer {
+    fn drop(&mut self) {
+        let _ = self.stop.send(true);
+        if let Some(p) = self.periodic.take() {
+            p.abort();
+        }
+        self.transports.abort_all();
+    }
+}

@@ -1,0 +1,25 @@
+//! Integration tests of `grl-server`: the library, its transports and the clients against it.
+//!
+//! One test binary for the crate (every binary links the whole dependency tree); each module
+//! is one topic:
+//! - `dashboard`
+//! - `engine`
+//! - `grl_vs_gpp`
+//! - `grpc`
+//! - `learners`
+//! - `parameterization`
+//! - `policy`
+//! - `record`
+//! - `transports`
+//! - `zenoh`
+
+mod dashboard;
+mod engine;
+mod grl_vs_gpp;
+mod grpc;
+mod learners;
+mod parameterization;
+mod policy;
+mod record;
+mod transports;
+mod zenoh;
