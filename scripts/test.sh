@@ -19,7 +19,7 @@ stage() { # stage NAME: closes the previous stage's clock and starts a new one
   local now=$SECONDS
   if [[ -n ${stage_name:-} ]]; then timings+=("$(printf '%-44s %5d s' "$stage_name" $((now - stage_start)))"); fi
   stage_name=$1 stage_start=$now
-  echo "== $1"
+  if [[ -n $1 ]]; then echo "== $1"; fi
 }
 report_timings() {
   stage ""

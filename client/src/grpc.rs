@@ -3,12 +3,7 @@
 use crate::{ClientError, ClientResult, GrlClient, code};
 use grl_proto::prost::Message;
 use grl_proto::v1::grl_service_client::GrlServiceClient;
-use grl_proto::v1::{
-    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
-    CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
-    GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, ReportReturnRequest,
-    ReportReturnResponse,
-};
+use grl_proto::v1::*;
 use std::time::Duration;
 use tonic::transport::{Channel, Endpoint};
 
@@ -112,7 +107,7 @@ pub fn from_status(status: tonic::Status) -> ClientError {
 }
 
 macro_rules! unary {
-    ($($name:ident($req:ty) -> $resp:ty;)*) => {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
         impl GrlClient for GrpcClient {
             $(
                 async fn $name(&self, req: $req) -> ClientResult<$resp> {
@@ -125,17 +120,7 @@ macro_rules! unary {
     };
 }
 
-unary! {
-    create_session(CreateSessionRequest) -> CreateSessionResponse;
-    get_session(GetSessionRequest) -> GetSessionResponse;
-    list_sessions(ListSessionsRequest) -> ListSessionsResponse;
-    close_session(CloseSessionRequest) -> CloseSessionResponse;
-    act(ActRequest) -> ActResponse;
-    act_batch(ActBatchRequest) -> ActBatchResponse;
-    report_return(ReportReturnRequest) -> ReportReturnResponse;
-    checkpoint(CheckpointRequest) -> CheckpointResponse;
-    echo(EchoRequest) -> EchoResponse;
-}
+grl_proto::for_each_rpc!(unary);
 
 #[cfg(test)]
 mod tests {

@@ -23,7 +23,7 @@ fn status(e: ServiceError) -> ClientError {
 }
 
 macro_rules! forward {
-    ($($name:ident($req:ty) -> $resp:ty;)*) => {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
         impl GrlClient for InProcessClient {
             $(
                 async fn $name(&self, req: $req) -> ClientResult<$resp> {
@@ -34,14 +34,4 @@ macro_rules! forward {
     };
 }
 
-forward! {
-    create_session(CreateSessionRequest) -> CreateSessionResponse;
-    get_session(GetSessionRequest) -> GetSessionResponse;
-    list_sessions(ListSessionsRequest) -> ListSessionsResponse;
-    close_session(CloseSessionRequest) -> CloseSessionResponse;
-    act(ActRequest) -> ActResponse;
-    act_batch(ActBatchRequest) -> ActBatchResponse;
-    report_return(ReportReturnRequest) -> ReportReturnResponse;
-    checkpoint(CheckpointRequest) -> CheckpointResponse;
-    echo(EchoRequest) -> EchoResponse;
-}
+grl_proto::for_each_rpc!(forward);

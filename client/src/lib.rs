@@ -35,12 +35,7 @@
 //! ```
 #![deny(missing_docs)]
 
-use grl_proto::v1::{
-    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
-    CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
-    GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, ReportReturnRequest,
-    ReportReturnResponse,
-};
+use grl_proto::v1::*;
 use std::future::Future;
 
 #[cfg(feature = "grpc")]
@@ -87,36 +82,16 @@ impl ClientError {
 /// Result of a client call.
 pub type ClientResult<T> = Result<T, ClientError>;
 
-/// One method per RPC; every transport implements it.
-pub trait GrlClient: Send + Sync {
-    /// `CreateSession`.
-    fn create_session(
-        &self,
-        req: CreateSessionRequest,
-    ) -> impl Future<Output = ClientResult<CreateSessionResponse>> + Send;
-    /// `GetSession`.
-    fn get_session(&self, req: GetSessionRequest) -> impl Future<Output = ClientResult<GetSessionResponse>> + Send;
-    /// `ListSessions`.
-    fn list_sessions(
-        &self,
-        req: ListSessionsRequest,
-    ) -> impl Future<Output = ClientResult<ListSessionsResponse>> + Send;
-    /// `CloseSession`.
-    fn close_session(
-        &self,
-        req: CloseSessionRequest,
-    ) -> impl Future<Output = ClientResult<CloseSessionResponse>> + Send;
-    /// `Act`.
-    fn act(&self, req: ActRequest) -> impl Future<Output = ClientResult<ActResponse>> + Send;
-    /// `ActBatch`.
-    fn act_batch(&self, req: ActBatchRequest) -> impl Future<Output = ClientResult<ActBatchResponse>> + Send;
-    /// `ReportReturn`.
-    fn report_return(
-        &self,
-        req: ReportReturnRequest,
-    ) -> impl Future<Output = ClientResult<ReportReturnResponse>> + Send;
-    /// `Checkpoint`.
-    fn checkpoint(&self, req: CheckpointRequest) -> impl Future<Output = ClientResult<CheckpointResponse>> + Send;
-    /// `Echo`.
-    fn echo(&self, req: EchoRequest) -> impl Future<Output = ClientResult<EchoResponse>> + Send;
+macro_rules! client_trait {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+        /// One method per RPC (from [`grl_proto::for_each_rpc!`]); every transport implements it.
+        pub trait GrlClient: Send + Sync {
+            $(
+                $(#[$doc])*
+                fn $name(&self, req: $req) -> impl Future<Output = ClientResult<$resp>> + Send;
+            )*
+        }
+    };
 }
+
+grl_proto::for_each_rpc!(client_trait);

@@ -117,7 +117,11 @@ fn embedded_client(server: &ServerArgs) -> Result<(Arc<InProcessClient>, Option<
     let mut config = DashboardConfig { actions_per_second: server.dashboard_actions_per_second, ..Default::default() };
     config.apply_flag(&server.dashboard)?;
     let dashboard = Dashboard::start(&config)?;
-    let engine = Engine::new(EngineConfig { dashboard: dashboard.clone(), ..EngineConfig::default() });
+    let mut engine_config = EngineConfig::default();
+    if let Some(d) = &dashboard {
+        engine_config = engine_config.observed_by(d.clone());
+    }
+    let engine = Engine::new(engine_config);
     Ok((Arc::new(InProcessClient::new(Arc::new(engine))), dashboard))
 }
 

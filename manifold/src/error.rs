@@ -52,6 +52,14 @@ pub enum ManifoldError {
         /// The size of the component outside the tangent space.
         residual: f64,
     },
+    /// A 3×3 matrix that is not a proper rotation (orthonormal, determinant +1).
+    #[error("matrix is not a rotation: max |RᵀR − I| = {orthogonality}, det {det}")]
+    NotRotation {
+        /// The largest entry of `RᵀR − I`.
+        orthogonality: f64,
+        /// The determinant.
+        det: f64,
+    },
     /// A result that cannot be represented in floating point (e.g. `expm` of a huge tangent).
     #[error("{what}: result overflows floating point")]
     Overflow {

@@ -56,6 +56,21 @@ impl ComponentPoint {
             ComponentPoint::Vector(_) => "Euclidean vector",
         }
     }
+
+    /// The distance a *task* measures between two points of the same kind, or `None` for points
+    /// of different kinds or sizes: on S³ the rotation angle `arccos |⟨q₁, q₂⟩|`
+    /// ([`UnitQuat::antipodal_dist`]: `q` and `−q` are the same orientation); on SPD(d) the
+    /// affine-invariant distance `‖log(Σ₁^{-1/2} Σ₂ Σ₁^{-1/2})‖_F`; on Rⁿ the Euclidean distance.
+    /// Rewards `exp(−d)` and tracking errors use it.
+    #[must_use]
+    pub fn task_distance(&self, other: &ComponentPoint) -> Option<f64> {
+        match (self, other) {
+            (ComponentPoint::Quat(a), ComponentPoint::Quat(b)) => Some(a.antipodal_dist(b)),
+            (ComponentPoint::Spd(a), ComponentPoint::Spd(b)) if a.d() == b.d() => Some(Spd::new(a.d()).dist(a, b)),
+            (ComponentPoint::Vector(a), ComponentPoint::Vector(b)) if a.len() == b.len() => Some((a - b).norm()),
+            _ => None,
+        }
+    }
 }
 
 impl ComponentTangent {

@@ -136,6 +136,20 @@ impl SpdMatrix {
         let sorted = DMatrix::from_fn(vecs.nrows(), vecs.ncols(), |r, c| vecs[(r, idx[c])]);
         (idx.iter().map(|&i| vals[i]).collect(), sorted)
     }
+
+    /// The principal axes of the ellipsoid `{x : xᵀ Σ⁻¹ x ≤ 1}`: the eigenvalues `λ₁ ≤ … ≤ λ_d`
+    /// (the half-axes are `√λᵢ`) and an orthonormal matrix of eigenvectors (column i belongs to
+    /// `λᵢ`) with determinant +1 — an eigenvector's sign is arbitrary, so the last column is
+    /// flipped when needed to make the matrix a proper rotation. `Σ = R diag(λ) Rᵀ`.
+    #[must_use]
+    pub fn principal_axes(&self) -> (Vec<f64>, DMatrix<f64>) {
+        let (vals, mut vecs) = self.eigen();
+        let d = vecs.ncols();
+        if d > 0 && vecs.determinant() < 0.0 {
+            vecs.column_mut(d - 1).neg_mut();
+        }
+        (vals, vecs)
+    }
 }
 
 impl TryFrom<DMatrix<f64>> for SpdMatrix {

@@ -150,6 +150,48 @@ impl UnitQuat {
         let s = (other.0 - self.0 * c).norm();
         s.atan2(c.abs())
     }
+
+    /// The rotation matrix `R(q)`: its columns are the rotated axes `R eᵢ = q ⊗ (0, eᵢ) ⊗ q*`
+    /// ([`UnitQuat::rotate`]), so `R v = q ⊗ v ⊗ q*` for every v.
+    #[must_use]
+    pub fn to_rotation_matrix(&self) -> nalgebra::Matrix3<f64> {
+        use nalgebra::Vector3;
+        nalgebra::Matrix3::from_columns(&[
+            self.rotate(&Vector3::x()),
+            self.rotate(&Vector3::y()),
+            self.rotate(&Vector3::z()),
+        ])
+    }
+
+    /// The unit quaternion of a proper rotation matrix, with `w ≥ 0` (of `±q`, the one on the
+    /// identity's hemisphere). Shepperd's method (J. Guidance and Control 1(3), 1978): the
+    /// largest of `1 + tr R` and `1 + 2Rᵢᵢ − tr R` goes under the square root, so nothing cancels.
+    ///
+    /// # Errors
+    ///
+    /// [`ManifoldError::NonFinite`] for NaN/∞ entries; [`ManifoldError::NotRotation`] when `R` is
+    /// not orthonormal with determinant +1 within `1e-6`.
+    pub fn from_rotation_matrix(m: &nalgebra::Matrix3<f64>) -> Result<Self, ManifoldError> {
+        ensure_finite("rotation matrix", m.as_slice())?;
+        let orthogonality = (m.transpose() * m - nalgebra::Matrix3::identity()).amax();
+        let det = m.determinant();
+        if orthogonality > 1e-6 || (det - 1.0).abs() > 1e-6 {
+            return Err(ManifoldError::NotRotation { orthogonality, det });
+        }
+        let tr = m[(0, 0)] + m[(1, 1)] + m[(2, 2)];
+        let cands = [1.0 + tr, 1.0 + 2.0 * m[(0, 0)] - tr, 1.0 + 2.0 * m[(1, 1)] - tr, 1.0 + 2.0 * m[(2, 2)] - tr];
+        let k = (0..4).max_by(|&a, &b| cands[a].total_cmp(&cands[b])).unwrap_or(0);
+        let s = cands[k].max(0.0).sqrt() * 2.0; // 4·|q_k|
+        let q = match k {
+            0 => [s / 4.0, (m[(2, 1)] - m[(1, 2)]) / s, (m[(0, 2)] - m[(2, 0)]) / s, (m[(1, 0)] - m[(0, 1)]) / s],
+            1 => [(m[(2, 1)] - m[(1, 2)]) / s, s / 4.0, (m[(0, 1)] + m[(1, 0)]) / s, (m[(0, 2)] + m[(2, 0)]) / s],
+            2 => [(m[(0, 2)] - m[(2, 0)]) / s, (m[(0, 1)] + m[(1, 0)]) / s, s / 4.0, (m[(1, 2)] + m[(2, 1)]) / s],
+            _ => [(m[(1, 0)] - m[(0, 1)]) / s, (m[(0, 2)] + m[(2, 0)]) / s, (m[(1, 2)] + m[(2, 1)]) / s, s / 4.0],
+        };
+        let v = Vector4::from(q);
+        let v = if v[0] < 0.0 { -v } else { v };
+        UnitQuat::new_normalize(v)
+    }
 }
 
 impl TryFrom<[f64; 4]> for UnitQuat {

@@ -2,10 +2,12 @@
 //!
 //! One test binary for the crate (every binary links the whole dependency tree); each module
 //! is one topic:
+//! - `geometry`
 //! - `manifold_laws`
 //! - `reference_values`
 //! - `vectorize_and_errors`
 
+mod geometry;
 mod manifold_laws;
 mod reference_values;
 mod vectorize_and_errors;

@@ -13,65 +13,68 @@
 /// Prefix of every key.
 pub const PREFIX: &str = "grl/v1";
 
-/// One operation of the service.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Op {
-    /// `CreateSession`.
-    CreateSession,
-    /// `GetSession`.
-    GetSession,
-    /// `ListSessions`.
-    ListSessions,
-    /// `CloseSession`.
-    CloseSession,
-    /// `Act`.
-    Act,
-    /// `ActBatch`.
-    ActBatch,
-    /// `ReportReturn`.
-    ReportReturn,
-    /// `Checkpoint`.
-    Checkpoint,
-    /// `Echo` (benchmark floor).
-    Echo,
+macro_rules! define_ops {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+        /// One operation of the service (one per RPC, from [`crate::for_each_rpc!`]).
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum Op {
+            $($(#[$doc])* $op,)*
+        }
+
+        const COUNT: usize = [$($key),*].len();
+
+        impl Op {
+            /// Every operation, in the proto's order.
+            pub const ALL: [Op; COUNT] = [$(Op::$op),*];
+
+            /// The last segment of the key, e.g. `report_return`.
+            #[must_use]
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(Op::$op => $key,)*
+                }
+            }
+
+            /// Whether the key names a session (`grl/v1/sessions/<id>/<op>`).
+            #[must_use]
+            pub fn is_per_session(self) -> bool {
+                match self {
+                    $(Op::$op => scope_is_session!($scope),)*
+                }
+            }
+
+            /// Whether the call may wait for the disk, so a transport runs it on a blocking thread.
+            #[must_use]
+            pub fn is_blocking(self) -> bool {
+                match self {
+                    $(Op::$op => run_is_blocking!($run),)*
+                }
+            }
+        }
+    };
 }
 
+macro_rules! scope_is_session {
+    (session) => {
+        true
+    };
+    (global) => {
+        false
+    };
+}
+
+macro_rules! run_is_blocking {
+    (blocking) => {
+        true
+    };
+    (inline) => {
+        false
+    };
+}
+
+crate::for_each_rpc!(define_ops);
+
 impl Op {
-    /// Every operation.
-    pub const ALL: [Op; 9] = [
-        Op::CreateSession,
-        Op::GetSession,
-        Op::ListSessions,
-        Op::CloseSession,
-        Op::Act,
-        Op::ActBatch,
-        Op::ReportReturn,
-        Op::Checkpoint,
-        Op::Echo,
-    ];
-
-    /// The last segment of the key, e.g. `report_return`.
-    #[must_use]
-    pub fn name(self) -> &'static str {
-        match self {
-            Op::CreateSession => "create_session",
-            Op::GetSession => "get_session",
-            Op::ListSessions => "list_sessions",
-            Op::CloseSession => "close_session",
-            Op::Act => "act",
-            Op::ActBatch => "act_batch",
-            Op::ReportReturn => "report_return",
-            Op::Checkpoint => "checkpoint",
-            Op::Echo => "echo",
-        }
-    }
-
-    /// Whether the key names a session (`grl/v1/sessions/<id>/<op>`).
-    #[must_use]
-    pub fn is_per_session(self) -> bool {
-        matches!(self, Op::GetSession | Op::CloseSession | Op::Act | Op::ReportReturn)
-    }
-
     /// The operation with key segment `name`.
     #[must_use]
     pub fn from_name(name: &str) -> Option<Op> {

@@ -32,6 +32,7 @@ pub mod code;
 #[cfg(feature = "manifold")]
 pub mod convert;
 pub mod keys;
+pub mod rpc;
 pub mod spec;
 
 /// The largest encoded request or response either transport accepts by default (4 MiB, gRPC's

@@ -18,6 +18,7 @@
 use crate::config::ServerConfig;
 use crate::dashboard::{Dashboard, DashboardError, DashboardStats};
 use crate::engine::{Engine, EngineConfig};
+use crate::observer::EngineObserver;
 use crate::record::{RecordError, RecordSummary, Recorder, RecorderConfig};
 use crate::service::GrlService;
 use crate::transport::{grpc, zenoh};
@@ -248,13 +249,19 @@ async fn assemble(
     recorder: Option<Recorder>,
     dashboard: Option<Dashboard>,
 ) -> Result<RunningServer, AppError> {
+    let mut observers: Vec<Arc<dyn EngineObserver>> = Vec::new();
+    if let Some(r) = &recorder {
+        observers.push(Arc::new(r.clone()));
+    }
+    if let Some(d) = &dashboard {
+        observers.push(Arc::new(d.clone()));
+    }
     let engine_config = EngineConfig {
         lease: Duration::from_secs_f64(config.sessions.lease_secs),
         checkpoint_path: Some(checkpoint_path),
         checkpoint_on_generation: config.sessions.checkpoint_on_generation,
         max_sessions: config.sessions.max_sessions,
-        recorder: recorder.clone(),
-        dashboard: dashboard.clone(),
+        observers,
     };
     let (engine, resumed) = match resume {
         Some(from) => {

@@ -3,12 +3,7 @@
 //! calls). Methods are synchronous — each is microseconds of CPU work under a per-session lock —
 //! so adapters call them directly from their async handlers.
 
-use grl_proto::v1::{
-    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
-    CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
-    GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, ReportReturnRequest,
-    ReportReturnResponse,
-};
+use grl_proto::v1::*;
 
 /// The kind of a [`ServiceError`], with gRPC's numbering.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -100,26 +95,17 @@ impl ServiceError {
 /// Result of a service method.
 pub type ServiceResult<T> = Result<T, ServiceError>;
 
-/// The G-RL training service: one method per RPC of `grl.v1.GrlService`.
-pub trait GrlService: Send + Sync + 'static {
-    /// Creates a session from its spec.
-    fn create_session(&self, req: CreateSessionRequest) -> ServiceResult<CreateSessionResponse>;
-    /// One session's info.
-    fn get_session(&self, req: GetSessionRequest) -> ServiceResult<GetSessionResponse>;
-    /// Every session's info.
-    fn list_sessions(&self, req: ListSessionsRequest) -> ServiceResult<ListSessionsResponse>;
-    /// Closes a session (its state is dropped; it stays in the recording).
-    fn close_session(&self, req: CloseSessionRequest) -> ServiceResult<CloseSessionResponse>;
-    /// One step of one episode.
-    fn act(&self, req: ActRequest) -> ServiceResult<ActResponse>;
-    /// Several steps, one result each.
-    fn act_batch(&self, req: ActBatchRequest) -> ServiceResult<ActBatchResponse>;
-    /// Closes an episode with its return.
-    fn report_return(&self, req: ReportReturnRequest) -> ServiceResult<ReportReturnResponse>;
-    /// Writes every session's state to the checkpoint file.
-    fn checkpoint(&self, req: CheckpointRequest) -> ServiceResult<CheckpointResponse>;
-    /// Returns the payload (the benchmark floor).
-    fn echo(&self, req: EchoRequest) -> ServiceResult<EchoResponse> {
-        Ok(EchoResponse { payload: req.payload })
-    }
+macro_rules! service_trait {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+        /// The G-RL training service: one method per RPC of `grl.v1.GrlService` (from
+        /// [`grl_proto::for_each_rpc!`]).
+        pub trait GrlService: Send + Sync + 'static {
+            $(
+                $(#[$doc])*
+                fn $name(&self, req: $req) -> ServiceResult<$resp>;
+            )*
+        }
+    };
 }
+
+grl_proto::for_each_rpc!(service_trait);

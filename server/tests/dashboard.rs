@@ -9,7 +9,6 @@ use grl_proto::v1 as pb;
 use grl_server::config::ServerConfig;
 use grl_server::dashboard::{
     ActionSampler, Dashboard, DashboardConfig, DashboardError, DashboardSink, Event, FLAT_HALF_SIZE,
-    rotation_to_quaternion,
 };
 use grl_server::engine::{Engine, EngineConfig};
 use grl_server::service::GrlService;
@@ -107,7 +106,7 @@ fn scalars(chunks: &[Chunk], entity: &str) -> Vec<(BTreeMap<String, i64>, f64)> 
 fn memory_engine() -> (Engine, Dashboard, rerun::sink::MemorySinkStorage) {
     let (rec, storage) = rerun::RecordingStreamBuilder::new("grl-test").memory().expect("memory stream");
     let dashboard = Dashboard::with_stream(rec, 1 << 16).expect("dashboard");
-    let engine = Engine::new(EngineConfig { dashboard: Some(dashboard.clone()), ..EngineConfig::default() });
+    let engine = Engine::new(EngineConfig::default().observed_by(dashboard.clone()));
     (engine, dashboard, storage)
 }
 
@@ -515,33 +514,6 @@ fn spd2_ellipses_lie_flat_and_rotations_are_proper() {
     assert!(spd_ellipsoid(&SpdMatrix::identity(4)).is_none(), "d > 3 has no 3-D ellipsoid");
 }
 
-#[test]
-fn shepperd_quaternion_matches_axis_angle_rotations() {
-    // Rotations built from axis–angle with Rodrigues' formula (independent of the quaternion
-    // code), including angles near π where the trace branch would cancel.
-    for (axis, angle) in [
-        ([1.0, 0.0, 0.0], 0.3),
-        ([0.0, 1.0, 0.0], std::f64::consts::PI - 1e-9),
-        ([1.0, 2.0, -2.0], 2.5),
-        ([-1.0, 0.5, 0.25], std::f64::consts::PI),
-        ([0.0, 0.0, 1.0], 1e-12),
-    ] {
-        let n: f64 = axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2];
-        let u = nalgebra::Vector3::new(axis[0], axis[1], axis[2]) / n.sqrt();
-        let k = Matrix3::new(0.0, -u[2], u[1], u[2], 0.0, -u[0], -u[1], u[0], 0.0);
-        let r = Matrix3::identity() + k * angle.sin() + k * k * (1.0 - angle.cos());
-        let m =
-            [[r[(0, 0)], r[(0, 1)], r[(0, 2)]], [r[(1, 0)], r[(1, 1)], r[(1, 2)]], [r[(2, 0)], r[(2, 1)], r[(2, 2)]]];
-        let q = rotation_to_quaternion(&m);
-        // Expected: (cos θ/2, sin θ/2 u), up to the overall sign.
-        let want =
-            [(angle / 2.0).cos(), (angle / 2.0).sin() * u[0], (angle / 2.0).sin() * u[1], (angle / 2.0).sin() * u[2]];
-        let dot: f64 = q.iter().zip(&want).map(|(a, b)| a * b).sum();
-        assert!((dot.abs() - 1.0).abs() < 1e-12, "{axis:?} {angle}: {q:?} vs {want:?}");
-        assert!(q[0] >= 0.0);
-    }
-}
-
 // ---------------------------------------------------------------------------------------------
 // Sinks and the queue
 
@@ -701,7 +673,7 @@ fn thinned_actions_still_log_every_return_with_its_generation() {
     let (rec, storage) = rerun::RecordingStreamBuilder::new("grl-test").memory().unwrap();
     // One drawn Act per hour: only each session's first Act is drawn in this test.
     let dashboard = Dashboard::with_stream_thinned(rec, 1 << 16, 1.0 / 3600.0).unwrap();
-    let engine = Engine::new(EngineConfig { dashboard: Some(dashboard.clone()), ..EngineConfig::default() });
+    let engine = Engine::new(EngineConfig::default().observed_by(dashboard.clone()));
     let spec = pb::SessionSpec {
         name: "thin".into(),
         action_space: vec![pb::ComponentSpec { manifold: Some(spec::sphere3()), parameterization: None }],

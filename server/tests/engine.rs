@@ -419,3 +419,110 @@ fn sessions_are_isolated() {
     e.close_session(pb::CloseSessionRequest { session_id: a.session_id.clone() }).unwrap();
     assert_eq!(e.get_session(pb::GetSessionRequest { session_id: a.session_id }).unwrap_err().code, Code::NotFound);
 }
+
+/// What an observer saw, in order, with owned copies of the typed points.
+#[derive(Debug, Clone, PartialEq)]
+enum Seen {
+    Session(grl_server::observer::SessionChange, String),
+    Act { ok: bool, action: Option<Vec<ComponentPoint>>, reference: Option<Vec<ComponentPoint>> },
+    Return { ok: bool, generation: u64 },
+    Learner(u64),
+    Flush,
+}
+
+#[derive(Default, Clone)]
+struct RecordingObserver(std::sync::Arc<std::sync::Mutex<Vec<Seen>>>);
+
+impl grl_server::observer::EngineObserver for RecordingObserver {
+    fn session(&self, change: grl_server::observer::SessionChange, info: &pb::SessionInfo, _t: u64) {
+        self.0.lock().unwrap().push(Seen::Session(change, info.session_id.clone()));
+    }
+    fn act(&self, act: &grl_server::observer::ActObservation<'_>) {
+        let seen = match &act.outcome {
+            Ok(a) => Seen::Act {
+                ok: true,
+                action: a.action.map(<[ComponentPoint]>::to_vec),
+                reference: a.reference.map(<[ComponentPoint]>::to_vec),
+            },
+            Err(_) => Seen::Act { ok: false, action: None, reference: None },
+        };
+        self.0.lock().unwrap().push(seen);
+    }
+    fn report_return(&self, ret: &grl_server::observer::ReturnObservation<'_>) {
+        let seen = match &ret.outcome {
+            Ok(r) => Seen::Return { ok: true, generation: r.generation },
+            Err(_) => Seen::Return { ok: false, generation: 0 },
+        };
+        self.0.lock().unwrap().push(seen);
+    }
+    fn learner_update(&self, update: &pb::LearnerUpdate) {
+        self.0.lock().unwrap().push(Seen::Learner(update.status.as_ref().map_or(0, |s| s.generation)));
+    }
+    fn flush(&self) {
+        self.0.lock().unwrap().push(Seen::Flush);
+    }
+}
+
+#[test]
+fn observers_see_every_call_once_with_typed_points() {
+    use grl_server::observer::SessionChange;
+    let seen = RecordingObserver::default();
+    let dir = tempfile::tempdir().unwrap();
+    let e = Engine::new(
+        EngineConfig { checkpoint_path: Some(dir.path().join("c.json")), ..EngineConfig::default() }
+            .observed_by(seen.clone()),
+    );
+    let s = create(&e, cmaes_spec(3));
+    let id = s.session_id.clone();
+    let lambda = s.status.unwrap().generation_size as usize;
+    let target = point_to_proto(&ComponentPoint::Quat(targets()[0]));
+    // Step 0 with a reference, the same step again (a retry), a rejected step, a bad reference.
+    let req = pb::ActRequest { session_id: id.clone(), reference: vec![target.clone()], ..Default::default() };
+    let first = e.act(req.clone()).unwrap();
+    let retry = pb::ActRequest { episode_id: first.episode_id.clone(), ..req.clone() };
+    assert_eq!(e.act(retry).unwrap(), first);
+    assert!(e.act(pb::ActRequest { step: 5, episode_id: first.episode_id.clone(), ..req.clone() }).is_err());
+    let bad_ref = pb::ManifoldPoint {
+        point: Some(pb::manifold_point::Point::Quaternion(pb::Quaternion { w: 2.0, x: 0.0, y: 0.0, z: 0.0 })),
+    };
+    assert!(e.act(pb::ActRequest { reference: vec![bad_ref], ..req.clone() }).is_err());
+    {
+        let log = seen.0.lock().unwrap();
+        assert_eq!(log[0], Seen::Session(SessionChange::Created, id.clone()));
+        let action: Vec<ComponentPoint> = first.action.iter().map(|p| point_from_proto(p, "a").unwrap()).collect();
+        let reference = vec![point_from_proto(&target, "r").unwrap()];
+        assert_eq!(log[1], Seen::Act { ok: true, action: Some(action), reference: Some(reference.clone()) });
+        assert_eq!(log[2], Seen::Act { ok: true, action: None, reference: Some(reference) }, "a retry: no new action");
+        assert_eq!(log[3], Seen::Act { ok: false, action: None, reference: None });
+        assert_eq!(log[4], Seen::Act { ok: false, action: None, reference: None });
+        assert_eq!(log.len(), 5);
+    }
+    // Finish the first episode, then the rest of the generation: λ returns, then one update.
+    for k in 1..TARGETS as u32 {
+        e.act(pb::ActRequest {
+            session_id: id.clone(),
+            episode_id: first.episode_id.clone(),
+            step: k,
+            ..Default::default()
+        })
+        .unwrap();
+    }
+    report(&e, &id, &first.episode_id, 1.0);
+    for _ in 1..lambda {
+        let (ep, ret, _) = episode(&e, &id);
+        report(&e, &id, &ep, ret);
+    }
+    e.checkpoint(pb::CheckpointRequest {}).unwrap();
+    e.close_session(pb::CloseSessionRequest { session_id: id.clone() }).unwrap();
+    let log = seen.0.lock().unwrap();
+    let returns: Vec<&Seen> = log.iter().filter(|s| matches!(s, Seen::Return { .. })).collect();
+    assert_eq!(returns.len(), lambda);
+    assert!(returns.iter().all(|r| **r == Seen::Return { ok: true, generation: 0 }));
+    let n = log.len();
+    assert_eq!(log[n - 4], Seen::Return { ok: true, generation: 0 }, "the λ-th return …");
+    assert_eq!(log[n - 3], Seen::Learner(1), "… then the update it completed");
+    assert_eq!(log[n - 2], Seen::Flush, "Checkpoint flushes the observers first");
+    assert_eq!(log[n - 1], Seen::Session(SessionChange::Closed, id));
+    let acts = log.iter().filter(|s| matches!(s, Seen::Act { .. })).count();
+    assert_eq!(acts, 4 + (TARGETS - 1) + (lambda - 1) * TARGETS, "every Act once");
+}

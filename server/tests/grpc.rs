@@ -64,6 +64,9 @@ impl GrlService for Fake {
         let n = self.checkpoints.fetch_add(1, Ordering::SeqCst) + 1;
         Ok(CheckpointResponse { path: "/tmp/fake-checkpoint.json".into(), sessions: n as u32 })
     }
+    fn echo(&self, req: EchoRequest) -> ServiceResult<EchoResponse> {
+        Ok(EchoResponse { payload: req.payload })
+    }
 }
 
 struct Server {

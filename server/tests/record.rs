@@ -610,3 +610,40 @@ fn check_mcap(flags: &[&str], files: &[PathBuf], expect_success: bool) -> serde_
     }
     serde_json::from_str(stdout.trim()).expect("JSON on stdout")
 }
+
+#[test]
+fn call_records_encoded_from_borrowed_parts_equal_prost_encoding() {
+    use grl_server::observer::{ActObservation, Acted, ReturnObservation, Returned};
+    use grl_server::record::{encode_act_record, encode_return_record};
+    use grl_server::service::ServiceError;
+    // Every sample kind, failed and accepted, with and without a receive time of 0.
+    for i in 0..60 {
+        let (Sample::Act(mut act), Sample::Return(mut ret)) = (act(i), ret(i)) else { unreachable!() };
+        if i % 11 == 0 {
+            act.time_unix_ns = 0;
+            ret.time_unix_ns = 0;
+        }
+        let act_err = act.error.as_ref().map(ServiceError::from_proto);
+        let obs = ActObservation {
+            time_unix_ns: act.time_unix_ns,
+            request: act.request.as_ref().unwrap(),
+            outcome: match (&act.response, &act_err) {
+                (Some(r), None) => Ok(Acted { response: r, action: None, reference: None }),
+                (None, Some(e)) => Err(e),
+                _ => unreachable!(),
+            },
+        };
+        assert_eq!(encode_act_record(&obs), act.encode_to_vec(), "act sample {i}");
+        let ret_err = ret.error.as_ref().map(ServiceError::from_proto);
+        let obs = ReturnObservation {
+            time_unix_ns: ret.time_unix_ns,
+            request: ret.request.as_ref().unwrap(),
+            outcome: match (&ret.response, &ret_err) {
+                (Some(r), None) => Ok(Returned { response: r, generation: 0, episode_return: 0.0 }),
+                (None, Some(e)) => Err(e),
+                _ => unreachable!(),
+            },
+        };
+        assert_eq!(encode_return_record(&obs), ret.encode_to_vec(), "return sample {i}");
+    }
+}

@@ -92,6 +92,9 @@ impl GrlService for Fake {
         std::thread::sleep(Duration::from_millis(20));
         Ok(CheckpointResponse { path: format!("/nowhere/{}.ckpt", self.prefix), sessions: 0 })
     }
+    fn echo(&self, req: EchoRequest) -> ServiceResult<EchoResponse> {
+        Ok(EchoResponse { payload: req.payload })
+    }
 }
 
 /// Loopback settings on a free port.

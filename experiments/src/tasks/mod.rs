@@ -17,7 +17,7 @@
 
 pub mod tm5;
 
-use grl_manifold::{ComponentPoint, Manifold, Spd, SpdMatrix, UnitQuat};
+use grl_manifold::{ComponentPoint, SpdMatrix, UnitQuat};
 use grl_proto::convert::point_to_proto;
 use grl_proto::spec;
 use grl_proto::v1 as pb;
@@ -346,10 +346,12 @@ impl Task {
             .get(step)
             .ok_or_else(|| TaskError::Action { step, message: format!("past the horizon {}", self.horizon()) })?;
         match (target, action) {
-            (ComponentPoint::Quat(q), ComponentPoint::Quat(a)) => Ok(q.antipodal_dist(a)),
-            (ComponentPoint::Spd(w), ComponentPoint::Spd(a)) if a.d() == w.d() => Ok(Spd::new(w.d()).dist(w, a)),
-            _ => Err(TaskError::Action { step, message: format!("{action:?} is not a point of the task's manifold") }),
+            (ComponentPoint::Quat(_), ComponentPoint::Quat(_)) | (ComponentPoint::Spd(_), ComponentPoint::Spd(_)) => {
+                target.task_distance(action)
+            }
+            _ => None,
         }
+        .ok_or_else(|| TaskError::Action { step, message: format!("{action:?} is not a point of the task's manifold") })
     }
 
     /// The reward `exp(−d)` of an action at `step`.
@@ -522,7 +524,7 @@ pub fn wahba_svd(obs: &WahbaObservation) -> Matrix3<f64> {
 /// The rotation matrix of a unit quaternion (columns are the rotated axes).
 #[must_use]
 pub fn rotation_matrix(q: &UnitQuat) -> Matrix3<f64> {
-    Matrix3::from_columns(&[q.rotate(&Vector3::x()), q.rotate(&Vector3::y()), q.rotate(&Vector3::z())])
+    q.to_rotation_matrix()
 }
 
 /// The least-squares stiffness from displacement/force pairs, K = F Xᵀ (X Xᵀ)⁻¹, symmetrised —

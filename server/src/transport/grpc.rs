@@ -10,12 +10,7 @@
 
 use crate::service::{GrlService, ServiceError};
 use grl_proto::v1::grl_service_server::{self, GrlServiceServer};
-use grl_proto::v1::{
-    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
-    CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
-    GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, ReportReturnRequest,
-    ReportReturnResponse,
-};
+use grl_proto::v1::*;
 use std::convert::Infallible;
 use std::future::Future;
 use std::net::SocketAddr;
@@ -79,43 +74,38 @@ impl GrpcAdapter {
     }
 }
 
-/// The generated trait's impl: every method but `checkpoint` calls the service directly.
+/// Runs one service call: `inline` ones on the async thread (microseconds of CPU), `blocking`
+/// ones (they may wait for the disk) on tokio's blocking pool.
+macro_rules! adapter_call {
+    (inline, $service:expr, $name:ident, $req:expr) => {
+        $service.$name($req).map(Response::new).map_err(to_status)
+    };
+    (blocking, $service:expr, $name:ident, $req:expr) => {{
+        let service = Arc::clone(&$service);
+        let req = $req;
+        match tokio::task::spawn_blocking(move || service.$name(req)).await {
+            Ok(result) => result.map(Response::new).map_err(to_status),
+            Err(e) => Err(Status::internal(format!("{} task failed: {e}", stringify!($name)))),
+        }
+    }};
+}
+
+/// The generated trait's impl, one method per RPC (from [`grl_proto::for_each_rpc!`]).
 /// (`async_trait` must see the expanded methods, so the macro emits the whole impl.)
 macro_rules! adapter_impl {
-    ($($name:ident($req:ty) -> $resp:ty;)*) => {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
         #[tonic::async_trait]
         impl grl_service_server::GrlService for GrpcAdapter {
             $(
                 async fn $name(&self, request: Request<$req>) -> Result<Response<$resp>, Status> {
-                    self.service.$name(request.into_inner()).map(Response::new).map_err(to_status)
+                    adapter_call!($run, self.service, $name, request.into_inner())
                 }
             )*
-
-            async fn checkpoint(
-                &self,
-                request: Request<CheckpointRequest>,
-            ) -> Result<Response<CheckpointResponse>, Status> {
-                let service = Arc::clone(&self.service);
-                let req = request.into_inner();
-                match tokio::task::spawn_blocking(move || service.checkpoint(req)).await {
-                    Ok(result) => result.map(Response::new).map_err(to_status),
-                    Err(e) => Err(Status::internal(format!("checkpoint task failed: {e}"))),
-                }
-            }
         }
     };
 }
 
-adapter_impl! {
-    create_session(CreateSessionRequest) -> CreateSessionResponse;
-    get_session(GetSessionRequest) -> GetSessionResponse;
-    list_sessions(ListSessionsRequest) -> ListSessionsResponse;
-    close_session(CloseSessionRequest) -> CloseSessionResponse;
-    act(ActRequest) -> ActResponse;
-    act_batch(ActBatchRequest) -> ActBatchResponse;
-    report_return(ReportReturnRequest) -> ReportReturnResponse;
-    echo(EchoRequest) -> EchoResponse;
-}
+grl_proto::for_each_rpc!(adapter_impl);
 
 /// Wraps a tonic service so that the errors tonic raises before a handler runs get the codes
 /// the rest of the server (the [`crate::transport::dispatch`] used by Zenoh) gives them:

@@ -40,31 +40,24 @@ pub fn dispatch(
         }
         Ok(())
     };
-    Ok(match op {
-        Op::CreateSession => service.create_session(decode(op, bytes)?)?.encode_to_vec(),
-        Op::GetSession => {
-            let mut r: grl_proto::v1::GetSessionRequest = decode(op, bytes)?;
-            check_id(&mut r.session_id)?;
-            service.get_session(r)?.encode_to_vec()
-        }
-        Op::ListSessions => service.list_sessions(decode(op, bytes)?)?.encode_to_vec(),
-        Op::CloseSession => {
-            let mut r: grl_proto::v1::CloseSessionRequest = decode(op, bytes)?;
-            check_id(&mut r.session_id)?;
-            service.close_session(r)?.encode_to_vec()
-        }
-        Op::Act => {
-            let mut r: grl_proto::v1::ActRequest = decode(op, bytes)?;
-            check_id(&mut r.session_id)?;
-            service.act(r)?.encode_to_vec()
-        }
-        Op::ActBatch => service.act_batch(decode(op, bytes)?)?.encode_to_vec(),
-        Op::ReportReturn => {
-            let mut r: grl_proto::v1::ReportReturnRequest = decode(op, bytes)?;
-            check_id(&mut r.session_id)?;
-            service.report_return(r)?.encode_to_vec()
-        }
-        Op::Checkpoint => service.checkpoint(decode(op, bytes)?)?.encode_to_vec(),
-        Op::Echo => service.echo(decode(op, bytes)?)?.encode_to_vec(),
-    })
+    macro_rules! dispatch_op {
+        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+            match op {
+                $(Op::$op => {
+                    #[allow(unused_mut)]
+                    let mut r: grl_proto::v1::$req = decode(op, bytes)?;
+                    check_scope!($scope, r, check_id);
+                    service.$name(r)?.encode_to_vec()
+                })*
+            }
+        };
+    }
+    // Per-session requests carry the key's session id (checked or filled in).
+    macro_rules! check_scope {
+        (session, $r:ident, $check:ident) => {
+            $check(&mut $r.session_id)?
+        };
+        (global, $r:ident, $check:ident) => {};
+    }
+    Ok(grl_proto::for_each_rpc!(dispatch_op))
 }

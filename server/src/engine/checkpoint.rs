@@ -1,0 +1,93 @@
+//! Checkpoints: every session to one JSON file, atomically, and back.
+
+use super::state::{Session, Slot};
+use super::{Engine, EngineConfig, lock};
+use crate::learner::EpisodicLearner;
+use crate::observer::SessionChange;
+use crate::service::{Code, ServiceError, ServiceResult};
+use grl_proto::v1 as pb;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+
+/// The checkpoint file's contents.
+#[derive(Serialize, Deserialize)]
+pub(super) struct CheckpointFile {
+    pub(super) format: u32,
+    pub(super) sessions: Vec<Session>,
+}
+
+/// The version of the checkpoint file's layout.
+const CHECKPOINT_FORMAT: u32 = 1;
+
+impl Engine {
+    /// An engine with the sessions of the checkpoint at `from`, each where it was: the same
+    /// learner state (so the same candidates for the same seed) and the returns already reported
+    /// for the current generation; episodes that were running are gone and their candidates
+    /// pending again.
+    pub fn resume(config: EngineConfig, from: &Path) -> ServiceResult<Engine> {
+        let text = std::fs::read_to_string(from).map_err(|e| {
+            ServiceError::new(Code::FailedPrecondition, format!("cannot read checkpoint {}: {e}", from.display()))
+        })?;
+        let file: CheckpointFile = serde_json::from_str(&text)
+            .map_err(|e| ServiceError::invalid(format!("checkpoint {} is not valid: {e}", from.display())))?;
+        if file.format != CHECKPOINT_FORMAT {
+            return Err(ServiceError::invalid(format!("checkpoint format {} is not {CHECKPOINT_FORMAT}", file.format)));
+        }
+        let engine = Engine::new(config);
+        {
+            let mut map = engine.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner);
+            for mut s in file.sessions {
+                if s.slots.len() != s.learner.candidates().len() {
+                    return Err(ServiceError::invalid(format!(
+                        "checkpoint session {}: {} slots for {} candidates",
+                        s.id,
+                        s.slots.len(),
+                        s.learner.candidates().len()
+                    )));
+                }
+                for slot in &mut s.slots {
+                    if matches!(slot, Slot::Running { .. }) {
+                        *slot = Slot::Pending;
+                    }
+                }
+                engine.observe_session(SessionChange::Resumed, &s.info());
+                tracing::info!(session = %s.id, generation = s.learner.status().generation, "resumed session");
+                map.insert(s.id.clone(), Arc::new(Mutex::new(s)));
+            }
+        }
+        Ok(engine)
+    }
+
+    /// Writes every session to the checkpoint file (atomically).
+    pub fn write_checkpoint(&self) -> ServiceResult<pb::CheckpointResponse> {
+        let Some(path) = &self.config.checkpoint_path else {
+            return Err(ServiceError::new(Code::FailedPrecondition, "checkpoints are disabled (no checkpoint path)"));
+        };
+        let _guard = self.checkpoint_lock.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let sessions: Vec<Arc<Mutex<Session>>> =
+            self.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner).values().cloned().collect();
+        let mut parts = Vec::with_capacity(sessions.len());
+        for s in &sessions {
+            let s = lock(s);
+            parts.push(serde_json::to_string(&*s).map_err(|e| ServiceError::new(Code::Internal, e.to_string()))?);
+        }
+        let text = format!("{{\"format\":{CHECKPOINT_FORMAT},\"sessions\":[{}]}}", parts.join(","));
+        let io = |e: std::io::Error| {
+            ServiceError::new(Code::Internal, format!("writing checkpoint {}: {e}", path.display()))
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        let tmp = path.with_extension("json.tmp");
+        {
+            use std::io::Write;
+            let mut f = std::fs::File::create(&tmp).map_err(io)?;
+            f.write_all(text.as_bytes()).map_err(io)?;
+            f.sync_all().map_err(io)?;
+        }
+        std::fs::rename(&tmp, path).map_err(io)?;
+        tracing::debug!(path = %path.display(), sessions = sessions.len(), "checkpoint written");
+        Ok(pb::CheckpointResponse { path: path.display().to_string(), sessions: sessions.len() as u32 })
+    }
+}

@@ -1,0 +1,340 @@
+//! The engine: the one implementation of [`GrlService`].
+//!
+//! It keeps every session — its action map, policy, learner and the candidates of the current
+//! generation — and every running episode, and records each operation.
+//!
+//! * `Act` with an empty episode id starts an episode and binds it to a pending candidate θ of
+//!   the current generation (`UNAVAILABLE` when all are in flight); later steps use the same θ
+//!   and the episode's own local bases. Steps must come in order; repeating the last step
+//!   returns the same response, so a client may retry after a lost reply.
+//! * `ReportReturn` closes the episode; when every candidate of the generation has its return,
+//!   the learner updates and samples the next generation (external sessions update per episode).
+//! * An episode not heard from within the lease expires; its candidate is handed out again.
+//! * Invalid input is rejected before anything changes: a failed call leaves the session and its
+//!   learner exactly as they were.
+//! * Every call is told to the configured [`EngineObserver`]s (the recorder, the dashboard) once,
+//!   with typed points (see [`crate::observer`]).
+//! * `Checkpoint` (and, when configured, every generation update) writes all sessions to one
+//!   JSON file atomically (write to `*.tmp`, then rename). Reported returns of the current
+//!   generation are part of it; running episodes are not (their candidates are pending again
+//!   after [`Engine::resume`]), so a resumed run hands out the same candidates for the same seed.
+
+mod checkpoint;
+mod state;
+
+use crate::convert::{self, Invalid};
+use crate::observer::{ActObservation, Acted, EngineObserver, ReturnObservation, Returned, SessionChange};
+use crate::parameterization::ActionMap;
+use crate::policy::{LinearPolicy, StateEncoder};
+use crate::service::{Code, GrlService, ServiceError, ServiceResult};
+use grl_manifold::Product;
+use grl_proto::v1 as pb;
+use prost::Message;
+use state::{Reported, Session};
+use std::collections::{BTreeMap, HashMap};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex, MutexGuard, RwLock};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+/// How the engine behaves.
+#[derive(Clone)]
+pub struct EngineConfig {
+    /// An episode not heard from for this long expires and its candidate is handed out again.
+    pub lease: Duration,
+    /// Where `Checkpoint` writes; `None` disables checkpoints (the RPC fails with
+    /// `FAILED_PRECONDITION`).
+    pub checkpoint_path: Option<PathBuf>,
+    /// Also write the checkpoint after every generation update.
+    pub checkpoint_on_generation: bool,
+    /// Most sessions at once (`RESOURCE_EXHAUSTED` beyond).
+    pub max_sessions: usize,
+    /// Who is told about every call, in this order (the MCAP recorder, the dashboard, …).
+    pub observers: Vec<Arc<dyn EngineObserver>>,
+}
+
+impl EngineConfig {
+    /// This configuration with `observer` added after the others.
+    #[must_use]
+    pub fn observed_by(mut self, observer: impl EngineObserver + 'static) -> Self {
+        self.observers.push(Arc::new(observer));
+        self
+    }
+}
+
+impl std::fmt::Debug for EngineConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EngineConfig")
+            .field("lease", &self.lease)
+            .field("checkpoint_path", &self.checkpoint_path)
+            .field("checkpoint_on_generation", &self.checkpoint_on_generation)
+            .field("max_sessions", &self.max_sessions)
+            .field("observers", &self.observers.len())
+            .finish()
+    }
+}
+
+impl Default for EngineConfig {
+    fn default() -> Self {
+        EngineConfig {
+            lease: Duration::from_secs(30),
+            checkpoint_path: None,
+            checkpoint_on_generation: false,
+            max_sessions: 1024,
+            observers: Vec::new(),
+        }
+    }
+}
+
+/// The engine. Cheap to share (`Arc<Engine>`); all methods take `&self`.
+pub struct Engine {
+    config: EngineConfig,
+    sessions: RwLock<BTreeMap<String, Arc<Mutex<Session>>>>,
+    /// Distinguishes ids of this run from those of an earlier run of the same checkpoint.
+    nonce: u32,
+    /// Serialises checkpoint writers.
+    checkpoint_lock: Mutex<()>,
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn lock(s: &Mutex<Session>) -> MutexGuard<'_, Session> {
+    s.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+fn invalid(e: Invalid) -> ServiceError {
+    ServiceError::invalid(e)
+}
+
+impl Engine {
+    /// An engine with no sessions.
+    #[must_use]
+    pub fn new(config: EngineConfig) -> Engine {
+        Engine {
+            config,
+            sessions: RwLock::new(BTreeMap::new()),
+            nonce: rand::random(),
+            checkpoint_lock: Mutex::new(()),
+        }
+    }
+
+    fn observe_session(&self, change: SessionChange, info: &pb::SessionInfo) {
+        let time = now_ns();
+        for o in &self.config.observers {
+            o.session(change, info, time);
+        }
+    }
+
+    fn session(&self, id: &str) -> ServiceResult<Arc<Mutex<Session>>> {
+        if id.is_empty() {
+            return Err(ServiceError::invalid("session_id is empty"));
+        }
+        self.sessions
+            .read()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .get(id)
+            .cloned()
+            .ok_or_else(|| ServiceError::not_found(format!("session '{id}' not found")))
+    }
+
+    /// Builds a session from its spec (no side effects).
+    fn build_session(&self, spec: &pb::SessionSpec) -> Result<Session, Invalid> {
+        if spec.action_space.is_empty() || spec.action_space.len() > convert::MAX_COMPONENTS {
+            return Err(format!("spec.action_space needs 1..={} components", convert::MAX_COMPONENTS));
+        }
+        let mut comps = Vec::new();
+        let mut params = Vec::new();
+        for (i, c) in spec.action_space.iter().enumerate() {
+            let field = format!("spec.action_space[{i}]");
+            let m = convert::manifold_from_proto(c.manifold.as_ref(), &format!("{field}.manifold"))?;
+            params.push(convert::param_from_proto(
+                &m,
+                c.parameterization.as_ref(),
+                &format!("{field}.parameterization"),
+            )?);
+            comps.push(m);
+        }
+        let map = ActionMap::new(Product::new(comps), params).map_err(|e| format!("spec.action_space: {e}"))?;
+        let external =
+            matches!(spec.learner.as_ref().and_then(|l| l.kind.as_ref()), Some(pb::learner_spec::Kind::External(_)));
+        let (policy, encoder, dim) = if external {
+            (None, None, 0)
+        } else {
+            let (features, state) = convert::features_from_proto(spec.policy.as_ref(), spec.horizon)?;
+            let policy = LinearPolicy::new(features, map.input_dim()).map_err(|e| format!("spec.policy: {e}"))?;
+            if policy.n_params() > convert::MAX_POLICY_PARAMS {
+                return Err(format!(
+                    "spec.policy: {} parameters exceed the limit of {}",
+                    policy.n_params(),
+                    convert::MAX_POLICY_PARAMS
+                ));
+            }
+            let encoder = state
+                .map(|(space, base)| StateEncoder::new(space, base))
+                .transpose()
+                .map_err(|e| format!("spec.policy.state: {e}"))?;
+            let n = policy.n_params();
+            (Some(policy), encoder, n)
+        };
+        let learner = if external {
+            convert::learner_from_proto(spec.learner.as_ref(), 0, spec.seed)?
+        } else {
+            convert::learner_from_proto(spec.learner.as_ref(), dim, spec.seed)?
+        };
+        let mut s = Session {
+            id: format!("{:016x}", rand::random::<u64>()),
+            spec: spec.encode_to_vec(),
+            map,
+            policy,
+            encoder,
+            learner,
+            horizon: spec.horizon,
+            slots: Vec::new(),
+            episodes_started: 0,
+            episodes: HashMap::new(),
+        };
+        s.reset_slots();
+        Ok(s)
+    }
+}
+
+impl GrlService for Engine {
+    fn create_session(&self, req: pb::CreateSessionRequest) -> ServiceResult<pb::CreateSessionResponse> {
+        let spec = req.spec.ok_or_else(|| ServiceError::invalid("spec is missing"))?;
+        let session = self.build_session(&spec).map_err(invalid)?;
+        let info = session.info();
+        {
+            let mut map = self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner);
+            if map.len() >= self.config.max_sessions {
+                return Err(ServiceError::new(
+                    Code::ResourceExhausted,
+                    format!("the server already has {} sessions (the limit)", map.len()),
+                ));
+            }
+            map.insert(session.id.clone(), Arc::new(Mutex::new(session)));
+        }
+        tracing::info!(session = %info.session_id, name = %spec.name, "session created");
+        self.observe_session(SessionChange::Created, &info);
+        Ok(pb::CreateSessionResponse { session: Some(info) })
+    }
+
+    fn get_session(&self, req: pb::GetSessionRequest) -> ServiceResult<pb::GetSessionResponse> {
+        let s = self.session(&req.session_id)?;
+        let info = lock(&s).info();
+        Ok(pb::GetSessionResponse { session: Some(info) })
+    }
+
+    fn list_sessions(&self, _req: pb::ListSessionsRequest) -> ServiceResult<pb::ListSessionsResponse> {
+        let all: Vec<Arc<Mutex<Session>>> =
+            self.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner).values().cloned().collect();
+        Ok(pb::ListSessionsResponse { sessions: all.iter().map(|s| lock(s).info()).collect() })
+    }
+
+    fn close_session(&self, req: pb::CloseSessionRequest) -> ServiceResult<pb::CloseSessionResponse> {
+        let s = self
+            .sessions
+            .write()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .remove(&req.session_id)
+            .ok_or_else(|| ServiceError::not_found(format!("session '{}' not found", req.session_id)))?;
+        let info = lock(&s).info();
+        tracing::info!(session = %info.session_id, "session closed");
+        self.observe_session(SessionChange::Closed, &info);
+        Ok(pb::CloseSessionResponse { session: Some(info) })
+    }
+
+    fn act(&self, req: pb::ActRequest) -> ServiceResult<pb::ActResponse> {
+        let time = now_ns();
+        let result = self.session(&req.session_id).and_then(|s| self.act_locked(&mut lock(&s), &req));
+        if !self.config.observers.is_empty() {
+            let observation = ActObservation {
+                time_unix_ns: time,
+                request: &req,
+                outcome: match &result {
+                    Ok(a) => Ok(Acted {
+                        response: &a.response,
+                        action: a.action.as_deref(),
+                        reference: a.reference.as_deref(),
+                    }),
+                    Err(e) => Err(e),
+                },
+            };
+            for o in &self.config.observers {
+                o.act(&observation);
+            }
+        }
+        result.map(|a| a.response)
+    }
+
+    fn act_batch(&self, req: pb::ActBatchRequest) -> ServiceResult<pb::ActBatchResponse> {
+        let returns = req
+            .returns
+            .into_iter()
+            .map(|r| pb::ReturnResult {
+                result: Some(match self.report_return(r) {
+                    Ok(resp) => pb::return_result::Result::Response(resp),
+                    Err(e) => pb::return_result::Result::Error(e.to_proto()),
+                }),
+            })
+            .collect();
+        let results = req
+            .requests
+            .into_iter()
+            .map(|r| pb::ActResult {
+                result: Some(match self.act(r) {
+                    Ok(resp) => pb::act_result::Result::Response(resp),
+                    Err(e) => pb::act_result::Result::Error(e.to_proto()),
+                }),
+            })
+            .collect();
+        Ok(pb::ActBatchResponse { results, returns })
+    }
+
+    fn report_return(&self, req: pb::ReportReturnRequest) -> ServiceResult<pb::ReportReturnResponse> {
+        let time = now_ns();
+        let result = self.session(&req.session_id).and_then(|s| self.report_locked(&mut lock(&s), &req));
+        let observation = ReturnObservation {
+            time_unix_ns: time,
+            request: &req,
+            outcome: match &result {
+                Ok(r) => {
+                    Ok(Returned { response: &r.response, generation: r.generation, episode_return: r.episode_return })
+                }
+                Err(e) => Err(e),
+            },
+        };
+        for o in &self.config.observers {
+            o.report_return(&observation);
+        }
+        let Reported { response, update, .. } = result?;
+        if let Some(u) = &update {
+            tracing::info!(
+                session = %u.session_id,
+                generation = u.status.as_ref().map_or(0, |s| s.generation),
+                mean_return = u.status.as_ref().map_or(f64::NAN, |s| s.mean_return),
+                "generation complete"
+            );
+            for o in &self.config.observers {
+                o.learner_update(u);
+            }
+            if self.config.checkpoint_on_generation && self.config.checkpoint_path.is_some() {
+                if let Err(e) = self.write_checkpoint() {
+                    tracing::error!("checkpoint after generation update failed: {}", e.message);
+                }
+            }
+        }
+        Ok(response)
+    }
+
+    fn echo(&self, req: pb::EchoRequest) -> ServiceResult<pb::EchoResponse> {
+        Ok(pb::EchoResponse { payload: req.payload })
+    }
+
+    fn checkpoint(&self, _req: pb::CheckpointRequest) -> ServiceResult<pb::CheckpointResponse> {
+        for o in &self.config.observers {
+            o.flush();
+        }
+        self.write_checkpoint()
+    }
+}

@@ -1,0 +1,321 @@
+//! The session state machine: candidates (slots) of the current generation, running episodes,
+//! and the two transitions `Act` and `ReportReturn`. Everything is validated before anything
+//! changes, so a rejected call leaves the session exactly as it was.
+
+use super::{Engine, invalid, now_ns};
+use crate::convert;
+use crate::learner::{EpisodicLearner, Learner, LearnerStatus};
+use crate::parameterization::{ActionMap, LocalBases};
+use crate::policy::{LinearPolicy, Observation, StateEncoder};
+use crate::service::{Code, ServiceError, ServiceResult};
+use grl_manifold::ComponentPoint;
+use grl_proto::v1 as pb;
+use prost::Message;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+/// One candidate of the current generation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(super) enum Slot {
+    /// Not handed out (or handed back after an expired lease).
+    Pending,
+    /// Being rolled out by an episode (checkpointed as `Pending`: episodes do not survive a
+    /// restart).
+    Running { episode: String },
+    /// Rolled out; its return.
+    Done { episode_return: f64 },
+}
+
+/// What an accepted `Act` did: the response and the typed points the observers see.
+pub(super) struct ActedOwned {
+    pub(super) response: pb::ActResponse,
+    /// `None` when the call repeated the episode's last step.
+    pub(super) action: Option<Vec<ComponentPoint>>,
+    pub(super) reference: Option<Vec<ComponentPoint>>,
+}
+
+/// What an accepted `ReportReturn` did.
+pub(super) struct Reported {
+    pub(super) response: pb::ReportReturnResponse,
+    /// The learner update when the report completed a generation.
+    pub(super) update: Option<pb::LearnerUpdate>,
+    /// The generation the episode rolled out.
+    pub(super) generation: u64,
+    /// The return accepted: `episode_return`, else the sum of `rewards`.
+    pub(super) episode_return: f64,
+}
+
+/// A running episode (not checkpointed).
+#[derive(Debug, Clone)]
+pub(super) struct Episode {
+    /// The candidate it rolls out (`None` for external sessions).
+    pub(super) candidate: Option<usize>,
+    pub(super) bases: LocalBases,
+    pub(super) next_step: u32,
+    pub(super) last: Option<pb::ActResponse>,
+    pub(super) last_seen: Instant,
+}
+
+/// Everything about one session; what a checkpoint stores.
+#[derive(Debug, Serialize, Deserialize)]
+pub(super) struct Session {
+    pub(super) id: String,
+    /// The encoded `SessionSpec`, as given.
+    pub(super) spec: Vec<u8>,
+    pub(super) map: ActionMap,
+    pub(super) policy: Option<LinearPolicy>,
+    pub(super) encoder: Option<StateEncoder>,
+    pub(super) learner: Learner,
+    pub(super) horizon: u32,
+    #[serde(serialize_with = "running_as_pending")]
+    pub(super) slots: Vec<Slot>,
+    pub(super) episodes_started: u64,
+    #[serde(skip)]
+    pub(super) episodes: HashMap<String, Episode>,
+}
+
+/// Running slots are saved as `Pending`: their episodes do not survive a restart.
+pub(super) fn running_as_pending<S: serde::Serializer>(slots: &[Slot], ser: S) -> Result<S::Ok, S::Error> {
+    let saved: Vec<Slot> =
+        slots.iter().map(|x| if matches!(x, Slot::Running { .. }) { Slot::Pending } else { x.clone() }).collect();
+    saved.serialize(ser)
+}
+
+impl Session {
+    pub(super) fn spec(&self) -> pb::SessionSpec {
+        pb::SessionSpec::decode(self.spec.as_slice()).unwrap_or_default()
+    }
+
+    pub(super) fn is_external(&self) -> bool {
+        matches!(self.learner, Learner::External(_))
+    }
+
+    pub(super) fn status(&self) -> pb::LearnerStatus {
+        let s: LearnerStatus = self.learner.status();
+        pb::LearnerStatus {
+            generation: s.generation,
+            evaluations: s.evaluations,
+            best_return: s.best_return,
+            mean_return: s.mean_return,
+            sigma: s.sigma,
+            generation_size: self.slots.len() as u32,
+            pending: self.slots.iter().filter(|s| !matches!(s, Slot::Done { .. })).count() as u32,
+        }
+    }
+
+    pub(super) fn info(&self) -> pb::SessionInfo {
+        pb::SessionInfo {
+            session_id: self.id.clone(),
+            spec: Some(self.spec()),
+            status: Some(self.status()),
+            action_dim: self.map.input_dim() as u32,
+            policy_params: self.policy.as_ref().map_or(0, |p| p.n_params() as u32),
+            open_episodes: self.episodes.len() as u32,
+            mean: self.learner.mean().as_slice().to_vec(),
+        }
+    }
+
+    /// Fresh pending slots for the learner's current generation.
+    pub(super) fn reset_slots(&mut self) {
+        self.slots = vec![Slot::Pending; self.learner.candidates().len()];
+    }
+
+    /// Expires episodes idle for longer than `lease`, handing their candidates back.
+    pub(super) fn expire(&mut self, lease: Duration, now: Instant) {
+        let expired: Vec<String> = self
+            .episodes
+            .iter()
+            .filter(|(_, e)| now.duration_since(e.last_seen) > lease)
+            .map(|(k, _)| k.clone())
+            .collect();
+        for id in expired {
+            if let Some(ep) = self.episodes.remove(&id) {
+                tracing::info!(session = %self.id, episode = %id, "episode expired after its lease; candidate handed out again");
+                if let Some(c) = ep.candidate {
+                    if matches!(&self.slots[c], Slot::Running { episode } if *episode == id) {
+                        self.slots[c] = Slot::Pending;
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Engine {
+    pub(super) fn act_locked(&self, s: &mut Session, req: &pb::ActRequest) -> ServiceResult<ActedOwned> {
+        let now = Instant::now();
+        s.expire(self.config.lease, now);
+        // Validate everything first; commit only at the end.
+        let state = if req.state.is_empty() {
+            None
+        } else {
+            Some(convert::product_point_from_proto(&req.state, "state", None).map_err(invalid)?)
+        };
+        let reference = if req.reference.is_empty() {
+            None
+        } else {
+            Some(convert::product_point_from_proto(&req.reference, "reference", Some(s.map.space())).map_err(invalid)?)
+        };
+        let (episode_id, candidate, mut bases, step) = if req.episode_id.is_empty() {
+            if req.step != 0 {
+                return Err(ServiceError::invalid(format!("a new episode starts at step 0, got step {}", req.step)));
+            }
+            let candidate = if s.is_external() {
+                None
+            } else {
+                let Some(c) = s.slots.iter().position(|x| *x == Slot::Pending) else {
+                    return Err(ServiceError::new(
+                        Code::Unavailable,
+                        format!(
+                            "all {} candidates of generation {} are in flight; retry after a report (lease {:.1} s)",
+                            s.slots.len(),
+                            s.learner.status().generation,
+                            self.config.lease.as_secs_f64()
+                        ),
+                    ));
+                };
+                Some(c)
+            };
+            (None, candidate, s.map.start_episode(), 0)
+        } else {
+            let ep = s.episodes.get_mut(&req.episode_id).ok_or_else(|| {
+                ServiceError::not_found(format!(
+                    "episode '{}' not found in session '{}' (unknown, already reported, or expired after its lease)",
+                    req.episode_id, s.id
+                ))
+            })?;
+            if let Some(last) = &ep.last {
+                if last.step == req.step {
+                    ep.last_seen = now;
+                    return Ok(ActedOwned { response: last.clone(), action: None, reference });
+                }
+            }
+            if req.step != ep.next_step {
+                return Err(ServiceError::new(
+                    Code::FailedPrecondition,
+                    format!("episode '{}' expects step {}, got step {}", req.episode_id, ep.next_step, req.step),
+                ));
+            }
+            (Some(req.episode_id.clone()), ep.candidate, ep.bases.clone(), ep.next_step)
+        };
+        let x: Vec<f64> = if s.is_external() {
+            req.tangent_action.clone()
+        } else {
+            if !req.tangent_action.is_empty() {
+                return Err(ServiceError::invalid(
+                    "tangent_action is only for external sessions; this session's learner chooses the action",
+                ));
+            }
+            let policy = s.policy.as_ref().expect("server-side learners have a policy");
+            let c = candidate.expect("server-side episodes have a candidate");
+            let coords = match (&s.encoder, &state) {
+                (Some(enc), Some(st)) => {
+                    Some(enc.encode(st).map_err(|e| ServiceError::invalid(format!("state: {e}")))?)
+                }
+                (Some(_), None) => {
+                    return Err(ServiceError::invalid("state: this session's state features need the state"));
+                }
+                _ => None,
+            };
+            let obs = Observation {
+                step: step as usize,
+                horizon: s.horizon as usize,
+                discrete: req.discrete_state.map(|d| d as usize),
+                state_coords: coords.as_ref().map(|c| c.as_slice()),
+            };
+            let theta = &s.learner.candidates()[c];
+            policy
+                .act(theta.as_slice(), &obs)
+                .map_err(|e| ServiceError::invalid(format!("policy: {e}")))?
+                .as_slice()
+                .to_vec()
+        };
+        let action = s.map.map(&x, &mut bases, state.as_deref()).map_err(|e| {
+            ServiceError::invalid(if s.is_external() { format!("tangent_action: {e}") } else { e.to_string() })
+        })?;
+        // Commit.
+        let episode_id = episode_id.unwrap_or_else(|| {
+            s.episodes_started += 1;
+            format!("{}-{:08x}-{}", s.id, self.nonce, s.episodes_started)
+        });
+        if let Some(c) = candidate {
+            s.slots[c] = Slot::Running { episode: episode_id.clone() };
+        }
+        let response = pb::ActResponse {
+            episode_id: episode_id.clone(),
+            step,
+            action: action.iter().map(convert::point_to_proto).collect(),
+            tangent_action: x,
+            generation: s.learner.status().generation,
+            candidate: candidate.map_or(0, |c| c as u32),
+        };
+        s.episodes.insert(
+            episode_id,
+            Episode { candidate, bases, next_step: step + 1, last: Some(response.clone()), last_seen: now },
+        );
+        Ok(ActedOwned { response, action: Some(action), reference })
+    }
+
+    /// Returns the response, whether a generation completed, and the learner update to record.
+    pub(super) fn report_locked(&self, s: &mut Session, req: &pb::ReportReturnRequest) -> ServiceResult<Reported> {
+        s.expire(self.config.lease, Instant::now());
+        if let Some(i) = req.rewards.iter().position(|r| !r.is_finite()) {
+            return Err(ServiceError::invalid(format!("rewards[{i}] is not finite")));
+        }
+        let ret = match req.episode_return {
+            Some(r) => r,
+            None if !req.rewards.is_empty() => req.rewards.iter().sum(),
+            None => return Err(ServiceError::invalid("episode_return is missing and no rewards were given")),
+        };
+        if !ret.is_finite() {
+            return Err(ServiceError::invalid(format!("episode_return is not finite: {ret}")));
+        }
+        if matches!(s.learner, Learner::Power(_)) && ret < 0.0 {
+            return Err(ServiceError::invalid(format!("episode_return {ret} is negative; PoWER needs returns >= 0")));
+        }
+        let Some(ep) = s.episodes.get(&req.episode_id) else {
+            return Err(ServiceError::not_found(format!(
+                "episode '{}' not found in session '{}' (unknown, already reported, or expired after its lease)",
+                req.episode_id, s.id
+            )));
+        };
+        let candidate = ep.candidate;
+        let generation = ep.last.as_ref().map_or(0, |r| r.generation);
+        let mut update = None;
+        match candidate {
+            None => {
+                s.learner.tell(&[ret]).map_err(|e| ServiceError::invalid(format!("episode_return: {e}")))?;
+                s.episodes.remove(&req.episode_id);
+            }
+            Some(c) => {
+                s.episodes.remove(&req.episode_id);
+                s.slots[c] = Slot::Done { episode_return: ret };
+                if s.slots.iter().all(|x| matches!(x, Slot::Done { .. })) {
+                    let returns: Vec<f64> = s
+                        .slots
+                        .iter()
+                        .map(|x| match x {
+                            Slot::Done { episode_return } => *episode_return,
+                            _ => unreachable!("all slots are done"),
+                        })
+                        .collect();
+                    s.learner
+                        .tell(&returns)
+                        .map_err(|e| ServiceError::new(Code::Internal, format!("learner update: {e}")))?;
+                    s.reset_slots();
+                    update = Some(pb::LearnerUpdate {
+                        session_id: s.id.clone(),
+                        status: Some(s.status()),
+                        mean: s.learner.mean().as_slice().to_vec(),
+                        returns,
+                        time_unix_ns: now_ns(),
+                    });
+                }
+            }
+        }
+        let advanced = update.is_some() || candidate.is_none();
+        let response = pb::ReportReturnResponse { status: Some(s.status()), generation_advanced: advanced };
+        Ok(Reported { response, update, generation, episode_return: ret })
+    }
+}

@@ -1,0 +1,227 @@
+//! The handle: a cheap, cloneable [`Recorder`] that sends encoded messages to the writer thread.
+
+use super::*;
+use std::fs;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, Sender, SyncSender};
+use std::sync::{Arc, Mutex, PoisonError, RwLock};
+use std::thread::JoinHandle;
+
+/// A cheap, cloneable, thread-safe handle on one recording; `record` never blocks the caller on
+/// I/O.
+///
+/// When the last handle is dropped without [`Recorder::finish`], the drop finishes the
+/// recording (and waits for the writer thread), so the files are complete.
+#[derive(Clone)]
+pub struct Recorder {
+    pub(super) inner: Arc<Inner>,
+}
+
+impl std::fmt::Debug for Recorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Recorder").field("files", &self.files()).finish_non_exhaustive()
+    }
+}
+
+pub(super) enum Command {
+    Message { topic: Topic, log_time_ns: u64, data: Vec<u8> },
+    Flush(SyncSender<Result<(), RecordError>>),
+    Finish(SyncSender<Result<(), RecordError>>),
+    Abandon(SyncSender<()>),
+}
+
+/// State shared by the handles and the writer thread.
+#[derive(Default)]
+pub(super) struct Shared {
+    pub(super) files: Mutex<Vec<PathBuf>>,
+    pub(super) messages: AtomicU64,
+    pub(super) dropped: AtomicU64,
+}
+
+impl Shared {
+    pub(super) fn summary(&self) -> RecordSummary {
+        RecordSummary {
+            files: self.files.lock().unwrap_or_else(PoisonError::into_inner).clone(),
+            messages: self.messages.load(Ordering::Relaxed),
+            dropped: self.dropped.load(Ordering::Relaxed),
+        }
+    }
+
+    pub(super) fn drop_messages(&self, n: u64) {
+        self.dropped.fetch_add(n, Ordering::Relaxed);
+    }
+}
+
+pub(super) enum Lifecycle {
+    Open,
+    Finished,
+    Abandoned,
+}
+
+pub(super) struct Inner {
+    /// `None` once finished or abandoned. `record` holds the read lock while it sends, so no
+    /// message can slip in after the `Finish` command.
+    pub(super) tx: RwLock<Option<Sender<Command>>>,
+    pub(super) closed: AtomicBool,
+    pub(super) shared: Arc<Shared>,
+    pub(super) lifecycle: Mutex<Lifecycle>,
+    pub(super) thread: Mutex<Option<JoinHandle<()>>>,
+}
+
+impl Recorder {
+    /// Creates `config.dir`, opens the first file `grl-<UTC timestamp>-<pid>-000.mcap` (with the
+    /// schemas and channels already flushed to disk) and spawns the writer thread.
+    pub fn start(config: RecorderConfig) -> Result<Recorder, RecordError> {
+        fs::create_dir_all(&config.dir)?;
+        let shared = Arc::new(Shared::default());
+        let mut writer = WriterThread::new(config, Arc::clone(&shared));
+        writer.file = Some(writer.open_file()?);
+        let (tx, rx) = mpsc::channel();
+        let thread = std::thread::Builder::new().name("grl-recorder".into()).spawn(move || writer.run(rx))?;
+        Ok(Recorder {
+            inner: Arc::new(Inner {
+                tx: RwLock::new(Some(tx)),
+                closed: AtomicBool::new(false),
+                shared,
+                lifecycle: Mutex::new(Lifecycle::Open),
+                thread: Mutex::new(Some(thread)),
+            }),
+        })
+    }
+
+    /// Records `msg` on `topic` with log and publish time `log_time_ns` (nanoseconds since the
+    /// Unix epoch). Encodes on the caller's thread and hands the bytes to the writer thread;
+    /// never blocks on I/O and never fails. After [`Recorder::finish`] the message is dropped
+    /// (with a warning) and counted in [`RecordSummary::dropped`].
+    pub fn record<M: prost::Message>(&self, topic: Topic, log_time_ns: u64, msg: &M) {
+        if self.inner.closed.load(Ordering::Relaxed) {
+            self.inner.dropped_after_close();
+            return;
+        }
+        self.record_encoded(topic, log_time_ns, msg.encode_to_vec());
+    }
+
+    /// Like [`Recorder::record`] for a message already encoded as the topic's schema type.
+    pub fn record_encoded(&self, topic: Topic, log_time_ns: u64, data: Vec<u8>) {
+        let sent = {
+            let tx = self.inner.tx.read().unwrap_or_else(PoisonError::into_inner);
+            tx.as_ref().is_some_and(|tx| tx.send(Command::Message { topic, log_time_ns, data }).is_ok())
+        };
+        if !sent {
+            self.inner.dropped_after_close();
+        }
+    }
+
+    /// Blocks until everything recorded so far is on disk: the current chunk is finished and
+    /// the file flushed and `fsync`ed. Returns the first write error since the previous flush,
+    /// if any (the messages concerned are counted as dropped). After [`Recorder::finish`]
+    /// everything is on disk already and this returns `Ok`; after
+    /// [`Recorder::abandon_for_test`] it returns [`RecordError::Closed`].
+    pub fn flush(&self) -> Result<(), RecordError> {
+        let (ack, done) = mpsc::sync_channel(1);
+        let sent = {
+            let tx = self.inner.tx.read().unwrap_or_else(PoisonError::into_inner);
+            tx.as_ref().map(|tx| tx.send(Command::Flush(ack)).is_ok())
+        };
+        match sent {
+            Some(true) => done.recv().map_err(|_| RecordError::Closed)?,
+            Some(false) => Err(RecordError::Closed),
+            // Closed: wait for a finish in progress (the lock is released before `lifecycle` is
+            // taken, the order `finish` takes them in).
+            None => match *self.inner.lifecycle.lock().unwrap_or_else(PoisonError::into_inner) {
+                Lifecycle::Finished => Ok(()),
+                Lifecycle::Open | Lifecycle::Abandoned => Err(RecordError::Closed),
+            },
+        }
+    }
+
+    /// Flushes, writes the summary and footer of the current file, closes it and stops the
+    /// writer thread. Later [`Recorder::record`] calls are dropped with a warning and counted in
+    /// [`RecordSummary::dropped`]. Idempotent: later calls return the summary again (with the
+    /// current `dropped` count) and write nothing. Returns the write error, if finishing the file
+    /// failed; [`RecordError::Closed`] after [`Recorder::abandon_for_test`].
+    pub fn finish(&self) -> Result<RecordSummary, RecordError> {
+        self.inner.finish()
+    }
+
+    /// Every file written so far (including the current one), in order.
+    pub fn files(&self) -> Vec<PathBuf> {
+        self.inner.shared.files.lock().unwrap_or_else(PoisonError::into_inner).clone()
+    }
+
+    /// Simulates a crash: stops the writer thread without finishing the current chunk, without
+    /// flushing the file buffer and without writing the summary/footer, as SIGKILL would. The
+    /// current file is left as it is on disk. Later calls behave as after `finish`, except that
+    /// [`Recorder::flush`] and [`Recorder::finish`] return [`RecordError::Closed`].
+    #[doc(hidden)]
+    pub fn abandon_for_test(&self) {
+        let mut lifecycle = self.inner.lifecycle.lock().unwrap_or_else(PoisonError::into_inner);
+        if !matches!(*lifecycle, Lifecycle::Open) {
+            return;
+        }
+        let (ack, done) = mpsc::sync_channel(1);
+        if let Some(tx) = self.inner.close_channel() {
+            let _ = tx.send(Command::Abandon(ack));
+            let _ = done.recv();
+        }
+        self.inner.join();
+        *lifecycle = Lifecycle::Abandoned;
+    }
+}
+
+impl Inner {
+    pub(super) fn dropped_after_close(&self) {
+        let n = self.shared.dropped.fetch_add(1, Ordering::Relaxed) + 1;
+        if n.is_power_of_two() {
+            tracing::warn!(dropped = n, "recorder is closed: dropping a recorded message");
+        }
+    }
+
+    /// Marks the recorder closed and takes the sender (so no later `record` reaches the thread).
+    pub(super) fn close_channel(&self) -> Option<Sender<Command>> {
+        self.closed.store(true, Ordering::Relaxed);
+        self.tx.write().unwrap_or_else(PoisonError::into_inner).take()
+    }
+
+    pub(super) fn join(&self) {
+        let handle = self.thread.lock().unwrap_or_else(PoisonError::into_inner).take();
+        if let Some(handle) = handle
+            && handle.join().is_err()
+        {
+            tracing::error!("the recorder's writer thread panicked");
+        }
+    }
+
+    pub(super) fn finish(&self) -> Result<RecordSummary, RecordError> {
+        let mut lifecycle = self.lifecycle.lock().unwrap_or_else(PoisonError::into_inner);
+        match *lifecycle {
+            Lifecycle::Finished => return Ok(self.shared.summary()),
+            Lifecycle::Abandoned => return Err(RecordError::Closed),
+            Lifecycle::Open => {}
+        }
+        let (ack, done) = mpsc::sync_channel(1);
+        let result = match self.close_channel() {
+            Some(tx) => match tx.send(Command::Finish(ack)) {
+                Ok(()) => done.recv().unwrap_or(Err(RecordError::Closed)),
+                Err(_) => Err(RecordError::Closed),
+            },
+            None => Err(RecordError::Closed),
+        };
+        self.join();
+        *lifecycle = Lifecycle::Finished;
+        result.map(|()| self.shared.summary())
+    }
+}
+
+impl Drop for Inner {
+    fn drop(&mut self) {
+        let open = matches!(*self.lifecycle.lock().unwrap_or_else(PoisonError::into_inner), Lifecycle::Open);
+        if open {
+            match self.finish() {
+                Ok(summary) => tracing::info!(?summary, "recorder dropped: recording finished"),
+                Err(e) => tracing::error!(error = %e, "recorder dropped: finishing the recording failed"),
+            }
+        }
+    }
+}
