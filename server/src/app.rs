@@ -100,19 +100,24 @@ pub struct ServerOptions {
     pub config: ServerConfig,
     /// Continue the sessions of this checkpoint file.
     pub resume: Option<PathBuf>,
-    /// Use this dashboard instead of starting one from `config.dashboard`.
+    /// Use this dashboard instead of starting one from `config.dashboard` (it is finished at
+    /// shutdown like one the server started).
     pub dashboard: Option<Dashboard>,
+    /// Write checkpoints (to `config.checkpoint_path()`: periodic, after generations, on
+    /// `Checkpoint` and at shutdown). Off, nothing is written and the `Checkpoint` RPC answers
+    /// `FAILED_PRECONDITION`.
+    pub checkpoints: bool,
 }
 
 impl ServerOptions {
     /// A server with these settings, nothing resumed.
     #[must_use]
     pub fn new(config: ServerConfig) -> Self {
-        ServerOptions { config, resume: None, dashboard: None }
+        ServerOptions { config, resume: None, dashboard: None, checkpoints: true }
     }
 
     /// An embedded server for one process: gRPC on `127.0.0.1:0`, Zenoh peer on
-    /// `tcp/127.0.0.1:0`, no recording, no checkpoint file, no dashboard unless given.
+    /// `tcp/127.0.0.1:0`, no recording, no checkpoints, no dashboard unless given.
     #[must_use]
     pub fn loopback() -> Self {
         let mut config = ServerConfig::default();
@@ -123,7 +128,7 @@ impl ServerOptions {
         config.zenoh.connect.clear();
         config.recording.enabled = false;
         config.sessions.checkpoint_interval_secs = 0.0;
-        ServerOptions { config, resume: None, dashboard: None }
+        ServerOptions { config, resume: None, dashboard: None, checkpoints: false }
     }
 }
 
@@ -177,7 +182,7 @@ fn create_dir(dir: &Path, what: &'static str) -> Result<(), AppError> {
 /// The first step that fails, as an [`AppError`]; nothing started by earlier steps is left
 /// running (the recorder is finished, listeners are closed).
 pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
-    let ServerOptions { config, resume, dashboard } = options;
+    let ServerOptions { config, resume, dashboard, checkpoints } = options;
     let grpc_listener = if config.grpc.enabled {
         let addr = config.grpc.listen;
         Some(tokio::net::TcpListener::bind(addr).await.map_err(|source| AppError::Bind { addr, source })?)
@@ -185,11 +190,11 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
         None
     };
 
-    let checkpoint_path = config.checkpoint_path();
-    if let Some(parent) = checkpoint_path.parent() {
+    let checkpoint_path = checkpoints.then(|| config.checkpoint_path());
+    if let Some(parent) = checkpoint_path.as_deref().and_then(Path::parent) {
         create_dir(parent, "checkpoint")?;
     }
-    if resume.is_none() && checkpoint_path.exists() {
+    if let Some(checkpoint_path) = checkpoint_path.as_ref().filter(|p| resume.is_none() && p.exists()) {
         tracing::warn!(
             "{} exists and will be overwritten once this run has sessions; use --resume {} to continue it",
             checkpoint_path.display(),
@@ -245,7 +250,7 @@ async fn assemble(
     config: &ServerConfig,
     resume: Option<&Path>,
     grpc_listener: Option<tokio::net::TcpListener>,
-    checkpoint_path: PathBuf,
+    checkpoint_path: Option<PathBuf>,
     recorder: Option<Recorder>,
     dashboard: Option<Dashboard>,
 ) -> Result<RunningServer, AppError> {
@@ -258,7 +263,7 @@ async fn assemble(
     }
     let engine_config = EngineConfig {
         lease: Duration::from_secs_f64(config.sessions.lease_secs),
-        checkpoint_path: Some(checkpoint_path),
+        checkpoint_path,
         checkpoint_on_generation: config.sessions.checkpoint_on_generation,
         max_sessions: config.sessions.max_sessions,
         observers,
@@ -304,7 +309,8 @@ async fn assemble(
         });
     }
 
-    let periodic = (config.sessions.checkpoint_interval_secs > 0.0).then(|| {
+    let checkpoints = engine.checkpoint_path().is_some();
+    let periodic = (checkpoints && config.sessions.checkpoint_interval_secs > 0.0).then(|| {
         let (engine, had_sessions) = (Arc::clone(&engine), Arc::clone(&had_sessions));
         let every = Duration::from_secs_f64(config.sessions.checkpoint_interval_secs);
         tokio::spawn(async move {
@@ -435,7 +441,9 @@ impl RunningServer {
             tracing::warn!("transports did not stop within {DRAIN_TIMEOUT:?}; continuing shutdown");
             transports.abort_all();
         }
-        checkpoint(&self.engine, &self.had_sessions, "final").await;
+        if self.engine.checkpoint_path().is_some() {
+            checkpoint(&self.engine, &self.had_sessions, "final").await;
+        }
 
         let mut summary = ShutdownSummary::default();
         if let Some(d) = self.dashboard.take() {

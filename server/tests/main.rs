@@ -2,6 +2,7 @@
 //!
 //! One test binary for the crate (every binary links the whole dependency tree); each module
 //! is one topic:
+//! - `app`
 //! - `dashboard`
 //! - `engine`
 //! - `grl_vs_gpp`
@@ -13,6 +14,7 @@
 //! - `transports`
 //! - `zenoh`
 
+mod app;
 mod dashboard;
 mod engine;
 mod grl_vs_gpp;

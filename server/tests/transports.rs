@@ -8,11 +8,10 @@ use grl_client::zenoh::ZenohClient;
 use grl_client::{ClientError, GrlClient, code};
 use grl_manifold::{Component, ComponentPoint, Manifold, Product, Spd, SpdMatrix, Sphere3, UnitQuat};
 use grl_proto::v1 as pb;
+use grl_server::app::{self, RunningServer, ServerOptions};
 use grl_server::convert::{point_from_proto, point_to_proto};
-use grl_server::engine::{Engine, EngineConfig};
+use grl_server::engine::Engine;
 use grl_server::parameterization::{ActionMap, ComponentParam, LocalBase};
-use grl_server::service::GrlService;
-use grl_server::transport::zenoh::{ZenohServer, ZenohSettings};
 use prost::Message;
 use std::sync::Arc;
 use std::time::Duration;
@@ -23,49 +22,30 @@ const LEASE: Duration = Duration::from_millis(600);
 /// The servers' request limit in these tests.
 const MAX_BYTES: usize = 64 * 1024;
 
-/// An engine served over gRPC and Zenoh on ephemeral loopback ports.
+/// An engine served over gRPC and Zenoh on ephemeral loopback ports, started as every server
+/// is (`grl_server::app`).
 struct Servers {
     engine: Arc<Engine>,
     grpc_addr: String,
-    zenoh: Option<ZenohServer>,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    server: RunningServer,
 }
 
 impl Servers {
     async fn start() -> Servers {
-        let engine = Arc::new(Engine::new(EngineConfig { lease: LEASE, ..EngineConfig::default() }));
-        let service: Arc<dyn GrlService> = engine.clone();
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let grpc_addr = listener.local_addr().unwrap().to_string();
-        let (stop, rx) = tokio::sync::oneshot::channel::<()>();
-        let svc = service.clone();
-        tokio::spawn(async move {
-            grl_server::transport::grpc::serve_with_listener(svc, listener, MAX_BYTES, async move {
-                let _ = rx.await;
-            })
-            .await
-            .unwrap();
-        });
-        let settings = ZenohSettings {
-            listen: vec!["tcp/127.0.0.1:0".into()],
-            max_message_bytes: MAX_BYTES,
-            ..ZenohSettings::default()
-        };
-        let zenoh = grl_server::transport::zenoh::start(service, &settings).await.unwrap();
-        Servers { engine, grpc_addr, zenoh: Some(zenoh), stop: Some(stop) }
+        let mut options = ServerOptions::loopback();
+        options.config.sessions.lease_secs = LEASE.as_secs_f64();
+        options.config.grpc.max_message_bytes = MAX_BYTES;
+        options.config.zenoh.max_message_bytes = MAX_BYTES;
+        let server = app::start(options).await.unwrap();
+        Servers { engine: server.engine().clone(), grpc_addr: server.grpc_addr().unwrap().to_string(), server }
     }
 
     fn zenoh_endpoints(&self) -> Vec<String> {
-        self.zenoh.as_ref().unwrap().locators().to_vec()
+        self.server.zenoh_locators().to_vec()
     }
 
-    async fn stop(mut self) {
-        if let Some(s) = self.stop.take() {
-            let _ = s.send(());
-        }
-        if let Some(z) = self.zenoh.take() {
-            z.close().await.unwrap();
-        }
+    async fn stop(self) {
+        self.server.shutdown().await.unwrap();
     }
 }
 

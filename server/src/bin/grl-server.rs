@@ -245,7 +245,7 @@ impl Signals {
 
 async fn run(cli: Cli, config: ServerConfig) -> anyhow::Result<()> {
     let mut signals = Signals::install()?;
-    let options = ServerOptions { config: config.clone(), resume: cli.resume.clone(), dashboard: None };
+    let options = ServerOptions { resume: cli.resume.clone(), ..ServerOptions::new(config.clone()) };
     let mut server = app::start(options).await.map_err(|e| match e {
         app::AppError::Bind { .. } => anyhow::anyhow!("{e} (use --grpc-listen ADDR, or --no-grpc)"),
         e => e.into(),

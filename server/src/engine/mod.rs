@@ -119,6 +119,12 @@ impl Engine {
         }
     }
 
+    /// Where checkpoints are written (`None`: checkpoints are off).
+    #[must_use]
+    pub fn checkpoint_path(&self) -> Option<&std::path::Path> {
+        self.config.checkpoint_path.as_deref()
+    }
+
     fn observe_session(&self, change: SessionChange, info: &pb::SessionInfo) {
         let time = now_ns();
         for o in &self.config.observers {
