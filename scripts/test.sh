@@ -56,6 +56,19 @@ else
   stage "cargo test build, linted by clippy -D warnings"
   cargo test --workspace --all-targets --profile test --locked --no-run
 fi
+# The light client stays light: a robot bridge or a simulator links it without the server.
+stage "grl-client dependency tree (default features)"
+tree="$(cargo tree -p grl-client --edges normal --locked)"
+lines=$(printf '%s\n' "$tree" | wc -l)
+echo "   $lines lines (limit 150)"
+if (( lines > 150 )) || printf '%s\n' "$tree" | grep -Eq '(^|[ │├└─])(rerun|mcap|plotters|clap|grl-server) v'; then
+  echo "grl-client pulls too much:" >&2; printf '%s\n' "$tree" >&2; exit 1
+fi
+# The feature-reduced builds compile (checked, and linted, without building them for real).
+stage "cargo check: grl-server without default features, grl-client alone"
+cargo check -p grl-server --no-default-features --lib --bins --profile test --locked
+cargo check -p grl-client --all-targets --profile test --locked
+
 stage "cargo test (run)"
 cargo test --workspace --profile test --locked 2>&1 | tee "$log"
 # One closing line for the whole run (cargo prints one per test binary, the last often a doc-test

@@ -100,7 +100,7 @@ pub struct RunOutcome {
 
 fn one_point(resp: &pb::ActResponse) -> Result<ComponentPoint, RunError> {
     match resp.action.as_slice() {
-        [p] => point_from_proto(p, "action").map_err(RunError::Protocol),
+        [p] => point_from_proto(p, "action").map_err(|e| RunError::Protocol(e.to_string())),
         other => Err(RunError::Protocol(format!("expected one action component, got {}", other.len()))),
     }
 }
@@ -271,7 +271,8 @@ async fn evaluate_mean<C: GrlClient>(
     spec: &pb::SessionSpec,
     info: &pb::SessionInfo,
 ) -> Result<Evaluation, RunError> {
-    let (features, _) = features_from_proto(spec.policy.as_ref(), spec.horizon).map_err(RunError::Protocol)?;
+    let (features, _) =
+        features_from_proto(spec.policy.as_ref(), spec.horizon).map_err(|e| RunError::Protocol(e.to_string()))?;
     let policy =
         LinearPolicy::new(features, info.action_dim as usize).map_err(|e| RunError::Protocol(e.to_string()))?;
     let theta = info.mean.clone();

@@ -706,7 +706,7 @@ fn bad_input_is_a_typed_error_and_writes_nothing() {
 }
 
 /// How long writing a large experiment takes (prints, asserts nothing about time):
-/// `cargo test --release -p grl-client --test report -- --ignored --nocapture`.
+/// `cargo test --release -p grl-experiments --test integration report -- --ignored --nocapture`.
 #[test]
 #[ignore = "measurement, run by hand"]
 fn measure_write_time_of_a_large_experiment() {

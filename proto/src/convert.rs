@@ -1,13 +1,15 @@
 //! Between the wire points and spaces of [`crate::v1`] and the typed points of `grl-manifold`,
-//! with validation: every failure is a message that names the field (a server turns it into
-//! `INVALID_ARGUMENT`). Used by the server on every request and by clients that work with typed
+//! with validation: every failure is an [`Invalid`] whose message names the field (a server
+//! turns it into `INVALID_ARGUMENT`). Used by the server on every request and by clients that work with typed
 //! points, so both sides convert the same way.
 //!
 //! Layouts: a quaternion is scalar-first `(w, x, y, z)`; an SPD matrix is its `dim × dim` entries
 //! in row-major order; a Euclidean point is its values.
 
 use crate::v1 as pb;
-use grl_manifold::{Component, ComponentPoint, Euclidean, Product, Spd, SpdMatrix, SpdTransport, Sphere3, UnitQuat};
+use grl_manifold::{
+    Component, ComponentPoint, Euclidean, ManifoldError, Product, Spd, SpdMatrix, SpdTransport, Sphere3, UnitQuat,
+};
 use nalgebra::DVector;
 
 /// Largest SPD matrix size a session may use.
@@ -17,30 +19,96 @@ pub const MAX_EUCLIDEAN_DIM: u32 = 4096;
 /// Most components in an action or state space.
 pub const MAX_COMPONENTS: usize = 64;
 
-/// A validation failure: what was wrong, naming the field.
-pub type Invalid = String;
+/// Why a wire value cannot be used; the message names the field (e.g. `state[0]: quaternion is
+/// not unit: norm 2 (tolerance 0.000001)`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Invalid {
+    /// A required point or manifold is absent.
+    #[error("{field}: no {what} given")]
+    Missing {
+        /// The field, e.g. `state[1]`.
+        field: String,
+        /// `point` or `manifold`.
+        what: &'static str,
+    },
+    /// A manifold size outside its limit.
+    #[error("{field}: {what} dim must be in 1..={max}, got {got}")]
+    Dim {
+        /// The field.
+        field: String,
+        /// `SPD` or `Euclidean`.
+        what: &'static str,
+        /// The largest size allowed.
+        max: u32,
+        /// The size given.
+        got: u32,
+    },
+    /// A Euclidean value that is NaN or ±∞.
+    #[error("{field}: Euclidean value #{index} is not finite")]
+    NotFinite {
+        /// The field.
+        field: String,
+        /// Which value.
+        index: usize,
+    },
+    /// An SPD transport number the proto does not define.
+    #[error("{field}: unknown SPD transport {value}")]
+    UnknownTransport {
+        /// The field.
+        field: String,
+        /// The number given.
+        value: i32,
+    },
+    /// A value the manifold rejects: a non-unit quaternion, a non-SPD matrix, a point that does not
+    /// fit its component.
+    #[error("{field}: {source}")]
+    Manifold {
+        /// The field.
+        field: String,
+        /// The manifold's reason.
+        source: ManifoldError,
+    },
+    /// A spec the server cannot build from its parts (parameterization, policy, learner), with a
+    /// message that names the field.
+    #[error("{0}")]
+    Spec(String),
+}
+
+impl From<String> for Invalid {
+    fn from(message: String) -> Self {
+        Invalid::Spec(message)
+    }
+}
+
+impl From<&str> for Invalid {
+    fn from(message: &str) -> Self {
+        Invalid::Spec(message.to_string())
+    }
+}
+
+fn manifold(field: &str) -> impl FnOnce(ManifoldError) -> Invalid + '_ {
+    move |source| Invalid::Manifold { field: field.to_string(), source }
+}
 
 /// A wire point → a library point.
 pub fn point_from_proto(p: &pb::ManifoldPoint, field: &str) -> Result<ComponentPoint, Invalid> {
     match &p.point {
         Some(pb::manifold_point::Point::Quaternion(q)) => {
-            UnitQuat::try_new(q.w, q.x, q.y, q.z).map(ComponentPoint::Quat).map_err(|e| format!("{field}: {e}"))
+            UnitQuat::try_new(q.w, q.x, q.y, q.z).map(ComponentPoint::Quat).map_err(manifold(field))
         }
         Some(pb::manifold_point::Point::Spd(m)) => {
             if m.dim == 0 || m.dim > MAX_SPD_DIM {
-                return Err(format!("{field}: SPD dim must be in 1..={MAX_SPD_DIM}, got {}", m.dim));
+                return Err(Invalid::Dim { field: field.into(), what: "SPD", max: MAX_SPD_DIM, got: m.dim });
             }
-            SpdMatrix::try_from_row_major(m.dim as usize, &m.entries)
-                .map(ComponentPoint::Spd)
-                .map_err(|e| format!("{field}: {e}"))
+            SpdMatrix::try_from_row_major(m.dim as usize, &m.entries).map(ComponentPoint::Spd).map_err(manifold(field))
         }
         Some(pb::manifold_point::Point::Euclidean(v)) => {
             if let Some(i) = v.values.iter().position(|x| !x.is_finite()) {
-                return Err(format!("{field}: Euclidean value #{i} is not finite"));
+                return Err(Invalid::NotFinite { field: field.into(), index: i });
             }
             Ok(ComponentPoint::Vector(DVector::from_column_slice(&v.values)))
         }
-        None => Err(format!("{field}: no point given")),
+        None => Err(Invalid::Missing { field: field.into(), what: "point" }),
     }
 }
 
@@ -75,7 +143,7 @@ pub fn product_point_from_proto(
         .map(|(i, p)| point_from_proto(p, &format!("{field}[{i}]")))
         .collect::<Result<Vec<_>, _>>()?;
     if let Some(space) = space {
-        space.check_point(&pts).map_err(|e| format!("{field}: {e}"))?;
+        space.check_point(&pts).map_err(manifold(field))?;
     }
     Ok(pts)
 }
@@ -86,21 +154,26 @@ pub fn manifold_from_proto(m: Option<&pb::ManifoldSpec>, field: &str) -> Result<
         Some(pb::manifold_spec::Kind::Sphere3(_)) => Ok(Component::Sphere3(Sphere3)),
         Some(pb::manifold_spec::Kind::Spd(s)) => {
             if s.dim == 0 || s.dim > MAX_SPD_DIM {
-                return Err(format!("{field}: SPD dim must be in 1..={MAX_SPD_DIM}, got {}", s.dim));
+                return Err(Invalid::Dim { field: field.into(), what: "SPD", max: MAX_SPD_DIM, got: s.dim });
             }
             let transport = match pb::SpdTransport::try_from(s.transport) {
                 Ok(pb::SpdTransport::Parallel) => SpdTransport::Parallel,
                 Ok(pb::SpdTransport::PaperIsometry) => SpdTransport::PaperIsometry,
-                Err(_) => return Err(format!("{field}: unknown SPD transport {}", s.transport)),
+                Err(_) => return Err(Invalid::UnknownTransport { field: field.into(), value: s.transport }),
             };
             Ok(Component::Spd(Spd::with_transport(s.dim as usize, transport)))
         }
         Some(pb::manifold_spec::Kind::Euclidean(e)) => {
             if e.dim == 0 || e.dim > MAX_EUCLIDEAN_DIM {
-                return Err(format!("{field}: Euclidean dim must be in 1..={MAX_EUCLIDEAN_DIM}, got {}", e.dim));
+                return Err(Invalid::Dim {
+                    field: field.into(),
+                    what: "Euclidean",
+                    max: MAX_EUCLIDEAN_DIM,
+                    got: e.dim,
+                });
             }
             Ok(Component::Euclidean(Euclidean::new(e.dim as usize)))
         }
-        None => Err(format!("{field}: no manifold given")),
+        None => Err(Invalid::Missing { field: field.into(), what: "manifold" }),
     }
 }

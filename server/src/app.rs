@@ -20,8 +20,10 @@ use crate::dashboard::{Dashboard, DashboardError, DashboardStats};
 use crate::engine::{Engine, EngineConfig};
 use crate::observer::EngineObserver;
 use crate::record::{RecordError, RecordSummary, Recorder, RecorderConfig};
-use crate::service::GrlService;
-use crate::transport::{grpc, zenoh};
+use crate::service::{GrlService, ServiceError};
+#[cfg(feature = "zenoh")]
+use crate::transport::zenoh;
+use crate::transport::{ZenohError, grpc};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -66,16 +68,17 @@ pub enum AppError {
     #[error("cannot start the dashboard: {0}")]
     Dashboard(#[from] DashboardError),
     /// The checkpoint to resume from is missing or unusable.
-    #[error("cannot resume from {}: {message}", path.display())]
+    #[error("cannot resume from {}: {}", path.display(), source.message)]
     Resume {
         /// The checkpoint file.
         path: PathBuf,
-        /// The engine's reason.
-        message: String,
+        /// The engine's reason (`FAILED_PRECONDITION` for an unreadable file, `INVALID_ARGUMENT`
+        /// for one that is not a checkpoint of this format).
+        source: ServiceError,
     },
     /// The Zenoh transport could not start or failed.
     #[error("Zenoh: {0}")]
-    Zenoh(#[from] zenoh::ZenohError),
+    Zenoh(#[from] ZenohError),
     /// The gRPC transport failed while serving.
     #[error("gRPC: {0}")]
     Grpc(#[from] grpc::GrpcError),
@@ -271,7 +274,7 @@ async fn assemble(
     let (engine, resumed) = match resume {
         Some(from) => {
             let engine = Engine::resume(engine_config, from)
-                .map_err(|e| AppError::Resume { path: from.to_path_buf(), message: e.message })?;
+                .map_err(|source| AppError::Resume { path: from.to_path_buf(), source })?;
             let n = engine.list_sessions(grl_proto::v1::ListSessionsRequest {}).map_or(0, |r| r.sessions.len());
             (engine, n)
         }
@@ -291,6 +294,13 @@ async fn assemble(
 
     let mut transports = JoinSet::new();
     let mut zenoh_locators = Vec::new();
+    #[cfg(not(feature = "zenoh"))]
+    if config.zenoh.enabled {
+        return Err(AppError::Zenoh(ZenohError::Config(
+            "zenoh.enabled = true, but this grl-server was built without its `zenoh` feature".into(),
+        )));
+    }
+    #[cfg(feature = "zenoh")]
     if config.zenoh.enabled {
         let zenoh_server = zenoh::start(Arc::clone(&service), &config.zenoh).await?;
         zenoh_locators = zenoh_server.locators().to_vec();

@@ -104,7 +104,7 @@ impl Default for GrpcConfig {
 /// [`crate::transport::zenoh::serve`] takes. Keys: `enabled` (true), `mode` (`"peer"`, or
 /// `"client"`, `"router"`), `listen` (`["tcp/127.0.0.1:7447"]`), `connect` (`[]`),
 /// `multicast_scouting` (false), `max_message_bytes` (4 MiB).
-pub use crate::transport::zenoh::ZenohSettings as ZenohConfig;
+pub use crate::transport::ZenohSettings as ZenohConfig;
 
 /// The live Rerun dashboard (`[dashboard]`: `sink`, `url`, `listen`, `path`, `queue`,
 /// `memory_limit_mb`); see [`crate::dashboard`].
@@ -188,13 +188,52 @@ pub enum ConfigError {
         message: String,
     },
     /// The values parse but make no sense (e.g. a negative lease).
-    #[error("{}: {message}", .path.as_deref().map_or_else(|| "config".into(), |p| p.display().to_string()))]
+    #[error("{}: {source}", .path.as_deref().map_or_else(|| "config".into(), |p| p.display().to_string()))]
     Invalid {
         /// The file, if one was read.
         path: Option<PathBuf>,
         /// What was wrong, naming the key.
-        message: String,
+        source: SettingError,
     },
+}
+
+/// A setting whose value is out of range, naming the key ([`ServerConfig::validate`]).
+#[derive(Debug, thiserror::Error)]
+pub enum SettingError {
+    /// A count or size that must be positive is 0.
+    #[error("{key} must be > 0")]
+    Zero {
+        /// The key, e.g. `sessions.max_sessions`.
+        key: &'static str,
+    },
+    /// A duration in seconds outside 0.001 ..= 1e9 (or not 0 where 0 means off).
+    #[error("{key} is {value}; expected {}seconds between 0.001 and 1e9", zero_or_nothing(.zero_is_off))]
+    Seconds {
+        /// The key.
+        key: &'static str,
+        /// The value given.
+        value: f64,
+        /// Whether 0 (off) is allowed.
+        zero_is_off: bool,
+    },
+    /// The `[zenoh]` section cannot make a Zenoh configuration.
+    #[error("[zenoh] {0}")]
+    Zenoh(#[from] crate::transport::ZenohError),
+    /// The setting needs a part this server was built without.
+    #[error("{what} needs grl-server's `{feature}` feature, which this build does not have")]
+    NotBuilt {
+        /// The cargo feature.
+        feature: &'static str,
+        /// The setting that needs it.
+        what: &'static str,
+    },
+    /// The `[dashboard]` section names an unusable sink or rate.
+    #[error("[dashboard] {0}")]
+    Dashboard(#[from] crate::dashboard::DashboardError),
+}
+
+fn zero_or_nothing(zero_is_off: &bool) -> &'static str {
+    if *zero_is_off { "0 (off) or " } else { "" }
 }
 
 impl ServerConfig {
@@ -209,7 +248,7 @@ impl ServerConfig {
     pub fn load(path: Option<&Path>) -> Result<ServerConfig, ConfigError> {
         let Some(path) = path else {
             let config = ServerConfig::default();
-            config.validate().map_err(|message| ConfigError::Invalid { path: None, message })?;
+            config.validate().map_err(|source| ConfigError::Invalid { path: None, source })?;
             return Ok(config);
         };
         let text =
@@ -218,7 +257,7 @@ impl ServerConfig {
             ConfigError::Parse { line, column, message, .. } => {
                 ConfigError::Parse { path: path.to_path_buf(), line, column, message }
             }
-            ConfigError::Invalid { message, .. } => ConfigError::Invalid { path: Some(path.to_path_buf()), message },
+            ConfigError::Invalid { source, .. } => ConfigError::Invalid { path: Some(path.to_path_buf()), source },
             read @ ConfigError::Read { .. } => read,
         })?;
         Ok(config)
@@ -241,7 +280,7 @@ impl ServerConfig {
             }
             ConfigError::Parse { path: PathBuf::from("<config>"), line, column, message }
         })?;
-        config.validate().map_err(|message| ConfigError::Invalid { path: None, message })?;
+        config.validate().map_err(|source| ConfigError::Invalid { path: None, source })?;
         Ok(config)
     }
 
@@ -250,38 +289,50 @@ impl ServerConfig {
     ///
     /// # Errors
     ///
-    /// A message naming the first bad key and its value.
-    pub fn validate(&self) -> Result<(), String> {
+    /// The first bad key, with its value.
+    pub fn validate(&self) -> Result<(), SettingError> {
         if self.grpc.max_message_bytes == 0 {
-            return Err("grpc.max_message_bytes must be > 0".into());
+            return Err(SettingError::Zero { key: "grpc.max_message_bytes" });
         }
         if self.zenoh.enabled {
-            crate::transport::zenoh::zenoh_config(&self.zenoh).map_err(|e| format!("[zenoh] {e}"))?;
+            #[cfg(feature = "zenoh")]
+            crate::transport::zenoh::zenoh_config(&self.zenoh)?;
+            #[cfg(not(feature = "zenoh"))]
+            return Err(SettingError::NotBuilt { feature: "zenoh", what: "zenoh.enabled = true" });
         }
         // Both become `Duration`s: between 1 ms and 1e9 s (about 30 years).
         let usable = |x: f64| (1e-3..=1e9).contains(&x);
         if !usable(self.sessions.lease_secs) {
-            return Err(format!(
-                "sessions.lease_secs is {}; expected seconds between 0.001 and 1e9",
-                self.sessions.lease_secs
-            ));
+            return Err(SettingError::Seconds {
+                key: "sessions.lease_secs",
+                value: self.sessions.lease_secs,
+                zero_is_off: false,
+            });
         }
         let interval = self.sessions.checkpoint_interval_secs;
         if !(interval == 0.0 || usable(interval)) {
-            return Err(format!(
-                "sessions.checkpoint_interval_secs is {interval}; expected 0 (off) or seconds between 0.001 and 1e9"
-            ));
+            return Err(SettingError::Seconds {
+                key: "sessions.checkpoint_interval_secs",
+                value: interval,
+                zero_is_off: true,
+            });
         }
         if self.sessions.max_sessions == 0 {
-            return Err("sessions.max_sessions must be > 0".into());
+            return Err(SettingError::Zero { key: "sessions.max_sessions" });
         }
         if self.recording.max_file_mb == 0 {
-            return Err("recording.max_file_mb must be > 0".into());
+            return Err(SettingError::Zero { key: "recording.max_file_mb" });
         }
         if self.recording.flush_interval_ms == 0 {
-            return Err("recording.flush_interval_ms must be > 0".into());
+            return Err(SettingError::Zero { key: "recording.flush_interval_ms" });
         }
-        self.dashboard.resolve().map_err(|e| format!("[dashboard] {e}"))?;
+        let sink = self.dashboard.resolve()?;
+        #[cfg(not(feature = "dashboard"))]
+        if sink != crate::dashboard::DashboardSink::Off {
+            return Err(SettingError::NotBuilt { feature: "dashboard", what: "a dashboard sink" });
+        }
+        #[cfg(feature = "dashboard")]
+        let _ = sink;
         Ok(())
     }
 

@@ -23,7 +23,7 @@ fn spd_base(base: Option<&pb::SpdMatrix>, c: &Component, field: &str) -> Result<
     match base {
         None => match origin(c) {
             ComponentPoint::Spd(s) => Ok(s),
-            _ => Err(format!("{field}: an SPD base needs an SPD component")),
+            _ => Err(Invalid::from(format!("{field}: an SPD base needs an SPD component"))),
         },
         Some(m) => match point_from_proto(
             &pb::ManifoldPoint { point: Some(pb::manifold_point::Point::Spd(m.clone())) },
@@ -41,7 +41,7 @@ fn floor_or_default(floor: f64, field: &str) -> Result<f64, Invalid> {
     } else if floor.is_finite() && floor > 0.0 {
         Ok(floor)
     } else {
-        Err(format!("{field}: floor must be positive and finite, got {floor}"))
+        Err(Invalid::from(format!("{field}: floor must be positive and finite, got {floor}")))
     }
 }
 
@@ -80,7 +80,8 @@ pub fn param_from_proto(
         }
         Kind::Gpp(g) => ComponentParam::Gpp {
             base: match &g.base {
-                Some(q) => UnitQuat::try_new(q.w, q.x, q.y, q.z).map_err(|e| format!("{field}.gpp.base: {e}"))?,
+                Some(q) => UnitQuat::try_new(q.w, q.x, q.y, q.z)
+                    .map_err(|e| Invalid::from(format!("{field}.gpp.base: {e}")))?,
                 None => UnitQuat::identity(),
             },
         },
@@ -109,26 +110,32 @@ pub fn features_from_proto(
         None => Err("spec.policy: a server-side learner needs a policy (one_hot, rbf_time or state)".into()),
         Some(F::OneHot(o)) => {
             if o.n == 0 || o.n > MAX_FEATURES {
-                return Err(format!("spec.policy.one_hot.n must be in 1..={MAX_FEATURES}, got {}", o.n));
+                return Err(Invalid::from(format!("spec.policy.one_hot.n must be in 1..={MAX_FEATURES}, got {}", o.n)));
             }
             Ok((Features::OneHot { n: o.n as usize }, None))
         }
         Some(F::RbfTime(r)) => {
             if r.n == 0 || r.n > MAX_FEATURES {
-                return Err(format!("spec.policy.rbf_time.n must be in 1..={MAX_FEATURES}, got {}", r.n));
+                return Err(Invalid::from(format!(
+                    "spec.policy.rbf_time.n must be in 1..={MAX_FEATURES}, got {}",
+                    r.n
+                )));
             }
             if horizon == 0 {
                 return Err("spec.horizon: rbf_time features need the episode length (horizon > 0)".into());
             }
             let width = if r.width == 0.0 { 0.5 / r.n as f64 } else { r.width };
             if !(width.is_finite() && width > 0.0) {
-                return Err(format!("spec.policy.rbf_time.width must be positive and finite, got {}", r.width));
+                return Err(Invalid::from(format!(
+                    "spec.policy.rbf_time.width must be positive and finite, got {}",
+                    r.width
+                )));
             }
             Ok((Features::RbfTime { n: r.n as usize, width }, None))
         }
         Some(F::State(s)) => {
             if s.state_space.is_empty() || s.state_space.len() > MAX_COMPONENTS {
-                return Err(format!("spec.policy.state.state_space needs 1..={MAX_COMPONENTS} parts"));
+                return Err(Invalid::from(format!("spec.policy.state.state_space needs 1..={MAX_COMPONENTS} parts")));
             }
             let comps = s
                 .state_space
@@ -154,7 +161,7 @@ fn mean0(v: &[f64]) -> Option<Vec<f64>> {
 /// A wire learner → a learner over `dim` parameters.
 pub fn learner_from_proto(l: Option<&pb::LearnerSpec>, dim: usize, seed: u64) -> Result<Learner, Invalid> {
     use pb::learner_spec::Kind;
-    let err = |e: crate::learner::LearnerError| format!("spec.learner: {e}");
+    let err = |e: crate::learner::LearnerError| Invalid::from(format!("spec.learner: {e}"));
     match l.and_then(|l| l.kind.as_ref()) {
         None => Err("spec.learner: no learner given (cmaes, power or external)".into()),
         Some(Kind::External(_)) => Ok(Learner::External(External::new())),

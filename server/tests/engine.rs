@@ -1,26 +1,16 @@
 //! The engine's session semantics, called in-process (the transport tests repeat the key
 //! scenarios over gRPC and Zenoh).
 
-use grl_client::spec::{self, spd, sphere3 as s3};
-use grl_manifold::{Component, ComponentPoint, Manifold, Product, Spd, SpdMatrix, Sphere3, UnitQuat};
+use grl_client::spec::spd;
+use grl_manifold::{ComponentPoint, Manifold, UnitQuat};
 use grl_proto::v1 as pb;
 use grl_server::convert::{point_from_proto, point_to_proto};
 use grl_server::engine::{Engine, EngineConfig};
-use grl_server::parameterization::{ActionMap, ComponentParam, LocalBase};
 use grl_server::service::{Code, GrlService};
 use prost::Message;
 use std::time::Duration;
 
-const TARGETS: usize = 3;
-
-fn targets() -> Vec<UnitQuat> {
-    (0..TARGETS).map(|k| UnitQuat::from_axis_angle([1.0, k as f64, 0.5], 0.4 + 0.3 * k as f64).unwrap()).collect()
-}
-
-/// A CMA-ES session over one S³ component with G-RL, one-hot over the targets.
-fn cmaes_spec(seed: u64) -> pb::SessionSpec {
-    spec::wahba_cmaes("wahba", TARGETS as u32, seed)
-}
+use crate::support::{TARGETS, cmaes_spec, external_s3_spd, quat, targets};
 
 fn create(e: &Engine, spec: pb::SessionSpec) -> pb::SessionInfo {
     e.create_session(pb::CreateSessionRequest { spec: Some(spec) }).unwrap().session.unwrap()
@@ -28,13 +18,6 @@ fn create(e: &Engine, spec: pb::SessionSpec) -> pb::SessionInfo {
 
 fn info(e: &Engine, id: &str) -> pb::SessionInfo {
     e.get_session(pb::GetSessionRequest { session_id: id.into() }).unwrap().session.unwrap()
-}
-
-fn quat(p: &pb::ManifoldPoint) -> UnitQuat {
-    match point_from_proto(p, "action").unwrap() {
-        ComponentPoint::Quat(q) => q,
-        other => panic!("{other:?}"),
-    }
 }
 
 /// Runs one whole episode; returns (episode id, return, candidate).
@@ -192,53 +175,9 @@ fn expired_episodes_hand_their_candidate_out_again() {
 fn external_sessions_map_client_actions_like_the_library() {
     let e = Engine::new(EngineConfig::default());
     let l0 = UnitQuat::from_axis_angle([0.0, 0.0, 1.0], 0.5).unwrap();
-    let spec = pb::SessionSpec {
-        name: "sb3".into(),
-        action_space: vec![
-            pb::ComponentSpec {
-                manifold: Some(s3()),
-                parameterization: Some(pb::Parameterization {
-                    kind: Some(pb::parameterization::Kind::Grl(pb::Grl {
-                        base: None,
-                        local: Some(pb::LocalBase {
-                            kind: Some(pb::local_base::Kind::PreviousAction(pb::PreviousActionBase {
-                                initial: Some(point_to_proto(&ComponentPoint::Quat(l0))),
-                            })),
-                        }),
-                    })),
-                }),
-            },
-            pb::ComponentSpec {
-                manifold: Some(spd(3)),
-                parameterization: Some(pb::Parameterization {
-                    kind: Some(pb::parameterization::Kind::Grl(pb::Grl {
-                        base: None,
-                        local: Some(pb::LocalBase {
-                            kind: Some(pb::local_base::Kind::PreviousAction(pb::PreviousActionBase { initial: None })),
-                        }),
-                    })),
-                }),
-            },
-        ],
-        learner: Some(pb::LearnerSpec { kind: Some(pb::learner_spec::Kind::External(pb::ExternalSpec {})) }),
-        ..Default::default()
-    };
+    let (spec, map) = external_s3_spd("sb3", l0);
     let s = create(&e, spec);
     assert_eq!(s.action_dim, 9);
-    let map = ActionMap::new(
-        Product::new(vec![Component::Sphere3(Sphere3), Component::Spd(Spd::new(3))]),
-        vec![
-            ComponentParam::Grl {
-                base: ComponentPoint::Quat(UnitQuat::identity()),
-                local: LocalBase::PreviousAction { initial: Some(ComponentPoint::Quat(l0)) },
-            },
-            ComponentParam::Grl {
-                base: ComponentPoint::Spd(SpdMatrix::identity(3)),
-                local: LocalBase::PreviousAction { initial: None },
-            },
-        ],
-    )
-    .unwrap();
     let mut bases = map.start_episode();
     let mut ep = String::new();
     for t in 0..5u32 {

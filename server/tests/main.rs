@@ -13,6 +13,7 @@
 //! - `record`
 //! - `transports`
 //! - `zenoh`
+//! - `support`: what the engine and transport tests share
 
 mod app;
 mod dashboard;
@@ -25,3 +26,5 @@ mod policy;
 mod record;
 mod transports;
 mod zenoh;
+
+mod support;

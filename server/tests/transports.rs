@@ -6,17 +6,17 @@ use grl_client::inprocess::InProcessClient;
 use grl_client::spec::{self, spd, sphere3 as s3};
 use grl_client::zenoh::ZenohClient;
 use grl_client::{ClientError, GrlClient, code};
-use grl_manifold::{Component, ComponentPoint, Manifold, Product, Spd, SpdMatrix, Sphere3, UnitQuat};
+use grl_manifold::{ComponentPoint, Manifold, UnitQuat};
 use grl_proto::v1 as pb;
 use grl_server::app::{self, RunningServer, ServerOptions};
-use grl_server::convert::{point_from_proto, point_to_proto};
+use grl_server::convert::point_from_proto;
 use grl_server::engine::Engine;
-use grl_server::parameterization::{ActionMap, ComponentParam, LocalBase};
 use prost::Message;
 use std::sync::Arc;
 use std::time::Duration;
 
-const TARGETS: usize = 3;
+use crate::support::{cmaes_spec, external_s3_spd, quat, targets};
+
 /// Short, so the expiry scenario is quick; long enough for every other scenario's episodes.
 const LEASE: Duration = Duration::from_millis(600);
 /// The servers' request limit in these tests.
@@ -46,21 +46,6 @@ impl Servers {
 
     async fn stop(self) {
         self.server.shutdown().await.unwrap();
-    }
-}
-
-fn targets() -> Vec<UnitQuat> {
-    (0..TARGETS).map(|k| UnitQuat::from_axis_angle([1.0, k as f64, 0.5], 0.4 + 0.3 * k as f64).unwrap()).collect()
-}
-
-fn cmaes_spec(seed: u64) -> pb::SessionSpec {
-    spec::wahba_cmaes("wahba", TARGETS as u32, seed)
-}
-
-fn quat(p: &pb::ManifoldPoint) -> UnitQuat {
-    match point_from_proto(p, "action").unwrap() {
-        ComponentPoint::Quat(q) => q,
-        other => panic!("{other:?}"),
     }
 }
 
@@ -140,33 +125,8 @@ async fn concurrent_episodes_advance_generations<C: GrlClient + 'static>(c: Arc<
 /// An external session maps the client's tangent actions exactly as the library does.
 async fn external_session_maps_like_the_library<C: GrlClient + 'static>(c: Arc<C>) {
     let l0 = UnitQuat::from_axis_angle([0.0, 0.0, 1.0], 0.5).unwrap();
-    let spec = pb::SessionSpec {
-        name: "external".into(),
-        action_space: vec![
-            pb::ComponentSpec {
-                manifold: Some(s3()),
-                parameterization: Some(spec::grl_previous_action(Some(point_to_proto(&ComponentPoint::Quat(l0))))),
-            },
-            pb::ComponentSpec { manifold: Some(spd(3)), parameterization: Some(spec::grl_previous_action(None)) },
-        ],
-        learner: Some(spec::external()),
-        ..Default::default()
-    };
+    let (spec, map) = external_s3_spd("external", l0);
     let s = create(&*c, spec).await;
-    let map = ActionMap::new(
-        Product::new(vec![Component::Sphere3(Sphere3), Component::Spd(Spd::new(3))]),
-        vec![
-            ComponentParam::Grl {
-                base: ComponentPoint::Quat(UnitQuat::identity()),
-                local: LocalBase::PreviousAction { initial: Some(ComponentPoint::Quat(l0)) },
-            },
-            ComponentParam::Grl {
-                base: ComponentPoint::Spd(SpdMatrix::identity(3)),
-                local: LocalBase::PreviousAction { initial: None },
-            },
-        ],
-    )
-    .unwrap();
     let mut bases = map.start_episode();
     let mut ep = String::new();
     for t in 0..4u32 {

@@ -192,3 +192,18 @@ def test_calls_are_counted(client):
     for _ in range(3):
         client.echo()
     assert client.calls["echo"] - before == 3
+
+
+def test_every_proto_status_code_has_its_exception_class():
+    """The proto's StatusCode enum is the one list of server codes: each maps to its own
+    StatusError subclass, with the gRPC name in the message."""
+    from grl_client import errors
+    from grl_client._gen import grl_pb2
+
+    codes = {v.number: v.name for v in grl_pb2.DESCRIPTOR.enum_types_by_name["StatusCode"].values}
+    assert codes.pop(0) == "STATUS_CODE_OK"
+    assert sorted(codes) == [3, 5, 8, 9, 13, 14]
+    for number, name in codes.items():
+        err = errors.status_error(number, "why")
+        assert type(err) is not errors.StatusError and err.CODE == number, name
+        assert str(err) == f"{name.removeprefix('STATUS_CODE_')}: why"

@@ -243,8 +243,36 @@ impl Signals {
     }
 }
 
+/// The endpoints this configuration exposes beyond the machine (not loopback).
+fn exposed_endpoints(config: &ServerConfig) -> Vec<String> {
+    let mut exposed = Vec::new();
+    if config.grpc.enabled && !config.grpc.listen.ip().is_loopback() {
+        exposed.push(format!("gRPC {}", config.grpc.listen));
+    }
+    if config.zenoh.enabled {
+        for endpoint in &config.zenoh.listen {
+            // `tcp/HOST:PORT` (an optional `#…` suffix holds link options).
+            let addr = endpoint.split('#').next().unwrap_or_default();
+            let host_port = addr.split_once('/').map_or(addr, |(_, rest)| rest);
+            let host = host_port.rsplit_once(':').map_or(host_port, |(h, _)| h);
+            let host = host.trim_start_matches('[').trim_end_matches(']');
+            let loopback = host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback());
+            if !loopback {
+                exposed.push(format!("Zenoh {endpoint}"));
+            }
+        }
+    }
+    exposed
+}
+
 async fn run(cli: Cli, config: ServerConfig) -> anyhow::Result<()> {
     let mut signals = Signals::install()?;
+    for endpoint in exposed_endpoints(&config) {
+        tracing::warn!(
+            "{endpoint} is reachable from other machines and this server has no TLS or authentication yet: \
+             anyone who reaches it can read, change and close every session"
+        );
+    }
     let options = ServerOptions { resume: cli.resume.clone(), ..ServerOptions::new(config.clone()) };
     let mut server = app::start(options).await.map_err(|e| match e {
         app::AppError::Bind { .. } => anyhow::anyhow!("{e} (use --grpc-listen ADDR, or --no-grpc)"),
@@ -325,5 +353,26 @@ fn main() -> ExitCode {
             eprintln!("grl-server: error: {e:#}");
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_non_loopback_endpoints_are_exposed() {
+        let mut c = ServerConfig::default();
+        c.grpc.enabled = true;
+        c.zenoh.enabled = true;
+        c.grpc.listen = "127.0.0.1:50051".parse().unwrap();
+        c.zenoh.listen = vec!["tcp/127.0.0.1:7447".into(), "tcp/[::1]:7448".into(), "tcp/localhost:7449".into()];
+        assert!(exposed_endpoints(&c).is_empty(), "{:?}", exposed_endpoints(&c));
+        c.grpc.listen = "198.18.0.1:50051".parse().unwrap();
+        c.zenoh.listen = vec!["tcp/0.0.0.0:7447".into(), "tcp/127.0.0.1:7448".into()];
+        assert_eq!(exposed_endpoints(&c), vec!["gRPC 198.18.0.1:50051".to_string(), "Zenoh tcp/0.0.0.0:7447".into()]);
+        c.grpc.enabled = false;
+        c.zenoh.enabled = false;
+        assert!(exposed_endpoints(&c).is_empty(), "disabled transports expose nothing");
     }
 }

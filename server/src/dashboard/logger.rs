@@ -1,10 +1,8 @@
 //! The logging thread: turns [`Event`]s into Rerun archetypes (see the module docs of
 //! [`crate::dashboard`] for the entity paths, timelines and drawings).
 
-use super::{
-    ACTION_COLOR, ActDrawing, BOX_HALF_SIZES, COMPONENT_SPACING, Command, Counters, Event, FLAT_HALF_SIZE,
-    REFERENCE_COLOR,
-};
+use super::handle::{ActDrawing, Command, Counters, Event};
+use super::{ACTION_COLOR, BOX_HALF_SIZES, COMPONENT_SPACING, FLAT_HALF_SIZE, REFERENCE_COLOR};
 use crate::observer::SessionChange;
 use grl_manifold::{ComponentPoint, SpdMatrix, UnitQuat};
 use grl_proto::v1 as pb;

@@ -104,7 +104,7 @@ fn lock(s: &Mutex<Session>) -> MutexGuard<'_, Session> {
 }
 
 fn invalid(e: Invalid) -> ServiceError {
-    ServiceError::invalid(e)
+    ServiceError::invalid(e.to_string())
 }
 
 impl Engine {
@@ -147,7 +147,7 @@ impl Engine {
     /// Builds a session from its spec (no side effects).
     fn build_session(&self, spec: &pb::SessionSpec) -> Result<Session, Invalid> {
         if spec.action_space.is_empty() || spec.action_space.len() > convert::MAX_COMPONENTS {
-            return Err(format!("spec.action_space needs 1..={} components", convert::MAX_COMPONENTS));
+            return Err(Invalid::from(format!("spec.action_space needs 1..={} components", convert::MAX_COMPONENTS)));
         }
         let mut comps = Vec::new();
         let mut params = Vec::new();
@@ -161,25 +161,27 @@ impl Engine {
             )?);
             comps.push(m);
         }
-        let map = ActionMap::new(Product::new(comps), params).map_err(|e| format!("spec.action_space: {e}"))?;
+        let map = ActionMap::new(Product::new(comps), params)
+            .map_err(|e| Invalid::from(format!("spec.action_space: {e}")))?;
         let external =
             matches!(spec.learner.as_ref().and_then(|l| l.kind.as_ref()), Some(pb::learner_spec::Kind::External(_)));
         let (policy, encoder, dim) = if external {
             (None, None, 0)
         } else {
             let (features, state) = convert::features_from_proto(spec.policy.as_ref(), spec.horizon)?;
-            let policy = LinearPolicy::new(features, map.input_dim()).map_err(|e| format!("spec.policy: {e}"))?;
+            let policy =
+                LinearPolicy::new(features, map.input_dim()).map_err(|e| Invalid::from(format!("spec.policy: {e}")))?;
             if policy.n_params() > convert::MAX_POLICY_PARAMS {
-                return Err(format!(
+                return Err(Invalid::from(format!(
                     "spec.policy: {} parameters exceed the limit of {}",
                     policy.n_params(),
                     convert::MAX_POLICY_PARAMS
-                ));
+                )));
             }
             let encoder = state
                 .map(|(space, base)| StateEncoder::new(space, base))
                 .transpose()
-                .map_err(|e| format!("spec.policy.state: {e}"))?;
+                .map_err(|e| Invalid::from(format!("spec.policy.state: {e}")))?;
             let n = policy.n_params();
             (Some(policy), encoder, n)
         };

@@ -6,7 +6,11 @@ use grl_proto::keys::Op;
 use prost::Message;
 
 pub mod grpc;
+#[cfg(feature = "zenoh")]
 pub mod zenoh;
+mod zenoh_settings;
+
+pub use zenoh_settings::{ZenohError, ZenohSettings};
 
 pub use grl_proto::DEFAULT_MAX_MESSAGE_BYTES;
 

@@ -53,7 +53,7 @@
 //! `#[tokio::test(flavor = "multi_thread")]`).
 
 use crate::service::{GrlService, ServiceError, ServiceResult};
-use crate::transport::{DEFAULT_MAX_MESSAGE_BYTES, dispatch};
+use crate::transport::dispatch;
 use grl_proto::keys::{self, Op};
 use prost::Message;
 use std::future::Future;
@@ -63,61 +63,7 @@ use zenoh::bytes::Encoding;
 use zenoh::config::EndPoint;
 use zenoh::query::{Query, Queryable};
 
-/// The settings of the Zenoh transport (the `[zenoh]` table of the server configuration).
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ZenohSettings {
-    /// Whether the server serves Zenoh at all ([`serve`] only waits for shutdown when off).
-    pub enabled: bool,
-    /// Zenoh mode: `"peer"` (default), `"client"` (join a router or peer given in `connect`), or
-    /// `"router"` (act as a router other servers and workers connect to).
-    pub mode: String,
-    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (port 0: any free port). Not used in
-    /// client mode.
-    pub listen: Vec<String>,
-    /// Endpoints to connect to (routers or peers), e.g. `tcp/10.0.0.5:7447`.
-    pub connect: Vec<String>,
-    /// Whether to discover other zenoh nodes by UDP multicast (off: only explicit endpoints).
-    pub multicast_scouting: bool,
-    /// Largest accepted request payload, in bytes; bigger requests get `RESOURCE_EXHAUSTED`.
-    pub max_message_bytes: usize,
-}
-
-impl Default for ZenohSettings {
-    fn default() -> Self {
-        ZenohSettings {
-            enabled: true,
-            mode: "peer".to_string(),
-            listen: vec!["tcp/127.0.0.1:7447".to_string()],
-            connect: Vec::new(),
-            multicast_scouting: false,
-            max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
-        }
-    }
-}
-
-/// Why the Zenoh transport could not be configured, started or stopped.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum ZenohError {
-    /// A setting is invalid (unknown mode, malformed or unsupported endpoint, zero limit); the
-    /// message names the setting and the value.
-    #[error("invalid zenoh settings: {0}")]
-    Config(String),
-    /// Zenoh could not open the session (e.g. the listen address is in use).
-    #[error("cannot open the zenoh session: {0}")]
-    Open(String),
-    /// Zenoh could not declare the queryable.
-    #[error("cannot declare the zenoh queryable on '{key}': {message}")]
-    Declare {
-        /// The key expression.
-        key: String,
-        /// Zenoh's error.
-        message: String,
-    },
-    /// Zenoh reported an error while closing the session.
-    #[error("cannot close the zenoh session: {0}")]
-    Close(String),
-}
+pub use super::zenoh_settings::{ZenohError, ZenohSettings};
 
 /// The only link protocol compiled into the build (`zenoh` with `transport_tcp`).
 const PROTOCOL: &str = "tcp";

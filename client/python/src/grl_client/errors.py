@@ -9,22 +9,26 @@ server uses, see ``proto/grl/v1/grl.proto`` ``Error``); ``TransportError`` means
 
 from __future__ import annotations
 
-# gRPC status codes (https://grpc.github.io/grpc/core/md_doc_statuscodes.html).
-OK = 0
+from ._gen import grl_pb2 as _pb
+
+# The codes the server answers with come from the proto's ``StatusCode`` enum (the list the Rust
+# crates use too); the other gRPC status codes
+# (https://grpc.github.io/grpc/core/md_doc_statuscodes.html) only come from gRPC itself.
+OK = _pb.STATUS_CODE_OK
 CANCELLED = 1
 UNKNOWN = 2
-INVALID_ARGUMENT = 3
+INVALID_ARGUMENT = _pb.STATUS_CODE_INVALID_ARGUMENT
 DEADLINE_EXCEEDED = 4
-NOT_FOUND = 5
+NOT_FOUND = _pb.STATUS_CODE_NOT_FOUND
 ALREADY_EXISTS = 6
 PERMISSION_DENIED = 7
-RESOURCE_EXHAUSTED = 8
-FAILED_PRECONDITION = 9
+RESOURCE_EXHAUSTED = _pb.STATUS_CODE_RESOURCE_EXHAUSTED
+FAILED_PRECONDITION = _pb.STATUS_CODE_FAILED_PRECONDITION
 ABORTED = 10
 OUT_OF_RANGE = 11
 UNIMPLEMENTED = 12
-INTERNAL = 13
-UNAVAILABLE = 14
+INTERNAL = _pb.STATUS_CODE_INTERNAL
+UNAVAILABLE = _pb.STATUS_CODE_UNAVAILABLE
 
 
 class GrlError(Exception):

@@ -1,0 +1,28 @@
+//! # grl-robot-bridge: G-RL on a Techman TM5-900
+//!
+//! The bridge is a rollout worker for a real robot: it asks a G-RL server for an action
+//! (`grl-client`, the light client — nothing of the server is linked), turns it into a TM
+//! script, sends it to the robot's Listen node, waits for the motion to finish, observes, and
+//! reports the return. This crate is being built in layers; what is here now:
+//!
+//! - [`codec`]: the TM external-script framing `$HEADER,LEN,DATA,*CS\r\n` — encoding, a
+//!   streaming decoder that takes TCP reads however they are split, typed errors with the
+//!   controller's `CPERR` codes, every size bounded before it is allocated;
+//! - [`messages`]: what the packets carry — scripts and their replies (`TMSCT`), Listen-node and
+//!   queue-tag status (`TMSTA`), protocol errors (`CPERR`), Ethernet Slave reads (`TMSVR`);
+//! - [`envelope`]: the safety envelope — tilt from home, rotation and translation per step, a
+//!   position box, speeds; an action outside is clamped or refused, and only a checked
+//!   [`envelope::SafePose`] can become a motion script;
+//! - [`script`]: the scripts sent per step (`PTP` to a safe pose, then `QueueTag`) and the
+//!   immediate `StopAndClearBuffer()` / `ScriptExit()`;
+//! - [`pose`]: TM poses (mm, degrees, `R = Rz·Ry·Rx`) ⇄ positions in metres and unit
+//!   quaternions, through rotation matrices.
+//!
+//! The TM5-900's kinematics are `grl_manifold::tm5`, shared with the simulated tasks.
+#![deny(missing_docs)]
+
+pub mod codec;
+pub mod envelope;
+pub mod messages;
+pub mod pose;
+pub mod script;

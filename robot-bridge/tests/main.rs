@@ -1,0 +1,10 @@
+//! Tests of `grl-robot-bridge`, one binary:
+//! - `codec`: the framing against the manual's packets, property tests of the streaming decoder;
+//! - `envelope`: the safety envelope and the scripts it guards;
+//! - `messages`: scripts, status, protocol errors and Ethernet Slave reads, both ways;
+//! - `pose`: TM's (Rx, Ry, Rz) ⇄ rotation matrices and quaternions, the gimbal lock.
+
+mod codec;
+mod envelope;
+mod messages;
+mod pose;
