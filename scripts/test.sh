@@ -64,10 +64,11 @@ echo "   $lines lines (limit 150)"
 if (( lines > 150 )) || printf '%s\n' "$tree" | grep -Eq '(^|[ │├└─])(rerun|mcap|plotters|clap|grl-server) v'; then
   echo "grl-client pulls too much:" >&2; printf '%s\n' "$tree" >&2; exit 1
 fi
-# The feature-reduced builds compile (checked, and linted, without building them for real).
+# The feature-reduced builds compile (checked, and linted, without building them for real; not
+# in the test profile, which would bring in the dev-dependencies and with them every feature).
 stage "cargo check: grl-server without default features, grl-client alone"
-cargo check -p grl-server --no-default-features --lib --bins --profile test --locked
-cargo check -p grl-client --all-targets --profile test --locked
+cargo check -p grl-server --no-default-features --lib --bins --locked
+cargo check -p grl-client --lib --locked
 
 stage "cargo test (run)"
 cargo test --workspace --profile test --locked 2>&1 | tee "$log"

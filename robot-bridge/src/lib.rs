@@ -15,6 +15,8 @@
 //!   [`envelope::SafePose`] can become a motion script;
 //! - [`script`]: the scripts sent per step (`PTP` to a safe pose, then `QueueTag`) and the
 //!   immediate `StopAndClearBuffer()` / `ScriptExit()`;
+//! - [`listen_node`]: the controller's side as a state machine without I/O — the replies of a
+//!   TM5 in a running Listen node and its motion queue (the core of the coming `tm-emulator`);
 //! - [`pose`]: TM poses (mm, degrees, `R = Rz·Ry·Rx`) ⇄ positions in metres and unit
 //!   quaternions, through rotation matrices.
 //!
@@ -23,6 +25,7 @@
 
 pub mod codec;
 pub mod envelope;
+pub mod listen_node;
 pub mod messages;
 pub mod pose;
 pub mod script;

@@ -293,6 +293,7 @@ async fn assemble(
     };
 
     let mut transports = JoinSet::new();
+    #[cfg_attr(not(feature = "zenoh"), allow(unused_mut))]
     let mut zenoh_locators = Vec::new();
     #[cfg(not(feature = "zenoh"))]
     if config.zenoh.enabled {

@@ -1,0 +1,247 @@
+//! The controller side of the protocol, as a state machine without I/O: what a TM5 in a running
+//! Listen node answers to each packet, and what its motion queue does. The `tm-emulator` will
+//! put it behind TCP (ports 5890 / 5891) with the TM5-900's kinematics and time; tests drive it
+//! packet by packet.
+//!
+//! What it answers, as the controller does (Techman's manual and drivers):
+//! - `TMSCT <id>,<script>` inside the Listen node: `<id>,OK` once every line is queued or run,
+//!   `<id>,ERROR;l;…` (nothing run) when a line is not a command it knows; outside the node
+//!   `CPERR F1`. The id is echoed exactly; a request repeated with the same id and script gets
+//!   the same reply without running again (clients resend what got no answer).
+//! - `TMSTA 00`: `00,true,<node>` / `00,false,`; `TMSTA 01,<tag>`: `01,<tag>,true|false|none`;
+//!   another sub-command: `CPERR 04`. When a tag completes, `01,<tag>,true` is pushed unprompted.
+//! - `TMSVR <id>,12,<item>`: `Coord_Robot_Tool={x,y,z,Rx,Ry,Rz}`; an unknown item: mode 0 `04,NotExist`.
+//! - A packet the codec refuses: `CPERR 01`/`02`/`03`/`04` ([`crate::codec::CodecError::cperr`]).
+//!
+//! Motions are queued in order; [`ListenNode::complete_motions`] runs the queue (here at once;
+//! the emulator will take the move's time), which moves the tool pose and completes queue tags.
+//! `StopAndClearBuffer()` empties the queue at once; `ScriptExit()` leaves the Listen node.
+
+use crate::codec::{CodecError, Header, Packet};
+use crate::messages::{
+    ProtocolError, Script, ScriptOutcome, ScriptReply, StatusReply, StatusRequest, SvrRead, SvrReply, TagState,
+};
+use crate::pose::TmPose;
+use crate::script::MAX_QUEUE_TAG;
+use std::collections::{HashMap, VecDeque};
+
+/// One queued motion.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Motion {
+    /// Move to this pose (`PTP("CPP", …)` or `Line("CPP", …)`).
+    To(TmPose),
+    /// Mark the point of the queue that `QueueTag(n)` names.
+    Tag(u8),
+}
+
+/// A parsed script line.
+#[derive(Debug, Clone, PartialEq)]
+enum Command {
+    Motion(Motion),
+    Stop,
+    Exit,
+    /// Accepted and without effect here (e.g. `ChangeBase("RobotBase")`, `WaitQueueTag`).
+    NoOp,
+}
+
+/// Most replies remembered for de-duplicating resent requests.
+const MAX_REMEMBERED: usize = 64;
+
+/// The controller's state (see the module docs).
+#[derive(Debug, Clone)]
+pub struct ListenNode {
+    name: String,
+    active: bool,
+    pose: TmPose,
+    queue: VecDeque<Motion>,
+    tags: HashMap<u8, TagState>,
+    replies: VecDeque<(String, String, Packet)>,
+}
+
+impl ListenNode {
+    /// A controller in the Listen node `name` (e.g. `Listen1`) with the tool at `pose`.
+    #[must_use]
+    pub fn new(name: impl Into<String>, pose: TmPose) -> ListenNode {
+        ListenNode {
+            name: name.into(),
+            active: true,
+            pose,
+            queue: VecDeque::new(),
+            tags: HashMap::new(),
+            replies: VecDeque::new(),
+        }
+    }
+
+    /// The greeting the controller sends unprompted on entering the node: `0,<node>`.
+    #[must_use]
+    pub fn greeting(&self) -> Packet {
+        Packet::new(Header::Tmsct, format!("0,{}", self.name))
+    }
+
+    /// Whether the flow is in the Listen node.
+    #[must_use]
+    pub fn is_active(&self) -> bool {
+        self.active
+    }
+
+    /// Enters the Listen node again (after `ScriptExit()`): the operator restarted the flow.
+    pub fn enter(&mut self) {
+        self.active = true;
+    }
+
+    /// The tool pose now.
+    #[must_use]
+    pub fn pose(&self) -> &TmPose {
+        &self.pose
+    }
+
+    /// Motions waiting.
+    #[must_use]
+    pub fn queued(&self) -> &VecDeque<Motion> {
+        &self.queue
+    }
+
+    /// The answer to one decoded packet (or to a codec error).
+    pub fn handle(&mut self, packet: Result<Packet, CodecError>) -> Vec<Packet> {
+        let p = match packet {
+            Ok(p) => p,
+            Err(e) => return vec![Packet::new(Header::Cperr, e.cperr())],
+        };
+        match p.header {
+            Header::Tmsct => vec![self.script(&p)],
+            Header::Tmsta => vec![self.status(&p)],
+            Header::Tmsvr => vec![self.svr(&p)],
+            Header::Cperr => vec![ProtocolError::Header.to_packet()],
+        }
+    }
+
+    fn script(&mut self, p: &Packet) -> Packet {
+        let Ok(script) = Script::from_packet(p) else { return ProtocolError::Data.to_packet() };
+        if let Some((_, _, reply)) = self.replies.iter().find(|(id, s, _)| *id == script.id && *s == script.script) {
+            return reply.clone();
+        }
+        // Outside the Listen node every script is refused, the immediate commands too.
+        if !self.active {
+            return ProtocolError::NotInListenNode.to_packet();
+        }
+        let mut commands = Vec::new();
+        let mut bad = Vec::new();
+        for (i, line) in script.script.split("\r\n").enumerate() {
+            match parse_line(line) {
+                Some(c) => commands.push(c),
+                None => bad.push(u32::try_from(i + 1).unwrap_or(u32::MAX)),
+            }
+        }
+        let outcome = if bad.is_empty() {
+            for c in commands {
+                match c {
+                    Command::Motion(m) => self.queue.push_back(m),
+                    Command::Stop => {
+                        self.queue.clear();
+                        for state in self.tags.values_mut() {
+                            if *state == TagState::Pending {
+                                *state = TagState::Unknown;
+                            }
+                        }
+                    }
+                    Command::Exit => {
+                        self.queue.clear();
+                        self.active = false;
+                    }
+                    Command::NoOp => {}
+                }
+            }
+            for m in &self.queue {
+                if let Motion::Tag(t) = m {
+                    self.tags.insert(*t, TagState::Pending);
+                }
+            }
+            ScriptOutcome::Ok { warnings: vec![] }
+        } else {
+            ScriptOutcome::Error { lines: bad }
+        };
+        let reply = ScriptReply { id: script.id.clone(), outcome }.to_packet();
+        self.replies.push_back((script.id, script.script, reply.clone()));
+        if self.replies.len() > MAX_REMEMBERED {
+            self.replies.pop_front();
+        }
+        reply
+    }
+
+    fn status(&self, p: &Packet) -> Packet {
+        match StatusRequest::from_packet(p) {
+            Ok(StatusRequest::ListenNode) => {
+                StatusReply::ListenNode { active: self.active, message: self.name.clone() }.to_packet()
+            }
+            Ok(StatusRequest::QueueTag(tag)) => {
+                let state =
+                    u8::try_from(tag).ok().and_then(|t| self.tags.get(&t)).copied().unwrap_or(TagState::Unknown);
+                StatusReply::QueueTag { tag, state }.to_packet()
+            }
+            Err(_) => ProtocolError::Data.to_packet(),
+        }
+    }
+
+    fn svr(&self, p: &Packet) -> Packet {
+        match SvrRead::from_packet(p) {
+            Ok(Some(read)) if read.item == "Coord_Robot_Tool" => {
+                SvrReply::Value { id: read.id, item: read.item, values: self.pose.values().to_vec() }.to_packet()
+            }
+            Ok(Some(read)) => {
+                SvrReply::Response { id: read.id, code: "04".into(), text: "NotExist".into() }.to_packet()
+            }
+            Ok(None) => {
+                let id = p.data.split(',').next().unwrap_or_default().to_string();
+                SvrReply::Response { id, code: "06".into(), text: "ModeError".into() }.to_packet()
+            }
+            Err(_) => ProtocolError::Data.to_packet(),
+        }
+    }
+
+    /// Runs every queued motion: the tool ends at the last pose, each tag completes in order, and
+    /// the pushes `01,<tag>,true` (tag in two digits) are returned.
+    pub fn complete_motions(&mut self) -> Vec<Packet> {
+        let mut pushed = Vec::new();
+        while let Some(m) = self.queue.pop_front() {
+            match m {
+                Motion::To(pose) => self.pose = pose,
+                Motion::Tag(t) => {
+                    self.tags.insert(t, TagState::Done);
+                    // Written with two digits, as the manual's push for tag 1: `01,01,true`.
+                    pushed.push(Packet::new(Header::Tmsta, format!("01,{t:02},true")));
+                }
+            }
+        }
+        pushed
+    }
+}
+
+/// One script line as a command, `None` for a line this controller does not know.
+fn parse_line(line: &str) -> Option<Command> {
+    let line = line.trim();
+    if line.is_empty() {
+        return Some(Command::NoOp);
+    }
+    let (name, args) = line.strip_suffix(')')?.split_once('(')?;
+    let args: Vec<&str> = if args.trim().is_empty() { vec![] } else { args.split(',').map(str::trim).collect() };
+    match name.trim() {
+        "PTP" | "Line" => {
+            if args.first() != Some(&"\"CPP\"") || args.len() < 7 {
+                return None;
+            }
+            let v: Vec<f64> = args[1..7].iter().map(|a| a.parse().ok()).collect::<Option<_>>()?;
+            if v.iter().any(|x| !x.is_finite()) {
+                return None;
+            }
+            Some(Command::Motion(Motion::To(TmPose::from_values(v.try_into().ok()?))))
+        }
+        "QueueTag" => {
+            let tag: u8 = args.first()?.parse().ok()?;
+            (1..=MAX_QUEUE_TAG).contains(&tag).then_some(Command::Motion(Motion::Tag(tag)))
+        }
+        "StopAndClearBuffer" if args.is_empty() => Some(Command::Stop),
+        "ScriptExit" if args.is_empty() => Some(Command::Exit),
+        "ChangeBase" | "WaitQueueTag" => Some(Command::NoOp),
+        _ => None,
+    }
+}
