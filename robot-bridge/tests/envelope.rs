@@ -8,7 +8,8 @@ use grl_robot_bridge::script::{self, MotionSettings, ScriptError};
 use nalgebra::{Vector3, Vector4};
 use proptest::prelude::*;
 
-fn config(on_violation: OnViolation) -> EnvelopeConfig {
+/// The envelope the tests use (also by `listen_node`).
+pub fn config(on_violation: OnViolation) -> EnvelopeConfig {
     EnvelopeConfig {
         // Tool pointing down.
         home: UnitQuat::from_axis_angle([1.0, 0.0, 0.0], std::f64::consts::FRAC_PI_2).unwrap(),

@@ -54,18 +54,8 @@ fn errors_name_their_lines_and_run_nothing() {
 
 #[test]
 fn a_step_script_moves_the_tool_and_completes_its_tag() {
-    let env = Envelope::new(EnvelopeConfig {
-        home: TmPose::from_values([0.0, 0.0, 0.0, 180.0, 0.0, 90.0]).orientation().unwrap(),
-        max_tilt_deg: 20.0,
-        max_step_deg: 5.0,
-        max_step_mm: 10.0,
-        box_min_mm: [300.0, -200.0, 200.0],
-        box_max_mm: [600.0, 200.0, 500.0],
-        max_deg_per_s: 30.0,
-        max_mm_per_s: 100.0,
-        on_violation: OnViolation::Clamp,
-    })
-    .unwrap();
+    let home = TmPose::from_values([0.0, 0.0, 0.0, 180.0, 0.0, 90.0]).orientation().unwrap();
+    let env = Envelope::new(EnvelopeConfig { home, ..crate::envelope::config(OnViolation::Clamp) }).unwrap();
     let start = env.home_at([417.5, -122.3, 343.9]).unwrap();
     let tilt = UnitQuat::from_axis_angle([1.0, 0.0, 0.0], 0.05).unwrap().mul(start.orientation());
     let target = TmPose::from_position_orientation(start.position_mm() / 1000.0, &tilt);
