@@ -5,9 +5,11 @@
 //! - `geometry`
 //! - `manifold_laws`
 //! - `reference_values`
+//! - `tm5_pose`
 //! - `vectorize_and_errors`
 
 mod geometry;
 mod manifold_laws;
 mod reference_values;
+mod tm5_pose;
 mod vectorize_and_errors;
