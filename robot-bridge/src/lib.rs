@@ -17,6 +17,8 @@
 //!   immediate `StopAndClearBuffer()` / `ScriptExit()`;
 //! - [`listen_node`]: the controller's side as a state machine without I/O — the replies of a
 //!   TM5 in a running Listen node and its motion queue (the core of the coming `tm-emulator`);
+//! - [`plate`]: the simulated ball-in-a-hole task — a plate on the tool, a ball rolling under
+//!   the tilt of gravity, a rim and a hole; pure and deterministic;
 //! - [`pose`]: TM poses (mm, degrees, `R = Rz·Ry·Rx`) ⇄ positions in metres and unit
 //!   quaternions, through rotation matrices.
 //!
@@ -27,5 +29,6 @@ pub mod codec;
 pub mod envelope;
 pub mod listen_node;
 pub mod messages;
+pub mod plate;
 pub mod pose;
 pub mod script;
