@@ -255,8 +255,13 @@ fn check_session_id(op: Op, id: &str) -> ClientResult<()> {
     }
 }
 
-/// The client-mode config: connect to `endpoints`, no listening, no multicast scouting.
-fn client_config(endpoints: &[String]) -> ClientResult<zenoh::Config> {
+/// The client-mode config [`ZenohClient::connect`] opens: connect to `endpoints`, no listening,
+/// no multicast scouting, no admin space. Public so that a worker can open its own session the
+/// same way (e.g. a robot bridge subscribing to a camera).
+///
+/// # Errors
+/// [`ClientError::Transport`] for no endpoint or a malformed one (only `tcp/` is compiled in).
+pub fn client_config(endpoints: &[String]) -> ClientResult<zenoh::Config> {
     if endpoints.is_empty() {
         return Err(ClientError::Transport("no zenoh endpoint given (e.g. tcp/127.0.0.1:7447)".into()));
     }

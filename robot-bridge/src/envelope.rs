@@ -150,8 +150,10 @@ pub fn rotation_angle_deg(a: &UnitQuat, b: &UnitQuat) -> f64 {
     (2.0 * a.antipodal_dist(b)).to_degrees()
 }
 
-/// The orientation `t` of the way from `a` to `b` along the (shorter) geodesic, `t ∈ [0, 1]`.
-fn toward(a: &UnitQuat, b: &UnitQuat, t: f64) -> UnitQuat {
+/// The orientation `t` of the way from `a` to `b` along the (shorter) geodesic, `t ∈ [0, 1]`:
+/// `Exp_a(t · Log_a(b))` with `b` on `a`'s hemisphere (slerp).
+#[must_use]
+pub fn toward(a: &UnitQuat, b: &UnitQuat, t: f64) -> UnitQuat {
     let b = b.to_hemisphere_of(a);
     match Sphere3.log(a, &b) {
         Ok(v) => Sphere3.exp(a, &(v * t)).unwrap_or(*a),
@@ -247,6 +249,33 @@ impl Envelope {
             orientation: c.home,
             position_mm: p,
         })
+    }
+
+    /// A pose the robot is observed at (e.g. when the bridge starts or reconnects): it must be
+    /// within the tilt limit and the box; it is never clamped — a robot outside must be jogged
+    /// back by the operator.
+    ///
+    /// # Errors
+    /// [`Violation::NonFinite`], or [`Violation::Outside`] with the limits it breaks.
+    pub fn admit(&self, observed: &TmPose) -> Result<SafePose, Violation> {
+        if observed.values().iter().any(|x| !x.is_finite()) {
+            return Err(Violation::NonFinite("observed pose"));
+        }
+        let q = observed.orientation().map_err(|_| Violation::NonFinite("observed orientation"))?;
+        let p = pose_mm(observed);
+        let c = &self.config;
+        let mut limits = Vec::new();
+        if rotation_angle_deg(&c.home, &q) > c.max_tilt_deg {
+            limits.push(Limit::Tilt);
+        }
+        if (0..3).any(|i| p[i] < c.box_min_mm[i] || p[i] > c.box_max_mm[i]) {
+            limits.push(Limit::Box);
+        }
+        if limits.is_empty() {
+            Ok(SafePose { pose: *observed, orientation: q, position_mm: p })
+        } else {
+            Err(Violation::Outside { limits })
+        }
     }
 
     /// Checks the move from `from` (the last pose sent) to `target` in `duration_s`: inside, it

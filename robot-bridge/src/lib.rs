@@ -3,32 +3,43 @@
 //! The bridge is a rollout worker for a real robot: it asks a G-RL server for an action
 //! (`grl-client`, the light client — nothing of the server is linked), turns it into a TM
 //! script, sends it to the robot's Listen node, waits for the motion to finish, observes, and
-//! reports the return. This crate is being built in layers; what is here now:
+//! reports the return. The crate holds two binaries, `grl-robot-bridge` (the worker) and
+//! `tm-emulator` (a TM5-900 in a running Listen node, with a ball on its plate), and:
 //!
 //! - [`codec`]: the TM external-script framing `$HEADER,LEN,DATA,*CS\r\n` — encoding, a
 //!   streaming decoder that takes TCP reads however they are split, typed errors with the
 //!   controller's `CPERR` codes, every size bounded before it is allocated;
 //! - [`messages`]: what the packets carry — scripts and their replies (`TMSCT`), Listen-node and
 //!   queue-tag status (`TMSTA`), protocol errors (`CPERR`), Ethernet Slave reads (`TMSVR`);
+//! - [`tm_client`]: asynchronous TCP clients of the Listen node (5890) and the Ethernet Slave
+//!   (5891) with timeouts, reconnection with backoff and typed errors;
 //! - [`envelope`]: the safety envelope — tilt from home, rotation and translation per step, a
 //!   position box, speeds; an action outside is clamped or refused, and only a checked
 //!   [`envelope::SafePose`] can become a motion script;
 //! - [`script`]: the scripts sent per step (`PTP` to a safe pose, then `QueueTag`) and the
 //!   immediate `StopAndClearBuffer()` / `ScriptExit()`;
-//! - [`listen_node`]: the controller's side as a state machine without I/O — the replies of a
-//!   TM5 in a running Listen node and its motion queue (the core of the coming `tm-emulator`);
-//! - [`plate`]: the simulated ball-in-a-hole task — a plate on the tool, a ball rolling under
-//!   the tilt of gravity, a rim and a hole; pure and deterministic;
+//! - [`camera`]: ball readings over Zenoh, fresh or an error;
+//! - [`bridge`]: the episode loop against the server, loss handling, greedy evaluation,
+//!   `--dry-run`; [`config`]: its TOML configuration;
+//! - [`listen_node`]: the controller's side as a state machine without I/O; [`world`]: that
+//!   state machine with the arm's motion in time and the [`plate`] (a ball rolling on the
+//!   tool's plate); [`emulator`]: the world behind TCP and Zenoh;
 //! - [`pose`]: TM poses (mm, degrees, `R = Rz·Ry·Rx`) ⇄ positions in metres and unit
 //!   quaternions, through rotation matrices.
 //!
 //! The TM5-900's kinematics are `grl_manifold::tm5`, shared with the simulated tasks.
 #![deny(missing_docs)]
 
+pub mod bridge;
+pub mod camera;
 pub mod codec;
+pub mod config;
+pub mod emulator;
 pub mod envelope;
 pub mod listen_node;
 pub mod messages;
 pub mod plate;
 pub mod pose;
 pub mod script;
+pub mod tm_client;
+pub mod world;

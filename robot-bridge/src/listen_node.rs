@@ -10,11 +10,12 @@
 //!   the same reply without running again (clients resend what got no answer).
 //! - `TMSTA 00`: `00,true,<node>` / `00,false,`; `TMSTA 01,<tag>`: `01,<tag>,true|false|none`;
 //!   another sub-command: `CPERR 04`. When a tag completes, `01,<tag>,true` is pushed unprompted.
-//! - `TMSVR <id>,12,<item>`: `Coord_Robot_Tool={x,y,z,Rx,Ry,Rz}`; an unknown item: mode 0 `04,NotExist`.
+//! - `TMSVR <id>,12,<item>`: `Coord_Robot_Tool={x,y,z,Rx,Ry,Rz}`, `Joint_Angle={j1,…,j6}` (when the
+//!   joints are known, [`ListenNode::set_state`]); an unknown item: mode 0 `04,NotExist`.
 //! - A packet the codec refuses: `CPERR 01`/`02`/`03`/`04` ([`crate::codec::CodecError::cperr`]).
 //!
-//! Motions are queued in order; [`ListenNode::complete_motions`] runs the queue (here at once;
-//! the emulator will take the move's time), which moves the tool pose and completes queue tags.
+//! Motions are queued in order; [`ListenNode::complete_motions`] runs the whole queue at once,
+//! while the emulator takes them one by one ([`ListenNode::pop_motion`]) and gives each its time.
 //! `StopAndClearBuffer()` empties the queue at once; `ScriptExit()` leaves the Listen node.
 
 use crate::codec::{CodecError, Header, Packet};
@@ -25,11 +26,33 @@ use crate::pose::TmPose;
 use crate::script::MAX_QUEUE_TAG;
 use std::collections::{HashMap, VecDeque};
 
+/// How a move is interpolated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Path {
+    /// `PTP`: in joint space.
+    Joint,
+    /// `Line`: a straight line of the tool.
+    Line,
+}
+
+/// A move to a Cartesian pose, as written in the script.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Move {
+    /// The target pose.
+    pub pose: TmPose,
+    /// `PTP` or `Line`.
+    pub path: Path,
+    /// Speed in percent of the maximum (`PTP`) — for `Line("CPP")` also a percentage.
+    pub speed_percent: f64,
+    /// Time to reach that speed, in milliseconds.
+    pub accel_ms: f64,
+}
+
 /// One queued motion.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Motion {
-    /// Move to this pose (`PTP("CPP", …)` or `Line("CPP", …)`).
-    To(TmPose),
+    /// Move to a pose (`PTP("CPP", …)` or `Line("CPP", …)`).
+    To(Move),
     /// Mark the point of the queue that `QueueTag(n)` names.
     Tag(u8),
 }
@@ -53,6 +76,7 @@ pub struct ListenNode {
     name: String,
     active: bool,
     pose: TmPose,
+    joints_deg: Option<[f64; 6]>,
     queue: VecDeque<Motion>,
     tags: HashMap<u8, TagState>,
     replies: VecDeque<(String, String, Packet)>,
@@ -66,6 +90,7 @@ impl ListenNode {
             name: name.into(),
             active: true,
             pose,
+            joints_deg: None,
             queue: VecDeque::new(),
             tags: HashMap::new(),
             replies: VecDeque::new(),
@@ -93,6 +118,42 @@ impl ListenNode {
     #[must_use]
     pub fn pose(&self) -> &TmPose {
         &self.pose
+    }
+
+    /// Sets where the arm is (the emulator, as a motion runs): the tool pose and, if known, the
+    /// joint angles in degrees (then `Joint_Angle` can be read).
+    pub fn set_state(&mut self, pose: TmPose, joints_deg: Option<[f64; 6]>) {
+        self.pose = pose;
+        self.joints_deg = joints_deg;
+    }
+
+    /// Takes the next queued motion, to run it (a [`Motion::Tag`] is done by
+    /// [`ListenNode::complete_tag`]).
+    pub fn pop_motion(&mut self) -> Option<Motion> {
+        self.queue.pop_front()
+    }
+
+    /// Marks queue tag `tag` done; the push `01,<tag>,true` to send (tag in two digits, as the
+    /// manual's push for tag 1: `01,01,true`).
+    pub fn complete_tag(&mut self, tag: u8) -> Packet {
+        self.tags.insert(tag, TagState::Done);
+        Packet::new(Header::Tmsta, format!("01,{tag:02},true"))
+    }
+
+    /// A motion failed (e.g. an unreachable pose): the project stops with an error, as TMflow's
+    /// does — the queue is cleared and the flow leaves the Listen node.
+    pub fn fault(&mut self) {
+        self.clear_queue();
+        self.active = false;
+    }
+
+    fn clear_queue(&mut self) {
+        self.queue.clear();
+        for state in self.tags.values_mut() {
+            if *state == TagState::Pending {
+                *state = TagState::Unknown;
+            }
+        }
     }
 
     /// Motions waiting.
@@ -136,16 +197,9 @@ impl ListenNode {
             for c in commands {
                 match c {
                     Command::Motion(m) => self.queue.push_back(m),
-                    Command::Stop => {
-                        self.queue.clear();
-                        for state in self.tags.values_mut() {
-                            if *state == TagState::Pending {
-                                *state = TagState::Unknown;
-                            }
-                        }
-                    }
+                    Command::Stop => self.clear_queue(),
                     Command::Exit => {
-                        self.queue.clear();
+                        self.clear_queue();
                         self.active = false;
                     }
                     Command::NoOp => {}
@@ -187,6 +241,10 @@ impl ListenNode {
             Ok(Some(read)) if read.item == "Coord_Robot_Tool" => {
                 SvrReply::Value { id: read.id, item: read.item, values: self.pose.values().to_vec() }.to_packet()
             }
+            Ok(Some(read)) if read.item == "Joint_Angle" && self.joints_deg.is_some() => {
+                let values = self.joints_deg.map(|j| j.to_vec()).unwrap_or_default();
+                SvrReply::Value { id: read.id, item: read.item, values }.to_packet()
+            }
             Ok(Some(read)) => {
                 SvrReply::Response { id: read.id, code: "04".into(), text: "NotExist".into() }.to_packet()
             }
@@ -202,14 +260,10 @@ impl ListenNode {
     /// the pushes `01,<tag>,true` (tag in two digits) are returned.
     pub fn complete_motions(&mut self) -> Vec<Packet> {
         let mut pushed = Vec::new();
-        while let Some(m) = self.queue.pop_front() {
+        while let Some(m) = self.pop_motion() {
             match m {
-                Motion::To(pose) => self.pose = pose,
-                Motion::Tag(t) => {
-                    self.tags.insert(t, TagState::Done);
-                    // Written with two digits, as the manual's push for tag 1: `01,01,true`.
-                    pushed.push(Packet::new(Header::Tmsta, format!("01,{t:02},true")));
-                }
+                Motion::To(m) => self.pose = m.pose,
+                Motion::Tag(t) => pushed.push(self.complete_tag(t)),
             }
         }
         pushed
@@ -226,14 +280,21 @@ fn parse_line(line: &str) -> Option<Command> {
     let args: Vec<&str> = if args.trim().is_empty() { vec![] } else { args.split(',').map(str::trim).collect() };
     match name.trim() {
         "PTP" | "Line" => {
-            if args.first() != Some(&"\"CPP\"") || args.len() < 7 {
+            // PTP("CPP", x, y, z, Rx, Ry, Rz, speed %, accel ms, blend %, disable precise)
+            if args.first() != Some(&"\"CPP\"") || args.len() != 11 {
                 return None;
             }
-            let v: Vec<f64> = args[1..7].iter().map(|a| a.parse().ok()).collect::<Option<_>>()?;
-            if v.iter().any(|x| !x.is_finite()) {
+            let v: Vec<f64> = args[1..10].iter().map(|a| a.parse().ok()).collect::<Option<_>>()?;
+            if v.iter().any(|x| !x.is_finite()) || !matches!(args[10], "true" | "false") {
                 return None;
             }
-            Some(Command::Motion(Motion::To(TmPose::from_values(v.try_into().ok()?))))
+            let (speed_percent, accel_ms) = (v[6], v[7]);
+            if !(speed_percent > 0.0 && speed_percent <= 100.0) || accel_ms < 0.0 || !(0.0..=100.0).contains(&v[8]) {
+                return None;
+            }
+            let pose = TmPose::from_values([v[0], v[1], v[2], v[3], v[4], v[5]]);
+            let path = if name.trim() == "PTP" { Path::Joint } else { Path::Line };
+            Some(Command::Motion(Motion::To(Move { pose, path, speed_percent, accel_ms })))
         }
         "QueueTag" => {
             let tag: u8 = args.first()?.parse().ok()?;

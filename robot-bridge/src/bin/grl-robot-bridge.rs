@@ -1,0 +1,174 @@
+//! `grl-robot-bridge`: trains a G-RL policy on a Techman TM5-900 (or the emulator).
+
+use anyhow::{Context, bail};
+use clap::Parser;
+use grl_client::GrlClient;
+use grl_proto::v1 as pb;
+use grl_robot_bridge::bridge::{self, Bridge, EpisodeError, Robot};
+use grl_robot_bridge::camera::Camera;
+use grl_robot_bridge::config::{BridgeConfig, Transport};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// A rollout worker for a Techman TM5-900: asks a G-RL server for the tool orientation of each
+/// step of a ball-in-a-hole rollout, passes it through the safety envelope, sends it to the
+/// robot's Listen node as one PTP script ending in a queue tag, reads the tool pose back from the
+/// Ethernet Slave and the ball from a camera over Zenoh, and reports the rollout's return.
+///
+/// Everything is configured in a TOML file (--print-config shows every key with its default).
+/// Loss of the server, the camera or the robot stops the motion and abandons the episode (nothing
+/// is reported); the bridge waits for them to come back. Ctrl-C stops the motion and leaves the
+/// Listen node (ScriptExit).
+#[derive(Debug, Parser)]
+#[command(version)]
+struct Args {
+    /// The TOML configuration (without it: the defaults, which drive the emulator on loopback).
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    /// Training episodes to run.
+    #[arg(long, default_value_t = 100)]
+    episodes: u64,
+    /// After training, run the greedy policy this many times and print its success rate.
+    #[arg(long, default_value_t = 0)]
+    evaluate: u32,
+    /// Train this existing session (overrides server.session_id).
+    #[arg(long)]
+    session: Option<String>,
+    /// Connect to the server only and print the scripts of one episode (robot held at home, ball
+    /// at its start); nothing is sent to a robot and nothing is reported.
+    #[arg(long)]
+    dry_run: bool,
+    /// Print the configuration (the defaults, or --config's) as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+fn load(args: &Args) -> anyhow::Result<BridgeConfig> {
+    let mut config = match &args.config {
+        Some(path) => BridgeConfig::load(path)?,
+        None => BridgeConfig::default(),
+    };
+    if let Some(s) = &args.session {
+        config.server.session_id.clone_from(s);
+    }
+    config.validate()?;
+    Ok(config)
+}
+
+#[tokio::main]
+async fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let args = Args::parse();
+    match run(args).await {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) if e.downcast_ref::<EpisodeError>().is_some_and(|e| matches!(e, EpisodeError::Interrupted)) => {
+            tracing::info!("interrupted: motion stopped, Listen node left, nothing reported for the open episode");
+            std::process::ExitCode::from(130)
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+async fn run(args: Args) -> anyhow::Result<()> {
+    let config = load(&args)?;
+    if args.print_config {
+        print!("{}", toml::to_string_pretty(&config)?);
+        return Ok(());
+    }
+    let timeout = Duration::from_secs_f64(config.server.call_timeout_s);
+    match config.server.transport {
+        Transport::Grpc => {
+            let client = grl_client::grpc::GrpcClient::connect(&config.server.grpc)
+                .await
+                .with_context(|| format!("connecting to the server at {}", config.server.grpc))?;
+            with_client(client, config, &args).await
+        }
+        Transport::Zenoh => {
+            let client = grl_client::zenoh::ZenohClient::connect(&config.server.zenoh).await?.with_timeout(timeout);
+            with_client(client, config, &args).await
+        }
+    }
+}
+
+async fn with_client<C: GrlClient>(client: C, config: BridgeConfig, args: &Args) -> anyhow::Result<()> {
+    let home = config.home()?.orientation().context("home orientation")?;
+    let session_id = if config.server.session_id.is_empty() {
+        let spec = bridge::session_spec(&config, &home);
+        let created = client.create_session(pb::CreateSessionRequest { spec: Some(spec) }).await?;
+        let id = created.session.map(|s| s.session_id).unwrap_or_default();
+        tracing::info!(session = %id, method = ?config.learner.method, algorithm = ?config.learner.algorithm, "session created");
+        id
+    } else {
+        client.get_session(pb::GetSessionRequest { session_id: config.server.session_id.clone() }).await?;
+        config.server.session_id.clone()
+    };
+    if args.dry_run {
+        for (t, s) in bridge::dry_run(&client, &config, &session_id).await?.iter().enumerate() {
+            println!("--- step {t}\n{}", s.replace("\r\n", "\n"));
+        }
+        return Ok(());
+    }
+    let zenoh = zenoh::open(grl_client::zenoh::client_config(&config.camera.zenoh)?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh for the camera at {:?}: {e}", config.camera.zenoh))?;
+    let camera = Camera::subscribe(&zenoh, &config.camera_key()).await?;
+    let options = config.connect_options()?;
+    let robot = Robot::connect(&config.robot.listen_node, &config.robot.ethernet_slave, &options)
+        .await
+        .with_context(|| format!("connecting to the robot at {}", config.robot.listen_node))?;
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    tokio::spawn(async move {
+        if tokio::signal::ctrl_c().await.is_ok() {
+            tracing::warn!("Ctrl-C: stopping the motion");
+            let _ = stop_tx.send(true);
+        }
+    });
+    let episodes = args.episodes;
+    let mut bridge = Bridge::new(client, config, robot, camera, zenoh, stop_rx).await?;
+    let started = std::time::Instant::now();
+    let done = bridge
+        .train(&session_id, episodes, |o| {
+            tracing::info!(
+                generation = o.generation,
+                candidate = o.candidate,
+                "episode: return {:.4}, ball {:.1} mm from the hole{}{}",
+                o.episode_return,
+                o.final_distance_m * 1000.0,
+                if o.success { " (in)" } else { "" },
+                if o.clamped_steps + o.refused_steps > 0 {
+                    format!(", {} clamped / {} refused", o.clamped_steps, o.refused_steps)
+                } else {
+                    String::new()
+                }
+            );
+        })
+        .await?;
+    tracing::info!("{done} episodes in {:.1} s", started.elapsed().as_secs_f64());
+    if args.evaluate > 0 {
+        let info = bridge
+            .client()
+            .get_session(pb::GetSessionRequest { session_id: session_id.clone() })
+            .await?
+            .session
+            .context("GetSession returned no session")?;
+        let outcomes = bridge.evaluate(&info, args.evaluate).await?;
+        if outcomes.is_empty() {
+            bail!("no evaluation episode completed");
+        }
+        let n = outcomes.len() as f64;
+        let success = outcomes.iter().filter(|o| o.success).count() as f64 / n;
+        let mean = outcomes.iter().map(|o| o.episode_return).sum::<f64>() / n;
+        println!(
+            "greedy policy: success {:.0} %, mean return {mean:.4} over {} episodes",
+            success * 100.0,
+            outcomes.len()
+        );
+    }
+    Ok(())
+}

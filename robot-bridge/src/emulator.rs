@@ -1,0 +1,549 @@
+//! The TM5-900 emulator: the [`World`] behind the controller's two TCP ports and a Zenoh camera,
+//! so that the bridge — or any TM client — runs against it as against a robot in a running
+//! Listen node.
+//!
+//! - **Port 5890 (Listen node)**: `TMSCT` / `TMSTA` answered by [`crate::listen_node`]; the
+//!   greeting `$TMSCT,9,0,Listen1,*4C` on connecting while the flow is in the node; queue-tag
+//!   pushes to every connected client; `TMSVR` here is a header error (`CPERR 03`).
+//! - **Port 5891 (Ethernet Slave)**: `TMSVR` reads of `Coord_Robot_Tool` and `Joint_Angle` in
+//!   string mode; other headers `CPERR 03`.
+//! - **Clock** ([`Clock`]): `realtime` runs motions and the ball in wall time times `time_scale`;
+//!   `lockstep` runs each script's motions to their end at once and lets the ball roll a fixed
+//!   dwell after each queue tag, so a run depends only on the seed and what was sent.
+//! - **Camera**: readings of the ball ([`crate::camera`]) on `grl/robot/<robot>/ball` at
+//!   `rate_hz` (wall time), with Gaussian noise of `noise_m` per axis (seeded) and, in realtime,
+//!   `latency_s` (emulated) between capture and publication. In lockstep the noise sample is
+//!   drawn once per change of the world, so whichever reading the bridge takes, the run is the
+//!   same.
+//! - **Control** (test and reset hooks a robot does not have), Zenoh queries on
+//!   `grl/robot/<robot>/emulator/<op>`: `place` (payload `{"x":…,"y":…}`, empty = the start
+//!   position) puts the ball down at rest; `camera` (`on`/`off`) starts or stops the camera;
+//!   `enter` puts the flow back into the Listen node (as an operator restarting the project);
+//!   `state` answers the true state as JSON ([`TrueState`]).
+
+use crate::camera::{BallReading, CameraPublisher, ball_key, now_ns, peer_config};
+use crate::codec::{Decoder, Header, Packet};
+use crate::messages::ProtocolError;
+use crate::plate::{Plate, PlateConfig};
+use crate::pose::TmPose;
+use crate::world::{Events, World, WorldError};
+use nalgebra::Vector2;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{broadcast, watch};
+use tokio::task::JoinHandle;
+
+/// How emulated time runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Clock {
+    /// Wall time × `time_scale` (1 = real time).
+    Realtime {
+        /// Emulated seconds per wall second.
+        time_scale: f64,
+    },
+    /// Each script's motions run to their end at once; the ball rolls `dwell_s` after each tag.
+    Lockstep {
+        /// Emulated seconds the ball rolls after a tag before it completes.
+        dwell_s: f64,
+    },
+}
+
+/// The camera's behaviour.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraSim {
+    /// Readings per wall second.
+    pub rate_hz: f64,
+    /// Standard deviation of the position noise per axis (m).
+    pub noise_m: f64,
+    /// Capture-to-publication delay in emulated seconds (realtime clock only).
+    pub latency_s: f64,
+}
+
+impl Default for CameraSim {
+    fn default() -> Self {
+        CameraSim { rate_hz: 50.0, noise_m: 0.001, latency_s: 0.03 }
+    }
+}
+
+/// Everything the emulator needs.
+#[derive(Debug, Clone)]
+pub struct EmulatorConfig {
+    /// The robot's name in Zenoh keys.
+    pub robot: String,
+    /// Listen node address, e.g. `127.0.0.1:5890` (port 0: any free port).
+    pub listen_node_addr: String,
+    /// Ethernet Slave address, e.g. `127.0.0.1:5891`.
+    pub ethernet_slave_addr: String,
+    /// The Listen node's name, sent in the greeting.
+    pub node_name: String,
+    /// Where the tool starts.
+    pub start_pose: TmPose,
+    /// How time runs.
+    pub clock: Clock,
+    /// The plate and ball.
+    pub plate: PlateConfig,
+    /// Where the ball starts and where `place` puts it by default (m, plate frame).
+    pub ball_start_m: [f64; 2],
+    /// The camera.
+    pub camera: CameraSim,
+    /// Zenoh endpoints to listen on (peer mode), e.g. `tcp/127.0.0.1:7448`.
+    pub zenoh_listen: Vec<String>,
+    /// Zenoh endpoints to connect to (a router), may be empty.
+    pub zenoh_connect: Vec<String>,
+    /// Seed of the camera noise.
+    pub seed: u64,
+}
+
+impl Default for EmulatorConfig {
+    fn default() -> Self {
+        EmulatorConfig {
+            robot: "tm5".into(),
+            listen_node_addr: "127.0.0.1:5890".into(),
+            ethernet_slave_addr: "127.0.0.1:5891".into(),
+            node_name: "Listen1".into(),
+            start_pose: DEFAULT_START_POSE,
+            clock: Clock::Realtime { time_scale: 1.0 },
+            plate: PlateConfig::default(),
+            ball_start_m: [0.06, 0.03],
+            camera: CameraSim::default(),
+            zenoh_listen: vec!["tcp/127.0.0.1:7448".into()],
+            zenoh_connect: vec![],
+            seed: 0,
+        }
+    }
+}
+
+/// The default start pose: tool pointing down (Rx = 180°) in front of the robot, mm and degrees.
+pub const DEFAULT_START_POSE: TmPose = TmPose { position_mm: [400.0, -120.0, 400.0], rotation_deg: [180.0, 0.0, 90.0] };
+
+/// Why the emulator could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum EmulatorError {
+    /// A bad setting.
+    #[error("emulator setting {0}")]
+    Config(String),
+    /// The world could not be built.
+    #[error(transparent)]
+    World(#[from] WorldError),
+    /// A port could not be bound.
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        /// The address.
+        addr: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Zenoh could not open or declare.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+/// The true state (the `state` control query; for tests and figures).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrueState {
+    /// Emulated seconds.
+    pub time_s: f64,
+    /// Ball position (m, plate frame).
+    pub ball: [f64; 2],
+    /// Ball velocity (m/s).
+    pub velocity: [f64; 2],
+    /// Whether the ball is in the hole.
+    pub in_hole: bool,
+    /// The tool pose (mm, degrees).
+    pub pose: [f64; 6],
+    /// Joint angles (degrees).
+    pub joints_deg: [f64; 6],
+    /// Whether the flow is in the Listen node.
+    pub listen_active: bool,
+    /// Motions running or queued.
+    pub moving: bool,
+}
+
+struct Shared {
+    world: Mutex<World>,
+    pushes: broadcast::Sender<Packet>,
+    camera_on: AtomicBool,
+    clock: Clock,
+    ball_start_m: [f64; 2],
+}
+
+impl Shared {
+    fn lock(&self) -> std::sync::MutexGuard<'_, World> {
+        self.world.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    fn publish(&self, events: Events) {
+        for f in events.faults {
+            tracing::error!(pose = ?f.pose.values(), why = %f.why, "motion fault: the project stops (left the Listen node)");
+        }
+        for p in events.pushes {
+            let _ = self.pushes.send(p);
+        }
+    }
+
+    fn true_state(&self) -> TrueState {
+        let w = self.lock();
+        let b = w.plate.state();
+        TrueState {
+            time_s: w.time_s(),
+            ball: [b.position_m.x, b.position_m.y],
+            velocity: [b.velocity_m_s.x, b.velocity_m_s.y],
+            in_hole: b.in_hole,
+            pose: w.node.pose().values(),
+            joints_deg: w.joints().map(f64::to_degrees).into(),
+            listen_active: w.node.is_active(),
+            moving: w.is_moving(),
+        }
+    }
+}
+
+/// A running emulator; dropping it without [`RunningEmulator::shutdown`] leaves its tasks to
+/// the runtime.
+pub struct RunningEmulator {
+    /// The Listen node's bound address.
+    pub listen_node_addr: SocketAddr,
+    /// The Ethernet Slave's bound address.
+    pub ethernet_slave_addr: SocketAddr,
+    /// The Zenoh endpoints it listens on (ports resolved).
+    pub zenoh_locators: Vec<String>,
+    shared: Arc<Shared>,
+    stop: watch::Sender<bool>,
+    tasks: Vec<JoinHandle<()>>,
+    session: zenoh::Session,
+}
+
+impl std::fmt::Debug for RunningEmulator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunningEmulator")
+            .field("listen_node_addr", &self.listen_node_addr)
+            .field("ethernet_slave_addr", &self.ethernet_slave_addr)
+            .field("zenoh_locators", &self.zenoh_locators)
+            .finish_non_exhaustive()
+    }
+}
+
+impl RunningEmulator {
+    /// The true state now.
+    #[must_use]
+    pub fn true_state(&self) -> TrueState {
+        self.shared.true_state()
+    }
+
+    /// Stops serving and closes the Zenoh session.
+    pub async fn shutdown(self) {
+        let _ = self.stop.send(true);
+        for t in self.tasks {
+            t.abort();
+            let _ = t.await;
+        }
+        let _ = self.session.close().await;
+    }
+}
+
+/// Replaces a port 0 in `tcp/<host>:0` by a free port (zenoh needs a concrete one to report).
+fn resolve_zenoh_port(endpoint: &str) -> Result<String, EmulatorError> {
+    let Some(host) = endpoint.strip_prefix("tcp/").and_then(|a| a.strip_suffix(":0")) else {
+        return Ok(endpoint.to_string());
+    };
+    let l = std::net::TcpListener::bind((host, 0))
+        .map_err(|source| EmulatorError::Bind { addr: endpoint.to_string(), source })?;
+    let port = l.local_addr().map_err(|source| EmulatorError::Bind { addr: endpoint.to_string(), source })?.port();
+    Ok(format!("tcp/{host}:{port}"))
+}
+
+/// Starts the emulator (needs a multi-threaded tokio runtime).
+///
+/// # Errors
+/// [`EmulatorError`] for a bad setting, an unreachable start pose, a port in use, or Zenoh.
+pub async fn start(config: EmulatorConfig) -> Result<RunningEmulator, EmulatorError> {
+    match config.clock {
+        Clock::Realtime { time_scale } if !(time_scale.is_finite() && time_scale > 0.0 && time_scale <= 1000.0) => {
+            return Err(EmulatorError::Config(format!("time_scale = {time_scale}: must be in (0, 1000]")));
+        }
+        Clock::Lockstep { dwell_s } if !(dwell_s.is_finite() && (0.0..=60.0).contains(&dwell_s)) => {
+            return Err(EmulatorError::Config(format!("dwell_s = {dwell_s}: must be in [0, 60]")));
+        }
+        _ => {}
+    }
+    let cam = config.camera;
+    if !(cam.rate_hz.is_finite() && cam.rate_hz > 0.0 && cam.rate_hz <= 1000.0) {
+        return Err(EmulatorError::Config(format!("camera rate_hz = {}: must be in (0, 1000]", cam.rate_hz)));
+    }
+    if !(cam.noise_m.is_finite() && cam.noise_m >= 0.0 && cam.latency_s.is_finite() && cam.latency_s >= 0.0) {
+        return Err(EmulatorError::Config("camera noise_m and latency_s must be finite and ≥ 0".into()));
+    }
+    let plate = Plate::new(config.plate.clone(), Vector2::from(config.ball_start_m)).map_err(WorldError::Plate)?;
+    let world = World::new(&config.node_name, config.start_pose, plate)?;
+    let (pushes, _) = broadcast::channel(64);
+    let shared = Arc::new(Shared {
+        world: Mutex::new(world),
+        pushes,
+        camera_on: AtomicBool::new(true),
+        clock: config.clock,
+        ball_start_m: config.ball_start_m,
+    });
+    let bind = |addr: String| async move {
+        TcpListener::bind(&addr).await.map_err(|source| EmulatorError::Bind { addr, source })
+    };
+    let listen_node = bind(config.listen_node_addr.clone()).await?;
+    let slave = bind(config.ethernet_slave_addr.clone()).await?;
+    let listen_node_addr = listen_node
+        .local_addr()
+        .map_err(|source| EmulatorError::Bind { addr: config.listen_node_addr.clone(), source })?;
+    let ethernet_slave_addr = slave
+        .local_addr()
+        .map_err(|source| EmulatorError::Bind { addr: config.ethernet_slave_addr.clone(), source })?;
+
+    let zenoh_locators = config.zenoh_listen.iter().map(|e| resolve_zenoh_port(e)).collect::<Result<Vec<_>, _>>()?;
+    let zconfig =
+        peer_config(&zenoh_locators, &config.zenoh_connect).map_err(|e| EmulatorError::Zenoh(e.to_string()))?;
+    let session = zenoh::open(zconfig).await.map_err(|e| EmulatorError::Zenoh(e.to_string()))?;
+
+    let (stop, stopped) = watch::channel(false);
+    let mut tasks = vec![
+        tokio::spawn(accept(listen_node, Port::ListenNode, Arc::clone(&shared), stopped.clone())),
+        tokio::spawn(accept(slave, Port::EthernetSlave, Arc::clone(&shared), stopped.clone())),
+    ];
+    if let Clock::Realtime { time_scale } = config.clock {
+        tasks.push(tokio::spawn(tick(Arc::clone(&shared), time_scale)));
+    }
+    let publisher = CameraPublisher::new(&session, &ball_key(&config.robot))
+        .await
+        .map_err(|e| EmulatorError::Zenoh(e.to_string()))?;
+    tasks.push(tokio::spawn(camera(Arc::clone(&shared), publisher, cam, config.seed)));
+    tasks.push(tokio::spawn(control(session.clone(), config.robot.clone(), Arc::clone(&shared))));
+    tracing::info!(
+        %listen_node_addr, %ethernet_slave_addr, zenoh = ?zenoh_locators, robot = %config.robot, clock = ?config.clock,
+        "tm-emulator running (Listen node active)"
+    );
+    Ok(RunningEmulator { listen_node_addr, ethernet_slave_addr, zenoh_locators, shared, stop, tasks, session })
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Port {
+    ListenNode,
+    EthernetSlave,
+}
+
+async fn accept(listener: TcpListener, port: Port, shared: Arc<Shared>, mut stopped: watch::Receiver<bool>) {
+    loop {
+        tokio::select! {
+            _ = stopped.changed() => return,
+            conn = listener.accept() => match conn {
+                Ok((stream, peer)) => {
+                    tracing::info!(%peer, ?port, "client connected");
+                    let _ = stream.set_nodelay(true);
+                    tokio::spawn(serve(stream, port, Arc::clone(&shared), stopped.clone()));
+                }
+                Err(e) => {
+                    tracing::warn!(%e, "accept failed");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+            }
+        }
+    }
+}
+
+/// Most bytes a client may send in one script (as the codec's default bound).
+const MAX_DATA: usize = crate::codec::DEFAULT_MAX_DATA_BYTES;
+
+async fn serve(mut stream: TcpStream, port: Port, shared: Arc<Shared>, mut stopped: watch::Receiver<bool>) {
+    let mut decoder = Decoder::new(MAX_DATA);
+    let mut pushes = shared.pushes.subscribe();
+    let mut buf = vec![0u8; 8192];
+    if port == Port::ListenNode {
+        let greeting = {
+            let w = shared.lock();
+            w.node.is_active().then(|| w.node.greeting())
+        };
+        if let Some(g) = greeting
+            && stream.write_all(&g.encode()).await.is_err()
+        {
+            return;
+        }
+    }
+    loop {
+        let out: Vec<u8> = tokio::select! {
+            _ = stopped.changed() => return,
+            push = pushes.recv(), if port == Port::ListenNode => match push {
+                Ok(p) => p.encode(),
+                Err(broadcast::error::RecvError::Lagged(n)) => { tracing::warn!(n, "client lagged behind pushes"); continue }
+                Err(broadcast::error::RecvError::Closed) => return,
+            },
+            read = stream.read(&mut buf) => match read {
+                Ok(0) | Err(_) => return,
+                Ok(n) => {
+                    decoder.push(&buf[..n]);
+                    let mut out = Vec::new();
+                    while let Some(packet) = decoder.next_packet() {
+                        for reply in answer(&shared, port, packet) {
+                            out.extend(reply.encode());
+                        }
+                    }
+                    out
+                }
+            },
+        };
+        if !out.is_empty() && stream.write_all(&out).await.is_err() {
+            return;
+        }
+    }
+}
+
+/// The replies to one packet on `port`; in lockstep, a script's motions run at once.
+fn answer(shared: &Shared, port: Port, packet: Result<Packet, crate::codec::CodecError>) -> Vec<Packet> {
+    let wrong = match (&packet, port) {
+        (Ok(p), Port::ListenNode) => p.header == Header::Tmsvr,
+        (Ok(p), Port::EthernetSlave) => p.header != Header::Tmsvr,
+        (Err(_), _) => false,
+    };
+    if wrong {
+        return vec![ProtocolError::Header.to_packet()];
+    }
+    let is_script = matches!(&packet, Ok(p) if p.header == Header::Tmsct);
+    let (replies, events) = {
+        let mut w = shared.lock();
+        let replies = w.node.handle(packet);
+        let events = match shared.clock {
+            Clock::Lockstep { dwell_s } if is_script => w.run_queue(dwell_s),
+            _ => Events::default(),
+        };
+        (replies, events)
+    };
+    // The reply is written before the pushes its motions caused.
+    let mut out = replies;
+    for f in &events.faults {
+        tracing::error!(pose = ?f.pose.values(), why = %f.why, "motion fault: the project stops (left the Listen node)");
+    }
+    out.extend(events.pushes);
+    out
+}
+
+/// The realtime clock: advances the world every 2 ms of wall time.
+async fn tick(shared: Arc<Shared>, time_scale: f64) {
+    let mut interval = tokio::time::interval(Duration::from_millis(2));
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut last = tokio::time::Instant::now();
+    loop {
+        interval.tick().await;
+        let now = tokio::time::Instant::now();
+        let dt = (now - last).as_secs_f64() * time_scale;
+        last = now;
+        let events = shared.lock().advance(dt);
+        shared.publish(events);
+    }
+}
+
+/// The camera: captures the ball at `rate_hz`, publishes after the latency.
+async fn camera(shared: Arc<Shared>, publisher: CameraPublisher, cam: CameraSim, seed: u64) {
+    let mut interval = tokio::time::interval(Duration::from_secs_f64(1.0 / cam.rate_hz));
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut stream_rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut seq = 0u64;
+    let mut in_flight: VecDeque<(f64, BallReading)> = VecDeque::new();
+    let normal = rand_distr::Normal::new(0.0, cam.noise_m.max(0.0))
+        .unwrap_or_else(|_| rand_distr::Normal::new(0.0, 0.0).expect("zero"));
+    loop {
+        interval.tick().await;
+        if !shared.camera_on.load(Ordering::Relaxed) {
+            in_flight.clear();
+            continue;
+        }
+        let (p, version, time_s) = {
+            let w = shared.lock();
+            (w.plate.state().position_m, w.version(), w.time_s())
+        };
+        let (nx, ny) = match shared.clock {
+            Clock::Lockstep { .. } => {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed ^ version.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+                (rng.sample(normal), rng.sample(normal))
+            }
+            Clock::Realtime { .. } => (stream_rng.sample(normal), stream_rng.sample(normal)),
+        };
+        seq += 1;
+        let reading = BallReading { x: p.x + nx, y: p.y + ny, stamp_ns: now_ns(), seq };
+        let due = match shared.clock {
+            Clock::Lockstep { .. } => time_s,
+            Clock::Realtime { .. } => time_s + cam.latency_s,
+        };
+        in_flight.push_back((due, reading));
+        while in_flight.front().is_some_and(|(due, _)| *due <= time_s) {
+            if let Some((_, r)) = in_flight.pop_front()
+                && let Err(e) = publisher.put(&r).await
+            {
+                tracing::warn!(%e, "camera publish failed");
+            }
+        }
+    }
+}
+
+#[derive(Deserialize)]
+struct Place {
+    x: f64,
+    y: f64,
+}
+
+/// Answers the control queries (see the module docs).
+async fn control(session: zenoh::Session, robot: String, shared: Arc<Shared>) {
+    let key = format!("grl/robot/{robot}/emulator/*");
+    let queryable = match session.declare_queryable(key.as_str()).await {
+        Ok(q) => q,
+        Err(e) => {
+            tracing::error!(%e, "cannot declare the emulator's control queryable");
+            return;
+        }
+    };
+    while let Ok(query) = queryable.recv_async().await {
+        let op = query.key_expr().as_str().rsplit('/').next().unwrap_or_default().to_string();
+        let payload = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+        let result: Result<String, String> = match op.as_str() {
+            "place" => {
+                let at = if payload.is_empty() {
+                    Ok(shared.ball_start_m)
+                } else {
+                    serde_json::from_slice::<Place>(&payload).map(|p| [p.x, p.y]).map_err(|e| e.to_string())
+                };
+                at.and_then(|[x, y]| {
+                    shared.lock().place_ball(Vector2::new(x, y)).map_err(|e| e.to_string()).map(|()| "placed".into())
+                })
+            }
+            "camera" => match payload.as_slice() {
+                b"on" => {
+                    shared.camera_on.store(true, Ordering::Relaxed);
+                    Ok("camera on".into())
+                }
+                b"off" => {
+                    shared.camera_on.store(false, Ordering::Relaxed);
+                    Ok("camera off".into())
+                }
+                _ => Err("payload must be on or off".into()),
+            },
+            "enter" => {
+                let greeting = {
+                    let mut w = shared.lock();
+                    w.node.enter();
+                    w.node.greeting()
+                };
+                let _ = shared.pushes.send(greeting);
+                Ok("entered the Listen node".into())
+            }
+            "state" => serde_json::to_string(&shared.true_state()).map_err(|e| e.to_string()),
+            other => Err(format!("unknown control '{other}': place, camera, enter, state")),
+        };
+        let sent = match result {
+            Ok(text) => query.reply(query.key_expr().clone(), text).await,
+            Err(text) => query.reply_err(text).await,
+        };
+        if let Err(e) = sent {
+            tracing::warn!(%e, "control reply failed");
+        }
+    }
+}

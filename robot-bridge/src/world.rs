@@ -1,0 +1,353 @@
+//! The emulated robot's world without I/O: the [`ListenNode`] state machine, the TM5-900 arm
+//! that runs its motion queue in time, and the [`Plate`] with the ball that the tool holds.
+//! The `tm-emulator` puts it behind TCP and Zenoh; tests drive it directly.
+//!
+//! Motion, as the controller runs it:
+//! - `PTP("CPP", …)`: the target pose is solved with the TM5-900's inverse kinematics
+//!   ([`grl_manifold::tm5::inverse_pose`], warm-started from the current joints; joint limits
+//!   checked) and the joints move together (synchronised) along a trapezoidal speed profile.
+//!   Each joint `j` may reach `v_j = speed% · v_max,j` ([`tm5::MAX_JOINT_SPEED`]) after the
+//!   acceleration time `t_a`; a joint travelling `d_j` needs `T_j = d_j / v_j + t_a` (or
+//!   `2·√(d_j t_a / v_j)` when it never reaches `v_j`); the move takes `T = max_j T_j`.
+//! - `Line("CPP", …)`: the tool moves on a straight line with the orientation slerped, at
+//!   `speed% ·` [`MAX_LINEAR_SPEED_MM_S`] / [`MAX_ANGULAR_SPEED_DEG_S`] with the same profile;
+//!   the joints follow by IK at every sub-step.
+//! - An unreachable pose or a joint limit faults the project ([`ListenNode::fault`]): the queue
+//!   is cleared and the flow leaves the Listen node, as a TMflow project stops on an error.
+//! - When a move ends, the tool pose is set to the commanded pose exactly (so a pose read back
+//!   equals the one sent), and a queue tag completes when the motion before it has ended.
+//!
+//! Time is advanced by the caller: [`World::advance`] by a duration (the emulator's clock, scaled
+//! or not), or [`World::run_queue`] runs everything queued at once and then lets the ball roll
+//! for a dwell — the *lockstep* clock, which makes runs deterministic. The ball is stepped at
+//! most [`MOTION_SUBSTEP_S`] at a time along the motion, so it feels the tilt as it changes.
+
+use crate::codec::Packet;
+use crate::listen_node::{ListenNode, Motion, Move, Path};
+use crate::plate::{Plate, PlateError};
+use crate::pose::TmPose;
+use grl_manifold::UnitQuat;
+use grl_manifold::tm5;
+use nalgebra::{Vector2, Vector3, Vector6};
+
+/// Largest ball sub-step along a motion (s).
+pub const MOTION_SUBSTEP_S: f64 = 0.005;
+/// `Line` speed at 100 % (mm/s) — the TM5-900's rated tool speed is 1.1 m/s; 1 m/s is used.
+pub const MAX_LINEAR_SPEED_MM_S: f64 = 1000.0;
+/// `Line` angular speed at 100 % (°/s).
+pub const MAX_ANGULAR_SPEED_DEG_S: f64 = 180.0;
+
+/// Why the world could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WorldError {
+    /// The start pose cannot be reached by the arm.
+    #[error("the start pose {pose:?} is not reachable: {why}")]
+    Unreachable {
+        /// The pose.
+        pose: [f64; 6],
+        /// The IK's reason.
+        why: String,
+    },
+    /// The plate's configuration or start position.
+    #[error("plate: {0}")]
+    Plate(#[from] PlateError),
+}
+
+/// The move being run.
+#[derive(Debug, Clone)]
+struct Running {
+    target: Move,
+    from_q: Vector6<f64>,
+    to_q: Vector6<f64>,
+    from_pose: TmPose,
+    from_orientation: UnitQuat,
+    to_orientation: UnitQuat,
+    duration_s: f64,
+    elapsed_s: f64,
+    ramp: f64,
+}
+
+/// A motion fault (the emulator logs it).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fault {
+    /// The pose asked for.
+    pub pose: TmPose,
+    /// Why it cannot be reached.
+    pub why: String,
+}
+
+/// What one [`World::advance`] / [`World::run_queue`] produced.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Events {
+    /// Packets to push to every Listen-node client (queue tags done).
+    pub pushes: Vec<Packet>,
+    /// Faults (the flow left the Listen node).
+    pub faults: Vec<Fault>,
+}
+
+/// The emulated controller, arm and plate (see the module docs).
+#[derive(Debug, Clone)]
+pub struct World {
+    /// The controller's protocol state.
+    pub node: ListenNode,
+    /// The ball on the plate.
+    pub plate: Plate,
+    joints: Vector6<f64>,
+    running: Option<Running>,
+    time_s: f64,
+    version: u64,
+}
+
+fn rotation_of(pose: &TmPose) -> nalgebra::Matrix3<f64> {
+    pose.rotation()
+}
+
+/// The normalised trapezoidal profile: progress `s ∈ [0, 1]` at phase `τ ∈ [0, 1]` with ramps
+/// of fraction `ρ ≤ ½` at both ends (peak speed `1 / (1 − ρ)`).
+#[must_use]
+pub fn trapezoid(tau: f64, ramp: f64) -> f64 {
+    let tau = tau.clamp(0.0, 1.0);
+    let r = ramp.clamp(0.0, 0.5);
+    if r == 0.0 {
+        return tau;
+    }
+    let v = 1.0 / (1.0 - r);
+    if tau < r {
+        v * tau * tau / (2.0 * r)
+    } else if tau <= 1.0 - r {
+        v * (tau - r / 2.0)
+    } else {
+        1.0 - v * (1.0 - tau) * (1.0 - tau) / (2.0 * r)
+    }
+}
+
+/// Time to travel `d` at top speed `v` with acceleration time `t_a` (see the module docs).
+#[must_use]
+pub fn travel_time(d: f64, v: f64, t_a: f64) -> f64 {
+    if d <= 0.0 {
+        0.0
+    } else if t_a <= 0.0 {
+        d / v
+    } else if d >= v * t_a {
+        d / v + t_a
+    } else {
+        2.0 * (d * t_a / v).sqrt()
+    }
+}
+
+impl World {
+    /// A controller in the Listen node `node_name` with the arm at `start` (solved by IK from
+    /// [`tm5::HOME`]) and the ball at `ball_start_m` on the plate.
+    ///
+    /// # Errors
+    /// [`WorldError`] if the pose is unreachable or the plate refuses its configuration.
+    pub fn new(node_name: &str, start: TmPose, plate: Plate) -> Result<World, WorldError> {
+        let joints =
+            tm5::inverse_pose(&start.position_m(), &rotation_of(&start), &Vector6::from_column_slice(&tm5::HOME))
+                .map_err(|e| WorldError::Unreachable { pose: start.values(), why: e.to_string() })?;
+        let mut node = ListenNode::new(node_name, start);
+        node.set_state(start, Some(joints_deg(&joints)));
+        Ok(World { node, plate, joints, running: None, time_s: 0.0, version: 0 })
+    }
+
+    /// Emulated seconds since the start.
+    #[must_use]
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// Counts the changes of the world the lockstep clock makes (a new camera noise sample each).
+    #[must_use]
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// The joint angles (rad).
+    #[must_use]
+    pub fn joints(&self) -> &Vector6<f64> {
+        &self.joints
+    }
+
+    /// Whether a move is running or queued.
+    #[must_use]
+    pub fn is_moving(&self) -> bool {
+        self.running.is_some() || !self.node.queued().is_empty()
+    }
+
+    /// Places the ball at rest (the emulator's reset; on a robot the operator does it).
+    ///
+    /// # Errors
+    /// [`PlateError`] for a position off the plate.
+    pub fn place_ball(&mut self, position_m: Vector2<f64>) -> Result<(), PlateError> {
+        self.plate.place(position_m)?;
+        self.version += 1;
+        Ok(())
+    }
+
+    /// Starts the next queued motion, completing tags on the way; `false` when nothing runs.
+    fn start_next(&mut self, events: &mut Events) -> bool {
+        while self.running.is_none() {
+            match self.node.pop_motion() {
+                None => return false,
+                Some(Motion::Tag(t)) => events.pushes.push(self.node.complete_tag(t)),
+                Some(Motion::To(m)) => match self.plan(&m) {
+                    Ok(r) => self.running = Some(r),
+                    Err(why) => {
+                        events.faults.push(Fault { pose: m.pose, why });
+                        self.node.fault();
+                        return false;
+                    }
+                },
+            }
+        }
+        true
+    }
+
+    fn plan(&self, m: &Move) -> Result<Running, String> {
+        let from_pose = *self.node.pose();
+        let to_q =
+            tm5::inverse_pose(&m.pose.position_m(), &m.pose.rotation(), &self.joints).map_err(|e| e.to_string())?;
+        let from_orientation = from_pose.orientation().map_err(|e| e.to_string())?;
+        let to_orientation = m.pose.orientation().map_err(|e| e.to_string())?;
+        let frac = m.speed_percent / 100.0;
+        let t_a = m.accel_ms / 1000.0;
+        let duration_s = match m.path {
+            Path::Joint => (0..6)
+                .map(|j| travel_time((to_q[j] - self.joints[j]).abs(), frac * tm5::MAX_JOINT_SPEED[j], t_a))
+                .fold(0.0, f64::max),
+            Path::Line => {
+                let d_mm = (m.pose.position_m() - from_pose.position_m()).norm() * 1000.0;
+                let angle_deg = crate::envelope::rotation_angle_deg(&from_orientation, &to_orientation);
+                travel_time(d_mm, frac * MAX_LINEAR_SPEED_MM_S, t_a).max(travel_time(
+                    angle_deg,
+                    frac * MAX_ANGULAR_SPEED_DEG_S,
+                    t_a,
+                ))
+            }
+        };
+        let ramp = if duration_s > 0.0 { (t_a / duration_s).min(0.5) } else { 0.0 };
+        Ok(Running {
+            target: *m,
+            from_q: self.joints,
+            to_q,
+            from_pose,
+            from_orientation,
+            to_orientation,
+            duration_s,
+            elapsed_s: 0.0,
+            ramp,
+        })
+    }
+
+    /// Moves the arm along the running motion to its elapsed time; `Err` for a `Line` that
+    /// leaves the arm's reach.
+    fn follow(&mut self) -> Result<(), String> {
+        let Some(r) = &self.running else { return Ok(()) };
+        let s = if r.duration_s > 0.0 { trapezoid(r.elapsed_s / r.duration_s, r.ramp) } else { 1.0 };
+        let done = r.elapsed_s >= r.duration_s;
+        if done {
+            let (pose, q) = (r.target.pose, r.to_q);
+            self.joints = q;
+            self.node.set_state(pose, Some(joints_deg(&q)));
+            self.running = None;
+            return Ok(());
+        }
+        match r.target.path {
+            Path::Joint => {
+                let q = r.from_q + (r.to_q - r.from_q) * s;
+                let frame = tm5::forward_pose(&q);
+                let p = Vector3::new(frame[(0, 3)], frame[(1, 3)], frame[(2, 3)]);
+                let rot = frame.fixed_view::<3, 3>(0, 0).into_owned();
+                let q_unit = UnitQuat::from_rotation_matrix(&rot).map_err(|e| e.to_string())?;
+                self.joints = q;
+                self.node.set_state(TmPose::from_position_orientation(p, &q_unit), Some(joints_deg(&q)));
+            }
+            Path::Line => {
+                let p = r.from_pose.position_m() + (r.target.pose.position_m() - r.from_pose.position_m()) * s;
+                let q_unit = crate::envelope::toward(&r.from_orientation, &r.to_orientation, s);
+                let pose = TmPose::from_position_orientation(p, &q_unit);
+                let q = tm5::inverse_pose(&p, &pose.rotation(), &self.joints).map_err(|e| e.to_string())?;
+                self.joints = q;
+                self.node.set_state(pose, Some(joints_deg(&q)));
+            }
+        }
+        Ok(())
+    }
+
+    /// Advances the emulated clock by `dt_s`: runs the queue in time and rolls the ball.
+    pub fn advance(&mut self, dt_s: f64) -> Events {
+        let mut events = Events::default();
+        let mut left = dt_s.max(0.0);
+        while left > 0.0 {
+            if !self.start_next(&mut events) {
+                self.roll(left);
+                break;
+            }
+            let r = self.running.as_mut().expect("started");
+            let h = left.min(MOTION_SUBSTEP_S).min((r.duration_s - r.elapsed_s).max(0.0));
+            r.elapsed_s += h;
+            if let Err(why) = self.follow() {
+                let pose = self.running.take().map(|r| r.target.pose).unwrap_or(*self.node.pose());
+                events.faults.push(Fault { pose, why });
+                self.node.fault();
+                continue;
+            }
+            self.roll(h);
+            left -= h;
+        }
+        // Tags right after the last move complete at once.
+        self.start_next(&mut events);
+        events
+    }
+
+    /// The lockstep clock: runs everything queued to its end in emulated time, and after each
+    /// queue tag lets the ball roll `dwell_s` more before the tag completes.
+    pub fn run_queue(&mut self, dwell_s: f64) -> Events {
+        let mut events = Events::default();
+        loop {
+            while let Some(r) = &self.running {
+                let h = MOTION_SUBSTEP_S.min((r.duration_s - r.elapsed_s).max(0.0));
+                self.running.as_mut().expect("running").elapsed_s += h;
+                if let Err(why) = self.follow() {
+                    let pose = self.running.take().map(|r| r.target.pose).unwrap_or(*self.node.pose());
+                    events.faults.push(Fault { pose, why });
+                    self.node.fault();
+                    break;
+                }
+                self.roll(h);
+            }
+            match self.node.pop_motion() {
+                None => break,
+                Some(Motion::Tag(t)) => {
+                    self.roll(dwell_s);
+                    self.version += 1;
+                    events.pushes.push(self.node.complete_tag(t));
+                }
+                Some(Motion::To(m)) => match self.plan(&m) {
+                    Ok(r) => self.running = Some(r),
+                    Err(why) => {
+                        events.faults.push(Fault { pose: m.pose, why });
+                        self.node.fault();
+                    }
+                },
+            }
+        }
+        events
+    }
+
+    /// Rolls the ball for `dt_s` under the current tool orientation.
+    fn roll(&mut self, dt_s: f64) {
+        if dt_s <= 0.0 {
+            return;
+        }
+        let rotation = self.node.pose().rotation();
+        if let Err(e) = self.plate.step(&rotation, dt_s) {
+            tracing::error!(%e, "ball simulation step refused");
+        }
+        self.time_s += dt_s;
+    }
+}
+
+fn joints_deg(q: &Vector6<f64>) -> [f64; 6] {
+    [q[0], q[1], q[2], q[3], q[4], q[5]].map(f64::to_degrees)
+}
