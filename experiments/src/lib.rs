@@ -13,6 +13,7 @@
 //! - [`cli`]: the `grl-client` command (`run`, `reproduce`, `bench`) and its embedded server.
 #![deny(missing_docs)]
 
+pub mod ball;
 pub mod bench;
 pub mod cli;
 pub mod report;

@@ -196,18 +196,21 @@ pub enum Policy {
 pub struct GreedyPolicy {
     space: grl_manifold::Product,
     base: Vec<grl_manifold::ComponentPoint>,
+    scale_m: f64,
     theta: Vec<f64>,
     out_dim: usize,
 }
 
 impl GreedyPolicy {
-    /// The policy of θ for a session with `out_dim` learner values per step.
+    /// The policy of θ for a session with `out_dim` learner values per step, the state base
+    /// `[home | hole]` (the hole in state units) and the ball sent in units of `scale_m`.
     ///
     /// # Errors
     /// [`EpisodeError::Protocol`] when θ does not have `(dim + 1) · out_dim` values.
     pub fn new(
         home: &UnitQuat,
-        hole_m: [f64; 2],
+        hole: [f64; 2],
+        scale_m: f64,
         theta: Vec<f64>,
         out_dim: usize,
     ) -> Result<GreedyPolicy, EpisodeError> {
@@ -222,16 +225,17 @@ impl GreedyPolicy {
             )));
         }
         let base =
-            vec![ComponentPoint::Quat(*home), ComponentPoint::Vector(nalgebra::DVector::from_column_slice(&hole_m))];
-        Ok(GreedyPolicy { space, base, theta, out_dim })
+            vec![ComponentPoint::Quat(*home), ComponentPoint::Vector(nalgebra::DVector::from_column_slice(&hole))];
+        Ok(GreedyPolicy { space, base, scale_m, theta, out_dim })
     }
 
-    /// `Wᵀ φ(s)` for the state `(q, ball)`.
+    /// `Wᵀ φ(s)` for the state `(q, ball)` (ball in metres).
     ///
     /// # Errors
     /// [`EpisodeError::Protocol`] if the state cannot be expressed at the base (antipodal).
     pub fn act(&self, q: &UnitQuat, ball: [f64; 2]) -> Result<Vec<f64>, EpisodeError> {
         use grl_manifold::{ComponentPoint, Manifold};
+        let ball = ball.map(|b| b / self.scale_m);
         let state = vec![ComponentPoint::Quat(*q), ComponentPoint::Vector(nalgebra::DVector::from_column_slice(&ball))];
         let v = self.space.log(&self.base, &state).map_err(|e| EpisodeError::Protocol(format!("state: {e}")))?;
         let mut phi = self.space.to_coords(&self.base, &v).as_slice().to_vec();
@@ -263,12 +267,13 @@ impl<C> std::fmt::Debug for Bridge<C> {
     }
 }
 
-/// The state sent with `Act`: the tool orientation and the ball.
-fn state(q: &UnitQuat, ball: [f64; 2]) -> Vec<pb::ManifoldPoint> {
+/// The state sent with `Act`: the tool orientation and the ball in units of `scale_m`.
+fn state(q: &UnitQuat, ball: [f64; 2], scale_m: f64) -> Vec<pb::ManifoldPoint> {
     let [w, x, y, z] = q.to_array();
+    let values = ball.map(|b| b / scale_m).to_vec();
     vec![
         pb::ManifoldPoint { point: Some(pb::manifold_point::Point::Quaternion(pb::Quaternion { w, x, y, z })) },
-        pb::ManifoldPoint { point: Some(pb::manifold_point::Point::Euclidean(pb::Vector { values: ball.to_vec() })) },
+        pb::ManifoldPoint { point: Some(pb::manifold_point::Point::Euclidean(pb::Vector { values })) },
     ]
 }
 
@@ -301,7 +306,9 @@ pub fn session_spec(config: &BridgeConfig, home: &UnitQuat) -> pb::SessionSpec {
         },
     };
     let hole = pb::ManifoldPoint {
-        point: Some(pb::manifold_point::Point::Euclidean(pb::Vector { values: config.task.hole_m.to_vec() })),
+        point: Some(pb::manifold_point::Point::Euclidean(pb::Vector {
+            values: config.task.hole_m.map(|x| x / config.task.state_scale_m).to_vec(),
+        })),
     };
     let policy = pb::PolicySpec {
         features: Some(pb::policy_spec::Features::State(pb::StateFeatures {
@@ -524,7 +531,7 @@ impl<C: GrlClient> Bridge<C> {
                 session_id: session_id.to_string(),
                 episode_id: episode_id.clone(),
                 step: t,
-                state: state(&q, ball),
+                state: state(&q, ball, self.config.task.state_scale_m),
                 tangent_action,
                 ..Default::default()
             };
@@ -711,8 +718,14 @@ impl<C: GrlClient> Bridge<C> {
     ) -> Result<Vec<EpisodeOutcome>, EpisodeError> {
         let spec = session.spec.clone().ok_or_else(|| EpisodeError::Protocol("the session has no spec".into()))?;
         let home = self.envelope.config().home;
-        let policy =
-            GreedyPolicy::new(&home, self.config.task.hole_m, session.mean.clone(), session.action_dim as usize)?;
+        let scale = self.config.task.state_scale_m;
+        let policy = GreedyPolicy::new(
+            &home,
+            self.config.task.hole_m.map(|h| h / scale),
+            scale,
+            session.mean.clone(),
+            session.action_dim as usize,
+        )?;
         let eval_spec = pb::SessionSpec {
             name: format!("{}-greedy", spec.name),
             policy: None,
@@ -760,7 +773,7 @@ pub async fn dry_run<C: GrlClient>(
             session_id: session_id.to_string(),
             episode_id: episode_id.clone(),
             step: t,
-            state: state(current.orientation(), ball),
+            state: state(current.orientation(), ball, config.task.state_scale_m),
             ..Default::default()
         };
         let resp = client.act(req).await?;

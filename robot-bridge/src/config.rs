@@ -31,12 +31,13 @@
 //! ball_start_m = [0.06, 0.03]        # where each rollout starts the ball
 //! reward_length_m = 0.03             # reward exp(−d / reward_length_m)
 //! success_radius_m = 0.02            # d below this counts as "in the hole"
+//! state_scale_m = 0.1                # the ball is sent to the server in units of this length
 //! reset = "emulator"                 # emulator | operator | none
 //!
 //! [learner]
 //! method = "grl"                     # grl (L = previous action) | gpp
 //! algorithm = "power"                # power | cmaes
-//! sigma0 = 0.1
+//! sigma0 = 0.02                     # tangent coordinates: ≈ 2.3° of rotation
 //! rollouts_per_generation = 10       # PoWER; CMA-ES: population (0 = default)
 //! seed = 0
 //!
@@ -223,6 +224,9 @@ pub struct TaskSection {
     pub reward_length_m: f64,
     /// Success radius (m).
     pub success_radius_m: f64,
+    /// The ball's position is sent to the server in units of this length (m), so that its
+    /// features weigh like the orientation's radians (0.1: the plate's rim is at ≈ 1).
+    pub state_scale_m: f64,
     /// Reset.
     pub reset: Reset,
 }
@@ -237,6 +241,7 @@ impl Default for TaskSection {
             ball_start_m: [0.06, 0.03],
             reward_length_m: 0.03,
             success_radius_m: 0.02,
+            state_scale_m: 0.1,
             reset: Reset::Emulator,
         }
     }
@@ -285,7 +290,7 @@ impl Default for LearnerSection {
         LearnerSection {
             method: Method::Grl,
             algorithm: Algorithm::Power,
-            sigma0: 0.1,
+            sigma0: 0.02,
             rollouts_per_generation: 10,
             seed: 0,
         }
@@ -433,6 +438,7 @@ impl BridgeConfig {
         }
         positive("task.reward_length_m", self.task.reward_length_m)?;
         positive("task.success_radius_m", self.task.success_radius_m)?;
+        positive("task.state_scale_m", self.task.state_scale_m)?;
         positive("learner.sigma0", self.learner.sigma0)?;
         if self.learner.rollouts_per_generation > 10_000 {
             return Err(invalid(

@@ -71,6 +71,12 @@ enum Command {
     /// 3–12) and both tracking tasks, 5 seeds each; writes a PNG per experiment, the CSVs and
     /// results.md (final return mean ± std, rollouts to 90 %, Welch p-values).
     Reproduce(grl_experiments::cli::ReproduceArgs),
+    /// The paper's ball-in-a-hole experiment on the TM5-900 emulator: PoWER and CMA-ES, G-RL
+    /// (L = previous action) vs GPP, state = [tool orientation | ball position], 5 seeds. Each run
+    /// starts its own emulator (lockstep clock, deterministic) and robot bridge against one
+    /// embedded server, over real loopback TCP and Zenoh; writes learning curves, the ball's path
+    /// under the final greedy policy, CSVs and results.md.
+    BallInAHole(grl_experiments::ball::BallArgs),
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -83,6 +89,12 @@ async fn main() -> Result<()> {
     match cli.command {
         Command::Run(args) => grl_experiments::cli::run(args).await?,
         Command::Reproduce(args) => grl_experiments::cli::reproduce(args).await?,
+        Command::BallInAHole(args) => {
+            let settings = args.settings()?;
+            let (runs, wall) = grl_experiments::ball::run_all(&settings, args.jobs).await?;
+            let md = grl_experiments::ball::write_report(&args.out, &settings, &runs, wall)?;
+            println!("{md}\nwritten to {}", args.out.display());
+        }
         Command::Bench {
             grpc,
             zenoh,

@@ -466,3 +466,92 @@ fn draw_ellipses(area: &Area<'_>, exp: &ExperimentResult) -> DrawResult {
     }
     draw_legend(&mut chart, SeriesLabelPosition::UpperRight)
 }
+
+/// Plate figure size in pixels.
+pub const PLATE_SIZE: (u32, u32) = (900, 900);
+
+/// One ball path on the plate (metres, plate frame), drawn in its method's colour.
+#[derive(Debug, Clone)]
+pub struct PlatePath {
+    /// Method label ("grl", "gpp", …), for the colour and the legend.
+    pub method: String,
+    /// Legend text.
+    pub label: String,
+    /// The ball after each step, the start first.
+    pub points: Vec<[f64; 2]>,
+}
+
+/// The ball-in-a-hole figure (900×900, equal axes in millimetres): the plate's rim (the circle
+/// the ball's centre cannot leave, black), the hole (gray disc of `hole_radius_m` at
+/// `hole_m`), and each path as a polyline with dots at every step, the start as a square.
+///
+/// # Errors
+/// [`ReportError::Empty`] without paths, [`ReportError::Inconsistent`] for a non-finite point or
+/// radius; I/O and drawing errors.
+pub fn plate_paths_png(
+    path: &Path,
+    title: &str,
+    rim_radius_m: f64,
+    hole_m: [f64; 2],
+    hole_radius_m: f64,
+    paths: &[PlatePath],
+) -> Result<(), ReportError> {
+    let id = path.display().to_string();
+    if paths.iter().all(|p| p.points.is_empty()) {
+        return Err(ReportError::Empty { id, what: "no ball path".into() });
+    }
+    let finite = paths.iter().flat_map(|p| p.points.iter()).all(|[x, y]| x.is_finite() && y.is_finite());
+    if !(finite && rim_radius_m.is_finite() && rim_radius_m > 0.0 && hole_radius_m.is_finite()) {
+        return Err(ReportError::Inconsistent { id, what: "a non-finite point or radius".into() });
+    }
+    let r = rim_radius_m * 1000.0 * 1.08;
+    render(path, PLATE_SIZE, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, (FONT, 26))
+            .margin(20)
+            .x_label_area_size(50)
+            .y_label_area_size(60)
+            .build_cartesian_2d(-r..r, -r..r)?;
+        chart
+            .configure_mesh()
+            .x_desc("plate x (mm)")
+            .y_desc("plate y (mm)")
+            .label_style((FONT, 18))
+            .x_label_formatter(&|v| tick(*v))
+            .y_label_formatter(&|v| tick(*v))
+            .draw()?;
+        let circle = |cx: f64, cy: f64, rad: f64| -> Vec<(f64, f64)> {
+            (0..=180)
+                .map(|i| {
+                    let a = f64::from(i) / 180.0 * std::f64::consts::TAU;
+                    (cx + rad * a.cos(), cy + rad * a.sin())
+                })
+                .collect()
+        };
+        let (hx, hy) = (hole_m[0] * 1000.0, hole_m[1] * 1000.0);
+        chart
+            .draw_series(std::iter::once(Polygon::new(circle(hx, hy, hole_radius_m * 1000.0), GRAY.mix(0.5).filled())))?
+            .label("hole")
+            .legend(|(x, y)| Circle::new((x + 10, y), 6, GRAY.filled()));
+        chart
+            .draw_series(LineSeries::new(circle(0.0, 0.0, rim_radius_m * 1000.0), BLACK.stroke_width(2)))?
+            .label("rim (ball centre's limit)")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+        for (i, p) in paths.iter().enumerate() {
+            let color = method_color(&p.method, i);
+            let pts: Vec<(f64, f64)> = p.points.iter().map(|[x, y]| (x * 1000.0, y * 1000.0)).collect();
+            chart
+                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(3)))?
+                .label(p.label.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
+            chart.draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 4, color.filled())))?;
+            if let Some(&(x, y)) = pts.first() {
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(x - 3.0, y - 3.0), (x + 3.0, y + 3.0)],
+                    BLACK.filled(),
+                )))?;
+            }
+        }
+        draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)
+    })
+}

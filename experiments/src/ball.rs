@@ -1,0 +1,460 @@
+//! The paper's ball-in-a-hole experiment (section V) against the TM5-900 emulator: for each
+//! learner (PoWER as the paper, and CMA-ES), method (G-RL with L = previous action, GPP) and
+//! seed, one run = a `tm-emulator` world (lockstep clock: deterministic), the robot bridge's
+//! episode loop, and the server — all in this process, talking over real loopback TCP (the TM
+//! protocol, gRPC) and Zenoh (the camera), exactly as the separate binaries do.
+//!
+//! A run evaluates the initial greedy policy (θ = 0: the plate stays level), trains for
+//! `rollouts` episodes, and evaluates the final greedy policy (θ = the learner's mean). The
+//! report reuses [`crate::report`]: a learning curve per learner (return vs rollout, mean ± std
+//! over seeds) and a figure of the ball's path on the plate under each final greedy policy.
+
+use crate::report::{ExperimentKind, ExperimentResult, RunResult};
+use grl_client::GrlClient;
+use grl_client::grpc::GrpcClient;
+use grl_proto::v1 as pb;
+use grl_robot_bridge::bridge::{self, Bridge, EpisodeOutcome, Robot};
+use grl_robot_bridge::camera::{Camera, ball_key};
+use grl_robot_bridge::config::{Algorithm, BridgeConfig, Method};
+use grl_robot_bridge::emulator::{self, CameraSim, Clock, EmulatorConfig};
+use grl_robot_bridge::plate::PlateConfig;
+use std::time::{Duration, Instant};
+
+/// What one experiment runs.
+#[derive(Debug, Clone)]
+pub struct BallSettings {
+    /// Learner seeds (one run each per learner and method).
+    pub seeds: Vec<u64>,
+    /// Training episodes per run.
+    pub rollouts: u64,
+    /// Greedy evaluations before and after training.
+    pub eval_episodes: u32,
+    /// The learners.
+    pub algorithms: Vec<Algorithm>,
+    /// The methods.
+    pub methods: Vec<Method>,
+    /// The bridge's configuration template (task, envelope, motion, learner σ₀ …); addresses are
+    /// filled in per run.
+    pub bridge: BridgeConfig,
+    /// Seconds the ball rolls after each step (the emulator's lockstep dwell).
+    pub dwell_s: f64,
+    /// Camera noise (m).
+    pub camera_noise_m: f64,
+    /// The plate.
+    pub plate: PlateConfig,
+}
+
+impl Default for BallSettings {
+    fn default() -> Self {
+        let mut bridge = BridgeConfig::default();
+        bridge.camera.settle_s = 0.0;
+        bridge.record.steps = String::new();
+        BallSettings {
+            seeds: vec![0, 1, 2, 3, 4],
+            rollouts: 400,
+            eval_episodes: 3,
+            algorithms: vec![Algorithm::Power, Algorithm::Cmaes],
+            methods: vec![Method::Grl, Method::Gpp],
+            bridge,
+            dwell_s: 0.3,
+            camera_noise_m: 0.001,
+            plate: PlateConfig::default(),
+        }
+    }
+}
+
+/// One run's outcome.
+#[derive(Debug, Clone)]
+pub struct BallRun {
+    /// G-RL or GPP.
+    pub method: Method,
+    /// PoWER or CMA-ES.
+    pub algorithm: Algorithm,
+    /// The seed.
+    pub seed: u64,
+    /// Every training episode's return, in order.
+    pub returns: Vec<f64>,
+    /// The initial greedy policy's episodes.
+    pub initial: Vec<EpisodeOutcome>,
+    /// The final greedy policy's episodes.
+    pub final_eval: Vec<EpisodeOutcome>,
+    /// Wall time of the run.
+    pub elapsed: Duration,
+}
+
+/// The label of a method in reports.
+#[must_use]
+pub fn method_name(m: Method) -> &'static str {
+    match m {
+        Method::Grl => "grl",
+        Method::Gpp => "gpp",
+    }
+}
+
+/// The label of a learner in reports.
+#[must_use]
+pub fn algorithm_name(a: Algorithm) -> &'static str {
+    match a {
+        Algorithm::Power => "PoWER",
+        Algorithm::Cmaes => "CMA-ES",
+    }
+}
+
+/// One run against the server at `grpc_addr`: its own emulator (seeded), bridge and session.
+///
+/// # Errors
+/// Anything that stops the run (the emulator cannot start, an episode fails).
+pub async fn run_one(
+    grpc_addr: &str,
+    settings: &BallSettings,
+    algorithm: Algorithm,
+    method: Method,
+    seed: u64,
+    on_episode: impl Fn() + Send,
+) -> anyhow::Result<BallRun> {
+    let started = Instant::now();
+    let mut config = settings.bridge.clone();
+    config.robot.name = format!("tm5-{}-{}-{seed}", method_name(method), algorithm_name(algorithm).to_lowercase());
+    config.learner.method = method;
+    config.learner.algorithm = algorithm;
+    config.learner.seed = seed;
+    let emu = emulator::start(EmulatorConfig {
+        robot: config.robot.name.clone(),
+        listen_node_addr: "127.0.0.1:0".into(),
+        ethernet_slave_addr: "127.0.0.1:0".into(),
+        zenoh_listen: vec!["tcp/127.0.0.1:0".into()],
+        clock: Clock::Lockstep { dwell_s: settings.dwell_s },
+        plate: settings.plate.clone(),
+        ball_start_m: config.task.ball_start_m,
+        start_pose: config.home()?,
+        camera: CameraSim { rate_hz: 200.0, noise_m: settings.camera_noise_m, latency_s: 0.0 },
+        seed,
+        ..EmulatorConfig::default()
+    })
+    .await?;
+    config.robot.listen_node = emu.listen_node_addr.to_string();
+    config.robot.ethernet_slave = emu.ethernet_slave_addr.to_string();
+    config.camera.zenoh.clone_from(&emu.zenoh_locators);
+    config.validate()?;
+    let result = async {
+        let client = GrpcClient::connect(grpc_addr).await?;
+        let home = config.home()?.orientation()?;
+        let created = client
+            .create_session(pb::CreateSessionRequest { spec: Some(bridge::session_spec(&config, &home)) })
+            .await?;
+        let session = created.session.ok_or_else(|| anyhow::anyhow!("CreateSession returned no session"))?;
+        let zenoh = zenoh::open(grl_client::zenoh::client_config(&config.camera.zenoh)?)
+            .await
+            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+        let camera = Camera::subscribe(&zenoh, &ball_key(&config.robot.name)).await?;
+        let robot =
+            Robot::connect(&config.robot.listen_node, &config.robot.ethernet_slave, &config.connect_options()?).await?;
+        let (_stop, interrupt) = tokio::sync::watch::channel(false);
+        let mut b = Bridge::new(client, config.clone(), robot, camera, zenoh, interrupt).await?;
+        let initial = b.evaluate(&session, settings.eval_episodes).await?;
+        let mut returns = Vec::new();
+        b.train(&session.session_id, settings.rollouts, |o| {
+            returns.push(o.episode_return);
+            on_episode();
+        })
+        .await?;
+        let info = b
+            .client()
+            .get_session(pb::GetSessionRequest { session_id: session.session_id.clone() })
+            .await?
+            .session
+            .ok_or_else(|| anyhow::anyhow!("GetSession returned no session"))?;
+        let final_eval = b.evaluate(&info, settings.eval_episodes).await?;
+        let _ = b.client().close_session(pb::CloseSessionRequest { session_id: session.session_id }).await;
+        anyhow::Ok((returns, initial, final_eval))
+    }
+    .await;
+    emu.shutdown().await;
+    let (returns, initial, final_eval) = result?;
+    Ok(BallRun { method, algorithm, seed, returns, initial, final_eval, elapsed: started.elapsed() })
+}
+
+/// Mean of the greedy episodes' returns.
+#[must_use]
+pub fn mean_return(eval: &[EpisodeOutcome]) -> f64 {
+    if eval.is_empty() { f64::NAN } else { eval.iter().map(|o| o.episode_return).sum::<f64>() / eval.len() as f64 }
+}
+
+/// Fraction of the greedy episodes that ended in the hole.
+#[must_use]
+pub fn success_rate(eval: &[EpisodeOutcome]) -> f64 {
+    if eval.is_empty() { f64::NAN } else { eval.iter().filter(|o| o.success).count() as f64 / eval.len() as f64 }
+}
+
+/// The runs of one learner as a report experiment (learning-curve layout; the "errors" of the
+/// final policy are its ball-to-hole distances after each step).
+#[must_use]
+pub fn experiment(
+    runs: &[BallRun],
+    algorithm: Algorithm,
+    methods: &[Method],
+    steps: u32,
+    hole_m: [f64; 2],
+) -> ExperimentResult {
+    let name = algorithm_name(algorithm);
+    ExperimentResult {
+        id: format!("{}-ball-in-a-hole", name.to_lowercase().replace('-', "")),
+        title: format!("{name}, ball in a hole (TM5-900 emulator), {steps} steps"),
+        kind: ExperimentKind::Wahba,
+        learner: name.into(),
+        task: "ball-in-a-hole".into(),
+        size: steps as usize,
+        targets: vec![],
+        path: vec![],
+        max_return: 1.0,
+        methods: methods.iter().map(|m| method_name(*m).to_string()).collect(),
+        runs: runs
+            .iter()
+            .filter(|r| r.algorithm == algorithm)
+            .map(|r| RunResult {
+                method: method_name(r.method).into(),
+                seed: r.seed,
+                returns: r.returns.clone(),
+                final_return: mean_return(&r.final_eval),
+                final_actions: vec![],
+                final_errors: r
+                    .final_eval
+                    .first()
+                    .map(|o| o.ball_path.iter().skip(1).map(|b| distance(*b, hole_m)).collect())
+                    .unwrap_or_default(),
+            })
+            .collect(),
+    }
+}
+
+fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// `grl-client ball-in-a-hole`: the paper's real-robot experiment against the emulator.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BallArgs {
+    /// Learner seeds, comma-separated (one run per seed, learner and method).
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4")]
+    pub seeds: Vec<u64>,
+    /// Training episodes per run.
+    #[arg(long, default_value_t = 400)]
+    pub rollouts: u64,
+    /// Greedy-policy evaluations before and after training.
+    #[arg(long, default_value_t = 3)]
+    pub eval_episodes: u32,
+    /// Learners, comma-separated: power, cmaes.
+    #[arg(long, value_delimiter = ',', default_value = "power,cmaes")]
+    pub learners: Vec<String>,
+    /// Methods, comma-separated: grl (L = previous action), gpp.
+    #[arg(long, value_delimiter = ',', default_value = "grl,gpp")]
+    pub methods: Vec<String>,
+    /// A bridge TOML whose [task], [learner] (σ₀, rollouts per generation), [motion] and
+    /// [envelope] are used (addresses are set per run); the defaults without it.
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+    /// Runs at the same time (each with its own emulator and bridge; one server).
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Output directory: figures, CSVs and results.md.
+    #[arg(long, default_value = "results/ball-in-a-hole")]
+    pub out: std::path::PathBuf,
+}
+
+fn parse_algorithm(s: &str) -> anyhow::Result<Algorithm> {
+    match s.trim() {
+        "power" => Ok(Algorithm::Power),
+        "cmaes" => Ok(Algorithm::Cmaes),
+        other => anyhow::bail!("unknown learner '{other}': power or cmaes"),
+    }
+}
+
+fn parse_method(s: &str) -> anyhow::Result<Method> {
+    match s.trim() {
+        "grl" => Ok(Method::Grl),
+        "gpp" => Ok(Method::Gpp),
+        other => anyhow::bail!("unknown method '{other}': grl or gpp"),
+    }
+}
+
+impl BallArgs {
+    /// The settings these arguments describe.
+    ///
+    /// # Errors
+    /// An unknown learner or method, a bad config file.
+    pub fn settings(&self) -> anyhow::Result<BallSettings> {
+        let mut s = BallSettings::default();
+        if let Some(path) = &self.config {
+            let mut c = BridgeConfig::load(path)?;
+            c.camera.settle_s = 0.0;
+            c.record.steps = String::new();
+            s.bridge = c;
+        }
+        s.seeds.clone_from(&self.seeds);
+        s.rollouts = self.rollouts;
+        s.eval_episodes = self.eval_episodes;
+        s.algorithms = self.learners.iter().map(|l| parse_algorithm(l)).collect::<anyhow::Result<_>>()?;
+        s.methods = self.methods.iter().map(|m| parse_method(m)).collect::<anyhow::Result<_>>()?;
+        if s.seeds.is_empty() || s.algorithms.is_empty() || s.methods.is_empty() {
+            anyhow::bail!("--seeds, --learners and --methods must each name at least one");
+        }
+        Ok(s)
+    }
+}
+
+/// Runs every (learner, method, seed) against one embedded server, `jobs` at a time, with a
+/// progress bar over all training episodes.
+///
+/// # Errors
+/// The first run that fails.
+pub async fn run_all(settings: &BallSettings, jobs: usize) -> anyhow::Result<(Vec<BallRun>, Duration)> {
+    let started = Instant::now();
+    let server = grl_server::app::start(grl_server::app::ServerOptions::loopback()).await?;
+    let addr =
+        server.grpc_addr().ok_or_else(|| anyhow::anyhow!("the embedded server has no gRPC address"))?.to_string();
+    let mut plan = Vec::new();
+    for &a in &settings.algorithms {
+        for &m in &settings.methods {
+            for &seed in &settings.seeds {
+                plan.push((a, m, seed));
+            }
+        }
+    }
+    let total = plan.len() as u64 * settings.rollouts;
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} episodes ({eta}) {msg}",
+        )
+        .expect("valid template"),
+    );
+    bar.set_message("ball in a hole");
+    let semaphore = std::sync::Arc::new(tokio::sync::Semaphore::new(jobs.max(1)));
+    let mut handles = Vec::new();
+    for (a, m, seed) in plan {
+        let (settings, addr, bar, semaphore) = (settings.clone(), addr.clone(), bar.clone(), semaphore.clone());
+        handles.push(tokio::spawn(async move {
+            let _permit = semaphore.acquire_owned().await?;
+            let tick = bar.clone();
+            let run = run_one(&addr, &settings, a, m, seed, move || tick.inc(1)).await?;
+            bar.println(format!(
+                "{} {} seed {seed}: greedy return {:.3} → {:.3}, success {:.0} % → {:.0} %, {:.1} s",
+                algorithm_name(a),
+                method_name(m),
+                mean_return(&run.initial),
+                mean_return(&run.final_eval),
+                success_rate(&run.initial) * 100.0,
+                success_rate(&run.final_eval) * 100.0,
+                run.elapsed.as_secs_f64()
+            ));
+            anyhow::Ok(run)
+        }));
+    }
+    let mut runs = Vec::new();
+    for h in handles {
+        runs.push(h.await??);
+    }
+    bar.finish_and_clear();
+    let _ = server.shutdown().await;
+    Ok((runs, started.elapsed()))
+}
+
+/// Writes the figures, CSVs and `results.md` of the runs into `out`; returns the markdown.
+///
+/// # Errors
+/// I/O and drawing errors.
+pub fn write_report(
+    out: &std::path::Path,
+    settings: &BallSettings,
+    runs: &[BallRun],
+    wall: Duration,
+) -> anyhow::Result<String> {
+    use crate::report::plot::{PlatePath, plate_paths_png};
+    use crate::report::stats::{mean_std, welch_t_test};
+    use std::fmt::Write;
+    std::fs::create_dir_all(out)?;
+    let task = &settings.bridge.task;
+    let mut md = String::new();
+    let _ = writeln!(md, "# Ball in a hole on the TM5-900 emulator\n");
+    let _ = writeln!(
+        md,
+        "{} seeds × {} training episodes of {} steps per run; greedy policy evaluated {} times before and after \
+         training; emulator lockstep clock (dwell {} s), camera noise {} mm; wall time {:.0} s.\n",
+        settings.seeds.len(),
+        settings.rollouts,
+        task.steps,
+        settings.eval_episodes,
+        settings.dwell_s,
+        settings.camera_noise_m * 1000.0,
+        wall.as_secs_f64()
+    );
+    let _ = writeln!(
+        md,
+        "| learner | method | greedy return before | greedy return after | success before | success after | \
+         best training return | p (after, vs GPP) |\n|---|---|---|---|---|---|---|---|"
+    );
+    for &a in &settings.algorithms {
+        let exp = experiment(runs, a, &settings.methods, task.steps, task.hole_m);
+        crate::report::write_experiment(out, &exp)?;
+        let finals = |m: Method| -> Vec<f64> {
+            runs.iter().filter(|r| r.algorithm == a && r.method == m).map(|r| mean_return(&r.final_eval)).collect()
+        };
+        let gpp = finals(Method::Gpp);
+        let mut paths = Vec::new();
+        for &m in &settings.methods {
+            let mine: Vec<&BallRun> = runs.iter().filter(|r| r.algorithm == a && r.method == m).collect();
+            let before: Vec<f64> = mine.iter().map(|r| mean_return(&r.initial)).collect();
+            let after: Vec<f64> = mine.iter().map(|r| mean_return(&r.final_eval)).collect();
+            let sb: Vec<f64> = mine.iter().map(|r| success_rate(&r.initial)).collect();
+            let sa: Vec<f64> = mine.iter().map(|r| success_rate(&r.final_eval)).collect();
+            let best: Vec<f64> = mine.iter().map(|r| r.returns.iter().copied().fold(f64::NAN, f64::max)).collect();
+            let ((b, bs), (f, fs)) = (mean_std(&before), mean_std(&after));
+            let p = if m == Method::Gpp || gpp.len() < 2 || after.len() < 2 {
+                "—".to_string()
+            } else {
+                crate::report::format_p(welch_t_test(&after, &gpp).p_two_sided)
+            };
+            let _ = writeln!(
+                md,
+                "| {} | {} | {b:.3} ± {bs:.3} | {f:.3} ± {fs:.3} | {:.0} % | {:.0} % | {:.3} | {p} |",
+                algorithm_name(a),
+                crate::report::method_label(method_name(m)),
+                mean_std(&sb).0 * 100.0,
+                mean_std(&sa).0 * 100.0,
+                mean_std(&best).0,
+            );
+            // The ball's path under the final greedy policy of the median seed.
+            let mut sorted: Vec<&&BallRun> = mine.iter().collect();
+            sorted.sort_by(|x, y| mean_return(&x.final_eval).total_cmp(&mean_return(&y.final_eval)));
+            if let Some(r) = sorted.get(sorted.len().saturating_sub(1) / 2)
+                && let Some(o) = r.final_eval.first()
+            {
+                paths.push(PlatePath {
+                    method: method_name(m).into(),
+                    label: format!(
+                        "{} (seed {}), final {:.0} mm",
+                        crate::report::method_label(method_name(m)),
+                        r.seed,
+                        o.final_distance_m * 1000.0
+                    ),
+                    points: o.ball_path.clone(),
+                });
+            }
+        }
+        let rim = settings.plate.plate_radius_m - settings.plate.ball_radius_m;
+        plate_paths_png(
+            &out.join(format!("{}-plate.png", exp.id)),
+            &format!("{}: ball path of the final greedy policy (median seed)", algorithm_name(a)),
+            rim,
+            task.hole_m,
+            settings.plate.hole_radius_m,
+            &paths,
+        )?;
+    }
+    let _ = writeln!(md, "\nPer-run wall time: {}", {
+        let (m, s) = mean_std(&runs.iter().map(|r| r.elapsed.as_secs_f64()).collect::<Vec<_>>());
+        format!("{m:.1} ± {s:.1} s")
+    });
+    std::fs::write(out.join("results.md"), &md)?;
+    Ok(md)
+}
