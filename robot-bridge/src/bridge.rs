@@ -78,7 +78,7 @@ impl EpisodeError {
         match self {
             EpisodeError::Server(ClientError::Transport(_)) => Some(Lost::Server),
             EpisodeError::Server(ClientError::Status { code, .. }) if *code == grl_client::code::UNAVAILABLE => {
-                Some(Lost::Server)
+                Some(Lost::Busy)
             }
             EpisodeError::Robot(_) | EpisodeError::Drift { .. } => Some(Lost::Robot),
             EpisodeError::Camera(CameraError::Stale { .. }) => Some(Lost::Camera),
@@ -92,6 +92,9 @@ impl EpisodeError {
 pub enum Lost {
     /// The server.
     Server,
+    /// Nothing: the server answered UNAVAILABLE (every candidate of the generation is out,
+    /// e.g. an abandoned episode's until its lease expires) — wait and try again.
+    Busy,
     /// The robot connection (or the flow left the Listen node).
     Robot,
     /// The camera.
@@ -607,7 +610,10 @@ impl<C: GrlClient> Bridge<C> {
     pub async fn stop_motion(&mut self) {
         for _ in 0..2 {
             match self.robot.listen.stop().await {
-                Ok(()) => return,
+                Ok(()) => {
+                    tracing::info!("StopAndClearBuffer(): motion stopped, queue cleared");
+                    return;
+                }
                 Err(e) => tracing::warn!(%e, "StopAndClearBuffer() not confirmed"),
             }
         }
@@ -630,6 +636,8 @@ impl<C: GrlClient> Bridge<C> {
                 return false;
             }
             let ok = match lost {
+                Lost::Busy if attempt == 0 => false,
+                Lost::Busy => true,
                 Lost::Server => self.client.echo(pb::EchoRequest::default()).await.is_ok(),
                 Lost::Camera => {
                     let timeout = Duration::from_secs_f64(self.config.camera.timeout_s);

@@ -364,11 +364,17 @@ impl Default for EnvelopeSection {
 }
 
 /// Recording.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RecordSection {
-    /// JSON lines of every step (empty: none).
+    /// JSON lines of every step, appended (empty: none).
     pub steps: String,
+}
+
+impl Default for RecordSection {
+    fn default() -> Self {
+        RecordSection { steps: "bridge-steps.jsonl".into() }
+    }
 }
 
 /// The whole configuration.

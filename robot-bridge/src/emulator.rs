@@ -409,6 +409,15 @@ fn answer(shared: &Shared, port: Port, packet: Result<Packet, crate::codec::Code
         return vec![ProtocolError::Header.to_packet()];
     }
     let is_script = matches!(&packet, Ok(p) if p.header == Header::Tmsct);
+    if let Ok(p) = &packet
+        && is_script
+    {
+        for word in [crate::script::STOP, crate::script::EXIT] {
+            if p.data.contains(word) {
+                tracing::info!("script {word} received");
+            }
+        }
+    }
     let (replies, events) = {
         let mut w = shared.lock();
         let replies = w.node.handle(packet);

@@ -14,6 +14,10 @@
 //!   joints are known, [`ListenNode::set_state`]); an unknown item: mode 0 `04,NotExist`.
 //! - A packet the codec refuses: `CPERR 01`/`02`/`03`/`04` ([`crate::codec::CodecError::cperr`]).
 //!
+//! Scripts it runs: `PTP("CPP", …)`, `Line("CPP", …)`, `Move_PTP("CPP"|"TPP", …)` (relative),
+//! `PVTEnter(1)` / `PVTPoint(…)` / `PVTExit()` (Cartesian PVT), `QueueTag(n)`, `WaitQueueTag`
+//! (accepted; it returns at once), `ChangeBase`, `StopAndClearBuffer()`, `ScriptExit()`.
+//!
 //! Motions are queued in order; [`ListenNode::complete_motions`] runs the whole queue at once,
 //! while the emulator takes them one by one ([`ListenNode::pop_motion`]) and gives each its time.
 //! `StopAndClearBuffer()` empties the queue at once; `ScriptExit()` leaves the Listen node.
@@ -48,11 +52,70 @@ pub struct Move {
     pub accel_ms: f64,
 }
 
+/// The frame a relative move's offsets are in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Frame {
+    /// `"CPP"`: the robot base (offsets added in the base, rotation applied on the left).
+    Base,
+    /// `"TPP"`: the tool (offsets along the tool's axes, rotation applied on the right).
+    Tool,
+}
+
+/// `Move_PTP("CPP"|"TPP", dx, dy, dz, dRx, dRy, dRz, speed %, accel ms, blend %, precise)`: a
+/// point-to-point move by an offset from where the tool is when the move starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelativeMove {
+    /// Base or tool.
+    pub frame: Frame,
+    /// `dx, dy, dz` (mm), `dRx, dRy, dRz` (degrees, `R = Rz·Ry·Rx`).
+    pub delta: [f64; 6],
+    /// Speed in percent.
+    pub speed_percent: f64,
+    /// Acceleration time (ms).
+    pub accel_ms: f64,
+}
+
+impl RelativeMove {
+    /// The pose this move reaches from `from`: in the base, `p' = p + d`, `R' = R_d·R`; in the
+    /// tool, `p' = p + R·d`, `R' = R·R_d`.
+    #[must_use]
+    pub fn target(&self, from: &TmPose) -> TmPose {
+        let [dx, dy, dz, a, b, c] = self.delta;
+        let d = nalgebra::Vector3::new(dx, dy, dz);
+        let rd = crate::pose::rotation_from_rxyz(a.to_radians(), b.to_radians(), c.to_radians());
+        let r = from.rotation();
+        let p = nalgebra::Vector3::from(from.position_mm);
+        let (p, r) = match self.frame {
+            Frame::Base => (p + d, rd * r),
+            Frame::Tool => (p + r * d, r * rd),
+        };
+        let [x, y, z] = crate::pose::rxyz_from_rotation(&r).map(f64::to_degrees);
+        TmPose { position_mm: [p.x, p.y, p.z], rotation_deg: [x, y, z] }
+    }
+
+    /// As an absolute move from `from`.
+    #[must_use]
+    pub fn resolve(&self, from: &TmPose) -> Move {
+        Move { pose: self.target(from), path: Path::Joint, speed_percent: self.speed_percent, accel_ms: self.accel_ms }
+    }
+}
+
 /// One queued motion.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Motion {
     /// Move to a pose (`PTP("CPP", …)` or `Line("CPP", …)`).
     To(Move),
+    /// Move by an offset (`Move_PTP`).
+    Relative(RelativeMove),
+    /// A PVT point (`PVTPoint(x, y, z, Rx, Ry, Rz, vx, …, vRz, duration)` inside
+    /// `PVTEnter(1)` … `PVTExit()`): reach the pose in exactly `duration_s`, the tool moving on a
+    /// straight line with its orientation slerped (the velocities are accepted and not used).
+    Timed {
+        /// The pose.
+        pose: TmPose,
+        /// Seconds.
+        duration_s: f64,
+    },
     /// Mark the point of the queue that `QueueTag(n)` names.
     Tag(u8),
 }
@@ -187,8 +250,9 @@ impl ListenNode {
         }
         let mut commands = Vec::new();
         let mut bad = Vec::new();
+        let mut pvt = false;
         for (i, line) in script.script.split("\r\n").enumerate() {
-            match parse_line(line) {
+            match parse_line(line, &mut pvt) {
                 Some(c) => commands.push(c),
                 None => bad.push(u32::try_from(i + 1).unwrap_or(u32::MAX)),
             }
@@ -263,6 +327,8 @@ impl ListenNode {
         while let Some(m) = self.pop_motion() {
             match m {
                 Motion::To(m) => self.pose = m.pose,
+                Motion::Relative(m) => self.pose = m.target(&self.pose),
+                Motion::Timed { pose, .. } => self.pose = pose,
                 Motion::Tag(t) => pushed.push(self.complete_tag(t)),
             }
         }
@@ -270,8 +336,32 @@ impl ListenNode {
     }
 }
 
-/// One script line as a command, `None` for a line this controller does not know.
-fn parse_line(line: &str) -> Option<Command> {
+/// Speed, acceleration, blend and precise of a motion line (`args[7..11]` of 11), checked.
+fn motion_tail(args: &[&str]) -> Option<(f64, f64)> {
+    let v: Vec<f64> = args[7..10].iter().map(|a| a.parse().ok()).collect::<Option<_>>()?;
+    let (speed_percent, accel_ms, blend) = (v[0], v[1], v[2]);
+    let ok = speed_percent > 0.0
+        && speed_percent <= 100.0
+        && accel_ms.is_finite()
+        && accel_ms >= 0.0
+        && (0.0..=100.0).contains(&blend)
+        && matches!(args[10], "true" | "false");
+    ok.then_some((speed_percent, accel_ms))
+}
+
+/// Six finite numbers.
+fn six(args: &[&str]) -> Option<[f64; 6]> {
+    let v: Vec<f64> = args.iter().take(6).map(|a| a.parse().ok()).collect::<Option<_>>()?;
+    let v: [f64; 6] = v.try_into().ok()?;
+    v.iter().all(|x| x.is_finite()).then_some(v)
+}
+
+/// Longest PVT segment accepted (s).
+const MAX_PVT_SEGMENT_S: f64 = 60.0;
+
+/// One script line as a command, `None` for a line this controller does not know; `pvt` is
+/// whether the script is between `PVTEnter(1)` and `PVTExit()`.
+fn parse_line(line: &str, pvt: &mut bool) -> Option<Command> {
     let line = line.trim();
     if line.is_empty() {
         return Some(Command::NoOp);
@@ -279,22 +369,43 @@ fn parse_line(line: &str) -> Option<Command> {
     let (name, args) = line.strip_suffix(')')?.split_once('(')?;
     let args: Vec<&str> = if args.trim().is_empty() { vec![] } else { args.split(',').map(str::trim).collect() };
     match name.trim() {
-        "PTP" | "Line" => {
+        "PTP" | "Line" if !*pvt => {
             // PTP("CPP", x, y, z, Rx, Ry, Rz, speed %, accel ms, blend %, disable precise)
             if args.first() != Some(&"\"CPP\"") || args.len() != 11 {
                 return None;
             }
-            let v: Vec<f64> = args[1..10].iter().map(|a| a.parse().ok()).collect::<Option<_>>()?;
-            if v.iter().any(|x| !x.is_finite()) || !matches!(args[10], "true" | "false") {
-                return None;
-            }
-            let (speed_percent, accel_ms) = (v[6], v[7]);
-            if !(speed_percent > 0.0 && speed_percent <= 100.0) || accel_ms < 0.0 || !(0.0..=100.0).contains(&v[8]) {
-                return None;
-            }
-            let pose = TmPose::from_values([v[0], v[1], v[2], v[3], v[4], v[5]]);
+            let pose = TmPose::from_values(six(&args[1..7])?);
+            let (speed_percent, accel_ms) = motion_tail(&args)?;
             let path = if name.trim() == "PTP" { Path::Joint } else { Path::Line };
             Some(Command::Motion(Motion::To(Move { pose, path, speed_percent, accel_ms })))
+        }
+        "Move_PTP" if !*pvt => {
+            let frame = match args.first() {
+                Some(&"\"CPP\"") => Frame::Base,
+                Some(&"\"TPP\"") => Frame::Tool,
+                _ => return None,
+            };
+            if args.len() != 11 {
+                return None;
+            }
+            let delta = six(&args[1..7])?;
+            let (speed_percent, accel_ms) = motion_tail(&args)?;
+            Some(Command::Motion(Motion::Relative(RelativeMove { frame, delta, speed_percent, accel_ms })))
+        }
+        "PVTEnter" if !*pvt && args == ["1"] => {
+            *pvt = true;
+            Some(Command::NoOp)
+        }
+        "PVTExit" if *pvt && args.is_empty() => {
+            *pvt = false;
+            Some(Command::NoOp)
+        }
+        "PVTPoint" if *pvt && args.len() == 13 => {
+            let pose = TmPose::from_values(six(&args[0..6])?);
+            six(&args[6..12])?;
+            let duration_s: f64 = args[12].parse().ok()?;
+            (duration_s > 0.0 && duration_s <= MAX_PVT_SEGMENT_S)
+                .then_some(Command::Motion(Motion::Timed { pose, duration_s }))
         }
         "QueueTag" => {
             let tag: u8 = args.first()?.parse().ok()?;

@@ -12,6 +12,10 @@
 //! - `Line("CPP", …)`: the tool moves on a straight line with the orientation slerped, at
 //!   `speed% ·` [`MAX_LINEAR_SPEED_MM_S`] / [`MAX_ANGULAR_SPEED_DEG_S`] with the same profile;
 //!   the joints follow by IK at every sub-step.
+//! - `Move_PTP("CPP"|"TPP", …)`: resolved against the pose when the move starts, then as `PTP`;
+//!   a PVT point (`PVTPoint` in `PVTEnter(1)` … `PVTExit()`): a straight line with the
+//!   orientation slerped, taking exactly its duration (constant speed; the point's velocities
+//!   are not used).
 //! - An unreachable pose or a joint limit faults the project ([`ListenNode::fault`]): the queue
 //!   is cleared and the flow leaves the Listen node, as a TMflow project stops on an error.
 //! - When a move ends, the tool pose is set to the commanded pose exactly (so a pose read back
@@ -190,20 +194,39 @@ impl World {
             match self.node.pop_motion() {
                 None => return false,
                 Some(Motion::Tag(t)) => events.pushes.push(self.node.complete_tag(t)),
-                Some(Motion::To(m)) => match self.plan(&m) {
-                    Ok(r) => self.running = Some(r),
-                    Err(why) => {
-                        events.faults.push(Fault { pose: m.pose, why });
-                        self.node.fault();
-                        return false;
+                Some(motion) => {
+                    let (m, fixed) = self.as_move(&motion);
+                    match self.plan(&m, fixed) {
+                        Ok(r) => self.running = Some(r),
+                        Err(why) => {
+                            events.faults.push(Fault { pose: m.pose, why });
+                            self.node.fault();
+                            return false;
+                        }
                     }
-                },
+                }
             }
         }
         true
     }
 
-    fn plan(&self, m: &Move) -> Result<Running, String> {
+    /// A motion as an absolute move (a relative one from the pose now), with the fixed duration
+    /// of a PVT point.
+    fn as_move(&self, motion: &Motion) -> (Move, Option<f64>) {
+        match motion {
+            Motion::To(m) => (*m, None),
+            Motion::Relative(r) => (r.resolve(self.node.pose()), None),
+            Motion::Timed { pose, duration_s } => {
+                (Move { pose: *pose, path: Path::Line, speed_percent: 100.0, accel_ms: 0.0 }, Some(*duration_s))
+            }
+            // Tags are completed by the callers; never planned.
+            Motion::Tag(_) => {
+                (Move { pose: *self.node.pose(), path: Path::Joint, speed_percent: 100.0, accel_ms: 0.0 }, Some(0.0))
+            }
+        }
+    }
+
+    fn plan(&self, m: &Move, fixed_duration_s: Option<f64>) -> Result<Running, String> {
         let from_pose = *self.node.pose();
         let to_q =
             tm5::inverse_pose(&m.pose.position_m(), &m.pose.rotation(), &self.joints).map_err(|e| e.to_string())?;
@@ -224,6 +247,10 @@ impl World {
                     t_a,
                 ))
             }
+        };
+        let (duration_s, t_a) = match fixed_duration_s {
+            Some(d) => (d, 0.0),
+            None => (duration_s, t_a),
         };
         let ramp = if duration_s > 0.0 { (t_a / duration_s).min(0.5) } else { 0.0 };
         Ok(Running {
@@ -323,13 +350,16 @@ impl World {
                     self.version += 1;
                     events.pushes.push(self.node.complete_tag(t));
                 }
-                Some(Motion::To(m)) => match self.plan(&m) {
-                    Ok(r) => self.running = Some(r),
-                    Err(why) => {
-                        events.faults.push(Fault { pose: m.pose, why });
-                        self.node.fault();
+                Some(motion) => {
+                    let (m, fixed) = self.as_move(&motion);
+                    match self.plan(&m, fixed) {
+                        Ok(r) => self.running = Some(r),
+                        Err(why) => {
+                            events.faults.push(Fault { pose: m.pose, why });
+                            self.node.fault();
+                        }
                     }
-                },
+                }
             }
         }
         events

@@ -89,3 +89,58 @@ fn a_step_script_moves_the_tool_and_completes_its_tag() {
     assert!(n.queued().is_empty());
     assert_eq!(n.handle(Ok(Packet::new(Header::Tmsta, "01,2")))[0].data, "01,2,none");
 }
+
+#[test]
+fn move_ptp_offsets_in_the_base_and_in_the_tool_frame() {
+    use grl_robot_bridge::pose::rotation_from_rxyz;
+    let start = TmPose::from_values([400.0, -120.0, 400.0, 180.0, 0.0, 90.0]);
+    // Base: +5 mm in x, rotation about the base z applied on the left.
+    let mut n = ListenNode::new("Listen1", start);
+    let r = n.handle(Ok(Packet::new(Header::Tmsct, "m1,Move_PTP(\"CPP\",5,0,0,0,0,30,20,200,0,false)")));
+    assert_eq!(r[0].data, "m1,OK");
+    n.complete_motions();
+    let p = n.pose();
+    assert!((p.position_mm[0] - 405.0).abs() < 1e-9 && (p.position_mm[2] - 400.0).abs() < 1e-9);
+    let want = rotation_from_rxyz(0.0, 0.0, 30f64.to_radians()) * start.rotation();
+    assert!((p.rotation() - want).norm() < 1e-9, "{} vs {want}", p.rotation());
+    // Tool: +10 mm along the tool's z, which points down at Rx = 180°: the base z drops by 10.
+    let mut n = ListenNode::new("Listen1", start);
+    let r = n.handle(Ok(Packet::new(Header::Tmsct, "m2,Move_PTP(\"TPP\",0,0,10,0,0,90,20,200,0,false)")));
+    assert_eq!(r[0].data, "m2,OK");
+    n.complete_motions();
+    let p = n.pose();
+    assert!((p.position_mm[2] - 390.0).abs() < 1e-9, "{:?}", p.position_mm);
+    assert!((p.position_mm[0] - 400.0).abs() < 1e-9 && (p.position_mm[1] + 120.0).abs() < 1e-9);
+    let want = start.rotation() * rotation_from_rxyz(0.0, 0.0, 90f64.to_radians());
+    assert!((p.rotation() - want).norm() < 1e-9);
+    // Joint-relative moves and a missing argument are not run.
+    let r = n.handle(Ok(Packet::new(Header::Tmsct, "m3,Move_PTP(\"JPP\",0,0,10,0,0,90,20,200,0,false)")));
+    assert_eq!(r[0].data, "m3,ERROR;1");
+    let r = n.handle(Ok(Packet::new(Header::Tmsct, "m4,Move_PTP(\"CPP\",0,0,10,0,0,20,200,0,false)")));
+    assert_eq!(r[0].data, "m4,ERROR;1");
+}
+
+#[test]
+fn pvt_batches_queue_their_points_and_points_need_pvt_mode() {
+    let mut n = node();
+    let batch = "PVTEnter(1)\r\nPVTPoint(417.5,-122.3,340,180,0,90,0,0,-5,0,0,0,0.5)\r\n\
+                 PVTPoint(417.5,-122.3,335,180,2,90,0,0,0,0,0,0,0.4)\r\nPVTExit()\r\nQueueTag(3)";
+    let r = n.handle(Ok(Packet::new(Header::Tmsct, format!("p1,{batch}"))));
+    assert_eq!(r[0].data, "p1,OK");
+    assert_eq!(n.queued().len(), 3, "two points and a tag");
+    assert!(matches!(n.queued()[0], Motion::Timed { duration_s, .. } if (duration_s - 0.5).abs() < 1e-12));
+    let pushed = n.complete_motions();
+    assert_eq!(pushed, vec![Packet::new(Header::Tmsta, "01,03,true")]);
+    assert_eq!(n.pose().values(), [417.5, -122.3, 335.0, 180.0, 2.0, 90.0]);
+    // A point outside PVT mode, joint PVT, a zero duration, a PTP inside PVT: not run.
+    for (id, text, line) in [
+        ("p2", "PVTPoint(1,2,3,180,0,90,0,0,0,0,0,0,0.5)", 1),
+        ("p3", "PVTEnter(0)", 1),
+        ("p4", "PVTEnter(1)\r\nPVTPoint(1,2,3,180,0,90,0,0,0,0,0,0,0)\r\nPVTExit()", 2),
+        ("p5", "PVTEnter(1)\r\nPTP(\"CPP\",1,2,3,180,0,90,20,200,0,false)\r\nPVTExit()", 2),
+    ] {
+        let r = n.handle(Ok(Packet::new(Header::Tmsct, format!("{id},{text}"))));
+        assert_eq!(r[0].data, format!("{id},ERROR;{line}"), "{text}");
+    }
+    assert!(n.queued().is_empty(), "nothing of a refused script is queued");
+}

@@ -722,3 +722,71 @@ fn thinned_actions_still_log_every_return_with_its_generation() {
     }
     assert_eq!(scalars(&chunks, &e("generation/mean")).len(), 3, "every generation's series");
 }
+
+// ---------------------------------------------------------------------------------------------
+// State features (ball in a hole): the state and the state base are drawn
+
+#[test]
+fn the_state_of_each_act_and_the_state_base_are_drawn_below_the_actions() {
+    use grl_server::dashboard::COMPONENT_SPACING;
+    let (engine, dashboard, storage) = memory_engine();
+    let hole = [0.1, -0.2];
+    let spec = pb::SessionSpec {
+        name: "ball".into(),
+        action_space: vec![pb::ComponentSpec { manifold: Some(spec::sphere3()), parameterization: None }],
+        policy: Some(pb::PolicySpec {
+            features: Some(pb::policy_spec::Features::State(pb::StateFeatures {
+                state_space: vec![
+                    spec::sphere3(),
+                    pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Euclidean(pb::Euclidean { dim: 2 })) },
+                ],
+                base: vec![quat_point([1.0, 0.0, 0.0, 0.0]), euclid_point(&hole)],
+            })),
+        }),
+        learner: Some(spec::cmaes(0.1)),
+        seed: 3,
+        horizon: 3,
+    };
+    let id = engine.create_session(pb::CreateSessionRequest { spec: Some(spec) }).unwrap().session.unwrap().session_id;
+    let balls = [[0.6, 0.3], [0.4, -0.1], [-0.2, 0.05]];
+    let mut episode = String::new();
+    for (t, b) in balls.iter().enumerate() {
+        let req = pb::ActRequest {
+            session_id: id.clone(),
+            episode_id: episode.clone(),
+            step: t as u32,
+            state: vec![quat_point([1.0, 0.1 * t as f64, 0.0, 0.0]), euclid_point(b)],
+            ..Default::default()
+        };
+        episode = engine.act(req).unwrap().episode_id;
+    }
+    dashboard.flush();
+    let chunks = take_chunks(&storage);
+    let e = |p: &str| format!("sessions/{id}/{p}");
+    let logged = entities(&chunks);
+    for p in ["state/0", "state/1", "state_base/0", "state_base/1"] {
+        assert!(logged.contains(&e(p)), "{p} missing from {logged:?}");
+    }
+    // The ball (state part 1) at x = spacing + x_ball, y = −spacing + y_ball, one per Act.
+    let pos = rows::<rerun::components::Position3D>(&chunks, &e("state/1"), &rerun::Points3D::descriptor_positions());
+    assert_eq!(pos.len(), balls.len(), "one point per Act");
+    for row in &pos {
+        let b = balls[row.times["step"] as usize];
+        let got = row.values[0].0.0;
+        let want = [COMPONENT_SPACING + b[0] as f32, -COMPONENT_SPACING + b[1] as f32, 0.0];
+        for k in 0..3 {
+            assert!((got[k] - want[k]).abs() < 1e-6, "step {}: {got:?} vs {want:?}", row.times["step"]);
+        }
+    }
+    // The hole (state base part 1) once, where the state is drawn.
+    let base =
+        rows::<rerun::components::Position3D>(&chunks, &e("state_base/1"), &rerun::Points3D::descriptor_positions());
+    assert_eq!(base.len(), 1, "drawn once at creation");
+    let got = base[0].values[0].0.0;
+    let want = [COMPONENT_SPACING + hole[0] as f32, -COMPONENT_SPACING + hole[1] as f32, 0.0];
+    for k in 0..3 {
+        assert!((got[k] - want[k]).abs() < 1e-6, "{got:?} vs {want:?}");
+    }
+    // The orientation part is a frame (transform + axes), like an action.
+    assert!(archetypes(&chunks, &e("state/0")).contains(&"rerun.archetypes.Transform3D".to_string()));
+}

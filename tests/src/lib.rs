@@ -63,21 +63,38 @@ pub const RETRY_TIMEOUT: Duration = Duration::from_secs(30);
 /// If the binary is missing and cannot be built.
 pub fn server_binary() -> PathBuf {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(locate_or_build).clone()
+    BIN.get_or_init(|| {
+        if let Some(bin) = std::env::var_os("GRL_SERVER_BIN") {
+            let bin = PathBuf::from(bin);
+            assert!(bin.is_file(), "GRL_SERVER_BIN={} is not a file", bin.display());
+            return bin;
+        }
+        locate_or_build("grl-server", "grl-server")
+    })
+    .clone()
 }
 
-fn locate_or_build() -> PathBuf {
-    if let Some(bin) = std::env::var_os("GRL_SERVER_BIN") {
-        let bin = PathBuf::from(bin);
-        assert!(bin.is_file(), "GRL_SERVER_BIN={} is not a file", bin.display());
-        return bin;
-    }
+/// The `tm-emulator` binary of this build (found or built as [`server_binary`]).
+pub fn emulator_binary() -> PathBuf {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| locate_or_build("grl-robot-bridge", "tm-emulator")).clone()
+}
+
+/// The `grl-robot-bridge` binary of this build (found or built as [`server_binary`]).
+pub fn bridge_binary() -> PathBuf {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| locate_or_build("grl-robot-bridge", "grl-robot-bridge")).clone()
+}
+
+/// Binary `name` of workspace package `package`, next to the test executable, built with
+/// cargo when it is missing.
+fn locate_or_build(package: &str, name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("the test executable's path");
     let mut dir = exe.parent().expect("the test executable's directory").to_path_buf();
     if dir.ends_with("deps") {
         dir.pop();
     }
-    let bin = dir.join(format!("grl-server{}", std::env::consts::EXE_SUFFIX));
+    let bin = dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
     if bin.is_file() {
         return bin;
     }
@@ -89,21 +106,21 @@ fn locate_or_build() -> PathBuf {
     };
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| OsString::from(env!("CARGO")));
     let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let build = format!("cargo build -p grl-server --bin grl-server --profile {profile}");
+    let build = format!("cargo build -p {package} --bin {name} --profile {profile}");
     eprintln!("grl-tests: {} is missing; running `{build}`", bin.display());
     // The target dir of this executable (`CARGO_TARGET_DIR` when set), so that the binary lands
     // where it is looked for.
     let target_dir = dir.parent().unwrap_or(&dir);
     let status = Command::new(&cargo)
-        .args(["build", "-p", "grl-server", "--bin", "grl-server", "--profile", profile, "--target-dir"])
+        .args(["build", "-p", package, "--bin", name, "--profile", profile, "--target-dir"])
         .arg(target_dir)
         .current_dir(&workspace)
         .status()
         .unwrap_or_else(|e| panic!("cannot run `{build}` ({}): {e}", Path::new(&cargo).display()));
     assert!(
         status.success() && bin.is_file(),
-        "the grl-server binary is missing at {} and `{build}` did not make it ({status}); run \
-         `cargo build -p grl-server --bin grl-server` (or `cargo test --workspace`) first",
+        "the {name} binary is missing at {} and `{build}` did not make it ({status}); run \
+         `cargo build -p {package} --bin {name}` (or `cargo test --workspace`) first",
         bin.display()
     );
     bin
@@ -812,4 +829,145 @@ pub fn check_mcap(files: &[PathBuf], allow_truncated: bool) -> serde_json::Value
 #[must_use]
 pub fn topic_count(report: &serde_json::Value, topic: &str) -> u64 {
     report["topics"][topic].as_u64().unwrap_or(0)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Other binaries (the robot bridge and the emulator)
+
+/// A running child process of any of the workspace's binaries, its output collected; killed on
+/// drop (its output is printed when the test is failing).
+pub struct ChildProcess {
+    name: String,
+    child: Child,
+    stdout: Collected,
+    stderr: Collected,
+    readers: Vec<JoinHandle<()>>,
+    status: Option<ExitStatus>,
+}
+
+impl std::fmt::Debug for ChildProcess {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ChildProcess").field("name", &self.name).field("pid", &self.child.id()).finish_non_exhaustive()
+    }
+}
+
+impl ChildProcess {
+    /// Starts `bin` with `args` in `dir` (stdin closed).
+    ///
+    /// # Panics
+    /// If it cannot be started.
+    pub fn spawn(bin: &Path, args: &[String], dir: &Path) -> ChildProcess {
+        let name = bin.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let mut child = Command::new(bin)
+            .args(args)
+            .current_dir(dir)
+            .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "info,zenoh=warn".into()))
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {}: {e}", bin.display()));
+        let (stdout, stderr) = (Collected::default(), Collected::default());
+        let readers = vec![
+            collect(child.stdout.take().expect("piped stdout"), stdout.clone(), None),
+            collect(child.stderr.take().expect("piped stderr"), stderr.clone(), None),
+        ];
+        ChildProcess { name, child, stdout, stderr, readers, status: None }
+    }
+
+    /// Everything on stdout so far.
+    #[must_use]
+    pub fn stdout(&self) -> String {
+        self.stdout.text()
+    }
+
+    /// Everything on stderr so far.
+    #[must_use]
+    pub fn stderr(&self) -> String {
+        self.stderr.text()
+    }
+
+    /// Lines of stdout and stderr that contain `needle`.
+    #[must_use]
+    pub fn count(&self, needle: &str) -> usize {
+        self.stdout().lines().chain(self.stderr().lines()).filter(|l| l.contains(needle)).count()
+    }
+
+    /// Waits (polling, at most `timeout`) until `count(needle) >= n`.
+    ///
+    /// # Panics
+    /// When it does not happen in time or the process exits first (with its output).
+    pub fn wait_count(&mut self, needle: &str, n: usize, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        while self.count(needle) < n {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                std::thread::sleep(Duration::from_millis(100));
+                panic!("{} exited ({status}) before printing '{needle}' {n} times\n{}", self.name, self.output());
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{} did not print '{needle}' {n} times within {timeout:?}\n{}",
+                self.name,
+                self.output()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Both pipes, labelled.
+    #[must_use]
+    pub fn output(&self) -> String {
+        format!("--- {} stdout:\n{}--- {} stderr:\n{}---", self.name, self.stdout(), self.name, self.stderr())
+    }
+
+    /// Polls until the process exits or `timeout` passes.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = wait_child(&mut self.child, timeout);
+            if self.status.is_some() {
+                for r in self.readers.drain(..) {
+                    let _ = r.join();
+                }
+            }
+        }
+        self.status
+    }
+
+    /// Sends `signal` (e.g. `INT`, `TERM`, `KILL`) with `kill`.
+    ///
+    /// # Panics
+    /// If `kill` fails.
+    pub fn signal(&self, signal: &str) {
+        let pid = self.child.id().to_string();
+        let sent = Command::new("kill").args([format!("-{signal}"), pid.clone()]).status().expect("cannot run `kill`");
+        assert!(sent.success(), "`kill -{signal} {pid}` failed: {sent}");
+    }
+
+    /// SIGKILL and wait.
+    pub fn kill_hard(&mut self) -> ExitStatus {
+        if let Some(status) = self.status {
+            return status;
+        }
+        let _ = self.child.kill();
+        self.wait_timeout(EXIT_TIMEOUT).unwrap_or_else(|| panic!("{} survived SIGKILL", self.name))
+    }
+}
+
+impl Drop for ChildProcess {
+    fn drop(&mut self) {
+        if self.status.is_none() {
+            let _ = self.child.kill();
+            let _ = wait_child(&mut self.child, EXIT_TIMEOUT);
+        }
+        if std::thread::panicking() {
+            eprintln!("{}", self.output());
+        }
+    }
+}
+
+/// A free loopback TCP port (bound and released: for a process that must be restarted on the
+/// same port).
+#[must_use]
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("a free port")
 }

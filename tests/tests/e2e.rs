@@ -9,6 +9,8 @@
 //!   after SIGTERM (read by the server's reader and by Python's `mcap`).
 //! - `dashboard`: `--dashboard save=FILE.rrd` writes a file that the `rerun` CLI of the matching
 //!   version verifies and lists with every expected entity.
+//! - `robot`: the robot bridge, the TM5 emulator and the server as real binaries; camera, server
+//!   and robot lost and back mid-run; Ctrl-C.
 //! - `health`: `grpc.health.v1` reports the service SERVING; a bad config file fails the start.
 
 #[path = "e2e/dashboard.rs"]
@@ -19,5 +21,7 @@ mod health;
 mod recording;
 #[path = "e2e/resume.rs"]
 mod resume;
+#[path = "e2e/robot.rs"]
+mod robot;
 #[path = "e2e/training.rs"]
 mod training;

@@ -28,7 +28,8 @@ struct Args {
     /// Training episodes to run.
     #[arg(long, default_value_t = 100)]
     episodes: u64,
-    /// After training, run the greedy policy this many times and print its success rate.
+    /// Run the greedy policy (θ = the learner's mean, no exploration) this many times before and
+    /// after training, and print its success rate and mean return each time.
     #[arg(long, default_value_t = 0)]
     evaluate: u32,
     /// Train this existing session (overrides server.session_id).
@@ -131,6 +132,9 @@ async fn with_client<C: GrlClient>(client: C, config: BridgeConfig, args: &Args)
     });
     let episodes = args.episodes;
     let mut bridge = Bridge::new(client, config, robot, camera, zenoh, stop_rx).await?;
+    if args.evaluate > 0 {
+        evaluate(&mut bridge, &session_id, args.evaluate, "before training").await?;
+    }
     let started = std::time::Instant::now();
     let done = bridge
         .train(&session_id, episodes, |o| {
@@ -151,24 +155,30 @@ async fn with_client<C: GrlClient>(client: C, config: BridgeConfig, args: &Args)
         .await?;
     tracing::info!("{done} episodes in {:.1} s", started.elapsed().as_secs_f64());
     if args.evaluate > 0 {
-        let info = bridge
-            .client()
-            .get_session(pb::GetSessionRequest { session_id: session_id.clone() })
-            .await?
-            .session
-            .context("GetSession returned no session")?;
-        let outcomes = bridge.evaluate(&info, args.evaluate).await?;
-        if outcomes.is_empty() {
-            bail!("no evaluation episode completed");
-        }
-        let n = outcomes.len() as f64;
-        let success = outcomes.iter().filter(|o| o.success).count() as f64 / n;
-        let mean = outcomes.iter().map(|o| o.episode_return).sum::<f64>() / n;
-        println!(
-            "greedy policy: success {:.0} %, mean return {mean:.4} over {} episodes",
-            success * 100.0,
-            outcomes.len()
-        );
+        evaluate(&mut bridge, &session_id, args.evaluate, "after training").await?;
     }
+    Ok(())
+}
+
+/// Runs the greedy policy of the session `n` times and prints one summary line.
+async fn evaluate<C: GrlClient>(bridge: &mut Bridge<C>, session_id: &str, n: u32, when: &str) -> anyhow::Result<()> {
+    let info = bridge
+        .client()
+        .get_session(pb::GetSessionRequest { session_id: session_id.to_string() })
+        .await?
+        .session
+        .context("GetSession returned no session")?;
+    let outcomes = bridge.evaluate(&info, n).await?;
+    if outcomes.is_empty() {
+        bail!("no evaluation episode completed");
+    }
+    let count = outcomes.len() as f64;
+    let success = outcomes.iter().filter(|o| o.success).count() as f64 / count;
+    let mean = outcomes.iter().map(|o| o.episode_return).sum::<f64>() / count;
+    println!(
+        "greedy policy {when}: success {:.0} %, mean return {mean:.4} over {} episodes",
+        success * 100.0,
+        outcomes.len()
+    );
     Ok(())
 }

@@ -28,6 +28,9 @@ pub struct ActDrawing {
     pub action: Vec<ComponentPoint>,
     /// The client's reference for this step, if it sent one.
     pub reference: Option<Vec<ComponentPoint>>,
+    /// The state the client sent (state features / state bases), empty when none; a part that
+    /// does not convert is left out.
+    pub state: Vec<ComponentPoint>,
 }
 
 /// What the engine hands the dashboard.
@@ -320,6 +323,12 @@ impl EngineObserver for Dashboard {
                 generation: acted.response.generation,
                 action: action.to_vec(),
                 reference: acted.reference.map(<[ComponentPoint]>::to_vec),
+                state: act
+                    .request
+                    .state
+                    .iter()
+                    .filter_map(|p| grl_proto::convert::point_from_proto(p, "state").ok())
+                    .collect(),
             })));
         }
     }

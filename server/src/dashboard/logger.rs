@@ -135,6 +135,7 @@ impl Logger<'_> {
             SessionChange::Created | SessionChange::Resumed => {
                 let view = self.sessions.entry(id.clone()).or_default();
                 self.rec.set_time_sequence("episode", to_i64(view.next_episode));
+                self.state_base(info);
             }
             SessionChange::Closed => {
                 if let Some(view) = self.sessions.remove(id) {
@@ -189,6 +190,27 @@ impl Logger<'_> {
                 if let Some(d) = a.task_distance(target) {
                     self.scalar(entity(session_id, &format!("tracking_error/{i}")), d);
                 }
+            }
+        }
+        // The state (e.g. ball in a hole: the tool orientation and the ball on the plate), one
+        // row below the actions; the policy's state base is drawn there once per session.
+        for (i, p) in act.state.iter().enumerate() {
+            let at = [COMPONENT_SPACING * i as f32, -COMPONENT_SPACING, 0.0];
+            self.point(&entity(session_id, &format!("state/{i}")), p, at, false);
+        }
+    }
+
+    /// Draws the state base of a session with state features (the hole, in ball in a hole).
+    fn state_base(&self, info: &pb::SessionInfo) {
+        let Some(pb::policy_spec::Features::State(f)) =
+            info.spec.as_ref().and_then(|s| s.policy.as_ref()).and_then(|p| p.features.as_ref())
+        else {
+            return;
+        };
+        for (i, b) in f.base.iter().enumerate() {
+            if let Ok(p) = grl_proto::convert::point_from_proto(b, "state base") {
+                let at = [COMPONENT_SPACING * i as f32, -COMPONENT_SPACING, 0.0];
+                self.point(&entity(&info.session_id, &format!("state_base/{i}")), &p, at, true);
             }
         }
     }
