@@ -237,6 +237,13 @@ impl RunningEmulator {
         self.shared.true_state()
     }
 
+    /// Every pose the controller was commanded to move to, oldest first — what the robot was
+    /// sent, for tests and audits (see [`World::commanded`]).
+    #[must_use]
+    pub fn commanded_poses(&self) -> Vec<TmPose> {
+        self.shared.lock().commanded().to_vec()
+    }
+
     /// Stops serving and closes the Zenoh session.
     pub async fn shutdown(self) {
         let _ = self.stop.send(true);

@@ -36,6 +36,8 @@ pub const MOTION_SUBSTEP_S: f64 = 0.005;
 pub const MAX_LINEAR_SPEED_MM_S: f64 = 1000.0;
 /// `Line` angular speed at 100 % (°/s).
 pub const MAX_ANGULAR_SPEED_DEG_S: f64 = 180.0;
+/// Most poses [`World::commanded`] keeps.
+pub const COMMANDED_HISTORY: usize = 100_000;
 
 /// Why the world could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -96,6 +98,7 @@ pub struct World {
     running: Option<Running>,
     time_s: f64,
     version: u64,
+    commanded: Vec<TmPose>,
 }
 
 fn rotation_of(pose: &TmPose) -> nalgebra::Matrix3<f64> {
@@ -147,7 +150,7 @@ impl World {
                 .map_err(|e| WorldError::Unreachable { pose: start.values(), why: e.to_string() })?;
         let mut node = ListenNode::new(node_name, start);
         node.set_state(start, Some(joints_deg(&joints)));
-        Ok(World { node, plate, joints, running: None, time_s: 0.0, version: 0 })
+        Ok(World { node, plate, joints, running: None, time_s: 0.0, version: 0, commanded: Vec::new() })
     }
 
     /// Emulated seconds since the start.
@@ -166,6 +169,24 @@ impl World {
     #[must_use]
     pub fn joints(&self) -> &Vector6<f64> {
         &self.joints
+    }
+
+    /// Every pose the controller was commanded to move to, oldest first: what the robot was sent,
+    /// for tests and audits. A pose is recorded when its `PTP`/`Line` is taken from the queue to
+    /// run — reachable or not (an unreachable one faults the project right after) — so motions
+    /// cleared by `StopAndClearBuffer()` before they started are not in it. At most
+    /// [`COMMANDED_HISTORY`] poses are kept: when full, the oldest tenth is dropped at once.
+    #[must_use]
+    pub fn commanded(&self) -> &[TmPose] {
+        &self.commanded
+    }
+
+    /// Records a pose taken from the queue (see [`World::commanded`]).
+    fn record_commanded(&mut self, pose: TmPose) {
+        if self.commanded.len() >= COMMANDED_HISTORY {
+            self.commanded.drain(..COMMANDED_HISTORY / 10);
+        }
+        self.commanded.push(pose);
     }
 
     /// Whether a move is running or queued.
@@ -190,14 +211,17 @@ impl World {
             match self.node.pop_motion() {
                 None => return false,
                 Some(Motion::Tag(t)) => events.pushes.push(self.node.complete_tag(t)),
-                Some(Motion::To(m)) => match self.plan(&m) {
-                    Ok(r) => self.running = Some(r),
-                    Err(why) => {
-                        events.faults.push(Fault { pose: m.pose, why });
-                        self.node.fault();
-                        return false;
+                Some(Motion::To(m)) => {
+                    self.record_commanded(m.pose);
+                    match self.plan(&m) {
+                        Ok(r) => self.running = Some(r),
+                        Err(why) => {
+                            events.faults.push(Fault { pose: m.pose, why });
+                            self.node.fault();
+                            return false;
+                        }
                     }
-                },
+                }
             }
         }
         true
@@ -323,13 +347,16 @@ impl World {
                     self.version += 1;
                     events.pushes.push(self.node.complete_tag(t));
                 }
-                Some(Motion::To(m)) => match self.plan(&m) {
-                    Ok(r) => self.running = Some(r),
-                    Err(why) => {
-                        events.faults.push(Fault { pose: m.pose, why });
-                        self.node.fault();
+                Some(Motion::To(m)) => {
+                    self.record_commanded(m.pose);
+                    match self.plan(&m) {
+                        Ok(r) => self.running = Some(r),
+                        Err(why) => {
+                            events.faults.push(Fault { pose: m.pose, why });
+                            self.node.fault();
+                        }
                     }
-                },
+                }
             }
         }
         events
