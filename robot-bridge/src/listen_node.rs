@@ -80,6 +80,7 @@ pub struct ListenNode {
     queue: VecDeque<Motion>,
     tags: HashMap<u8, TagState>,
     replies: VecDeque<(String, String, Packet)>,
+    halted: bool,
 }
 
 impl ListenNode {
@@ -94,6 +95,7 @@ impl ListenNode {
             queue: VecDeque::new(),
             tags: HashMap::new(),
             replies: VecDeque::new(),
+            halted: false,
         }
     }
 
@@ -148,12 +150,20 @@ impl ListenNode {
     }
 
     fn clear_queue(&mut self) {
+        self.halted = true;
         self.queue.clear();
         for state in self.tags.values_mut() {
             if *state == TagState::Pending {
                 *state = TagState::Unknown;
             }
         }
+    }
+
+    /// Whether the motion was halted — `StopAndClearBuffer()`, `ScriptExit()` or a fault — since
+    /// the last call: the move being run must stop where the arm is (the emulator's world asks
+    /// before it advances the arm; the queue itself is already empty).
+    pub fn take_halt(&mut self) -> bool {
+        std::mem::take(&mut self.halted)
     }
 
     /// Motions waiting.

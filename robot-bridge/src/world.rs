@@ -14,6 +14,8 @@
 //!   the joints follow by IK at every sub-step.
 //! - An unreachable pose or a joint limit faults the project ([`ListenNode::fault`]): the queue
 //!   is cleared and the flow leaves the Listen node, as a TMflow project stops on an error.
+//! - `StopAndClearBuffer()` (and `ScriptExit()`, a fault) halts the move being run where the arm
+//!   is, besides emptying the queue.
 //! - When a move ends, the tool pose is set to the commanded pose exactly (so a pose read back
 //!   equals the one sent), and a queue tag completes when the motion before it has ended.
 //!
@@ -298,8 +300,17 @@ impl World {
         Ok(())
     }
 
+    /// Drops the move being run if the controller halted since the last look
+    /// ([`ListenNode::take_halt`]): the arm stays where it is, as after `StopAndClearBuffer()`.
+    fn halt_if_stopped(&mut self) {
+        if self.node.take_halt() {
+            self.running = None;
+        }
+    }
+
     /// Advances the emulated clock by `dt_s`: runs the queue in time and rolls the ball.
     pub fn advance(&mut self, dt_s: f64) -> Events {
+        self.halt_if_stopped();
         let mut events = Events::default();
         let mut left = dt_s.max(0.0);
         while left > 0.0 {
@@ -327,6 +338,7 @@ impl World {
     /// The lockstep clock: runs everything queued to its end in emulated time, and after each
     /// queue tag lets the ball roll `dwell_s` more before the tag completes.
     pub fn run_queue(&mut self, dwell_s: f64) -> Events {
+        self.halt_if_stopped();
         let mut events = Events::default();
         loop {
             while let Some(r) = &self.running {
