@@ -186,10 +186,25 @@ impl Link {
     }
 }
 
+/// A prefix of script ids unique to one connection: the controller answers a request repeated
+/// with the same id and script from memory without running it (a resend), so ids must not repeat
+/// across connections or bridge restarts — a `StopAndClearBuffer()` after a reconnection would
+/// otherwise be "answered" without stopping anything.
+fn connection_prefix() -> String {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static CONNECTIONS: AtomicU64 = AtomicU64::new(0);
+    let n = CONNECTIONS.fetch_add(1, Ordering::Relaxed);
+    let nanos =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
+    let salt = (nanos ^ (u64::from(std::process::id()) << 40)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 24;
+    format!("grl{salt:x}n{n}s")
+}
+
 /// A client of the Listen node (port 5890).
 #[derive(Debug)]
 pub struct ListenNodeClient {
     link: Link,
+    id_prefix: String,
     next_id: u64,
     tags: HashMap<u8, TagState>,
     tag_poll: Duration,
@@ -203,7 +218,14 @@ impl ListenNodeClient {
     /// [`RobotError::Connect`] / [`RobotError::ConnectTimeout`].
     pub async fn connect(addr: &str, options: &ConnectOptions) -> Result<ListenNodeClient, RobotError> {
         let link = Link::connect(addr, options).await?;
-        Ok(ListenNodeClient { link, next_id: 1, tags: HashMap::new(), tag_poll: options.tag_poll, greeted: None })
+        Ok(ListenNodeClient {
+            link,
+            id_prefix: connection_prefix(),
+            next_id: 1,
+            tags: HashMap::new(),
+            tag_poll: options.tag_poll,
+            greeted: None,
+        })
     }
 
     /// The node name of the last `Listen1`-style greeting seen, if any.
@@ -237,7 +259,7 @@ impl ListenNodeClient {
     /// [`RobotError::Script`] for `ERROR;…`, [`RobotError::Protocol`] for `CPERR` (F1 outside
     /// the Listen node), a timeout or a lost connection.
     pub async fn run_script(&mut self, text: &str) -> Result<Vec<u32>, RobotError> {
-        let id = format!("grl{}", self.next_id);
+        let id = format!("{}{}", self.id_prefix, self.next_id);
         self.next_id += 1;
         let script = Script::new(id.clone(), text)?;
         self.link.send(&script.to_packet()).await?;
