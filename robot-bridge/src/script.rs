@@ -4,9 +4,10 @@
 //! while a script blocks, `StopAndClearBuffer()` and `ScriptExit()`.
 //!
 //! `PTP("CPP", x, y, z, Rx, Ry, Rz, speed %, acceleration ms, blend %, disable precise)`: a
-//! joint-interpolated move to a Cartesian pose (mm, degrees). Positions are written with 4
-//! decimals (0.1 µm) and angles with 5 (10 µdeg), well inside the 0.01 mm / 0.001° a pose is
-//! read back with.
+//! joint-interpolated move to a Cartesian pose (mm, degrees). The values are written in the
+//! shortest decimal form that reads back to the same `f64` (no exponent), so the pose the
+//! controller parses is the checked pose bit for bit: a pose clamped onto a limit of the
+//! envelope stays on it, where rounding to a few decimals could push it past (by ~10 µdeg).
 
 use crate::envelope::SafePose;
 
@@ -59,7 +60,7 @@ pub fn step(pose: &SafePose, tag: u8, motion: &MotionSettings) -> Result<String,
     }
     let [x, y, z, a, b, c] = pose.pose().values();
     Ok(format!(
-        "PTP(\"CPP\",{x:.4},{y:.4},{z:.4},{a:.5},{b:.5},{c:.5},{},{},{},{})\r\nQueueTag({tag})",
+        "PTP(\"CPP\",{x},{y},{z},{a},{b},{c},{},{},{},{})\r\nQueueTag({tag})",
         motion.speed_percent, motion.accel_ms, motion.blend_percent, motion.disable_precise
     ))
 }
