@@ -1,4 +1,8 @@
 //! Tests of `grl-robot-bridge`, one binary:
+//! - `emulator`: the emulator over TCP byte for byte, motion in time against the trapezoid rule;
+//! - `safety`: whatever a (fake) server answers, every pose on the wire is inside the envelope;
+//! - `tm_client`: the async clients against the emulator and against misbehaving fake servers;
+//! - `support`: shared setup (emulator on ephemeral ports, a raw TCP client, framing by hand);
 //! - `codec`: the framing against the manual's packets, property tests of the streaming decoder;
 //! - `envelope`: the safety envelope and the scripts it guards;
 //! - `listen_node`: the controller's replies packet by packet;
@@ -7,8 +11,12 @@
 //! - `pose`: TM's (Rx, Ry, Rz) ⇄ rotation matrices and quaternions, the gimbal lock.
 
 mod codec;
+mod emulator;
 mod envelope;
 mod listen_node;
 mod messages;
 mod plate;
 mod pose;
+mod safety;
+mod support;
+mod tm_client;

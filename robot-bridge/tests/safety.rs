@@ -1,0 +1,255 @@
+//! The envelope holds on the wire whatever the server answers: a fake G-RL server answers `Act`
+//! with quaternions chosen here (random, 180° away, the antipode of home, tiny perturbations,
+//! one wild orientation repeated), the bridge runs episodes against the emulator, and every pose
+//! the emulated controller was commanded to move to is checked against the configured limits
+//! with plain arithmetic — not with `Envelope::check`.
+
+use crate::support::{LOCKSTEP, WAIT, start, zenoh_session};
+use grl_client::{ClientError, ClientResult, GrlClient};
+use grl_manifold::UnitQuat;
+use grl_proto::v1::*;
+use grl_robot_bridge::bridge::{Bridge, EpisodeOutcome, Policy, Robot};
+use grl_robot_bridge::camera::{Camera, ball_key};
+use grl_robot_bridge::config::{BridgeConfig, OnViolationSetting};
+use grl_robot_bridge::envelope::rotation_angle_deg;
+use grl_robot_bridge::pose::TmPose;
+use nalgebra::{Vector3, Vector4};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::collections::VecDeque;
+use std::sync::Mutex;
+use std::time::Duration;
+
+/// A server whose `Act` answers the next quaternion of a list (home when it runs out).
+struct FakeServer {
+    home: UnitQuat,
+    actions: Mutex<VecDeque<UnitQuat>>,
+    acts: Mutex<u32>,
+    reports: Mutex<Vec<ReportReturnRequest>>,
+}
+
+impl FakeServer {
+    fn new(home: UnitQuat) -> FakeServer {
+        FakeServer { home, actions: Mutex::new(VecDeque::new()), acts: Mutex::new(0), reports: Mutex::new(Vec::new()) }
+    }
+
+    fn queue(&self, actions: &[UnitQuat]) {
+        self.actions.lock().unwrap().extend(actions.iter().copied());
+    }
+}
+
+fn info() -> SessionInfo {
+    SessionInfo { session_id: "fake".into(), ..Default::default() }
+}
+
+fn unimplemented(what: &str) -> ClientError {
+    ClientError::Status { code: grl_client::code::FAILED_PRECONDITION, message: format!("{what} is not faked") }
+}
+
+impl GrlClient for FakeServer {
+    async fn create_session(&self, _req: CreateSessionRequest) -> ClientResult<CreateSessionResponse> {
+        Ok(CreateSessionResponse { session: Some(info()) })
+    }
+
+    async fn get_session(&self, _req: GetSessionRequest) -> ClientResult<GetSessionResponse> {
+        Ok(GetSessionResponse { session: Some(info()) })
+    }
+
+    async fn list_sessions(&self, _req: ListSessionsRequest) -> ClientResult<ListSessionsResponse> {
+        Err(unimplemented("ListSessions"))
+    }
+
+    async fn close_session(&self, _req: CloseSessionRequest) -> ClientResult<CloseSessionResponse> {
+        Ok(CloseSessionResponse { session: Some(info()) })
+    }
+
+    async fn act(&self, req: ActRequest) -> ClientResult<ActResponse> {
+        let q = self.actions.lock().unwrap().pop_front().unwrap_or(self.home);
+        let n = {
+            let mut acts = self.acts.lock().unwrap();
+            *acts += 1;
+            *acts
+        };
+        let [w, x, y, z] = q.to_array();
+        let episode_id = if req.episode_id.is_empty() { format!("ep{n}") } else { req.episode_id.clone() };
+        Ok(ActResponse {
+            episode_id,
+            step: req.step,
+            action: vec![ManifoldPoint { point: Some(manifold_point::Point::Quaternion(Quaternion { w, x, y, z })) }],
+            tangent_action: vec![],
+            generation: 0,
+            candidate: 0,
+        })
+    }
+
+    async fn act_batch(&self, _req: ActBatchRequest) -> ClientResult<ActBatchResponse> {
+        Err(unimplemented("ActBatch"))
+    }
+
+    async fn report_return(&self, req: ReportReturnRequest) -> ClientResult<ReportReturnResponse> {
+        self.reports.lock().unwrap().push(req);
+        Ok(ReportReturnResponse::default())
+    }
+
+    async fn checkpoint(&self, _req: CheckpointRequest) -> ClientResult<CheckpointResponse> {
+        Err(unimplemented("Checkpoint"))
+    }
+
+    async fn echo(&self, req: EchoRequest) -> ClientResult<EchoResponse> {
+        Ok(EchoResponse { payload: req.payload })
+    }
+}
+
+/// A uniformly random unit quaternion (normalised Gaussian 4-vector).
+fn random_quat(rng: &mut ChaCha8Rng) -> UnitQuat {
+    loop {
+        let v = Vector4::from_fn(|_, _| {
+            // Box–Muller: two uniforms to one standard normal.
+            let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
+            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        });
+        if v.norm() > 1e-3 {
+            return UnitQuat::new_normalize(v).unwrap();
+        }
+    }
+}
+
+fn random_axis(rng: &mut ChaCha8Rng) -> [f64; 3] {
+    let q = random_quat(rng).to_array();
+    let v = Vector3::new(q[1], q[2], q[3]).normalize();
+    [v.x, v.y, v.z]
+}
+
+/// One episode's actions: a mix of the nasty cases, chosen by the seed.
+fn actions(rng: &mut ChaCha8Rng, home: &UnitQuat, steps: usize) -> Vec<UnitQuat> {
+    let wild = random_quat(rng);
+    let kind = rng.random_range(0..3);
+    (0..steps)
+        .map(|_| match if kind == 0 { 5 } else { rng.random_range(0..6) } {
+            0 => random_quat(rng),
+            // 180° away from home.
+            1 => UnitQuat::from_axis_angle(random_axis(rng), std::f64::consts::PI).unwrap().mul(home),
+            // The antipode of home: the same rotation, the other sign.
+            2 => home.antipode(),
+            // A tiny perturbation of home.
+            3 => UnitQuat::from_axis_angle(random_axis(rng), rng.random_range(1e-6..0.02)).unwrap().mul(home),
+            // A tilt just beyond the limit.
+            4 => UnitQuat::from_axis_angle(random_axis(rng), 21f64.to_radians()).unwrap().mul(home),
+            // The same wild one, repeated.
+            _ => wild,
+        })
+        .collect()
+}
+
+/// Checks every commanded move against the configured envelope, from the start pose.
+fn assert_on_the_wire_inside(config: &BridgeConfig, start: &TmPose, commanded: &[TmPose]) {
+    let e = &config.envelope;
+    let home = config.home().unwrap().orientation().unwrap();
+    let dt = config.motion.step_duration_s;
+    let max_rot = e.max_step_deg.min(e.max_deg_per_s * dt);
+    let max_mm = e.max_step_mm.min(e.max_mm_per_s * dt);
+    let mut from = *start;
+    for (i, to) in commanded.iter().enumerate() {
+        let q_from = from.orientation().unwrap();
+        let q_to = to.orientation().unwrap();
+        let tilt = rotation_angle_deg(&home, &q_to);
+        assert!(tilt <= e.max_tilt_deg + 1e-6, "move {i}: tilt {tilt}° > {}°", e.max_tilt_deg);
+        let rot = rotation_angle_deg(&q_from, &q_to);
+        assert!(rot <= max_rot + 1e-6, "move {i}: rotation {rot}° > {max_rot}°");
+        let d: f64 = (0..3).map(|k| (to.position_mm[k] - from.position_mm[k]).powi(2)).sum::<f64>().sqrt();
+        assert!(d <= max_mm + 1e-6, "move {i}: translation {d} mm > {max_mm} mm");
+        for k in 0..3 {
+            let p = to.position_mm[k];
+            assert!(p >= e.box_min_mm[k] - 1e-6 && p <= e.box_max_mm[k] + 1e-6, "move {i}: axis {k} at {p} mm");
+        }
+        from = *to;
+    }
+}
+
+fn assert_consistent(outcome: &EpisodeOutcome, steps: u32, report: &ReportReturnRequest) {
+    assert_eq!(outcome.rewards.len(), steps as usize);
+    assert_eq!(outcome.ball_path.len(), steps as usize + 1, "the start and one reading per step");
+    for r in &outcome.rewards {
+        assert!(*r > 0.0 && *r <= 1.0, "reward {r} outside (0, 1]");
+    }
+    assert!(outcome.clamped_steps + outcome.refused_steps <= steps);
+    assert_eq!(outcome.episode_return, *outcome.rewards.last().unwrap(), "the return is the terminal reward");
+    assert_eq!(report.rewards, outcome.rewards, "the rewards reported are the episode's");
+    assert_eq!(report.episode_return, Some(outcome.episode_return));
+    assert_eq!(report.episode_id, outcome.episode_id);
+}
+
+/// Runs `episodes` episodes of random nasty actions with `on_violation`; returns the outcomes.
+async fn run(on_violation: OnViolationSetting, seed: u64, episodes: usize) -> Vec<EpisodeOutcome> {
+    let running = start(LOCKSTEP).await;
+    let session = zenoh_session(&running).await;
+    let camera = Camera::subscribe(&session, &ball_key("tm5")).await.expect("subscribe");
+    let mut config = BridgeConfig::default();
+    config.robot.listen_node = running.listen_node_addr.to_string();
+    config.robot.ethernet_slave = running.ethernet_slave_addr.to_string();
+    config.robot.move_timeout_s = 2.0;
+    config.camera.settle_s = 0.0;
+    config.task.steps = 5;
+    config.envelope.on_violation = on_violation;
+    let home_pose = config.home().unwrap();
+    let home = home_pose.orientation().unwrap();
+    let robot = tokio::time::timeout(
+        WAIT,
+        Robot::connect(&config.robot.listen_node, &config.robot.ethernet_slave, &config.connect_options().unwrap()),
+    )
+    .await
+    .expect("connect in time")
+    .expect("connect");
+    let (_interrupt, interrupted) = tokio::sync::watch::channel(false);
+    let server = FakeServer::new(home);
+    let start_pose = TmPose::from_values(running.true_state().pose);
+    let mut bridge = Bridge::new(server, config.clone(), robot, camera, session.clone(), interrupted)
+        .await
+        .expect("the bridge starts at the emulator's start pose");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut outcomes = Vec::new();
+    for episode in 0..episodes {
+        let list = actions(&mut rng, &home, config.task.steps as usize);
+        bridge.client().queue(&list);
+        // Back home first, so that the episode's own reset sends nothing and every pose it sends
+        // is a step's.
+        tokio::time::timeout(Duration::from_secs(5), bridge.reset()).await.expect("reset in time").expect("reset");
+        let before = running.commanded_poses().len();
+        let outcome = tokio::time::timeout(Duration::from_secs(5), bridge.episode("fake", &Policy::Learner))
+            .await
+            .expect("an episode ends in time")
+            .unwrap_or_else(|e| panic!("episode {episode}: {e}"));
+        let reports = bridge.client().reports.lock().unwrap().clone();
+        assert_eq!(reports.len(), episode + 1, "one report per episode");
+        assert_consistent(&outcome, config.task.steps, reports.last().unwrap());
+        let sent = running.commanded_poses().len() - before;
+        assert_eq!(sent, (config.task.steps - outcome.refused_steps) as usize, "one pose per step not refused");
+        assert!(bridge.client().actions.lock().unwrap().is_empty(), "every action was asked for");
+        outcomes.push(outcome);
+    }
+    assert_eq!(*bridge.client().acts.lock().unwrap(), config.task.steps * episodes as u32);
+    let commanded = running.commanded_poses();
+    assert!(!commanded.is_empty());
+    assert_on_the_wire_inside(&config, &start_pose, &commanded);
+    // The bridge's idea of where the robot is matches the emulator.
+    let last = TmPose::from_values(running.true_state().pose);
+    assert_eq!(commanded.last(), Some(&last));
+    drop(bridge);
+    session.close().await.expect("close");
+    running.shutdown().await;
+    outcomes
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn clamped_actions_never_leave_the_envelope_on_the_wire() {
+    let outcomes = run(OnViolationSetting::Clamp, 7, 4).await;
+    assert!(outcomes.iter().all(|o| o.refused_steps == 0), "clamp mode never refuses");
+    assert!(outcomes.iter().any(|o| o.clamped_steps > 0), "the nasty actions were clamped");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refused_actions_send_nothing_and_the_rest_stays_inside() {
+    let outcomes = run(OnViolationSetting::Refuse, 11, 4).await;
+    assert!(outcomes.iter().all(|o| o.clamped_steps == 0), "refuse mode never clamps");
+    assert!(outcomes.iter().any(|o| o.refused_steps > 0), "the nasty actions were refused");
+}
