@@ -18,6 +18,8 @@
 //!   are not used).
 //! - An unreachable pose or a joint limit faults the project ([`ListenNode::fault`]): the queue
 //!   is cleared and the flow leaves the Listen node, as a TMflow project stops on an error.
+//! - `StopAndClearBuffer()` (and `ScriptExit()`, a fault) halts the move being run where the arm
+//!   is, besides emptying the queue.
 //! - When a move ends, the tool pose is set to the commanded pose exactly (so a pose read back
 //!   equals the one sent), and a queue tag completes when the motion before it has ended.
 //!
@@ -40,6 +42,8 @@ pub const MOTION_SUBSTEP_S: f64 = 0.005;
 pub const MAX_LINEAR_SPEED_MM_S: f64 = 1000.0;
 /// `Line` angular speed at 100 % (°/s).
 pub const MAX_ANGULAR_SPEED_DEG_S: f64 = 180.0;
+/// Most poses [`World::commanded`] keeps.
+pub const COMMANDED_HISTORY: usize = 100_000;
 
 /// Why the world could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -100,6 +104,7 @@ pub struct World {
     running: Option<Running>,
     time_s: f64,
     version: u64,
+    commanded: Vec<TmPose>,
 }
 
 fn rotation_of(pose: &TmPose) -> nalgebra::Matrix3<f64> {
@@ -151,7 +156,7 @@ impl World {
                 .map_err(|e| WorldError::Unreachable { pose: start.values(), why: e.to_string() })?;
         let mut node = ListenNode::new(node_name, start);
         node.set_state(start, Some(joints_deg(&joints)));
-        Ok(World { node, plate, joints, running: None, time_s: 0.0, version: 0 })
+        Ok(World { node, plate, joints, running: None, time_s: 0.0, version: 0, commanded: Vec::new() })
     }
 
     /// Emulated seconds since the start.
@@ -170,6 +175,24 @@ impl World {
     #[must_use]
     pub fn joints(&self) -> &Vector6<f64> {
         &self.joints
+    }
+
+    /// Every pose the controller was commanded to move to, oldest first: what the robot was sent,
+    /// for tests and audits. A pose is recorded when its `PTP`/`Line` is taken from the queue to
+    /// run — reachable or not (an unreachable one faults the project right after) — so motions
+    /// cleared by `StopAndClearBuffer()` before they started are not in it. At most
+    /// [`COMMANDED_HISTORY`] poses are kept: when full, the oldest tenth is dropped at once.
+    #[must_use]
+    pub fn commanded(&self) -> &[TmPose] {
+        &self.commanded
+    }
+
+    /// Records a pose taken from the queue (see [`World::commanded`]).
+    fn record_commanded(&mut self, pose: TmPose) {
+        if self.commanded.len() >= COMMANDED_HISTORY {
+            self.commanded.drain(..COMMANDED_HISTORY / 10);
+        }
+        self.commanded.push(pose);
     }
 
     /// Whether a move is running or queued.
@@ -196,6 +219,7 @@ impl World {
                 Some(Motion::Tag(t)) => events.pushes.push(self.node.complete_tag(t)),
                 Some(motion) => {
                     let (m, fixed) = self.as_move(&motion);
+                    self.record_commanded(m.pose);
                     match self.plan(&m, fixed) {
                         Ok(r) => self.running = Some(r),
                         Err(why) => {
@@ -301,8 +325,17 @@ impl World {
         Ok(())
     }
 
+    /// Drops the move being run if the controller halted since the last look
+    /// ([`ListenNode::take_halt`]): the arm stays where it is, as after `StopAndClearBuffer()`.
+    fn halt_if_stopped(&mut self) {
+        if self.node.take_halt() {
+            self.running = None;
+        }
+    }
+
     /// Advances the emulated clock by `dt_s`: runs the queue in time and rolls the ball.
     pub fn advance(&mut self, dt_s: f64) -> Events {
+        self.halt_if_stopped();
         let mut events = Events::default();
         let mut left = dt_s.max(0.0);
         while left > 0.0 {
@@ -330,6 +363,7 @@ impl World {
     /// The lockstep clock: runs everything queued to its end in emulated time, and after each
     /// queue tag lets the ball roll `dwell_s` more before the tag completes.
     pub fn run_queue(&mut self, dwell_s: f64) -> Events {
+        self.halt_if_stopped();
         let mut events = Events::default();
         loop {
             while let Some(r) = &self.running {
@@ -352,6 +386,7 @@ impl World {
                 }
                 Some(motion) => {
                     let (m, fixed) = self.as_move(&motion);
+                    self.record_commanded(m.pose);
                     match self.plan(&m, fixed) {
                         Ok(r) => self.running = Some(r),
                         Err(why) => {
