@@ -63,9 +63,12 @@ pub enum EpisodeError {
         /// Read back.
         got: [f64; 6],
     },
-    /// The reset failed (e.g. the emulator did not place the ball).
+    /// The reset failed (e.g. the emulator refused to place the ball).
     #[error("reset: {0}")]
     Reset(String),
+    /// No emulator answered the request to place the ball (the Zenoh link to it is down).
+    #[error("reset: no emulator answers {0}")]
+    NoEmulator(String),
     /// Ctrl-C.
     #[error("interrupted")]
     Interrupted,
@@ -81,7 +84,7 @@ impl EpisodeError {
                 Some(Lost::Busy)
             }
             EpisodeError::Robot(_) | EpisodeError::Drift { .. } => Some(Lost::Robot),
-            EpisodeError::Camera(CameraError::Stale { .. }) => Some(Lost::Camera),
+            EpisodeError::Camera(CameraError::Stale { .. }) | EpisodeError::NoEmulator(_) => Some(Lost::Camera),
             _ => None,
         }
     }
@@ -475,7 +478,7 @@ impl<C: GrlClient> Bridge<C> {
                             EpisodeError::Reset(format!("emulator refused: {:?}", e.payload().to_bytes()))
                         })?;
                     }
-                    Err(_) => return Err(EpisodeError::Reset(format!("no emulator answers {key}"))),
+                    Err(_) => return Err(EpisodeError::NoEmulator(key)),
                 }
             }
             Reset::Operator => {
