@@ -169,6 +169,14 @@ struct StepRecord<'a> {
     reward: f64,
 }
 
+/// Resolves when the interrupt flag is raised; never when its sender is gone (nobody can
+/// interrupt any more).
+async fn interrupted(interrupt: &mut watch::Receiver<bool>) {
+    if interrupt.wait_for(|v| *v).await.is_err() {
+        std::future::pending::<()>().await;
+    }
+}
+
 /// Awaits `fut` unless the interrupt flag is raised first.
 async fn interruptible<T, E: Into<EpisodeError>>(
     interrupt: &mut watch::Receiver<bool>,
@@ -179,7 +187,7 @@ async fn interruptible<T, E: Into<EpisodeError>>(
     }
     tokio::select! {
         r = fut => r.map_err(Into::into),
-        _ = interrupt.wait_for(|v| *v) => Err(EpisodeError::Interrupted),
+        () = interrupted(interrupt) => Err(EpisodeError::Interrupted),
     }
 }
 
@@ -265,6 +273,7 @@ pub struct Bridge<C> {
     next_tag: u8,
     record: Option<std::io::BufWriter<std::fs::File>>,
     interrupt: watch::Receiver<bool>,
+    stdin_lines: Option<tokio::sync::mpsc::Receiver<()>>,
 }
 
 impl<C> std::fmt::Debug for Bridge<C> {
@@ -383,7 +392,20 @@ impl<C: GrlClient> Bridge<C> {
                 .map_err(|e| EpisodeError::Reset(format!("cannot open {}: {e}", config.record.steps)))?;
             Some(std::io::BufWriter::new(f))
         };
-        Ok(Bridge { client, config, envelope, motion, robot, camera, zenoh, current, next_tag: 1, record, interrupt })
+        Ok(Bridge {
+            client,
+            config,
+            envelope,
+            motion,
+            robot,
+            camera,
+            zenoh,
+            current,
+            next_tag: 1,
+            record,
+            interrupt,
+            stdin_lines: None,
+        })
     }
 
     /// The server client.
@@ -482,18 +504,42 @@ impl<C: GrlClient> Bridge<C> {
                 }
             }
             Reset::Operator => {
-                tracing::info!("place the ball at {:?} on the plate, then press Enter", self.config.task.ball_start_m);
-                let mut intr = self.interrupt.clone();
-                interruptible(&mut intr, async {
-                    tokio::task::spawn_blocking(|| {
-                        let mut line = String::new();
-                        std::io::stdin().read_line(&mut line).map(|_| ())
-                    })
+                let key = format!("grl/robot/{}/ready", self.config.robot.name);
+                let ready = self
+                    .zenoh
+                    .declare_subscriber(key.as_str())
                     .await
-                    .map_err(|e| EpisodeError::Reset(e.to_string()))?
-                    .map_err(|e| EpisodeError::Reset(e.to_string()))
-                })
-                .await?;
+                    .map_err(|e| EpisodeError::Reset(format!("subscribe to {key}: {e}")))?;
+                tracing::info!(
+                    "place the ball at {:?} on the plate, then press Enter (or put anything on {key})",
+                    self.config.task.ball_start_m
+                );
+                // Enter on a terminal (one reader thread for the bridge's life, so no line is lost
+                // between resets); at the end of stdin (no terminal) only the Zenoh key counts.
+                let lines = self.stdin_lines.get_or_insert_with(|| {
+                    let (tx, rx) = tokio::sync::mpsc::channel(4);
+                    std::thread::spawn(move || {
+                        let mut line = String::new();
+                        while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
+                            line.clear();
+                            if tx.blocking_send(()).is_err() {
+                                break;
+                            }
+                        }
+                    });
+                    rx
+                });
+                let enter = async {
+                    if lines.recv().await.is_none() {
+                        std::future::pending::<()>().await;
+                    }
+                };
+                let mut intr = self.interrupt.clone();
+                tokio::select! {
+                    () = enter => {}
+                    _ = ready.recv_async() => {}
+                    () = interrupted(&mut intr) => return Err(EpisodeError::Interrupted),
+                }
             }
             Reset::None => {}
         }
@@ -657,7 +703,7 @@ impl<C: GrlClient> Bridge<C> {
             let mut intr = self.interrupt.clone();
             tokio::select! {
                 () = tokio::time::sleep(delay) => {}
-                _ = intr.wait_for(|v| *v) => return false,
+                () = interrupted(&mut intr) => return false,
             }
         }
         false

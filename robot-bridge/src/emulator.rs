@@ -405,7 +405,8 @@ async fn serve(mut stream: TcpStream, port: Port, shared: Arc<Shared>, mut stopp
     }
 }
 
-/// The replies to one packet on `port`; in lockstep, a script's motions run at once.
+/// The replies to one packet on `port` (to the client that sent it); in lockstep, a script's
+/// motions run at once and their pushes go to every client.
 fn answer(shared: &Shared, port: Port, packet: Result<Packet, crate::codec::CodecError>) -> Vec<Packet> {
     let wrong = match (&packet, port) {
         (Ok(p), Port::ListenNode) => p.header == Header::Tmsvr,
@@ -425,22 +426,22 @@ fn answer(shared: &Shared, port: Port, packet: Result<Packet, crate::codec::Code
             }
         }
     }
-    let (replies, events) = {
+    let (replies, mut events) = {
         let mut w = shared.lock();
         let replies = w.node.handle(packet);
-        let events = match shared.clock {
+        let mut events = match shared.clock {
             Clock::Lockstep { dwell_s } if is_script => w.run_queue(dwell_s),
             _ => Events::default(),
         };
+        // Replies of scripts that waited in WaitQueueTag and were released by this packet (a
+        // StopAndClearBuffer()).
+        events.pushes.extend(w.node.take_released());
         (replies, events)
     };
-    // The reply is written before the pushes its motions caused.
-    let mut out = replies;
-    for f in &events.faults {
-        tracing::error!(pose = ?f.pose.values(), why = %f.why, "motion fault: the project stops (left the Listen node)");
-    }
-    out.extend(events.pushes);
-    out
+    // Pushes (tags done, released replies) go to every client; the caller writes its reply
+    // first and reads its own copy of the pushes after it.
+    shared.publish(std::mem::take(&mut events));
+    replies
 }
 
 /// The realtime clock: advances the world every 2 ms of wall time.

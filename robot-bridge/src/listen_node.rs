@@ -15,8 +15,10 @@
 //! - A packet the codec refuses: `CPERR 01`/`02`/`03`/`04` ([`crate::codec::CodecError::cperr`]).
 //!
 //! Scripts it runs: `PTP("CPP", …)`, `Line("CPP", …)`, `Move_PTP("CPP"|"TPP", …)` (relative),
-//! `PVTEnter(1)` / `PVTPoint(…)` / `PVTExit()` (Cartesian PVT), `QueueTag(n)`, `WaitQueueTag`
-//! (accepted; it returns at once), `ChangeBase`, `StopAndClearBuffer()`, `ScriptExit()`.
+//! `PVTEnter(1)` / `PVTPoint(…)` / `PVTExit()` (Cartesian PVT), `QueueTag(n)`,
+//! `WaitQueueTag(n[, timeout_ms])` (the script's reply waits until tag n is done or the queue is
+//! cleared; the timeout is accepted and not emulated), `ChangeBase`, `StopAndClearBuffer()`,
+//! `ScriptExit()`.
 //!
 //! Motions are queued in order; [`ListenNode::complete_motions`] runs the whole queue at once,
 //! while the emulator takes them one by one ([`ListenNode::pop_motion`]) and gives each its time.
@@ -126,7 +128,9 @@ enum Command {
     Motion(Motion),
     Stop,
     Exit,
-    /// Accepted and without effect here (e.g. `ChangeBase("RobotBase")`, `WaitQueueTag`).
+    /// `WaitQueueTag(tag[, timeout_ms])`: the script's reply waits until the tag is done.
+    Wait(u8),
+    /// Accepted and without effect here (e.g. `ChangeBase("RobotBase")`).
     NoOp,
 }
 
@@ -144,6 +148,8 @@ pub struct ListenNode {
     tags: HashMap<u8, TagState>,
     replies: VecDeque<(String, String, Packet)>,
     halted: bool,
+    held: Vec<(u8, Packet)>,
+    released: Vec<Packet>,
 }
 
 impl ListenNode {
@@ -159,6 +165,8 @@ impl ListenNode {
             tags: HashMap::new(),
             replies: VecDeque::new(),
             halted: false,
+            held: Vec::new(),
+            released: Vec::new(),
         }
     }
 
@@ -202,7 +210,22 @@ impl ListenNode {
     /// manual's push for tag 1: `01,01,true`).
     pub fn complete_tag(&mut self, tag: u8) -> Packet {
         self.tags.insert(tag, TagState::Done);
+        self.release(|t| t == tag);
         Packet::new(Header::Tmsta, format!("01,{tag:02},true"))
+    }
+
+    /// Moves the held replies of the tags `which` picks to the released ones.
+    fn release(&mut self, which: impl Fn(u8) -> bool) {
+        let (go, stay): (Vec<_>, Vec<_>) = std::mem::take(&mut self.held).into_iter().partition(|(t, _)| which(*t));
+        self.held = stay;
+        self.released.extend(go.into_iter().map(|(_, p)| p));
+    }
+
+    /// The replies of scripts that waited in `WaitQueueTag` and may be sent now (their tag is
+    /// done, or the queue was cleared). Clients tell replies apart by id, so the emulator sends
+    /// them to every client of the Listen node.
+    pub fn take_released(&mut self) -> Vec<Packet> {
+        std::mem::take(&mut self.released)
     }
 
     /// A motion failed (e.g. an unreachable pose): the project stops with an error, as TMflow's
@@ -220,6 +243,8 @@ impl ListenNode {
                 *state = TagState::Unknown;
             }
         }
+        // WaitQueueTag on a cleared tag returns (with -1, "no such tag").
+        self.release(|_| true);
     }
 
     /// Whether the motion was halted — `StopAndClearBuffer()`, `ScriptExit()` or a fault — since
@@ -242,21 +267,23 @@ impl ListenNode {
             Err(e) => return vec![Packet::new(Header::Cperr, e.cperr())],
         };
         match p.header {
-            Header::Tmsct => vec![self.script(&p)],
+            Header::Tmsct => self.script(&p).into_iter().collect(),
             Header::Tmsta => vec![self.status(&p)],
             Header::Tmsvr => vec![self.svr(&p)],
             Header::Cperr => vec![ProtocolError::Header.to_packet()],
         }
     }
 
-    fn script(&mut self, p: &Packet) -> Packet {
-        let Ok(script) = Script::from_packet(p) else { return ProtocolError::Data.to_packet() };
+    /// The reply to a script, `None` while it waits in `WaitQueueTag` (then it comes out of
+    /// [`ListenNode::take_released`]).
+    fn script(&mut self, p: &Packet) -> Option<Packet> {
+        let Ok(script) = Script::from_packet(p) else { return Some(ProtocolError::Data.to_packet()) };
         if let Some((_, _, reply)) = self.replies.iter().find(|(id, s, _)| *id == script.id && *s == script.script) {
-            return reply.clone();
+            return Some(reply.clone());
         }
         // Outside the Listen node every script is refused, the immediate commands too.
         if !self.active {
-            return ProtocolError::NotInListenNode.to_packet();
+            return Some(ProtocolError::NotInListenNode.to_packet());
         }
         let mut commands = Vec::new();
         let mut bad = Vec::new();
@@ -267,6 +294,7 @@ impl ListenNode {
                 None => bad.push(u32::try_from(i + 1).unwrap_or(u32::MAX)),
             }
         }
+        let mut wait = None;
         let outcome = if bad.is_empty() {
             for c in commands {
                 match c {
@@ -276,6 +304,7 @@ impl ListenNode {
                         self.clear_queue();
                         self.active = false;
                     }
+                    Command::Wait(t) => wait = Some(t),
                     Command::NoOp => {}
                 }
             }
@@ -293,7 +322,13 @@ impl ListenNode {
         if self.replies.len() > MAX_REMEMBERED {
             self.replies.pop_front();
         }
-        reply
+        match wait {
+            Some(t) if self.tags.get(&t) == Some(&TagState::Pending) => {
+                self.held.push((t, reply));
+                None
+            }
+            _ => Some(reply),
+        }
     }
 
     fn status(&self, p: &Packet) -> Packet {
@@ -339,7 +374,10 @@ impl ListenNode {
                 Motion::To(m) => self.pose = m.pose,
                 Motion::Relative(m) => self.pose = m.target(&self.pose),
                 Motion::Timed { pose, .. } => self.pose = pose,
-                Motion::Tag(t) => pushed.push(self.complete_tag(t)),
+                Motion::Tag(t) => {
+                    pushed.push(self.complete_tag(t));
+                    pushed.extend(self.take_released());
+                }
             }
         }
         pushed
@@ -423,7 +461,14 @@ fn parse_line(line: &str, pvt: &mut bool) -> Option<Command> {
         }
         "StopAndClearBuffer" if args.is_empty() => Some(Command::Stop),
         "ScriptExit" if args.is_empty() => Some(Command::Exit),
-        "ChangeBase" | "WaitQueueTag" => Some(Command::NoOp),
+        "WaitQueueTag" if !*pvt && (1..=2).contains(&args.len()) => {
+            let tag: u8 = args[0].parse().ok()?;
+            if let Some(timeout) = args.get(1) {
+                timeout.parse::<i64>().ok()?;
+            }
+            (1..=MAX_QUEUE_TAG).contains(&tag).then_some(Command::Wait(tag))
+        }
+        "ChangeBase" => Some(Command::NoOp),
         _ => None,
     }
 }

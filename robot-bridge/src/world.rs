@@ -87,7 +87,8 @@ pub struct Fault {
 /// What one [`World::advance`] / [`World::run_queue`] produced.
 #[derive(Debug, Default, Clone, PartialEq)]
 pub struct Events {
-    /// Packets to push to every Listen-node client (queue tags done).
+    /// Packets to push to every Listen-node client (queue tags done, and the replies of scripts
+    /// that waited in `WaitQueueTag`).
     pub pushes: Vec<Packet>,
     /// Faults (the flow left the Listen node).
     pub faults: Vec<Fault>,
@@ -357,6 +358,7 @@ impl World {
         }
         // Tags right after the last move complete at once.
         self.start_next(&mut events);
+        events.pushes.extend(self.node.take_released());
         events
     }
 
@@ -397,6 +399,7 @@ impl World {
                 }
             }
         }
+        events.pushes.extend(self.node.take_released());
         events
     }
 

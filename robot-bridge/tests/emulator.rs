@@ -254,3 +254,35 @@ async fn stop_and_clear_buffer_clears_a_queued_motion_and_stops_the_arm() {
     node.assert_silent(Duration::from_millis(100)).await;
     running.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn wait_queue_tag_holds_the_reply_until_the_move_is_done() {
+    let running = start(REALTIME).await;
+    let mut node = Raw::connect(running.listen_node_addr).await;
+    assert_eq!(node.read_one().await, GREETING);
+    let target = tilted(&DEFAULT_START_POSE, [0.0, 1.0, 0.0], 4.0);
+    let (speed, accel) = (8, 100);
+    let q0 = start_joints(&DEFAULT_START_POSE);
+    let move_s = ptp_time(&q0, &joints_of(&target, &q0), f64::from(speed), f64::from(accel));
+    let script = format!("{}\r\nWaitQueueTag(5,-1)", ptp_script(&target, speed, accel, 5));
+    let sent = Instant::now();
+    node.write(&wire("TMSCT", &format!("w1,{script}"))).await;
+    // The tag's push and the held reply, in that order, not before the move has ended.
+    let got = node.read_within(2, WAIT + Duration::from_secs_f64(2.0 * move_s)).await;
+    let took = sent.elapsed().as_secs_f64();
+    assert_eq!(got, [frame("TMSTA", "01,05,true"), frame("TMSCT", "w1,OK")]);
+    assert!(took >= 0.9 * move_s, "the reply came after {took} s, the move takes {move_s} s");
+    // A wait on a tag that is already done returns at once.
+    assert_eq!(node.ask(&wire("TMSCT", "w2,WaitQueueTag(5)"), 1).await, [frame("TMSCT", "w2,OK")]);
+    // StopAndClearBuffer() releases a waiting script.
+    let slow = tilted(&DEFAULT_START_POSE, [1.0, 0.0, 0.0], 3.0);
+    let script = format!("{}\r\nWaitQueueTag(6)", ptp_script(&slow, 1, 100, 6));
+    node.write(&wire("TMSCT", &format!("w3,{script}"))).await;
+    node.assert_silent(Duration::from_millis(200)).await;
+    let mut other = Raw::connect(running.listen_node_addr).await;
+    assert_eq!(other.read_one().await, GREETING);
+    let stop = other.ask(&wire("TMSCT", "s1,StopAndClearBuffer()"), 2).await;
+    assert!(stop.contains(&frame("TMSCT", "s1,OK")) && stop.contains(&frame("TMSCT", "w3,OK")), "{stop:?}");
+    assert_eq!(node.read_one().await, frame("TMSCT", "w3,OK"), "the waiting client gets its reply");
+    running.shutdown().await;
+}

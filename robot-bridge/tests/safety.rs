@@ -11,6 +11,7 @@ use grl_proto::v1::*;
 use grl_robot_bridge::bridge::{Bridge, EpisodeOutcome, Policy, Robot};
 use grl_robot_bridge::camera::{Camera, ball_key};
 use grl_robot_bridge::config::{BridgeConfig, OnViolationSetting};
+use grl_robot_bridge::emulator::RunningEmulator;
 use grl_robot_bridge::envelope::rotation_angle_deg;
 use grl_robot_bridge::pose::TmPose;
 use nalgebra::{Vector3, Vector4};
@@ -18,7 +19,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::VecDeque;
 use std::sync::Mutex;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// A server whose `Act` answers the next quaternion of a list (home when it runs out).
 struct FakeServer {
@@ -180,19 +181,22 @@ fn assert_consistent(outcome: &EpisodeOutcome, steps: u32, report: &ReportReturn
 }
 
 /// Runs `episodes` episodes of random nasty actions with `on_violation`; returns the outcomes.
-async fn run(on_violation: OnViolationSetting, seed: u64, episodes: usize) -> Vec<EpisodeOutcome> {
-    let running = start(LOCKSTEP).await;
-    let session = zenoh_session(&running).await;
-    let camera = Camera::subscribe(&session, &ball_key("tm5")).await.expect("subscribe");
+/// The emulator's default bridge configuration (lockstep, no settle, 5 steps).
+fn config_for(running: &RunningEmulator) -> BridgeConfig {
     let mut config = BridgeConfig::default();
     config.robot.listen_node = running.listen_node_addr.to_string();
     config.robot.ethernet_slave = running.ethernet_slave_addr.to_string();
     config.robot.move_timeout_s = 2.0;
     config.camera.settle_s = 0.0;
     config.task.steps = 5;
-    config.envelope.on_violation = on_violation;
-    let home_pose = config.home().unwrap();
-    let home = home_pose.orientation().unwrap();
+    config.record.steps = String::new();
+    config
+}
+
+/// A bridge with a fake server against `running`.
+async fn bridge_on(config: &BridgeConfig, session: &zenoh::Session) -> Bridge<FakeServer> {
+    let camera = Camera::subscribe(session, &ball_key("tm5")).await.expect("subscribe");
+    let home = config.home().unwrap().orientation().unwrap();
     let robot = tokio::time::timeout(
         WAIT,
         Robot::connect(&config.robot.listen_node, &config.robot.ethernet_slave, &config.connect_options().unwrap()),
@@ -200,12 +204,21 @@ async fn run(on_violation: OnViolationSetting, seed: u64, episodes: usize) -> Ve
     .await
     .expect("connect in time")
     .expect("connect");
-    let (_interrupt, interrupted) = tokio::sync::watch::channel(false);
-    let server = FakeServer::new(home);
-    let start_pose = TmPose::from_values(running.true_state().pose);
-    let mut bridge = Bridge::new(server, config.clone(), robot, camera, session.clone(), interrupted)
+    // Nobody interrupts: the sender is dropped at once.
+    let (_, interrupted) = tokio::sync::watch::channel(false);
+    Bridge::new(FakeServer::new(home), config.clone(), robot, camera, session.clone(), interrupted)
         .await
-        .expect("the bridge starts at the emulator's start pose");
+        .expect("the bridge starts at the emulator's start pose")
+}
+
+async fn run(on_violation: OnViolationSetting, seed: u64, episodes: usize) -> Vec<EpisodeOutcome> {
+    let running = start(LOCKSTEP).await;
+    let session = zenoh_session(&running).await;
+    let mut config = config_for(&running);
+    config.envelope.on_violation = on_violation;
+    let home = config.home().unwrap().orientation().unwrap();
+    let start_pose = TmPose::from_values(running.true_state().pose);
+    let mut bridge = bridge_on(&config, &session).await;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut outcomes = Vec::new();
     for episode in 0..episodes {
@@ -252,4 +265,28 @@ async fn refused_actions_send_nothing_and_the_rest_stays_inside() {
     let outcomes = run(OnViolationSetting::Refuse, 11, 4).await;
     assert!(outcomes.iter().all(|o| o.clamped_steps == 0), "refuse mode never clamps");
     assert!(outcomes.iter().any(|o| o.refused_steps > 0), "the nasty actions were refused");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_operator_reset_waits_for_ready() {
+    let running = start(LOCKSTEP).await;
+    let session = zenoh_session(&running).await;
+    let mut config = config_for(&running);
+    config.task.reset = grl_robot_bridge::config::Reset::Operator;
+    let mut bridge = bridge_on(&config, &session).await;
+    // Nobody says ready: the reset is still waiting.
+    assert!(tokio::time::timeout(Duration::from_millis(300), bridge.reset()).await.is_err(), "waits for the operator");
+    // The operator's ready on grl/robot/tm5/ready ends it.
+    let putter = session.clone();
+    let said = tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        putter.put("grl/robot/tm5/ready", "ready").await.expect("put");
+        Instant::now()
+    });
+    tokio::time::timeout(Duration::from_secs(5), bridge.reset()).await.expect("ready arrives").expect("reset");
+    let done = Instant::now();
+    assert!(done >= said.await.expect("the putter"), "the reset ended only after the ready");
+    drop(bridge);
+    session.close().await.expect("close");
+    running.shutdown().await;
 }
