@@ -137,6 +137,12 @@ pub fn product_point_from_proto(
     field: &str,
     space: Option<&Product>,
 ) -> Result<Vec<ComponentPoint>, Invalid> {
+    if points.len() > MAX_COMPONENTS {
+        return Err(Invalid::from(format!(
+            "{field}: {} points exceed the limit of {MAX_COMPONENTS} components",
+            points.len()
+        )));
+    }
     let pts = points
         .iter()
         .enumerate()

@@ -269,6 +269,7 @@ async fn assemble(
         checkpoint_path,
         checkpoint_on_generation: config.sessions.checkpoint_on_generation,
         max_sessions: config.sessions.max_sessions,
+        max_open_episodes: config.sessions.max_open_episodes,
         observers,
     };
     let (engine, resumed) = match resume {

@@ -26,6 +26,7 @@
 //! [sessions]
 //! lease_secs = 30.0
 //! max_sessions = 1024
+//! max_open_episodes = 65536
 //! # checkpoint_path = "recordings/checkpoint.json"   # default: <recording.dir>/checkpoint.json
 //! checkpoint_interval_secs = 10.0
 //! checkpoint_on_generation = true
@@ -143,6 +144,9 @@ pub struct SessionsConfig {
     /// At most this many open sessions; `CreateSession` beyond it fails with
     /// `RESOURCE_EXHAUSTED`.
     pub max_sessions: usize,
+    /// At most this many open episodes per session; a new episode beyond it fails with
+    /// `RESOURCE_EXHAUSTED` (episodes close with their report or their lease).
+    pub max_open_episodes: usize,
     /// Where checkpoints are written; `<recording.dir>/checkpoint.json` when absent.
     pub checkpoint_path: Option<PathBuf>,
     /// Write a checkpoint this often, in seconds (0 turns periodic checkpoints off).
@@ -156,6 +160,7 @@ impl Default for SessionsConfig {
         SessionsConfig {
             lease_secs: 30.0,
             max_sessions: 1024,
+            max_open_episodes: 65_536,
             checkpoint_path: None,
             checkpoint_interval_secs: 10.0,
             checkpoint_on_generation: true,
@@ -316,6 +321,9 @@ impl ServerConfig {
                 value: interval,
                 zero_is_off: true,
             });
+        }
+        if self.sessions.max_open_episodes == 0 {
+            return Err(SettingError::Zero { key: "sessions.max_open_episodes" });
         }
         if self.sessions.max_sessions == 0 {
             return Err(SettingError::Zero { key: "sessions.max_sessions" });

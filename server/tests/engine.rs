@@ -465,3 +465,20 @@ fn observers_see_every_call_once_with_typed_points() {
     let acts = log.iter().filter(|s| matches!(s, Seen::Act { .. })).count();
     assert_eq!(acts, 4 + (TARGETS - 1) + (lambda - 1) * TARGETS, "every Act once");
 }
+
+#[test]
+fn open_episodes_per_session_are_bounded_and_free_again_when_reported() {
+    let e = Engine::new(EngineConfig { max_open_episodes: 5, ..EngineConfig::default() });
+    let (spec, _) = external_s3_spd("bounded", UnitQuat::identity());
+    let id = create(&e, spec).session_id;
+    let act = |e: &Engine| {
+        e.act(pb::ActRequest { session_id: id.clone(), tangent_action: vec![0.0; 9], ..Default::default() })
+    };
+    let open: Vec<String> = (0..5).map(|_| act(&e).unwrap().episode_id).collect();
+    let full = act(&e).unwrap_err();
+    assert_eq!(full.code, Code::ResourceExhausted, "{}", full.message);
+    assert!(full.message.contains("5 open episodes (the limit)"), "{}", full.message);
+    assert_eq!(info(&e, &id).open_episodes, 5, "the refused episode was not opened");
+    report(&e, &id, &open[0], 1.0);
+    assert!(act(&e).is_ok(), "a report frees a place");
+}

@@ -338,6 +338,53 @@ async fn act_batch_reports_returns_first<C: GrlClient + 'static>(c: Arc<C>) {
     assert_eq!(again.code(), Some(code::NOT_FOUND), "{again}");
 }
 
+/// Every size a request controls is bounded before anything is allocated: each probe gets a
+/// typed error naming the field and the limit, and the server keeps serving.
+async fn limits_are_typed_errors<C: GrlClient + 'static>(c: Arc<C>) {
+    let learner = |kind| pb::LearnerSpec { kind: Some(kind) };
+    let with = |l: pb::LearnerSpec| pb::SessionSpec { learner: Some(l), ..cmaes_spec(1) };
+    let create_err = |spec: pb::SessionSpec| {
+        let c = c.clone();
+        async move { c.create_session(pb::CreateSessionRequest { spec: Some(spec) }).await }
+    };
+    let huge = u32::MAX;
+    let cmaes = |population| pb::learner_spec::Kind::Cmaes(pb::CmaesSpec { sigma0: 0.3, population, mean0: vec![] });
+    // The probes that aborted the process on allocation before these limits.
+    expect_status(
+        create_err(with(learner(cmaes(huge)))).await,
+        code::INVALID_ARGUMENT,
+        "population = 4294967295 exceeds the limit of 10000",
+    );
+    let power = |rollouts_per_generation, n_best| {
+        pb::learner_spec::Kind::Power(pb::PowerSpec { rollouts_per_generation, n_best, ..Default::default() })
+    };
+    expect_status(
+        create_err(with(learner(power(huge, 0)))).await,
+        code::INVALID_ARGUMENT,
+        "rollouts_per_generation = 4294967295",
+    );
+    expect_status(create_err(with(learner(power(0, huge)))).await, code::INVALID_ARGUMENT, "n_best = 4294967295");
+    // Population × parameters: 10 000 candidates of 1 002 values is past the 4 194 304 bound.
+    let wide = pb::SessionSpec { policy: Some(spec::one_hot(334)), ..with(learner(cmaes(10_000))) };
+    expect_status(create_err(wide).await, code::INVALID_ARGUMENT, "candidate values exceed the limit of 4194304");
+    let named = pb::SessionSpec { name: "n".repeat(1000), ..cmaes_spec(1) };
+    expect_status(create_err(named).await, code::INVALID_ARGUMENT, "spec.name has 1000 bytes, the limit is 256");
+    let batch = pb::ActBatchRequest {
+        requests: vec![pb::ActRequest { session_id: "x".into(), ..Default::default() }; 4097],
+        returns: vec![],
+    };
+    expect_status(c.act_batch(batch).await, code::INVALID_ARGUMENT, "4097 items");
+    let s = create(&*c, cmaes_spec(2)).await;
+    let many_states = pb::ActRequest {
+        session_id: s.session_id.clone(),
+        state: vec![pb::ManifoldPoint::default(); 65],
+        ..Default::default()
+    };
+    expect_status(c.act(many_states).await, code::INVALID_ARGUMENT, "65 points exceed the limit of 64");
+    // Still serving, and the session works.
+    assert!(episode(&*c, &s.session_id).await.is_finite());
+}
+
 macro_rules! three_transports {
     ($scenario:ident) => {
         mod $scenario {
@@ -375,6 +422,7 @@ three_transports!(external_session_maps_like_the_library);
 three_transports!(expired_episode_is_reissued);
 three_transports!(bad_input_is_rejected);
 three_transports!(act_batch_reports_returns_first);
+three_transports!(limits_are_typed_errors);
 
 /// A codec that sends and receives raw bytes, to put garbage on the gRPC wire.
 #[derive(Clone, Default)]

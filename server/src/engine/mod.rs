@@ -36,6 +36,9 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard, RwLock};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
+/// Most items (`requests` + `returns`) in one `ActBatch`.
+pub const MAX_BATCH_ITEMS: usize = 4096;
+
 /// How the engine behaves.
 #[derive(Clone)]
 pub struct EngineConfig {
@@ -48,6 +51,9 @@ pub struct EngineConfig {
     pub checkpoint_on_generation: bool,
     /// Most sessions at once (`RESOURCE_EXHAUSTED` beyond).
     pub max_sessions: usize,
+    /// Most episodes open at once in one session (`RESOURCE_EXHAUSTED` for a new one beyond;
+    /// they close with their report or their lease).
+    pub max_open_episodes: usize,
     /// Who is told about every call, in this order (the MCAP recorder, the dashboard, …).
     pub observers: Vec<Arc<dyn EngineObserver>>,
 }
@@ -68,6 +74,7 @@ impl std::fmt::Debug for EngineConfig {
             .field("checkpoint_path", &self.checkpoint_path)
             .field("checkpoint_on_generation", &self.checkpoint_on_generation)
             .field("max_sessions", &self.max_sessions)
+            .field("max_open_episodes", &self.max_open_episodes)
             .field("observers", &self.observers.len())
             .finish()
     }
@@ -80,6 +87,7 @@ impl Default for EngineConfig {
             checkpoint_path: None,
             checkpoint_on_generation: false,
             max_sessions: 1024,
+            max_open_episodes: 65_536,
             observers: Vec::new(),
         }
     }
@@ -146,6 +154,13 @@ impl Engine {
 
     /// Builds a session from its spec (no side effects).
     fn build_session(&self, spec: &pb::SessionSpec) -> Result<Session, Invalid> {
+        if spec.name.len() > convert::MAX_NAME_BYTES {
+            return Err(Invalid::from(format!(
+                "spec.name has {} bytes, the limit is {}",
+                spec.name.len(),
+                convert::MAX_NAME_BYTES
+            )));
+        }
         if spec.action_space.is_empty() || spec.action_space.len() > convert::MAX_COMPONENTS {
             return Err(Invalid::from(format!("spec.action_space needs 1..={} components", convert::MAX_COMPONENTS)));
         }
@@ -276,6 +291,12 @@ impl GrlService for Engine {
     }
 
     fn act_batch(&self, req: pb::ActBatchRequest) -> ServiceResult<pb::ActBatchResponse> {
+        let items = req.requests.len() + req.returns.len();
+        if items > MAX_BATCH_ITEMS {
+            return Err(ServiceError::invalid(format!(
+                "ActBatch has {items} items (requests + returns), the limit is {MAX_BATCH_ITEMS}"
+            )));
+        }
         let returns = req
             .returns
             .into_iter()

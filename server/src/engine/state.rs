@@ -161,6 +161,16 @@ impl Engine {
             if req.step != 0 {
                 return Err(ServiceError::invalid(format!("a new episode starts at step 0, got step {}", req.step)));
             }
+            if s.episodes.len() >= self.config.max_open_episodes {
+                return Err(ServiceError::new(
+                    Code::ResourceExhausted,
+                    format!(
+                        "session has {} open episodes (the limit): report their returns or let their lease ({:.1} s) expire",
+                        s.episodes.len(),
+                        self.config.lease.as_secs_f64()
+                    ),
+                ));
+            }
             let candidate = if s.is_external() {
                 None
             } else {
