@@ -216,6 +216,7 @@ impl Engine {
             slots: Vec::new(),
             episodes_started: 0,
             episodes: HashMap::new(),
+            deadlines: std::collections::BTreeSet::new(),
         };
         s.reset_slots();
         Ok(s)

@@ -12,7 +12,7 @@ use grl_manifold::ComponentPoint;
 use grl_proto::v1 as pb;
 use prost::Message;
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap};
 use std::time::{Duration, Instant};
 
 /// One candidate of the current generation.
@@ -73,6 +73,10 @@ pub(super) struct Session {
     pub(super) episodes_started: u64,
     #[serde(skip)]
     pub(super) episodes: HashMap<String, Episode>,
+    /// The open episodes ordered by when they were last heard from, so that expiry looks only at
+    /// the oldest: `O(log n)` per call, not a scan of every open episode.
+    #[serde(skip)]
+    pub(super) deadlines: BTreeSet<(Instant, String)>,
 }
 
 /// Running slots are saved as `Pending`: their episodes do not survive a restart.
@@ -121,14 +125,43 @@ impl Session {
         self.slots = vec![Slot::Pending; self.learner.candidates().len()];
     }
 
-    /// Expires episodes idle for longer than `lease`, handing their candidates back.
+    /// Opens or updates episode `id` (its deadline moves to `ep.last_seen`).
+    pub(super) fn put_episode(&mut self, id: String, ep: Episode) {
+        if let Some(old) = self.episodes.get(&id) {
+            self.deadlines.remove(&(old.last_seen, id.clone()));
+        }
+        self.deadlines.insert((ep.last_seen, id.clone()));
+        self.episodes.insert(id, ep);
+    }
+
+    /// Episode `id` was heard from at `now`.
+    pub(super) fn touch_episode(&mut self, id: &str, now: Instant) {
+        if let Some(ep) = self.episodes.get_mut(id) {
+            self.deadlines.remove(&(ep.last_seen, id.to_string()));
+            ep.last_seen = now;
+            self.deadlines.insert((now, id.to_string()));
+        }
+    }
+
+    /// Closes episode `id`.
+    pub(super) fn close_episode(&mut self, id: &str) -> Option<Episode> {
+        let ep = self.episodes.remove(id)?;
+        self.deadlines.remove(&(ep.last_seen, id.to_string()));
+        Some(ep)
+    }
+
+    /// Expires episodes idle for longer than `lease`, handing their candidates back; looks only
+    /// at the episodes whose deadline has passed.
     pub(super) fn expire(&mut self, lease: Duration, now: Instant) {
-        let expired: Vec<String> = self
-            .episodes
-            .iter()
-            .filter(|(_, e)| now.duration_since(e.last_seen) > lease)
-            .map(|(k, _)| k.clone())
-            .collect();
+        let mut expired = Vec::new();
+        while let Some((seen, _)) = self.deadlines.first() {
+            if now.duration_since(*seen) <= lease {
+                break;
+            }
+            if let Some((_, id)) = self.deadlines.pop_first() {
+                expired.push(id);
+            }
+        }
         for id in expired {
             if let Some(ep) = self.episodes.remove(&id) {
                 tracing::info!(session = %self.id, episode = %id, "episode expired after its lease; candidate handed out again");
@@ -195,11 +228,11 @@ impl Engine {
                     req.episode_id, s.id
                 ))
             })?;
-            if let Some(last) = &ep.last {
-                if last.step == req.step {
-                    ep.last_seen = now;
-                    return Ok(ActedOwned { response: last.clone(), action: None, reference });
-                }
+            if let Some(last) = ep.last.clone()
+                && last.step == req.step
+            {
+                s.touch_episode(&req.episode_id, now);
+                return Ok(ActedOwned { response: last, action: None, reference });
             }
             if req.step != ep.next_step {
                 return Err(ServiceError::new(
@@ -260,7 +293,7 @@ impl Engine {
             generation: s.learner.status().generation,
             candidate: candidate.map_or(0, |c| c as u32),
         };
-        s.episodes.insert(
+        s.put_episode(
             episode_id,
             Episode { candidate, bases, next_step: step + 1, last: Some(response.clone()), last_seen: now },
         );
@@ -296,10 +329,10 @@ impl Engine {
         match candidate {
             None => {
                 s.learner.tell(&[ret]).map_err(|e| ServiceError::invalid(format!("episode_return: {e}")))?;
-                s.episodes.remove(&req.episode_id);
+                s.close_episode(&req.episode_id);
             }
             Some(c) => {
-                s.episodes.remove(&req.episode_id);
+                s.close_episode(&req.episode_id);
                 s.slots[c] = Slot::Done { episode_return: ret };
                 if s.slots.iter().all(|x| matches!(x, Slot::Done { .. })) {
                     let returns: Vec<f64> = s
