@@ -482,3 +482,30 @@ fn open_episodes_per_session_are_bounded_and_free_again_when_reported() {
     report(&e, &id, &open[0], 1.0);
     assert!(act(&e).is_ok(), "a report frees a place");
 }
+
+#[test]
+fn concurrent_checkpoints_to_one_path_leave_one_whole_file_and_no_temporaries() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("c.json");
+    let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
+    // Two engines (two servers sharing a volume by mistake) and two threads each.
+    let engines = [std::sync::Arc::new(Engine::new(cfg())), std::sync::Arc::new(Engine::new(cfg()))];
+    for (k, e) in engines.iter().enumerate() {
+        create(e, cmaes_spec(k as u64));
+    }
+    std::thread::scope(|scope| {
+        for e in engines.iter().chain(engines.iter()) {
+            scope.spawn(|| {
+                for _ in 0..25 {
+                    e.checkpoint(pb::CheckpointRequest {}).unwrap();
+                }
+            });
+        }
+    });
+    let names: Vec<String> =
+        std::fs::read_dir(dir.path()).unwrap().map(|d| d.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(names, ["c.json"], "only the checkpoint is left");
+    // Whatever write came last, the file is one engine's whole checkpoint: it resumes one session.
+    let resumed = Engine::resume(cfg(), &path).unwrap();
+    assert_eq!(resumed.list_sessions(pb::ListSessionsRequest {}).unwrap().sessions.len(), 1);
+}

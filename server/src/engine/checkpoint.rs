@@ -59,7 +59,7 @@ impl Engine {
         Ok(engine)
     }
 
-    /// Writes every session to the checkpoint file (atomically).
+    /// Writes every session to the checkpoint file (atomically, see [`write_atomically`]).
     pub fn write_checkpoint(&self) -> ServiceResult<pb::CheckpointResponse> {
         let Some(path) = &self.config.checkpoint_path else {
             return Err(ServiceError::new(Code::FailedPrecondition, "checkpoints are disabled (no checkpoint path)"));
@@ -79,15 +79,38 @@ impl Engine {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
-        let tmp = path.with_extension("json.tmp");
-        {
-            use std::io::Write;
-            let mut f = std::fs::File::create(&tmp).map_err(io)?;
-            f.write_all(text.as_bytes()).map_err(io)?;
-            f.sync_all().map_err(io)?;
-        }
-        std::fs::rename(&tmp, path).map_err(io)?;
+        write_atomically(path, text.as_bytes()).map_err(io)?;
         tracing::debug!(path = %path.display(), sessions = sessions.len(), "checkpoint written");
         Ok(pb::CheckpointResponse { path: path.display().to_string(), sessions: sessions.len() as u32 })
     }
+}
+
+/// Replaces `path` by `bytes` so that a crash leaves either the old file or the new one: the
+/// bytes go to a temporary file with a name unique to this process and call (so two writers
+/// never share one) in the same directory, which is fsynced, renamed over `path`, and then the
+/// directory is fsynced so that the rename itself is durable. A failed write removes its
+/// temporary file.
+///
+/// # Errors
+/// The I/O error of the step that failed.
+pub fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static WRITES: AtomicU64 = AtomicU64::new(0);
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "checkpoint".into());
+    let tmp =
+        path.with_file_name(format!(".{name}.{}.{}.tmp", std::process::id(), WRITES.fetch_add(1, Ordering::Relaxed)));
+    let written = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    // The directory entry: without this a power loss may forget the rename.
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    std::fs::File::open(dir)?.sync_all()
 }
