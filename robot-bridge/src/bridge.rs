@@ -24,8 +24,9 @@ use crate::envelope::{Checked, Envelope, Limit, OnViolation, SafePose, Violation
 use crate::pose::TmPose;
 use crate::script::{self, MAX_QUEUE_TAG, MotionSettings};
 use crate::tm_client::{ConnectOptions, EthernetSlaveClient, ListenNodeClient, RobotError, connect_with_backoff};
+use grl_client::convert::{point_from_proto, point_to_proto};
 use grl_client::{ClientError, GrlClient};
-use grl_manifold::UnitQuat;
+use grl_manifold::{ComponentPoint, UnitQuat};
 use grl_proto::v1 as pb;
 use serde::Serialize;
 use std::io::Write;
@@ -284,19 +285,15 @@ impl<C> std::fmt::Debug for Bridge<C> {
 
 /// The state sent with `Act`: the tool orientation and the ball in units of `scale_m`.
 fn state(q: &UnitQuat, ball: [f64; 2], scale_m: f64) -> Vec<pb::ManifoldPoint> {
-    let [w, x, y, z] = q.to_array();
-    let values = ball.map(|b| b / scale_m).to_vec();
-    vec![
-        pb::ManifoldPoint { point: Some(pb::manifold_point::Point::Quaternion(pb::Quaternion { w, x, y, z })) },
-        pb::ManifoldPoint { point: Some(pb::manifold_point::Point::Euclidean(pb::Vector { values })) },
-    ]
+    let ball = nalgebra::DVector::from_iterator(2, ball.iter().map(|b| b / scale_m));
+    vec![point_to_proto(&ComponentPoint::Quat(*q)), point_to_proto(&ComponentPoint::Vector(ball))]
 }
 
 fn quaternion_of(p: &pb::ManifoldPoint) -> Result<UnitQuat, EpisodeError> {
-    match &p.point {
-        Some(pb::manifold_point::Point::Quaternion(q)) => UnitQuat::try_new(q.w, q.x, q.y, q.z)
-            .map_err(|e| EpisodeError::Protocol(format!("the action is not a unit quaternion: {e}"))),
-        _ => Err(EpisodeError::Protocol("the action's first component is not a quaternion".into())),
+    match point_from_proto(p, "action[0]") {
+        Ok(ComponentPoint::Quat(q)) => Ok(q),
+        Ok(_) => Err(EpisodeError::Protocol("the action's first component is not a quaternion".into())),
+        Err(e) => Err(EpisodeError::Protocol(format!("the action is not usable: {e}"))),
     }
 }
 
@@ -305,8 +302,7 @@ fn quaternion_of(p: &pb::ManifoldPoint) -> Result<UnitQuat, EpisodeError> {
 #[must_use]
 pub fn session_spec(config: &BridgeConfig, home: &UnitQuat) -> pb::SessionSpec {
     let [w, x, y, z] = home.to_array();
-    let home_point =
-        pb::ManifoldPoint { point: Some(pb::manifold_point::Point::Quaternion(pb::Quaternion { w, x, y, z })) };
+    let home_point = point_to_proto(&ComponentPoint::Quat(*home));
     let parameterization = match config.learner.method {
         Method::Grl => pb::Parameterization {
             kind: Some(pb::parameterization::Kind::Grl(pb::Grl {
@@ -791,10 +787,11 @@ impl<C: GrlClient> Bridge<C> {
         };
         let created = self.client.create_session(pb::CreateSessionRequest { spec: Some(eval_spec) }).await?;
         let eval_id = created.session.map(|s| s.session_id).unwrap_or_default();
+        let policy = Policy::Greedy(policy);
         let mut out = Vec::new();
         let mut result = Ok(());
         for _ in 0..episodes {
-            match self.episode(&eval_id, &Policy::Greedy(policy.clone())).await {
+            match self.episode(&eval_id, &policy).await {
                 Ok(o) => out.push(o),
                 Err(e) => {
                     result = Err(e);

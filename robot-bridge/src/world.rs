@@ -219,20 +219,47 @@ impl World {
                 None => return false,
                 Some(Motion::Tag(t)) => events.pushes.push(self.node.complete_tag(t)),
                 Some(motion) => {
-                    let (m, fixed) = self.as_move(&motion);
-                    self.record_commanded(m.pose);
-                    match self.plan(&m, fixed) {
-                        Ok(r) => self.running = Some(r),
-                        Err(why) => {
-                            events.faults.push(Fault { pose: m.pose, why });
-                            self.node.fault();
-                            return false;
-                        }
+                    if !self.begin(&motion, events) {
+                        return false;
                     }
                 }
             }
         }
         true
+    }
+
+    /// Starts a motion (not a tag): records it as commanded and plans it; a pose the arm cannot
+    /// reach faults the project (`false`).
+    fn begin(&mut self, motion: &Motion, events: &mut Events) -> bool {
+        let (m, fixed) = self.as_move(motion);
+        self.record_commanded(m.pose);
+        match self.plan(&m, fixed) {
+            Ok(r) => {
+                self.running = Some(r);
+                true
+            }
+            Err(why) => {
+                events.faults.push(Fault { pose: m.pose, why });
+                self.node.fault();
+                false
+            }
+        }
+    }
+
+    /// Moves the running motion on by at most `limit` (and [`MOTION_SUBSTEP_S`]) and rolls the
+    /// ball along; the time taken, or `None` when the move left the arm's reach (a fault).
+    fn substep(&mut self, limit: f64, events: &mut Events) -> Option<f64> {
+        let r = self.running.as_mut()?;
+        let h = limit.min(MOTION_SUBSTEP_S).min((r.duration_s - r.elapsed_s).max(0.0));
+        r.elapsed_s += h;
+        if let Err(why) = self.follow() {
+            let pose = self.running.take().map(|r| r.target.pose).unwrap_or(*self.node.pose());
+            events.faults.push(Fault { pose, why });
+            self.node.fault();
+            return None;
+        }
+        self.roll(h);
+        Some(h)
     }
 
     /// A motion as an absolute move (a relative one from the pose now), with the fixed duration
@@ -344,17 +371,9 @@ impl World {
                 self.roll(left);
                 break;
             }
-            let r = self.running.as_mut().expect("started");
-            let h = left.min(MOTION_SUBSTEP_S).min((r.duration_s - r.elapsed_s).max(0.0));
-            r.elapsed_s += h;
-            if let Err(why) = self.follow() {
-                let pose = self.running.take().map(|r| r.target.pose).unwrap_or(*self.node.pose());
-                events.faults.push(Fault { pose, why });
-                self.node.fault();
-                continue;
+            if let Some(h) = self.substep(left, &mut events) {
+                left -= h;
             }
-            self.roll(h);
-            left -= h;
         }
         // Tags right after the last move complete at once.
         self.start_next(&mut events);
@@ -368,17 +387,7 @@ impl World {
         self.halt_if_stopped();
         let mut events = Events::default();
         loop {
-            while let Some(r) = &self.running {
-                let h = MOTION_SUBSTEP_S.min((r.duration_s - r.elapsed_s).max(0.0));
-                self.running.as_mut().expect("running").elapsed_s += h;
-                if let Err(why) = self.follow() {
-                    let pose = self.running.take().map(|r| r.target.pose).unwrap_or(*self.node.pose());
-                    events.faults.push(Fault { pose, why });
-                    self.node.fault();
-                    break;
-                }
-                self.roll(h);
-            }
+            while self.running.is_some() && self.substep(f64::INFINITY, &mut events).is_some() {}
             match self.node.pop_motion() {
                 None => break,
                 Some(Motion::Tag(t)) => {
@@ -387,15 +396,7 @@ impl World {
                     events.pushes.push(self.node.complete_tag(t));
                 }
                 Some(motion) => {
-                    let (m, fixed) = self.as_move(&motion);
-                    self.record_commanded(m.pose);
-                    match self.plan(&m, fixed) {
-                        Ok(r) => self.running = Some(r),
-                        Err(why) => {
-                            events.faults.push(Fault { pose: m.pose, why });
-                            self.node.fault();
-                        }
-                    }
+                    self.begin(&motion, &mut events);
                 }
             }
         }

@@ -38,7 +38,7 @@ use grl_proto::v1 as pb;
 use std::ffi::OsString;
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStderr, ChildStdout, Command, ExitStatus, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex, OnceLock, PoisonError};
 use std::thread::JoinHandle;
@@ -226,24 +226,20 @@ const ZENOH_LINE: &str = "grl-server: zenoh listening on ";
 
 /// A running `grl-server` child process with its own temporary directory; killed on drop.
 pub struct ServerProcess {
-    child: Child,
+    process: ChildProcess,
     dir: tempfile::TempDir,
     grpc_addr: Option<String>,
     zenoh_endpoints: Vec<String>,
-    stdout: Collected,
-    stderr: Collected,
-    readers: Vec<JoinHandle<()>>,
-    status: Option<ExitStatus>,
 }
 
 impl std::fmt::Debug for ServerProcess {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ServerProcess")
-            .field("pid", &self.child.id())
+            .field("pid", &self.process.child.id())
             .field("dir", &self.dir.path())
             .field("grpc_addr", &self.grpc_addr)
             .field("zenoh_endpoints", &self.zenoh_endpoints)
-            .field("status", &self.status)
+            .field("status", &self.process.status)
             .finish_non_exhaustive()
     }
 }
@@ -281,31 +277,11 @@ impl ServerProcess {
         full.extend(args.iter().map(OsString::from));
         let (want_grpc, want_zenoh) = (!has("--no-grpc"), !has("--no-zenoh"));
 
-        let bin = server_binary();
-        let mut child = Command::new(&bin)
-            .args(&full)
-            .current_dir(dir.path())
-            .env_remove("GRL_SERVER_CONFIG")
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {}: {e}", bin.display()));
-        let (stdout, stderr) = (Collected::default(), Collected::default());
+        let mut cmd = Command::new(server_binary());
+        cmd.args(&full).current_dir(dir.path()).env_remove("GRL_SERVER_CONFIG");
         let (tx, rx) = mpsc::channel();
-        let out: ChildStdout = child.stdout.take().expect("piped stdout");
-        let err: ChildStderr = child.stderr.take().expect("piped stderr");
-        let readers = vec![collect(out, stdout.clone(), Some(tx)), collect(err, stderr.clone(), None)];
-        let mut server = ServerProcess {
-            child,
-            dir,
-            grpc_addr: None,
-            zenoh_endpoints: Vec::new(),
-            stdout,
-            stderr,
-            readers,
-            status: None,
-        };
+        let process = ChildProcess::start(cmd, Some(tx));
+        let mut server = ServerProcess { process, dir, grpc_addr: None, zenoh_endpoints: Vec::new() };
 
         let deadline = Instant::now() + STARTUP_TIMEOUT;
         while (want_grpc && server.grpc_addr.is_none()) || (want_zenoh && server.zenoh_endpoints.is_empty()) {
@@ -341,7 +317,7 @@ impl ServerProcess {
     /// The process id.
     #[must_use]
     pub fn pid(&self) -> u32 {
-        self.child.id()
+        self.process.child.id()
     }
 
     /// The gRPC address it listens on (`127.0.0.1:PORT`).
@@ -403,19 +379,19 @@ impl ServerProcess {
     /// Everything it printed on stdout so far.
     #[must_use]
     pub fn stdout(&self) -> String {
-        self.stdout.text()
+        self.process.stdout()
     }
 
     /// Everything it printed on stderr so far.
     #[must_use]
     pub fn stderr(&self) -> String {
-        self.stderr.text()
+        self.process.stderr()
     }
 
     /// Stdout and stderr, for failure messages.
     #[must_use]
     pub fn output(&self) -> String {
-        format!("--- grl-server stdout:\n{}--- grl-server stderr:\n{}---", self.stdout(), self.stderr())
+        self.process.output()
     }
 
     /// A gRPC client of it (retrying the connection for up to [`RETRY_TIMEOUT`]).
@@ -441,28 +417,12 @@ impl ServerProcess {
 
     /// Polls until the process exits or `timeout` passes.
     pub fn wait_timeout(&mut self, timeout: Duration) -> Option<ExitStatus> {
-        if self.status.is_none() {
-            self.status = wait_child(&mut self.child, timeout);
-            if self.status.is_some() {
-                // The pipes are at EOF once the process is gone: collect the rest of its output.
-                for r in self.readers.drain(..) {
-                    let _ = r.join();
-                }
-            }
-        }
-        self.status
+        self.process.wait_timeout(timeout)
     }
 
     /// Kills it with SIGKILL (a crash: no final checkpoint, no recording footer) and waits.
     pub fn kill_hard(&mut self) -> ExitStatus {
-        if let Some(status) = self.status {
-            return status;
-        }
-        // `Child::kill` is SIGKILL on Unix.
-        if let Err(e) = self.child.kill() {
-            panic!("cannot SIGKILL grl-server {}: {e}", self.pid());
-        }
-        self.wait_timeout(EXIT_TIMEOUT).unwrap_or_else(|| panic!("grl-server {} survived SIGKILL", self.pid()))
+        self.process.kill_hard()
     }
 
     /// Sends SIGTERM (a clean shutdown) and waits at most [`EXIT_TIMEOUT`] for the exit.
@@ -471,17 +431,15 @@ impl ServerProcess {
     ///
     /// If `kill -TERM` fails or the process does not exit in time (it is then killed).
     pub fn terminate(&mut self) -> ExitStatus {
-        if let Some(status) = self.status {
+        if let Some(status) = self.process.status {
             return status;
         }
-        let pid = self.pid().to_string();
-        let sent = Command::new("kill").args(["-TERM", &pid]).status().expect("cannot run `kill`");
-        assert!(sent.success(), "`kill -TERM {pid}` failed: {sent}");
+        self.process.signal("TERM");
         match self.wait_timeout(EXIT_TIMEOUT) {
             Some(status) => status,
             None => {
                 self.kill_hard();
-                panic!("grl-server {pid} did not exit within {EXIT_TIMEOUT:?} of SIGTERM\n{}", self.output());
+                panic!("grl-server {} did not exit within {EXIT_TIMEOUT:?} of SIGTERM\n{}", self.pid(), self.output());
             }
         }
     }
@@ -489,12 +447,10 @@ impl ServerProcess {
 
 impl Drop for ServerProcess {
     fn drop(&mut self) {
-        if self.status.is_none() {
-            let _ = self.child.kill();
-            let _ = wait_child(&mut self.child, EXIT_TIMEOUT);
-        }
+        // The process itself is killed (and its output printed on a failing test) when
+        // `process` drops, right after this.
         if std::thread::panicking() {
-            eprintln!("grl-server {} ({}):\n{}", self.child.id(), self.dir.path().display(), self.output());
+            eprintln!("grl-server {} ran in {}", self.pid(), self.dir.path().display());
         }
     }
 }
@@ -857,19 +813,29 @@ impl ChildProcess {
     /// # Panics
     /// If it cannot be started.
     pub fn spawn(bin: &Path, args: &[String], dir: &Path) -> ChildProcess {
-        let name = bin.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let mut child = Command::new(bin)
-            .args(args)
+        let mut cmd = Command::new(bin);
+        cmd.args(args)
             .current_dir(dir)
-            .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "info,zenoh=warn".into()))
+            .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "info,zenoh=warn".into()));
+        ChildProcess::start(cmd, None)
+    }
+
+    /// Starts `cmd` (stdin closed, both pipes collected); each stdout line also goes to `lines`.
+    ///
+    /// # Panics
+    /// If it cannot be started.
+    pub fn start(mut cmd: Command, lines: Option<mpsc::Sender<String>>) -> ChildProcess {
+        let name =
+            Path::new(cmd.get_program()).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let mut child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {}: {e}", bin.display()));
+            .unwrap_or_else(|e| panic!("cannot start {}: {e}", Path::new(cmd.get_program()).display()));
         let (stdout, stderr) = (Collected::default(), Collected::default());
         let readers = vec![
-            collect(child.stdout.take().expect("piped stdout"), stdout.clone(), None),
+            collect(child.stdout.take().expect("piped stdout"), stdout.clone(), lines),
             collect(child.stderr.take().expect("piped stderr"), stderr.clone(), None),
         ];
         ChildProcess { name, child, stdout, stderr, readers, status: None }

@@ -19,24 +19,21 @@ struct Ports {
     zenoh: u16,
 }
 
-fn emulator(ports: &Ports, dir: &Path) -> ChildProcess {
-    let args: Vec<String> = [
-        "--listen-node",
-        &format!("127.0.0.1:{}", ports.listen_node),
-        "--ethernet-slave",
-        &format!("127.0.0.1:{}", ports.slave),
-        "--zenoh-listen",
-        &format!("tcp/127.0.0.1:{}", ports.zenoh),
-        "--time-scale",
-        "8",
-        "--camera-rate",
-        "100",
-        "--camera-latency",
-        "0",
-    ]
-    .iter()
-    .map(ToString::to_string)
-    .collect();
+/// The realtime clock ×8 with a 100 Hz camera without latency: quick episodes with time to
+/// break things in between.
+const REALTIME: &[&str] = &["--time-scale", "8", "--camera-rate", "100", "--camera-latency", "0"];
+
+/// A `tm-emulator` on `ports`, with `clock` (and camera) flags, once it is ready.
+fn emulator(ports: &Ports, dir: &Path, clock: &[&str]) -> ChildProcess {
+    let mut args: Vec<String> = vec![
+        "--listen-node".into(),
+        format!("127.0.0.1:{}", ports.listen_node),
+        "--ethernet-slave".into(),
+        format!("127.0.0.1:{}", ports.slave),
+        "--zenoh-listen".into(),
+        format!("tcp/127.0.0.1:{}", ports.zenoh),
+    ];
+    args.extend(clock.iter().map(ToString::to_string));
     let mut emu = ChildProcess::spawn(&emulator_binary(), &args, dir);
     emu.wait_count("tm-emulator ready", 1, WAIT);
     emu
@@ -65,7 +62,7 @@ fn the_bridge_stops_abandons_and_recovers_when_camera_server_or_robot_is_lost() 
     let grpc = format!("127.0.0.1:{grpc_port}");
     let mut server = ServerProcess::spawn(&["--grpc-listen", &grpc, "--no-zenoh", "--no-record", "--lease", "2"]);
     let ports = Ports { listen_node: free_port(), slave: free_port(), zenoh: free_port() };
-    let mut emu = emulator(&ports, dir.path());
+    let mut emu = emulator(&ports, dir.path(), REALTIME);
 
     let config = format!(
         "[robot]\nlisten_node = \"127.0.0.1:{}\"\nethernet_slave = \"127.0.0.1:{}\"\nreply_timeout_s = 1.0\n\
@@ -117,7 +114,7 @@ fn the_bridge_stops_abandons_and_recovers_when_camera_server_or_robot_is_lost() 
     // 3. The robot goes away (the controller dies) and comes back on the same ports.
     emu.kill_hard();
     bridge.wait_count(ABANDONED, 3, WAIT);
-    let emu2 = emulator(&ports, dir.path());
+    let emu2 = emulator(&ports, dir.path(), REALTIME);
     let done = bridge.count(EPISODE);
     bridge.wait_count(EPISODE, done + 2, WAIT);
 
@@ -153,7 +150,7 @@ fn ctrl_c_stops_the_motion_and_leaves_the_listen_node() {
     let dir = tempfile::tempdir().expect("temp dir");
     let server = ServerProcess::spawn(&["--no-zenoh", "--no-record"]);
     let ports = Ports { listen_node: free_port(), slave: free_port(), zenoh: free_port() };
-    let mut emu = emulator(&ports, dir.path());
+    let mut emu = emulator(&ports, dir.path(), REALTIME);
     let config = format!(
         "[robot]\nlisten_node = \"127.0.0.1:{}\"\nethernet_slave = \"127.0.0.1:{}\"\n[server]\ngrpc = \"{}\"\n\
          [camera]\nzenoh = [\"tcp/127.0.0.1:{}\"]\nsettle_s = 0.02\n",
@@ -224,24 +221,8 @@ fn power_learns_ball_in_a_hole_through_the_real_binaries_over_5_seeds() {
     let mut runs = Vec::new();
     for seed in seeds.clone() {
         let ports = Ports { listen_node: free_port(), slave: free_port(), zenoh: free_port() };
-        let mut args: Vec<String> = [
-            "--listen-node",
-            &format!("127.0.0.1:{}", ports.listen_node),
-            "--ethernet-slave",
-            &format!("127.0.0.1:{}", ports.slave),
-            "--zenoh-listen",
-            &format!("tcp/127.0.0.1:{}", ports.zenoh),
-            "--clock",
-            "lockstep",
-            "--camera-rate",
-            "200",
-        ]
-        .iter()
-        .map(ToString::to_string)
-        .collect();
-        args.extend(["--seed".into(), seed.to_string()]);
-        let mut emu = ChildProcess::spawn(&emulator_binary(), &args, dir.path());
-        emu.wait_count("tm-emulator ready", 1, WAIT);
+        let seed_flag = seed.to_string();
+        let emu = emulator(&ports, dir.path(), &["--clock", "lockstep", "--camera-rate", "200", "--seed", &seed_flag]);
         let config = format!(
             "[robot]\nlisten_node = \"127.0.0.1:{}\"\nethernet_slave = \"127.0.0.1:{}\"\n[server]\ngrpc = \"{}\"\n\
              [camera]\nzenoh = [\"tcp/127.0.0.1:{}\"]\nsettle_s = 0.0\n[learner]\nalgorithm = \"power\"\nseed = {seed}\n",
