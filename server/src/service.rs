@@ -104,6 +104,15 @@ macro_rules! service_trait {
                 $(#[$doc])*
                 fn $name(&self, req: $req) -> ServiceResult<$resp>;
             )*
+
+            /// `CreateSession` on behalf of `owner`, the caller's identity as the transport
+            /// authenticated it (a token's name; `""` when authentication is off). The engine
+            /// counts sessions per owner (`limits.max_sessions_per_owner`); services that do not
+            /// care about owners create the session as [`GrlService::create_session`] does.
+            fn create_session_for(&self, owner: &str, req: CreateSessionRequest) -> ServiceResult<CreateSessionResponse> {
+                let _ = owner;
+                self.create_session(req)
+            }
         }
     };
 }
