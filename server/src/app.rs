@@ -268,8 +268,7 @@ async fn assemble(
         lease: Duration::from_secs_f64(config.sessions.lease_secs),
         checkpoint_path,
         checkpoint_on_generation: config.sessions.checkpoint_on_generation,
-        max_sessions: config.sessions.max_sessions,
-        max_open_episodes: config.sessions.max_open_episodes,
+        limits: config.limits.clone(),
         observers,
     };
     let (engine, resumed) = match resume {

@@ -25,11 +25,25 @@
 //!
 //! [sessions]
 //! lease_secs = 30.0
-//! max_sessions = 1024
-//! max_open_episodes = 65536
+//! idle_expiry_secs = 0.0               # 0 = sessions never expire
 //! # checkpoint_path = "recordings/checkpoint.json"   # default: <recording.dir>/checkpoint.json
 //! checkpoint_interval_secs = 10.0
 //! checkpoint_on_generation = true
+//!
+//! [limits]                           # crate::limits: every size a request controls
+//! max_sessions = 1024
+//! max_sessions_per_owner = 256
+//! max_open_episodes = 65536          # per session
+//! max_population = 10000
+//! max_n_best = 10000
+//! max_policy_params = 4096
+//! max_cmaes_params = 512
+//! max_candidate_values = 4194304
+//! max_session_mib = 256
+//! max_total_mib = 4096
+//! max_name_bytes = 256
+//! max_batch_items = 4096
+//! max_state_points = 64
 //!
 //! [dashboard]                        # live Rerun dashboard (crate::dashboard)
 //! sink = "off"                       # off | spawn | connect | serve | save
@@ -41,6 +55,7 @@
 //! actions_per_second = 60.0           # Acts drawn per session and second; 0 = every Act
 //! ```
 
+pub use crate::limits::Limits;
 use crate::transport::DEFAULT_MAX_MESSAGE_BYTES;
 use serde::Deserialize;
 use std::net::SocketAddr;
@@ -56,8 +71,10 @@ pub struct ServerConfig {
     pub zenoh: ZenohConfig,
     /// The MCAP recording of everything that crosses the server.
     pub recording: RecordingConfig,
-    /// Session limits, leases and checkpoints.
+    /// Leases, idle expiry and checkpoints.
     pub sessions: SessionsConfig,
+    /// Every size a request controls.
+    pub limits: Limits,
     /// The live Rerun dashboard.
     pub dashboard: DashboardConfig,
     /// The log filter, in `RUST_LOG` syntax (`info`, `grl_server=debug,warn`, …); `RUST_LOG`
@@ -72,6 +89,7 @@ impl Default for ServerConfig {
             zenoh: ZenohConfig::default(),
             recording: RecordingConfig::default(),
             sessions: SessionsConfig::default(),
+            limits: Limits::default(),
             dashboard: DashboardConfig::default(),
             log: "info".to_string(),
         }
@@ -134,19 +152,17 @@ impl Default for RecordingConfig {
     }
 }
 
-/// Sessions: limits, leases and checkpoints.
+/// Sessions: leases, idle expiry and checkpoints (their limits are in [`Limits`]).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SessionsConfig {
     /// An episode that sees no `Act` or `ReportReturn` for this long, in seconds, is abandoned and
     /// its candidate handed to another worker.
     pub lease_secs: f64,
-    /// At most this many open sessions; `CreateSession` beyond it fails with
-    /// `RESOURCE_EXHAUSTED`.
-    pub max_sessions: usize,
-    /// At most this many open episodes per session; a new episode beyond it fails with
-    /// `RESOURCE_EXHAUSTED` (episodes close with their report or their lease).
-    pub max_open_episodes: usize,
+    /// A session that sees no `Act` or `ReportReturn` for this long, in seconds, is saved to
+    /// `<checkpoint dir>/expired/<session id>.json` (a checkpoint of that one session, which
+    /// `--resume` takes) and closed; 0 (the default) = sessions never expire.
+    pub idle_expiry_secs: f64,
     /// Where checkpoints are written; `<recording.dir>/checkpoint.json` when absent.
     pub checkpoint_path: Option<PathBuf>,
     /// Write a checkpoint this often, in seconds (0 turns periodic checkpoints off).
@@ -159,8 +175,7 @@ impl Default for SessionsConfig {
     fn default() -> Self {
         SessionsConfig {
             lease_secs: 30.0,
-            max_sessions: 1024,
-            max_open_episodes: 65_536,
+            idle_expiry_secs: 0.0,
             checkpoint_path: None,
             checkpoint_interval_secs: 10.0,
             checkpoint_on_generation: true,
@@ -221,6 +236,9 @@ pub enum SettingError {
         /// Whether 0 (off) is allowed.
         zero_is_off: bool,
     },
+    /// A `[limits]` value is out of range (the message names the key).
+    #[error("{0}")]
+    Limits(String),
     /// The `[zenoh]` section cannot make a Zenoh configuration.
     #[error("[zenoh] {0}")]
     Zenoh(#[from] crate::transport::ZenohError),
@@ -322,12 +340,11 @@ impl ServerConfig {
                 zero_is_off: true,
             });
         }
-        if self.sessions.max_open_episodes == 0 {
-            return Err(SettingError::Zero { key: "sessions.max_open_episodes" });
+        let idle = self.sessions.idle_expiry_secs;
+        if !(idle == 0.0 || usable(idle)) {
+            return Err(SettingError::Seconds { key: "sessions.idle_expiry_secs", value: idle, zero_is_off: true });
         }
-        if self.sessions.max_sessions == 0 {
-            return Err(SettingError::Zero { key: "sessions.max_sessions" });
-        }
+        self.limits.validate().map_err(SettingError::Limits)?;
         if self.recording.max_file_mb == 0 {
             return Err(SettingError::Zero { key: "recording.max_file_mb" });
         }
@@ -386,7 +403,9 @@ mod tests {
         assert_eq!(c.recording.max_file_mb, 256);
         assert_eq!(c.recording.flush_interval_ms, 1000);
         assert_eq!(c.sessions.lease_secs, 30.0);
-        assert_eq!(c.sessions.max_sessions, 1024);
+        assert_eq!(c.limits.max_sessions, 1024);
+        assert_eq!(c.limits, Limits::default());
+        assert_eq!(c.sessions.idle_expiry_secs, 0.0);
         assert_eq!(c.sessions.checkpoint_path, None);
         assert_eq!(c.sessions.checkpoint_interval_secs, 10.0);
         assert!(c.sessions.checkpoint_on_generation);
@@ -423,10 +442,14 @@ flush_interval_ms = 250
 
 [sessions]
 lease_secs = 5.5
-max_sessions = 16
+idle_expiry_secs = 600
 checkpoint_path = "/var/lib/grl/ckpt.json"
 checkpoint_interval_secs = 0
 checkpoint_on_generation = false
+
+[limits]
+max_sessions = 16
+max_population = 50
 "#;
 
     #[test]
@@ -446,7 +469,10 @@ checkpoint_on_generation = false
         assert_eq!(c.recording.max_file_mb, 64);
         assert_eq!(c.recording.flush_interval_ms, 250);
         assert_eq!(c.sessions.lease_secs, 5.5);
-        assert_eq!(c.sessions.max_sessions, 16);
+        assert_eq!(c.sessions.idle_expiry_secs, 600.0);
+        assert_eq!(c.limits.max_sessions, 16);
+        assert_eq!(c.limits.max_population, 50);
+        assert_eq!(c.limits.max_open_episodes, Limits::default().max_open_episodes);
         assert_eq!(c.checkpoint_path(), PathBuf::from("/var/lib/grl/ckpt.json"));
         assert_eq!(c.sessions.checkpoint_interval_secs, 0.0);
         assert!(!c.sessions.checkpoint_on_generation);
@@ -505,6 +531,11 @@ checkpoint_on_generation = false
             ("[sessions]\nlease_secs = 1e300\n", "sessions.lease_secs"),
             ("[sessions]\ncheckpoint_interval_secs = 1e-12\n", "checkpoint_interval_secs"),
             ("[grpc]\nmax_message_bytes = 0\n", "grpc.max_message_bytes"),
+            ("[sessions]\nidle_expiry_secs = -5\n", "sessions.idle_expiry_secs"),
+            ("[limits]\nmax_open_episodes = 0\n", "limits.max_open_episodes must be at least 1"),
+            ("[limits]\nmax_state_points = 65\n", "limits.max_state_points"),
+            ("[limits]\nmax_session_mib = 9000\n", "limits.max_total_mib"),
+            ("[sessions]\nmax_sessions = 3\n", "unknown field `max_sessions`"),
             ("[grpc]\nlisten = \"localhost\"\n", "listen"),
         ] {
             let shown = ServerConfig::parse(text).unwrap_err().to_string();

@@ -16,32 +16,18 @@ pub use grl_proto::convert::{
 
 /// Most features of a policy.
 pub const MAX_FEATURES: u32 = 100_000;
-/// Most parameters a server-side learner may search over (CMA-ES keeps an n×n covariance).
+/// Default of `limits.max_policy_params`: most parameters a server-side learner may search over.
 pub const MAX_POLICY_PARAMS: usize = 4096;
-/// Largest CMA-ES population λ and PoWER `rollouts_per_generation`.
+/// Default of `limits.max_population`: largest CMA-ES λ and PoWER `rollouts_per_generation`.
 pub const MAX_POPULATION: usize = 10_000;
-/// Largest PoWER importance-sampling memory `n_best`.
+/// Default of `limits.max_n_best`: largest PoWER importance-sampling memory `n_best`.
 pub const MAX_N_BEST: usize = 10_000;
-/// Most candidate values one learner holds at once, population × parameters (32 MiB of f64):
+/// Default of `limits.max_candidate_values`: most candidate values one learner holds at once, population × parameters (32 MiB of f64):
 /// with [`MAX_POLICY_PARAMS`] (a 128 MiB covariance at most) it bounds a session's memory before
 /// anything is allocated.
 pub const MAX_CANDIDATE_VALUES: usize = 1 << 22;
-/// Longest `spec.name`, in bytes.
+/// Default of `limits.max_name_bytes`: longest `spec.name`, in bytes.
 pub const MAX_NAME_BYTES: usize = 256;
-
-/// Checks a population-like count against [`MAX_POPULATION`] and [`MAX_CANDIDATE_VALUES`].
-fn check_population(field: &str, n: usize, dim: usize) -> Result<(), Invalid> {
-    if n > MAX_POPULATION {
-        return Err(Invalid::from(format!("{field} = {n} exceeds the limit of {MAX_POPULATION}")));
-    }
-    if n.saturating_mul(dim.max(1)) > MAX_CANDIDATE_VALUES {
-        return Err(Invalid::from(format!(
-            "{field} = {n} × {dim} parameters = {} candidate values exceed the limit of {MAX_CANDIDATE_VALUES}",
-            n.saturating_mul(dim)
-        )));
-    }
-    Ok(())
-}
 
 fn spd_base(base: Option<&pb::SpdMatrix>, c: &Component, field: &str) -> Result<SpdMatrix, Invalid> {
     match base {
@@ -182,7 +168,8 @@ fn mean0(v: &[f64]) -> Option<Vec<f64>> {
     (!v.is_empty()).then(|| v.to_vec())
 }
 
-/// A wire learner → a learner over `dim` parameters.
+/// A wire learner → a learner over `dim` parameters. Its sizes must have passed
+/// [`crate::limits::Limits::check_learner`] first: this allocates what the spec asks for.
 pub fn learner_from_proto(l: Option<&pb::LearnerSpec>, dim: usize, seed: u64) -> Result<Learner, Invalid> {
     use pb::learner_spec::Kind;
     let err = |e: crate::learner::LearnerError| Invalid::from(format!("spec.learner: {e}"));
@@ -190,7 +177,6 @@ pub fn learner_from_proto(l: Option<&pb::LearnerSpec>, dim: usize, seed: u64) ->
         None => Err("spec.learner: no learner given (cmaes, power or external)".into()),
         Some(Kind::External(_)) => Ok(Learner::External(External::new())),
         Some(Kind::Cmaes(c)) => {
-            check_population("spec.learner.cmaes.population", c.population as usize, dim)?;
             let settings = CmaesSettings {
                 mean0: mean0(&c.mean0),
                 sigma0: if c.sigma0 == 0.0 { CmaesSettings::default().sigma0 } else { c.sigma0 },
@@ -200,13 +186,6 @@ pub fn learner_from_proto(l: Option<&pb::LearnerSpec>, dim: usize, seed: u64) ->
             Cmaes::new(dim, &settings).map(Learner::Cmaes).map_err(err)
         }
         Some(Kind::Power(p)) => {
-            check_population("spec.learner.power.rollouts_per_generation", p.rollouts_per_generation as usize, dim)?;
-            if p.n_best as usize > MAX_N_BEST {
-                return Err(Invalid::from(format!(
-                    "spec.learner.power.n_best = {} exceeds the limit of {MAX_N_BEST}",
-                    p.n_best
-                )));
-            }
             let d = PowerSettings::default();
             let settings = PowerSettings {
                 mean0: mean0(&p.mean0),

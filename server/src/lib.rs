@@ -22,6 +22,7 @@ pub mod convert;
 pub mod dashboard;
 pub mod engine;
 pub mod learner;
+pub mod limits;
 pub mod observer;
 pub mod parameterization;
 pub mod policy;

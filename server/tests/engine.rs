@@ -6,6 +6,7 @@ use grl_manifold::{ComponentPoint, Manifold, UnitQuat};
 use grl_proto::v1 as pb;
 use grl_server::convert::{point_from_proto, point_to_proto};
 use grl_server::engine::{Engine, EngineConfig};
+use grl_server::limits::Limits;
 use grl_server::service::{Code, GrlService};
 use prost::Message;
 use std::time::Duration;
@@ -468,7 +469,10 @@ fn observers_see_every_call_once_with_typed_points() {
 
 #[test]
 fn open_episodes_per_session_are_bounded_and_free_again_when_reported() {
-    let e = Engine::new(EngineConfig { max_open_episodes: 5, ..EngineConfig::default() });
+    let e = Engine::new(EngineConfig {
+        limits: Limits { max_open_episodes: 5, ..Limits::default() },
+        ..EngineConfig::default()
+    });
     let (spec, _) = external_s3_spd("bounded", UnitQuat::identity());
     let id = create(&e, spec).session_id;
     let act = |e: &Engine| {
@@ -477,10 +481,71 @@ fn open_episodes_per_session_are_bounded_and_free_again_when_reported() {
     let open: Vec<String> = (0..5).map(|_| act(&e).unwrap().episode_id).collect();
     let full = act(&e).unwrap_err();
     assert_eq!(full.code, Code::ResourceExhausted, "{}", full.message);
-    assert!(full.message.contains("5 open episodes (the limit)"), "{}", full.message);
+    assert!(full.message.contains("5 open episodes, the limit (limits.max_open_episodes)"), "{}", full.message);
     assert_eq!(info(&e, &id).open_episodes, 5, "the refused episode was not opened");
     report(&e, &id, &open[0], 1.0);
     assert!(act(&e).is_ok(), "a report frees a place");
+}
+
+#[test]
+fn sessions_are_bounded_per_owner_and_in_all() {
+    let limits = Limits { max_sessions: 6, max_sessions_per_owner: 2, ..Limits::default() };
+    let e = Engine::new(EngineConfig { limits, ..EngineConfig::default() });
+    let as_owner =
+        |owner: &str, seed| e.create_session_for(owner, pb::CreateSessionRequest { spec: Some(cmaes_spec(seed)) });
+    let a: Vec<String> = (0..2).map(|k| as_owner("robot-a", k).unwrap().session.unwrap().session_id).collect();
+    let third = as_owner("robot-a", 2).unwrap_err();
+    assert_eq!(third.code, Code::ResourceExhausted, "{}", third.message);
+    assert!(third.message.contains("'robot-a' already hold 2 sessions"), "{}", third.message);
+    assert!(third.message.contains("limits.max_sessions_per_owner"), "{}", third.message);
+    // Another owner is not affected, and anonymous callers (authentication off) are one owner.
+    as_owner("robot-b", 3).unwrap();
+    create(&e, cmaes_spec(4));
+    create(&e, cmaes_spec(5));
+    let anonymous = e.create_session(pb::CreateSessionRequest { spec: Some(cmaes_spec(6)) }).unwrap_err();
+    assert!(anonymous.message.contains("anonymous callers"), "{}", anonymous.message);
+    // Closing frees the owner's place; the server-wide bound still holds.
+    e.close_session(pb::CloseSessionRequest { session_id: a[0].clone() }).unwrap();
+    as_owner("robot-a", 7).unwrap();
+    as_owner("robot-c", 8).unwrap();
+    let all = as_owner("robot-c", 9).unwrap_err();
+    assert_eq!(all.code, Code::ResourceExhausted);
+    assert!(all.message.contains("6 sessions, the limit (limits.max_sessions)"), "{}", all.message);
+}
+
+#[test]
+fn learner_memory_is_bounded_per_session_and_in_all_before_allocation() {
+    // A CMA-ES session of n = 300 parameters holds about 8·(3n² + 2λn + 8n) ≈ 2.1 MiB.
+    let n300 = || pb::SessionSpec { policy: Some(grl_client::spec::one_hot(100)), ..cmaes_spec(0) };
+    let limits = Limits { max_session_mib: 2, max_total_mib: 5, ..Limits::default() };
+    let e = Engine::new(EngineConfig { limits, ..EngineConfig::default() });
+    let one = e.create_session(pb::CreateSessionRequest { spec: Some(n300()) }).unwrap_err();
+    assert_eq!(one.code, Code::InvalidArgument, "{}", one.message);
+    assert!(one.message.contains("limits.max_session_mib"), "{}", one.message);
+    let limits = Limits { max_session_mib: 3, max_total_mib: 5, ..Limits::default() };
+    let e = Engine::new(EngineConfig { limits, ..EngineConfig::default() });
+    let first = create(&e, n300()).session_id;
+    create(&e, n300());
+    let third = e.create_session(pb::CreateSessionRequest { spec: Some(n300()) }).unwrap_err();
+    assert_eq!(third.code, Code::ResourceExhausted, "{}", third.message);
+    assert!(third.message.contains("limits.max_total_mib"), "{}", third.message);
+    e.close_session(pb::CloseSessionRequest { session_id: first }).unwrap();
+    create(&e, n300());
+}
+
+#[test]
+fn population_limits_follow_the_configuration() {
+    let limits = Limits { max_population: 8, ..Limits::default() };
+    let e = Engine::new(EngineConfig { limits, ..EngineConfig::default() });
+    let spec = |population| pb::SessionSpec {
+        learner: Some(pb::LearnerSpec {
+            kind: Some(pb::learner_spec::Kind::Cmaes(pb::CmaesSpec { sigma0: 0.3, population, mean0: vec![] })),
+        }),
+        ..cmaes_spec(0)
+    };
+    let err = e.create_session(pb::CreateSessionRequest { spec: Some(spec(9)) }).unwrap_err();
+    assert_eq!(err.message, "spec.learner.cmaes.population = 9 exceeds the limit of 8 (limits.max_population)");
+    create(&e, spec(8));
 }
 
 #[test]

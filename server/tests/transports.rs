@@ -365,22 +365,37 @@ async fn limits_are_typed_errors<C: GrlClient + 'static>(c: Arc<C>) {
     );
     expect_status(create_err(with(learner(power(0, huge)))).await, code::INVALID_ARGUMENT, "n_best = 4294967295");
     // Population × parameters: 10 000 candidates of 1 002 values is past the 4 194 304 bound.
-    let wide = pb::SessionSpec { policy: Some(spec::one_hot(334)), ..with(learner(cmaes(10_000))) };
+    let wide = pb::SessionSpec { policy: Some(spec::one_hot(334)), ..with(learner(power(10_000, 0))) };
     expect_status(create_err(wide).await, code::INVALID_ARGUMENT, "candidate values exceed the limit of 4194304");
     let named = pb::SessionSpec { name: "n".repeat(1000), ..cmaes_spec(1) };
-    expect_status(create_err(named).await, code::INVALID_ARGUMENT, "spec.name has 1000 bytes, the limit is 256");
+    expect_status(
+        create_err(named).await,
+        code::INVALID_ARGUMENT,
+        "spec.name = 1000 bytes exceeds the limit of 256 (limits.max_name_bytes)",
+    );
     let batch = pb::ActBatchRequest {
         requests: vec![pb::ActRequest { session_id: "x".into(), ..Default::default() }; 4097],
         returns: vec![],
     };
-    expect_status(c.act_batch(batch).await, code::INVALID_ARGUMENT, "4097 items");
+    expect_status(c.act_batch(batch).await, code::INVALID_ARGUMENT, "= 4097 exceeds the limit of 4096");
     let s = create(&*c, cmaes_spec(2)).await;
     let many_states = pb::ActRequest {
         session_id: s.session_id.clone(),
         state: vec![pb::ManifoldPoint::default(); 65],
         ..Default::default()
     };
-    expect_status(c.act(many_states).await, code::INVALID_ARGUMENT, "65 points exceed the limit of 64");
+    expect_status(
+        c.act(many_states).await,
+        code::INVALID_ARGUMENT,
+        "state = 65 points exceeds the limit of 64 (limits.max_state_points)",
+    );
+    // CMA-ES's O(n³) decomposition bounds its parameters below the other learners'.
+    let cmaes_wide = pb::SessionSpec { policy: Some(spec::one_hot(200)), ..with(learner(cmaes(0))) };
+    expect_status(
+        create_err(cmaes_wide).await,
+        code::INVALID_ARGUMENT,
+        "600 exceeds the limit of 512 (limits.max_cmaes_params)",
+    );
     // Still serving, and the session works.
     assert!(episode(&*c, &s.session_id).await.is_finite());
 }

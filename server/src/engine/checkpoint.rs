@@ -46,6 +46,12 @@ impl Engine {
                         s.learner.candidates().len()
                     )));
                 }
+                let dim = s.learner.mean().len();
+                s.learner_bytes =
+                    engine.config.limits.check_learner(s.spec().learner.as_ref(), dim).unwrap_or_else(|e| {
+                        tracing::warn!(session = %s.id, "resumed although beyond today's limits: {}", e.message);
+                        0
+                    });
                 for slot in &mut s.slots {
                     if matches!(slot, Slot::Running { .. }) {
                         *slot = Slot::Pending;

@@ -23,10 +23,11 @@ mod checkpoint;
 mod state;
 
 use crate::convert::{self, Invalid};
+use crate::limits::Limits;
 use crate::observer::{ActObservation, Acted, EngineObserver, ReturnObservation, Returned, SessionChange};
 use crate::parameterization::ActionMap;
 use crate::policy::{LinearPolicy, StateEncoder};
-use crate::service::{Code, GrlService, ServiceError, ServiceResult};
+use crate::service::{GrlService, ServiceError, ServiceResult};
 use grl_manifold::Product;
 use grl_proto::v1 as pb;
 use prost::Message;
@@ -36,7 +37,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard, RwLock};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-/// Most items (`requests` + `returns`) in one `ActBatch`.
+/// Most items (`requests` + `returns`) in one `ActBatch` by default (`limits.max_batch_items`).
 pub const MAX_BATCH_ITEMS: usize = 4096;
 
 /// How the engine behaves.
@@ -49,11 +50,8 @@ pub struct EngineConfig {
     pub checkpoint_path: Option<PathBuf>,
     /// Also write the checkpoint after every generation update.
     pub checkpoint_on_generation: bool,
-    /// Most sessions at once (`RESOURCE_EXHAUSTED` beyond).
-    pub max_sessions: usize,
-    /// Most episodes open at once in one session (`RESOURCE_EXHAUSTED` for a new one beyond;
-    /// they close with their report or their lease).
-    pub max_open_episodes: usize,
+    /// Every size a request controls (sessions, open episodes, populations, memory, …).
+    pub limits: Limits,
     /// Who is told about every call, in this order (the MCAP recorder, the dashboard, …).
     pub observers: Vec<Arc<dyn EngineObserver>>,
 }
@@ -73,8 +71,7 @@ impl std::fmt::Debug for EngineConfig {
             .field("lease", &self.lease)
             .field("checkpoint_path", &self.checkpoint_path)
             .field("checkpoint_on_generation", &self.checkpoint_on_generation)
-            .field("max_sessions", &self.max_sessions)
-            .field("max_open_episodes", &self.max_open_episodes)
+            .field("limits", &self.limits)
             .field("observers", &self.observers.len())
             .finish()
     }
@@ -86,8 +83,7 @@ impl Default for EngineConfig {
             lease: Duration::from_secs(30),
             checkpoint_path: None,
             checkpoint_on_generation: false,
-            max_sessions: 1024,
-            max_open_episodes: 65_536,
+            limits: Limits::default(),
             observers: Vec::new(),
         }
     }
@@ -152,59 +148,49 @@ impl Engine {
             .ok_or_else(|| ServiceError::not_found(format!("session '{id}' not found")))
     }
 
-    /// Builds a session from its spec (no side effects).
-    fn build_session(&self, spec: &pb::SessionSpec) -> Result<Session, Invalid> {
-        if spec.name.len() > convert::MAX_NAME_BYTES {
-            return Err(Invalid::from(format!(
-                "spec.name has {} bytes, the limit is {}",
-                spec.name.len(),
-                convert::MAX_NAME_BYTES
-            )));
-        }
+    /// Builds a session from its spec (no side effects): every limit is checked before the
+    /// learner is built.
+    fn build_session(&self, spec: &pb::SessionSpec, owner: &str) -> ServiceResult<Session> {
+        let limits = &self.config.limits;
+        limits.check_name(&spec.name)?;
         if spec.action_space.is_empty() || spec.action_space.len() > convert::MAX_COMPONENTS {
-            return Err(Invalid::from(format!("spec.action_space needs 1..={} components", convert::MAX_COMPONENTS)));
+            return Err(ServiceError::invalid(format!(
+                "spec.action_space needs 1..={} components",
+                convert::MAX_COMPONENTS
+            )));
         }
         let mut comps = Vec::new();
         let mut params = Vec::new();
         for (i, c) in spec.action_space.iter().enumerate() {
             let field = format!("spec.action_space[{i}]");
-            let m = convert::manifold_from_proto(c.manifold.as_ref(), &format!("{field}.manifold"))?;
-            params.push(convert::param_from_proto(
-                &m,
-                c.parameterization.as_ref(),
-                &format!("{field}.parameterization"),
-            )?);
+            let m = convert::manifold_from_proto(c.manifold.as_ref(), &format!("{field}.manifold")).map_err(invalid)?;
+            params.push(
+                convert::param_from_proto(&m, c.parameterization.as_ref(), &format!("{field}.parameterization"))
+                    .map_err(invalid)?,
+            );
             comps.push(m);
         }
         let map = ActionMap::new(Product::new(comps), params)
-            .map_err(|e| Invalid::from(format!("spec.action_space: {e}")))?;
+            .map_err(|e| ServiceError::invalid(format!("spec.action_space: {e}")))?;
         let external =
             matches!(spec.learner.as_ref().and_then(|l| l.kind.as_ref()), Some(pb::learner_spec::Kind::External(_)));
         let (policy, encoder, dim) = if external {
             (None, None, 0)
         } else {
-            let (features, state) = convert::features_from_proto(spec.policy.as_ref(), spec.horizon)?;
-            let policy =
-                LinearPolicy::new(features, map.input_dim()).map_err(|e| Invalid::from(format!("spec.policy: {e}")))?;
-            if policy.n_params() > convert::MAX_POLICY_PARAMS {
-                return Err(Invalid::from(format!(
-                    "spec.policy: {} parameters exceed the limit of {}",
-                    policy.n_params(),
-                    convert::MAX_POLICY_PARAMS
-                )));
-            }
+            let (features, state) =
+                convert::features_from_proto(spec.policy.as_ref(), spec.horizon).map_err(invalid)?;
+            let policy = LinearPolicy::new(features, map.input_dim())
+                .map_err(|e| ServiceError::invalid(format!("spec.policy: {e}")))?;
+            limits.check_policy_params(policy.n_params())?;
             let encoder = state
                 .map(|(space, base)| StateEncoder::new(space, base))
                 .transpose()
-                .map_err(|e| Invalid::from(format!("spec.policy.state: {e}")))?;
+                .map_err(|e| ServiceError::invalid(format!("spec.policy.state: {e}")))?;
             let n = policy.n_params();
             (Some(policy), encoder, n)
         };
-        let learner = if external {
-            convert::learner_from_proto(spec.learner.as_ref(), 0, spec.seed)?
-        } else {
-            convert::learner_from_proto(spec.learner.as_ref(), dim, spec.seed)?
-        };
+        let learner_bytes = limits.check_learner(spec.learner.as_ref(), dim)?;
+        let learner = convert::learner_from_proto(spec.learner.as_ref(), dim, spec.seed).map_err(invalid)?;
         let mut s = Session {
             id: format!("{:016x}", rand::random::<u64>()),
             spec: spec.encode_to_vec(),
@@ -217,6 +203,8 @@ impl Engine {
             episodes_started: 0,
             episodes: HashMap::new(),
             deadlines: std::collections::BTreeSet::new(),
+            owner: owner.to_string(),
+            learner_bytes,
         };
         s.reset_slots();
         Ok(s)
@@ -225,20 +213,29 @@ impl Engine {
 
 impl GrlService for Engine {
     fn create_session(&self, req: pb::CreateSessionRequest) -> ServiceResult<pb::CreateSessionResponse> {
+        self.create_session_for("", req)
+    }
+
+    fn create_session_for(
+        &self,
+        owner: &str,
+        req: pb::CreateSessionRequest,
+    ) -> ServiceResult<pb::CreateSessionResponse> {
         let spec = req.spec.ok_or_else(|| ServiceError::invalid("spec is missing"))?;
-        let session = self.build_session(&spec).map_err(invalid)?;
+        let session = self.build_session(&spec, owner)?;
         let info = session.info();
         {
             let mut map = self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner);
-            if map.len() >= self.config.max_sessions {
-                return Err(ServiceError::new(
-                    Code::ResourceExhausted,
-                    format!("the server already has {} sessions (the limit)", map.len()),
-                ));
+            let (mut of_owner, mut held) = (0, 0usize);
+            for s in map.values() {
+                let s = lock(s);
+                of_owner += usize::from(s.owner == owner);
+                held = held.saturating_add(s.learner_bytes);
             }
+            self.config.limits.check_room(map.len(), of_owner, owner, held, session.learner_bytes)?;
             map.insert(session.id.clone(), Arc::new(Mutex::new(session)));
         }
-        tracing::info!(session = %info.session_id, name = %spec.name, "session created");
+        tracing::info!(session = %info.session_id, name = %spec.name, owner, "session created");
         self.observe_session(SessionChange::Created, &info);
         Ok(pb::CreateSessionResponse { session: Some(info) })
     }
@@ -292,12 +289,7 @@ impl GrlService for Engine {
     }
 
     fn act_batch(&self, req: pb::ActBatchRequest) -> ServiceResult<pb::ActBatchResponse> {
-        let items = req.requests.len() + req.returns.len();
-        if items > MAX_BATCH_ITEMS {
-            return Err(ServiceError::invalid(format!(
-                "ActBatch has {items} items (requests + returns), the limit is {MAX_BATCH_ITEMS}"
-            )));
-        }
+        self.config.limits.check_batch(req.requests.len() + req.returns.len())?;
         let returns = req
             .returns
             .into_iter()

@@ -77,6 +77,13 @@ pub(super) struct Session {
     /// the oldest: `O(log n)` per call, not a scan of every open episode.
     #[serde(skip)]
     pub(super) deadlines: BTreeSet<(Instant, String)>,
+    /// Who created the session (the authenticated identity; `""` without authentication).
+    #[serde(default)]
+    pub(super) owner: String,
+    /// The learner's estimated memory in bytes ([`crate::limits`]), counted against
+    /// `limits.max_total_mib`; recomputed from the spec on resume.
+    #[serde(skip)]
+    pub(super) learner_bytes: usize,
 }
 
 /// Running slots are saved as `Pending`: their episodes do not survive a restart.
@@ -180,6 +187,8 @@ impl Engine {
         let now = Instant::now();
         s.expire(self.config.lease, now);
         // Validate everything first; commit only at the end.
+        self.config.limits.check_points("state", req.state.len())?;
+        self.config.limits.check_points("reference", req.reference.len())?;
         let state = if req.state.is_empty() {
             None
         } else {
@@ -194,11 +203,11 @@ impl Engine {
             if req.step != 0 {
                 return Err(ServiceError::invalid(format!("a new episode starts at step 0, got step {}", req.step)));
             }
-            if s.episodes.len() >= self.config.max_open_episodes {
+            if s.episodes.len() >= self.config.limits.max_open_episodes {
                 return Err(ServiceError::new(
                     Code::ResourceExhausted,
                     format!(
-                        "session has {} open episodes (the limit): report their returns or let their lease ({:.1} s) expire",
+                        "session has {} open episodes, the limit (limits.max_open_episodes): report their returns or let their lease ({:.1} s) expire",
                         s.episodes.len(),
                         self.config.lease.as_secs_f64()
                     ),

@@ -1,0 +1,289 @@
+//! Every size a request controls, bounded before anything is allocated: the `[limits]` table of
+//! the server's configuration.
+//!
+//! Two kinds of refusal:
+//! - a value of one request beyond its limit (a population, a name, an `ActBatch`) is
+//!   `INVALID_ARGUMENT`, whatever else the server holds;
+//! - a request that would take more than the server has room for (sessions in all or per owner,
+//!   open episodes, the learners' memory in all) is `RESOURCE_EXHAUSTED`: it may succeed later.
+//!
+//! Each message names the field, its value and the limit (and the config key that sets it), e.g.
+//! ``spec.learner.cmaes.population = 4294967295 exceeds the limit of 10000 (limits.max_population)``.
+//!
+//! Memory is bounded with an estimate of the learner's state, the only part of a session whose
+//! size a request controls (the action map and the policy are at most `limits.max_policy_params`
+//! numbers): for `n` parameters and population `λ`,
+//! - CMA-ES: `8·(3n² + 2λn + 8n)` bytes (the covariance C, its eigenvectors B and one `n×n`
+//!   temporary of the update; the candidates and their steps; the mean, paths and eigenvalues);
+//! - PoWER: `8·(λn + n_best·n + 4n)` bytes (the candidates, the importance-sampling memory, the
+//!   mean and per-dimension variances);
+//! - external: 0 (the worker's learner lives in the worker).
+
+use crate::service::{Code, ServiceError};
+use grl_proto::v1 as pb;
+use serde::Deserialize;
+
+/// The limits (`[limits]` in the config; every key optional). The defaults admit every session
+/// the experiments and the paper's tasks create, with room to spare, and bound a session's
+/// memory to 256 MiB and the server's to 4 GiB.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Limits {
+    /// Most sessions at once.
+    pub max_sessions: usize,
+    /// Most sessions one owner (an authenticated identity; everyone, when authentication is off)
+    /// may hold at once.
+    pub max_sessions_per_owner: usize,
+    /// Most episodes open at once in one session (they close with their report or lease).
+    pub max_open_episodes: usize,
+    /// Largest CMA-ES population λ and PoWER `rollouts_per_generation`.
+    pub max_population: usize,
+    /// Largest PoWER importance-sampling memory `n_best`.
+    pub max_n_best: usize,
+    /// Most parameters θ of a server-side policy.
+    pub max_policy_params: usize,
+    /// Most parameters of a CMA-ES session: its update is `O(λn²)` and its eigendecomposition
+    /// `O(n³)`, under the session's lock; 512 keeps an update below about a tenth of a second on
+    /// one core.
+    pub max_cmaes_params: usize,
+    /// Most candidate values (population × parameters) one learner holds at once.
+    pub max_candidate_values: usize,
+    /// Largest estimated learner memory of one session, in MiB (see the module docs).
+    pub max_session_mib: usize,
+    /// Largest estimated learner memory of all sessions together, in MiB.
+    pub max_total_mib: usize,
+    /// Longest `spec.name`, in bytes.
+    pub max_name_bytes: usize,
+    /// Most items (`requests` + `returns`) in one `ActBatch`.
+    pub max_batch_items: usize,
+    /// Most points (product components) in an `Act`'s `state` or `reference` (at most 64, the
+    /// wire format's own bound).
+    pub max_state_points: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_sessions: 1024,
+            max_sessions_per_owner: 256,
+            max_open_episodes: 65_536,
+            max_population: crate::convert::MAX_POPULATION,
+            max_n_best: crate::convert::MAX_N_BEST,
+            max_policy_params: crate::convert::MAX_POLICY_PARAMS,
+            max_cmaes_params: 512,
+            max_candidate_values: crate::convert::MAX_CANDIDATE_VALUES,
+            max_session_mib: 256,
+            max_total_mib: 4096,
+            max_name_bytes: crate::convert::MAX_NAME_BYTES,
+            max_batch_items: crate::engine::MAX_BATCH_ITEMS,
+            max_state_points: crate::convert::MAX_COMPONENTS,
+        }
+    }
+}
+
+const MIB: usize = 1 << 20;
+
+fn too_large(field: &str, value: impl std::fmt::Display, limit: usize, key: &str) -> ServiceError {
+    ServiceError::invalid(format!("{field} = {value} exceeds the limit of {limit} (limits.{key})"))
+}
+
+impl Limits {
+    /// Checks the values against each other and their hard bounds, naming the key.
+    ///
+    /// # Errors
+    /// A message naming the first key that is out of range.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("max_sessions", self.max_sessions),
+            ("max_sessions_per_owner", self.max_sessions_per_owner),
+            ("max_open_episodes", self.max_open_episodes),
+            ("max_population", self.max_population),
+            ("max_n_best", self.max_n_best),
+            ("max_policy_params", self.max_policy_params),
+            ("max_cmaes_params", self.max_cmaes_params),
+            ("max_candidate_values", self.max_candidate_values),
+            ("max_session_mib", self.max_session_mib),
+            ("max_total_mib", self.max_total_mib),
+            ("max_name_bytes", self.max_name_bytes),
+            ("max_batch_items", self.max_batch_items),
+            ("max_state_points", self.max_state_points),
+        ];
+        if let Some((key, _)) = positive.iter().find(|(_, v)| *v == 0) {
+            return Err(format!("limits.{key} must be at least 1"));
+        }
+        if self.max_state_points > crate::convert::MAX_COMPONENTS {
+            return Err(format!(
+                "limits.max_state_points = {} exceeds the wire format's bound of {}",
+                self.max_state_points,
+                crate::convert::MAX_COMPONENTS
+            ));
+        }
+        if self.max_session_mib > self.max_total_mib {
+            return Err(format!(
+                "limits.max_session_mib = {} exceeds limits.max_total_mib = {}",
+                self.max_session_mib, self.max_total_mib
+            ));
+        }
+        Ok(())
+    }
+
+    /// `spec.name` within `max_name_bytes`.
+    ///
+    /// # Errors
+    /// `INVALID_ARGUMENT` naming `spec.name`.
+    pub fn check_name(&self, name: &str) -> Result<(), ServiceError> {
+        if name.len() > self.max_name_bytes {
+            return Err(too_large("spec.name", format!("{} bytes", name.len()), self.max_name_bytes, "max_name_bytes"));
+        }
+        Ok(())
+    }
+
+    /// A server-side policy's parameter count within `max_policy_params`.
+    ///
+    /// # Errors
+    /// `INVALID_ARGUMENT` naming `spec.policy`.
+    pub fn check_policy_params(&self, n: usize) -> Result<(), ServiceError> {
+        if n > self.max_policy_params {
+            return Err(too_large("spec.policy parameters", n, self.max_policy_params, "max_policy_params"));
+        }
+        Ok(())
+    }
+
+    /// The learner of a spec over `dim` parameters within every limit; returns its estimated
+    /// memory in bytes (see the module docs). Nothing is allocated.
+    ///
+    /// # Errors
+    /// `INVALID_ARGUMENT` naming the field and the limit.
+    pub fn check_learner(&self, learner: Option<&pb::LearnerSpec>, dim: usize) -> Result<usize, ServiceError> {
+        use pb::learner_spec::Kind;
+        let bytes = match learner.and_then(|l| l.kind.as_ref()) {
+            None | Some(Kind::External(_)) => 0,
+            Some(Kind::Cmaes(c)) => {
+                if dim > self.max_cmaes_params {
+                    return Err(too_large(
+                        "spec.learner.cmaes: policy parameters",
+                        dim,
+                        self.max_cmaes_params,
+                        "max_cmaes_params",
+                    ));
+                }
+                let lambda = if c.population == 0 {
+                    4 + (3.0 * (dim.max(1) as f64).ln()).floor() as usize
+                } else {
+                    c.population as usize
+                };
+                self.check_population("spec.learner.cmaes.population", lambda, dim)?;
+                8usize.saturating_mul(
+                    3usize.saturating_mul(dim * dim).saturating_add(2 * lambda * dim).saturating_add(8 * dim),
+                )
+            }
+            Some(Kind::Power(p)) => {
+                let lambda = if p.rollouts_per_generation == 0 { 10 } else { p.rollouts_per_generation as usize };
+                self.check_population("spec.learner.power.rollouts_per_generation", lambda, dim)?;
+                if p.n_best as usize > self.max_n_best {
+                    return Err(too_large("spec.learner.power.n_best", p.n_best, self.max_n_best, "max_n_best"));
+                }
+                let n_best = if p.n_best == 0 { 10 } else { p.n_best as usize };
+                8usize.saturating_mul((lambda + n_best + 4).saturating_mul(dim))
+            }
+        };
+        if bytes > self.max_session_mib.saturating_mul(MIB) {
+            return Err(ServiceError::invalid(format!(
+                "spec.learner needs about {:.1} MiB for {dim} parameters, more than the limit of {} MiB \
+                 per session (limits.max_session_mib)",
+                bytes as f64 / MIB as f64,
+                self.max_session_mib
+            )));
+        }
+        Ok(bytes)
+    }
+
+    fn check_population(&self, field: &str, n: usize, dim: usize) -> Result<(), ServiceError> {
+        if n > self.max_population {
+            return Err(too_large(field, n, self.max_population, "max_population"));
+        }
+        let values = n.saturating_mul(dim.max(1));
+        if values > self.max_candidate_values {
+            return Err(ServiceError::invalid(format!(
+                "{field} = {n} × {dim} parameters = {values} candidate values exceed the limit of {} \
+                 (limits.max_candidate_values)",
+                self.max_candidate_values
+            )));
+        }
+        Ok(())
+    }
+
+    /// Room for one more session of `bytes` estimated memory, given what is held now.
+    ///
+    /// # Errors
+    /// `RESOURCE_EXHAUSTED` naming the limit that is reached.
+    pub fn check_room(
+        &self,
+        sessions: usize,
+        of_owner: usize,
+        owner: &str,
+        held_bytes: usize,
+        bytes: usize,
+    ) -> Result<(), ServiceError> {
+        if sessions >= self.max_sessions {
+            return Err(ServiceError::new(
+                Code::ResourceExhausted,
+                format!("the server already has {sessions} sessions, the limit (limits.max_sessions)"),
+            ));
+        }
+        if of_owner >= self.max_sessions_per_owner {
+            let who = if owner.is_empty() {
+                "anonymous callers (authentication is off)".to_string()
+            } else {
+                format!("'{owner}'")
+            };
+            return Err(ServiceError::new(
+                Code::ResourceExhausted,
+                format!(
+                    "{who} already hold {of_owner} sessions, the limit per owner (limits.max_sessions_per_owner); \
+                     close one first"
+                ),
+            ));
+        }
+        if held_bytes.saturating_add(bytes) > self.max_total_mib.saturating_mul(MIB) {
+            return Err(ServiceError::new(
+                Code::ResourceExhausted,
+                format!(
+                    "the sessions hold about {:.1} MiB of learner state; {:.1} MiB more exceeds the limit of {} MiB \
+                     (limits.max_total_mib)",
+                    held_bytes as f64 / MIB as f64,
+                    bytes as f64 / MIB as f64,
+                    self.max_total_mib
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// An `ActBatch` of `items` requests + returns.
+    ///
+    /// # Errors
+    /// `INVALID_ARGUMENT` naming the batch.
+    pub fn check_batch(&self, items: usize) -> Result<(), ServiceError> {
+        if items > self.max_batch_items {
+            return Err(too_large(
+                "ActBatch items (requests + returns)",
+                items,
+                self.max_batch_items,
+                "max_batch_items",
+            ));
+        }
+        Ok(())
+    }
+
+    /// An `Act`'s `state` or `reference` of `points` points.
+    ///
+    /// # Errors
+    /// `INVALID_ARGUMENT` naming the field.
+    pub fn check_points(&self, field: &str, points: usize) -> Result<(), ServiceError> {
+        if points > self.max_state_points {
+            return Err(too_large(field, format!("{points} points"), self.max_state_points, "max_state_points"));
+        }
+        Ok(())
+    }
+}
