@@ -146,6 +146,7 @@ pub struct RunningServer {
     dashboard: Option<Dashboard>,
     transports: JoinSet<Result<(), AppError>>,
     periodic: Option<tokio::task::JoinHandle<()>>,
+    writer: Option<crate::engine::CheckpointWriter>,
     stop: watch::Sender<bool>,
     had_sessions: Arc<AtomicBool>,
     resumed: usize,
@@ -321,6 +322,9 @@ async fn assemble(
     }
 
     let checkpoints = engine.checkpoint_path().is_some();
+    // Checkpoints after generations and periodic ones are written by one background thread,
+    // never on a transport thread.
+    let writer = checkpoints.then(|| Engine::start_checkpoint_writer(&engine));
     let periodic = (checkpoints && config.sessions.checkpoint_interval_secs > 0.0).then(|| {
         let (engine, had_sessions) = (Arc::clone(&engine), Arc::clone(&had_sessions));
         let every = Duration::from_secs_f64(config.sessions.checkpoint_interval_secs);
@@ -329,7 +333,10 @@ async fn assemble(
             tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             loop {
                 tick.tick().await;
-                checkpoint(&engine, &had_sessions, "periodic").await;
+                if had_sessions.load(Ordering::Relaxed) || any_sessions(&engine) {
+                    had_sessions.store(true, Ordering::Relaxed);
+                    engine.checkpoint_soon("periodic");
+                }
             }
         })
     });
@@ -343,17 +350,22 @@ async fn assemble(
         dashboard,
         transports,
         periodic,
+        writer,
         stop,
         had_sessions,
         resumed,
     })
 }
 
+fn any_sessions(engine: &Engine) -> bool {
+    engine.list_sessions(grl_proto::v1::ListSessionsRequest {}).is_ok_and(|r| !r.sessions.is_empty())
+}
+
 /// Writes a checkpoint off the async threads, unless no session ever existed in this run.
 async fn checkpoint(engine: &Arc<Engine>, had_sessions: &AtomicBool, why: &str) {
     let any_now = tokio::task::spawn_blocking({
         let engine = Arc::clone(engine);
-        move || engine.list_sessions(grl_proto::v1::ListSessionsRequest {}).is_ok_and(|r| !r.sessions.is_empty())
+        move || any_sessions(&engine)
     })
     .await
     .unwrap_or(false);
@@ -451,6 +463,9 @@ impl RunningServer {
         if tokio::time::timeout(DRAIN_TIMEOUT, drain).await.is_err() {
             tracing::warn!("transports did not stop within {DRAIN_TIMEOUT:?}; continuing shutdown");
             transports.abort_all();
+        }
+        if let Some(w) = self.writer.take() {
+            let _ = tokio::task::spawn_blocking(move || w.stop()).await;
         }
         if self.engine.checkpoint_path().is_some() {
             checkpoint(&self.engine, &self.had_sessions, "final").await;

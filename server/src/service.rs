@@ -92,6 +92,24 @@ impl ServiceError {
     }
 }
 
+/// What keeps a service from being healthy: each field is the last error of one duty, `None`
+/// while it works. Reported by [`GrlService::health`].
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Health {
+    /// The last checkpoint write failed (and no later one succeeded).
+    pub checkpoint: Option<String>,
+    /// The last append to the return journal failed (and no later one succeeded).
+    pub journal: Option<String>,
+}
+
+impl Health {
+    /// Whether every duty works.
+    #[must_use]
+    pub fn is_serving(&self) -> bool {
+        self.checkpoint.is_none() && self.journal.is_none()
+    }
+}
+
 /// Result of a service method.
 pub type ServiceResult<T> = Result<T, ServiceError>;
 
@@ -112,6 +130,12 @@ macro_rules! service_trait {
             fn create_session_for(&self, owner: &str, req: CreateSessionRequest) -> ServiceResult<CreateSessionResponse> {
                 let _ = owner;
                 self.create_session(req)
+            }
+
+            /// The service's health, followed by the transports (gRPC's `grpc.health.v1` says
+            /// `NOT_SERVING` while it is unhealthy); `None` when the service has no such notion.
+            fn health(&self) -> Option<tokio::sync::watch::Receiver<Health>> {
+                None
             }
         }
     };

@@ -567,9 +567,12 @@ fn concurrent_checkpoints_to_one_path_leave_one_whole_file_and_no_temporaries() 
             });
         }
     });
-    let names: Vec<String> =
-        std::fs::read_dir(dir.path()).unwrap().map(|d| d.unwrap().file_name().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, ["c.json"], "only the checkpoint is left");
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|d| d.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| !n.starts_with("c.json.returns."))
+        .collect();
+    assert_eq!(names, ["c.json"], "only the checkpoint (and its return journal) is left");
     // Whatever write came last, the file is one engine's whole checkpoint: it resumes one session.
     let resumed = Engine::resume(cfg(), &path).unwrap();
     assert_eq!(resumed.list_sessions(pb::ListSessionsRequest {}).unwrap().sessions.len(), 1);

@@ -4,6 +4,7 @@
 //! is one topic:
 //! - `app`
 //! - `dashboard`
+//! - `durability`: the return journal, the checkpoint writer, a full disk
 //! - `engine`
 //! - `grl_vs_gpp`
 //! - `grpc`
@@ -17,6 +18,7 @@
 
 mod app;
 mod dashboard;
+mod durability;
 mod engine;
 mod grl_vs_gpp;
 mod grpc;

@@ -20,7 +20,10 @@
 //!   after [`Engine::resume`]), so a resumed run hands out the same candidates for the same seed.
 
 mod checkpoint;
+mod journal;
 mod state;
+
+pub use checkpoint::{CheckpointWriter, write_atomically};
 
 use crate::convert::{self, Invalid};
 use crate::limits::Limits;
@@ -97,6 +100,15 @@ pub struct Engine {
     nonce: u32,
     /// Serialises checkpoint writers.
     checkpoint_lock: Mutex<()>,
+    /// Requests for the background checkpoint writer, when one runs.
+    checkpoints: checkpoint::Requests,
+    /// The return journal beside the checkpoint (`None` without checkpoints, or when it cannot
+    /// be opened — then health says so).
+    journal: Mutex<Option<journal::Journal>>,
+    /// The last journal sequence number handed out.
+    journal_seq: std::sync::atomic::AtomicU64,
+    /// What keeps the engine from serving (checkpoint or journal failures).
+    health: tokio::sync::watch::Sender<crate::service::Health>,
 }
 
 fn now_ns() -> u64 {
@@ -115,11 +127,103 @@ impl Engine {
     /// An engine with no sessions.
     #[must_use]
     pub fn new(config: EngineConfig) -> Engine {
-        Engine {
-            config,
+        let engine = Engine {
             sessions: RwLock::new(BTreeMap::new()),
             nonce: rand::random(),
             checkpoint_lock: Mutex::new(()),
+            checkpoints: checkpoint::Requests::default(),
+            journal: Mutex::new(None),
+            journal_seq: std::sync::atomic::AtomicU64::new(0),
+            health: tokio::sync::watch::Sender::new(crate::service::Health::default()),
+            config,
+        };
+        if let Some(path) = &engine.config.checkpoint_path {
+            engine.open_journal(path);
+        }
+        engine
+    }
+
+    fn open_journal(&self, checkpoint: &std::path::Path) {
+        if let Some(dir) = checkpoint.parent().filter(|d| !d.as_os_str().is_empty()) {
+            let _ = std::fs::create_dir_all(dir);
+        }
+        let opened = journal::Journal::open(checkpoint);
+        let error = opened
+            .as_ref()
+            .err()
+            .map(|e| format!("cannot open the return journal beside {}: {e}", checkpoint.display()));
+        if let Some(e) = &error {
+            tracing::error!("{e}");
+        }
+        *self.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = opened.ok();
+        self.set_health(|h| h.journal = error);
+    }
+
+    fn set_health(&self, change: impl FnOnce(&mut crate::service::Health)) {
+        self.health.send_if_modified(|h| {
+            let before = h.clone();
+            change(h);
+            if before.is_serving() && !h.is_serving() {
+                tracing::error!(?h, "the engine is NOT_SERVING");
+            } else if !before.is_serving() && h.is_serving() {
+                tracing::info!("the engine is SERVING again");
+            }
+            *h != before
+        });
+    }
+
+    /// What keeps the engine from serving now (nothing: `is_serving()`).
+    #[must_use]
+    pub fn health_now(&self) -> crate::service::Health {
+        self.health.borrow().clone()
+    }
+
+    /// Appends an accepted return to the journal (when there is one) and returns its sequence
+    /// number; `UNAVAILABLE` when it cannot be written — the return must then not be applied.
+    fn journal_return(
+        &self,
+        session: &str,
+        episode: &str,
+        candidate: Option<usize>,
+        generation: u64,
+        episode_return: f64,
+    ) -> ServiceResult<Option<u64>> {
+        if self.config.checkpoint_path.is_none() {
+            return Ok(None);
+        }
+        let mut journal = self.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let Some(j) = journal.as_mut() else {
+            return Err(ServiceError::new(
+                crate::service::Code::Unavailable,
+                "the return journal is not open (see the server's log); the return was not applied, retry later",
+            ));
+        };
+        let seq = self.journal_seq.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        let record = journal::Record {
+            seq,
+            session: session.to_string(),
+            episode: episode.to_string(),
+            candidate,
+            generation,
+            episode_return,
+        };
+        match j.append(&record) {
+            Ok(()) => {
+                drop(journal);
+                if self.health.borrow().journal.is_some() {
+                    self.set_health(|h| h.journal = None);
+                }
+                Ok(Some(seq))
+            }
+            Err(e) => {
+                drop(journal);
+                let message = format!("cannot append to the return journal: {e}");
+                self.set_health(|h| h.journal = Some(message.clone()));
+                Err(ServiceError::new(
+                    crate::service::Code::Unavailable,
+                    format!("{message}; the return was not applied, retry later"),
+                ))
+            }
         }
     }
 
@@ -205,6 +309,7 @@ impl Engine {
             deadlines: std::collections::BTreeSet::new(),
             owner: owner.to_string(),
             learner_bytes,
+            journal_seq: 0,
         };
         s.reset_slots();
         Ok(s)
@@ -341,9 +446,7 @@ impl GrlService for Engine {
                 o.learner_update(u);
             }
             if self.config.checkpoint_on_generation && self.config.checkpoint_path.is_some() {
-                if let Err(e) = self.write_checkpoint() {
-                    tracing::error!("checkpoint after generation update failed: {}", e.message);
-                }
+                self.checkpoint_soon("after a generation update");
             }
         }
         Ok(response)
@@ -357,6 +460,10 @@ impl GrlService for Engine {
         for o in &self.config.observers {
             o.flush();
         }
-        self.write_checkpoint()
+        self.checkpoint_now()
+    }
+
+    fn health(&self) -> Option<tokio::sync::watch::Receiver<crate::service::Health>> {
+        Some(self.health.subscribe())
     }
 }

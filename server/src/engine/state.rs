@@ -84,6 +84,9 @@ pub(super) struct Session {
     /// `limits.max_total_mib`; recomputed from the spec on resume.
     #[serde(skip)]
     pub(super) learner_bytes: usize,
+    /// The sequence number of the last journal record applied (see `journal`).
+    #[serde(default)]
+    pub(super) journal_seq: u64,
 }
 
 /// Running slots are saved as `Pending`: their episodes do not survive a restart.
@@ -155,6 +158,40 @@ impl Session {
         let ep = self.episodes.remove(id)?;
         self.deadlines.remove(&(ep.last_seen, id.to_string()));
         Some(ep)
+    }
+
+    /// Applies an accepted return of `candidate` (`None`: an external session's episode) and,
+    /// when it completes the generation, updates the learner; returns the update to record.
+    pub(super) fn apply_return(
+        &mut self,
+        candidate: Option<usize>,
+        ret: f64,
+    ) -> ServiceResult<Option<pb::LearnerUpdate>> {
+        let Some(c) = candidate else {
+            self.learner.tell(&[ret]).map_err(|e| ServiceError::invalid(format!("episode_return: {e}")))?;
+            return Ok(None);
+        };
+        self.slots[c] = Slot::Done { episode_return: ret };
+        if !self.slots.iter().all(|x| matches!(x, Slot::Done { .. })) {
+            return Ok(None);
+        }
+        let returns: Vec<f64> = self
+            .slots
+            .iter()
+            .map(|x| match x {
+                Slot::Done { episode_return } => *episode_return,
+                _ => unreachable!("all slots are done"),
+            })
+            .collect();
+        self.learner.tell(&returns).map_err(|e| ServiceError::new(Code::Internal, format!("learner update: {e}")))?;
+        self.reset_slots();
+        Ok(Some(pb::LearnerUpdate {
+            session_id: self.id.clone(),
+            status: Some(self.status()),
+            mean: self.learner.mean().as_slice().to_vec(),
+            returns,
+            time_unix_ns: now_ns(),
+        }))
     }
 
     /// Expires episodes idle for longer than `lease`, handing their candidates back; looks only
@@ -334,38 +371,11 @@ impl Engine {
         };
         let candidate = ep.candidate;
         let generation = ep.last.as_ref().map_or(0, |r| r.generation);
-        let mut update = None;
-        match candidate {
-            None => {
-                s.learner.tell(&[ret]).map_err(|e| ServiceError::invalid(format!("episode_return: {e}")))?;
-                s.close_episode(&req.episode_id);
-            }
-            Some(c) => {
-                s.close_episode(&req.episode_id);
-                s.slots[c] = Slot::Done { episode_return: ret };
-                if s.slots.iter().all(|x| matches!(x, Slot::Done { .. })) {
-                    let returns: Vec<f64> = s
-                        .slots
-                        .iter()
-                        .map(|x| match x {
-                            Slot::Done { episode_return } => *episode_return,
-                            _ => unreachable!("all slots are done"),
-                        })
-                        .collect();
-                    s.learner
-                        .tell(&returns)
-                        .map_err(|e| ServiceError::new(Code::Internal, format!("learner update: {e}")))?;
-                    s.reset_slots();
-                    update = Some(pb::LearnerUpdate {
-                        session_id: s.id.clone(),
-                        status: Some(s.status()),
-                        mean: s.learner.mean().as_slice().to_vec(),
-                        returns,
-                        time_unix_ns: now_ns(),
-                    });
-                }
-            }
+        if let Some(seq) = self.journal_return(&s.id, &req.episode_id, candidate, generation, ret)? {
+            s.journal_seq = seq;
         }
+        s.close_episode(&req.episode_id);
+        let update = s.apply_return(candidate, ret)?;
         let advanced = update.is_some() || candidate.is_none();
         let response = pb::ReportReturnResponse { status: Some(s.status()), generation_advanced: advanced };
         Ok(Reported { response, update, generation, episode_return: ret })

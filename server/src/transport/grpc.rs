@@ -219,6 +219,25 @@ pub async fn serve_with_listener(
     let local = listener.local_addr().map_or_else(|_| "?".to_string(), |a| a.to_string());
     let (health, health_service) = tonic_health::server::health_reporter();
     health.set_service_status(SERVICE_NAME, tonic_health::ServingStatus::Serving).await;
+    // The service's own health (a failed checkpoint, a journal that cannot be written) makes
+    // both the service and the server NOT_SERVING until it recovers.
+    let follow = service.health().map(|mut rx| {
+        let health = health.clone();
+        tokio::spawn(async move {
+            loop {
+                let status = if rx.borrow_and_update().is_serving() {
+                    tonic_health::ServingStatus::Serving
+                } else {
+                    tonic_health::ServingStatus::NotServing
+                };
+                health.set_service_status(SERVICE_NAME, status).await;
+                health.set_service_status("", status).await;
+                if rx.changed().await.is_err() {
+                    break;
+                }
+            }
+        })
+    });
 
     let reflection = || {
         tonic_reflection::server::Builder::configure()
@@ -233,6 +252,9 @@ pub async fn serve_with_listener(
     let shutdown = async move {
         shutdown.await;
         tracing::info!(%addr, "gRPC: shutting down");
+        if let Some(f) = follow {
+            f.abort();
+        }
         health.set_service_status(SERVICE_NAME, tonic_health::ServingStatus::NotServing).await;
         health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
     };

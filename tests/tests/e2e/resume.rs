@@ -1,6 +1,6 @@
 //! SIGKILL in the middle of a generation, then `--resume`: the returns in the checkpoint are kept,
-//! those reported after it are lost with the process and redone, and none is counted twice, so
-//! the final CMA-ES state equals an uninterrupted run's bit for bit.
+//! those reported after it come back from the return journal, the episode in flight is redone,
+//! and none is counted twice, so the final CMA-ES state equals an uninterrupted run's bit for bit.
 
 use grl_client::grpc::GrpcClient;
 use grl_client::{GrlClient, code};
@@ -17,7 +17,7 @@ const SEED: u64 = 2024;
 const GENERATIONS: u64 = 4;
 /// Episodes of generation 2 reported before the Checkpoint call.
 const BEFORE_CHECKPOINT: usize = 5;
-/// Episodes of generation 2 reported after the Checkpoint call, lost with the process.
+/// Episodes of generation 2 reported after the Checkpoint call: only the journal holds them.
 const LOST: usize = 3;
 
 /// Runs sequential episodes until the session has completed `GENERATIONS` generations.
@@ -81,7 +81,7 @@ async fn kill_and_resume_loses_and_duplicates_nothing() {
         let reference_status = reference.status.unwrap();
         assert_eq!(reference_status.generation, GENERATIONS);
         let lambda = reference_status.generation_size as usize;
-        assert!(BEFORE_CHECKPOINT + LOST < lambda, "the lost episodes stay inside generation 2 (λ = {lambda})");
+        assert!(BEFORE_CHECKPOINT + LOST < lambda, "the journalled episodes stay inside generation 2 (λ = {lambda})");
 
         // The interrupted run, with its checkpoint file outside the processes' directories.
         let shared = tempfile::tempdir().unwrap();
@@ -99,19 +99,20 @@ async fn kill_and_resume_loses_and_duplicates_nothing() {
         assert_eq!((written.path.as_str(), written.sessions), (ckpt_arg, 1), "{written:?}");
         let checkpointed = std::fs::read(&ckpt).expect("the checkpoint file");
 
-        // Reported but not checkpointed; then one episode in flight.
-        let mut lost = Vec::new();
+        // Reported but not checkpointed (only the return journal holds them); then one episode
+        // in flight, never reported.
+        let mut journalled = Vec::new();
         for _ in 0..LOST {
             let (rollout, resp) = run_episode(&c, &id).await;
             assert!(!resp.generation_advanced);
-            lost.push(rollout);
+            journalled.push(rollout);
         }
         let (in_flight, calls) = start_episode(&c, &id).await.unwrap();
         let in_flight = finish_rollout(&c, &id, in_flight, calls).await;
         first.kill_hard();
         assert_eq!(std::fs::read(&ckpt).unwrap(), checkpointed, "nothing rewrote the checkpoint after the RPC");
 
-        // Resume: exactly the checkpoint's returns, the lost candidates pending again.
+        // Resume: the checkpoint's returns and the journal's, the in-flight candidate pending again.
         let mut second = ServerProcess::spawn(&[ARGS[0], ARGS[1], "--resume", ckpt_arg, "--checkpoint", ckpt_arg]);
         assert!(second.stdout().contains("resumed 1 session(s)"), "{}", second.output());
         let c = second.grpc().await;
@@ -119,30 +120,25 @@ async fn kill_and_resume_loses_and_duplicates_nothing() {
         let status = resumed.status.unwrap();
         assert_eq!(
             (status.generation, status.evaluations, status.pending as usize, resumed.open_episodes),
-            (2, 2 * lambda as u64, lambda - BEFORE_CHECKPOINT, 0),
-            "the resumed session holds the checkpoint's returns only: {resumed:?}"
+            (2, 2 * lambda as u64, lambda - BEFORE_CHECKPOINT - LOST, 0),
+            "the resumed session holds every acknowledged return (checkpoint + journal): {resumed:?}"
         );
-        // Episodes of the killed process are gone: reporting them again changes nothing.
-        for (episode, ret) in lost.iter().chain([&in_flight]).map(|r| (r.episode_id(), r.episode_return)) {
+        // Episodes of the killed process are gone: reporting them again changes nothing, so no
+        // return counts twice.
+        for (episode, ret) in journalled.iter().chain([&in_flight]).map(|r| (r.episode_id(), r.episode_return)) {
             assert_eq!(error_code(report_id(&c, &id, episode, ret).await), code::NOT_FOUND, "{episode}");
         }
         assert_eq!(get_session(&c, &id).await, resumed, "a rejected report changed the session");
 
-        // The lost candidates come back with the same θ (so the same actions), in order.
-        let mut redone = Vec::new();
-        for _ in 0..LOST + 1 {
-            let (rollout, resp) = run_episode(&c, &id).await;
-            assert!(!resp.generation_advanced);
-            redone.push(rollout);
-        }
-        for (again, before) in redone.iter().zip(lost.iter().chain([&in_flight])) {
-            assert_eq!((again.generation(), again.candidate()), (before.generation(), before.candidate()));
-            let actions =
-                |r: &Rollout| r.steps.iter().map(|s| (s.action.clone(), s.tangent_action.clone())).collect::<Vec<_>>();
-            assert_eq!(actions(again), actions(before), "candidate {} handed out with another θ", again.candidate());
-            assert_eq!(again.episode_return.to_bits(), before.episode_return.to_bits());
-            assert_ne!(again.episode_id(), before.episode_id(), "episode ids differ between runs");
-        }
+        // The in-flight candidate comes back with the same θ (so the same actions).
+        let (again, resp) = run_episode(&c, &id).await;
+        assert!(!resp.generation_advanced);
+        assert_eq!((again.generation(), again.candidate()), (in_flight.generation(), in_flight.candidate()));
+        let actions =
+            |r: &Rollout| r.steps.iter().map(|s| (s.action.clone(), s.tangent_action.clone())).collect::<Vec<_>>();
+        assert_eq!(actions(&again), actions(&in_flight), "candidate {} handed out with another θ", again.candidate());
+        assert_eq!(again.episode_return.to_bits(), in_flight.episode_return.to_bits());
+        assert_ne!(again.episode_id(), in_flight.episode_id(), "episode ids differ between runs");
         train_to_end(&c, &id).await;
 
         let end = get_session(&c, &id).await;

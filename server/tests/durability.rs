@@ -1,0 +1,289 @@
+//! What survives a crash: the return journal between checkpoints, the background checkpoint
+//! writer, and a disk that fills (health NOT_SERVING, typed errors, recovery when space returns).
+
+use grl_client::grpc::GrpcClient;
+use grl_client::{GrlClient, code};
+use grl_proto::v1 as pb;
+use grl_server::app::{self, ServerOptions};
+use grl_server::engine::{Engine, EngineConfig};
+use grl_server::service::GrlService;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crate::support::{TARGETS, cmaes_spec, external_s3_spd, quat, targets};
+use grl_manifold::UnitQuat;
+
+fn create(e: &Engine, spec: pb::SessionSpec) -> String {
+    e.create_session(pb::CreateSessionRequest { spec: Some(spec) }).unwrap().session.unwrap().session_id
+}
+
+fn info(e: &Engine, id: &str) -> pb::SessionInfo {
+    e.get_session(pb::GetSessionRequest { session_id: id.into() }).unwrap().session.unwrap()
+}
+
+/// Runs `episodes` whole Wahba episodes with their returns.
+fn run(e: &Engine, id: &str, episodes: usize) {
+    let t = targets();
+    for _ in 0..episodes {
+        let mut ep = String::new();
+        let mut ret = 0.0;
+        for (k, target) in t.iter().enumerate().take(TARGETS) {
+            let r = e
+                .act(pb::ActRequest {
+                    session_id: id.into(),
+                    episode_id: ep.clone(),
+                    step: k as u32,
+                    ..Default::default()
+                })
+                .unwrap();
+            ep = r.episode_id;
+            ret += (-quat(&r.action[0]).antipodal_dist(target)).exp();
+        }
+        e.report_return(pb::ReportReturnRequest {
+            session_id: id.into(),
+            episode_id: ep,
+            episode_return: Some(ret),
+            rewards: vec![],
+        })
+        .unwrap();
+    }
+}
+
+fn journal_files(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|d| d.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with(".jsonl"))
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn acknowledged_returns_survive_a_crash_between_checkpoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt.json");
+    let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
+    // Reference: 100 episodes without interruption.
+    let reference = Engine::new(EngineConfig::default());
+    let r = create(&reference, cmaes_spec(4));
+    run(&reference, &r, 63);
+    // The crashed run: a checkpoint after 23 episodes, then 40 acknowledged returns (crossing
+    // several generations) that only the journal holds; the process dies without a checkpoint.
+    let first = Engine::new(cfg());
+    let s = create(&first, cmaes_spec(4));
+    run(&first, &s, 23);
+    first.checkpoint(pb::CheckpointRequest {}).unwrap();
+    run(&first, &s, 40);
+    let before_crash = info(&first, &s);
+    drop(first);
+    let second = Engine::resume(cfg(), &path).unwrap();
+    let resumed = info(&second, &s);
+    assert_eq!(resumed.status, before_crash.status, "every acknowledged return is back, none twice");
+    assert_eq!(resumed.mean, before_crash.mean);
+    let lambda = u64::from(resumed.status.as_ref().unwrap().generation_size);
+    assert_eq!(resumed.status.as_ref().unwrap().generation, 63 / lambda, "the journal held whole generations");
+    assert_eq!(info(&reference, &r).status, resumed.status, "it is where an uninterrupted run is");
+    assert_eq!(info(&reference, &r).mean, resumed.mean);
+    // It goes on like the uninterrupted run, bit for bit.
+    run(&second, &s, 37);
+    run(&reference, &r, 37);
+    assert_eq!(info(&reference, &r).mean, info(&second, &s).mean);
+    // A checkpoint holds the journal: its files are gone but the current one.
+    second.checkpoint(pb::CheckpointRequest {}).unwrap();
+    let left = journal_files(dir.path());
+    assert_eq!(left.len(), 1, "{left:?}");
+    assert_eq!(std::fs::metadata(&left[0]).unwrap().len(), 0, "the new journal file is empty");
+}
+
+#[test]
+fn a_torn_journal_line_and_records_for_unknown_sessions_are_skipped() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt.json");
+    let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
+    let first = Engine::new(cfg());
+    let (spec, _) = external_s3_spd("ext", UnitQuat::identity());
+    let s = create(&first, spec);
+    first.checkpoint(pb::CheckpointRequest {}).unwrap();
+    for k in 0..5 {
+        let a = first
+            .act(pb::ActRequest { session_id: s.clone(), tangent_action: vec![0.0; 9], ..Default::default() })
+            .unwrap();
+        first
+            .report_return(pb::ReportReturnRequest {
+                session_id: s.clone(),
+                episode_id: a.episode_id,
+                episode_return: Some(f64::from(k)),
+                rewards: vec![],
+            })
+            .unwrap();
+    }
+    drop(first);
+    let last = journal_files(dir.path()).pop().unwrap();
+    let mut text = std::fs::read_to_string(&last).unwrap();
+    text.push_str(
+        "{\"seq\":77,\"session\":\"nobody\",\"episode\":\"e\",\"candidate\":null,\"generation\":0,\"return\":1.0}\n",
+    );
+    text.push_str("{\"seq\":78,\"sess"); // torn by the crash
+    std::fs::write(&last, text).unwrap();
+    let second = Engine::resume(cfg(), &path).unwrap();
+    let status = info(&second, &s).status.unwrap();
+    assert_eq!(status.evaluations, 5);
+    assert_eq!(status.best_return, 4.0);
+}
+
+#[test]
+fn the_background_writer_answers_checkpoint_and_writes_after_generations() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt.json");
+    let engine = Arc::new(Engine::new(EngineConfig {
+        checkpoint_path: Some(path.clone()),
+        checkpoint_on_generation: true,
+        ..EngineConfig::default()
+    }));
+    let writer = Engine::start_checkpoint_writer(&engine);
+    let s = create(&engine, cmaes_spec(1));
+    // A generation completes: the report asks for a checkpoint and returns without it.
+    let lambda = info(&engine, &s).status.unwrap().generation_size as usize;
+    run(&engine, &s, lambda);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !path.exists() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(path.exists(), "the writer wrote the generation's checkpoint");
+    let r = engine.checkpoint(pb::CheckpointRequest {}).unwrap();
+    assert_eq!(r.sessions, 1);
+    writer.stop();
+    let resumed = Engine::resume(EngineConfig::default(), &path).unwrap();
+    assert_eq!(info(&resumed, &s).status.unwrap().generation, 1);
+}
+
+/// A tmpfs of `kib` KiB mounted for the test (root only), unmounted on drop.
+struct SmallDisk {
+    dir: tempfile::TempDir,
+}
+
+impl SmallDisk {
+    fn mount(kib: u32) -> Option<SmallDisk> {
+        let dir = tempfile::tempdir().ok()?;
+        let ok = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])
+            .arg(dir.path())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        ok.then_some(SmallDisk { dir })
+    }
+
+    /// Fills the disk: a file that grows until the file system refuses.
+    fn fill(&self) -> PathBuf {
+        use std::io::Write;
+        let filler = self.dir.path().join("filler");
+        let mut f = std::fs::File::create(&filler).unwrap();
+        let block = vec![0u8; 4096];
+        while f.write_all(&block).is_ok() {}
+        let _ = f.sync_all();
+        filler
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg("-l").arg(self.dir.path()).status();
+    }
+}
+
+async fn grpc_health(channel: tonic::transport::Channel) -> i32 {
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+    let r = health.check(tonic_health::pb::HealthCheckRequest { service: "grl.v1.GrlService".into() }).await.unwrap();
+    r.into_inner().status
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_disk_turns_health_not_serving_refuses_returns_and_heals_when_space_returns() {
+    let Some(disk) = SmallDisk::mount(256) else {
+        eprintln!("SKIPPED: cannot mount a tmpfs here (needs root); the full-disk test did not run");
+        return;
+    };
+    let mut options = ServerOptions::loopback();
+    options.checkpoints = true;
+    options.config.zenoh.enabled = false;
+    options.config.sessions.checkpoint_path = Some(disk.dir.path().join("checkpoint.json"));
+    let server = app::start(options).await.unwrap();
+    let addr = format!("http://{}", server.grpc_addr().unwrap());
+    let channel = tonic::transport::Channel::from_shared(addr.clone()).unwrap().connect().await.unwrap();
+    let client = GrpcClient::connect(&server.grpc_addr().unwrap().to_string()).await.unwrap();
+    let (spec, _) = external_s3_spd("disk", UnitQuat::identity());
+    let s = client.create_session(pb::CreateSessionRequest { spec: Some(spec) }).await.unwrap().session.unwrap();
+    let episode = |k: u32| {
+        let (client, id) = (&client, s.session_id.clone());
+        async move {
+            let a = client
+                .act(pb::ActRequest { session_id: id.clone(), tangent_action: vec![0.0; 9], ..Default::default() })
+                .await
+                .unwrap();
+            client
+                .report_return(pb::ReportReturnRequest {
+                    session_id: id,
+                    episode_id: a.episode_id,
+                    episode_return: Some(f64::from(k)),
+                    rewards: vec![],
+                })
+                .await
+        }
+    };
+    episode(0).await.unwrap();
+    client.checkpoint(pb::CheckpointRequest {}).await.unwrap();
+    assert_eq!(grpc_health(channel.clone()).await, 1, "SERVING");
+
+    let filler = disk.fill();
+    // The journal's last page may still take a few records; the disk refuses within a page.
+    let mut accepted = 1;
+    let refused = loop {
+        match episode(accepted).await {
+            Ok(_) => accepted += 1,
+            Err(e) => break e,
+        }
+        assert!(accepted < 200, "a full disk never refused a return");
+    };
+    assert_eq!(refused.code(), Some(code::UNAVAILABLE), "{refused}");
+    assert!(refused.to_string().contains("journal"), "{refused}");
+    let evaluations = |c: &GrpcClient, id: String| {
+        let c = c.clone();
+        async move {
+            c.get_session(pb::GetSessionRequest { session_id: id })
+                .await
+                .unwrap()
+                .session
+                .unwrap()
+                .status
+                .unwrap()
+                .evaluations
+        }
+    };
+    assert_eq!(
+        evaluations(&client, s.session_id.clone()).await,
+        u64::from(accepted),
+        "the refused return was not applied"
+    );
+    let failed = client.checkpoint(pb::CheckpointRequest {}).await.unwrap_err();
+    assert_eq!(failed.code(), Some(code::INTERNAL), "{failed}");
+    assert!(failed.to_string().to_lowercase().contains("space"), "{failed}");
+    assert_eq!(grpc_health(channel.clone()).await, 2, "NOT_SERVING");
+    assert!(!server.engine().health_now().is_serving());
+
+    // Space returns: returns are accepted again and the writer's retry heals the checkpoint.
+    std::fs::remove_file(filler).unwrap();
+    episode(1000).await.unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !server.engine().health_now().is_serving() && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(server.engine().health_now().is_serving(), "{:?}", server.engine().health_now());
+    assert_eq!(grpc_health(channel.clone()).await, 1, "SERVING again");
+    server.shutdown().await.unwrap();
+    // Nothing acknowledged is lost: the checkpoint has every accepted return.
+    let resumed = Engine::resume(EngineConfig::default(), &disk.dir.path().join("checkpoint.json")).unwrap();
+    assert_eq!(info(&resumed, &s.session_id).status.unwrap().evaluations, u64::from(accepted) + 1);
+}
