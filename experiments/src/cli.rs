@@ -1,4 +1,5 @@
-//! The `run` and `reproduce` subcommands of `grl-client` (the binary only parses and calls these).
+//! The `run`, `reproduce` and `load` subcommands of `grl-client` (the binary only parses and calls
+//! these).
 
 use crate::report;
 use crate::reproduce::{self, ExperimentPlan, ReproduceSettings};
@@ -14,7 +15,7 @@ use grl_server::engine::{Engine, EngineConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// Where the server is: embedded (default), or remote over gRPC or Zenoh.
 #[derive(Debug, Clone, clap::Args)]
@@ -249,4 +250,209 @@ async fn reproduce_with<C: GrlClient + 'static>(client: Arc<C>, args: &Reproduce
     println!("{table}");
     println!("wrote {} ({:.1} s)", args.out.join("results.md").display(), wall.as_secs_f64());
     Ok(())
+}
+
+/// `grl-client load`: concurrent rollout workers against a server, with per-RPC latency and
+/// throughput, and two invariants checked at the end (see [`crate::load`]).
+#[derive(Debug, Clone, clap::Args)]
+pub struct LoadArgs {
+    /// grpc | zenoh.
+    #[arg(long, default_value = "grpc")]
+    pub transport: String,
+    /// An external server's gRPC address (host:port); default: an embedded server.
+    #[arg(long, value_name = "ADDR", conflicts_with = "zenoh_connect")]
+    pub server: Option<String>,
+    /// An external server's Zenoh endpoint (e.g. tcp/127.0.0.1:7447); default: an embedded server.
+    #[arg(long, value_name = "LOCATOR")]
+    pub zenoh_connect: Option<String>,
+    /// The external server's recording directory: check that every acknowledged call is in it
+    /// (re-read until complete or --recording-wait; a running server flushes every second).
+    #[arg(long, value_name = "DIR")]
+    pub recording: Option<PathBuf>,
+    /// How long to wait for the external server's recording to hold every acknowledged call.
+    #[arg(long, value_name = "SECS", default_value_t = 10.0)]
+    pub recording_wait: f64,
+    /// Where the embedded server records (and checkpoints); default: a temporary directory,
+    /// removed afterwards.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["server", "zenoh_connect"])]
+    pub record_dir: Option<PathBuf>,
+    /// The embedded server's episode lease in seconds.
+    #[arg(long, value_name = "SECS", default_value_t = 30.0)]
+    pub lease: f64,
+    /// The embedded server writes no checkpoints (by default it checkpoints after every
+    /// generation, as `grl-server` does).
+    #[arg(long)]
+    pub no_checkpoints: bool,
+    /// Concurrent workers (tokio tasks sharing one client); worker i trains session i mod S.
+    #[arg(long, default_value_t = 64)]
+    pub workers: usize,
+    /// Sessions to create.
+    #[arg(long, default_value_t = 4)]
+    pub sessions: usize,
+    /// Train these existing sessions (repeatable) instead of creating new ones; their task
+    /// must be --task with --size.
+    #[arg(long = "session", value_name = "ID")]
+    pub attach: Vec<String>,
+    /// wahba-quat | wahba-spd | track-quat | track-spd (G-RL parameterization).
+    #[arg(long, default_value = "wahba-quat")]
+    pub task: TaskKind,
+    /// Targets (Wahba) or steps (tracking): the steps per episode.
+    #[arg(long, default_value_t = 4)]
+    pub size: usize,
+    /// cmaes | power | mixed (alternating per session).
+    #[arg(long, default_value = "mixed")]
+    pub learner: crate::load::LearnerMix,
+    /// Seconds to run (workers finish the episode they are in).
+    #[arg(long, value_name = "SECS")]
+    pub duration: Option<f64>,
+    /// Episodes to start, over all workers.
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// Stop each session's workers once it has completed this many generations.
+    #[arg(long, value_name = "G")]
+    pub until_generation: Option<u64>,
+    /// Milliseconds each worker waits before every step after the first (environment time).
+    #[arg(long, value_name = "MS", default_value_t = 0.0)]
+    pub think_ms: f64,
+    /// Mean backoff in milliseconds after UNAVAILABLE (uniform jitter ±50 %).
+    #[arg(long, value_name = "MS", default_value_t = 2.0)]
+    pub backoff_ms: f64,
+    /// Seed of the sessions and of the jitter.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print the report as JSON (one object) instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write the markdown report to this file.
+    #[arg(long, value_name = "FILE.md")]
+    pub out: Option<PathBuf>,
+}
+
+/// Runs `grl-client load`; returns whether both checked invariants held.
+///
+/// # Errors
+/// Bad settings, an embedded server that cannot start, a server that cannot be reached or
+/// inspected, an unreadable recording or output file.
+pub async fn load(args: LoadArgs) -> Result<bool> {
+    use crate::load::{self, LoadSettings};
+    let secs = |s: f64, what: &str| {
+        anyhow::ensure!(s.is_finite() && s >= 0.0, "{what} must be a non-negative number of seconds, not {s}");
+        Ok(Duration::from_secs_f64(s))
+    };
+    let settings = LoadSettings {
+        workers: args.workers,
+        sessions: args.sessions,
+        attach: args.attach.clone(),
+        task: args.task,
+        size: args.size,
+        learners: args.learner,
+        duration: args.duration.map(|d| secs(d, "--duration")).transpose()?,
+        episodes: args.episodes,
+        until_generation: args.until_generation,
+        think: secs(args.think_ms / 1e3, "--think-ms")?,
+        backoff: secs(args.backoff_ms / 1e3, "--backoff-ms")?,
+        seed: args.seed,
+    };
+    let zenoh = match args.transport.as_str() {
+        "grpc" => false,
+        "zenoh" => true,
+        other => anyhow::bail!("--transport must be grpc or zenoh, not '{other}'"),
+    };
+    anyhow::ensure!(
+        if zenoh { args.server.is_none() } else { args.zenoh_connect.is_none() },
+        "--server is a gRPC address (--transport grpc), --zenoh-connect a Zenoh endpoint (--transport zenoh)"
+    );
+    let external = args.server.is_some() || args.zenoh_connect.is_some();
+    anyhow::ensure!(external || args.recording.is_none(), "--recording is the recording of an external server");
+    let temp = if external || args.record_dir.is_some() { None } else { Some(tempfile::tempdir()?) };
+    let record_dir = args.record_dir.clone().or_else(|| temp.as_ref().map(|t| t.path().to_path_buf()));
+    let embedded = match &record_dir {
+        Some(dir) if !external => Some(start_embedded(dir, args.lease, !args.no_checkpoints).await?),
+        _ => None,
+    };
+    let grpc_addr =
+        args.server.clone().or_else(|| embedded.as_ref().and_then(|e| e.grpc_addr()).map(|a| a.to_string()));
+    let zenoh_ep =
+        args.zenoh_connect.clone().or_else(|| embedded.as_ref().and_then(|e| e.zenoh_locators().first().cloned()));
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}").expect("valid template"));
+    bar.enable_steady_tick(Duration::from_millis(200));
+    let tick = {
+        let bar = bar.clone();
+        move |line: &str| bar.set_message(line.to_string())
+    };
+    let run = if zenoh {
+        let ep = zenoh_ep.context("no Zenoh endpoint")?;
+        let client = Arc::new(
+            ZenohClient::connect(std::slice::from_ref(&ep)).await.with_context(|| format!("connecting to {ep}"))?,
+        );
+        load::run(client, "Zenoh", &settings, tick).await
+    } else {
+        let addr = grpc_addr.context("no gRPC address")?;
+        let client = Arc::new(GrpcClient::connect(&addr).await.with_context(|| format!("connecting to {addr}"))?);
+        load::run(client, "gRPC", &settings, tick).await
+    };
+    bar.finish_and_clear();
+    let run = match (run, embedded) {
+        (Ok(run), Some(server)) => {
+            // Shut down first: the recording is then complete.
+            server.shutdown().await.context("shutting the embedded server down")?;
+            run
+        }
+        (Ok(run), None) => run,
+        (Err(e), _) => return Err(e.into()),
+    };
+    let returns = load::check_returns(&run);
+    let recording = match (&args.recording, &record_dir, external) {
+        (Some(dir), _, true) => {
+            Some(load::check_recording_within(dir, &run, secs(args.recording_wait, "--recording-wait")?).await?)
+        }
+        (_, Some(dir), false) => Some(load::check_recording_within(dir, &run, Duration::ZERO).await?),
+        _ => None,
+    };
+    let md = load::markdown(&run, &returns, recording.as_ref());
+    if args.json {
+        println!("{}", load::json(&run, &returns, recording.as_ref()));
+    } else {
+        println!("{md}");
+    }
+    if let Some(out) = &args.out {
+        let command: Vec<String> = std::env::args().collect();
+        write(out, &format!("`{}`\n\n{md}", command.join(" ")))?;
+    }
+    drop(temp);
+    let ok = returns.ok && recording.as_ref().is_none_or(|r| r.ok);
+    if !returns.ok {
+        eprintln!(
+            "grl-client load: the returns invariant FAILED: {} ReportReturn acknowledged, the server counted {} more returns",
+            returns.acknowledged, returns.counted
+        );
+    }
+    if let Some(r) = recording.as_ref().filter(|r| !r.ok) {
+        eprintln!(
+            "grl-client load: the recording invariant FAILED: {} of {} acknowledged Acts and {} of {} acknowledged ReportReturns are not in the recording ({} / {} recorded){}",
+            r.acts_missing,
+            r.acts_acknowledged,
+            r.returns_missing,
+            r.returns_acknowledged,
+            r.acts_recorded,
+            r.returns_recorded,
+            if r.examples.is_empty() { String::new() } else { format!("; e.g. {}", r.examples.join(", ")) }
+        );
+    }
+    Ok(ok)
+}
+
+/// The embedded server of `load`: gRPC and Zenoh on loopback ephemeral ports, recording into
+/// `dir`, checkpoints (after every generation, as `grl-server` by default) to
+/// `dir/checkpoint.json` when asked.
+async fn start_embedded(dir: &Path, lease: f64, checkpoints: bool) -> Result<grl_server::app::RunningServer> {
+    use grl_server::app::{self, ServerOptions};
+    anyhow::ensure!(lease.is_finite() && lease > 0.0, "--lease must be a positive number of seconds, not {lease}");
+    let mut options = ServerOptions::loopback();
+    options.config.recording.enabled = true;
+    options.config.recording.dir = dir.to_path_buf();
+    options.config.sessions.lease_secs = lease;
+    options.checkpoints = checkpoints;
+    Ok(app::start(options).await?)
 }

@@ -10,12 +10,16 @@
 //! - [`reproduce`]: the paper's PoWER and CMA-ES comparison, every experiment × 5 seeds;
 //! - [`report`]: figures (PNG), CSVs and the markdown results table with Welch tests;
 //! - [`bench`]: `Act` round-trip and throughput against the empty `Echo` RPC;
-//! - [`cli`]: the `grl-client` command (`run`, `reproduce`, `bench`) and its embedded server.
+//! - [`load`]: a load generator (many concurrent workers) that checks the returns the server
+//!   counted and its recording against what the workers were told;
+//! - [`cli`]: the `grl-client` command (`run`, `reproduce`, `load`; `bench` in the binary) and its
+//!   embedded server.
 #![deny(missing_docs)]
 
 pub mod ball;
 pub mod bench;
 pub mod cli;
+pub mod load;
 pub mod report;
 pub mod reproduce;
 pub mod runner;

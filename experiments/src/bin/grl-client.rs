@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 use grl_client::grpc::GrpcClient;
 use grl_client::zenoh::ZenohClient;
 use grl_experiments::bench::{BenchPlan, TABLE_HEADER, echo_vs_act, format_row};
+use std::process::ExitCode;
 use std::sync::Arc;
 
 #[derive(Parser)]
@@ -77,10 +78,21 @@ enum Command {
     /// embedded server, over real loopback TCP and Zenoh; writes learning curves, the ball's path
     /// under the final greedy policy, CSVs and results.md.
     BallInAHole(grl_experiments::ball::BallArgs),
+    /// Load generator: W concurrent rollout workers over gRPC or Zenoh on S sessions (CMA-ES /
+    /// PoWER on a simulated task) for a duration, a number of episodes or generations; per-RPC
+    /// calls/s, latency p50/p99/max and errors by code. Checks two invariants and exits 1 if one
+    /// fails: the server counted exactly the acknowledged returns, and every acknowledged Act
+    /// and ReportReturn is in the server's MCAP recording.
+    ///
+    /// Without --server / --zenoh-connect it starts an embedded server (recording into
+    /// --record-dir or a temporary directory, checkpointing after every generation) and checks
+    /// its recording after shutting it down; against an external server give --recording DIR
+    /// to check that server's recording.
+    Load(grl_experiments::cli::LoadArgs),
 }
 
 #[tokio::main(flavor = "multi_thread")]
-async fn main() -> Result<()> {
+async fn main() -> Result<ExitCode> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
@@ -89,6 +101,11 @@ async fn main() -> Result<()> {
     match cli.command {
         Command::Run(args) => grl_experiments::cli::run(args).await?,
         Command::Reproduce(args) => grl_experiments::cli::reproduce(args).await?,
+        Command::Load(args) => {
+            if !grl_experiments::cli::load(args).await? {
+                return Ok(ExitCode::FAILURE);
+            }
+        }
         Command::BallInAHole(args) => {
             let settings = args.settings()?;
             let (runs, wall) = grl_experiments::ball::run_all(&settings, args.jobs).await?;
@@ -109,7 +126,8 @@ async fn main() -> Result<()> {
         } => {
             let plan = BenchPlan { requests, warmup, concurrency, throughput_requests };
             if let Some(sink) = dashboard {
-                return dashboard_bench(&transport, &sink, dashboard_actions_per_second, plan, rounds).await;
+                dashboard_bench(&transport, &sink, dashboard_actions_per_second, plan, rounds).await?;
+                return Ok(ExitCode::SUCCESS);
             }
             let (want_grpc, want_zenoh) = match transport.as_str() {
                 "both" => (true, true),
@@ -142,7 +160,7 @@ async fn main() -> Result<()> {
             }
         }
     }
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `bench --dashboard`: Act throughput against an embedded server without a dashboard and one
