@@ -74,6 +74,13 @@ pub fn server_binary() -> PathBuf {
     .clone()
 }
 
+/// The `grl-client` binary of this build (the experiments' command line: `load`, `run`, …;
+/// found or built as [`server_binary`]).
+pub fn client_binary() -> PathBuf {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| locate_or_build("grl-experiments", "grl-client")).clone()
+}
+
 /// The `tm-emulator` binary of this build (found or built as [`server_binary`]).
 pub fn emulator_binary() -> PathBuf {
     static BIN: OnceLock<PathBuf> = OnceLock::new();

@@ -11,10 +11,15 @@
 //!   version verifies and lists with every expected entity.
 //! - `robot`: the robot bridge, the TM5 emulator and the server as real binaries; camera, server
 //!   and robot lost and back mid-run; Ctrl-C.
+//! - `faults`: `grl-client load` against the server with its invariants checked; load workers
+//!   killed mid-episode (leases reissue their candidates); the server SIGKILLed under load and
+//!   resumed (no generation repeated, θ continues; returns lost since the last checkpoint counted).
 //! - `health`: `grpc.health.v1` reports the service SERVING; a bad config file fails the start.
 
 #[path = "e2e/dashboard.rs"]
 mod dashboard;
+#[path = "e2e/faults.rs"]
+mod faults;
 #[path = "e2e/health.rs"]
 mod health;
 #[path = "e2e/recording.rs"]
