@@ -2,10 +2,11 @@
 
 use super::state::{Session, Slot};
 use super::{Engine, EngineConfig, lock};
-use crate::learner::EpisodicLearner;
+use crate::learner::{EpisodicLearner, Learner};
 use crate::observer::SessionChange;
 use crate::service::{Code, ServiceError, ServiceResult};
 use grl_proto::v1 as pb;
+use prost::Message;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
@@ -38,14 +39,7 @@ impl Engine {
         {
             let mut map = engine.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner);
             for mut s in file.sessions {
-                if s.slots.len() != s.learner.candidates().len() {
-                    return Err(ServiceError::invalid(format!(
-                        "checkpoint session {}: {} slots for {} candidates",
-                        s.id,
-                        s.slots.len(),
-                        s.learner.candidates().len()
-                    )));
-                }
+                engine.check_resumed(&mut s)?;
                 for slot in &mut s.slots {
                     if matches!(slot, Slot::Running { .. }) {
                         *slot = Slot::Pending;
@@ -57,6 +51,45 @@ impl Engine {
             }
         }
         Ok(engine)
+    }
+
+    /// Checks a session read from a checkpoint before it is served: its spec must still build a
+    /// session, whose action map, policy and state encoder replace the stored ones (derived data:
+    /// a damaged copy must not reach the mapping code), and its learner must be the spec's kind,
+    /// dimension and generation size, with one slot per candidate and finite returns.
+    fn check_resumed(&self, s: &mut Session) -> ServiceResult<()> {
+        let bad = |what: String| ServiceError::invalid(format!("checkpoint session {}: {what}", s.id));
+        let spec = pb::SessionSpec::decode(s.spec.as_slice()).map_err(|e| bad(format!("spec: {e}")))?;
+        let fresh = self.build_session(&spec).map_err(|e| bad(format!("spec: {e}")))?;
+        let kind = |l: &Learner| std::mem::discriminant(l);
+        if kind(&s.learner) != kind(&fresh.learner)
+            || s.learner.dim() != fresh.learner.dim()
+            || s.learner.candidates().len() != fresh.learner.candidates().len()
+        {
+            return Err(bad(format!(
+                "the learner ({} parameters, {} candidates) is not the spec's ({} parameters, {} candidates)",
+                s.learner.dim(),
+                s.learner.candidates().len(),
+                fresh.learner.dim(),
+                fresh.learner.candidates().len()
+            )));
+        }
+        if s.slots.len() != s.learner.candidates().len() {
+            return Err(bad(format!("{} slots for {} candidates", s.slots.len(), s.learner.candidates().len())));
+        }
+        let power = matches!(s.learner, Learner::Power(_));
+        for slot in &s.slots {
+            if let Slot::Done { episode_return: r } = slot
+                && !(r.is_finite() && (!power || *r >= 0.0))
+            {
+                return Err(bad(format!("a reported return of {r}")));
+            }
+        }
+        s.map = fresh.map;
+        s.policy = fresh.policy;
+        s.encoder = fresh.encoder;
+        s.horizon = fresh.horizon;
+        Ok(())
     }
 
     /// Writes every session to the checkpoint file (atomically, see [`write_atomically`]).

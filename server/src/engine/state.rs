@@ -279,7 +279,8 @@ impl Engine {
         })?;
         // Commit.
         let episode_id = episode_id.unwrap_or_else(|| {
-            s.episodes_started += 1;
+            // Wrapping: the counter comes from checkpoints too; ids also carry the run's nonce.
+            s.episodes_started = s.episodes_started.wrapping_add(1);
             format!("{}-{:08x}-{}", s.id, self.nonce, s.episodes_started)
         });
         if let Some(c) = candidate {

@@ -200,6 +200,10 @@ impl From<Cmaes> for CmaesState {
 impl TryFrom<CmaesState> for Cmaes {
     type Error = String;
     fn try_from(s: CmaesState) -> Result<Self, String> {
+        // Before the strategy parameters, which allocate one weight per candidate.
+        if s.population.is_some_and(|p| p != s.candidates.len()) {
+            return Err("inconsistent CMA-ES state: the population is not the number of candidates".into());
+        }
         let params = CmaesParameters::default_for(s.dim, s.population).map_err(|e| e.to_string())?;
         let n = s.dim;
         let ok = s.mean.len() == n
@@ -216,6 +220,18 @@ impl TryFrom<CmaesState> for Cmaes {
         }
         if !(s.sigma.is_finite() && s.sigma > 0.0) {
             return Err("inconsistent CMA-ES state: sigma must be finite and > 0".into());
+        }
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        let ok = finite(s.mean.as_slice())
+            && finite(s.c.as_slice())
+            && finite(s.b.as_slice())
+            && s.d.iter().all(|d| d.is_finite() && *d > 0.0)
+            && finite(s.pc.as_slice())
+            && finite(s.ps.as_slice())
+            && s.candidates.iter().all(|x| finite(x.as_slice()))
+            && finite(s.best_theta.as_slice());
+        if !ok {
+            return Err("inconsistent CMA-ES state: non-finite values (or an eigenvalue <= 0)".into());
         }
         Ok(Cmaes { params, s: Box::new(s) })
     }
@@ -385,7 +401,7 @@ impl EpisodicLearner for Cmaes {
         s.ps *= 1.0 - cs;
         s.ps.axpy((cs * (2.0 - cs) * p.mu_eff).sqrt() / sigma, &c_inv_sqrt_dm, 1.0);
 
-        let g = s.stats.generation + 1;
+        let g = s.stats.generation.saturating_add(1);
         let ps2 = s.ps.norm_squared();
         let hsig = ps2 / (1.0 - (1.0 - cs).powf(2.0 * g as f64)) / nf - 1.0 < 1.0 + 4.0 / (nf + 1.0);
         let h = if hsig { 1.0 } else { 0.0 };
@@ -414,7 +430,7 @@ impl EpisodicLearner for Cmaes {
 
         // pycma's lazy_update_gap (in generations); < 1 for n ≤ 80 (every generation).
         let gap = 1.0 / (p.c_1 + p.c_mu + 1e-23) / nf / 10.0;
-        if (s.stats.generation - s.eigen_generation) as f64 >= gap {
+        if s.stats.generation.saturating_sub(s.eigen_generation) as f64 >= gap {
             self.decompose(previous_c);
         } else {
             let s = &mut self.s;

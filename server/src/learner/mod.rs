@@ -222,8 +222,9 @@ impl Stats {
     /// Records one generation of (finite, non-empty) returns; returns the index of the best one
     /// if it improves on the best ever.
     fn record(&mut self, returns: &[f64]) -> Option<usize> {
-        self.generation += 1;
-        self.evaluations += returns.len() as u64;
+        // Saturating: the counters come from checkpoints too, which may hold any value.
+        self.generation = self.generation.saturating_add(1);
+        self.evaluations = self.evaluations.saturating_add(returns.len() as u64);
         self.mean_return = returns.iter().sum::<f64>() / returns.len() as f64;
         let mut improved = None;
         for (i, &r) in returns.iter().enumerate() {

@@ -125,10 +125,17 @@ impl TryFrom<PowerState> for Power {
             && s.memory.iter().all(|r| r.theta.len() == n)
             && s.candidates.len() == s.rollouts_per_generation
             && s.candidates.iter().all(|x| x.len() == n);
-        if ok {
+        let finite = |v: &DVector<f64>| v.iter().all(|x| x.is_finite());
+        let values_ok = finite(&s.mean)
+            && s.sigma.iter().all(|x| x.is_finite() && *x >= 0.0)
+            && s.min_sigma.is_finite()
+            && s.min_sigma >= 0.0
+            && s.memory.iter().all(|r| finite(&r.theta) && r.ret.is_finite() && r.ret >= 0.0)
+            && s.candidates.iter().all(finite);
+        if ok && values_ok {
             Ok(Power { s: Box::new(s) })
         } else {
-            Err("inconsistent PoWER state: dimensions or sizes do not match".into())
+            Err("inconsistent PoWER state: dimensions or sizes do not match, or values are not finite".into())
         }
     }
 }
