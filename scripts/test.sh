@@ -71,7 +71,12 @@ cargo check -p grl-server --no-default-features --lib --bins --locked
 cargo check -p grl-client --lib --locked
 
 stage "cargo test (run)"
-cargo test --workspace --profile test --locked 2>&1 | tee "$log"
+cargo test --workspace --profile test --locked -- --skip fuzz:: 2>&1 | tee "$log"
+# The fuzz targets (proptest; GRL_FUZZ_CASES cases in all, default 20 000) on their own, with
+# their output, so that each prints its case count here.
+stage "fuzz targets (property tests)"
+cargo test --workspace --profile test --locked --test integration -- fuzz:: --nocapture 2>&1 | tee -a "$log" |
+  awk '/^fuzz / || /panicked/ || /^test result: FAILED/ { print "   " $0 }'
 # One closing line for the whole run (cargo prints one per test binary, the last often a doc-test
 # binary with no tests).
 awk '/^test result:/ { for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += $i; if ($(i+1) ~ /^failed/) f += $i } }

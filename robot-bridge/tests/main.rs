@@ -5,6 +5,7 @@
 //! - `support`: shared setup (emulator on ephemeral ports, a raw TCP client, framing by hand);
 //! - `codec`: the framing against the manual's packets, property tests of the streaming decoder;
 //! - `envelope`: the safety envelope and the scripts it guards;
+//! - `fuzz`: property tests of the TOML configuration with random keys and values;
 //! - `listen_node`: the controller's replies packet by packet;
 //! - `messages`: scripts, status, protocol errors and Ethernet Slave reads, both ways;
 //! - `plate`: the ball on the plate against closed forms, the rim, the hole, refused inputs;
@@ -13,6 +14,7 @@
 mod codec;
 mod emulator;
 mod envelope;
+mod fuzz;
 mod listen_node;
 mod messages;
 mod plate;

@@ -5,6 +5,7 @@
 //! - `app`
 //! - `dashboard`
 //! - `engine`
+//! - `fuzz`: property tests as a fuzzer (dispatch of every op, corrupted checkpoints, configs)
 //! - `grl_vs_gpp`
 //! - `grpc`
 //! - `learners`
@@ -18,6 +19,7 @@
 mod app;
 mod dashboard;
 mod engine;
+mod fuzz;
 mod grl_vs_gpp;
 mod grpc;
 mod learners;
