@@ -10,12 +10,14 @@
 //! - [`reproduce`]: the paper's PoWER and CMA-ES comparison, every experiment × 5 seeds;
 //! - [`report`]: figures (PNG), CSVs and the markdown results table with Welch tests;
 //! - [`bench`]: `Act` round-trip and throughput against the empty `Echo` RPC;
-//! - [`cli`]: the `grl-client` command (`run`, `reproduce`, `bench`) and its embedded server.
+//! - [`probe`]: a hostile client pushing every limit of a server, over gRPC and Zenoh;
+//! - [`cli`]: the `grl-client` command (`run`, `reproduce`, `bench`, `probe`) and its embedded server.
 #![deny(missing_docs)]
 
 pub mod ball;
 pub mod bench;
 pub mod cli;
+pub mod probe;
 pub mod report;
 pub mod reproduce;
 pub mod runner;

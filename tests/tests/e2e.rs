@@ -12,11 +12,15 @@
 //! - `robot`: the robot bridge, the TM5 emulator and the server as real binaries; camera, server
 //!   and robot lost and back mid-run; Ctrl-C.
 //! - `health`: `grpc.health.v1` reports the service SERVING; a bad config file fails the start.
+//! - `probes`: every limit pushed once over gRPC and Zenoh (`grl-client probe`'s list): typed
+//!   codes naming the limit, and the server serves afterwards.
 
 #[path = "e2e/dashboard.rs"]
 mod dashboard;
 #[path = "e2e/health.rs"]
 mod health;
+#[path = "e2e/probes.rs"]
+mod probes;
 #[path = "e2e/recording.rs"]
 mod recording;
 #[path = "e2e/resume.rs"]

@@ -77,6 +77,12 @@ enum Command {
     /// embedded server, over real loopback TCP and Zenoh; writes learning curves, the ball's path
     /// under the final greedy policy, CSVs and results.md.
     BallInAHole(grl_experiments::ball::BallArgs),
+    /// A hostile client: pushes every limit of a server once (huge populations, θ, batches, state
+    /// points, names, open episodes, sessions, oversized and garbage messages) over gRPC and
+    /// Zenoh, and prints each probe's status code, message and time, and whether the server
+    /// served a whole episode afterwards. Without --server / --zenoh-connect it probes an
+    /// embedded server started with the given limits.
+    Probe(grl_experiments::probe::ProbeArgs),
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -89,6 +95,7 @@ async fn main() -> Result<()> {
     match cli.command {
         Command::Run(args) => grl_experiments::cli::run(args).await?,
         Command::Reproduce(args) => grl_experiments::cli::reproduce(args).await?,
+        Command::Probe(args) => grl_experiments::probe::run(args).await?,
         Command::BallInAHole(args) => {
             let settings = args.settings()?;
             let (runs, wall) = grl_experiments::ball::run_all(&settings, args.jobs).await?;
