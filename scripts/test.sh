@@ -76,7 +76,8 @@ cargo test --workspace --profile test --locked -- --skip fuzz:: 2>&1 | tee "$log
 # their output, so that each prints its case count here.
 stage "fuzz targets (property tests)"
 cargo test --workspace --profile test --locked --test integration -- fuzz:: --nocapture 2>&1 | tee -a "$log" |
-  awk '/^fuzz / || /panicked/ || /^test result: FAILED/ { print "   " $0 }'
+  awk 'match($0, /fuzz [a-z_]+: [0-9]+ cases.*/) { print "   " substr($0, RSTART, RLENGTH) }
+       /panicked/ || /^test result: FAILED/ { print "   " $0 }'
 # One closing line for the whole run (cargo prints one per test binary, the last often a doc-test
 # binary with no tests).
 awk '/^test result:/ { for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += $i; if ($(i+1) ~ /^failed/) f += $i } }

@@ -122,6 +122,75 @@ macro_rules! unary {
 
 grl_proto::for_each_rpc!(unary);
 
+/// Raw bytes on the gRPC wire, for hostile clients and tests (`grl-client probe`, the transport
+/// tests): what a broken or malicious client could send, which the typed client never does.
+pub mod raw {
+    use crate::{ClientError, ClientResult};
+    use grl_proto::prost::bytes::{Buf, BufMut};
+    use std::time::Duration;
+
+    /// A codec that passes bytes through unchanged, both ways.
+    #[derive(Debug, Clone, Copy, Default)]
+    pub struct RawCodec;
+
+    impl tonic::codec::Codec for RawCodec {
+        type Encode = Vec<u8>;
+        type Decode = Vec<u8>;
+        type Encoder = RawCodec;
+        type Decoder = RawCodec;
+        fn encoder(&mut self) -> Self::Encoder {
+            RawCodec
+        }
+        fn decoder(&mut self) -> Self::Decoder {
+            RawCodec
+        }
+    }
+
+    impl tonic::codec::Encoder for RawCodec {
+        type Item = Vec<u8>;
+        type Error = tonic::Status;
+        fn encode(&mut self, item: Vec<u8>, dst: &mut tonic::codec::EncodeBuf<'_>) -> Result<(), tonic::Status> {
+            dst.put_slice(&item);
+            Ok(())
+        }
+    }
+
+    impl tonic::codec::Decoder for RawCodec {
+        type Item = Vec<u8>;
+        type Error = tonic::Status;
+        fn decode(&mut self, src: &mut tonic::codec::DecodeBuf<'_>) -> Result<Option<Vec<u8>>, tonic::Status> {
+            let mut v = vec![0; src.remaining()];
+            src.copy_to_slice(&mut v);
+            Ok(Some(v))
+        }
+    }
+
+    /// Sends `body` as the request of the method at `path` (e.g. `/grl.v1.GrlService/Act`) to
+    /// `addr` (`host:port` or a URI) on a new connection, and returns the reply's bytes or the
+    /// server's status (see [`super::from_status`]).
+    ///
+    /// # Errors
+    /// The server's status, or [`ClientError::Transport`] when `addr` or `path` is malformed or
+    /// nothing answers.
+    pub async fn unary(addr: &str, path: &str, body: Vec<u8>) -> ClientResult<Vec<u8>> {
+        let uri = if addr.contains("://") { addr.to_string() } else { format!("http://{addr}") };
+        let transport = |e: &dyn std::fmt::Display| ClientError::Transport(format!("{addr}{path}: {e}"));
+        let channel = tonic::transport::Endpoint::from_shared(uri)
+            .map_err(|e| transport(&e))?
+            .connect_timeout(Duration::from_secs(5))
+            .connect()
+            .await
+            .map_err(|e| transport(&e))?;
+        let mut grpc = tonic::client::Grpc::new(channel);
+        grpc.ready().await.map_err(|e| transport(&e))?;
+        let path = tonic::codegen::http::uri::PathAndQuery::try_from(path).map_err(|e| transport(&e))?;
+        grpc.unary(tonic::Request::new(body), path, RawCodec)
+            .await
+            .map(tonic::Response::into_inner)
+            .map_err(super::from_status)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

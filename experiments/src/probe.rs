@@ -274,44 +274,6 @@ mod raw {
     use std::time::Duration;
     use zenoh::bytes::Encoding;
 
-    /// A codec that passes bytes through, to put anything on the gRPC wire.
-    #[derive(Clone, Default)]
-    struct RawCodec;
-
-    impl tonic::codec::Codec for RawCodec {
-        type Encode = Vec<u8>;
-        type Decode = Vec<u8>;
-        type Encoder = RawCodec;
-        type Decoder = RawCodec;
-        fn encoder(&mut self) -> Self::Encoder {
-            RawCodec
-        }
-        fn decoder(&mut self) -> Self::Decoder {
-            RawCodec
-        }
-    }
-
-    impl tonic::codec::Encoder for RawCodec {
-        type Item = Vec<u8>;
-        type Error = tonic::Status;
-        fn encode(&mut self, item: Vec<u8>, dst: &mut tonic::codec::EncodeBuf<'_>) -> Result<(), tonic::Status> {
-            use bytes::BufMut;
-            dst.put_slice(&item);
-            Ok(())
-        }
-    }
-
-    impl tonic::codec::Decoder for RawCodec {
-        type Item = Vec<u8>;
-        type Error = tonic::Status;
-        fn decode(&mut self, src: &mut tonic::codec::DecodeBuf<'_>) -> Result<Option<Vec<u8>>, tonic::Status> {
-            use bytes::Buf;
-            let mut v = vec![0; src.remaining()];
-            src.copy_to_slice(&mut v);
-            Ok(Some(v))
-        }
-    }
-
     fn method_path(op: Op) -> String {
         let name: String = op
             .name()
@@ -325,21 +287,7 @@ mod raw {
     }
 
     pub(super) async fn grpc(addr: &str, op: Op, bytes: Vec<u8>) -> ClientResult<Vec<u8>> {
-        let uri = if addr.contains("://") { addr.to_string() } else { format!("http://{addr}") };
-        let transport = |e: &dyn std::fmt::Display| ClientError::Transport(format!("{addr}: {e}"));
-        let channel = tonic::transport::Endpoint::from_shared(uri)
-            .map_err(|e| transport(&e))?
-            .connect_timeout(Duration::from_secs(5))
-            .connect()
-            .await
-            .map_err(|e| transport(&e))?;
-        let mut grpc = tonic::client::Grpc::new(channel);
-        grpc.ready().await.map_err(|e| transport(&e))?;
-        let path = tonic::codegen::http::uri::PathAndQuery::try_from(method_path(op)).map_err(|e| transport(&e))?;
-        grpc.unary(tonic::Request::new(bytes), path, RawCodec)
-            .await
-            .map(tonic::Response::into_inner)
-            .map_err(grl_client::grpc::from_status)
+        grl_client::grpc::raw::unary(addr, &method_path(op), bytes).await
     }
 
     pub(super) async fn zenoh(c: &ZenohClient, op: Op, session: &str, bytes: Vec<u8>) -> ClientResult<Vec<u8>> {

@@ -424,53 +424,6 @@ three_transports!(bad_input_is_rejected);
 three_transports!(act_batch_reports_returns_first);
 three_transports!(limits_are_typed_errors);
 
-/// A codec that sends and receives raw bytes, to put garbage on the gRPC wire.
-#[derive(Clone, Default)]
-struct RawCodec;
-
-impl tonic::codec::Codec for RawCodec {
-    type Encode = Vec<u8>;
-    type Decode = Vec<u8>;
-    type Encoder = RawCodec;
-    type Decoder = RawCodec;
-    fn encoder(&mut self) -> Self::Encoder {
-        RawCodec
-    }
-    fn decoder(&mut self) -> Self::Decoder {
-        RawCodec
-    }
-}
-
-impl tonic::codec::Encoder for RawCodec {
-    type Item = Vec<u8>;
-    type Error = tonic::Status;
-    fn encode(&mut self, item: Vec<u8>, dst: &mut tonic::codec::EncodeBuf<'_>) -> Result<(), tonic::Status> {
-        use bytes::BufMut;
-        dst.put_slice(&item);
-        Ok(())
-    }
-}
-
-impl tonic::codec::Decoder for RawCodec {
-    type Item = Vec<u8>;
-    type Error = tonic::Status;
-    fn decode(&mut self, src: &mut tonic::codec::DecodeBuf<'_>) -> Result<Option<Vec<u8>>, tonic::Status> {
-        use bytes::Buf;
-        let mut v = vec![0; src.remaining()];
-        src.copy_to_slice(&mut v);
-        Ok(Some(v))
-    }
-}
-
-async fn raw_grpc(addr: &str, path: &'static str, body: Vec<u8>) -> Result<Vec<u8>, tonic::Status> {
-    let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}")).unwrap().connect().await.unwrap();
-    let mut grpc = tonic::client::Grpc::new(channel);
-    grpc.ready().await.unwrap();
-    grpc.unary(tonic::Request::new(body), tonic::codegen::http::uri::PathAndQuery::from_static(path), RawCodec)
-        .await
-        .map(tonic::Response::into_inner)
-}
-
 /// Garbage bytes and oversize messages on both wires get typed errors, and the server goes on.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn garbage_and_oversize_requests_over_grpc_and_zenoh() {
@@ -481,8 +434,10 @@ async fn garbage_and_oversize_requests_over_grpc_and_zenoh() {
     let before = info(&grpc, &s.session_id).await;
 
     // gRPC: bytes that are not an ActRequest.
-    let err = raw_grpc(&servers.grpc_addr, "/grl.v1.GrlService/Act", vec![0xff, 0xff, 0xff, 0x0f]).await.unwrap_err();
-    assert_eq!(err.code(), tonic::Code::InvalidArgument, "{}", err.message());
+    let err = grl_client::grpc::raw::unary(&servers.grpc_addr, "/grl.v1.GrlService/Act", vec![0xff, 0xff, 0xff, 0x0f])
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), Some(code::INVALID_ARGUMENT), "{err}");
     // Zenoh: the same garbage as a query payload.
     let key = grl_proto::keys::key(grl_proto::keys::Op::Act, &s.session_id);
     let replies = zenoh.session().get(key.as_str()).payload(vec![0xffu8, 0xff, 0xff, 0x0f]).await.unwrap();
