@@ -12,14 +12,16 @@
 //! - [`bench`]: `Act` round-trip and throughput against the empty `Echo` RPC;
 //! - [`load`]: a load generator (many concurrent workers) that checks the returns the server
 //!   counted and its recording against what the workers were told;
-//! - [`cli`]: the `grl-client` command (`run`, `reproduce`, `load`; `bench` in the binary) and its
-//!   embedded server.
+//! - [`probe`]: a hostile client pushing every limit of a server, over gRPC and Zenoh;
+//! - [`cli`]: the `grl-client` command (`run`, `reproduce`, `load`, `probe`; `bench` in the binary)
+//!   and its embedded server.
 #![deny(missing_docs)]
 
 pub mod ball;
 pub mod bench;
 pub mod cli;
 pub mod load;
+pub mod probe;
 pub mod report;
 pub mod reproduce;
 pub mod runner;

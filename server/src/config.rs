@@ -223,7 +223,7 @@ pub enum SettingError {
     /// A count or size that must be positive is 0.
     #[error("{key} must be > 0")]
     Zero {
-        /// The key, e.g. `sessions.max_sessions`.
+        /// The key, e.g. `grpc.max_message_bytes`.
         key: &'static str,
     },
     /// A duration in seconds outside 0.001 ..= 1e9 (or not 0 where 0 means off).

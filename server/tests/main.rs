@@ -6,6 +6,7 @@
 //! - `dashboard`
 //! - `durability`: the return journal, the checkpoint writer, a full disk
 //! - `engine`
+//! - `fuzz`: property tests as a fuzzer (dispatch of every op, corrupted checkpoints, configs)
 //! - `grl_vs_gpp`
 //! - `grpc`
 //! - `learners`
@@ -20,6 +21,7 @@ mod app;
 mod dashboard;
 mod durability;
 mod engine;
+mod fuzz;
 mod grl_vs_gpp;
 mod grpc;
 mod learners;

@@ -89,6 +89,12 @@ enum Command {
     /// its recording after shutting it down; against an external server give --recording DIR
     /// to check that server's recording.
     Load(grl_experiments::cli::LoadArgs),
+    /// A hostile client: pushes every limit of a server once (huge populations, θ, batches, state
+    /// points, names, open episodes, sessions, oversized and garbage messages) over gRPC and
+    /// Zenoh, and prints each probe's status code, message and time, and whether the server
+    /// served a whole episode afterwards. Without --server / --zenoh-connect it probes an
+    /// embedded server started with the given limits.
+    Probe(grl_experiments::probe::ProbeArgs),
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -106,6 +112,7 @@ async fn main() -> Result<ExitCode> {
                 return Ok(ExitCode::FAILURE);
             }
         }
+        Command::Probe(args) => grl_experiments::probe::run(args).await?,
         Command::BallInAHole(args) => {
             let settings = args.settings()?;
             let (runs, wall) = grl_experiments::ball::run_all(&settings, args.jobs).await?;
