@@ -1,10 +1,13 @@
-//! The gRPC transport: [`GrpcClient`] over a tonic [`Channel`].
+//! The gRPC transport: [`GrpcClient`] over a tonic [`Channel`], optionally over TLS and with a
+//! bearer token ([`GrpcClient::connect_with`] and [`ClientSecurity`]).
 
+use crate::security::ClientSecurity;
 use crate::{ClientError, ClientResult, GrlClient, code};
 use grl_proto::prost::Message;
 use grl_proto::v1::grl_service_client::GrlServiceClient;
 use grl_proto::v1::*;
 use std::time::Duration;
+use tonic::metadata::{Ascii, MetadataValue};
 use tonic::transport::{Channel, Endpoint};
 
 pub use grl_proto::DEFAULT_MAX_MESSAGE_BYTES;
@@ -18,28 +21,75 @@ pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
 pub struct GrpcClient {
     inner: GrlServiceClient<Channel>,
     max_message_bytes: usize,
+    authorization: Option<MetadataValue<Ascii>>,
 }
 
 impl GrpcClient {
     /// Connects to `addr`: `host:port` (e.g. `127.0.0.1:50051`) or a URI (`http://host:port`).
     /// Fails with [`ClientError::Transport`] if the address is malformed or nothing answers.
     pub async fn connect(addr: &str) -> ClientResult<Self> {
-        let uri = if addr.contains("://") { addr.to_string() } else { format!("http://{addr}") };
-        let endpoint = Endpoint::from_shared(uri)
+        Self::connect_with(addr, &ClientSecurity::default()).await
+    }
+
+    /// Connects to `addr` with `security`: TLS when it has a CA (`https://`; the server's
+    /// certificate must be signed by that CA and name the host, or `security.domain`), a client
+    /// certificate when it has one, and the token on every call. A TLS failure (an untrusted
+    /// certificate, a required client certificate missing) is a [`ClientError::Transport`].
+    pub async fn connect_with(addr: &str, security: &ClientSecurity) -> ClientResult<Self> {
+        security.check()?;
+        let scheme = if security.uses_tls() { "https" } else { "http" };
+        let uri = if addr.contains("://") { addr.to_string() } else { format!("{scheme}://{addr}") };
+        #[cfg_attr(not(feature = "tls"), allow(unused_mut))]
+        let mut endpoint = Endpoint::from_shared(uri)
             .map_err(|e| ClientError::Transport(format!("bad gRPC address '{addr}': {}", error_chain(&e))))?
             .tcp_nodelay(true)
             .connect_timeout(CONNECT_TIMEOUT);
+        #[cfg(feature = "tls")]
+        if let Some(ca) = &security.ca {
+            use tonic::transport::{Certificate, ClientTlsConfig, Identity};
+            let mut tls =
+                ClientTlsConfig::new().ca_certificate(Certificate::from_pem(crate::security::read_pem("CA", ca)?));
+            if let (Some(cert), Some(key)) = (&security.cert, &security.key) {
+                let (cert, key) =
+                    (crate::security::read_pem("certificate", cert)?, crate::security::read_pem("key", key)?);
+                tls = tls.identity(Identity::from_pem(cert, key));
+            }
+            if let Some(domain) = &security.domain {
+                tls = tls.domain_name(domain.clone());
+            }
+            endpoint = endpoint
+                .tls_config(tls)
+                .map_err(|e| ClientError::Transport(format!("TLS settings for {addr}: {}", error_chain(&e))))?;
+        }
         let channel = endpoint.connect().await.map_err(|e| {
             ClientError::Transport(format!("cannot connect to gRPC server {addr}: {}", error_chain(&e)))
         })?;
-        Ok(Self::new(channel))
+        let client = Self::new(channel);
+        match &security.token {
+            Some(token) => client.with_token(token),
+            None => Ok(client),
+        }
     }
 
     /// A client over an existing channel (e.g. one made with `Endpoint::connect_lazy`).
     #[must_use]
     pub fn new(channel: Channel) -> Self {
-        GrpcClient { inner: GrlServiceClient::new(channel), max_message_bytes: 0 }
+        GrpcClient { inner: GrlServiceClient::new(channel), max_message_bytes: 0, authorization: None }
             .with_max_message_bytes(DEFAULT_MAX_MESSAGE_BYTES)
+    }
+
+    /// Sends `authorization: Bearer <token>` with every call.
+    ///
+    /// # Errors
+    ///
+    /// [`ClientError::Transport`] for a token that cannot be a metadata value (not printable
+    /// ASCII).
+    pub fn with_token(mut self, token: &str) -> ClientResult<Self> {
+        let value = format!("Bearer {token}")
+            .parse()
+            .map_err(|_| ClientError::Transport("the token must be printable ASCII".into()))?;
+        self.authorization = Some(value);
+        Ok(self)
     }
 
     /// Sets the largest request this client sends and the largest response it accepts, in bytes.
@@ -113,7 +163,11 @@ macro_rules! unary {
                 async fn $name(&self, req: $req) -> ClientResult<$resp> {
                     self.check_size(stringify!($name), &req)?;
                     let mut inner = self.inner.clone();
-                    inner.$name(req).await.map(tonic::Response::into_inner).map_err(from_status)
+                    let mut request = tonic::Request::new(req);
+                    if let Some(value) = &self.authorization {
+                        request.metadata_mut().insert("authorization", value.clone());
+                    }
+                    inner.$name(request).await.map(tonic::Response::into_inner).map_err(from_status)
                 }
             )*
         }

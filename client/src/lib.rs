@@ -9,6 +9,11 @@
 //! | `zenoh` | [`zenoh::ZenohClient`] | zenoh with TCP links |
 //! | `inprocess` | [`inprocess::InProcessClient`] | the whole server library (tests, embedded runs) |
 //! | `manifold` | [`convert`] | `grl-manifold`: typed points (unit quaternions, SPD matrices) |
+//! | `tls` | [`security::ClientSecurity`] | rustls (ring) for TLS; HMAC-SHA256 for Zenoh tokens |
+//!
+//! [`security::ClientSecurity`] carries TLS files and a token (docs/security.md):
+//! `GrpcClient::connect_with` and `ZenohClient::connect_with` take it; the plain `connect`s
+//! stay as they were.
 //!
 //! Code written against the trait runs unchanged on every transport. Nothing here depends on the
 //! server except the optional in-process transport; requests are the `grl-proto` messages, and
@@ -42,6 +47,7 @@ use std::future::Future;
 pub mod grpc;
 #[cfg(feature = "inprocess")]
 pub mod inprocess;
+pub mod security;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
 

@@ -24,7 +24,18 @@
 //! single reply, so nothing waits longer than over gRPC. No consolidation is applied, and
 //! session ids must be one key segment without wildcards (`/ * $ ? #` are refused locally with
 //! `INVALID_ARGUMENT`).
+//!
+//! # Security
+//!
+//! [`ZenohClient::connect_with`] takes a [`ClientSecurity`]: `tls/` endpoints with its CA (and
+//! client certificate), and its token (feature `tls`). With a token every query carries a
+//! `grl-auth1` attachment ([`grl_proto::auth`]: the token's id, a fresh nonce and a MAC; the token
+//! itself never travels), and **only replies whose MAC verifies with the token and that nonce are
+//! accepted**: a queryable that does not know the token (a rogue one on the same key) is ignored,
+//! with a debug log. If no reply verifies and one of the ignored replies was `UNAUTHENTICATED`
+//! (the server could not authenticate this client, so it could not sign), that is the error.
 
+use crate::security::ClientSecurity;
 use crate::{ClientError, ClientResult, GrlClient, code};
 use grl_proto::keys::{self, Op};
 use grl_proto::prost::Message;
@@ -36,6 +47,7 @@ use grl_proto::v1::{
 };
 use grl_proto::v1::{act_result, return_result};
 use std::str::FromStr;
+use std::sync::Arc;
 use std::time::Duration;
 use zenoh::bytes::Encoding;
 use zenoh::query::{ConsolidationMode, QueryTarget, Reply};
@@ -48,6 +60,7 @@ pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(10);
 pub struct ZenohClient {
     session: zenoh::Session,
     timeout: Duration,
+    token: Option<Arc<str>>,
 }
 
 impl ZenohClient {
@@ -56,18 +69,44 @@ impl ZenohClient {
     /// off. Fails with [`ClientError::Transport`] if an endpoint is malformed (only `tcp/` is
     /// compiled in) or none can be reached. Needs a multi-threaded tokio runtime.
     pub async fn connect(endpoints: &[String]) -> ClientResult<Self> {
-        let config = client_config(endpoints)?;
+        Self::connect_with(endpoints, &ClientSecurity::default()).await
+    }
+
+    /// As [`ZenohClient::connect`] with `security`: `tls/` endpoints (the CA, and a client
+    /// certificate for servers that require one) and the token (see the module docs). A TLS
+    /// failure is a [`ClientError::Transport`] (zenoh cannot open the session).
+    pub async fn connect_with(endpoints: &[String], security: &ClientSecurity) -> ClientResult<Self> {
+        let config = client_config_with(endpoints, security)?;
         let session = zenoh::open(config)
             .await
             .map_err(|e| ClientError::Transport(format!("cannot connect to zenoh at {endpoints:?}: {e}")))?;
         tracing::debug!(?endpoints, zid = %session.zid(), "zenoh client connected");
-        Ok(Self::from_session(session))
+        let client = Self::from_session(session);
+        match &security.token {
+            Some(token) => client.with_token(token),
+            None => Ok(client),
+        }
     }
 
     /// A client over an existing session (any mode; it must reach the servers).
     #[must_use]
     pub fn from_session(session: zenoh::Session) -> Self {
-        ZenohClient { session, timeout: DEFAULT_TIMEOUT }
+        ZenohClient { session, timeout: DEFAULT_TIMEOUT, token: None }
+    }
+
+    /// Authenticates every query with `token` and accepts only replies signed with it.
+    ///
+    /// # Errors
+    ///
+    /// [`ClientError::Transport`] for an empty or non-ASCII token, or a build without the `tls`
+    /// feature (the MACs need it).
+    pub fn with_token(mut self, token: &str) -> ClientResult<Self> {
+        ClientSecurity::default().with_token(token).check()?;
+        if !cfg!(feature = "tls") {
+            return Err(ClientError::Transport("a Zenoh token needs grl-client's `tls` feature".into()));
+        }
+        self.token = Some(Arc::from(token));
+        Ok(self)
     }
 
     /// Sets how long each call waits for its reply.
@@ -109,22 +148,27 @@ impl ZenohClient {
             check_session_id(op, session_id)?;
         }
         let key = keys::key(op, session_id);
-        let replies = self
+        let payload = req.encode_to_vec();
+        let auth = self.sign(&key, &payload)?;
+        let mut query = self
             .session
             .get(key.as_str())
-            .payload(req.encode_to_vec())
+            .payload(payload)
             .encoding(Encoding::APPLICATION_PROTOBUF)
             .target(target)
             .consolidation(ConsolidationMode::None)
-            .timeout(self.timeout)
-            .await
-            .map_err(|e| ClientError::Transport(format!("cannot query {key}: {e}")))?;
+            .timeout(self.timeout);
+        if let Some(auth) = &auth {
+            query = query.attachment(auth.attachment.clone());
+        }
+        let replies = query.await.map_err(|e| ClientError::Transport(format!("cannot query {key}: {e}")))?;
         // Zenoh ends the stream itself after its timeout; the deadline only guards against a
         // stream that never ends.
         let deadline = tokio::time::Instant::now() + self.timeout + Duration::from_secs(1);
         let mut answers = Vec::new();
+        let mut refused = None;
         while let Ok(Ok(reply)) = tokio::time::timeout_at(deadline, replies.recv_async()).await {
-            match decode_reply::<Resp>(&key, reply) {
+            match decode_reply::<Resp>(&key, reply, auth.as_ref()) {
                 Outcome::Answer(answer) => {
                     let settled = enough(&answer);
                     answers.push(answer);
@@ -132,10 +176,43 @@ impl ZenohClient {
                         break;
                     }
                 }
+                Outcome::Unverified(e) => {
+                    tracing::debug!(key, error = ?e, "ignoring a zenoh reply without a valid MAC (not the server, or a server without this token)");
+                    if let Some(e) = e.filter(|e| e.code() == Some(code::UNAUTHENTICATED)) {
+                        refused.get_or_insert(e);
+                    }
+                }
                 Outcome::TimedOut => break,
             }
         }
+        if answers.is_empty()
+            && let Some(ClientError::Status { code, message }) = refused
+        {
+            let message = format!("{message} (unsigned reply: the server could not authenticate this client's token)");
+            answers.push(Err(ClientError::Status { code, message }));
+        }
         Ok(Gathered { key, timeout: self.timeout, answers })
+    }
+
+    /// The attachment of a query to `key` with `payload`, when this client has a token.
+    #[cfg(feature = "tls")]
+    fn sign(&self, key: &str, payload: &[u8]) -> ClientResult<Option<Signed>> {
+        let Some(token) = &self.token else {
+            return Ok(None);
+        };
+        let nonce = grl_proto::auth::new_nonce().map_err(|e| ClientError::Transport(e.to_string()))?;
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX));
+        let attachment = grl_proto::auth::RequestAuth::sign(token, key, payload, nonce, now).encode();
+        Ok(Some(Signed { token: Arc::clone(token), nonce, attachment }))
+    }
+
+    /// Without the `tls` feature a client has no token (see [`ZenohClient::with_token`]).
+    #[cfg(not(feature = "tls"))]
+    #[allow(clippy::unused_self, clippy::unnecessary_wraps)]
+    fn sign(&self, _key: &str, _payload: &[u8]) -> ClientResult<Option<Signed>> {
+        Ok(None)
     }
 
     /// A per-session call or `echo`: the first useful answer (see [`Gathered::choose`]).
@@ -206,18 +283,68 @@ fn is_not_found<T>(answer: &ClientResult<T>) -> bool {
 enum Outcome<T> {
     /// A server's answer: the response, its error, or a reply that cannot be decoded.
     Answer(ClientResult<T>),
+    /// A reply whose MAC does not verify (ignored); its error, if it was an error reply.
+    Unverified(Option<ClientError>),
     /// Zenoh's own timeout marker.
     TimedOut,
 }
 
-fn decode_reply<Resp: Message + Default>(key: &str, reply: Reply) -> Outcome<Resp> {
+/// The token and nonce of a signed query, to verify its replies with.
+struct Signed {
+    #[cfg_attr(not(feature = "tls"), allow(dead_code))]
+    token: Arc<str>,
+    #[cfg_attr(not(feature = "tls"), allow(dead_code))]
+    nonce: [u8; 16],
+    attachment: String,
+}
+
+/// Whether a reply (`ok` or error, `body`, the MAC it carries) is signed for `signed`'s query.
+#[cfg(feature = "tls")]
+fn verified(signed: &Signed, ok: bool, key: &str, body: &[u8], mac: Option<&[u8]>) -> bool {
+    mac.is_some_and(|mac| grl_proto::auth::verify_reply(&signed.token, ok, &signed.nonce, key, body, mac))
+}
+
+#[cfg(not(feature = "tls"))]
+fn verified(_: &Signed, _: bool, _: &str, _: &[u8], _: Option<&[u8]>) -> bool {
+    false
+}
+
+fn decode_reply<Resp: Message + Default>(key: &str, reply: Reply, signed: Option<&Signed>) -> Outcome<Resp> {
     match reply.into_result() {
-        Ok(sample) => Outcome::Answer(
-            Resp::decode(&*sample.payload().to_bytes())
-                .map_err(|e| ClientError::Decode(format!("reply from {key}: {e}"))),
-        ),
+        Ok(sample) => {
+            let bytes = sample.payload().to_bytes();
+            if let Some(signed) = signed {
+                #[cfg(feature = "tls")]
+                let mac = sample.attachment().and_then(|a| grl_proto::auth::parse_reply_attachment(&a.to_bytes()));
+                #[cfg(not(feature = "tls"))]
+                let mac: Option<[u8; 32]> = None;
+                if !verified(signed, true, key, &bytes, mac.as_ref().map(|m| &m[..])) {
+                    return Outcome::Unverified(None);
+                }
+            }
+            Outcome::Answer(Resp::decode(&*bytes).map_err(|e| ClientError::Decode(format!("reply from {key}: {e}"))))
+        }
         Err(err) => {
-            let bytes = err.payload().to_bytes();
+            let mut bytes = err.payload().to_bytes();
+            if *err.encoding() == Encoding::APPLICATION_PROTOBUF
+                && let Some(signed) = signed
+            {
+                #[cfg(feature = "tls")]
+                let split = grl_proto::auth::split_error_mac(&bytes).map(|(b, m)| (b.to_vec(), m.to_vec()));
+                #[cfg(not(feature = "tls"))]
+                let split: Option<(Vec<u8>, Vec<u8>)> = None;
+                match split {
+                    Some((body, mac)) if verified(signed, false, key, &body, Some(&mac)) => {
+                        bytes = std::borrow::Cow::Owned(body);
+                    }
+                    _ => {
+                        let error = grl_proto::v1::Error::decode(&*bytes)
+                            .ok()
+                            .map(|e| ClientError::Status { code: e.code, message: e.message });
+                        return Outcome::Unverified(error);
+                    }
+                }
+            }
             if *err.encoding() != Encoding::APPLICATION_PROTOBUF {
                 // Zenoh's timeout reply is the string "Timeout"; anything else is not a G-RL server.
                 if bytes.as_ref() == b"Timeout" {
@@ -262,6 +389,17 @@ fn check_session_id(op: Op, id: &str) -> ClientResult<()> {
 /// # Errors
 /// [`ClientError::Transport`] for no endpoint or a malformed one (only `tcp/` is compiled in).
 pub fn client_config(endpoints: &[String]) -> ClientResult<zenoh::Config> {
+    client_config_with(endpoints, &ClientSecurity::default())
+}
+
+/// As [`client_config`], with `tls/` endpoints allowed when `security` has a CA (feature `tls`):
+/// zenoh's `transport/link/tls` settings get the CA (`root_ca_certificate`) and, for servers that
+/// require client certificates, the certificate and key; server names are verified.
+///
+/// # Errors
+/// As [`client_config`]; also a `tls/` endpoint without a CA, and TLS without the `tls` feature.
+pub fn client_config_with(endpoints: &[String], security: &ClientSecurity) -> ClientResult<zenoh::Config> {
+    security.check()?;
     if endpoints.is_empty() {
         return Err(ClientError::Transport("no zenoh endpoint given (e.g. tcp/127.0.0.1:7447)".into()));
     }
@@ -273,8 +411,13 @@ pub fn client_config(endpoints: &[String]) -> ClientResult<zenoh::Config> {
         }
         let ep = zenoh::config::EndPoint::from_str(endpoint)
             .map_err(|e| bad(format!("expected tcp/<host>:<port> ({e})")))?;
-        if ep.protocol().as_str() != "tcp" {
-            return Err(bad(format!("protocol '{}' is not compiled in; use tcp/<host>:<port>", ep.protocol())));
+        match ep.protocol().as_str() {
+            "tcp" => {}
+            "tls" if security.uses_tls() => {}
+            "tls" => return Err(bad("a tls/ endpoint needs the server's CA (--tls-ca)".into())),
+            other => {
+                return Err(bad(format!("protocol '{other}' is not compiled in; use tcp/<host>:<port> or tls/")));
+            }
         }
         let port = ep.address().as_str().rsplit_once(':').and_then(|(_, p)| p.parse::<u16>().ok());
         if !matches!(port, Some(p) if p != 0) {
@@ -290,7 +433,25 @@ pub fn client_config(endpoints: &[String]) -> ClientResult<zenoh::Config> {
         ("scouting/multicast/enabled", "false".to_string()),
         ("adminspace/enabled", "false".to_string()),
     ];
-    for (key, value) in settings {
+    let mut tls = Vec::new();
+    let path = |p: &std::path::Path| -> ClientResult<String> {
+        match p.to_str() {
+            Some(t) if !t.is_empty() && !t.chars().any(|c| c == '"' || c == '\\' || c.is_control()) => {
+                Ok(format!("\"{t}\""))
+            }
+            _ => Err(ClientError::Transport(format!("unusable TLS file path {}", p.display()))),
+        }
+    };
+    if let Some(ca) = &security.ca {
+        tls.push(("transport/link/tls/root_ca_certificate", path(ca)?));
+        tls.push(("transport/link/tls/verify_name_on_connect", "true".to_string()));
+    }
+    if let (Some(cert), Some(key)) = (&security.cert, &security.key) {
+        tls.push(("transport/link/tls/connect_certificate", path(cert)?));
+        tls.push(("transport/link/tls/connect_private_key", path(key)?));
+        tls.push(("transport/link/tls/enable_mtls", "true".to_string()));
+    }
+    for (key, value) in settings.into_iter().chain(tls) {
         config
             .insert_json5(key, &value)
             .map_err(|e| ClientError::Transport(format!("zenoh config {key} = {value}: {e}")))?;

@@ -33,6 +33,42 @@ pub struct ServerArgs {
     /// Act); every return is logged regardless.
     #[arg(long, default_value_t = grl_server::dashboard::DEFAULT_ACTIONS_PER_SECOND)]
     pub dashboard_actions_per_second: f64,
+    /// The CA of the remote server's certificate (PEM): connect with TLS (gRPC, or tls/ Zenoh
+    /// endpoints); see docs/security.md.
+    #[arg(long, value_name = "FILE")]
+    pub tls_ca: Option<PathBuf>,
+    /// A client certificate (PEM) for servers that require one (with --tls-key).
+    #[arg(long, value_name = "FILE", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of --tls-cert (PEM).
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// The token to authenticate with (prefer --token-file or the GRL_TOKEN variable: flags show
+    /// in `ps`).
+    #[arg(long, value_name = "TOKEN", conflicts_with = "token_file")]
+    pub token: Option<String>,
+    /// A file whose first line is the token (else GRL_TOKEN, else no token).
+    #[arg(long, value_name = "FILE")]
+    pub token_file: Option<PathBuf>,
+}
+
+impl ServerArgs {
+    /// The TLS and token settings of the flags (and `GRL_TOKEN`).
+    ///
+    /// # Errors
+    ///
+    /// An unreadable or empty token file, or a certificate without its CA.
+    pub fn security(&self) -> Result<grl_client::security::ClientSecurity> {
+        let security = grl_client::security::ClientSecurity {
+            ca: self.tls_ca.clone(),
+            cert: self.tls_cert.clone(),
+            key: self.tls_key.clone(),
+            domain: None,
+            token: grl_client::security::resolve_token(self.token.as_deref(), self.token_file.as_deref())?,
+        };
+        security.check()?;
+        Ok(security)
+    }
 }
 
 /// `grl-client run`: one task, method and learner, over one or more seeds.
@@ -130,11 +166,16 @@ macro_rules! with_client {
     ($server:expr, |$client:ident| $body:expr) => {{
         let server: &ServerArgs = $server;
         if let Some(addr) = &server.grpc {
-            let $client = Arc::new(GrpcClient::connect(addr).await.with_context(|| format!("connecting to {addr}"))?);
+            let security = server.security()?;
+            let $client = Arc::new(
+                GrpcClient::connect_with(addr, &security).await.with_context(|| format!("connecting to {addr}"))?,
+            );
             $body.await
         } else if let Some(ep) = &server.zenoh {
             let $client = Arc::new(
-                ZenohClient::connect(std::slice::from_ref(ep)).await.with_context(|| format!("connecting to {ep}"))?,
+                ZenohClient::connect_with(std::slice::from_ref(ep), &server.security()?)
+                    .await
+                    .with_context(|| format!("connecting to {ep}"))?,
             );
             $body.await
         } else {

@@ -10,6 +10,8 @@ use crate::v1::StatusCode;
 pub const INVALID_ARGUMENT: u32 = StatusCode::InvalidArgument as u32;
 /// No such session or episode.
 pub const NOT_FOUND: u32 = StatusCode::NotFound as u32;
+/// The caller's role may not call this RPC (authentication is on; see docs/security.md).
+pub const PERMISSION_DENIED: u32 = StatusCode::PermissionDenied as u32;
 /// A size or count limit was reached (message size, number of sessions).
 pub const RESOURCE_EXHAUSTED: u32 = StatusCode::ResourceExhausted as u32;
 /// Valid, but not in the current state (e.g. a step out of order).
@@ -18,6 +20,8 @@ pub const FAILED_PRECONDITION: u32 = StatusCode::FailedPrecondition as u32;
 pub const INTERNAL: u32 = StatusCode::Internal as u32;
 /// Try again later (every candidate of the generation is in flight).
 pub const UNAVAILABLE: u32 = StatusCode::Unavailable as u32;
+/// No token, an unknown token, or (Zenoh) a request MAC that does not verify.
+pub const UNAUTHENTICATED: u32 = StatusCode::Unauthenticated as u32;
 
 /// The gRPC name of a status number (`"INVALID_ARGUMENT"`), `None` for numbers the server does
 /// not use.
@@ -41,6 +45,8 @@ mod tests {
             (FAILED_PRECONDITION, 9, "FAILED_PRECONDITION"),
             (INTERNAL, 13, "INTERNAL"),
             (UNAVAILABLE, 14, "UNAVAILABLE"),
+            (PERMISSION_DENIED, 7, "PERMISSION_DENIED"),
+            (UNAUTHENTICATED, 16, "UNAUTHENTICATED"),
         ];
         for (ours, number, text) in grpc {
             assert_eq!(ours, number);

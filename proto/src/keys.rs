@@ -43,6 +43,14 @@ macro_rules! define_ops {
                 }
             }
 
+            /// The gRPC method name, e.g. `ReportReturn` (the path is `/grl.v1.GrlService/<name>`).
+            #[must_use]
+            pub fn grpc_name(self) -> &'static str {
+                match self {
+                    $(Op::$op => stringify!($op),)*
+                }
+            }
+
             /// Whether the call may wait for the disk, so a transport runs it on a blocking thread.
             #[must_use]
             pub fn is_blocking(self) -> bool {

@@ -28,6 +28,8 @@ pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "
 /// The protobuf runtime the generated types are built on (so that users need not name a version).
 pub use prost;
 
+#[cfg(feature = "auth")]
+pub mod auth;
 pub mod code;
 #[cfg(feature = "manifold")]
 pub mod convert;

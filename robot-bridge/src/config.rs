@@ -159,6 +159,19 @@ pub struct ServerSection {
     pub session_id: String,
     /// Longest wait for one call (s).
     pub call_timeout_s: f64,
+    /// The CA of the server's certificate (PEM): set, gRPC uses TLS and Zenoh may use `tls/`
+    /// endpoints (docs/security.md).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_ca: Option<PathBuf>,
+    /// A client certificate (PEM) for servers that require one, with `tls_key`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of `tls_cert` (PEM).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_key: Option<PathBuf>,
+    /// A file whose first line is the token (`--token`, `--token-file` and `GRL_TOKEN` also work).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub token_file: Option<PathBuf>,
 }
 
 impl Default for ServerSection {
@@ -169,7 +182,37 @@ impl Default for ServerSection {
             zenoh: vec!["tcp/127.0.0.1:7447".into()],
             session_id: String::new(),
             call_timeout_s: 5.0,
+            tls_ca: None,
+            tls_cert: None,
+            tls_key: None,
+            token_file: None,
         }
+    }
+}
+
+impl ServerSection {
+    /// The client's TLS and token settings: these keys, with `token` (the `--token` flag) and
+    /// `token_file` (the `--token-file` flag) taking precedence over `token_file` here, then
+    /// `GRL_TOKEN`.
+    ///
+    /// # Errors
+    ///
+    /// An unreadable or empty token file, or a certificate without its key.
+    pub fn security(
+        &self,
+        token: Option<&str>,
+        token_file: Option<&Path>,
+    ) -> Result<grl_client::security::ClientSecurity, grl_client::ClientError> {
+        let token_file = token_file.or(self.token_file.as_deref());
+        let security = grl_client::security::ClientSecurity {
+            ca: self.tls_ca.clone(),
+            cert: self.tls_cert.clone(),
+            key: self.tls_key.clone(),
+            domain: None,
+            token: grl_client::security::resolve_token(token, token_file)?,
+        };
+        security.check()?;
+        Ok(security)
     }
 }
 

@@ -3,6 +3,9 @@
 //! `grl-client` (experiments) and the tests start servers only through this module.
 //!
 //! Start-up order (each step fails with a typed [`AppError`] before the next begins):
+//! 0. security: refuse non-loopback listening without TLS and tokens unless `insecure`
+//!    ([`AppError::Exposed`], before anything is bound), load the token file and the gRPC TLS
+//!    files (docs/security.md);
 //! 1. bind the gRPC listener — a port in use is reported before anything is created on disk;
 //! 2. create the checkpoint directory (warn if a checkpoint exists and is not being resumed);
 //! 3. start the MCAP recorder and the dashboard;
@@ -82,6 +85,13 @@ pub enum AppError {
     /// The gRPC transport failed while serving.
     #[error("gRPC: {0}")]
     Grpc(#[from] grpc::GrpcError),
+    /// A listen address is reachable from other machines without TLS and tokens, and
+    /// `insecure` is off (checked before anything is bound).
+    #[error("refusing to start: {0}")]
+    Exposed(crate::config::SettingError),
+    /// The token file is unusable.
+    #[error("authentication: {0}")]
+    Auth(#[from] crate::auth::AuthError),
     /// A transport stopped although no shutdown was asked for.
     #[error("a transport stopped unexpectedly")]
     TransportStopped,
@@ -186,6 +196,7 @@ fn create_dir(dir: &Path, what: &'static str) -> Result<(), AppError> {
 /// running (the recorder is finished, listeners are closed).
 pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
     let ServerOptions { config, resume, dashboard, checkpoints } = options;
+    let security = security(&config)?;
     let grpc_listener = if config.grpc.enabled {
         let addr = config.grpc.listen;
         Some(tokio::net::TcpListener::bind(addr).await.map_err(|source| AppError::Bind { addr, source })?)
@@ -229,9 +240,8 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
         },
     };
 
-    match assemble(&config, resume.as_deref(), grpc_listener, checkpoint_path, recorder.clone(), dashboard.clone())
-        .await
-    {
+    let listeners = Listeners { grpc: grpc_listener, security };
+    match assemble(&config, resume.as_deref(), listeners, checkpoint_path, recorder.clone(), dashboard.clone()).await {
         Ok(server) => Ok(server),
         Err(e) => {
             if let Some(d) = dashboard {
@@ -243,6 +253,37 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
     }
 }
 
+/// The transports' listener and security settings, made before anything else starts.
+struct Listeners {
+    grpc: Option<tokio::net::TcpListener>,
+    security: grpc::GrpcSecurity,
+}
+
+/// Step 0 of the start-up: the exposure check, the token file, the gRPC TLS files.
+fn security(config: &ServerConfig) -> Result<grpc::GrpcSecurity, AppError> {
+    config.check_exposure().map_err(AppError::Exposed)?;
+    let exposed = config.exposed_endpoints();
+    for (endpoint, missing) in exposed.iter().filter(|(_, missing)| !missing.is_empty()) {
+        tracing::warn!(
+            "INSECURE: {endpoint} is reachable from other machines without {missing} (insecure = true): \
+             anyone who reaches it can read, change and close every session"
+        );
+    }
+    let tokens = match &config.auth.tokens {
+        Some(path) => {
+            let store = crate::auth::TokenStore::load(path)?;
+            tracing::info!(file = %path.display(), identities = store.identities().len(), "token authentication on");
+            Some(Arc::new(store))
+        }
+        None => None,
+    };
+    let tls = match &config.grpc.tls {
+        Some(tls) if config.grpc.enabled => Some(grpc::load_tls(tls)?),
+        _ => None,
+    };
+    Ok(grpc::GrpcSecurity { tls, tokens })
+}
+
 async fn finish_recorder(recorder: Option<Recorder>) {
     if let Some(r) = recorder {
         let _ = tokio::task::spawn_blocking(move || r.finish()).await;
@@ -252,7 +293,7 @@ async fn finish_recorder(recorder: Option<Recorder>) {
 async fn assemble(
     config: &ServerConfig,
     resume: Option<&Path>,
-    grpc_listener: Option<tokio::net::TcpListener>,
+    listeners: Listeners,
     checkpoint_path: Option<PathBuf>,
     recorder: Option<Recorder>,
     dashboard: Option<Dashboard>,
@@ -304,7 +345,8 @@ async fn assemble(
     }
     #[cfg(feature = "zenoh")]
     if config.zenoh.enabled {
-        let zenoh_server = zenoh::start(Arc::clone(&service), &config.zenoh).await?;
+        let tokens = listeners.security.tokens.clone();
+        let zenoh_server = zenoh::start_with_auth(Arc::clone(&service), &config.zenoh, tokens).await?;
         zenoh_locators = zenoh_server.locators().to_vec();
         let stop = stopped();
         transports.spawn(async move {
@@ -313,11 +355,12 @@ async fn assemble(
         });
     }
     let mut grpc_addr = None;
-    if let Some(listener) = grpc_listener {
+    if let Some(listener) = listeners.grpc {
         grpc_addr = listener.local_addr().ok();
         let (service, max, stop) = (Arc::clone(&service), config.grpc.max_message_bytes, stopped());
+        let security = listeners.security;
         transports.spawn(async move {
-            grpc::serve_with_listener(service, listener, max, stop).await.map_err(AppError::from)
+            grpc::serve_secured(service, listener, max, security, stop).await.map_err(AppError::from)
         });
     }
 

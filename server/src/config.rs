@@ -3,11 +3,16 @@
 //!
 //! ```toml
 //! log = "info"
+//! insecure = false                   # true: allow non-loopback listening without TLS + tokens
 //!
 //! [grpc]
 //! enabled = true
 //! listen = "127.0.0.1:50051"
 //! max_message_bytes = 4194304
+//! # [grpc.tls]                       # TLS (docs/security.md); absent = plaintext
+//! # cert = "certs/server.pem"
+//! # key = "certs/server.key"
+//! # client_ca = "certs/ca.pem"       # mutual TLS: client certificates signed by this CA required
 //!
 //! [zenoh]
 //! enabled = true
@@ -16,6 +21,14 @@
 //! connect = []
 //! multicast_scouting = false
 //! max_message_bytes = 4194304
+//! # [zenoh.tls]                      # for tls/ endpoints (docs/security.md)
+//! # cert = "certs/server.pem"
+//! # key = "certs/server.key"
+//! # root_ca = "certs/ca.pem"         # the CA peers' certificates are checked against
+//! # client_auth = false              # true: peers must present a certificate (mutual TLS)
+//!
+//! [auth]                             # token authentication (docs/security.md)
+//! # tokens = "tokens.toml"           # absent = no authentication
 //!
 //! [recording]
 //! enabled = true
@@ -60,6 +73,11 @@ pub struct ServerConfig {
     pub sessions: SessionsConfig,
     /// The live Rerun dashboard.
     pub dashboard: DashboardConfig,
+    /// Token authentication.
+    pub auth: AuthConfig,
+    /// Allow listening on a non-loopback address without TLS and tokens (a loud warning is
+    /// logged); off, such a configuration is refused ([`SettingError::Exposed`]).
+    pub insecure: bool,
     /// The log filter, in `RUST_LOG` syntax (`info`, `grl_server=debug,warn`, …); `RUST_LOG`
     /// overrides it.
     pub log: String,
@@ -73,6 +91,8 @@ impl Default for ServerConfig {
             recording: RecordingConfig::default(),
             sessions: SessionsConfig::default(),
             dashboard: DashboardConfig::default(),
+            auth: AuthConfig::default(),
+            insecure: false,
             log: "info".to_string(),
         }
     }
@@ -88,6 +108,30 @@ pub struct GrpcConfig {
     pub listen: SocketAddr,
     /// Largest request or response, in bytes; a larger request fails with `RESOURCE_EXHAUSTED`.
     pub max_message_bytes: usize,
+    /// TLS (`[grpc.tls]`); absent, gRPC is plaintext.
+    pub tls: Option<GrpcTlsConfig>,
+}
+
+/// `[grpc.tls]`: the server's certificate and key, and optionally the CA of client certificates.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GrpcTlsConfig {
+    /// The server's certificate chain (PEM).
+    pub cert: PathBuf,
+    /// The server's private key (PEM).
+    pub key: PathBuf,
+    /// Mutual TLS: clients must present a certificate signed by this CA (PEM). Absent, no client
+    /// certificate is asked for.
+    pub client_ca: Option<PathBuf>,
+}
+
+/// `[auth]`: token authentication with roles ([`crate::auth`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AuthConfig {
+    /// The token file (TOML `[[token]]` entries: `name`, `role`, `token`); absent, no
+    /// authentication (every caller may call every RPC).
+    pub tokens: Option<PathBuf>,
 }
 
 impl Default for GrpcConfig {
@@ -96,6 +140,7 @@ impl Default for GrpcConfig {
             enabled: true,
             listen: SocketAddr::from(([127, 0, 0, 1], 50051)),
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+            tls: None,
         }
     }
 }
@@ -235,6 +280,18 @@ pub enum SettingError {
     /// The `[dashboard]` section names an unusable sink or rate.
     #[error("[dashboard] {0}")]
     Dashboard(#[from] crate::dashboard::DashboardError),
+    /// A transport listens beyond this machine without TLS or authentication, and `insecure`
+    /// is off.
+    #[error(
+        "{endpoint} is reachable from other machines but has no {missing}; configure them \
+         (docs/security.md), listen on loopback, or accept the risk with insecure = true (--insecure)"
+    )]
+    Exposed {
+        /// The transport and address, e.g. `gRPC 0.0.0.0:50051`.
+        endpoint: String,
+        /// What is missing, e.g. `TLS ([grpc.tls]) and token authentication ([auth] tokens)`.
+        missing: String,
+    },
 }
 
 fn zero_or_nothing(zero_is_off: &bool) -> &'static str {
@@ -334,6 +391,7 @@ impl ServerConfig {
         if self.recording.flush_interval_ms == 0 {
             return Err(SettingError::Zero { key: "recording.flush_interval_ms" });
         }
+        self.check_exposure()?;
         let sink = self.dashboard.resolve()?;
         #[cfg(not(feature = "dashboard"))]
         if sink != crate::dashboard::DashboardSink::Off {
@@ -342,6 +400,57 @@ impl ServerConfig {
         #[cfg(feature = "dashboard")]
         let _ = sink;
         Ok(())
+    }
+
+    /// The enabled listening endpoints that are not loopback addresses, with what each lacks
+    /// (`""` when it has TLS and the server has tokens), e.g. `("gRPC 0.0.0.0:50051", "TLS …")`.
+    #[must_use]
+    pub fn exposed_endpoints(&self) -> Vec<(String, String)> {
+        let tokens = self.auth.tokens.is_some();
+        let missing = |tls: bool, tls_key: &str| -> String {
+            let mut parts = Vec::new();
+            if !tls {
+                parts.push(format!("TLS ({tls_key})"));
+            }
+            if !tokens {
+                parts.push("token authentication ([auth] tokens)".to_string());
+            }
+            parts.join(" and ")
+        };
+        let mut exposed = Vec::new();
+        if self.grpc.enabled && !self.grpc.listen.ip().is_loopback() {
+            exposed.push((format!("gRPC {}", self.grpc.listen), missing(self.grpc.tls.is_some(), "[grpc.tls]")));
+        }
+        if self.zenoh.enabled && self.zenoh.mode != "client" {
+            for endpoint in &self.zenoh.listen {
+                // `PROTO/HOST:PORT` (an optional `#…` suffix holds link options).
+                let addr = endpoint.split('#').next().unwrap_or_default();
+                let (protocol, host_port) = addr.split_once('/').unwrap_or(("", addr));
+                let host = host_port.rsplit_once(':').map_or(host_port, |(h, _)| h);
+                let host = host.trim_start_matches('[').trim_end_matches(']');
+                let loopback = host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback());
+                if !loopback {
+                    let tls = protocol == "tls" && self.zenoh.tls.is_some();
+                    exposed.push((format!("Zenoh {endpoint}"), missing(tls, "a tls/ endpoint and [zenoh.tls]")));
+                }
+            }
+        }
+        exposed
+    }
+
+    /// Refuses listening beyond loopback without TLS and tokens unless `insecure` is set.
+    ///
+    /// # Errors
+    ///
+    /// [`SettingError::Exposed`] for the first such endpoint.
+    pub fn check_exposure(&self) -> Result<(), SettingError> {
+        if self.insecure {
+            return Ok(());
+        }
+        match self.exposed_endpoints().into_iter().find(|(_, missing)| !missing.is_empty()) {
+            Some((endpoint, missing)) => Err(SettingError::Exposed { endpoint, missing }),
+            None => Ok(()),
+        }
     }
 
     /// Where checkpoints go: `sessions.checkpoint_path`, else `<recording.dir>/checkpoint.json`.
@@ -481,6 +590,53 @@ checkpoint_on_generation = false
     }
 
     #[test]
+    fn non_loopback_listening_needs_tls_and_tokens_or_insecure() {
+        let mut c = ServerConfig::default();
+        c.grpc.listen = "198.18.0.1:50051".parse().unwrap();
+        c.zenoh.listen = vec!["tcp/0.0.0.0:7447".into(), "tcp/127.0.0.1:7448".into(), "tcp/[::1]:7449".into()];
+        let exposed: Vec<String> = c.exposed_endpoints().into_iter().map(|(e, _)| e).collect();
+        assert_eq!(exposed, vec!["gRPC 198.18.0.1:50051".to_string(), "Zenoh tcp/0.0.0.0:7447".into()]);
+        let e = c.check_exposure().unwrap_err().to_string();
+        assert!(
+            e.contains("gRPC 198.18.0.1:50051") && e.contains("TLS ([grpc.tls])") && e.contains("[auth] tokens"),
+            "{e}"
+        );
+        c.grpc.tls = Some(GrpcTlsConfig { cert: "s.pem".into(), key: "s.key".into(), client_ca: None });
+        c.auth.tokens = Some("tokens.toml".into());
+        let e = c.check_exposure().unwrap_err().to_string();
+        assert!(e.contains("Zenoh tcp/0.0.0.0:7447") && !e.contains("[auth] tokens"), "{e}");
+        c.zenoh.listen = vec!["tls/0.0.0.0:7447".into()];
+        c.zenoh.tls = Some(crate::transport::ZenohTlsSettings {
+            cert: Some("s.pem".into()),
+            key: Some("s.key".into()),
+            root_ca: Some("ca.pem".into()),
+            client_auth: false,
+        });
+        assert!(c.check_exposure().is_ok());
+        c.auth.tokens = None;
+        assert!(c.check_exposure().is_err());
+        c.insecure = true;
+        assert!(c.check_exposure().is_ok(), "insecure accepts the risk");
+        let mut off = ServerConfig::default();
+        off.grpc.enabled = false;
+        off.zenoh.enabled = false;
+        off.grpc.listen = "0.0.0.0:1".parse().unwrap();
+        assert!(off.exposed_endpoints().is_empty(), "disabled transports expose nothing");
+    }
+
+    #[test]
+    fn security_tables_parse() {
+        let c = ServerConfig::parse(
+            "insecure = true\n[grpc.tls]\ncert = \"s.pem\"\nkey = \"s.key\"\nclient_ca = \"ca.pem\"\n[auth]\ntokens = \"t.toml\"\n",
+        )
+        .unwrap();
+        assert!(c.insecure);
+        let tls = c.grpc.tls.unwrap();
+        assert_eq!((tls.cert, tls.client_ca), (PathBuf::from("s.pem"), Some(PathBuf::from("ca.pem"))));
+        assert_eq!(c.auth.tokens, Some(PathBuf::from("t.toml")));
+    }
+
+    #[test]
     fn load_names_the_file_and_line() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("grl.toml");
@@ -506,6 +662,9 @@ checkpoint_on_generation = false
             ("[sessions]\ncheckpoint_interval_secs = 1e-12\n", "checkpoint_interval_secs"),
             ("[grpc]\nmax_message_bytes = 0\n", "grpc.max_message_bytes"),
             ("[grpc]\nlisten = \"localhost\"\n", "listen"),
+            ("[grpc]\nlisten = \"198.18.0.1:50051\"\n", "gRPC 198.18.0.1:50051 is reachable"),
+            ("[grpc.tls]\ncert = \"c\"\n", "key"),
+            ("[auth]\ntoken = \"t\"\n", "token"),
         ] {
             let shown = ServerConfig::parse(text).unwrap_err().to_string();
             assert!(shown.contains(needle), "{text:?} -> {shown}");

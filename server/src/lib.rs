@@ -17,6 +17,8 @@
 #![deny(missing_docs)]
 
 pub mod app;
+pub mod auth;
+pub mod certs;
 pub mod config;
 pub mod convert;
 pub mod dashboard;

@@ -13,6 +13,8 @@ pub enum Code {
     InvalidArgument,
     /// 5: no such session or episode.
     NotFound,
+    /// 7: the caller's role may not call this RPC (authentication is on).
+    PermissionDenied,
     /// 8: a limit was reached (message size, number of sessions).
     ResourceExhausted,
     /// 9: the request is valid but not now (e.g. a step out of order).
@@ -21,6 +23,8 @@ pub enum Code {
     Internal,
     /// 14: try again later (every candidate of the generation is in flight).
     Unavailable,
+    /// 16: authentication is on and the call has no token or an unknown one.
+    Unauthenticated,
 }
 
 impl Code {
@@ -35,6 +39,8 @@ impl Code {
             Code::FailedPrecondition => code::FAILED_PRECONDITION,
             Code::Internal => code::INTERNAL,
             Code::Unavailable => code::UNAVAILABLE,
+            Code::PermissionDenied => code::PERMISSION_DENIED,
+            Code::Unauthenticated => code::UNAUTHENTICATED,
         }
     }
 
@@ -48,6 +54,8 @@ impl Code {
             code::RESOURCE_EXHAUSTED => Code::ResourceExhausted,
             code::FAILED_PRECONDITION => Code::FailedPrecondition,
             code::UNAVAILABLE => Code::Unavailable,
+            code::PERMISSION_DENIED => Code::PermissionDenied,
+            code::UNAUTHENTICATED => Code::Unauthenticated,
             _ => Code::Internal,
         }
     }

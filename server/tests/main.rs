@@ -11,6 +11,7 @@
 //! - `parameterization`
 //! - `policy`
 //! - `record`
+//! - `security`: TLS, tokens and roles on both transports
 //! - `transports`
 //! - `zenoh`
 //! - `support`: what the engine and transport tests share
@@ -24,6 +25,7 @@ mod learners;
 mod parameterization;
 mod policy;
 mod record;
+mod security;
 mod transports;
 mod zenoh;
 

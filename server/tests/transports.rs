@@ -175,7 +175,8 @@ async fn expired_episode_is_reissued<C: GrlClient + 'static>(c: Arc<C>) {
     assert_eq!(stale.code(), Some(code::NOT_FOUND), "{stale}");
 }
 
-fn expect_status(r: Result<impl std::fmt::Debug, ClientError>, want: u32, needle: &str) {
+/// Asserts that `r` is the server status `want` with a message containing `needle`.
+pub fn expect_status(r: Result<impl std::fmt::Debug, ClientError>, want: u32, needle: &str) {
     match r {
         Err(ClientError::Status { code, message }) => {
             assert_eq!(code, want, "{message}");

@@ -92,7 +92,7 @@ def run_one(job: dict) -> list[dict]:
     from grl_client import connect, wrapper
 
     torch.set_num_threads(1)
-    client = connect(job["server"])
+    client = connect(job["server"], **job["security"])
     param = job["method"]
     env = wrapper.GrlActionWrapper(make_env(job["env"], job["n_vectors"], job["spread"]), client, param, seed=job["seed"], session_name=f"wahba-{job['env']} {job['algo']} {param} seed {job['seed']}")
     ev = wrapper.GrlActionWrapper(make_env(job["env"], job["n_vectors"], job["spread"]), client, param, session_name=f"eval wahba-{job['env']} {job['algo']} {param} seed {job['seed']}")
@@ -126,6 +126,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("results-sb3"))
     ap.add_argument("--server", help="grpc://HOST:PORT or zenoh://tcp/HOST:PORT (default: start a local grl-server)")
+    ap.add_argument("--tls-ca", help="the remote server's CA (PEM): connect with TLS (docs/security.md)")
+    ap.add_argument("--token-file", help="a file whose first line is the token (else $GRL_TOKEN)")
     ap.add_argument("--envs", nargs="+", default=["quat", "spd"], choices=["quat", "spd"])
     ap.add_argument("--algos", nargs="+", default=["sac", "ppo"], choices=["sac", "ppo"])
     ap.add_argument("--methods", nargs="+", help="subset of grl gpp bpp cholesky")
@@ -139,6 +141,9 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=1)
     args = ap.parse_args(argv)
     spread = None if args.spread < 0 else args.spread
+    from grl_client.auth import resolve_token
+
+    security = {"tls_ca": args.tls_ca, "token": resolve_token(None, args.token_file)}
 
     from grl_client.server import LocalServer
 
@@ -155,7 +160,7 @@ def main(argv=None) -> int:
                 continue
             for seed in args.seeds:
                 steps = args.sac_steps if algo == "sac" else args.ppo_steps
-                jobs.append(dict(env=env_kind, algo=algo, method=method, seed=seed, steps=steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes, n_vectors=args.n_vectors, spread=spread, server=url))
+                jobs.append(dict(env=env_kind, algo=algo, method=method, seed=seed, steps=steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes, n_vectors=args.n_vectors, spread=spread, server=url, security=security))
     t0 = time.perf_counter()
     try:
         if args.jobs > 1:

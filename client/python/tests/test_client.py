@@ -202,7 +202,7 @@ def test_every_proto_status_code_has_its_exception_class():
 
     codes = {v.number: v.name for v in grl_pb2.DESCRIPTOR.enum_types_by_name["StatusCode"].values}
     assert codes.pop(0) == "STATUS_CODE_OK"
-    assert sorted(codes) == [3, 5, 8, 9, 13, 14]
+    assert sorted(codes) == [3, 5, 7, 8, 9, 13, 14, 16]
     for number, name in codes.items():
         err = errors.status_error(number, "why")
         assert type(err) is not errors.StatusError and err.CODE == number, name

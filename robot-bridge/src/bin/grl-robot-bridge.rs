@@ -42,6 +42,15 @@ struct Args {
     /// Print the configuration (the defaults, or --config's) as TOML and exit.
     #[arg(long)]
     print_config: bool,
+    /// The CA of the server's certificate (PEM): connect with TLS (overrides server.tls_ca).
+    #[arg(long, value_name = "FILE")]
+    tls_ca: Option<PathBuf>,
+    /// The token to authenticate with (prefer --token-file or GRL_TOKEN: flags show in `ps`).
+    #[arg(long, value_name = "TOKEN", conflicts_with = "token_file")]
+    token: Option<String>,
+    /// A file whose first line is the token (overrides server.token_file; else GRL_TOKEN).
+    #[arg(long, value_name = "FILE")]
+    token_file: Option<PathBuf>,
 }
 
 fn load(args: &Args) -> anyhow::Result<BridgeConfig> {
@@ -51,6 +60,9 @@ fn load(args: &Args) -> anyhow::Result<BridgeConfig> {
     };
     if let Some(s) = &args.session {
         config.server.session_id.clone_from(s);
+    }
+    if let Some(ca) = &args.tls_ca {
+        config.server.tls_ca = Some(ca.clone());
     }
     config.validate()?;
     Ok(config)
@@ -83,15 +95,18 @@ async fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     let timeout = Duration::from_secs_f64(config.server.call_timeout_s);
+    let security = config.server.security(args.token.as_deref(), args.token_file.as_deref())?;
     match config.server.transport {
         Transport::Grpc => {
-            let client = grl_client::grpc::GrpcClient::connect(&config.server.grpc)
+            let client = grl_client::grpc::GrpcClient::connect_with(&config.server.grpc, &security)
                 .await
                 .with_context(|| format!("connecting to the server at {}", config.server.grpc))?;
             with_client(client, config, &args).await
         }
         Transport::Zenoh => {
-            let client = grl_client::zenoh::ZenohClient::connect(&config.server.zenoh).await?.with_timeout(timeout);
+            let client = grl_client::zenoh::ZenohClient::connect_with(&config.server.zenoh, &security)
+                .await?
+                .with_timeout(timeout);
             with_client(client, config, &args).await
         }
     }
@@ -115,7 +130,9 @@ async fn with_client<C: GrlClient>(client: C, config: BridgeConfig, args: &Args)
         }
         return Ok(());
     }
-    let zenoh = zenoh::open(grl_client::zenoh::client_config(&config.camera.zenoh)?)
+    // The camera's endpoints may be tls/ too (the token is not used there).
+    let security = config.server.security(args.token.as_deref(), args.token_file.as_deref())?;
+    let zenoh = zenoh::open(grl_client::zenoh::client_config_with(&config.camera.zenoh, &security)?)
         .await
         .map_err(|e| anyhow::anyhow!("zenoh for the camera at {:?}: {e}", config.camera.zenoh))?;
     let camera = Camera::subscribe(&zenoh, &config.camera_key()).await?;

@@ -34,6 +34,12 @@ in Foxglove or with Python's mcap reader). Checkpoints of all sessions go to --c
 (default <record dir>/checkpoint.json) every --checkpoint-interval seconds, after each
 learner generation, and on shutdown; --resume FILE continues the sessions of a checkpoint.
 
+Security (docs/security.md): TLS for gRPC ([grpc.tls] cert/key/client_ca) and Zenoh (tls/
+endpoints and [zenoh.tls]), token authentication with roles worker/admin ([auth] tokens or
+--tokens FILE). A non-loopback listen address without TLS and tokens is refused unless
+--insecure. `grl-server certs --out DIR` makes a CA, a server and a client certificate;
+`grl-server token` prints a fresh random token.
+
 Settings come from --config FILE (TOML, every key optional) and the flags below, which
 override it. Each listening endpoint is printed to stdout as
 `grl-server: gRPC listening on ADDR` / `grl-server: zenoh listening on ENDPOINT`; logs go to
@@ -55,8 +61,12 @@ and second (default 60, 0 = every Act), so a fast run does not spend its CPU on 
 
 /// Command line; every flag overrides the config file.
 #[derive(Debug, Parser)]
-#[command(name = "grl-server", version, about = ABOUT, long_about = LONG_ABOUT)]
+#[command(name = "grl-server", version, about = ABOUT, long_about = LONG_ABOUT, args_conflicts_with_subcommands = true)]
 struct Cli {
+    /// A tool instead of the server.
+    #[command(subcommand)]
+    command: Option<Command>,
+
     /// TOML config file (keys: log, [grpc], [zenoh], [recording], [sessions], [dashboard]).
     #[arg(long, short = 'c', value_name = "FILE", env = "GRL_SERVER_CONFIG")]
     config: Option<PathBuf>,
@@ -119,9 +129,73 @@ struct Cli {
     #[arg(long, value_name = "RATE")]
     dashboard_actions_per_second: Option<f64>,
 
+    /// Token file for authentication (config `[auth] tokens`; TOML `[[token]]` entries with
+    /// name, role = worker|admin, token; must not be readable by other users).
+    #[arg(long, value_name = "FILE")]
+    tokens: Option<PathBuf>,
+
+    /// Allow non-loopback listen addresses without TLS and tokens (config `insecure`); a loud
+    /// warning is logged.
+    #[arg(long)]
+    insecure: bool,
+
     /// Log filter, e.g. info, debug, grl_server=debug,warn (default: RUST_LOG, else the config's `log`).
     #[arg(long, value_name = "LEVEL")]
     log: Option<String>,
+}
+
+/// Tools of the `grl-server` binary.
+#[derive(Debug, clap::Subcommand)]
+enum Command {
+    /// Writes a CA (ca.pem, ca.key), a server certificate (server.pem, server.key) for --host
+    /// names and a client certificate (client.pem, client.key) to DIR; keys get mode 0600 and
+    /// existing files are never overwritten.
+    Certs {
+        /// The output directory (created if missing).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// A DNS name or IP address the server is reached at (repeatable; default localhost,
+        /// 127.0.0.1 and ::1).
+        #[arg(long = "host", value_name = "NAME")]
+        hosts: Vec<String>,
+    },
+    /// Prints a fresh random token (64 hex digits) for a `[[token]]` entry of the token file.
+    Token,
+}
+
+/// Runs a subcommand; its exit code.
+fn run_command(command: &Command) -> ExitCode {
+    match command {
+        Command::Certs { out, hosts } => {
+            let hosts: Vec<String> = if hosts.is_empty() {
+                grl_server::certs::DEFAULT_HOSTS.iter().map(|h| (*h).to_string()).collect()
+            } else {
+                hosts.clone()
+            };
+            match grl_server::certs::write_set(out, &hosts) {
+                Ok(files) => {
+                    for f in files {
+                        println!("grl-server: wrote {}", f.display());
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("grl-server: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Token => match grl_server::auth::new_token() {
+            Ok(token) => {
+                println!("{token}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("grl-server: {e}");
+                ExitCode::FAILURE
+            }
+        },
+    }
 }
 
 impl Cli {
@@ -178,6 +252,12 @@ impl Cli {
         }
         if let Some(rate) = self.dashboard_actions_per_second {
             c.dashboard.actions_per_second = rate;
+        }
+        if let Some(tokens) = &self.tokens {
+            c.auth.tokens = Some(tokens.clone());
+        }
+        if self.insecure {
+            c.insecure = true;
         }
         c.validate().map_err(|m| anyhow::anyhow!("invalid settings: {m}"))?;
         if !c.grpc.enabled && !c.zenoh.enabled {
@@ -243,36 +323,8 @@ impl Signals {
     }
 }
 
-/// The endpoints this configuration exposes beyond the machine (not loopback).
-fn exposed_endpoints(config: &ServerConfig) -> Vec<String> {
-    let mut exposed = Vec::new();
-    if config.grpc.enabled && !config.grpc.listen.ip().is_loopback() {
-        exposed.push(format!("gRPC {}", config.grpc.listen));
-    }
-    if config.zenoh.enabled {
-        for endpoint in &config.zenoh.listen {
-            // `tcp/HOST:PORT` (an optional `#…` suffix holds link options).
-            let addr = endpoint.split('#').next().unwrap_or_default();
-            let host_port = addr.split_once('/').map_or(addr, |(_, rest)| rest);
-            let host = host_port.rsplit_once(':').map_or(host_port, |(h, _)| h);
-            let host = host.trim_start_matches('[').trim_end_matches(']');
-            let loopback = host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback());
-            if !loopback {
-                exposed.push(format!("Zenoh {endpoint}"));
-            }
-        }
-    }
-    exposed
-}
-
 async fn run(cli: Cli, config: ServerConfig) -> anyhow::Result<()> {
     let mut signals = Signals::install()?;
-    for endpoint in exposed_endpoints(&config) {
-        tracing::warn!(
-            "{endpoint} is reachable from other machines and this server has no TLS or authentication yet: \
-             anyone who reaches it can read, change and close every session"
-        );
-    }
     let options = ServerOptions { resume: cli.resume.clone(), ..ServerOptions::new(config.clone()) };
     let mut server = app::start(options).await.map_err(|e| match e {
         app::AppError::Bind { .. } => anyhow::anyhow!("{e} (use --grpc-listen ADDR, or --no-grpc)"),
@@ -326,6 +378,9 @@ async fn run(cli: Cli, config: ServerConfig) -> anyhow::Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Some(command) = &cli.command {
+        return run_command(command);
+    }
     let config = match cli.config() {
         Ok(c) => c,
         Err(e) => {
@@ -353,26 +408,5 @@ fn main() -> ExitCode {
             eprintln!("grl-server: error: {e:#}");
             ExitCode::FAILURE
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn only_non_loopback_endpoints_are_exposed() {
-        let mut c = ServerConfig::default();
-        c.grpc.enabled = true;
-        c.zenoh.enabled = true;
-        c.grpc.listen = "127.0.0.1:50051".parse().unwrap();
-        c.zenoh.listen = vec!["tcp/127.0.0.1:7447".into(), "tcp/[::1]:7448".into(), "tcp/localhost:7449".into()];
-        assert!(exposed_endpoints(&c).is_empty(), "{:?}", exposed_endpoints(&c));
-        c.grpc.listen = "198.18.0.1:50051".parse().unwrap();
-        c.zenoh.listen = vec!["tcp/0.0.0.0:7447".into(), "tcp/127.0.0.1:7448".into()];
-        assert_eq!(exposed_endpoints(&c), vec!["gRPC 198.18.0.1:50051".to_string(), "Zenoh tcp/0.0.0.0:7447".into()]);
-        c.grpc.enabled = false;
-        c.zenoh.enabled = false;
-        assert!(exposed_endpoints(&c).is_empty(), "disabled transports expose nothing");
     }
 }

@@ -7,8 +7,20 @@
 //! limit are refused with `RESOURCE_EXHAUSTED` and undecodable ones with `INVALID_ARGUMENT`, as
 //! on Zenoh (tonic itself says `OUT_OF_RANGE` and `INTERNAL`; see [`GrlStatusCodes`]), and the
 //! connection keeps serving.
+//!
+//! # Security
+//!
+//! [`GrpcSecurity`] adds TLS (rustls with ring; optional client certificates) and token
+//! authentication: every `grl.v1.GrlService` call must carry `authorization: Bearer <token>`
+//! (`UNAUTHENTICATED` otherwise) whose role allows it (`PERMISSION_DENIED` otherwise, see
+//! [`crate::auth::required_role`]). Health and reflection stay open: probes need health without a
+//! token, and reflection only describes the public schema.
 
+use crate::auth::TokenStore;
+use crate::config::GrpcTlsConfig;
 use crate::service::{GrlService, ServiceError};
+use crate::transport::call_as;
+use grl_proto::keys::Op;
 use grl_proto::v1::grl_service_server::{self, GrlServiceServer};
 use grl_proto::v1::*;
 use std::convert::Infallible;
@@ -20,6 +32,7 @@ use tonic::codegen::http::{Request as HttpRequest, Response as HttpResponse};
 use tonic::codegen::{BoxFuture, Service};
 use tonic::server::NamedService;
 use tonic::transport::server::TcpIncoming;
+use tonic::transport::{Certificate, Identity, ServerTlsConfig};
 use tonic::{Request, Response, Status};
 
 /// The fully-qualified gRPC name of the service (`grl.v1.GrlService`).
@@ -39,9 +52,61 @@ pub enum GrpcError {
     /// The reflection service could not be built from the descriptor set.
     #[error("gRPC reflection: {0}")]
     Reflection(#[from] tonic_reflection::server::Error),
-    /// The server failed while running.
+    /// The server failed while running, or its TLS settings are unusable.
     #[error("gRPC server: {0}")]
     Serve(#[from] tonic::transport::Error),
+    /// A `[grpc.tls]` file could not be read.
+    #[error("gRPC TLS: cannot read grpc.tls.{key} = {}: {source}", path.display())]
+    TlsFile {
+        /// The setting (`cert`, `key`, `client_ca`).
+        key: &'static str,
+        /// The file.
+        path: std::path::PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+}
+
+/// TLS and authentication of the gRPC transport (both off by default).
+#[derive(Debug, Clone, Default)]
+pub struct GrpcSecurity {
+    /// TLS settings made by [`load_tls`].
+    pub tls: Option<ServerTlsConfig>,
+    /// With tokens, every `grl.v1.GrlService` call is authenticated and authorised.
+    pub tokens: Option<Arc<TokenStore>>,
+}
+
+/// The tonic TLS settings of `[grpc.tls]`: certificate and key, and the client CA (mutual TLS:
+/// a client certificate signed by it is then required).
+///
+/// # Errors
+///
+/// [`GrpcError::TlsFile`] naming the file that cannot be read, [`GrpcError::Serve`] for a
+/// certificate or key that does not parse (checked here, before anything is bound).
+pub fn load_tls(config: &GrpcTlsConfig) -> Result<ServerTlsConfig, GrpcError> {
+    let read = |key: &'static str, path: &std::path::Path| {
+        std::fs::read(path).map_err(|source| GrpcError::TlsFile { key, path: path.to_path_buf(), source })
+    };
+    let identity = Identity::from_pem(read("cert", &config.cert)?, read("key", &config.key)?);
+    let mut tls = ServerTlsConfig::new().identity(identity);
+    if let Some(ca) = &config.client_ca {
+        tls = tls.client_ca_root(Certificate::from_pem(read("client_ca", ca)?));
+    }
+    install_crypto_provider();
+    tonic::transport::Server::builder().tls_config(tls.clone())?;
+    Ok(tls)
+}
+
+/// Makes ring rustls' process-wide crypto provider unless one is installed already (the build may
+/// also link aws-lc-rs, and rustls then refuses to guess). rustls 0.23.48 deprecates ring's
+/// provider because it lacks post-quantum key exchange; ring is the project's choice (no cmake,
+/// no system library, and zenoh's `transport_tls` installs the same provider).
+#[allow(deprecated)]
+pub fn install_crypto_provider() {
+    if rustls::crypto::CryptoProvider::get_default().is_none() {
+        // Fails only when another thread installed one first, which is as good.
+        let _ = rustls::crypto::ring::default_provider().install_default();
+    }
 }
 
 /// `ServiceError` → `Status`, same code number and message.
@@ -54,12 +119,32 @@ pub fn to_status(e: ServiceError) -> Status {
 #[derive(Clone)]
 pub struct GrpcAdapter {
     service: Arc<dyn GrlService>,
+    tokens: Option<Arc<TokenStore>>,
 }
 
 impl GrpcAdapter {
-    /// An adapter over `service`.
+    /// An adapter over `service` (no authentication).
     pub fn new(service: Arc<dyn GrlService>) -> Self {
-        GrpcAdapter { service }
+        GrpcAdapter { service, tokens: None }
+    }
+
+    /// With `tokens`, every call must carry a bearer token whose role allows it.
+    #[must_use]
+    pub fn with_tokens(mut self, tokens: Option<Arc<TokenStore>>) -> Self {
+        self.tokens = tokens;
+        self
+    }
+
+    /// The caller's name (`""` without authentication), or `UNAUTHENTICATED` /
+    /// `PERMISSION_DENIED`.
+    fn authorize(&self, op: Op, metadata: &tonic::metadata::MetadataMap) -> Result<String, Status> {
+        let Some(tokens) = &self.tokens else {
+            return Ok(String::new());
+        };
+        let header = metadata.get("authorization").map(|v| v.to_str().unwrap_or_default());
+        let who = tokens.authenticate_bearer(header).map_err(to_status)?;
+        crate::auth::authorize(&who, op).map_err(to_status)?;
+        Ok(who.name)
     }
 
     /// The tonic service, with both message-size limits set to `max_message_bytes`, oversize
@@ -77,13 +162,13 @@ impl GrpcAdapter {
 /// Runs one service call: `inline` ones on the async thread (microseconds of CPU), `blocking`
 /// ones (they may wait for the disk) on tokio's blocking pool.
 macro_rules! adapter_call {
-    (inline, $service:expr, $name:ident, $req:expr) => {
-        $service.$name($req).map(Response::new).map_err(to_status)
+    (inline, $service:expr, $name:ident, $owner:expr, $req:expr) => {
+        call_as!($name, $service, &$owner, $req).map(Response::new).map_err(to_status)
     };
-    (blocking, $service:expr, $name:ident, $req:expr) => {{
+    (blocking, $service:expr, $name:ident, $owner:expr, $req:expr) => {{
         let service = Arc::clone(&$service);
-        let req = $req;
-        match tokio::task::spawn_blocking(move || service.$name(req)).await {
+        let (owner, req) = ($owner, $req);
+        match tokio::task::spawn_blocking(move || call_as!($name, service, &owner, req)).await {
             Ok(result) => result.map(Response::new).map_err(to_status),
             Err(e) => Err(Status::internal(format!("{} task failed: {e}", stringify!($name)))),
         }
@@ -98,7 +183,8 @@ macro_rules! adapter_impl {
         impl grl_service_server::GrlService for GrpcAdapter {
             $(
                 async fn $name(&self, request: Request<$req>) -> Result<Response<$resp>, Status> {
-                    adapter_call!($run, self.service, $name, request.into_inner())
+                    let owner = self.authorize(Op::$op, request.metadata())?;
+                    adapter_call!($run, self.service, $name, owner, request.into_inner())
                 }
             )*
         }
@@ -216,6 +302,22 @@ pub async fn serve_with_listener(
     max_message_bytes: usize,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), GrpcError> {
+    serve_secured(service, listener, max_message_bytes, GrpcSecurity::default(), shutdown).await
+}
+
+/// As [`serve_with_listener`], with TLS and/or token authentication ([`GrpcSecurity`]).
+///
+/// # Errors
+///
+/// As [`serve_with_listener`]; [`GrpcError::Serve`] also for a certificate or key that does not
+/// parse.
+pub async fn serve_secured(
+    service: Arc<dyn GrlService>,
+    listener: tokio::net::TcpListener,
+    max_message_bytes: usize,
+    security: GrpcSecurity,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), GrpcError> {
     let local = listener.local_addr().map_or_else(|_| "?".to_string(), |a| a.to_string());
     let (health, health_service) = tonic_health::server::health_reporter();
     health.set_service_status(SERVICE_NAME, tonic_health::ServingStatus::Serving).await;
@@ -236,12 +338,18 @@ pub async fn serve_with_listener(
         health.set_service_status(SERVICE_NAME, tonic_health::ServingStatus::NotServing).await;
         health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
     };
-    tracing::info!(addr = %local, max_message_bytes, "gRPC: serving {SERVICE_NAME}");
-    tonic::transport::Server::builder()
+    let (tls, authenticated) = (security.tls.is_some(), security.tokens.is_some());
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(config) = security.tls {
+        install_crypto_provider();
+        builder = builder.tls_config(config)?;
+    }
+    tracing::info!(addr = %local, max_message_bytes, tls, authenticated, "gRPC: serving {SERVICE_NAME}");
+    builder
         .add_service(health_service)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
-        .add_service(GrpcAdapter::new(service).into_server(max_message_bytes))
+        .add_service(GrpcAdapter::new(service).with_tokens(security.tokens).into_server(max_message_bytes))
         .serve_with_incoming_shutdown(incoming, shutdown)
         .await?;
     Ok(())

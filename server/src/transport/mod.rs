@@ -10,7 +10,7 @@ pub mod grpc;
 pub mod zenoh;
 mod zenoh_settings;
 
-pub use zenoh_settings::{ZenohError, ZenohSettings};
+pub use zenoh_settings::{ZenohError, ZenohSettings, ZenohTlsSettings};
 
 pub use grl_proto::DEFAULT_MAX_MESSAGE_BYTES;
 
@@ -20,9 +20,34 @@ fn decode<M: Message + Default>(op: Op, bytes: &[u8]) -> ServiceResult<M> {
 
 /// Decodes a request for `op`, calls the service, and encodes the response. `session_id` (from a
 /// per-session key) must match the request's own `session_id` when both are set; an empty request
-/// id is filled from the key.
+/// id is filled from the key. (`dispatch_as` with no owner.)
 pub fn dispatch(
     service: &dyn GrlService,
+    op: Op,
+    session_id: &str,
+    bytes: &[u8],
+    max_bytes: usize,
+) -> ServiceResult<Vec<u8>> {
+    dispatch_as(service, "", op, session_id, bytes, max_bytes)
+}
+
+/// Calls one service method; `CreateSession` on behalf of `owner`.
+macro_rules! call_as {
+    (create_session, $service:expr, $owner:expr, $req:expr) => {
+        $service.create_session_for($owner, $req)
+    };
+    ($name:ident, $service:expr, $owner:expr, $req:expr) => {{
+        let _ = $owner;
+        $service.$name($req)
+    }};
+}
+pub(crate) use call_as;
+
+/// As [`dispatch`], with `CreateSession` made on behalf of `owner` (the authenticated caller's
+/// name; `""` without authentication).
+pub fn dispatch_as(
+    service: &dyn GrlService,
+    owner: &str,
     op: Op,
     session_id: &str,
     bytes: &[u8],
@@ -51,7 +76,7 @@ pub fn dispatch(
                     #[allow(unused_mut)]
                     let mut r: grl_proto::v1::$req = decode(op, bytes)?;
                     check_scope!($scope, r, check_id);
-                    service.$name(r)?.encode_to_vec()
+                    call_as!($name, service, owner, r)?.encode_to_vec()
                 })*
             }
         };

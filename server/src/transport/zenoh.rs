@@ -52,8 +52,10 @@
 //! Zenoh needs a multi-threaded tokio runtime (`#[tokio::main]`, or
 //! `#[tokio::test(flavor = "multi_thread")]`).
 
+use crate::auth::TokenStore;
 use crate::service::{GrlService, ServiceError, ServiceResult};
-use crate::transport::dispatch;
+use crate::transport::dispatch_as;
+use grl_proto::auth::{self as wire, RequestAuth};
 use grl_proto::keys::{self, Op};
 use prost::Message;
 use std::future::Future;
@@ -65,8 +67,9 @@ use zenoh::query::{Query, Queryable};
 
 pub use super::zenoh_settings::{ZenohError, ZenohSettings};
 
-/// The only link protocol compiled into the build (`zenoh` with `transport_tcp`).
-const PROTOCOL: &str = "tcp";
+/// The link protocols compiled into the build (`zenoh` with `transport_tcp` and
+/// `transport_tls`).
+const PROTOCOLS: [&str; 2] = ["tcp", "tls"];
 
 /// Checks one endpoint string; `listen` allows port 0.
 fn check_endpoint(field: &str, endpoint: &str, listen: bool) -> Result<EndPoint, ZenohError> {
@@ -76,13 +79,14 @@ fn check_endpoint(field: &str, endpoint: &str, listen: bool) -> Result<EndPoint,
     }
     let ep = EndPoint::from_str(endpoint).map_err(|e| err(format!("expected <protocol>/<host>:<port> ({e})")))?;
     let protocol = ep.protocol().as_str().to_owned();
-    if protocol != PROTOCOL {
+    if !PROTOCOLS.contains(&protocol.as_str()) {
         return Err(err(format!(
-            "protocol '{protocol}' is not compiled in; use {PROTOCOL}/<host>:<port>, e.g. {PROTOCOL}/127.0.0.1:7447"
+            "protocol '{protocol}' is not compiled in; use tcp/<host>:<port> or tls/<host>:<port>, e.g. tcp/127.0.0.1:7447"
         )));
     }
     let address = ep.address().as_str().to_owned();
-    let (host, port) = address.rsplit_once(':').ok_or_else(|| err("expected <host>:<port> after 'tcp/'".into()))?;
+    let (host, port) =
+        address.rsplit_once(':').ok_or_else(|| err(format!("expected <host>:<port> after '{protocol}/'")))?;
     if host.is_empty() || host == "[]" {
         return Err(err("the host is empty".into()));
     }
@@ -156,6 +160,7 @@ pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, ZenohErro
     };
 
     let mut config = zenoh::Config::default();
+    apply_tls(&mut config, settings, listen)?;
     insert(&mut config, "mode", &json_str(mode))?;
     insert(&mut config, "listen/endpoints", &json_list(listen))?;
     insert(&mut config, "listen/exit_on_failure", "true")?;
@@ -165,6 +170,55 @@ pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, ZenohErro
     insert(&mut config, "adminspace/enabled", "false")?;
     insert(&mut config, "transport/link/rx/max_message_size", &rx_limit(settings.max_message_bytes).to_string())?;
     Ok(config)
+}
+
+/// A path as a JSON5 string, refusing characters that would need escaping.
+fn json_path(key: &str, path: &std::path::Path) -> Result<String, ZenohError> {
+    let text = path.to_str().ok_or_else(|| ZenohError::Config(format!("zenoh.tls.{key}: the path is not UTF-8")))?;
+    if text.is_empty() || text.chars().any(|c| c == '"' || c == '\\' || c.is_control()) {
+        return Err(ZenohError::Config(format!(
+            "zenoh.tls.{key} = '{text}': empty, or contains a quote, backslash or control character"
+        )));
+    }
+    Ok(json_str(text))
+}
+
+/// zenoh's `transport/link/tls` settings from `[zenoh.tls]`, checking that every `tls/` endpoint
+/// has what it needs: listening needs `cert` and `key`, connecting needs `root_ca`, `client_auth`
+/// needs `root_ca`; `cert` and `key` come together.
+fn apply_tls(config: &mut zenoh::Config, settings: &ZenohSettings, listen: &[String]) -> Result<(), ZenohError> {
+    let is_tls = |e: &String| e.starts_with("tls/");
+    let (tls_listen, tls_connect) = (listen.iter().any(is_tls), settings.connect.iter().any(is_tls));
+    let Some(tls) = &settings.tls else {
+        if tls_listen || tls_connect {
+            return Err(ZenohError::Config("tls/ endpoints need a [zenoh.tls] table (cert, key, root_ca)".into()));
+        }
+        return Ok(());
+    };
+    if tls.cert.is_some() != tls.key.is_some() {
+        return Err(ZenohError::Config("zenoh.tls: cert and key go together".into()));
+    }
+    if tls_listen && tls.cert.is_none() {
+        return Err(ZenohError::Config("zenoh.tls: listening on a tls/ endpoint needs cert and key".into()));
+    }
+    if (tls_connect || tls.client_auth) && tls.root_ca.is_none() {
+        return Err(ZenohError::Config(
+            "zenoh.tls: root_ca is needed to connect to tls/ endpoints and for client_auth".into(),
+        ));
+    }
+    if let Some(ca) = &tls.root_ca {
+        insert(config, "transport/link/tls/root_ca_certificate", &json_path("root_ca", ca)?)?;
+    }
+    if let (Some(cert), Some(key)) = (&tls.cert, &tls.key) {
+        let (cert, key) = (json_path("cert", cert)?, json_path("key", key)?);
+        insert(config, "transport/link/tls/listen_certificate", &cert)?;
+        insert(config, "transport/link/tls/listen_private_key", &key)?;
+        insert(config, "transport/link/tls/connect_certificate", &cert)?;
+        insert(config, "transport/link/tls/connect_private_key", &key)?;
+    }
+    insert(config, "transport/link/tls/enable_mtls", if tls.client_auth { "true" } else { "false" })?;
+    insert(config, "transport/link/tls/verify_name_on_connect", "true")?;
+    Ok(())
 }
 
 /// `endpoint` with port 0 replaced by a port that was free a moment ago (see the module docs).
@@ -234,6 +288,21 @@ impl ZenohServer {
 /// session (e.g. the listen port is taken), [`ZenohError::Declare`] when the queryable cannot be
 /// declared.
 pub async fn start(service: Arc<dyn GrlService>, settings: &ZenohSettings) -> Result<ZenohServer, ZenohError> {
+    start_with_auth(service, settings, None).await
+}
+
+/// As [`start`]; with `tokens`, every query must carry a `grl-auth1` attachment made with one of
+/// them ([`grl_proto::auth`]), its role must allow the operation, and every reply to an
+/// authenticated query carries the reply MAC.
+///
+/// # Errors
+///
+/// As [`start`].
+pub async fn start_with_auth(
+    service: Arc<dyn GrlService>,
+    settings: &ZenohSettings,
+    tokens: Option<Arc<TokenStore>>,
+) -> Result<ZenohServer, ZenohError> {
     let mut resolved = settings.clone();
     if resolved.mode != "client" {
         resolved.listen = settings.listen.iter().map(|e| resolve_port_zero(e)).collect::<Result<_, _>>()?;
@@ -246,7 +315,8 @@ pub async fn start(service: Arc<dyn GrlService>, settings: &ZenohSettings) -> Re
     // on the request path. Only checkpoints (file I/O) move to tokio's blocking pool.
     let runtime = tokio::runtime::Handle::current();
     let max_bytes = resolved.max_message_bytes;
-    let handler = move |query: Query| answer(&service, &runtime, query, max_bytes);
+    let authenticated = tokens.is_some();
+    let handler = move |query: Query| answer(&service, tokens.as_deref(), &runtime, query, max_bytes);
     let queryable = match session.declare_queryable(key.as_str()).complete(true).callback(handler).await {
         Ok(q) => q,
         Err(e) => {
@@ -259,6 +329,7 @@ pub async fn start(service: Arc<dyn GrlService>, settings: &ZenohSettings) -> Re
         locators = ?locators,
         connect = ?resolved.connect,
         zid = %session.zid(),
+        authenticated,
         "zenoh transport serving {key}"
     );
     Ok(ZenohServer { session, locators, queryable: Some(queryable) })
@@ -286,25 +357,71 @@ pub async fn serve(
     server.close().await
 }
 
-/// Answers one query (called by zenoh for every query on `grl/v1/**`).
-fn answer(service: &Arc<dyn GrlService>, runtime: &tokio::runtime::Handle, query: Query, max_bytes: usize) {
+/// How a reply is signed: the token and nonce of an authenticated query.
+struct Signer {
+    token: String,
+    nonce: [u8; wire::NONCE_BYTES],
+}
+
+/// Answers one query (called by zenoh for every query on `grl/v1/**`): authenticates it when
+/// `tokens` is set, routes it, and replies.
+fn answer(
+    service: &Arc<dyn GrlService>,
+    tokens: Option<&TokenStore>,
+    runtime: &tokio::runtime::Handle,
+    query: Query,
+    max_bytes: usize,
+) {
     let key = query.key_expr().as_str().to_owned();
-    match route(&key) {
-        Err(e) => respond(&query, &key, None, Err(e)),
+    let bytes = payload(&query).unwrap_or_default();
+    let (who, signer) = match tokens.map(|t| authenticate(t, &query, &key, &bytes)) {
+        None => (None, None),
+        Some(Ok((who, signer))) => (Some(who), Some(signer)),
+        Some(Err(e)) => {
+            tracing::debug!(key, code = e.code.number(), message = %e.message, "zenoh query refused");
+            return respond(&query, &key, None, Err(e), None);
+        }
+    };
+    let routed = route(&key).and_then(|(op, id)| {
+        if let Some(who) = &who {
+            crate::auth::authorize(who, op)?;
+        }
+        Ok((op, id))
+    });
+    let owner = who.map(|w| w.name).unwrap_or_default();
+    match routed {
+        Err(e) => respond(&query, &key, None, Err(e), signer.as_ref()),
         Ok((Op::Checkpoint, session_id)) => {
             let service = Arc::clone(service);
             runtime.spawn_blocking(move || {
-                let bytes = payload(&query);
-                let result = call(&*service, Op::Checkpoint, &session_id, bytes.as_deref(), max_bytes);
-                respond(&query, &key, Some(Op::Checkpoint), result);
+                let result = dispatch_as(&*service, &owner, Op::Checkpoint, &session_id, &bytes, max_bytes);
+                respond(&query, &key, Some(Op::Checkpoint), result, signer.as_ref());
             });
         }
         Ok((op, session_id)) => {
-            let bytes = payload(&query);
-            let result = call(&**service, op, &session_id, bytes.as_deref(), max_bytes);
-            respond(&query, &key, Some(op), result);
+            let result = dispatch_as(&**service, &owner, op, &session_id, &bytes, max_bytes);
+            respond(&query, &key, Some(op), result, signer.as_ref());
         }
     }
+}
+
+/// The identity of an authenticated query and how to sign its replies, or `UNAUTHENTICATED`.
+fn authenticate(
+    tokens: &TokenStore,
+    query: &Query,
+    key: &str,
+    bytes: &[u8],
+) -> ServiceResult<(crate::auth::Identity, Signer)> {
+    let parsed = match query.attachment() {
+        None => None,
+        Some(a) => Some(
+            RequestAuth::parse(&a.to_bytes())
+                .map_err(|e| ServiceError::new(crate::service::Code::Unauthenticated, e.to_string()))?,
+        ),
+    };
+    let (who, token) = tokens.authenticate_zenoh(parsed.as_ref(), key, bytes, crate::auth::unix_ms())?;
+    let nonce = parsed.map(|p| p.nonce).unwrap_or_default();
+    Ok((who, Signer { token: token.to_string(), nonce }))
 }
 
 /// The operation and session of a query's key, or `INVALID_ARGUMENT` naming the key.
@@ -334,29 +451,29 @@ fn payload(query: &Query) -> Option<Vec<u8>> {
     query.payload().map(|p| p.to_bytes().into_owned())
 }
 
-/// Checks the size and dispatches; no payload is the empty message.
-fn call(
-    service: &dyn GrlService,
-    op: Op,
-    session_id: &str,
-    bytes: Option<&[u8]>,
-    max: usize,
-) -> ServiceResult<Vec<u8>> {
-    dispatch(service, op, session_id, bytes.unwrap_or_default(), max)
-}
-
-/// Sends the reply (or the error reply) of one query.
-fn respond(query: &Query, key: &str, op: Option<Op>, result: ServiceResult<Vec<u8>>) {
+/// Sends the reply (or the error reply) of one query, with its MAC when `signer` is set (see
+/// [`grl_proto::auth`]).
+fn respond(query: &Query, key: &str, op: Option<Op>, result: ServiceResult<Vec<u8>>, signer: Option<&Signer>) {
     use zenoh::Wait;
     let sent = match result {
         Ok(bytes) => {
             tracing::debug!(key, op = op.map(Op::name), bytes = bytes.len(), "zenoh query answered");
-            query.reply(query.key_expr().clone(), bytes).encoding(Encoding::APPLICATION_PROTOBUF).wait()
+            let mac = signer.map(|s| wire::reply_attachment(&wire::reply_mac(&s.token, true, &s.nonce, key, &bytes)));
+            let reply = query.reply(query.key_expr().clone(), bytes).encoding(Encoding::APPLICATION_PROTOBUF);
+            match mac {
+                Some(mac) => reply.attachment(mac).wait(),
+                None => reply.wait(),
+            }
         }
         Err(e) => {
             let code = e.code.number();
             tracing::debug!(key, op = op.map(Op::name), code, message = %e.message, "zenoh query failed");
-            query.reply_err(e.to_proto().encode_to_vec()).encoding(Encoding::APPLICATION_PROTOBUF).wait()
+            let mut bytes = e.to_proto().encode_to_vec();
+            if let Some(s) = signer {
+                let mac = wire::reply_mac(&s.token, false, &s.nonce, key, &bytes);
+                wire::append_error_mac(&mut bytes, &mac);
+            }
+            query.reply_err(bytes).encoding(Encoding::APPLICATION_PROTOBUF).wait()
         }
     };
     if let Err(e) = sent {

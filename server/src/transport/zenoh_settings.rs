@@ -22,6 +22,24 @@ pub struct ZenohSettings {
     pub multicast_scouting: bool,
     /// Largest accepted request payload, in bytes; bigger requests get `RESOURCE_EXHAUSTED`.
     pub max_message_bytes: usize,
+    /// TLS for `tls/` endpoints (`[zenoh.tls]`); needed by any `tls/` endpoint.
+    pub tls: Option<ZenohTlsSettings>,
+}
+
+/// `[zenoh.tls]`: certificates of `tls/` links (zenoh's `transport/link/tls` settings), PEM files.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohTlsSettings {
+    /// This node's certificate: presented when listening (required for `tls/` listen endpoints),
+    /// and when connecting to a node that asks for client certificates.
+    pub cert: Option<std::path::PathBuf>,
+    /// The private key of `cert`.
+    pub key: Option<std::path::PathBuf>,
+    /// The CA that the certificates of the nodes this one connects to (and, with `client_auth`,
+    /// of the nodes connecting to it) must be signed by.
+    pub root_ca: Option<std::path::PathBuf>,
+    /// Mutual TLS: nodes connecting to this one must present a certificate signed by `root_ca`.
+    pub client_auth: bool,
 }
 
 impl Default for ZenohSettings {
@@ -33,6 +51,7 @@ impl Default for ZenohSettings {
             connect: Vec::new(),
             multicast_scouting: false,
             max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+            tls: None,
         }
     }
 }

@@ -56,3 +56,40 @@ fn unknown_config_key_fails_the_start_naming_the_key() {
         assert!(!out.stdout.contains("listening"), "it must fail before listening: {out:?}");
     }
 }
+
+#[test]
+fn an_exposed_address_without_tls_and_tokens_is_refused_unless_insecure() {
+    // 198.18.0.1 (a benchmarking range) is only evaluated by the check, never bound.
+    let out = run_server_to_exit(&["--grpc-listen", "198.18.0.1:50051", "--no-zenoh", "--no-record"], EXIT_TIMEOUT);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(out.stderr.contains("gRPC 198.18.0.1:50051") && out.stderr.contains("--insecure"), "{out:?}");
+    assert!(!out.stdout.contains("listening"), "{out:?}");
+    // With --insecure the check passes; the bind is what fails, after the loud warning.
+    let args = ["--grpc-listen", "198.18.0.1:50051", "--no-zenoh", "--no-record", "--insecure"];
+    let out = run_server_to_exit(&args, EXIT_TIMEOUT);
+    assert!(!out.status.success(), "{out:?}");
+    assert!(out.stderr.contains("INSECURE") && out.stderr.contains("cannot listen for gRPC on 198.18.0.1"), "{out:?}");
+}
+
+#[test]
+fn certs_and_token_subcommands_make_usable_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let certs = dir.path().join("certs");
+    let out = grl_tests::run_with_timeout(
+        {
+            let mut cmd = std::process::Command::new(grl_tests::server_binary());
+            cmd.args(["certs", "--out", certs.to_str().unwrap(), "--host", "grl.lab.example", "--host", "10.0.0.5"]);
+            cmd
+        },
+        EXIT_TIMEOUT,
+    );
+    assert!(out.status.success(), "{out:?}");
+    for file in ["ca.pem", "ca.key", "server.pem", "server.key", "client.pem", "client.key"] {
+        assert!(certs.join(file).is_file(), "{file}: {out:?}");
+    }
+    let mut cmd = std::process::Command::new(grl_tests::server_binary());
+    cmd.arg("token");
+    let out = grl_tests::run_with_timeout(cmd, EXIT_TIMEOUT);
+    let token = out.stdout.trim();
+    assert!(out.status.success() && token.len() == 64 && token.chars().all(|c| c.is_ascii_hexdigit()), "{out:?}");
+}

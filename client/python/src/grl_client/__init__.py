@@ -2,6 +2,7 @@
 
 * :mod:`grl_client.client` — :class:`GrpcClient` and :class:`ZenohClient` with the server's
   operations (``create_session``, ``act``, ``act_batch``, ``report_return``, ...).
+* :mod:`grl_client.auth` — the token MACs of authenticated Zenoh calls (docs/security.md).
 * :mod:`grl_client.errors` — typed exceptions carrying the server's status code and message.
 * :mod:`grl_client.spec` — session specs and ``ManifoldPoint`` conversions.
 * :mod:`grl_client.geometry` — the server's geometry conventions in numpy.
@@ -21,9 +22,11 @@ from .errors import (
     Internal,
     InvalidArgument,
     NotFound,
+    PermissionDenied,
     ResourceExhausted,
     StatusError,
     TransportError,
+    Unauthenticated,
     Unavailable,
 )
 from .spec import Component, Euclidean, Sphere3, Spd
@@ -41,11 +44,13 @@ __all__ = [
     "Internal",
     "InvalidArgument",
     "NotFound",
+    "PermissionDenied",
     "ResourceExhausted",
     "Spd",
     "Sphere3",
     "StatusError",
     "TransportError",
+    "Unauthenticated",
     "Unavailable",
     "ZenohClient",
     "act_request",

@@ -15,6 +15,11 @@ several servers share a router: per-session ops keep the first reply that is not
 ``create_session`` keeps the first success and closes duplicates; ``list_sessions``,
 ``act_batch`` and ``checkpoint`` merge the replies.
 
+Security (docs/security.md): ``tls_ca=`` (the server's CA, PEM path) turns TLS on, ``tls_cert=``
+/ ``tls_key=`` add a client certificate for servers that require one, and ``token=`` authenticates:
+over gRPC as ``authorization: Bearer <token>``, over Zenoh as a signed attachment (the token
+never travels) with only signed replies accepted (see :mod:`grl_client.auth`).
+
 Each client counts its calls per operation in :attr:`Client.calls` (a
 ``collections.Counter``), so a caller can check how many round trips it made.
 """
@@ -22,12 +27,15 @@ Each client counts its calls per operation in :attr:`Client.calls` (a
 from __future__ import annotations
 
 import collections
+import logging
 import re
 import threading
 from typing import Iterable, Sequence
 
-from . import errors
+from . import auth, errors
 from ._gen import grl_pb2 as pb
+
+_log = logging.getLogger(__name__)
 
 #: Seconds a call waits for its answer unless told otherwise (the Rust clients' default).
 DEFAULT_TIMEOUT = 10.0
@@ -197,7 +205,18 @@ class GrpcClient(Client):
         "echo": "Echo",
     }
 
-    def __init__(self, address: str, timeout: float = DEFAULT_TIMEOUT, max_message_bytes: int = 4 * 1024 * 1024) -> None:
+    def __init__(
+        self,
+        address: str,
+        timeout: float = DEFAULT_TIMEOUT,
+        max_message_bytes: int = 4 * 1024 * 1024,
+        *,
+        tls_ca: str | None = None,
+        tls_cert: str | None = None,
+        tls_key: str | None = None,
+        tls_domain: str | None = None,
+        token: str | None = None,
+    ) -> None:
         import grpc
 
         from ._gen import grl_pb2_grpc
@@ -206,15 +225,30 @@ class GrpcClient(Client):
         self._grpc = grpc
         self.address = address
         self.timeout = float(timeout)
-        self._channel = grpc.insecure_channel(
-            address,
-            options=[
-                ("grpc.max_send_message_length", max_message_bytes),
-                ("grpc.max_receive_message_length", max_message_bytes),
-                # Loopback workers: no proxy, and Nagle off is gRPC's default already.
-                ("grpc.enable_http_proxy", 0),
-            ],
-        )
+        options = [
+            ("grpc.max_send_message_length", max_message_bytes),
+            ("grpc.max_receive_message_length", max_message_bytes),
+            # Loopback workers: no proxy, and Nagle off is gRPC's default already.
+            ("grpc.enable_http_proxy", 0),
+        ]
+        if (tls_cert is None) != (tls_key is None):
+            raise ValueError("tls_cert and tls_key go together")
+        if tls_ca is not None:
+            def read(path: str | None) -> bytes | None:
+                if path is None:
+                    return None
+                with open(path, "rb") as f:
+                    return f.read()
+
+            creds = grpc.ssl_channel_credentials(root_certificates=read(tls_ca), private_key=read(tls_key), certificate_chain=read(tls_cert))
+            if tls_domain:
+                options.append(("grpc.ssl_target_name_override", tls_domain))
+            self._channel = grpc.secure_channel(address, creds, options=options)
+        elif tls_cert is not None:
+            raise ValueError("a client certificate needs tls_ca (the server's CA)")
+        else:
+            self._channel = grpc.insecure_channel(address, options=options)
+        self._metadata = (("authorization", f"Bearer {token}"),) if token else None
         self._stub = grl_pb2_grpc.GrlServiceStub(self._channel)
 
     def _error(self, op: str, e) -> errors.GrlError:
@@ -223,7 +257,8 @@ class GrpcClient(Client):
         details = e.details() or ""
         if code == self._grpc.StatusCode.DEADLINE_EXCEEDED:
             return errors.TransportError(f"{op}: no answer from {self.address} within {self.timeout} s")
-        if code == self._grpc.StatusCode.UNAVAILABLE and ("connect" in details.lower() or "unreachable" in details.lower()):
+        lowered = details.lower()
+        if code == self._grpc.StatusCode.UNAVAILABLE and any(w in lowered for w in ("connect", "unreachable", "handshake", "ssl", "certificate")):
             return errors.TransportError(f"{op}: cannot reach {self.address}: {details}")
         return errors.status_error(code.value[0], details, op)
 
@@ -231,7 +266,7 @@ class GrpcClient(Client):
         self._count(op)
         method = getattr(self._stub, self._METHODS[op])
         try:
-            return method(request, timeout=self.timeout)
+            return method(request, timeout=self.timeout, metadata=self._metadata)
         except self._grpc.RpcError as e:
             raise self._error(op, e) from None
 
@@ -240,7 +275,8 @@ class GrpcClient(Client):
         response or raises the typed error (used by the wrappers' background reports)."""
         self._count("report_return")
         req = pb.ReportReturnRequest(session_id=session_id, episode_id=episode_id, rewards=[float(r) for r in rewards])
-        return GrpcFuture(self, "report_return", self._stub.ReportReturn.future(req, timeout=self.timeout))
+        future = self._stub.ReportReturn.future(req, timeout=self.timeout, metadata=self._metadata)
+        return GrpcFuture(self, "report_return", future)
 
     def close(self) -> None:
         self._channel.close()
@@ -265,14 +301,16 @@ class GrpcFuture:
 # ---------------------------------------------------------------------------------------------
 # Zenoh
 
-_ENDPOINT = re.compile(r"^tcp/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):([0-9]{1,5})$")
+_ENDPOINT = re.compile(r"^(tcp|tls)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):([0-9]{1,5})$")
 _BAD_SESSION_ID = re.compile(r"[/*$?#]")
 
 
-def _check_endpoint(endpoint: str) -> None:
+def _check_endpoint(endpoint: str, tls: bool = False) -> None:
     m = _ENDPOINT.match(endpoint)
-    if not m or not (1 <= int(m.group(2)) <= 65535):
+    if not m or not (1 <= int(m.group(3)) <= 65535):
         raise errors.TransportError(f"bad zenoh endpoint '{endpoint}': expected tcp/<host>:<port> with a port in 1..=65535")
+    if m.group(1) == "tls" and not tls:
+        raise errors.TransportError(f"zenoh endpoint '{endpoint}': tls/ needs tls_ca (the server's CA)")
 
 
 def _merge_items(answers: list) -> list:
@@ -289,7 +327,16 @@ class ZenohClient(Client):
     ``["tcp/127.0.0.1:7447"]``, a server in peer/router mode or a zenoh router); multicast
     scouting off, nothing listened on."""
 
-    def __init__(self, endpoints: str | Sequence[str], timeout: float = DEFAULT_TIMEOUT) -> None:
+    def __init__(
+        self,
+        endpoints: str | Sequence[str],
+        timeout: float = DEFAULT_TIMEOUT,
+        *,
+        tls_ca: str | None = None,
+        tls_cert: str | None = None,
+        tls_key: str | None = None,
+        token: str | None = None,
+    ) -> None:
         import json
 
         import zenoh
@@ -301,18 +348,33 @@ class ZenohClient(Client):
         if not endpoints:
             raise errors.TransportError("no zenoh endpoint given (e.g. tcp/127.0.0.1:7447)")
         for ep in endpoints:
-            _check_endpoint(ep)
+            _check_endpoint(ep, tls=tls_ca is not None)
+        if (tls_cert is None) != (tls_key is None):
+            raise ValueError("tls_cert and tls_key go together")
         self._zenoh = zenoh
         self.endpoints = endpoints
         self.timeout = float(timeout)
-        conf = zenoh.Config()
-        for key, value in (
+        self._token = token
+        settings = [
             ("mode", '"client"'),
             ("connect/endpoints", json.dumps(endpoints)),
             ("listen/endpoints", "[]"),
             ("scouting/multicast/enabled", "false"),
             ("adminspace/enabled", "false"),
-        ):
+        ]
+        if tls_ca is not None:
+            settings += [
+                ("transport/link/tls/root_ca_certificate", json.dumps(str(tls_ca))),
+                ("transport/link/tls/verify_name_on_connect", "true"),
+            ]
+        if tls_cert is not None:
+            settings += [
+                ("transport/link/tls/connect_certificate", json.dumps(str(tls_cert))),
+                ("transport/link/tls/connect_private_key", json.dumps(str(tls_key))),
+                ("transport/link/tls/enable_mtls", "true"),
+            ]
+        conf = zenoh.Config()
+        for key, value in settings:
             conf.insert_json5(key, value)
         try:
             self._session = zenoh.open(conf)
@@ -336,23 +398,37 @@ class ZenohClient(Client):
                 raise errors.InvalidArgument(errors.INVALID_ARGUMENT, f"{op}: session_id '{session_id}' {why}", op)
         key = zenoh_key(op, session_id)
         self._count(op)
+        payload = request.SerializeToString()
+        extra = {}
+        nonce = b""
+        if self._token:
+            attachment, nonce = auth.sign_request(self._token, key, payload)
+            extra["attachment"] = attachment.encode()
         try:
             replies = self._session.get(
                 key,
-                payload=request.SerializeToString(),
+                payload=payload,
                 encoding=self._encoding,
                 target=target,
                 consolidation=zenoh.ConsolidationMode.NONE,
                 timeout=self.timeout,
+                **extra,
             )
         except Exception as e:
             raise errors.TransportError(f"cannot query {key}: {e}") from None
         answers: list = []
+        refused = None
         for reply in replies:
             ok = reply.ok
             if ok is not None:
+                data = ok.payload.to_bytes()
+                if self._token:
+                    mac = auth.parse_reply_attachment(ok.attachment.to_bytes() if ok.attachment is not None else None)
+                    if not auth.verify_reply(self._token, True, nonce, key, data, mac):
+                        _log.debug("ignoring a zenoh reply on %s without a valid MAC", key)
+                        continue
                 try:
-                    answer = response_type.FromString(ok.payload.to_bytes())
+                    answer = response_type.FromString(data)
                 except Exception as e:
                     answer = errors.DecodeError(f"reply from {key}: {e}")
             else:
@@ -363,6 +439,18 @@ class ZenohClient(Client):
                         break
                     answer = errors.DecodeError(f"error reply from {key} is not a G-RL error ({err.encoding}): {data!r}")
                 else:
+                    if self._token:
+                        split = auth.split_error_mac(data)
+                        if split is None or not auth.verify_reply(self._token, False, nonce, key, split[0], split[1]):
+                            _log.debug("ignoring a zenoh error reply on %s without a valid MAC", key)
+                            try:
+                                e = pb.Error.FromString(data)
+                                if e.code == errors.UNAUTHENTICATED and refused is None:
+                                    refused = errors.status_error(e.code, e.message + " (unsigned reply: the server could not authenticate this client's token)", op)
+                            except Exception:
+                                pass
+                            continue
+                        data = split[0]
                     try:
                         e = pb.Error.FromString(data)
                         answer = errors.status_error(e.code, e.message, op)
@@ -371,6 +459,8 @@ class ZenohClient(Client):
             answers.append(answer)
             if enough(answer):
                 break
+        if not answers and refused is not None:
+            answers.append(refused)
         return key, answers
 
     def _choose(self, key: str, answers: list):
@@ -433,11 +523,12 @@ class ZenohClient(Client):
         return self._choose(key, answers)
 
 
-def connect(url: str, timeout: float = DEFAULT_TIMEOUT) -> Client:
+def connect(url: str, timeout: float = DEFAULT_TIMEOUT, **security) -> Client:
     """A client from a URL: ``grpc://HOST:PORT`` or ``zenoh://tcp/HOST:PORT`` (several zenoh
-    endpoints separated by commas)."""
+    endpoints separated by commas); ``security`` are the clients' ``tls_ca``, ``tls_cert``,
+    ``tls_key`` and ``token`` keywords."""
     if url.startswith("grpc://"):
-        return GrpcClient(url[len("grpc://") :], timeout=timeout)
+        return GrpcClient(url[len("grpc://") :], timeout=timeout, **security)
     if url.startswith("zenoh://"):
-        return ZenohClient(url[len("zenoh://") :].split(","), timeout=timeout)
+        return ZenohClient(url[len("zenoh://") :].split(","), timeout=timeout, **security)
     raise ValueError(f"unknown server URL '{url}': expected grpc://HOST:PORT or zenoh://tcp/HOST:PORT")

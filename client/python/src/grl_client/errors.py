@@ -21,7 +21,7 @@ INVALID_ARGUMENT = _pb.STATUS_CODE_INVALID_ARGUMENT
 DEADLINE_EXCEEDED = 4
 NOT_FOUND = _pb.STATUS_CODE_NOT_FOUND
 ALREADY_EXISTS = 6
-PERMISSION_DENIED = 7
+PERMISSION_DENIED = _pb.STATUS_CODE_PERMISSION_DENIED
 RESOURCE_EXHAUSTED = _pb.STATUS_CODE_RESOURCE_EXHAUSTED
 FAILED_PRECONDITION = _pb.STATUS_CODE_FAILED_PRECONDITION
 ABORTED = 10
@@ -29,6 +29,7 @@ OUT_OF_RANGE = 11
 UNIMPLEMENTED = 12
 INTERNAL = _pb.STATUS_CODE_INTERNAL
 UNAVAILABLE = _pb.STATUS_CODE_UNAVAILABLE
+UNAUTHENTICATED = _pb.STATUS_CODE_UNAUTHENTICATED
 
 
 class GrlError(Exception):
@@ -97,6 +98,18 @@ class Unavailable(StatusError):
     CODE = UNAVAILABLE
 
 
+class PermissionDenied(StatusError):
+    """The token is valid but its role may not call this RPC (e.g. a worker closing a session)."""
+
+    CODE = PERMISSION_DENIED
+
+
+class Unauthenticated(StatusError):
+    """Authentication is on and the call had no token or an unknown one."""
+
+    CODE = UNAUTHENTICATED
+
+
 _CODE_NAMES = {
     CANCELLED: "CANCELLED",
     UNKNOWN: "UNKNOWN",
@@ -112,9 +125,22 @@ _CODE_NAMES = {
     UNIMPLEMENTED: "UNIMPLEMENTED",
     INTERNAL: "INTERNAL",
     UNAVAILABLE: "UNAVAILABLE",
+    UNAUTHENTICATED: "UNAUTHENTICATED",
 }
 
-_BY_CODE = {cls.CODE: cls for cls in (InvalidArgument, NotFound, ResourceExhausted, FailedPrecondition, Internal, Unavailable)}
+_BY_CODE = {
+    cls.CODE: cls
+    for cls in (
+        InvalidArgument,
+        NotFound,
+        PermissionDenied,
+        ResourceExhausted,
+        FailedPrecondition,
+        Internal,
+        Unavailable,
+        Unauthenticated,
+    )
+}
 
 
 def status_error(code: int, message: str, op: str = "") -> StatusError:

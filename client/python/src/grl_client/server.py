@@ -36,14 +36,21 @@ def find_binary(repo: Path | None = None) -> Path:
 class LocalServer:
     """A running grl-server (recording off unless ``record_dir`` is given)."""
 
-    def __init__(self, binary: Path | None = None, workdir: Path | None = None, record_dir: Path | None = None, extra_args: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        binary: Path | None = None,
+        workdir: Path | None = None,
+        record_dir: Path | None = None,
+        extra_args: list[str] | None = None,
+        zenoh_listen: str = "tcp/127.0.0.1:0",
+    ) -> None:
         binary = Path(binary) if binary else find_binary()
         self._tmp = None
         if workdir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="grl-server-")
             workdir = Path(self._tmp.name)
         self.workdir = Path(workdir)
-        args = [str(binary), "--grpc-listen", "127.0.0.1:0", "--zenoh-listen", "tcp/127.0.0.1:0", "--checkpoint", str(self.workdir / "checkpoint.json")]
+        args = [str(binary), "--grpc-listen", "127.0.0.1:0", "--zenoh-listen", zenoh_listen, "--checkpoint", str(self.workdir / "checkpoint.json")]
         args += ["--record-dir", str(record_dir)] if record_dir else ["--no-record"]
         args += extra_args or []
         self.stderr_path = self.workdir / "server.stderr"
