@@ -287,3 +287,24 @@ async fn a_full_disk_turns_health_not_serving_refuses_returns_and_heals_when_spa
     let resumed = Engine::resume(EngineConfig::default(), &disk.dir.path().join("checkpoint.json")).unwrap();
     assert_eq!(info(&resumed, &s.session_id).status.unwrap().evaluations, u64::from(accepted) + 1);
 }
+
+#[test]
+fn idle_sessions_are_saved_then_closed_and_resume_from_their_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt.json");
+    let engine = Engine::new(EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() });
+    let idle = create(&engine, cmaes_spec(3));
+    run(&engine, &idle, 3);
+    let before = info(&engine, &idle);
+    std::thread::sleep(Duration::from_millis(120));
+    let busy = create(&engine, cmaes_spec(5));
+    assert!(engine.expire_idle_sessions(Duration::from_secs(60)).is_empty(), "nothing idle for a minute");
+    assert_eq!(engine.expire_idle_sessions(Duration::from_millis(100)), vec![idle.clone()]);
+    assert!(engine.get_session(pb::GetSessionRequest { session_id: idle.clone() }).is_err(), "closed");
+    info(&engine, &busy); // the active one stays
+    let saved = dir.path().join("expired").join(format!("{idle}.json"));
+    let back = Engine::resume(EngineConfig::default(), &saved).unwrap();
+    let after = info(&back, &idle);
+    // (Debug text: the mean return of a generation not yet complete is NaN, which is not == itself.)
+    assert_eq!(format!("{:?}", (after.status, after.mean)), format!("{:?}", (before.status, before.mean)));
+}

@@ -13,6 +13,7 @@
 //! - `parameterization`
 //! - `policy`
 //! - `record`
+//! - `security`: TLS, tokens and roles on both transports
 //! - `transports`
 //! - `zenoh`
 //! - `support`: what the engine and transport tests share
@@ -28,6 +29,7 @@ mod learners;
 mod parameterization;
 mod policy;
 mod record;
+mod security;
 mod transports;
 mod zenoh;
 

@@ -200,6 +200,64 @@ impl Engine {
     }
 }
 
+impl Engine {
+    /// Closes every session that no `Act` or `ReportReturn` reached for longer than `idle`,
+    /// after saving each to `<checkpoint dir>/expired/<session id>.json` (a checkpoint of that
+    /// one session, which `--resume` takes). A session whose save fails stays open (and is
+    /// tried again next time); without checkpoints nothing is saved and the session is closed
+    /// with a warning. Returns the ids closed.
+    pub fn expire_idle_sessions(&self, idle: Duration) -> Vec<String> {
+        let now = Instant::now();
+        let candidates: Vec<(String, Arc<Mutex<Session>>)> = self
+            .sessions
+            .read()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .iter()
+            .filter(|(_, s)| now.duration_since(lock(s).last_active) > idle)
+            .map(|(id, s)| (id.clone(), Arc::clone(s)))
+            .collect();
+        let mut closed = Vec::new();
+        for (id, s) in candidates {
+            let saved = {
+                let s = lock(&s);
+                if now.duration_since(s.last_active) <= idle {
+                    continue; // woke up meanwhile
+                }
+                match self.config.checkpoint_path.as_deref().and_then(Path::parent) {
+                    None if self.config.checkpoint_path.is_none() => {
+                        tracing::warn!(session = %id, "idle session closed without a save: checkpoints are off");
+                        Ok(None)
+                    }
+                    dir => {
+                        let file = dir.unwrap_or(Path::new(".")).join("expired").join(format!("{id}.json"));
+                        serde_json::to_string(&*s)
+                            .map_err(std::io::Error::other)
+                            .and_then(|one| {
+                                std::fs::create_dir_all(file.parent().unwrap_or(Path::new(".")))?;
+                                let text = format!("{{\"format\":{CHECKPOINT_FORMAT},\"sessions\":[{one}]}}");
+                                write_atomically(&file, text.as_bytes())
+                            })
+                            .map(|()| Some(file))
+                    }
+                }
+            };
+            match saved {
+                Ok(file) => {
+                    let removed = self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner).remove(&id);
+                    if let Some(s) = removed {
+                        let info = lock(&s).info();
+                        tracing::info!(session = %id, saved = ?file, "idle session expired and closed");
+                        self.observe_session(SessionChange::Closed, &info);
+                        closed.push(id);
+                    }
+                }
+                Err(e) => tracing::error!(session = %id, "idle session not closed: cannot save it: {e}"),
+            }
+        }
+        closed
+    }
+}
+
 /// Checkpoint requests and their outcome, shared by the engine and its [`CheckpointWriter`].
 #[derive(Default)]
 pub(super) struct Requests {

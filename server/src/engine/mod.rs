@@ -310,6 +310,7 @@ impl Engine {
             owner: owner.to_string(),
             learner_bytes,
             journal_seq: 0,
+            last_active: std::time::Instant::now(),
         };
         s.reset_slots();
         Ok(s)

@@ -87,6 +87,9 @@ pub(super) struct Session {
     /// The sequence number of the last journal record applied (see `journal`).
     #[serde(default)]
     pub(super) journal_seq: u64,
+    /// When an `Act` or `ReportReturn` last reached the session (idle expiry).
+    #[serde(skip, default = "Instant::now")]
+    pub(super) last_active: Instant,
 }
 
 /// Running slots are saved as `Pending`: their episodes do not survive a restart.
@@ -223,6 +226,7 @@ impl Engine {
     pub(super) fn act_locked(&self, s: &mut Session, req: &pb::ActRequest) -> ServiceResult<ActedOwned> {
         let now = Instant::now();
         s.expire(self.config.lease, now);
+        s.last_active = now;
         // Validate everything first; commit only at the end.
         self.config.limits.check_points("state", req.state.len())?;
         self.config.limits.check_points("reference", req.reference.len())?;
@@ -350,6 +354,7 @@ impl Engine {
     /// Returns the response, whether a generation completed, and the learner update to record.
     pub(super) fn report_locked(&self, s: &mut Session, req: &pb::ReportReturnRequest) -> ServiceResult<Reported> {
         s.expire(self.config.lease, Instant::now());
+        s.last_active = Instant::now();
         if let Some(i) = req.rewards.iter().position(|r| !r.is_finite()) {
             return Err(ServiceError::invalid(format!("rewards[{i}] is not finite")));
         }

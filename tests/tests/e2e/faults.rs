@@ -8,10 +8,8 @@
 //!   episodes in flight; their candidates are handed out again when the 2 s lease expires and a
 //!   second load process trains the session three generations further.
 //! - `server_killed_under_load_resumes_without_repeating_a_generation`: `grl-server` SIGKILLed
-//!   under load by in-test workers, restarted with `--resume` on its checkpoint; what can be
-//!   checked about generations and returns is spelled out on [`KillReport`].
-//! - `server_killed_under_load_loses_no_acknowledged_return` (ignored until the server journals
-//!   returns): every return acknowledged before the kill is held by the resumed server.
+//!   under load by in-test workers, restarted with `--resume` on its checkpoint and journal; what
+//!   is checked about generations and returns is spelled out on [`KillReport`].
 
 use grl_client::grpc::GrpcClient;
 use grl_client::{ClientError, GrlClient, code};
@@ -255,18 +253,15 @@ fn spawn_workers(
 
 /// What a SIGKILL under load and `--resume` did, per session.
 ///
-/// Checkable today (the server checkpoints after every generation, before it answers the
-/// report that completed it, and a checkpoint holds every session):
+/// Checked (a checkpoint holds every session, and the return journal every return acknowledged
+/// since):
 /// - `resumed_generation ≥ acked_generation`: no generation acknowledged as completed (a
 ///   `ReportReturn` answered `generation_advanced`) is lost, so none is completed twice;
 /// - `held_after_resume ≤ acknowledged + unresolved`: the resumed server holds no return that
 ///   was not reported (a report whose answer the kill swallowed may be held or not);
 /// - a candidate rolled out before the kill and again after the resume (same generation) has
-///   the same θ: its learner values are equal bit for bit.
-///
-/// Not true today: `held_after_resume ≥ acknowledged`. Returns acknowledged after the last
-/// checkpoint (the current generation's, reported after the last generation completed in any
-/// session) are lost with the process; `lost` counts them.
+///   the same θ: its learner values are equal bit for bit;
+/// - `held_after_resume ≥ acknowledged` (`lost` = 0): no acknowledged return is lost.
 #[derive(Debug)]
 struct KillReport {
     acknowledged: u64,
@@ -390,20 +385,10 @@ fn kill_under_load_and_resume() -> Vec<KillReport> {
 #[test]
 fn server_killed_under_load_resumes_without_repeating_a_generation() {
     let reports = kill_under_load_and_resume();
-    let lost: u64 = reports.iter().map(|r| r.lost).sum();
     let acknowledged: u64 = reports.iter().map(|r| r.acknowledged).sum();
-    eprintln!(
-        "{lost} of {acknowledged} returns acknowledged before the SIGKILL were not in the resumed server \
-         (acknowledged after the last checkpoint)"
-    );
-}
-
-/// Needs an append-only journal of acknowledged returns: today the returns acknowledged after
-/// the last checkpoint die with the process (see [`KillReport`]).
-#[test]
-#[ignore = "needs the return journal: returns acknowledged after the last checkpoint are lost today"]
-fn server_killed_under_load_loses_no_acknowledged_return() {
-    for r in kill_under_load_and_resume() {
-        assert!(r.held_after_resume >= r.acknowledged, "acknowledged returns lost across the SIGKILL: {r:?}");
+    eprintln!("{acknowledged} returns acknowledged before the SIGKILL; the resumed server held {reports:?}");
+    // The return journal: every return acknowledged before the kill is held after the resume.
+    for r in &reports {
+        assert_eq!(r.lost, 0, "acknowledged returns lost across the SIGKILL: {r:?}");
     }
 }
