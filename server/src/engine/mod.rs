@@ -100,6 +100,8 @@ pub struct Engine {
     nonce: u32,
     /// Serialises checkpoint writers.
     checkpoint_lock: Mutex<()>,
+    /// Serialises `CreateSession`'s check of the limits and its insert.
+    create_lock: Mutex<()>,
     /// Requests for the background checkpoint writer, when one runs.
     checkpoints: checkpoint::Requests,
     /// The return journal beside the checkpoint (`None` without checkpoints, or when it cannot
@@ -131,6 +133,7 @@ impl Engine {
             sessions: RwLock::new(BTreeMap::new()),
             nonce: rand::random(),
             checkpoint_lock: Mutex::new(()),
+            create_lock: Mutex::new(()),
             checkpoints: checkpoint::Requests::default(),
             journal: Mutex::new(None),
             journal_seq: std::sync::atomic::AtomicU64::new(0),
@@ -331,15 +334,23 @@ impl GrlService for Engine {
         let session = self.build_session(&spec, owner)?;
         let info = session.info();
         {
-            let mut map = self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner);
+            // Creations take turns, so the counts below stay true until the insert; the sessions
+            // are counted without the map's lock, which a session busy in a long update would
+            // otherwise hold for every other session's calls.
+            let _creating = self.create_lock.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            let all: Vec<Arc<Mutex<Session>>> =
+                self.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner).values().cloned().collect();
             let (mut of_owner, mut held) = (0, 0usize);
-            for s in map.values() {
+            for s in &all {
                 let s = lock(s);
                 of_owner += usize::from(s.owner == owner);
                 held = held.saturating_add(s.learner_bytes);
             }
-            self.config.limits.check_room(map.len(), of_owner, owner, held, session.learner_bytes)?;
-            map.insert(session.id.clone(), Arc::new(Mutex::new(session)));
+            self.config.limits.check_room(all.len(), of_owner, owner, held, session.learner_bytes)?;
+            self.sessions
+                .write()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .insert(session.id.clone(), Arc::new(Mutex::new(session)));
         }
         tracing::info!(session = %info.session_id, name = %spec.name, owner, "session created");
         self.observe_session(SessionChange::Created, &info);
