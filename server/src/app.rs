@@ -155,8 +155,8 @@ pub struct RunningServer {
     record_dir: PathBuf,
     dashboard: Option<Dashboard>,
     transports: JoinSet<Result<(), AppError>>,
-    periodic: Option<tokio::task::JoinHandle<()>>,
-    idle_sweep: Option<tokio::task::JoinHandle<()>>,
+    /// The periodic checkpoint timer, the idle-session sweep, the recording-health follower.
+    background: Vec<tokio::task::JoinHandle<()>>,
     writer: Option<crate::engine::CheckpointWriter>,
     stop: watch::Sender<bool>,
     had_sessions: Arc<AtomicBool>,
@@ -224,6 +224,8 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
             dir: config.recording.dir.clone(),
             max_file_bytes: config.max_file_bytes(),
             flush_interval: Duration::from_millis(config.recording.flush_interval_ms),
+            max_queue_bytes: config.recording.max_queue_mib.saturating_mul(1024 * 1024),
+            when_full: config.recording.queue_full(),
             ..RecorderConfig::default()
         })
         .map_err(|source| AppError::Record { dir: config.recording.dir.clone(), source })?;
@@ -312,6 +314,7 @@ async fn assemble(
         checkpoint_path,
         checkpoint_on_generation: config.sessions.checkpoint_on_generation,
         limits: config.limits.clone(),
+        pool: config.pool.clone(),
         observers,
     };
     let (engine, resumed) = match resume {
@@ -401,6 +404,20 @@ async fn assemble(
         })
     });
 
+    // The recording's write failures are part of the engine's health.
+    let recording_health = recorder.as_ref().map(|r| {
+        let (engine, mut health) = (Arc::clone(&engine), r.health());
+        tokio::spawn(async move {
+            loop {
+                let error = health.borrow_and_update().clone();
+                engine.report_recording(error);
+                if health.changed().await.is_err() {
+                    break;
+                }
+            }
+        })
+    });
+
     Ok(RunningServer {
         engine,
         grpc_addr,
@@ -409,8 +426,7 @@ async fn assemble(
         record_dir: config.recording.dir.clone(),
         dashboard,
         transports,
-        periodic,
-        idle_sweep,
+        background: [periodic, idle_sweep, recording_health].into_iter().flatten().collect(),
         writer,
         stop,
         had_sessions,
@@ -508,11 +524,8 @@ impl RunningServer {
     /// drain are only logged.
     pub async fn shutdown(mut self) -> Result<ShutdownSummary, AppError> {
         let _ = self.stop.send(true);
-        if let Some(p) = self.periodic.take() {
-            p.abort();
-        }
-        if let Some(p) = self.idle_sweep.take() {
-            p.abort();
+        for task in self.background.drain(..) {
+            task.abort();
         }
         let mut transports = std::mem::take(&mut self.transports);
         let drain = async {
@@ -560,11 +573,8 @@ impl RunningServer {
 impl Drop for RunningServer {
     fn drop(&mut self) {
         let _ = self.stop.send(true);
-        if let Some(p) = self.periodic.take() {
-            p.abort();
-        }
-        if let Some(p) = self.idle_sweep.take() {
-            p.abort();
+        for task in self.background.drain(..) {
+            task.abort();
         }
         self.transports.abort_all();
     }

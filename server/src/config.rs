@@ -35,6 +35,9 @@
 //! dir = "recordings"
 //! max_file_mb = 256
 //! flush_interval_ms = 1000
+//! max_queue_mib = 64                 # recorded messages waiting for the disk, at most
+//! when_full = "block"                # or "drop": what a call does when that queue is full
+//! block_ms = 100                     # how long "block" waits before dropping (and counting)
 //!
 //! [sessions]
 //! lease_secs = 30.0
@@ -57,6 +60,11 @@
 //! max_name_bytes = 256
 //! max_batch_items = 4096
 //! max_state_points = 64
+//!
+//! [pool]                             # crate::pool: where service calls run
+//! threads = 0                        # calls running at a time; 0 = 2 × CPUs, at least 4
+//! max_queued_calls = 4096            # waiting or running; more = RESOURCE_EXHAUSTED
+//! max_running_per_session = 0        # 0 = threads / 2: a slow session keeps the rest free
 //!
 //! [dashboard]                        # live Rerun dashboard (crate::dashboard)
 //! sink = "off"                       # off | spawn | connect | serve | save
@@ -88,6 +96,8 @@ pub struct ServerConfig {
     pub sessions: SessionsConfig,
     /// Every size a request controls.
     pub limits: Limits,
+    /// `[pool]`: how many service calls run and wait at a time.
+    pub pool: crate::pool::PoolConfig,
     /// The live Rerun dashboard.
     pub dashboard: DashboardConfig,
     /// Token authentication.
@@ -108,6 +118,7 @@ impl Default for ServerConfig {
             recording: RecordingConfig::default(),
             sessions: SessionsConfig::default(),
             limits: Limits::default(),
+            pool: crate::pool::PoolConfig::default(),
             dashboard: DashboardConfig::default(),
             auth: AuthConfig::default(),
             insecure: false,
@@ -189,11 +200,47 @@ pub struct RecordingConfig {
     pub max_file_mb: u64,
     /// Flush buffered messages to disk at least this often, in milliseconds.
     pub flush_interval_ms: u64,
+    /// Most MiB of recorded messages waiting for the disk (`crate::record`'s bounded queue).
+    pub max_queue_mib: u64,
+    /// What a call does when that queue is full: `block` (wait up to `block_ms` for room, then
+    /// drop the message and count it) or `drop` (drop and count at once).
+    pub when_full: WhenFull,
+    /// How long `when_full = "block"` waits, in milliseconds.
+    pub block_ms: u64,
+}
+
+/// `recording.when_full`: the policy of the full recording queue.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WhenFull {
+    /// Wait up to `recording.block_ms` for room, then drop and count.
+    Block,
+    /// Drop and count at once.
+    Drop,
 }
 
 impl Default for RecordingConfig {
     fn default() -> Self {
-        RecordingConfig { enabled: true, dir: PathBuf::from("recordings"), max_file_mb: 256, flush_interval_ms: 1000 }
+        RecordingConfig {
+            enabled: true,
+            dir: PathBuf::from("recordings"),
+            max_file_mb: 256,
+            flush_interval_ms: 1000,
+            max_queue_mib: 64,
+            when_full: WhenFull::Block,
+            block_ms: 100,
+        }
+    }
+}
+
+impl RecordingConfig {
+    /// The recorder's queue policy.
+    #[must_use]
+    pub fn queue_full(&self) -> crate::record::QueueFull {
+        match self.when_full {
+            WhenFull::Block => crate::record::QueueFull::Block(std::time::Duration::from_millis(self.block_ms)),
+            WhenFull::Drop => crate::record::QueueFull::Drop,
+        }
     }
 }
 
@@ -373,6 +420,12 @@ impl ServerConfig {
     pub fn validate(&self) -> Result<(), SettingError> {
         if self.grpc.max_message_bytes == 0 {
             return Err(SettingError::Zero { key: "grpc.max_message_bytes" });
+        }
+        if self.recording.max_queue_mib == 0 {
+            return Err(SettingError::Zero { key: "recording.max_queue_mib" });
+        }
+        if self.pool.max_queued_calls == 0 {
+            return Err(SettingError::Zero { key: "pool.max_queued_calls" });
         }
         if self.zenoh.enabled {
             #[cfg(feature = "zenoh")]

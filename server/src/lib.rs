@@ -28,6 +28,7 @@ pub mod limits;
 pub mod observer;
 pub mod parameterization;
 pub mod policy;
+pub mod pool;
 pub mod record;
 pub mod service;
 pub mod transport;

@@ -1,7 +1,8 @@
 //! The service: one trait with one method per RPC, implemented once ([`crate::engine::Engine`])
 //! and served by thin transport adapters (`transport::grpc`, `transport::zenoh`, and in-process
 //! calls). Methods are synchronous — each is microseconds of CPU work under a per-session lock —
-//! so adapters call them directly from their async handlers.
+//! and the adapters run them on the service's [`crate::pool::ServicePool`], never on a transport
+//! thread.
 
 use grl_proto::v1::*;
 
@@ -108,13 +109,15 @@ pub struct Health {
     pub checkpoint: Option<String>,
     /// The last append to the return journal failed (and no later one succeeded).
     pub journal: Option<String>,
+    /// Writing the MCAP recording fails (a full disk): recorded messages are being dropped.
+    pub recording: Option<String>,
 }
 
 impl Health {
     /// Whether every duty works.
     #[must_use]
     pub fn is_serving(&self) -> bool {
-        self.checkpoint.is_none() && self.journal.is_none()
+        self.checkpoint.is_none() && self.journal.is_none() && self.recording.is_none()
     }
 }
 
@@ -143,6 +146,12 @@ macro_rules! service_trait {
             /// The service's health, followed by the transports (gRPC's `grpc.health.v1` says
             /// `NOT_SERVING` while it is unhealthy); `None` when the service has no such notion.
             fn health(&self) -> Option<tokio::sync::watch::Receiver<Health>> {
+                None
+            }
+
+            /// The pool the transports run this service's calls on (`crate::pool`); `None`: the
+            /// calls are cheap and run where they arrive (test services).
+            fn pool(&self) -> Option<&crate::pool::ServicePool> {
                 None
             }
         }

@@ -288,6 +288,108 @@ async fn a_full_disk_turns_health_not_serving_refuses_returns_and_heals_when_spa
     assert_eq!(info(&resumed, &s.session_id).status.unwrap().evaluations, u64::from(accepted) + 1);
 }
 
+/// The recording's disk fills: every `Act` is still answered, health turns NOT_SERVING naming
+/// the recording, and once space returns the recording goes on in a new file and health heals.
+/// Every recorded message is accounted for (written or counted as dropped), and what the files
+/// hold is at least what the recorder says it wrote.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_recording_disk_keeps_serving_says_so_in_health_and_heals() {
+    let Some(disk) = SmallDisk::mount(512) else {
+        eprintln!("SKIPPED: cannot mount a tmpfs here (needs root); the full recording disk test did not run");
+        return;
+    };
+    let mut options = ServerOptions::loopback();
+    options.config.zenoh.enabled = false;
+    options.config.recording.enabled = true;
+    options.config.recording.dir = disk.dir.path().join("rec");
+    options.config.recording.flush_interval_ms = 5;
+    let server = app::start(options).await.unwrap();
+    let channel = tonic::transport::Channel::from_shared(format!("http://{}", server.grpc_addr().unwrap()))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let client = GrpcClient::connect(&server.grpc_addr().unwrap().to_string()).await.unwrap();
+    let (spec, _) = external_s3_spd("rec-disk", UnitQuat::identity());
+    let s = client.create_session(pb::CreateSessionRequest { spec: Some(spec) }).await.unwrap().session.unwrap();
+    // Episodes of 50 steps, as a worker would run them (each Act checked to be answered).
+    let mut acts = 0u64;
+    let mut last = (String::new(), 0u32); // the last Act's episode and step
+    let mut act = async || {
+        let (episode, step) = match &last {
+            (episode, step) if !episode.is_empty() && *step < 49 => (episode.clone(), step + 1),
+            _ => (String::new(), 0),
+        };
+        let r = client
+            .act(pb::ActRequest {
+                session_id: s.session_id.clone(),
+                episode_id: episode,
+                step,
+                tangent_action: vec![0.001 * f64::from(step); 9],
+                ..Default::default()
+            })
+            .await
+            .expect("every Act is answered, disk full or not");
+        last = (r.episode_id, step);
+        acts += 1;
+    };
+    for _ in 0..20 {
+        act().await;
+    }
+    assert_eq!(grpc_health(channel.clone()).await, 1, "SERVING");
+
+    let filler = disk.fill();
+    // Keep acting until the recorder meets the full disk (bounded: every Act is also a check).
+    let mut failing = None;
+    for _ in 0..20_000 {
+        act().await;
+        if let Some(e) = server.engine().health_now().recording {
+            failing = Some(e);
+            break;
+        }
+    }
+    let failing = failing.expect("the recorder never met the full disk");
+    assert!(failing.to_lowercase().contains("space"), "{failing}");
+    assert_eq!(grpc_health(channel.clone()).await, 2, "NOT_SERVING while the recording loses messages");
+    for _ in 0..50 {
+        act().await;
+    }
+
+    std::fs::remove_file(filler).unwrap();
+    let mut health = server.engine().health_now();
+    // The writer tries a new file when the next messages come (a flush interval after the
+    // failure); health heals with its first successful flush.
+    for _ in 0..4000 {
+        act().await;
+        health = server.engine().health_now();
+        if health.is_serving() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    assert!(health.is_serving(), "{health:?}");
+    assert_eq!(grpc_health(channel.clone()).await, 1, "SERVING again");
+    let summary = server.shutdown().await.unwrap().recording.unwrap();
+
+    // 1 session event + every Act: each written or counted as dropped, exactly once.
+    assert!(summary.dropped > 0, "{summary:?}");
+    assert_eq!(summary.messages + summary.dropped, 1 + acts, "{summary:?}");
+    let mut read = 0u64;
+    let mut last_recorded = None;
+    for file in &summary.files {
+        for m in grl_server::record::read_messages(file).unwrap() {
+            read += 1;
+            if m.topic == grl_server::record::Topic::Act.name() {
+                let record = <pb::ActRecord as prost::Message>::decode(m.data.as_slice()).unwrap();
+                last_recorded = Some((record.response.unwrap().episode_id, record.request.unwrap().step));
+            }
+        }
+    }
+    assert!(summary.messages <= read && read <= summary.messages + summary.dropped, "{read} read, {summary:?}");
+    assert!(summary.files.len() >= 2, "a new file after the failure: {:?}", summary.files);
+    assert_eq!(last_recorded, Some(last), "the Acts after the space returned are recorded");
+}
+
 #[test]
 fn idle_sessions_are_saved_then_closed_and_resume_from_their_file() {
     let dir = tempfile::tempdir().unwrap();

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 
 use grl_proto::v1 as pb;
 use grl_server::record::{
-    MESSAGE_ENCODING, RecordError, RecordedMessage, Recorder, RecorderConfig, SCHEMA_ENCODING, Topic, read_messages,
-    read_recording, read_recording_bytes,
+    MESSAGE_ENCODING, QueueFull, RecordError, RecordedMessage, Recorder, RecorderConfig, SCHEMA_ENCODING, Topic,
+    read_messages, read_recording, read_recording_bytes,
 };
 use prost::Message as _;
 
@@ -120,6 +120,7 @@ fn act(i: u32) -> Sample {
         }),
         error: failed.then(|| pb::Error { code: 9, message: format!("episode {i} is closed") }),
         time_unix_ns: T0 + u64::from(i),
+        request_bytes: 0,
     })
 }
 
@@ -136,6 +137,7 @@ fn ret(i: u32) -> Sample {
             .then(|| pb::ReportReturnResponse { status: Some(status(i)), generation_advanced: i % 10 == 9 }),
         error: failed.then(|| pb::Error { code: 5, message: format!("no episode {i}") }),
         time_unix_ns: T0 + u64::from(i),
+        request_bytes: 0,
     })
 }
 
@@ -500,6 +502,7 @@ fn throughput_of_small_act_records() {
             }),
             error: None,
             time_unix_ns: T0 + u64::from(i),
+            request_bytes: 0,
         })
         .collect();
     let bytes_each = msgs[n as usize / 2].encoded_len();
@@ -633,7 +636,13 @@ fn call_records_encoded_from_borrowed_parts_equal_prost_encoding() {
                 _ => unreachable!(),
             },
         };
-        assert_eq!(encode_act_record(&obs), act.encode_to_vec(), "act sample {i}");
+        // A rejected call also records the size of its request (these are small: whole).
+        let mut expected = act.clone();
+        if expected.error.is_some() {
+            expected.request_bytes = act.request.as_ref().unwrap().encoded_len() as u64;
+            assert!(expected.request_bytes <= 1024);
+        }
+        assert_eq!(encode_act_record(&obs), expected.encode_to_vec(), "act sample {i}");
         let ret_err = ret.error.as_ref().map(ServiceError::from_proto);
         let obs = ReturnObservation {
             time_unix_ns: ret.time_unix_ns,
@@ -644,6 +653,144 @@ fn call_records_encoded_from_borrowed_parts_equal_prost_encoding() {
                 _ => unreachable!(),
             },
         };
-        assert_eq!(encode_return_record(&obs), ret.encode_to_vec(), "return sample {i}");
+        let mut expected = ret.clone();
+        if expected.error.is_some() {
+            expected.request_bytes = ret.request.as_ref().unwrap().encoded_len() as u64;
+        }
+        assert_eq!(encode_return_record(&obs), expected.encode_to_vec(), "return sample {i}");
     }
+}
+
+/// A rejected call larger than 1 KiB is recorded as its summary (ids cut to 256 bytes, step;
+/// no points, no values) with the size it had; an accepted one of the same size whole.
+#[test]
+fn a_large_rejected_request_is_recorded_as_its_summary() {
+    use grl_server::observer::{ActObservation, Acted, ReturnObservation};
+    use grl_server::record::{encode_act_record, encode_return_record};
+    use grl_server::service::ServiceError;
+    let long_id = "é".repeat(300); // 600 bytes: cut at a character boundary
+    let point =
+        pb::ManifoldPoint { point: Some(pb::manifold_point::Point::Euclidean(pb::Vector { values: vec![1.5; 4000] })) };
+    let request = pb::ActRequest {
+        session_id: long_id.clone(),
+        episode_id: "ep".into(),
+        step: 7,
+        state: vec![point],
+        tangent_action: vec![0.25; 100],
+        discrete_state: Some(3),
+        ..Default::default()
+    };
+    let size = request.encoded_len() as u64;
+    assert!(size > 1024);
+    let error = ServiceError::invalid("state: expected 3 points, got 1");
+    let recorded = pb::ActRecord::decode(
+        encode_act_record(&ActObservation { time_unix_ns: 5, request: &request, outcome: Err(&error) }).as_slice(),
+    )
+    .unwrap();
+    let summary = recorded.request.unwrap();
+    assert_eq!(recorded.request_bytes, size);
+    assert_eq!(summary.session_id, "é".repeat(128), "cut to 256 bytes");
+    assert_eq!((summary.episode_id.as_str(), summary.step, summary.discrete_state), ("ep", 7, Some(3)));
+    assert!(summary.state.is_empty() && summary.tangent_action.is_empty() && summary.reference.is_empty());
+    assert_eq!(recorded.error.unwrap().message, error.message);
+    assert_eq!(recorded.time_unix_ns, 5);
+
+    // Accepted: the whole request, no size.
+    let response = pb::ActResponse::default();
+    let accepted = pb::ActRecord::decode(
+        encode_act_record(&ActObservation {
+            time_unix_ns: 5,
+            request: &request,
+            outcome: Ok(Acted { response: &response, action: None, reference: None }),
+        })
+        .as_slice(),
+    )
+    .unwrap();
+    assert_eq!(accepted.request.as_ref(), Some(&request));
+    assert_eq!(accepted.request_bytes, 0);
+
+    let ret = pb::ReportReturnRequest {
+        session_id: "s".into(),
+        episode_id: long_id,
+        episode_return: Some(2.5),
+        rewards: vec![0.5; 500],
+    };
+    let recorded = pb::ReturnRecord::decode(
+        encode_return_record(&ReturnObservation { time_unix_ns: 1, request: &ret, outcome: Err(&error) }).as_slice(),
+    )
+    .unwrap();
+    let summary = recorded.request.unwrap();
+    assert_eq!(recorded.request_bytes, ret.encoded_len() as u64);
+    assert_eq!((summary.session_id.as_str(), summary.episode_return), ("s", Some(2.5)));
+    assert_eq!(summary.episode_id.len(), 256);
+    assert!(summary.rewards.is_empty());
+}
+
+/// The writer is stopped (a disk that does not keep up) and the queue holds 10 messages: with
+/// `when_full = Drop` the 15 beyond them are dropped at once and counted; the 10 are written
+/// once the writer goes on, nothing else is lost, and the queue takes messages again.
+#[test]
+fn a_full_queue_drops_and_counts_what_does_not_fit() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = vec![7u8; 200];
+    let cost = data.len() as u64 + 64;
+    let recorder = Recorder::start(RecorderConfig {
+        max_queue_bytes: 10 * cost,
+        when_full: QueueFull::Drop,
+        ..config(dir.path())
+    })
+    .unwrap();
+    let pause = recorder.pause_for_test();
+    for i in 0..25 {
+        recorder.record_encoded(Topic::Learner, T0 + i, data.clone());
+    }
+    drop(pause);
+    recorder.flush().unwrap(); // the writer has drained the queue
+    for i in 25..30 {
+        recorder.record_encoded(Topic::Learner, T0 + i, data.clone());
+    }
+    let summary = recorder.finish().unwrap();
+    assert_eq!((summary.dropped_queue_full, summary.dropped), (15, 15));
+    let read: Vec<u64> = summary
+        .files
+        .iter()
+        .flat_map(|f| read_messages(f).unwrap())
+        .filter(|m| m.topic == Topic::Learner.name())
+        .map(|m| m.log_time - T0)
+        .collect();
+    assert_eq!(read, (0..10).chain(25..30).collect::<Vec<u64>>(), "the first 10, then the 5 after the pause");
+    assert_eq!(summary.messages, 15);
+}
+
+/// With `when_full = Block`, a caller that finds the queue full waits for room instead of
+/// dropping: the writer goes on while it waits, and every message is written.
+#[test]
+fn a_full_queue_makes_callers_wait_for_room_when_blocking() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = vec![3u8; 100];
+    let cost = data.len() as u64 + 64;
+    let recorder = Recorder::start(RecorderConfig {
+        max_queue_bytes: 4 * cost,
+        when_full: QueueFull::Block(Duration::from_secs(60)),
+        ..config(dir.path())
+    })
+    .unwrap();
+    let pause = recorder.pause_for_test();
+    for i in 0..4 {
+        recorder.record_encoded(Topic::Learner, T0 + i, data.clone());
+    }
+    let blocked = {
+        let (recorder, data) = (recorder.clone(), data.clone());
+        std::thread::spawn(move || {
+            for i in 4..8 {
+                recorder.record_encoded(Topic::Learner, T0 + i, data.clone());
+            }
+        })
+    };
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(!blocked.is_finished(), "the caller waits while the queue is full");
+    drop(pause);
+    blocked.join().unwrap();
+    let summary = recorder.finish().unwrap();
+    assert_eq!((summary.dropped_queue_full, summary.dropped, summary.messages), (0, 0, 8));
 }

@@ -55,6 +55,8 @@ pub struct EngineConfig {
     pub checkpoint_on_generation: bool,
     /// Every size a request controls (sessions, open episodes, populations, memory, …).
     pub limits: Limits,
+    /// How many calls the transports run at a time, per session and waiting (`[pool]`).
+    pub pool: crate::pool::PoolConfig,
     /// Who is told about every call, in this order (the MCAP recorder, the dashboard, …).
     pub observers: Vec<Arc<dyn EngineObserver>>,
 }
@@ -75,6 +77,7 @@ impl std::fmt::Debug for EngineConfig {
             .field("checkpoint_path", &self.checkpoint_path)
             .field("checkpoint_on_generation", &self.checkpoint_on_generation)
             .field("limits", &self.limits)
+            .field("pool", &self.pool)
             .field("observers", &self.observers.len())
             .finish()
     }
@@ -87,6 +90,7 @@ impl Default for EngineConfig {
             checkpoint_path: None,
             checkpoint_on_generation: false,
             limits: Limits::default(),
+            pool: crate::pool::PoolConfig::default(),
             observers: Vec::new(),
         }
     }
@@ -111,6 +115,8 @@ pub struct Engine {
     journal_seq: std::sync::atomic::AtomicU64,
     /// What keeps the engine from serving (checkpoint or journal failures).
     health: tokio::sync::watch::Sender<crate::service::Health>,
+    /// Where the transports run its calls.
+    pool: crate::pool::ServicePool,
 }
 
 fn now_ns() -> u64 {
@@ -138,6 +144,7 @@ impl Engine {
             journal: Mutex::new(None),
             journal_seq: std::sync::atomic::AtomicU64::new(0),
             health: tokio::sync::watch::Sender::new(crate::service::Health::default()),
+            pool: crate::pool::ServicePool::new(&config.pool),
             config,
         };
         if let Some(path) = &engine.config.checkpoint_path {
@@ -173,6 +180,12 @@ impl Engine {
             }
             *h != before
         });
+    }
+
+    /// The recording's write state (`crate::record::Recorder::health`), part of the engine's
+    /// health: `Some(error)` while recorded messages are being lost.
+    pub fn report_recording(&self, error: Option<String>) {
+        self.set_health(|h| h.recording = error);
     }
 
     /// What keeps the engine from serving now (nothing: `is_serving()`).
@@ -477,5 +490,9 @@ impl GrlService for Engine {
 
     fn health(&self) -> Option<tokio::sync::watch::Receiver<crate::service::Health>> {
         Some(self.health.subscribe())
+    }
+
+    fn pool(&self) -> Option<&crate::pool::ServicePool> {
+        Some(&self.pool)
     }
 }

@@ -3,10 +3,11 @@
 use super::*;
 use std::fs;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Sender, SyncSender};
-use std::sync::{Arc, Mutex, PoisonError, RwLock};
+use std::sync::{Arc, Condvar, Mutex, PoisonError, RwLock};
 use std::thread::JoinHandle;
+use std::time::Instant;
 
 /// A cheap, cloneable, thread-safe handle on one recording; `record` never blocks the caller on
 /// I/O.
@@ -25,31 +26,136 @@ impl std::fmt::Debug for Recorder {
 }
 
 pub(super) enum Command {
-    Message { topic: Topic, log_time_ns: u64, data: Vec<u8> },
+    Message {
+        topic: Topic,
+        log_time_ns: u64,
+        data: Vec<u8>,
+    },
     Flush(SyncSender<Result<(), RecordError>>),
     Finish(SyncSender<Result<(), RecordError>>),
     Abandon(SyncSender<()>),
+    /// Tests: the writer waits until the sender of this channel is dropped.
+    Pause(mpsc::Receiver<()>),
+}
+
+/// The bytes a queued message counts for: its encoding and the queue's bookkeeping.
+pub(super) fn queued_cost(data: &[u8]) -> u64 {
+    data.len() as u64 + 64
 }
 
 /// State shared by the handles and the writer thread.
-#[derive(Default)]
 pub(super) struct Shared {
     pub(super) files: Mutex<Vec<PathBuf>>,
     pub(super) messages: AtomicU64,
     pub(super) dropped: AtomicU64,
+    pub(super) dropped_queue_full: AtomicU64,
+    /// Bytes of the messages sent to the writer thread and not yet written.
+    queued_bytes: AtomicU64,
+    max_queue_bytes: u64,
+    when_full: QueueFull,
+    /// Callers waiting for room (`QueueFull::Block`), and where they wait.
+    waiters: AtomicUsize,
+    room: (Mutex<()>, Condvar),
+    /// The last write error while it lasts; `None` once writing works again.
+    pub(super) health: tokio::sync::watch::Sender<Option<String>>,
 }
 
 impl Shared {
+    pub(super) fn new(config: &RecorderConfig) -> Shared {
+        Shared {
+            files: Mutex::new(Vec::new()),
+            messages: AtomicU64::new(0),
+            dropped: AtomicU64::new(0),
+            dropped_queue_full: AtomicU64::new(0),
+            queued_bytes: AtomicU64::new(0),
+            max_queue_bytes: config.max_queue_bytes,
+            when_full: config.when_full,
+            waiters: AtomicUsize::new(0),
+            room: (Mutex::new(()), Condvar::new()),
+            health: tokio::sync::watch::Sender::new(None),
+        }
+    }
+
     pub(super) fn summary(&self) -> RecordSummary {
         RecordSummary {
             files: self.files.lock().unwrap_or_else(PoisonError::into_inner).clone(),
             messages: self.messages.load(Ordering::Relaxed),
             dropped: self.dropped.load(Ordering::Relaxed),
+            dropped_queue_full: self.dropped_queue_full.load(Ordering::Relaxed),
         }
     }
 
     pub(super) fn drop_messages(&self, n: u64) {
         self.dropped.fetch_add(n, Ordering::Relaxed);
+    }
+
+    /// Publishes the writer's state: `Some(error)` while writes fail, `None` once they work.
+    pub(super) fn set_error(&self, error: Option<String>) {
+        self.health.send_if_modified(|h| {
+            let changed = h.is_some() != error.is_some();
+            *h = error;
+            changed
+        });
+    }
+
+    /// Takes `cost` bytes of the queue if they fit (anything fits into an empty queue).
+    fn try_reserve(&self, cost: u64) -> bool {
+        let mut queued = self.queued_bytes.load(Ordering::Acquire);
+        loop {
+            if queued != 0 && queued.saturating_add(cost) > self.max_queue_bytes {
+                return false;
+            }
+            match self.queued_bytes.compare_exchange_weak(queued, queued + cost, Ordering::AcqRel, Ordering::Acquire) {
+                Ok(_) => return true,
+                Err(now) => queued = now,
+            }
+        }
+    }
+
+    /// Takes `cost` bytes of the queue, waiting as [`QueueFull`] allows; `false`: no room (the
+    /// caller drops the message).
+    fn reserve(&self, cost: u64) -> bool {
+        if self.try_reserve(cost) {
+            return true;
+        }
+        let QueueFull::Block(wait) = self.when_full else { return false };
+        let deadline = Instant::now() + wait;
+        let (lock, condvar) = &self.room;
+        let mut guard = lock.lock().unwrap_or_else(PoisonError::into_inner);
+        self.waiters.fetch_add(1, Ordering::AcqRel);
+        let reserved = loop {
+            if self.try_reserve(cost) {
+                break true;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                break false;
+            }
+            guard = condvar.wait_timeout(guard, deadline - now).unwrap_or_else(PoisonError::into_inner).0;
+        };
+        self.waiters.fetch_sub(1, Ordering::AcqRel);
+        reserved
+    }
+
+    /// Gives `cost` bytes back (written or dropped by the writer) and wakes waiting callers.
+    pub(super) fn release(&self, cost: u64) {
+        self.queued_bytes.fetch_sub(cost, Ordering::AcqRel);
+        if self.waiters.load(Ordering::Acquire) > 0 {
+            let _guard = self.room.0.lock().unwrap_or_else(PoisonError::into_inner);
+            self.room.1.notify_all();
+        }
+    }
+
+    fn dropped_full(&self) {
+        self.dropped.fetch_add(1, Ordering::Relaxed);
+        let n = self.dropped_queue_full.fetch_add(1, Ordering::Relaxed) + 1;
+        if n.is_power_of_two() {
+            tracing::warn!(
+                dropped = n,
+                limit_bytes = self.max_queue_bytes,
+                "recording queue full (the disk is not keeping up): dropping recorded messages"
+            );
+        }
     }
 }
 
@@ -74,7 +180,7 @@ impl Recorder {
     /// schemas and channels already flushed to disk) and spawns the writer thread.
     pub fn start(config: RecorderConfig) -> Result<Recorder, RecordError> {
         fs::create_dir_all(&config.dir)?;
-        let shared = Arc::new(Shared::default());
+        let shared = Arc::new(Shared::new(&config));
         let mut writer = WriterThread::new(config, Arc::clone(&shared));
         writer.file = Some(writer.open_file()?);
         let (tx, rx) = mpsc::channel();
@@ -103,14 +209,32 @@ impl Recorder {
     }
 
     /// Like [`Recorder::record`] for a message already encoded as the topic's schema type.
+    /// Waits at most [`RecorderConfig::when_full`]'s time for room in the queue.
     pub fn record_encoded(&self, topic: Topic, log_time_ns: u64, data: Vec<u8>) {
+        if self.inner.closed.load(Ordering::Relaxed) {
+            self.inner.dropped_after_close();
+            return;
+        }
+        let shared = &self.inner.shared;
+        let cost = queued_cost(&data);
+        if !shared.reserve(cost) {
+            shared.dropped_full();
+            return;
+        }
         let sent = {
             let tx = self.inner.tx.read().unwrap_or_else(PoisonError::into_inner);
             tx.as_ref().is_some_and(|tx| tx.send(Command::Message { topic, log_time_ns, data }).is_ok())
         };
         if !sent {
+            shared.release(cost);
             self.inner.dropped_after_close();
         }
+    }
+
+    /// The recording's write state: `Some(error)` while writing fails (a full disk; messages
+    /// are being dropped), `None` while it works. The server's health follows it.
+    pub fn health(&self) -> tokio::sync::watch::Receiver<Option<String>> {
+        self.inner.shared.health.subscribe()
     }
 
     /// Blocks until everything recorded so far is on disk: the current chunk is finished and
@@ -139,7 +263,7 @@ impl Recorder {
     /// Flushes, writes the summary and footer of the current file, closes it and stops the
     /// writer thread. Later [`Recorder::record`] calls are dropped with a warning and counted in
     /// [`RecordSummary::dropped`]. Idempotent: later calls return the summary again (with the
-    /// current `dropped` count) and write nothing. Returns the write error, if finishing the file
+    /// current `dropped` count) and write nothing. Returns the write error if finishing the file
     /// failed; [`RecordError::Closed`] after [`Recorder::abandon_for_test`].
     pub fn finish(&self) -> Result<RecordSummary, RecordError> {
         self.inner.finish()
@@ -148,6 +272,18 @@ impl Recorder {
     /// Every file written so far (including the current one), in order.
     pub fn files(&self) -> Vec<PathBuf> {
         self.inner.shared.files.lock().unwrap_or_else(PoisonError::into_inner).clone()
+    }
+
+    /// Tests: stops the writer thread (as a disk that does not keep up would) until the returned
+    /// guard is dropped; recorded messages wait in the queue meanwhile.
+    #[doc(hidden)]
+    pub fn pause_for_test(&self) -> SyncSender<()> {
+        let (guard, wait) = mpsc::sync_channel(1);
+        let tx = self.inner.tx.read().unwrap_or_else(PoisonError::into_inner);
+        if let Some(tx) = tx.as_ref() {
+            let _ = tx.send(Command::Pause(wait));
+        }
+        guard
     }
 
     /// Simulates a crash: stops the writer thread without finishing the current chunk, without

@@ -8,9 +8,15 @@
 //!
 //! # How it writes
 //!
-//! * [`Recorder::record`] encodes the message on the caller's thread and sends the bytes over an
-//!   unbounded channel to one writer thread; it never blocks on I/O and never fails (problems are
-//!   logged with `tracing` and counted in [`RecordSummary::dropped`]).
+//! * [`Recorder::record`] encodes the message on the caller's thread and hands the bytes to one
+//!   writer thread through a queue bounded in bytes ([`RecorderConfig::max_queue_bytes`]); it
+//!   never waits for I/O and never fails (problems are logged with `tracing` and counted in
+//!   [`RecordSummary::dropped`]). When the queue is full — the disk cannot keep up — the
+//!   [`QueueFull`] policy applies: wait a bounded time for room, or drop at once; a message that
+//!   finds no room is dropped and counted ([`RecordSummary::dropped_queue_full`]), never held in
+//!   unbounded memory.
+//! * Write failures (a full disk) and recoveries are published by [`Recorder::health`]; the
+//!   server turns them into its health (`NOT_SERVING` while the recording loses messages).
 //! * The writer thread writes zstd-compressed chunks of about [`RecorderConfig::chunk_bytes`]
 //!   (uncompressed). A chunk is held in memory until it is complete and then written whole, so
 //!   the file on disk only ever grows by complete chunks.
@@ -77,6 +83,20 @@ pub struct RecorderConfig {
     pub flush_interval: Duration,
     /// Target uncompressed chunk size. Default 1 MiB.
     pub chunk_bytes: u64,
+    /// Most bytes of messages waiting for the writer thread (each counted as its encoded size
+    /// plus 64 bytes). Default 64 MiB. A message always fits into an empty queue.
+    pub max_queue_bytes: u64,
+    /// What [`Recorder::record`] does when the queue is full. Default: wait up to 100 ms.
+    pub when_full: QueueFull,
+}
+
+/// What [`Recorder::record`] does with a message that does not fit into the full queue.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QueueFull {
+    /// Wait up to this long for the writer to make room, then drop the message.
+    Block(Duration),
+    /// Drop the message at once.
+    Drop,
 }
 
 impl Default for RecorderConfig {
@@ -86,6 +106,8 @@ impl Default for RecorderConfig {
             max_file_bytes: 256 * 1024 * 1024,
             flush_interval: Duration::from_secs(1),
             chunk_bytes: 1024 * 1024,
+            max_queue_bytes: 64 * 1024 * 1024,
+            when_full: QueueFull::Block(Duration::from_millis(100)),
         }
     }
 }
@@ -144,9 +166,11 @@ pub struct RecordSummary {
     pub files: Vec<PathBuf>,
     /// Messages written to complete chunks (what a reader finds).
     pub messages: u64,
-    /// Messages recorded but not written: sent after [`Recorder::finish`], or lost to an I/O
-    /// error.
+    /// Messages recorded but not written: sent after [`Recorder::finish`], lost to an I/O
+    /// error, or refused by the full queue.
     pub dropped: u64,
+    /// Of `dropped`, the messages refused because the queue was full.
+    pub dropped_queue_full: u64,
 }
 
 /// Errors of the recorder and of [`read_recording`].

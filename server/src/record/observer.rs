@@ -6,23 +6,39 @@
 
 use super::{Recorder, Topic};
 use crate::observer::{ActObservation, EngineObserver, ReturnObservation, SessionChange};
-use crate::service::ServiceError;
 use grl_proto::v1 as pb;
 use prost::Message;
 use prost::encoding::{message, uint64};
 
+/// A rejected request larger than this many encoded bytes is recorded as its summary only.
+pub const MAX_REJECTED_REQUEST_BYTES: usize = 1024;
+
+/// Ids in a rejected request's summary are cut to this many bytes.
+const SUMMARY_ID_BYTES: usize = 256;
+
+/// `id` cut to at most [`SUMMARY_ID_BYTES`] bytes, at a character boundary.
+fn cut(id: &str) -> String {
+    let mut end = id.len().min(SUMMARY_ID_BYTES);
+    while !id.is_char_boundary(end) {
+        end -= 1;
+    }
+    id[..end].to_string()
+}
+
 /// The bytes of a `grl.v1.ActRecord` / `grl.v1.ReturnRecord` (both are
-/// `request = 1, response = 2, error = 3, time_unix_ns = 4`).
+/// `request = 1, response = 2, error = 3, time_unix_ns = 4, request_bytes = 5`).
 fn encode_call_record<Req: Message, Resp: Message>(
     request: &Req,
     response: Option<&Resp>,
     error: Option<&pb::Error>,
     time_unix_ns: u64,
+    request_bytes: u64,
 ) -> Vec<u8> {
     let len = message::encoded_len(1, request)
         + response.map_or(0, |r| message::encoded_len(2, r))
         + error.map_or(0, |e| message::encoded_len(3, e))
-        + if time_unix_ns == 0 { 0 } else { uint64::encoded_len(4, &time_unix_ns) };
+        + if time_unix_ns == 0 { 0 } else { uint64::encoded_len(4, &time_unix_ns) }
+        + if request_bytes == 0 { 0 } else { uint64::encoded_len(5, &request_bytes) };
     let mut buf = Vec::with_capacity(len);
     message::encode(1, request, &mut buf);
     if let Some(r) = response {
@@ -34,27 +50,61 @@ fn encode_call_record<Req: Message, Resp: Message>(
     if time_unix_ns != 0 {
         uint64::encode(4, &time_unix_ns, &mut buf);
     }
+    if request_bytes != 0 {
+        uint64::encode(5, &request_bytes, &mut buf);
+    }
     buf
 }
 
-/// [`encode_call_record`] for an `Act` (public for the byte-identity test).
+/// [`encode_call_record`] for an `Act` (public for the byte-identity test): an accepted call
+/// with its whole request, a rejected one with its request when that is at most
+/// [`MAX_REJECTED_REQUEST_BYTES`] encoded, else with its summary (ids, step).
 #[must_use]
 pub fn encode_act_record(act: &ActObservation<'_>) -> Vec<u8> {
-    let (response, error) = split(act.outcome.as_ref().map(|a| a.response));
-    encode_call_record(act.request, response, error.as_ref(), act.time_unix_ns)
+    let request = act.request;
+    match act.outcome {
+        Ok(acted) => encode_call_record(request, Some(acted.response), None, act.time_unix_ns, 0),
+        Err(e) => {
+            let size = request.encoded_len();
+            let error = Some(e.to_proto());
+            let none = None::<&pb::ActResponse>;
+            if size <= MAX_REJECTED_REQUEST_BYTES {
+                return encode_call_record(request, none, error.as_ref(), act.time_unix_ns, size as u64);
+            }
+            let summary = pb::ActRequest {
+                session_id: cut(&request.session_id),
+                episode_id: cut(&request.episode_id),
+                step: request.step,
+                discrete_state: request.discrete_state,
+                ..Default::default()
+            };
+            encode_call_record(&summary, none, error.as_ref(), act.time_unix_ns, size as u64)
+        }
+    }
 }
 
-/// [`encode_call_record`] for a `ReportReturn`.
+/// [`encode_call_record`] for a `ReportReturn`, rejected calls as [`encode_act_record`] does
+/// (the summary keeps the ids and `episode_return`).
 #[must_use]
 pub fn encode_return_record(ret: &ReturnObservation<'_>) -> Vec<u8> {
-    let (response, error) = split(ret.outcome.as_ref().map(|r| r.response));
-    encode_call_record(ret.request, response, error.as_ref(), ret.time_unix_ns)
-}
-
-fn split<'a, T>(outcome: Result<&'a T, &&ServiceError>) -> (Option<&'a T>, Option<pb::Error>) {
-    match outcome {
-        Ok(r) => (Some(r), None),
-        Err(e) => (None, Some(e.to_proto())),
+    let request = ret.request;
+    match ret.outcome {
+        Ok(returned) => encode_call_record(request, Some(returned.response), None, ret.time_unix_ns, 0),
+        Err(e) => {
+            let size = request.encoded_len();
+            let error = Some(e.to_proto());
+            let none = None::<&pb::ReportReturnResponse>;
+            if size <= MAX_REJECTED_REQUEST_BYTES {
+                return encode_call_record(request, none, error.as_ref(), ret.time_unix_ns, size as u64);
+            }
+            let summary = pb::ReportReturnRequest {
+                session_id: cut(&request.session_id),
+                episode_id: cut(&request.episode_id),
+                episode_return: request.episode_return,
+                rewards: Vec::new(),
+            };
+            encode_call_record(&summary, none, error.as_ref(), ret.time_unix_ns, size as u64)
+        }
     }
 }
 

@@ -3,7 +3,7 @@
 use super::*;
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
-use std::io::{self, BufWriter, Seek, SeekFrom, Write};
+use std::io::{self, Seek, SeekFrom, Write};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
@@ -15,8 +15,14 @@ use mcap::records::{MessageHeader, Metadata};
 
 /// A file that counts what is written to it (the mcap writer hides its position), with just
 /// enough `Seek` for the writer in buffered-chunk mode: it only asks for the current position.
+///
+/// Unbuffered on purpose: the mcap writer hands it whole chunks (about
+/// [`RecorderConfig::chunk_bytes`] each, built in memory), so a chunk counted as written is in the
+/// operating system's hands — it survives SIGKILL and [`RecordSummary::messages`] counts only what
+/// a reader finds, also after a write fails (a full disk). The cost is a few `write(2)` calls
+/// per chunk.
 pub(super) struct CountingFile {
-    pub(super) inner: BufWriter<File>,
+    pub(super) inner: File,
     pub(super) position: Arc<AtomicU64>,
 }
 
@@ -65,7 +71,7 @@ impl OpenFile {
     pub(super) fn finish(mut self) -> Result<(), RecordError> {
         self.writer.finish()?;
         let out = self.writer.into_inner();
-        let file = out.inner.into_inner().map_err(|e| e.into_error())?;
+        let file = out.inner;
         file.sync_all()?;
         Ok(())
     }
@@ -74,7 +80,7 @@ impl OpenFile {
     /// whatever the buffers hold is discarded.
     pub(super) fn discard(self) {
         let out = self.writer.into_inner();
-        let (_file, _unwritten) = out.inner.into_parts();
+        drop(out.inner);
     }
 }
 
@@ -127,7 +133,10 @@ impl WriterThread {
                 continue;
             }
             match rx.recv_timeout(next_tick - now) {
-                Ok(Command::Message { topic, log_time_ns, data }) => self.write(topic, log_time_ns, &data),
+                Ok(Command::Message { topic, log_time_ns, data }) => {
+                    self.write(topic, log_time_ns, &data);
+                    self.shared.release(queued_cost(&data));
+                }
                 Ok(Command::Flush(ack)) => {
                     let mut result = self.flush(true);
                     if let Some(e) = self.error_since_flush.take() {
@@ -146,6 +155,9 @@ impl WriterThread {
                     }
                     let _ = ack.send(());
                     return;
+                }
+                Ok(Command::Pause(wait)) => {
+                    let _ = wait.recv();
                 }
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => {
@@ -171,7 +183,7 @@ impl WriterThread {
         };
         let sync = file.try_clone()?;
         let position = Arc::new(AtomicU64::new(0));
-        let out = CountingFile { inner: BufWriter::with_capacity(64 * 1024, file), position: Arc::clone(&position) };
+        let out = CountingFile { inner: file, position: Arc::clone(&position) };
         let options = WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(self.config.chunk_bytes))
@@ -219,6 +231,11 @@ impl WriterThread {
             }
             Err(e) => {
                 tracing::error!(error = %e, dir = %self.config.dir.display(), "cannot open a recording file; dropping messages until the next retry");
+                self.shared.set_error(Some(format!(
+                    "cannot open a recording file in {}: {}",
+                    self.config.dir.display(),
+                    with_sources(&e)
+                )));
                 self.retry_at = Some(Instant::now() + self.config.flush_interval);
                 self.error_since_flush.get_or_insert(e);
                 false
@@ -268,6 +285,7 @@ impl WriterThread {
         match result {
             Ok(()) => {
                 self.shared.messages.fetch_add(self.pending, Ordering::Relaxed);
+                self.shared.set_error(None);
                 self.pending = 0;
                 self.dirty = false;
                 if file.position() >= self.config.max_file_bytes {
@@ -307,6 +325,7 @@ impl WriterThread {
     pub(super) fn fail(&mut self, error: RecordError, extra: u64) {
         let path = self.file.as_ref().map(|f| f.path.display().to_string()).unwrap_or_default();
         tracing::error!(path, error = %error, "writing the recording failed; abandoning the file, a new one will be started");
+        self.shared.set_error(Some(format!("writing the recording failed: {}", with_sources(&error))));
         self.shared.drop_messages(self.pending + extra);
         self.pending = 0;
         self.dirty = false;
@@ -337,11 +356,27 @@ impl WriterThread {
             None => Ok(()),
         };
         self.pending = 0;
-        match self.error_since_flush.take() {
-            Some(e) if result.is_ok() => Err(e),
-            _ => result,
+        // An earlier write error that the writer recovered from was logged, published by
+        // `Recorder::health` and counted in `dropped`; it does not fail the finish.
+        if let Some(e) = self.error_since_flush.take() {
+            tracing::warn!(error = %e, dropped = self.shared.dropped.load(Ordering::Relaxed), "the recording lost messages to an earlier write error");
         }
+        result
     }
+}
+
+/// `error` followed by its sources ("MCAP error: I/O error …: No space left on device").
+fn with_sources(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(e) = source {
+        let shown = e.to_string();
+        if !text.ends_with(&shown) {
+            text = format!("{text}: {shown}");
+        }
+        source = e.source();
+    }
+    text
 }
 
 /// `YYYYMMDDTHHMMSSZ` in UTC.

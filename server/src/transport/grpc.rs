@@ -1,8 +1,9 @@
 //! The gRPC adapter: `grl.v1.GrlService` over tonic, plus `grpc.health.v1` and server
 //! reflection (v1 and v1alpha) so that `grpcurl -plaintext 127.0.0.1:50051 list` works.
 //!
-//! Every handler calls the [`GrlService`] directly (microseconds of CPU work); only `Checkpoint`,
-//! which writes a file, runs on tokio's blocking pool. A [`ServiceError`] becomes a
+//! Every handler runs its call on the service's [`crate::pool::ServicePool`] (in its session's
+//! lane), never on the async thread; `Checkpoint`, which waits for the disk, runs on tokio's
+//! blocking pool. A [`ServiceError`] becomes a
 //! [`tonic::Status`] with the same code number and message. Requests larger than the configured
 //! limit are refused with `RESOURCE_EXHAUSTED` and undecodable ones with `INVALID_ARGUMENT`, as
 //! on Zenoh (tonic itself says `OUT_OF_RANGE` and `INTERNAL`; see [`GrlStatusCodes`]), and the
@@ -159,13 +160,23 @@ impl GrpcAdapter {
     }
 }
 
-/// Runs one service call: `inline` ones on the async thread (microseconds of CPU), `blocking`
-/// ones (they may wait for the disk) on tokio's blocking pool.
+/// Runs one service call: `inline` ones on the service's pool ([`crate::pool`]; on the async
+/// thread for a service without one), `blocking` ones (they wait for the disk, and hold no
+/// session) on tokio's blocking pool.
 macro_rules! adapter_call {
-    (inline, $service:expr, $name:ident, $owner:expr, $req:expr) => {
-        call_as!($name, $service, &$owner, $req).map(Response::new).map_err(to_status)
-    };
-    (blocking, $service:expr, $name:ident, $owner:expr, $req:expr) => {{
+    (inline, $service:expr, $name:ident, $owner:expr, $req:expr, $lane:expr) => {{
+        let result = match $service.pool() {
+            Some(pool) => {
+                let service = Arc::clone(&$service);
+                let (owner, req) = ($owner, $req);
+                pool.run($lane, move || call_as!($name, service, &owner, req)).await
+            }
+            None => call_as!($name, $service, &$owner, $req),
+        };
+        result.map(Response::new).map_err(to_status)
+    }};
+    (blocking, $service:expr, $name:ident, $owner:expr, $req:expr, $lane:expr) => {{
+        let _ = $lane;
         let service = Arc::clone(&$service);
         let (owner, req) = ($owner, $req);
         match tokio::task::spawn_blocking(move || call_as!($name, service, &owner, req)).await {
@@ -173,6 +184,16 @@ macro_rules! adapter_call {
             Err(e) => Err(Status::internal(format!("{} task failed: {e}", stringify!($name)))),
         }
     }};
+}
+
+/// The pool lane of a call: its session for per-session RPCs, none for the others.
+macro_rules! lane {
+    (session, $req:expr) => {
+        Some($req.session_id.clone())
+    };
+    (global, $req:expr) => {
+        None::<String>
+    };
 }
 
 /// The generated trait's impl, one method per RPC (from [`grl_proto::for_each_rpc!`]).
@@ -184,7 +205,9 @@ macro_rules! adapter_impl {
             $(
                 async fn $name(&self, request: Request<$req>) -> Result<Response<$resp>, Status> {
                     let owner = self.authorize(Op::$op, request.metadata())?;
-                    adapter_call!($run, self.service, $name, owner, request.into_inner())
+                    let request = request.into_inner();
+                    let lane = lane!($scope, request);
+                    adapter_call!($run, self.service, $name, owner, request, lane.as_deref())
                 }
             )*
         }

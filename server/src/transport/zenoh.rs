@@ -49,6 +49,13 @@
 //! endpoints as given to zenoh. (Another process could take the port in between; zenoh's open then
 //! fails with a clear "address in use" error rather than binding elsewhere.)
 //!
+//! # Where calls run
+//!
+//! Zenoh calls the queryable's callback on its own threads. The callback only authenticates and
+//! routes the query; the call itself runs on the service's [`crate::pool::ServicePool`] (in the
+//! lane of the key's session), and the reply is sent from there, so a slow call never holds a
+//! Zenoh thread. `checkpoint` runs on tokio's blocking pool.
+//!
 //! Zenoh needs a multi-threaded tokio runtime (`#[tokio::main]`, or
 //! `#[tokio::test(flavor = "multi_thread")]`).
 
@@ -396,6 +403,18 @@ fn answer(
             runtime.spawn_blocking(move || {
                 let result = dispatch_as(&*service, &owner, Op::Checkpoint, &session_id, &bytes, max_bytes);
                 respond(&query, &key, Some(Op::Checkpoint), result, signer.as_ref());
+            });
+        }
+        Ok((op, session_id)) if service.pool().is_some() => {
+            // Off the Zenoh callback thread: on the service's pool, in the session's lane.
+            let service = Arc::clone(service);
+            runtime.spawn(async move {
+                let Some(pool) = service.pool() else { return };
+                let (lane, work_service) = (session_id.clone(), Arc::clone(&service));
+                let result = pool
+                    .run(Some(&lane), move || dispatch_as(&*work_service, &owner, op, &session_id, &bytes, max_bytes))
+                    .await;
+                respond(&query, &key, Some(op), result, signer.as_ref());
             });
         }
         Ok((op, session_id)) => {

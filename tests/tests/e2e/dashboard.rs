@@ -60,9 +60,15 @@ fn chunk_summary(printed: &str) -> BTreeMap<String, (u64, Vec<String>)> {
             .and_then(|s| s.split_once('['))
             .map(|(_, s)| s.trim_end_matches(']').split_whitespace().map(str::to_string).collect())
             .unwrap_or_default();
+        // An entity's rows may come in several chunks (rerun's batcher flushes by time and size,
+        // so a loaded machine splits them differently): rows add up, columns are a set.
         let e = out.entry(entity).or_default();
         e.0 += rows;
-        e.1.extend(cols);
+        for c in cols {
+            if !e.1.contains(&c) {
+                e.1.push(c);
+            }
+        }
     }
     out
 }
