@@ -1,9 +1,9 @@
 //! The `run`, `reproduce` and `load` subcommands of `grl-client` (the binary only parses and calls
 //! these).
 
-use crate::report;
-use crate::reproduce::{self, ExperimentPlan, ReproduceSettings};
+use crate::reproduce;
 use crate::runner::{self, RunSettings};
+use crate::study::{RunCache, SigmaChoice, StudySettings};
 use crate::tasks::{LearnerKind, Method, Task, TaskKind};
 use anyhow::{Context, Result};
 use grl_client::GrlClient;
@@ -110,18 +110,30 @@ pub struct RunArgs {
     pub server: ServerArgs,
 }
 
-/// `grl-client reproduce`: the paper's PoWER and CMA-ES experiments.
+/// `grl-client reproduce`: the paper's PoWER and CMA-ES experiments as a study — σ₀ chosen per
+/// method on a separate task seed, then the evaluation runs, and the ablation groups (centre,
+/// spread, loop, local, transport, budget) that explain the results.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ReproduceArgs {
-    /// The reduced version (one size per task, fewer rollouts, two seeds): a few minutes.
+    /// The reduced version: the main group only, one size per task, fewer rollouts, two seeds,
+    /// one selection seed, no extra seeds.
     #[arg(long)]
     pub quick: bool,
-    /// Learner seeds per method (5 for the full run, 2 with --quick).
+    /// Evaluation learner seeds per method (5 for the full run, 2 with --quick); 5 more are
+    /// added where a p-value lies in (0.01, 0.2) (not with --quick).
     #[arg(long)]
     pub seeds: Option<u64>,
-    /// Only experiments whose id contains this text (e.g. `cmaes-wahba-quat`).
+    /// A group (main, centre, spread, loop, local, transport, budget), or text that the
+    /// experiment ids must contain (e.g. `cmaes-track`).
     #[arg(long)]
     pub only: Option<String>,
+    /// Every method with the task's fixed σ₀ (0.3 Wahba, 0.03 tracking) instead of choosing it
+    /// from the grid.
+    #[arg(long)]
+    pub fixed_sigma: bool,
+    /// Learner seeds of the σ₀ selection runs (100, 101, …; 2 by default, 1 with --quick).
+    #[arg(long)]
+    pub selection_seeds: Option<u64>,
     /// Concurrent rollout workers per run.
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
@@ -259,37 +271,48 @@ pub async fn reproduce(args: ReproduceArgs) -> Result<()> {
 }
 
 async fn reproduce_with<C: GrlClient + 'static>(client: Arc<C>, args: &ReproduceArgs) -> Result<()> {
-    let mut plan: Vec<ExperimentPlan> = if args.quick { reproduce::quick_plan() } else { reproduce::full_plan() };
-    if let Some(only) = &args.only {
-        plan.retain(|e| e.id().contains(only.as_str()));
-        anyhow::ensure!(!plan.is_empty(), "--only '{only}' matches no experiment");
-    }
+    let plan = reproduce::plan(args.only.as_deref(), args.quick)?;
     let seeds = args.seeds.unwrap_or(if args.quick { 2 } else { 5 });
     anyhow::ensure!(seeds >= 2, "--seeds must be at least 2 (the table reports std and Welch tests)");
-    let settings = ReproduceSettings { seeds: (0..seeds).collect(), task_seed: 0, workers: args.workers };
+    let mut settings = StudySettings::full(args.workers);
+    settings.seeds = (0..seeds).collect();
+    settings.extra_seeds = if args.quick { vec![] } else { (seeds..seeds + 5).collect() };
+    let selection = args.selection_seeds.unwrap_or(if args.quick { 1 } else { 2 });
+    anyhow::ensure!(selection >= 1, "--selection-seeds must be at least 1");
+    settings.selection_seeds = (100..100 + selection).collect();
+    if args.fixed_sigma {
+        settings.sigma = SigmaChoice::Fixed;
+    }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let started = Instant::now();
-    let bar = progress(reproduce::total_rollouts(&plan, seeds as usize), "");
+    let total: u64 = plan.iter().map(|e| crate::study::experiment_rollouts(e, &settings)).sum();
+    let bar = progress(total, "");
     let tick = tick_of(&bar);
-    let mut results = Vec::new();
-    for e in &plan {
-        bar.set_message(e.id());
-        let exp = reproduce::run_experiment(client.clone(), e, &settings, tick.clone()).await?;
-        let files = report::write_experiment(&args.out, &exp)?;
-        bar.println(format!(
-            "{}: {}",
-            e.id(),
-            files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", ")
-        ));
-        results.push(exp);
-    }
+    let mut cache = RunCache::default();
+    let on_done = |r: &crate::study::StudyResult| {
+        let sigma: Vec<String> = r.selections.iter().map(|s| format!("{} σ₀ {}", s.method, s.sigma0)).collect();
+        bar.println(format!("{}: {}{}", r.result.id, sigma.join(", "), if r.extended { ", 10 seeds" } else { "" }));
+    };
+    let results = reproduce::run_plan(client, &plan, &settings, &mut cache, tick, on_done).await?;
     bar.finish_and_clear();
     let wall = started.elapsed();
-    let notes = reproduce::notes(args.quick, seeds, wall, &plan);
-    let table = report::results_markdown(&results, &notes);
-    write(&args.out.join("results.md"), &table)?;
-    println!("{table}");
-    println!("wrote {} ({:.1} s)", args.out.join("results.md").display(), wall.as_secs_f64());
+    let mut command = String::from("grl-client reproduce");
+    if args.quick {
+        command.push_str(" --quick");
+    }
+    if let Some(only) = &args.only {
+        let _ = std::fmt::Write::write_fmt(&mut command, format_args!(" --only {only}"));
+    }
+    if args.fixed_sigma {
+        command.push_str(" --fixed-sigma");
+    }
+    if let Some(n) = args.selection_seeds {
+        let _ = std::fmt::Write::write_fmt(&mut command, format_args!(" --selection-seeds {n}"));
+    }
+    let notes = reproduce::notes(&command, wall, &plan, &settings, &cache);
+    let files = reproduce::write_results(&args.out, &results, &notes)?;
+    println!("{}", std::fs::read_to_string(args.out.join("results.md")).unwrap_or_default());
+    println!("wrote {} files under {} ({:.1} s)", files.len(), args.out.display(), wall.as_secs_f64());
     Ok(())
 }
 

@@ -25,4 +25,5 @@ pub mod probe;
 pub mod report;
 pub mod reproduce;
 pub mod runner;
+pub mod study;
 pub mod tasks;

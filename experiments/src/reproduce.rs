@@ -1,100 +1,25 @@
-//! `grl-client reproduce`: the paper's PoWER and CMA-ES experiments (section V-A).
+//! `grl-client reproduce`: the paper's PoWER and CMA-ES experiments (section V-A) as a study
+//! ([`crate::study`]): the main comparison with σ₀ chosen per method on a separate task seed,
+//! and the ablation groups that explain it.
 //!
-//! An experiment is one task instance (task seed fixed, so every run sees the same targets and
-//! one ground truth can be drawn), one size and one learner; it trains every method of the task
-//! with each learner seed and hands the runs to [`crate::report`] for figures, CSVs and the
-//! results table.
-//!
-//! | experiments | sizes | rollouts per run (full) |
+//! | main group | sizes | rollouts per run (full) |
 //! |---|---|---|
-//! | quaternion Wahba | 10, 12, 14, 16 | 1000 |
+//! | quaternion Wahba | 10, 12, 14, 16 | 2000 |
 //! | SPD Wahba | 3, 6, 9, 12 | 1000 (3, 6), 1500 (9, 12; as the paper's figure note) |
 //! | orientation tracking | T = 50 | 2000 |
 //! | manipulability tracking | T = 50 | 2000 |
 //!
-//! each for CMA-ES and PoWER, with five learner seeds. `--quick` keeps one size per task, fewer
-//! rollouts and two seeds.
+//! each for CMA-ES and PoWER, with five learner seeds (ten where a p-value lies in
+//! (0.01, 0.2)). `--quick` keeps one size per task, fewer rollouts, two seeds, one selection
+//! seed and only the main group.
 
-use crate::report::{ExperimentKind, ExperimentResult, RunResult};
-use crate::runner::{RunError, RunSettings, run};
-use crate::tasks::{LearnerKind, Task, TaskKind};
+use crate::report::{ExperimentKind, ReportError};
+use crate::study::{self, Group, RunCache, StudyExperiment, StudyResult, StudySettings};
+use crate::tasks::TaskKind;
 use grl_client::GrlClient;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
-
-/// One experiment to run.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ExperimentPlan {
-    /// The task.
-    pub task: TaskKind,
-    /// Targets or steps.
-    pub size: usize,
-    /// The learner.
-    pub learner: LearnerKind,
-    /// Rollouts per run.
-    pub rollouts: usize,
-}
-
-impl ExperimentPlan {
-    /// File stem, e.g. `cmaes-wahba-quat-10`.
-    #[must_use]
-    pub fn id(&self) -> String {
-        format!("{}-{}-{}", self.learner, self.task, self.size)
-    }
-
-    /// Figure title.
-    #[must_use]
-    pub fn title(&self) -> String {
-        let what = match self.task {
-            TaskKind::WahbaQuat => format!("quaternion Wahba, size {}", self.size),
-            TaskKind::WahbaSpd => format!("SPD Wahba, size {}", self.size),
-            TaskKind::TrackQuat => format!("orientation tracking, T = {}", self.size),
-            TaskKind::TrackSpd => format!("TM5-900 manipulability tracking, T = {}", self.size),
-        };
-        format!("{}, {what}", self.learner.label())
-    }
-}
-
-/// The full reproduction (see the module docs).
-#[must_use]
-pub fn full_plan() -> Vec<ExperimentPlan> {
-    let mut plan = Vec::new();
-    for learner in [LearnerKind::Cmaes, LearnerKind::Power] {
-        for size in [10, 12, 14, 16] {
-            plan.push(ExperimentPlan { task: TaskKind::WahbaQuat, size, learner, rollouts: 2000 });
-        }
-        for size in [3, 6, 9, 12] {
-            let rollouts = if size >= 9 { 1500 } else { 1000 };
-            plan.push(ExperimentPlan { task: TaskKind::WahbaSpd, size, learner, rollouts });
-        }
-        plan.push(ExperimentPlan { task: TaskKind::TrackQuat, size: 50, learner, rollouts: 2000 });
-        plan.push(ExperimentPlan { task: TaskKind::TrackSpd, size: 50, learner, rollouts: 2000 });
-    }
-    plan
-}
-
-/// The reduced reproduction: the smallest size of each task, a third of the rollouts.
-#[must_use]
-pub fn quick_plan() -> Vec<ExperimentPlan> {
-    let mut plan = Vec::new();
-    for learner in [LearnerKind::Cmaes, LearnerKind::Power] {
-        plan.push(ExperimentPlan { task: TaskKind::WahbaQuat, size: 10, learner, rollouts: 1200 });
-        plan.push(ExperimentPlan { task: TaskKind::WahbaSpd, size: 3, learner, rollouts: 300 });
-        plan.push(ExperimentPlan { task: TaskKind::TrackQuat, size: 50, learner, rollouts: 600 });
-        plan.push(ExperimentPlan { task: TaskKind::TrackSpd, size: 50, learner, rollouts: 600 });
-    }
-    plan
-}
-
-/// How to run the plan.
-#[derive(Debug, Clone)]
-pub struct ReproduceSettings {
-    /// Learner seeds (one run per method and seed).
-    pub seeds: Vec<u64>,
-    /// The seed of every task instance.
-    pub task_seed: u64,
-    /// Concurrent workers per run.
-    pub workers: usize,
-}
 
 /// The kind of figure an experiment gets.
 #[must_use]
@@ -106,68 +31,96 @@ pub fn figure_kind(task: TaskKind) -> ExperimentKind {
     }
 }
 
-/// Total rollouts of a plan (for a progress bar).
-#[must_use]
-pub fn total_rollouts(plan: &[ExperimentPlan], seeds: usize) -> u64 {
-    plan.iter().map(|e| (e.rollouts * seeds * e.task.methods().len()) as u64).sum()
+/// Why a plan cannot be made.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PlanError {
+    /// `--only` matched no group and no experiment id.
+    #[error(
+        "--only '{0}' matches no group (main, centre, spread, loop, local, transport, budget) and no experiment id"
+    )]
+    NoMatch(String),
 }
 
-/// Runs one experiment: every method × seed.
+/// The experiments to run: `only` = a group name selects that group; any other text selects
+/// every experiment whose id contains it; none: every group (`quick`: the main group only, at
+/// reduced sizes and budgets).
 ///
 /// # Errors
-/// The first [`RunError`].
-pub async fn run_experiment<C: GrlClient + 'static>(
-    client: Arc<C>,
-    plan: &ExperimentPlan,
-    settings: &ReproduceSettings,
-    on_rollout: Arc<dyn Fn() + Send + Sync>,
-) -> Result<ExperimentResult, RunError> {
-    let task = Arc::new(Task::generate(plan.task, plan.size, settings.task_seed)?);
-    let mut runs = Vec::new();
-    for &method in plan.task.methods() {
-        for &seed in &settings.seeds {
-            let run_settings = RunSettings {
-                method,
-                learner: plan.learner,
-                seed,
-                rollouts: plan.rollouts,
-                workers: settings.workers,
-                record_errors: false,
-                sigma0: None,
-            };
-            let outcome = run(client.clone(), task.clone(), &run_settings, on_rollout.clone()).await?;
-            tracing::info!(
-                experiment = %plan.id(),
-                %method,
-                seed,
-                final_return = outcome.final_policy.episode_return,
-                seconds = outcome.elapsed.as_secs_f64(),
-                "run finished"
-            );
-            runs.push(RunResult {
-                method: method.name().to_string(),
-                seed,
-                returns: outcome.rollouts.iter().map(|r| r.episode_return).collect(),
-                final_return: outcome.final_policy.episode_return,
-                final_actions: outcome.final_policy.actions,
-                final_errors: outcome.final_policy.errors,
-            });
+/// [`PlanError::NoMatch`].
+pub fn plan(only: Option<&str>, quick: bool) -> Result<Vec<StudyExperiment>, PlanError> {
+    let plan: Vec<StudyExperiment> = match only {
+        Some(name) if Group::from_name(name).is_some() => {
+            study::group_plan(Group::from_name(name).expect("checked"), quick)
         }
+        Some(text) => {
+            Group::ALL.iter().flat_map(|&g| study::group_plan(g, quick)).filter(|e| e.id().contains(text)).collect()
+        }
+        None if quick => study::group_plan(Group::Main, true),
+        None => Group::ALL.iter().flat_map(|&g| study::group_plan(g, false)).collect(),
+    };
+    if plan.is_empty() {
+        return Err(PlanError::NoMatch(only.unwrap_or_default().to_string()));
     }
-    Ok(ExperimentResult {
-        id: plan.id(),
-        title: plan.title(),
-        kind: figure_kind(plan.task),
-        learner: plan.learner.label().to_string(),
-        task: plan.task.name().to_string(),
-        size: plan.size,
-        targets: task.targets.clone(),
-        path: task.path.clone(),
-        max_return: task.max_return(),
-        methods: plan.task.methods().iter().map(|m| m.name().to_string()).collect(),
-        runs,
-    })
+    Ok(plan)
 }
+
+/// Runs every experiment of `plan` in order over one shared [`RunCache`].
+///
+/// # Errors
+/// The first [`crate::runner::RunError`].
+pub async fn run_plan<C: GrlClient + 'static>(
+    client: Arc<C>,
+    plan: &[StudyExperiment],
+    settings: &StudySettings,
+    cache: &mut RunCache,
+    tick: Arc<dyn Fn() + Send + Sync>,
+    on_done: impl Fn(&StudyResult),
+) -> Result<Vec<StudyResult>, crate::runner::RunError> {
+    let mut results = Vec::new();
+    for e in plan {
+        let r = study::run_experiment(client.clone(), e, settings, cache, tick.clone()).await?;
+        on_done(&r);
+        results.push(r);
+    }
+    Ok(results)
+}
+
+/// Writes every group of `results` into its folder under `dir` ([`study::write_group`]) and
+/// `dir/results.md`: the main table first, then one section per ablation group, then `notes`.
+///
+/// # Errors
+/// [`ReportError`].
+pub fn write_results(dir: &Path, results: &[StudyResult], notes: &str) -> Result<Vec<PathBuf>, ReportError> {
+    let mut written = Vec::new();
+    let mut md = String::from("# G-RL against the baselines: the study\n\n");
+    for &g in Group::ALL {
+        let of: Vec<&StudyResult> = results.iter().filter(|r| r.plan.group == g).collect();
+        if of.is_empty() {
+            continue;
+        }
+        written.extend(study::write_group(dir, g, &of)?);
+        let _ = writeln!(md, "## `{}`: {}\n", g.name(), g.question());
+        let _ = writeln!(md, "![{}]({}/{}.png)\n", g.name(), g.name(), g.name());
+        md.push_str(&study::group_table(&of));
+        md.push('\n');
+    }
+    md.push_str(TABLE_NOTES);
+    md.push('\n');
+    md.push_str(notes.trim_end());
+    md.push('\n');
+    let path = dir.join("results.md");
+    std::fs::write(&path, md).map_err(|source| ReportError::Io { path: path.clone(), source })?;
+    written.push(path);
+    Ok(written)
+}
+
+/// How to read the tables.
+pub const TABLE_NOTES: &str = "*G-RL*, *baseline*: the final return of the learner's mean policy (no exploration) \
+after the rollout budget, mean ± sample std over the n learner seeds (a perfect policy returns the number of steps). \
+*σ₀*: chosen per method from a five-value grid over two decades (Wahba 0.03–3, tracking 0.003–0.3) by the mean final \
+return on another task instance (task seed 1, the selection learner seeds of the notes) with the same budget; the \
+evaluation runs (task seed 0) never take part in it. *Δ [95 % CI]*: G-RL − baseline with Welch's interval; *p*: two-sided Welch \
+t-test; *G-RL*: wins (interval above 0), **loses** (below 0) or ties. n = 10 where 5 seeds left a p in (0.01, 0.2).\n";
 
 /// The CPU model and core count of this machine (Linux `/proc/cpuinfo`; "unknown" elsewhere).
 #[must_use]
@@ -181,23 +134,37 @@ pub fn machine() -> String {
     format!("{model}, {cores} cores available")
 }
 
-/// The notes under the results table: what was run, how long, on what, and how to read it.
+/// The notes under the tables: the command, the wall time, the machine, the budgets and the
+/// cache.
 #[must_use]
-pub fn notes(quick: bool, seeds: u64, wall: std::time::Duration, plan: &[ExperimentPlan]) -> String {
-    let command = if quick { "grl-client reproduce --quick" } else { "grl-client reproduce" };
+pub fn notes(
+    command: &str,
+    wall: std::time::Duration,
+    plan: &[StudyExperiment],
+    settings: &StudySettings,
+    cache: &RunCache,
+) -> String {
     let budgets: Vec<String> = plan.iter().map(|e| format!("{} {}", e.id(), e.rollouts)).collect();
+    let sigma = match settings.sigma {
+        study::SigmaChoice::Select => format!(
+            "σ₀ selected on task seed {} with learner seeds {:?}",
+            settings.selection_task_seed, settings.selection_seeds
+        ),
+        study::SigmaChoice::Fixed => "σ₀ fixed per task (0.3 Wahba, 0.03 tracking)".to_string(),
+    };
     format!(
-        "Produced by `{command}` ({seeds} learner seeds per method, task seed 0, embedded server unless an \
-         address was given) in {:.0} s wall time on {}.\n\n\
-         *Final return*: the return of the learner's mean policy (no exploration) after the rollout budget, \
-         mean ± sample std over seeds; a perfect policy returns the number of steps (every reward exp(−d) = 1). \
-         *Rollouts to 90 %*: the first rollout at which the seed-mean learning curve (trailing moving average) \
-         reaches 90 % of the best method's mean final return. *p*: two-sided Welch t-test of G-RL's final returns \
-         against the baseline's. Every method of a task is centred at the same P (the identity for Wahba, the \
-         trajectory's start for tracking), starts from the zero policy and uses the same σ₀ (0.3 Wahba, 0.03 \
-         tracking). Rollout budgets: {}.\n",
+        "Produced by `{command}` (embedded server unless an address was given) in {:.0} s wall time on {}; \
+         evaluation on task seed {} with learner seeds {:?} (+ {:?} where a p lay in (0.01, 0.2)); {sigma}; \
+         {} runs trained, {} reused (a run two groups share is trained once). Every method of a task is centred \
+         at the same P (the identity for Wahba, the trajectory's start for tracking, unless the condition says \
+         otherwise) and starts from the zero policy. Rollout budgets: {}.\n",
         wall.as_secs_f64(),
         machine(),
+        settings.task_seed,
+        settings.seeds,
+        settings.extra_seeds,
+        cache.misses,
+        cache.hits,
         budgets.join(", ")
     )
 }

@@ -18,7 +18,7 @@ use grl_manifold::ComponentPoint;
 use grl_proto::convert::{point_from_proto, point_to_proto};
 use grl_proto::v1 as pb;
 use grl_server::convert::features_from_proto;
-use grl_server::policy::{LinearPolicy, Observation};
+use grl_server::policy::{LinearPolicy, Observation, StateEncoder};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -105,12 +105,13 @@ fn one_point(resp: &pb::ActResponse) -> Result<ComponentPoint, RunError> {
     }
 }
 
-/// One episode through `act` (the caller's choice of tangent values for external sessions).
+/// One episode through `act`; `tangent(t, state)` gives the tangent values of external sessions
+/// (empty for server-side learners) from the step and the state the worker reports.
 async fn episode<C: GrlClient>(
     client: &C,
     task: &Task,
     session_id: &str,
-    tangent: impl Fn(usize) -> Vec<f64>,
+    tangent: impl Fn(usize, Option<&ComponentPoint>) -> Result<Vec<f64>, RunError>,
     record_errors: bool,
 ) -> Result<(pb::ActResponse, f64, Vec<f64>, Vec<ComponentPoint>), RunError> {
     let mut episode_id = String::new();
@@ -120,12 +121,13 @@ async fn episode<C: GrlClient>(
     let mut actions = Vec::new();
     let mut first = None;
     for t in 0..task.horizon() {
+        let state = task.state_at(t, previous.as_ref());
         let req = pb::ActRequest {
             session_id: session_id.to_string(),
             episode_id: episode_id.clone(),
             step: t as u32,
-            state: task.state_at(t, previous.as_ref()).iter().map(point_to_proto).collect(),
-            tangent_action: tangent(t),
+            state: state.iter().map(point_to_proto).collect(),
+            tangent_action: tangent(t, state.as_ref())?,
             discrete_state: None,
             reference: vec![point_to_proto(&task.targets[t])],
         };
@@ -214,7 +216,7 @@ async fn train<C: GrlClient + 'static>(
         let (session_id, budget, record) = (session_id.to_string(), settings.rollouts, settings.record_errors);
         workers.spawn(async move {
             while claimed.fetch_add(1, Ordering::Relaxed) < budget {
-                let (first, ret, errors, _) = episode(&*client, &task, &session_id, |_| vec![], record).await?;
+                let (first, ret, errors, _) = episode(&*client, &task, &session_id, |_, _| Ok(vec![]), record).await?;
                 done.lock().expect("rollout list").push(Rollout {
                     generation: first.generation,
                     candidate: first.candidate,
@@ -264,25 +266,31 @@ async fn finish<C: GrlClient + 'static>(
     })
 }
 
-/// Runs the greedy policy θ = `info.mean` once through an external session.
+/// Runs the greedy policy θ = `info.mean` once through an external session: at every step the
+/// policy's values are computed here, from the state the worker reports (state features encode
+/// it with the spec's own state base), so a closed-loop policy is evaluated closed loop.
 async fn evaluate_mean<C: GrlClient>(
     client: &C,
     task: &Task,
     spec: &pb::SessionSpec,
     info: &pb::SessionInfo,
 ) -> Result<Evaluation, RunError> {
-    let (features, _) =
-        features_from_proto(spec.policy.as_ref(), spec.horizon).map_err(|e| RunError::Protocol(e.to_string()))?;
-    let policy =
-        LinearPolicy::new(features, info.action_dim as usize).map_err(|e| RunError::Protocol(e.to_string()))?;
+    let protocol = |e: &dyn std::fmt::Display| RunError::Protocol(e.to_string());
+    let (features, state_space) = features_from_proto(spec.policy.as_ref(), spec.horizon).map_err(|e| protocol(&e))?;
+    let encoder =
+        state_space.map(|(space, base)| StateEncoder::new(space, base)).transpose().map_err(|e| protocol(&e))?;
+    let policy = LinearPolicy::new(features, info.action_dim as usize).map_err(|e| protocol(&e))?;
     let theta = info.mean.clone();
     let horizon = task.horizon();
-    let values: Vec<Vec<f64>> = (0..horizon)
-        .map(|t| {
-            let obs = Observation { step: t, horizon, discrete: None, state_coords: None };
-            policy.act(&theta, &obs).map(|x| x.as_slice().to_vec()).map_err(|e| RunError::Protocol(e.to_string()))
-        })
-        .collect::<Result<_, _>>()?;
+    let values = |t: usize, state: Option<&ComponentPoint>| -> Result<Vec<f64>, RunError> {
+        let coords = match (&encoder, state) {
+            (Some(enc), Some(s)) => Some(enc.encode(std::slice::from_ref(s)).map_err(|e| protocol(&e))?),
+            (Some(_), None) => return Err(RunError::Protocol("state features but the task reports no state".into())),
+            (None, _) => None,
+        };
+        let obs = Observation { step: t, horizon, discrete: None, state_coords: coords.as_ref().map(|c| c.as_slice()) };
+        policy.act(&theta, &obs).map(|x| x.as_slice().to_vec()).map_err(|e| protocol(&e))
+    };
     let eval_spec = pb::SessionSpec {
         name: format!("{}-greedy", spec.name),
         action_space: spec.action_space.clone(),
@@ -296,7 +304,7 @@ async fn evaluate_mean<C: GrlClient>(
         .await?
         .session
         .ok_or_else(|| RunError::Protocol("CreateSession returned no session".into()))?;
-    let result = episode(client, task, &eval.session_id, |t| values[t].clone(), true).await;
+    let result = episode(client, task, &eval.session_id, values, true).await;
     let _ = client.close_session(pb::CloseSessionRequest { session_id: eval.session_id.clone() }).await;
     let (_, episode_return, errors, actions) = result?;
     Ok(Evaluation { episode_return, actions, errors })

@@ -5,7 +5,7 @@
 use grl_experiments::report::plot::shadow_ellipse;
 use grl_experiments::report::stats::{
     ln_gamma, mean_std, moving_average, regularized_incomplete_beta, rollouts_to_reach, rollouts_to_reach_with_window,
-    smoothing_window, student_t_cdf, welch_t_test,
+    smoothing_window, student_t_cdf, student_t_quantile, student_t_two_sided_p, welch_difference_ci, welch_t_test,
 };
 use grl_experiments::report::{
     ExperimentKind, ExperimentResult, ReportError, RunResult, format_p, results_markdown, summarize, write_experiment,
@@ -132,6 +132,41 @@ fn special_functions_match_scipy() {
     assert_eq!(regularized_incomplete_beta(2.0, 3.0, 1.0), 1.0);
     assert!(regularized_incomplete_beta(-1.0, 3.0, 0.5).is_nan());
     assert!(regularized_incomplete_beta(2.0, 3.0, 1.5).is_nan());
+}
+
+#[test]
+fn t_quantiles_and_welch_intervals_match_scipy() {
+    // scipy.stats.t.ppf(0.975, df)
+    for (df, want) in [
+        (1.0, 12.706204736174698),
+        (2.0, 4.302652729749464),
+        (4.0, 2.7764451051977987),
+        (10.0, 2.2281388519862744),
+        (30.0, 2.0422724563012373),
+    ] {
+        let got = student_t_quantile(0.975, df);
+        assert!(rel_close(got, want, 1e-9), "df {df}: {got} vs {want}");
+        assert!(rel_close(student_t_quantile(0.025, df), -want, 1e-9));
+    }
+    assert_eq!(student_t_quantile(0.5, 3.0), 0.0);
+    assert!(student_t_quantile(0.0, 3.0).is_nan() && student_t_quantile(0.5, 0.0).is_nan());
+    // The 95 % interval's ends are exactly where Welch's test has p = 0.05.
+    let a = [47.1, 46.5, 46.9, 47.4, 46.8];
+    let b = [49.6, 49.5, 49.7, 49.58, 49.62, 49.4];
+    let ci = welch_difference_ci(&a, &b, 0.95);
+    let w = welch_t_test(&a, &b);
+    let (ma, mb) = (mean_std(&a).0, mean_std(&b).0);
+    assert!((ci.delta - (ma - mb)).abs() < 1e-12);
+    let se = (ci.delta / w.t).abs();
+    for end in [ci.lo, ci.hi] {
+        let p = student_t_two_sided_p((ci.delta - end) / se, w.df);
+        assert!((p - 0.05).abs() < 1e-9, "p at the interval's end {p}");
+    }
+    assert!(ci.lo < ci.delta && ci.delta < ci.hi && ci.hi < 0.0, "{ci:?}");
+    // Zero variance on both sides: a point; too few values: NaN.
+    let point = welch_difference_ci(&[1.0, 1.0], &[0.5, 0.5], 0.95);
+    assert_eq!((point.lo, point.delta, point.hi), (0.5, 0.5, 0.5));
+    assert!(welch_difference_ci(&[1.0], &[0.5, 0.4], 0.95).delta.is_nan());
 }
 
 #[test]

@@ -1,10 +1,14 @@
 //! The rollout runner and `reproduce --quick` end to end over the embedded server.
 
+use grl_client::GrlClient;
 use grl_client::inprocess::InProcessClient;
 use grl_experiments::report;
-use grl_experiments::reproduce::{self, ReproduceSettings};
+use grl_experiments::reproduce;
 use grl_experiments::runner::{self, RunSettings};
+use grl_experiments::study::{self, RunCache, SigmaChoice, StudySettings};
 use grl_experiments::tasks::{LearnerKind, Method, Task, TaskKind};
+use grl_proto::convert::point_to_proto;
+use grl_proto::v1 as pb;
 use grl_server::engine::{Engine, EngineConfig};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -82,57 +86,144 @@ fn zero_policy_return(exp: &report::ExperimentResult) -> f64 {
     (0..task.horizon()).map(|t| task.reward(t, &start).unwrap()).sum()
 }
 
-/// `reproduce --quick` for the quaternion experiments (the direction the paper reports) over the
-/// embedded server, then the report files.
+/// `reproduce --quick` for the quaternion experiments over the embedded server (fixed σ₀, to
+/// stay fast), then the report files and the results page.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn quick_reproduction_of_the_quaternion_experiments() {
-    let plan: Vec<_> = reproduce::quick_plan()
+    let plan: Vec<_> = reproduce::plan(None, true)
+        .unwrap()
         .into_iter()
         .filter(|e| matches!(e.task, TaskKind::WahbaQuat | TaskKind::TrackQuat))
         .collect();
     assert_eq!(plan.len(), 4, "both learners × both quaternion tasks");
-    let settings = ReproduceSettings { seeds: vec![0, 1], task_seed: 0, workers: 2 };
+    let mut settings = StudySettings::full(2);
+    settings.seeds = vec![0, 1];
+    settings.extra_seeds = vec![];
+    settings.sigma = SigmaChoice::Fixed;
     let dir = tempfile::tempdir().unwrap();
     let tick = Arc::new(|| {}) as Arc<dyn Fn() + Send + Sync>;
-    let client = client();
-    let mut results = vec![];
-    for e in &plan {
-        let exp = reproduce::run_experiment(client.clone(), e, &settings, tick.clone()).await.unwrap();
-        let summary = report::summarize(&exp).unwrap();
+    let mut cache = RunCache::default();
+    let results = reproduce::run_plan(client(), &plan, &settings, &mut cache, tick, |_| {}).await.unwrap();
+    for r in &results {
+        let (e, exp) = (&r.plan, &r.result);
+        let summary = report::summarize(exp).unwrap();
         let (grl, gpp) = (&summary[0], &summary[1]);
         assert_eq!((grl.method.as_str(), gpp.method.as_str()), ("grl", "gpp"));
         eprintln!(
             "{}: grl {:.4} ± {:.4}, gpp {:.4} ± {:.4}",
-            e.id(),
-            grl.final_mean,
-            grl.final_std,
-            gpp.final_mean,
-            gpp.final_std
+            exp.id, grl.final_mean, grl.final_std, gpp.final_mean, gpp.final_std
         );
-        if !(e.task == TaskKind::TrackQuat && e.learner == LearnerKind::Cmaes) {
-            assert!(
-                grl.final_mean > gpp.final_mean,
-                "{}: G-RL {:.4} should beat GPP {:.4}",
-                e.id(),
-                grl.final_mean,
-                gpp.final_mean
-            );
+        // What the study supports (docs/results/README.md): with a fair σ₀ G-RL and GPP tie
+        // within noise on quaternion Wahba and on orientation tracking (no direction at 2 seeds
+        // is asserted); what must hold is that both learn: beyond the zero policy on tracking,
+        // most of the maximal return on Wahba.
+        if e.task == TaskKind::TrackQuat {
+            let zero = zero_policy_return(exp);
+            assert!(grl.final_mean > zero && gpp.final_mean > zero, "{}: zero policy {zero:.3}", exp.id);
         } else {
-            // CMA-ES on orientation tracking does NOT show the paper's direction here: GPP
-            // (absolute orientations around the start) ends above G-RL with L = previous action
-            // (per-step increments) for every σ₀ tried (README "Reproducing the paper"); PoWER
-            // does show it. What must hold is that both learn: the greedy policy beats the zero
-            // policy's return.
-            let zero = zero_policy_return(&exp);
-            assert!(grl.final_mean > zero && gpp.final_mean > zero, "{}: zero policy {zero:.3}", e.id());
+            let max = exp.max_return;
+            assert!(grl.final_mean > 0.6 * max && gpp.final_mean > 0.6 * max, "{}: both learn", exp.id);
         }
-        let files = report::write_experiment(dir.path(), &exp).unwrap();
-        assert!(files.iter().all(|f| f.is_file()));
-        results.push(exp);
+        assert!(r.selections.iter().all(|s| s.sigma0 == Task::generate(e.task, e.size, 0).unwrap().sigma0()));
     }
-    let table =
-        report::results_markdown(&results, &reproduce::notes(true, 2, std::time::Duration::from_secs(1), &plan));
-    for e in &plan {
-        assert!(table.contains(&e.id()), "{table}");
+    let files = reproduce::write_results(dir.path(), &results, "notes").unwrap();
+    assert!(files.iter().all(|f| f.is_file()));
+    let table = std::fs::read_to_string(dir.path().join("results.md")).unwrap();
+    for r in &results {
+        assert!(table.contains(&r.result.id), "{table}");
     }
+    assert!(dir.path().join("main/main.png").is_file() && dir.path().join("main/main-summary.csv").is_file());
+}
+
+/// A client that records the `reference` (the task's target) of every `Act` it forwards.
+struct Recording<C> {
+    inner: Arc<C>,
+    references: std::sync::Mutex<Vec<pb::ManifoldPoint>>,
+}
+
+macro_rules! recording {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+        impl<C: GrlClient> GrlClient for Recording<C> {
+            $(
+                async fn $name(&self, req: pb::$req) -> grl_client::ClientResult<pb::$resp> {
+                    record(&self.references, &req);
+                    self.inner.$name(req).await
+                }
+            )*
+        }
+    };
+}
+
+trait References {
+    fn references(&self) -> &[pb::ManifoldPoint] {
+        &[]
+    }
+}
+macro_rules! no_references {
+    ($($t:ident),*) => { $(impl References for pb::$t {})* };
+}
+no_references!(
+    CreateSessionRequest,
+    GetSessionRequest,
+    ListSessionsRequest,
+    CloseSessionRequest,
+    ActBatchRequest,
+    ReportReturnRequest,
+    CheckpointRequest,
+    EchoRequest
+);
+impl References for pb::ActRequest {
+    fn references(&self) -> &[pb::ManifoldPoint] {
+        &self.reference
+    }
+}
+fn record(to: &std::sync::Mutex<Vec<pb::ManifoldPoint>>, req: &impl References) {
+    to.lock().unwrap().extend_from_slice(req.references());
+}
+grl_proto::for_each_rpc!(recording);
+
+/// The σ₀ selection trains only on the selection instance: no Act it sends carries a target of
+/// the evaluation instance, and the evaluation runs carry only those.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigma0_selection_never_sees_the_evaluation_task() {
+    let exp = study::StudyExperiment {
+        group: study::Group::Main,
+        condition: study::group_plan(study::Group::Main, true)[0].condition.clone(),
+        task: TaskKind::WahbaQuat,
+        size: 3,
+        learner: LearnerKind::Cmaes,
+        rollouts: 12,
+    };
+    let settings = StudySettings { seeds: vec![0, 1], selection_seeds: vec![7], ..StudySettings::full(1) };
+    let eval_targets: Vec<pb::ManifoldPoint> =
+        exp.task_instance(settings.task_seed).unwrap().targets.iter().map(point_to_proto).collect();
+    let sel_targets: Vec<pb::ManifoldPoint> =
+        exp.task_instance(settings.selection_task_seed).unwrap().targets.iter().map(point_to_proto).collect();
+    assert!(eval_targets.iter().all(|t| !sel_targets.contains(t)), "two different instances");
+    let recording = Arc::new(Recording { inner: client(), references: Default::default() });
+    let tick = Arc::new(|| {}) as Arc<dyn Fn() + Send + Sync>;
+    let mut cache = RunCache::default();
+    let sel = study::select_sigma0(&recording, &exp, Method::Grl, &settings, &mut cache, &tick).await.unwrap();
+    assert_eq!(sel.task_seed, settings.selection_task_seed);
+    assert_eq!(sel.scores.len(), study::sigma_grid(TaskKind::WahbaQuat).len());
+    assert!(sel.scores.iter().any(|&(s, _)| s == sel.sigma0));
+    let seen = std::mem::take(&mut *recording.references.lock().unwrap());
+    assert!(!seen.is_empty());
+    assert!(seen.iter().all(|r| sel_targets.contains(r)), "selection saw only the selection instance");
+    assert!(seen.iter().all(|r| !eval_targets.contains(r)), "selection never saw an evaluation target");
+    // The whole experiment: selection on seed 1, evaluation on seed 0 with the chosen σ₀.
+    let result = study::run_experiment(recording.clone(), &exp, &settings, &mut cache, tick.clone()).await.unwrap();
+    let seen = std::mem::take(&mut *recording.references.lock().unwrap());
+    // G-RL's selection came from the cache; GPP's ran on the selection instance, the
+    // evaluation runs on the evaluation instance, nothing else.
+    assert!(cache.hits >= study::sigma_grid(TaskKind::WahbaQuat).len());
+    assert!(seen.iter().all(|r| eval_targets.contains(r) || sel_targets.contains(r)));
+    assert!(seen.iter().any(|r| eval_targets.contains(r)) && seen.iter().any(|r| sel_targets.contains(r)));
+    assert_eq!(result.selections[0], sel, "the same selection, reused");
+    assert_eq!(result.result.runs.len(), 2 * 2, "2 methods × 2 evaluation seeds");
+    assert!(result.result.runs.iter().all(|r| settings.seeds.contains(&r.seed)));
+    // Equal task seeds are refused.
+    let same = StudySettings { selection_task_seed: settings.task_seed, ..settings.clone() };
+    let e = study::select_sigma0(&recording, &exp, Method::Grl, &same, &mut cache, &tick).await.unwrap_err();
+    assert!(e.to_string().contains("another task seed"), "{e}");
 }

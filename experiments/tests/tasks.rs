@@ -4,6 +4,7 @@
 
 use grl_experiments::tasks::{self, LearnerKind, Method, Task, TaskError, TaskKind, tm5};
 use grl_manifold::{Component, ComponentPoint, Manifold, Spd, SpdMatrix, Sphere3, UnitQuat};
+use grl_proto::convert::{point_from_proto, point_to_proto};
 use grl_proto::v1 as pb;
 use grl_server::engine::{Engine, EngineConfig};
 use grl_server::service::GrlService;
@@ -215,11 +216,153 @@ fn every_task_method_and_learner_makes_a_session_the_server_accepts() {
                     .session
                     .unwrap();
                 // The zero policy acts at the centre P: the start (tracking) or the origin.
-                let r =
-                    engine.act(pb::ActRequest { session_id: info.session_id.clone(), ..Default::default() }).unwrap();
+                let state = task.state_at(0, None).iter().map(point_to_proto).collect();
+                let r = engine
+                    .act(pb::ActRequest { session_id: info.session_id.clone(), state, ..Default::default() })
+                    .unwrap();
                 assert_eq!(r.action.len(), 1);
                 engine.close_session(pb::CloseSessionRequest { session_id: info.session_id }).unwrap();
             }
         }
     }
+}
+
+#[test]
+fn every_study_setup_makes_sessions_the_server_accepts_and_the_zero_policy_acts_at_the_centre() {
+    use tasks::{Centre, GrlLocal, Setup};
+    let engine = Engine::new(EngineConfig::default());
+    let setups = [
+        Setup::default(),
+        Setup { state_feedback: false, ..Setup::default() },
+        Setup { centre: Centre::FrechetMean, ..Setup::default() },
+        Setup { grl_local: GrlLocal::Fixed, ..Setup::default() },
+        Setup { spd_transport: grl_manifold::SpdTransport::PaperIsometry, ..Setup::default() },
+        Setup { population_factor: 2, ..Setup::default() },
+    ];
+    for kind in TaskKind::ALL.iter().copied() {
+        for setup in setups {
+            let task = Task::generate(kind, kind.default_size(), 0).unwrap().with_setup(setup);
+            let centre = task.centre_point();
+            for &method in kind.methods() {
+                for learner in LearnerKind::ALL.iter().copied() {
+                    let spec = task.session_spec(method, learner, 1).unwrap();
+                    // The policy: state ⊕ time features exactly when closed loop on a tracking task.
+                    let f = spec.policy.as_ref().and_then(|p| p.features.clone()).unwrap();
+                    match (&f, kind.is_tracking(), setup.state_feedback) {
+                        (pb::policy_spec::Features::State(s), true, true) => {
+                            assert_eq!(s.time.as_ref().map(|t| t.n), Some(10));
+                            assert_eq!(s.base, vec![point_to_proto(&centre)], "state coordinates at P");
+                        }
+                        (pb::policy_spec::Features::RbfTime(r), true, false) => assert_eq!(r.n, 10),
+                        (pb::policy_spec::Features::OneHot(o), false, _) => assert_eq!(o.n as usize, task.horizon()),
+                        other => panic!("{kind} {setup:?}: unexpected policy {other:?}"),
+                    }
+                    let info = engine
+                        .create_session(pb::CreateSessionRequest { spec: Some(spec.clone()) })
+                        .unwrap_or_else(|e| panic!("{kind} {method} {learner} {setup:?}: {}", e.message))
+                        .session
+                        .unwrap();
+                    assert_eq!(info.policy_params as usize, task.policy_params(method), "{kind} {method} {setup:?}");
+                    let population = info.status.as_ref().unwrap().generation_size as usize;
+                    let default = match learner {
+                        LearnerKind::Cmaes => 4 + (3.0 * (task.policy_params(method) as f64).ln()).floor() as usize,
+                        LearnerKind::Power => 10,
+                    };
+                    assert_eq!(population, default * setup.population_factor as usize, "{kind} {learner} {setup:?}");
+                    // G-RL's transport is the paper's isometry only where asked, and only for G-RL.
+                    let transport = match spec.action_space[0].manifold.as_ref().and_then(|m| m.kind) {
+                        Some(pb::manifold_spec::Kind::Spd(s)) => s.transport,
+                        _ => 0,
+                    };
+                    let isometry = setup.spd_transport == grl_manifold::SpdTransport::PaperIsometry
+                        && method == Method::Grl
+                        && matches!(kind, TaskKind::WahbaSpd | TaskKind::TrackSpd);
+                    assert_eq!(transport == pb::SpdTransport::PaperIsometry as i32, isometry);
+                    // A candidate acts on the task's manifold, from the state the worker reports.
+                    let state = task.state_at(0, None).iter().map(point_to_proto).collect();
+                    let r = engine
+                        .act(pb::ActRequest {
+                            session_id: info.session_id.clone(),
+                            state,
+                            tangent_action: vec![],
+                            ..Default::default()
+                        })
+                        .unwrap();
+                    let a = point_from_proto(&r.action[0], "action").unwrap();
+                    assert!(a.task_distance(&centre).is_some());
+                    engine.close_session(pb::CloseSessionRequest { session_id: info.session_id }).unwrap();
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn the_frechet_mean_agrees_with_closed_forms() {
+    // Rotations about one axis by θᵢ (within a quarter turn): the mean is the rotation by mean θᵢ.
+    let angles = [0.1, 0.5, -0.3, 0.9, 0.2];
+    let qs: Vec<ComponentPoint> = angles
+        .iter()
+        .enumerate()
+        .map(|(i, &a)| {
+            let q = UnitQuat::from_axis_angle([1.0, 2.0, -0.5], a).unwrap();
+            ComponentPoint::Quat(if i % 2 == 0 { q } else { q.antipode() }) // the sign must not matter
+        })
+        .collect();
+    let mean = tasks::frechet_mean(&Component::Sphere3(Sphere3), &qs);
+    let want = UnitQuat::from_axis_angle([1.0, 2.0, -0.5], angles.iter().sum::<f64>() / 5.0).unwrap();
+    assert!(mean.task_distance(&ComponentPoint::Quat(want)).unwrap() < 1e-10);
+    // Commuting (diagonal) SPD matrices: the affine-invariant mean is exp(mean log) entrywise.
+    let diags = [[1.0, 2.0, 0.5], [4.0, 1.0, 0.25], [2.0, 8.0, 1.0]];
+    let ms: Vec<ComponentPoint> = diags
+        .iter()
+        .map(|d| {
+            ComponentPoint::Spd(
+                SpdMatrix::try_new(nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(d))).unwrap(),
+            )
+        })
+        .collect();
+    let mean = tasks::frechet_mean(&Component::Spd(Spd::new(3)), &ms);
+    let want: Vec<f64> = (0..3).map(|j| (diags.iter().map(|d| d[j].ln()).sum::<f64>() / 3.0).exp()).collect();
+    let want = ComponentPoint::Spd(
+        SpdMatrix::try_new(nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&want))).unwrap(),
+    );
+    assert!(mean.task_distance(&want).unwrap() < 1e-10);
+    // And it is a stationary point for non-commuting data: Σ Log_m(xᵢ) = 0.
+    let task = Task::generate(TaskKind::WahbaSpd, 6, 2).unwrap();
+    let spd = Component::Spd(Spd::new(3));
+    let m = tasks::frechet_mean(&spd, &task.targets);
+    let mut sum = nalgebra::DVector::zeros(6);
+    for t in &task.targets {
+        sum += spd.to_coords(&m, &spd.log(&m, t).unwrap());
+    }
+    assert!(sum.norm() < 1e-9, "{sum}");
+}
+
+#[test]
+fn spread_targets_lie_within_r_of_the_identity() {
+    for kind in [TaskKind::WahbaQuat, TaskKind::WahbaSpd] {
+        for r in [0.3, 0.8, 1.5] {
+            let task = Task::generate_with(kind, 64, 5, tasks::Spread::Within(r)).unwrap();
+            let id = match kind {
+                TaskKind::WahbaQuat => ComponentPoint::Quat(UnitQuat::identity()),
+                _ => ComponentPoint::Spd(SpdMatrix::try_new(nalgebra::DMatrix::identity(3, 3)).unwrap()),
+            };
+            let d: Vec<f64> = task.targets.iter().map(|t| t.task_distance(&id).unwrap()).collect();
+            let max = d.iter().copied().fold(0.0, f64::max);
+            assert!(max <= r + 1e-12, "{kind} r = {r}: {max}");
+            assert!(max > 0.7 * r, "{kind} r = {r}: the ball is filled ({max})");
+            // The observations still agree with the targets.
+            if kind == TaskKind::WahbaQuat {
+                for (t, o) in task.targets.iter().zip(&task.observations) {
+                    let ComponentPoint::Quat(q) = t else { unreachable!() };
+                    assert!((tasks::wahba_svd(o) - q.to_rotation_matrix()).norm() < 0.05);
+                }
+            }
+        }
+    }
+    assert_eq!(
+        Task::generate_with(TaskKind::WahbaQuat, 4, 0, tasks::Spread::Within(-1.0)).unwrap_err(),
+        TaskError::Spread(-1.0)
+    );
 }

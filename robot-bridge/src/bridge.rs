@@ -328,6 +328,7 @@ pub fn session_spec(config: &BridgeConfig, home: &UnitQuat) -> pb::SessionSpec {
                 pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Euclidean(pb::Euclidean { dim: 2 })) },
             ],
             base: vec![home_point, hole],
+            time: None,
         })),
     };
     let l = &config.learner;

@@ -125,23 +125,8 @@ pub fn features_from_proto(
             Ok((Features::OneHot { n: o.n as usize }, None))
         }
         Some(F::RbfTime(r)) => {
-            if r.n == 0 || r.n > MAX_FEATURES {
-                return Err(Invalid::from(format!(
-                    "spec.policy.rbf_time.n must be in 1..={MAX_FEATURES}, got {}",
-                    r.n
-                )));
-            }
-            if horizon == 0 {
-                return Err("spec.horizon: rbf_time features need the episode length (horizon > 0)".into());
-            }
-            let width = if r.width == 0.0 { 0.5 / r.n as f64 } else { r.width };
-            if !(width.is_finite() && width > 0.0) {
-                return Err(Invalid::from(format!(
-                    "spec.policy.rbf_time.width must be positive and finite, got {}",
-                    r.width
-                )));
-            }
-            Ok((Features::RbfTime { n: r.n as usize, width }, None))
+            let (n, width) = rbf_time_from_proto(r, horizon, "spec.policy.rbf_time")?;
+            Ok((Features::RbfTime { n, width }, None))
         }
         Some(F::State(s)) => {
             if s.state_space.is_empty() || s.state_space.len() > MAX_COMPONENTS {
@@ -159,9 +144,33 @@ pub fn features_from_proto(
             } else {
                 product_point_from_proto(&s.base, "spec.policy.state.base", Some(&space))?
             };
-            Ok((Features::State { dim: grl_manifold::Manifold::dim(&space) }, Some((space, base))))
+            let dim = grl_manifold::Manifold::dim(&space);
+            let features = match &s.time {
+                None => Features::State { dim },
+                Some(r) => {
+                    let (n, width) = rbf_time_from_proto(r, horizon, "spec.policy.state.time")?;
+                    Features::StateRbfTime { n, width, dim }
+                }
+            };
+            Ok((features, Some((space, base))))
         }
     }
+}
+
+/// A wire time basis → (n, width), with width = 0.5 / n when 0; `field` names it in errors.
+fn rbf_time_from_proto(r: &pb::RbfTime, horizon: u32, field: &str) -> Result<(usize, f64), Invalid> {
+    if r.n == 0 || r.n > MAX_FEATURES {
+        return Err(Invalid::from(format!("{field}.n must be in 1..={MAX_FEATURES}, got {}", r.n)));
+    }
+    if horizon == 0 {
+        let what = field.trim_start_matches("spec.policy.");
+        return Err(Invalid::from(format!("spec.horizon: {what} features need the episode length (horizon > 0)")));
+    }
+    let width = if r.width == 0.0 { 0.5 / r.n as f64 } else { r.width };
+    if !(width.is_finite() && width > 0.0) {
+        return Err(Invalid::from(format!("{field}.width must be positive and finite, got {}", r.width)));
+    }
+    Ok((r.n as usize, width))
 }
 
 fn mean0(v: &[f64]) -> Option<Vec<f64>> {

@@ -55,6 +55,24 @@ pub enum Features {
         /// Number of state coordinates (without the bias).
         dim: usize,
     },
+    /// State feedback with a time-varying bias: the concatenation
+    /// `φ = [ψ(s)/Σψ ; coords_P(Log_P(state))]` of the [`Features::RbfTime`] basis (n values,
+    /// which sum to 1 and so replace the bias) and the state's tangent coordinates (dim values).
+    /// The policy is `a = Bᵀ ψ̂(s) + Kᵀ x`: an open-loop feed-forward term plus one constant
+    /// feedback gain K. With K = 0 it is exactly the `rbf_time` policy with the same rows B.
+    /// (A tensor product `ψ ⊗ [x, 1]` would give time-varying gains but (dim + 1)·n rows instead
+    /// of n + dim.) With G-RL and L = the previous action, K = −I turns the per-step increment
+    /// into a set point: `a_P ≈ b(t) − Log_P(x_t)` gives `x_{t+1} ≈ Exp_P(b(t))` to first order,
+    /// the correction an open-loop policy cannot make (paper §V-A: "the current state at time t
+    /// is an input to the policy").
+    StateRbfTime {
+        /// Number of time basis functions.
+        n: usize,
+        /// Standard deviation of each Gaussian, in phase units.
+        width: f64,
+        /// Number of state coordinates.
+        dim: usize,
+    },
 }
 
 impl Features {
@@ -64,14 +82,19 @@ impl Features {
         match self {
             Features::OneHot { n } | Features::RbfTime { n, .. } => *n,
             Features::State { dim } => dim + 1,
+            Features::StateRbfTime { n, dim, .. } => n + dim,
         }
     }
 
     fn validate(&self) -> Result<(), PolicyError> {
         match self {
             Features::OneHot { n } if *n == 0 => Err(PolicyError::InvalidFeatures("one_hot needs n ≥ 1".into())),
-            Features::RbfTime { n, .. } if *n == 0 => Err(PolicyError::InvalidFeatures("rbf_time needs n ≥ 1".into())),
-            Features::RbfTime { width, .. } if !(width.is_finite() && *width > 0.0) => {
+            Features::RbfTime { n, .. } | Features::StateRbfTime { n, .. } if *n == 0 => {
+                Err(PolicyError::InvalidFeatures("rbf_time needs n ≥ 1".into()))
+            }
+            Features::RbfTime { width, .. } | Features::StateRbfTime { width, .. }
+                if !(width.is_finite() && *width > 0.0) =>
+            {
                 Err(PolicyError::InvalidFeatures(format!("rbf_time width must be positive and finite, got {width}")))
             }
             _ => Ok(()),
@@ -90,40 +113,52 @@ impl Features {
                 phi[k] = 1.0;
                 Ok(phi)
             }
-            Features::RbfTime { n, width } => {
-                if obs.horizon == 0 || obs.step >= obs.horizon {
-                    return Err(PolicyError::BadObservation(format!(
-                        "rbf_time needs step < horizon, got step {} of horizon {}",
-                        obs.step, obs.horizon
-                    )));
-                }
-                let s = if obs.horizon == 1 { 0.0 } else { obs.step as f64 / (obs.horizon - 1) as f64 };
-                let centre = |i: usize| {
-                    if *n == 1 { 0.5 } else { i as f64 / (*n - 1) as f64 }
-                };
-                let psi = DVector::from_fn(*n, |i, _| (-(s - centre(i)).powi(2) / (2.0 * width * width)).exp());
-                let sum = psi.sum();
-                Ok(if sum > 0.0 { psi / sum } else { DVector::from_element(*n, 1.0 / *n as f64) })
-            }
+            Features::RbfTime { n, width } => rbf_time(*n, *width, obs),
             Features::State { dim } => {
-                let c = obs
-                    .state_coords
-                    .ok_or_else(|| PolicyError::BadObservation("state features need the state".into()))?;
-                if c.len() != *dim {
-                    return Err(PolicyError::BadObservation(format!(
-                        "state coordinates: expected {dim}, got {}",
-                        c.len()
-                    )));
-                }
-                if c.iter().any(|v| !v.is_finite()) {
-                    return Err(PolicyError::BadObservation("state coordinates are not finite".into()));
-                }
+                let c = state_coords(*dim, obs)?;
                 let mut phi = DVector::from_element(dim + 1, 1.0);
                 phi.rows_mut(0, *dim).copy_from_slice(c);
                 Ok(phi)
             }
+            Features::StateRbfTime { n, width, dim } => {
+                let c = state_coords(*dim, obs)?;
+                let psi = rbf_time(*n, *width, obs)?;
+                let mut phi = DVector::zeros(n + dim);
+                phi.rows_mut(0, *n).copy_from(&psi);
+                phi.rows_mut(*n, *dim).copy_from_slice(c);
+                Ok(phi)
+            }
         }
     }
+}
+
+/// The normalised Gaussian time basis of [`Features::RbfTime`].
+fn rbf_time(n: usize, width: f64, obs: &Observation<'_>) -> Result<DVector<f64>, PolicyError> {
+    if obs.horizon == 0 || obs.step >= obs.horizon {
+        return Err(PolicyError::BadObservation(format!(
+            "rbf_time needs step < horizon, got step {} of horizon {}",
+            obs.step, obs.horizon
+        )));
+    }
+    let s = if obs.horizon == 1 { 0.0 } else { obs.step as f64 / (obs.horizon - 1) as f64 };
+    let centre = |i: usize| {
+        if n == 1 { 0.5 } else { i as f64 / (n - 1) as f64 }
+    };
+    let psi = DVector::from_fn(n, |i, _| (-(s - centre(i)).powi(2) / (2.0 * width * width)).exp());
+    let sum = psi.sum();
+    Ok(if sum > 0.0 { psi / sum } else { DVector::from_element(n, 1.0 / n as f64) })
+}
+
+/// The observation's state coordinates, checked: present, `dim` long, finite.
+fn state_coords<'a>(dim: usize, obs: &Observation<'a>) -> Result<&'a [f64], PolicyError> {
+    let c = obs.state_coords.ok_or_else(|| PolicyError::BadObservation("state features need the state".into()))?;
+    if c.len() != dim {
+        return Err(PolicyError::BadObservation(format!("state coordinates: expected {dim}, got {}", c.len())));
+    }
+    if c.iter().any(|v| !v.is_finite()) {
+        return Err(PolicyError::BadObservation("state coordinates are not finite".into()));
+    }
+    Ok(c)
 }
 
 /// What the policy sees at one step.

@@ -741,6 +741,7 @@ fn the_state_of_each_act_and_the_state_base_are_drawn_below_the_actions() {
                     pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Euclidean(pb::Euclidean { dim: 2 })) },
                 ],
                 base: vec![quat_point([1.0, 0.0, 0.0, 0.0]), euclid_point(&hole)],
+                time: None,
             })),
         }),
         learner: Some(spec::cmaes(0.1)),

@@ -154,6 +154,7 @@ fn spec_of(kind: Kind) -> pb::SessionSpec {
                 features: Some(pb::policy_spec::Features::State(pb::StateFeatures {
                     state_space: vec![spec::sphere3(), euclidean(2)],
                     base: vec![],
+                    time: None,
                 })),
             }),
             learner: Some(pb::LearnerSpec {
@@ -556,8 +557,12 @@ fn policy() -> impl Strategy<Value = Option<pb::PolicySpec>> {
     let features = prop_oneof![
         hostile_u32().prop_map(|n| F::OneHot(pb::OneHot { n })),
         (hostile_u32(), hostile_f64()).prop_map(|(n, width)| F::RbfTime(pb::RbfTime { n, width })),
-        (small_vec(manifold(), 3), small_vec(point(), 3))
-            .prop_map(|(state_space, base)| F::State(pb::StateFeatures { state_space, base })),
+        (small_vec(manifold(), 3), small_vec(point(), 3), proptest::option::of((hostile_u32(), hostile_f64())))
+            .prop_map(|(state_space, base, time)| F::State(pb::StateFeatures {
+                state_space,
+                base,
+                time: time.map(|(n, width)| pb::RbfTime { n, width }),
+            })),
     ];
     proptest::option::weighted(
         0.9,

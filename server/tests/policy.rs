@@ -82,3 +82,62 @@ fn state_features_are_log_coordinates_plus_bias() {
     let wrong = vec![ComponentPoint::Quat(q)];
     assert!(enc.encode(&wrong).is_err());
 }
+
+#[test]
+fn state_rbf_time_features_concatenate_the_time_basis_and_the_state() {
+    let (n, width, dim, horizon) = (4, 0.15, 3, 21);
+    let f = Features::StateRbfTime { n, width, dim };
+    assert_eq!(f.dim(), n + dim);
+    let x = [0.2, -0.5, 0.05];
+    for step in [0, 7, 20] {
+        let phi = f.eval(&Observation { step, horizon, state_coords: Some(&x), ..Default::default() }).unwrap();
+        // Direct formula: ψᵢ = exp(−(s − i/(n−1))² / (2 w²)), s = t/(T−1), φ = [ψ/Σψ, x].
+        let s = step as f64 / (horizon - 1) as f64;
+        let psi: Vec<f64> =
+            (0..n).map(|i| (-(s - i as f64 / (n - 1) as f64).powi(2) / (2.0 * width * width)).exp()).collect();
+        let sum: f64 = psi.iter().sum();
+        for i in 0..n {
+            assert!((phi[i] - psi[i] / sum).abs() < 1e-15, "step {step}, basis {i}");
+        }
+        assert_eq!(&phi.as_slice()[n..], &x, "the state coordinates follow the time basis unchanged");
+    }
+    // The state is required, of the right length and finite; the step must lie in the horizon.
+    let obs = |state_coords| Observation { step: 3, horizon, state_coords, ..Default::default() };
+    assert!(matches!(f.eval(&obs(None)), Err(PolicyError::BadObservation(_))));
+    assert!(matches!(f.eval(&obs(Some(&[0.0; 2]))), Err(PolicyError::BadObservation(_))));
+    assert!(matches!(f.eval(&obs(Some(&[f64::INFINITY, 0.0, 0.0]))), Err(PolicyError::BadObservation(_))));
+    assert!(matches!(
+        f.eval(&Observation { step: 21, horizon, state_coords: Some(&x), ..Default::default() }),
+        Err(PolicyError::BadObservation(_))
+    ));
+    assert!(LinearPolicy::new(Features::StateRbfTime { n: 0, width, dim }, 1).is_err());
+    assert!(LinearPolicy::new(Features::StateRbfTime { n, width: -1.0, dim }, 1).is_err());
+}
+
+#[test]
+fn a_state_feedback_policy_with_zero_gains_is_the_open_loop_policy() {
+    let (n, width, dim, out, horizon) = (5, 0.1, 6, 6, 50);
+    let open = LinearPolicy::new(Features::RbfTime { n, width }, out).unwrap();
+    let closed = LinearPolicy::new(Features::StateRbfTime { n, width, dim }, out).unwrap();
+    assert_eq!(closed.n_params(), open.n_params() + dim * out);
+    // θ feature-major: the time rows first (the same B as the open-loop policy), then K = 0.
+    let b: Vec<f64> = (0..n * out).map(|i| ((i * 7919) % 13) as f64 / 13.0 - 0.5).collect();
+    let mut theta = b.clone();
+    theta.extend(std::iter::repeat_n(0.0, dim * out));
+    for step in 0..horizon {
+        let x: Vec<f64> = (0..dim).map(|j| (step * (j + 1)) as f64 * 0.01 - 0.2).collect();
+        let a = open.act(&b, &Observation { step, horizon, ..Default::default() }).unwrap();
+        let c =
+            closed.act(&theta, &Observation { step, horizon, state_coords: Some(&x), ..Default::default() }).unwrap();
+        assert_eq!(a, c, "step {step}: K = 0 ignores the state");
+    }
+    // A gain K = −I on top of B = 0 outputs −x (the feedback term alone).
+    let mut theta = vec![0.0; n * out];
+    for j in 0..dim {
+        theta.extend((0..out).map(|k| if k == j { -1.0 } else { 0.0 }));
+    }
+    let x = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6];
+    let a =
+        closed.act(&theta, &Observation { step: 9, horizon, state_coords: Some(&x), ..Default::default() }).unwrap();
+    assert!((a + DVector::from_row_slice(&x)).amax() < 1e-15);
+}

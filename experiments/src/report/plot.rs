@@ -555,3 +555,105 @@ pub fn plate_paths_png(
         draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)
     })
 }
+
+/// One panel of a condition figure ([`conditions_png`]): one task and learner, the final return
+/// of each method under each condition of a study group.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConditionPanel {
+    /// Panel caption.
+    pub title: String,
+    /// The conditions, left to right.
+    pub conditions: Vec<String>,
+    /// The methods (colours as [`method_color`]).
+    pub methods: Vec<String>,
+    /// `values[method][condition]` = (mean, std) of the final return over seeds.
+    pub values: Vec<Vec<(f64, f64)>>,
+    /// The maximal return (drawn dotted).
+    pub max_return: f64,
+}
+
+/// Width of a condition-figure panel, and its height.
+pub const CONDITION_PANEL_SIZE: (u32, u32) = (700, 480);
+
+/// Writes a group's condition figure: panels in two columns, each with the conditions on the x
+/// axis and, per method, the mean final return (marker and line) with ±1 std error bars
+/// (methods side by side around each condition); a dotted line at the maximal return.
+///
+/// # Errors
+/// [`ReportError::Empty`] without panels; drawing and I/O errors.
+pub fn conditions_png(path: &Path, title: &str, panels: &[ConditionPanel]) -> Result<(), ReportError> {
+    if panels.is_empty() || panels.iter().any(|p| p.conditions.is_empty() || p.methods.is_empty()) {
+        return Err(ReportError::Empty { id: title.into(), what: "a condition figure without panels".into() });
+    }
+    let cols = panels.len().min(2);
+    let rows = panels.len().div_ceil(cols);
+    let size = (CONDITION_PANEL_SIZE.0 * cols as u32, CONDITION_PANEL_SIZE.1 * rows as u32 + 50);
+    render(path, size, |root| {
+        let root = root.titled(title, (FONT, 26))?;
+        let areas = root.split_evenly((rows, cols));
+        for (panel, area) in panels.iter().zip(areas.iter()) {
+            draw_condition_panel(area, panel)?;
+        }
+        Ok(())
+    })
+}
+
+fn draw_condition_panel(area: &Area<'_>, p: &ConditionPanel) -> DrawResult {
+    let all = p.values.iter().flatten();
+    let lo = all.clone().map(|(m, s)| m - s).fold(p.max_return, f64::min);
+    let hi = all.map(|(m, s)| m + s).fold(p.max_return, f64::max);
+    let (y0, y1) = padded(lo, hi);
+    let n = p.conditions.len();
+    let labels = p.conditions.clone();
+    let mut chart = ChartBuilder::on(area)
+        .caption(&p.title, (FONT, 22))
+        .margin(14)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(-0.5..n as f64 - 0.5, y0..y1)?;
+    chart
+        .configure_mesh()
+        .x_labels(n)
+        .x_label_formatter(&|x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 {
+                labels.get(i as usize).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc("final return")
+        .axis_desc_style((FONT, 18))
+        .label_style((FONT, 16))
+        .light_line_style(RGBColor(240, 240, 240))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .y_label_formatter(&|y| tick(*y))
+        .draw()?;
+    let k = p.methods.len() as f64;
+    for (mi, m) in p.methods.iter().enumerate() {
+        let color = method_color(m, mi);
+        let offset = (mi as f64 - (k - 1.0) / 2.0) * 0.12;
+        let pts: Vec<(f64, f64, f64)> =
+            p.values[mi].iter().enumerate().map(|(i, (mean, std))| (i as f64 + offset, *mean, *std)).collect();
+        // Error bars: a vertical line from mean − std to mean + std with short caps.
+        chart.draw_series(pts.iter().flat_map(|&(x, m, s)| {
+            [
+                PathElement::new(vec![(x, m - s), (x, m + s)], color.stroke_width(2)),
+                PathElement::new(vec![(x - 0.03, m - s), (x + 0.03, m - s)], color.stroke_width(2)),
+                PathElement::new(vec![(x - 0.03, m + s), (x + 0.03, m + s)], color.stroke_width(2)),
+            ]
+        }))?;
+        chart
+            .draw_series(LineSeries::new(pts.iter().map(|&(x, m, _)| (x, m)), color.mix(0.5).stroke_width(1)))?
+            .label(method_label(m))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], color.stroke_width(3)));
+        chart.draw_series(pts.iter().map(|&(x, m, _)| Circle::new((x, m), 5, color.filled())))?;
+    }
+    chart.draw_series(DashedLineSeries::new(
+        vec![(-0.5, p.max_return), (n as f64 - 0.5, p.max_return)],
+        3,
+        5,
+        BLACK.stroke_width(1),
+    ))?;
+    draw_legend(&mut chart, SeriesLabelPosition::LowerRight)
+}

@@ -106,6 +106,69 @@ pub fn student_t_cdf(t: f64, df: f64) -> f64 {
     if t > 0.0 { 1.0 - tail } else { tail }
 }
 
+/// The quantile `t` with `F_ν(t) = prob` of Student's t (bisection on [`student_t_cdf`] to
+/// 1e-12 in t; 0 < prob < 1, ν > 0; NaN otherwise).
+#[must_use]
+pub fn student_t_quantile(prob: f64, df: f64) -> f64 {
+    if !(prob > 0.0 && prob < 1.0 && df > 0.0 && df.is_finite()) {
+        return f64::NAN;
+    }
+    if prob == 0.5 {
+        return 0.0;
+    }
+    let (mut lo, mut hi) = (-1.0, 1.0);
+    while student_t_cdf(lo, df) > prob {
+        lo *= 2.0;
+    }
+    while student_t_cdf(hi, df) < prob {
+        hi *= 2.0;
+    }
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if student_t_cdf(mid, df) < prob {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+        if hi - lo < 1e-12 {
+            break;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// A mean difference `Δ = mean(a) − mean(b)` with its two-sided Welch confidence interval.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeanDifference {
+    /// `mean(a) − mean(b)`.
+    pub delta: f64,
+    /// Lower end of the interval.
+    pub lo: f64,
+    /// Upper end of the interval.
+    pub hi: f64,
+}
+
+/// `Δ ± t_{(1+level)/2, ν} · sqrt(s_a²/n_a + s_b²/n_b)` with Welch's ν (the interval that
+/// matches [`welch_t_test`]: it excludes 0 exactly when p < 1 − level). Both variances zero: the
+/// interval is the point Δ. Fewer than 2 values or a non-finite value: NaN.
+#[must_use]
+pub fn welch_difference_ci(a: &[f64], b: &[f64], level: f64) -> MeanDifference {
+    let nan = MeanDifference { delta: f64::NAN, lo: f64::NAN, hi: f64::NAN };
+    if a.len() < 2 || b.len() < 2 || a.iter().chain(b).any(|x| !x.is_finite()) {
+        return nan;
+    }
+    let (ma, sa) = mean_std(a);
+    let (mb, sb) = mean_std(b);
+    let se2 = sa * sa / a.len() as f64 + sb * sb / b.len() as f64;
+    let delta = ma - mb;
+    if se2 == 0.0 {
+        return MeanDifference { delta, lo: delta, hi: delta };
+    }
+    let w = welch_t_test(a, b);
+    let half = student_t_quantile(0.5 * (1.0 + level), w.df) * se2.sqrt();
+    MeanDifference { delta, lo: delta - half, hi: delta + half }
+}
+
 /// `ln Γ(x)` for `x > 0` (Lanczos approximation, g = 7, 9 coefficients; relative error ~1e-15),
 /// with the reflection formula `Γ(x)Γ(1−x) = π / sin(πx)` below 0.5.
 #[must_use]

@@ -8,16 +8,18 @@
 //! |---|---|---|---|
 //! | `wahba-quat` | N rotations, each seen through noisy vector pairs (zₖ = R yₖ + ε) | one-hot over the N targets | `grl` (L = P), `gpp` |
 //! | `wahba-spd` | N stiffness matrices, each seen through spring forces (fₖ = K xₖ + ε) | one-hot | `grl` (L = P), `cholesky`, `mandel` |
-//! | `track-quat` | a smooth orientation trajectory of T steps | `rbf_time` | `grl` (L = previous action), `gpp` |
-//! | `track-spd` | TM5-900 manipulability ellipsoids J Jᵀ along a C-shaped path | `rbf_time` | `grl` (L = previous action), `cholesky`, `mandel` |
+//! | `track-quat` | a smooth orientation trajectory of T steps | state feedback `[rbf_time, coords_P(Log_P(x_t))]` | `grl` (L = previous action), `gpp` |
+//! | `track-spd` | TM5-900 manipulability ellipsoids J Jᵀ along a C-shaped path | state feedback | `grl` (L = previous action), `cholesky`, `mandel` |
 //!
 //! Every method of a task is centred at the same point P (the identity for the Wahba problems,
 //! the trajectory's start for the tracking problems) and starts from the same zero policy, so the
-//! parameterization is the only difference.
+//! parameterization is the only difference. A [`Setup`] changes the conditions the study varies
+//! (open loop, P at the Fréchet mean, L = P, the paper's SPD transport, a larger population), a
+//! [`Spread`] the distribution of the Wahba targets.
 
 pub mod tm5;
 
-use grl_manifold::{ComponentPoint, SpdMatrix, UnitQuat};
+use grl_manifold::{Component, ComponentPoint, Manifold, Spd, SpdMatrix, SpdTransport, Sphere3, UnitQuat};
 use grl_proto::convert::point_to_proto;
 use grl_proto::spec;
 use grl_proto::v1 as pb;
@@ -71,6 +73,9 @@ pub enum TaskError {
         /// What is wrong.
         message: String,
     },
+    /// A target spread radius that is not positive and finite.
+    #[error("target spread: the radius must be positive and finite, got {0}")]
+    Spread(f64),
     /// The arm's inverse kinematics did not reach the path.
     #[error("TM5-900 inverse kinematics: {0}")]
     Kinematics(String),
@@ -157,6 +162,69 @@ impl LearnerKind {
     }
 }
 
+/// Where every method of a task is centred (P of G-RL, the centre of GPP, Cholesky and Mandel).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Centre {
+    /// The identity for the Wahba problems, the trajectory's start for tracking.
+    #[default]
+    Default,
+    /// The Fréchet (Karcher) mean of the task's targets ([`frechet_mean`]).
+    FrechetMean,
+}
+
+/// Where G-RL's local base L sits on the tracking problems (Wahba always has L = P).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum GrlLocal {
+    /// L₀ = the start, L_{t+1} = a_t: the policy's values are per-step increments.
+    #[default]
+    PreviousAction,
+    /// L = P: the values are absolute tangent coordinates at P.
+    Fixed,
+}
+
+/// The conditions of a task's sessions that the study varies (the default is the study's main
+/// setting).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Setup {
+    /// Tracking: the policy sees the current state, `φ = [rbf_time(t), coords_P(Log_P(x_t))]`
+    /// with x_t the current orientation / ellipsoid (the previous action; the start at t = 0).
+    /// `false`: open loop, `φ = rbf_time(t)` only.
+    pub state_feedback: bool,
+    /// The centre P of every method.
+    pub centre: Centre,
+    /// G-RL's local base on the tracking problems.
+    pub grl_local: GrlLocal,
+    /// G-RL's SPD transport (true parallel transport, or the paper's printed isometry).
+    pub spd_transport: SpdTransport,
+    /// The learners' population (CMA-ES λ, PoWER rollouts per generation) in multiples of the
+    /// default.
+    pub population_factor: u32,
+}
+
+impl Default for Setup {
+    fn default() -> Self {
+        Setup {
+            state_feedback: true,
+            centre: Centre::Default,
+            grl_local: GrlLocal::PreviousAction,
+            spd_transport: SpdTransport::Parallel,
+            population_factor: 1,
+        }
+    }
+}
+
+/// How the Wahba targets are drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Spread {
+    /// The task's own distribution: Haar-uniform rotations; stiffness R diag(k) Rᵀ, k ∈ [0.5, 3].
+    #[default]
+    Default,
+    /// Every target within task distance r of the identity: `Exp_I(v)` with v uniform in the
+    /// tangent ball of radius r (S³: r in radians on S³, half the rotation angle; SPD: the
+    /// affine-invariant distance at I, ‖log K‖_F).
+    Within(f64),
+}
+
 impl TaskKind {
     /// The parameterizations compared on this task, G-RL first.
     #[must_use]
@@ -223,6 +291,8 @@ pub struct Task {
     pub observations: Vec<WahbaObservation>,
     /// track-spd: the end-effector position at every step, metres in the TM5-900 base frame.
     pub path: Vec<[f64; 3]>,
+    /// The conditions of its sessions ([`Setup::default`] unless [`Task::with_setup`]).
+    pub setup: Setup,
 }
 
 fn normal3(rng: &mut ChaCha8Rng) -> Vector3<f64> {
@@ -277,17 +347,42 @@ impl Task {
     /// [`TaskError::Size`] outside the task's range; [`TaskError::Kinematics`] if the arm cannot
     /// follow the path (not for the sizes and seeds used here).
     pub fn generate(kind: TaskKind, size: usize, seed: u64) -> Result<Task, TaskError> {
+        Task::generate_with(kind, size, seed, Spread::Default)
+    }
+
+    /// [`Task::generate`] with the Wahba targets drawn as `spread` says (ignored for tracking).
+    ///
+    /// # Errors
+    /// As [`Task::generate`]; [`TaskError::Spread`] for a radius that is not positive and finite.
+    pub fn generate_with(kind: TaskKind, size: usize, seed: u64, spread: Spread) -> Result<Task, TaskError> {
+        if let Spread::Within(r) = spread
+            && !(r.is_finite() && r > 0.0)
+        {
+            return Err(TaskError::Spread(r));
+        }
         let (min, max) = kind.size_range();
         if size < min || size > max {
             return Err(TaskError::Size { task: kind, size, min, max });
         }
         // A different stream per task kind, so the same seed gives unrelated instances.
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15_u64.wrapping_mul(kind as u64 + 1));
-        let mut task = Task { kind, size, seed, targets: vec![], start: None, observations: vec![], path: vec![] };
+        let mut task = Task {
+            kind,
+            size,
+            seed,
+            targets: vec![],
+            start: None,
+            observations: vec![],
+            path: vec![],
+            setup: Setup::default(),
+        };
         match kind {
             TaskKind::WahbaQuat => {
                 for _ in 0..size {
-                    let q = random_quat(&mut rng);
+                    let q = match spread {
+                        Spread::Default => random_quat(&mut rng),
+                        Spread::Within(r) => quat_within(&mut rng, r),
+                    };
                     let inputs: Vec<_> = (0..WAHBA_VECTORS).map(|_| unit3(&mut rng)).collect();
                     let images = inputs.iter().map(|y| q.rotate(y) + normal3(&mut rng) * WAHBA_NOISE).collect();
                     task.observations.push(WahbaObservation { inputs, images });
@@ -296,7 +391,10 @@ impl Task {
             }
             TaskKind::WahbaSpd => {
                 for _ in 0..size {
-                    let k = random_stiffness(&mut rng);
+                    let k = match spread {
+                        Spread::Default => random_stiffness(&mut rng),
+                        Spread::Within(r) => stiffness_within(&mut rng, r),
+                    };
                     let km = k.matrix().fixed_view::<3, 3>(0, 0).into_owned();
                     // Displacements of up to a few centimetres.
                     let inputs: Vec<_> = (0..WAHBA_VECTORS).map(|_| normal3(&mut rng) * 0.05).collect();
@@ -372,9 +470,41 @@ impl Task {
         if step == 0 { self.start.clone() } else { previous_action.cloned().or_else(|| self.start.clone()) }
     }
 
-    /// The centre P of every method: the start of a trajectory, the origin for Wahba.
+    /// The same task with other session conditions.
+    #[must_use]
+    pub fn with_setup(mut self, setup: Setup) -> Task {
+        self.setup = setup;
+        self
+    }
+
+    /// The manifold the task's actions (and states) live on.
+    #[must_use]
+    pub fn manifold(&self) -> Component {
+        match self.kind {
+            TaskKind::WahbaQuat | TaskKind::TrackQuat => Component::Sphere3(Sphere3),
+            TaskKind::WahbaSpd | TaskKind::TrackSpd => Component::Spd(Spd::new(3)),
+        }
+    }
+
+    /// The centre P of every method: the start of a trajectory, the identity for Wahba
+    /// (`None`: the server's default, the identity), or the targets' Fréchet mean.
     fn centre(&self) -> Option<pb::ManifoldPoint> {
-        self.start.as_ref().map(point_to_proto)
+        match self.setup.centre {
+            Centre::Default => self.start.as_ref().map(point_to_proto),
+            Centre::FrechetMean => Some(point_to_proto(&self.centre_point())),
+        }
+    }
+
+    /// The centre P as a point (see [`Setup::centre`]).
+    #[must_use]
+    pub fn centre_point(&self) -> ComponentPoint {
+        match self.setup.centre {
+            Centre::FrechetMean => frechet_mean(&self.manifold(), &self.targets),
+            Centre::Default => self.start.clone().unwrap_or_else(|| match self.manifold() {
+                Component::Sphere3(_) => ComponentPoint::Quat(UnitQuat::identity()),
+                _ => ComponentPoint::Spd(SpdMatrix::try_new(DMatrix::identity(3, 3)).expect("I is SPD")),
+            }),
+        }
     }
 
     /// The action space with `method`'s parameterization.
@@ -391,10 +521,16 @@ impl Task {
         }
         use pb::parameterization::Kind;
         let centre = self.centre();
-        let manifold = match self.kind {
+        let mut manifold = match self.kind {
             TaskKind::WahbaQuat | TaskKind::TrackQuat => spec::sphere3(),
             TaskKind::WahbaSpd | TaskKind::TrackSpd => spec::spd(3),
         };
+        if method == Method::Grl
+            && self.setup.spd_transport == SpdTransport::PaperIsometry
+            && let Some(pb::manifold_spec::Kind::Spd(s)) = manifold.kind.as_mut()
+        {
+            s.transport = pb::SpdTransport::PaperIsometry as i32;
+        }
         let quat_centre = || match centre.as_ref().and_then(|p| p.point.clone()) {
             Some(pb::manifold_point::Point::Quaternion(q)) => Some(q),
             _ => None,
@@ -405,8 +541,10 @@ impl Task {
         };
         let kind = match method {
             Method::Grl => {
-                let local = if self.kind.is_tracking() {
-                    pb::local_base::Kind::PreviousAction(pb::PreviousActionBase { initial: centre.clone() })
+                let local = if self.kind.is_tracking() && self.setup.grl_local == GrlLocal::PreviousAction {
+                    // L₀ is where the trajectory starts, wherever P is.
+                    let initial = self.start.as_ref().map(point_to_proto);
+                    pb::local_base::Kind::PreviousAction(pb::PreviousActionBase { initial })
                 } else {
                     pb::local_base::Kind::Fixed(pb::FixedBase {})
                 };
@@ -422,16 +560,52 @@ impl Task {
         }])
     }
 
-    /// The policy: a table over the targets (Wahba) or normalised Gaussian time features
-    /// (tracking: one basis function per five steps, at least 5).
+    /// The policy: a table over the targets (Wahba); for tracking, normalised Gaussian time
+    /// features (one basis function per five steps, at least 5), concatenated with the current
+    /// state's tangent coordinates at P when [`Setup::state_feedback`] (see
+    /// `grl_server::policy::Features::StateRbfTime`).
     #[must_use]
     pub fn policy(&self) -> pb::PolicySpec {
-        if self.kind.is_tracking() {
-            let n = (self.horizon() / 5).max(5) as u32;
-            pb::PolicySpec { features: Some(pb::policy_spec::Features::RbfTime(pb::RbfTime { n, width: 0.0 })) }
-        } else {
-            spec::one_hot(self.horizon() as u32)
+        if !self.kind.is_tracking() {
+            return spec::one_hot(self.horizon() as u32);
         }
+        let time = pb::RbfTime { n: self.time_basis() as u32, width: 0.0 };
+        if self.setup.state_feedback {
+            let state_space = match self.kind {
+                TaskKind::TrackQuat => spec::sphere3(),
+                _ => spec::spd(3),
+            };
+            let base = vec![point_to_proto(&self.centre_point())];
+            pb::PolicySpec {
+                features: Some(pb::policy_spec::Features::State(pb::StateFeatures {
+                    state_space: vec![state_space],
+                    base,
+                    time: Some(time),
+                })),
+            }
+        } else {
+            pb::PolicySpec { features: Some(pb::policy_spec::Features::RbfTime(time)) }
+        }
+    }
+
+    /// Number of time basis functions of a tracking policy: one per five steps, at least 5.
+    fn time_basis(&self) -> usize {
+        (self.horizon() / 5).max(5)
+    }
+
+    /// Number of policy parameters of `method` (features × learner values per step).
+    #[must_use]
+    pub fn policy_params(&self, method: Method) -> usize {
+        let manifold_dim = self.manifold().dim();
+        let values = if method == Method::Gpp { 4 } else { manifold_dim };
+        let features = if !self.kind.is_tracking() {
+            self.horizon()
+        } else if self.setup.state_feedback {
+            self.time_basis() + manifold_dim
+        } else {
+            self.time_basis()
+        };
+        features * values
     }
 
     /// The initial exploration step size σ₀, the same for every method of the task: 0.3 for the
@@ -462,11 +636,30 @@ impl Task {
         seed: u64,
         sigma0: f64,
     ) -> Result<pb::SessionSpec, TaskError> {
+        let factor = self.setup.population_factor.max(1);
         let learner = match learner {
-            LearnerKind::Cmaes => spec::cmaes(sigma0),
-            LearnerKind::Power => pb::LearnerSpec {
-                kind: Some(pb::learner_spec::Kind::Power(pb::PowerSpec { sigma0, ..Default::default() })),
-            },
+            LearnerKind::Cmaes => {
+                let mut l = spec::cmaes(sigma0);
+                if factor > 1
+                    && let Some(pb::learner_spec::Kind::Cmaes(c)) = l.kind.as_mut()
+                {
+                    // pycma's default λ = 4 + ⌊3 ln n⌋, times the factor.
+                    let n = self.policy_params(method) as f64;
+                    c.population = factor * (4 + (3.0 * n.ln()).floor() as u32);
+                }
+                l
+            }
+            LearnerKind::Power => {
+                let d = grl_server::learner::PowerSettings::default();
+                let rollouts_per_generation = if factor > 1 { factor * d.rollouts_per_generation as u32 } else { 0 };
+                pb::LearnerSpec {
+                    kind: Some(pb::learner_spec::Kind::Power(pb::PowerSpec {
+                        sigma0,
+                        rollouts_per_generation,
+                        ..Default::default()
+                    })),
+                }
+            }
         };
         Ok(pb::SessionSpec {
             name: format!("{}-{}-{}-{}", self.kind, self.size, method, self.seed),
@@ -477,6 +670,97 @@ impl Task {
             horizon: self.horizon() as u32,
         })
     }
+}
+
+/// A uniformly random direction scaled to a radius uniform in the d-ball of radius r
+/// (density ∝ ρ^{d−1}: ρ = r u^{1/d}).
+fn in_ball(rng: &mut ChaCha8Rng, d: usize, r: f64) -> Vec<f64> {
+    let v: Vec<f64> = loop {
+        let v: Vec<f64> = (0..d).map(|_| rng.sample(StandardNormal)).collect();
+        if v.iter().map(|x| x * x).sum::<f64>() > 1e-12 {
+            break v;
+        }
+    };
+    let n = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let rho = r * rng.random_range(0.0..1.0f64).powf(1.0 / d as f64);
+    v.into_iter().map(|x| x * rho / n).collect()
+}
+
+/// A rotation within task distance r of the identity: `Exp_I(v)` on S³, v uniform in the
+/// tangent ball ‖v‖ ≤ min(r, π/2) (beyond π/2 on S³ the antipode is closer).
+fn quat_within(rng: &mut ChaCha8Rng, r: f64) -> UnitQuat {
+    let s3 = Sphere3;
+    let id = UnitQuat::identity();
+    let coords = in_ball(rng, 3, r.min(std::f64::consts::FRAC_PI_2));
+    let v = s3.from_coords(&id, &coords).expect("three coordinates");
+    s3.exp(&id, &v).expect("exp on S³").to_hemisphere_of(&id)
+}
+
+/// A stiffness matrix within affine-invariant distance r of the identity: `Exp_I(V)` with V's
+/// six intrinsic coordinates uniform in the ball of radius r.
+fn stiffness_within(rng: &mut ChaCha8Rng, r: f64) -> SpdMatrix {
+    let spd = Spd::new(3);
+    let id = SpdMatrix::try_new(DMatrix::identity(3, 3)).expect("I is SPD");
+    let coords = in_ball(rng, 6, r);
+    let v = spd.from_coords(&id, &coords).expect("six coordinates");
+    spd.exp(&id, &v).expect("exp on SPD(3)")
+}
+
+/// The Fréchet (Karcher) mean `argmin_m Σᵢ d(m, xᵢ)²` by the fixed-point iteration
+/// `m ← Exp_m(mean_i Log_m(xᵢ))` (Karcher 1977; Pennec 2006), from the first point — on S³
+/// from the chordal mean (the leading eigenvector of Σ qᵢ qᵢᵀ, Markley et al. 2007), every qᵢ
+/// taken on the hemisphere of the current m (q and −q are one rotation). At most 200 steps,
+/// stopping when the step is below 1e-12. An empty list gives the identity.
+#[must_use]
+pub fn frechet_mean(space: &Component, points: &[ComponentPoint]) -> ComponentPoint {
+    let identity = match space {
+        Component::Sphere3(_) => ComponentPoint::Quat(UnitQuat::identity()),
+        Component::Spd(s) => {
+            ComponentPoint::Spd(SpdMatrix::try_new(DMatrix::identity(s.d(), s.d())).expect("I is SPD"))
+        }
+        Component::Euclidean(e) => ComponentPoint::Vector(nalgebra::DVector::zeros(e.dim())),
+    };
+    if points.is_empty() {
+        return identity;
+    }
+    let mut m = match (space, &points[0]) {
+        (Component::Sphere3(_), _) => {
+            let mut s = nalgebra::Matrix4::zeros();
+            for p in points {
+                if let ComponentPoint::Quat(q) = p {
+                    s += q.as_vector() * q.as_vector().transpose();
+                }
+            }
+            let eig = s.symmetric_eigen();
+            let v = eig.eigenvectors.column(eig.eigenvalues.imax()).into_owned();
+            UnitQuat::new_normalize(v).map_or(identity.clone(), ComponentPoint::Quat)
+        }
+        (_, p) => p.clone(),
+    };
+    let n = points.len() as f64;
+    for _ in 0..200 {
+        let mut sum = vec![0.0; space.dim()];
+        for p in points {
+            let p = match (&m, p) {
+                (ComponentPoint::Quat(mq), ComponentPoint::Quat(q)) => ComponentPoint::Quat(q.to_hemisphere_of(mq)),
+                _ => p.clone(),
+            };
+            let Ok(v) = space.log(&m, &p) else { continue };
+            for (s, c) in sum.iter_mut().zip(space.to_coords(&m, &v).iter()) {
+                *s += c / n;
+            }
+        }
+        let step = sum.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let Ok(v) = space.from_coords(&m, &sum) else { break };
+        match space.exp(&m, &v) {
+            Ok(next) => m = next,
+            Err(_) => break,
+        }
+        if step < 1e-12 {
+            break;
+        }
+    }
+    m
 }
 
 /// A smooth orientation trajectory: the start q₀ is random, the body angular velocity is

@@ -1,0 +1,841 @@
+//! The fidelity study behind `grl-client reproduce`: the paper's PoWER / CMA-ES comparisons
+//! with a fair σ₀ per method, and the ablations that explain where G-RL wins, loses or ties.
+//!
+//! Every experiment is one task instance, one learner and one *condition* (a [`Setup`] of the
+//! sessions and a [`Spread`] of the Wahba targets), and trains every method of the task:
+//!
+//! 1. **σ₀ selection** ([`select_sigma0`]): for each method, every value of the task's grid
+//!    ([`sigma_grid`]: five values over two decades) is trained on the *selection* task instance
+//!    (`StudySettings::selection_task_seed`, never the evaluation instance) with the selection
+//!    learner seeds and the experiment's rollout budget; the value with the highest mean final
+//!    return wins (the smaller on a tie).
+//! 2. **Evaluation**: each method with its chosen σ₀ on the evaluation instance
+//!    (`StudySettings::task_seed`) with the evaluation seeds. When a Welch p of G-RL against a
+//!    baseline lies in (0.01, 0.2) — too close to call with 5 seeds — every method gets the
+//!    `extra_seeds` too (10 in all).
+//!
+//! Runs are deterministic given the task instance, the session spec and the budget, so a
+//! [`RunCache`] reuses a run that two groups share (the main setting is also the reference
+//! condition of every ablation) instead of training it twice.
+//!
+//! | group | question | conditions | experiments |
+//! |---|---|---|---|
+//! | `main` | the paper's comparisons, closed loop, fair σ₀ | — | every task and size, both learners |
+//! | `centre` | does P at the identity hurt with Haar-uniform targets? | P = identity, P = Fréchet mean | wahba-quat 10, wahba-spd 3 |
+//! | `spread` | how far from P can targets be? | r = 0.3, 0.8, 1.5, uniform | wahba-quat 10 |
+//! | `loop` | is the open-loop policy what sinks G-RL on trajectories? | closed, open | track-quat, track-spd |
+//! | `local` | L = previous action (increments) or L = P (absolute)? | previous, fixed | track-quat, track-spd |
+//! | `transport` | true parallel transport or the paper's printed isometry? | parallel, isometry | track-spd |
+//! | `budget` | would more rollouts or a larger population change the verdict? | ×1, rollouts ×2, population and rollouts ×2 | wahba-quat 10, wahba-spd 3, track-quat, track-spd |
+
+use crate::report::{self, ExperimentResult, RunResult, stats};
+use crate::reproduce::figure_kind;
+use crate::runner::{RunError, RunSettings, run};
+use crate::tasks::{Centre, GrlLocal, LearnerKind, Method, Setup, Spread, Task, TaskKind};
+use grl_client::GrlClient;
+use grl_manifold::SpdTransport;
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// The study's groups: the main comparison and one per ablation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Group {
+    /// The paper's comparisons (closed loop, σ₀ selected per method).
+    Main,
+    /// P at the identity against P at the targets' Fréchet mean.
+    Centre,
+    /// The Wahba targets within r of P.
+    Spread,
+    /// Open against closed loop on the tracking tasks.
+    Loop,
+    /// L = previous action against L = P on the tracking tasks.
+    Local,
+    /// True SPD parallel transport against the paper's printed isometry.
+    Transport,
+    /// Twice the rollouts, and twice the population with twice the rollouts.
+    Budget,
+}
+
+impl Group {
+    /// Every group, in report order.
+    pub const ALL: &'static [Group] =
+        &[Group::Main, Group::Centre, Group::Spread, Group::Loop, Group::Local, Group::Transport, Group::Budget];
+
+    /// The name used by `--only` and in file names.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Group::Main => "main",
+            Group::Centre => "centre",
+            Group::Spread => "spread",
+            Group::Loop => "loop",
+            Group::Local => "local",
+            Group::Transport => "transport",
+            Group::Budget => "budget",
+        }
+    }
+
+    /// What the group asks.
+    #[must_use]
+    pub fn question(self) -> &'static str {
+        match self {
+            Group::Main => {
+                "The paper's comparisons with state-feedback policies on the tracking tasks and σ₀ chosen per method"
+            }
+            Group::Centre => "P at the identity or at the targets' Fréchet mean (Wahba)",
+            Group::Spread => "All Wahba targets within r of P (quaternion Wahba, P = identity)",
+            Group::Loop => "Closed loop (state ⊕ time features) or open loop (time features) on the tracking tasks",
+            Group::Local => {
+                "G-RL's local base on the tracking tasks: L = previous action (increments) or L = P (absolute)"
+            }
+            Group::Transport => {
+                "SPD: true parallel transport or the paper's printed isometry (manipulability tracking)"
+            }
+            Group::Budget => "The budget: ×1, twice the rollouts, twice the population and the rollouts",
+        }
+    }
+
+    /// The group with this name.
+    #[must_use]
+    pub fn from_name(name: &str) -> Option<Group> {
+        Group::ALL.iter().copied().find(|g| g.name() == name)
+    }
+}
+
+/// One condition of a group: how the sessions are set up and how the targets are drawn.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Condition {
+    /// Short label, part of the experiment id (`mean`, `r0.3`, `open`, …).
+    pub label: String,
+    /// The sessions' setup.
+    pub setup: Setup,
+    /// The Wahba targets' spread.
+    pub spread: Spread,
+    /// Rollout budget in multiples of the group's base budget.
+    pub budget_factor: usize,
+}
+
+impl Condition {
+    fn new(label: &str) -> Condition {
+        Condition { label: label.into(), setup: Setup::default(), spread: Spread::Default, budget_factor: 1 }
+    }
+}
+
+/// One experiment of the study.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StudyExperiment {
+    /// Its group.
+    pub group: Group,
+    /// Its condition.
+    pub condition: Condition,
+    /// The task.
+    pub task: TaskKind,
+    /// Targets or steps.
+    pub size: usize,
+    /// The learner.
+    pub learner: LearnerKind,
+    /// Rollouts per run (the condition's budget factor applied).
+    pub rollouts: usize,
+}
+
+impl StudyExperiment {
+    /// File stem: `cmaes-wahba-quat-10` in the main group, `<group>-<condition>-…` otherwise.
+    #[must_use]
+    pub fn id(&self) -> String {
+        let base = format!("{}-{}-{}", self.learner, self.task, self.size);
+        match self.group {
+            Group::Main => base,
+            g => format!("{}-{}-{base}", g.name(), self.condition.label),
+        }
+    }
+
+    /// Figure title.
+    #[must_use]
+    pub fn title(&self) -> String {
+        let what = match self.task {
+            TaskKind::WahbaQuat => format!("quaternion Wahba, size {}", self.size),
+            TaskKind::WahbaSpd => format!("SPD Wahba, size {}", self.size),
+            TaskKind::TrackQuat => format!("orientation tracking, T = {}", self.size),
+            TaskKind::TrackSpd => format!("TM5-900 manipulability tracking, T = {}", self.size),
+        };
+        match self.group {
+            Group::Main => format!("{}, {what}", self.learner.label()),
+            g => format!("{}, {what} [{}: {}]", self.learner.label(), g.name(), self.condition.label),
+        }
+    }
+
+    /// The task instance with this experiment's conditions.
+    ///
+    /// # Errors
+    /// [`crate::tasks::TaskError`] for a bad size or spread.
+    pub fn task_instance(&self, seed: u64) -> Result<Task, crate::tasks::TaskError> {
+        Ok(Task::generate_with(self.task, self.size, seed, self.condition.spread)?.with_setup(self.condition.setup))
+    }
+}
+
+/// The five σ₀ values tried for every method of a task: half-decade steps over two decades,
+/// centred on the previous fixed value (0.3 Wahba, 0.03 tracking).
+#[must_use]
+pub fn sigma_grid(task: TaskKind) -> [f64; 5] {
+    if task.is_tracking() { [0.003, 0.01, 0.03, 0.1, 0.3] } else { [0.03, 0.1, 0.3, 1.0, 3.0] }
+}
+
+/// Base rollout budgets (as the paper's figures).
+fn budget(task: TaskKind, size: usize, quick: bool) -> usize {
+    match (task, quick) {
+        (TaskKind::WahbaQuat, false) => 2000,
+        (TaskKind::WahbaSpd, false) => {
+            if size >= 9 {
+                1500
+            } else {
+                1000
+            }
+        }
+        (_, false) => 2000,
+        (TaskKind::WahbaQuat, true) => 1200,
+        (TaskKind::WahbaSpd, true) => 300,
+        (_, true) => 600,
+    }
+}
+
+/// The experiments of `group` (`quick`: the smallest size of each task and smaller budgets).
+#[must_use]
+pub fn group_plan(group: Group, quick: bool) -> Vec<StudyExperiment> {
+    let mut plan = Vec::new();
+    let add = |plan: &mut Vec<StudyExperiment>, task: TaskKind, size: usize, conditions: &[Condition]| {
+        for learner in [LearnerKind::Cmaes, LearnerKind::Power] {
+            for c in conditions {
+                plan.push(StudyExperiment {
+                    group,
+                    condition: c.clone(),
+                    task,
+                    size,
+                    learner,
+                    rollouts: budget(task, size, quick) * c.budget_factor,
+                });
+            }
+        }
+    };
+    let main = [Condition::new("main")];
+    match group {
+        Group::Main => {
+            let quat: &[usize] = if quick { &[10] } else { &[10, 12, 14, 16] };
+            let spd: &[usize] = if quick { &[3] } else { &[3, 6, 9, 12] };
+            for &n in quat {
+                add(&mut plan, TaskKind::WahbaQuat, n, &main);
+            }
+            for &n in spd {
+                add(&mut plan, TaskKind::WahbaSpd, n, &main);
+            }
+            add(&mut plan, TaskKind::TrackQuat, 50, &main);
+            add(&mut plan, TaskKind::TrackSpd, 50, &main);
+        }
+        Group::Centre => {
+            let mut mean = Condition::new("mean");
+            mean.setup.centre = Centre::FrechetMean;
+            let conditions = [Condition::new("identity"), mean];
+            add(&mut plan, TaskKind::WahbaQuat, 10, &conditions);
+            add(&mut plan, TaskKind::WahbaSpd, 3, &conditions);
+        }
+        Group::Spread => {
+            let mut conditions: Vec<Condition> = [0.3, 0.8, 1.5]
+                .iter()
+                .map(|&r| Condition { spread: Spread::Within(r), ..Condition::new(&format!("r{r}")) })
+                .collect();
+            conditions.push(Condition::new("uniform"));
+            add(&mut plan, TaskKind::WahbaQuat, 10, &conditions);
+        }
+        Group::Loop => {
+            let mut open = Condition::new("open");
+            open.setup.state_feedback = false;
+            let conditions = [Condition::new("closed"), open];
+            add(&mut plan, TaskKind::TrackQuat, 50, &conditions);
+            add(&mut plan, TaskKind::TrackSpd, 50, &conditions);
+        }
+        Group::Local => {
+            let mut fixed = Condition::new("fixed");
+            fixed.setup.grl_local = GrlLocal::Fixed;
+            let conditions = [Condition::new("previous"), fixed];
+            add(&mut plan, TaskKind::TrackQuat, 50, &conditions);
+            add(&mut plan, TaskKind::TrackSpd, 50, &conditions);
+        }
+        Group::Transport => {
+            let mut iso = Condition::new("isometry");
+            iso.setup.spd_transport = SpdTransport::PaperIsometry;
+            add(&mut plan, TaskKind::TrackSpd, 50, &[Condition::new("parallel"), iso]);
+        }
+        Group::Budget => {
+            let x2 = Condition { budget_factor: 2, ..Condition::new("rollouts-x2") };
+            let mut pop = Condition { budget_factor: 2, ..Condition::new("population-x2") };
+            pop.setup.population_factor = 2;
+            let conditions = [Condition::new("x1"), x2, pop];
+            add(&mut plan, TaskKind::WahbaQuat, 10, &conditions);
+            add(&mut plan, TaskKind::WahbaSpd, 3, &conditions);
+            add(&mut plan, TaskKind::TrackQuat, 50, &conditions);
+            add(&mut plan, TaskKind::TrackSpd, 50, &conditions);
+        }
+    }
+    plan
+}
+
+/// How σ₀ is set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SigmaChoice {
+    /// Chosen per method from [`sigma_grid`] on the selection instance.
+    Select,
+    /// The task's fixed value for every method ([`Task::sigma0`]; the pre-study setting).
+    Fixed,
+}
+
+/// How to run the study.
+#[derive(Debug, Clone)]
+pub struct StudySettings {
+    /// The evaluation task instance's seed.
+    pub task_seed: u64,
+    /// The σ₀ selection instance's seed (must differ from `task_seed`).
+    pub selection_task_seed: u64,
+    /// Evaluation learner seeds.
+    pub seeds: Vec<u64>,
+    /// Added to every method of an experiment in which a p lies in (0.01, 0.2).
+    pub extra_seeds: Vec<u64>,
+    /// Learner seeds of the selection runs.
+    pub selection_seeds: Vec<u64>,
+    /// How σ₀ is set.
+    pub sigma: SigmaChoice,
+    /// Concurrent workers per run.
+    pub workers: usize,
+}
+
+impl StudySettings {
+    /// The full study: evaluation on task seed 0 with learner seeds 0–4 (+ 5–9 where needed),
+    /// σ₀ chosen on task seed 1 with learner seeds 100, 101.
+    #[must_use]
+    pub fn full(workers: usize) -> StudySettings {
+        StudySettings {
+            task_seed: 0,
+            selection_task_seed: 1,
+            seeds: (0..5).collect(),
+            extra_seeds: (5..10).collect(),
+            selection_seeds: vec![100, 101],
+            sigma: SigmaChoice::Select,
+            workers,
+        }
+    }
+}
+
+/// Runs already trained, keyed by everything that determines them (task instance, spec with
+/// σ₀ and seed, budget): a run shared by two groups is trained once.
+#[derive(Default)]
+pub struct RunCache {
+    runs: HashMap<String, RunResult>,
+    /// Runs served from the cache.
+    pub hits: usize,
+    /// Runs trained.
+    pub misses: usize,
+}
+
+/// What one σ₀ selection found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Selection {
+    /// The method.
+    pub method: Method,
+    /// The chosen σ₀.
+    pub sigma0: f64,
+    /// (σ₀, mean final return over the selection seeds) for every grid value.
+    pub scores: Vec<(f64, f64)>,
+    /// The task seed the selection ran on.
+    pub task_seed: u64,
+    /// σ₀ values passed over because a run with them failed on the evaluation instance (the
+    /// mapped action left the manifold numerically); reported in the tables.
+    pub failed: Vec<f64>,
+}
+
+/// One finished experiment of the study.
+#[derive(Debug, Clone)]
+pub struct StudyResult {
+    /// What was run.
+    pub plan: StudyExperiment,
+    /// The runs, as the report takes them.
+    pub result: ExperimentResult,
+    /// σ₀ of every method (in `result.methods` order) and how it was chosen.
+    pub selections: Vec<Selection>,
+    /// Whether the extra seeds were added.
+    pub extended: bool,
+}
+
+/// Trains one run (or takes it from the cache).
+#[allow(clippy::too_many_arguments)]
+async fn run_cached<C: GrlClient + 'static>(
+    client: &Arc<C>,
+    task: &Arc<Task>,
+    method: Method,
+    learner: LearnerKind,
+    seed: u64,
+    rollouts: usize,
+    sigma0: f64,
+    workers: usize,
+    cache: &mut RunCache,
+    tick: &Arc<dyn Fn() + Send + Sync>,
+) -> Result<RunResult, RunError> {
+    let spec = task.session_spec_with_sigma0(method, learner, seed, sigma0)?;
+    // The spec carries the setup, σ₀ and seed; the targets identify the instance.
+    let key = format!("{}|{:?}|{rollouts}|{spec:?}", task.seed, task.targets);
+    if let Some(r) = cache.runs.get(&key) {
+        cache.hits += 1;
+        for _ in 0..rollouts {
+            tick();
+        }
+        return Ok(r.clone());
+    }
+    let settings = RunSettings { method, learner, seed, rollouts, workers, record_errors: false, sigma0: Some(sigma0) };
+    let outcome = run(client.clone(), task.clone(), &settings, tick.clone()).await?;
+    let r = RunResult {
+        method: method.name().to_string(),
+        seed,
+        returns: outcome.rollouts.iter().map(|r| r.episode_return).collect(),
+        final_return: outcome.final_policy.episode_return,
+        final_actions: outcome.final_policy.actions,
+        final_errors: outcome.final_policy.errors,
+    };
+    cache.misses += 1;
+    cache.runs.insert(key, r.clone());
+    Ok(r)
+}
+
+/// Chooses σ₀ for `method` on the *selection* instance (`settings.selection_task_seed`) with the
+/// selection seeds and the experiment's budget. Never touches the evaluation instance.
+///
+/// # Errors
+/// [`RunError`]; [`RunError::Setting`] when the two task seeds are equal or no selection seed is
+/// given.
+pub async fn select_sigma0<C: GrlClient + 'static>(
+    client: &Arc<C>,
+    exp: &StudyExperiment,
+    method: Method,
+    settings: &StudySettings,
+    cache: &mut RunCache,
+    tick: &Arc<dyn Fn() + Send + Sync>,
+) -> Result<Selection, RunError> {
+    if settings.selection_task_seed == settings.task_seed {
+        return Err(RunError::Setting("the σ₀ selection must use another task seed than the evaluation".into()));
+    }
+    if settings.selection_seeds.is_empty() {
+        return Err(RunError::Setting("σ₀ selection needs at least one learner seed".into()));
+    }
+    let task = Arc::new(exp.task_instance(settings.selection_task_seed)?);
+    let mut scores = Vec::new();
+    for sigma0 in sigma_grid(exp.task) {
+        let mut total = 0.0;
+        for &seed in &settings.selection_seeds {
+            let r = run_cached(
+                client,
+                &task,
+                method,
+                exp.learner,
+                seed,
+                exp.rollouts,
+                sigma0,
+                settings.workers,
+                cache,
+                tick,
+            )
+            .await;
+            match r {
+                Ok(r) => total += r.final_return,
+                // A σ₀ so large that the mapped action leaves the manifold numerically (e.g. an
+                // SPD matrix of 1e20) is a failed setting, not a failed study: it scores NaN
+                // and is never chosen.
+                Err(RunError::Protocol(e)) => {
+                    tracing::warn!(experiment = %exp.id(), %method, sigma0, error = %e, "σ₀ candidate failed");
+                    total = f64::NAN;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        scores.push((sigma0, total / settings.selection_seeds.len() as f64));
+    }
+    // The best mean; the first (smallest σ₀) on a tie; NaN (failed) never wins.
+    let best = scores.iter().fold((f64::NAN, f64::NEG_INFINITY), |b, &s| if s.1 > b.1 { s } else { b });
+    if best.0.is_nan() {
+        return Err(RunError::Setting(format!("{}: every σ₀ of the grid failed for {method}", exp.id())));
+    }
+    Ok(Selection { method, sigma0: best.0, scores, task_seed: settings.selection_task_seed, failed: vec![] })
+}
+
+/// Rollouts one experiment may train (selection and evaluation, before the cache; progress).
+#[must_use]
+pub fn experiment_rollouts(exp: &StudyExperiment, settings: &StudySettings) -> u64 {
+    let methods = exp.task.methods().len();
+    let selection = match settings.sigma {
+        SigmaChoice::Select => sigma_grid(exp.task).len() * settings.selection_seeds.len(),
+        SigmaChoice::Fixed => 0,
+    };
+    ((selection + settings.seeds.len()) * methods * exp.rollouts) as u64
+}
+
+/// Runs one experiment: σ₀ per method, the evaluation seeds, the extra seeds when a p-value is
+/// between 0.01 and 0.2.
+///
+/// # Errors
+/// The first [`RunError`].
+pub async fn run_experiment<C: GrlClient + 'static>(
+    client: Arc<C>,
+    exp: &StudyExperiment,
+    settings: &StudySettings,
+    cache: &mut RunCache,
+    tick: Arc<dyn Fn() + Send + Sync>,
+) -> Result<StudyResult, RunError> {
+    let task = Arc::new(exp.task_instance(settings.task_seed)?);
+    let methods = exp.task.methods();
+    let mut selections: Vec<Selection> = Vec::new();
+    for &method in methods {
+        selections.push(match settings.sigma {
+            SigmaChoice::Select => select_sigma0(&client, exp, method, settings, cache, &tick).await?,
+            SigmaChoice::Fixed => Selection {
+                method,
+                sigma0: task.sigma0(),
+                scores: vec![],
+                task_seed: settings.task_seed,
+                failed: vec![],
+            },
+        });
+    }
+    let mut runs = Vec::new();
+    evaluate(&client, &task, exp, &mut selections, &settings.seeds, settings, cache, &tick, &mut runs).await?;
+    let finals = |runs: &[RunResult], m: Method| -> Vec<f64> {
+        runs.iter().filter(|r| r.method == m.name()).map(|r| r.final_return).collect()
+    };
+    let grl = finals(&runs, methods[0]);
+    let unclear = methods[1..].iter().any(|&m| {
+        let p = stats::welch_t_test(&grl, &finals(&runs, m)).p_two_sided;
+        p > 0.01 && p < 0.2
+    });
+    let extended = unclear && !settings.extra_seeds.is_empty();
+    if extended {
+        // All seeds again (the first ones come from the cache), so a fallback σ₀ covers every seed.
+        let all: Vec<u64> = settings.seeds.iter().chain(&settings.extra_seeds).copied().collect();
+        runs.clear();
+        evaluate(&client, &task, exp, &mut selections, &all, settings, cache, &tick, &mut runs).await?;
+    }
+    let result = ExperimentResult {
+        id: exp.id(),
+        title: exp.title(),
+        kind: figure_kind(exp.task),
+        learner: exp.learner.label().to_string(),
+        task: exp.task.name().to_string(),
+        size: exp.size,
+        targets: task.targets.clone(),
+        path: task.path.clone(),
+        max_return: task.max_return(),
+        methods: methods.iter().map(|m| m.name().to_string()).collect(),
+        runs,
+    };
+    Ok(StudyResult { plan: exp.clone(), result, selections, extended })
+}
+
+/// The evaluation runs of every method (with its selected σ₀) for `seeds`, appended to `runs`.
+#[allow(clippy::too_many_arguments)]
+async fn evaluate<C: GrlClient + 'static>(
+    client: &Arc<C>,
+    task: &Arc<Task>,
+    exp: &StudyExperiment,
+    selections: &mut [Selection],
+    seeds: &[u64],
+    settings: &StudySettings,
+    cache: &mut RunCache,
+    tick: &Arc<dyn Fn() + Send + Sync>,
+    runs: &mut Vec<RunResult>,
+) -> Result<(), RunError> {
+    for s in selections.iter_mut() {
+        'sigma: loop {
+            let mut mine = Vec::new();
+            for &seed in seeds {
+                let r = run_cached(
+                    client,
+                    task,
+                    s.method,
+                    exp.learner,
+                    seed,
+                    exp.rollouts,
+                    s.sigma0,
+                    settings.workers,
+                    cache,
+                    tick,
+                )
+                .await;
+                let r = match r {
+                    Ok(r) => r,
+                    Err(RunError::Protocol(e)) => {
+                        // The chosen σ₀ failed here: take the next best of the selection (never a
+                        // value chosen by evaluation returns), redo this method's seeds, report it.
+                        tracing::warn!(experiment = %exp.id(), method = %s.method, sigma0 = s.sigma0, error = %e, "evaluation run failed");
+                        s.failed.push(s.sigma0);
+                        runs.retain(|r| r.method != s.method.name());
+                        let next = s.scores.iter().filter(|(sg, sc)| !s.failed.contains(sg) && sc.is_finite()).fold(
+                            None,
+                            |b: Option<(f64, f64)>, &x| match b {
+                                Some(b) if b.1 >= x.1 => Some(b),
+                                _ => Some(x),
+                            },
+                        );
+                        match next {
+                            Some((sg, _)) => {
+                                s.sigma0 = sg;
+                                continue 'sigma;
+                            }
+                            None => return Err(RunError::Protocol(e)),
+                        }
+                    }
+                    Err(e) => return Err(e),
+                };
+                tracing::info!(
+                    experiment = %exp.id(),
+                    method = %s.method,
+                    seed,
+                    sigma0 = s.sigma0,
+                    final_return = r.final_return,
+                    "run finished"
+                );
+                mine.push(r);
+            }
+            runs.extend(mine);
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// One comparison of G-RL against a baseline in one experiment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Comparison {
+    /// The baseline.
+    pub baseline: String,
+    /// Seeds per method.
+    pub n: (usize, usize),
+    /// G-RL's and the baseline's (mean, std) final return.
+    pub grl: (f64, f64),
+    /// The baseline's (mean, std).
+    pub other: (f64, f64),
+    /// G-RL − baseline with its 95 % Welch interval.
+    pub diff: stats::MeanDifference,
+    /// Welch's two-sided p.
+    pub p: f64,
+}
+
+impl Comparison {
+    /// "wins" when the 95 % interval of G-RL − baseline lies above 0, "loses" when below,
+    /// "ties" otherwise.
+    #[must_use]
+    pub fn verdict(&self) -> &'static str {
+        if self.diff.lo > 0.0 {
+            "wins"
+        } else if self.diff.hi < 0.0 {
+            "loses"
+        } else {
+            "ties"
+        }
+    }
+}
+
+/// G-RL against every baseline of an experiment.
+#[must_use]
+pub fn comparisons(exp: &ExperimentResult) -> Vec<Comparison> {
+    let finals = |m: &str| exp.runs_of(m).map(|r| r.final_return).collect::<Vec<_>>();
+    let grl = finals(&exp.methods[0]);
+    exp.methods[1..]
+        .iter()
+        .map(|m| {
+            let other = finals(m);
+            Comparison {
+                baseline: m.clone(),
+                n: (grl.len(), other.len()),
+                grl: stats::mean_std(&grl),
+                other: stats::mean_std(&other),
+                diff: stats::welch_difference_ci(&grl, &other, 0.95),
+                p: stats::welch_t_test(&grl, &other).p_two_sided,
+            }
+        })
+        .collect()
+}
+
+fn f3(x: f64) -> String {
+    if x.is_finite() { format!("{x:.3}") } else { "n/a".into() }
+}
+
+/// The markdown table of a group: one row per experiment × baseline.
+#[must_use]
+pub fn group_table(results: &[&StudyResult]) -> String {
+    let mut s = String::new();
+    s.push_str("| experiment | condition | baseline | σ₀ G-RL / baseline | G-RL | baseline | n | Δ = G-RL − baseline [95 % CI] | p | G-RL |\n");
+    s.push_str("|---|---|---|---|---:|---:|---:|---|---:|:---:|\n");
+    for r in results {
+        let sigma = |m: &str| {
+            r.selections.iter().find(|s| s.method.name() == m).map_or("n/a".to_string(), |s| {
+                if s.failed.is_empty() {
+                    s.sigma0.to_string()
+                } else {
+                    format!("{} (failed: {:?})", s.sigma0, s.failed)
+                }
+            })
+        };
+        for c in comparisons(&r.result) {
+            let _ = writeln!(
+                s,
+                "| {} (`{}`) | {} | {} | {} / {} | {} ± {} | {} ± {} | {} | {} [{}, {}] | {} | {} |",
+                r.result.title.split(" [").next().unwrap_or(&r.result.title),
+                r.result.id,
+                r.plan.condition.label,
+                report::method_label(&c.baseline),
+                sigma(&r.result.methods[0]),
+                sigma(&c.baseline),
+                f3(c.grl.0),
+                f3(c.grl.1),
+                f3(c.other.0),
+                f3(c.other.1),
+                c.n.0,
+                f3(c.diff.delta),
+                f3(c.diff.lo),
+                f3(c.diff.hi),
+                report::format_p(c.p),
+                if c.verdict() == "loses" { "**loses**" } else { c.verdict() },
+            );
+        }
+    }
+    s
+}
+
+/// `summary.csv`: one row per experiment × method.
+pub const SUMMARY_HEADER: &str =
+    "group,condition,id,task,size,learner,method,sigma0,n,final_mean,final_std,delta_vs_grl,ci_lo,ci_hi,p";
+
+fn summary_rows(r: &StudyResult) -> Vec<String> {
+    let cmp = comparisons(&r.result);
+    r.result
+        .methods
+        .iter()
+        .enumerate()
+        .map(|(i, m)| {
+            let finals: Vec<f64> = r.result.runs_of(m).map(|x| x.final_return).collect();
+            let (mean, std) = stats::mean_std(&finals);
+            let sigma = r.selections.iter().find(|s| s.method.name() == m).map_or(f64::NAN, |s| s.sigma0);
+            let (d, lo, hi, p) = if i == 0 {
+                (String::new(), String::new(), String::new(), String::new())
+            } else {
+                let c = &cmp[i - 1];
+                (c.diff.delta.to_string(), c.diff.lo.to_string(), c.diff.hi.to_string(), c.p.to_string())
+            };
+            format!(
+                "{},{},{},{},{},{},{m},{sigma},{},{mean},{std},{d},{lo},{hi},{p}",
+                r.plan.group.name(),
+                r.plan.condition.label,
+                r.result.id,
+                r.plan.task,
+                r.plan.size,
+                r.plan.learner,
+                finals.len()
+            )
+        })
+        .collect()
+}
+
+/// `sigma0.csv`: every selection score.
+pub const SIGMA_HEADER: &str = "id,method,task_seed,sigma0,selection_mean_final_return,chosen";
+
+fn sigma_rows(r: &StudyResult) -> Vec<String> {
+    r.selections
+        .iter()
+        .flat_map(|s| {
+            s.scores.iter().map(move |(sigma, score)| {
+                format!("{},{},{},{sigma},{score},{}", r.result.id, s.method, s.task_seed, *sigma == s.sigma0)
+            })
+        })
+        .collect()
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> report::ReportError + '_ {
+    move |source| report::ReportError::Io { path: path.to_path_buf(), source }
+}
+
+/// Writes a group: every experiment's files (as [`report::write_experiment`]; the per-rollout
+/// `-returns.csv` only in the main group, the learning curves are in the PNGs), `<group>.png`
+/// (final return per condition and method, one panel per task and learner), `<group>.md` (the
+/// table) and `<group>-summary.csv`, `<group>-sigma0.csv`. Returns the paths written.
+///
+/// # Errors
+/// [`report::ReportError`].
+pub fn write_group(dir: &Path, group: Group, results: &[&StudyResult]) -> Result<Vec<PathBuf>, report::ReportError> {
+    let dir = dir.join(group.name());
+    std::fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+    let mut written = Vec::new();
+    for r in results {
+        let files = report::write_experiment(&dir, &r.result)?;
+        for f in files {
+            if group != Group::Main && f.to_string_lossy().ends_with("-returns.csv") {
+                std::fs::remove_file(&f).map_err(io_err(&f))?;
+            } else {
+                written.push(f);
+            }
+        }
+    }
+    let csv = |name: String, header: &str, rows: Vec<String>| -> Result<PathBuf, report::ReportError> {
+        let path = dir.join(name);
+        let mut body = format!("{header}\n");
+        for row in rows {
+            body.push_str(&row);
+            body.push('\n');
+        }
+        std::fs::write(&path, body).map_err(io_err(&path))?;
+        Ok(path)
+    };
+    written.push(csv(
+        format!("{}-summary.csv", group.name()),
+        SUMMARY_HEADER,
+        results.iter().flat_map(|r| summary_rows(r)).collect(),
+    )?);
+    written.push(csv(
+        format!("{}-sigma0.csv", group.name()),
+        SIGMA_HEADER,
+        results.iter().flat_map(|r| sigma_rows(r)).collect(),
+    )?);
+    let png = dir.join(format!("{}.png", group.name()));
+    report::plot::conditions_png(&png, group.question(), &panels(results))?;
+    written.push(png);
+    let md = dir.join(format!("{}.md", group.name()));
+    let text =
+        format!("# {}\n\n![{}]({}.png)\n\n{}", group.question(), group.name(), group.name(), group_table(results));
+    std::fs::write(&md, text).map_err(io_err(&md))?;
+    written.push(md);
+    Ok(written)
+}
+
+/// One panel per (learner, task, size): the final return of each method under each condition.
+fn panels(results: &[&StudyResult]) -> Vec<report::plot::ConditionPanel> {
+    let mut out: Vec<report::plot::ConditionPanel> = Vec::new();
+    for r in results {
+        let title = format!("{}, {} {}", r.plan.learner.label(), r.plan.task, r.plan.size);
+        let idx = match out.iter().position(|p| p.title == title) {
+            Some(i) => i,
+            None => {
+                out.push(report::plot::ConditionPanel {
+                    title,
+                    conditions: vec![],
+                    methods: r.result.methods.clone(),
+                    values: vec![vec![]; r.result.methods.len()],
+                    max_return: r.result.max_return,
+                });
+                out.len() - 1
+            }
+        };
+        let p = &mut out[idx];
+        p.conditions.push(r.plan.condition.label.clone());
+        for (i, m) in r.result.methods.iter().enumerate() {
+            let finals: Vec<f64> = r.result.runs_of(m).map(|x| x.final_return).collect();
+            if let Some(v) = p.values.get_mut(i) {
+                v.push(stats::mean_std(&finals));
+            }
+        }
+    }
+    out
+}
