@@ -107,6 +107,42 @@ def test_log_prob_is_antipodally_symmetric_and_rotates_with_m():
     assert torch.all(d.log_prob(mode) >= d.log_prob(x))
 
 
+def test_closed_form_moments_equal_the_autograd_derivative():
+    """The second moments (closed form on the quadrature nodes) against autograd's
+    ∂ log c/∂z of the same quadrature for distinct z (ordered, unordered, concentrated); at
+    ties, where autograd takes a one-sided derivative of the sorted form (I₀ₑ'(0) with
+    sign(0) = 0) but c(Z) is smooth, against symmetry: tied concentrations have equal moments,
+    and z = c·(1, 1, 1, 1) is uniform (1/4 each)."""
+    distinct = [[0.0, -1.0, -2.0, -3.0], [0.0, -5.0, -20.0, -50.0], [-3.0, 0.0, -1.0, -100.0], [0.0, -300.0, -2000.0, -9000.0]]
+    z = torch.tensor(distinct, dtype=torch.float64, requires_grad=True)
+    (want,) = torch.autograd.grad(B.log_normalizer(z).sum(), z)
+    got = B.second_moments(z.detach())
+    torch.testing.assert_close(got, want, atol=1e-12, rtol=1e-10)
+    ties = B.second_moments(torch.tensor([[0.0, 0.0, 0.0, 0.0], [-7.0, -7.0, -7.0, -7.0], [0.0, -0.5, -0.5, -80.0]], dtype=torch.float64))
+    np.testing.assert_allclose(ties[:2].numpy(), 0.25, atol=1e-12)
+    assert ties[2, 1].item() == pytest.approx(ties[2, 2].item(), abs=1e-9)  # the quadrature's accuracy
+    np.testing.assert_allclose(ties.sum(-1).numpy(), 1.0, atol=1e-12)
+    # and against finite differences of log c (smooth across the tie)
+    h = 1e-5
+    for k in range(4):
+        e = torch.zeros(4, dtype=torch.float64)
+        e[k] = h
+        zt = torch.tensor([0.0, -0.5, -0.5, -80.0], dtype=torch.float64)
+        fd = (B.log_normalizer(zt + e) - B.log_normalizer(zt - e)).item() / (2 * h)
+        assert ties[2, k].item() == pytest.approx(fd, abs=1e-8)
+
+
+def test_envelope_parameter_is_the_root():
+    """b solves Σ 1/(b + 2λ_k) = 1 in [1, 4], the same for one row (Python floats) as in a batch."""
+    rng = np.random.default_rng(0)
+    lam = np.concatenate([np.zeros((200, 1)), np.sort(rng.exponential(rng.choice([0.01, 1.0, 100.0], (200, 1)), (200, 3)), 1)], 1)
+    b = B._solve_b(lam)
+    assert np.all((b >= 1.0) & (b <= 4.0))
+    np.testing.assert_allclose((1.0 / (b[:, None] + 2.0 * lam)).sum(-1), 1.0, atol=1e-13)
+    np.testing.assert_allclose(np.concatenate([B._solve_b(lam[i : i + 1]) for i in range(len(lam))]), b, atol=1e-14)
+    assert B._solve_b(np.zeros((1, 4)))[0] == pytest.approx(4.0)
+
+
 def test_entropy_against_monte_carlo():
     z = torch.tensor([0.0, -4.0, -10.0, -30.0], dtype=torch.float64)
     n = 200_000

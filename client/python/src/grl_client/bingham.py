@@ -22,7 +22,9 @@ panels in s (accurate to ~1e-12 relative for concentrations up to 1e4) in log sp
 differentiable in torch. Tests check it against Monte Carlo over S³ and a 3-D quadrature.
 
 **Moments and entropy.** ``E[(m_kᵀx)²] = ∂ log c / ∂z_k`` (they sum to 1) and the entropy is
-``H = log c(Z) − Σ_k z_k ∂ log c/∂z_k``.
+``H = log c(Z) − Σ_k z_k ∂ log c/∂z_k``; the derivatives are taken in closed form on the same
+quadrature nodes (with ``I₁ₑ``), so the entropy's gradient is one backward pass, and a
+:class:`Bingham` evaluates the quadrature once for ``log_prob`` and ``entropy``.
 
 **Sampling** is exact: rejection from an angular central Gaussian envelope (Kent, Ganeiber &
 Mardia 2013, "A new method to simulate the Bingham and related distributions"). With
@@ -78,61 +80,91 @@ def _nodes(dtype, device):
     return s.to(device), w.to(device)
 
 
+class _Quadrature:
+    """The quadrature of ``log c(Z)`` for a batch of concentrations, kept so that the second
+    moments reuse its terms: sorted ``z`` (and the permutation), the nodes and the normalised
+    log-weights ``ℓ_j = log w_j + log f_j − logsumexp`` of the integrand."""
+
+    def __init__(self, z: torch.Tensor) -> None:
+        zs, self.order = torch.sort(z, dim=-1, descending=True)
+        z1, z2, z3, z4 = zs.unbind(-1)
+        self.s, w = _nodes(z.dtype, z.device)
+        self.t = 1.0 - self.s
+        self.d12 = (z1 - z2).unsqueeze(-1)
+        self.d34 = (z3 - z4).unsqueeze(-1)
+        # log integrand after factoring e^{z1}: -s (z1 - z3) + log i0e(t (z1 - z2)/2) + log i0e(s (z3 - z4)/2)
+        self.a12 = self.t * self.d12 / 2
+        self.a34 = self.s * self.d34 / 2
+        self.i12, self.i34 = torch.special.i0e(self.a12), torch.special.i0e(self.a34)
+        log_terms = -self.s * (z1 - z3).unsqueeze(-1) + torch.log(self.i12) + torch.log(self.i34) + torch.log(w)
+        lse = torch.logsumexp(log_terms, dim=-1, keepdim=True)
+        self.log_c = LOG_SURFACE_S3 + z1 + lse.squeeze(-1)
+        self._log_weights = log_terms - lse
+
+    def moments(self) -> torch.Tensor:
+        """``E[x_k²] = ∂ log c/∂z_k`` in the order of ``z``, differentiated analytically: with
+        the quadrature weights ``π_j`` (softmax of the log terms) and
+        ``g(x) = d log I₀ₑ(x)/dx = I₁ₑ(x)/I₀ₑ(x) − 1`` (x ≥ 0),
+        ``A = −Σπ s``, ``B = Σπ (t/2) g(t d₁₂/2)``, ``C = Σπ (s/2) g(s d₃₄/2)`` give
+        ``(1 + A + B, −B, −A + C, −C)`` for the sorted ``z`` (they sum to 1). One pass, so
+        the entropy needs no double backward."""
+        pi = torch.exp(self._log_weights)
+        g12 = torch.special.i1e(self.a12) / self.i12 - 1.0
+        g34 = torch.special.i1e(self.a34) / self.i34 - 1.0
+        a = -(pi * self.s).sum(-1)
+        b = (pi * (self.t / 2) * g12).sum(-1)
+        c = (pi * (self.s / 2) * g34).sum(-1)
+        sorted_m = torch.stack([1.0 + a + b, -b, -a + c, -c], dim=-1)
+        return torch.empty_like(sorted_m).scatter(-1, self.order, sorted_m)
+
+
 def log_normalizer(z: torch.Tensor) -> torch.Tensor:
     """``log c(Z)`` for concentrations ``z`` (..., 4) in any order (any real values; the
     density is ``exp(Σ z_k x_k²)/c``), differentiable."""
-    zs, _ = torch.sort(z, dim=-1, descending=True)
-    z1, z2, z3, z4 = zs.unbind(-1)
-    s, w = _nodes(z.dtype, z.device)
-    t = 1.0 - s
-    # log integrand after factoring e^{z1}: -s (z1 - z3) + log i0e(t (z1 - z2)/2) + log i0e(s (z3 - z4)/2)
-    d13 = (z1 - z3).unsqueeze(-1)
-    d12 = (z1 - z2).unsqueeze(-1)
-    d34 = (z3 - z4).unsqueeze(-1)
-    log_f = -s * d13 + torch.log(torch.special.i0e(t * d12 / 2)) + torch.log(torch.special.i0e(s * d34 / 2))
-    return LOG_SURFACE_S3 + z1 + torch.logsumexp(log_f + torch.log(w), dim=-1)
+    return _Quadrature(z).log_c
 
 
 def second_moments(z: torch.Tensor, create_graph: bool = False) -> torch.Tensor:
-    """``E[x_k²] = ∂ log c/∂z_k`` in the canonical frame (sums to 1)."""
-    with torch.enable_grad():
-        zz = z if z.requires_grad else z.detach().requires_grad_(True)
-        lc = log_normalizer(zz)
-        (g,) = torch.autograd.grad(lc.sum(), zz, create_graph=create_graph or z.requires_grad)
-    return g
+    """``E[x_k²] = ∂ log c/∂z_k`` in the canonical frame (sums to 1); differentiable in ``z``
+    (``create_graph`` is accepted for compatibility: the moments are computed in closed form
+    from the quadrature, see :meth:`_Quadrature.moments`)."""
+    del create_graph
+    return _Quadrature(z).moments()
 
 
 def entropy(z: torch.Tensor) -> torch.Tensor:
     """Differential entropy ``log c − Σ z_k ∂ log c/∂z_k`` (w.r.t. the surface measure)."""
-    return log_normalizer(z) - (z * second_moments(z, create_graph=z.requires_grad)).sum(-1)
+    q = _Quadrature(z)
+    return q.log_c - (z * q.moments()).sum(-1)
+
+
+# p ⊗ v = L(p) v and v ⊗ r = R(r) v with L(p)[i, j] = sign · p[index] (one gather and one
+# product instead of sixteen stacked entries).
+_LEFT_INDEX = [[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]]
+_LEFT_SIGN = [[1, -1, -1, -1], [1, 1, -1, 1], [1, 1, 1, -1], [1, -1, 1, 1]]
+_RIGHT_SIGN = [[1, -1, -1, -1], [1, 1, 1, -1], [1, -1, 1, 1], [1, 1, -1, 1]]
+_SIGN_CACHE: dict = {}
+
+
+def _signed_gather(q: torch.Tensor, sign_table) -> torch.Tensor:
+    key = (id(sign_table), q.dtype, q.device)
+    if key not in _SIGN_CACHE:
+        _SIGN_CACHE[key] = (
+            torch.tensor(_LEFT_INDEX, device=q.device).reshape(-1),
+            torch.tensor(sign_table, dtype=q.dtype, device=q.device),
+        )
+    index, sign = _SIGN_CACHE[key]
+    return q[..., index].reshape(*q.shape[:-1], 4, 4) * sign
 
 
 def quat_left(p: torch.Tensor) -> torch.Tensor:
     """Matrix of ``v ↦ p ⊗ v`` (scalar-first Hamilton product), (..., 4, 4)."""
-    w, x, y, z = p.unbind(-1)
-    return torch.stack(
-        [
-            torch.stack([w, -x, -y, -z], -1),
-            torch.stack([x, w, -z, y], -1),
-            torch.stack([y, z, w, -x], -1),
-            torch.stack([z, -y, x, w], -1),
-        ],
-        -2,
-    )
+    return _signed_gather(p, _LEFT_SIGN)
 
 
 def quat_right(r: torch.Tensor) -> torch.Tensor:
     """Matrix of ``v ↦ v ⊗ r``, (..., 4, 4)."""
-    w, x, y, z = r.unbind(-1)
-    return torch.stack(
-        [
-            torch.stack([w, -x, -y, -z], -1),
-            torch.stack([x, w, z, -y], -1),
-            torch.stack([y, -z, w, x], -1),
-            torch.stack([z, y, -x, w], -1),
-        ],
-        -2,
-    )
+    return _signed_gather(r, _RIGHT_SIGN)
 
 
 def params_to_mz(params: torch.Tensor, min_step: float = 1e-3, max_concentration: float = 1e4) -> tuple[torch.Tensor, torch.Tensor]:
@@ -140,11 +172,16 @@ def params_to_mz(params: torch.Tensor, min_step: float = 1e-3, max_concentration
     0 = z₁ ≥ z₂ ≥ z₃ ≥ z₄ ≥ −max_concentration)."""
     if params.shape[-1] != N_PARAMS:
         raise ValueError(f"a Bingham head has {N_PARAMS} values per state, got {params.shape[-1]}")
-    e1 = torch.zeros(4, dtype=params.dtype, device=params.device)
-    e1[0] = 1.0
+    key = ("e1", params.dtype, params.device)
+    if key not in _SIGN_CACHE:
+        _SIGN_CACHE[key] = (
+            torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=params.dtype, device=params.device),
+            torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=params.dtype, device=params.device),
+        )
+    e1, conj = _SIGN_CACHE[key]
     p = F.normalize(params[..., 0:4] + e1, dim=-1)
     r = F.normalize(params[..., 4:8] + e1, dim=-1)
-    r_conj = r * torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=params.dtype, device=params.device)
+    r_conj = r * conj
     m = quat_left(p) @ quat_right(r_conj)
     steps = F.softplus(params[..., 8:11]) + min_step
     z_rest = -torch.cumsum(steps, dim=-1).clamp(max=max_concentration)
@@ -152,52 +189,74 @@ def params_to_mz(params: torch.Tensor, min_step: float = 1e-3, max_concentration
     return m, z
 
 
-def _solve_b(lam: torch.Tensor, iters: int = 12) -> torch.Tensor:
-    """The root b ∈ [1, 4] of ``f(b) = Σ_k 1/(b + 2λ_k) − 1 = 0`` (λ ≥ 0 with min 0). f is
-    convex and decreasing with f(1) ≥ 0, so Newton's method from b = 1 increases monotonically
-    to the root (quadratically near it)."""
-    b = torch.ones(lam.shape[:-1], dtype=lam.dtype, device=lam.device)
-    for _ in range(iters):
-        r = 1.0 / (b.unsqueeze(-1) + 2.0 * lam)
-        b = (b + ((r.sum(-1) - 1.0) / (r * r).sum(-1))).clamp(max=4.0)
+def _solve_b(lam: np.ndarray, tol: float = 1e-14, max_iters: int = 50) -> np.ndarray:
+    """The root b ∈ [1, 4] of ``f(b) = Σ_k 1/(b + 2λ_k) − 1 = 0`` (λ ≥ 0 with min 0), for a
+    batch (n, 4) in numpy. f is convex and decreasing with f(1) ≥ 0, so Newton's method from
+    b = 1 increases monotonically to the root (quadratically near it); it stops when no step
+    exceeds ``tol`` (about 8 iterations). A single row (a policy acting in one env) is solved
+    with Python floats, which cost far less per operation than numpy calls on tiny arrays."""
+    if lam.shape[0] == 1:
+        row = [float(v) for v in lam[0]]
+        x = 1.0
+        for _ in range(max_iters):
+            r = [1.0 / (x + 2.0 * v) for v in row]
+            step = (sum(r) - 1.0) / sum(v * v for v in r)
+            x = min(x + step, 4.0)
+            if not abs(step) > tol:
+                break
+        return np.array([x])
+    b = np.ones(lam.shape[:-1])
+    for _ in range(max_iters):
+        r = 1.0 / (b[..., None] + 2.0 * lam)
+        step = (r.sum(-1) - 1.0) / (r * r).sum(-1)
+        b = np.minimum(b + step, 4.0)
+        if not np.any(np.abs(step) > tol):
+            break
     return b
 
 
 def sample_canonical_eps(z: torch.Tensor, generator: torch.Generator | None = None, proposals: int = 8, max_rounds: int = 1000) -> tuple[torch.Tensor, torch.Tensor]:
     """Exact samples of the canonical Bingham ``exp(Σ z_k x_k²)`` by ACG rejection (Kent et
     al. 2013). Returns the accepted Gaussian draws ε (..., 4) (no gradient) and b (...), so that
-    ``x = Dε/‖Dε‖`` with ``D = (1 + 2λ/b)^{-1/2}``, ``λ = max(z) − z``."""
+    ``x = Dε/‖Dε‖`` with ``D = (1 + 2λ/b)^{-1/2}``, ``λ = max(z) − z``.
+
+    The draws come from torch's generator (``generator`` or the global one, so SB3's seeding
+    applies); the envelope and the acceptance test run in numpy, vectorised over the batch and
+    the ``proposals`` per row (tiny arrays, where numpy's per-call cost is far below torch's)."""
+    zd = z.detach()
+    shape = zd.shape[:-1]
+    zn = zd.reshape(-1, 4).to("cpu", torch.float64).numpy()
+    lam = zn.max(-1, keepdims=True) - zn
+    n = lam.shape[0]
+    b = _solve_b(lam)
+    omega = 1.0 + 2.0 * lam / b[:, None]
+    d = 1.0 / np.sqrt(omega)
+    log_m = -(4.0 - b) / 2.0 + 2.0 * np.log(4.0 / b)
+    eps = np.zeros((n, 4))
+    todo = np.arange(n)
     with torch.no_grad():
-        zd = z.detach()
-        shape = zd.shape[:-1]
-        lam = (zd.max(-1, keepdim=True).values - zd).reshape(-1, 4)
-        n = lam.shape[0]
-        b = _solve_b(lam)
-        omega = 1.0 + 2.0 * lam / b.unsqueeze(-1)
-        d = omega.rsqrt()
-        log_m = -(4.0 - b) / 2.0 + 2.0 * torch.log(4.0 / b)
-        eps = torch.zeros(n, 4, dtype=zd.dtype, device=zd.device)
-        todo = torch.arange(n, device=zd.device)
         for _ in range(max_rounds):
-            if todo.numel() == 0:
+            if todo.size == 0:
                 break
-            k = todo.numel()
-            e = torch.randn(k, proposals, 4, dtype=zd.dtype, device=zd.device, generator=generator)
-            y = e * d[todo].unsqueeze(1)
-            x = y / y.norm(dim=-1, keepdim=True)
-            xax = (x * x * lam[todo].unsqueeze(1)).sum(-1)
-            xox = (x * x * omega[todo].unsqueeze(1)).sum(-1)
-            log_ratio = -xax + 2.0 * torch.log(xox) - log_m[todo].unsqueeze(1)
-            u = torch.rand(k, proposals, dtype=zd.dtype, device=zd.device, generator=generator)
-            ok = torch.log(u) < log_ratio
+            k = todo.size
+            e = torch.randn(k, proposals, 4, dtype=zd.dtype, device=zd.device, generator=generator).to("cpu", torch.float64).numpy()
+            u = torch.rand(k, proposals, dtype=zd.dtype, device=zd.device, generator=generator).to("cpu", torch.float64).numpy()
+            y = e * d[todo, None, :]
+            x2 = y * y
+            x2 /= x2.sum(-1, keepdims=True)  # x = y/‖y‖, squared
+            xax = (x2 * lam[todo, None, :]).sum(-1)
+            xox = (x2 * omega[todo, None, :]).sum(-1)
+            ok = np.log(u) < -xax + 2.0 * np.log(xox) - log_m[todo, None]
             any_ok = ok.any(-1)
-            first = torch.argmax(ok.to(torch.int8), dim=-1)
-            rows = torch.nonzero(any_ok).squeeze(-1)
+            first = ok.argmax(-1)
+            rows = np.nonzero(any_ok)[0]
             eps[todo[rows]] = e[rows, first[rows]]
             todo = todo[~any_ok]
         else:  # pragma: no cover - acceptance is >= ~0.5 per proposal
             raise RuntimeError("Bingham rejection sampling did not finish")
-    return eps.reshape(*shape, 4), b.reshape(shape)
+    eps_t = torch.from_numpy(eps).to(device=zd.device, dtype=zd.dtype)
+    b_t = torch.from_numpy(b).to(device=zd.device, dtype=zd.dtype)
+    return eps_t.reshape(*shape, 4), b_t.reshape(shape)
 
 
 def canonical_from_eps(z: torch.Tensor, eps: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -214,13 +273,16 @@ class Bingham:
     def __init__(self, m: torch.Tensor, z: torch.Tensor) -> None:
         self.m = m
         self.z = z
-        self._log_c: torch.Tensor | None = None
+        self._quadrature: _Quadrature | None = None
+
+    def _q(self) -> _Quadrature:
+        if self._quadrature is None:
+            self._quadrature = _Quadrature(self.z)
+        return self._quadrature
 
     @property
     def log_c(self) -> torch.Tensor:
-        if self._log_c is None:
-            self._log_c = log_normalizer(self.z)
-        return self._log_c
+        return self._q().log_c
 
     def log_prob(self, x: torch.Tensor) -> torch.Tensor:
         """``Σ_k z_k (m_kᵀx)² − log c(Z)`` (x is normalised first)."""
@@ -229,7 +291,9 @@ class Bingham:
         return (self.z * proj * proj).sum(-1) - self.log_c
 
     def entropy(self) -> torch.Tensor:
-        return entropy(self.z)
+        """``log c − Σ z_k E[x_k²]``, from the quadrature ``log_prob`` already evaluated."""
+        q = self._q()
+        return q.log_c - (self.z * q.moments()).sum(-1)
 
     def mode(self) -> torch.Tensor:
         """The column of M with the largest concentration (``m₁`` for ordered z)."""
