@@ -2,8 +2,9 @@
 # The Python package's tests (client/python): installs it with its test extras into a virtual
 # environment kept outside the clone (${GRL_VENV:-$HOME/.cache/grl-venv}, created if missing;
 # from nothing this downloads torch and the CUDA libraries PyPI's Linux torch wheel depends on,
-# ~2.5 minutes here), makes sure a grl-server binary exists, and runs pytest against it (the
-# tests start the server themselves on ephemeral loopback ports). Extra arguments go to pytest.
+# ~2.5 minutes here) and builds its Rust extension, makes sure a grl-server binary exists, and
+# runs pytest against it (the tests start the server themselves on ephemeral loopback ports).
+# Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -12,9 +13,19 @@ if [ ! -x "$venv/bin/python" ]; then
   echo "== creating $venv"
   python3 -m venv "$venv"
 fi
-echo "== pip install -e client/python[test]"
+# The package's build backend is maturin: the install compiles the extension grl_client._native
+# (client/python/native, PyO3) with cargo, into its own target directory next to the
+# workspace's (kept outside the clone in CI), so a warm run recompiles nothing: maturin's build
+# differs from the workspace build in features and PYO3_BUILD_EXTENSION_MODULE, and sharing one
+# directory would rebuild PyO3 on every switch. maturin is installed into the venv and used
+# without build isolation (no fresh build environment per run).
+ext_target="${GRL_PY_TARGET_DIR:-${CARGO_TARGET_DIR:-$PWD/target}/python-ext}"
+echo "== pip install -e client/python[test] (extension target dir $ext_target)"
 start=$(date +%s)
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "client/python[test]"
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check "maturin>=1.9.4,<2"
+# (maturin's build hook runs the `maturin` command: the venv's bin goes first on PATH.)
+PATH="$venv/bin:$PATH" CARGO_TARGET_DIR="$ext_target" "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
+  --no-build-isolation -e "client/python[test]"
 echo "   ($(( $(date +%s) - start )) s)"
 
 if [ -z "${GRL_SERVER_BIN:-}" ]; then

@@ -1,4 +1,8 @@
-//! From a learner's Euclidean vector to a manifold action (docs/architecture.md, "Parameterizations").
+//! # grl-actions: from a learner's Euclidean vector to a manifold action
+//!
+//! (docs/architecture.md, "Parameterizations".) The server (`grl_server::parameterization`) and
+//! the Python extension (`grl_client._native`) both map with this crate, so a mapping computed
+//! in the client is bit-identical to the server's `Act` response.
 //!
 //! An action space is a [`Product`] of components; each component has its own
 //! [`ComponentParam`], checked against the component's kind when an [`ActionMap`] is built:

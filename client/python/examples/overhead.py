@@ -1,7 +1,9 @@
 """Time per environment step of SB3 SAC and PPO on Wahba-quat (100 vectors) with the G-RL
 mapping done by the server (gRPC and Zenoh; one env with ``Act`` per step, or a vectorised env
-with one ``ActBatch`` per vector step) against plain GPP normalisation inside the process, and
-the Bingham policy (BPP) against plain SB3 — all in the same run.
+with one ``ActBatch`` per vector step) and by the server's Rust code inside the process
+(``grl-native``: :mod:`grl_client.native`, one batched call per vector step) against plain GPP
+normalisation inside the process (numpy), and the Bingham policy (BPP) against plain SB3 — all
+in the same run. ``grl-local`` is the numpy G-RL formula in the process.
 
 Each configuration trains a fresh model for ``--warmup`` steps, then times ``--steps`` more
 (SB3's whole loop: policy, env, wrapper, replay/rollout buffer and gradient updates); the
@@ -27,16 +29,18 @@ def build(algo: str, config: str, client_for, n_envs: int, seed: int = 0):
 
     from grl_client import bingham, envs, wrapper
 
-    kind, _, transport = config.partition("-")  # gpp-local, grl-grpc, grl-zenoh, bpp-local, grl-local
+    kind, _, transport = config.partition("-")  # gpp-local, grl-local, grl-native, grl-grpc, grl-zenoh, bpp-local
     raw = lambda: envs.WahbaQuatEnv(n_vectors=100)  # noqa: E731
     if n_envs == 1:
-        if transport == "local":
-            env = wrapper.LocalMapWrapper(raw(), kind)
+        if transport in ("local", "native"):
+            env = wrapper.LocalMapWrapper(raw(), kind, backend="numpy" if transport == "local" else "native")
         else:
             env = wrapper.GrlActionWrapper(raw(), client_for(transport), kind)
     else:
         if transport == "local":
-            env = DummyVecEnv([lambda: wrapper.LocalMapWrapper(raw(), kind)] * n_envs)
+            env = DummyVecEnv([lambda: wrapper.LocalMapWrapper(raw(), kind, backend="numpy")] * n_envs)
+        elif transport == "native":
+            env = wrapper.LocalVecMapWrapper(DummyVecEnv([raw] * n_envs), kind)
         else:
             env = wrapper.GrlVecEnvWrapper(DummyVecEnv([raw] * n_envs), client_for(transport), kind)
     net = dict(net_arch=[64, 64])
@@ -56,6 +60,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--n-envs", type=int, default=8, help="sub-envs of the vectorised runs")
     ap.add_argument("--server", help="grpc://..,zenoh://.. of a running server (default: start one)")
+    ap.add_argument("--only", help="comma-separated configurations to run (gpp-local, the baseline, always runs)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
 
@@ -70,13 +75,18 @@ def main(argv=None) -> int:
     configs = [
         (1, "gpp-local"),
         (1, "grl-local"),
+        (1, "grl-native"),
         (1, "grl-grpc"),
         (1, "grl-zenoh"),
         (1, "bpp-local"),
         (args.n_envs, "gpp-local"),
+        (args.n_envs, "grl-native"),
         (args.n_envs, "grl-grpc"),
         (args.n_envs, "grl-zenoh"),
     ]
+    if args.only:
+        keep = set(args.only.split(","))
+        configs = [c for c in configs if c[1] in keep or c[1] == "gpp-local"]
     times: dict = {}
     try:
         for r in range(args.rounds):

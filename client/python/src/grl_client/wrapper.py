@@ -450,21 +450,53 @@ class GrlActionWrapper(gym.Wrapper):
             super().close()
 
 
-class LocalMapWrapper(gym.Wrapper):
-    """The same mapping as :class:`GrlActionWrapper` computed in numpy in this process, no
-    server (``gpp``: ``normalise(P + x)``; ``grl`` with a fixed base: ``exp_P(c)``, both on
-    P's hemisphere; ``cholesky``: ``(U_P + X)ᵀ(U_P + X) + 1e-6 I``; ``bpp``: ``a/‖a‖``)."""
+#: Backends of :class:`LocalMapWrapper`.
+LOCAL_BACKENDS = ("auto", "native", "numpy")
 
-    def __init__(self, env: gym.Env, parameterization: str | Sequence[str] = "gpp", bases=None, action_bound: float | None = None) -> None:
+
+class LocalMapWrapper(gym.Wrapper):
+    """The same mapping as :class:`GrlActionWrapper` computed in this process, no server.
+
+    ``backend="native"``: the server's own Rust code (:mod:`grl_client.native`), bit-identical
+    to the server's ``Act`` for every parameterization. ``"numpy"``: the formulas of
+    :mod:`grl_client.geometry` (``gpp``: ``normalise(P + x)``; ``grl`` with a fixed base:
+    ``exp_P(c)``, both on P's hemisphere; ``cholesky``: ``(U_P + X)ᵀ(U_P + X) + floor·I``;
+    ``bpp``: ``a/‖a‖``; no ``mandel``), equal to the native mapping to rounding (tested).
+    ``"auto"`` (default): native when the extension is built."""
+
+    def __init__(
+        self,
+        env: gym.Env,
+        parameterization: str | Sequence[str] = "gpp",
+        bases=None,
+        action_bound: float | None = None,
+        backend: str = "auto",
+    ) -> None:
         super().__init__(env)
+        if backend not in LOCAL_BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(LOCAL_BACKENDS)}, not {backend!r}")
+        from . import native
+
         self.components, self.bpp = make_components(env.unwrapped.action_manifolds, parameterization, bases)
-        for c in self.components:
-            if c.parameterization == "mandel":
-                raise ValueError("LocalMapWrapper does not implement 'mandel'")
+        if backend == "auto":
+            backend = "native" if native.AVAILABLE else "numpy"
+        self.backend = backend
+        self._mapper = native.Mapper(self.components) if backend == "native" else None
+        if backend == "numpy":
+            for c in self.components:
+                if c.parameterization == "mandel":
+                    raise ValueError("LocalMapWrapper's numpy backend does not implement 'mandel'")
         self.action_space = _action_space(self.components, self.bpp, action_bound)
+
+    def reset(self, **kwargs):
+        if self._mapper is not None:
+            self._mapper.reset()
+        return self.env.reset(**kwargs)
 
     def map(self, action) -> list[np.ndarray]:
         a = np.asarray(action, float).reshape(-1)
+        if self._mapper is not None:
+            return self._mapper.map(_bpp_values(a, self.components[0]) if self.bpp else a)
         out, k = [], 0
         for c in self.components:
             d = c.learner_dim
@@ -591,3 +623,48 @@ class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
             self._returns.close()
         finally:
             self.venv.close()
+
+
+class LocalVecMapWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
+    """An SB3 ``VecEnv`` behind the server's mapping computed in this process by the server's
+    Rust code (:mod:`grl_client.native`): one batched call maps every sub-env's action
+    (bit-identical to the server's ``ActBatch``), no round trip and nothing recorded. Local
+    bases (``previous_action``) restart when a sub-env's episode ends. Same ``parameterization``,
+    ``bases`` and ``action_bound`` as :class:`GrlVecEnvWrapper`."""
+
+    def __init__(self, venv: "VecEnv", parameterization: str | Sequence[str] = "grl", bases=None, action_bound: float | None = None) -> None:
+        from . import native
+
+        manifolds = venv.get_attr("action_manifolds", [0])[0]
+        comps, bpp = make_components(manifolds, parameterization, bases)
+        super().__init__(venv, action_space=_action_space(comps, bpp, action_bound))
+        self.components, self.bpp = comps, bpp
+        self.mapper = native.Mapper(comps, venv.num_envs)
+        self._last_manifold_actions: list = []
+
+    def reset(self):
+        self.mapper.reset()
+        return self.venv.reset()
+
+    def map(self, actions) -> list[np.ndarray]:
+        """Per component, the ``(num_envs, *shape)`` manifold actions of the learner's actions."""
+        acts = np.asarray(actions, np.float64).reshape(self.num_envs, -1)
+        if self.bpp:  # row by row, exactly as GrlVecEnvWrapper sends them
+            acts = np.stack([_bpp_values(a, self.components[0]) for a in acts])
+        return self.mapper.map_batch(acts)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        parts = self.map(actions)
+        self._last_manifold_actions = [_env_action([p[i] for p in parts]) for i in range(self.num_envs)]
+        if len(parts) == 1:
+            self.venv.step_async(parts[0])
+        else:
+            self.venv.step_async(self._last_manifold_actions)
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        for i in range(self.num_envs):
+            infos[i]["manifold_action"] = self._last_manifold_actions[i]
+            if dones[i]:
+                self.mapper.reset(i)
+        return obs, rewards, dones, infos

@@ -1,0 +1,157 @@
+"""The server's action mapping and geometry in this process, computed by the server's own Rust
+code (the extension module ``grl_client._native``: PyO3 bindings of the crates ``grl-actions``
+and ``grl-manifold``, built by ``pip install`` with cargo).
+
+A mapping computed here is bit-identical to the server's ``Act`` response for the same session
+configuration, learner values and local bases (``tests/test_native.py`` checks it against a
+real server for every parameterization and manifold), without a round trip:
+
+>>> from grl_client import native, spec
+>>> m = native.action_map([spec.Component(spec.Sphere3(), "grl", local="previous_action")])
+>>> bases = m.start_episode(n_envs=8)              # L₀ for 8 envs
+>>> (q,) = m.map_batch(np.zeros((8, 3)), bases)    # (8, 4) quaternions; L ← the actions
+
+The configuration is a session's ``action_space`` (``pb.ComponentSpec`` list, as in
+``SessionInfo.spec`` from ``GetSession``) or :class:`~grl_client.spec.Component` objects,
+converted to the JSON the extension takes (:func:`config_json`) with the server's defaults.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Sequence
+
+import numpy as np
+
+from ._gen import grl_pb2 as pb
+from .spec import Component
+
+try:
+    from . import _native
+except ImportError as e:  # pragma: no cover - a source tree without the built extension
+    _native = None
+    IMPORT_ERROR: ImportError | None = e
+else:
+    IMPORT_ERROR = None
+
+#: Whether the extension module is built and importable.
+AVAILABLE = _native is not None
+
+
+def _require():
+    if _native is None:
+        raise ImportError(
+            "grl_client._native is not built; reinstall the package from source "
+            "(`pip install ./client/python`, which needs cargo) "
+            f"({IMPORT_ERROR})"
+        )
+    return _native
+
+
+def _point_values(p: pb.ManifoldPoint, manifold: str, field: str) -> list[float]:
+    which = p.WhichOneof("point")
+    if which != {"sphere3": "quaternion", "spd": "spd", "euclidean": "euclidean"}[manifold]:
+        raise ValueError(f"{field}: a {which} point for a {manifold} component")
+    if which == "quaternion":
+        q = p.quaternion
+        return [q.w, q.x, q.y, q.z]
+    if which == "spd":
+        return list(p.spd.entries)
+    return list(p.euclidean.values)
+
+
+def _component_json(c: pb.ComponentSpec, i: int) -> dict:
+    field = f"action_space[{i}]"
+    mk = c.manifold.WhichOneof("kind")
+    if mk is None:
+        raise ValueError(f"{field}.manifold is missing")
+    if mk == "sphere3":
+        manifold = {"kind": "sphere3"}
+    elif mk == "spd":
+        t = "paper_isometry" if c.manifold.spd.transport == pb.SPD_TRANSPORT_PAPER_ISOMETRY else "parallel"
+        manifold = {"kind": "spd", "dim": c.manifold.spd.dim, "transport": t}
+    else:
+        manifold = {"kind": "euclidean", "dim": c.manifold.euclidean.dim}
+    pk = c.parameterization.WhichOneof("kind") if c.HasField("parameterization") else None
+    if pk is None:  # the server's default: G-RL at the origin, L = P
+        return {"manifold": manifold, "parameterization": {"kind": "grl"}}
+    if pk == "grl":
+        g = c.parameterization.grl
+        param: dict = {"kind": "grl"}
+        if g.HasField("base"):
+            param["base"] = _point_values(g.base, mk, f"{field}.grl.base")
+        lk = g.local.WhichOneof("kind") if g.HasField("local") else None
+        if lk == "previous_action":
+            local: dict = {"kind": "previous_action"}
+            if g.local.previous_action.HasField("initial"):
+                local["initial"] = _point_values(g.local.previous_action.initial, mk, f"{field}.grl.local.previous_action.initial")
+            param["local"] = local
+        elif lk == "state":
+            param["local"] = {"kind": "state", "state_index": g.local.state.state_index}
+        else:
+            param["local"] = {"kind": "fixed"}
+    elif pk == "gpp":
+        param = {"kind": "gpp"}
+        if c.parameterization.gpp.HasField("base"):
+            q = c.parameterization.gpp.base
+            param["base"] = [q.w, q.x, q.y, q.z]
+    elif pk in ("cholesky", "mandel"):
+        src = getattr(c.parameterization, pk)
+        param = {"kind": pk, "floor": src.floor}
+        if src.HasField("base"):
+            if mk == "spd" and src.base.dim != c.manifold.spd.dim:
+                raise ValueError(f"{field}.{pk}.base is {src.base.dim}x{src.base.dim} for SPD({c.manifold.spd.dim})")
+            param["base"] = list(src.base.entries)
+    else:
+        param = {"kind": "passthrough"}
+    return {"manifold": manifold, "parameterization": param}
+
+
+def config_json(action_space: Sequence[pb.ComponentSpec] | Sequence[Component]) -> str:
+    """The extension's JSON configuration of an action space: from a session's
+    ``action_space`` (``ComponentSpec`` messages) or from :class:`Component` objects (through
+    the same ``ComponentSpec`` they send to the server)."""
+    specs = [c.to_proto() if isinstance(c, Component) else c for c in action_space]
+    return json.dumps([_component_json(c, i) for i, c in enumerate(specs)])
+
+
+def action_map(action_space: Sequence[pb.ComponentSpec] | Sequence[Component] | pb.SessionSpec):
+    """The server's ``ActionMap`` for an action space (or a whole ``SessionSpec``)."""
+    if isinstance(action_space, pb.SessionSpec):
+        action_space = list(action_space.action_space)
+    return _require().ActionMap(config_json(action_space))
+
+
+def manifold(m) -> "object":
+    """The extension's manifold for a :mod:`grl_client.spec` manifold."""
+    from .spec import Spd, Sphere3
+
+    n = _require()
+    if isinstance(m, Sphere3):
+        return n.Manifold.sphere3()
+    if isinstance(m, Spd):
+        return n.Manifold.spd(m.dim, "paper_isometry" if m.paper_transport else "parallel")
+    return n.Manifold.euclidean(m.dim)
+
+
+class Mapper:
+    """An :func:`action_map` with the local bases of ``n_envs`` envs: ``map(x)`` for one
+    env's learner output, ``map_batch(x)`` for ``(n_envs, input_dim)``, ``reset(i)`` when env
+    ``i`` starts an episode."""
+
+    def __init__(self, action_space, n_envs: int = 1) -> None:
+        self.map_ = action_map(action_space)
+        self.bases = self.map_.start_episode(n_envs)
+        self.input_dim = self.map_.input_dim
+        self.shapes = [tuple(s) for s in self.map_.shapes]
+
+    def reset(self, env: int | None = None) -> None:
+        """Back to L₀ for env ``env`` (every env when None)."""
+        for i in range(len(self.bases)) if env is None else [env]:
+            self.map_.reset(self.bases, i)
+
+    def map(self, x, env: int = 0, state=None) -> list[np.ndarray]:
+        return self.map_.map(np.asarray(x, dtype=np.float64).reshape(-1), self.bases, env, state)
+
+    def map_batch(self, x, state=None) -> list[np.ndarray]:
+        return self.map_.map_batch(np.asarray(x, dtype=np.float64).reshape(len(self.bases), -1), self.bases, state)

@@ -1,0 +1,269 @@
+"""The extension module ``grl_client._native`` (the server's Rust mapping and geometry in this
+process): bit-identical to the server's ``Act`` responses for every parameterization and
+manifold, with both local-base policies and random bases, batched or not; close to the
+independent numpy formulas of :mod:`grl_client.geometry`; typed errors for bad input."""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+import pytest
+
+from grl_client import envs, geometry as geo, native, spec
+from grl_client._gen import grl_pb2 as pb
+
+pytestmark = pytest.mark.skipif(not native.AVAILABLE, reason=f"extension not built: {native.IMPORT_ERROR}")
+
+SPD_PARAMS = ("grl", "cholesky", "mandel")
+
+
+def _component(m, name, base=None, local="fixed", initial=None, floor=0.0) -> pb.ComponentSpec:
+    """A ``ComponentSpec`` (with ``previous_action.initial`` when given, which
+    :class:`spec.Component` does not expose)."""
+    c = spec.Component(m, name, base=base, local=local, floor=floor).to_proto()
+    if initial is not None:
+        c.parameterization.grl.local.previous_action.initial.CopyFrom(spec.to_point(m, initial))
+    return c
+
+
+def _random_point(m, rng):
+    if isinstance(m, spec.Sphere3):
+        return envs.random_quaternion(rng) * rng.choice([-1.0, 1.0])
+    if isinstance(m, spec.Spd):
+        return envs.random_spd(rng, m.dim, log_eig_range=1.0)
+    return rng.standard_normal(m.dim)
+
+
+def _random_case(rng, m, name, local):
+    """A component with a random base (and a random initial L for previous_action)."""
+    base = None if rng.random() < 0.25 else _random_point(m, rng)
+    initial = _random_point(m, rng) if local == "previous_action" and rng.random() < 0.5 else None
+    floor = float(rng.choice([0.0, 1e-3])) if name in ("cholesky", "mandel") else 0.0
+    return _component(m, name, base=base, local=local, initial=initial, floor=floor)
+
+
+def _learner_values(rng, dim, scale):
+    return rng.uniform(-scale, scale, dim)
+
+
+CASES = [
+    (spec.Sphere3(), "grl", "fixed"),
+    (spec.Sphere3(), "grl", "previous_action"),
+    (spec.Sphere3(), "gpp", "fixed"),
+    (spec.Spd(3), "grl", "fixed"),
+    (spec.Spd(3), "grl", "previous_action"),
+    (spec.Spd(2, paper_transport=True), "grl", "previous_action"),
+    (spec.Spd(3), "cholesky", "fixed"),
+    (spec.Spd(3), "mandel", "fixed"),
+    (spec.Spd(4), "mandel", "fixed"),
+    (spec.Euclidean(3), "passthrough", "fixed"),
+]
+
+
+def _assert_same_action(native_action, resp):
+    assert len(native_action) == len(resp.action)
+    for a, p in zip(native_action, resp.action):
+        np.testing.assert_array_equal(a, spec.from_point(p))  # bit-identical, not approximately
+
+
+def _run_episodes(client, comps, rng, episodes=3, steps=5, scale=1.5):
+    """Acts ``episodes × steps`` random learner values through the server and the extension
+    and checks they agree exactly at every step (the local bases advance alike)."""
+    session = client.create_session(pb.SessionSpec(name="native-identity", action_space=comps, learner=pb.LearnerSpec(external=pb.External())))
+    m = native.action_map(list(session.spec.action_space))  # the configuration as the server holds it
+    assert m.input_dim == session.action_dim
+    bases = m.start_episode()
+    for _ in range(episodes):
+        m.reset(bases, 0)
+        episode_id = ""
+        for t in range(steps):
+            x = _learner_values(rng, m.input_dim, scale)
+            resp = client.act(session_id=session.session_id, episode_id=episode_id, step=t, tangent_action=x)
+            episode_id = resp.episode_id
+            _assert_same_action(m.map(x, bases), resp)
+        client.report_return(session.session_id, episode_id, episode_return=0.0)
+    client.close_session(session.session_id)
+
+
+@pytest.mark.parametrize("m,name,local", CASES, ids=lambda v: str(v))
+def test_bit_identical_to_the_servers_act(client, m, name, local):
+    rng = np.random.default_rng(zlib.crc32(f"{m!r} {name} {local}".encode()))
+    for _ in range(4):  # random bases each round
+        _run_episodes(client, [_random_case(rng, m, name, local)], rng)
+
+
+@pytest.mark.parametrize("local", ["fixed", "previous_action"])
+def test_bit_identical_on_a_product_space(grpc_client, local):
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        comps = [
+            _random_case(rng, spec.Sphere3(), "grl", local),
+            _random_case(rng, spec.Spd(3), "grl", local),
+            _random_case(rng, spec.Sphere3(), "gpp", "fixed"),
+            _random_case(rng, spec.Spd(2), "cholesky", "fixed"),
+            _random_case(rng, spec.Euclidean(2), "passthrough", "fixed"),
+        ]
+        _run_episodes(grpc_client, comps, rng, episodes=2, steps=6)
+
+
+def test_batch_is_bit_identical_to_act_batch_and_to_single_maps(grpc_client):
+    rng = np.random.default_rng(5)
+    comps = [_random_case(rng, spec.Sphere3(), "grl", "previous_action"), _random_case(rng, spec.Spd(3), "grl", "previous_action")]
+    session = grpc_client.create_session(pb.SessionSpec(action_space=comps, learner=pb.LearnerSpec(external=pb.External())))
+    m = native.action_map(comps)
+    n = 6
+    batch_bases, single_bases = m.start_episode(n), m.start_episode(n)
+    episode_ids = [""] * n
+    from grl_client.client import act_request, unwrap_result
+
+    for t in range(5):
+        x = rng.uniform(-1.5, 1.5, (n, m.input_dim))
+        results = grpc_client.act_batch([act_request(session.session_id, episode_ids[i], t, tangent_action=x[i]) for i in range(n)])
+        q, s = m.map_batch(x, batch_bases)
+        assert q.shape == (n, 4) and s.shape == (n, 3, 3)
+        for i, r in enumerate(results):
+            resp = unwrap_result(r)
+            episode_ids[i] = resp.episode_id
+            _assert_same_action([q[i], s[i]], resp)
+            single = m.map(x[i], single_bases, env=i)
+            np.testing.assert_array_equal(single[0], q[i])
+            np.testing.assert_array_equal(single[1], s[i])
+    for i in range(n):
+        np.testing.assert_array_equal(batch_bases.get(i, 0), q[i])  # L ← the last action
+
+
+def test_large_batches_release_the_gil_and_agree_with_small_ones():
+    m = native.action_map([spec.Component(spec.Spd(3), "grl", local="previous_action")])
+    rng = np.random.default_rng(2)
+    x = rng.uniform(-1, 1, (native._native.DETACH_MIN_BATCH * 3, 6))
+    big = m.map_batch(x, m.start_episode(len(x)))[0]
+    small = np.concatenate([m.map_batch(x[i : i + 1], m.start_episode(1))[0] for i in range(len(x))])
+    np.testing.assert_array_equal(big, small)
+
+
+def test_state_local_base_reads_the_state():
+    c = pb.ComponentSpec(manifold=spec.Sphere3().to_proto())
+    c.parameterization.grl.local.state.state_index = 1
+    m = native.action_map([c])
+    assert m.needs_state
+    rng = np.random.default_rng(3)
+    l = envs.random_quaternion(rng)
+    x = np.array([0.1, -0.2, 0.3])
+    (q,) = m.map(x, m.start_episode(), state=[np.zeros(2), l])
+    # Independently: v = (0, c) at the identity P, transported along the great circle to L,
+    # Γ(v) = v − ⟨L, v⟩/(1 + ⟨P, L⟩) (P + L), then Exp_L(w) = cos‖w‖ L + sin‖w‖ w/‖w‖.
+    p = geo.IDENTITY_QUAT
+    v = np.concatenate([[0.0], x])
+    w = v - np.dot(l, v) / (1.0 + np.dot(p, l)) * (p + l)
+    nw = np.linalg.norm(w)
+    want = np.cos(nw) * l + np.sin(nw) * w / nw
+    np.testing.assert_allclose(q, geo.to_hemisphere(want, l), atol=1e-12)
+    with pytest.raises(ValueError, match="state"):
+        m.map(x, m.start_episode())
+
+
+# -- against the independent numpy formulas ----------------------------------------------------
+
+
+def test_action_maps_agree_with_the_numpy_formulas():
+    rng = np.random.default_rng(9)
+    for _ in range(50):
+        p = envs.random_quaternion(rng)
+        s = envs.random_spd(rng, 3)
+        comps = [
+            spec.Component(spec.Sphere3(), "grl", base=p),
+            spec.Component(spec.Sphere3(), "gpp", base=p),
+            spec.Component(spec.Spd(3), "grl", base=s),
+            spec.Component(spec.Spd(3), "cholesky", base=s),
+        ]
+        m = native.Mapper(comps)
+        x = np.concatenate([rng.uniform(-1.5, 1.5, 3), rng.uniform(-1, 1, 4), rng.uniform(-1, 1, 6), rng.uniform(-1, 1, 6)])
+        q_grl, q_gpp, s_grl, s_chol = m.map(x)
+        np.testing.assert_allclose(q_grl, geo.to_hemisphere(geo.sphere_exp_coords(p, x[:3]), p), atol=1e-12)
+        np.testing.assert_allclose(q_gpp, geo.gpp(p, x[3:7]), atol=1e-12)
+        np.testing.assert_allclose(s_grl, geo.spd_exp_coords(s, x[7:13]), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(s_chol, geo.cholesky_param(s, x[13:19]), rtol=1e-10, atol=1e-12)
+
+
+def test_manifold_bindings_agree_with_the_numpy_formulas():
+    rng = np.random.default_rng(4)
+    s3, spd = native.manifold(spec.Sphere3()), native.manifold(spec.Spd(3))
+    assert (s3.dim, spd.dim) == (3, 6)
+    p, s = envs.random_quaternion(rng), envs.random_spd(rng, 3)
+    c = rng.uniform(-1.2, 1.2, (20, 3))
+    q = s3.exp_coords(p, c)
+    assert q.shape == (20, 4)
+    for ci, qi in zip(c, q):
+        np.testing.assert_allclose(qi, geo.sphere_exp_coords(p, ci), atol=1e-12)
+    np.testing.assert_allclose(s3.log_coords(p, q), c, atol=1e-10)  # inside the injectivity radius π/2
+    v = rng.uniform(-1, 1, (20, 6))
+    y = spd.exp_coords(s, v)
+    for vi, yi in zip(v, y):
+        np.testing.assert_allclose(yi, geo.spd_exp_coords(s, vi), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(spd.log_coords(s, yi), geo.spd_log_coords(s, yi), rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(spd.dist(s, y), [geo.spd_distance(s, yi) for yi in y], rtol=1e-9)
+    np.testing.assert_allclose(spd.dist(s, y), np.linalg.norm(v, axis=1), rtol=1e-9)  # dist = ‖coords‖
+    # Transport is an isometry and Γ_{x→y}(Log_x y) = −Log_y x.
+    t = spd.transport_coords(s, y[0], v)
+    np.testing.assert_allclose(np.linalg.norm(t, axis=1), np.linalg.norm(v, axis=1), rtol=1e-9)
+    np.testing.assert_allclose(spd.transport_coords(s, y[0], spd.log_coords(s, y[0])), -spd.log_coords(y[0], s), atol=1e-9)
+
+
+def test_local_map_wrapper_backends_agree():
+    """The numpy fallback of :class:`LocalMapWrapper` agrees with the native one."""
+    from grl_client import wrapper
+
+    rng = np.random.default_rng(1)
+    for env_fn, params in ((envs.WahbaQuatEnv, ("grl", "gpp", "bpp")), (envs.WahbaSpdEnv, ("grl", "cholesky"))):
+        for name in params:
+            a = wrapper.LocalMapWrapper(env_fn(n_vectors=3), name, backend="native")
+            b = wrapper.LocalMapWrapper(env_fn(n_vectors=3), name, backend="numpy")
+            for _ in range(20):
+                x = a.action_space.sample() if name != "bpp" else rng.standard_normal(4)
+                for u, w in zip(a.map(x), b.map(x)):
+                    np.testing.assert_allclose(u, w, rtol=1e-10, atol=1e-12)
+
+
+# -- errors ---------------------------------------------------------------------------------
+
+
+def test_bad_configurations_are_value_errors():
+    n = native._native
+    with pytest.raises(ValueError, match="components"):
+        n.ActionMap("[]")
+    with pytest.raises(ValueError, match="configuration"):
+        n.ActionMap('[{"manifold": {"kind": "torus"}, "parameterization": {"kind": "grl"}}]')
+    with pytest.raises(ValueError, match="SPD base needs an SPD component"):
+        n.ActionMap('[{"manifold": {"kind": "sphere3"}, "parameterization": {"kind": "cholesky"}}]')
+    with pytest.raises(ValueError, match="gpp does not apply to a SPD"):
+        native.action_map([pb.ComponentSpec(manifold=spec.Spd(2).to_proto(), parameterization=pb.Parameterization(gpp=pb.Gpp()))])
+    with pytest.raises(ValueError, match="SPD dimension"):
+        n.ActionMap('[{"manifold": {"kind": "spd", "dim": 1000}, "parameterization": {"kind": "grl"}}]')
+    with pytest.raises(ValueError, match="floor"):
+        n.ActionMap('[{"manifold": {"kind": "spd", "dim": 2}, "parameterization": {"kind": "mandel", "floor": -1}}]')
+    with pytest.raises(ValueError, match="norm"):
+        native.action_map([spec.Component(spec.Sphere3(), "gpp", base=[2.0, 0, 0, 0])])
+    with pytest.raises(ValueError, match="positive definite"):
+        native.action_map([spec.Component(spec.Spd(2), "grl", base=-np.eye(2))])
+
+
+def test_bad_learner_values_change_nothing():
+    m = native.action_map([spec.Component(spec.Sphere3(), "grl", local="previous_action")])
+    bases = m.start_episode(3)
+    m.map_batch(np.full((3, 3), 0.2), bases)
+    before = [bases.get(i, 0).copy() for i in range(3)]
+    x = np.full((3, 3), 0.1)
+    x[2, 1] = np.nan
+    with pytest.raises(ValueError, match="env 2: .*not finite"):
+        m.map_batch(x, bases)
+    for i in range(3):  # the batch is all or nothing: envs 0 and 1 did not advance either
+        np.testing.assert_array_equal(bases.get(i, 0), before[i])
+    with pytest.raises(ValueError, match="expected 3 values"):
+        m.map(np.zeros(4), bases)
+    with pytest.raises(ValueError, match="3 values per row"):
+        m.map_batch(np.zeros((3, 4)), bases)
+    with pytest.raises(ValueError, match="rows for 3 envs"):
+        m.map_batch(np.zeros((2, 3)), bases)
+    with pytest.raises(IndexError):
+        m.map(np.zeros(3), bases, env=3)
