@@ -88,6 +88,7 @@ def main(argv=None) -> int:
         keep = set(args.only.split(","))
         configs = [c for c in configs if c[1] in keep or c[1] == "gpp-local"]
     times: dict = {}
+    cpu: dict = {}  # this process's CPU time (all its threads; not the server's)
     try:
         for r in range(args.rounds):
             for algo in ("sac", "ppo"):
@@ -95,12 +96,15 @@ def main(argv=None) -> int:
                 for n, cfg in configs:
                     model = build(algo, cfg, clients.__getitem__, n, seed=r)
                     model.learn(args.warmup)
-                    t = time.perf_counter()
+                    t, c = time.perf_counter(), time.process_time()
                     model.learn(steps, reset_num_timesteps=False)
-                    dt = (time.perf_counter() - t) / (model.num_timesteps - args.warmup)
+                    done = model.num_timesteps - args.warmup
+                    dt = (time.perf_counter() - t) / done
+                    dc = (time.process_time() - c) / done
                     model.get_env().close()
                     times.setdefault((algo, n, cfg), []).append(dt)
-                    print(f"round {r} {algo} n_envs={n} {cfg}: {dt * 1e3:.3f} ms/step", flush=True)
+                    cpu.setdefault((algo, n, cfg), []).append(dc)
+                    print(f"round {r} {algo} n_envs={n} {cfg}: {dt * 1e3:.3f} ms/step, CPU {dc * 1e3:.3f} ms/step", flush=True)
     finally:
         for c in clients.values():
             c.close()
@@ -112,14 +116,23 @@ def main(argv=None) -> int:
         f"SB3 MLP [64, 64], SAC batch 64 (one gradient step per vector step), PPO n_steps·n_envs = 256, 10 epochs; "
         f"median of {args.rounds} interleaved rounds of {args.steps_sac} (SAC) / {args.steps_ppo} (PPO) steps; server `{binary}`.",
         "",
-        "| algorithm | envs | configuration | ms / env step | vs. gpp-local |",
-        "|---|---:|---|---:|---:|",
+        "Wall: elapsed time per env step; CPU: this process's CPU time per env step (the learner's side only: "
+        "the server's work and the wait for it are not in it, so it is meaningful for the in-process configurations "
+        "and a lower bound for the others; it is what a machine shared with other work still measures).",
+        "",
+        "| algorithm | envs | configuration | wall ms / env step | vs. gpp-local | CPU ms / env step | vs. gpp-local |",
+        "|---|---:|---|---:|---:|---:|---:|",
     ]
     for algo in ("sac", "ppo"):
         for n, cfg in configs:
             med = statistics.median(times[(algo, n, cfg)])
             base = statistics.median(times[(algo, n, "gpp-local")])
-            lines.append(f"| {algo.upper()} | {n} | {cfg} | {med * 1e3:.3f} | {100 * (med / base - 1):+.1f} % |")
+            cmed = statistics.median(cpu[(algo, n, cfg)])
+            cbase = statistics.median(cpu[(algo, n, "gpp-local")])
+            lines.append(
+                f"| {algo.upper()} | {n} | {cfg} | {med * 1e3:.3f} | {100 * (med / base - 1):+.1f} % "
+                f"| {cmed * 1e3:.3f} | {100 * (cmed / cbase - 1):+.1f} % |"
+            )
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:

@@ -43,6 +43,13 @@ def _random_case(rng, m, name, local):
     return _component(m, name, base=base, local=local, initial=initial, floor=floor)
 
 
+def _external(comps, name="native-identity") -> pb.SessionSpec:
+    s = pb.SessionSpec(name=name)
+    s.action_space.extend(comps)
+    s.learner.external.SetInParent()
+    return s
+
+
 def _learner_values(rng, dim, scale):
     return rng.uniform(-scale, scale, dim)
 
@@ -70,7 +77,7 @@ def _assert_same_action(native_action, resp):
 def _run_episodes(client, comps, rng, episodes=3, steps=5, scale=1.5):
     """Acts ``episodes × steps`` random learner values through the server and the extension
     and checks they agree exactly at every step (the local bases advance alike)."""
-    session = client.create_session(pb.SessionSpec(name="native-identity", action_space=comps, learner=pb.LearnerSpec(external=pb.External())))
+    session = client.create_session(_external(comps))
     m = native.action_map(list(session.spec.action_space))  # the configuration as the server holds it
     assert m.input_dim == session.action_dim
     bases = m.start_episode()
@@ -110,7 +117,7 @@ def test_bit_identical_on_a_product_space(grpc_client, local):
 def test_batch_is_bit_identical_to_act_batch_and_to_single_maps(grpc_client):
     rng = np.random.default_rng(5)
     comps = [_random_case(rng, spec.Sphere3(), "grl", "previous_action"), _random_case(rng, spec.Spd(3), "grl", "previous_action")]
-    session = grpc_client.create_session(pb.SessionSpec(action_space=comps, learner=pb.LearnerSpec(external=pb.External())))
+    session = grpc_client.create_session(_external(comps, "native-batch"))
     m = native.action_map(comps)
     n = 6
     batch_bases, single_bases = m.start_episode(n), m.start_episode(n)
