@@ -78,9 +78,9 @@ def _run_episodes(client, comps, rng, episodes=3, steps=5, scale=1.5):
     """Acts ``episodes × steps`` random learner values through the server and the extension
     and checks they agree exactly at every step (the local bases advance alike)."""
     session = client.create_session(_external(comps))
-    m = native.action_map(list(session.spec.action_space))  # the configuration as the server holds it
+    mapper = native.Mapper.for_session(client, session.session_id)  # configured from GetSession
+    m, bases = mapper.map_, mapper.bases
     assert m.input_dim == session.action_dim
-    bases = m.start_episode()
     for _ in range(episodes):
         m.reset(bases, 0)
         episode_id = ""
@@ -274,3 +274,28 @@ def test_bad_learner_values_change_nothing():
         m.map_batch(np.zeros((2, 3)), bases)
     with pytest.raises(IndexError):
         m.map(np.zeros(3), bases, env=3)
+
+
+@pytest.mark.parametrize("name", ["grl", "gpp", "bpp"])
+def test_local_vec_wrapper_equals_the_servers_act_batch(grpc_client, name):
+    """``LocalVecMapWrapper`` (one ``map_batch`` per vector step) gives the sub-envs exactly
+    what ``GrlVecEnvWrapper`` gets from the server for the same actions."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from grl_client import wrapper
+    from grl_client.client import unwrap_result
+
+    n = 4
+    local = wrapper.LocalVecMapWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=3)] * n), name)
+    remote = wrapper.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=3)] * n), grpc_client, name)
+    local.reset()
+    remote.reset()
+    rng = np.random.default_rng(6)
+    for _ in range(5):
+        a = rng.uniform(-1, 1, (n, local.action_space.shape[0])).astype(np.float32)
+        _, _, _, li = local.step(a)
+        _, _, _, ri = remote.step(a)
+        for i in range(n):
+            np.testing.assert_array_equal(li[i]["manifold_action"], ri[i]["manifold_action"])
+    remote.close()
+    local.close()

@@ -155,3 +155,9 @@ class Mapper:
 
     def map_batch(self, x, state=None) -> list[np.ndarray]:
         return self.map_.map_batch(np.asarray(x, dtype=np.float64).reshape(len(self.bases), -1), self.bases, state)
+
+    @classmethod
+    def for_session(cls, client, session_id: str, n_envs: int = 1) -> "Mapper":
+        """The mapping of a server session, configured from the spec the server holds
+        (``GetSession``): what the server's ``Act`` computes for that session, in process."""
+        return cls(list(client.get_session(session_id).spec.action_space), n_envs)
