@@ -140,7 +140,9 @@ def test_batch_is_bit_identical_to_act_batch_and_to_single_maps(grpc_client):
         np.testing.assert_array_equal(batch_bases.get(i, 0), q[i])  # L ← the last action
 
 
-def test_large_batches_release_the_gil_and_agree_with_small_ones():
+def test_detached_batches_agree_with_small_ones():
+    """Batches of at least DETACH_MIN_BATCH rows take the path that releases the GIL; it maps
+    exactly as row-by-row calls (that the GIL is released is not asserted: no timed tests)."""
     m = native.action_map([spec.Component(spec.Spd(3), "grl", local="previous_action")])
     rng = np.random.default_rng(2)
     x = rng.uniform(-1, 1, (native._native.DETACH_MIN_BATCH * 3, 6))
