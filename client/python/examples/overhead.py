@@ -1,7 +1,9 @@
 """Time per environment step of SB3 SAC and PPO on Wahba-quat (100 vectors) with the G-RL
 mapping done by the server (gRPC and Zenoh; one env with ``Act`` per step, or a vectorised env
-with one ``ActBatch`` per vector step) against plain GPP normalisation inside the process, and
-the Bingham policy (BPP) against plain SB3 — all in the same run.
+with one ``ActBatch`` per vector step) and by the server's Rust code inside the process
+(``grl-native``: :mod:`grl_client.native`, one batched call per vector step) against plain GPP
+normalisation inside the process (numpy), and the Bingham policy (BPP) against plain SB3 — all
+in the same run. ``grl-local`` is the numpy G-RL formula in the process.
 
 Each configuration trains a fresh model for ``--warmup`` steps, then times ``--steps`` more
 (SB3's whole loop: policy, env, wrapper, replay/rollout buffer and gradient updates); the
@@ -27,16 +29,18 @@ def build(algo: str, config: str, client_for, n_envs: int, seed: int = 0):
 
     from grl_client import bingham, envs, wrapper
 
-    kind, _, transport = config.partition("-")  # gpp-local, grl-grpc, grl-zenoh, bpp-local, grl-local
+    kind, _, transport = config.partition("-")  # gpp-local, grl-local, grl-native, grl-grpc, grl-zenoh, bpp-local
     raw = lambda: envs.WahbaQuatEnv(n_vectors=100)  # noqa: E731
     if n_envs == 1:
-        if transport == "local":
-            env = wrapper.LocalMapWrapper(raw(), kind)
+        if transport in ("local", "native"):
+            env = wrapper.LocalMapWrapper(raw(), kind, backend="numpy" if transport == "local" else "native")
         else:
             env = wrapper.GrlActionWrapper(raw(), client_for(transport), kind)
     else:
         if transport == "local":
-            env = DummyVecEnv([lambda: wrapper.LocalMapWrapper(raw(), kind)] * n_envs)
+            env = DummyVecEnv([lambda: wrapper.LocalMapWrapper(raw(), kind, backend="numpy")] * n_envs)
+        elif transport == "native":
+            env = wrapper.LocalVecMapWrapper(DummyVecEnv([raw] * n_envs), kind)
         else:
             env = wrapper.GrlVecEnvWrapper(DummyVecEnv([raw] * n_envs), client_for(transport), kind)
     net = dict(net_arch=[64, 64])
@@ -56,6 +60,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--n-envs", type=int, default=8, help="sub-envs of the vectorised runs")
     ap.add_argument("--server", help="grpc://..,zenoh://.. of a running server (default: start one)")
+    ap.add_argument("--only", help="comma-separated configurations to run (gpp-local, the baseline, always runs)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
 
@@ -70,14 +75,20 @@ def main(argv=None) -> int:
     configs = [
         (1, "gpp-local"),
         (1, "grl-local"),
+        (1, "grl-native"),
         (1, "grl-grpc"),
         (1, "grl-zenoh"),
         (1, "bpp-local"),
         (args.n_envs, "gpp-local"),
+        (args.n_envs, "grl-native"),
         (args.n_envs, "grl-grpc"),
         (args.n_envs, "grl-zenoh"),
     ]
+    if args.only:
+        keep = set(args.only.split(","))
+        configs = [c for c in configs if c[1] in keep or c[1] == "gpp-local"]
     times: dict = {}
+    cpu: dict = {}  # this process's CPU time (all its threads; not the server's)
     try:
         for r in range(args.rounds):
             for algo in ("sac", "ppo"):
@@ -85,12 +96,15 @@ def main(argv=None) -> int:
                 for n, cfg in configs:
                     model = build(algo, cfg, clients.__getitem__, n, seed=r)
                     model.learn(args.warmup)
-                    t = time.perf_counter()
+                    t, c = time.perf_counter(), time.process_time()
                     model.learn(steps, reset_num_timesteps=False)
-                    dt = (time.perf_counter() - t) / (model.num_timesteps - args.warmup)
+                    done = model.num_timesteps - args.warmup
+                    dt = (time.perf_counter() - t) / done
+                    dc = (time.process_time() - c) / done
                     model.get_env().close()
                     times.setdefault((algo, n, cfg), []).append(dt)
-                    print(f"round {r} {algo} n_envs={n} {cfg}: {dt * 1e3:.3f} ms/step", flush=True)
+                    cpu.setdefault((algo, n, cfg), []).append(dc)
+                    print(f"round {r} {algo} n_envs={n} {cfg}: {dt * 1e3:.3f} ms/step, CPU {dc * 1e3:.3f} ms/step", flush=True)
     finally:
         for c in clients.values():
             c.close()
@@ -102,14 +116,23 @@ def main(argv=None) -> int:
         f"SB3 MLP [64, 64], SAC batch 64 (one gradient step per vector step), PPO n_steps·n_envs = 256, 10 epochs; "
         f"median of {args.rounds} interleaved rounds of {args.steps_sac} (SAC) / {args.steps_ppo} (PPO) steps; server `{binary}`.",
         "",
-        "| algorithm | envs | configuration | ms / env step | vs. gpp-local |",
-        "|---|---:|---|---:|---:|",
+        "Wall: elapsed time per env step; CPU: this process's CPU time per env step (the learner's side only: "
+        "the server's work and the wait for it are not in it, so it is meaningful for the in-process configurations "
+        "and a lower bound for the others; it is what a machine shared with other work still measures).",
+        "",
+        "| algorithm | envs | configuration | wall ms / env step | vs. gpp-local | CPU ms / env step | vs. gpp-local |",
+        "|---|---:|---|---:|---:|---:|---:|",
     ]
     for algo in ("sac", "ppo"):
         for n, cfg in configs:
             med = statistics.median(times[(algo, n, cfg)])
             base = statistics.median(times[(algo, n, "gpp-local")])
-            lines.append(f"| {algo.upper()} | {n} | {cfg} | {med * 1e3:.3f} | {100 * (med / base - 1):+.1f} % |")
+            cmed = statistics.median(cpu[(algo, n, cfg)])
+            cbase = statistics.median(cpu[(algo, n, "gpp-local")])
+            lines.append(
+                f"| {algo.upper()} | {n} | {cfg} | {med * 1e3:.3f} | {100 * (med / base - 1):+.1f} % "
+                f"| {cmed * 1e3:.3f} | {100 * (cmed / cbase - 1):+.1f} % |"
+            )
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
