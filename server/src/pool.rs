@@ -165,33 +165,54 @@ impl ServicePool {
         session: Option<&str>,
         work: impl FnOnce() -> ServiceResult<T> + Send + 'static,
     ) -> ServiceResult<T> {
-        let admission = self.admit(session)?;
-        let lane_permit = match &admission.lane {
-            Some((id, lanes)) => {
-                let running = {
-                    let lanes = lanes.lock().unwrap_or_else(PoisonError::into_inner);
-                    lanes.get(id).map(|lane| Arc::clone(&lane.running))
-                };
-                match running {
-                    Some(running) => Some(acquire(running).await?),
-                    None => None,
-                }
-            }
-            None => None,
+        let ticket = self.ticket(session)?;
+        let permits = match ticket.try_permits() {
+            Some(permits) => permits,
+            None => ticket.permits().await?,
         };
-        let thread_permit = acquire(Arc::clone(&self.threads)).await?;
-        let task = tokio::task::spawn_blocking(move || {
-            let result = work();
-            drop((thread_permit, lane_permit, admission));
-            result
-        });
-        match task.await {
-            Ok(result) => result,
-            Err(e) => {
-                tracing::error!(error = %e, "a service call panicked");
-                Err(ServiceError::new(Code::Internal, format!("the service call failed: {e}")))
-            }
+        let task = tokio::task::spawn_blocking(move || execute(work, ticket, permits));
+        task.await.unwrap_or_else(|e| Err(ServiceError::new(Code::Internal, format!("the service call failed: {e}"))))
+    }
+
+    /// As [`ServicePool::run`], for a caller that is not async (a Zenoh callback): returns at
+    /// once and hands the result to `done` on the thread that ran the work. When the lane and a
+    /// thread are free now (the usual case) the work goes straight to the blocking pool — one
+    /// thread hop; otherwise a task on `runtime` waits for them (holding no thread). A refused
+    /// call calls `done` before this returns.
+    pub fn spawn<T: Send + 'static>(
+        &self,
+        runtime: &tokio::runtime::Handle,
+        session: Option<&str>,
+        work: impl FnOnce() -> ServiceResult<T> + Send + 'static,
+        done: impl FnOnce(ServiceResult<T>) + Send + 'static,
+    ) {
+        let ticket = match self.ticket(session) {
+            Ok(ticket) => ticket,
+            Err(e) => return done(Err(e)),
+        };
+        if let Some(permits) = ticket.try_permits() {
+            runtime.spawn_blocking(move || done(execute(work, ticket, permits)));
+            return;
         }
+        runtime.spawn(async move {
+            match ticket.permits().await {
+                Ok(permits) => {
+                    let blocking = tokio::task::spawn_blocking(move || done(execute(work, ticket, permits)));
+                    drop(blocking);
+                }
+                Err(e) => done(Err(e)),
+            }
+        });
+    }
+
+    /// Admits a call (the first gate) and names the semaphores of the other two.
+    fn ticket(&self, session: Option<&str>) -> ServiceResult<Ticket> {
+        let admission = self.admit(session)?;
+        let lane = admission.lane.as_ref().and_then(|(id, lanes)| {
+            let lanes = lanes.lock().unwrap_or_else(PoisonError::into_inner);
+            lanes.get(id).map(|lane| Arc::clone(&lane.running))
+        });
+        Ok(Ticket { _admission: admission, lane, threads: Arc::clone(&self.threads) })
     }
 
     fn admit(&self, session: Option<&str>) -> ServiceResult<Admission> {
@@ -225,6 +246,53 @@ impl ServicePool {
         admission.lane = Some((id.to_string(), Arc::clone(&self.lanes)));
         Ok(admission)
     }
+}
+
+/// An admitted call and the semaphores of its lane (if any) and of the threads.
+struct Ticket {
+    /// Held for its `Drop` (releases the admission and the lane entry).
+    _admission: Admission,
+    lane: Option<Arc<Semaphore>>,
+    threads: Arc<Semaphore>,
+}
+
+/// A lane permit (calls without a lane have none) and a thread permit.
+type Permits = (Option<OwnedSemaphorePermit>, OwnedSemaphorePermit);
+
+impl Ticket {
+    /// Both permits if they are free now (no call waits for them before this one).
+    fn try_permits(&self) -> Option<Permits> {
+        let lane = match &self.lane {
+            Some(lane) => Some(Arc::clone(lane).try_acquire_owned().ok()?),
+            None => None,
+        };
+        let thread = Arc::clone(&self.threads).try_acquire_owned().ok()?;
+        Some((lane, thread))
+    }
+
+    /// Both permits, waiting in arrival order: the lane first, then a thread.
+    async fn permits(&self) -> ServiceResult<Permits> {
+        let lane = match &self.lane {
+            Some(lane) => Some(acquire(Arc::clone(lane)).await?),
+            None => None,
+        };
+        Ok((lane, acquire(Arc::clone(&self.threads)).await?))
+    }
+}
+
+/// Runs `work` and then releases what the call holds; a panic becomes `INTERNAL` (logged).
+fn execute<T>(work: impl FnOnce() -> ServiceResult<T>, ticket: Ticket, permits: Permits) -> ServiceResult<T> {
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work)).unwrap_or_else(|panic| {
+        let message = panic
+            .downcast_ref::<&str>()
+            .map(|s| (*s).to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic".to_string());
+        tracing::error!(panic = %message, "a service call panicked");
+        Err(ServiceError::new(Code::Internal, format!("the service call failed: {message}")))
+    });
+    drop((permits, ticket));
+    result
 }
 
 async fn acquire(semaphore: Arc<Semaphore>) -> ServiceResult<OwnedSemaphorePermit> {
@@ -325,6 +393,58 @@ mod tests {
         assert_eq!(err.code, Code::Internal);
         assert_eq!(pool.run(Some("A"), || Ok(2)).await.unwrap(), 2);
         assert_eq!(pool.stats(), PoolStats { admitted: 0, refused: 0, lanes: 0 });
+    }
+
+    /// `spawn` (the callback form) delivers every result: a call whose lane and thread are free
+    /// runs at once, one behind a busy lane waits for it (and a call of another session does
+    /// not), a panicking call is INTERNAL, one beyond the admission limit is refused before
+    /// `spawn` returns, and nothing stays admitted.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn spawn_delivers_every_result_on_both_paths() {
+        type Done = tokio::sync::mpsc::UnboundedSender<ServiceResult<i32>>;
+        let pool = pool(4, 1, 4);
+        let runtime = tokio::runtime::Handle::current();
+        let (done_tx, mut done_rx) = tokio::sync::mpsc::unbounded_channel::<ServiceResult<i32>>();
+        let sender = |tx: &Done| {
+            let tx = tx.clone();
+            move |result| tx.send(result).unwrap()
+        };
+        let blocked = |value: i32| {
+            let (release, wait) = mpsc::channel::<()>();
+            let work = move || {
+                let _ = wait.recv();
+                Ok(value)
+            };
+            (release, work)
+        };
+        let (release_a, a1) = blocked(1);
+        pool.spawn(&runtime, Some("A"), a1, sender(&done_tx));
+        pool.spawn(&runtime, Some("A"), || Ok(2), sender(&done_tx));
+        while pool.stats().admitted < 2 {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        pool.spawn(&runtime, Some("B"), || Ok(3), sender(&done_tx));
+        assert_eq!(done_rx.recv().await.unwrap().unwrap(), 3, "B ran while A's lane was busy");
+        pool.spawn(&runtime, None, || -> ServiceResult<i32> { panic!("boom") }, sender(&done_tx));
+        assert_eq!(done_rx.recv().await.unwrap().unwrap_err().code, Code::Internal);
+        let (release_c, c) = blocked(6);
+        let (release_d, d) = blocked(7);
+        pool.spawn(&runtime, None, c, sender(&done_tx));
+        pool.spawn(&runtime, None, d, sender(&done_tx));
+        assert_eq!(pool.stats().admitted, 4);
+        pool.spawn(&runtime, None, || Ok(8), sender(&done_tx));
+        let refused = done_rx.try_recv().expect("answered before spawn returned").unwrap_err();
+        assert_eq!(refused.code, Code::ResourceExhausted);
+        for release in [release_a, release_c, release_d] {
+            release.send(()).unwrap();
+        }
+        let mut results = Vec::new();
+        for _ in 0..4 {
+            results.push(done_rx.recv().await.unwrap().unwrap());
+        }
+        results.sort_unstable();
+        assert_eq!(results, [1, 2, 6, 7]);
+        assert_eq!(pool.stats(), PoolStats { admitted: 0, refused: 1, lanes: 0 });
     }
 
     /// A cancelled caller (the future dropped while its work runs) keeps the work counted until

@@ -318,8 +318,8 @@ pub async fn start_with_auth(
     let locators = if resolved.mode == "client" { Vec::new() } else { resolved.listen.clone() };
     let session = zenoh::open(config).await.map_err(|e| ZenohError::Open(e.to_string()))?;
     let key = format!("{}/**", keys::PREFIX);
-    // Queries are answered in zenoh's callback, on zenoh's own threads: no channel or task hop
-    // on the request path. Only checkpoints (file I/O) move to tokio's blocking pool.
+    // Zenoh's callback (on zenoh's own threads) authenticates and routes a query; the call runs
+    // on the service's pool, checkpoints (file I/O) on tokio's blocking pool ("Where calls run").
     let runtime = tokio::runtime::Handle::current();
     let max_bytes = resolved.max_message_bytes;
     let authenticated = tokens.is_some();
@@ -406,16 +406,17 @@ fn answer(
             });
         }
         Ok((op, session_id)) if service.pool().is_some() => {
-            // Off the Zenoh callback thread: on the service's pool, in the session's lane.
-            let service = Arc::clone(service);
-            runtime.spawn(async move {
-                let Some(pool) = service.pool() else { return };
-                let (lane, work_service) = (session_id.clone(), Arc::clone(&service));
-                let result = pool
-                    .run(Some(&lane), move || dispatch_as(&*work_service, &owner, op, &session_id, &bytes, max_bytes))
-                    .await;
-                respond(&query, &key, Some(op), result, signer.as_ref());
-            });
+            // Off the Zenoh callback thread: on the service's pool, in the session's lane; the
+            // reply is sent from the thread that ran the call.
+            let Some(pool) = service.pool() else { return };
+            let work_service = Arc::clone(service);
+            let lane = session_id.clone();
+            pool.spawn(
+                runtime,
+                Some(&lane),
+                move || dispatch_as(&*work_service, &owner, op, &session_id, &bytes, max_bytes),
+                move |result| respond(&query, &key, Some(op), result, signer.as_ref()),
+            );
         }
         Ok((op, session_id)) => {
             let result = dispatch_as(&**service, &owner, op, &session_id, &bytes, max_bytes);
