@@ -56,56 +56,55 @@ fn encode_call_record<Req: Message, Resp: Message>(
     buf
 }
 
-/// [`encode_call_record`] for an `Act` (public for the byte-identity test): an accepted call
-/// with its whole request, a rejected one with its request when that is at most
-/// [`MAX_REJECTED_REQUEST_BYTES`] encoded, else with its summary (ids, step).
-#[must_use]
-pub fn encode_act_record(act: &ActObservation<'_>) -> Vec<u8> {
-    let request = act.request;
-    match act.outcome {
-        Ok(acted) => encode_call_record(request, Some(acted.response), None, act.time_unix_ns, 0),
+/// The record of one call: an accepted call with its whole request and its response; a
+/// rejected one with its error and its request when that is at most
+/// [`MAX_REJECTED_REQUEST_BYTES`] encoded, else with `summary(request)` (ids cut by [`cut`]) and
+/// the size received in `request_bytes`.
+fn encode_outcome<Req: Message, Resp: Message>(
+    request: &Req,
+    outcome: Result<&Resp, &crate::service::ServiceError>,
+    time_unix_ns: u64,
+    summary: impl FnOnce(&Req) -> Req,
+) -> Vec<u8> {
+    match outcome {
+        Ok(response) => encode_call_record(request, Some(response), None, time_unix_ns, 0),
         Err(e) => {
             let size = request.encoded_len();
-            let error = Some(e.to_proto());
-            let none = None::<&pb::ActResponse>;
+            let error = e.to_proto();
+            let none = None::<&Resp>;
             if size <= MAX_REJECTED_REQUEST_BYTES {
-                return encode_call_record(request, none, error.as_ref(), act.time_unix_ns, size as u64);
+                return encode_call_record(request, none, Some(&error), time_unix_ns, size as u64);
             }
-            let summary = pb::ActRequest {
-                session_id: cut(&request.session_id),
-                episode_id: cut(&request.episode_id),
-                step: request.step,
-                discrete_state: request.discrete_state,
-                ..Default::default()
-            };
-            encode_call_record(&summary, none, error.as_ref(), act.time_unix_ns, size as u64)
+            encode_call_record(&summary(request), none, Some(&error), time_unix_ns, size as u64)
         }
     }
 }
 
-/// [`encode_call_record`] for a `ReportReturn`, rejected calls as [`encode_act_record`] does
-/// (the summary keeps the ids and `episode_return`).
+/// [`encode_outcome`] for an `Act` (public for the byte-identity test); the summary of a large
+/// rejected request keeps the ids, `step` and `discrete_state`.
+#[must_use]
+pub fn encode_act_record(act: &ActObservation<'_>) -> Vec<u8> {
+    encode_outcome(act.request, act.outcome.map(|acted| acted.response), act.time_unix_ns, |request| pb::ActRequest {
+        session_id: cut(&request.session_id),
+        episode_id: cut(&request.episode_id),
+        step: request.step,
+        discrete_state: request.discrete_state,
+        ..Default::default()
+    })
+}
+
+/// [`encode_outcome`] for a `ReportReturn`; the summary of a large rejected request keeps the
+/// ids and `episode_return`.
 #[must_use]
 pub fn encode_return_record(ret: &ReturnObservation<'_>) -> Vec<u8> {
-    let request = ret.request;
-    match ret.outcome {
-        Ok(returned) => encode_call_record(request, Some(returned.response), None, ret.time_unix_ns, 0),
-        Err(e) => {
-            let size = request.encoded_len();
-            let error = Some(e.to_proto());
-            let none = None::<&pb::ReportReturnResponse>;
-            if size <= MAX_REJECTED_REQUEST_BYTES {
-                return encode_call_record(request, none, error.as_ref(), ret.time_unix_ns, size as u64);
-            }
-            let summary = pb::ReportReturnRequest {
-                session_id: cut(&request.session_id),
-                episode_id: cut(&request.episode_id),
-                episode_return: request.episode_return,
-                rewards: Vec::new(),
-            };
-            encode_call_record(&summary, none, error.as_ref(), ret.time_unix_ns, size as u64)
+    encode_outcome(ret.request, ret.outcome.map(|returned| returned.response), ret.time_unix_ns, |request| {
+        pb::ReportReturnRequest {
+            session_id: cut(&request.session_id),
+            episode_id: cut(&request.episode_id),
+            episode_return: request.episode_return,
+            rewards: Vec::new(),
         }
-    }
+    })
 }
 
 impl EngineObserver for Recorder {
