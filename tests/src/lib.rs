@@ -31,6 +31,8 @@
 //! The same seed gives the same candidates and so, bit for bit, the same returns.
 #![deny(missing_docs)]
 
+pub mod netns;
+
 use grl_client::grpc::GrpcClient;
 use grl_client::zenoh::ZenohClient;
 use grl_client::{ClientError, ClientResult, GrlClient, code};
@@ -266,6 +268,16 @@ impl ServerProcess {
     /// If the binary cannot be started, exits early, prints a zenoh port 0, or does not listen in
     /// time (with its stdout and stderr in the message).
     pub fn spawn(args: &[&str]) -> ServerProcess {
+        ServerProcess::spawn_command(Command::new(server_binary()), args)
+    }
+
+    /// As [`ServerProcess::spawn`], with `program`: a command that runs the binary (e.g.
+    /// [`netns::Lab::command`] on a lab host), to which the arguments are added.
+    ///
+    /// # Panics
+    ///
+    /// As [`ServerProcess::spawn`].
+    pub fn spawn_command(program: Command, args: &[&str]) -> ServerProcess {
         let dir = tempfile::Builder::new().prefix("grl-e2e-").tempdir().expect("a temporary directory");
         let has = |flag: &str| args.iter().any(|a| *a == flag || a.starts_with(&format!("{flag}=")));
         let mut full: Vec<OsString> = Vec::new();
@@ -284,7 +296,7 @@ impl ServerProcess {
         full.extend(args.iter().map(OsString::from));
         let (want_grpc, want_zenoh) = (!has("--no-grpc"), !has("--no-zenoh"));
 
-        let mut cmd = Command::new(server_binary());
+        let mut cmd = program;
         cmd.args(&full).current_dir(dir.path()).env_remove("GRL_SERVER_CONFIG");
         let (tx, rx) = mpsc::channel();
         let process = ChildProcess::start(cmd, Some(tx));

@@ -15,6 +15,8 @@
 //!   killed mid-episode (leases reissue their candidates); the server SIGKILLed under load and
 //!   resumed (no generation repeated, θ continues; returns lost since the last checkpoint counted).
 //! - `health`: `grpc.health.v1` reports the service SERVING; a bad config file fails the start.
+//! - `multihost`: real binaries on several hosts made of network namespaces (root only): sharded
+//!   sessions trained through a Zenoh router from other hosts; a worker host cut off and back.
 //! - `probes`: every limit pushed once over gRPC and Zenoh (`grl-client probe`'s list): typed
 //!   codes naming the limit, and the server serves afterwards.
 
@@ -24,6 +26,8 @@ mod dashboard;
 mod faults;
 #[path = "e2e/health.rs"]
 mod health;
+#[path = "e2e/multihost.rs"]
+mod multihost;
 #[path = "e2e/probes.rs"]
 mod probes;
 #[path = "e2e/recording.rs"]

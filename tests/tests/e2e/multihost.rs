@@ -1,0 +1,195 @@
+//! Several hosts on real network namespaces (`grl_tests::netns::Lab`: one namespace per host,
+//! veths on a bridge, 198.18.0.0/24), real binaries on each, nothing on the machine's own
+//! network. Skipped with a message where namespaces cannot be created (not root).
+//!
+//! - `sharded_sessions_train_through_a_router_from_other_hosts`: two servers — one in Zenoh
+//!   router mode, one connected to it — each owning a session; workers on two other hosts train
+//!   the sessions over gRPC (directly) and over Zenoh (through the router, also the session of
+//!   the server they are not connected to); every run's returns invariant holds.
+//! - `a_worker_cut_off_longer_than_the_lease_trains_on_after_the_link_heals`: a worker host's
+//!   link down for twice the episode lease mid-run; its episodes expire on the server, the
+//!   worker's calls fail while cut off, and after the link comes back the same worker process
+//!   trains on to the target generation with the returns invariant intact.
+
+use grl_tests::netns::{Lab, LabError};
+use grl_tests::{ChildProcess, ServerProcess, client_binary, server_binary};
+use std::time::{Duration, Instant};
+
+/// The lab, or `None` (and a message) where namespaces are not available.
+fn lab(hosts: &[&str]) -> Option<Lab> {
+    match Lab::create(hosts) {
+        Ok(lab) => Some(lab),
+        Err(LabError::Unavailable(why)) => {
+            eprintln!("SKIPPED (multi-host test needs network namespaces): {why}");
+            None
+        }
+        Err(e) => panic!("cannot build the test network: {e}"),
+    }
+}
+
+/// `grl-server` on `host` with gRPC on `<addr>:50051` and Zenoh as `zenoh` says.
+fn server_on(lab: &Lab, host: &str, zenoh: &[&str]) -> ServerProcess {
+    let grpc = format!("{}:50051", lab.host(host).addr);
+    let mut args = vec!["--grpc-listen", grpc.as_str(), "--insecure", "--lease", "2", "--log", "info,zenoh=warn"];
+    args.extend_from_slice(zenoh);
+    ServerProcess::spawn_command(lab.command(host, &server_binary()), &args)
+}
+
+/// `grl-client load ARGS --json` on `host`, its report once it exits (bounded by `timeout`).
+fn load_on(lab: &Lab, host: &str, args: &[&str], timeout: Duration) -> serde_json::Value {
+    let mut cmd = lab.command(host, &client_binary());
+    cmd.arg("load").args(args).arg("--json").env("RUST_LOG", "warn");
+    let mut process = ChildProcess::start(cmd, None);
+    finish(&mut process, host, &format!("{args:?}"), timeout)
+}
+
+/// Waits for a load process and returns its JSON report; panics with its output on failure.
+fn finish(process: &mut ChildProcess, host: &str, args: &str, timeout: Duration) -> serde_json::Value {
+    let status = process.wait_timeout(timeout);
+    let out = process.stdout();
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "grl-client load {args} on {host} failed ({status:?})\n{out}\n{}",
+        process.stderr()
+    );
+    let line = out.lines().last().unwrap_or_default();
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("no JSON report from {host} ({e}):\n{out}"))
+}
+
+/// The first session's id and generation reached in a load report.
+fn session_of(report: &serde_json::Value) -> (String, u64) {
+    let s = &report["sessions"][0];
+    (s["id"].as_str().expect("a session id").to_string(), s["generation_after"].as_u64().unwrap())
+}
+
+/// The returns invariant of a report holds (the server counted every acknowledged return).
+fn assert_returns_counted(report: &serde_json::Value, what: &str) {
+    let returns = &report["returns_invariant"];
+    assert_eq!(returns["ok"], true, "{what}: {report}");
+    assert!(returns["acknowledged"].as_u64().unwrap() > 0, "{what}: nothing was reported: {report}");
+}
+
+/// Errors by code of one RPC in a load report.
+fn errors(report: &serde_json::Value) -> Vec<(String, String, u64)> {
+    let mut out = Vec::new();
+    for (rpc, stats) in report["rpcs"].as_object().unwrap() {
+        for (code, n) in stats["errors"].as_object().unwrap() {
+            out.push((rpc.clone(), code.clone(), n.as_u64().unwrap()));
+        }
+    }
+    out
+}
+
+#[test]
+fn sharded_sessions_train_through_a_router_from_other_hosts() {
+    let Some(lab) = lab(&["router", "server", "worker1", "worker2"]) else { return };
+    let router_ep = format!("tcp/{}:7447", lab.host("router").addr);
+    let server_ep = format!("tcp/{}:7447", lab.host("server").addr);
+    let mut primary = server_on(&lab, "router", &["--zenoh-mode", "router", "--zenoh-listen", &router_ep]);
+    let mut second = server_on(
+        &lab,
+        "server",
+        &["--zenoh-mode", "peer", "--zenoh-listen", &server_ep, "--zenoh-connect", &router_ep],
+    );
+    let timeout = Duration::from_secs(90);
+
+    // Each worker host creates a session on one server over gRPC, across the network.
+    let on_router = format!("{}:50051", lab.host("router").addr);
+    let on_server = format!("{}:50051", lab.host("server").addr);
+    let create = |host: &str, server: &str| {
+        let report = load_on(
+            &lab,
+            host,
+            &["--server", server, "--sessions", "1", "--workers", "4", "--until-generation", "1"],
+            timeout,
+        );
+        assert_returns_counted(&report, &format!("gRPC from {host} to {server}"));
+        session_of(&report)
+    };
+    let (a, _) = create("worker1", &on_router);
+    let (b, _) = create("worker2", &on_server);
+
+    // Over Zenoh through the router, each worker trains the session of the other host's server:
+    // worker1 the second server's (router → peer), worker2 the router's own.
+    let started = Instant::now();
+    let zenoh_args = |session: &str| -> Vec<String> {
+        ["--transport", "zenoh", "--zenoh-connect", &router_ep, "--session", session, "--workers", "8"]
+            .iter()
+            .map(|s| (*s).to_string())
+            .chain(["--until-generation".to_string(), "6".to_string()])
+            .collect()
+    };
+    let spawn = |host: &str, args: &[String]| {
+        let mut cmd = lab.command(host, &client_binary());
+        cmd.arg("load").args(args).arg("--json").env("RUST_LOG", "warn");
+        ChildProcess::start(cmd, None)
+    };
+    let (args1, args2) = (zenoh_args(&b), zenoh_args(&a));
+    let (mut w1, mut w2) = (spawn("worker1", &args1), spawn("worker2", &args2));
+    let r1 = finish(&mut w1, "worker1", &format!("{args1:?}"), timeout);
+    let r2 = finish(&mut w2, "worker2", &format!("{args2:?}"), timeout);
+    for (report, what) in [(&r1, "worker1 → router → second server"), (&r2, "worker2 → router")] {
+        assert_returns_counted(report, what);
+        let (_, generation) = session_of(report);
+        assert!(generation >= 6, "{what}: the session reached generation {generation}, not 6: {report}");
+        for (rpc, code, n) in errors(report) {
+            assert!(rpc == "Act (start)" && code == "UNAVAILABLE", "{what}: {rpc} failed {n} times with {code}");
+        }
+    }
+    eprintln!("two sessions trained through the router from two hosts in {:?}", started.elapsed());
+    for server in [&mut second, &mut primary] {
+        assert_eq!(server.terminate().code(), Some(0), "{}", server.output());
+    }
+}
+
+#[test]
+fn a_worker_cut_off_longer_than_the_lease_trains_on_after_the_link_heals() {
+    let Some(lab) = lab(&["server", "worker"]) else { return };
+    let endpoint = format!("tcp/{}:7447", lab.host("server").addr);
+    let mut server = server_on(&lab, "server", &["--zenoh-mode", "router", "--zenoh-listen", &endpoint]);
+    // 20 ms per step: a generation takes a few hundred ms, so 40 generations cannot be reached
+    // before the cut at 1.5 s; reaching them proves training went on after the heal.
+    let args = [
+        "--transport",
+        "zenoh",
+        "--zenoh-connect",
+        &endpoint,
+        "--sessions",
+        "1",
+        "--learner",
+        "cmaes",
+        "--workers",
+        "8",
+        "--think-ms",
+        "20",
+        "--until-generation",
+        "40",
+        "--duration",
+        "120",
+    ];
+    let mut cmd = lab.command("worker", &client_binary());
+    cmd.arg("load").args(args).arg("--json").env("RUST_LOG", "warn");
+    let mut worker = ChildProcess::start(cmd, None);
+    std::thread::sleep(Duration::from_millis(1500));
+    lab.set_link("worker", false).expect("cut the worker's link");
+    // Twice the server's 2 s episode lease: every episode the worker had open expires.
+    std::thread::sleep(Duration::from_secs(4));
+    lab.set_link("worker", true).expect("restore the worker's link");
+    let report = finish(&mut worker, "worker", &format!("{args:?}"), Duration::from_secs(150));
+    assert_returns_counted(&report, "worker cut off and back");
+    let (_, generation) = session_of(&report);
+    assert!(generation >= 40, "the session reached generation {generation}, not 40: {report}");
+    let failed: u64 = errors(&report)
+        .iter()
+        .filter(|(rpc, code, _)| !(rpc == "Act (start)" && code == "UNAVAILABLE"))
+        .map(|e| e.2)
+        .sum();
+    assert!(failed > 0, "no call failed while the worker was cut off: {report}");
+    eprintln!("cut off for 4 s: errors by RPC and code {:?}, generation {generation}", errors(&report));
+    assert!(
+        server.stderr().contains("expired after its lease"),
+        "no episode expired on the server:\n{}",
+        server.output()
+    );
+    assert_eq!(server.terminate().code(), Some(0), "{}", server.output());
+}
