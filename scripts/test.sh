@@ -58,10 +58,12 @@ else
 fi
 # The light client stays light: a robot bridge or a simulator links it without the server.
 stage "grl-client dependency tree (default features)"
+# Counted as distinct crates (a tree's line count grows with every extra edge to a crate that is
+# already there).
 tree="$(cargo tree -p grl-client --edges normal --locked)"
-lines=$(printf '%s\n' "$tree" | wc -l)
-echo "   $lines lines (limit 150)"
-if (( lines > 150 )) || printf '%s\n' "$tree" | grep -Eq '(^|[ │├└─])(rerun|mcap|plotters|clap|grl-server) v'; then
+crates=$(cargo tree -p grl-client --edges normal --locked --prefix none | sed 's/ (\*)$//' | sort -u | wc -l)
+echo "   $crates crates (limit 70)"
+if (( crates > 70 )) || printf '%s\n' "$tree" | grep -Eq '(^|[ │├└─])(rerun|mcap|plotters|clap|grl-server) v'; then
   echo "grl-client pulls too much:" >&2; printf '%s\n' "$tree" >&2; exit 1
 fi
 # The feature-reduced builds compile (checked, and linted, without building them for real; not

@@ -11,6 +11,10 @@
 //! | `manifold` | [`convert`] | `grl-manifold`: typed points (unit quaternions, SPD matrices) |
 //! | `tls` | [`security::ClientSecurity`] | rustls (ring) for TLS; HMAC-SHA256 for Zenoh tokens |
 //!
+//! [`retry::Retrying`] wraps any client and retries what may be retried (a step, a report, a
+//! read) with jittered exponential backoff after a transport error or `UNAVAILABLE`, so a worker
+//! rides out a server restart or a failover (with `grpc` or `zenoh`).
+//!
 //! [`security::ClientSecurity`] carries TLS files and a token (docs/security.md):
 //! `GrpcClient::connect_with` and `ZenohClient::connect_with` take it; the plain `connect`s
 //! stay as they were.
@@ -47,6 +51,8 @@ use std::future::Future;
 pub mod grpc;
 #[cfg(feature = "inprocess")]
 pub mod inprocess;
+#[cfg(any(feature = "grpc", feature = "zenoh"))]
+pub mod retry;
 pub mod security;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;

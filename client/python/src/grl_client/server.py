@@ -43,14 +43,19 @@ class LocalServer:
         record_dir: Path | None = None,
         extra_args: list[str] | None = None,
         zenoh_listen: str = "tcp/127.0.0.1:0",
+        grpc_listen: str = "127.0.0.1:0",
+        command_prefix: list[str] | None = None,
     ) -> None:
+        """``command_prefix`` runs the binary through another program (e.g. ``["ip", "netns",
+        "exec", NS]`` on a test host); ``grpc_listen`` / ``zenoh_listen`` are passed as given."""
         binary = Path(binary) if binary else find_binary()
         self._tmp = None
         if workdir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="grl-server-")
             workdir = Path(self._tmp.name)
         self.workdir = Path(workdir)
-        args = [str(binary), "--grpc-listen", "127.0.0.1:0", "--zenoh-listen", zenoh_listen, "--checkpoint", str(self.workdir / "checkpoint.json")]
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        args = [*(command_prefix or []), str(binary), "--grpc-listen", grpc_listen, "--zenoh-listen", zenoh_listen, "--checkpoint", str(self.workdir / "checkpoint.json")]
         args += ["--record-dir", str(record_dir)] if record_dir else ["--no-record"]
         args += extra_args or []
         self.stderr_path = self.workdir / "server.stderr"
