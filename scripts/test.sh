@@ -54,7 +54,8 @@ else
   # cargo-clippy hands its lint flags to clippy-driver this way.
   export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
   stage "cargo test build, linted by clippy -D warnings"
-  cargo test --workspace --all-targets --profile test --locked --no-run
+  # --timings: $CARGO_TARGET_DIR/cargo-timings/cargo-timing.html shows where a slow build went.
+  cargo test --workspace --all-targets --profile test --locked --no-run --timings
 fi
 # The light client stays light: a robot bridge or a simulator links it without the server.
 stage "grl-client dependency tree (default features)"
