@@ -82,6 +82,21 @@ pub enum MappingError {
     },
 }
 
+impl MappingError {
+    /// Whether the learner values were fine but their action cannot be formed in floating point:
+    /// an SPD exp that overflows or is too ill-conditioned to be a positive-definite `f64` matrix
+    /// ([`ManifoldError::is_unrepresentable`]), or policy values that are not finite. A server
+    /// scores such a candidate as failed instead of refusing it forever.
+    #[must_use]
+    pub fn is_unformable(&self) -> bool {
+        match self {
+            MappingError::Manifold { source, .. } => source.is_unrepresentable(),
+            MappingError::NonFinite { .. } => true,
+            _ => false,
+        }
+    }
+}
+
 /// Where the local tangent space of a G-RL component sits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]

@@ -7,6 +7,11 @@
 //! space, so a candidate's return does not depend on which worker rolled it out: sorting the
 //! rollouts by (generation, candidate) makes the output identical for any number of workers.
 //!
+//! A candidate whose action cannot be formed in floating point (an SPD action beyond what `f64`
+//! represents) is failed by the server itself (`FAILED_PRECONDITION`, see `grl_server::engine`):
+//! the worker records that rollout as failed with return 0 — the lowest return a task can give
+//! (every reward `exp(−d)` is in (0, 1]) — and goes on with the next one.
+//!
 //! At the end the learner's mean θ (the greedy policy) is evaluated once without exploration:
 //! the runner computes the policy's tangent values with the server library's own `LinearPolicy`
 //! and sends them to an `external` session with the same action space, so the server maps them
@@ -38,6 +43,10 @@ pub enum RunError {
     /// A setting that cannot run (no rollouts, no workers).
     #[error("invalid setting: {0}")]
     Setting(String),
+    /// The learner's final mean policy gives an action that cannot be formed in floating point
+    /// (the server's message): the run has no final return.
+    #[error("the final policy's action cannot be formed: {0}")]
+    FinalActionNotFormed(String),
 }
 
 /// What to train.
@@ -66,10 +75,12 @@ pub struct Rollout {
     pub generation: u64,
     /// Its candidate within the generation.
     pub candidate: u32,
-    /// Σₜ exp(−dₜ).
+    /// Σₜ exp(−dₜ); 0 for a failed rollout.
     pub episode_return: f64,
-    /// dₜ per step (empty unless `record_errors`).
+    /// dₜ per step (empty unless `record_errors`, and for a failed rollout).
     pub errors: Vec<f64>,
+    /// The server failed the candidate: its action could not be formed.
+    pub failed: bool,
 }
 
 /// The greedy policy's episode.
@@ -105,6 +116,20 @@ fn one_point(resp: &pb::ActResponse) -> Result<ComponentPoint, RunError> {
     }
 }
 
+/// How an episode ended.
+enum Ended {
+    /// Every step acted and the return was reported: the first step's response, the return, the
+    /// distances (when recorded) and the actions.
+    Reported(pb::ActResponse, f64, Vec<f64>, Vec<ComponentPoint>),
+    /// The server failed the episode's candidate (its action could not be formed).
+    Failed {
+        /// The candidate's generation.
+        generation: u64,
+        /// The candidate.
+        candidate: u32,
+    },
+}
+
 /// One episode through `act`; `tangent(t, state)` gives the tangent values of external sessions
 /// (empty for server-side learners) from the step and the state the worker reports.
 async fn episode<C: GrlClient>(
@@ -113,7 +138,7 @@ async fn episode<C: GrlClient>(
     session_id: &str,
     tangent: impl Fn(usize, Option<&ComponentPoint>) -> Result<Vec<f64>, RunError>,
     record_errors: bool,
-) -> Result<(pb::ActResponse, f64, Vec<f64>, Vec<ComponentPoint>), RunError> {
+) -> Result<Ended, RunError> {
     let mut episode_id = String::new();
     let mut previous: Option<ComponentPoint> = None;
     let mut ret = 0.0;
@@ -136,6 +161,14 @@ async fn episode<C: GrlClient>(
                 Ok(r) => break r,
                 Err(ClientError::Status { code: code::UNAVAILABLE, .. }) if t == 0 => {
                     tokio::time::sleep(Duration::from_millis(1)).await;
+                }
+                Err(ClientError::Status { code: code::FAILED_PRECONDITION, message })
+                    if grl_server::engine::is_action_not_formed(&message) =>
+                {
+                    return match grl_server::engine::parse_failed_candidate(&message) {
+                        Some((generation, candidate)) => Ok(Ended::Failed { generation, candidate }),
+                        None => Err(RunError::FinalActionNotFormed(message)),
+                    };
                 }
                 Err(e) => return Err(e.into()),
             }
@@ -161,7 +194,7 @@ async fn episode<C: GrlClient>(
             rewards: vec![],
         })
         .await?;
-    Ok((first.expect("horizon ≥ 1"), ret, errors, actions))
+    Ok(Ended::Reported(first.expect("horizon ≥ 1"), ret, errors, actions))
 }
 
 /// Trains `settings.method` on `task`; `on_rollout` is called after every rollout (progress).
@@ -216,13 +249,20 @@ async fn train<C: GrlClient + 'static>(
         let (session_id, budget, record) = (session_id.to_string(), settings.rollouts, settings.record_errors);
         workers.spawn(async move {
             while claimed.fetch_add(1, Ordering::Relaxed) < budget {
-                let (first, ret, errors, _) = episode(&*client, &task, &session_id, |_, _| Ok(vec![]), record).await?;
-                done.lock().expect("rollout list").push(Rollout {
-                    generation: first.generation,
-                    candidate: first.candidate,
-                    episode_return: ret,
-                    errors,
-                });
+                let rollout = match episode(&*client, &task, &session_id, |_, _| Ok(vec![]), record).await? {
+                    Ended::Reported(first, ret, errors, _) => Rollout {
+                        generation: first.generation,
+                        candidate: first.candidate,
+                        episode_return: ret,
+                        errors,
+                        failed: false,
+                    },
+                    Ended::Failed { generation, candidate } => {
+                        tracing::warn!(session = %session_id, generation, candidate, "rollout failed: its action cannot be formed");
+                        Rollout { generation, candidate, episode_return: 0.0, errors: vec![], failed: true }
+                    }
+                };
+                done.lock().expect("rollout list").push(rollout);
                 on_rollout();
             }
             Ok::<(), RunError>(())
@@ -306,8 +346,11 @@ async fn evaluate_mean<C: GrlClient>(
         .ok_or_else(|| RunError::Protocol("CreateSession returned no session".into()))?;
     let result = episode(client, task, &eval.session_id, values, true).await;
     let _ = client.close_session(pb::CloseSessionRequest { session_id: eval.session_id.clone() }).await;
-    let (_, episode_return, errors, actions) = result?;
-    Ok(Evaluation { episode_return, actions, errors })
+    match result? {
+        Ended::Reported(_, episode_return, errors, actions) => Ok(Evaluation { episode_return, actions, errors }),
+        // External sessions have no candidates; the server never fails one.
+        Ended::Failed { .. } => Err(RunError::Protocol("the greedy evaluation's session failed a candidate".into())),
+    }
 }
 
 /// `returns.csv`: one row per rollout.

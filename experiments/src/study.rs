@@ -14,6 +14,13 @@
 //!    baseline lies in (0.01, 0.2) — too close to call with 5 seeds — every method gets the
 //!    `extra_seeds` too (10 in all).
 //!
+//! A rollout whose action cannot be formed in floating point (an SPD action too ill-conditioned
+//! for `f64`) is failed by the server and scored by the learner; in the learning curve it counts
+//! as return 0 (see [`crate::runner`]). Only a final mean policy whose action cannot be formed
+//! leaves a run without a result ([`RunError::FinalActionNotFormed`]): in the selection that σ₀
+//! scores NaN, in the evaluation the method falls back to the next-best σ₀ of the selection
+//! (reported as `σ₀ (failed: [...])`).
+//!
 //! Runs are deterministic given the task instance, the session spec and the budget, so a
 //! [`RunCache`] reuses a run that two groups share (the main setting is also the reference
 //! condition of every ablation) instead of training it twice.
@@ -347,8 +354,9 @@ pub struct Selection {
     pub scores: Vec<(f64, f64)>,
     /// The task seed the selection ran on.
     pub task_seed: u64,
-    /// σ₀ values passed over because a run with them failed on the evaluation instance (the
-    /// mapped action left the manifold numerically); reported in the tables.
+    /// σ₀ values passed over because a run with them had no final return on the evaluation
+    /// instance (its final mean policy's action could not be formed in floating point); reported
+    /// in the tables.
     pub failed: Vec<f64>,
 }
 
@@ -391,6 +399,10 @@ async fn run_cached<C: GrlClient + 'static>(
     }
     let settings = RunSettings { method, learner, seed, rollouts, workers, record_errors: false, sigma0: Some(sigma0) };
     let outcome = run(client.clone(), task.clone(), &settings, tick.clone()).await?;
+    let failed = outcome.rollouts.iter().filter(|r| r.failed).count();
+    if failed > 0 {
+        tracing::warn!(%method, seed, sigma0, failed, "rollouts failed (their actions could not be formed; return 0)");
+    }
     let r = RunResult {
         method: method.name().to_string(),
         seed,
@@ -444,10 +456,11 @@ pub async fn select_sigma0<C: GrlClient + 'static>(
             .await;
             match r {
                 Ok(r) => total += r.final_return,
-                // A σ₀ so large that the mapped action leaves the manifold numerically (e.g. an
-                // SPD matrix of 1e20) is a failed setting, not a failed study: it scores NaN
-                // and is never chosen.
-                Err(RunError::Protocol(e)) => {
+                // Candidates whose action cannot be formed are failed by the server and scored
+                // by the learner (see `runner`); only a final mean policy whose action cannot be
+                // formed leaves a run without a result: a failed setting, not a failed study. It
+                // scores NaN and is never chosen.
+                Err(RunError::FinalActionNotFormed(e)) => {
                     tracing::warn!(experiment = %exp.id(), %method, sigma0, error = %e, "σ₀ candidate failed");
                     total = f64::NAN;
                 }
@@ -567,9 +580,10 @@ async fn evaluate<C: GrlClient + 'static>(
                 .await;
                 let r = match r {
                     Ok(r) => r,
-                    Err(RunError::Protocol(e)) => {
-                        // The chosen σ₀ failed here: take the next best of the selection (never a
-                        // value chosen by evaluation returns), redo this method's seeds, report it.
+                    Err(RunError::FinalActionNotFormed(e)) => {
+                        // The chosen σ₀'s final policy cannot act here: take the next best of the
+                        // selection (never a value chosen by evaluation returns), redo this
+                        // method's seeds, report it.
                         tracing::warn!(experiment = %exp.id(), method = %s.method, sigma0 = s.sigma0, error = %e, "evaluation run failed");
                         s.failed.push(s.sigma0);
                         runs.retain(|r| r.method != s.method.name());
@@ -585,7 +599,7 @@ async fn evaluate<C: GrlClient + 'static>(
                                 s.sigma0 = sg;
                                 continue 'sigma;
                             }
-                            None => return Err(RunError::Protocol(e)),
+                            None => return Err(RunError::FinalActionNotFormed(e)),
                         }
                     }
                     Err(e) => return Err(e),

@@ -60,11 +60,27 @@ pub enum ManifoldError {
         /// The determinant.
         det: f64,
     },
-    /// A result that cannot be represented in floating point (e.g. `expm` of a huge tangent).
-    #[error("{what}: result overflows floating point")]
+    /// A result that cannot be represented in floating point (e.g. `expm` of a huge tangent):
+    /// an entry overflows to ±∞, or a diagonal entry of an SPD result underflows to 0.
+    #[error("{what}: result overflows (or underflows) floating point")]
     Overflow {
         /// The operation that overflowed.
         what: &'static str,
+    },
+    /// An SPD result that is positive definite in exact arithmetic but, as a matrix of `f64`
+    /// numbers, cannot be certified positive definite: its condition number (after scaling to
+    /// unit diagonal) is beyond what `f64` represents, about `1/(d·u)` (see
+    /// [`crate::certify_spd`]).
+    #[error(
+        "{what}: the result is too ill-conditioned to be a positive-definite f64 matrix (smallest eigenvalue of its unit-diagonal scaling {scaled_min_eigenvalue:e}, needed > {margin:e})"
+    )]
+    NotRepresentable {
+        /// The operation.
+        what: &'static str,
+        /// `λ_min(D^{-1/2} A D^{-1/2})`, `D = diag(A)`, as computed.
+        scaled_min_eigenvalue: f64,
+        /// The bound it must exceed ([`crate::cholesky_margin`]).
+        margin: f64,
     },
     /// A product-manifold point or tangent whose parts do not match the components.
     #[error("component {index}: expected a {expected}, got a {got}")]
@@ -87,6 +103,18 @@ pub enum ManifoldError {
 }
 
 impl ManifoldError {
+    /// Whether the operation's *result* cannot be formed in floating point
+    /// ([`ManifoldError::Overflow`], [`ManifoldError::NotRepresentable`], also inside a product
+    /// component), as opposed to an invalid input.
+    #[must_use]
+    pub fn is_unrepresentable(&self) -> bool {
+        match self {
+            ManifoldError::Overflow { .. } | ManifoldError::NotRepresentable { .. } => true,
+            ManifoldError::InComponent { source, .. } => source.is_unrepresentable(),
+            _ => false,
+        }
+    }
+
     /// Wraps an error of component `index` of a product. A [`ManifoldError::ComponentMismatch`]
     /// (raised by a lone [`crate::Component`], which does not know its position) is not wrapped
     /// but gets `index` as its own index, so that the message names the component only once,

@@ -27,8 +27,9 @@
 //! Points are valid by construction: [`UnitQuat::try_new`] and [`SpdMatrix::try_new`] return a
 //! typed [`ManifoldError`] for NaN/∞, a non-unit quaternion beyond tolerance, an asymmetric or
 //! non-positive-definite matrix. Operations keep their results on the manifold (quaternions are
-//! re-normalised, SPD results re-symmetrised) and report a `log` at the antipode of S³ or an
-//! overflowing SPD `exp` as an error rather than a NaN. One generic test suite
+//! re-normalised, SPD results re-symmetrised) and report a `log` at the antipode of S³, an
+//! overflowing SPD `exp`, or an SPD `exp` too ill-conditioned to be a positive-definite `f64`
+//! matrix ([`certify_spd`]) as an error rather than a NaN or an indefinite matrix. One generic test suite
 //! (`tests/manifold_laws.rs`) checks, for every manifold and for a product, that
 //! `exp(x, log(x, y)) = y`, `log(x, exp(x, v)) = v` inside the injectivity radius,
 //! `dist(x, y) = ‖log(x, y)‖`, that transport is an isometry with
@@ -62,7 +63,7 @@ pub mod vectorize;
 pub use error::ManifoldError;
 pub use euclidean::Euclidean;
 pub use product::{Component, ComponentPoint, ComponentTangent, Product};
-pub use spd::{Spd, SpdMatrix, SpdTransport};
+pub use spd::{Spd, SpdMatrix, SpdTransport, certify_spd, cholesky_margin};
 pub use sphere::{Sphere3, UNIT_NORM_TOLERANCE, UnitQuat};
 
 use nalgebra::DVector;

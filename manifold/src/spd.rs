@@ -227,9 +227,65 @@ impl Spd {
     }
 }
 
-/// `G expm(Ŵ) Gᵀ` for symmetric `Ŵ`, computed as `B Bᵀ` with `B = G U e^{Λ/2}` (`Ŵ = U Λ Uᵀ`), so
-/// the result is symmetric positive definite by construction. An eigenvalue of `Ŵ` above ~709
-/// overflows and is an error.
+/// The unit roundoff of `f64`, `u = 2⁻⁵³`.
+const UNIT_ROUNDOFF: f64 = f64::EPSILON / 2.0;
+
+/// The margin [`certify_spd`] requires of `λ_min(D^{-1/2} A D^{-1/2})` for a d×d matrix:
+/// twice Demmel's bound `d·γ_{d+1}/(1 − γ_{d+1})`, `γ_k = k·u/(1 − k·u)`, above which Cholesky
+/// factorisation of `A` succeeds in floating point whatever the order of its operations
+/// (Higham, *Accuracy and Stability of Numerical Algorithms*, 2nd ed., Theorem 10.7). The factor
+/// 2 covers the error of computing `λ_min` itself. About `2.7e-15` for d = 3, `8.6e-15` for d = 6.
+#[must_use]
+pub fn cholesky_margin(d: usize) -> f64 {
+    let gamma = |k: f64| k * UNIT_ROUNDOFF / (1.0 - k * UNIT_ROUNDOFF);
+    let n = d as f64;
+    2.0 * n * gamma(n + 1.0) / (1.0 - gamma(n + 1.0))
+}
+
+/// Certifies that `a`, a matrix that is symmetric positive definite in exact arithmetic (e.g.
+/// computed as a Gram matrix `B Bᵀ`), is positive definite as the `f64` numbers it holds.
+///
+/// A Gram matrix is PSD only in exact arithmetic: rounding perturbs entry (i, j) by up to
+/// `~d·u·√(a_ii a_jj)`, so once the condition number of `H = D^{-1/2} A D^{-1/2}`
+/// (`D = diag(A)`) approaches `1/(d·u)` the stored matrix may be indefinite, and no formula
+/// can do better — rounding the exact result's entries to `f64` alone perturbs `H` that much.
+/// So the result is refused, never clamped, unless
+///
+/// 1. every entry is finite and every diagonal entry a normal positive number, else
+///    [`ManifoldError::Overflow`];
+/// 2. `λ_min(H) > `[`cholesky_margin`]`(d)` (Jacobi eigenvalues of H), so that Cholesky
+///    succeeds on it in any floating-point implementation, else
+///    [`ManifoldError::NotRepresentable`];
+/// 3. it passes [`SpdMatrix::try_new`] — the very check a client applies to a received
+///    matrix, on the same bits — else [`ManifoldError::NotRepresentable`].
+///
+/// A scale alone (a diagonal `A` with entries 1e-300 and 1e300) is no reason to refuse: only
+/// the condition number after scaling to unit diagonal counts.
+///
+/// # Errors
+/// As listed; `what` names the operation in the error.
+pub fn certify_spd(a: DMatrix<f64>, what: &'static str) -> Result<SpdMatrix, ManifoldError> {
+    // A Gram matrix's diagonal is a sum of squares: below the normal range it has underflowed.
+    if !a.iter().all(|x| x.is_finite()) || a.diagonal().iter().any(|&x| x < f64::MIN_POSITIVE) {
+        return Err(ManifoldError::Overflow { what });
+    }
+    let d = a.nrows();
+    let s: Vec<f64> = a.diagonal().iter().map(|x| 1.0 / x.sqrt()).collect();
+    let h = DMatrix::from_fn(d, d, |i, j| if i == j { 1.0 } else { a[(i, j)] * s[i] * s[j] });
+    let scaled_min_eigenvalue = sym_eigen(&h).0.min();
+    let margin = cholesky_margin(d);
+    let refused = ManifoldError::NotRepresentable { what, scaled_min_eigenvalue, margin };
+    if scaled_min_eigenvalue.is_nan() || scaled_min_eigenvalue <= margin {
+        return Err(refused);
+    }
+    SpdMatrix::try_new(a).map_err(|_| refused)
+}
+
+/// `G expm(Ŵ) Gᵀ` for symmetric `Ŵ`, computed as `B Bᵀ` with `B = G U e^{Λ/2}` (`Ŵ = U Λ Uᵀ`):
+/// positive semi-definite in exact arithmetic and the most accurate form in floating point (the
+/// rounding of a Gram matrix is bounded by `√(a_ii a_jj)` entrywise), then certified
+/// ([`certify_spd`]). An eigenvalue of `Ŵ` above ~709 overflows, and a result whose condition
+/// number (at unit diagonal) is beyond `~1/(d·u)` is not representable: both are errors.
 fn exp_whitened(g: &DMatrix<f64>, white: &DMatrix<f64>) -> Result<SpdMatrix, ManifoldError> {
     let (vals, vecs) = sym_eigen(white);
     let mut b = g * vecs;
@@ -240,11 +296,7 @@ fn exp_whitened(g: &DMatrix<f64>, white: &DMatrix<f64>) -> Result<SpdMatrix, Man
         }
         b.column_mut(j).scale_mut(e);
     }
-    let out = symmetrize(&(&b * b.transpose()));
-    if !out.iter().all(|x| x.is_finite()) {
-        return Err(ManifoldError::Overflow { what: "SPD exp" });
-    }
-    Ok(SpdMatrix::new_unchecked(out))
+    certify_spd(symmetrize(&(&b * b.transpose())), "SPD exp")
 }
 
 impl Manifold for Spd {
@@ -256,7 +308,8 @@ impl Manifold for Spd {
     }
 
     /// `Exp_Σ(V) = Σ^{1/2} expm(Σ^{-1/2} V Σ^{-1/2}) Σ^{1/2}` (paper eq. (17)). An eigenvalue of
-    /// the whitened tangent above ~709 overflows `exp` and is an error.
+    /// the whitened tangent above ~709 overflows `exp` and is an error, and so is a result too
+    /// ill-conditioned to be a positive-definite `f64` matrix ([`certify_spd`]).
     fn exp(&self, base: &SpdMatrix, v: &DMatrix<f64>) -> Result<SpdMatrix, ManifoldError> {
         ensure_finite("SPD tangent", v.iter())?;
         exp_whitened(base.sqrt(), &congruence(base.inv_sqrt(), v))
@@ -266,7 +319,7 @@ impl Manifold for Spd {
     /// whitened tangent `Ŵ = P^{-1/2} V P^{-1/2} = mandel⁻¹(coords)`,
     /// `Exp_L(E V Eᵀ) = G expm(Ŵ) Gᵀ` with `G = P^{1/2} M^{1/2}`, because `L^{-1/2} E P^{1/2}` is
     /// orthogonal. Two eigendecompositions (M and Ŵ) instead of four, and L's own square roots
-    /// are never needed.
+    /// are never needed; the result is certified as [`Manifold::exp`]'s ([`certify_spd`]).
     fn exp_transported_coords(
         &self,
         from: &SpdMatrix,

@@ -415,6 +415,120 @@ fn spd_exp_of_a_huge_tangent_is_an_overflow_error() {
 }
 
 // ---------------------------------------------------------------------------------------------
+// SPD exp near the limit of f64: positive definite or a typed error, never an indefinite matrix
+// ---------------------------------------------------------------------------------------------
+
+/// Mandel coordinates of the whitened tangent `Q diag(λ) Qᵀ`, λ evenly spread over [−spread, spread].
+fn spread_coords(r: &mut ChaCha8Rng, d: usize, spread: f64) -> DVector<f64> {
+    let q = random_rotation(d, r);
+    let l = DVector::from_fn(d, |i, _| spread * (2.0 * i as f64 / (d - 1) as f64 - 1.0));
+    mandel(&(&q * DMatrix::from_diagonal(&l) * q.transpose()))
+}
+
+/// The independent check: nalgebra's own Cholesky factorisation succeeds.
+fn cholesky_succeeds(m: &DMatrix<f64>) -> bool {
+    m.clone().cholesky().is_some()
+}
+
+/// Large whitened tangents (eigenvalue spreads up to ±30, condition numbers up to e^60 ≈ 1e26)
+/// through `exp` and through the fused G-RL map from an ill-conditioned local base (the
+/// previous-action case of a trajectory): every matrix returned must pass nalgebra's Cholesky;
+/// what cannot be positive definite in f64 is `NotRepresentable`. Before the certification the
+/// Gram form `B Bᵀ` returned indefinite matrices here (smallest eigenvalue ≈ −ε·λ_max).
+#[test]
+fn spd_exp_of_large_tangents_is_positive_definite_or_not_representable() {
+    let mut r = rng(31);
+    let (mut ok_ill_conditioned, mut refused) = (0, 0);
+    for d in [2, 3, 6] {
+        let spd = Spd::new(d);
+        for spread in [5.0, 10.0, 15.0, 18.0, 20.0, 22.0, 25.0, 30.0] {
+            for _ in 0..12 {
+                let p = spd.random_point(&mut r);
+                let c = spread_coords(&mut r, d, spread);
+                let v = spd.from_coords(&p, c.as_slice()).unwrap();
+                // The fused map from P to an ill-conditioned L = Exp_P(spread-sized tangent).
+                let l = spd.exp(&p, &v);
+                let small = spread_coords(&mut r, d, 2.0);
+                let fused = l.as_ref().ok().map(|l| spd.exp_transported_coords(&p, l, small.as_slice()));
+                for (what, out) in [("exp", Some(l.clone())), ("exp_transported_coords", fused)] {
+                    match out {
+                        None => {}
+                        Some(Ok(a)) => {
+                            assert!(
+                                cholesky_succeeds(a.matrix()),
+                                "d = {d}, spread {spread}: {what} returned a matrix that is not positive definite: {}",
+                                a.matrix()
+                            );
+                            if spread >= 15.0 {
+                                ok_ill_conditioned += 1;
+                            }
+                        }
+                        Some(Err(ManifoldError::NotRepresentable { scaled_min_eigenvalue, margin, .. })) => {
+                            assert!(scaled_min_eigenvalue <= margin && spread >= 10.0, "d = {d}, spread {spread}");
+                            refused += 1;
+                        }
+                        Some(Err(e)) => panic!("d = {d}, spread {spread}: {what}: unexpected error {e}"),
+                    }
+                }
+            }
+        }
+    }
+    // The scan reaches both sides of the limit.
+    assert!(ok_ill_conditioned > 20 && refused > 20, "ok (spread ≥ 15) {ok_ill_conditioned}, refused {refused}");
+}
+
+/// Scale is not conditioning: `exp(I, diag(600, −600, 0))` = diag(e^600, e^−600, 1) has condition
+/// number e^1200 but is exactly representable (unit diagonal after scaling), and is returned; a
+/// rotated spread of ±12 (condition number e^24 ≈ 2.6e10) matches `Q diag(e^λ) Qᵀ` from
+/// nalgebra's own eigendecomposition to 1e-12 of its norm.
+#[test]
+fn spd_exp_refuses_only_by_conditioning_at_unit_diagonal() {
+    let spd = Spd::new(3);
+    let id = SpdMatrix::identity(3);
+    let w = DMatrix::from_diagonal(&DVector::from_vec(vec![600.0, -600.0, 0.0]));
+    let a = spd.exp(&id, &w).unwrap();
+    for (i, l) in [600.0f64, -600.0, 0.0].into_iter().enumerate() {
+        assert!((a.matrix()[(i, i)] / l.exp() - 1.0).abs() < 1e-13, "{}", a.matrix());
+    }
+    assert!(cholesky_succeeds(a.matrix()));
+
+    let mut r = rng(32);
+    for _ in 0..20 {
+        let c = spread_coords(&mut r, 3, 12.0);
+        let w = inverse_mandel(c.as_slice(), 3).unwrap();
+        let a = spd.exp(&id, &w).unwrap();
+        let e = nalgebra::SymmetricEigen::new(w);
+        let reference =
+            &e.eigenvectors * DMatrix::from_diagonal(&e.eigenvalues.map(f64::exp)) * e.eigenvectors.transpose();
+        let err = (a.matrix() - &reference).norm() / reference.norm();
+        assert!(err < 1e-12, "relative error {err:e}");
+        assert!(cholesky_succeeds(a.matrix()));
+    }
+}
+
+#[test]
+fn spd_not_representable_is_a_typed_error_that_names_the_bound() {
+    // A near-singular Gram matrix (rank one plus 1e-18): its unit-diagonal scaling has λ_min ≈ 0.
+    let v = DVector::from_vec(vec![1.0, 2.0, 3.0]);
+    let a = &v * v.transpose() + DMatrix::identity(3, 3) * 1e-18;
+    let e = grl_manifold::certify_spd(a, "test").unwrap_err();
+    assert!(matches!(e, ManifoldError::NotRepresentable { margin, .. } if margin == grl_manifold::cholesky_margin(3)));
+    assert!(e.to_string().contains("ill-conditioned"), "{e}");
+    assert!(e.is_unrepresentable() && e.clone().in_component(1).is_unrepresentable());
+    assert!(ManifoldError::Overflow { what: "x" }.is_unrepresentable());
+    assert!(!ManifoldError::NotPositiveDefinite { min_eigenvalue: -1.0 }.is_unrepresentable());
+    // Demmel's bound d·γ_{d+1}/(1 − γ_{d+1}), doubled: ≈ 2·3·4u = 24u ≈ 2.66e-15 for d = 3.
+    let m = grl_manifold::cholesky_margin(3);
+    assert!((m / (24.0 * f64::EPSILON / 2.0) - 1.0).abs() < 1e-12, "{m:e}");
+    // A well-conditioned matrix passes and is the same matrix.
+    let b = DMatrix::from_row_slice(3, 3, &[4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0]);
+    assert_eq!(grl_manifold::certify_spd(b.clone(), "test").unwrap().matrix(), &b);
+    // Underflow of a diagonal entry is an overflow error (the result is not representable).
+    let tiny = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1e-320]));
+    assert!(matches!(grl_manifold::certify_spd(tiny, "test"), Err(ManifoldError::Overflow { .. })));
+}
+
+// ---------------------------------------------------------------------------------------------
 // Product errors
 // ---------------------------------------------------------------------------------------------
 

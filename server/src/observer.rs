@@ -9,7 +9,9 @@
 //! session lock, after the session's state has changed. Per RPC the order is:
 //!
 //! - `CreateSession`, `CloseSession`, resume at start-up: [`EngineObserver::session`];
-//! - `Act`: [`EngineObserver::act`] (also for rejected calls);
+//! - `Act`: [`EngineObserver::act`] (also for rejected calls), then
+//!   [`EngineObserver::learner_update`] when the call failed the generation's last candidate
+//!   (its action could not be formed) and so completed the generation;
 //! - `ReportReturn`: [`EngineObserver::report_return`] (also for rejected calls), then
 //!   [`EngineObserver::learner_update`] when the return completed a generation;
 //! - `Checkpoint`: [`EngineObserver::flush`] before the checkpoint is written.
@@ -94,7 +96,8 @@ pub trait EngineObserver: Send + Sync {
         let _ = ret;
     }
 
-    /// A generation completed and the learner updated.
+    /// A generation completed and the learner updated (after a `ReportReturn`, or an `Act` that
+    /// failed the last candidate).
     fn learner_update(&self, update: &pb::LearnerUpdate) {
         let _ = update;
     }

@@ -577,3 +577,203 @@ fn concurrent_checkpoints_to_one_path_leave_one_whole_file_and_no_temporaries() 
     let resumed = Engine::resume(cfg(), &path).unwrap();
     assert_eq!(resumed.list_sessions(pb::ListSessionsRequest {}).unwrap().sessions.len(), 1);
 }
+
+// ---------------------------------------------------------------------------------------------
+// Candidates whose action cannot be formed in floating point
+
+/// An SPD(2) session with G-RL at the identity (the local base fixed, or following the previous
+/// action), a one-hot policy over `steps` steps and `learner`.
+fn spd_spec(steps: u32, previous_action: bool, learner: pb::LearnerSpec, seed: u64) -> pb::SessionSpec {
+    pb::SessionSpec {
+        name: "spd-unformable".into(),
+        action_space: vec![pb::ComponentSpec {
+            manifold: Some(spd(2)),
+            parameterization: previous_action.then(|| grl_proto::spec::grl_previous_action(None)),
+        }],
+        policy: Some(grl_proto::spec::one_hot(steps)),
+        learner: Some(learner),
+        seed,
+        horizon: steps,
+    }
+}
+
+fn power(sigma0: f64) -> pb::LearnerSpec {
+    pb::LearnerSpec { kind: Some(pb::learner_spec::Kind::Power(pb::PowerSpec { sigma0, ..Default::default() })) }
+}
+
+/// How one episode on an SPD session went.
+#[derive(Debug, Clone, PartialEq)]
+enum Attempt {
+    Reported { generation: u64, candidate: u32, ret: f64 },
+    Failed { generation: u64, candidate: u32, step: u32, episode: String },
+}
+
+/// One episode of `steps` steps; every action the server returns must pass nalgebra's Cholesky
+/// (and the client's own check, `point_from_proto`). The return is −Σ d(I, a_t) (CMA-ES) or
+/// exp(−Σ d(I, a_t)) (PoWER, `positive`).
+fn spd_attempt(e: &Engine, id: &str, steps: u32, positive: bool) -> Attempt {
+    let spd2 = grl_manifold::Spd::new(2);
+    let identity = grl_manifold::SpdMatrix::identity(2);
+    let (mut ep, mut dist, mut candidate, mut generation) = (String::new(), 0.0, 0, 0);
+    for t in 0..steps {
+        let req = pb::ActRequest { session_id: id.into(), episode_id: ep.clone(), step: t, ..Default::default() };
+        match e.act(req) {
+            Ok(r) => {
+                (ep, candidate, generation) = (r.episode_id.clone(), r.candidate, r.generation);
+                let ComponentPoint::Spd(a) = point_from_proto(&r.action[0], "action").unwrap() else { panic!() };
+                assert!(a.matrix().clone().cholesky().is_some(), "step {t}: not positive definite: {}", a.matrix());
+                dist += spd2.dist(&identity, &a);
+            }
+            Err(err) => {
+                assert_eq!(err.code, Code::FailedPrecondition, "{}", err.message);
+                assert!(err.message.contains(&format!("session '{id}'")), "{}", err.message);
+                assert!(grl_server::engine::is_action_not_formed(&err.message), "{}", err.message);
+                assert!(err.message.contains(&format!("at step {t}")), "{}", err.message);
+                let (g, c) = grl_server::engine::parse_failed_candidate(&err.message).expect("names the candidate");
+                if t > 0 {
+                    assert_eq!((g, c), (generation, candidate), "the episode's own candidate failed");
+                }
+                return Attempt::Failed { generation: g, candidate: c, step: t, episode: ep };
+            }
+        }
+    }
+    let ret = if positive { (-dist).exp() } else { -dist };
+    report(e, id, &ep, ret);
+    Attempt::Reported { generation, candidate, ret }
+}
+
+#[derive(Default, Clone)]
+struct Updates(std::sync::Arc<std::sync::Mutex<Vec<pb::LearnerUpdate>>>);
+
+impl grl_server::observer::EngineObserver for Updates {
+    fn learner_update(&self, update: &pb::LearnerUpdate) {
+        self.0.lock().unwrap().push(update.clone());
+    }
+}
+
+fn assert_learner_finite(i: &pb::SessionInfo) {
+    let st = i.status.as_ref().unwrap();
+    assert!(i.mean.iter().all(|x| x.is_finite()), "mean {:?}", i.mean);
+    assert!(st.sigma.is_finite() && st.sigma > 0.0, "sigma {}", st.sigma);
+}
+
+/// CMA-ES with σ₀ = 25 on SPD(2): a whitened tangent's eigenvalue spread is ~50, a condition
+/// number ~e^50 ≫ 1/ε for most candidates, so many actions cannot be formed. Each such `Act`
+/// answers FAILED_PRECONDITION naming the session and the candidate, the candidate counts as
+/// finished, every generation completes (the last one possibly on a failing `Act`), the
+/// `LearnerUpdate` lists the failed candidates with NaN returns, and the learner stays finite.
+#[test]
+fn candidates_whose_action_cannot_be_formed_fail_and_generations_complete() {
+    let updates = Updates::default();
+    let e = Engine::new(EngineConfig::default().observed_by(updates.clone()));
+    let s = create(&e, spd_spec(1, false, grl_proto::spec::cmaes(25.0), 3));
+    let id = s.session_id.clone();
+    let lambda = s.status.unwrap().generation_size as usize;
+    let attempts: Vec<Attempt> = (0..3 * lambda).map(|_| spd_attempt(&e, &id, 1, false)).collect();
+    let failed = attempts.iter().filter(|a| matches!(a, Attempt::Failed { .. })).count();
+    assert!(failed > 0 && failed < attempts.len(), "{failed} of {} failed", attempts.len());
+    let i = info(&e, &id);
+    let st = i.status.as_ref().unwrap();
+    assert_eq!((st.generation, st.evaluations, st.pending), (3, 3 * lambda as u64, lambda as u32));
+    assert_learner_finite(&i);
+    let updates = updates.0.lock().unwrap();
+    assert_eq!(updates.len(), 3, "one update per generation, also when a failing Act completed it");
+    for (g, u) in updates.iter().enumerate() {
+        let mine: Vec<&Attempt> = attempts[g * lambda..(g + 1) * lambda].iter().collect();
+        let mut want_failed = Vec::new();
+        for a in &mine {
+            match a {
+                Attempt::Failed { generation, candidate, .. } => {
+                    assert_eq!(*generation, g as u64);
+                    assert!(u.returns[*candidate as usize].is_nan());
+                    want_failed.push(*candidate);
+                }
+                Attempt::Reported { generation, candidate, ret } => {
+                    assert_eq!(*generation, g as u64);
+                    assert_eq!(u.returns[*candidate as usize], *ret);
+                }
+            }
+        }
+        want_failed.sort_unstable();
+        assert_eq!(u.failed, want_failed, "generation {g}");
+    }
+}
+
+/// PoWER on SPD(2) with the local base following the previous action: actions drift step by
+/// step until some cannot be formed, mid-episode. That episode is closed (its next step and its
+/// report are NOT_FOUND), the candidate fails (no weight), and the failures are journaled: an
+/// engine resumed from a checkpoint plus the journal written after it (a crash) continues bit
+/// for bit like an uninterrupted engine.
+#[test]
+fn failures_mid_episode_close_the_episode_and_survive_a_resume() {
+    const STEPS: u32 = 6;
+    let spec = || spd_spec(STEPS, true, power(8.0), 21);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt.json");
+    let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
+    let first = Engine::new(cfg());
+    let id = create(&first, spec()).session_id;
+    let mut done: Vec<Attempt> = (0..12).map(|_| spd_attempt(&first, &id, STEPS, true)).collect();
+    first.checkpoint(pb::CheckpointRequest {}).unwrap();
+    // After the checkpoint, only the journal holds what happens: go on until a failure is in it.
+    let before = done.len();
+    while done.len() < before + 5 || !done[before..].iter().any(|a| matches!(a, Attempt::Failed { .. })) {
+        assert!(done.len() < 200, "no failure in 200 episodes: raise σ₀");
+        done.push(spd_attempt(&first, &id, STEPS, true));
+    }
+    let mid = done.iter().find_map(|a| match a {
+        Attempt::Failed { step, episode, .. } if *step > 0 => Some((*step, episode.clone())),
+        _ => None,
+    });
+    let (step, episode) = mid.expect("a failure after the first step");
+    let next = first
+        .act(pb::ActRequest { session_id: id.clone(), episode_id: episode.clone(), step, ..Default::default() })
+        .unwrap_err();
+    assert_eq!(next.code, Code::NotFound, "{}", next.message);
+    let rep = first
+        .report_return(pb::ReportReturnRequest {
+            session_id: id.clone(),
+            episode_id: episode,
+            episode_return: Some(1.0),
+            rewards: vec![],
+        })
+        .unwrap_err();
+    assert_eq!(rep.code, Code::NotFound, "{}", rep.message);
+    let total = done.len() + 25;
+    drop(first);
+    let second = Engine::resume(cfg(), &path).unwrap();
+    for _ in done.len()..total {
+        spd_attempt(&second, &id, STEPS, true);
+    }
+    // The same session uninterrupted.
+    let reference = Engine::new(EngineConfig::default());
+    let r = create(&reference, spec()).session_id;
+    let mut failed = 0;
+    for _ in 0..total {
+        failed += usize::from(matches!(spd_attempt(&reference, &r, STEPS, true), Attempt::Failed { .. }));
+    }
+    assert!(failed > 0 && failed < total, "{failed} of {total} failed");
+    let (a, b) = (info(&reference, &r), info(&second, &id));
+    // Encoded: a generation in which every candidate failed has a NaN mean return.
+    assert_eq!(a.status.as_ref().unwrap().encode_to_vec(), b.status.as_ref().unwrap().encode_to_vec());
+    assert_eq!(a.mean, b.mean, "the resumed run equals the uninterrupted one, bit for bit");
+    assert_learner_finite(&b);
+}
+
+/// An external session's tangent action whose action cannot be formed is refused with
+/// FAILED_PRECONDITION and changes nothing (no episode opens); the next good action works.
+#[test]
+fn external_tangent_actions_that_cannot_be_formed_are_refused() {
+    let e = Engine::new(EngineConfig::default());
+    let mut spec = spd_spec(1, false, grl_proto::spec::external(), 0);
+    spec.policy = None;
+    let id = create(&e, spec).session_id;
+    // Mandel (a, b, √2·c) = (0, 0, 60): eigenvalues ±42.4, condition number e^85.
+    let act = |x: Vec<f64>| e.act(pb::ActRequest { session_id: id.clone(), tangent_action: x, ..Default::default() });
+    let err = act(vec![0.0, 0.0, 60.0]).unwrap_err();
+    assert_eq!(err.code, Code::FailedPrecondition, "{}", err.message);
+    assert!(err.message.starts_with("tangent_action: ") && grl_server::engine::is_action_not_formed(&err.message));
+    assert!(err.message.contains("ill-conditioned"), "{}", err.message);
+    assert_eq!(info(&e, &id).open_episodes, 0);
+    assert!(act(vec![0.0, 0.0, 6.0]).is_ok());
+}

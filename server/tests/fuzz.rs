@@ -15,7 +15,9 @@
 //!
 //! Every call must return `Ok` with a response that decodes, or a typed `ServiceError` that is
 //! not `INTERNAL`; a failed call leaves every session's info (status, mean θ, open episodes)
-//! unchanged; afterwards the engine still trains a fresh session.
+//! unchanged — except an `Act` that failed its candidate (its action cannot be formed, e.g. for
+//! a hostile state: the candidate counts as finished by design); afterwards the engine still
+//! trains a fresh session.
 //!
 //! Case counts: `GRL_FUZZ_CASES` is the total over the five targets of this binary and the robot
 //! bridge's config target (default 20 000, split by [`SHARES`]); `GRL_FUZZ_SEED` picks the
@@ -243,6 +245,12 @@ fn snapshot(engine: &Engine) -> Vec<u8> {
     engine.list_sessions(pb::ListSessionsRequest {}).expect("ListSessions never fails").encode_to_vec()
 }
 
+/// An `Act` that failed its candidate (its action cannot be formed): it changes the session by
+/// design (the candidate counts as finished, see `grl_server::engine`).
+fn failed_a_candidate(e: &ServiceError) -> bool {
+    e.code == Code::FailedPrecondition && grl_server::engine::parse_failed_candidate(&e.message).is_some()
+}
+
 /// Checks one dispatch result: a response that decodes as `op`'s, or a typed error that is not a
 /// server fault and says something. Returns the response's episode ids (Act, ActBatch).
 fn check_result(op: Op, result: &Result<Vec<u8>, ServiceError>) -> Result<Vec<String>, TestCaseError> {
@@ -308,7 +316,9 @@ fn dispatch_checked(
     let before = snapshot(engine);
     let result = dispatch(engine, op, key_session, bytes, max_bytes);
     let episodes = check_result(op, &result)?;
-    if let Err(e) = &result {
+    if let Err(e) = &result
+        && !failed_a_candidate(e)
+    {
         prop_assert!(snapshot(engine) == before, "{op:?} failed ({e}) but changed the sessions");
     }
     Ok(episodes)
@@ -804,6 +814,7 @@ fn structured_case(calls: Vec<Call>) -> Result<(), TestCaseError> {
         let result = dispatch(&f.engine, op, &session, &bytes, DEFAULT_MAX_MESSAGE_BYTES);
         let episodes = check_result(op, &result)?;
         match (&result, c) {
+            (Err(e), _) if failed_a_candidate(e) => {}
             (Err(e), _) => {
                 prop_assert!(snapshot(&f.engine) == before, "{op:?} failed ({e}) but changed the sessions");
             }

@@ -522,3 +522,88 @@ fn external_tracks_best_mean_and_generation() {
     let back: Learner = serde_json::from_str(&serde_json::to_string(&e).unwrap()).unwrap();
     assert_eq!(back.status(), st);
 }
+
+// ---------------------------------------------------------------------------------------------
+// failed candidates (their action could not be formed): scored by each learner's own rule
+
+/// Candidates 1 and 4 of every generation fail.
+fn failing(k: usize) -> bool {
+    k == 1 || k == 4
+}
+
+/// CMA-ES ranks a failed candidate below every return, so telling `None` must equal telling a
+/// return below all reported ones ("min − 1", an independent spelling of the same rule), bit
+/// for bit, generation after generation.
+#[test]
+fn cmaes_ranks_failed_candidates_last() {
+    let settings = CmaesSettings { sigma0: 0.5, seed: 11, ..CmaesSettings::default() };
+    let mut with_none = Cmaes::new(4, &settings).unwrap();
+    let mut with_min = Cmaes::new(4, &settings).unwrap();
+    for _ in 0..15 {
+        let returns: Vec<f64> = with_none.candidates().iter().map(|x| -rosenbrock(x)).collect();
+        let outcomes: Vec<Option<f64>> = returns.iter().enumerate().map(|(k, &r)| (!failing(k)).then_some(r)).collect();
+        let low = outcomes.iter().flatten().copied().fold(f64::INFINITY, f64::min) - 1.0;
+        let substituted: Vec<f64> =
+            returns.iter().enumerate().map(|(k, &r)| if failing(k) { low } else { r }).collect();
+        let a = with_none.tell_outcomes(&outcomes).unwrap();
+        with_min.tell(&substituted).unwrap();
+        assert_eq!(snapshot(&with_none).0, snapshot(&with_min).0, "the same next candidates");
+        assert_eq!(snapshot(&with_none).1, snapshot(&with_min).1, "the same mean");
+        assert_eq!(with_none.sigma().to_bits(), with_min.sigma().to_bits());
+        assert_eq!(with_none.covariance(), with_min.covariance());
+        // Statistics leave the failed candidates out of the mean (but count them as evaluated).
+        let reported: Vec<f64> = outcomes.iter().flatten().copied().collect();
+        assert_eq!(a.mean_return, reported.iter().sum::<f64>() / reported.len() as f64);
+    }
+    assert_eq!(with_none.status().evaluations, 15 * with_none.candidates().len() as u64);
+}
+
+/// PoWER weights rollouts by their returns R ≥ 0: a failed rollout is R = 0, no weight. Its
+/// mean and exploration follow exactly the run that reports 0 for the failed rollouts.
+#[test]
+fn power_gives_failed_rollouts_no_weight() {
+    let settings = PowerSettings { sigma0: 0.4, seed: 5, n_best: 6, ..PowerSettings::default() };
+    let mut with_none = Power::new(3, &settings).unwrap();
+    let mut with_zero = Power::new(3, &settings).unwrap();
+    for _ in 0..12 {
+        let returns: Vec<f64> = with_none.candidates().iter().map(|x| (-sphere(&(x.add_scalar(-1.0)))).exp()).collect();
+        let outcomes: Vec<Option<f64>> = returns.iter().enumerate().map(|(k, &r)| (!failing(k)).then_some(r)).collect();
+        let zeros: Vec<f64> = returns.iter().enumerate().map(|(k, &r)| if failing(k) { 0.0 } else { r }).collect();
+        with_none.tell_outcomes(&outcomes).unwrap();
+        with_zero.tell(&zeros).unwrap();
+        assert_eq!(snapshot(&with_none).0, snapshot(&with_zero).0, "the same next candidates");
+        assert_eq!(snapshot(&with_none).1, snapshot(&with_zero).1, "the same mean");
+        assert_eq!(with_none.sigma(), with_zero.sigma());
+        assert!(with_none.memory().all(|(_, r)| r > 0.0), "failed rollouts are not remembered");
+    }
+}
+
+/// A generation in which every candidate failed (the first one, or a later one) leaves both
+/// learners finite and sampling; a failed return is still checked for count and finiteness.
+#[test]
+fn a_generation_of_only_failures_keeps_the_learners_finite() {
+    let mut c = Cmaes::new(3, &CmaesSettings { sigma0: 0.3, seed: 1, ..CmaesSettings::default() }).unwrap();
+    let mut p = Power::new(3, &PowerSettings { sigma0: 0.3, seed: 1, ..PowerSettings::default() }).unwrap();
+    for g in 0..4 {
+        let all_failed = g % 2 == 0;
+        let oc: Vec<Option<f64>> = (0..c.candidates().len()).map(|k| (!all_failed).then_some(-(k as f64))).collect();
+        let op: Vec<Option<f64>> = (0..p.candidates().len()).map(|k| (!all_failed).then_some(k as f64)).collect();
+        let sc = c.tell_outcomes(&oc).unwrap();
+        let sp = p.tell_outcomes(&op).unwrap();
+        for l in [&c as &dyn EpisodicLearner, &p] {
+            assert!(l.mean().iter().all(|x| x.is_finite()));
+            assert!(l.candidates().iter().all(|x| x.iter().all(|v| v.is_finite())));
+        }
+        assert!(sc.sigma.is_finite() && sp.sigma.is_finite());
+        assert_eq!(sc.mean_return.is_nan(), all_failed, "no return: no mean");
+    }
+    let n = c.candidates().len();
+    let short: Vec<Option<f64>> = vec![None; n - 1];
+    assert_eq!(c.tell_outcomes(&short).unwrap_err(), LearnerError::ReturnCount { expected: n, got: n - 1 });
+    let mut bad = vec![None; n];
+    bad[2] = Some(f64::NAN);
+    assert_eq!(c.tell_outcomes(&bad).unwrap_err(), LearnerError::NonFiniteReturn { index: 2 });
+    let mut neg = vec![None; p.candidates().len()];
+    neg[3] = Some(-1.0);
+    assert_eq!(p.tell_outcomes(&neg).unwrap_err(), LearnerError::NegativeReturn { index: 3, value: -1.0 });
+}

@@ -148,6 +148,7 @@ fn learner(i: u32) -> Sample {
         mean: (0..8).map(|k| f64::from(i) + 0.125 * f64::from(k)).collect(),
         returns: (0..10).map(|k| -f64::from(i * 10 + k)).collect(),
         time_unix_ns: T0 + u64::from(i),
+        failed: vec![],
     })
 }
 

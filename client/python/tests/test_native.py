@@ -195,6 +195,38 @@ def test_action_maps_agree_with_the_numpy_formulas():
         np.testing.assert_allclose(s_chol, geo.cholesky_param(s, x[13:19]), rtol=1e-10, atol=1e-12)
 
 
+def test_ill_conditioned_spd_actions_are_refused_by_both_backends():
+    """Near the limit of float64 the native map and the numpy formula both certify their SPD
+    result with the same margin: both refuse (ValueError) or both return a matrix that numpy's
+    Cholesky accepts; cases within a factor 4 of the margin (where the two eigensolvers may
+    disagree) are not compared."""
+    rng = np.random.default_rng(12)
+    refused = 0
+    for _ in range(200):
+        s = envs.random_spd(rng, 3)
+        m = native.Mapper([spec.Component(spec.Spd(3), "grl", base=s)])
+        x = rng.standard_normal(6) * rng.uniform(3, 20)
+        try:
+            mine = geo.spd_exp_coords(s, x)
+        except ValueError:
+            mine = None
+        try:
+            (theirs,) = m.map(x)
+        except ValueError as e:
+            assert "ill-conditioned" in str(e) or "overflow" in str(e), str(e)
+            theirs = None
+        if (mine is None) != (theirs is None):
+            a = mine if mine is not None else theirs
+            h = a / np.sqrt(np.outer(np.diag(a), np.diag(a)))
+            lmin = np.linalg.eigvalsh(h)[0]
+            assert abs(lmin) < 4 * geo.cholesky_margin(3), (lmin, x)
+            continue
+        if theirs is not None:
+            np.linalg.cholesky(theirs)
+        refused += theirs is None
+    assert refused > 10
+
+
 def test_manifold_bindings_agree_with_the_numpy_formulas():
     rng = np.random.default_rng(4)
     s3, spd = native.manifold(spec.Sphere3()), native.manifold(spec.Spd(3))

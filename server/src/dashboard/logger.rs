@@ -149,9 +149,11 @@ impl Logger<'_> {
     fn learner(&mut self, u: &pb::LearnerUpdate) {
         let status = u.status.unwrap_or_default();
         let generation = status.generation.saturating_sub(1);
-        let n = u.returns.len();
-        let mean = if n == 0 { f64::NAN } else { u.returns.iter().sum::<f64>() / n as f64 };
-        let best = u.returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        // Failed candidates (`u.failed`) have NaN returns: they count in neither.
+        let reported: Vec<f64> = u.returns.iter().copied().filter(|r| r.is_finite()).collect();
+        let n = reported.len();
+        let mean = if n == 0 { f64::NAN } else { reported.iter().sum::<f64>() / n as f64 };
+        let best = reported.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         self.rec.reset_time();
         self.rec.set_time_sequence("generation", to_i64(generation));
         let id = &u.session_id;
@@ -167,9 +169,12 @@ impl Logger<'_> {
             id,
             "INFO",
             format!(
-                "generation {generation} complete: {n} returns, mean {mean:.6}, best {best:.6}, σ {:.6}, \
-                 {} evaluations, best ever {:.6}",
-                status.sigma, status.evaluations, status.best_return
+                "generation {generation} complete: {n} returns, {} failed, mean {mean:.6}, best {best:.6}, \
+                 σ {:.6}, {} evaluations, best ever {:.6}",
+                u.failed.len(),
+                status.sigma,
+                status.evaluations,
+                status.best_return
             ),
         );
     }

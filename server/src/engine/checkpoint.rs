@@ -129,7 +129,16 @@ impl Engine {
                 skipped += 1;
                 continue;
             }
-            match s.apply_return(r.candidate, r.episode_return) {
+            let applied_record = match (&r.failed, r.candidate) {
+                (Some(reason), Some(c)) => s.apply_failure(c, reason.clone()),
+                (Some(_), None) => {
+                    tracing::warn!(seq = r.seq, "journal record of a failure without a candidate; skipped");
+                    skipped += 1;
+                    continue;
+                }
+                (None, _) => s.apply_return(r.candidate, r.episode_return),
+            };
+            match applied_record {
                 Ok(_) => {
                     s.journal_seq = r.seq;
                     applied += 1;

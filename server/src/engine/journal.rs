@@ -1,5 +1,6 @@
-//! The return journal: every accepted `ReportReturn` appended to a log beside the checkpoint
-//! before it is applied, so that a crash between two checkpoints loses no acknowledged return.
+//! The return journal: every accepted `ReportReturn` (and every failed candidate, see
+//! `Engine::fail_candidate`) appended to a log beside the checkpoint before it is applied, so
+//! that a crash between two checkpoints loses no acknowledged return.
 //!
 //! Files: `<checkpoint>.returns.<k>.jsonl`, one JSON record per line. A checkpoint first switches
 //! appends to file `k + 1`, then snapshots every session, and once the snapshot is renamed into
@@ -36,9 +37,12 @@ pub(super) struct Record {
     pub(super) candidate: Option<usize>,
     /// The generation it rolled out.
     pub(super) generation: u64,
-    /// The return accepted.
+    /// The return accepted (0 for a failed candidate).
     #[serde(rename = "return")]
     pub(super) episode_return: f64,
+    /// A candidate that failed (its action could not be formed): why. Absent for a return.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(super) failed: Option<String>,
 }
 
 /// The open journal: appends go to file `index`.

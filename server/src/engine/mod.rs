@@ -10,8 +10,17 @@
 //! * `ReportReturn` closes the episode; when every candidate of the generation has its return,
 //!   the learner updates and samples the next generation (external sessions update per episode).
 //! * An episode not heard from within the lease expires; its candidate is handed out again.
+//! * A candidate whose action cannot be formed in floating point (an SPD action too
+//!   ill-conditioned for `f64`, an overflow: `grl_actions::MappingError::is_unformable`) fails:
+//!   the `Act` answers `FAILED_PRECONDITION` naming the session, the candidate and why
+//!   ([`failed_candidate_message`]), its episode is closed, and the candidate counts as finished
+//!   with no return — the learner scores it (CMA-ES ranks it last, PoWER gives it no weight, see
+//!   [`crate::learner`]) and the next `Act` gets the next candidate. The failure is journaled and
+//!   checkpointed like a return, and listed in the generation's `LearnerUpdate.failed`. An
+//!   external session's tangent action whose action cannot be formed is refused with
+//!   `FAILED_PRECONDITION` too (there is no candidate to fail).
 //! * Invalid input is rejected before anything changes: a failed call leaves the session and its
-//!   learner exactly as they were.
+//!   learner exactly as they were (the one exception: an `Act` that fails its candidate, above).
 //! * Every call is told to the configured [`EngineObserver`]s (the recorder, the dashboard) once,
 //!   with typed points (see [`crate::observer`]).
 //! * `Checkpoint` (and, when configured, every generation update) writes all sessions to one
@@ -125,6 +134,38 @@ pub struct Engine {
     pool: crate::pool::ServicePool,
 }
 
+/// The phrase every `FAILED_PRECONDITION` of an `Act` whose action cannot be formed in floating
+/// point contains (a failed candidate, or an external session's tangent action).
+pub const ACTION_NOT_FORMED: &str = "action cannot be formed";
+
+/// Whether an error message says that an `Act`'s action cannot be formed ([`ACTION_NOT_FORMED`]).
+#[must_use]
+pub fn is_action_not_formed(message: &str) -> bool {
+    message.contains(ACTION_NOT_FORMED)
+}
+
+/// The message of the `FAILED_PRECONDITION` that `Act` answers when candidate `candidate` of
+/// generation `generation` of `session` fails (its action cannot be formed, `reason`).
+/// [`parse_failed_candidate`] reads the numbers back.
+#[must_use]
+pub fn failed_candidate_message(session: &str, generation: u64, candidate: usize, reason: &str) -> String {
+    format!(
+        "session '{session}': candidate {candidate} of generation {generation} failed: {reason}; it is scored as failed \
+         (CMA-ES ranks it below every return, PoWER gives it no weight) and the next Act with an empty episode_id \
+         gets the next candidate"
+    )
+}
+
+/// `(generation, candidate)` from a [`failed_candidate_message`]; `None` for any other message.
+#[must_use]
+pub fn parse_failed_candidate(message: &str) -> Option<(u64, u32)> {
+    let rest = &message[message.find("': candidate ")? + "': candidate ".len()..];
+    let (candidate, rest) = rest.split_once(" of generation ")?;
+    let (generation, rest) = rest.split_once(' ')?;
+    rest.starts_with("failed: ").then_some(())?;
+    Some((generation.parse().ok()?, candidate.parse().ok()?))
+}
+
 fn now_ns() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
@@ -229,15 +270,17 @@ impl Engine {
         self.health.borrow().clone()
     }
 
-    /// Appends an accepted return to the journal (when there is one) and returns its sequence
-    /// number; `UNAVAILABLE` when it cannot be written — the return must then not be applied.
-    fn journal_return(
+    /// Appends an accepted return (or, with `failed`, a failed candidate) to the journal (when
+    /// there is one) and returns its sequence number; `UNAVAILABLE` when it cannot be written —
+    /// the return must then not be applied.
+    fn journal_record(
         &self,
         session: &str,
         episode: &str,
         candidate: Option<usize>,
         generation: u64,
         episode_return: f64,
+        failed: Option<&str>,
     ) -> ServiceResult<Option<u64>> {
         if self.config.checkpoint_path.is_none() {
             return Ok(None);
@@ -263,6 +306,7 @@ impl Engine {
             candidate,
             generation,
             episode_return,
+            failed: failed.map(str::to_string),
         };
         match j.append(&record) {
             Ok(()) => {
@@ -288,6 +332,24 @@ impl Engine {
     #[must_use]
     pub fn checkpoint_path(&self) -> Option<&std::path::Path> {
         self.config.checkpoint_path.as_deref()
+    }
+
+    /// A call (a return, or an `Act` that failed the last candidate) completed a generation:
+    /// logs it, tells the observers and, when configured, checkpoints.
+    fn generation_completed(&self, u: &pb::LearnerUpdate) {
+        tracing::info!(
+            session = %u.session_id,
+            generation = u.status.as_ref().map_or(0, |s| s.generation),
+            mean_return = u.status.as_ref().map_or(f64::NAN, |s| s.mean_return),
+            failed = u.failed.len(),
+            "generation complete"
+        );
+        for o in &self.config.observers {
+            o.learner_update(u);
+        }
+        if self.config.checkpoint_on_generation && self.config.checkpoint_path.is_some() {
+            self.checkpoint_soon("after a generation update");
+        }
     }
 
     fn observe_session(&self, change: SessionChange, info: &pb::SessionInfo) {
@@ -460,7 +522,8 @@ impl GrlService for Engine {
 
     fn act(&self, req: pb::ActRequest) -> ServiceResult<pb::ActResponse> {
         let time = now_ns();
-        let result = self.session(&req.session_id).and_then(|s| self.act_locked(&mut lock(&s), &req));
+        let mut update = None;
+        let result = self.session(&req.session_id).and_then(|s| self.act_locked(&mut lock(&s), &req, &mut update));
         if !self.config.observers.is_empty() {
             let observation = ActObservation {
                 time_unix_ns: time,
@@ -477,6 +540,9 @@ impl GrlService for Engine {
             for o in &self.config.observers {
                 o.act(&observation);
             }
+        }
+        if let Some(u) = &update {
+            self.generation_completed(u);
         }
         result.map(|a| a.response)
     }
@@ -524,18 +590,7 @@ impl GrlService for Engine {
         }
         let Reported { response, update, .. } = result?;
         if let Some(u) = &update {
-            tracing::info!(
-                session = %u.session_id,
-                generation = u.status.as_ref().map_or(0, |s| s.generation),
-                mean_return = u.status.as_ref().map_or(f64::NAN, |s| s.mean_return),
-                "generation complete"
-            );
-            for o in &self.config.observers {
-                o.learner_update(u);
-            }
-            if self.config.checkpoint_on_generation && self.config.checkpoint_path.is_some() {
-                self.checkpoint_soon("after a generation update");
-            }
+            self.generation_completed(u);
         }
         Ok(response)
     }

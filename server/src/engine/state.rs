@@ -1,6 +1,7 @@
 //! The session state machine: candidates (slots) of the current generation, running episodes,
 //! and the two transitions `Act` and `ReportReturn`. Everything is validated before anything
-//! changes, so a rejected call leaves the session exactly as it was.
+//! changes, so a rejected call leaves the session exactly as it was — except an `Act` whose
+//! candidate's action cannot be formed, which fails that candidate ([`Engine::fail_candidate`]).
 
 use super::{Engine, invalid, now_ns};
 use crate::convert;
@@ -25,6 +26,19 @@ pub(super) enum Slot {
     Running { episode: String },
     /// Rolled out; its return.
     Done { episode_return: f64 },
+    /// Its action could not be formed (see [`Engine::fail_candidate`]): no return; the learner
+    /// scores it as failed ([`crate::learner::EpisodicLearner::tell_outcomes`]).
+    Failed {
+        /// Why, for people reading a checkpoint.
+        reason: String,
+    },
+}
+
+impl Slot {
+    /// Rolled out or failed: nothing more will come for it this generation.
+    pub(super) fn is_finished(&self) -> bool {
+        matches!(self, Slot::Done { .. } | Slot::Failed { .. })
+    }
 }
 
 /// What an accepted `Act` did: the response and the typed points the observers see.
@@ -117,7 +131,7 @@ impl Session {
             mean_return: s.mean_return,
             sigma: s.sigma,
             generation_size: self.slots.len() as u32,
-            pending: self.slots.iter().filter(|s| !matches!(s, Slot::Done { .. })).count() as u32,
+            pending: self.slots.iter().filter(|s| !s.is_finished()).count() as u32,
         }
     }
 
@@ -175,25 +189,45 @@ impl Session {
             return Ok(None);
         };
         self.slots[c] = Slot::Done { episode_return: ret };
-        if !self.slots.iter().all(|x| matches!(x, Slot::Done { .. })) {
+        self.complete_generation()
+    }
+
+    /// Marks `candidate` as failed (its action cannot be formed) and, when that completes the
+    /// generation, updates the learner; returns the update to record.
+    pub(super) fn apply_failure(
+        &mut self,
+        candidate: usize,
+        reason: String,
+    ) -> ServiceResult<Option<pb::LearnerUpdate>> {
+        self.slots[candidate] = Slot::Failed { reason };
+        self.complete_generation()
+    }
+
+    /// When every slot is finished: tells the learner (failed candidates as `None`), starts the
+    /// next generation and returns the update to record (failed candidates' returns are NaN).
+    fn complete_generation(&mut self) -> ServiceResult<Option<pb::LearnerUpdate>> {
+        if !self.slots.iter().all(Slot::is_finished) {
             return Ok(None);
         }
-        let returns: Vec<f64> = self
+        let outcomes: Vec<Option<f64>> = self
             .slots
             .iter()
             .map(|x| match x {
-                Slot::Done { episode_return } => *episode_return,
-                _ => unreachable!("all slots are done"),
+                Slot::Done { episode_return } => Some(*episode_return),
+                _ => None,
             })
             .collect();
-        self.learner.tell(&returns).map_err(|e| ServiceError::new(Code::Internal, format!("learner update: {e}")))?;
+        self.learner
+            .tell_outcomes(&outcomes)
+            .map_err(|e| ServiceError::new(Code::Internal, format!("learner update: {e}")))?;
         self.reset_slots();
         Ok(Some(pb::LearnerUpdate {
             session_id: self.id.clone(),
             status: Some(self.status()),
             mean: self.learner.mean().as_slice().to_vec(),
-            returns,
+            returns: outcomes.iter().map(|r| r.unwrap_or(f64::NAN)).collect(),
             time_unix_ns: now_ns(),
+            failed: (0..outcomes.len()).filter(|&i| outcomes[i].is_none()).map(|i| i as u32).collect(),
         }))
     }
 
@@ -223,7 +257,14 @@ impl Session {
 }
 
 impl Engine {
-    pub(super) fn act_locked(&self, s: &mut Session, req: &pb::ActRequest) -> ServiceResult<ActedOwned> {
+    /// `update` receives the learner update when the call failed a candidate and that completed
+    /// the generation.
+    pub(super) fn act_locked(
+        &self,
+        s: &mut Session,
+        req: &pb::ActRequest,
+        update: &mut Option<pb::LearnerUpdate>,
+    ) -> ServiceResult<ActedOwned> {
         let now = Instant::now();
         s.expire(self.config.lease, now);
         s.last_active = now;
@@ -324,9 +365,28 @@ impl Engine {
                 .as_slice()
                 .to_vec()
         };
-        let action = s.map.map(&x, &mut bases, state.as_deref()).map_err(|e| {
-            ServiceError::invalid(if s.is_external() { format!("tangent_action: {e}") } else { e.to_string() })
-        })?;
+        let action = match s.map.map(&x, &mut bases, state.as_deref()) {
+            Ok(a) => a,
+            // The candidate's own action cannot be formed (not the client's input): it fails.
+            Err(e) if candidate.is_some() && e.is_unformable() => {
+                let c = candidate.expect("checked");
+                return Err(self.fail_candidate(s, c, episode_id.as_deref(), step, &e, update));
+            }
+            // An external session's tangent action is finite but its action cannot be formed.
+            Err(e) if s.is_external() && e.is_unformable() => {
+                return Err(ServiceError::new(
+                    Code::FailedPrecondition,
+                    format!("tangent_action: at step {step} the {}: {e}", super::ACTION_NOT_FORMED),
+                ));
+            }
+            Err(e) => {
+                return Err(ServiceError::invalid(if s.is_external() {
+                    format!("tangent_action: {e}")
+                } else {
+                    e.to_string()
+                }));
+            }
+        };
         // Commit.
         let episode_id = episode_id.unwrap_or_else(|| {
             // Wrapping: the counter comes from checkpoints too; ids also carry the run's nonce.
@@ -349,6 +409,39 @@ impl Engine {
             Episode { candidate, bases, next_step: step + 1, last: Some(response.clone()), last_seen: now },
         );
         Ok(ActedOwned { response, action: Some(action), reference })
+    }
+
+    /// A server-side candidate whose action at `step` cannot be formed (`e`,
+    /// [`grl_actions::MappingError::is_unformable`]): it is journaled, its episode (if one was
+    /// open) closed, its slot marked [`Slot::Failed`] — which may complete the generation
+    /// (`update`) — and the `Act` answers `FAILED_PRECONDITION` ([`super::failed_candidate_message`]).
+    /// Nothing changes if the journal cannot be written (`UNAVAILABLE`, as for a return).
+    fn fail_candidate(
+        &self,
+        s: &mut Session,
+        candidate: usize,
+        episode: Option<&str>,
+        step: u32,
+        e: &grl_actions::MappingError,
+        update: &mut Option<pb::LearnerUpdate>,
+    ) -> ServiceError {
+        let generation = s.learner.status().generation;
+        let reason = format!("at step {step} its {}: {e}", super::ACTION_NOT_FORMED);
+        match self.journal_record(&s.id, episode.unwrap_or(""), Some(candidate), generation, 0.0, Some(&reason)) {
+            Ok(Some(seq)) => s.journal_seq = seq,
+            Ok(None) => {}
+            Err(err) => return err,
+        }
+        if let Some(id) = episode {
+            s.close_episode(id);
+        }
+        tracing::warn!(session = %s.id, generation, candidate, step, "candidate failed: {reason}");
+        let message = super::failed_candidate_message(&s.id, generation, candidate, &reason);
+        match s.apply_failure(candidate, reason) {
+            Ok(u) => *update = u,
+            Err(err) => return err,
+        }
+        ServiceError::new(Code::FailedPrecondition, message)
     }
 
     /// Returns the response, whether a generation completed, and the learner update to record.
@@ -377,7 +470,7 @@ impl Engine {
         };
         let candidate = ep.candidate;
         let generation = ep.last.as_ref().map_or(0, |r| r.generation);
-        if let Some(seq) = self.journal_return(&s.id, &req.episode_id, candidate, generation, ret)? {
+        if let Some(seq) = self.journal_record(&s.id, &req.episode_id, candidate, generation, ret, None)? {
             s.journal_seq = seq;
         }
         s.close_episode(&req.episode_id);

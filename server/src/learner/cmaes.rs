@@ -1,7 +1,8 @@
 //! (μ/μ_w, λ)-CMA-ES with pycma's default strategy parameters (Hansen 2016, "The CMA Evolution
 //! Strategy: A Tutorial", arXiv:1604.00772; pycma 4.x, `cma.CMAEvolutionStrategy`).
 //!
-//! Returns are maximised, i.e. CMA-ES minimises f = −return. One generation of λ candidates
+//! Returns are maximised, i.e. CMA-ES minimises f = −return; a failed candidate (no return, see
+//! [`super::EpisodicLearner::tell_outcomes`]) ranks last. One generation of λ candidates
 //! x_k = m + σ B D z_k, z_k ~ N(0, I), is sampled ahead; [`tell`](EpisodicLearner::tell) ranks
 //! them by return (descending, ties in candidate order) and performs, with y_k = (x_k − m)/σ and
 //! x_{i:λ} the i-th best,
@@ -26,7 +27,7 @@
 //! Safeguards that pycma does not have by default (pycma stops instead): the condition number of
 //! C is kept ≤ 10¹⁴ by adding a multiple of I, and σ is kept within [1e-300, 1e300].
 
-use super::{EpisodicLearner, LearnerError, LearnerStatus, Stats, check_returns, exact};
+use super::{EpisodicLearner, LearnerError, LearnerStatus, Stats, check_outcomes, exact};
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -374,15 +375,22 @@ impl EpisodicLearner for Cmaes {
         &self.s.candidates
     }
 
-    fn tell(&mut self, returns: &[f64]) -> Result<LearnerStatus, LearnerError> {
+    /// A failed candidate (`None`) ranks below every reported return; CMA-ES uses only the
+    /// ranking, so no made-up return is needed.
+    fn tell_outcomes(&mut self, outcomes: &[Option<f64>]) -> Result<LearnerStatus, LearnerError> {
         let p = &self.params;
-        check_returns(returns, p.lambda)?;
+        check_outcomes(outcomes, p.lambda)?;
         let n = self.s.dim;
         let nf = n as f64;
 
-        // Rank by return, descending (stable: ties keep candidate order).
+        // Rank by return, descending, failed candidates last (stable: ties keep candidate order).
         let mut order: Vec<usize> = (0..p.lambda).collect();
-        order.sort_by(|&a, &b| returns[b].total_cmp(&returns[a]));
+        order.sort_by(|&a, &b| match (outcomes[a], outcomes[b]) {
+            (Some(x), Some(y)) => y.total_cmp(&x),
+            (Some(_), None) => std::cmp::Ordering::Less,
+            (None, Some(_)) => std::cmp::Ordering::Greater,
+            (None, None) => std::cmp::Ordering::Equal,
+        });
 
         let s = &mut self.s;
         let sigma = s.sigma;
@@ -424,7 +432,7 @@ impl EpisodicLearner for Cmaes {
         s.sigma = (sigma * step.clamp(-1.0, 1.0).exp()).clamp(SIGMA_MIN, SIGMA_MAX);
         s.mean = mean;
 
-        if let Some(i) = s.stats.record(returns) {
+        if let Some(i) = s.stats.record_outcomes(outcomes) {
             s.best_theta = s.candidates[i].clone();
         }
 

@@ -52,6 +52,12 @@ impl EpisodicLearner for External {
         Ok(self.status())
     }
 
+    /// External sessions have no candidates, so nothing fails: the reported returns are told.
+    fn tell_outcomes(&mut self, outcomes: &[Option<f64>]) -> Result<LearnerStatus, LearnerError> {
+        let returns: Vec<f64> = outcomes.iter().flatten().copied().collect();
+        self.tell(&returns)
+    }
+
     fn mean(&self) -> &DVector<f64> {
         &self.mean
     }

@@ -6,6 +6,15 @@
 //! order; the learner updates its search distribution and samples the next generation. Returns are
 //! *maximised*.
 //!
+//! A candidate whose rollout *failed* — its action could not be formed in floating point (an SPD
+//! action beyond what `f64` represents, see `grl_manifold::certify_spd`) — has no return; it is
+//! told as `None` to [`EpisodicLearner::tell_outcomes`], and each learner scores it by a rule that
+//! is sound for its update: CMA-ES, which uses only the ranking, ranks it below every reported
+//! return (failed candidates among themselves in candidate order); PoWER, whose update weights
+//! rollouts by their returns R ≥ 0, gives it R = 0, i.e. no weight (it does not enter the memory
+//! of best rollouts, which is the same update). Failed candidates count as evaluations but not in
+//! the mean or best return.
+//!
 //! All learner state, including the random number generator, is serde-serialisable, and a
 //! checkpoint resumed from JSON continues with the bit-identical sequence of candidates. Because
 //! `serde_json` (without its `float_roundtrip` feature) does not parse every `f64` back to the same
@@ -84,7 +93,13 @@ pub trait EpisodicLearner {
     fn candidates(&self) -> &[DVector<f64>];
     /// Reports one return per candidate, in the order of [`candidates`](Self::candidates), updates
     /// the distribution and samples the next generation. On `Err` the learner is unchanged.
-    fn tell(&mut self, returns: &[f64]) -> Result<LearnerStatus, LearnerError>;
+    fn tell(&mut self, returns: &[f64]) -> Result<LearnerStatus, LearnerError> {
+        let outcomes: Vec<Option<f64>> = returns.iter().copied().map(Some).collect();
+        self.tell_outcomes(&outcomes)
+    }
+    /// As [`tell`](Self::tell), with `None` for a candidate whose rollout failed (see the module
+    /// docs for how each learner scores it).
+    fn tell_outcomes(&mut self, outcomes: &[Option<f64>]) -> Result<LearnerStatus, LearnerError>;
     /// Current distribution mean (the "greedy" policy).
     fn mean(&self) -> &DVector<f64>;
     /// Current status.
@@ -132,8 +147,8 @@ impl EpisodicLearner for Learner {
     fn candidates(&self) -> &[DVector<f64>] {
         self.as_dyn().candidates()
     }
-    fn tell(&mut self, returns: &[f64]) -> Result<LearnerStatus, LearnerError> {
-        self.as_dyn_mut().tell(returns)
+    fn tell_outcomes(&mut self, outcomes: &[Option<f64>]) -> Result<LearnerStatus, LearnerError> {
+        self.as_dyn_mut().tell_outcomes(outcomes)
     }
     fn mean(&self) -> &DVector<f64> {
         self.as_dyn().mean()
@@ -161,12 +176,15 @@ impl From<External> for Learner {
     }
 }
 
-/// Checks the number of returns and that they are finite.
-fn check_returns(returns: &[f64], expected: usize) -> Result<(), LearnerError> {
-    if returns.len() != expected {
-        return Err(LearnerError::ReturnCount { expected, got: returns.len() });
+/// Checks the number of outcomes and that the reported returns are finite.
+fn check_outcomes(outcomes: &[Option<f64>], expected: usize) -> Result<(), LearnerError> {
+    if outcomes.len() != expected {
+        return Err(LearnerError::ReturnCount { expected, got: outcomes.len() });
     }
-    check_finite(returns)
+    match outcomes.iter().position(|r| r.is_some_and(|r| !r.is_finite())) {
+        Some(index) => Err(LearnerError::NonFiniteReturn { index }),
+        None => Ok(()),
+    }
 }
 
 /// Checks that all returns are finite.
@@ -222,13 +240,23 @@ impl Stats {
     /// Records one generation of (finite, non-empty) returns; returns the index of the best one
     /// if it improves on the best ever.
     fn record(&mut self, returns: &[f64]) -> Option<usize> {
+        let outcomes: Vec<Option<f64>> = returns.iter().copied().map(Some).collect();
+        self.record_outcomes(&outcomes)
+    }
+
+    /// As [`Stats::record`], `None` for a failed candidate: it counts as an evaluation, not in
+    /// the mean (NaN when every candidate failed) or the best.
+    fn record_outcomes(&mut self, outcomes: &[Option<f64>]) -> Option<usize> {
         // Saturating: the counters come from checkpoints too, which may hold any value.
         self.generation = self.generation.saturating_add(1);
-        self.evaluations = self.evaluations.saturating_add(returns.len() as u64);
-        self.mean_return = returns.iter().sum::<f64>() / returns.len() as f64;
+        self.evaluations = self.evaluations.saturating_add(outcomes.len() as u64);
+        let reported: Vec<f64> = outcomes.iter().flatten().copied().collect();
+        self.mean_return = reported.iter().sum::<f64>() / reported.len() as f64;
         let mut improved = None;
-        for (i, &r) in returns.iter().enumerate() {
-            if r > self.best_return {
+        for (i, r) in outcomes.iter().enumerate() {
+            if let Some(r) = *r
+                && r > self.best_return
+            {
                 self.best_return = r;
                 improved = Some(i);
             }

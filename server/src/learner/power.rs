@@ -21,10 +21,11 @@
 //! ```
 //!
 //! where θ on the right is the mean before the update. If S = 0 (all remembered returns are
-//! zero), mean and σ are kept. Returns must be non-negative (they act as improper probabilities);
+//! zero), mean and σ are kept. A failed rollout (no return, see
+//! [`super::EpisodicLearner::tell_outcomes`]) counts as R = 0: it has no weight. Returns must be non-negative (they act as improper probabilities);
 //! numerically the weights R_j / max_j R_j are used, which is the same update without overflow.
 
-use super::{EpisodicLearner, LearnerError, LearnerStatus, Stats, check_returns, exact};
+use super::{EpisodicLearner, LearnerError, LearnerStatus, Stats, check_outcomes, exact};
 use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -218,22 +219,29 @@ impl EpisodicLearner for Power {
         &self.s.candidates
     }
 
-    fn tell(&mut self, returns: &[f64]) -> Result<LearnerStatus, LearnerError> {
-        check_returns(returns, self.s.rollouts_per_generation)?;
-        if let Some((index, &value)) = returns.iter().enumerate().find(|(_, r)| **r < 0.0) {
+    /// A failed rollout (`None`) has return 0: no weight in the update, so it is left out of the
+    /// memory (the same update).
+    fn tell_outcomes(&mut self, outcomes: &[Option<f64>]) -> Result<LearnerStatus, LearnerError> {
+        check_outcomes(outcomes, self.s.rollouts_per_generation)?;
+        if let Some((index, value)) =
+            outcomes.iter().enumerate().find_map(|(i, r)| r.filter(|r| *r < 0.0).map(|r| (i, r)))
+        {
             return Err(LearnerError::NegativeReturn { index, value });
         }
         let s = &mut self.s;
-        s.stats.record(returns);
+        s.stats.record_outcomes(outcomes);
 
         // Importance sampling: keep the n_best best rollouts ever (stable sort: on ties the
         // older rollout stays ahead).
         let candidates = std::mem::take(&mut s.candidates);
-        s.memory.extend(candidates.into_iter().zip(returns).map(|(theta, &ret)| Rollout { theta, ret }));
+        s.memory.extend(
+            candidates.into_iter().zip(outcomes).filter_map(|(theta, ret)| ret.map(|ret| Rollout { theta, ret })),
+        );
         s.memory.sort_by(|a, b| b.ret.total_cmp(&a.ret));
         s.memory.truncate(s.n_best);
 
-        let rmax = s.memory[0].ret;
+        // Empty only when every rollout so far failed.
+        let rmax = s.memory.first().map_or(0.0, |r| r.ret);
         if rmax > 0.0 {
             let n = s.dim;
             let mold = s.mean.clone();

@@ -147,11 +147,51 @@ def mandel_inv(c: np.ndarray, d: int) -> np.ndarray:
     return s
 
 
+#: Unit roundoff of float64, ``u = 2⁻⁵³``.
+_UNIT_ROUNDOFF = np.finfo(float).eps / 2
+
+
+def cholesky_margin(d: int) -> float:
+    """Twice Demmel's bound ``d·γ_{d+1}/(1 − γ_{d+1})``, ``γ_k = k·u/(1 − k·u)`` (Higham, *Accuracy
+    and Stability of Numerical Algorithms*, 2nd ed., Thm 10.7), as ``grl_manifold::cholesky_margin``."""
+    g = (d + 1) * _UNIT_ROUNDOFF / (1 - (d + 1) * _UNIT_ROUNDOFF)
+    return 2 * d * g / (1 - g)
+
+
+def certify_spd(a: np.ndarray) -> np.ndarray:
+    """``a`` (positive definite in exact arithmetic, e.g. a Gram matrix) if it is positive
+    definite as float64 numbers with the server's margin, else ``ValueError`` — the same rule as
+    ``grl_manifold::certify_spd``: finite, a normal positive diagonal, and
+    ``λ_min(D^{-1/2} A D^{-1/2}) > cholesky_margin(d)``, ``D = diag(A)``. Never clamps."""
+    a = np.asarray(a, float)
+    diag = np.diag(a)
+    if not np.all(np.isfinite(a)) or np.any(diag < np.finfo(float).tiny):
+        raise ValueError("SPD exp: result overflows (or underflows) floating point")
+    s = 1.0 / np.sqrt(diag)
+    h = a * np.outer(s, s)
+    np.fill_diagonal(h, 1.0)
+    lmin = float(np.linalg.eigvalsh(h)[0])
+    margin = cholesky_margin(a.shape[0])
+    if not lmin > margin:
+        raise ValueError(
+            "SPD exp: the result is too ill-conditioned to be a positive-definite f64 matrix "
+            f"(smallest eigenvalue of its unit-diagonal scaling {lmin:e}, needed > {margin:e})"
+        )
+    return a
+
+
 def spd_exp_coords(base: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """``exp_P(c) = P^{1/2} expm(mandel⁻¹(c)) P^{1/2}``."""
+    """``exp_P(c) = P^{1/2} expm(mandel⁻¹(c)) P^{1/2}``, computed as the server does: the Gram
+    matrix ``B Bᵀ`` with ``B = P^{1/2} U e^{Λ/2}`` (``mandel⁻¹(c) = U Λ Uᵀ``), certified positive
+    definite (:func:`certify_spd`; ``ValueError`` when it cannot be)."""
     base = np.asarray(base, float)
     r = sym_fun(base, np.sqrt)
-    return _sym(r @ sym_fun(mandel_inv(c, base.shape[0]), np.exp) @ r)
+    w, u = np.linalg.eigh(mandel_inv(c, base.shape[0]))
+    # Overflow and underflow are what certify_spd reports; numpy need not warn about them.
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        b = (r @ u) * np.exp(0.5 * w)
+        a = _sym(b @ b.T)
+    return certify_spd(a)
 
 
 def spd_log_coords(base: np.ndarray, x: np.ndarray) -> np.ndarray:
