@@ -707,7 +707,7 @@ fn candidates_whose_action_cannot_be_formed_fail_and_generations_complete() {
 #[test]
 fn failures_mid_episode_close_the_episode_and_survive_a_resume() {
     const STEPS: u32 = 6;
-    let spec = || spd_spec(STEPS, true, power(8.0), 21);
+    let spec = || spd_spec(STEPS, true, power(4.0), 21);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ckpt.json");
     let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
