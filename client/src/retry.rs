@@ -191,6 +191,11 @@ impl<C: GrlClient> GrlClient for Retrying<C> {
     async fn echo(&self, req: EchoRequest) -> ClientResult<EchoResponse> {
         self.run("Echo", Safety::Idempotent, || self.inner.echo(req.clone())).await
     }
+
+    /// Idempotent: the server recognises a retried batch by its sender and sequence number.
+    async fn record_steps(&self, req: RecordStepsRequest) -> ClientResult<RecordStepsResponse> {
+        self.run("RecordSteps", Safety::Idempotent, || self.inner.record_steps(req.clone())).await
+    }
 }
 
 #[cfg(test)]

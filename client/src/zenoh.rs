@@ -47,8 +47,8 @@ use grl_proto::prost::Message;
 use grl_proto::v1::{
     ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
     CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
-    GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, ReportReturnRequest,
-    ReportReturnResponse,
+    GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, RecordStepsRequest,
+    RecordStepsResponse, ReportReturnRequest, ReportReturnResponse,
 };
 use grl_proto::v1::{act_result, return_result};
 use std::str::FromStr;
@@ -624,6 +624,10 @@ impl GrlClient for ZenohClient {
 
     async fn echo(&self, req: EchoRequest) -> ClientResult<EchoResponse> {
         self.first(Op::Echo, "", &req).await
+    }
+
+    async fn record_steps(&self, req: RecordStepsRequest) -> ClientResult<RecordStepsResponse> {
+        self.first(Op::RecordSteps, &req.session_id, &req).await
     }
 }
 

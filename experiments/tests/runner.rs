@@ -170,7 +170,8 @@ no_references!(
     ActBatchRequest,
     ReportReturnRequest,
     CheckpointRequest,
-    EchoRequest
+    EchoRequest,
+    RecordStepsRequest
 );
 impl References for pb::ActRequest {
     fn references(&self) -> &[pb::ManifoldPoint] {

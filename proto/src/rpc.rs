@@ -41,6 +41,8 @@ macro_rules! for_each_rpc {
             checkpoint(CheckpointRequest) -> CheckpointResponse, Checkpoint, "checkpoint", global, blocking;
             /// `Echo`: returns the payload (the benchmark floor).
             echo(EchoRequest) -> EchoResponse, Echo, "echo", global, inline;
+            /// `RecordSteps`: steps a client mapped itself, recorded as if they had been Acts.
+            record_steps(RecordStepsRequest) -> RecordStepsResponse, RecordSteps, "record_steps", session, inline;
         }
     };
 }

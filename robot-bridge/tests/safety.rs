@@ -99,6 +99,10 @@ impl GrlClient for FakeServer {
     async fn echo(&self, req: EchoRequest) -> ClientResult<EchoResponse> {
         Ok(EchoResponse { payload: req.payload })
     }
+
+    async fn record_steps(&self, _req: RecordStepsRequest) -> ClientResult<RecordStepsResponse> {
+        Err(unimplemented("RecordSteps"))
+    }
 }
 
 /// A uniformly random unit quaternion (normalised Gaussian 4-vector).

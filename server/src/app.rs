@@ -243,6 +243,7 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
             flush_interval: Duration::from_millis(config.recording.flush_interval_ms),
             max_queue_bytes: config.recording.max_queue_mib.saturating_mul(1024 * 1024),
             when_full: config.recording.queue_full(),
+            write_delay: Duration::from_micros(config.recording.test_write_delay_us),
             ..RecorderConfig::default()
         })
         .map_err(|source| AppError::Record { dir: config.recording.dir.clone(), source })?;

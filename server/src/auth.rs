@@ -56,7 +56,7 @@ impl Role {
 #[must_use]
 pub fn required_role(op: Op) -> Role {
     match op {
-        Op::Act | Op::ActBatch | Op::ReportReturn | Op::GetSession | Op::Echo => Role::Worker,
+        Op::Act | Op::ActBatch | Op::ReportReturn | Op::RecordSteps | Op::GetSession | Op::Echo => Role::Worker,
         Op::CreateSession | Op::ListSessions | Op::CloseSession | Op::Checkpoint => Role::Admin,
     }
 }
@@ -404,7 +404,7 @@ token = "admin-token-0123456789"
         for op in Op::ALL {
             assert!(authorize(&admin, op).is_ok(), "{op:?}");
         }
-        for op in [Op::Act, Op::ActBatch, Op::ReportReturn, Op::GetSession, Op::Echo] {
+        for op in [Op::Act, Op::ActBatch, Op::ReportReturn, Op::RecordSteps, Op::GetSession, Op::Echo] {
             assert!(authorize(&worker, op).is_ok(), "{op:?}");
         }
         for op in [Op::CreateSession, Op::CloseSession, Op::ListSessions, Op::Checkpoint] {

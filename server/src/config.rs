@@ -39,6 +39,7 @@
 //! max_queue_mib = 64                 # recorded messages waiting for the disk, at most
 //! when_full = "block"                # or "drop": what a call does when that queue is full
 //! block_ms = 100                     # how long "block" waits before dropping (and counting)
+//! test_write_delay_us = 0            # tests only: the writer waits this long per message (a slow disk)
 //!
 //! [sessions]
 //! lease_secs = 30.0
@@ -61,6 +62,8 @@
 //! max_name_bytes = 256
 //! max_batch_items = 4096
 //! max_state_points = 64
+//! max_record_items = 4096           # steps + returns of one RecordSteps batch
+//! max_senders_per_session = 1024    # RecordSteps senders remembered per session
 //!
 //! [failover]                         # crate::failover (docs/deployment.md, "Failover")
 //! # name = "lab-a"                   # this server's name; none = no failover
@@ -218,6 +221,9 @@ pub struct RecordingConfig {
     pub when_full: WhenFull,
     /// How long `when_full = "block"` waits, in milliseconds.
     pub block_ms: u64,
+    /// Tests only: the writer thread waits this long, in microseconds, before writing each
+    /// message — a disk that does not keep up, so that tests can fill the queue (0 = off).
+    pub test_write_delay_us: u64,
 }
 
 /// `recording.when_full`: the policy of the full recording queue.
@@ -240,6 +246,7 @@ impl Default for RecordingConfig {
             max_queue_mib: 64,
             when_full: WhenFull::Block,
             block_ms: 100,
+            test_write_delay_us: 0,
         }
     }
 }

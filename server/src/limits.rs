@@ -59,6 +59,12 @@ pub struct Limits {
     /// Most points (product components) in an `Act`'s `state` or `reference` (at most 64, the
     /// wire format's own bound).
     pub max_state_points: usize,
+    /// Most items (`steps` + `returns`) in one `RecordSteps` batch.
+    pub max_record_items: usize,
+    /// Most clients recording steps (`RecordSteps` senders) one session remembers for
+    /// idempotent retries; a new sender beyond it replaces one quiet for a lease, else waits
+    /// (`RESOURCE_EXHAUSTED`).
+    pub max_senders_per_session: usize,
 }
 
 impl Default for Limits {
@@ -77,6 +83,8 @@ impl Default for Limits {
             max_name_bytes: crate::convert::MAX_NAME_BYTES,
             max_batch_items: crate::engine::MAX_BATCH_ITEMS,
             max_state_points: crate::convert::MAX_COMPONENTS,
+            max_record_items: crate::engine::MAX_BATCH_ITEMS,
+            max_senders_per_session: 1024,
         }
     }
 }
@@ -107,6 +115,8 @@ impl Limits {
             ("max_name_bytes", self.max_name_bytes),
             ("max_batch_items", self.max_batch_items),
             ("max_state_points", self.max_state_points),
+            ("max_record_items", self.max_record_items),
+            ("max_senders_per_session", self.max_senders_per_session),
         ];
         if let Some((key, _)) = positive.iter().find(|(_, v)| *v == 0) {
             return Err(format!("limits.{key} must be at least 1"));
@@ -271,6 +281,22 @@ impl Limits {
                 items,
                 self.max_batch_items,
                 "max_batch_items",
+            ));
+        }
+        Ok(())
+    }
+
+    /// A `RecordSteps` batch of `items` steps + returns.
+    ///
+    /// # Errors
+    /// `INVALID_ARGUMENT` naming the batch.
+    pub fn check_record_batch(&self, items: usize) -> Result<(), ServiceError> {
+        if items > self.max_record_items {
+            return Err(too_large(
+                "RecordSteps items (steps + returns)",
+                items,
+                self.max_record_items,
+                "max_record_items",
             ));
         }
         Ok(())

@@ -14,7 +14,14 @@
 //!   (its action could not be formed) and so completed the generation;
 //! - `ReportReturn`: [`EngineObserver::report_return`] (also for rejected calls), then
 //!   [`EngineObserver::learner_update`] when the return completed a generation;
-//! - `Checkpoint`: [`EngineObserver::flush`] before the checkpoint is written.
+//! - `Checkpoint`: [`EngineObserver::flush`] before the checkpoint is written;
+//! - `RecordSteps` (steps a client mapped itself): [`EngineObserver::client_steps`], for an
+//!   accepted batch only, once (a duplicate retry is not told again). It is the one event an
+//!   observer may refuse — when it cannot take the whole batch without loss (the recorder's
+//!   queue is full) — and the one told under the session's lock, before the batch counts as
+//!   accepted: the engine then answers `UNAVAILABLE` and the client retries. Observers are
+//!   asked in order and the first refusal stops the others, so the ones that may refuse (the
+//!   recorder) come first.
 //!
 //! `ActBatch` is its items, returns first, as if each were its own call.
 
@@ -78,6 +85,40 @@ pub struct Returned<'a> {
     pub episode_return: f64,
 }
 
+/// A `RecordSteps` batch the engine validated: steps and finished episodes that a client mapped
+/// itself, to be recorded and drawn as if they had been `Act`s and `ReportReturn`s.
+#[derive(Debug, Clone, Copy)]
+pub struct ClientSteps<'a> {
+    /// When the call arrived, nanoseconds since the Unix epoch.
+    pub time_unix_ns: u64,
+    /// The session (the request's `session_id`).
+    pub session_id: &'a str,
+    /// The request as received.
+    pub request: &'a pb::RecordStepsRequest,
+    /// The session's learner generation.
+    pub generation: u64,
+    /// Per `request.steps` item, its validated points.
+    pub steps: &'a [ClientStep],
+    /// Per `request.returns` item, the response a `ReportReturn` would have given and the
+    /// return accepted (`episode_return`, else the sum of `rewards`).
+    pub returns: &'a [(pb::ReportReturnResponse, f64)],
+}
+
+/// One validated client-mapped step.
+#[derive(Debug, Clone)]
+pub struct ClientStep {
+    /// The manifold action the client computed, one point per component (re-normalised).
+    pub action: Vec<ComponentPoint>,
+    /// The step's reference, when it has one.
+    pub reference: Option<Vec<ComponentPoint>>,
+}
+
+/// An observer cannot take a [`ClientSteps`] batch without losing part of it now (the message
+/// says why, e.g. the recording queue is full); the client should retry later.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct Refused(pub String);
+
 /// Receives every event of an engine (see the module docs). Every method has an empty default,
 /// so an observer implements only what it uses.
 pub trait EngineObserver: Send + Sync {
@@ -100,6 +141,16 @@ pub trait EngineObserver: Send + Sync {
     /// failed the last candidate).
     fn learner_update(&self, update: &pb::LearnerUpdate) {
         let _ = update;
+    }
+
+    /// An accepted `RecordSteps` batch (see the module docs): take it whole or refuse it; must
+    /// not block.
+    ///
+    /// # Errors
+    /// [`Refused`] when it cannot be taken without loss now.
+    fn client_steps(&self, steps: &ClientSteps<'_>) -> Result<(), Refused> {
+        let _ = steps;
+        Ok(())
     }
 
     /// A `Checkpoint` call is about to write: make what was observed so far durable (the

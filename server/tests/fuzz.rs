@@ -301,6 +301,9 @@ fn check_result(op: Op, result: &Result<Vec<u8>, ServiceError>) -> Result<Vec<St
         Op::Echo => {
             let _ = pb::EchoResponse::decode(bytes.as_slice()).map_err(undecodable)?;
         }
+        Op::RecordSteps => {
+            let _ = pb::RecordStepsResponse::decode(bytes.as_slice()).map_err(undecodable)?;
+        }
     }
     Ok(episodes)
 }
@@ -426,6 +429,34 @@ fn valid_bytes(f: &Fixture, op: Op, pick: usize) -> Vec<u8> {
         .encode_to_vec(),
         Op::Checkpoint => pb::CheckpointRequest {}.encode_to_vec(),
         Op::Echo => pb::EchoRequest { payload: b"fuzz".to_vec() }.encode_to_vec(),
+        // A client-mapped step of the external session's action space (S³ × SPD(3)); other
+        // sessions refuse it (not external).
+        Op::RecordSteps => pb::RecordStepsRequest {
+            session_id: id.clone(),
+            sender_id: "fuzz".into(),
+            sequence: pick as u64 + 1,
+            steps: vec![pb::StepRecord {
+                episode_id: "fuzz-1".into(),
+                step: 0,
+                tangent_action: vec![0.0; 9],
+                action: vec![
+                    quat(1.0, 0.0, 0.0, 0.0),
+                    pb::ManifoldPoint {
+                        point: Some(pb::manifold_point::Point::Spd(pb::SpdMatrix {
+                            dim: 3,
+                            entries: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                        })),
+                    },
+                ],
+                ..Default::default()
+            }],
+            returns: vec![pb::ReportReturnRequest {
+                episode_id: "fuzz-1".into(),
+                episode_return: Some(0.5),
+                ..Default::default()
+            }],
+        }
+        .encode_to_vec(),
     }
 }
 

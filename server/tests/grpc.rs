@@ -67,6 +67,9 @@ impl GrlService for Fake {
     fn echo(&self, req: EchoRequest) -> ServiceResult<EchoResponse> {
         Ok(EchoResponse { payload: req.payload })
     }
+    fn record_steps(&self, req: RecordStepsRequest) -> ServiceResult<RecordStepsResponse> {
+        Ok(RecordStepsResponse { accepted_steps: req.steps.len() as u32, ..Default::default() })
+    }
 }
 
 struct Server {

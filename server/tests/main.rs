@@ -3,6 +3,7 @@
 //! One test binary for the crate (every binary links the whole dependency tree); each module
 //! is one topic:
 //! - `app`
+//! - `client_steps`: `RecordSteps` (client-mapped steps): validation, idempotence, back-pressure
 //! - `dashboard`
 //! - `durability`: the return journal, the checkpoint writer, a full disk
 //! - `engine`
@@ -19,6 +20,7 @@
 //! - `support`: what the engine and transport tests share
 
 mod app;
+mod client_steps;
 mod dashboard;
 mod durability;
 mod engine;

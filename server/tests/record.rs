@@ -121,6 +121,7 @@ fn act(i: u32) -> Sample {
         error: failed.then(|| pb::Error { code: 9, message: format!("episode {i} is closed"), session_unknown: false }),
         time_unix_ns: T0 + u64::from(i),
         request_bytes: 0,
+        client_mapped: None,
     })
 }
 
@@ -138,6 +139,7 @@ fn ret(i: u32) -> Sample {
         error: failed.then(|| pb::Error { code: 5, message: format!("no episode {i}"), session_unknown: false }),
         time_unix_ns: T0 + u64::from(i),
         request_bytes: 0,
+        client_mapped: None,
     })
 }
 
@@ -504,6 +506,7 @@ fn throughput_of_small_act_records() {
             error: None,
             time_unix_ns: T0 + u64::from(i),
             request_bytes: 0,
+            client_mapped: None,
         })
         .collect();
     let bytes_each = msgs[n as usize / 2].encoded_len();

@@ -401,6 +401,54 @@ async fn limits_are_typed_errors<C: GrlClient + 'static>(c: Arc<C>) {
     assert!(episode(&*c, &s.session_id).await.is_finite());
 }
 
+/// `RecordSteps` over the wire: a batch of client-mapped steps is accepted, its retry is a
+/// duplicate, a bad batch is a typed error, and the returns reach the session's learner.
+async fn client_mapped_steps_are_recorded_once<C: GrlClient + 'static>(c: Arc<C>) {
+    let l0 = UnitQuat::from_axis_angle([0.0, 0.0, 1.0], 0.5).unwrap();
+    let (spec, map) = external_s3_spd("client-mapped", l0);
+    let s = create(&*c, spec).await;
+    let mut bases = map.start_episode();
+    let steps: Vec<pb::StepRecord> = (0..4u32)
+        .map(|t| {
+            let x: Vec<f64> = (0..9u32).map(|i| 0.02 * f64::from(i) - 0.05 * f64::from(t)).collect();
+            let action = map.map(&x, &mut bases, None).unwrap();
+            pb::StepRecord {
+                episode_id: "w-1".into(),
+                step: t,
+                tangent_action: x,
+                action: action.iter().map(grl_server::convert::point_to_proto).collect(),
+                ..Default::default()
+            }
+        })
+        .collect();
+    let req = pb::RecordStepsRequest {
+        session_id: s.session_id.clone(),
+        sender_id: "worker-a".into(),
+        sequence: 1,
+        steps: steps.clone(),
+        returns: vec![pb::ReportReturnRequest {
+            episode_id: "w-1".into(),
+            rewards: vec![0.5; 4],
+            ..Default::default()
+        }],
+    };
+    let r = c.record_steps(req.clone()).await.unwrap();
+    assert_eq!((r.accepted_steps, r.accepted_returns, r.duplicate), (4, 1, false));
+    let again = c.record_steps(req.clone()).await.unwrap();
+    assert!(again.duplicate);
+    assert_eq!(again.accepted_steps, 0);
+    let st = info(&*c, &s.session_id).await.status.unwrap();
+    assert_eq!((st.evaluations, st.best_return), (1, 2.0), "the return counted once");
+    let mut bad = pb::RecordStepsRequest { sequence: 2, ..req.clone() };
+    bad.steps[2].tangent_action.truncate(3);
+    expect_status(c.record_steps(bad).await, code::INVALID_ARGUMENT, "steps[2].tangent_action has 3 values");
+    expect_status(
+        c.record_steps(pb::RecordStepsRequest { session_id: "missing".into(), ..req }).await,
+        code::NOT_FOUND,
+        "session 'missing' not found",
+    );
+}
+
 macro_rules! three_transports {
     ($scenario:ident) => {
         mod $scenario {
@@ -439,6 +487,7 @@ three_transports!(expired_episode_is_reissued);
 three_transports!(bad_input_is_rejected);
 three_transports!(act_batch_reports_returns_first);
 three_transports!(limits_are_typed_errors);
+three_transports!(client_mapped_steps_are_recorded_once);
 
 /// Garbage bytes and oversize messages on both wires get typed errors, and the server goes on.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

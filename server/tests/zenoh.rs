@@ -98,6 +98,11 @@ impl GrlService for Fake {
     fn holds_session(&self, id: &str) -> Option<bool> {
         Some(self.sessions.lock().unwrap().contains(id))
     }
+
+    fn record_steps(&self, req: RecordStepsRequest) -> ServiceResult<RecordStepsResponse> {
+        self.info(&req.session_id)?;
+        Ok(RecordStepsResponse { accepted_steps: req.steps.len() as u32, ..Default::default() })
+    }
 }
 
 /// Loopback settings on a free port.

@@ -38,5 +38,5 @@ def test_descriptor_is_the_repo_proto():
     assert "reference" in pb.ActRequest.DESCRIPTOR.fields_by_name
     assert pb.ActRequest.DESCRIPTOR.fields_by_name["reference"].number == 7
     assert [m.name for m in pb.DESCRIPTOR.services_by_name["GrlService"].methods] == [
-        "CreateSession", "GetSession", "ListSessions", "CloseSession", "Act", "ActBatch", "ReportReturn", "Checkpoint", "Echo",
+        "CreateSession", "GetSession", "ListSessions", "CloseSession", "Act", "ActBatch", "ReportReturn", "Checkpoint", "Echo", "RecordSteps",
     ]

@@ -24,7 +24,7 @@ Transports (both serve the same grl.v1.GrlService with the same protobuf message
          and server reflection, so `grpcurl -plaintext 127.0.0.1:50051 list` works.
   Zenoh  queryables on the key expressions grl/v1/<op> (create_session, list_sessions,
          act_batch, checkpoint, echo) and grl/v1/sessions/<session_id>/<op> (act,
-         report_return, get_session, close_session); errors are reply_err carrying an encoded
+         report_return, get_session, close_session, record_steps); errors are reply_err carrying an encoded
          grl.v1.Error. Mode peer, client or router; across machines, point workers and
          servers at a zenoh router with --zenoh-connect.
 

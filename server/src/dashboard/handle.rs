@@ -3,7 +3,7 @@
 
 use super::logger::run;
 use super::*;
-use crate::observer::{ActObservation, EngineObserver, ReturnObservation, SessionChange};
+use crate::observer::{ActObservation, ClientSteps, EngineObserver, Refused, ReturnObservation, SessionChange};
 use grl_manifold::ComponentPoint;
 use grl_proto::v1 as pb;
 use rerun::{RecordingStream, RecordingStreamBuilder};
@@ -346,5 +346,36 @@ impl EngineObserver for Dashboard {
 
     fn learner_update(&self, update: &pb::LearnerUpdate) {
         self.send(Event::Learner(Box::new(update.clone())));
+    }
+
+    /// Drawn exactly as the `Act`s and `ReportReturn`s they stand for (thinned the same way);
+    /// never refused (the dashboard drops what it cannot draw, as for `Act`).
+    fn client_steps(&self, batch: &ClientSteps<'_>) -> Result<(), Refused> {
+        for (st, checked) in batch.request.steps.iter().zip(batch.steps) {
+            if self.wants_action(batch.session_id) {
+                self.send(Event::Act(Box::new(ActDrawing {
+                    session_id: batch.session_id.to_string(),
+                    episode_id: st.episode_id.clone(),
+                    step: st.step,
+                    generation: batch.generation,
+                    action: checked.action.clone(),
+                    reference: checked.reference.clone(),
+                    state: st
+                        .state
+                        .iter()
+                        .filter_map(|p| grl_proto::convert::point_from_proto(p, "state").ok())
+                        .collect(),
+                })));
+            }
+        }
+        for (r, (_, episode_return)) in batch.request.returns.iter().zip(batch.returns) {
+            self.send(Event::Return {
+                session_id: batch.session_id.to_string(),
+                episode_id: r.episode_id.clone(),
+                generation: batch.generation,
+                episode_return: *episode_return,
+            });
+        }
+        Ok(())
     }
 }

@@ -9,6 +9,9 @@
 //!   returns the same response, so a client may retry after a lost reply.
 //! * `ReportReturn` closes the episode; when every candidate of the generation has its return,
 //!   the learner updates and samples the next generation (external sessions update per episode).
+//! * `RecordSteps` records steps that a client mapped itself (external sessions), validated like
+//!   `Act`, idempotent per (sender, sequence), refused with `UNAVAILABLE` when an observer
+//!   cannot take the batch without loss (see `client_steps`).
 //! * An episode not heard from within the lease expires; its candidate is handed out again.
 //! * A candidate whose action cannot be formed in floating point (an SPD action too
 //!   ill-conditioned for `f64`, an overflow: `grl_actions::MappingError::is_unformable`) fails:
@@ -29,10 +32,12 @@
 //!   after [`Engine::resume`]), so a resumed run hands out the same candidates for the same seed.
 
 mod checkpoint;
+mod client_steps;
 mod journal;
 mod state;
 
 pub use checkpoint::{CheckpointWriter, write_atomically};
+pub use client_steps::MAX_CLIENT_ID_BYTES;
 
 use crate::convert::{self, Invalid};
 use crate::limits::Limits;
@@ -433,6 +438,7 @@ impl Engine {
             learner_bytes,
             journal_seq: 0,
             last_active: std::time::Instant::now(),
+            senders: HashMap::new(),
         };
         s.reset_slots();
         Ok(s)
@@ -597,6 +603,15 @@ impl GrlService for Engine {
 
     fn echo(&self, req: pb::EchoRequest) -> ServiceResult<pb::EchoResponse> {
         Ok(pb::EchoResponse { payload: req.payload })
+    }
+
+    fn record_steps(&self, req: pb::RecordStepsRequest) -> ServiceResult<pb::RecordStepsResponse> {
+        let s = self.session(&req.session_id)?;
+        let result = self.record_steps_locked(&mut lock(&s), &req);
+        if let Err(e) = &result {
+            tracing::debug!(session = %req.session_id, sender = %req.sender_id, sequence = req.sequence, error = %e, "RecordSteps refused");
+        }
+        result
     }
 
     fn checkpoint(&self, _req: pb::CheckpointRequest) -> ServiceResult<pb::CheckpointResponse> {

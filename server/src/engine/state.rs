@@ -71,6 +71,14 @@ pub(super) struct Episode {
     pub(super) last_seen: Instant,
 }
 
+/// A client that records steps with `RecordSteps` (not checkpointed).
+#[derive(Debug, Clone)]
+pub(super) struct ClientSender {
+    /// The last batch sequence number accepted from it.
+    pub(super) last_sequence: u64,
+    pub(super) last_seen: Instant,
+}
+
 /// Everything about one session; what a checkpoint stores.
 #[derive(Debug, Serialize, Deserialize)]
 pub(super) struct Session {
@@ -101,9 +109,12 @@ pub(super) struct Session {
     /// The sequence number of the last journal record applied (see `journal`).
     #[serde(default)]
     pub(super) journal_seq: u64,
-    /// When an `Act` or `ReportReturn` last reached the session (idle expiry).
+    /// When an `Act`, `ReportReturn` or `RecordSteps` last reached the session (idle expiry).
     #[serde(skip, default = "Instant::now")]
     pub(super) last_active: Instant,
+    /// The clients recording steps with `RecordSteps`, by sender id (idempotent retries).
+    #[serde(skip)]
+    pub(super) senders: HashMap<String, ClientSender>,
 }
 
 /// Running slots are saved as `Pending`: their episodes do not survive a restart.
@@ -254,6 +265,25 @@ impl Session {
             }
         }
     }
+}
+
+/// The return a report gives: `episode_return`, else the sum of `rewards`, all finite; errors
+/// name the field after `prefix` (e.g. `returns[2].`).
+pub(super) fn return_value(req: &pb::ReportReturnRequest, prefix: &str) -> ServiceResult<f64> {
+    if let Some(i) = req.rewards.iter().position(|r| !r.is_finite()) {
+        return Err(ServiceError::invalid(format!("{prefix}rewards[{i}] is not finite")));
+    }
+    let ret = match req.episode_return {
+        Some(r) => r,
+        None if !req.rewards.is_empty() => req.rewards.iter().sum(),
+        None => {
+            return Err(ServiceError::invalid(format!("{prefix}episode_return is missing and no rewards were given")));
+        }
+    };
+    if !ret.is_finite() {
+        return Err(ServiceError::invalid(format!("{prefix}episode_return is not finite: {ret}")));
+    }
+    Ok(ret)
 }
 
 impl Engine {
@@ -448,17 +478,7 @@ impl Engine {
     pub(super) fn report_locked(&self, s: &mut Session, req: &pb::ReportReturnRequest) -> ServiceResult<Reported> {
         s.expire(self.config.lease, Instant::now());
         s.last_active = Instant::now();
-        if let Some(i) = req.rewards.iter().position(|r| !r.is_finite()) {
-            return Err(ServiceError::invalid(format!("rewards[{i}] is not finite")));
-        }
-        let ret = match req.episode_return {
-            Some(r) => r,
-            None if !req.rewards.is_empty() => req.rewards.iter().sum(),
-            None => return Err(ServiceError::invalid("episode_return is missing and no rewards were given")),
-        };
-        if !ret.is_finite() {
-            return Err(ServiceError::invalid(format!("episode_return is not finite: {ret}")));
-        }
+        let ret = return_value(req, "")?;
         if matches!(s.learner, Learner::Power(_)) && ret < 0.0 {
             return Err(ServiceError::invalid(format!("episode_return {ret} is negative; PoWER needs returns >= 0")));
         }

@@ -231,6 +231,46 @@ impl Recorder {
         }
     }
 
+    /// Records every message of `messages` or none: takes the queue room of all of them at once,
+    /// without waiting (a batch always fits into an empty queue). `Err` with the queue's state
+    /// when they do not fit now or the recorder is closed; nothing is then recorded or counted
+    /// as dropped — the caller refuses the batch, and its client sends it again later.
+    ///
+    /// # Errors
+    /// A message for people: why the batch was not taken.
+    pub fn record_all_or_nothing(&self, messages: Vec<(Topic, u64, Vec<u8>)>) -> Result<(), String> {
+        if self.inner.closed.load(Ordering::Relaxed) {
+            return Err("the recorder is closed".into());
+        }
+        let shared = &self.inner.shared;
+        let cost: u64 = messages.iter().map(|(_, _, data)| queued_cost(data)).sum();
+        if !shared.try_reserve(cost) {
+            return Err(format!(
+                "the recording queue is full ({} of {} bytes waiting for the disk)",
+                shared.queued_bytes.load(Ordering::Relaxed),
+                shared.max_queue_bytes
+            ));
+        }
+        let tx = self.inner.tx.read().unwrap_or_else(PoisonError::into_inner);
+        let Some(tx) = tx.as_ref() else {
+            shared.release(cost);
+            return Err("the recorder is closed".into());
+        };
+        let mut unsent = cost;
+        for (topic, log_time_ns, data) in messages {
+            let c = queued_cost(&data);
+            if tx.send(Command::Message { topic, log_time_ns, data }).is_err() {
+                // The writer thread is gone (it panicked): what was not sent is lost.
+                shared.release(unsent);
+                let lost = unsent;
+                tracing::error!(bytes = lost, "the recorder's writer thread is gone: client-mapped steps lost");
+                return Err("the recorder's writer thread is gone".into());
+            }
+            unsent -= c;
+        }
+        Ok(())
+    }
+
     /// The recording's write state: `Some(error)` while writing fails (a full disk; messages
     /// are being dropped), `None` while it works. The server's health follows it.
     pub fn health(&self) -> tokio::sync::watch::Receiver<Option<String>> {

@@ -55,7 +55,7 @@ mod writer;
 pub use handle::Recorder;
 // The parts see each other's crate-internal items through `use super::*`.
 use handle::*;
-pub use observer::{encode_act_record, encode_return_record};
+pub use observer::{client_step_records, encode_act_record, encode_return_record};
 pub use reader::{RecordedMessage, Recording, read_messages, read_recording, read_recording_bytes};
 use writer::*;
 
@@ -88,6 +88,9 @@ pub struct RecorderConfig {
     pub max_queue_bytes: u64,
     /// What [`Recorder::record`] does when the queue is full. Default: wait up to 100 ms.
     pub when_full: QueueFull,
+    /// Tests: the writer thread waits this long before writing each message (a disk that does
+    /// not keep up). Default 0.
+    pub write_delay: Duration,
 }
 
 /// What [`Recorder::record`] does with a message that does not fit into the full queue.
@@ -108,6 +111,7 @@ impl Default for RecorderConfig {
             chunk_bytes: 1024 * 1024,
             max_queue_bytes: 64 * 1024 * 1024,
             when_full: QueueFull::Block(Duration::from_millis(100)),
+            write_delay: Duration::ZERO,
         }
     }
 }

@@ -5,7 +5,7 @@
 //! `encode` writes for the owned message (tested), without cloning the request.
 
 use super::{Recorder, Topic};
-use crate::observer::{ActObservation, EngineObserver, ReturnObservation, SessionChange};
+use crate::observer::{ActObservation, ClientSteps, EngineObserver, Refused, ReturnObservation, SessionChange};
 use grl_proto::v1 as pb;
 use prost::Message;
 use prost::encoding::{message, uint64};
@@ -107,6 +107,66 @@ pub fn encode_return_record(ret: &ReturnObservation<'_>) -> Vec<u8> {
     })
 }
 
+/// The records of a client-mapped batch, in order: one `grl.v1.ActRecord` per step (request and
+/// response built from its `StepRecord`, the action as validated), then one
+/// `grl.v1.ReturnRecord` per return; each marked with its `ClientMapped`. Public for the tests.
+#[must_use]
+pub fn client_step_records(batch: &ClientSteps<'_>) -> (Vec<pb::ActRecord>, Vec<pb::ReturnRecord>) {
+    let req = batch.request;
+    let mark = |index: usize, client_time_unix_ns: u64| {
+        Some(pb::ClientMapped {
+            sender_id: req.sender_id.clone(),
+            sequence: req.sequence,
+            index: index as u32,
+            client_time_unix_ns,
+        })
+    };
+    let acts = req
+        .steps
+        .iter()
+        .zip(batch.steps)
+        .enumerate()
+        .map(|(i, (st, checked))| pb::ActRecord {
+            request: Some(pb::ActRequest {
+                session_id: batch.session_id.to_string(),
+                episode_id: st.episode_id.clone(),
+                step: st.step,
+                state: st.state.clone(),
+                tangent_action: st.tangent_action.clone(),
+                discrete_state: None,
+                reference: st.reference.clone(),
+            }),
+            response: Some(pb::ActResponse {
+                episode_id: st.episode_id.clone(),
+                step: st.step,
+                action: checked.action.iter().map(crate::convert::point_to_proto).collect(),
+                tangent_action: st.tangent_action.clone(),
+                generation: batch.generation,
+                candidate: 0,
+            }),
+            error: None,
+            time_unix_ns: batch.time_unix_ns,
+            request_bytes: 0,
+            client_mapped: mark(i, st.time_unix_ns),
+        })
+        .collect();
+    let returns = req
+        .returns
+        .iter()
+        .zip(batch.returns)
+        .enumerate()
+        .map(|(i, (r, (response, _)))| pb::ReturnRecord {
+            request: Some(pb::ReportReturnRequest { session_id: batch.session_id.to_string(), ..r.clone() }),
+            response: Some(*response),
+            error: None,
+            time_unix_ns: batch.time_unix_ns,
+            request_bytes: 0,
+            client_mapped: mark(i, 0),
+        })
+        .collect();
+    (acts, returns)
+}
+
 impl EngineObserver for Recorder {
     fn session(&self, change: SessionChange, info: &pb::SessionInfo, time_unix_ns: u64) {
         let event = match change {
@@ -128,6 +188,18 @@ impl EngineObserver for Recorder {
 
     fn learner_update(&self, update: &pb::LearnerUpdate) {
         self.record(Topic::Learner, super::now_unix_ns(), update);
+    }
+
+    /// All of the batch's records or none (the queue's room is taken at once, without waiting).
+    fn client_steps(&self, batch: &ClientSteps<'_>) -> Result<(), Refused> {
+        let (acts, returns) = client_step_records(batch);
+        let now = super::now_unix_ns();
+        let messages = acts
+            .iter()
+            .map(|r| (Topic::Act, now, r.encode_to_vec()))
+            .chain(returns.iter().map(|r| (Topic::Returns, now, r.encode_to_vec())))
+            .collect();
+        self.record_all_or_nothing(messages).map_err(Refused)
     }
 
     fn flush(&self) {

@@ -134,6 +134,9 @@ impl WriterThread {
             }
             match rx.recv_timeout(next_tick - now) {
                 Ok(Command::Message { topic, log_time_ns, data }) => {
+                    if !self.config.write_delay.is_zero() {
+                        std::thread::sleep(self.config.write_delay);
+                    }
                     self.write(topic, log_time_ns, &data);
                     self.shared.release(queued_cost(&data));
                 }

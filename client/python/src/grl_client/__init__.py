@@ -8,6 +8,8 @@
 * :mod:`grl_client.geometry` — the server's geometry conventions in numpy.
 * :mod:`grl_client.wrapper` — Gymnasium / SB3 VecEnv wrappers putting the server's G-RL mapping
   between an SB3 algorithm and an env whose action is a manifold point (needs ``[rl]``).
+* :mod:`grl_client.recorder` — :class:`~grl_client.recorder.AsyncRecorder`: client-mapped steps
+  streamed to the server in the background (``LocalMapWrapper(record="async")``).
 * :mod:`grl_client.envs` — the quaternion and SPD Wahba problems (needs ``[rl]``).
 * :mod:`grl_client.bingham` — the Bingham distribution and SB3 policies (BPP; needs ``[rl]``).
 """

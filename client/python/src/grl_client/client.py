@@ -9,7 +9,7 @@ answer within ``timeout`` raises :class:`~grl_client.errors.TransportError`.
 Zenoh mirrors the Rust ``grl_client::zenoh::ZenohClient``: a client-mode zenoh session connected
 to the given endpoints with multicast scouting off; each call is a ``get`` on
 ``grl/v1/<op>`` (session-less ops) or ``grl/v1/sessions/<session_id>/<op>`` (``act``,
-``report_return``, ``get_session``, ``close_session``) whose payload is the encoded request. A
+``report_return``, ``get_session``, ``close_session``, ``record_steps``) whose payload is the encoded request. A
 success reply carries the encoded response; an error reply an encoded ``grl.v1.Error``. When
 several servers share a router: per-session ops keep the first reply that is not ``NOT_FOUND``;
 ``create_session`` keeps the first success and closes duplicates; ``list_sessions``,
@@ -41,7 +41,7 @@ _log = logging.getLogger(__name__)
 DEFAULT_TIMEOUT = 10.0
 
 PREFIX = "grl/v1"
-PER_SESSION_OPS = frozenset({"get_session", "close_session", "act", "report_return"})
+PER_SESSION_OPS = frozenset({"get_session", "close_session", "act", "report_return", "record_steps"})
 
 
 def zenoh_key(op: str, session_id: str = "") -> str:
@@ -174,6 +174,12 @@ class Client:
         """An empty round trip (the benchmark floor)."""
         return self._call("echo", "", pb.EchoRequest(payload=payload), pb.EchoResponse).payload
 
+    def record_steps(self, request: pb.RecordStepsRequest) -> pb.RecordStepsResponse:
+        """Steps (and finished episodes) this client mapped itself, recorded by the server as if
+        they had been ``Act`` s (external sessions; see :class:`grl_client.recorder.AsyncRecorder`).
+        Idempotent per ``(sender_id, sequence)``: a retried batch is answered ``duplicate``."""
+        return self._call("record_steps", request.session_id, request, pb.RecordStepsResponse)
+
 
 def unwrap_result(result, op: str = "act_batch"):
     """The response of one ``ActBatch`` item (an ``ActResult`` or a ``ReturnResult``), or its
@@ -203,6 +209,7 @@ class GrpcClient(Client):
         "report_return": "ReportReturn",
         "checkpoint": "Checkpoint",
         "echo": "Echo",
+        "record_steps": "RecordSteps",
     }
 
     def __init__(

@@ -27,8 +27,11 @@ policy, :mod:`grl_client.bingham`): the action space is ``Box(-1, 1, (4,))``, th
 normalised to ``q`` and sent to a ``gpp`` session as ``x = q − P``, so the server's
 ``normalise(P + x)`` returns ``q`` exactly and records it.
 
-:class:`LocalMapWrapper` is the same mapping in numpy inside the process, without a server (the
-"plain normalisation inside the env" baseline of the overhead measurement).
+:class:`LocalMapWrapper` is the same mapping inside the process (the server's Rust code, or numpy),
+without a round trip: without a server (the "plain normalisation inside the env" baseline of the
+overhead measurement), or with ``record="async"``, mapping with a server session's configuration
+and streaming every step to the server in the background (:mod:`grl_client.recorder`), which
+records it as if it had been an ``Act``.
 """
 
 from __future__ import annotations
@@ -453,16 +456,48 @@ class GrlActionWrapper(gym.Wrapper):
 #: Backends of :class:`LocalMapWrapper`.
 LOCAL_BACKENDS = ("auto", "native", "numpy")
 
+#: What :class:`LocalMapWrapper` records on the server (its ``record`` argument).
+RECORD_MODES = (None, "async")
+
+
+def _reference_values(comps: Sequence[Component], ref) -> list | None:
+    """A reference as one value per action part (see :func:`_reference_points`)."""
+    if ref is None:
+        return None
+    if len(comps) == 1:
+        return list(ref) if isinstance(ref, (list, tuple)) and len(ref) == 1 else [ref]
+    values = list(ref)
+    if len(values) != len(comps):
+        raise ValueError(f"a reference has {len(values)} parts for {len(comps)} action parts")
+    return values
+
 
 class LocalMapWrapper(gym.Wrapper):
-    """The same mapping as :class:`GrlActionWrapper` computed in this process, no server.
+    """The same mapping as :class:`GrlActionWrapper` computed in this process: no round trip.
 
     ``backend="native"``: the server's own Rust code (:mod:`grl_client.native`), bit-identical
     to the server's ``Act`` for every parameterization. ``"numpy"``: the formulas of
     :mod:`grl_client.geometry` (``gpp``: ``normalise(P + x)``; ``grl`` with a fixed base:
     ``exp_P(c)``, both on P's hemisphere; ``cholesky``: ``(U_P + X)ᵀ(U_P + X) + floor·I``;
     ``bpp``: ``a/‖a‖``; no ``mandel``), equal to the native mapping to rounding (tested).
-    ``"auto"`` (default): native when the extension is built."""
+    ``"auto"`` (default): native when the extension is built.
+
+    ``record=None`` (default): nothing reaches a server. ``record="async"`` (needs ``client``
+    and the native backend): the wrapper works on an ``external`` session of the server
+    (``session_id``, or one it creates from ``parameterization`` and ``bases`` like
+    :class:`GrlActionWrapper`), maps with the configuration the server holds for it
+    (``GetSession``: bases, parameterization, local bases — the server stays authoritative;
+    a session whose action space differs from the wrapper's is refused), and streams every step
+    (learner values, manifold action, reference) and every finished episode (rewards, return)
+    to the server with an :class:`~grl_client.recorder.AsyncRecorder` (``recorder_options``
+    are its keywords), which records them as if they had been ``Act`` s. The step never waits
+    for the network, only for room in the recorder's bounded buffer (back-pressure). Once the
+    server says the session is gone (closed, or a restart without it), the next ``step`` raises
+    :class:`~grl_client.recorder.SessionClosed`. ``close()`` flushes and keeps the
+    :class:`~grl_client.recorder.DeliveryReport` in :attr:`delivery_report`; it raises
+    :class:`~grl_client.recorder.UndeliveredError` when anything could not be delivered
+    (``close(raise_on_loss=False)`` logs it instead). Episodes are named
+    ``<sender_id>-<n>``."""
 
     def __init__(
         self,
@@ -471,32 +506,85 @@ class LocalMapWrapper(gym.Wrapper):
         bases=None,
         action_bound: float | None = None,
         backend: str = "auto",
+        *,
+        client: Client | None = None,
+        record: str | None = None,
+        session_id: str | None = None,
+        session_name: str = "",
+        seed: int = 0,
+        recorder_options: dict | None = None,
     ) -> None:
         super().__init__(env)
         if backend not in LOCAL_BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(LOCAL_BACKENDS)}, not {backend!r}")
+        if record not in RECORD_MODES:
+            raise ValueError(f"record must be one of {RECORD_MODES}, not {record!r}")
         from . import native
 
         self.components, self.bpp = make_components(env.unwrapped.action_manifolds, parameterization, bases)
         if backend == "auto":
             backend = "native" if native.AVAILABLE else "numpy"
         self.backend = backend
-        self._mapper = native.Mapper(self.components) if backend == "native" else None
+        self.recorder = None
+        self.session_id = session_id
+        self.delivery_report = None
+        if record == "async":
+            if client is None:
+                raise ValueError("record='async' needs a client")
+            if backend != "native":
+                raise ValueError("record='async' maps with the session's configuration through the native backend")
+            if session_id is None:
+                name = session_name or f"local {env.spec.id if env.spec else type(env.unwrapped).__name__} {parameterization}"
+                info = _session_for(client, self.components, name, seed, getattr(env.unwrapped, "horizon", 0) or 0)
+                session_id = info.session_id
+            self.session_id = session_id
+            held = client.get_session(session_id)
+            mine = [c.to_proto() for c in self.components]
+            if list(held.spec.action_space) != mine:
+                raise ValueError(f"session '{session_id}' has another action space than this wrapper's {parameterization} over {env.unwrapped.action_manifolds}")
+            if not held.spec.learner.HasField("external"):
+                raise ValueError(f"session '{session_id}' has a server-side learner; record='async' needs an external session")
+            self._mapper = native.Mapper(list(held.spec.action_space))
+            from .recorder import AsyncRecorder
+
+            self.recorder = AsyncRecorder(client, session_id, [c.manifold for c in self.components], **(recorder_options or {}))
+        else:
+            self._mapper = native.Mapper(self.components) if backend == "native" else None
         if backend == "numpy":
             for c in self.components:
                 if c.parameterization == "mandel":
                     raise ValueError("LocalMapWrapper's numpy backend does not implement 'mandel'")
         self.action_space = _action_space(self.components, self.bpp, action_bound)
+        self._episodes = 0
+        self._episode_id = ""
+        self._step = 0
+        self._rewards: list[float] = []
+        self._reference = None
+
+    def _update_reference(self, info: dict) -> None:
+        ref_fn = getattr(self.env.unwrapped, "reference", None)
+        self._reference = ref_fn() if callable(ref_fn) else info.get("reference")
 
     def reset(self, **kwargs):
         if self._mapper is not None:
             self._mapper.reset()
-        return self.env.reset(**kwargs)
+        obs, info = self.env.reset(**kwargs)
+        if self.recorder is not None:
+            self._episodes += 1
+            self._episode_id = f"{self.recorder.sender_id}-{self._episodes}"
+            self._step, self._rewards = 0, []
+            self._update_reference(info)
+        return obs, info
+
+    def learner_values(self, action) -> np.ndarray:
+        """The values the mapping takes for a policy action (those recorded as ``tangent_action``)."""
+        a = np.asarray(action, float).reshape(-1)
+        return _bpp_values(a, self.components[0]) if self.bpp else a
 
     def map(self, action) -> list[np.ndarray]:
         a = np.asarray(action, float).reshape(-1)
         if self._mapper is not None:
-            return self._mapper.map(_bpp_values(a, self.components[0]) if self.bpp else a)
+            return self._mapper.map(self.learner_values(a))
         out, k = [], 0
         for c in self.components:
             d = c.learner_dim
@@ -518,11 +606,41 @@ class LocalMapWrapper(gym.Wrapper):
         return out
 
     def step(self, action):
+        rec = self.recorder
+        if rec is not None:
+            rec.check()
+            if not self._episode_id:
+                raise RuntimeError("call reset() before step()")
         values = self.map(action)
+        if rec is not None:
+            rec.step(self._episode_id, self._step, self.learner_values(action), values, _reference_values(self.components, self._reference))
         obs, reward, terminated, truncated, info = self.env.step(_env_action(values))
         info = dict(info)
         info["manifold_action"] = _env_action(values)
+        if rec is not None:
+            self._rewards.append(float(reward))
+            self._step += 1
+            if terminated or truncated:
+                rec.episode_end(self._episode_id, self._rewards)
+                self._episode_id, self._rewards = "", []
+            else:
+                self._update_reference(info)
         return obs, reward, terminated, truncated, info
+
+    def flush(self, timeout: float | None = None) -> bool:
+        """Waits until every step so far is delivered or given up on (``False`` on timeout)."""
+        return True if self.recorder is None else self.recorder.flush(timeout)
+
+    def close(self, raise_on_loss: bool = True) -> None:
+        try:
+            if self.recorder is not None and self.delivery_report is None:
+                self.delivery_report = self.recorder.close(raise_on_loss=False)
+        finally:
+            super().close()
+        if raise_on_loss and self.delivery_report is not None and not self.delivery_report.complete:
+            from .recorder import UndeliveredError
+
+            raise UndeliveredError(self.delivery_report)
 
 
 try:  # the VecEnv wrapper needs stable-baselines3

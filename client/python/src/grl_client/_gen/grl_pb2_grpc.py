@@ -82,6 +82,11 @@ class GrlServiceStub:
                 request_serializer=grl_dot_v1_dot_grl__pb2.EchoRequest.SerializeToString,
                 response_deserializer=grl_dot_v1_dot_grl__pb2.EchoResponse.FromString,
                 _registered_method=True)
+        self.RecordSteps = channel.unary_unary(
+                '/grl.v1.GrlService/RecordSteps',
+                request_serializer=grl_dot_v1_dot_grl__pb2.RecordStepsRequest.SerializeToString,
+                response_deserializer=grl_dot_v1_dot_grl__pb2.RecordStepsResponse.FromString,
+                _registered_method=True)
 
 
 class GrlServiceServicer:
@@ -144,6 +149,12 @@ class GrlServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def RecordSteps(self, request, context):
+        """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_GrlServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -191,6 +202,11 @@ def add_GrlServiceServicer_to_server(servicer, server):
                     servicer.Echo,
                     request_deserializer=grl_dot_v1_dot_grl__pb2.EchoRequest.FromString,
                     response_serializer=grl_dot_v1_dot_grl__pb2.EchoResponse.SerializeToString,
+            ),
+            'RecordSteps': grpc.unary_unary_rpc_method_handler(
+                    servicer.RecordSteps,
+                    request_deserializer=grl_dot_v1_dot_grl__pb2.RecordStepsRequest.FromString,
+                    response_serializer=grl_dot_v1_dot_grl__pb2.RecordStepsResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -439,6 +455,33 @@ class GrlService:
             '/grl.v1.GrlService/Echo',
             grl_dot_v1_dot_grl__pb2.EchoRequest.SerializeToString,
             grl_dot_v1_dot_grl__pb2.EchoResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def RecordSteps(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/grl.v1.GrlService/RecordSteps',
+            grl_dot_v1_dot_grl__pb2.RecordStepsRequest.SerializeToString,
+            grl_dot_v1_dot_grl__pb2.RecordStepsResponse.FromString,
             options,
             channel_credentials,
             insecure,

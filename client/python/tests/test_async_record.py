@@ -1,0 +1,284 @@
+"""``LocalMapWrapper(record="async")``: the wrapper maps in process with the session's
+configuration and streams every step to the server (``RecordSteps``), which records them as if
+they had been ``Act`` s. After each run the server's MCAP files are read back with the ``mcap``
+reader and every step the wrapper took is checked — count and values — also when the server's
+recording is slow (its queue full: back-pressure, not loss) and across a server restart
+(reconnect; what cannot be delivered is reported)."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from grl_client import GrpcClient, ZenohClient, envs, native, pb, spec, wrapper
+from grl_client.recorder import AsyncRecorder, SessionClosed, UndeliveredError
+from grl_client.server import LocalServer, find_binary
+
+REPO = Path(__file__).resolve().parents[3]
+
+pytestmark = pytest.mark.skipif(not native.AVAILABLE, reason="the native extension is not built")
+
+
+def read_records(record_dir: Path) -> tuple[list, list]:
+    """Every ``ActRecord`` and ``ReturnRecord`` of the MCAP files in ``record_dir``, in file
+    order (files named by start time)."""
+    from mcap.reader import make_reader
+
+    acts, returns = [], []
+    files = sorted(record_dir.glob("*.mcap"))
+    assert files, f"no MCAP file in {record_dir}"
+    for path in files:
+        with open(path, "rb") as f:
+            for schema, channel, message in make_reader(f, validate_crcs=True).iter_messages(log_time_order=False):
+                if channel.topic == "/grl/act":
+                    acts.append(pb.ActRecord.FromString(message.data))
+                elif channel.topic == "/grl/returns":
+                    returns.append(pb.ReturnRecord.FromString(message.data))
+    return acts, returns
+
+
+class Tape(wrapper.LocalMapWrapper):
+    """The async wrapper, keeping what each step mapped (to compare with the recording)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.taken: list = []  # (episode_id, step, learner values, manifold values)
+        self.rewards: dict = {}  # episode_id -> rewards so far
+        self.finished: dict = {}  # episode_id -> rewards of the finished episodes
+
+    def step(self, action):
+        episode, t = self._episode_id, self._step
+        obs, reward, term, trunc, info = super().step(action)
+        values = info["manifold_action"]
+        values = [values] if isinstance(values, np.ndarray) else list(values)
+        self.taken.append((episode, t, self.learner_values(action), values))
+        self.rewards.setdefault(episode, []).append(float(reward))
+        if term or trunc:
+            self.finished[episode] = self.rewards.pop(episode)
+        return obs, reward, term, trunc, info
+
+
+def run(env: Tape, steps: int, seed: int = 0) -> None:
+    """A rollout loop with random learner actions (what a training run's collection does)."""
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        if term or trunc:
+            env.reset()
+
+
+def point_values(p) -> np.ndarray:
+    which = p.WhichOneof("point")
+    if which == "quaternion":
+        q = p.quaternion
+        return np.array([q.w, q.x, q.y, q.z])
+    if which == "spd":
+        return np.array(p.spd.entries).reshape(p.spd.dim, p.spd.dim)
+    return np.array(p.euclidean.values)
+
+
+def check_recording(record_dir: Path, env: Tape, session_id: str, allow_duplicates: bool = False) -> int:
+    """The recording holds every step ``env`` took exactly once per ``ClientMapped`` key
+    ``(sequence, index)``, with its values, and every finished episode's rewards; returns how
+    many records repeat a key (a batch recorded by two server runs; only when allowed)."""
+    acts, returns = read_records(record_dir)
+    mine = [a for a in acts if a.request.session_id == session_id]
+    assert all(a.HasField("client_mapped") for a in mine), "every step of the session is client-mapped"
+    assert all(a.client_mapped.sender_id == env.recorder.sender_id for a in mine)
+
+    def content(a):  # everything but the server's receive time
+        return (a.request.SerializeToString(deterministic=True), a.response.SerializeToString(deterministic=True), a.client_mapped.SerializeToString(deterministic=True))
+
+    by_key, duplicates = {}, 0
+    for a in mine:
+        key = (a.client_mapped.sequence, a.client_mapped.index)
+        if key in by_key:
+            assert content(by_key[key]) == content(a), f"two different records for {key}"
+            duplicates += 1
+        else:
+            by_key[key] = a
+    assert allow_duplicates or duplicates == 0, f"{duplicates} steps recorded twice"
+    recorded = [by_key[k] for k in sorted(by_key)]
+    assert len(recorded) == len(env.taken), f"{len(recorded)} recorded steps for {len(env.taken)} taken"
+    for a, (episode, t, x, values) in zip(recorded, env.taken):
+        assert (a.request.episode_id, a.request.step) == (episode, t)
+        assert (a.response.episode_id, a.response.step) == (episode, t)
+        np.testing.assert_array_equal(np.array(a.request.tangent_action), x)
+        assert len(a.response.action) == len(values)
+        for p, v in zip(a.response.action, values):
+            np.testing.assert_allclose(point_values(p), v, rtol=0, atol=1e-12)
+    got = {}
+    for r in returns:
+        if r.request.session_id == session_id:
+            assert r.HasField("client_mapped")
+            got[r.request.episode_id] = list(r.request.rewards)
+    assert got == env.finished
+    return duplicates
+
+
+def recording_server(tmp_path: Path, name: str, config: str | None = None, **kwargs) -> LocalServer:
+    extra = list(kwargs.pop("extra_args", []))
+    if config is not None:
+        path = tmp_path / f"{name}.toml"
+        path.write_text(config)
+        extra += ["--config", str(path)]
+    return LocalServer(find_binary(REPO), tmp_path / name, record_dir=tmp_path / f"{name}-rec", extra_args=extra, **kwargs)
+
+
+@pytest.mark.parametrize("transport", ["grpc", "zenoh"])
+@pytest.mark.parametrize("env_fn, param", [(envs.WahbaQuatEnv, "grl"), (envs.WahbaSpdEnv, "cholesky")])
+def test_async_mode_records_every_step(tmp_path, transport, env_fn, param):
+    with recording_server(tmp_path, "srv") as server:
+        client = GrpcClient(server.grpc_addr) if transport == "grpc" else ZenohClient([server.zenoh_endpoint])
+        env = Tape(env_fn(n_vectors=3), param, client=client, record="async", recorder_options={"batch_steps": 64})
+        run(env, 700)
+        env.close()
+        report = env.delivery_report
+        assert report.complete, report.summary()
+        assert (report.steps_taken, report.steps_delivered) == (700, 700)
+        assert report.returns_delivered == len(env.finished) == 700  # one-step episodes
+        assert report.batches >= 700 * 2 // 64
+        # The session's learner was told every return, once.
+        assert client.get_session(env.session_id).status.evaluations == 700
+        client.close()
+    check_recording(tmp_path / "srv-rec", env, env.session_id)
+
+
+def test_async_mode_trains_sb3_and_the_recording_has_every_step(tmp_path):
+    from stable_baselines3 import PPO
+
+    with recording_server(tmp_path, "srv") as server:
+        client = GrpcClient(server.grpc_addr)
+        env = Tape(envs.WahbaQuatEnv(n_vectors=3, spread=0.3), "grl", client=client, record="async")
+        model = PPO("MlpPolicy", env, seed=0, n_steps=128, batch_size=64, n_epochs=2, policy_kwargs=dict(net_arch=[32]), device="cpu")
+        model.learn(512)
+        env.close()
+        assert env.delivery_report.complete, env.delivery_report.summary()
+        assert env.delivery_report.steps_delivered == len(env.taken) >= 512
+        client.close()
+    check_recording(tmp_path / "srv-rec", env, env.session_id)
+
+
+#: A recording that cannot keep up: a 1 MiB queue and a writer that takes 0.3 ms per message.
+SLOW_RECORDING = "[recording]\nmax_queue_mib = 1\ntest_write_delay_us = 300\n"
+
+
+def test_a_slow_server_pushes_back_and_loses_nothing(tmp_path):
+    with recording_server(tmp_path, "slow", SLOW_RECORDING) as server:
+        client = GrpcClient(server.grpc_addr)
+        env = Tape(envs.WahbaSpdEnv(n_vectors=3), "grl", client=client, record="async", recorder_options={"batch_steps": 256, "max_pending": 512})
+        run(env, 4000)
+        env.close()
+        report = env.delivery_report
+        assert report.complete, report.summary()
+        assert report.steps_delivered == 4000
+        # The server refused batches while its queue was full, and the wrapper's buffer filled
+        # and blocked the step path: back-pressure all the way to the env loop, not loss.
+        assert report.refusals > 0, report
+        assert report.blocked_puts > 0 and report.blocked_seconds > 0, report
+        client.close()
+    check_recording(tmp_path / "slow-rec", env, env.session_id)
+
+
+def test_a_restarted_server_receives_what_waited(tmp_path):
+    """SIGTERM mid-run (the final checkpoint keeps the session), then a server resuming it on the
+    same port: the wrapper's buffer fills while none answers, the step path blocks, and after the
+    restart everything is delivered; the two runs' recordings together hold every step."""
+    first = recording_server(tmp_path, "srv")
+    port = first.grpc_addr.rsplit(":", 1)[1]
+    client = GrpcClient(first.grpc_addr, timeout=2.0)
+    env = Tape(envs.WahbaQuatEnv(n_vectors=3), "grl", client=client, record="async", recorder_options={"batch_steps": 32, "max_pending": 128, "backoff": (0.01, 0.2), "retry_for": 30.0})
+    run(env, 300, seed=1)
+    assert env.flush(timeout=30)
+    record_dir = tmp_path / "srv-rec"
+    assert first.stop() == 0
+    restarted = {}
+
+    def restart():
+        # Once the step path is blocked (the buffer is full and nobody answers).
+        for _ in range(6000):
+            if env.recorder.report.blocked_puts:
+                break
+            threading.Event().wait(0.01)
+        restarted["server"] = LocalServer(
+            find_binary(REPO),
+            tmp_path / "srv",
+            record_dir=record_dir,
+            grpc_listen=f"127.0.0.1:{port}",
+            extra_args=["--resume", str(tmp_path / "srv" / "checkpoint.json")],
+        )
+
+    # Steps go on while no server answers; the restart comes from another thread while the step
+    # path waits for room.
+    threading.Thread(target=restart, daemon=True).start()
+    rng = np.random.default_rng(2)
+    for _ in range(600):
+        _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        if term or trunc:
+            env.reset()
+    env.close()
+    report = env.delivery_report
+    assert report.complete, report.summary()
+    assert report.steps_delivered == 900
+    assert report.transport_failures > 0 and report.blocked_puts > 0, report
+    server = restarted["server"]
+    assert server.stop() == 0
+    client.close()
+    # A batch whose answer the first server could not send is recorded again by the second
+    # (identical records; readers deduplicate on ClientMapped).
+    check_recording(record_dir, env, env.session_id, allow_duplicates=True)
+
+
+def test_a_closed_session_reaches_the_wrapper_and_the_loss_is_reported(tmp_path):
+    with recording_server(tmp_path, "srv") as server:
+        client = GrpcClient(server.grpc_addr)
+        env = Tape(envs.WahbaQuatEnv(n_vectors=3), "gpp", client=client, record="async", recorder_options={"batch_steps": 16})
+        run(env, 100)
+        assert env.flush(timeout=30)
+        client.close_session(env.session_id)
+        with pytest.raises(SessionClosed, match="is gone"):
+            for _ in range(1_000_000):  # the next batch's answer says so; then the next step raises
+                env.step(env.action_space.sample())
+                env.reset()
+        with pytest.raises(UndeliveredError) as raised:
+            env.close()
+        report = raised.value.report
+        assert report.session_closed
+        assert report.steps_delivered == 100
+        assert report.steps_undelivered == report.steps_taken - 100 > 0
+        assert any("session is gone" in r for r in report.reasons)
+        client.close()
+    acts, _ = read_records(tmp_path / "srv-rec")
+    assert len([a for a in acts if a.request.session_id == env.session_id]) == 100, "what was delivered is recorded"
+
+
+def test_a_server_that_never_answers_is_reported_not_silently_dropped(tmp_path):
+    with recording_server(tmp_path, "srv") as server:
+        client = GrpcClient(server.grpc_addr, timeout=1.0)
+        comps, _ = wrapper.make_components(envs.WahbaQuatEnv.action_manifolds, "grl")
+        info = client.create_session(spec.external_session(comps, name="gone"))
+    # The server is gone for good.
+    rec = AsyncRecorder(client, info.session_id, envs.WahbaQuatEnv.action_manifolds, retry_for=0.5, backoff=(0.01, 0.05))
+    for t in range(5):
+        rec.step("e-1", t, np.zeros(3), [np.array([1.0, 0.0, 0.0, 0.0])])
+    rec.episode_end("e-1", [0.0] * 5)
+    with pytest.raises(UndeliveredError, match="5 steps and 1 returns undelivered") as raised:
+        rec.close()
+    assert raised.value.report.transport_failures > 0
+    assert raised.value.report.reasons
+    client.close()
+
+
+def test_async_mode_refuses_a_session_that_does_not_fit(grpc_client):
+    comps, _ = wrapper.make_components(envs.WahbaQuatEnv.action_manifolds, "gpp")
+    s = grpc_client.create_session(spec.external_session(comps, name="other"))
+    with pytest.raises(ValueError, match="another action space"):
+        wrapper.LocalMapWrapper(envs.WahbaQuatEnv(), "grl", client=grpc_client, record="async", session_id=s.session_id)
+    with pytest.raises(ValueError, match="needs a client"):
+        wrapper.LocalMapWrapper(envs.WahbaQuatEnv(), "grl", record="async")
+    with pytest.raises(ValueError, match="record must be one of"):
+        wrapper.LocalMapWrapper(envs.WahbaQuatEnv(), "grl", record="sync")
