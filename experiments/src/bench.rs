@@ -1,8 +1,9 @@
 //! `grl-client bench`: round-trip latency and throughput of `Act` beside an empty `Echo` on the
 //! same transport, measured in the same run, so the ratio shows what the G-RL work and the
-//! session bookkeeping add over the transport's own floor.
+//! session bookkeeping add over the transport's own floor; and [`act_scaling`], `Act` against
+//! `ActBatch` throughput for a number of concurrent callers (what a batch buys on a long link).
 
-use grl_client::{ClientResult, GrlClient};
+use grl_client::{ClientError, ClientResult, GrlClient};
 use grl_proto::v1 as pb;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -47,6 +48,15 @@ pub fn s3_external_spec() -> pb::SessionSpec {
     }
 }
 
+/// Creates a session of [`s3_external_spec`] and returns its id.
+async fn create_s3_session<C: GrlClient>(c: &C) -> ClientResult<String> {
+    Ok(c.create_session(pb::CreateSessionRequest { spec: Some(s3_external_spec()) })
+        .await?
+        .session
+        .map(|s| s.session_id)
+        .unwrap_or_default())
+}
+
 /// What a bench worker calls.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Call {
@@ -69,25 +79,164 @@ impl Worker {
         Worker { call, session: session.to_string(), episode: String::new(), step: 0, reference: false }
     }
 
+    /// The `Act` of this worker's next step.
+    fn act_request(&self) -> pb::ActRequest {
+        let x = 0.01 * f64::from(self.step % 7);
+        pb::ActRequest {
+            session_id: self.session.clone(),
+            episode_id: self.episode.clone(),
+            step: self.step,
+            tangent_action: vec![x, -x, 0.5 * x],
+            reference: if self.reference { vec![bench_reference(self.step)] } else { Vec::new() },
+            ..Default::default()
+        }
+    }
+
+    /// Moves on to the next step after `r` answered [`Worker::act_request`].
+    fn advance(&mut self, r: pb::ActResponse) {
+        self.episode = r.episode_id;
+        self.step += 1;
+    }
+
     async fn call<C: GrlClient>(&mut self, c: &C) -> ClientResult<()> {
         if self.call == Call::Echo {
             return c.echo(pb::EchoRequest { payload: Vec::new() }).await.map(|_| ());
         }
-        let x = 0.01 * f64::from(self.step % 7);
-        let r = c
-            .act(pb::ActRequest {
-                session_id: self.session.clone(),
-                episode_id: self.episode.clone(),
-                step: self.step,
-                tangent_action: vec![x, -x, 0.5 * x],
-                reference: if self.reference { vec![bench_reference(self.step)] } else { Vec::new() },
-                ..Default::default()
-            })
-            .await?;
-        self.episode = r.episode_id;
-        self.step += 1;
+        let r = c.act(self.act_request()).await?;
+        self.advance(r);
         Ok(())
     }
+}
+
+/// One row of [`act_scaling`]: `workers` concurrent callers, each waiting for its answer before
+/// its next call, measured over `elapsed`.
+#[derive(Debug, Clone)]
+pub struct ScalingRow {
+    /// Concurrent callers.
+    pub workers: usize,
+    /// Steps per round trip: 1 for `Act`, the batch size for `ActBatch`.
+    pub batch: usize,
+    /// Whether the calls were `ActBatch` (else `Act`).
+    pub act_batch: bool,
+    /// Round trips completed in the measured window.
+    pub round_trips: u64,
+    /// The measured window.
+    pub elapsed: Duration,
+    /// Round-trip latencies in the window.
+    pub latency: crate::load::Histogram,
+}
+
+impl ScalingRow {
+    /// Steps answered per second, over all callers.
+    #[must_use]
+    pub fn steps_per_s(&self) -> f64 {
+        (self.round_trips * self.batch as u64) as f64 / self.elapsed.as_secs_f64()
+    }
+
+    /// Steps answered per second and caller.
+    #[must_use]
+    pub fn steps_per_s_per_worker(&self) -> f64 {
+        self.steps_per_s() / self.workers as f64
+    }
+}
+
+/// Throughput with `workers` concurrent callers on one fresh S³ G-RL session
+/// ([`s3_external_spec`]), each caller in a loop of one call at a time: `Act` of its own
+/// episode's next step (`batch = None`), or one `ActBatch` with the next step of each of its
+/// `B` episodes (`batch = Some(B)`, a vectorised environment). Calls run for `warmup`, then
+/// round trips completing within the next `duration` are counted and timed.
+///
+/// A caller makes at most one round trip per RTT, so `Act` gives at most `1 / RTT` steps per
+/// second and caller and `ActBatch` `B / RTT`: on a long link the batch hides the latency that
+/// more callers would otherwise be needed for.
+///
+/// # Errors
+/// The first failed call (or failed item of a batch).
+pub async fn act_scaling<C: GrlClient + 'static>(
+    c: Arc<C>,
+    workers: usize,
+    batch: Option<usize>,
+    warmup: Duration,
+    duration: Duration,
+) -> ClientResult<ScalingRow> {
+    let session = create_s3_session(&*c).await?;
+    let from = Instant::now() + warmup;
+    let until = from + duration;
+    let mut tasks = tokio::task::JoinSet::new();
+    for _ in 0..workers.max(1) {
+        let c = c.clone();
+        let mut episodes: Vec<Worker> =
+            (0..batch.unwrap_or(1).max(1)).map(|_| Worker::new(Call::Act, &session)).collect();
+        tasks.spawn(async move {
+            let (mut hist, mut count) = (crate::load::Histogram::default(), 0u64);
+            while Instant::now() < until {
+                let t = Instant::now();
+                if batch.is_some() {
+                    let requests = episodes.iter().map(Worker::act_request).collect();
+                    let r = c.act_batch(pb::ActBatchRequest { requests, returns: Vec::new() }).await?;
+                    if r.results.len() != episodes.len() {
+                        return Err(ClientError::Decode(format!(
+                            "ActBatch answered {} results for {} requests",
+                            r.results.len(),
+                            episodes.len()
+                        )));
+                    }
+                    for (w, result) in episodes.iter_mut().zip(r.results) {
+                        match result.result {
+                            Some(pb::act_result::Result::Response(r)) => w.advance(r),
+                            Some(pb::act_result::Result::Error(e)) => {
+                                return Err(ClientError::Status { code: e.code, message: e.message });
+                            }
+                            None => return Err(ClientError::Decode("an ActBatch item without result".into())),
+                        }
+                    }
+                } else {
+                    episodes[0].call(&*c).await?;
+                }
+                let done = Instant::now();
+                if done >= from && done < until {
+                    hist.record(done - t);
+                    count += 1;
+                }
+            }
+            ClientResult::Ok((hist, count))
+        });
+    }
+    let (mut latency, mut round_trips) = (crate::load::Histogram::default(), 0);
+    while let Some(r) = tasks.join_next().await {
+        let (hist, count) = r.map_err(|e| ClientError::Transport(format!("bench task: {e}")))??;
+        latency.merge(&hist);
+        round_trips += count;
+    }
+    c.close_session(pb::CloseSessionRequest { session_id: session }).await?;
+    Ok(ScalingRow {
+        workers: workers.max(1),
+        batch: batch.unwrap_or(1).max(1),
+        act_batch: batch.is_some(),
+        round_trips,
+        elapsed: duration,
+        latency,
+    })
+}
+
+/// The header of [`format_scaling_row`]'s table.
+pub const SCALING_TABLE_HEADER: &str = "| transport | workers | call | steps/call | calls/s | steps/s | steps/s per worker | round trip p50 ms | p99 ms |\n|---|---:|---|---:|---:|---:|---:|---:|---:|";
+
+/// One line of the [`act_scaling`] table.
+#[must_use]
+pub fn format_scaling_row(transport: &str, row: &ScalingRow) -> String {
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    format!(
+        "| {transport} | {} | {} | {} | {:.0} | {:.0} | {:.1} | {:.2} | {:.2} |",
+        row.workers,
+        if row.act_batch { "ActBatch" } else { "Act" },
+        row.batch,
+        row.round_trips as f64 / row.elapsed.as_secs_f64(),
+        row.steps_per_s(),
+        row.steps_per_s_per_worker(),
+        ms(row.latency.quantile(0.5)),
+        ms(row.latency.quantile(0.99)),
+    )
 }
 
 /// The reference sent with `Act` by [`act_only`] when asked: a rotation about z that turns with
@@ -166,12 +315,7 @@ pub async fn act_only<C: GrlClient + 'static>(
     plan: BenchPlan,
     reference: bool,
 ) -> ClientResult<Measurement> {
-    let session = c
-        .create_session(pb::CreateSessionRequest { spec: Some(s3_external_spec()) })
-        .await?
-        .session
-        .map(|s| s.session_id)
-        .unwrap_or_default();
+    let session = create_s3_session(&*c).await?;
     let act = measure(&c, plan, Call::Act, &session, reference).await?;
     c.close_session(pb::CloseSessionRequest { session_id: session }).await?;
     Ok(act)

@@ -32,6 +32,7 @@
 #![deny(missing_docs)]
 
 pub mod netns;
+pub mod wan;
 
 use grl_client::grpc::GrpcClient;
 use grl_client::zenoh::ZenohClient;

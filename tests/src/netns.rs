@@ -14,7 +14,8 @@
 //!
 //! Needs root (or CAP_SYS_ADMIN + CAP_NET_ADMIN) and `ip` from iproute2; [`Lab::create`] says
 //! why when it cannot, and tests skip with that message. The kernel here has no `netem` qdisc, so
-//! delay and loss are made by a user-space relay in the test (see the tests), not by `tc`.
+//! delay and loss come from a user-space link between two groups of hosts
+//! ([`crate::wan::WanLink`]), not from `tc`.
 
 use std::net::Ipv4Addr;
 use std::process::{Command, Output};
@@ -63,7 +64,7 @@ pub struct Lab {
 }
 
 /// Runs `ip` with `args`, failing with its stderr.
-fn ip(args: &[&str]) -> Result<Output, LabError> {
+pub(crate) fn ip(args: &[&str]) -> Result<Output, LabError> {
     let output =
         Command::new("ip").args(args).output().map_err(|e| LabError::Unavailable(format!("cannot run `ip`: {e}")))?;
     if output.status.success() {
@@ -165,6 +166,16 @@ impl Lab {
     #[must_use]
     pub fn hosts(&self) -> &[Host] {
         &self.hosts
+    }
+
+    /// The switch's namespace (its bridge `br0` joins the hosts' ports).
+    pub(crate) fn switch_namespace(&self) -> &str {
+        &self.switch
+    }
+
+    /// Host `name`'s port on the switch (in [`Lab::switch_namespace`]).
+    pub(crate) fn switch_port(&self, name: &str) -> &str {
+        &self.host(name).port
     }
 
     /// `program` to run on host `name` (`ip netns exec <ns> program`); add arguments and spawn.

@@ -21,6 +21,9 @@
 //!   other hosts through a router: the primary's host dies mid-run and the standby takes over
 //!   (nothing acknowledged lost, nothing counted twice); the primary restarted stands by; a
 //!   primary cut off from the network is fenced and exits.
+//! - `wan`: hosts behind a user-space link with delay and loss (root only): the link's delay and
+//!   loss measured; training across 100 ms / 1 % loss and through a Zenoh router that restarts,
+//!   nothing acknowledged lost or counted twice; the 5 ms benchmark (ignored).
 //! - `probes`: every limit pushed once over gRPC and Zenoh (`grl-client probe`'s list): typed
 //!   codes naming the limit, and the server serves afterwards.
 
@@ -44,3 +47,5 @@ mod resume;
 mod robot;
 #[path = "e2e/training.rs"]
 mod training;
+#[path = "e2e/wan.rs"]
+mod wan;

@@ -61,6 +61,19 @@ enum Command {
         /// With --dashboard: most Acts per second whose action is drawn (0: every Act).
         #[arg(long, default_value_t = grl_server::dashboard::DEFAULT_ACTIONS_PER_SECOND)]
         dashboard_actions_per_second: f64,
+        /// Instead of Echo vs Act: Act against ActBatch throughput for each of these numbers of
+        /// concurrent workers (comma-separated, e.g. 1,8,64), each worker one call at a time on
+        /// its own episodes: Act of one step, or ActBatch with one step of each of --batch
+        /// episodes. Steps/s in total and per worker, round-trip p50/p99; the table of
+        /// docs/deployment.md ("Across a link with delay").
+        #[arg(long, value_name = "W,W,...", value_delimiter = ',', conflicts_with = "dashboard")]
+        scaling: Vec<usize>,
+        /// With --scaling: episodes per ActBatch.
+        #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u32).range(1..=4096))]
+        batch: u32,
+        /// With --scaling: seconds measured per row (after one second of warm-up).
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
     },
     /// Train one method on one simulated task (wahba-quat, wahba-spd, track-quat, track-spd) and
     /// write every rollout's return and per-step distance as CSV.
@@ -130,8 +143,23 @@ async fn main() -> Result<ExitCode> {
             dashboard,
             rounds,
             dashboard_actions_per_second,
+            scaling,
+            batch,
+            seconds,
         } => {
             let plan = BenchPlan { requests, warmup, concurrency, throughput_requests };
+            if !scaling.is_empty() {
+                anyhow::ensure!(
+                    seconds.is_finite() && seconds > 0.0 && seconds <= 3600.0,
+                    "--seconds must be in (0, 3600], not {seconds}"
+                );
+                anyhow::ensure!(
+                    scaling.iter().all(|w| (1..=4096).contains(w)),
+                    "--scaling takes worker counts in 1..=4096, not {scaling:?}"
+                );
+                scaling_bench(grpc, zenoh, &transport, &scaling, batch as usize, seconds).await?;
+                return Ok(ExitCode::SUCCESS);
+            }
             if let Some(sink) = dashboard {
                 dashboard_bench(&transport, &sink, dashboard_actions_per_second, plan, rounds).await?;
                 return Ok(ExitCode::SUCCESS);
@@ -168,6 +196,64 @@ async fn main() -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `bench --scaling`: for each transport and worker count, Act then ActBatch rows.
+async fn scaling_bench(
+    grpc: Option<String>,
+    zenoh: Option<String>,
+    transport: &str,
+    workers: &[usize],
+    batch: usize,
+    seconds: f64,
+) -> Result<()> {
+    use grl_experiments::bench::{SCALING_TABLE_HEADER, act_scaling, format_scaling_row};
+    let (want_grpc, want_zenoh) = match transport {
+        "both" => (true, true),
+        "grpc" => (true, false),
+        "zenoh" => (false, true),
+        other => anyhow::bail!("--transport must be grpc, zenoh or both, not '{other}'"),
+    };
+    let needs_embedded = (want_grpc && grpc.is_none()) || (want_zenoh && zenoh.is_none());
+    let embedded = if needs_embedded { Some(embedded::start(None).await?) } else { None };
+    let (warmup, window) = (std::time::Duration::from_secs(1), std::time::Duration::from_secs_f64(seconds));
+    println!("{SCALING_TABLE_HEADER}");
+    async fn rows<C: grl_client::GrlClient + 'static>(
+        c: Arc<C>,
+        name: &str,
+        workers: &[usize],
+        batch: usize,
+        warmup: std::time::Duration,
+        window: std::time::Duration,
+    ) -> Result<()> {
+        for &w in workers {
+            for b in [None, Some(batch)] {
+                let row = act_scaling(c.clone(), w, b, warmup, window).await?;
+                println!("{}", format_scaling_row(name, &row));
+            }
+        }
+        Ok(())
+    }
+    if want_grpc {
+        let addr =
+            grpc.clone().or_else(|| embedded.as_ref().map(|e| e.grpc_addr.clone())).context("no gRPC address")?;
+        let c = Arc::new(GrpcClient::connect(&addr).await.with_context(|| format!("connecting to {addr}"))?);
+        rows(c, "gRPC", workers, batch, warmup, window).await?;
+    }
+    if want_zenoh {
+        let ep = zenoh
+            .clone()
+            .or_else(|| embedded.as_ref().map(|e| e.zenoh_endpoint.clone()))
+            .context("no Zenoh endpoint")?;
+        let c = Arc::new(
+            ZenohClient::connect(std::slice::from_ref(&ep)).await.with_context(|| format!("connecting to {ep}"))?,
+        );
+        rows(c, "Zenoh", workers, batch, warmup, window).await?;
+    }
+    if let Some(e) = embedded {
+        e.stop().await;
+    }
+    Ok(())
 }
 
 /// `bench --dashboard`: Act throughput against an embedded server without a dashboard and one

@@ -32,10 +32,16 @@ pub(super) fn lab(hosts: &[&str]) -> Option<Lab> {
     }
 }
 
-/// `grl-server` on `host` with gRPC on `<addr>:50051` and Zenoh as `zenoh` says.
+/// `grl-server` on `host` with gRPC on `<addr>:50051`, a 2 s lease and Zenoh as `zenoh` says.
 pub(super) fn server_on(lab: &Lab, host: &str, zenoh: &[&str]) -> ServerProcess {
+    server_with_lease(lab, host, "2", zenoh)
+}
+
+/// `grl-server` on `host` with gRPC on `<addr>:50051`, an episode lease of `lease` seconds and
+/// Zenoh as `zenoh` says.
+pub(super) fn server_with_lease(lab: &Lab, host: &str, lease: &str, zenoh: &[&str]) -> ServerProcess {
     let grpc = format!("{}:50051", lab.host(host).addr);
-    let mut args = vec!["--grpc-listen", grpc.as_str(), "--insecure", "--lease", "2", "--log", "info,zenoh=warn"];
+    let mut args = vec!["--grpc-listen", grpc.as_str(), "--insecure", "--lease", lease, "--log", "info,zenoh=warn"];
     args.extend_from_slice(zenoh);
     ServerProcess::spawn_command(lab.command(host, &server_binary()), &args)
 }
