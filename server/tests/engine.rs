@@ -775,5 +775,9 @@ fn external_tangent_actions_that_cannot_be_formed_are_refused() {
     assert!(err.message.starts_with("tangent_action: ") && grl_server::engine::is_action_not_formed(&err.message));
     assert!(err.message.contains("ill-conditioned"), "{}", err.message);
     assert_eq!(info(&e, &id).open_episodes, 0);
+    // A value that is not finite is the client's bad input, not an unformable action.
+    let err = act(vec![0.0, f64::NAN, 0.0]).unwrap_err();
+    assert_eq!(err.code, Code::InvalidArgument, "{}", err.message);
+    assert!(!grl_server::engine::is_action_not_formed(&err.message), "{}", err.message);
     assert!(act(vec![0.0, 0.0, 6.0]).is_ok());
 }

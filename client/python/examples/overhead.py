@@ -3,7 +3,11 @@ mapping done by the server (gRPC and Zenoh; one env with ``Act`` per step, or a 
 with one ``ActBatch`` per vector step) and by the server's Rust code inside the process
 (``grl-native``: :mod:`grl_client.native`, one batched call per vector step) against plain GPP
 normalisation inside the process (numpy), and the Bingham policy (BPP) against plain SB3 — all
-in the same run. ``grl-local`` is the numpy G-RL formula in the process.
+in the same run. ``grl-local`` is the numpy G-RL formula in the process. ``grl-async`` maps
+in the process like ``grl-native``, with the session's configuration fetched from the server,
+and streams every step's record to the server in the background (``record="async"``, over
+gRPC): the mode in which the server records and dashboards the run without any step waiting
+for the network.
 
 Each configuration trains a fresh model for ``--warmup`` steps, then times ``--steps`` more
 (SB3's whole loop: policy, env, wrapper, replay/rollout buffer and gradient updates); the
@@ -29,11 +33,13 @@ def build(algo: str, config: str, client_for, n_envs: int, seed: int = 0):
 
     from grl_client import bingham, envs, wrapper
 
-    kind, _, transport = config.partition("-")  # gpp-local, grl-local, grl-native, grl-grpc, grl-zenoh, bpp-local
+    kind, _, transport = config.partition("-")  # gpp-local, grl-local, grl-native, grl-async, grl-grpc, grl-zenoh, bpp-local
     raw = lambda: envs.WahbaQuatEnv(n_vectors=100)  # noqa: E731
     if n_envs == 1:
         if transport in ("local", "native"):
             env = wrapper.LocalMapWrapper(raw(), kind, backend="numpy" if transport == "local" else "native")
+        elif transport == "async":
+            env = wrapper.LocalMapWrapper(raw(), kind, backend="native", client=client_for("grpc"), record="async", seed=seed)
         else:
             env = wrapper.GrlActionWrapper(raw(), client_for(transport), kind)
     else:
@@ -41,6 +47,8 @@ def build(algo: str, config: str, client_for, n_envs: int, seed: int = 0):
             env = DummyVecEnv([lambda: wrapper.LocalMapWrapper(raw(), kind, backend="numpy")] * n_envs)
         elif transport == "native":
             env = wrapper.LocalVecMapWrapper(DummyVecEnv([raw] * n_envs), kind)
+        elif transport == "async":
+            env = wrapper.LocalVecMapWrapper(DummyVecEnv([raw] * n_envs), kind, client=client_for("grpc"), record="async", seed=seed)
         else:
             env = wrapper.GrlVecEnvWrapper(DummyVecEnv([raw] * n_envs), client_for(transport), kind)
     net = dict(net_arch=[64, 64])
@@ -62,6 +70,7 @@ def main(argv=None) -> int:
     ap.add_argument("--server", help="grpc://..,zenoh://.. of a running server (default: start one)")
     ap.add_argument("--only", help="comma-separated configurations to run (gpp-local, the baseline, always runs)")
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--record-dir", type=Path, help="where the server records (default: a temporary directory, deleted)")
     args = ap.parse_args(argv)
 
     import torch
@@ -69,18 +78,26 @@ def main(argv=None) -> int:
     from grl_client import GrpcClient, ZenohClient
     from grl_client.server import LocalServer, find_binary
 
+    import tempfile
+
     torch.set_num_threads(1)
-    server = LocalServer()
+    # The server records to MCAP as in a real run (what the round trip and the async mode are
+    # paid for); into a temporary directory unless --record-dir.
+    record_tmp = None if args.record_dir else tempfile.TemporaryDirectory(prefix="grl-overhead-")
+    record_dir = args.record_dir or Path(record_tmp.name)
+    server = LocalServer(record_dir=record_dir)
     clients = {"grpc": GrpcClient(server.grpc_addr), "zenoh": ZenohClient([server.zenoh_endpoint])}
     configs = [
         (1, "gpp-local"),
         (1, "grl-local"),
         (1, "grl-native"),
+        (1, "grl-async"),
         (1, "grl-grpc"),
         (1, "grl-zenoh"),
         (1, "bpp-local"),
         (args.n_envs, "gpp-local"),
         (args.n_envs, "grl-native"),
+        (args.n_envs, "grl-async"),
         (args.n_envs, "grl-grpc"),
         (args.n_envs, "grl-zenoh"),
     ]
@@ -109,12 +126,17 @@ def main(argv=None) -> int:
         for c in clients.values():
             c.close()
         server.stop()
+        recorded = sum(f.stat().st_size for f in record_dir.glob("*.mcap"))
+        print(f"server recorded {recorded / 2**20:.1f} MiB of MCAP", flush=True)
+        if record_tmp is not None:
+            record_tmp.cleanup()
 
     binary = find_binary()
     lines = [
         f"`python examples/overhead.py {' '.join(argv if argv is not None else sys.argv[1:])}` — Wahba-quat (100 vectors), "
         f"SB3 MLP [64, 64], SAC batch 64 (one gradient step per vector step), PPO n_steps·n_envs = 256, 10 epochs; "
-        f"median of {args.rounds} interleaved rounds of {args.steps_sac} (SAC) / {args.steps_ppo} (PPO) steps; server `{binary}`.",
+        f"median of {args.rounds} interleaved rounds of {args.steps_sac} (SAC) / {args.steps_ppo} (PPO) steps; server `{binary}`, "
+        f"recording every call to MCAP.",
         "",
         "Wall: elapsed time per env step; CPU: this process's CPU time per env step (the learner's side only: "
         "the server's work and the wait for it are not in it, so it is meaningful for the in-process configurations "

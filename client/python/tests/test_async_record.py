@@ -282,3 +282,40 @@ def test_async_mode_refuses_a_session_that_does_not_fit(grpc_client):
         wrapper.LocalMapWrapper(envs.WahbaQuatEnv(), "grl", record="async")
     with pytest.raises(ValueError, match="record must be one of"):
         wrapper.LocalMapWrapper(envs.WahbaQuatEnv(), "grl", record="sync")
+
+
+def test_the_vectorised_async_mode_records_every_sub_envs_step(tmp_path):
+    """``LocalVecMapWrapper(record="async")``: one session and one recorder for all sub-envs;
+    the recording holds every sub-env's step with the values the wrapper mapped (compared by
+    episode id, since the sub-envs' steps interleave) and every finished episode's rewards."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    n, vector_steps = 4, 150
+    with recording_server(tmp_path, "srv") as server:
+        client = GrpcClient(server.grpc_addr)
+        venv = DummyVecEnv([lambda: envs.WahbaSpdEnv(n_vectors=3)] * n)
+        env = wrapper.LocalVecMapWrapper(venv, "grl", client=client, record="async", recorder_options={"batch_steps": 64})
+        rng = np.random.default_rng(3)
+        env.reset()
+        taken = {}  # episode id -> (step, learner values, manifold action)
+        for _ in range(vector_steps):
+            ids, steps = list(env._episode_ids), list(env._steps)
+            actions = rng.uniform(-1, 1, (n, *env.action_space.shape))
+            _, _, _, infos = env.step(actions)
+            for i in range(n):
+                taken[ids[i]] = (steps[i], actions[i], infos[i]["manifold_action"])
+        env.close()
+        report = env.delivery_report
+        assert report.complete, report.summary()
+        assert report.steps_delivered == n * vector_steps == len(taken)
+        assert client.get_session(env.session_id).status.evaluations == n * vector_steps  # one-step episodes
+        client.close()
+    acts, returns = read_records(tmp_path / "srv-rec")
+    mine = [a for a in acts if a.request.session_id == env.session_id]
+    assert len(mine) == len(taken) and all(a.HasField("client_mapped") for a in mine)
+    for a in mine:
+        step, x, action = taken[a.request.episode_id]
+        assert a.request.step == step
+        np.testing.assert_array_equal(np.array(a.request.tangent_action), x)
+        np.testing.assert_allclose(point_values(a.response.action[0]), action, rtol=0, atol=1e-12)
+    assert len([r for r in returns if r.request.session_id == env.session_id]) == len(taken)

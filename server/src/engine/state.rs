@@ -403,7 +403,7 @@ impl Engine {
                 return Err(self.fail_candidate(s, c, episode_id.as_deref(), step, &e, update));
             }
             // An external session's tangent action is finite but its action cannot be formed.
-            Err(e) if s.is_external() && e.is_unformable() => {
+            Err(e) if s.is_external() && e.is_unformable() && x.iter().all(|v| v.is_finite()) => {
                 return Err(ServiceError::new(
                     Code::FailedPrecondition,
                     format!("tangent_action: at step {step} the {}: {e}", super::ACTION_NOT_FORMED),

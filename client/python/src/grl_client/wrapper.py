@@ -472,7 +472,56 @@ def _reference_values(comps: Sequence[Component], ref) -> list | None:
     return values
 
 
-class LocalMapWrapper(gym.Wrapper):
+def _async_recording(client, components, parameterization, manifolds, session_id, name, seed, horizon, recorder_options, n_envs):
+    """``record="async"``: the external session (``session_id``, else a new one named ``name``),
+    a native mapper built from the configuration the server holds for it (for ``n_envs``
+    sub-envs), and the :class:`~grl_client.recorder.AsyncRecorder` that streams its steps."""
+    from . import native
+    from .recorder import AsyncRecorder
+
+    if client is None:
+        raise ValueError("record='async' needs a client")
+    if not native.AVAILABLE:
+        raise ValueError("record='async' maps with the session's configuration through the native backend, which is not built")
+    if session_id is None:
+        session_id = _session_for(client, components, name, seed, horizon).session_id
+    held = client.get_session(session_id)
+    mine = [c.to_proto() for c in components]
+    if list(held.spec.action_space) != mine:
+        raise ValueError(f"session '{session_id}' has another action space than this wrapper's {parameterization} over {manifolds}")
+    if not held.spec.learner.HasField("external"):
+        raise ValueError(f"session '{session_id}' has a server-side learner; record='async' needs an external session")
+    mapper = native.Mapper(list(held.spec.action_space), n_envs)
+    recorder = AsyncRecorder(client, session_id, [c.manifold for c in components], **(recorder_options or {}))
+    return session_id, mapper, recorder
+
+
+class _AsyncRecordingMixin:
+    """``flush`` and ``close`` of the wrappers with ``record="async"`` (``self.recorder``,
+    ``self.delivery_report``)."""
+
+    recorder: Any
+    delivery_report: Any
+
+    def flush(self, timeout: float | None = None) -> bool:
+        """Waits until every step so far is delivered or given up on (``False`` on timeout)."""
+        return True if self.recorder is None else self.recorder.flush(timeout)
+
+    def _close_recording(self, close_wrapped, raise_on_loss: bool) -> None:
+        """Flushes and keeps the delivery report, closes the wrapped env, and raises
+        :class:`~grl_client.recorder.UndeliveredError` when anything was not delivered."""
+        try:
+            if self.recorder is not None and self.delivery_report is None:
+                self.delivery_report = self.recorder.close(raise_on_loss=False)
+        finally:
+            close_wrapped()
+        if raise_on_loss and self.delivery_report is not None and not self.delivery_report.complete:
+            from .recorder import UndeliveredError
+
+            raise UndeliveredError(self.delivery_report)
+
+
+class LocalMapWrapper(_AsyncRecordingMixin, gym.Wrapper):
     """The same mapping as :class:`GrlActionWrapper` computed in this process: no round trip.
 
     ``backend="native"``: the server's own Rust code (:mod:`grl_client.native`), bit-identical
@@ -529,25 +578,13 @@ class LocalMapWrapper(gym.Wrapper):
         self.session_id = session_id
         self.delivery_report = None
         if record == "async":
-            if client is None:
-                raise ValueError("record='async' needs a client")
             if backend != "native":
                 raise ValueError("record='async' maps with the session's configuration through the native backend")
-            if session_id is None:
-                name = session_name or f"local {env.spec.id if env.spec else type(env.unwrapped).__name__} {parameterization}"
-                info = _session_for(client, self.components, name, seed, getattr(env.unwrapped, "horizon", 0) or 0)
-                session_id = info.session_id
-            self.session_id = session_id
-            held = client.get_session(session_id)
-            mine = [c.to_proto() for c in self.components]
-            if list(held.spec.action_space) != mine:
-                raise ValueError(f"session '{session_id}' has another action space than this wrapper's {parameterization} over {env.unwrapped.action_manifolds}")
-            if not held.spec.learner.HasField("external"):
-                raise ValueError(f"session '{session_id}' has a server-side learner; record='async' needs an external session")
-            self._mapper = native.Mapper(list(held.spec.action_space))
-            from .recorder import AsyncRecorder
-
-            self.recorder = AsyncRecorder(client, session_id, [c.manifold for c in self.components], **(recorder_options or {}))
+            name = session_name or f"local {env.spec.id if env.spec else type(env.unwrapped).__name__} {parameterization}"
+            self.session_id, self._mapper, self.recorder = _async_recording(
+                client, self.components, parameterization, env.unwrapped.action_manifolds, session_id, name, seed,
+                getattr(env.unwrapped, "horizon", 0) or 0, recorder_options, 1,
+            )
         else:
             self._mapper = native.Mapper(self.components) if backend == "native" else None
         if backend == "numpy":
@@ -627,20 +664,8 @@ class LocalMapWrapper(gym.Wrapper):
                 self._update_reference(info)
         return obs, reward, terminated, truncated, info
 
-    def flush(self, timeout: float | None = None) -> bool:
-        """Waits until every step so far is delivered or given up on (``False`` on timeout)."""
-        return True if self.recorder is None else self.recorder.flush(timeout)
-
     def close(self, raise_on_loss: bool = True) -> None:
-        try:
-            if self.recorder is not None and self.delivery_report is None:
-                self.delivery_report = self.recorder.close(raise_on_loss=False)
-        finally:
-            super().close()
-        if raise_on_loss and self.delivery_report is not None and not self.delivery_report.complete:
-            from .recorder import UndeliveredError
-
-            raise UndeliveredError(self.delivery_report)
+        self._close_recording(super().close, raise_on_loss)
 
 
 try:  # the VecEnv wrapper needs stable-baselines3
@@ -743,37 +768,96 @@ class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
             self.venv.close()
 
 
-class LocalVecMapWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
+class LocalVecMapWrapper(_AsyncRecordingMixin, VecEnvWrapper):  # type: ignore[misc,valid-type]
     """An SB3 ``VecEnv`` behind the server's mapping computed in this process by the server's
     Rust code (:mod:`grl_client.native`): one batched call maps every sub-env's action
-    (bit-identical to the server's ``ActBatch``), no round trip and nothing recorded. Local
-    bases (``previous_action``) restart when a sub-env's episode ends. Same ``parameterization``,
-    ``bases`` and ``action_bound`` as :class:`GrlVecEnvWrapper`."""
+    (bit-identical to the server's ``ActBatch``), no round trip. Local bases
+    (``previous_action``) restart when a sub-env's episode ends. Same ``parameterization``,
+    ``bases`` and ``action_bound`` as :class:`GrlVecEnvWrapper`.
 
-    def __init__(self, venv: "VecEnv", parameterization: str | Sequence[str] = "grl", bases=None, action_bound: float | None = None) -> None:
+    ``record=None`` (default): nothing reaches a server. ``record="async"`` (with ``client``):
+    as :class:`LocalMapWrapper`'s — one external session for all sub-envs (``session_id``, or a
+    new one), mapped with the configuration the server holds for it, every sub-env's steps and
+    finished episodes streamed by one :class:`~grl_client.recorder.AsyncRecorder`
+    (``recorder_options``); references from the sub-envs' ``info["reference"]`` (reset infos
+    after an auto-reset). ``close()`` flushes and keeps :attr:`delivery_report`."""
+
+    def __init__(
+        self,
+        venv: "VecEnv",
+        parameterization: str | Sequence[str] = "grl",
+        bases=None,
+        action_bound: float | None = None,
+        *,
+        client: Client | None = None,
+        record: str | None = None,
+        session_id: str | None = None,
+        session_name: str = "",
+        seed: int = 0,
+        recorder_options: dict | None = None,
+    ) -> None:
         from . import native
 
+        if record not in RECORD_MODES:
+            raise ValueError(f"record must be one of {RECORD_MODES}, not {record!r}")
         manifolds = venv.get_attr("action_manifolds", [0])[0]
         comps, bpp = make_components(manifolds, parameterization, bases)
         super().__init__(venv, action_space=_action_space(comps, bpp, action_bound))
         self.components, self.bpp = comps, bpp
-        self.mapper = native.Mapper(comps, venv.num_envs)
+        self.recorder = None
+        self.session_id = session_id
+        self.delivery_report = None
+        n = venv.num_envs
+        if record == "async":
+            name = session_name or f"local vec x{n} {parameterization}"
+            self.session_id, self.mapper, self.recorder = _async_recording(
+                client, comps, parameterization, manifolds, session_id, name, seed, 0, recorder_options, n
+            )
+        else:
+            self.mapper = native.Mapper(comps, n)
         self._last_manifold_actions: list = []
+        self._episodes = 0
+        self._episode_ids = [""] * n
+        self._steps = [0] * n
+        self._rewards: list[list[float]] = [[] for _ in range(n)]
+        self._refs: list[Any] = [None] * n
+
+    def _new_episode(self, i: int) -> None:
+        self._episodes += 1
+        self._episode_ids[i] = f"{self.recorder.sender_id}-{self._episodes}"
+        self._steps[i], self._rewards[i] = 0, []
+        infos = getattr(self.venv, "reset_infos", None)
+        self._refs[i] = infos[i].get("reference") if infos and i < len(infos) and infos[i] else None
 
     def reset(self):
         self.mapper.reset()
-        return self.venv.reset()
+        obs = self.venv.reset()
+        if self.recorder is not None:
+            for i in range(self.num_envs):
+                self._new_episode(i)
+        return obs
 
     def map(self, actions) -> list[np.ndarray]:
         """Per component, the ``(num_envs, *shape)`` manifold actions of the learner's actions."""
+        return self.mapper.map_batch(self._values(actions))
+
+    def _values(self, actions) -> np.ndarray:
         acts = np.asarray(actions, np.float64).reshape(self.num_envs, -1)
         if self.bpp:  # row by row, exactly as GrlVecEnvWrapper sends them
             acts = np.stack([_bpp_values(a, self.components[0]) for a in acts])
-        return self.mapper.map_batch(acts)
+        return acts
 
     def step_async(self, actions: np.ndarray) -> None:
-        parts = self.map(actions)
+        rec = self.recorder
+        values = self._values(actions)
+        parts = self.mapper.map_batch(values)
         self._last_manifold_actions = [_env_action([p[i] for p in parts]) for i in range(self.num_envs)]
+        if rec is not None:
+            rec.check()
+            for i in range(self.num_envs):
+                if not self._episode_ids[i]:
+                    raise RuntimeError("call reset() before step()")
+                rec.step(self._episode_ids[i], self._steps[i], values[i], [p[i] for p in parts], _reference_values(self.components, self._refs[i]))
         if len(parts) == 1:
             self.venv.step_async(parts[0])
         else:
@@ -781,8 +865,20 @@ class LocalVecMapWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
 
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
+        rec = self.recorder
         for i in range(self.num_envs):
             infos[i]["manifold_action"] = self._last_manifold_actions[i]
+            if rec is not None:
+                self._rewards[i].append(float(rewards[i]))
+                self._steps[i] += 1
             if dones[i]:
                 self.mapper.reset(i)
+                if rec is not None:
+                    rec.episode_end(self._episode_ids[i], self._rewards[i])
+                    self._new_episode(i)
+            elif rec is not None:
+                self._refs[i] = infos[i].get("reference")
         return obs, rewards, dones, infos
+
+    def close(self, raise_on_loss: bool = True) -> None:
+        self._close_recording(self.venv.close, raise_on_loss)
