@@ -163,8 +163,10 @@ def test_async_mode_trains_sb3_and_the_recording_has_every_step(tmp_path):
     check_recording(tmp_path / "srv-rec", env, env.session_id)
 
 
-#: A recording that cannot keep up: a 1 MiB queue and a writer that takes 0.3 ms per message.
-SLOW_RECORDING = "[recording]\nmax_queue_mib = 1\ntest_write_delay_us = 300\n"
+#: A recording that cannot keep up: a 1 MiB queue (a few thousand records) and a writer that takes
+#: 1 ms per message, far slower than the step loop makes them even on a loaded machine (at
+#: 0.3 ms a loaded CI machine once stepped too slowly to fill the queue).
+SLOW_RECORDING = "[recording]\nmax_queue_mib = 1\ntest_write_delay_us = 1000\n"
 
 
 def test_a_slow_server_pushes_back_and_loses_nothing(tmp_path):
