@@ -745,8 +745,9 @@ impl<C: GrlClient> Bridge<C> {
                     return Err(EpisodeError::Interrupted);
                 }
                 Err(e) => {
-                    tracing::warn!(%e, "episode abandoned (nothing reported)");
+                    // Motion stops first; then the log line.
                     self.stop_motion().await;
+                    tracing::warn!(%e, "episode abandoned (nothing reported)");
                     match e.lost() {
                         Some(lost) if self.recover(lost).await => {}
                         _ => return Err(e),

@@ -95,8 +95,8 @@ fn the_bridge_stops_abandons_and_recovers_when_camera_server_or_robot_is_lost() 
     std::fs::copy(server.default_checkpoint(), &checkpoint).expect("the server's checkpoint");
     drop(server);
     bridge.wait_count(ABANDONED, 2, WAIT);
-    let stops = emu.count("script StopAndClearBuffer() received");
-    assert!(stops >= 2, "the motion was stopped after the server was lost\n{}", emu.output());
+    // The emulator's log line may come a moment after the bridge's (two processes).
+    emu.wait_count("script StopAndClearBuffer() received", 2, WAIT);
     let resume = checkpoint.display().to_string();
     let server = ServerProcess::spawn(&[
         "--grpc-listen",
