@@ -199,11 +199,13 @@ def test_a_restarted_server_receives_what_waited(tmp_path):
     record_dir = tmp_path / "srv-rec"
     assert first.stop() == 0
     restarted = {}
+    # (The first run may have blocked a moment too: only a block after the stop counts.)
+    blocked_before = env.recorder.report.blocked_puts
 
     def restart():
         # Once the step path is blocked (the buffer is full and nobody answers).
         for _ in range(6000):
-            if env.recorder.report.blocked_puts:
+            if env.recorder.report.blocked_puts > blocked_before:
                 break
             threading.Event().wait(0.01)
         restarted["server"] = LocalServer(
@@ -226,7 +228,7 @@ def test_a_restarted_server_receives_what_waited(tmp_path):
     report = env.delivery_report
     assert report.complete, report.summary()
     assert report.steps_delivered == 900
-    assert report.transport_failures > 0 and report.blocked_puts > 0, report
+    assert report.transport_failures > 0 and report.blocked_puts > blocked_before, report
     server = restarted["server"]
     assert server.stop() == 0
     client.close()
