@@ -323,3 +323,23 @@ def test_the_vectorised_async_mode_records_every_sub_envs_step(tmp_path):
         np.testing.assert_array_equal(np.array(a.request.tangent_action), x)
         np.testing.assert_allclose(point_values(a.response.action[0]), action, rtol=0, atol=1e-12)
     assert len([r for r in returns if r.request.session_id == env.session_id]) == len(taken)
+
+
+def test_the_recording_cost_example_runs_and_delivers_every_step(tmp_path):
+    """examples/recording_cost.py (the measurement of docs/results.md) end to end at a tiny size:
+    each configuration's wrapper closes without an undelivered step (close raises otherwise),
+    and the table has its six rows, the async ones costing more CPU than nothing."""
+    import importlib.util
+
+    path = REPO / "client" / "python" / "examples" / "recording_cost.py"
+    module_spec = importlib.util.spec_from_file_location("recording_cost", path)
+    example = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(example)
+    sb3 = tmp_path / "sb3.md"
+    sb3.write_text("| SAC | 1 | gpp-local | 10.0 |\n| SAC | 4 | gpp-local | 2.0 |\n| PPO | 1 | gpp-local | 1.0 |\n| PPO | 4 | gpp-local | 0.5 |\n")
+    out = tmp_path / "cost.md"
+    assert example.main(["--steps", "64", "--rounds", "1", "--n-envs", "4", "--sb3", str(sb3), "--out", str(out)]) == 0
+    rows = [line.split(" | ") for line in out.read_text().splitlines() if line.startswith("| 1 |") or line.startswith("| 4 |")]
+    assert [(r[0].strip("| "), r[1]) for r in rows] == [(n, c) for n in ("1", "4") for c in ("gpp-local", "grl-native", "grl-async")]
+    assert all(float(r[2]) > 0 for r in rows)
+    assert "of a SAC step (10.000 / 2.000 ms)" in out.read_text()

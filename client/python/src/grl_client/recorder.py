@@ -49,9 +49,8 @@ from typing import Sequence
 
 import numpy as np
 
-from . import errors
+from . import errors, wire
 from ._gen import grl_pb2 as pb
-from .spec import to_point
 
 _log = logging.getLogger(__name__)
 
@@ -142,7 +141,7 @@ class AsyncRecorder:
         session_id: str,
         manifolds: Sequence,
         *,
-        batch_steps: int = 256,
+        batch_steps: int = 1024,
         max_delay: float = 0.05,
         max_pending: int = 8192,
         retry_for: float = 60.0,
@@ -192,20 +191,24 @@ class AsyncRecorder:
                 self._give_up_locked([item], "")
                 return
             self._items.append((time.monotonic(), item))
-            self._cond.notify_all()
+            # Wake the sender only when it has something new to do: a first item starts its
+            # max_delay clock, a full batch is due now. (Waking it for every item made it take
+            # the GIL from the step path twice per step for nothing.)
+            if len(self._items) == 1 or len(self._items) == self.batch_steps:
+                self._cond.notify_all()
 
     def step(self, episode_id: str, step: int, tangent_action, action: Sequence, reference: Sequence | None = None) -> None:
         """Queues one step: the learner values ``tangent_action``, the manifold ``action`` (one
         numpy value per component) and optionally the ``reference`` (one value per component).
-        Blocks while the buffer is full (back-pressure); never waits for the network otherwise."""
-        values = np.array(tangent_action, dtype=np.float64).reshape(-1)
-        parts = [np.array(a, dtype=np.float64) for a in action]
-        ref = None if reference is None else [np.array(r, dtype=np.float64) for r in reference]
-        self._put(("step", (episode_id, int(step), values, parts, ref, time.time_ns())))
+        The step is encoded at once (``grl_client.wire``; a value of the wrong shape is a
+        ``ValueError`` here). Blocks while the buffer is full (back-pressure); never waits for
+        the network otherwise."""
+        record = wire.step_record(self.manifolds, episode_id, int(step), tangent_action, action, reference, time.time_ns())
+        self._put(("step", record))
 
     def episode_end(self, episode_id: str, rewards: Sequence[float], episode_return: float | None = None) -> None:
         """Queues an episode's end: its per-step rewards (and its return; their sum when None)."""
-        self._put(("return", (episode_id, [float(r) for r in rewards], episode_return)))
+        self._put(("return", wire.report_return(episode_id, rewards, episode_return)))
 
     def check(self) -> None:
         """Raises :class:`SessionClosed` once the server has said the session is gone."""
@@ -279,21 +282,10 @@ class AsyncRecorder:
 
     def _request(self, items) -> pb.RecordStepsRequest:
         self._sequence += 1
-        req = pb.RecordStepsRequest(session_id=self.session_id, sender_id=self.sender_id, sequence=self._sequence)
-        for kind, payload in items:
-            if kind == "step":
-                episode_id, step, values, parts, ref, t = payload
-                st = req.steps.add(episode_id=episode_id, step=step, time_unix_ns=t)
-                st.tangent_action.extend(values.tolist())
-                st.action.extend(to_point(m, v) for m, v in zip(self.manifolds, parts))
-                if ref is not None:
-                    st.reference.extend(to_point(m, v) for m, v in zip(self.manifolds, ref))
-            else:
-                episode_id, rewards, ret = payload
-                r = req.returns.add(episode_id=episode_id, rewards=rewards)
-                if ret is not None:
-                    r.episode_return = float(ret)
-        return req
+        steps = [payload for kind, payload in items if kind == "step"]
+        returns = [payload for kind, payload in items if kind != "step"]
+        encoded = wire.record_steps_request(self.session_id, self.sender_id, self._sequence, steps, returns)
+        return pb.RecordStepsRequest.FromString(encoded)
 
     def _send(self, req: pb.RecordStepsRequest) -> tuple[bool, str]:
         """Sends one batch with retries; ``(delivered, reason)``."""
