@@ -8,6 +8,9 @@
 * :mod:`grl_client.geometry` — the server's geometry conventions in numpy.
 * :mod:`grl_client.wrapper` — Gymnasium / SB3 VecEnv wrappers putting the server's G-RL mapping
   between an SB3 algorithm and an env whose action is a manifold point (needs ``[rl]``).
+* :mod:`grl_client.retry` — :class:`~grl_client.retry.Retrying`: any client with its retriable
+  calls retried (jittered exponential backoff, bounded), to ride out restarts and failovers.
+* :mod:`grl_client.wire` — hand-written protobuf encoding of the recorder's messages.
 * :mod:`grl_client.recorder` — :class:`~grl_client.recorder.AsyncRecorder`: client-mapped steps
   streamed to the server in the background (``LocalMapWrapper(record="async")``).
 * :mod:`grl_client.envs` — the quaternion and SPD Wahba problems (needs ``[rl]``).
@@ -31,12 +34,15 @@ from .errors import (
     Unauthenticated,
     Unavailable,
 )
+from .retry import Retrying, RetryPolicy
 from .spec import Component, Euclidean, Sphere3, Spd
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Client",
+    "Retrying",
+    "RetryPolicy",
     "Component",
     "DecodeError",
     "Euclidean",

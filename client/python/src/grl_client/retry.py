@@ -1,0 +1,125 @@
+"""Retrying calls that may be retried, with jittered exponential backoff: :class:`Retrying`
+wraps any :class:`~grl_client.client.Client` and is one itself, so a worker (a Gymnasium
+wrapper, an SB3 run) rides out a server restart, a lost link or a failover to a standby server
+without being restarted. The same rules as the Rust client's ``grl_client::retry``:
+
+============================================  ============================  ==========================================
+call                                          retried after                 why it is safe
+============================================  ============================  ==========================================
+``act``, ``act_batch`` (steps only)           transport error, UNAVAILABLE  a step repeats the episode's last step: the
+                                                                            server answers the same response again; a
+                                                                            lost start's candidate is handed out again
+                                                                            by the episode lease
+``report_return``                             transport error, UNAVAILABLE  a report counted but whose answer was lost
+                                                                            is ``NOT_FOUND`` on the retry: raised as
+                                                                            the original transport error (most likely
+                                                                            counted — not known for sure)
+``get_session``, ``list_sessions``,           transport error, UNAVAILABLE  they change nothing (``record_steps`` is
+``checkpoint``, ``echo``, ``record_steps``                                  idempotent per sender and sequence)
+``create_session``, ``close_session``,        UNAVAILABLE only              after a transport error the server may have
+``act_batch`` carrying returns                                              done it (a second session; a return
+                                                                            counted twice is refused, but its answer
+                                                                            would hide that the first one counted)
+============================================  ============================  ==========================================
+
+Every other error (invalid arguments, ``NOT_FOUND``, ``RESOURCE_EXHAUSTED``, authentication, a
+malformed answer) is raised at once. Tries are bounded (:attr:`RetryPolicy.max_attempts`); the
+wait after failed try k is uniform in ½…1½ × min(initial · 2^(k−1), max), so many workers that
+lost the same server do not come back in lockstep.
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+import threading
+import time
+from dataclasses import dataclass
+
+from . import errors
+from .client import Client
+
+_log = logging.getLogger(__name__)
+
+#: Retried after a transport error or UNAVAILABLE.
+IDEMPOTENT = frozenset({"act", "get_session", "list_sessions", "checkpoint", "echo", "record_steps", "report_return"})
+#: Retried after UNAVAILABLE only.
+REFUSED_ONLY = frozenset({"create_session", "close_session"})
+
+
+@dataclass(frozen=True)
+class RetryPolicy:
+    """How often and how long to retry: ``max_attempts`` tries in all (1 = no retry), mean waits
+    from ``initial_backoff`` doubling to ``max_backoff`` seconds (defaults as the Rust client's:
+    8 tries, 50 ms to 2 s, about 6 s in all)."""
+
+    max_attempts: int = 8
+    initial_backoff: float = 0.05
+    max_backoff: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.max_attempts < 1:
+            raise ValueError(f"max_attempts must be at least 1, not {self.max_attempts}")
+        if not (0 <= self.initial_backoff <= self.max_backoff):
+            raise ValueError("backoffs must satisfy 0 <= initial_backoff <= max_backoff")
+
+    def mean_backoff(self, attempt: int) -> float:
+        """The mean wait after failed try ``attempt`` (1-based)."""
+        return min(self.initial_backoff * 2 ** min(attempt - 1, 60), self.max_backoff)
+
+
+class Retrying(Client):
+    """``inner`` with its retriable calls retried (see the module docs). ``sleep`` and ``rng``
+    are for tests. :attr:`retries` counts the retries made."""
+
+    def __init__(self, inner: Client, policy: RetryPolicy | None = None, *, sleep=time.sleep, rng: random.Random | None = None) -> None:
+        super().__init__()
+        self.inner = inner
+        self.policy = policy or RetryPolicy()
+        self.retries = 0
+        self._sleep = sleep
+        self._rng = rng or random.Random()
+        self._rng_lock = threading.Lock()
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def backoff(self, attempt: int) -> float:
+        """The wait after failed try ``attempt``: uniform in ½…1½ of its mean."""
+        with self._rng_lock:
+            u = self._rng.random()
+        return self.policy.mean_backoff(attempt) * (0.5 + u)
+
+    def _retriable(self, op: str, request, e: errors.GrlError) -> bool:
+        if isinstance(e, errors.Unavailable):
+            return True
+        if isinstance(e, errors.TransportError):
+            if op == "act_batch":
+                return len(request.returns) == 0
+            return op in IDEMPOTENT
+        return False
+
+    def _call(self, op: str, session_id: str, request, response_type):
+        self._count(op)
+        lost_answer: errors.TransportError | None = None
+        attempt = 1
+        while True:
+            try:
+                return self.inner._call(op, session_id, request, response_type)
+            except errors.NotFound:
+                if op == "report_return" and lost_answer is not None:
+                    raise errors.TransportError(
+                        f"report_return: the answer was lost ({lost_answer}) and the retry found the episode closed: "
+                        "the report was most likely counted (not known for sure)"
+                    ) from None
+                raise
+            except errors.GrlError as e:
+                if attempt >= self.policy.max_attempts or not self._retriable(op, request, e):
+                    raise
+                if isinstance(e, errors.TransportError):
+                    lost_answer = e
+                wait = self.backoff(attempt)
+                _log.info("grl %s failed (%s); try %d of %d in %.0f ms", op, e, attempt + 1, self.policy.max_attempts, wait * 1e3)
+                self.retries += 1
+                self._sleep(wait)
+                attempt += 1
