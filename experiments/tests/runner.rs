@@ -113,10 +113,11 @@ async fn quick_reproduction_of_the_quaternion_experiments() {
             "{}: grl {:.4} ± {:.4}, gpp {:.4} ± {:.4}",
             exp.id, grl.final_mean, grl.final_std, gpp.final_mean, gpp.final_std
         );
-        // What the study supports (docs/results/README.md): with a fair σ₀ G-RL and GPP tie
-        // within noise on quaternion Wahba and on orientation tracking (no direction at 2 seeds
-        // is asserted); what must hold is that both learn: beyond the zero policy on tracking,
-        // most of the maximal return on Wahba.
+        // What the study supports (docs/results/README.md): on quaternion Wahba G-RL and GPP
+        // mostly tie; on orientation tracking the direction depends on the learner and the
+        // budget (at the paper's budget PoWER's G-RL wins and CMA-ES's loses). So no direction
+        // is asserted at 2 seeds; what must hold is that both learn: beyond the zero policy on
+        // tracking, most of the maximal return on Wahba.
         if e.task == TaskKind::TrackQuat {
             let zero = zero_policy_return(exp);
             assert!(grl.final_mean > zero && gpp.final_mean > zero, "{}: zero policy {zero:.3}", exp.id);
