@@ -136,11 +136,15 @@ def test_a_worker_rides_out_a_server_restart_on_the_same_port(tmp_path):
         threading.Event().wait(0.5)
         servers["second"] = LocalServer(find_binary(REPO), workdir, grpc_listen=f"127.0.0.1:{port}", extra_args=["--resume", str(workdir / "checkpoint.json")])
 
+    # The loop starts the restart itself and keeps calling until the second server has answered
+    # 100 steps: calls are in flight while no server listens, whatever the machine's speed.
     thread = threading.Thread(target=restart)
-    thread.start()
-    acknowledged = unknown = 0
-    for i in range(400):
-        step = client.act(session_id=session, tangent_action=[0.01 * (i % 7), 0.0, 0.0])
+    acknowledged = unknown = steps = after_restart = 0
+    while steps < 400 or after_restart < 100:
+        assert steps < 20_000, "the second server never came up"
+        if steps == 100:
+            thread.start()
+        step = client.act(session_id=session, tangent_action=[0.01 * (steps % 7), 0.0, 0.0])
         try:
             client.report_return(session, step.episode_id, 1.0)
             acknowledged += 1
@@ -149,12 +153,12 @@ def test_a_worker_rides_out_a_server_restart_on_the_same_port(tmp_path):
             unknown += 1
         except errors.NotFound:  # acted on the first server, reported to the second: the episode was lost
             pass
-        if i == 200:
-            thread.join()
+        steps += 1
+        after_restart += "second" in servers
     thread.join()
     assert client.retries > 0, "the restart was ridden out by retries"
     evaluations = client.get_session(session).status.evaluations
     assert acknowledged <= evaluations <= acknowledged + unknown
-    assert acknowledged > 300
+    assert acknowledged > 0.75 * steps, (acknowledged, steps)
     client.close()
     assert servers["second"].stop() == 0
