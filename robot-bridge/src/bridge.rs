@@ -70,6 +70,16 @@ pub enum EpisodeError {
     /// No emulator answered the request to place the ball (the Zenoh link to it is down).
     #[error("reset: no emulator answers {0}")]
     NoEmulator(String),
+    /// The return was sent but its answer never came (a transport failure, e.g. the server's
+    /// host died): the server may or may not have counted it, so the episode is not reported
+    /// again.
+    #[error("the return of episode {episode} was sent but not answered (the server may have counted it): {source}")]
+    ReportUnanswered {
+        /// The episode.
+        episode: String,
+        /// The transport failure.
+        source: ClientError,
+    },
     /// Ctrl-C.
     #[error("interrupted")]
     Interrupted,
@@ -80,7 +90,9 @@ impl EpisodeError {
     #[must_use]
     pub fn lost(&self) -> Option<Lost> {
         match self {
-            EpisodeError::Server(ClientError::Transport(_)) => Some(Lost::Server),
+            EpisodeError::Server(ClientError::Transport(_)) | EpisodeError::ReportUnanswered { .. } => {
+                Some(Lost::Server)
+            }
             EpisodeError::Server(ClientError::Status { code, .. }) if *code == grl_client::code::UNAVAILABLE => {
                 Some(Lost::Busy)
             }
@@ -634,7 +646,12 @@ impl<C: GrlClient> Bridge<C> {
             rewards: rewards.clone(),
         };
         let mut intr = self.interrupt.clone();
-        interruptible(&mut intr, self.client.report_return(report)).await?;
+        match interruptible(&mut intr, self.client.report_return(report)).await {
+            Err(EpisodeError::Server(source @ ClientError::Transport(_))) => {
+                return Err(EpisodeError::ReportUnanswered { episode: episode_id, source });
+            }
+            other => other?,
+        };
         if let Some(f) = &mut self.record {
             let _ = f.flush();
         }
@@ -747,7 +764,12 @@ impl<C: GrlClient> Bridge<C> {
                 Err(e) => {
                     // Motion stops first; then the log line.
                     self.stop_motion().await;
-                    tracing::warn!(%e, "episode abandoned (nothing reported)");
+                    let reported = if matches!(e, EpisodeError::ReportUnanswered { .. }) {
+                        "its return's outcome unknown"
+                    } else {
+                        "nothing reported"
+                    };
+                    tracing::warn!(%e, "episode abandoned ({reported})");
                     match e.lost() {
                         Some(lost) if self.recover(lost).await => {}
                         _ => return Err(e),

@@ -8,7 +8,7 @@ use crate::support::{LOCKSTEP, WAIT, start, zenoh_session};
 use grl_client::{ClientError, ClientResult, GrlClient};
 use grl_manifold::UnitQuat;
 use grl_proto::v1::*;
-use grl_robot_bridge::bridge::{Bridge, EpisodeOutcome, Policy, Robot};
+use grl_robot_bridge::bridge::{Bridge, EpisodeError, EpisodeOutcome, Lost, Policy, Robot};
 use grl_robot_bridge::camera::{Camera, ball_key};
 use grl_robot_bridge::config::{BridgeConfig, OnViolationSetting};
 use grl_robot_bridge::emulator::RunningEmulator;
@@ -27,11 +27,19 @@ struct FakeServer {
     actions: Mutex<VecDeque<UnitQuat>>,
     acts: Mutex<u32>,
     reports: Mutex<Vec<ReportReturnRequest>>,
+    /// What `ReportReturn` answers after taking the report (none: success).
+    report_error: Mutex<Option<ClientError>>,
 }
 
 impl FakeServer {
     fn new(home: UnitQuat) -> FakeServer {
-        FakeServer { home, actions: Mutex::new(VecDeque::new()), acts: Mutex::new(0), reports: Mutex::new(Vec::new()) }
+        FakeServer {
+            home,
+            actions: Mutex::new(VecDeque::new()),
+            acts: Mutex::new(0),
+            reports: Mutex::new(Vec::new()),
+            report_error: Mutex::new(None),
+        }
     }
 
     fn queue(&self, actions: &[UnitQuat]) {
@@ -89,7 +97,10 @@ impl GrlClient for FakeServer {
 
     async fn report_return(&self, req: ReportReturnRequest) -> ClientResult<ReportReturnResponse> {
         self.reports.lock().unwrap().push(req);
-        Ok(ReportReturnResponse::default())
+        match self.report_error.lock().unwrap().clone() {
+            Some(e) => Err(e),
+            None => Ok(ReportReturnResponse::default()),
+        }
     }
 
     async fn checkpoint(&self, _req: CheckpointRequest) -> ClientResult<CheckpointResponse> {
@@ -290,6 +301,44 @@ async fn an_operator_reset_waits_for_ready() {
     tokio::time::timeout(Duration::from_secs(5), bridge.reset()).await.expect("ready arrives").expect("reset");
     let done = Instant::now();
     assert!(done >= said.await.expect("the putter"), "the reset ended only after the ready");
+    drop(bridge);
+    session.close().await.expect("close");
+    running.shutdown().await;
+}
+
+/// A return whose answer is lost in the transport is not "nothing reported": the server may have
+/// counted it. The episode fails with `ReportUnanswered` (the server is lost, so the bridge
+/// waits for it), while a refused report (`UNAVAILABLE`: not counted) stays a server error.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_report_whose_answer_is_lost_may_have_been_counted() {
+    let running = start(LOCKSTEP).await;
+    let session = zenoh_session(&running).await;
+    let config = config_for(&running);
+    let mut bridge = bridge_on(&config, &session).await;
+    let lost_answer = ClientError::Transport("connection reset".into());
+    *bridge.client().report_error.lock().unwrap() = Some(lost_answer);
+    let episode = tokio::time::timeout(Duration::from_secs(5), bridge.episode("fake", &Policy::Learner))
+        .await
+        .expect("an episode ends in time");
+    let sent = bridge.client().reports.lock().unwrap().last().cloned().expect("the return was sent");
+    match episode {
+        Err(e @ EpisodeError::ReportUnanswered { .. }) => {
+            assert_eq!(e.lost(), Some(Lost::Server));
+            let EpisodeError::ReportUnanswered { episode, .. } = &e else { unreachable!() };
+            assert_eq!(episode, &sent.episode_id);
+            assert!(e.to_string().contains("may have counted it"), "{e}");
+        }
+        other => panic!("expected ReportUnanswered, got {other:?}"),
+    }
+    let refused = ClientError::Status { code: grl_client::code::UNAVAILABLE, message: "draining".into() };
+    *bridge.client().report_error.lock().unwrap() = Some(refused);
+    tokio::time::timeout(Duration::from_secs(5), bridge.reset()).await.expect("reset in time").expect("reset");
+    match tokio::time::timeout(Duration::from_secs(5), bridge.episode("fake", &Policy::Learner)).await.expect("in time")
+    {
+        Err(e @ EpisodeError::Server(ClientError::Status { .. })) => assert_eq!(e.lost(), Some(Lost::Busy)),
+        other => panic!("expected the refusal, got {other:?}"),
+    }
+    assert_eq!(bridge.client().reports.lock().unwrap().len(), 2);
     drop(bridge);
     session.close().await.expect("close");
     running.shutdown().await;

@@ -10,6 +10,10 @@ namespaces made by the test (veths on a bridge in a fourth, private namespace; a
 - host ``worker``: a Python process that trains a G-RL action wrapper session over Zenoh through
   the router, then reads the session back over gRPC straight from the server's host.
 
+A second test puts a Python worker and the robot bridge (with the TM5 emulator on its host) on
+two hosts behind one router, with a primary and a standby server on two more, and cuts the
+primary's power mid-run: both workers ride out the failover.
+
 Root only (network namespaces); skipped with the reason elsewhere.
 """
 
@@ -17,10 +21,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -66,6 +72,13 @@ class Lab:
         """The command prefix that runs a program on host ``name``."""
         return ["ip", "netns", "exec", self.hosts[name][0]]
 
+    def power_cut(self, name: str) -> None:
+        """The host's link goes down first (no FIN reaches anyone), then every process on it."""
+        ns = self.hosts[name][0]
+        ip("-n", ns, "link", "set", "eth0", "down")
+        for pid in subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True).stdout.split():
+            subprocess.run(["kill", "-9", pid], capture_output=True)
+
     def close(self) -> None:
         for ns, _ in self.hosts.values():
             pids = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True).stdout.split()
@@ -76,14 +89,14 @@ class Lab:
 
 
 @pytest.fixture
-def lab():
+def lab(request):
     if os.geteuid() != 0 or shutil.which("ip") is None:
         pytest.skip("multi-host test needs root and iproute2 (network namespaces)")
     probe = subprocess.run(["ip", "netns", "add", f"{PREFIX}-probe"], capture_output=True, text=True)
     if probe.returncode != 0:
         pytest.skip(f"network namespaces are not available here: {probe.stderr.strip()}")
     subprocess.run(["ip", "netns", "del", f"{PREFIX}-probe"], capture_output=True)
-    lab = Lab(["router", "server", "worker"])
+    lab = Lab(request.param)
     yield lab
     lab.close()
 
@@ -123,6 +136,7 @@ print(json.dumps(dict(steps=steps, finite=finite, over_zenoh=over_zenoh, direct=
 """
 
 
+@pytest.mark.parametrize("lab", [["router", "server", "worker"]], indirect=True)
 def test_python_worker_trains_through_a_router_on_another_host(lab, tmp_path):
     router_ep = f"tcp/{lab.addr('router')}:7447"
     router = subprocess.Popen(
@@ -153,5 +167,209 @@ def test_python_worker_trains_through_a_router_on_another_host(lab, tmp_path):
         finally:
             assert server.stop() == 0, (tmp_path / "server" / "server.stderr").read_text()
     finally:
+        router.kill()
+        router.wait()
+
+
+class Logged:
+    """A process on a test host whose stdout and stderr go to one file, searched by the test."""
+
+    def __init__(self, args: list[str], log: Path, cwd: Path) -> None:
+        self.log = log
+        self._file = open(log, "w")
+        self.proc = subprocess.Popen(args, stdout=self._file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=cwd)
+
+    def text(self) -> str:
+        return re.sub(r"\x1b\[[0-9;]*m", "", self.log.read_text(errors="replace"))
+
+    def count(self, needle: str) -> int:
+        return self.text().count(needle)
+
+    def wait_for(self, needle: str, n: int = 1, timeout: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout
+        while self.count(needle) < n:
+            assert self.proc.poll() is None or self.count(needle) >= n, f"exited ({self.proc.returncode}) before {n}× {needle!r}:\n{self.text()[-6000:]}"
+            assert time.monotonic() < deadline, f"no {n}× {needle!r} within {timeout} s:\n{self.text()[-6000:]}"
+            time.sleep(0.1)
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._file.close()
+        return self.proc.returncode
+
+
+RETRYING_WORKER = """
+import json, os, sys
+from grl_client import Retrying, RetryPolicy, ZenohClient, envs, errors, spec, wrapper
+router, progress, stop = sys.argv[1], sys.argv[2], sys.argv[3]
+client = Retrying(ZenohClient([router], timeout=1.0), RetryPolicy(max_attempts=60, initial_backoff=0.05, max_backoff=0.5))
+comps, _ = wrapper.make_components(envs.WahbaQuatEnv.action_manifolds, "grl")
+session = client.create_session(spec.external_session(comps, name="py-worker")).session_id
+counts = dict(session=session, acknowledged=0, unknown=0, lost=0, steps=0)
+while not os.path.exists(stop):
+    step = client.act(session_id=session, tangent_action=[0.01 * (counts["steps"] % 7), 0.0, 0.0])
+    try:
+        client.report_return(session, step.episode_id, 1.0)
+        counts["acknowledged"] += 1
+    except errors.TransportError as e:  # the answer was lost: counted or not, nobody can say
+        assert "most likely counted" in str(e), e
+        counts["unknown"] += 1
+    except errors.NotFound:  # acted on the primary, reported to the standby: the episode was lost
+        counts["lost"] += 1
+    counts["steps"] += 1
+    counts["retries"] = client.retries
+    with open(progress + ".tmp", "w") as f:
+        json.dump(counts, f)
+    os.replace(progress + ".tmp", progress)
+print(json.dumps(counts), flush=True)
+"""
+
+
+COUNT_EVALUATIONS = """
+import json, sys
+from grl_client import GrpcClient
+client = GrpcClient(sys.argv[1], timeout=10.0)
+def counted(info):  # the completed generations' returns and those of the current one so far
+    s = info.status
+    return s.evaluations + (s.generation_size - s.pending - info.open_episodes if s.generation_size else 0)
+print(json.dumps([counted(client.get_session(s)) for s in sys.argv[2:]]))
+"""
+
+
+def _progress(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {"acknowledged": 0}
+
+
+def _wait(what: str, condition, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.1)
+
+
+def _binary_beside(server: Path, name: str) -> Path:
+    path = server.parent / name
+    if not path.is_file():
+        pytest.skip(f"no {name} beside {server}: build the workspace (`cargo test --workspace --no-run --profile test`)")
+    return path
+
+
+@pytest.mark.parametrize("lab", [["router", "primary", "standby", "robot", "worker"]], indirect=True)
+def test_python_worker_and_robot_bridge_ride_out_a_failover_through_a_router(lab, tmp_path):
+    """Hosts: a stock Zenoh router; a primary (``--name A``) and a standby (``--standby-for A``)
+    sharing a checkpoint directory; the robot's PC (the TM5 emulator and ``grl-robot-bridge``,
+    transport Zenoh through the router); a Python worker (``Retrying(ZenohClient)``, one-step
+    episodes of an external S³ session). Both create their sessions through the router. Mid-run
+    the primary's host loses power. The standby takes over; the bridge stops the motion before
+    it gives up each interrupted episode, waits for a server and completes all its episodes; the
+    worker trains on. On the standby, each session counts every acknowledged return and at
+    most the returns whose answer was lost besides."""
+    server_bin = find_binary(REPO)
+    bridge_bin, emulator_bin = _binary_beside(server_bin, "grl-robot-bridge"), _binary_beside(server_bin, "tm-emulator")
+    router_ep = f"tcp/{lab.addr('router')}:7447"
+    router = subprocess.Popen(
+        [*lab.prefix("router"), sys.executable, "-c", ROUTER % router_ep],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    procs: list[Logged] = []
+    try:
+        assert router.stdout is not None
+        assert router.stdout.readline().strip() == "router listening"
+        (tmp_path / "shared").mkdir()
+
+        def server(host: str, extra: list[str]) -> Logged:
+            addr = lab.addr(host)
+            args = [*lab.prefix(host), str(server_bin), "--grpc-listen", f"{addr}:50051", "--insecure", "--lease", "2"]
+            args += ["--zenoh-mode", "peer", "--zenoh-listen", f"tcp/{addr}:7447", "--zenoh-connect", router_ep]
+            args += ["--zenoh-lease-ms", "1000", "--checkpoint-interval", "1", "--no-record", "--log", "info,zenoh=warn"]
+            args += ["--checkpoint", str(tmp_path / "shared" / "checkpoint.json"), *extra]
+            procs.append(Logged(args, tmp_path / f"{host}.log", tmp_path))
+            return procs[-1]
+
+        primary = server("primary", ["--name", "A"])
+        primary.wait_for("serving as A (epoch 1)")
+        standby = server("standby", ["--name", "B", "--standby-for", "A"])
+        standby.wait_for("server A is alive")
+
+        robot = tmp_path / "robot"
+        robot.mkdir()
+        emulator = Logged(
+            [*lab.prefix("robot"), str(emulator_bin), "--listen-node", "127.0.0.1:5890", "--ethernet-slave", "127.0.0.1:5891",
+             "--zenoh-listen", "tcp/127.0.0.1:7448", "--time-scale", "8", "--camera-rate", "100", "--camera-latency", "0"],
+            tmp_path / "emulator.log", robot,
+        )
+        procs.append(emulator)
+        emulator.wait_for("tm-emulator ready")
+        (robot / "bridge.toml").write_text(
+            '[robot]\nlisten_node = "127.0.0.1:5890"\nethernet_slave = "127.0.0.1:5891"\n'
+            f'[server]\ntransport = "zenoh"\nzenoh = ["{router_ep}"]\ncall_timeout_s = 2.0\n'
+            '[camera]\nzenoh = ["tcp/127.0.0.1:7448"]\nsettle_s = 0.02\n'
+            "[task]\nsteps = 4\n[learner]\nrollouts_per_generation = 5\n"
+        )
+        episodes = 24
+        bridge = Logged(
+            [*lab.prefix("robot"), "env", "RUST_LOG=info,zenoh=warn", str(bridge_bin), "--config", str(robot / "bridge.toml"), "--episodes", str(episodes)],
+            tmp_path / "bridge.log", robot,
+        )
+        procs.append(bridge)
+        progress, stop = tmp_path / "worker-progress.json", tmp_path / "worker-stop"
+        worker = subprocess.Popen(
+            [*lab.prefix("worker"), sys.executable, "-c", textwrap.dedent(RETRYING_WORKER), router_ep, str(progress), str(stop)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        try:
+            bridge.wait_for("episode: return", 4, timeout=90)
+            _wait("the worker's first 30 returns", lambda: _progress(progress)["acknowledged"] >= 30, 60)
+            lab.power_cut("primary")
+            cut = time.monotonic()
+            standby.wait_for("serving as B (epoch 2)", timeout=60)
+            took_over = time.monotonic() - cut
+            assert bridge.proc.wait(timeout=240) == 0, bridge.text()[-6000:]
+            at_end = _progress(progress)["acknowledged"]
+            _wait("30 more of the worker's returns", lambda: _progress(progress)["acknowledged"] >= at_end + 30, 60)
+            stop.touch()
+            out, err = worker.communicate(timeout=60)
+        finally:
+            if worker.poll() is None:
+                worker.kill()
+                worker.communicate()
+        assert worker.returncode == 0, err
+        counts = json.loads(out.strip().splitlines()[-1])
+
+        log = bridge.text()
+        returns, abandoned = log.count("episode: return"), log.count("episode abandoned")
+        assert returns == episodes, log[-6000:]
+        assert abandoned >= 1, f"no episode met the failover:\n{log[-6000:]}"
+        # Motion stops first: every abandoned episode is preceded by its stop since the one before.
+        for before in log.split("episode abandoned")[:-1]:
+            tail = before.rsplit("episode: return", 1)[-1]
+            assert "motion stopped" in tail, f"an episode was abandoned before the motion stopped:\n{tail[-3000:]}"
+        bridge_session = re.search(r"session created.*?session=(\S+)", log)
+        assert bridge_session, log[:3000]
+
+        # Counted on the standby, read over its own gRPC from the worker's host.
+        query = subprocess.run(
+            [*lab.prefix("worker"), sys.executable, "-c", COUNT_EVALUATIONS, f"{lab.addr('standby')}:50051", counts["session"], bridge_session.group(1)],
+            capture_output=True, text=True, timeout=60,
+        )
+        assert query.returncode == 0, query.stderr
+        worker_evals, bridge_evals = json.loads(query.stdout.strip().splitlines()[-1])
+        assert counts["retries"] > 0, counts
+        assert counts["acknowledged"] <= worker_evals <= counts["acknowledged"] + counts["unknown"], (counts, worker_evals)
+        # An abandoned episode whose report was sent may have been counted by the dying primary.
+        assert returns <= bridge_evals <= returns + abandoned, (returns, abandoned, bridge_evals)
+        print(f"standby served {took_over:.1f} s after the cut; worker {counts}; bridge {returns} returns, {abandoned} abandoned, {bridge_evals} counted")
+    finally:
+        for p in reversed(procs):
+            p.stop()
         router.kill()
         router.wait()
