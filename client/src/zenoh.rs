@@ -21,7 +21,10 @@
 //! - `create_session` (`BestMatching`): the first success; sessions that other servers created
 //!   for the same call are closed before returning.
 //! - `list_sessions` (`All`): the sessions of every server.
-//! - `act_batch` (`All`): per item, the first result that is not `NOT_FOUND`.
+//! - `act_batch` (`All`): per item, the first result that is not `NOT_FOUND`; as for a
+//!   per-session call, when every server that answered says it does not hold an item's session
+//!   and this client has seen that session held, the whole call is a [`ClientError::Transport`]
+//!   (the holder did not answer; it may have acted on the batch).
 //! - `checkpoint` (`All`): any server's error, else the total `sessions` and the paths joined
 //!   with `"; "`.
 //!
@@ -45,10 +48,10 @@ use crate::{ClientError, ClientResult, GrlClient, code};
 use grl_proto::keys::{self, Op};
 use grl_proto::prost::Message;
 use grl_proto::v1::{
-    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, CheckpointRequest, CheckpointResponse,
+    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, ActResult, CheckpointRequest, CheckpointResponse,
     CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
     GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, RecordStepsRequest,
-    RecordStepsResponse, ReportReturnRequest, ReportReturnResponse,
+    RecordStepsResponse, ReportReturnRequest, ReportReturnResponse, ReturnResult,
 };
 use grl_proto::v1::{act_result, return_result};
 use std::str::FromStr;
@@ -238,6 +241,22 @@ impl ZenohClient {
         Ok(Gathered { key, timeout: self.timeout, answers, not_held, known })
     }
 
+    /// One `ActBatch` item of session `id`: when no server that answered holds it (`not_held`),
+    /// a transport error if this client has seen it held; otherwise the session is now seen held.
+    fn check_batch_item(&self, key: &str, id: &str, not_held: bool) -> ClientResult<()> {
+        if !not_held {
+            self.known.lock().unwrap_or_else(std::sync::PoisonError::into_inner).insert(id);
+            return Ok(());
+        }
+        if self.knows(id) {
+            return Err(ClientError::Transport(format!(
+                "no server holding session '{id}' answered {key} (the servers that answered do not hold it; \
+                 its server may be down, cut off or failing over, and may have acted on the batch)"
+            )));
+        }
+        Ok(())
+    }
+
     /// Whether a server was seen holding `session_id`.
     fn knows(&self, session_id: &str) -> bool {
         self.known.lock().unwrap_or_else(std::sync::PoisonError::into_inner).ids.contains(session_id)
@@ -340,6 +359,16 @@ fn merge_items<T: Default>(answers: Vec<Vec<T>>, not_found: impl Fn(&T) -> bool)
             row.into_iter().nth(pick).unwrap_or_default()
         })
         .collect()
+}
+
+/// An `ActBatch` step's `NOT_FOUND` from a server that does not hold its session.
+fn act_not_held(r: &ActResult) -> bool {
+    matches!(&r.result, Some(act_result::Result::Error(e)) if e.code == code::NOT_FOUND && e.session_unknown)
+}
+
+/// An `ActBatch` return's `NOT_FOUND` from a server that does not hold its session.
+fn return_not_held(r: &ReturnResult) -> bool {
+    matches!(&r.result, Some(return_result::Result::Error(e)) if e.code == code::NOT_FOUND && e.session_unknown)
 }
 
 fn is_not_found<T>(answer: &ClientResult<T>) -> bool {
@@ -591,6 +620,14 @@ impl GrlClient for ZenohClient {
                 bad.results.len(),
                 bad.returns.len()
             )));
+        }
+        let act_ids = req.requests.iter().map(|r| r.session_id.as_str());
+        let return_ids = req.returns.iter().map(|r| r.session_id.as_str());
+        for (i, id) in act_ids.enumerate() {
+            self.check_batch_item(&key, id, batches.iter().all(|b| act_not_held(&b.results[i])))?;
+        }
+        for (i, id) in return_ids.enumerate() {
+            self.check_batch_item(&key, id, batches.iter().all(|b| return_not_held(&b.returns[i])))?;
         }
         let (results, returns): (Vec<_>, Vec<_>) = batches.into_iter().map(|b| (b.results, b.returns)).unzip();
         Ok(ActBatchResponse {

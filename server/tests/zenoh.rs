@@ -396,6 +396,20 @@ async fn a_known_session_whose_server_is_gone_fails_in_the_transport_not_with_no
         // NOT_FOUND as before.
         let never = client.act(ActRequest { session_id: "zz-1".into(), ..Default::default() }).await.unwrap_err();
         assert_eq!(never.code(), Some(code::NOT_FOUND), "{never}");
+        // In a batch, both servers mark the item of a session they do not hold, and the item of
+        // a session held nowhere stays a NOT_FOUND item; b-1's is B's answer.
+        let batch = |ids: &[&str]| ActBatchRequest {
+            requests: ids.iter().map(|id| ActRequest { session_id: (*id).into(), ..Default::default() }).collect(),
+            returns: vec![],
+        };
+        let answered = client.act_batch(batch(&["zz-1", "b-1", "a-1"])).await.unwrap();
+        match &answered.results[0].result {
+            Some(act_result::Result::Error(e)) => assert!(e.code == code::NOT_FOUND && e.session_unknown, "{e:?}"),
+            other => panic!("expected a NOT_FOUND item, got {other:?}"),
+        }
+        for item in &answered.results[1..] {
+            assert!(matches!(item.result, Some(act_result::Result::Response(_))), "{item:?}");
+        }
 
         // B goes away: only A answers, and it does not hold b-1, which this client saw held.
         b.close().await.unwrap();
@@ -403,6 +417,16 @@ async fn a_known_session_whose_server_is_gone_fails_in_the_transport_not_with_no
         assert!(matches!(gone, ClientError::Transport(_)), "expected a transport error, got {gone:?}");
         let report = ReportReturnRequest { session_id: "b-1".into(), ..Default::default() };
         assert!(matches!(client.report_return(report).await.unwrap_err(), ClientError::Transport(_)));
+        // So is a batch with a step of b-1, even beside a step A answers; a batch of A's
+        // session alone is answered.
+        let gone = client.act_batch(batch(&["a-1", "b-1"])).await.unwrap_err();
+        assert!(
+            matches!(&gone, ClientError::Transport(m) if m.contains("b-1")),
+            "expected a transport error, got {gone:?}"
+        );
+        let own = client.act_batch(batch(&["a-1", "zz-1"])).await.unwrap();
+        assert!(matches!(own.results[0].result, Some(act_result::Result::Response(_))));
+        assert!(matches!(&own.results[1].result, Some(act_result::Result::Error(e)) if e.code == code::NOT_FOUND));
         // A's own session and a closed one behave as before.
         assert!(client.get_session(GetSessionRequest { session_id: "a-1".into() }).await.is_ok());
         client.close_session(CloseSessionRequest { session_id: "a-1".into() }).await.unwrap();

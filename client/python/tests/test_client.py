@@ -180,6 +180,16 @@ def test_zenoh_tells_not_here_from_the_holders_not_found(zenoh_client):
     holder = errors.status_error(errors.NOT_FOUND, "no such episode", "act")
     with pytest.raises(g.NotFound):
         zenoh_client._choose("k", [not_here, holder], known=True)
+    # In a batch the server marks the item of a session it does not hold. A batch with an item
+    # of a session this client saw held but that no answering server holds (its holder gone) is
+    # a transport error as a whole; its other items may have been acted on.
+    step = lambda s: g.pb.ActRequest(session_id=s, tangent_action=[0.0, 0.0, 0.0])  # noqa: E731
+    results = zenoh_client.act_batch([step("never-held"), step(sid)])
+    assert results[0].error.code == errors.NOT_FOUND and results[0].error.session_unknown
+    assert results[1].WhichOneof("result") == "response"
+    zenoh_client._remember("gone-away")
+    with pytest.raises(g.TransportError, match="gone-away"):
+        zenoh_client.act_batch([step(sid), step("gone-away")])
     zenoh_client.close_session(sid)
     assert sid not in zenoh_client._known
 

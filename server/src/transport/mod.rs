@@ -31,17 +31,55 @@ pub fn dispatch(
     dispatch_as(service, "", op, session_id, bytes, max_bytes)
 }
 
-/// Calls one service method; `CreateSession` on behalf of `owner`.
+/// Calls one service method; `CreateSession` on behalf of `owner`; `ActBatch` with its items'
+/// `NOT_FOUND`s marked where the service does not hold their session ([`act_batch_marked`]).
 macro_rules! call_as {
     (create_session, $service:expr, $owner:expr, $req:expr) => {
         $service.create_session_for($owner, $req)
     };
+    (act_batch, $service:expr, $owner:expr, $req:expr) => {{
+        let _ = $owner;
+        $crate::transport::act_batch_marked(&*$service, $req)
+    }};
     ($name:ident, $service:expr, $owner:expr, $req:expr) => {{
         let _ = $owner;
         $service.$name($req)
     }};
 }
 pub(crate) use call_as;
+
+/// `ActBatch`, with every item's `NOT_FOUND` about a session that `service` does not hold marked
+/// `Error.session_unknown`, as the Zenoh transport marks a per-session call's: over Zenoh a batch
+/// reaches every server, and a client that saw an item's session held and gets only such
+/// answers for it knows the holder did not answer.
+///
+/// # Errors
+/// The service's error for the whole batch.
+pub fn act_batch_marked(
+    service: &dyn GrlService,
+    req: grl_proto::v1::ActBatchRequest,
+) -> ServiceResult<grl_proto::v1::ActBatchResponse> {
+    use grl_proto::v1::{act_result, return_result};
+    let act_ids: Vec<String> = req.requests.iter().map(|r| r.session_id.clone()).collect();
+    let return_ids: Vec<String> = req.returns.iter().map(|r| r.session_id.clone()).collect();
+    let mut resp = service.act_batch(req)?;
+    let mark = |id: &str, e: &mut grl_proto::v1::Error| {
+        if e.code == crate::service::Code::NotFound.number() && service.holds_session(id) == Some(false) {
+            e.session_unknown = true;
+        }
+    };
+    for (r, id) in resp.results.iter_mut().zip(&act_ids) {
+        if let Some(act_result::Result::Error(e)) = &mut r.result {
+            mark(id, e);
+        }
+    }
+    for (r, id) in resp.returns.iter_mut().zip(&return_ids) {
+        if let Some(return_result::Result::Error(e)) = &mut r.result {
+            mark(id, e);
+        }
+    }
+    Ok(resp)
+}
 
 /// As [`dispatch`], with `CreateSession` made on behalf of `owner` (the authenticated caller's
 /// name; `""` without authentication).

@@ -329,6 +329,11 @@ def _merge_items(answers: list) -> list:
     return [next((r for r in row if found(r)), row[0]) for row in zip(*answers)]
 
 
+def _not_held_item(r) -> bool:
+    """An ``ActBatch`` item's ``NOT_FOUND`` from a server that does not hold its session."""
+    return r.WhichOneof("result") == "error" and r.error.code == errors.NOT_FOUND and r.error.session_unknown
+
+
 class _NotHeld:
     """A ``NOT_FOUND`` from a server that says it does not hold the session
     (``Error.session_unknown``): not an answer about the session itself."""
@@ -554,6 +559,17 @@ class ZenohClient(Client):
             n, m = len(request.requests), len(request.returns)
             if any(len(b.results) != n or len(b.returns) != m for b in batches):
                 raise errors.DecodeError(f"reply from {key}: a batch answer does not have {n} results and {m} return results")
+            items = [(r.session_id, [b.results[i] for b in batches]) for i, r in enumerate(request.requests)]
+            items += [(r.session_id, [b.returns[i] for b in batches]) for i, r in enumerate(request.returns)]
+            for sid, answers_for_item in items:
+                if all(_not_held_item(a) for a in answers_for_item):
+                    if sid in self._known:
+                        raise errors.TransportError(
+                            f"no server holding session '{sid}' answered {key} (the servers that answered do not hold it; "
+                            "its server may be down, cut off or failing over, and may have acted on the batch)"
+                        )
+                else:
+                    self._remember(sid)
             return pb.ActBatchResponse(
                 results=_merge_items([b.results for b in batches]),
                 returns=_merge_items([b.returns for b in batches]),
