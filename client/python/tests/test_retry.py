@@ -117,6 +117,20 @@ def test_backoff_doubles_to_the_cap_with_jitter_in_half_to_one_and_a_half():
         RetryPolicy(max_attempts=0)
 
 
+def _restarter(first: LocalServer, workdir: Path, port: str, servers: dict) -> threading.Thread:
+    """A thread (not started) that stops ``first`` 0.3 s after its start (SIGTERM: final
+    checkpoint) and half a second later resumes its checkpoint on the same port as
+    ``servers["second"]``."""
+
+    def restart():
+        threading.Event().wait(0.3)
+        assert first.stop() == 0
+        threading.Event().wait(0.5)
+        servers["second"] = LocalServer(find_binary(REPO), workdir, grpc_listen=f"127.0.0.1:{port}", extra_args=["--resume", str(workdir / "checkpoint.json")])
+
+    return threading.Thread(target=restart)
+
+
 def test_a_worker_rides_out_a_server_restart_on_the_same_port(tmp_path):
     """One-step episodes of an external S³ session through ``Retrying(GrpcClient)`` while the
     server is stopped (SIGTERM: final checkpoint) and another resumes it on the same port half a
@@ -128,17 +142,11 @@ def test_a_worker_rides_out_a_server_restart_on_the_same_port(tmp_path):
     client = Retrying(GrpcClient(first.grpc_addr, timeout=2.0), RetryPolicy(max_attempts=40, initial_backoff=0.02, max_backoff=0.3))
     comps, _ = wrapper.make_components(envs.WahbaQuatEnv.action_manifolds, "grl")
     session = client.create_session(spec.external_session(comps, name="restart")).session_id
-    servers = {}
-
-    def restart():
-        threading.Event().wait(0.3)
-        assert first.stop() == 0
-        threading.Event().wait(0.5)
-        servers["second"] = LocalServer(find_binary(REPO), workdir, grpc_listen=f"127.0.0.1:{port}", extra_args=["--resume", str(workdir / "checkpoint.json")])
+    servers: dict = {}
 
     # The loop starts the restart itself and keeps calling until the second server has answered
     # 100 steps: calls are in flight while no server listens, whatever the machine's speed.
-    thread = threading.Thread(target=restart)
+    thread = _restarter(first, workdir, port, servers)
     acknowledged = unknown = steps = after_restart = 0
     while steps < 400 or after_restart < 100:
         assert steps < 20_000, "the second server never came up"
@@ -161,4 +169,57 @@ def test_a_worker_rides_out_a_server_restart_on_the_same_port(tmp_path):
     assert acknowledged <= evaluations <= acknowledged + unknown
     assert acknowledged > 0.75 * steps, (acknowledged, steps)
     client.close()
+    assert servers["second"].stop() == 0
+
+
+class Turns(envs.WahbaQuatEnv):
+    """Wahba with five steps per episode (the wrapper's episodes stay open across steps)."""
+
+    def reset(self, *, seed=None, options=None):
+        self.t = 0
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        obs, reward, _, truncated, info = super().step(action)
+        self.t += 1
+        return obs, reward, self.t >= 5, truncated, info
+
+
+@pytest.mark.parametrize("report", ["batched", "async"])
+def test_an_action_wrapper_with_on_lost_skip_trains_through_a_server_restart(tmp_path, report):
+    """``GrlActionWrapper(Retrying(GrpcClient), on_lost="skip")`` steps five-step episodes while
+    the server is stopped and another resumes it on the same port: no step raises, the episode
+    open at the stop is started again on the resumed server, and the resumed server counts every
+    finished episode except those whose return was lost, and at most those whose return's
+    outcome is unknown besides."""
+    workdir = tmp_path / "srv"
+    first = LocalServer(find_binary(REPO), workdir)
+    port = first.grpc_addr.rsplit(":", 1)[1]
+    client = Retrying(GrpcClient(first.grpc_addr, timeout=2.0), RetryPolicy(max_attempts=40, initial_backoff=0.02, max_backoff=0.3))
+    env = wrapper.GrlActionWrapper(Turns(n_vectors=3), client, "grl", report=report, on_lost="skip")
+    servers: dict = {}
+
+    thread = _restarter(first, workdir, port, servers)
+    env.reset(seed=0)
+    finished = steps = after_restart = 0
+    while steps < 500 or after_restart < 100:
+        assert steps < 20_000, "the second server never came up"
+        if steps == 100:
+            thread.start()
+        _, _, terminated, _, _ = env.step([0.01 * (steps % 7), 0.0, 0.0])
+        steps += 1
+        after_restart += "second" in servers
+        if terminated:
+            finished += 1
+            env.reset()
+    thread.join()
+    env.flush()
+    lost = env.lost
+    counted = client.get_session(env.session_id).status.evaluations
+    assert client.retries > 0
+    print(f"{report}: {finished} episodes, {counted} counted, {client.retries} retries, skipped {lost}")
+    if report == "batched":  # an episode is open, or its return waits for the next step, at any time
+        assert lost["episodes_restarted"] + lost["returns_lost"] + lost["returns_unknown"] >= 1, lost
+    assert finished - lost["returns_lost"] - lost["returns_unknown"] <= counted <= finished - lost["returns_lost"], (finished, counted, lost)
+    env.close()
     assert servers["second"].stop() == 0

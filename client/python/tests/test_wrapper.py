@@ -342,3 +342,59 @@ def test_status_errors_survive_pickling():
     e = pickle.loads(pickle.dumps(g.NotFound(5, "episode 'x' not found", "report_return")))
     assert isinstance(e, g.NotFound) and (e.code, e.message, e.op) == (5, "episode 'x' not found", "report_return")
     assert str(e) == str(g.NotFound(5, "episode 'x' not found", "report_return"))
+
+
+@pytest.mark.parametrize("report", ["batched", "async", "sync"])
+def test_on_lost_skip_counts_lost_returns_and_starts_lost_episodes_again(client, report):
+    """``on_lost="skip"``: a step of an episode the server does not know starts a new
+    server-side episode (the env's goes on), a return of an unknown episode is counted as lost;
+    both are only counted, and every real episode is still counted once by the server.
+    ``"raise"`` (default) raises the same step."""
+    w = wrapper.GrlActionWrapper(ProductEnv(), client, "grl", report=report, on_lost="skip")
+    w.reset(seed=0)
+    a = np.zeros(w.action_space.shape)
+    w.step(a)
+    w._episode_id = "gone"  # as if the server had lost the open episode (a restart)
+    _, _, terminated, _, _ = w.step(a)
+    assert not terminated and w.last_response.episode_id != "gone" and w.last_response.step == 0
+    _, _, terminated, _, _ = w.step(a)  # the env's third step ends it: the new episode's second
+    assert terminated
+    w._returns.finished(w.session_id, "no-such-episode", [1.0])
+    w.reset()
+    for _ in range(3):
+        w.step(a)
+    w.flush()
+    assert w.lost == {"returns_unknown": 0, "returns_lost": 1, "episodes_restarted": 1}
+    assert client.get_session(w.session_id).status.evaluations == 2
+    w.close()
+
+    strict = wrapper.GrlActionWrapper(ProductEnv(), client, "grl", report=report)
+    strict.reset(seed=0)
+    strict.step(a)
+    strict._episode_id = "gone"
+    with pytest.raises(g.NotFound):
+        strict.step(a)
+    strict.close()
+    with pytest.raises(ValueError, match="on_lost must be"):
+        wrapper.GrlActionWrapper(ProductEnv(), client, "grl", on_lost="ignore")
+
+
+def test_vec_wrapper_on_lost_skip_starts_only_the_lost_sub_episode_again(grpc_client):
+    venv = wrapper.GrlVecEnvWrapper(DummyVecEnv([ProductEnv] * 3), grpc_client, "grl", on_lost="skip")
+    venv.reset()
+    actions = np.zeros((3, venv.action_space.shape[0]), np.float32)
+    venv.step(actions)
+    kept = list(venv._episode_ids)
+    venv._episode_ids[1] = "gone"
+    venv.step(actions)
+    assert venv._episode_ids[0] == kept[0] and venv._episode_ids[2] == kept[2]
+    assert venv._episode_ids[1] not in ("gone", kept[1])
+    assert venv._steps == [2, 1, 2]
+    venv.step(actions)  # sub-envs 0 and 2 end their episodes; 1's server episode goes on
+    venv.step(actions)
+    venv.flush()
+    assert venv.lost == {"returns_unknown": 0, "returns_lost": 0, "episodes_restarted": 1}
+    # Episodes ended: 0 and 2 after 3 steps (reported), 1 after the env's 3 steps (its new
+    # server episode, 2 steps, reported then); the lost first part of 1 was never reported.
+    assert grpc_client.get_session(venv.session_id).status.evaluations == 3
+    venv.close()

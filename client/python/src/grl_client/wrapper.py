@@ -32,10 +32,19 @@ without a round trip: without a server (the "plain normalisation inside the env"
 overhead measurement), or with ``record="async"``, mapping with a server session's configuration
 and streaming every step to the server in the background (:mod:`grl_client.recorder`), which
 records it as if it had been an ``Act``.
+
+Across a server restart or failover (with a :class:`~grl_client.retry.Retrying` client) some
+returns are lost or of unknown outcome and some episodes are gone from the server. By default
+(``on_lost="raise"``) the next step raises the error, so a run never trains on silently with a
+return missing from the server's record. ``on_lost="skip"`` logs each one, counts it in the
+wrapper's :attr:`lost` and trains on; a step of an episode the server no longer knows starts a
+new server-side episode (the env's own episode goes on: SB3's training is unaffected, the
+server's record of that episode starts at the step after the loss).
 """
 
 from __future__ import annotations
 
+import logging
 import queue
 import threading
 import time
@@ -44,6 +53,7 @@ from typing import Any, Sequence
 import gymnasium as gym
 import numpy as np
 
+from . import errors
 from . import geometry as geo
 from .client import Client, act_request, return_request, unwrap_result
 from .spec import Component, Spd, Sphere3, default_parameterization, external_session, from_point, origin, to_point
@@ -171,9 +181,10 @@ class _Reporter:
     futures when the client has ``report_return_future`` (gRPC's threads carry them), else from
     one background thread (in order). ``check()`` re-raises the first failure."""
 
-    def __init__(self, client: Client, asynchronous: bool) -> None:
+    def __init__(self, client: Client, asynchronous: bool, skip=None) -> None:
         self.client = client
         self.asynchronous = asynchronous
+        self.skip = skip or (lambda e: False)  # True: the failure is counted as lost, not raised
         self.error: BaseException | None = None
         self._futures: list = []
         self._use_futures = asynchronous and hasattr(client, "report_return_future")
@@ -196,7 +207,8 @@ class _Reporter:
                 if self.error is None:
                     self._send(item)
             except BaseException as e:  # re-raised by check()
-                self.error = e
+                if not self.skip(e):
+                    self.error = e
             finally:
                 self._q.task_done()
 
@@ -207,7 +219,8 @@ class _Reporter:
                 try:
                     f.result()
                 except BaseException as e:
-                    self.error = self.error or e
+                    if not self.skip(e):
+                        self.error = self.error or e
             else:
                 keep.append(f)
         self._futures = keep
@@ -219,7 +232,11 @@ class _Reporter:
         elif self.asynchronous:
             self._q.put((session_id, episode_id, list(rewards)))
         else:
-            self._send((session_id, episode_id, rewards))
+            try:
+                self._send((session_id, episode_id, rewards))
+            except BaseException as e:
+                if not self.skip(e):
+                    raise
 
     def check(self) -> None:
         if self._futures:
@@ -244,6 +261,20 @@ class _Reporter:
 #: How the wrappers send finished episodes' returns (their ``report`` argument).
 REPORT_MODES = ("batched", "async", "sync")
 
+#: What the wrappers do with a return or an episode the server lost (their ``on_lost``
+#: argument; see the module docs).
+ON_LOST = ("raise", "skip")
+
+_log = logging.getLogger(__name__)
+
+
+def _as_new_episode(request):
+    """``request`` (an ``ActRequest``) as the first step of a new episode."""
+    fresh = type(request)()
+    fresh.CopyFrom(request)
+    fresh.episode_id, fresh.step = "", 0
+    return fresh
+
 
 class _Returns:
     """Finished episodes' returns on their way to the server, and the steps that carry them.
@@ -255,20 +286,31 @@ class _Returns:
     comes — an evaluation env between evaluations, PPO's update phase — a background thread
     sends it alone. :meth:`flush` sends what is left. ``"async"``: each return is its own
     ``ReportReturn``, sent without waiting (gRPC futures or a background thread). ``"sync"``:
-    each ``ReportReturn`` is waited for. A failed report is raised by the next step or flush."""
+    each ``ReportReturn`` is waited for. A failed report is raised by the next step or flush.
 
-    def __init__(self, client: Client, mode: str, max_delay: float = 1.0) -> None:
+    ``on_lost="skip"``: a return whose answer was lost (a transport error: it may or may not
+    have been counted) or whose episode the server no longer knows (``NOT_FOUND``), and a step
+    of such an episode, are counted in :attr:`lost` and logged instead of raised; the step is
+    sent again as the first step of a new episode (:meth:`steps`)."""
+
+    def __init__(self, client: Client, mode: str, max_delay: float = 1.0, on_lost: str = "raise") -> None:
         if mode not in REPORT_MODES:
             raise ValueError(f"report must be one of {', '.join(REPORT_MODES)}, not {mode!r}")
+        if on_lost not in ON_LOST:
+            raise ValueError(f"on_lost must be one of {', '.join(ON_LOST)}, not {on_lost!r}")
         if not max_delay > 0:
             raise ValueError(f"max_delay must be > 0 seconds, not {max_delay!r}")
-        self.client, self.mode, self.max_delay = client, mode, float(max_delay)
+        self.client, self.mode, self.max_delay, self.on_lost = client, mode, float(max_delay), on_lost
+        #: What was skipped with ``on_lost="skip"``: returns whose outcome is unknown, returns
+        #: of episodes the server lost, and episodes started again on the server.
+        self.lost = {"returns_unknown": 0, "returns_lost": 0, "episodes_restarted": 0}
+        self._lost_lock = threading.Lock()
         self._pending: list = []
         self._oldest: float | None = None  # time.monotonic() of the oldest pending return
         self._error: BaseException | None = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._reporter = None if mode == "batched" else _Reporter(client, mode == "async")
+        self._reporter = None if mode == "batched" else _Reporter(client, mode == "async", self._skip_report)
         self._ager = None
         if mode == "batched":
             self._ager = threading.Thread(target=self._age_out, name="grl-batched-returns", daemon=True)
@@ -283,12 +325,62 @@ class _Returns:
                     except BaseException as e:  # raised by the next step or flush
                         self._error = self._error or e
 
+    def _count_lost(self, kind: str, error: BaseException, n: int = 1) -> None:
+        with self._lost_lock:
+            self.lost[kind] += n
+        _log.warning("%s: %d skipped (on_lost='skip'): %s", kind.replace("_", " "), n, error)
+
+    def _skip_report(self, error: BaseException) -> bool:
+        """With ``on_lost="skip"``, counts a failed report that a restart or failover explains
+        (unknown outcome, or its episode gone) and returns True; else False (raise it)."""
+        if self.on_lost != "skip":
+            return False
+        if isinstance(error, errors.TransportError):
+            self._count_lost("returns_unknown", error)
+        elif isinstance(error, errors.NotFound):
+            self._count_lost("returns_lost", error)
+        else:
+            return False
+        return True
+
     def _send_locked(self, requests: list) -> list:
         returns, self._pending, self._oldest = self._pending, [], None
-        return_results, results = self.client.report_and_act(returns, requests)
+        try:
+            return_results, results = self.client.report_and_act(returns, requests)
+        except errors.TransportError as e:
+            # The returns' outcome is unknown; the steps are sent again alone (a step repeated
+            # is answered the same).
+            if not returns or self.on_lost != "skip":
+                raise
+            self._count_lost("returns_unknown", e, len(returns))
+            return self.client.report_and_act([], requests)[1] if requests else []
         for r in return_results:
-            unwrap_result(r, "act_batch (returns)")
+            try:
+                unwrap_result(r, "act_batch (returns)")
+            except errors.NotFound as e:
+                if not self._skip_report(e):
+                    raise
         return results
+
+    def steps(self, requests: list) -> list:
+        """The responses to ``requests`` (one round trip, with the pending returns when batched).
+        With ``on_lost="skip"`` a step of an episode the server no longer knows is sent again as
+        the first step of a new episode; its response's ``step`` is then 0 (the caller restarts
+        its count there)."""
+        results = self.act_batch(requests)
+        lost = [i for i, r in enumerate(results) if self._episode_lost(requests[i], r)]
+        if lost:
+            for i, r in zip(lost, self.act_batch([_as_new_episode(requests[i]) for i in lost])):
+                results[i] = r
+        return [unwrap_result(r, "act_batch") for r in results]
+
+    def _episode_lost(self, request, result) -> bool:
+        if self.on_lost != "skip" or not request.episode_id:
+            return False
+        if not (result.WhichOneof("result") == "error" and result.error.code == errors.NOT_FOUND):
+            return False
+        self._count_lost("episodes_restarted", errors.status_error(result.error.code, result.error.message, "act"))
+        return True
 
     def _raise_error_locked(self) -> None:
         if self._error is not None:
@@ -314,11 +406,18 @@ class _Returns:
         return self.client.act_batch(requests)
 
     def act(self, request):
-        """One step's response (an ``ActBatch`` of one when batched, else ``Act``)."""
+        """One step's response (an ``ActBatch`` of one when batched, else ``Act``; a lost episode
+        started again as in :meth:`steps`)."""
         if self._reporter is None:
-            return unwrap_result(self.act_batch([request])[0], "act")
+            return self.steps([request])[0]
         self._reporter.check()
-        return self.client.act(request)
+        try:
+            return self.client.act(request)
+        except errors.NotFound as e:
+            if self.on_lost != "skip" or not request.episode_id:
+                raise
+            self._count_lost("episodes_restarted", e)
+            return self.client.act(_as_new_episode(request))
 
     def flush(self) -> None:
         """Every finished episode's return has reached the server; re-raises a failed one."""
@@ -355,7 +454,9 @@ class GrlActionWrapper(gym.Wrapper):
     ``session_id``: reuse an existing external session instead of creating one.
     ``report``: how returns reach the server — ``"batched"`` (default: with the next step, one
     round trip per step, or alone after ``report_max_delay`` seconds without a step), ``"async"``
-    or ``"sync"`` (own ``ReportReturn`` calls); see :class:`_Returns`.
+    or ``"sync"`` (own ``ReportReturn`` calls); see :class:`_Returns`. ``on_lost``: ``"raise"``
+    (default) or ``"skip"`` — returns and episodes a server restart or failover lost (see the
+    module docs); :attr:`lost` counts what was skipped.
     """
 
     def __init__(
@@ -371,9 +472,10 @@ class GrlActionWrapper(gym.Wrapper):
         report_max_delay: float = 1.0,
         session_id: str | None = None,
         observation_bases=None,
+        on_lost: str = "raise",
     ) -> None:
         super().__init__(env)
-        self._returns = _Returns(client, report, report_max_delay)
+        self._returns = _Returns(client, report, report_max_delay, on_lost)
         manifolds = getattr(env.unwrapped, "action_manifolds", None)
         if not manifolds:
             raise ValueError("the env must declare `action_manifolds` (e.g. [Sphere3()])")
@@ -428,6 +530,8 @@ class GrlActionWrapper(gym.Wrapper):
         )
         resp = self._returns.act(req)
         self.last_response = resp
+        if self._episode_id and resp.episode_id != self._episode_id:  # the server lost the episode
+            self._step, self._rewards = 0, []
         self._episode_id = resp.episode_id
         values = [from_point(p) for p in resp.action]
         obs, reward, terminated, truncated, info = self.env.step(_env_action(values))
@@ -441,6 +545,12 @@ class GrlActionWrapper(gym.Wrapper):
         else:
             self._update_reference(info)
         return self._obs(obs), reward, terminated, truncated, info
+
+    @property
+    def lost(self) -> dict:
+        """What ``on_lost="skip"`` skipped so far: ``returns_unknown``, ``returns_lost``,
+        ``episodes_restarted``."""
+        return dict(self._returns.lost)
 
     def flush(self) -> None:
         """Waits until every finished episode is reported; re-raises a failed report."""
@@ -694,8 +804,9 @@ class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
         report: str = "batched",
         report_max_delay: float = 1.0,
         session_id: str | None = None,
+        on_lost: str = "raise",
     ) -> None:
-        returns = _Returns(client, report, report_max_delay)
+        returns = _Returns(client, report, report_max_delay, on_lost)
         manifolds = venv.get_attr("action_manifolds", [0])[0]
         comps, bpp = make_components(manifolds, parameterization, bases)
         super().__init__(venv, action_space=_action_space(comps, bpp, action_bound))
@@ -731,10 +842,10 @@ class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
         for i in range(self.num_envs):
             values = _bpp_values(acts[i], self.components[0]) if self.bpp else acts[i]
             reqs.append(act_request(self.session_id, self._episode_ids[i], self._steps[i], tangent_action=values, reference=_reference_points(self.components, self._refs[i])))
-        results = self._returns.act_batch(reqs)
         manifold_actions = []
-        for i, r in enumerate(results):
-            resp = unwrap_result(r)
+        for i, resp in enumerate(self._returns.steps(reqs)):
+            if self._episode_ids[i] and resp.episode_id != self._episode_ids[i]:  # the server lost it
+                self._steps[i], self._rewards[i] = 0, []
             self._episode_ids[i] = resp.episode_id
             manifold_actions.append(_env_action([from_point(p) for p in resp.action]))
         self._last_manifold_actions = manifold_actions
@@ -756,6 +867,11 @@ class GrlVecEnvWrapper(VecEnvWrapper):  # type: ignore[misc,valid-type]
             else:
                 self._refs[i] = infos[i].get("reference")
         return obs, rewards, dones, infos
+
+    @property
+    def lost(self) -> dict:
+        """What ``on_lost="skip"`` skipped so far (see :attr:`GrlActionWrapper.lost`)."""
+        return dict(self._returns.lost)
 
     def flush(self) -> None:
         """Waits until every finished episode is reported; re-raises a failed report."""
