@@ -256,8 +256,8 @@ fn resolve_port_zero(endpoint: &str) -> Result<String, ZenohError> {
 /// A running Zenoh transport: the open session and the task answering queries.
 #[derive(Debug)]
 pub struct ZenohServer {
-    session: zenoh::Session,
-    locators: Vec<String>,
+    /// The session and the endpoints it listens on.
+    open: OpenSession,
     queryable: Option<Queryable<()>>,
     /// The failover liveliness token (`crate::failover::token_key`), when declared.
     token: Option<zenoh::liveliness::LivelinessToken>,
@@ -267,14 +267,14 @@ impl ZenohServer {
     /// The zenoh session the queryable is declared on.
     #[must_use]
     pub fn session(&self) -> &zenoh::Session {
-        &self.session
+        self.open.session()
     }
 
     /// The endpoints the session listens on, with any port 0 resolved to the real port (empty in
     /// client mode), e.g. `["tcp/127.0.0.1:40213"]`.
     #[must_use]
     pub fn locators(&self) -> &[String] {
-        &self.locators
+        self.open.locators()
     }
 
     /// Declares the liveliness token `key` (a failover group's `grl/v1/servers/<name>`), held
@@ -285,6 +285,7 @@ impl ZenohServer {
     /// [`ZenohError::Declare`] when zenoh refuses it.
     pub async fn declare_token(&mut self, key: &str) -> Result<(), ZenohError> {
         let token = self
+            .open
             .session
             .liveliness()
             .declare_token(key)
@@ -317,7 +318,7 @@ impl ZenohServer {
                 tracing::debug!(error = %e, "undeclaring the zenoh queryable");
             }
         }
-        self.session.close().await.map_err(|e| ZenohError::Close(e.to_string()))?;
+        self.open.session.close().await.map_err(|e| ZenohError::Close(e.to_string()))?;
         tracing::info!("zenoh transport closed");
         Ok(())
     }
@@ -402,7 +403,7 @@ pub async fn serve_on(
     service: Arc<dyn GrlService>,
     tokens: Option<Arc<TokenStore>>,
 ) -> Result<ZenohServer, ZenohError> {
-    let OpenSession { session, locators, settings: resolved } = open;
+    let (session, locators, resolved) = (&open.session, &open.locators, &open.settings);
     let key = format!("{}/**", keys::PREFIX);
     // Zenoh's callback (on zenoh's own threads) authenticates and routes a query; the call runs
     // on the service's pool, checkpoints (file I/O) on tokio's blocking pool ("Where calls run").
@@ -425,7 +426,7 @@ pub async fn serve_on(
         authenticated,
         "zenoh transport serving {key}"
     );
-    Ok(ZenohServer { session, locators, queryable: Some(queryable), token: None })
+    Ok(ZenohServer { open, queryable: Some(queryable), token: None })
 }
 
 /// Serves Zenoh until `shutdown` resolves, then closes the session. When `settings.enabled` is
