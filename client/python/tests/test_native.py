@@ -333,3 +333,59 @@ def test_local_vec_wrapper_equals_the_servers_act_batch(grpc_client, name):
             np.testing.assert_array_equal(li[i]["manifold_action"], ri[i]["manifold_action"])
     remote.close()
     local.close()
+
+
+def test_map_record_maps_as_map_and_encodes_the_runtimes_step_record():
+    """``Mapper.map_record``: the same actions as ``map`` (bit for bit, local bases advanced
+    alike over several steps), and record bytes that parse to the ``StepRecord`` the protobuf
+    runtime builds from the learner values, those actions and the reference — every manifold
+    kind, with and without a reference, step 0 and beyond."""
+    from grl_client import wire
+    from test_wire import runtime_step
+
+    rng = np.random.default_rng(11)
+    kinds = [spec.Sphere3(), spec.Spd(2), spec.Spd(3), spec.Euclidean(3)]
+    for case in range(24):
+        ms = [kinds[i] for i in rng.integers(0, len(kinds), rng.integers(1, 4))]
+        euclid = [isinstance(m, spec.Euclidean) for m in ms]
+        comps = [_random_case(rng, m, "passthrough" if e else "grl", "fixed" if e else "previous_action") for m, e in zip(ms, euclid)]
+        recorded, plain = native.Mapper(comps), native.Mapper(comps)
+        for step in range(3):
+            x = 0.3 * rng.standard_normal(recorded.input_dim)
+            reference = None if case % 3 == 0 else [_random_point(m, rng) for m in ms]
+            episode_id = f"sender-{case}"
+            values, record = recorded.map_record(x, episode_id, step, reference)
+            for a, b in zip(values, plain.map(x)):
+                np.testing.assert_array_equal(a, b)
+            got = pb.StepRecord.FromString(record)
+            assert got.time_unix_ns > 0
+            assert got == runtime_step(ms, episode_id, step, x, values, reference, got.time_unix_ns)
+            assert record == wire.step_record(ms, episode_id, step, x, values, reference, got.time_unix_ns)
+    # Multi-byte varints: the largest step (the record's time is always one).
+    last = native.Mapper(comps)
+    values, record = last.map_record(x, "e", 2**32 - 1, None)
+    got = pb.StepRecord.FromString(record)
+    assert got == runtime_step(ms, "e", 2**32 - 1, x, values, None, got.time_unix_ns)
+    with pytest.raises(OverflowError):
+        last.map_record(x, "e", 2**32, None)
+    # Batched: the actions of map_batch, each env's record as map_record's.
+    comps = [_random_case(rng, spec.Sphere3(), "grl", "previous_action"), _random_case(rng, spec.Spd(2), "grl", "fixed")]
+    batched, single = native.Mapper(comps, 3), [native.Mapper(comps) for _ in range(3)]
+    for step in range(2):
+        x = 0.3 * rng.standard_normal((3, batched.input_dim))
+        refs = [None, [_random_point(spec.Sphere3(), rng), _random_point(spec.Spd(2), rng)], None]
+        parts, records = batched.map_batch_record(x, ["a", "b", "c"], [step, step + 5, 0], refs)
+        for i in range(3):
+            values, record = single[i].map_record(x[i], "abc"[i], [step, step + 5, 0][i], refs[i])
+            for p, v in zip(parts, values):
+                np.testing.assert_array_equal(p[i], v)
+            got, want = pb.StepRecord.FromString(records[i]), pb.StepRecord.FromString(record)
+            want.time_unix_ns = got.time_unix_ns
+            assert got == want
+    with pytest.raises(ValueError, match="one per env"):
+        batched.map_batch_record(x, ["a", "b"], [0, 0, 0])
+    m = native.Mapper([spec.Component(spec.Sphere3(), "grl")])
+    with pytest.raises(ValueError, match="reference part 0"):
+        m.map_record(np.zeros(3), "e", 0, [np.eye(3)])
+    with pytest.raises(ValueError, match="2 parts for 1"):
+        m.map_record(np.zeros(3), "e", 0, [np.ones(4), np.ones(4)])

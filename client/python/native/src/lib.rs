@@ -7,6 +7,8 @@
 //!   `(n, input_dim)` array of learner outputs for `n` envs at once.
 //! * [`LocalBases`] — the per-env local bases `L` (paper Algorithm 1: `L₀`, then
 //!   `L_{t+1} = a_t` for `previous_action`).
+//! * `ActionMap.map_record` — one env's mapping and, in the same call, the step's encoded
+//!   `StepRecord` for the asynchronous recorder ([`record`]).
 //! * [`Manifold`] — S³, SPD(d) and Rⁿ: `exp`/`log` in intrinsic coordinates, distance and
 //!   parallel transport, batched over points.
 //!
@@ -15,6 +17,7 @@
 //! at least [`DETACH_MIN_BATCH`] rows), so other Python threads run while a large batch maps.
 
 mod config;
+mod record;
 
 use grl_actions::{ActionMap as Map, LocalBase, LocalBases as Bases, MappingError};
 use grl_manifold::{Component, ComponentPoint, Manifold as _, ManifoldError};
@@ -22,6 +25,12 @@ use numpy::prelude::*;
 use numpy::{AllowTypeChange, PyArray1, PyArrayLike1, PyArrayLike2, PyArrayLikeDyn};
 use pyo3::exceptions::{PyIndexError, PyValueError};
 use pyo3::prelude::*;
+
+/// A step's reference as Python passes it: one array per action component.
+type Reference<'py> = Vec<PyArrayLikeDyn<'py, f64, AllowTypeChange>>;
+
+/// What the `*_record` methods return: the actions (one array per component) and the records.
+type Recorded<'py, R> = (Vec<Bound<'py, PyAny>>, R);
 
 /// Batches of at least this many rows are mapped with the GIL released; below it releasing
 /// and re-taking the GIL costs more than the mapping.
@@ -181,6 +190,79 @@ impl ActionMap {
         Ok(out)
     }
 
+    /// A step's reference, one flat point per component (`what` names it in errors).
+    fn reference_points(
+        &self,
+        parts: &[PyArrayLikeDyn<'_, f64, AllowTypeChange>],
+        what: &str,
+    ) -> PyResult<Vec<Vec<f64>>> {
+        let comps = self.components();
+        if parts.len() != comps.len() {
+            return Err(PyValueError::new_err(format!(
+                "{what}: {} parts for {} action components",
+                parts.len(),
+                comps.len()
+            )));
+        }
+        parts
+            .iter()
+            .zip(comps)
+            .enumerate()
+            .map(|(i, (p, c))| match point_rows(p, c, &format!("{what} part {i}"))? {
+                (1, true, v) => Ok(v),
+                (n, _, _) => Err(PyValueError::new_err(format!("{what} part {i}: one point, not {n}"))),
+            })
+            .collect()
+    }
+
+    /// `map_batch` into per-component flat outputs (`values`: `n` rows of learner outputs).
+    fn map_batch_flat(
+        &self,
+        py: Python<'_>,
+        n: usize,
+        values: &[f64],
+        bases: &mut PyRefMut<'_, LocalBases>,
+        state: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Vec<Vec<f64>>> {
+        if n != bases.envs.len() {
+            return Err(PyValueError::new_err(format!("x has {n} rows for {} envs", bases.envs.len())));
+        }
+        let states = match (state, self.needs_state()) {
+            (_, false) => None,
+            (None, true) => {
+                return Err(PyValueError::new_err("a component's local base is 'state': pass state (one per env)"));
+            }
+            (Some(s), true) => {
+                if s.len()? != n {
+                    return Err(PyValueError::new_err(format!("state has {} entries for {n} envs", s.len()?)));
+                }
+                Some((0..n).map(|i| self.state_points(&s.get_item(i)?)).collect::<PyResult<Vec<_>>>()?)
+            }
+        };
+        let envs = &mut bases.envs;
+        maybe_detach(py, n, || self.map_rows(n, values, envs, states.as_deref())).map_err(value_error)
+    }
+
+    /// Maps one env's learner output into per-component flat outputs, advancing its bases.
+    fn map_one(
+        &self,
+        values: &[f64],
+        mut bases: PyRefMut<'_, LocalBases>,
+        env: usize,
+        state: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Vec<Vec<f64>>> {
+        let n_envs = bases.envs.len();
+        let b = bases.envs.get_mut(env).ok_or_else(|| PyIndexError::new_err(format!("env {env} of {n_envs}")))?;
+        let st = match (state, self.needs_state()) {
+            (_, false) => None,
+            (None, true) => {
+                return Err(PyValueError::new_err("a component's local base is 'state': pass state"));
+            }
+            (Some(s), true) => Some(vec![self.state_points(s)?]),
+        };
+        self.map_rows(1, values, std::slice::from_mut(b), st.as_deref()).map_err(value_error)
+    }
+
     /// Maps `n` rows into per-component flat outputs; on error no env's bases change.
     fn map_rows(
         &self,
@@ -278,23 +360,7 @@ impl ActionMap {
         state: Option<Bound<'py, PyAny>>,
     ) -> PyResult<Vec<Bound<'py, PyAny>>> {
         let (n, values) = rows(&x, self.map.input_dim(), "x")?;
-        if n != bases.envs.len() {
-            return Err(PyValueError::new_err(format!("x has {n} rows for {} envs", bases.envs.len())));
-        }
-        let states = match (&state, self.needs_state()) {
-            (_, false) => None,
-            (None, true) => {
-                return Err(PyValueError::new_err("a component's local base is 'state': pass state (one per env)"));
-            }
-            (Some(s), true) => {
-                if s.len()? != n {
-                    return Err(PyValueError::new_err(format!("state has {} entries for {n} envs", s.len()?)));
-                }
-                Some((0..n).map(|i| self.state_points(&s.get_item(i)?)).collect::<PyResult<Vec<_>>>()?)
-            }
-        };
-        let envs = &mut bases.envs;
-        let out = maybe_detach(py, n, || self.map_rows(n, &values, envs, states.as_deref())).map_err(value_error)?;
+        let out = self.map_batch_flat(py, n, &values, &mut bases, state.as_ref())?;
         self.components().iter().zip(out).map(|(c, v)| batch_array(py, n, &point_shape(c), v)).collect()
     }
 
@@ -305,26 +371,110 @@ impl ActionMap {
         &self,
         py: Python<'py>,
         x: PyArrayLike1<'py, f64, AllowTypeChange>,
-        mut bases: PyRefMut<'py, LocalBases>,
+        bases: PyRefMut<'py, LocalBases>,
         env: usize,
         state: Option<Bound<'py, PyAny>>,
     ) -> PyResult<Vec<Bound<'py, PyAny>>> {
         let values: Vec<f64> = x.as_array().iter().copied().collect();
-        let n_envs = bases.envs.len();
-        let b = bases.envs.get_mut(env).ok_or_else(|| PyIndexError::new_err(format!("env {env} of {n_envs}")))?;
-        let st = match (&state, self.needs_state()) {
-            (_, false) => None,
-            (None, true) => {
-                return Err(PyValueError::new_err("a component's local base is 'state': pass state"));
-            }
-            (Some(s), true) => Some(vec![self.state_points(s)?]),
-        };
-        let out = self.map_rows(1, &values, std::slice::from_mut(b), st.as_deref()).map_err(value_error)?;
+        let out = self.map_one(&values, bases, env, state.as_ref())?;
         self.components()
             .iter()
             .zip(out)
             .map(|(c, v)| Ok(PyArray1::from_vec(py, v).reshape(point_shape(c))?.into_any()))
             .collect()
+    }
+
+    /// As `map`, and the step's encoded `grl.v1.StepRecord` (`episode_id`, `step`,
+    /// `x` as its `tangent_action`, the actions, `reference` — one array per component, or None
+    /// — and `time_unix_ns`): `(actions, bytes)`. A reference of the wrong shape is a
+    /// `ValueError`; nothing else is checked here (the server checks what it records).
+    #[pyo3(signature = (x, bases, episode_id, step, time_unix_ns, reference = None, env = 0, state = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn map_record<'py>(
+        &self,
+        py: Python<'py>,
+        x: PyArrayLike1<'py, f64, AllowTypeChange>,
+        bases: PyRefMut<'py, LocalBases>,
+        episode_id: &str,
+        step: u32,
+        time_unix_ns: u64,
+        reference: Option<Reference<'py>>,
+        env: usize,
+        state: Option<Bound<'py, PyAny>>,
+    ) -> PyResult<Recorded<'py, Bound<'py, pyo3::types::PyBytes>>> {
+        let comps = self.components();
+        let reference = reference.map(|parts| self.reference_points(&parts, "reference")).transpose()?;
+        let tangent: Vec<f64> = x.as_array().iter().copied().collect();
+        let flat = self.map_one(&tangent, bases, env, state.as_ref())?;
+        let bytes = record::step_record(comps, episode_id, step, &tangent, &flat, reference.as_deref(), time_unix_ns);
+        let actions = comps
+            .iter()
+            .zip(flat)
+            .map(|(c, v)| Ok(PyArray1::from_vec(py, v).reshape(point_shape(c))?.into_any()))
+            .collect::<PyResult<Vec<_>>>()?;
+        Ok((actions, pyo3::types::PyBytes::new(py, &bytes)))
+    }
+
+    /// As `map_batch`, and each env's encoded `grl.v1.StepRecord` (as `map_record`):
+    /// `(actions, [bytes per env])`. `episode_ids` and `steps`: one per env; `references`: one
+    /// per env, each None or one array per component.
+    #[pyo3(signature = (x, bases, episode_ids, steps, time_unix_ns, references = None, state = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn map_batch_record<'py>(
+        &self,
+        py: Python<'py>,
+        x: PyArrayLike2<'py, f64, AllowTypeChange>,
+        mut bases: PyRefMut<'py, LocalBases>,
+        episode_ids: Vec<String>,
+        steps: Vec<u32>,
+        time_unix_ns: u64,
+        references: Option<Vec<Option<Reference<'py>>>>,
+        state: Option<Bound<'py, PyAny>>,
+    ) -> PyResult<Recorded<'py, Vec<Bound<'py, pyo3::types::PyBytes>>>> {
+        let n = bases.envs.len();
+        if episode_ids.len() != n || steps.len() != n || references.as_ref().is_some_and(|r| r.len() != n) {
+            return Err(PyValueError::new_err(format!("episode_ids, steps and references: one per env ({n})")));
+        }
+        let references: Vec<Option<Vec<Vec<f64>>>> = match &references {
+            None => vec![None; n],
+            Some(per_env) => per_env
+                .iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    r.as_ref().map(|parts| self.reference_points(parts, &format!("env {i}: reference"))).transpose()
+                })
+                .collect::<PyResult<_>>()?,
+        };
+        let k = self.map.input_dim();
+        let (rows_n, values) = rows(&x, k, "x")?;
+        if rows_n != n {
+            return Err(PyValueError::new_err(format!("x has {rows_n} rows for {n} envs")));
+        }
+        let flat = self.map_batch_flat(py, n, &values, &mut bases, state.as_ref())?;
+        let comps = self.components();
+        let records = (0..n)
+            .map(|i| {
+                let action: Vec<Vec<f64>> = comps
+                    .iter()
+                    .zip(&flat)
+                    .map(|(c, f)| f[i * point_len(c)..(i + 1) * point_len(c)].to_vec())
+                    .collect();
+                let tangent = &values[i * k..(i + 1) * k];
+                let bytes = record::step_record(
+                    comps,
+                    &episode_ids[i],
+                    steps[i],
+                    tangent,
+                    &action,
+                    references[i].as_deref(),
+                    time_unix_ns,
+                );
+                pyo3::types::PyBytes::new(py, &bytes)
+            })
+            .collect();
+        let actions =
+            comps.iter().zip(flat).map(|(c, v)| batch_array(py, n, &point_shape(c), v)).collect::<PyResult<_>>()?;
+        Ok((actions, records))
     }
 }
 

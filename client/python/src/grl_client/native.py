@@ -19,6 +19,7 @@ converted to the JSON the extension takes (:func:`config_json`) with the server'
 from __future__ import annotations
 
 import json
+import time
 from typing import Sequence
 
 import numpy as np
@@ -155,6 +156,22 @@ class Mapper:
 
     def map_batch(self, x, state=None) -> list[np.ndarray]:
         return self.map_.map_batch(np.asarray(x, dtype=np.float64).reshape(len(self.bases), -1), self.bases, state)
+
+    def map_record(self, x, episode_id: str, step: int, reference=None, env: int = 0, state=None) -> tuple[list[np.ndarray], bytes]:
+        """As :meth:`map`, and the step's encoded ``StepRecord`` (``x`` as its tangent action,
+        the actions, ``reference`` — one value per component, or None — and the current time),
+        for :meth:`grl_client.recorder.AsyncRecorder.step_encoded`: the record is written in
+        the same Rust call as the mapping."""
+        ref = None if reference is None else [np.asarray(r, dtype=np.float64) for r in reference]
+        return self.map_.map_record(np.asarray(x, dtype=np.float64).reshape(-1), self.bases, episode_id, int(step), time.time_ns(), ref, env, state)
+
+    def map_batch_record(self, x, episode_ids, steps, references=None, state=None) -> tuple[list[np.ndarray], list[bytes]]:
+        """As :meth:`map_batch`, and each env's encoded ``StepRecord`` (as :meth:`map_record`;
+        ``episode_ids``, ``steps`` and ``references`` one per env, a reference None or one
+        value per component)."""
+        refs = None if references is None else [None if r is None else [np.asarray(v, dtype=np.float64) for v in r] for r in references]
+        x = np.asarray(x, dtype=np.float64).reshape(len(self.bases), -1)
+        return self.map_.map_batch_record(x, self.bases, list(episode_ids), [int(t) for t in steps], time.time_ns(), refs, state)
 
     @classmethod
     def for_session(cls, client, session_id: str, n_envs: int = 1) -> "Mapper":

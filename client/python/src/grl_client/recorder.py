@@ -206,6 +206,18 @@ class AsyncRecorder:
         record = wire.step_record(self.manifolds, episode_id, int(step), tangent_action, action, reference, time.time_ns())
         self._put(("step", record))
 
+    def step_encoded(self, record: bytes) -> None:
+        """Queues one step already encoded as a ``StepRecord`` (e.g. by
+        :meth:`grl_client.native.Mapper.map_record`, in the call that mapped it); as :meth:`step`
+        otherwise."""
+        self._put(("step", record))
+
+    def steps_encoded(self, records: Sequence[bytes]) -> None:
+        """Queues several encoded steps (a vector step's, from
+        :meth:`grl_client.native.Mapper.map_batch_record`), in order."""
+        for record in records:
+            self._put(("step", record))
+
     def episode_end(self, episode_id: str, rewards: Sequence[float], episode_return: float | None = None) -> None:
         """Queues an episode's end: its per-step rewards (and its return; their sum when None)."""
         self._put(("return", wire.report_return(episode_id, rewards, episode_return)))

@@ -758,9 +758,12 @@ class LocalMapWrapper(_AsyncRecordingMixin, gym.Wrapper):
             rec.check()
             if not self._episode_id:
                 raise RuntimeError("call reset() before step()")
-        values = self.map(action)
-        if rec is not None:
-            rec.step(self._episode_id, self._step, self.learner_values(action), values, _reference_values(self.components, self._reference))
+        if rec is None:
+            values = self.map(action)
+        else:  # mapped and encoded in one native call
+            x = self.learner_values(action)
+            values, record = self._mapper.map_record(x, self._episode_id, self._step, _reference_values(self.components, self._reference))
+            rec.step_encoded(record)
         obs, reward, terminated, truncated, info = self.env.step(_env_action(values))
         info = dict(info)
         info["manifold_action"] = _env_action(values)
@@ -966,14 +969,16 @@ class LocalVecMapWrapper(_AsyncRecordingMixin, VecEnvWrapper):  # type: ignore[m
     def step_async(self, actions: np.ndarray) -> None:
         rec = self.recorder
         values = self._values(actions)
-        parts = self.mapper.map_batch(values)
-        self._last_manifold_actions = [_env_action([p[i] for p in parts]) for i in range(self.num_envs)]
-        if rec is not None:
+        if rec is None:
+            parts = self.mapper.map_batch(values)
+        else:  # mapped and encoded in one native call
             rec.check()
-            for i in range(self.num_envs):
-                if not self._episode_ids[i]:
-                    raise RuntimeError("call reset() before step()")
-                rec.step(self._episode_ids[i], self._steps[i], values[i], [p[i] for p in parts], _reference_values(self.components, self._refs[i]))
+            if not all(self._episode_ids):
+                raise RuntimeError("call reset() before step()")
+            refs = [_reference_values(self.components, r) for r in self._refs]
+            parts, records = self.mapper.map_batch_record(values, self._episode_ids, self._steps, refs)
+            rec.steps_encoded(records)
+        self._last_manifold_actions = [_env_action([p[i] for p in parts]) for i in range(self.num_envs)]
         if len(parts) == 1:
             self.venv.step_async(parts[0])
         else:
