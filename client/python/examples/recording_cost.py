@@ -10,7 +10,9 @@ learner actions through its wrapper and counts this process's CPU time (every th
 path, the recorder's sender thread building and sending the batches, gRPC's own threads) until
 every step is delivered to the server (``flush``); the configurations are interleaved for
 ``--rounds`` rounds, medians kept. The difference to ``gpp-local`` is what G-RL adds per env
-step; with ``--sb3 FILE`` (an ``overhead.py`` table) it is also given as a fraction of that
+step — the median over rounds of each round's difference (both measured in the same round, so
+that the machine's drift between rounds cancels), with its interquartile range; with
+``--sb3 FILE`` (an ``overhead.py`` table) it is also given as a fraction of that
 table's ``gpp-local`` SB3 step — the paper's overhead figure (3 % SAC, 6 % PPO). The server (a
 separate process, recording to MCAP) is not counted: in the paper the mapping runs in the
 learner's process and nothing is recorded.
@@ -114,21 +116,23 @@ def main(argv=None) -> int:
     base_sb3 = sb3_steps(args.sb3) if args.sb3 else {}
     lines = [
         f"`python examples/recording_cost.py {' '.join(argv if argv is not None else sys.argv[1:])}` — Wahba-quat "
-        f"(3 vectors), {args.steps} env steps per configuration and round, median of {args.rounds} interleaved rounds; "
+        f"(3 vectors), {args.steps} env steps per configuration and round, median of {args.rounds} interleaved rounds (added: the median of the rounds' paired differences); "
         f"this process's CPU time (all threads) until every step is delivered; server `{find_binary()}` recording "
         f"to MCAP ({recorded / 2**20:.1f} MiB in all).",
         "",
     ]
     algos = [a for a in ("SAC", "PPO") if (a, 1) in base_sb3 and (a, args.n_envs) in base_sb3]
-    header = ["envs", "configuration", "CPU µs / env step", "added vs. gpp-local"]
+    header = ["envs", "configuration", "CPU µs / env step", "added vs. gpp-local (IQR)"]
     header += [f"of a {a} step ({base_sb3[(a, 1)]:.3f} / {base_sb3[(a, args.n_envs)]:.3f} ms)" for a in algos]
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|---:|---|---:|---:|" + "---:|" * len(algos))
     for n, cfg in configs:
         med = statistics.median(times[(n, cfg)])
-        added = med - statistics.median(times[(n, "gpp-local")])
+        paired = [t - b for t, b in zip(times[(n, cfg)], times[(n, "gpp-local")])]
+        added = statistics.median(paired)
+        q1, _, q3 = statistics.quantiles(paired, n=4) if len(paired) > 1 else (added, added, added)
         cells = [f"{100 * added / (base_sb3[(a, n)] * 1e3):+.2f} %" for a in algos]
-        lines.append("| " + " | ".join([str(n), cfg, f"{med:.1f}", f"{added:+.1f} µs", *cells]) + " |")
+        lines.append("| " + " | ".join([str(n), cfg, f"{med:.1f}", f"{added:+.1f} µs ({q1:+.0f} … {q3:+.0f})", *cells]) + " |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
