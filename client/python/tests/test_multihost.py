@@ -31,7 +31,7 @@ from pathlib import Path
 
 import pytest
 
-from grl_client.server import LocalServer, find_binary
+from grl_client.server import LocalServer, find_binary, stop_process
 
 REPO = Path(__file__).resolve().parents[3]
 PREFIX = f"grl-lab-py{os.getpid()}"
@@ -193,15 +193,9 @@ class Logged:
             time.sleep(0.1)
 
     def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        code = stop_process(self.proc)
         self._file.close()
-        return self.proc.returncode
+        return code
 
 
 RETRYING_WORKER = """

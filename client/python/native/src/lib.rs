@@ -190,6 +190,24 @@ impl ActionMap {
         Ok(out)
     }
 
+    /// Per-component flat outputs as numpy arrays: one point's shape, or `(n, *shape)` for a
+    /// batch of `n`.
+    fn actions_out<'py>(
+        &self,
+        py: Python<'py>,
+        batch: Option<usize>,
+        flat: Vec<Vec<f64>>,
+    ) -> PyResult<Vec<Bound<'py, PyAny>>> {
+        self.components()
+            .iter()
+            .zip(flat)
+            .map(|(c, v)| match batch {
+                Some(n) => batch_array(py, n, &point_shape(c), v),
+                None => Ok(PyArray1::from_vec(py, v).reshape(point_shape(c))?.into_any()),
+            })
+            .collect()
+    }
+
     /// A step's reference, one flat point per component (`what` names it in errors).
     fn reference_points(
         &self,
@@ -361,7 +379,7 @@ impl ActionMap {
     ) -> PyResult<Vec<Bound<'py, PyAny>>> {
         let (n, values) = rows(&x, self.map.input_dim(), "x")?;
         let out = self.map_batch_flat(py, n, &values, &mut bases, state.as_ref())?;
-        self.components().iter().zip(out).map(|(c, v)| batch_array(py, n, &point_shape(c), v)).collect()
+        self.actions_out(py, Some(n), out)
     }
 
     /// Maps one learner output `x` (`(input_dim,)`) for env `env` of `bases`; one array per
@@ -377,11 +395,7 @@ impl ActionMap {
     ) -> PyResult<Vec<Bound<'py, PyAny>>> {
         let values: Vec<f64> = x.as_array().iter().copied().collect();
         let out = self.map_one(&values, bases, env, state.as_ref())?;
-        self.components()
-            .iter()
-            .zip(out)
-            .map(|(c, v)| Ok(PyArray1::from_vec(py, v).reshape(point_shape(c))?.into_any()))
-            .collect()
+        self.actions_out(py, None, out)
     }
 
     /// As `map`, and the step's encoded `grl.v1.StepRecord` (`episode_id`, `step`,
@@ -407,12 +421,7 @@ impl ActionMap {
         let tangent: Vec<f64> = x.as_array().iter().copied().collect();
         let flat = self.map_one(&tangent, bases, env, state.as_ref())?;
         let bytes = record::step_record(comps, episode_id, step, &tangent, &flat, reference.as_deref(), time_unix_ns);
-        let actions = comps
-            .iter()
-            .zip(flat)
-            .map(|(c, v)| Ok(PyArray1::from_vec(py, v).reshape(point_shape(c))?.into_any()))
-            .collect::<PyResult<Vec<_>>>()?;
-        Ok((actions, pyo3::types::PyBytes::new(py, &bytes)))
+        Ok((self.actions_out(py, None, flat)?, pyo3::types::PyBytes::new(py, &bytes)))
     }
 
     /// As `map_batch`, and each env's encoded `grl.v1.StepRecord` (as `map_record`):
@@ -447,10 +456,7 @@ impl ActionMap {
         };
         let k = self.map.input_dim();
         let (rows_n, values) = rows(&x, k, "x")?;
-        if rows_n != n {
-            return Err(PyValueError::new_err(format!("x has {rows_n} rows for {n} envs")));
-        }
-        let flat = self.map_batch_flat(py, n, &values, &mut bases, state.as_ref())?;
+        let flat = self.map_batch_flat(py, rows_n, &values, &mut bases, state.as_ref())?;
         let comps = self.components();
         let records = (0..n)
             .map(|i| {
@@ -472,9 +478,7 @@ impl ActionMap {
                 pyo3::types::PyBytes::new(py, &bytes)
             })
             .collect();
-        let actions =
-            comps.iter().zip(flat).map(|(c, v)| batch_array(py, n, &point_shape(c), v)).collect::<PyResult<_>>()?;
-        Ok((actions, records))
+        Ok((self.actions_out(py, Some(n), flat)?, records))
     }
 }
 

@@ -329,6 +329,14 @@ def _merge_items(answers: list) -> list:
     return [next((r for r in row if found(r)), row[0]) for row in zip(*answers)]
 
 
+def _holder_gone(key: str, session: str, what: str) -> errors.TransportError:
+    """Only servers that do not hold ``session`` (one this client saw held) answered ``key``."""
+    return errors.TransportError(
+        f"no server holding {session} answered {key} (the servers that answered do not hold it; "
+        f"its server may be down, cut off or failing over, and may have acted on the {what})"
+    )
+
+
 def _not_held_item(r) -> bool:
     """An ``ActBatch`` item's ``NOT_FOUND`` from a server that does not hold its session."""
     return r.WhichOneof("result") == "error" and r.error.code == errors.NOT_FOUND and r.error.session_unknown
@@ -521,10 +529,7 @@ class ZenohClient(Client):
             raise not_found
         if not_held is not None:
             if known:
-                raise errors.TransportError(
-                    f"no server holding the session answered {key} (the servers that answered do not hold it; "
-                    "its server may be down, cut off or failing over, and may have acted on the call)"
-                )
+                raise _holder_gone(key, "the session", "call")
             raise not_held
         raise errors.TransportError(f"no reply from {key} within {self.timeout} s")
 
@@ -564,10 +569,7 @@ class ZenohClient(Client):
             for sid, answers_for_item in items:
                 if all(_not_held_item(a) for a in answers_for_item):
                     if sid in self._known:
-                        raise errors.TransportError(
-                            f"no server holding session '{sid}' answered {key} (the servers that answered do not hold it; "
-                            "its server may be down, cut off or failing over, and may have acted on the batch)"
-                        )
+                        raise _holder_gone(key, f"session '{sid}'", "batch")
                 else:
                     self._remember(sid)
             return pb.ActBatchResponse(

@@ -33,6 +33,19 @@ def find_binary(repo: Path | None = None) -> Path:
     return p
 
 
+def stop_process(proc: subprocess.Popen, timeout: float = 30.0) -> int:
+    """Stops ``proc`` if it still runs — SIGTERM, then SIGKILL after ``timeout`` seconds — and
+    returns its exit code."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
 class LocalServer:
     """A running grl-server (recording off unless ``record_dir`` is given)."""
 
@@ -96,13 +109,7 @@ class LocalServer:
 
     def stop(self) -> int | None:
         """SIGTERM, then SIGKILL after 30 s; returns the exit code."""
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_process(self.proc)
         if not self._stderr.closed:
             self._stderr.close()
         return self.proc.returncode

@@ -368,18 +368,23 @@ class _Returns:
         the first step of a new episode; its response's ``step`` is then 0 (the caller restarts
         its count there)."""
         results = self.act_batch(requests)
-        lost = [i for i, r in enumerate(results) if self._episode_lost(requests[i], r)]
+        lost = [
+            i
+            for i, r in enumerate(results)
+            if r.WhichOneof("result") == "error" and self._lost_episode(requests[i], errors.status_error(r.error.code, r.error.message, "act"))
+        ]
         if lost:
             for i, r in zip(lost, self.act_batch([_as_new_episode(requests[i]) for i in lost])):
                 results[i] = r
         return [unwrap_result(r, "act_batch") for r in results]
 
-    def _episode_lost(self, request, result) -> bool:
-        if self.on_lost != "skip" or not request.episode_id:
+    def _lost_episode(self, request, error: BaseException) -> bool:
+        """With ``on_lost="skip"``, counts a step refused because the server no longer knows its
+        episode (``error`` a ``NotFound``) and returns True: the step is to be sent again as the
+        first of a new episode. Else False (raise it)."""
+        if self.on_lost != "skip" or not request.episode_id or not isinstance(error, errors.NotFound):
             return False
-        if not (result.WhichOneof("result") == "error" and result.error.code == errors.NOT_FOUND):
-            return False
-        self._count_lost("episodes_restarted", errors.status_error(result.error.code, result.error.message, "act"))
+        self._count_lost("episodes_restarted", error)
         return True
 
     def _raise_error_locked(self) -> None:
@@ -414,9 +419,8 @@ class _Returns:
         try:
             return self.client.act(request)
         except errors.NotFound as e:
-            if self.on_lost != "skip" or not request.episode_id:
+            if not self._lost_episode(request, e):
                 raise
-            self._count_lost("episodes_restarted", e)
             return self.client.act(_as_new_episode(request))
 
     def flush(self) -> None:
