@@ -25,7 +25,7 @@
 
 use crate::config::ServerConfig;
 use crate::dashboard::{Dashboard, DashboardError, DashboardStats};
-use crate::engine::{Engine, EngineConfig};
+use crate::engine::{CheckpointLock, Engine, EngineConfig, set_aside};
 use crate::observer::EngineObserver;
 use crate::record::{RecordError, RecordSummary, Recorder, RecorderConfig};
 use crate::service::{GrlService, ServiceError};
@@ -83,6 +83,18 @@ pub enum AppError {
         /// The engine's reason (`FAILED_PRECONDITION` for an unreadable file, `INVALID_ARGUMENT`
         /// for one that is not a checkpoint of this format).
         source: ServiceError,
+    },
+    /// Another server uses the checkpoint path (or its lock file cannot be taken).
+    #[error("{0}")]
+    CheckpointLock(#[from] crate::engine::CheckpointLockError),
+    /// An earlier run's checkpoint and journal, found by a start without `--resume`, could not
+    /// be moved aside.
+    #[error("cannot move the earlier run's checkpoint {} aside: {source}", path.display())]
+    SetAside {
+        /// The checkpoint path.
+        path: PathBuf,
+        /// The operating system's reason.
+        source: std::io::Error,
     },
     /// The Zenoh transport could not start or failed.
     #[error("Zenoh: {0}")]
@@ -173,6 +185,9 @@ pub struct RunningServer {
     stop: watch::Sender<bool>,
     had_sessions: Arc<AtomicBool>,
     resumed: usize,
+    /// Keeps other servers off the checkpoint path until this one is gone (after its final
+    /// checkpoint).
+    _checkpoint_lock: Option<CheckpointLock>,
 }
 
 /// What a server did at shutdown.
@@ -217,16 +232,30 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
     if let Some(parent) = checkpoint_path.as_deref().and_then(Path::parent) {
         create_dir(parent, "checkpoint")?;
     }
+    // One server per checkpoint path (a failover group shares it, deciding through its owner
+    // file); held until the server is dropped, after its final checkpoint.
+    let checkpoint_lock = match checkpoint_path.as_deref() {
+        Some(p) => Some(CheckpointLock::acquire(p, config.failover.name.is_some())?),
+        None => None,
+    };
     let takeover = failover_role(&config, checkpoint_path.as_deref()).await?;
     if let Some(t) = takeover.as_ref().filter(|t| t.took_over) {
         resume = t.resume.clone();
     }
-    if let Some(checkpoint_path) = checkpoint_path.as_ref().filter(|p| resume.is_none() && p.exists()) {
-        tracing::warn!(
-            "{} exists and will be overwritten once this run has sessions; use --resume {} to continue it",
-            checkpoint_path.display(),
-            checkpoint_path.display()
-        );
+    if let Some(checkpoint_path) = checkpoint_path.as_ref().filter(|_| resume.is_none()) {
+        // A fresh start on a path an earlier run used: that run's checkpoint and journal go
+        // aside, whole, instead of being overwritten (or, worse, mixed into this run's journal).
+        match set_aside(checkpoint_path) {
+            Ok(Some(dir)) => tracing::warn!(
+                "{} held an earlier run's sessions, which this run does not resume: moved to {} (continue that run \
+                 with --resume {})",
+                checkpoint_path.display(),
+                dir.display(),
+                dir.join(checkpoint_path.file_name().unwrap_or_default()).display()
+            ),
+            Ok(None) => {}
+            Err(source) => return Err(AppError::SetAside { path: checkpoint_path.clone(), source }),
+        }
     }
     let grpc_listener = if config.grpc.enabled {
         let addr = config.grpc.listen;
@@ -263,7 +292,8 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
     };
 
     let listeners = Listeners { grpc: grpc_listener, security };
-    let parts = Parts { checkpoint_path, recorder: recorder.clone(), dashboard: dashboard.clone(), takeover };
+    let parts =
+        Parts { checkpoint_path, checkpoint_lock, recorder: recorder.clone(), dashboard: dashboard.clone(), takeover };
     match assemble(&config, resume.as_deref(), listeners, parts).await {
         Ok(server) => Ok(server),
         Err(e) => {
@@ -329,11 +359,13 @@ async fn failover_role(config: &ServerConfig, checkpoint: Option<&Path>) -> Resu
             if let Some(w) = watcher {
                 let _ = w.session().close().await;
             }
-            let resume = checkpoint.exists().then(|| checkpoint.to_path_buf());
+            let resume = crate::engine::has_saved_state(checkpoint).then(|| checkpoint.to_path_buf());
             tracing::warn!(
                 "took over the sessions of server {of} as {}: resuming {}",
                 fence.claim(),
-                resume.as_deref().map_or("nothing (no checkpoint was written yet)".into(), |p| p.display().to_string())
+                resume
+                    .as_deref()
+                    .map_or("nothing (no checkpoint or journal was written yet)".into(), |p| p.display().to_string())
             );
             Ok(Some(Takeover { fence: Arc::new(fence), took_over: true, resume, zenoh: Some(open) }))
         }
@@ -384,6 +416,7 @@ async fn finish_recorder(recorder: Option<Recorder>) {
 /// What [`assemble`] builds the server from besides the settings.
 struct Parts {
     checkpoint_path: Option<PathBuf>,
+    checkpoint_lock: Option<CheckpointLock>,
     recorder: Option<Recorder>,
     dashboard: Option<Dashboard>,
     takeover: Option<Takeover>,
@@ -395,7 +428,7 @@ async fn assemble(
     listeners: Listeners,
     parts: Parts,
 ) -> Result<RunningServer, AppError> {
-    let Parts { checkpoint_path, recorder, dashboard, takeover } = parts;
+    let Parts { checkpoint_path, checkpoint_lock, recorder, dashboard, takeover } = parts;
     #[cfg(feature = "zenoh")]
     let (fence, zenoh_open) = match takeover {
         Some(t) => (Some(t.fence), t.zenoh),
@@ -564,6 +597,7 @@ async fn assemble(
         stop,
         had_sessions,
         resumed,
+        _checkpoint_lock: checkpoint_lock,
     })
 }
 

@@ -62,6 +62,25 @@ impl Code {
     }
 }
 
+/// The longest identifier (session, episode, sender id) an error message repeats in full, in
+/// bytes: a longer one is cut there and its length given, so that a hostile 100 KB id does not
+/// come back inside the error (where it would exceed a gRPC client's metadata limit).
+pub const MAX_SHOWN_ID_BYTES: usize = 64;
+
+/// `id` as an error message shows it: whole up to [`MAX_SHOWN_ID_BYTES`], else its first bytes
+/// (cut at a character boundary), `…` and its length.
+#[must_use]
+pub fn shown_id(id: &str) -> std::borrow::Cow<'_, str> {
+    if id.len() <= MAX_SHOWN_ID_BYTES {
+        return std::borrow::Cow::Borrowed(id);
+    }
+    let mut end = MAX_SHOWN_ID_BYTES;
+    while !id.is_char_boundary(end) {
+        end -= 1;
+    }
+    std::borrow::Cow::Owned(format!("{}… ({} bytes)", &id[..end], id.len()))
+}
+
 /// A typed failure of an RPC: a code and a message that says what was wrong (naming the field).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{code:?}: {message}")]

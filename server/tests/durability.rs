@@ -97,8 +97,23 @@ fn acknowledged_returns_survive_a_crash_between_checkpoints() {
     assert_eq!(std::fs::metadata(&left[0]).unwrap().len(), 0, "the new journal file is empty");
 }
 
+/// Acts and reports `n` one-step episodes of the external session `s` with returns `0..n`.
+fn external_returns(e: &Engine, s: &str, n: u32) {
+    for k in 0..n {
+        let a =
+            e.act(pb::ActRequest { session_id: s.into(), tangent_action: vec![0.0; 9], ..Default::default() }).unwrap();
+        e.report_return(pb::ReportReturnRequest {
+            session_id: s.into(),
+            episode_id: a.episode_id,
+            episode_return: Some(f64::from(k)),
+            rewards: vec![],
+        })
+        .unwrap();
+    }
+}
+
 #[test]
-fn a_torn_journal_line_and_records_for_unknown_sessions_are_skipped() {
+fn a_torn_journal_line_is_skipped_and_a_record_for_an_unknown_session_refuses_the_resume() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ckpt.json");
     let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
@@ -106,31 +121,120 @@ fn a_torn_journal_line_and_records_for_unknown_sessions_are_skipped() {
     let (spec, _) = external_s3_spd("ext", UnitQuat::identity());
     let s = create(&first, spec);
     first.checkpoint(pb::CheckpointRequest {}).unwrap();
-    for k in 0..5 {
-        let a = first
-            .act(pb::ActRequest { session_id: s.clone(), tangent_action: vec![0.0; 9], ..Default::default() })
-            .unwrap();
-        first
-            .report_return(pb::ReportReturnRequest {
-                session_id: s.clone(),
-                episode_id: a.episode_id,
-                episode_return: Some(f64::from(k)),
-                rewards: vec![],
-            })
-            .unwrap();
-    }
+    external_returns(&first, &s, 5);
     drop(first);
     let last = journal_files(dir.path()).pop().unwrap();
-    let mut text = std::fs::read_to_string(&last).unwrap();
-    text.push_str(
-        "{\"seq\":77,\"session\":\"nobody\",\"episode\":\"e\",\"candidate\":null,\"generation\":0,\"return\":1.0}\n",
-    );
-    text.push_str("{\"seq\":78,\"sess"); // torn by the crash
-    std::fs::write(&last, text).unwrap();
+    let good = std::fs::read_to_string(&last).unwrap();
+    // Torn by the crash: skipped with a warning, the rest resumes.
+    std::fs::write(&last, format!("{good}{{\"seq\":78,\"sess")).unwrap();
     let second = Engine::resume(cfg(), &path).unwrap();
     let status = info(&second, &s).status.unwrap();
     assert_eq!(status.evaluations, 5);
     assert_eq!(status.best_return, 4.0);
+    drop(second);
+    // A record of a session that neither the checkpoint nor the journal creates cannot be
+    // placed: the resume refuses, naming it, instead of dropping it silently.
+    std::fs::write(
+        &last,
+        format!(
+            "{good}{{\"seq\":977,\"session\":\"nobody\",\"episode\":\"e\",\"candidate\":null,\"generation\":0,\"return\":1.0}}\n"
+        ),
+    )
+    .unwrap();
+    let refused = Engine::resume(cfg(), &path).err().expect("a resume that would lose a record");
+    assert_eq!(refused.code, grl_server::service::Code::FailedPrecondition, "{refused}");
+    assert!(refused.message.contains("record 977") && refused.message.contains("nobody"), "{refused}");
+}
+
+#[test]
+fn sequence_numbers_never_repeat_so_a_clean_stop_then_a_crash_loses_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt.json");
+    let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
+    let first = Engine::new(cfg());
+    let (spec, _) = external_s3_spd("ext", UnitQuat::identity());
+    let s = create(&first, spec);
+    external_returns(&first, &s, 12);
+    // A clean stop: the final checkpoint empties the journal.
+    first.checkpoint(pb::CheckpointRequest {}).unwrap();
+    drop(first);
+    let second = Engine::resume(cfg(), &path).unwrap();
+    external_returns(&second, &s, 12);
+    drop(second); // a crash: no checkpoint
+    let third = Engine::resume(cfg(), &path).unwrap();
+    assert_eq!(info(&third, &s).status.unwrap().evaluations, 24, "every acknowledged return is back");
+    // The numbers went on after the checkpoint's: no record of the second run repeats one.
+    let mut seqs: Vec<u64> = journal_files(dir.path())
+        .iter()
+        .flat_map(|f| {
+            std::fs::read_to_string(f)
+                .unwrap()
+                .lines()
+                .filter(|l| !l.trim().is_empty())
+                .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["seq"].as_u64().unwrap())
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let n = seqs.len();
+    seqs.sort_unstable();
+    seqs.dedup();
+    assert_eq!(seqs.len(), n, "a sequence number was used twice: {seqs:?}");
+    assert!(seqs[0] > 13, "the second run numbers after the first run's 13 records: {seqs:?}");
+}
+
+#[test]
+fn a_session_is_durable_from_its_creation_and_a_close_from_its_acknowledgement() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt.json");
+    let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
+    let first = Engine::new(cfg());
+    let (spec, _) = external_s3_spd("ext", UnitQuat::identity());
+    let kept = create(&first, spec.clone());
+    let closed = create(&first, spec.clone());
+    let cmaes = create(&first, cmaes_spec(4));
+    external_returns(&first, &kept, 3);
+    run(&first, &cmaes, 5);
+    first.close_session(pb::CloseSessionRequest { session_id: closed.clone() }).unwrap();
+    let (kept_before, cmaes_before) = (info(&first, &kept), info(&first, &cmaes));
+    drop(first); // killed before any checkpoint: only the journal exists
+    assert!(!path.exists());
+    let second = Engine::resume(cfg(), &path).expect("a resume from the journal alone");
+    // Compared as text: a status of a generation in progress has a NaN mean return.
+    assert_eq!(format!("{:?}", info(&second, &kept).status), format!("{:?}", kept_before.status));
+    assert_eq!(format!("{:?}", info(&second, &cmaes).status), format!("{:?}", cmaes_before.status));
+    assert_eq!(info(&second, &cmaes).mean, cmaes_before.mean);
+    let gone = second.get_session(pb::GetSessionRequest { session_id: closed.clone() }).unwrap_err();
+    assert_eq!(gone.code, grl_server::service::Code::NotFound, "the acknowledged close holds");
+    // The resumed session goes on like one that never stopped.
+    let reference = Engine::new(EngineConfig::default());
+    let r = create(&reference, cmaes_spec(4));
+    run(&reference, &r, 5 + 20);
+    run(&second, &cmaes, 20);
+    assert_eq!(info(&reference, &r).mean, info(&second, &cmaes).mean);
+}
+
+#[test]
+fn a_gap_in_a_sessions_chain_of_records_refuses_the_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt.json");
+    let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
+    let first = Engine::new(cfg());
+    let (spec, _) = external_s3_spd("ext", UnitQuat::identity());
+    let s = create(&first, spec);
+    first.checkpoint(pb::CheckpointRequest {}).unwrap();
+    external_returns(&first, &s, 4);
+    drop(first);
+    // Lose the second record of the four (a damaged or hand-edited journal).
+    let last = journal_files(dir.path()).pop().unwrap();
+    let text = std::fs::read_to_string(&last).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 4);
+    let lost: serde_json::Value = serde_json::from_str(lines[1]).unwrap();
+    std::fs::write(&last, [lines[0], lines[2], lines[3]].join("\n") + "\n").unwrap();
+    let refused = Engine::resume(cfg(), &path).err().expect("a resume with a gap");
+    assert_eq!(refused.code, grl_server::service::Code::FailedPrecondition, "{refused}");
+    let after = lost["seq"].as_u64().unwrap();
+    assert!(refused.message.contains(&format!("follows record {after}")), "{refused}");
 }
 
 #[test]
@@ -273,15 +377,17 @@ async fn a_full_disk_turns_health_not_serving_refuses_returns_and_heals_when_spa
     assert_eq!(grpc_health(channel.clone()).await, 2, "NOT_SERVING");
     assert!(!server.engine().health_now().is_serving());
 
-    // Space returns: returns are accepted again and the writer's retry heals the checkpoint.
+    // Space returns: with no call at all, the writer's probe of the journal and its retry of
+    // the checkpoint heal health (a readiness probe that holds traffic back must not keep the
+    // server out forever); then returns are accepted again.
     std::fs::remove_file(filler).unwrap();
-    episode(1000).await.unwrap();
     let deadline = Instant::now() + Duration::from_secs(20);
     while !server.engine().health_now().is_serving() && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    assert!(server.engine().health_now().is_serving(), "{:?}", server.engine().health_now());
+    assert!(server.engine().health_now().is_serving(), "healed without traffic: {:?}", server.engine().health_now());
     assert_eq!(grpc_health(channel.clone()).await, 1, "SERVING again");
+    episode(1000).await.unwrap();
     server.shutdown().await.unwrap();
     // Nothing acknowledged is lost: the checkpoint has every accepted return.
     let resumed = Engine::resume(EngineConfig::default(), &disk.dir.path().join("checkpoint.json")).unwrap();

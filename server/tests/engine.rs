@@ -781,3 +781,33 @@ fn external_tangent_actions_that_cannot_be_formed_are_refused() {
     assert!(!grl_server::engine::is_action_not_formed(&err.message), "{}", err.message);
     assert!(act(vec![0.0, 0.0, 6.0]).is_ok());
 }
+
+#[test]
+fn a_huge_identifier_is_cut_in_the_error_that_echoes_it() {
+    let e = Engine::new(EngineConfig::default());
+    let s = create(&e, external_s3_spd("ids", UnitQuat::identity()).0).session_id;
+    let huge = "é".repeat(50_000); // 100 000 bytes, two per character: the cut must respect them
+    let unknown = e.get_session(pb::GetSessionRequest { session_id: huge.clone() }).unwrap_err();
+    assert_eq!(unknown.code, Code::NotFound);
+    assert!(
+        unknown.message.len() < 300,
+        "{} bytes: {}",
+        unknown.message.len(),
+        unknown.message.chars().take(300).collect::<String>()
+    );
+    assert!(unknown.message.contains("(100000 bytes)"), "{}", unknown.message);
+    let episode = e
+        .report_return(pb::ReportReturnRequest {
+            session_id: s.clone(),
+            episode_id: huge.clone(),
+            episode_return: Some(1.0),
+            rewards: vec![],
+        })
+        .unwrap_err();
+    assert_eq!(episode.code, Code::NotFound);
+    assert!(episode.message.len() < 300 && episode.message.contains(&s), "{} bytes", episode.message.len());
+    // An id up to the bound is shown whole.
+    let short = "x".repeat(grl_server::service::MAX_SHOWN_ID_BYTES);
+    let whole = e.get_session(pb::GetSessionRequest { session_id: short.clone() }).unwrap_err();
+    assert!(whole.message.contains(&format!("'{short}'")), "{}", whole.message);
+}

@@ -24,6 +24,10 @@
 //! - `wan`: hosts behind a user-space link with delay and loss (root only): the link's delay and
 //!   loss measured; training across 100 ms / 1 % loss and through a Zenoh router that restarts,
 //!   nothing acknowledged lost or counted twice; the 5 ms benchmark (ignored).
+//! - `stops`: every order of clean stops, crashes, resumes and failover takeovers of servers
+//!   sharing one checkpoint, and crashes at random moments of a new session's first second:
+//!   every acknowledged return (and session) is counted after each; a second server on a
+//!   checkpoint in use is refused.
 //! - `probes`: every limit pushed once over gRPC and Zenoh (`grl-client probe`'s list): typed
 //!   codes naming the limit, and the server serves afterwards.
 
@@ -45,6 +49,8 @@ mod recording;
 mod resume;
 #[path = "e2e/robot.rs"]
 mod robot;
+#[path = "e2e/stops.rs"]
+mod stops;
 #[path = "e2e/training.rs"]
 mod training;
 #[path = "e2e/wan.rs"]

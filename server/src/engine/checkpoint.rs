@@ -5,7 +5,7 @@ use super::state::{Session, Slot};
 use super::{Engine, EngineConfig, lock};
 use crate::learner::{EpisodicLearner, Learner};
 use crate::observer::SessionChange;
-use crate::service::{Code, ServiceError, ServiceResult};
+use crate::service::{Code, ServiceError, ServiceResult, shown_id};
 use grl_proto::v1 as pb;
 use prost::Message;
 use serde::{Deserialize, Serialize};
@@ -17,6 +17,11 @@ use std::time::{Duration, Instant};
 #[derive(Serialize, Deserialize)]
 pub(super) struct CheckpointFile {
     pub(super) format: u32,
+    /// The last journal sequence number handed out when the snapshot was taken: a resumed
+    /// engine numbers its records after it (and after every number the journal holds), so a
+    /// number is never used twice — not even after a clean stop emptied the journal.
+    #[serde(default)]
+    pub(super) journal_seq: u64,
     pub(super) sessions: Vec<Session>,
 }
 
@@ -24,33 +29,56 @@ pub(super) struct CheckpointFile {
 const CHECKPOINT_FORMAT: u32 = 1;
 
 impl Engine {
-    /// An engine with the sessions of the checkpoint at `from`, each where it was: the same
-    /// learner state (so the same candidates for the same seed) and the returns already reported
-    /// for the current generation; episodes that were running are gone and their candidates
-    /// pending again.
+    /// An engine with the sessions of the checkpoint at `from` and of its journal, each where it
+    /// was: the same learner state (so the same candidates for the same seed) and the returns
+    /// already reported for the current generation; episodes that were running are gone and
+    /// their candidates pending again. Without a checkpoint file the journal alone is replayed
+    /// (a server killed before its first checkpoint).
+    ///
+    /// # Errors
+    ///
+    /// `FAILED_PRECONDITION` when there is neither a checkpoint nor a journal at `from`, or when
+    /// the journal holds a record it cannot place (see [`super::journal`]); `INVALID_ARGUMENT`
+    /// for a checkpoint that does not parse or holds a session that does not check.
     pub fn resume(config: EngineConfig, from: &Path) -> ServiceResult<Engine> {
-        let text = std::fs::read_to_string(from).map_err(|e| {
-            ServiceError::new(Code::FailedPrecondition, format!("cannot read checkpoint {}: {e}", from.display()))
-        })?;
-        let file: CheckpointFile = serde_json::from_str(&text)
-            .map_err(|e| ServiceError::invalid(format!("checkpoint {} is not valid: {e}", from.display())))?;
-        if file.format != CHECKPOINT_FORMAT {
-            return Err(ServiceError::invalid(format!("checkpoint format {} is not {CHECKPOINT_FORMAT}", file.format)));
-        }
+        let file = match std::fs::read_to_string(from) {
+            Ok(text) => {
+                let file: CheckpointFile = serde_json::from_str(&text)
+                    .map_err(|e| ServiceError::invalid(format!("checkpoint {} is not valid: {e}", from.display())))?;
+                if file.format != CHECKPOINT_FORMAT {
+                    return Err(ServiceError::invalid(format!(
+                        "checkpoint format {} is not {CHECKPOINT_FORMAT}",
+                        file.format
+                    )));
+                }
+                file
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound && super::journal::exists(from) => {
+                tracing::warn!(
+                    checkpoint = %from.display(),
+                    "no checkpoint file: resuming from the journal alone (the last run stopped before its first checkpoint)"
+                );
+                CheckpointFile { format: CHECKPOINT_FORMAT, journal_seq: 0, sessions: Vec::new() }
+            }
+            Err(e) => {
+                return Err(ServiceError::new(
+                    Code::FailedPrecondition,
+                    format!("cannot read checkpoint {}: {e}", from.display()),
+                ));
+            }
+        };
         let engine = Engine::new(config);
+        let mut last_seq = file.journal_seq;
         {
             let mut map = engine.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner);
             for mut s in file.sessions {
                 engine.check_resumed(&mut s)?;
-                for slot in &mut s.slots {
-                    if matches!(slot, Slot::Running { .. }) {
-                        *slot = Slot::Pending;
-                    }
-                }
+                last_seq = last_seq.max(s.journal_seq);
                 map.insert(s.id.clone(), Arc::new(Mutex::new(s)));
             }
         }
-        engine.replay_journal(from);
+        engine.journal_seq.fetch_max(last_seq, std::sync::atomic::Ordering::Relaxed);
+        engine.replay_journal(from)?;
         for s in engine.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner).values() {
             let s = lock(s);
             engine.observe_session(SessionChange::Resumed, &s.info());
@@ -80,6 +108,11 @@ impl Engine {
                 fresh.learner.candidates().len()
             )));
         }
+        for slot in &mut s.slots {
+            if matches!(slot, Slot::Running { .. }) {
+                *slot = Slot::Pending;
+            }
+        }
         if s.slots.len() != s.learner.candidates().len() {
             return Err(bad(format!("{} slots for {} candidates", s.slots.len(), s.learner.candidates().len())));
         }
@@ -100,22 +133,88 @@ impl Engine {
     }
 
     /// Applies the journal records of `from`'s journal that its sessions had not applied when
-    /// it was written (see [`super::journal`]).
-    fn replay_journal(&self, from: &Path) {
+    /// it was written (see [`super::journal`]), in sequence order: creations add a session,
+    /// closes remove one, returns and failures are applied to their session. A record already
+    /// in the checkpoint (its number at most the session's `journal_seq`) is passed over.
+    ///
+    /// # Errors
+    ///
+    /// `FAILED_PRECONDITION` naming every record that cannot be placed — a session neither in
+    /// the checkpoint nor created in the journal, a break in a session's chain of records, a
+    /// return that does not fit its generation — rather than starting without them.
+    fn replay_journal(&self, from: &Path) -> ServiceResult<()> {
+        use super::journal::Event;
         let (records, bad) = super::journal::read(from);
         if bad > 0 {
             tracing::warn!(lines = bad, "journal lines that could not be read (torn by a crash?) were skipped");
         }
-        let (mut applied, mut skipped) = (0usize, 0usize);
-        let sessions = self.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner);
+        // Sessions closed in the journal: their earlier records may be of a session the
+        // checkpoint no longer holds.
+        let closed: std::collections::HashSet<&str> =
+            records.iter().filter(|r| r.event == Event::Closed).map(|r| r.session.as_str()).collect();
+        let (mut applied, mut in_checkpoint) = (0usize, 0usize);
+        let mut unplaced: Vec<String> = Vec::new();
+        let mut sessions = self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner);
         for r in &records {
             self.journal_seq.fetch_max(r.seq, std::sync::atomic::Ordering::Relaxed);
-            let Some(s) = sessions.get(&r.session) else {
-                skipped += 1;
+            let mut refuse = |why: String| {
+                unplaced.push(format!("record {} ({:?}, session {}): {why}", r.seq, r.event, shown_id(&r.session)))
+            };
+            if r.event == Event::Created {
+                if sessions.contains_key(&r.session) {
+                    in_checkpoint += 1;
+                    continue;
+                }
+                let Some(state) = &r.state else {
+                    refuse("a creation without the session's state".into());
+                    continue;
+                };
+                let mut s: Session = match Session::deserialize(state) {
+                    Ok(s) => s,
+                    Err(e) => {
+                        refuse(format!("the session's state does not parse: {e}"));
+                        continue;
+                    }
+                };
+                if s.id != r.session {
+                    refuse(format!("the state is of session {}", shown_id(&s.id)));
+                    continue;
+                }
+                if let Err(e) = self.check_resumed(&mut s) {
+                    refuse(e.message);
+                    continue;
+                }
+                s.journal_seq = r.seq;
+                sessions.insert(s.id.clone(), Arc::new(Mutex::new(s)));
+                applied += 1;
+                continue;
+            }
+            let Some(session) = sessions.get(&r.session).cloned() else {
+                if closed.contains(r.session.as_str()) {
+                    in_checkpoint += 1; // closed before the checkpoint was written
+                } else {
+                    refuse("no such session in the checkpoint, and the journal does not create it".into());
+                }
                 continue;
             };
-            let mut s = lock(s);
+            let mut s = lock(&session);
             if r.seq <= s.journal_seq {
+                in_checkpoint += 1;
+                continue;
+            }
+            if let Some(prev) = r.prev
+                && prev != s.journal_seq
+            {
+                refuse(format!(
+                    "it follows record {prev}, but the session's last record is {} (records are missing between)",
+                    s.journal_seq
+                ));
+                continue;
+            }
+            if r.event == Event::Closed {
+                drop(s);
+                sessions.remove(&r.session);
+                applied += 1;
                 continue;
             }
             let fits = match r.candidate {
@@ -125,33 +224,51 @@ impl Engine {
                 }
             };
             if !fits || !r.episode_return.is_finite() {
-                tracing::warn!(seq = r.seq, session = %r.session, "journal record does not fit the checkpoint; skipped");
-                skipped += 1;
+                refuse(format!(
+                    "a return for candidate {:?} of generation {} does not fit the session (generation {})",
+                    r.candidate,
+                    r.generation,
+                    s.learner.status().generation
+                ));
                 continue;
             }
-            let applied_record = match (&r.failed, r.candidate) {
+            let outcome = match (&r.failed, r.candidate) {
                 (Some(reason), Some(c)) => s.apply_failure(c, reason.clone()),
                 (Some(_), None) => {
-                    tracing::warn!(seq = r.seq, "journal record of a failure without a candidate; skipped");
-                    skipped += 1;
+                    refuse("a failure without a candidate".into());
                     continue;
                 }
                 (None, _) => s.apply_return(r.candidate, r.episode_return),
             };
-            match applied_record {
-                Ok(_) => {
-                    s.journal_seq = r.seq;
-                    applied += 1;
-                }
-                Err(e) => {
-                    tracing::warn!(seq = r.seq, "journal record not applied: {}", e.message);
-                    skipped += 1;
-                }
+            // The live server moved the session's chain on before applying (and answered the
+            // caller with the error if applying failed): so does the replay.
+            s.journal_seq = r.seq;
+            match outcome {
+                Ok(_) => applied += 1,
+                Err(e) => tracing::warn!(
+                    seq = r.seq,
+                    "journal record not applied, as it was not when it was written: {}",
+                    e.message
+                ),
             }
         }
-        if applied + skipped > 0 {
-            tracing::info!(applied, skipped, "replayed the return journal written after the checkpoint");
+        if !unplaced.is_empty() {
+            let shown = unplaced.iter().take(5).cloned().collect::<Vec<_>>().join("; ");
+            let message = format!(
+                "the journal beside {} holds {} record(s) that cannot be placed after the checkpoint, so resuming would \
+                 lose them: {shown}{}. Move the journal files (*.returns.*.jsonl) aside to resume from the checkpoint \
+                 alone, knowing that those records are then lost",
+                from.display(),
+                unplaced.len(),
+                if unplaced.len() > 5 { "; …" } else { "" }
+            );
+            tracing::error!("{message}");
+            return Err(ServiceError::new(Code::FailedPrecondition, message));
         }
+        if applied + in_checkpoint > 0 {
+            tracing::info!(applied, in_checkpoint, "replayed the journal written after the checkpoint");
+        }
+        Ok(())
     }
 
     /// Writes every session to the checkpoint file (atomically, see [`write_atomically`]) now,
@@ -177,7 +294,9 @@ impl Engine {
                 format!("no checkpoint written: this server does not own its sessions any more ({why})"),
             ));
         }
-        // Appends from now on go to a new journal file; the old ones are in this snapshot.
+        // Appends from now on go to a new journal file; the old ones are in this snapshot. No
+        // session is created or closed between the switch and the list of sessions taken below.
+        let membership = self.membership.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let held_journal = {
             let mut journal = self.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             match journal.as_mut().map(super::journal::Journal::rotate) {
@@ -191,12 +310,18 @@ impl Engine {
         };
         let sessions: Vec<Arc<Mutex<Session>>> =
             self.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner).values().cloned().collect();
+        drop(membership);
         let mut parts = Vec::with_capacity(sessions.len());
         for s in &sessions {
             let s = lock(s);
             parts.push(serde_json::to_string(&*s).map_err(|e| ServiceError::new(Code::Internal, e.to_string()))?);
         }
-        let text = format!("{{\"format\":{CHECKPOINT_FORMAT},\"sessions\":[{}]}}", parts.join(","));
+        // Read after every session's snapshot: at least every number a snapshot holds.
+        let journal_seq = self.journal_seq.load(std::sync::atomic::Ordering::Relaxed);
+        let text = format!(
+            "{{\"format\":{CHECKPOINT_FORMAT},\"journal_seq\":{journal_seq},\"sessions\":[{}]}}",
+            parts.join(",")
+        );
         let io = |e: std::io::Error| {
             ServiceError::new(Code::Internal, format!("writing checkpoint {}: {e}", path.display()))
         };
@@ -233,41 +358,47 @@ impl Engine {
             .collect();
         let mut closed = Vec::new();
         for (id, s) in candidates {
-            let saved = {
-                let s = lock(&s);
-                if now.duration_since(s.last_active) <= idle {
-                    continue; // woke up meanwhile
+            // The save, the close's journal record and the removal happen on one side of a
+            // checkpoint's journal switch (see `journal`).
+            let _closing = self.membership.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            let mut session = lock(&s);
+            if now.duration_since(session.last_active) <= idle {
+                continue; // woke up meanwhile
+            }
+            let saved = match self.config.checkpoint_path.as_deref().and_then(Path::parent) {
+                None if self.config.checkpoint_path.is_none() => {
+                    tracing::warn!(session = %id, "idle session closed without a save: checkpoints are off");
+                    Ok(None)
                 }
-                match self.config.checkpoint_path.as_deref().and_then(Path::parent) {
-                    None if self.config.checkpoint_path.is_none() => {
-                        tracing::warn!(session = %id, "idle session closed without a save: checkpoints are off");
-                        Ok(None)
-                    }
-                    dir => {
-                        let file = dir.unwrap_or(Path::new(".")).join("expired").join(format!("{id}.json"));
-                        serde_json::to_string(&*s)
-                            .map_err(std::io::Error::other)
-                            .and_then(|one| {
-                                std::fs::create_dir_all(file.parent().unwrap_or(Path::new(".")))?;
-                                let text = format!("{{\"format\":{CHECKPOINT_FORMAT},\"sessions\":[{one}]}}");
-                                write_atomically(&file, text.as_bytes())
-                            })
-                            .map(|()| Some(file))
-                    }
+                dir => {
+                    let file = dir.unwrap_or(Path::new(".")).join("expired").join(format!("{id}.json"));
+                    serde_json::to_string(&*session)
+                        .map_err(std::io::Error::other)
+                        .and_then(|one| {
+                            std::fs::create_dir_all(file.parent().unwrap_or(Path::new(".")))?;
+                            let text = format!("{{\"format\":{CHECKPOINT_FORMAT},\"sessions\":[{one}]}}");
+                            write_atomically(&file, text.as_bytes())
+                        })
+                        .map(|()| Some(file))
                 }
             };
-            match saved {
-                Ok(file) => {
-                    let removed = self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner).remove(&id);
-                    if let Some(s) = removed {
-                        let info = lock(&s).info();
-                        tracing::info!(session = %id, saved = ?file, "idle session expired and closed");
-                        self.observe_session(SessionChange::Closed, &info);
-                        closed.push(id);
-                    }
+            let file = match saved {
+                Ok(file) => file,
+                Err(e) => {
+                    tracing::error!(session = %id, "idle session not closed: cannot save it: {e}");
+                    continue;
                 }
-                Err(e) => tracing::error!(session = %id, "idle session not closed: cannot save it: {e}"),
+            };
+            if let Err(e) = self.journal_closed(&mut session) {
+                tracing::error!(session = %id, "idle session not closed: {}", e.message);
+                continue;
             }
+            let info = session.info();
+            drop(session);
+            self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner).remove(&id);
+            tracing::info!(session = %id, saved = ?file, "idle session expired and closed");
+            self.observe_session(SessionChange::Closed, &info);
+            closed.push(id);
         }
         closed
     }
@@ -339,9 +470,10 @@ impl Engine {
     }
 
     /// Starts the background checkpoint writer: from now on [`Engine::checkpoint_soon`] only
-    /// queues a request. It also `fsync`s the return journal every second and retries a failed
-    /// checkpoint every second until one succeeds (so a disk that fills and empties again heals
-    /// without help). Nothing is written when checkpoints are off.
+    /// queues a request. It also `fsync`s the journal every second, probes a journal whose last
+    /// append failed every second, and retries a failed checkpoint every second until one
+    /// succeeds (so a disk that fills and empties again heals without help or traffic). Nothing
+    /// is written when checkpoints are off.
     #[must_use]
     pub fn start_checkpoint_writer(engine: &Arc<Engine>) -> CheckpointWriter {
         engine.checkpoints.state.lock().unwrap_or_else(std::sync::PoisonError::into_inner).running = true;
@@ -399,10 +531,26 @@ impl Engine {
         }
     }
 
+    /// Syncs the journal; after a failed append (health names the journal) it first probes
+    /// whether the journal can be written again, so that health heals without waiting for a
+    /// call (one probe per [`WRITER_TICK`]).
     fn sync_journal(&self) {
-        let journal = self.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        if let Some(Err(e)) = journal.as_ref().map(super::journal::Journal::sync) {
-            tracing::warn!("cannot fsync the return journal: {e}");
+        let mut journal = self.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let Some(j) = journal.as_mut() else { return };
+        if self.health.borrow().journal.is_some() {
+            let probed = j.probe();
+            drop(journal);
+            match probed {
+                Ok(()) => {
+                    tracing::info!("the journal can be written again");
+                    self.set_health(|h| h.journal = None);
+                }
+                Err(e) => tracing::debug!("the journal still cannot be written: {e}"),
+            }
+            return;
+        }
+        if let Err(e) = j.sync() {
+            tracing::warn!("cannot fsync the journal: {e}");
         }
     }
 }
@@ -465,4 +613,139 @@ pub fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> std::io::Result
     // The directory entry: without this a power loss may forget the rename.
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
     std::fs::File::open(dir)?.sync_all()
+}
+
+/// Why a server cannot take its checkpoint path ([`CheckpointLock::acquire`]).
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointLockError {
+    /// Another live server holds the checkpoint.
+    #[error(
+        "the checkpoint {} is in use by another server ({holder}; lock file {}); two servers on one checkpoint \
+         would overwrite each other's sessions: give this one its own checkpoint path (--checkpoint-dir), stop the \
+         other, or make both members of one failover group ([failover] name)",
+        checkpoint.display(),
+        lock.display()
+    )]
+    Held {
+        /// The checkpoint asked for.
+        checkpoint: std::path::PathBuf,
+        /// The lock file.
+        lock: std::path::PathBuf,
+        /// Who holds it, as the holder wrote it into the lock file.
+        holder: String,
+    },
+    /// The lock file cannot be opened or locked.
+    #[error("cannot lock {}: {source}", lock.display())]
+    Io {
+        /// The lock file.
+        lock: std::path::PathBuf,
+        /// The operating system's reason.
+        source: std::io::Error,
+    },
+}
+
+/// The lock that makes one server the only user of a checkpoint path: an `flock` on
+/// `<checkpoint>.lock`, exclusive for a lone server and shared for the members of a failover
+/// group (which decide among themselves through the owner file, `crate::failover`), so that a
+/// lone server and a group never share a path, nor do two lone servers. The holder writes who
+/// it is into the file (process id, host, start time) for the refusal's message. The
+/// operating system releases the lock when the process ends, however it ends: a crashed
+/// server never blocks its successor.
+#[derive(Debug)]
+pub struct CheckpointLock {
+    _file: std::fs::File,
+    path: std::path::PathBuf,
+}
+
+impl CheckpointLock {
+    /// The lock file of `checkpoint`: `<checkpoint>.lock`.
+    #[must_use]
+    pub fn path_of(checkpoint: &Path) -> std::path::PathBuf {
+        let name = checkpoint.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        checkpoint.with_file_name(format!("{name}.lock"))
+    }
+
+    /// Takes the lock of `checkpoint` without waiting: shared for a failover group's member
+    /// (`shared`), else exclusive.
+    ///
+    /// # Errors
+    ///
+    /// [`CheckpointLockError::Held`] naming the holder when another server has it.
+    pub fn acquire(checkpoint: &Path, shared: bool) -> Result<CheckpointLock, CheckpointLockError> {
+        use std::io::{Read, Seek, Write};
+        let lock = Self::path_of(checkpoint);
+        let io = |source| CheckpointLockError::Io { lock: lock.clone(), source };
+        let mut file =
+            std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&lock).map_err(io)?;
+        // `File::try_lock*` is stable since 1.89; the server builds on 1.95 (its rerun dependency
+        // needs it), whatever the workspace's declared minimum for the light crates.
+        #[allow(clippy::incompatible_msrv)]
+        let taken = if shared { file.try_lock_shared() } else { file.try_lock() };
+        match taken {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut holder = String::new();
+                let _ = file.read_to_string(&mut holder);
+                let holder = match holder.trim() {
+                    "" => "a server that has not written its name yet".to_string(),
+                    h => h.chars().take(200).collect(),
+                };
+                return Err(CheckpointLockError::Held { checkpoint: checkpoint.to_path_buf(), lock, holder });
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(io(e)),
+        }
+        // Who holds it, for a refused server's message (with shared holders, the latest).
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+        let since = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        let me = format!(
+            "{}pid {} on host {}, since unix time {since}",
+            if shared { "failover group member " } else { "" },
+            std::process::id(),
+            host.trim()
+        );
+        file.set_len(0).and_then(|()| file.rewind()).and_then(|()| file.write_all(me.as_bytes())).map_err(io)?;
+        tracing::debug!(lock = %lock.display(), shared, "checkpoint lock taken");
+        Ok(CheckpointLock { _file: file, path: lock })
+    }
+
+    /// The lock file.
+    #[must_use]
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+/// Whether `checkpoint` has anything a resume would read: the checkpoint file or journal files.
+#[must_use]
+pub fn has_saved_state(checkpoint: &Path) -> bool {
+    checkpoint.exists() || super::journal::exists(checkpoint)
+}
+
+/// Moves `checkpoint` and its journal files into a new folder beside them,
+/// `superseded-<unix time>[-n]`, and returns it (`None` when there was nothing to move): a
+/// server started without `--resume` on a path an earlier run used keeps that run's sessions
+/// out of its own checkpoint and journal, and loses none of them (they resume with
+/// `--resume <folder>/<checkpoint name>`).
+///
+/// # Errors
+///
+/// The I/O error of the first move that failed.
+pub fn set_aside(checkpoint: &Path) -> std::io::Result<Option<std::path::PathBuf>> {
+    if !has_saved_state(checkpoint) {
+        return Ok(None);
+    }
+    let dir = checkpoint.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let since = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let mut target = dir.join(format!("superseded-{since}"));
+    let mut n = 1;
+    while target.exists() {
+        target = dir.join(format!("superseded-{since}-{n}"));
+        n += 1;
+    }
+    std::fs::create_dir_all(&target)?;
+    if checkpoint.exists() {
+        std::fs::rename(checkpoint, target.join(checkpoint.file_name().unwrap_or_default()))?;
+    }
+    super::journal::move_files(checkpoint, &target)?;
+    Ok(Some(target))
 }

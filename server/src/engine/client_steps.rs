@@ -24,7 +24,7 @@ use super::{Engine, invalid, now_ns};
 use crate::convert;
 use crate::learner::{EpisodicLearner, Learner};
 use crate::observer::{ClientStep, ClientSteps};
-use crate::service::{Code, ServiceError, ServiceResult};
+use crate::service::{Code, ServiceError, ServiceResult, shown_id};
 use grl_proto::v1 as pb;
 use std::time::Instant;
 
@@ -87,8 +87,9 @@ fn validate_return(i: usize, r: &pb::ReportReturnRequest, session_id: &str) -> S
     let field = format!("returns[{i}]");
     if !r.session_id.is_empty() && r.session_id != session_id {
         return Err(ServiceError::invalid(format!(
-            "{field}.session_id '{}' is not the batch's session '{session_id}'",
-            r.session_id
+            "{field}.session_id '{}' is not the batch's session '{}'",
+            shown_id(&r.session_id),
+            shown_id(session_id)
         )));
     }
     check_id(&format!("{field}.episode_id"), &r.episode_id)?;

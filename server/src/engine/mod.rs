@@ -36,7 +36,9 @@ mod client_steps;
 mod journal;
 mod state;
 
-pub use checkpoint::{CheckpointWriter, write_atomically};
+pub use checkpoint::{
+    CheckpointLock, CheckpointLockError, CheckpointWriter, has_saved_state, set_aside, write_atomically,
+};
 pub use client_steps::MAX_CLIENT_ID_BYTES;
 
 use crate::convert::{self, Invalid};
@@ -44,7 +46,7 @@ use crate::limits::Limits;
 use crate::observer::{ActObservation, Acted, EngineObserver, ReturnObservation, Returned, SessionChange};
 use crate::parameterization::ActionMap;
 use crate::policy::{LinearPolicy, StateEncoder};
-use crate::service::{GrlService, ServiceError, ServiceResult};
+use crate::service::{GrlService, ServiceError, ServiceResult, shown_id};
 use grl_manifold::Product;
 use grl_proto::v1 as pb;
 use prost::Message;
@@ -124,8 +126,9 @@ pub struct Engine {
     nonce: u32,
     /// Serialises checkpoint writers.
     checkpoint_lock: Mutex<()>,
-    /// Serialises `CreateSession`'s check of the limits and its insert.
-    create_lock: Mutex<()>,
+    /// Serialises the changes of which sessions exist (`CreateSession`'s check of the limits, its
+    /// journal record and its insert; closes and expiries) with a checkpoint's journal switch.
+    membership: Mutex<()>,
     /// Requests for the background checkpoint writer, when one runs.
     checkpoints: checkpoint::Requests,
     /// The return journal beside the checkpoint (`None` without checkpoints, or when it cannot
@@ -191,7 +194,7 @@ impl Engine {
             sessions: RwLock::new(BTreeMap::new()),
             nonce: rand::random(),
             checkpoint_lock: Mutex::new(()),
-            create_lock: Mutex::new(()),
+            membership: Mutex::new(()),
             checkpoints: checkpoint::Requests::default(),
             journal: Mutex::new(None),
             journal_seq: std::sync::atomic::AtomicU64::new(0),
@@ -275,18 +278,11 @@ impl Engine {
         self.health.borrow().clone()
     }
 
-    /// Appends an accepted return (or, with `failed`, a failed candidate) to the journal (when
-    /// there is one) and returns its sequence number; `UNAVAILABLE` when it cannot be written —
-    /// the return must then not be applied.
-    fn journal_record(
-        &self,
-        session: &str,
-        episode: &str,
-        candidate: Option<usize>,
-        generation: u64,
-        episode_return: f64,
-        failed: Option<&str>,
-    ) -> ServiceResult<Option<u64>> {
+    /// Appends `record` to the journal (when there is one) with the next sequence number and
+    /// returns that number; the change it describes (`what`: "return", "session", …) must be
+    /// applied only after this succeeds. `NOT_FOUND` once the failover claim is lost,
+    /// `UNAVAILABLE` when the journal cannot be written.
+    fn journal_append(&self, mut record: journal::Record, what: &str) -> ServiceResult<Option<u64>> {
         if self.config.checkpoint_path.is_none() {
             return Ok(None);
         }
@@ -294,43 +290,85 @@ impl Engine {
         // Under the journal's lock: no append after the claim is seen lost (crate::failover).
         if let Err(why) = self.check_fence() {
             return Err(ServiceError::not_found(format!(
-                "session '{session}' is not served here any more ({why}); the return was not applied"
+                "session '{}' is not served here any more ({why}); the {what} was not applied",
+                shown_id(&record.session)
             )));
         }
         let Some(j) = journal.as_mut() else {
             return Err(ServiceError::new(
                 crate::service::Code::Unavailable,
-                "the return journal is not open (see the server's log); the return was not applied, retry later",
+                format!("the journal is not open (see the server's log); the {what} was not applied, retry later"),
             ));
         };
-        let seq = self.journal_seq.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-        let record = journal::Record {
-            seq,
-            session: session.to_string(),
-            episode: episode.to_string(),
-            candidate,
-            generation,
-            episode_return,
-            failed: failed.map(str::to_string),
-        };
+        record.seq = self.journal_seq.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         match j.append(&record) {
             Ok(()) => {
                 drop(journal);
                 if self.health.borrow().journal.is_some() {
                     self.set_health(|h| h.journal = None);
                 }
-                Ok(Some(seq))
+                Ok(Some(record.seq))
             }
             Err(e) => {
                 drop(journal);
-                let message = format!("cannot append to the return journal: {e}");
+                let message = format!("cannot append to the journal: {e}");
                 self.set_health(|h| h.journal = Some(message.clone()));
                 Err(ServiceError::new(
                     crate::service::Code::Unavailable,
-                    format!("{message}; the return was not applied, retry later"),
+                    format!("{message}; the {what} was not applied, retry later"),
                 ))
             }
         }
+    }
+
+    /// Appends an accepted return (or, with `failed`, a failed candidate) of session `s` to the
+    /// journal and moves the session's `journal_seq` to it; see [`Engine::journal_append`].
+    fn journal_return(
+        &self,
+        s: &mut Session,
+        episode: &str,
+        candidate: Option<usize>,
+        generation: u64,
+        episode_return: f64,
+        failed: Option<&str>,
+    ) -> ServiceResult<()> {
+        let mut record = journal::Record::new(journal::Event::Return, &s.id);
+        record.prev = Some(s.journal_seq);
+        record.episode = episode.to_string();
+        record.candidate = candidate;
+        record.generation = generation;
+        record.episode_return = episode_return;
+        record.failed = failed.map(str::to_string);
+        if let Some(seq) = self.journal_append(record, if failed.is_some() { "failure" } else { "return" })? {
+            s.journal_seq = seq;
+        }
+        Ok(())
+    }
+
+    /// The journal record of session `s`'s creation (its whole state, as a checkpoint holds it).
+    fn journal_created(&self, s: &mut Session) -> ServiceResult<()> {
+        if self.config.checkpoint_path.is_none() {
+            return Ok(());
+        }
+        let mut record = journal::Record::new(journal::Event::Created, &s.id);
+        record.state = Some(
+            serde_json::to_value(&*s)
+                .map_err(|e| ServiceError::new(crate::service::Code::Internal, format!("session state: {e}")))?,
+        );
+        if let Some(seq) = self.journal_append(record, "session")? {
+            s.journal_seq = seq;
+        }
+        Ok(())
+    }
+
+    /// The journal record of session `s`'s close (by `CloseSession` or idle expiry).
+    fn journal_closed(&self, s: &mut Session) -> ServiceResult<()> {
+        let mut record = journal::Record::new(journal::Event::Closed, &s.id);
+        record.prev = Some(s.journal_seq);
+        if let Some(seq) = self.journal_append(record, "close")? {
+            s.journal_seq = seq;
+        }
+        Ok(())
     }
 
     /// Where checkpoints are written (`None`: checkpoints are off).
@@ -369,14 +407,17 @@ impl Engine {
             return Err(ServiceError::invalid("session_id is empty"));
         }
         if let Some(why) = self.fenced() {
-            return Err(ServiceError::not_found(format!("session '{id}' is not served here any more ({why})")));
+            return Err(ServiceError::not_found(format!(
+                "session '{}' is not served here any more ({why})",
+                shown_id(id)
+            )));
         }
         self.sessions
             .read()
             .unwrap_or_else(std::sync::PoisonError::into_inner)
             .get(id)
             .cloned()
-            .ok_or_else(|| ServiceError::not_found(format!("session '{id}' not found")))
+            .ok_or_else(|| ServiceError::not_found(format!("session '{}' not found", shown_id(id))))
     }
 
     /// Builds a session from its spec (no side effects): every limit is checked before the
@@ -462,13 +503,14 @@ impl GrlService for Engine {
             ));
         }
         let spec = req.spec.ok_or_else(|| ServiceError::invalid("spec is missing"))?;
-        let session = self.build_session(&spec, owner)?;
+        let mut session = self.build_session(&spec, owner)?;
         let info = session.info();
         {
             // Creations take turns, so the counts below stay true until the insert; the sessions
             // are counted without the map's lock, which a session busy in a long update would
-            // otherwise hold for every other session's calls.
-            let _creating = self.create_lock.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            // otherwise hold for every other session's calls. A checkpoint's journal switch
+            // takes this lock too, so the creation's record and the insert land on one side of it.
+            let _creating = self.membership.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             let all: Vec<Arc<Mutex<Session>>> =
                 self.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner).values().cloned().collect();
             let (mut of_owner, mut held) = (0, 0usize);
@@ -478,6 +520,8 @@ impl GrlService for Engine {
                 held = held.saturating_add(s.learner_bytes);
             }
             self.config.limits.check_room(all.len(), of_owner, owner, held, session.learner_bytes)?;
+            // Durable before it is acknowledged: a crash from here on resumes it.
+            self.journal_created(&mut session)?;
             self.sessions
                 .write()
                 .unwrap_or_else(std::sync::PoisonError::into_inner)
@@ -485,10 +529,6 @@ impl GrlService for Engine {
         }
         tracing::info!(session = %info.session_id, name = %spec.name, owner, "session created");
         self.observe_session(SessionChange::Created, &info);
-        if self.config.fence.is_some() {
-            // A failover standby resumes only what a checkpoint holds.
-            self.checkpoint_soon("a session was created");
-        }
         Ok(pb::CreateSessionResponse { session: Some(info) })
     }
 
@@ -514,13 +554,15 @@ impl GrlService for Engine {
                 req.session_id
             )));
         }
-        let s = self
-            .sessions
-            .write()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .remove(&req.session_id)
-            .ok_or_else(|| ServiceError::not_found(format!("session '{}' not found", req.session_id)))?;
-        let info = lock(&s).info();
+        let _closing = self.membership.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let s = self.session(&req.session_id)?;
+        let info = {
+            let mut s = lock(&s);
+            // Durable before it is acknowledged: a crash from here on does not bring it back.
+            self.journal_closed(&mut s)?;
+            s.info()
+        };
+        self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner).remove(&req.session_id);
         tracing::info!(session = %info.session_id, "session closed");
         self.observe_session(SessionChange::Closed, &info);
         Ok(pb::CloseSessionResponse { session: Some(info) })

@@ -8,7 +8,7 @@ use crate::convert;
 use crate::learner::{EpisodicLearner, Learner, LearnerStatus};
 use crate::parameterization::{ActionMap, LocalBases};
 use crate::policy::{LinearPolicy, Observation, StateEncoder};
-use crate::service::{Code, ServiceError, ServiceResult};
+use crate::service::{Code, ServiceError, ServiceResult, shown_id};
 use grl_manifold::ComponentPoint;
 use grl_proto::v1 as pb;
 use prost::Message;
@@ -346,7 +346,8 @@ impl Engine {
             let ep = s.episodes.get_mut(&req.episode_id).ok_or_else(|| {
                 ServiceError::not_found(format!(
                     "episode '{}' not found in session '{}' (unknown, already reported, or expired after its lease)",
-                    req.episode_id, s.id
+                    shown_id(&req.episode_id),
+                    s.id
                 ))
             })?;
             if let Some(last) = ep.last.clone()
@@ -358,7 +359,12 @@ impl Engine {
             if req.step != ep.next_step {
                 return Err(ServiceError::new(
                     Code::FailedPrecondition,
-                    format!("episode '{}' expects step {}, got step {}", req.episode_id, ep.next_step, req.step),
+                    format!(
+                        "episode '{}' expects step {}, got step {}",
+                        shown_id(&req.episode_id),
+                        ep.next_step,
+                        req.step
+                    ),
                 ));
             }
             (Some(req.episode_id.clone()), ep.candidate, ep.bases.clone(), ep.next_step)
@@ -457,10 +463,9 @@ impl Engine {
     ) -> ServiceError {
         let generation = s.learner.status().generation;
         let reason = format!("at step {step} its {}: {e}", super::ACTION_NOT_FORMED);
-        match self.journal_record(&s.id, episode.unwrap_or(""), Some(candidate), generation, 0.0, Some(&reason)) {
-            Ok(Some(seq)) => s.journal_seq = seq,
-            Ok(None) => {}
-            Err(err) => return err,
+        if let Err(err) = self.journal_return(s, episode.unwrap_or(""), Some(candidate), generation, 0.0, Some(&reason))
+        {
+            return err;
         }
         if let Some(id) = episode {
             s.close_episode(id);
@@ -485,14 +490,13 @@ impl Engine {
         let Some(ep) = s.episodes.get(&req.episode_id) else {
             return Err(ServiceError::not_found(format!(
                 "episode '{}' not found in session '{}' (unknown, already reported, or expired after its lease)",
-                req.episode_id, s.id
+                shown_id(&req.episode_id),
+                s.id
             )));
         };
         let candidate = ep.candidate;
         let generation = ep.last.as_ref().map_or(0, |r| r.generation);
-        if let Some(seq) = self.journal_record(&s.id, &req.episode_id, candidate, generation, ret, None)? {
-            s.journal_seq = seq;
-        }
+        self.journal_return(s, &req.episode_id, candidate, generation, ret, None)?;
         s.close_episode(&req.episode_id);
         let update = s.apply_return(candidate, ret)?;
         let advanced = update.is_some() || candidate.is_none();
