@@ -1,15 +1,18 @@
 //! The MCAP recorder: round trip through the `mcap` crate's readers, rotation, readability of a
-//! file cut by a crash, the flush tick, concurrent recording, and the Python reference reader.
+//! file cut by a crash, the finishing of abandoned files on start, the flush tick, concurrent
+//! recording, and the Python reference reader.
 
 use std::collections::BTreeMap;
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use grl_proto::v1 as pb;
 use grl_server::record::{
-    MESSAGE_ENCODING, QueueFull, RecordError, RecordedMessage, Recorder, RecorderConfig, SCHEMA_ENCODING, Topic,
-    read_messages, read_recording, read_recording_bytes,
+    FinishOutcome, MESSAGE_ENCODING, QueueFull, RECOVERY_METADATA, RecordError, RecordedMessage, Recorder,
+    RecorderConfig, SCHEMA_ENCODING, Topic, finish_abandoned, finish_abandoned_file, read_messages, read_recording,
+    read_recording_bytes,
 };
 use prost::Message as _;
 
@@ -591,6 +594,234 @@ fn python_reader_reads_a_crashed_file_sequentially() {
     assert_eq!(report["truncated"], serde_json::json!([files[0].to_str().unwrap()]));
     // Through the summary (the default), a file without a footer cannot be read.
     check_mcap(&[], &files, false);
+}
+
+/// Messages per topic name.
+fn counts_of(messages: &[RecordedMessage]) -> BTreeMap<String, u64> {
+    let mut counts = BTreeMap::new();
+    for m in messages {
+        *counts.entry(m.topic.clone()).or_insert(0u64) += 1;
+    }
+    counts
+}
+
+/// The `.mcap` files and the other files of `dir`, sorted.
+fn dir_files(dir: &Path) -> (Vec<PathBuf>, Vec<PathBuf>) {
+    let mut all: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+    all.sort();
+    all.into_iter().partition(|p| p.extension().is_some_and(|x| x == "mcap"))
+}
+
+/// The key-value pairs of the recovery metadata record of a complete file.
+fn recovery_metadata(bytes: &[u8]) -> BTreeMap<String, String> {
+    let summary = mcap::Summary::read(bytes).unwrap().expect("a summary");
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == RECOVERY_METADATA)
+        .unwrap_or_else(|| panic!("no {RECOVERY_METADATA} metadata: {:?}", summary.metadata_indexes));
+    mcap::read::metadata(bytes, index).unwrap().metadata
+}
+
+/// A torn chunk: the start of a chunk record whose length runs past the end of the file, as a
+/// write cut in the middle of a chunk leaves it.
+fn torn_chunk() -> Vec<u8> {
+    let mut torn = vec![0x06];
+    torn.extend(10_000u64.to_le_bytes());
+    torn.extend([0xAB; 100]);
+    torn
+}
+
+#[test]
+fn an_abandoned_file_is_finished_on_the_next_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let crashed =
+        Recorder::start(RecorderConfig { flush_interval: Duration::from_secs(3600), ..config(dir.path()) }).unwrap();
+    let path = crashed.files()[0].clone();
+    let expected = samples(200);
+    // Two flushes: two chunks.
+    let (first, second) = expected.split_at(300);
+    record_all(&crashed, first);
+    crashed.flush().unwrap();
+    record_all(&crashed, second);
+    crashed.flush().unwrap();
+    // Not flushed: lost with the crash.
+    record_all(&crashed, &samples(20));
+    crashed.abandon_for_test();
+    // The crash cut a chunk in the middle.
+    let torn = torn_chunk();
+    std::fs::OpenOptions::new().append(true).open(&path).unwrap().write_all(&torn).unwrap();
+    let cut_bytes = std::fs::read(&path).unwrap();
+
+    // The lenient pass over the cut file: what a recovery must keep.
+    let cut = read_recording(&path).unwrap();
+    assert!(!cut.complete);
+    assert_eq!(cut.file_bytes - cut.valid_bytes, torn.len() as u64);
+    assert_messages(&cut.messages, &expected, &mut BTreeMap::new());
+    // The stock Python reader in its default mode cannot read it.
+    check_mcap(&[], std::slice::from_ref(&path), false);
+
+    let next = Recorder::start(config(dir.path())).unwrap();
+    let current = next.files()[0].clone();
+    assert_ne!(current, path, "the new run writes a file of its own");
+
+    let finished_bytes = std::fs::read(&path).unwrap();
+    let finished = read_recording(&path).unwrap();
+    assert!(finished.complete, "finished on start: {:?}", finished.truncation);
+    assert_eq!(finished.messages, cut.messages, "every message of the cut file, in order, unchanged");
+    assert!(finished_bytes.starts_with(mcap::MAGIC) && finished_bytes.ends_with(mcap::MAGIC));
+    let meta = recovery_metadata(&finished_bytes);
+    assert_eq!(meta["torn_bytes"], torn.len().to_string());
+    assert_eq!(meta["original_bytes"], cut_bytes.len().to_string());
+    assert_eq!(meta["messages"], cut.messages.len().to_string());
+    let index = mcap::Summary::read(&finished_bytes).unwrap().unwrap();
+    assert_eq!(index.stats.as_ref().unwrap().message_count, cut.messages.len() as u64);
+    assert_eq!(index.channels.len(), 4);
+    // The server's own metadata record is kept.
+    assert!(index.metadata_indexes.iter().any(|m| m.name == "grl-server"), "{:?}", index.metadata_indexes);
+
+    // The stock Python reader in its default (log-time) order, through the summary: all of them.
+    let report = check_mcap(&[], std::slice::from_ref(&path), true);
+    let topics: BTreeMap<String, u64> = serde_json::from_value(report["topics"].clone()).unwrap();
+    assert_eq!(topics, counts_of(&cut.messages));
+    assert_eq!(report["truncated"], serde_json::json!([]));
+
+    // The new run's own file was not touched: still open, without a footer.
+    assert!(!read_recording(&current).unwrap().complete, "the current run's file is still being written");
+    assert_eq!(finish_abandoned_file(&current).unwrap(), FinishOutcome::InUse);
+    let later = samples(10);
+    record_all(&next, &later);
+    next.finish().unwrap();
+    let rec = read_recording(&current).unwrap();
+    assert!(rec.complete);
+    assert_messages(&rec.messages, &later, &mut BTreeMap::new());
+
+    // Idempotent: the finished file is complete and stays byte for byte the same.
+    let again = finish_abandoned(dir.path());
+    assert_eq!(again.len(), 2, "{again:?}");
+    assert!(again.iter().all(|(_, o)| matches!(o, Ok(FinishOutcome::Complete))), "{again:?}");
+    Recorder::start(config(dir.path())).unwrap().finish().unwrap();
+    assert_eq!(std::fs::read(&path).unwrap(), finished_bytes);
+    let (_, others) = dir_files(dir.path());
+    assert!(others.is_empty(), "no temporary file left: {others:?}");
+}
+
+#[test]
+fn a_file_being_written_is_never_finished_by_another_recorder() {
+    let dir = tempfile::tempdir().unwrap();
+    let live =
+        Recorder::start(RecorderConfig { flush_interval: Duration::from_secs(3600), ..config(dir.path()) }).unwrap();
+    let path = live.files()[0].clone();
+    let expected = samples(100);
+    let (before, after) = expected.split_at(200);
+    record_all(&live, before);
+    live.flush().unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    assert!(!read_recording(&path).unwrap().complete);
+
+    // Another recorder starting in the same directory (as another server would) leaves it alone.
+    assert_eq!(finish_abandoned_file(&path).unwrap(), FinishOutcome::InUse);
+    let other = Recorder::start(config(dir.path())).unwrap();
+    assert_eq!(std::fs::read(&path).unwrap(), bytes, "the live file is untouched");
+
+    record_all(&live, after);
+    live.finish().unwrap();
+    let rec = read_recording(&path).unwrap();
+    assert!(rec.complete);
+    assert_messages(&rec.messages, &expected, &mut BTreeMap::new());
+    other.finish().unwrap();
+    let (mcaps, others) = dir_files(dir.path());
+    assert_eq!(mcaps.len(), 2);
+    assert!(others.is_empty(), "{others:?}");
+
+    // Once its writer is gone, a cut file is finished.
+    let crashed = Recorder::start(config(dir.path())).unwrap();
+    let cut_path = crashed.files()[0].clone();
+    record_all(&crashed, before);
+    crashed.flush().unwrap();
+    assert_eq!(finish_abandoned_file(&cut_path).unwrap(), FinishOutcome::InUse);
+    crashed.abandon_for_test();
+    let FinishOutcome::Finished(done) = finish_abandoned_file(&cut_path).unwrap() else { panic!("not finished") };
+    assert_eq!((done.messages, done.torn_bytes), (before.len() as u64, 0));
+    assert_eq!(done.finished_bytes, std::fs::metadata(&cut_path).unwrap().len());
+    let rec = read_recording(&cut_path).unwrap();
+    assert!(rec.complete);
+    assert_messages(&rec.messages, before, &mut BTreeMap::new());
+}
+
+#[test]
+fn finishing_a_file_cut_anywhere_keeps_its_complete_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let recorder = Recorder::start(RecorderConfig { chunk_bytes: 4 * 1024, ..config(dir.path()) }).unwrap();
+    let expected = samples(150);
+    record_all(&recorder, &expected);
+    let summary = recorder.finish().unwrap();
+    let bytes = std::fs::read(&summary.files[0]).unwrap();
+    let index = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let mut cuts: Vec<usize> = (0..bytes.len()).step_by(97).collect();
+    for c in &index.chunk_indexes {
+        let end = (c.chunk_start_offset + c.chunk_length) as usize;
+        cuts.extend([end - 1, end, end + 1]);
+    }
+    cuts.push(bytes.len() - 1);
+    let path = dir.path().join("grl-cut.mcap");
+    for cut in cuts {
+        std::fs::write(&path, &bytes[..cut]).unwrap();
+        let lenient = read_recording(&path).unwrap();
+        let outcome = finish_abandoned_file(&path).unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
+        let FinishOutcome::Finished(done) = outcome else { panic!("cut at {cut}: {outcome:?}") };
+        assert_eq!(done.messages, lenient.messages.len() as u64, "cut at {cut}");
+        assert_eq!(done.torn_bytes, cut as u64 - lenient.valid_bytes, "cut at {cut}");
+        assert_eq!(done.original_bytes, cut as u64);
+        let finished = std::fs::read(&path).unwrap();
+        let rec = read_recording_bytes(&finished).unwrap();
+        assert!(rec.complete, "cut at {cut}");
+        assert_eq!(rec.messages, lenient.messages, "cut at {cut}");
+        assert_messages(&rec.messages, &expected[..lenient.messages.len()], &mut BTreeMap::new());
+        // The summary agrees with the messages (what indexed readers go by).
+        let index = mcap::Summary::read(&finished).unwrap().expect("a summary");
+        let indexed: usize =
+            index.chunk_indexes.iter().map(|c| index.stream_chunk(&finished, c).unwrap().count()).sum();
+        assert_eq!(indexed, lenient.messages.len(), "cut at {cut}");
+        assert_eq!(finish_abandoned_file(&path).unwrap(), FinishOutcome::Complete, "cut at {cut}");
+    }
+    // The whole file was complete all along.
+    std::fs::write(&path, &bytes).unwrap();
+    assert_eq!(finish_abandoned_file(&path).unwrap(), FinishOutcome::Complete);
+    assert_eq!(std::fs::read(&path).unwrap(), bytes);
+}
+
+#[test]
+fn a_file_that_cannot_be_finished_keeps_its_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let recorder = Recorder::start(RecorderConfig { chunk_bytes: 4 * 1024, ..config(dir.path()) }).unwrap();
+    record_all(&recorder, &samples(100));
+    let summary = recorder.finish().unwrap();
+    let mut bytes = std::fs::read(&summary.files[0]).unwrap();
+    std::fs::remove_file(&summary.files[0]).unwrap();
+    let index = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let mut chunks: Vec<_> = index.chunk_indexes.iter().map(|c| (c.chunk_start_offset, c.chunk_length)).collect();
+    chunks.sort();
+    assert!(chunks.len() >= 3, "{chunks:?}");
+    // A complete chunk whose compressed bytes are damaged, in a file cut after it.
+    let (start, len) = chunks[1];
+    bytes[(start + len - 20) as usize] ^= 0xFF;
+    let (last_start, _) = chunks[chunks.len() - 1];
+    let cut = &bytes[..last_start as usize + 5];
+    let path = dir.path().join("grl-damaged.mcap");
+    std::fs::write(&path, cut).unwrap();
+    assert!(read_recording(&path).is_err(), "the damage is a read error, not a truncation");
+
+    let error = finish_abandoned_file(&path).expect_err("a damaged chunk is not finished");
+    assert!(matches!(error, RecordError::Mcap(_)), "{error:?}");
+    assert_eq!(std::fs::read(&path).unwrap(), cut, "the original bytes are kept");
+    // The server still starts, and leaves it alone.
+    let next = Recorder::start(config(dir.path())).unwrap();
+    next.finish().unwrap();
+    assert_eq!(std::fs::read(&path).unwrap(), cut);
+    let (mcaps, others) = dir_files(dir.path());
+    assert_eq!(mcaps.len(), 2, "{mcaps:?}");
+    assert!(others.is_empty(), "no temporary file left: {others:?}");
 }
 
 /// Runs `$GRL_PYTHON scripts/check_mcap.py`, asserts its exit status, returns its JSON report.

@@ -176,10 +176,13 @@ pub(super) struct Inner {
 }
 
 impl Recorder {
-    /// Creates `config.dir`, opens the first file `grl-<UTC timestamp>-<pid>-000.mcap` (with the
-    /// schemas and channels already flushed to disk) and spawns the writer thread.
+    /// Creates `config.dir`, finishes the recordings earlier runs left unfinished there
+    /// ([`finish_abandoned`]: a file that cannot be finished is logged and left as it is), opens
+    /// the first file `grl-<UTC timestamp>-<pid>-000.mcap` (with the schemas and channels already
+    /// flushed to disk) and spawns the writer thread.
     pub fn start(config: RecorderConfig) -> Result<Recorder, RecordError> {
         fs::create_dir_all(&config.dir)?;
+        finish_abandoned(&config.dir);
         let shared = Arc::new(Shared::new(&config));
         let mut writer = WriterThread::new(config, Arc::clone(&shared));
         writer.file = Some(writer.open_file()?);

@@ -36,6 +36,15 @@
 //! 0 over the whole run (they continue across rotated files); log time and publish time are both
 //! the `log_time_ns` given to [`Recorder::record`].
 //!
+//! # After a crash
+//!
+//! The writer holds an exclusive lock (`flock`) on each file while it writes it. On start,
+//! before its first file is opened, [`Recorder::start`] runs [`finish_abandoned`] on the
+//! directory: every `grl-*.mcap` file whose lock it can take (its writer is gone) and that has
+//! no footer is rewritten with everything its complete chunks hold, then its summary, indexes
+//! and footer, through a temporary file renamed over it — so stock readers in their default
+//! mode read it. Files being written (this run's, another live server's) are never touched.
+//!
 //! # Observing the engine
 //!
 //! [`Recorder`] is an [`crate::observer::EngineObserver`] (in `observer.rs`): every session
@@ -50,13 +59,17 @@
 mod handle;
 mod observer;
 mod reader;
+mod recover;
 mod writer;
 
 pub use handle::Recorder;
 // The parts see each other's crate-internal items through `use super::*`.
 use handle::*;
 pub use observer::{client_step_records, encode_act_record, encode_return_record};
+use reader::*;
 pub use reader::{RecordedMessage, Recording, read_messages, read_recording, read_recording_bytes};
+use recover::*;
+pub use recover::{FinishOutcome, FinishedFile, RECOVERY_METADATA, finish_abandoned, finish_abandoned_file};
 use writer::*;
 
 use mcap::McapError;

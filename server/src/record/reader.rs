@@ -96,13 +96,48 @@ pub fn read_messages(path: &Path) -> Result<Vec<RecordedMessage>, RecordError> {
     read_recording(path).map(|r| r.messages)
 }
 
-pub(super) fn read_from(mut input: impl Read, file_bytes: u64) -> Result<Recording, RecordError> {
+pub(super) fn read_from(input: impl Read, file_bytes: u64) -> Result<Recording, RecordError> {
+    let mut channels = mcap::read::ChannelAccumulator::<'static>::default();
+    let mut messages = Vec::new();
+    let scan = scan_records(input, file_bytes, &mut |record| read_record(record, &mut channels, &mut messages))?;
+    Ok(Recording {
+        messages,
+        complete: scan.complete,
+        valid_bytes: scan.valid_bytes,
+        file_bytes,
+        truncation: scan.truncation,
+    })
+}
+
+/// Where a sequential read of a file stopped (see [`scan_records`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(super) struct Scan {
+    /// The footer and end magic were read.
+    pub(super) complete: bool,
+    /// Bytes from the start of the file to the end of the last complete record (the file's
+    /// length when complete).
+    pub(super) valid_bytes: u64,
+    /// Why the read stopped early, when the file is truncated.
+    pub(super) truncation: Option<String>,
+}
+
+/// Reads `input` (`file_bytes` long) record by record and hands every complete record to
+/// `visit`, in file order, stopping cleanly at a truncated tail as [`Recording`] describes.
+///
+/// A chunk is not handed over itself: its records are, one by one, once the whole chunk has been
+/// read and its CRC checked — so `visit` sees exactly the records a reader of the cut file can
+/// trust, and the recovery of an abandoned file ([`super::finish_abandoned`]) rewrites exactly
+/// what [`read_recording`] reads.
+pub(super) fn scan_records(
+    mut input: impl Read,
+    file_bytes: u64,
+    visit: &mut dyn FnMut(Record<'_>) -> Result<(), RecordError>,
+) -> Result<Scan, RecordError> {
     let limit = usize::try_from(file_bytes).unwrap_or(usize::MAX);
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default().with_emit_chunks(true).with_record_length_limit(limit),
     );
-    let mut channels = mcap::read::ChannelAccumulator::<'static>::default();
-    let mut recording = Recording { file_bytes, ..Recording::default() };
+    let mut truncation = None;
     // The end of the last complete record (the start magic is 8 bytes).
     let mut valid = 0u64;
     while let Some(event) = reader.next_event() {
@@ -123,11 +158,20 @@ pub(super) fn read_from(mut input: impl Read, file_bytes: u64) -> Result<Recordi
                     valid = mcap::MAGIC.len() as u64;
                 }
                 valid += 9 + data.len() as u64;
-                let record = mcap::parse_record(opcode, data)?;
-                read_record(record, &mut channels, &mut recording.messages)?;
+                match mcap::parse_record(opcode, data)? {
+                    Record::Chunk { header, data } => {
+                        // Read the whole chunk (its CRC is checked at its end) before handing any
+                        // of it over.
+                        let records = mcap::read::ChunkReader::new(header, &data)?.collect::<Result<Vec<_>, _>>()?;
+                        for record in records {
+                            visit(record)?;
+                        }
+                    }
+                    record => visit(record)?,
+                }
             }
             Err(McapError::UnexpectedEof) => {
-                recording.truncation = Some(match file_bytes.saturating_sub(valid) {
+                truncation = Some(match file_bytes.saturating_sub(valid) {
                     0 => format!("the file ends after {valid} bytes of complete records, without a footer"),
                     cut => format!(
                         "the file ends {cut} bytes into an incomplete record, after {valid} bytes of complete records"
@@ -138,7 +182,7 @@ pub(super) fn read_from(mut input: impl Read, file_bytes: u64) -> Result<Recordi
             Err(McapError::RecordTooLarge { opcode, len })
                 if valid.saturating_add(9).saturating_add(len) > file_bytes =>
             {
-                recording.truncation = Some(format!(
+                truncation = Some(format!(
                     "a record (opcode {opcode:#04x}) of {len} bytes at offset {valid} runs past the end of the file"
                 ));
                 break;
@@ -146,15 +190,15 @@ pub(super) fn read_from(mut input: impl Read, file_bytes: u64) -> Result<Recordi
             Err(e) => return Err(e.into()),
         }
     }
-    if recording.truncation.is_none() {
+    let complete = truncation.is_none();
+    if complete {
         // The footer and end magic were read (bytes after the end magic are ignored).
-        recording.complete = true;
         valid = file_bytes;
     }
-    recording.valid_bytes = valid;
-    Ok(recording)
+    Ok(Scan { complete, valid_bytes: valid, truncation })
 }
 
+/// Keeps the channels and messages of `record` (a record outside chunks or inside one).
 pub(super) fn read_record(
     record: Record<'_>,
     channels: &mut mcap::read::ChannelAccumulator<'static>,
@@ -178,14 +222,6 @@ pub(super) fn read_record(
                 publish_time: header.publish_time,
                 data: data.into_owned(),
             });
-        }
-        Record::Chunk { header, data } => {
-            // Read the whole chunk (its CRC is checked at its end) before keeping any of it.
-            let mut chunk = Vec::new();
-            for inner in mcap::read::ChunkReader::new(header, &data)? {
-                read_record(inner?, channels, &mut chunk)?;
-            }
-            out.append(&mut chunk);
         }
         _ => {}
     }

@@ -2,7 +2,7 @@
 
 use super::*;
 use std::collections::BTreeMap;
-use std::fs::{File, OpenOptions};
+use std::fs::{File, OpenOptions, TryLockError};
 use std::io::{self, Seek, SeekFrom, Write};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -176,27 +176,39 @@ impl WriterThread {
     /// Opens the next file, registers the schemas and channels and flushes them to disk.
     pub(super) fn open_file(&mut self) -> Result<OpenFile, RecordError> {
         let (path, file) = loop {
+            if self.next_index >= 100_000 {
+                return Err(io::Error::other("no free recording file name").into());
+            }
             let path = self.config.dir.join(format!("grl-{}-{:03}.mcap", self.stem, self.next_index));
             self.next_index += 1;
-            match OpenOptions::new().write(true).create_new(true).open(&path) {
-                Ok(file) => break (path, file),
-                Err(e) if e.kind() == io::ErrorKind::AlreadyExists && self.next_index < 100_000 => continue,
+            let file = match OpenOptions::new().write(true).create_new(true).open(&path) {
+                Ok(file) => file,
+                Err(e) if e.kind() == io::ErrorKind::AlreadyExists => continue,
                 Err(e) => return Err(e.into()),
+            };
+            // The lock says "being written" to `finish_abandoned` (another server starting in
+            // this directory) until the file is finished or the process dies.
+            match try_lock(&file) {
+                Ok(()) => {}
+                // That server took the new, empty file for abandoned: leave it and take the next
+                // name.
+                Err(TryLockError::WouldBlock) => continue,
+                Err(TryLockError::Error(e)) => {
+                    // No locks on this file system: `finish_abandoned` cannot lock the file either,
+                    // so it leaves it alone (and cannot finish it after a crash).
+                    tracing::warn!(path = %path.display(), error = %e, "cannot lock the recording file; it will not be finished after a crash");
+                }
             }
+            // Or that server finished it already and renamed its copy over it.
+            if !is_same_file(&path, &file)? {
+                continue;
+            }
+            break (path, file);
         };
         let sync = file.try_clone()?;
         let position = Arc::new(AtomicU64::new(0));
         let out = CountingFile { inner: file, position: Arc::clone(&position) };
-        let options = WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .chunk_size(Some(self.config.chunk_bytes))
-            // Chunks are built in memory and written whole: the file only grows by complete
-            // chunks, so a crash cuts it at a chunk boundary or inside the last chunk's bytes.
-            .disable_seeking(true)
-            // Compress on the writer thread itself (no zstd worker threads).
-            .compression_threads(0)
-            .library(format!("grl-server/{} {}", env!("CARGO_PKG_VERSION"), mcap::LIBRARY_IDENTIFIER));
-        let mut writer = options.create(out)?;
+        let mut writer = write_options(self.config.chunk_bytes).create(out)?;
         let file_index = (self.next_index - 1).to_string();
         writer.write_metadata(&Metadata {
             name: "grl-server".into(),
@@ -366,6 +378,20 @@ impl WriterThread {
         }
         result
     }
+}
+
+/// How recordings are written (also by [`finish_abandoned_file`]): zstd chunks of about
+/// `chunk_bytes` (uncompressed), built in memory and written whole.
+pub(super) fn write_options(chunk_bytes: u64) -> WriteOptions {
+    WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .chunk_size(Some(chunk_bytes))
+        // Chunks are built in memory and written whole: the file only grows by complete
+        // chunks, so a crash cuts it at a chunk boundary or inside the last chunk's bytes.
+        .disable_seeking(true)
+        // Compress on the writer thread itself (no zstd worker threads).
+        .compression_threads(0)
+        .library(format!("grl-server/{} {}", env!("CARGO_PKG_VERSION"), mcap::LIBRARY_IDENTIFIER))
 }
 
 /// `error` followed by its sources ("MCAP error: I/O error …: No space left on device").
