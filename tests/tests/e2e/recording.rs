@@ -1,15 +1,17 @@
 //! The MCAP recording of a server killed with SIGKILL is readable up to the last `Checkpoint`
-//! (which flushes it); after SIGTERM it is complete and holds every call.
+//! (which flushes it), and the next start finishes it so that the stock Python reader reads it
+//! in its default mode; after SIGTERM it is complete and holds every call.
 
 use grl_client::{GrlClient, code};
 use grl_proto::v1 as pb;
 use grl_server::record::{Recording, Topic, read_recording};
 use grl_tests::{
-    ServerProcess, bounded, check_mcap, create_session, error_code, report_id, run_episode, topic_count,
-    wahba_cmaes_spec,
+    EXIT_TIMEOUT, ServerProcess, bounded, check_mcap, create_session, error_code, python, report_id, run_episode,
+    run_with_timeout, topic_count, wahba_cmaes_spec,
 };
 use std::collections::{BTreeMap, HashSet};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::Command;
 use std::time::Duration;
 
 /// Decodes every message of `rec` with its topic's type, checks the schema names and that each
@@ -137,6 +139,120 @@ async fn recording_survives_sigkill_and_closes_cleanly_on_sigterm() {
         same_counts(&report, &counts);
         assert_eq!(topic_count(&report, "/grl/act"), act_calls, "{report}");
         assert_eq!(report["truncated"], serde_json::json!([]), "{report}");
+    })
+    .await;
+}
+
+/// Reads `file` with the stock Python `mcap` reader in its default mode — `make_reader(f)
+/// .iter_messages()`, no options: log-time order, through the summary — and returns the count per
+/// topic, or the reader's error.
+fn python_default_read(file: &Path) -> Result<BTreeMap<String, u64>, String> {
+    const SCRIPT: &str = "import sys, json, collections\n\
+        from mcap.reader import make_reader\n\
+        counts = collections.Counter()\n\
+        with open(sys.argv[1], 'rb') as f:\n\
+        \x20   for schema, channel, message in make_reader(f).iter_messages():\n\
+        \x20       counts[channel.topic] += 1\n\
+        print(json.dumps(counts))\n";
+    let mut cmd = Command::new(python());
+    cmd.arg("-c").arg(SCRIPT).arg(file);
+    let out = run_with_timeout(cmd, EXIT_TIMEOUT);
+    if !out.status.success() {
+        assert!(
+            !out.stderr.contains("ModuleNotFoundError"),
+            "the Python mcap package is missing (set GRL_PYTHON)\n{}",
+            out.stderr
+        );
+        return Err(out.stderr);
+    }
+    Ok(serde_json::from_str(out.stdout.trim()).unwrap_or_else(|e| panic!("no JSON ({e}): {}", out.stdout)))
+}
+
+/// The counts of `counts` with owned topic names and without empty topics.
+fn owned(counts: &BTreeMap<&'static str, u64>) -> BTreeMap<String, u64> {
+    counts.iter().filter(|(_, n)| **n > 0).map(|(t, n)| (t.to_string(), *n)).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recording_cut_by_sigkill_is_finished_by_the_next_start() {
+    bounded("finishing a recording cut by SIGKILL", Duration::from_secs(180), async {
+        // A server killed mid-recording: some calls flushed (the Checkpoint), some not.
+        let mut killed = ServerProcess::spawn(&["--checkpoint-interval", "0"]);
+        let c = killed.grpc().await;
+        let id = create_session(&c, wahba_cmaes_spec("e2e-record-finish", 7)).await.session_id;
+        for _ in 0..3 {
+            run_episode(&c, &id).await;
+        }
+        c.checkpoint(pb::CheckpointRequest {}).await.expect("Checkpoint");
+        for _ in 0..2 {
+            run_episode(&c, &id).await;
+        }
+        killed.kill_hard();
+        let cut_file = the_recording(&killed);
+        let record_dir = killed.record_dir();
+
+        // The lenient pass over the cut file: what the finished file must hold.
+        let cut = read_recording(&cut_file).expect("read_recording of the cut file");
+        assert!(!cut.complete, "SIGKILL leaves no footer");
+        let (_, _, counts) = decode_all(&cut);
+        assert!(counts.get("/grl/act").copied().unwrap_or(0) > 0, "{counts:?}");
+        // Stock Python, default mode: nothing (or an error) from the cut file.
+        match python_default_read(&cut_file) {
+            Ok(read) => assert_ne!(read, owned(&counts), "the cut file should not read in full by default"),
+            Err(e) => println!("stock reader on the cut file: {}", e.lines().last().unwrap_or_default()),
+        }
+
+        // The next start in the same directory finishes it before it records.
+        let dir_arg = record_dir.to_str().unwrap();
+        let mut next = ServerProcess::spawn(&["--record-dir", dir_arg, "--checkpoint-interval", "0"]);
+        let finished_bytes = std::fs::read(&cut_file).unwrap();
+        let finished = read_recording(&cut_file).expect("read_recording of the finished file");
+        assert!(finished.complete, "finished on start: {:?}", finished.truncation);
+        assert_eq!(finished.messages, cut.messages, "every message of the cut file, unchanged");
+        assert_eq!(python_default_read(&cut_file), Ok(owned(&counts)), "stock Python, default mode");
+        let report = check_mcap(std::slice::from_ref(&cut_file), false);
+        same_counts(&report, &counts);
+
+        // The new run's own file is a new one, being written; a third server started in the same
+        // directory while it runs does not touch it (nor the finished file).
+        // (`killed` still owns the directory, so it lists it.)
+        let files = killed.recordings();
+        assert_eq!(files.len(), 2, "{files:?}");
+        let current = files.iter().find(|f| **f != cut_file).unwrap().clone();
+        let c = next.grpc().await;
+        let id = create_session(&c, wahba_cmaes_spec("e2e-record-finish-2", 8)).await.session_id;
+        let mut act_calls = run_episode(&c, &id).await.0.act_calls;
+        c.checkpoint(pb::CheckpointRequest {}).await.expect("Checkpoint");
+        let live_bytes = std::fs::read(&current).unwrap();
+        assert!(!read_recording(&current).unwrap().complete, "the live file has no footer yet");
+        let mut third = ServerProcess::spawn(&["--record-dir", dir_arg, "--checkpoint-interval", "0"]);
+        assert_eq!(std::fs::read(&current).unwrap(), live_bytes, "a live server's file is not touched");
+        assert_eq!(std::fs::read(&cut_file).unwrap(), finished_bytes, "finishing is idempotent");
+        act_calls += run_episode(&c, &id).await.0.act_calls;
+        let status = next.terminate();
+        assert_eq!(status.code(), Some(0), "{}", next.output());
+        let rec = read_recording(&current).unwrap();
+        assert!(rec.complete);
+        let (acts, _, _) = decode_all(&rec);
+        assert_eq!(acts.len(), act_calls, "both episodes' Acts, the second after the third server started");
+        assert_eq!(third.terminate().code(), Some(0), "{}", third.output());
+
+        // What was finished is logged, with the messages kept and the torn tail dropped.
+        let line = next
+            .stderr()
+            .lines()
+            .find(|l| l.contains("finished an abandoned recording"))
+            .unwrap_or_else(|| panic!("no log line of the finishing\n{}", next.output()))
+            .to_string();
+        assert!(line.contains(&format!("messages={}", cut.messages.len())), "{line}");
+        assert!(line.contains(&format!("torn_bytes={}", cut.file_bytes - cut.valid_bytes)), "{line}");
+        assert!(!third.stderr().contains("finished an abandoned recording"), "{}", third.output());
+        let left: Vec<_> = std::fs::read_dir(&record_dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_none_or(|x| x != "mcap"))
+            .collect();
+        assert!(left.is_empty(), "no temporary file left: {left:?}");
     })
     .await;
 }
