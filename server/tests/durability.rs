@@ -395,7 +395,8 @@ async fn a_full_disk_turns_health_not_serving_refuses_returns_and_heals_when_spa
 }
 
 /// The recording's disk fills: every `Act` is still answered, health turns NOT_SERVING naming
-/// the recording, and once space returns the recording goes on in a new file and health heals.
+/// the recording, and once space returns health heals with no call and the recording goes on in
+/// a new file.
 /// Every recorded message is accounted for (written or counted as dropped), and what the files
 /// hold is at least what the recorder says it wrote.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -462,19 +463,19 @@ async fn a_full_recording_disk_keeps_serving_says_so_in_health_and_heals() {
     }
 
     std::fs::remove_file(filler).unwrap();
+    // With no call at all, the writer tries a new file once a flush interval and health heals
+    // (a readiness probe that holds traffic back must not keep the server out forever).
     let mut health = server.engine().health_now();
-    // The writer tries a new file when the next messages come (a flush interval after the
-    // failure); health heals with its first successful flush.
-    for _ in 0..4000 {
-        act().await;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !health.is_serving() && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(10)).await;
         health = server.engine().health_now();
-        if health.is_serving() {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(2)).await;
     }
-    assert!(health.is_serving(), "{health:?}");
+    assert!(health.is_serving(), "healed without traffic: {health:?}");
     assert_eq!(grpc_health(channel.clone()).await, 1, "SERVING again");
+    for _ in 0..20 {
+        act().await;
+    }
     let summary = server.shutdown().await.unwrap().recording.unwrap();
 
     // 1 session event + every Act: each written or counted as dropped, exactly once.

@@ -129,6 +129,12 @@ impl WriterThread {
                 if self.dirty {
                     let _ = self.flush(false);
                 }
+                // After a failure, a new file is tried once a tick even with no message to
+                // write, so health heals without waiting for traffic.
+                if self.file.is_none() && self.shared.health.borrow().is_some() && self.ensure_file() {
+                    tracing::info!(dir = %self.config.dir.display(), "the recording can be written again");
+                    self.shared.set_error(None);
+                }
                 next_tick = now + interval;
                 continue;
             }

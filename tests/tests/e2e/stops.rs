@@ -330,7 +330,12 @@ async fn failover_after_a_planned_stop_and_a_crash_keeps_every_acknowledged_retu
         let status = c_server.wait_timeout(Duration::from_secs(30));
         assert_eq!(status.and_then(|s| s.code()), Some(3), "a fenced server exits with 3\n{}", c_server.output());
         let after = c.get_session(pb::GetSessionRequest { session_id: session.clone() }).await;
-        assert_eq!(error_code(after), code::UNAVAILABLE, "a fenced server's gRPC callers get UNAVAILABLE");
+        // tonic's UNAVAILABLE for a refused connection, which grl_client reports as a transport
+        // error (retried by `Retrying`), not a NOT_FOUND about the session.
+        assert!(
+            matches!(&after, Err(grl_client::ClientError::Transport(m)) if m.contains("Unavailable")),
+            "a fenced server's gRPC callers get UNAVAILABLE: {after:?}"
+        );
         router.terminate();
     })
     .await;
