@@ -24,6 +24,7 @@ pub mod convert;
 pub mod dashboard;
 pub mod engine;
 pub mod failover;
+pub mod fdlimit;
 pub mod learner;
 pub mod limits;
 pub mod observer;

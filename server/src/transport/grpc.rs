@@ -32,7 +32,6 @@ use std::task::{Context, Poll};
 use tonic::codegen::http::{Request as HttpRequest, Response as HttpResponse};
 use tonic::codegen::{BoxFuture, Service};
 use tonic::server::NamedService;
-use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Certificate, Identity, ServerTlsConfig};
 use tonic::{Request, Response, Status};
 
@@ -312,8 +311,9 @@ pub async fn serve(
 /// Serves `service` on an already-bound `listener` until `shutdown` completes: `grl.v1.GrlService`
 /// (both message limits `max_message_bytes`), `grpc.health.v1.Health` (`grl.v1.GrlService` and
 /// the server as a whole SERVING until shutdown begins) and server reflection v1 and v1alpha over
-/// the `grl.v1` and health descriptors. `TCP_NODELAY` is on. On shutdown the server stops
-/// accepting, lets in-flight calls finish, and returns.
+/// the `grl.v1` and health descriptors. `TCP_NODELAY` is on. Accept failures back off
+/// ([`super::accept::BackoffIncoming`]: at the open-file limit the loop waits rather than spins).
+/// On shutdown the server stops accepting, lets in-flight calls finish, and returns.
 ///
 /// # Errors
 ///
@@ -372,7 +372,8 @@ pub async fn serve_secured(
     let reflection_v1 = reflection().build_v1()?;
     let reflection_v1alpha = reflection().build_v1alpha()?;
 
-    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    // Backs off when it cannot accept (out of file descriptors) instead of spinning.
+    let incoming = super::accept::BackoffIncoming::new(listener, format!("gRPC {local}"));
     let addr = local.clone();
     let shutdown = async move {
         shutdown.await;

@@ -5,6 +5,7 @@ use crate::service::{GrlService, ServiceError, ServiceResult};
 use grl_proto::keys::Op;
 use prost::Message;
 
+pub mod accept;
 pub mod grpc;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
