@@ -211,7 +211,7 @@ fn create_dir(dir: &Path, what: &'static str) -> Result<(), AppError> {
 pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
     let ServerOptions { config, mut resume, dashboard, checkpoints } = options;
     let security = security(&config)?;
-    config.failover.validate(checkpoints, config.zenoh.enabled)?;
+    config.failover.validate(checkpoints, config.zenoh.serves())?;
 
     let checkpoint_path = checkpoints.then(|| config.checkpoint_path());
     if let Some(parent) = checkpoint_path.as_deref().and_then(Path::parent) {
@@ -449,8 +449,14 @@ async fn assemble(
             "zenoh.enabled = true, but this grl-server was built without its `zenoh` feature".into(),
         )));
     }
+    if config.zenoh.enabled && !config.zenoh.serves() {
+        tracing::info!(
+            "zenoh: not served: no listen or connect endpoint (give --zenoh-listen, e.g. tcp/127.0.0.1:7447, \
+             or --zenoh-connect; [zenoh] listen / connect)"
+        );
+    }
     #[cfg(feature = "zenoh")]
-    if config.zenoh.enabled {
+    if config.zenoh.serves() {
         let tokens = listeners.security.tokens.clone();
         let open = match zenoh_open {
             Some(open) => open,

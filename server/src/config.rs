@@ -17,11 +17,14 @@
 //! [zenoh]
 //! enabled = true
 //! mode = "peer"                      # or "client", "router"
-//! listen = ["tcp/127.0.0.1:7447"]
-//! connect = []
+//! listen = []                       # nowhere unless told, e.g. ["tcp/127.0.0.1:7447"]
+//! connect = []                      # no listen, connect or scouting: no Zenoh (gRPC only)
 //! multicast_scouting = false
 //! max_message_bytes = 4194304
 //! lease_ms = 10000                   # a node silent this long is gone (its links, tokens)
+//! accept_timeout_ms = 3000           # a connection that has not finished its handshake is closed
+//! accept_pending = 4096              # connections in the handshake at once; more are closed
+//! max_sessions = 1000                # connected Zenoh nodes (workers, routers, peers) at once
 //! # [zenoh.tls]                      # for tls/ endpoints (docs/security.md)
 //! # cert = "certs/server.pem"
 //! # key = "certs/server.key"
@@ -191,8 +194,10 @@ impl Default for GrpcConfig {
 /// The Zenoh transport (queryables on `grl/v1/<op>` and `grl/v1/sessions/<id>/<op>`): the
 /// transport's own settings type, so the `[zenoh]` table is exactly what
 /// [`crate::transport::zenoh::serve`] takes. Keys: `enabled` (true), `mode` (`"peer"`, or
-/// `"client"`, `"router"`), `listen` (`["tcp/127.0.0.1:7447"]`), `connect` (`[]`),
-/// `multicast_scouting` (false), `max_message_bytes` (4 MiB).
+/// `"client"`, `"router"`), `listen` (`[]`: nowhere), `connect` (`[]`),
+/// `multicast_scouting` (false), `max_message_bytes` (4 MiB), `lease_ms` (10 000),
+/// `accept_timeout_ms` (3000), `accept_pending` (4096), `max_sessions` (1000). Zenoh is served
+/// only with somewhere to listen or connect ([`ZenohConfig::serves`]).
 pub use crate::transport::ZenohSettings as ZenohConfig;
 
 /// The live Rerun dashboard (`[dashboard]`: `sink`, `url`, `listen`, `path`, `queue`,
@@ -449,8 +454,16 @@ impl ServerConfig {
             return Err(SettingError::Zero { key: "pool.max_queued_calls" });
         }
         if self.zenoh.enabled {
+            // Checked even when Zenoh is not served (nowhere to listen or connect), so that a bad
+            // mode or limit is named instead of silently ignored.
             #[cfg(feature = "zenoh")]
-            crate::transport::zenoh::zenoh_config(&self.zenoh)?;
+            {
+                let mut zenoh = self.zenoh.clone();
+                if !zenoh.serves() && zenoh.mode != "client" {
+                    zenoh.listen = vec!["tcp/127.0.0.1:0".into()];
+                }
+                crate::transport::zenoh::zenoh_config(&zenoh)?;
+            }
             #[cfg(not(feature = "zenoh"))]
             return Err(SettingError::NotBuilt { feature: "zenoh", what: "zenoh.enabled = true" });
         }
@@ -483,7 +496,7 @@ impl ServerConfig {
             return Err(SettingError::Zero { key: "recording.flush_interval_ms" });
         }
         self.check_exposure()?;
-        self.failover.validate(true, self.zenoh.enabled).map_err(|e| SettingError::Failover(e.to_string()))?;
+        self.failover.validate(true, self.zenoh.serves()).map_err(|e| SettingError::Failover(e.to_string()))?;
         let sink = self.dashboard.resolve()?;
         #[cfg(not(feature = "dashboard"))]
         if sink != crate::dashboard::DashboardSink::Off {
@@ -513,7 +526,7 @@ impl ServerConfig {
         if self.grpc.enabled && !self.grpc.listen.ip().is_loopback() {
             exposed.push((format!("gRPC {}", self.grpc.listen), missing(self.grpc.tls.is_some(), "[grpc.tls]")));
         }
-        if self.zenoh.enabled && self.zenoh.mode != "client" {
+        if self.zenoh.serves() && self.zenoh.mode != "client" {
             for endpoint in &self.zenoh.listen {
                 // `PROTO/HOST:PORT` (an optional `#…` suffix holds link options).
                 let addr = endpoint.split('#').next().unwrap_or_default();
@@ -578,8 +591,10 @@ mod tests {
         assert_eq!(c.grpc.max_message_bytes, 4 * 1024 * 1024);
         assert!(c.zenoh.enabled);
         assert_eq!(c.zenoh.mode, "peer");
-        assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
+        assert!(c.zenoh.listen.is_empty(), "Zenoh listens on nothing unless told where");
         assert!(c.zenoh.connect.is_empty());
+        assert!(!c.zenoh.serves(), "so the default server serves gRPC only");
+        assert_eq!((c.zenoh.accept_timeout_ms, c.zenoh.accept_pending, c.zenoh.max_sessions), (3000, 4096, 1000));
         assert!(!c.zenoh.multicast_scouting);
         assert_eq!(c.zenoh.max_message_bytes, 4 * 1024 * 1024);
         assert!(c.recording.enabled);
@@ -775,6 +790,10 @@ max_population = 50
             ("[failover]\nstandby_for = \"a\"\n", "standby_for needs name"),
             ("[failover]\nname = \"a b\"\n", "name = \"a b\""),
             ("[failover]\nname = \"a\"\n[zenoh]\nenabled = false\n", "needs the Zenoh transport"),
+            ("[failover]\nname = \"a\"\n", "needs the Zenoh transport"),
+            ("[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\naccept_timeout_ms = 10\n", "accept_timeout_ms = 10"),
+            ("[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\naccept_pending = 0\n", "accept_pending"),
+            ("[zenoh]\nconnect = [\"tcp/10.0.0.5:7447\"]\nmax_sessions = 0\n", "max_sessions"),
         ] {
             let shown = ServerConfig::parse(text).unwrap_err().to_string();
             assert!(shown.contains(needle), "{text:?} -> {shown}");

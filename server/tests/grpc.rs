@@ -604,5 +604,12 @@ mod binary {
         let (code, err) = run_to_end(&["--no-grpc", "--no-zenoh"]);
         assert_eq!(code, 2, "{err}");
         assert!(err.contains("nothing to serve"), "{err}");
+        // Zenoh listens on nothing unless told where, so gRPC off leaves nothing either.
+        let (code, err) = run_to_end(&["--no-grpc"]);
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains("nothing to serve") && err.contains("--zenoh-listen"), "{err}");
+        let (code, err) = run_to_end(&["--zenoh-mode", "router", "--no-record"]);
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains("--zenoh-mode needs somewhere to listen or connect"), "{err}");
     }
 }

@@ -437,3 +437,64 @@ async fn a_known_session_whose_server_is_gone_fails_in_the_transport_not_with_no
     })
     .await;
 }
+
+/// Waits (at most `timeout`) until the server closes `stream`; false when it is still open then.
+fn closed_by_server(mut stream: std::net::TcpStream, timeout: Duration) -> bool {
+    use std::io::Read;
+    stream.set_read_timeout(Some(timeout)).unwrap();
+    match stream.read(&mut [0u8; 1]) {
+        Ok(0) => true,
+        Ok(_) => panic!("the server sent data to a node that never said hello"),
+        Err(e) => !matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut),
+    }
+}
+
+/// `[zenoh] accept_pending` and `accept_timeout_ms` reach zenoh. With 4 places and a timeout
+/// longer than the test, 4 idle TCP connections fill the handshake places, so the server closes a
+/// fifth at once; once they close, a new client connects and is answered. With a 300 ms timeout
+/// (zenoh's own is 10 s) the server closes an idle connection well within 5 s.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_accept_limits_are_applied() {
+    bounded(async {
+        let full = ZenohSettings { accept_pending: 4, accept_timeout_ms: 600_000, ..settings() };
+        let server = serve_fake(Fake::new("a", &[]), &full).await;
+        let locator = server.locators()[0].clone();
+        let addr = locator.strip_prefix("tcp/").unwrap().to_string();
+        let (idle, fifth_closed) = tokio::task::spawn_blocking(move || {
+            let idle: Vec<_> = (0..4).map(|_| std::net::TcpStream::connect(&addr).unwrap()).collect();
+            let fifth = std::net::TcpStream::connect(&addr).unwrap();
+            (idle, closed_by_server(fifth, Duration::from_secs(10)))
+        })
+        .await
+        .unwrap();
+        assert!(fifth_closed, "with 4 idle connections in the handshake, a fifth is closed at once");
+        drop(idle);
+        // The server frees a place when it reads the end of that stream: retry until it has.
+        let mut tries = 0;
+        let client = loop {
+            match ZenohClient::connect(std::slice::from_ref(&locator)).await {
+                Ok(c) => break c,
+                Err(_) if tries < 20 => {
+                    tries += 1;
+                    tokio::time::sleep(Duration::from_millis(200)).await;
+                }
+                Err(e) => panic!("the places are not free again once the idle connections closed: {e}"),
+            }
+        };
+        assert_eq!(client.echo(EchoRequest { payload: b"in".to_vec() }).await.unwrap().payload, b"in");
+        client.close().await.unwrap();
+        server.close().await.unwrap();
+
+        let short = ZenohSettings { accept_timeout_ms: 300, ..settings() };
+        let server = serve_fake(Fake::new("b", &[]), &short).await;
+        let addr = server.locators()[0].strip_prefix("tcp/").unwrap().to_string();
+        let closed = tokio::task::spawn_blocking(move || {
+            closed_by_server(std::net::TcpStream::connect(&addr).unwrap(), Duration::from_secs(5))
+        })
+        .await
+        .unwrap();
+        assert!(closed, "an idle connection outlives accept_timeout_ms = 300 by 5 s");
+        server.close().await.unwrap();
+    })
+    .await;
+}

@@ -25,7 +25,9 @@
 //!   loss measured; training across 100 ms / 1 % loss and through a Zenoh router that restarts,
 //!   nothing acknowledged lost or counted twice; the 5 ms benchmark (ignored).
 //! - `probes`: every limit pushed once over gRPC and Zenoh (`grl-client probe`'s list): typed
-//!   codes naming the limit, and the server serves afterwards.
+//!   codes naming the limit, and the server serves afterwards; floods of idle connections lock no
+//!   new Zenoh client out; at the open-file limit the gRPC accept loop waits instead of spinning
+//!   and recovers; the binary raises its open-file limit to the hard one.
 
 #[path = "e2e/dashboard.rs"]
 mod dashboard;

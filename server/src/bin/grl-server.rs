@@ -26,7 +26,15 @@ Transports (both serve the same grl.v1.GrlService with the same protobuf message
          act_batch, checkpoint, echo) and grl/v1/sessions/<session_id>/<op> (act,
          report_return, get_session, close_session, record_steps); errors are reply_err carrying an encoded
          grl.v1.Error. Mode peer, client or router; across machines, point workers and
-         servers at a zenoh router with --zenoh-connect.
+         servers at a zenoh router with --zenoh-connect. Zenoh listens on nothing unless
+         told: --zenoh-listen tcp/127.0.0.1:7447 for local workers; with neither
+         --zenoh-listen nor --zenoh-connect the server serves gRPC only.
+
+Limits: the server raises its open-file limit to the hard limit at start (logged). Zenoh
+closes a connection that has not finished its handshake within [zenoh] accept_timeout_ms
+(3000) and admits [zenoh] accept_pending (4096) of them at once, so idle connections cannot
+keep new workers out; the gRPC accept loop waits, instead of spinning, while it is out of
+file descriptors.
 
 Recordings: one MCAP file per run (rotated by size) in --record-dir (default ./recordings),
 with every session event, act, return and learner update and their protobuf schemas (open it
@@ -86,7 +94,9 @@ struct Cli {
     #[arg(long)]
     no_grpc: bool,
 
-    /// Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; replaces the config's list).
+    /// Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; replaces the config's
+    /// list). Default: none — Zenoh listens only where told, and with no listen or connect
+    /// endpoint the server serves gRPC only.
     #[arg(long, value_name = "ENDPOINT", conflicts_with = "no_zenoh")]
     zenoh_listen: Vec<String>,
 
@@ -243,7 +253,7 @@ impl Cli {
             c.zenoh.mode.clone_from(mode);
             c.zenoh.enabled = true;
             if mode == "client" && self.zenoh_listen.is_empty() {
-                // A zenoh client does not listen; drop the default endpoint rather than warn.
+                // A zenoh client does not listen; drop the config's endpoints rather than warn.
                 c.zenoh.listen.clear();
             }
         }
@@ -291,8 +301,17 @@ impl Cli {
             c.insecure = true;
         }
         c.validate().map_err(|m| anyhow::anyhow!("invalid settings: {m}"))?;
-        if !c.grpc.enabled && !c.zenoh.enabled {
-            bail!("both transports are disabled (--no-grpc and --no-zenoh): nothing to serve");
+        if self.zenoh_mode.is_some() && !c.zenoh.serves() {
+            bail!(
+                "--zenoh-mode needs somewhere to listen or connect: Zenoh listens on nothing unless told \
+                 (--zenoh-listen tcp/127.0.0.1:7447, --zenoh-connect, or [zenoh] listen / connect)"
+            );
+        }
+        if !c.grpc.enabled && !c.zenoh.serves() {
+            bail!(
+                "nothing to serve: gRPC is off (--no-grpc), and Zenoh is off (--no-zenoh) or has nowhere \
+                 to listen or connect (--zenoh-listen tcp/127.0.0.1:7447, --zenoh-connect)"
+            );
         }
         Ok(c)
     }
@@ -387,10 +406,12 @@ async fn run(cli: Cli, config: ServerConfig) -> anyhow::Result<()> {
     for endpoint in server.zenoh_locators() {
         println!("grl-server: zenoh listening on {endpoint}");
     }
-    if config.zenoh.enabled {
+    if config.zenoh.serves() {
         for endpoint in &config.zenoh.connect {
             println!("grl-server: zenoh connecting to {endpoint}");
         }
+    } else if config.zenoh.enabled {
+        println!("grl-server: zenoh not served (no --zenoh-listen or --zenoh-connect)");
     }
     if let Some(addr) = server.grpc_addr() {
         println!("grl-server: gRPC listening on {addr}");
@@ -438,6 +459,8 @@ fn main() -> ExitCode {
         eprintln!("grl-server: {e:#}");
         return ExitCode::from(2);
     }
+    // Every connection is a file descriptor: take all the system allows this process.
+    grl_server::fdlimit::raise_and_log();
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(rt) => rt,
         Err(e) => {

@@ -36,10 +36,12 @@
 //!
 //! [`zenoh_config`] turns [`ZenohSettings`] into a `zenoh::Config`: the mode, the listen and
 //! connect endpoints (validated; only `tcp/` is compiled in), multicast scouting off unless asked
-//! for, gossip only when connecting to someone, loopback listening by default, and a receive limit
-//! per message of twice `max_message_bytes` plus 64 KiB (bigger messages are dropped by zenoh
-//! itself, so they time out instead of getting `RESOURCE_EXHAUSTED`; this bounds the memory a
-//! peer can make the server allocate).
+//! for, gossip only when connecting to someone, listening only where told (nowhere by default:
+//! an explicit empty list, since zenoh's own peer default is every interface), the accept limits
+//! ([`ZenohSettings::accept_timeout_ms`], [`ZenohSettings::accept_pending`],
+//! [`ZenohSettings::max_sessions`]), and a receive limit per message of twice `max_message_bytes`
+//! plus 64 KiB (bigger messages are dropped by zenoh itself, so they time out instead of getting
+//! `RESOURCE_EXHAUSTED`; this bounds the memory a peer can make the server allocate).
 //!
 //! Zenoh's stable API does not tell which locators a session is bound to
 //! (`SessionInfo::locators` needs the `unstable` feature, and the admin space filters loopback
@@ -128,14 +130,17 @@ fn rx_limit(max_message_bytes: usize) -> usize {
 /// scouting as asked (off by default), gossip only when connecting, admin space off, a
 /// receive limit of `2 × max_message_bytes + 64 KiB` per message, and the link lease
 /// (`lease_ms`: how long the other nodes wait for this one before they drop its links and its
-/// liveliness tokens). `enabled` is not consulted.
+/// liveliness tokens), and the accept limits (`accept_timeout_ms`, `accept_pending`,
+/// `max_sessions`: zenoh's `transport/unicast` keys, chosen so that idle connections cannot keep
+/// new clients out; see [`ZenohSettings`]). `enabled` is not consulted.
 ///
 /// # Errors
 ///
 /// [`ZenohError::Config`] naming the setting: an unknown mode, an endpoint that is not
 /// `tcp/<host>:<port>`, port 0 in `connect`, client mode without a `connect` endpoint, a peer or
-/// router with neither `listen` nor `connect`, `max_message_bytes == 0`, or a lease outside
-/// 100 ms ..= 1 h.
+/// router with neither `listen` nor `connect`, `max_message_bytes == 0`, a lease outside
+/// 100 ms ..= 1 h, an accept timeout outside 100 ms ..= 10 min, or a zero `accept_pending` or
+/// `max_sessions`.
 pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, ZenohError> {
     let mode = settings.mode.as_str();
     if !matches!(mode, "peer" | "client" | "router") {
@@ -152,6 +157,18 @@ pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, ZenohErro
     }
     if !(100..=3_600_000).contains(&settings.lease_ms) {
         return Err(ZenohError::Config(format!("zenoh lease_ms = {}: expected 100 to 3600000", settings.lease_ms)));
+    }
+    if !(100..=600_000).contains(&settings.accept_timeout_ms) {
+        return Err(ZenohError::Config(format!(
+            "zenoh accept_timeout_ms = {}: expected 100 to 600000",
+            settings.accept_timeout_ms
+        )));
+    }
+    if settings.accept_pending == 0 {
+        return Err(ZenohError::Config("zenoh accept_pending must be positive".into()));
+    }
+    if settings.max_sessions == 0 {
+        return Err(ZenohError::Config("zenoh max_sessions must be positive".into()));
     }
     let listen: &[String] = if mode == "client" {
         if settings.connect.is_empty() {
@@ -183,6 +200,9 @@ pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, ZenohErro
     insert(&mut config, "adminspace/enabled", "false")?;
     insert(&mut config, "transport/link/rx/max_message_size", &rx_limit(settings.max_message_bytes).to_string())?;
     insert(&mut config, "transport/link/tx/lease", &settings.lease_ms.to_string())?;
+    insert(&mut config, "transport/unicast/accept_timeout", &settings.accept_timeout_ms.to_string())?;
+    insert(&mut config, "transport/unicast/accept_pending", &settings.accept_pending.to_string())?;
+    insert(&mut config, "transport/unicast/max_sessions", &settings.max_sessions.to_string())?;
     Ok(config)
 }
 
@@ -633,23 +653,42 @@ mod tests {
     use crate::service::Code;
 
     #[test]
-    fn default_settings_make_a_config() {
+    fn default_settings_listen_nowhere_and_make_a_config_once_told_where() {
         let s = ZenohSettings::default();
         assert_eq!(s.mode, "peer");
-        assert_eq!(s.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
+        assert!(s.listen.is_empty() && s.connect.is_empty(), "{s:?}");
         assert!(!s.multicast_scouting);
         assert_eq!(s.max_message_bytes, 4 * 1024 * 1024);
+        assert!(!s.serves(), "nowhere to listen or connect: no Zenoh session");
+        assert!(ZenohSettings { connect: vec!["tcp/10.0.0.5:7447".into()], ..s.clone() }.serves());
+        assert!(ZenohSettings { multicast_scouting: true, ..s.clone() }.serves());
+        assert!(!ZenohSettings { enabled: false, listen: vec!["tcp/127.0.0.1:0".into()], ..s.clone() }.serves());
+        let s = ZenohSettings { listen: vec!["tcp/127.0.0.1:7447".into()], ..s };
+        assert!(s.serves());
         let c = zenoh_config(&s).unwrap();
         assert_eq!(c.get_json("mode").unwrap(), "\"peer\"");
         assert_eq!(c.get_json("listen/endpoints").unwrap(), "[\"tcp/127.0.0.1:7447\"]");
         assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
         assert_eq!(c.get_json("scouting/gossip/enabled").unwrap(), "false");
+        // The accept limits reach zenoh (its own defaults are 10 000 ms and 100).
+        assert_eq!(c.get_json("transport/unicast/accept_timeout").unwrap(), "3000");
+        assert_eq!(c.get_json("transport/unicast/accept_pending").unwrap(), "4096");
+        assert_eq!(c.get_json("transport/unicast/max_sessions").unwrap(), "1000");
+    }
+
+    #[test]
+    fn a_peer_connecting_to_a_router_listens_on_nothing() {
+        let s = ZenohSettings { connect: vec!["tcp/10.0.0.5:7447".into()], ..ZenohSettings::default() };
+        let c = zenoh_config(&s).unwrap();
+        // An explicit empty list: zenoh's own peer default would be tcp/[::]:0, every interface.
+        assert_eq!(c.get_json("listen/endpoints").unwrap(), "[]");
+        assert_eq!(c.get_json("connect/endpoints").unwrap(), "[\"tcp/10.0.0.5:7447\"]");
     }
 
     #[test]
     fn bad_settings_are_named() {
         let bad = |f: &dyn Fn(&mut ZenohSettings)| {
-            let mut s = ZenohSettings::default();
+            let mut s = ZenohSettings { listen: vec!["tcp/127.0.0.1:7447".into()], ..ZenohSettings::default() };
             f(&mut s);
             match zenoh_config(&s) {
                 Err(ZenohError::Config(m)) => m,
@@ -666,6 +705,9 @@ mod tests {
         assert!(bad(&|s| s.mode = "client".into()).contains("connect endpoint"));
         assert!(bad(&|s| s.listen.clear()).contains("unreachable"));
         assert!(bad(&|s| s.max_message_bytes = 0).contains("max_message_bytes"));
+        assert!(bad(&|s| s.accept_timeout_ms = 50).contains("accept_timeout_ms = 50"));
+        assert!(bad(&|s| s.accept_pending = 0).contains("accept_pending"));
+        assert!(bad(&|s| s.max_sessions = 0).contains("max_sessions"));
     }
 
     #[test]
