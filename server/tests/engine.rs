@@ -467,6 +467,33 @@ fn observers_see_every_call_once_with_typed_points() {
     assert_eq!(acts, 4 + (TARGETS - 1) + (lambda - 1) * TARGETS, "every Act once");
 }
 
+/// The point limit is checked before the session is looked up: an `Act` with too many points is
+/// `INVALID_ARGUMENT` naming the field, whether or not its session exists (alone and in a batch).
+#[test]
+fn act_point_limit_comes_before_the_session_lookup() {
+    let e = Engine::new(EngineConfig::default());
+    let (spec, _) = external_s3_spd("points", UnitQuat::identity());
+    let known = create(&e, spec).session_id;
+    let too_many = vec![pb::ManifoldPoint::default(); Limits::default().max_state_points + 1];
+    for id in [known.as_str(), "no-such-session"] {
+        for (state, reference) in [(too_many.clone(), vec![]), (vec![], too_many.clone())] {
+            let field = if state.is_empty() { "reference" } else { "state" };
+            let req = pb::ActRequest { session_id: id.into(), state, reference, ..Default::default() };
+            let err = e.act(req.clone()).unwrap_err();
+            assert_eq!(err.code, Code::InvalidArgument, "{id}: {}", err.message);
+            assert_eq!(err.message, format!("{field} = 65 points exceeds the limit of 64 (limits.max_state_points)"));
+            let batch = e.act_batch(pb::ActBatchRequest { requests: vec![req], returns: vec![] }).unwrap();
+            match &batch.results[0].result {
+                Some(pb::act_result::Result::Error(item)) => {
+                    assert_eq!(item.code, Code::InvalidArgument.number(), "{id}: {}", item.message)
+                }
+                other => panic!("{id}: expected an item error, got {other:?}"),
+            }
+        }
+    }
+    assert_eq!(info(&e, &known).open_episodes, 0, "no refused Act opened an episode");
+}
+
 #[test]
 fn open_episodes_per_session_are_bounded_and_free_again_when_reported() {
     let e = Engine::new(EngineConfig {

@@ -529,7 +529,10 @@ impl GrlService for Engine {
     fn act(&self, req: pb::ActRequest) -> ServiceResult<pb::ActResponse> {
         let time = now_ns();
         let mut update = None;
-        let result = self.session(&req.session_id).and_then(|s| self.act_locked(&mut lock(&s), &req, &mut update));
+        let result = self
+            .check_act_points(&req)
+            .and_then(|()| self.session(&req.session_id))
+            .and_then(|s| self.act_locked(&mut lock(&s), &req, &mut update));
         if !self.config.observers.is_empty() {
             let observation = ActObservation {
                 time_unix_ns: time,

@@ -287,6 +287,14 @@ pub(super) fn return_value(req: &pb::ReportReturnRequest, prefix: &str) -> Servi
 }
 
 impl Engine {
+    /// An `Act`'s point counts within `limits.max_state_points`: checked before the session is
+    /// looked up, so that an oversize request is `INVALID_ARGUMENT` whatever session it names
+    /// (not `NOT_FOUND`), and before any of its points is converted.
+    pub(super) fn check_act_points(&self, req: &pb::ActRequest) -> ServiceResult<()> {
+        self.config.limits.check_points("state", req.state.len())?;
+        self.config.limits.check_points("reference", req.reference.len())
+    }
+
     /// `update` receives the learner update when the call failed a candidate and that completed
     /// the generation.
     pub(super) fn act_locked(
@@ -298,9 +306,8 @@ impl Engine {
         let now = Instant::now();
         s.expire(self.config.lease, now);
         s.last_active = now;
-        // Validate everything first; commit only at the end.
-        self.config.limits.check_points("state", req.state.len())?;
-        self.config.limits.check_points("reference", req.reference.len())?;
+        // Validate everything first (the point counts were checked by `act`, before the session
+        // was looked up); commit only at the end.
         let state = if req.state.is_empty() {
             None
         } else {
