@@ -33,3 +33,4 @@ pub mod pool;
 pub mod record;
 pub mod service;
 pub mod transport;
+pub mod wire;

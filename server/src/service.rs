@@ -161,6 +161,13 @@ macro_rules! service_trait {
                 None
             }
 
+            /// The limits the service applies to requests ([`crate::limits`]): the transports
+            /// check a request's repeated fields against them before decoding it
+            /// ([`crate::wire`]). `None`: the defaults.
+            fn limits(&self) -> Option<&crate::limits::Limits> {
+                None
+            }
+
             /// The pool the transports run this service's calls on (`crate::pool`); `None`: the
             /// calls are cheap and run where they arrive (test services).
             fn pool(&self) -> Option<&crate::pool::ServicePool> {

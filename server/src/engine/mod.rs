@@ -632,6 +632,10 @@ impl GrlService for Engine {
         Some(&self.pool)
     }
 
+    fn limits(&self) -> Option<&Limits> {
+        Some(&self.config.limits)
+    }
+
     fn holds_session(&self, id: &str) -> Option<bool> {
         Some(
             self.fenced().is_none()

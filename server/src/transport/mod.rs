@@ -14,7 +14,18 @@ pub use zenoh_settings::{ZenohError, ZenohSettings, ZenohTlsSettings};
 
 pub use grl_proto::DEFAULT_MAX_MESSAGE_BYTES;
 
-fn decode<M: Message + Default>(op: Op, bytes: &[u8]) -> ServiceResult<M> {
+/// Decodes the request of `op` once [`crate::wire::check_request`] has bounded what decoding it
+/// costs (the service's limits, or the defaults).
+fn decode<M: Message + Default>(service: &dyn GrlService, op: Op, bytes: &[u8]) -> ServiceResult<M> {
+    let defaults;
+    let limits = match service.limits() {
+        Some(l) => l,
+        None => {
+            defaults = crate::limits::Limits::default();
+            &defaults
+        }
+    };
+    crate::wire::check_request(op, bytes, limits)?;
     M::decode(bytes).map_err(|e| ServiceError::invalid(format!("{}: malformed request bytes: {e}", op.name())))
 }
 
@@ -112,7 +123,7 @@ pub fn dispatch_as(
             match op {
                 $(Op::$op => {
                     #[allow(unused_mut)]
-                    let mut r: grl_proto::v1::$req = decode(op, bytes)?;
+                    let mut r: grl_proto::v1::$req = decode(service, op, bytes)?;
                     check_scope!($scope, r, check_id);
                     call_as!($name, service, owner, r)?.encode_to_vec()
                 })*
