@@ -16,11 +16,17 @@
 //! (`UNAUTHENTICATED` otherwise) whose role allows it (`PERMISSION_DENIED` otherwise, see
 //! [`crate::auth::required_role`]). Health and reflection stay open: probes need health without a
 //! token, and reflection only describes the public schema.
+//!
+//! The token is checked from the headers before the body is read, and the body is bounded
+//! (time, a server-wide byte budget, a pre-scan of its repeated fields) before tonic decodes it:
+//! see [`crate::transport::grpc_guard`]. Each connection is bounded as well ([`Http2Limits`]).
 
 use crate::auth::TokenStore;
 use crate::config::GrpcTlsConfig;
+use crate::limits::Limits;
 use crate::service::{GrlService, ServiceError};
 use crate::transport::call_as;
+use crate::transport::grpc_guard::{BODY_TIMEOUT, BodyBudget, Caller, Guard};
 use grl_proto::keys::Op;
 use grl_proto::v1::grl_service_server::{self, GrlServiceServer};
 use grl_proto::v1::*;
@@ -29,6 +35,7 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::task::{Context, Poll};
+use std::time::Duration;
 use tonic::codegen::http::{Request as HttpRequest, Response as HttpResponse};
 use tonic::codegen::{BoxFuture, Service};
 use tonic::server::NamedService;
@@ -137,25 +144,45 @@ impl GrpcAdapter {
     }
 
     /// The caller's name (`""` without authentication), or `UNAUTHENTICATED` /
-    /// `PERMISSION_DENIED`.
-    fn authorize(&self, op: Op, metadata: &tonic::metadata::MetadataMap) -> Result<String, Status> {
+    /// `PERMISSION_DENIED`: as the [`Guard`] found it before the body was read, or (a call that
+    /// did not pass a guard) from the metadata.
+    fn authorize<T>(&self, op: Op, request: &Request<T>) -> Result<String, Status> {
+        if let Some(Caller(name)) = request.extensions().get::<Caller>() {
+            return Ok(name.clone());
+        }
         let Some(tokens) = &self.tokens else {
             return Ok(String::new());
         };
-        let header = metadata.get("authorization").map(|v| v.to_str().unwrap_or_default());
+        let header = request.metadata().get("authorization").map(|v| v.to_str().unwrap_or_default());
         let who = tokens.authenticate_bearer(header).map_err(to_status)?;
         crate::auth::authorize(&who, op).map_err(to_status)?;
         Ok(who.name)
     }
 
     /// The tonic service, with both message-size limits set to `max_message_bytes`, oversize
-    /// requests answered with `RESOURCE_EXHAUSTED` and undecodable ones with `INVALID_ARGUMENT`.
+    /// requests answered with `RESOURCE_EXHAUSTED` and undecodable ones with `INVALID_ARGUMENT`,
+    /// behind a [`Guard`]: the token checked before the body is read, the body read within
+    /// [`BODY_TIMEOUT`] and the server-wide [`BodyBudget`], and pre-scanned against `limits`
+    /// before it is decoded.
     #[must_use]
-    pub fn into_server(self, max_message_bytes: usize) -> GrlStatusCodes<GrlServiceServer<GrpcAdapter>> {
-        GrlStatusCodes::new(
+    pub fn into_server(
+        self,
+        max_message_bytes: usize,
+        limits: Limits,
+    ) -> Guard<GrlStatusCodes<GrlServiceServer<GrpcAdapter>>> {
+        let tokens = self.tokens.clone();
+        let server = GrlStatusCodes::new(
             GrlServiceServer::new(self)
                 .max_decoding_message_size(max_message_bytes)
                 .max_encoding_message_size(max_message_bytes),
+        );
+        Guard::new(
+            server,
+            tokens,
+            limits,
+            max_message_bytes,
+            BodyBudget::for_max_message(max_message_bytes),
+            BODY_TIMEOUT,
         )
     }
 }
@@ -204,7 +231,7 @@ macro_rules! adapter_impl {
         impl grl_service_server::GrlService for GrpcAdapter {
             $(
                 async fn $name(&self, request: Request<$req>) -> Result<Response<$resp>, Status> {
-                    let owner = self.authorize(Op::$op, request.metadata())?;
+                    let owner = self.authorize(Op::$op, &request)?;
                     let request = request.into_inner();
                     let lane = lane!($scope, request);
                     adapter_call!($run, self.service, $name, owner, request, lane.as_deref())
@@ -292,6 +319,38 @@ where
     }
 }
 
+/// The per-connection HTTP/2 settings of the gRPC server, and why.
+///
+/// - `max_concurrent_streams`: 100 calls at once per connection, the least RFC 9113 recommends
+///   (hyper's own default is 200, tonic's none); a client with more waits for a free stream rather
+///   than failing. Streams that send nothing cost their headers and then [`BODY_TIMEOUT`].
+/// - `keepalive_interval` / `keepalive_timeout`: an idle connection is pinged every 30 s and
+///   closed when no answer comes within 10 s, so a peer that vanished (a robot powered off, a NAT
+///   that forgot the flow) stops holding its streams.
+/// - `max_header_list_size`: 16 KiB of headers per call (a bearer token and gRPC's own headers
+///   take a few hundred bytes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Http2Limits {
+    /// Most calls in flight per connection.
+    pub max_concurrent_streams: u32,
+    /// How often an idle connection is pinged.
+    pub keepalive_interval: Duration,
+    /// How long a ping may go unanswered before the connection is closed.
+    pub keepalive_timeout: Duration,
+    /// Largest header list of one call, in bytes.
+    pub max_header_list_size: u32,
+}
+
+impl Http2Limits {
+    /// The figures the server uses (see the type's docs).
+    pub const SERVER: Http2Limits = Http2Limits {
+        max_concurrent_streams: 100,
+        keepalive_interval: Duration::from_secs(30),
+        keepalive_timeout: Duration::from_secs(10),
+        max_header_list_size: 16 << 10,
+    };
+}
+
 /// Binds `addr` and serves `service` there until `shutdown` completes (see
 /// [`serve_with_listener`]).
 ///
@@ -342,6 +401,7 @@ pub async fn serve_secured(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), GrpcError> {
     let local = listener.local_addr().map_or_else(|_| "?".to_string(), |a| a.to_string());
+    let limits = service.limits().cloned().unwrap_or_default();
     let (health, health_service) = tonic_health::server::health_reporter();
     health.set_service_status(SERVICE_NAME, tonic_health::ServingStatus::Serving).await;
     // The service's own health (a failed checkpoint, a journal that cannot be written) makes
@@ -384,7 +444,12 @@ pub async fn serve_secured(
         health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
     };
     let (tls, authenticated) = (security.tls.is_some(), security.tokens.is_some());
-    let mut builder = tonic::transport::Server::builder();
+    let h2 = Http2Limits::SERVER;
+    let mut builder = tonic::transport::Server::builder()
+        .max_concurrent_streams(h2.max_concurrent_streams)
+        .http2_keepalive_interval(Some(h2.keepalive_interval))
+        .http2_keepalive_timeout(Some(h2.keepalive_timeout))
+        .http2_max_header_list_size(h2.max_header_list_size);
     if let Some(config) = security.tls {
         install_crypto_provider();
         builder = builder.tls_config(config)?;
@@ -394,7 +459,7 @@ pub async fn serve_secured(
         .add_service(health_service)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
-        .add_service(GrpcAdapter::new(service).with_tokens(security.tokens).into_server(max_message_bytes))
+        .add_service(GrpcAdapter::new(service).with_tokens(security.tokens).into_server(max_message_bytes, limits))
         .serve_with_incoming_shutdown(incoming, shutdown)
         .await?;
     Ok(())

@@ -6,6 +6,7 @@ use grl_proto::keys::Op;
 use prost::Message;
 
 pub mod grpc;
+pub mod grpc_guard;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
 mod zenoh_settings;

@@ -1,0 +1,309 @@
+//! What a `grl.v1.GrlService` call must pass before tonic decodes it: the token, then a bounded
+//! body.
+//!
+//! [`Guard`] wraps the tonic service and, for every call of a `grl.v1` method, in this order:
+//!
+//! 1. **authenticates** the caller from the request headers (with tokens on): no, a malformed or
+//!    an unknown token is `UNAUTHENTICATED`, a role that may not call the method
+//!    `PERMISSION_DENIED` — before one byte of the body is read, so a caller without a token
+//!    costs the server its headers and nothing more. The identity travels to the handler in the
+//!    request's extensions ([`Caller`]);
+//! 2. **reads the body** within [`BODY_TIMEOUT`] and the server-wide [`BodyBudget`] of bytes held
+//!    by bodies not yet decoded: a body that stalls is answered `DEADLINE_EXCEEDED` when the time
+//!    is up, one that would take the budget beyond its size `RESOURCE_EXHAUSTED` at once (it may
+//!    succeed later); a message whose length prefix exceeds `max_message_bytes` is refused from the
+//!    prefix, before its bytes are read;
+//! 3. **pre-scans** the message ([`crate::wire::check_request`]): repeated fields beyond their
+//!    limits are `INVALID_ARGUMENT`, messages that would decode to more than the bound
+//!    `RESOURCE_EXHAUSTED` — before prost allocates.
+//!
+//! Only then does tonic see the call, with the body already in memory. Other paths (health,
+//! reflection, unknown methods) pass untouched.
+
+use crate::auth::TokenStore;
+use crate::limits::Limits;
+use crate::transport::grpc::to_status;
+use grl_proto::keys::Op;
+use std::convert::Infallible;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::task::{Context, Poll};
+use std::time::Duration;
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use tonic::Status;
+use tonic::codegen::http::{Request as HttpRequest, Response as HttpResponse};
+use tonic::codegen::{BoxFuture, Bytes, Service};
+use tonic::server::NamedService;
+
+/// How long a call's body may take to arrive once its headers have: 30 s carries a 4 MiB body
+/// over a 1 Mbit/s link; a stream that sends its headers (or part of its body) and then goes
+/// silent is answered `DEADLINE_EXCEEDED` and its buffer freed.
+pub const BODY_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// Bytes that bodies being received may hold at once, server-wide, at least: 32 MiB is eight
+/// 4 MiB messages at once (the default `max_message_bytes`); the budget is never below twice the
+/// configured `max_message_bytes` ([`BodyBudget::for_max_message`]).
+pub const BODY_BUDGET_BYTES: usize = 32 << 20;
+
+/// The 5-byte prefix of a gRPC message: a compression flag and a big-endian length.
+const PREFIX: usize = 5;
+
+/// The authenticated caller of a call, put into its extensions by [`Guard`] (`""` when
+/// authentication is off).
+#[derive(Debug, Clone)]
+pub struct Caller(pub String);
+
+/// The server-wide budget of request-body bytes received but not yet decoded: every byte a body
+/// holds is taken from it as it arrives and given back when the call ends. What hostile streams
+/// can hold is the budget, however many there are.
+#[derive(Debug, Clone)]
+pub struct BodyBudget {
+    permits: Arc<Semaphore>,
+    bytes: usize,
+}
+
+impl BodyBudget {
+    /// A budget of `bytes`.
+    #[must_use]
+    pub fn new(bytes: usize) -> Self {
+        let bytes = bytes.min(Semaphore::MAX_PERMITS);
+        BodyBudget { permits: Arc::new(Semaphore::new(bytes)), bytes }
+    }
+
+    /// [`BODY_BUDGET_BYTES`], or twice `max_message_bytes` when that is more.
+    #[must_use]
+    pub fn for_max_message(max_message_bytes: usize) -> Self {
+        Self::new(BODY_BUDGET_BYTES.max(max_message_bytes.saturating_mul(2)))
+    }
+
+    /// Bytes not held by any body now.
+    #[must_use]
+    pub fn available(&self) -> usize {
+        self.permits.available_permits()
+    }
+}
+
+/// Wraps the `grl.v1.GrlService` tonic service (see the module docs).
+#[derive(Clone)]
+pub struct Guard<S> {
+    inner: S,
+    tokens: Option<Arc<TokenStore>>,
+    limits: Arc<Limits>,
+    max_message_bytes: usize,
+    budget: BodyBudget,
+    body_timeout: Duration,
+}
+
+impl<S> Guard<S> {
+    /// Guards `inner`: `tokens` (none: no authentication), the service's `limits` for the
+    /// pre-scan, requests of at most `max_message_bytes`, bodies within `budget` and
+    /// `body_timeout`.
+    pub fn new(
+        inner: S,
+        tokens: Option<Arc<TokenStore>>,
+        limits: Limits,
+        max_message_bytes: usize,
+        budget: BodyBudget,
+        body_timeout: Duration,
+    ) -> Self {
+        Guard { inner, tokens, limits: Arc::new(limits), max_message_bytes, budget, body_timeout }
+    }
+}
+
+impl<S: NamedService> NamedService for Guard<S> {
+    const NAME: &'static str = S::NAME;
+}
+
+/// The `grl.v1` operation of a request path (`/grl.v1.GrlService/Act`), if it is one.
+fn op_of(path: &str) -> Option<Op> {
+    let method = path.strip_prefix('/')?.strip_prefix(crate::transport::grpc::SERVICE_NAME)?.strip_prefix('/')?;
+    macro_rules! ops {
+        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+            match method {
+                $(stringify!($op) => Some(Op::$op),)*
+                _ => None,
+            }
+        };
+    }
+    grl_proto::for_each_rpc!(ops)
+}
+
+/// A trailers-only answer of `status`.
+fn refuse<RB: Default>(status: Status) -> HttpResponse<RB> {
+    status.into_http()
+}
+
+/// A body read in full, with the budget it holds.
+struct Received {
+    bytes: Vec<u8>,
+    held: Vec<OwnedSemaphorePermit>,
+}
+
+/// Reads a unary call's body: one message of at most `max` bytes, its bytes taken from `budget`
+/// as they arrive. A body that ends early is handed on as it is (tonic refuses it).
+async fn read_body<B>(mut body: B, path: &str, max: usize, budget: &BodyBudget) -> Result<Received, Status>
+where
+    B: tonic::codegen::Body<Data = Bytes> + Unpin,
+    B::Error: std::fmt::Display,
+{
+    let mut bytes: Vec<u8> = Vec::new();
+    let mut held = Vec::new();
+    let mut expected: Option<usize> = None;
+    while let Some(frame) = std::future::poll_fn(|cx| Pin::new(&mut body).poll_frame(cx)).await {
+        let frame = frame.map_err(|e| Status::cancelled(format!("{path}: the request body failed: {e}")))?;
+        let Ok(data) = frame.into_data() else { continue };
+        if data.is_empty() {
+            continue;
+        }
+        let n = u32::try_from(data.len()).unwrap_or(u32::MAX);
+        let permit = Arc::clone(&budget.permits).try_acquire_many_owned(n).map_err(|_| {
+            Status::resource_exhausted(format!(
+                "{path}: the server is receiving {} bytes of other requests, its budget for request bodies; \
+                 try again",
+                budget.bytes - budget.available()
+            ))
+        })?;
+        held.push(permit);
+        if expected.is_none() && bytes.len() + data.len() >= PREFIX {
+            let mut prefix = [0u8; PREFIX];
+            let have = bytes.len();
+            prefix[..have].copy_from_slice(&bytes);
+            prefix[have..].copy_from_slice(&data[..PREFIX - have]);
+            let len = u32::from_be_bytes([prefix[1], prefix[2], prefix[3], prefix[4]]) as usize;
+            if len > max {
+                return Err(Status::resource_exhausted(format!(
+                    "{path}: request too large: found {len} bytes, the limit is: {max} bytes"
+                )));
+            }
+            expected = Some(PREFIX + len);
+            // Reserved, not touched: the pages count once the bytes arrive.
+            bytes.reserve_exact(PREFIX + len - bytes.len());
+        }
+        if let Some(total) = expected
+            && bytes.len() + data.len() > total
+        {
+            return Err(Status::invalid_argument(format!("{path}: a unary request carries one message")));
+        }
+        if bytes.len() + data.len() > PREFIX + max {
+            return Err(Status::resource_exhausted(format!("{path}: request too large")));
+        }
+        bytes.extend_from_slice(&data);
+        if expected == Some(bytes.len()) {
+            break;
+        }
+    }
+    Ok(Received { bytes, held })
+}
+
+/// The whole of a body read by [`read_body`], handed to tonic.
+struct Whole(Option<Bytes>);
+
+impl http_body::Body for Whole {
+    type Data = Bytes;
+    type Error = Infallible;
+
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        _cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<http_body::Frame<Bytes>, Infallible>>> {
+        Poll::Ready(self.0.take().map(|b| Ok(http_body::Frame::data(b))))
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.0.is_none()
+    }
+
+    fn size_hint(&self) -> http_body::SizeHint {
+        http_body::SizeHint::with_exact(self.0.as_ref().map_or(0, |b| b.len() as u64))
+    }
+}
+
+impl<S, RB> Service<HttpRequest<tonic::body::Body>> for Guard<S>
+where
+    S: Service<HttpRequest<tonic::body::Body>, Response = HttpResponse<RB>, Error = Infallible>
+        + Clone
+        + Send
+        + 'static,
+    S::Future: Send + 'static,
+    RB: Default + Send + 'static,
+{
+    type Response = HttpResponse<RB>;
+    type Error = Infallible;
+    type Future = BoxFuture<Self::Response, Self::Error>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, req: HttpRequest<tonic::body::Body>) -> Self::Future {
+        let Some(op) = op_of(req.uri().path()) else {
+            return Box::pin(self.inner.call(req));
+        };
+        // The service that was made ready serves this call; its clone waits for the next.
+        let clone = self.inner.clone();
+        let mut inner = std::mem::replace(&mut self.inner, clone);
+        let (tokens, limits, budget) = (self.tokens.clone(), Arc::clone(&self.limits), self.budget.clone());
+        let (max, timeout) = (self.max_message_bytes, self.body_timeout);
+        Box::pin(async move {
+            let path = req.uri().path().to_string();
+            let caller = match &tokens {
+                None => String::new(),
+                Some(tokens) => {
+                    let header = req.headers().get("authorization").map(|v| v.to_str().unwrap_or_default());
+                    let who = match tokens.authenticate_bearer(header) {
+                        Ok(who) => who,
+                        Err(e) => return Ok(refuse(to_status(e))),
+                    };
+                    if let Err(e) = crate::auth::authorize(&who, op) {
+                        return Ok(refuse(to_status(e)));
+                    }
+                    who.name
+                }
+            };
+            let (mut parts, body) = req.into_parts();
+            let received = match tokio::time::timeout(timeout, read_body(body, &path, max, &budget)).await {
+                Ok(Ok(received)) => received,
+                Ok(Err(status)) => return Ok(refuse(status)),
+                Err(_) => {
+                    return Ok(refuse(Status::deadline_exceeded(format!(
+                        "{path}: the request body did not arrive within {} s",
+                        timeout.as_secs_f64()
+                    ))));
+                }
+            };
+            // (A compressed message, flag 1, is tonic's to refuse: the server accepts none.)
+            if received.bytes.len() >= PREFIX
+                && received.bytes[0] == 0
+                && let Err(e) = crate::wire::check_request(op, &received.bytes[PREFIX..], &limits)
+            {
+                return Ok(refuse(to_status(e.into())));
+            }
+            parts.extensions.insert(Caller(caller));
+            let Received { bytes, held } = received;
+            let req = HttpRequest::from_parts(parts, tonic::body::Body::new(Whole(Some(Bytes::from(bytes)))));
+            let response = inner.call(req).await;
+            // The budget is given back once the call is done: its bytes were decoded meanwhile.
+            drop(held);
+            response
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paths_name_their_operation() {
+        assert_eq!(op_of("/grl.v1.GrlService/ActBatch"), Some(Op::ActBatch));
+        assert_eq!(op_of("/grl.v1.GrlService/CreateSession"), Some(Op::CreateSession));
+        assert_eq!(op_of("/grl.v1.GrlService/Nope"), None);
+        assert_eq!(op_of("/grpc.health.v1.Health/Check"), None);
+    }
+
+    #[test]
+    fn the_budget_is_at_least_twice_the_message_limit() {
+        assert_eq!(BodyBudget::for_max_message(4 << 20).available(), BODY_BUDGET_BYTES);
+        assert_eq!(BodyBudget::for_max_message(64 << 20).available(), 128 << 20);
+    }
+}
