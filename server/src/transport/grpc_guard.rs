@@ -9,7 +9,7 @@
 //!    costs the server its headers and nothing more. The identity travels to the handler in the
 //!    request's extensions ([`Caller`]);
 //! 2. **reads the body** within [`BODY_TIMEOUT`] and the server-wide [`BodyBudget`] of bytes held
-//!    by bodies not yet decoded: a body that stalls is answered `DEADLINE_EXCEEDED` when the time
+//!    by bodies not yet decoded (small messages have a budget of their own): a body that stalls is answered `DEADLINE_EXCEEDED` when the time
 //!    is up, one that would take the budget beyond its size `RESOURCE_EXHAUSTED` at once (it may
 //!    succeed later); a message whose length prefix exceeds `max_message_bytes` is refused from the
 //!    prefix, before its bytes are read;
@@ -45,6 +45,15 @@ pub const BODY_TIMEOUT: Duration = Duration::from_secs(30);
 /// configured `max_message_bytes` ([`BodyBudget::for_max_message`]).
 pub const BODY_BUDGET_BYTES: usize = 32 << 20;
 
+/// A message of at most this many bytes is *small*: it draws from its own [`SMALL_BUDGET_BYTES`],
+/// so that `Act`s, reports and batches of a few hundred items go on while large bodies stall
+/// (64 KiB is a batch of ~800 one-point steps).
+pub const SMALL_MESSAGE_BYTES: usize = 64 << 10;
+
+/// Bytes that small bodies being received may hold at once, server-wide: 8 MiB is 128 small
+/// messages of the largest size, thousands of typical `Act`s.
+pub const SMALL_BUDGET_BYTES: usize = 8 << 20;
+
 /// The 5-byte prefix of a gRPC message: a compression flag and a big-endian length.
 const PREFIX: usize = 5;
 
@@ -55,19 +64,25 @@ pub struct Caller(pub String);
 
 /// The server-wide budget of request-body bytes received but not yet decoded: every byte a body
 /// holds is taken from it as it arrives and given back when the call ends. What hostile streams
-/// can hold is the budget, however many there are.
+/// can hold is the budget, however many there are. Small messages ([`SMALL_MESSAGE_BYTES`]) draw
+/// from a budget of their own, which large bodies cannot exhaust.
 #[derive(Debug, Clone)]
 pub struct BodyBudget {
-    permits: Arc<Semaphore>,
+    large: Arc<Semaphore>,
+    small: Arc<Semaphore>,
     bytes: usize,
 }
 
 impl BodyBudget {
-    /// A budget of `bytes`.
+    /// A budget of `bytes` for large bodies (and [`SMALL_BUDGET_BYTES`] for small ones).
     #[must_use]
     pub fn new(bytes: usize) -> Self {
         let bytes = bytes.min(Semaphore::MAX_PERMITS);
-        BodyBudget { permits: Arc::new(Semaphore::new(bytes)), bytes }
+        BodyBudget {
+            large: Arc::new(Semaphore::new(bytes)),
+            small: Arc::new(Semaphore::new(SMALL_BUDGET_BYTES)),
+            bytes,
+        }
     }
 
     /// [`BODY_BUDGET_BYTES`], or twice `max_message_bytes` when that is more.
@@ -76,10 +91,26 @@ impl BodyBudget {
         Self::new(BODY_BUDGET_BYTES.max(max_message_bytes.saturating_mul(2)))
     }
 
-    /// Bytes not held by any body now.
+    /// Bytes of the large bodies' budget not held by any body now.
     #[must_use]
     pub fn available(&self) -> usize {
-        self.permits.available_permits()
+        self.large.available_permits()
+    }
+
+    /// `n` bytes of a message of `len` bytes (`None`: its prefix has not arrived yet), or
+    /// `RESOURCE_EXHAUSTED` when its budget does not have them.
+    fn take(&self, path: &str, len: Option<usize>, n: usize) -> Result<OwnedSemaphorePermit, Status> {
+        let (pool, which, size) = match len {
+            Some(len) if len > SMALL_MESSAGE_BYTES => (&self.large, "large", self.bytes),
+            _ => (&self.small, "small", SMALL_BUDGET_BYTES),
+        };
+        let n = u32::try_from(n).unwrap_or(u32::MAX);
+        Arc::clone(pool).try_acquire_many_owned(n).map_err(|_| {
+            Status::resource_exhausted(format!(
+                "{path}: the server is receiving {} bytes of other {which} requests, its budget for them; try again",
+                size - pool.available_permits()
+            ))
+        })
     }
 }
 
@@ -155,15 +186,6 @@ where
         if data.is_empty() {
             continue;
         }
-        let n = u32::try_from(data.len()).unwrap_or(u32::MAX);
-        let permit = Arc::clone(&budget.permits).try_acquire_many_owned(n).map_err(|_| {
-            Status::resource_exhausted(format!(
-                "{path}: the server is receiving {} bytes of other requests, its budget for request bodies; \
-                 try again",
-                budget.bytes - budget.available()
-            ))
-        })?;
-        held.push(permit);
         if expected.is_none() && bytes.len() + data.len() >= PREFIX {
             let mut prefix = [0u8; PREFIX];
             let have = bytes.len();
@@ -179,6 +201,7 @@ where
             // Reserved, not touched: the pages count once the bytes arrive.
             bytes.reserve_exact(PREFIX + len - bytes.len());
         }
+        held.push(budget.take(path, expected.map(|total| total - PREFIX), data.len())?);
         if let Some(total) = expected
             && bytes.len() + data.len() > total
         {
@@ -302,8 +325,16 @@ mod tests {
     }
 
     #[test]
-    fn the_budget_is_at_least_twice_the_message_limit() {
+    fn the_budget_is_at_least_twice_the_message_limit_and_small_messages_have_their_own() {
         assert_eq!(BodyBudget::for_max_message(4 << 20).available(), BODY_BUDGET_BYTES);
         assert_eq!(BodyBudget::for_max_message(64 << 20).available(), 128 << 20);
+        let budget = BodyBudget::new(1 << 20);
+        let large = budget.take("/p", Some(SMALL_MESSAGE_BYTES + 1), 1 << 20).unwrap();
+        let err = budget.take("/p", Some(2 << 20), 1).unwrap_err();
+        assert_eq!(err.code(), tonic::Code::ResourceExhausted);
+        assert!(err.message().contains("1048576 bytes of other large requests"), "{}", err.message());
+        let small = budget.take("/p", Some(100), 100).expect("the small budget is untouched");
+        drop((large, small));
+        assert_eq!(budget.available(), 1 << 20);
     }
 }
