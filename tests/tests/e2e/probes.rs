@@ -64,3 +64,272 @@ async fn every_limit_is_a_typed_error_naming_it_over_grpc_and_zenoh() {
     })
     .await;
 }
+
+/// The peak resident memory of process `pid` since the last [`reset_peak`], in bytes
+/// (`/proc/<pid>/status` `VmHWM`).
+fn peak_bytes(pid: u32) -> u64 {
+    status_kib(pid, "VmHWM:") * 1024
+}
+
+/// The resident memory of process `pid` now, in bytes (`VmRSS`).
+fn rss_bytes(pid: u32) -> u64 {
+    status_kib(pid, "VmRSS:") * 1024
+}
+
+fn status_kib(pid: u32, key: &str) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let line = status.lines().find(|l| l.starts_with(key)).unwrap_or_else(|| panic!("{key} in {status}"));
+    line[key.len()..].trim().trim_end_matches("kB").trim().parse().unwrap()
+}
+
+/// Resets the peak of process `pid` to its resident memory now (`clear_refs` 5), and returns it.
+fn reset_peak(pid: u32) -> u64 {
+    std::fs::write(format!("/proc/{pid}/clear_refs"), "5").unwrap();
+    rss_bytes(pid)
+}
+
+/// What a hostile request may raise the server's peak memory by: 8× its size, plus a fixed
+/// allowance for what any call moves (allocator arenas of the threads it runs on, buffers).
+fn bound(wire: usize) -> u64 {
+    8 * wire as u64 + 16 * MIB
+}
+
+const MIB: u64 = 1 << 20;
+
+/// Two million empty elements in one repeated field: 4 MB on the wire, hundreds of MiB once
+/// prost has decoded them. The server refuses each shape before decoding it, with the field and
+/// its limit named, and its peak memory rises by at most 8× the request's size (plus a fixed
+/// slack) — over gRPC for `ActBatch`, `Act` (on a session that does not exist: the point limit
+/// comes before the lookup) and `CreateSession`, over Zenoh for `ActBatch`, and over gRPC with
+/// tokens on for a caller without one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_shapes_cost_at_most_eight_times_their_size() {
+    use grl_proto::v1::{self as pb, grl_service_client::GrlServiceClient};
+    use prost::Message;
+    let dir = tempfile::tempdir().unwrap();
+    let tokens = dir.path().join("tokens.toml");
+    std::fs::write(&tokens, "[[token]]\nname = \"lab\"\nrole = \"admin\"\ntoken = \"0123456789abcdef0123\"\n").unwrap();
+    std::fs::set_permissions(&tokens, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+    let open = ServerProcess::spawn(&["--no-record"]);
+    let guarded = ServerProcess::spawn(&["--no-record", "--no-zenoh", "--tokens", tokens.to_str().unwrap()]);
+    const N: usize = 2_000_000;
+    bounded("the hostile shapes", Duration::from_secs(240), async {
+        let connect = |addr: String| async move {
+            let channel =
+                tonic::transport::Endpoint::from_shared(format!("http://{addr}")).unwrap().connect().await.unwrap();
+            GrlServiceClient::new(channel).max_encoding_message_size(usize::MAX).max_decoding_message_size(usize::MAX)
+        };
+        let mut grpc = connect(open.grpc_addr().to_string()).await;
+        let mut anonymous = connect(guarded.grpc_addr().to_string()).await;
+        let zenoh = open.zenoh().await;
+        // Warm-up: every path the hostile calls take has run once.
+        grpc.echo(pb::EchoRequest { payload: vec![1; 1 << 20] }).await.unwrap();
+        let _ = anonymous.echo(pb::EchoRequest { payload: vec![1; 1 << 20] }).await;
+        use grl_client::GrlClient as _;
+        zenoh.echo(pb::EchoRequest { payload: vec![1; 1 << 20] }).await.unwrap();
+
+        let batch = pb::ActBatchRequest { requests: vec![pb::ActRequest::default(); N], returns: vec![] };
+        let act = pb::ActRequest {
+            session_id: "no-such-session".into(),
+            state: vec![pb::ManifoldPoint::default(); N],
+            ..Default::default()
+        };
+        let create = pb::CreateSessionRequest {
+            spec: Some(pb::SessionSpec { action_space: vec![pb::ComponentSpec::default(); N], ..Default::default() }),
+        };
+        let check = |what: &str,
+                     pid: u32,
+                     before: u64,
+                     wire: usize,
+                     code: tonic::Code,
+                     got: tonic::Code,
+                     message: &str,
+                     expect: &str| {
+            let rise = peak_bytes(pid).saturating_sub(before);
+            println!(
+                "{what}: {wire} bytes on the wire, peak +{:.1} MiB (bound {:.1} MiB)",
+                rise as f64 / MIB as f64,
+                bound(wire) as f64 / MIB as f64
+            );
+            assert_eq!(got, code, "{what}: {message}");
+            assert!(message.contains(expect), "{what}: '{message}' should name '{expect}'");
+            assert!(rise <= bound(wire), "{what}: the peak rose by {rise} bytes, more than 8 × {wire} + 16 MiB");
+        };
+        let pid = open.pid();
+
+        let before = reset_peak(pid);
+        let e = grpc.act_batch(batch.clone()).await.unwrap_err();
+        check(
+            "gRPC ActBatch",
+            pid,
+            before,
+            batch.encoded_len(),
+            tonic::Code::InvalidArgument,
+            e.code(),
+            e.message(),
+            &format!("ActBatch items (requests + returns) = {N} exceeds the limit of 4096 (limits.max_batch_items)"),
+        );
+
+        let before = reset_peak(pid);
+        let e = grpc.act(act.clone()).await.unwrap_err();
+        check(
+            "gRPC Act",
+            pid,
+            before,
+            act.encoded_len(),
+            tonic::Code::InvalidArgument,
+            e.code(),
+            e.message(),
+            &format!("state = {N} points exceeds the limit of 64 (limits.max_state_points)"),
+        );
+
+        let before = reset_peak(pid);
+        let e = grpc.create_session(create.clone()).await.unwrap_err();
+        check(
+            "gRPC CreateSession",
+            pid,
+            before,
+            create.encoded_len(),
+            tonic::Code::InvalidArgument,
+            e.code(),
+            e.message(),
+            &format!("spec.action_space needs 1..=64 components, got {N}"),
+        );
+
+        let before = reset_peak(pid);
+        let e = zenoh.act_batch(batch.clone()).await.unwrap_err();
+        let message = e.to_string();
+        let code = tonic::Code::from_i32(grl_tests::error_code::<()>(Err(e)) as i32);
+        check(
+            "Zenoh ActBatch",
+            pid,
+            before,
+            batch.encoded_len(),
+            tonic::Code::InvalidArgument,
+            code,
+            &message,
+            "ActBatch items (requests + returns)",
+        );
+
+        let pid = guarded.pid();
+        let before = reset_peak(pid);
+        let e = anonymous.act_batch(batch.clone()).await.unwrap_err();
+        check(
+            "gRPC ActBatch without a token",
+            pid,
+            before,
+            batch.encoded_len(),
+            tonic::Code::Unauthenticated,
+            e.code(),
+            e.message(),
+            "",
+        );
+
+        // Both still serve.
+        grpc.echo(pb::EchoRequest { payload: b"after".to_vec() }).await.unwrap();
+        zenoh.echo(pb::EchoRequest { payload: b"after".to_vec() }).await.unwrap();
+    })
+    .await;
+}
+
+/// A request body that sends `first` and then nothing, ever (the stream stays open).
+struct Stalled(Option<tonic::codegen::Bytes>);
+
+impl http_body::Body for Stalled {
+    type Data = tonic::codegen::Bytes;
+    type Error = std::convert::Infallible;
+
+    fn poll_frame(
+        mut self: std::pin::Pin<&mut Self>,
+        _cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Result<http_body::Frame<Self::Data>, Self::Error>>> {
+        match self.0.take() {
+            Some(b) => std::task::Poll::Ready(Some(Ok(http_body::Frame::data(b)))),
+            None => std::task::Poll::Pending,
+        }
+    }
+}
+
+/// 64 streams that each send all but the last byte of a 4 MiB request and then go silent hold at
+/// most 64 MiB of the server's memory (the server-wide budget for bodies being received: the
+/// streams beyond it are refused `RESOURCE_EXHAUSTED` at once), and every one is answered —
+/// those within the budget `DEADLINE_EXCEEDED` once the body timeout has passed. The server
+/// serves throughout.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn silent_streams_hold_a_bounded_budget_and_time_out() {
+    use tonic::codegen::Service as _;
+    const STREAMS: usize = 64;
+    let server = ServerProcess::spawn(&["--no-record", "--no-zenoh"]);
+    let pid = server.pid();
+    bounded("the silent streams", Duration::from_secs(180), async {
+        let channel = tonic::transport::Endpoint::from_shared(format!("http://{}", server.grpc_addr()))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let mut client = grl_proto::v1::grl_service_client::GrlServiceClient::new(channel.clone());
+        client.echo(grl_proto::v1::EchoRequest { payload: vec![1; 1 << 20] }).await.unwrap();
+        let before = reset_peak(pid);
+        // A message of 4 MiB − 5 bytes (the default limit, with its 5-byte prefix), all but its
+        // last byte sent.
+        let len = (4usize << 20) - 5;
+        let mut frame = vec![0u8; 5 + len - 1];
+        frame[1..5].copy_from_slice(&(len as u32).to_be_bytes());
+        let frame = tonic::codegen::Bytes::from(frame);
+        let mut answers = tokio::task::JoinSet::new();
+        for _ in 0..STREAMS {
+            let mut channel = channel.clone();
+            let body = tonic::body::Body::new(Stalled(Some(frame.clone())));
+            let request = tonic::codegen::http::Request::builder()
+                .method("POST")
+                .uri(format!("http://{}/grl.v1.GrlService/Echo", server.grpc_addr()))
+                .header("content-type", "application/grpc")
+                .header("te", "trailers")
+                .body(body)
+                .unwrap();
+            std::future::poll_fn(|cx| channel.poll_ready(cx)).await.unwrap();
+            let call = channel.call(request);
+            answers.spawn(async move {
+                let response = call.await.unwrap();
+                let code = response.headers().get("grpc-status").map(|v| v.to_str().unwrap().to_string());
+                let message = response.headers().get("grpc-message").map(|v| v.to_str().unwrap().to_string());
+                (code, message)
+            });
+        }
+        // Let the streams send what the server takes: until its memory stops growing.
+        let mut last = rss_bytes(pid);
+        let mut steady = 0;
+        while steady < 8 {
+            tokio::time::sleep(Duration::from_millis(250)).await;
+            let now = rss_bytes(pid);
+            steady = if now.abs_diff(last) < MIB { steady + 1 } else { 0 };
+            last = now;
+        }
+        let rise = peak_bytes(pid).saturating_sub(before);
+        println!("{STREAMS} silent streams: peak +{:.1} MiB", rise as f64 / MIB as f64);
+        assert!(rise <= 64 * MIB, "{STREAMS} silent streams raised the peak by {rise} bytes, more than 64 MiB");
+        // Meanwhile small calls go through (on a new connection: they draw from their own budget).
+        let second = tonic::transport::Endpoint::from_shared(format!("http://{}", server.grpc_addr()))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let mut other = grl_proto::v1::grl_service_client::GrlServiceClient::new(second);
+        other.echo(grl_proto::v1::EchoRequest { payload: b"still here".to_vec() }).await.unwrap();
+        // Every stream is answered: refused from the budget, or timed out.
+        let (mut refused, mut timed_out) = (0, 0);
+        while let Some(answer) = answers.join_next().await {
+            let (code, message) = answer.unwrap();
+            match code.as_deref() {
+                Some("8") => refused += 1,
+                Some("4") => timed_out += 1,
+                other => panic!("a silent stream was answered {other:?} {message:?}"),
+            }
+        }
+        println!("{refused} refused (RESOURCE_EXHAUSTED), {timed_out} timed out (DEADLINE_EXCEEDED)");
+        assert!(refused > 0 && timed_out > 0, "{refused} refused, {timed_out} timed out");
+        assert!(peak_bytes(pid).saturating_sub(before) <= 64 * MIB);
+        other.echo(grl_proto::v1::EchoRequest { payload: b"after".to_vec() }).await.unwrap();
+    })
+    .await;
+}
