@@ -160,7 +160,7 @@ pub fn check_request(op: Op, bytes: &[u8], limits: &Limits) -> Result<(), WireEr
     let Some(&root) = schema.requests.get(&op) else {
         return Ok(());
     };
-    let mut scan = Scan { schema, limits, op: op.name(), path: Vec::new(), largest_vec: 0 };
+    let mut scan = Scan { schema, limits: Some(limits), op: op.name(), path: Vec::new(), largest_vec: 0 };
     let heap = scan.message(root, bytes, 0)?;
     let estimate = heap.saturating_add(schema.messages[root].size).saturating_add(scan.largest_vec / 2);
     if estimate > decode_bound(bytes.len()) {
@@ -181,13 +181,7 @@ pub fn decode_bound(wire: usize) -> usize {
 pub fn estimate_request(op: Op, bytes: &[u8]) -> Option<usize> {
     let schema = &*SCHEMA;
     let root = *schema.requests.get(&op)?;
-    let unlimited = Limits {
-        max_batch_items: usize::MAX,
-        max_record_items: usize::MAX,
-        max_state_points: usize::MAX,
-        ..Limits::default()
-    };
-    let mut scan = Scan { schema, limits: &unlimited, op: op.name(), path: Vec::new(), largest_vec: 0 };
+    let mut scan = Scan { schema, limits: None, op: op.name(), path: Vec::new(), largest_vec: 0 };
     let heap = scan.message(root, bytes, 0).ok()?;
     Some(heap + schema.messages[root].size + scan.largest_vec / 2)
 }
@@ -452,7 +446,8 @@ fn struct_size(
 
 struct Scan<'a> {
     schema: &'a Schema,
-    limits: &'a Limits,
+    /// `None`: no limit is checked (only the estimate is made).
+    limits: Option<&'a Limits>,
     op: &'static str,
     /// The fields being scanned: (message, field index, element index).
     path: Vec<(usize, usize, usize)>,
@@ -570,9 +565,9 @@ impl Scan<'_> {
                 }
                 (_, _) => 1,
             };
-            if let Some((limit, slot)) = f.limit {
+            if let (Some((limit, slot)), Some(limits)) = (f.limit, self.limits) {
                 limited[slot] = limited[slot].saturating_add(n);
-                let max = limit.value(self.limits);
+                let max = limit.value(limits);
                 if limited[slot] > max {
                     self.path.push((m, fi, 0));
                     let mut field = self.field_path();
@@ -583,7 +578,7 @@ impl Scan<'_> {
                         field = format!("{parent}{shared}");
                     }
                     let count = limited[slot].saturating_add(count_rest(ty, &bytes[at.min(bytes.len())..], slot));
-                    let message = limit.refusal(self.limits, &field, count);
+                    let message = limit.refusal(limits, &field, count);
                     return Err(WireError::TooMany { op: self.op, field, count, limit: max, message });
                 }
             }
@@ -762,6 +757,119 @@ mod tests {
         };
         let real = pb::ActBatchRequest { requests: vec![item; 4096], returns: vec![] }.encode_to_vec();
         assert_eq!(check_request(Op::ActBatch, &real, &limits), Ok(()));
+    }
+
+    /// Counts the heap bytes this thread holds, and their peak (the lib's unit tests only).
+    struct Counting;
+
+    thread_local! {
+        static LIVE: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+        static PEAK: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+    }
+
+    fn count(grown: usize, shrunk: usize) {
+        let _ = LIVE.try_with(|live| {
+            let now = (live.get() + grown).saturating_sub(shrunk);
+            live.set(now);
+            let _ = PEAK.try_with(|peak| peak.set(peak.get().max(now)));
+        });
+    }
+
+    // SAFETY: every call is forwarded to the system allocator unchanged; only counted.
+    unsafe impl std::alloc::GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+            // SAFETY: as the caller promised for `layout`.
+            let p = unsafe { std::alloc::System.alloc(layout) };
+            if !p.is_null() {
+                count(layout.size(), 0);
+            }
+            p
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+            // SAFETY: as the caller promised for `ptr` and `layout`.
+            unsafe { std::alloc::System.dealloc(ptr, layout) };
+            count(0, layout.size());
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new_size: usize) -> *mut u8 {
+            // SAFETY: as the caller promised for `ptr`, `layout` and `new_size`.
+            let p = unsafe { std::alloc::System.realloc(ptr, layout, new_size) };
+            if !p.is_null() {
+                // Growing may copy: both blocks are held for a moment.
+                count(new_size, 0);
+                count(0, layout.size());
+            }
+            p
+        }
+    }
+
+    #[global_allocator]
+    static ALLOCATOR: Counting = Counting;
+
+    /// The peak heap bytes decoding `bytes` as `M` takes on this thread.
+    fn decoded_peak<M: prost::Message + Default>(bytes: &[u8]) -> usize {
+        let start = LIVE.with(std::cell::Cell::get);
+        PEAK.with(|p| p.set(start));
+        let m = M::decode(bytes).unwrap();
+        let peak = PEAK.with(std::cell::Cell::get) - start;
+        drop(m);
+        peak
+    }
+
+    /// The estimate is an upper bound of what prost really allocates, for hostile shapes and real
+    /// ones alike (measured with a counting allocator).
+    #[test]
+    fn the_estimate_bounds_what_prost_allocates() {
+        let empty = vec![pb::ManifoldPoint::default(); 64];
+        let q = pb::ManifoldPoint {
+            point: Some(pb::manifold_point::Point::Quaternion(pb::Quaternion { w: 1.0, ..Default::default() })),
+        };
+        let v = pb::ManifoldPoint {
+            point: Some(pb::manifold_point::Point::Euclidean(pb::Vector { values: vec![0.5; 7] })),
+        };
+        let id = "0123456789abcdef0123456789abcdef".to_string();
+        let batches = [
+            pb::ActBatchRequest { requests: vec![pb::ActRequest::default(); 200_000], returns: vec![] },
+            pb::ActBatchRequest {
+                requests: vec![pb::ActRequest { state: empty.clone(), reference: empty, ..Default::default() }; 4096],
+                returns: vec![pb::ReportReturnRequest::default(); 3],
+            },
+            pb::ActBatchRequest {
+                requests: vec![
+                    pb::ActRequest {
+                        session_id: id.clone(),
+                        episode_id: id.clone(),
+                        state: vec![q.clone(), v],
+                        tangent_action: vec![0.1; 9],
+                        reference: vec![q],
+                        ..Default::default()
+                    };
+                    4096
+                ],
+                returns: vec![
+                    pb::ReportReturnRequest { session_id: id, rewards: vec![1.0; 100], ..Default::default() };
+                    17
+                ],
+            },
+        ];
+        for (i, batch) in batches.iter().enumerate() {
+            let bytes = batch.encode_to_vec();
+            let real = decoded_peak::<pb::ActBatchRequest>(&bytes);
+            let estimate = estimate_request(Op::ActBatch, &bytes).unwrap();
+            println!("batch {i}: {} bytes on the wire, {real} allocated, {estimate} estimated", bytes.len());
+            assert!(estimate >= real, "batch {i}: estimated {estimate} < {real} allocated ({} bytes)", bytes.len());
+        }
+        let create = pb::CreateSessionRequest {
+            spec: Some(pb::SessionSpec {
+                name: "n".repeat(200),
+                action_space: vec![pb::ComponentSpec::default(); 100_000],
+                ..Default::default()
+            }),
+        };
+        let bytes = create.encode_to_vec();
+        let (real, estimate) =
+            (decoded_peak::<pb::CreateSessionRequest>(&bytes), estimate_request(Op::CreateSession, &bytes).unwrap());
+        println!("CreateSession: {} bytes on the wire, {real} allocated, {estimate} estimated", bytes.len());
+        assert!(estimate >= real, "CreateSession: estimated {estimate} < {real} allocated");
     }
 
     #[test]
