@@ -192,6 +192,31 @@ async fn grpc_tls_with_tokens_enforces_roles() {
     assert_eq!(status.into_inner().status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
 }
 
+/// The token and the role are checked from the headers, before the body is read or scanned: a
+/// body that breaks a limit is `UNAUTHENTICATED` without a token and `PERMISSION_DENIED` for a
+/// role that may not call the RPC, and only a caller who may is told what is wrong with it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn grpc_checks_the_token_before_the_body() {
+    let lab = Lab::new();
+    let tls = grpc::load_tls(&lab.grpc_tls(false)).unwrap();
+    let addr = serve_grpc(owners_service(), GrpcSecurity { tls: Some(tls), tokens: Some(lab.tokens()) }).await;
+    let anonymous = GrpcClient::connect_with(&addr, &lab.client("certs", None)).await.unwrap();
+    let worker = GrpcClient::connect_with(&addr, &lab.client("certs", Some(WORKER))).await.unwrap();
+    let too_many = || pb::ActBatchRequest { requests: vec![pb::ActRequest::default(); 4097], returns: vec![] };
+    expect(anonymous.act_batch(too_many()).await, code::UNAUTHENTICATED, "Bearer");
+    expect(
+        worker.act_batch(too_many()).await,
+        code::INVALID_ARGUMENT,
+        "ActBatch items (requests + returns) = 4097 exceeds the limit of 4096 (limits.max_batch_items)",
+    );
+    let hostile = pb::CreateSessionRequest {
+        spec: Some(pb::SessionSpec { action_space: vec![pb::ComponentSpec::default(); 65], ..Default::default() }),
+    };
+    expect(worker.create_session(hostile.clone()).await, code::PERMISSION_DENIED, "admin");
+    expect(anonymous.create_session(hostile).await, code::UNAUTHENTICATED, "Bearer");
+    worker.echo(pb::EchoRequest { payload: b"still up".to_vec() }).await.unwrap();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn grpc_without_auth_creates_for_nobody() {
     let service = owners_service();
