@@ -110,7 +110,6 @@ async fn hostile_shapes_cost_at_most_eight_times_their_size() {
     let tokens = dir.path().join("tokens.toml");
     std::fs::write(&tokens, "[[token]]\nname = \"lab\"\nrole = \"admin\"\ntoken = \"0123456789abcdef0123\"\n").unwrap();
     std::fs::set_permissions(&tokens, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
-    let open = ServerProcess::spawn(&["--no-record"]);
     let guarded = ServerProcess::spawn(&["--no-record", "--no-zenoh", "--tokens", tokens.to_str().unwrap()]);
     const N: usize = 2_000_000;
     bounded("the hostile shapes", Duration::from_secs(240), async {
@@ -119,14 +118,17 @@ async fn hostile_shapes_cost_at_most_eight_times_their_size() {
                 tonic::transport::Endpoint::from_shared(format!("http://{addr}")).unwrap().connect().await.unwrap();
             GrlServiceClient::new(channel).max_encoding_message_size(usize::MAX).max_decoding_message_size(usize::MAX)
         };
-        let mut grpc = connect(open.grpc_addr().to_string()).await;
+        // Each case on a fresh server (memory that an earlier case freed and the allocator kept
+        // would hide a later one's cost), warmed up: the paths the hostile call takes have run.
+        let fresh = |args: &'static [&'static str]| async move {
+            let server = ServerProcess::spawn(args);
+            let mut grpc = connect(server.grpc_addr().to_string()).await;
+            let _ = grpc.echo(pb::EchoRequest { payload: vec![1; 1 << 20] }).await;
+            (server, grpc)
+        };
         let mut anonymous = connect(guarded.grpc_addr().to_string()).await;
-        let zenoh = open.zenoh().await;
-        // Warm-up: every path the hostile calls take has run once.
-        grpc.echo(pb::EchoRequest { payload: vec![1; 1 << 20] }).await.unwrap();
         let _ = anonymous.echo(pb::EchoRequest { payload: vec![1; 1 << 20] }).await;
         use grl_client::GrlClient as _;
-        zenoh.echo(pb::EchoRequest { payload: vec![1; 1 << 20] }).await.unwrap();
 
         let batch = pb::ActBatchRequest { requests: vec![pb::ActRequest::default(); N], returns: vec![] };
         let act = pb::ActRequest {
@@ -155,8 +157,9 @@ async fn hostile_shapes_cost_at_most_eight_times_their_size() {
             assert!(message.contains(expect), "{what}: '{message}' should name '{expect}'");
             assert!(rise <= bound(wire), "{what}: the peak rose by {rise} bytes, more than 8 × {wire} + 16 MiB");
         };
-        let pid = open.pid();
-
+        const GRPC: &[&str] = &["--no-record", "--no-zenoh"];
+        let (server, mut grpc) = fresh(GRPC).await;
+        let pid = server.pid();
         let before = reset_peak(pid);
         let e = grpc.act_batch(batch.clone()).await.unwrap_err();
         check(
@@ -170,6 +173,8 @@ async fn hostile_shapes_cost_at_most_eight_times_their_size() {
             &format!("ActBatch items (requests + returns) = {N} exceeds the limit of 4096 (limits.max_batch_items)"),
         );
 
+        let (server, mut grpc) = fresh(GRPC).await;
+        let pid = server.pid();
         let before = reset_peak(pid);
         let e = grpc.act(act.clone()).await.unwrap_err();
         check(
@@ -183,6 +188,8 @@ async fn hostile_shapes_cost_at_most_eight_times_their_size() {
             &format!("state = {N} points exceeds the limit of 64 (limits.max_state_points)"),
         );
 
+        let (server, mut grpc) = fresh(GRPC).await;
+        let pid = server.pid();
         let before = reset_peak(pid);
         let e = grpc.create_session(create.clone()).await.unwrap_err();
         check(
@@ -196,6 +203,10 @@ async fn hostile_shapes_cost_at_most_eight_times_their_size() {
             &format!("spec.action_space needs 1..=64 components, got {N}"),
         );
 
+        let (server, _) = fresh(&["--no-record"]).await;
+        let zenoh = server.zenoh().await;
+        zenoh.echo(pb::EchoRequest { payload: vec![1; 1 << 20] }).await.unwrap();
+        let pid = server.pid();
         let before = reset_peak(pid);
         let e = zenoh.act_batch(batch.clone()).await.unwrap_err();
         let message = e.to_string();
@@ -210,6 +221,25 @@ async fn hostile_shapes_cost_at_most_eight_times_their_size() {
             &message,
             "ActBatch items (requests + returns)",
         );
+
+        // Eight at once (on eight connections): within the body budget, refused each before
+        // decoding; the peak stays within the 32 MiB budget plus the slack.
+        zenoh.echo(pb::EchoRequest { payload: b"after".to_vec() }).await.unwrap();
+        let (server, _) = fresh(GRPC).await;
+        let pid = server.pid();
+        let before = reset_peak(pid);
+        let mut eight = tokio::task::JoinSet::new();
+        for _ in 0..8 {
+            let (addr, batch) = (server.grpc_addr().to_string(), batch.clone());
+            eight.spawn(async move { connect(addr).await.act_batch(batch).await.unwrap_err().code() });
+        }
+        while let Some(code) = eight.join_next().await {
+            let code = code.unwrap();
+            assert!(matches!(code, tonic::Code::InvalidArgument | tonic::Code::ResourceExhausted), "{code:?}");
+        }
+        let rise = peak_bytes(pid).saturating_sub(before);
+        println!("8 × gRPC ActBatch at once: peak +{:.1} MiB", rise as f64 / MIB as f64);
+        assert!(rise <= 32 * MIB + 16 * MIB, "eight hostile batches at once raised the peak by {rise} bytes");
 
         let pid = guarded.pid();
         let before = reset_peak(pid);
