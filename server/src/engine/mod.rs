@@ -571,7 +571,10 @@ impl GrlService for Engine {
     fn act(&self, req: pb::ActRequest) -> ServiceResult<pb::ActResponse> {
         let time = now_ns();
         let mut update = None;
-        let result = self.session(&req.session_id).and_then(|s| self.act_locked(&mut lock(&s), &req, &mut update));
+        let result = self
+            .check_act_points(&req)
+            .and_then(|()| self.session(&req.session_id))
+            .and_then(|s| self.act_locked(&mut lock(&s), &req, &mut update));
         if !self.config.observers.is_empty() {
             let observation = ActObservation {
                 time_unix_ns: time,
@@ -669,6 +672,10 @@ impl GrlService for Engine {
 
     fn pool(&self) -> Option<&crate::pool::ServicePool> {
         Some(&self.pool)
+    }
+
+    fn limits(&self) -> Option<&Limits> {
+        Some(&self.config.limits)
     }
 
     fn holds_session(&self, id: &str) -> Option<bool> {

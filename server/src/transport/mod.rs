@@ -7,6 +7,7 @@ use prost::Message;
 
 pub mod accept;
 pub mod grpc;
+pub mod grpc_guard;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
 mod zenoh_settings;
@@ -15,7 +16,18 @@ pub use zenoh_settings::{ZenohError, ZenohSettings, ZenohTlsSettings};
 
 pub use grl_proto::DEFAULT_MAX_MESSAGE_BYTES;
 
-fn decode<M: Message + Default>(op: Op, bytes: &[u8]) -> ServiceResult<M> {
+/// Decodes the request of `op` once [`crate::wire::check_request`] has bounded what decoding it
+/// costs (the service's limits, or the defaults).
+fn decode<M: Message + Default>(service: &dyn GrlService, op: Op, bytes: &[u8]) -> ServiceResult<M> {
+    let defaults;
+    let limits = match service.limits() {
+        Some(l) => l,
+        None => {
+            defaults = crate::limits::Limits::default();
+            &defaults
+        }
+    };
+    crate::wire::check_request(op, bytes, limits)?;
     M::decode(bytes).map_err(|e| ServiceError::invalid(format!("{}: malformed request bytes: {e}", op.name())))
 }
 
@@ -103,7 +115,9 @@ pub fn dispatch_as(
             *id = session_id.to_string();
         } else if !session_id.is_empty() && id != session_id {
             return Err(ServiceError::invalid(format!(
-                "session_id '{id}' in the request does not match the key's session '{session_id}'"
+                "session_id '{}' in the request does not match the key's session '{}'",
+                crate::service::shown_id(id),
+                crate::service::shown_id(session_id)
             )));
         }
         Ok(())
@@ -113,7 +127,7 @@ pub fn dispatch_as(
             match op {
                 $(Op::$op => {
                     #[allow(unused_mut)]
-                    let mut r: grl_proto::v1::$req = decode(op, bytes)?;
+                    let mut r: grl_proto::v1::$req = decode(service, op, bytes)?;
                     check_scope!($scope, r, check_id);
                     call_as!($name, service, owner, r)?.encode_to_vec()
                 })*

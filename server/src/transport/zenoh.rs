@@ -588,7 +588,8 @@ fn authenticate(
 fn route(key: &str) -> ServiceResult<(Op, String)> {
     if key.contains('*') || key.contains('$') {
         return Err(ServiceError::invalid(format!(
-            "key '{key}' is a wildcard expression, not an operation; query grl/v1/<op> or grl/v1/sessions/<id>/<op>"
+            "key '{}' is a wildcard expression, not an operation; query grl/v1/<op> or grl/v1/sessions/<id>/<op>",
+            crate::service::shown_id(key)
         )));
     }
     keys::parse(key).ok_or_else(|| {
@@ -598,7 +599,8 @@ fn route(key: &str) -> ServiceResult<(Op, String)> {
             names.join(", ")
         };
         ServiceError::invalid(format!(
-            "unknown key '{key}': expected grl/v1/<op> ({}) or grl/v1/sessions/<id>/<op> ({})",
+            "unknown key '{}': expected grl/v1/<op> ({}) or grl/v1/sessions/<id>/<op> ({})",
+            crate::service::shown_id(key),
             names(false),
             names(true)
         ))
