@@ -112,18 +112,25 @@ fn external_returns(e: &Engine, s: &str, n: u32) {
     }
 }
 
-#[test]
-fn a_torn_journal_line_is_skipped_and_a_record_for_an_unknown_session_refuses_the_resume() {
+/// An external session checkpointed, then `n` returns that only the journal holds, then a crash:
+/// the directory, the checkpoint path, the session and the journal file holding the returns.
+fn crashed_after_returns(n: u32) -> (tempfile::TempDir, PathBuf, String, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ckpt.json");
-    let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
-    let first = Engine::new(cfg());
+    let first = Engine::new(EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() });
     let (spec, _) = external_s3_spd("ext", UnitQuat::identity());
     let s = create(&first, spec);
     first.checkpoint(pb::CheckpointRequest {}).unwrap();
-    external_returns(&first, &s, 5);
+    external_returns(&first, &s, n);
     drop(first);
     let last = journal_files(dir.path()).pop().unwrap();
+    (dir, path, s, last)
+}
+
+#[test]
+fn a_torn_journal_line_is_skipped_and_a_record_for_an_unknown_session_refuses_the_resume() {
+    let (_dir, path, s, last) = crashed_after_returns(5);
+    let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
     let good = std::fs::read_to_string(&last).unwrap();
     // Torn by the crash: skipped with a warning, the rest resumes.
     std::fs::write(&last, format!("{good}{{\"seq\":78,\"sess")).unwrap();
@@ -215,17 +222,9 @@ fn a_session_is_durable_from_its_creation_and_a_close_from_its_acknowledgement()
 
 #[test]
 fn a_gap_in_a_sessions_chain_of_records_refuses_the_resume() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("ckpt.json");
+    let (_dir, path, _, last) = crashed_after_returns(4);
     let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
-    let first = Engine::new(cfg());
-    let (spec, _) = external_s3_spd("ext", UnitQuat::identity());
-    let s = create(&first, spec);
-    first.checkpoint(pb::CheckpointRequest {}).unwrap();
-    external_returns(&first, &s, 4);
-    drop(first);
     // Lose the second record of the four (a damaged or hand-edited journal).
-    let last = journal_files(dir.path()).pop().unwrap();
     let text = std::fs::read_to_string(&last).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines.len(), 4);
