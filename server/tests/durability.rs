@@ -221,6 +221,28 @@ fn a_session_is_durable_from_its_creation_and_a_close_from_its_acknowledgement()
 }
 
 #[test]
+fn a_fresh_start_sets_an_earlier_run_aside_whole_and_an_empty_one_not_at_all() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt.json");
+    let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };
+    // A run that created nothing leaves only an empty journal file: nothing to keep.
+    drop(Engine::new(cfg()));
+    assert_eq!(journal_files(dir.path()).len(), 1);
+    assert_eq!(grl_server::engine::set_aside(&path).unwrap(), None);
+    assert!(journal_files(dir.path()).is_empty(), "the empty journal file is removed");
+    // A run with a session and returns (checkpointed, then more in the journal only).
+    let (_other, earlier, s, _) = crashed_after_returns(3);
+    std::fs::copy(&earlier, &path).unwrap();
+    for f in journal_files(earlier.parent().unwrap()) {
+        std::fs::copy(&f, dir.path().join(f.file_name().unwrap())).unwrap();
+    }
+    let aside = grl_server::engine::set_aside(&path).unwrap().expect("a folder");
+    assert!(!path.exists() && journal_files(dir.path()).is_empty(), "nothing is left on the path");
+    let resumed = Engine::resume(EngineConfig::default(), &aside.join("ckpt.json")).unwrap();
+    assert_eq!(info(&resumed, &s).status.unwrap().evaluations, 3, "the run set aside is whole");
+}
+
+#[test]
 fn a_gap_in_a_sessions_chain_of_records_refuses_the_resume() {
     let (_dir, path, _, last) = crashed_after_returns(4);
     let cfg = || EngineConfig { checkpoint_path: Some(path.clone()), ..EngineConfig::default() };

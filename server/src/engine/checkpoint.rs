@@ -722,7 +722,8 @@ pub fn has_saved_state(checkpoint: &Path) -> bool {
 }
 
 /// Moves `checkpoint` and its journal files into a new folder beside them,
-/// `superseded-<unix time>[-n]`, and returns it (`None` when there was nothing to move): a
+/// `superseded-<unix time>[-n]`, and returns it (`None` when there was nothing to move — no
+/// checkpoint and only empty journal files, which are deleted): a
 /// server started without `--resume` on a path an earlier run used keeps that run's sessions
 /// out of its own checkpoint and journal, and loses none of them (they resume with
 /// `--resume <folder>/<checkpoint name>`).
@@ -731,7 +732,9 @@ pub fn has_saved_state(checkpoint: &Path) -> bool {
 ///
 /// The I/O error of the first move that failed.
 pub fn set_aside(checkpoint: &Path) -> std::io::Result<Option<std::path::PathBuf>> {
-    if !has_saved_state(checkpoint) {
+    if !checkpoint.exists() && super::journal::all_empty(checkpoint) {
+        // Nothing was recorded (a run that created no session leaves an empty journal file).
+        super::journal::remove_empty(checkpoint);
         return Ok(None);
     }
     let dir = checkpoint.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));

@@ -139,6 +139,20 @@ pub(super) fn exists(checkpoint: &Path) -> bool {
     !files(checkpoint).is_empty()
 }
 
+/// Whether every journal file of `checkpoint` is empty (a run that recorded nothing).
+pub(super) fn all_empty(checkpoint: &Path) -> bool {
+    files(checkpoint).iter().all(|(_, path)| std::fs::metadata(path).is_ok_and(|m| m.len() == 0))
+}
+
+/// Deletes `checkpoint`'s journal files (only ever called when they are all empty).
+pub(super) fn remove_empty(checkpoint: &Path) {
+    for (_, path) in files(checkpoint) {
+        if std::fs::metadata(&path).is_ok_and(|m| m.len() == 0) {
+            let _ = std::fs::remove_file(&path);
+        }
+    }
+}
+
 /// Moves `checkpoint`'s journal files into `dir` (a fresh start keeps an earlier run's files
 /// out of its own journal); returns the paths they were moved to.
 pub(super) fn move_files(checkpoint: &Path, dir: &Path) -> std::io::Result<Vec<PathBuf>> {

@@ -118,9 +118,15 @@ fn killed_workers_leases_reissue_candidates() {
             .collect();
     let mut first = ChildProcess::spawn(&client_binary(), &args, server.dir());
     let deadline = Instant::now() + Duration::from_secs(30);
-    while rt.block_on(get_session(&c, &id)).status.unwrap().generation < 2 {
+    // Killed mid-generation: at a generation's end every episode is closed until the workers'
+    // next starts (they back off after UNAVAILABLE), so the kill waits for open episodes.
+    loop {
+        let info = rt.block_on(get_session(&c, &id));
+        if info.status.unwrap().generation >= 2 && info.open_episodes >= 4 {
+            break;
+        }
         assert!(Instant::now() < deadline, "the first load process trained no 2 generations\n{}", first.output());
-        std::thread::sleep(Duration::from_millis(50));
+        std::thread::sleep(Duration::from_millis(5));
     }
     first.kill_hard();
     let at_kill = rt.block_on(get_session(&c, &id));

@@ -12,10 +12,12 @@
 //!   at a random moment (seeded) of the first second after `CreateSession`, many times: the
 //!   resumed server holds the session whenever its creation was acknowledged, with every
 //!   acknowledged return and at most the one in flight besides.
-//! - `failover_after_a_planned_stop_and_a_crash_keeps_every_acknowledged_return`: on loopback, a
-//!   router and a failover group: primary A stops cleanly, standby B takes over and acknowledges,
-//!   B crashes, standby C takes over and counts everything A and B acknowledged; C, fenced by a
-//!   newer claim in the owner file, exits with status 3 and its gRPC callers get UNAVAILABLE.
+//! - `failover_in_every_order_of_planned_stops_and_crashes_keeps_every_acknowledged_return`: on
+//!   loopback, a router and a failover group: primary A acknowledges and stops (SIGTERM or
+//!   SIGKILL), standby B takes over, counts, acknowledges and stops (SIGTERM or SIGKILL), standby C
+//!   takes over and counts everything A and B acknowledged — in all four orders, side by side. C,
+//!   fenced by a newer claim in the owner file, exits with status 3 and its gRPC callers get
+//!   UNAVAILABLE.
 //! - `a_second_server_on_the_same_checkpoint_is_refused_naming_the_first`, and a fresh start on
 //!   a used path moves the earlier run aside instead of overwriting it.
 
@@ -275,68 +277,110 @@ fn member(router: &str, checkpoint: &Path, dir: &Path, extra: &[&str]) -> ChildP
     ChildProcess::start(cmd, None)
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn failover_after_a_planned_stop_and_a_crash_keeps_every_acknowledged_return() {
-    bounded("failover orders", Duration::from_secs(180), async {
-        let dir = tempfile::tempdir().unwrap();
-        let checkpoint = dir.path().join("shared").join("checkpoint.json");
-        let mut router = ServerProcess::spawn(&[
-            "--no-grpc",
-            "--no-record",
-            "--zenoh-mode",
-            "router",
-            "--zenoh-lease-ms",
-            "1000",
-            "--checkpoint",
-            dir.path().join("router.json").to_str().unwrap(),
-        ]);
-        let router_ep = router.zenoh_endpoint().to_string();
-        let mut a = member(&router_ep, &checkpoint, dir.path(), &["--name", "A"]);
-        let a_addr = line_after(&mut a, "grl-server: gRPC listening on ");
-        let mut b = member(&router_ep, &checkpoint, dir.path(), &["--name", "B", "--standby-for", "A"]);
-        b.wait_count("server A is alive", 1, Duration::from_secs(30));
+/// Ends a failover member as `stop` says: SIGTERM (asserting a clean exit) or SIGKILL.
+fn end(p: &mut ChildProcess, stop: Stop) {
+    match stop {
+        Stop::Term => {
+            p.signal("TERM");
+            assert_eq!(p.wait_timeout(Duration::from_secs(30)).and_then(|s| s.code()), Some(0), "{}", p.output());
+        }
+        Stop::Kill => {
+            p.kill_hard();
+        }
+    }
+}
 
-        let c = GrpcClient::connect(&a_addr).await.expect("A");
-        let session = create(&c).await;
-        acknowledge(&c, &session, 5).await;
-        // A planned stop: its final checkpoint, then B takes over.
-        a.signal("TERM");
-        let stopped = std::time::Instant::now();
-        assert_eq!(a.wait_timeout(Duration::from_secs(30)).and_then(|s| s.code()), Some(0), "{}", a.output());
-        let b_addr = line_after(&mut b, "grl-server: gRPC listening on ");
-        let b_took = stopped.elapsed();
-        let c = GrpcClient::connect(&b_addr).await.expect("B");
-        assert_eq!(counted(&c, &session).await, 5, "B resumed what A acknowledged\n{}", b.output());
-        let mut c_server = member(&router_ep, &checkpoint, dir.path(), &["--name", "C", "--standby-for", "B"]);
-        c_server.wait_count("server B is alive", 1, Duration::from_secs(30));
-        // B acknowledges (only its journal holds these), then crashes.
-        acknowledge(&c, &session, 7).await;
-        b.kill_hard();
-        let killed = std::time::Instant::now();
-        let c_addr = line_after(&mut c_server, "grl-server: gRPC listening on ");
-        let c_took = killed.elapsed();
-        let c = GrpcClient::connect(&c_addr).await.expect("C");
-        assert_eq!(counted(&c, &session).await, 12, "C counts what A and B acknowledged\n{}", c_server.output());
-        eprintln!("takeovers: B served {b_took:?} after A's SIGTERM, C {c_took:?} after B's SIGKILL");
+/// One failover order on loopback: a router; primary A acknowledges 5 returns and ends by
+/// `first`; standby B takes over, counts them, acknowledges 7 more and ends by `second`;
+/// standby C takes over and counts 12. Then C is fenced by a newer claim in the owner file.
+async fn failover_order(first: Stop, second: Stop) {
+    let dir = tempfile::tempdir().unwrap();
+    let checkpoint = dir.path().join("shared").join("checkpoint.json");
+    let mut router = ServerProcess::spawn(&[
+        "--no-grpc",
+        "--no-record",
+        "--zenoh-mode",
+        "router",
+        "--zenoh-lease-ms",
+        "1000",
+        "--checkpoint",
+        dir.path().join("router.json").to_str().unwrap(),
+    ]);
+    let router_ep = router.zenoh_endpoint().to_string();
+    let mut a = member(&router_ep, &checkpoint, dir.path(), &["--name", "A"]);
+    let a_addr = line_after(&mut a, "grl-server: gRPC listening on ");
+    let mut b = member(&router_ep, &checkpoint, dir.path(), &["--name", "B", "--standby-for", "A"]);
+    b.wait_count("server A is alive", 1, Duration::from_secs(30));
 
-        // Fenced: another server's claim appears in the owner file (as a standby's would); C
-        // stops serving and exits with status 3 without a checkpoint, and from then on a gRPC
-        // caller gets UNAVAILABLE (nothing listens), not an answer about the session.
-        let owner = checkpoint.with_file_name("checkpoint.json.owner");
-        let claim = serde_json::json!({"owner": "Z", "epoch": 99, "since_unix_ms": 0});
-        let tmp = checkpoint.with_file_name("owner.tmp");
-        std::fs::write(&tmp, claim.to_string()).unwrap();
-        std::fs::rename(&tmp, &owner).unwrap();
-        let status = c_server.wait_timeout(Duration::from_secs(30));
-        assert_eq!(status.and_then(|s| s.code()), Some(3), "a fenced server exits with 3\n{}", c_server.output());
+    let c = GrpcClient::connect(&a_addr).await.expect("A");
+    let session = create(&c).await;
+    acknowledge(&c, &session, 5).await;
+    let ended = std::time::Instant::now();
+    end(&mut a, first);
+    let b_addr = line_after(&mut b, "grl-server: gRPC listening on ");
+    let b_took = ended.elapsed();
+    let c = GrpcClient::connect(&b_addr).await.expect("B");
+    assert_eq!(counted(&c, &session).await, 5, "{first:?}: B resumed what A acknowledged\n{}", b.output());
+    let mut c_server = member(&router_ep, &checkpoint, dir.path(), &["--name", "C", "--standby-for", "B"]);
+    c_server.wait_count("server B is alive", 1, Duration::from_secs(30));
+    acknowledge(&c, &session, 7).await;
+    let ended = std::time::Instant::now();
+    end(&mut b, second);
+    let c_addr = line_after(&mut c_server, "grl-server: gRPC listening on ");
+    let c_took = ended.elapsed();
+    let c = GrpcClient::connect(&c_addr).await.expect("C");
+    assert_eq!(
+        counted(&c, &session).await,
+        12,
+        "{first:?} then {second:?}: C counts what A and B acknowledged\n{}",
+        c_server.output()
+    );
+    eprintln!("takeovers: B served {b_took:?} after A's {first:?}, C {c_took:?} after B's {second:?}");
+
+    // Fenced: another server's claim appears in the owner file (as a standby's would); C stops
+    // serving and exits with status 3 without a checkpoint, and from then on a gRPC caller gets
+    // UNAVAILABLE (nothing listens), not an answer about the session.
+    let owner = checkpoint.with_file_name("checkpoint.json.owner");
+    let claim = serde_json::json!({"owner": "Z", "epoch": 99, "since_unix_ms": 0});
+    let tmp = checkpoint.with_file_name("owner.tmp");
+    std::fs::write(&tmp, claim.to_string()).unwrap();
+    std::fs::rename(&tmp, &owner).unwrap();
+    let status = c_server.wait_timeout(Duration::from_secs(30));
+    assert_eq!(status.and_then(|s| s.code()), Some(3), "a fenced server exits with 3\n{}", c_server.output());
+    // Every call is a transport error (retried by `Retrying`), not a NOT_FOUND about the
+    // session: the open connection breaks, and the reconnection is refused (tonic's UNAVAILABLE).
+    let mut seen = Vec::new();
+    for _ in 0..3 {
         let after = c.get_session(pb::GetSessionRequest { session_id: session.clone() }).await;
-        // tonic's UNAVAILABLE for a refused connection, which grl_client reports as a transport
-        // error (retried by `Retrying`), not a NOT_FOUND about the session.
-        assert!(
-            matches!(&after, Err(grl_client::ClientError::Transport(m)) if m.contains("Unavailable")),
-            "a fenced server's gRPC callers get UNAVAILABLE: {after:?}"
-        );
-        router.terminate();
-    })
-    .await;
+        let Err(grl_client::ClientError::Transport(m)) = after else {
+            panic!("a fenced server's gRPC caller got {after:?}, not a transport error");
+        };
+        seen.push(m);
+        if seen.last().is_some_and(|m| m.starts_with("Unavailable")) {
+            break;
+        }
+    }
+    assert!(seen.last().is_some_and(|m| m.starts_with("Unavailable")), "no UNAVAILABLE: {seen:?}");
+    router.terminate();
+}
+
+/// The four orders of a planned stop and a crash of the two servers that hand over, each a group
+/// of its own on loopback, run side by side (each on a thread with its own runtime: the waits
+/// for log lines block).
+#[test]
+fn failover_in_every_order_of_planned_stops_and_crashes_keeps_every_acknowledged_return() {
+    let orders =
+        [(Stop::Term, Stop::Kill), (Stop::Term, Stop::Term), (Stop::Kill, Stop::Kill), (Stop::Kill, Stop::Term)];
+    let groups: Vec<_> = orders
+        .into_iter()
+        .map(|(first, second)| {
+            std::thread::spawn(move || {
+                let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+                runtime.block_on(bounded("a failover order", Duration::from_secs(180), failover_order(first, second)));
+            })
+        })
+        .collect();
+    for group in groups {
+        group.join().expect("a failover order failed (its panic is printed above)");
+    }
 }
