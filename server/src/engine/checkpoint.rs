@@ -654,7 +654,6 @@ pub enum CheckpointLockError {
 #[derive(Debug)]
 pub struct CheckpointLock {
     _file: std::fs::File,
-    path: std::path::PathBuf,
 }
 
 impl CheckpointLock {
@@ -705,13 +704,7 @@ impl CheckpointLock {
         );
         file.set_len(0).and_then(|()| file.rewind()).and_then(|()| file.write_all(me.as_bytes())).map_err(io)?;
         tracing::debug!(lock = %lock.display(), shared, "checkpoint lock taken");
-        Ok(CheckpointLock { _file: file, path: lock })
-    }
-
-    /// The lock file.
-    #[must_use]
-    pub fn path(&self) -> &Path {
-        &self.path
+        Ok(CheckpointLock { _file: file })
     }
 }
 

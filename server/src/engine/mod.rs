@@ -548,12 +548,7 @@ impl GrlService for Engine {
     }
 
     fn close_session(&self, req: pb::CloseSessionRequest) -> ServiceResult<pb::CloseSessionResponse> {
-        if let Some(why) = self.fenced() {
-            return Err(ServiceError::not_found(format!(
-                "session '{}' is not served here any more ({why})",
-                req.session_id
-            )));
-        }
+        // `session` answers NOT_FOUND once the engine is fenced.
         let _closing = self.membership.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let s = self.session(&req.session_id)?;
         let info = {
