@@ -2,7 +2,8 @@
 //!
 //! - `HEADER` is one of [`Header`] (`TMSCT` scripts, `TMSTA` status, `CPERR` protocol errors,
 //!   `TMSVR` Ethernet Slave variables);
-//! - `LEN` is the number of bytes of `DATA` (UTF-8), in decimal — `DATA` may itself contain
+//! - `LEN` is the number of bytes of `DATA` (UTF-8), in decimal (or hexadecimal after `0x`, which
+//!   the manual allows; replies are written in decimal) — `DATA` may itself contain
 //!   commas and even end in one (`$TMSTA,9,00,false,,*37`), so it is delimited by `LEN`, never
 //!   by searching for `,*`;
 //! - `CS` is the XOR of every byte after `$` up to and including the comma before `*`, as two
@@ -268,9 +269,17 @@ impl Decoder {
             };
         };
         let header_bytes = &b[1..comma1];
-        // LEN up to the second comma: at most MAX_LEN_DIGITS digits.
-        let len_start = comma1 + 1;
-        let digits = b[len_start..].iter().take(MAX_LEN_DIGITS + 1).take_while(|c| c.is_ascii_digit()).count();
+        // LEN up to the second comma: at most MAX_LEN_DIGITS digits, decimal or `0x` + hex.
+        let mut len_start = comma1 + 1;
+        let hex = b.len() >= len_start + 2 && b[len_start] == b'0' && matches!(b[len_start + 1], b'x' | b'X');
+        if hex {
+            len_start += 2;
+        } else if b.len() < len_start + 2 && b[len_start..].iter().all(|&c| c == b'0') {
+            // `0` or nothing yet: may still become `0x…`.
+            return Parsed::Incomplete;
+        }
+        let is_digit = |c: &u8| if hex { c.is_ascii_hexdigit() } else { c.is_ascii_digit() };
+        let digits = b[len_start..].iter().take(MAX_LEN_DIGITS + 1).take_while(|c| is_digit(c)).count();
         if digits > MAX_LEN_DIGITS {
             return Parsed::Error(CodecError::Framing(format!("LEN has more than {MAX_LEN_DIGITS} digits")), None);
         }
@@ -279,9 +288,16 @@ impl Decoder {
             return Parsed::Incomplete;
         }
         if digits == 0 || b[after_len] != b',' {
-            return Parsed::Error(CodecError::Framing("LEN is not a decimal number followed by a comma".into()), None);
+            return Parsed::Error(
+                CodecError::Framing("LEN is not a decimal (or 0x hexadecimal) number followed by a comma".into()),
+                None,
+            );
         }
-        let len: usize = std::str::from_utf8(&b[len_start..after_len]).ok().and_then(|s| s.parse().ok()).unwrap_or(0);
+        let radix = if hex { 16 } else { 10 };
+        let len = std::str::from_utf8(&b[len_start..after_len])
+            .ok()
+            .and_then(|s| usize::from_str_radix(s, radix).ok())
+            .unwrap_or(0);
         if len > self.max_data_bytes {
             return Parsed::Error(CodecError::TooLong { len, max: self.max_data_bytes }, None);
         }

@@ -2,9 +2,12 @@
 //! so that the bridge — or any TM client — runs against it as against a robot in a running
 //! Listen node.
 //!
-//! - **Port 5890 (Listen node)**: `TMSCT` / `TMSTA` answered by [`crate::listen_node`]; the
-//!   greeting `$TMSCT,9,0,Listen1,*4C` on connecting while the flow is in the node; queue-tag
-//!   pushes to every connected client; `TMSVR` here is a header error (`CPERR 03`).
+//! - **Port 5890 (Listen node)**: `TMSCT` / `TMSTA` answered by [`crate::listen_node`], each
+//!   connection a client of its own (script ids, PVT mode and held replies are per connection);
+//!   the greeting `$TMSCT,9,0,Listen1,*4C` to the connected clients when the flow enters the
+//!   node (the `enter` control) — and, with [`EmulatorConfig::greet_on_connect`], to each new
+//!   connection while the flow is in the node; queue-tag pushes to every connected client;
+//!   `TMSVR` here is a header error (`CPERR 03`).
 //! - **Port 5891 (Ethernet Slave)**: `TMSVR` reads of `Coord_Robot_Tool` and `Joint_Angle` in
 //!   string mode; other headers `CPERR 03`.
 //! - **Clock** ([`Clock`]): `realtime` runs motions and the ball in wall time times `time_scale`;
@@ -23,6 +26,7 @@
 
 use crate::camera::{BallReading, CameraPublisher, ball_key, now_ns, peer_config};
 use crate::codec::{Decoder, Header, Packet};
+use crate::listen_node::ConnId;
 use crate::messages::ProtocolError;
 use crate::plate::{Plate, PlateConfig};
 use crate::pose::TmPose;
@@ -31,14 +35,14 @@ use nalgebra::Vector2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
-use tokio::sync::{broadcast, watch};
+use tokio::sync::{broadcast, mpsc, watch};
 use tokio::task::JoinHandle;
 
 /// How emulated time runs.
@@ -100,6 +104,12 @@ pub struct EmulatorConfig {
     pub zenoh_connect: Vec<String>,
     /// Seed of the camera noise.
     pub seed: u64,
+    /// Greet every new Listen-node connection with `0,<node>` while the flow is in the node.
+    /// Off by default: the controller sends the greeting when the flow *enters* the node, and
+    /// the vendor's ROS driver asks `TMSTA 00` after connecting instead of waiting for it; a
+    /// driver that reads its first packet as a reply (techmanpy's status client) breaks on an
+    /// unprompted greeting.
+    pub greet_on_connect: bool,
 }
 
 impl Default for EmulatorConfig {
@@ -117,6 +127,7 @@ impl Default for EmulatorConfig {
             zenoh_listen: vec!["tcp/127.0.0.1:7448".into()],
             zenoh_connect: vec![],
             seed: 0,
+            greet_on_connect: false,
         }
     }
 }
@@ -170,6 +181,10 @@ pub struct TrueState {
 struct Shared {
     world: Mutex<World>,
     pushes: broadcast::Sender<Packet>,
+    /// Where each Listen-node connection takes the replies of its held scripts.
+    replies: Mutex<HashMap<ConnId, mpsc::Sender<Packet>>>,
+    next_conn: AtomicU64,
+    greet_on_connect: bool,
     camera_on: AtomicBool,
     clock: Clock,
     ball_start_m: [f64; 2],
@@ -186,6 +201,20 @@ impl Shared {
         }
         for p in events.pushes {
             let _ = self.pushes.send(p);
+        }
+        if events.replies.is_empty() {
+            return;
+        }
+        let replies = self.replies.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        for (conn, p) in events.replies {
+            match replies.get(&conn) {
+                Some(tx) => {
+                    if tx.try_send(p).is_err() {
+                        tracing::warn!(conn, "a client's replies are not read: one dropped");
+                    }
+                }
+                None => tracing::debug!(conn, "the client of a held script has left: its reply is dropped"),
+            }
         }
     }
 
@@ -293,6 +322,9 @@ pub async fn start(config: EmulatorConfig) -> Result<RunningEmulator, EmulatorEr
     let shared = Arc::new(Shared {
         world: Mutex::new(world),
         pushes,
+        replies: Mutex::new(HashMap::new()),
+        next_conn: AtomicU64::new(1),
+        greet_on_connect: config.greet_on_connect,
         camera_on: AtomicBool::new(true),
         clock: config.clock,
         ball_start_m: config.ball_start_m,
@@ -363,35 +395,41 @@ async fn accept(listener: TcpListener, port: Port, shared: Arc<Shared>, mut stop
 const MAX_DATA: usize = crate::codec::DEFAULT_MAX_DATA_BYTES;
 
 async fn serve(mut stream: TcpStream, port: Port, shared: Arc<Shared>, mut stopped: watch::Receiver<bool>) {
+    let conn = shared.next_conn.fetch_add(1, Ordering::Relaxed);
     let mut decoder = Decoder::new(MAX_DATA);
     let mut pushes = shared.pushes.subscribe();
+    let (reply_tx, mut replies) = mpsc::channel(MAX_HELD_REPLIES);
     let mut buf = vec![0u8; 8192];
     if port == Port::ListenNode {
+        shared.replies.lock().unwrap_or_else(std::sync::PoisonError::into_inner).insert(conn, reply_tx);
         let greeting = {
-            let w = shared.lock();
-            w.node.is_active().then(|| w.node.greeting())
+            let mut w = shared.lock();
+            w.node.connect(conn);
+            (shared.greet_on_connect && w.node.is_active()).then(|| w.node.greeting())
         };
         if let Some(g) = greeting
             && stream.write_all(&g.encode()).await.is_err()
         {
+            leave(&shared, port, conn);
             return;
         }
     }
     loop {
         let out: Vec<u8> = tokio::select! {
-            _ = stopped.changed() => return,
+            _ = stopped.changed() => break,
             push = pushes.recv(), if port == Port::ListenNode => match push {
                 Ok(p) => p.encode(),
                 Err(broadcast::error::RecvError::Lagged(n)) => { tracing::warn!(n, "client lagged behind pushes"); continue }
-                Err(broadcast::error::RecvError::Closed) => return,
+                Err(broadcast::error::RecvError::Closed) => break,
             },
+            Some(reply) = replies.recv() => reply.encode(),
             read = stream.read(&mut buf) => match read {
-                Ok(0) | Err(_) => return,
+                Ok(0) | Err(_) => break,
                 Ok(n) => {
                     decoder.push(&buf[..n]);
                     let mut out = Vec::new();
                     while let Some(packet) = decoder.next_packet() {
-                        for reply in answer(&shared, port, packet) {
+                        for reply in answer(&shared, port, conn, packet) {
                             out.extend(reply.encode());
                         }
                     }
@@ -400,14 +438,26 @@ async fn serve(mut stream: TcpStream, port: Port, shared: Arc<Shared>, mut stopp
             },
         };
         if !out.is_empty() && stream.write_all(&out).await.is_err() {
-            return;
+            break;
         }
+    }
+    leave(&shared, port, conn);
+}
+
+/// Most replies of held scripts waiting to be written to one client.
+const MAX_HELD_REPLIES: usize = 256;
+
+/// A connection closed: the node forgets it.
+fn leave(shared: &Shared, port: Port, conn: ConnId) {
+    if port == Port::ListenNode {
+        shared.replies.lock().unwrap_or_else(std::sync::PoisonError::into_inner).remove(&conn);
+        shared.lock().node.disconnect(conn);
     }
 }
 
-/// The replies to one packet on `port` (to the client that sent it); in lockstep, a script's
-/// motions run at once and their pushes go to every client.
-fn answer(shared: &Shared, port: Port, packet: Result<Packet, crate::codec::CodecError>) -> Vec<Packet> {
+/// The replies to one packet on `port` from connection `conn` (to that client); in lockstep, a
+/// script's motions run at once and their pushes go to every client.
+fn answer(shared: &Shared, port: Port, conn: ConnId, packet: Result<Packet, crate::codec::CodecError>) -> Vec<Packet> {
     let wrong = match (&packet, port) {
         (Ok(p), Port::ListenNode) => p.header == Header::Tmsvr,
         (Ok(p), Port::EthernetSlave) => p.header != Header::Tmsvr,
@@ -420,26 +470,26 @@ fn answer(shared: &Shared, port: Port, packet: Result<Packet, crate::codec::Code
     if let Ok(p) = &packet
         && is_script
     {
-        for word in [crate::script::STOP, crate::script::EXIT] {
+        for word in ["StopAndClearBuffer", "ScriptExit", "Pause()", "Resume()"] {
             if p.data.contains(word) {
-                tracing::info!("script {word} received");
+                tracing::info!(conn, "script with {word} received");
             }
         }
     }
     let (replies, mut events) = {
         let mut w = shared.lock();
-        let replies = w.node.handle(packet);
+        let replies = w.node.handle(conn, packet);
         let mut events = match shared.clock {
             Clock::Lockstep { dwell_s } if is_script => w.run_queue(dwell_s),
             _ => Events::default(),
         };
-        // Replies of scripts that waited in WaitQueueTag and were released by this packet (a
-        // StopAndClearBuffer()).
-        events.pushes.extend(w.node.take_released());
+        // Replies of held scripts (of any client) released by this packet, e.g. by a
+        // StopAndClearBuffer().
+        events.replies.extend(w.node.take_outbox());
         (replies, events)
     };
-    // Pushes (tags done, released replies) go to every client; the caller writes its reply
-    // first and reads its own copy of the pushes after it.
+    // Pushes (tags done) go to every client and held replies to their own; the caller writes
+    // its reply first.
     shared.publish(std::mem::take(&mut events));
     replies
 }

@@ -41,5 +41,6 @@ pub mod messages;
 pub mod plate;
 pub mod pose;
 pub mod script;
+pub mod script_language;
 pub mod tm_client;
 pub mod world;

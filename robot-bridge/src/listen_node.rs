@@ -1,155 +1,105 @@
 //! The controller side of the protocol, as a state machine without I/O: what a TM5 in a running
-//! Listen node answers to each packet, and what its motion queue does. The `tm-emulator` will
-//! put it behind TCP (ports 5890 / 5891) with the TM5-900's kinematics and time; tests drive it
-//! packet by packet.
+//! Listen node answers to each packet, how it runs scripts, and what its motion queue does. The
+//! `tm-emulator` puts it behind TCP (ports 5890 / 5891) with the TM5-900's kinematics and time;
+//! tests drive it packet by packet.
 //!
-//! What it answers, as the controller does (Techman's manual and drivers):
-//! - `TMSCT <id>,<script>` inside the Listen node: `<id>,OK` once every line is queued or run,
-//!   `<id>,ERROR;l;…` (nothing run) when a line is not a command it knows; outside the node
-//!   `CPERR F1`. The id is echoed exactly; a request repeated with the same id and script gets
-//!   the same reply without running again (clients resend what got no answer).
-//! - `TMSTA 00`: `00,true,<node>` / `00,false,`; `TMSTA 01,<tag>`: `01,<tag>,true|false|none`;
-//!   another sub-command: `CPERR 04`. When a tag completes, `01,<tag>,true` is pushed unprompted.
-//! - `TMSVR <id>,12,<item>`: `Coord_Robot_Tool={x,y,z,Rx,Ry,Rz}`, `Joint_Angle={j1,…,j6}` (when the
-//!   joints are known, [`ListenNode::set_state`]); an unknown item: mode 0 `04,NotExist`.
+//! What it answers, as the controller does (Techman's manual as the public drivers summarise it;
+//! `docs/robot-bridge.md` has the conformance table with the source of each behaviour):
+//! - `TMSCT <id>,<script>` inside the Listen node: the script's lines are parsed first
+//!   ([`crate::script_language`]); a line it does not know answers `<id>,ERROR;l;…` at once and
+//!   nothing runs. Otherwise the script *runs*: motions are queued, and the reply `<id>,OK` is
+//!   sent when the script has run to its end — at once, unless a line holds it
+//!   (`QueueTag(n, 1)`, `WaitQueueTag(n[, timeout])`); then the reply comes when the tag
+//!   completes, the timeout passes or the queue is cleared. Scripts run one at a time in the
+//!   order they arrived: a script sent while another is held waits in the *script buffer*.
+//!   Outside the node: `CPERR F1`.
+//! - **Priority commands** (`StopAndClearBuffer([0|1|2])`, `ScriptExit([0|1])`, `Pause()`,
+//!   `Resume()`) in a script of their own run at once, even while another script is held.
+//! - Replies go to the connection that sent the script ([`ConnId`]); queue-tag pushes
+//!   (`01,<tag>,true`) to every connection of the node.
+//! - **Script ids are per connection**: the identical packet resent on the same connection while
+//!   its reply is pending is absorbed (it is not run twice and gets one reply), and one resent
+//!   within [`RESEND_WINDOW_S`] after its reply is answered again from memory (a client that
+//!   missed the reply retries; techmanpy does). A new connection that reuses ids (every techmanpy
+//!   connection numbers from `SCTpy0`) is a new client: its scripts run.
+//! - `TMSTA 00`: `00,true,<node>` / `00,false,`; `TMSTA 01,<tag>`: `01,<tag>,true|false|none`
+//!   with the tag in two digits (as the push and the manual's example: `01,08,true`); another
+//!   sub-command: `CPERR 04`.
 //! - A packet the codec refuses: `CPERR 01`/`02`/`03`/`04` ([`crate::codec::CodecError::cperr`]).
 //!
-//! Scripts it runs: `PTP("CPP", …)`, `Line("CPP", …)`, `Move_PTP("CPP"|"TPP", …)` (relative),
-//! `PVTEnter(1)` / `PVTPoint(…)` / `PVTExit()` (Cartesian PVT), `QueueTag(n)`,
-//! `WaitQueueTag(n[, timeout_ms])` (the script's reply waits until tag n is done or the queue is
-//! cleared; the timeout is accepted and not emulated), `ChangeBase`, `StopAndClearBuffer()`,
-//! `ScriptExit()`.
-//!
 //! Motions are queued in order; [`ListenNode::complete_motions`] runs the whole queue at once,
-//! while the emulator takes them one by one ([`ListenNode::pop_motion`]) and gives each its time.
-//! `StopAndClearBuffer()` empties the queue at once; `ScriptExit()` leaves the Listen node.
+//! while the emulator takes them one by one ([`ListenNode::pop_motion`]) and gives each its time,
+//! telling the node the emulated time ([`ListenNode::set_time`]) so that waits time out.
 
 use crate::codec::{CodecError, Header, Packet};
 use crate::messages::{
     ProtocolError, Script, ScriptOutcome, ScriptReply, StatusReply, StatusRequest, SvrRead, SvrReply, TagState,
 };
 use crate::pose::TmPose;
-use crate::script::MAX_QUEUE_TAG;
+pub use crate::script_language::{Command, Frame, Motion, Move, Path, RelativeMove, Speed, StopMode, Target};
 use std::collections::{HashMap, VecDeque};
 
-/// How a move is interpolated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Path {
-    /// `PTP`: in joint space.
-    Joint,
-    /// `Line`: a straight line of the tool.
-    Line,
+/// Identifies a client connection of the Listen node.
+pub type ConnId = u64;
+
+/// How long after its reply an identical resent script is answered from memory (emulated s).
+pub const RESEND_WINDOW_S: f64 = 2.0;
+/// Scripts remembered per connection for resends.
+const REMEMBERED_PER_CONNECTION: usize = 16;
+/// Most scripts the script buffer holds (one running, the rest waiting); more are refused.
+pub const MAX_BUFFERED_SCRIPTS: usize = 64;
+
+/// A script remembered for resends.
+#[derive(Debug, Clone)]
+struct Sent {
+    id: String,
+    script: String,
+    /// `None` while the script is held or buffered.
+    reply: Option<Packet>,
+    at_s: f64,
 }
 
-/// A move to a Cartesian pose, as written in the script.
+/// What the node keeps per connection.
+#[derive(Debug, Clone, Default)]
+struct Connection {
+    /// The PVT mode the connection's next script starts in (`Some(true)`: Cartesian).
+    pvt: Option<bool>,
+    sent: VecDeque<Sent>,
+}
+
+/// Why a script is held.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Move {
-    /// The target pose.
-    pub pose: TmPose,
-    /// `PTP` or `Line`.
-    pub path: Path,
-    /// Speed in percent of the maximum (`PTP`) — for `Line("CPP")` also a percentage.
-    pub speed_percent: f64,
-    /// Time to reach that speed, in milliseconds.
-    pub accel_ms: f64,
+struct Hold {
+    tag: u8,
+    deadline_s: Option<f64>,
 }
 
-/// The frame a relative move's offsets are in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Frame {
-    /// `"CPP"`: the robot base (offsets added in the base, rotation applied on the left).
-    Base,
-    /// `"TPP"`: the tool (offsets along the tool's axes, rotation applied on the right).
-    Tool,
+/// A script in the buffer: the first one runs, the others wait.
+#[derive(Debug, Clone)]
+struct BufferedScript {
+    conn: ConnId,
+    id: String,
+    commands: Vec<Command>,
+    next: usize,
+    hold: Option<Hold>,
 }
-
-/// `Move_PTP("CPP"|"TPP", dx, dy, dz, dRx, dRy, dRz, speed %, accel ms, blend %, precise)`: a
-/// point-to-point move by an offset from where the tool is when the move starts.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RelativeMove {
-    /// Base or tool.
-    pub frame: Frame,
-    /// `dx, dy, dz` (mm), `dRx, dRy, dRz` (degrees, `R = Rz·Ry·Rx`).
-    pub delta: [f64; 6],
-    /// Speed in percent.
-    pub speed_percent: f64,
-    /// Acceleration time (ms).
-    pub accel_ms: f64,
-}
-
-impl RelativeMove {
-    /// The pose this move reaches from `from`: in the base, `p' = p + d`, `R' = R_d·R`; in the
-    /// tool, `p' = p + R·d`, `R' = R·R_d`.
-    #[must_use]
-    pub fn target(&self, from: &TmPose) -> TmPose {
-        let [dx, dy, dz, a, b, c] = self.delta;
-        let d = nalgebra::Vector3::new(dx, dy, dz);
-        let rd = crate::pose::rotation_from_rxyz(a.to_radians(), b.to_radians(), c.to_radians());
-        let r = from.rotation();
-        let p = nalgebra::Vector3::from(from.position_mm);
-        let (p, r) = match self.frame {
-            Frame::Base => (p + d, rd * r),
-            Frame::Tool => (p + r * d, r * rd),
-        };
-        let [x, y, z] = crate::pose::rxyz_from_rotation(&r).map(f64::to_degrees);
-        TmPose { position_mm: [p.x, p.y, p.z], rotation_deg: [x, y, z] }
-    }
-
-    /// As an absolute move from `from`.
-    #[must_use]
-    pub fn resolve(&self, from: &TmPose) -> Move {
-        Move { pose: self.target(from), path: Path::Joint, speed_percent: self.speed_percent, accel_ms: self.accel_ms }
-    }
-}
-
-/// One queued motion.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Motion {
-    /// Move to a pose (`PTP("CPP", …)` or `Line("CPP", …)`).
-    To(Move),
-    /// Move by an offset (`Move_PTP`).
-    Relative(RelativeMove),
-    /// A PVT point (`PVTPoint(x, y, z, Rx, Ry, Rz, vx, …, vRz, duration)` inside
-    /// `PVTEnter(1)` … `PVTExit()`): reach the pose in exactly `duration_s`, the tool moving on a
-    /// straight line with its orientation slerped (the velocities are accepted and not used).
-    Timed {
-        /// The pose.
-        pose: TmPose,
-        /// Seconds.
-        duration_s: f64,
-    },
-    /// Mark the point of the queue that `QueueTag(n)` names.
-    Tag(u8),
-}
-
-/// A parsed script line.
-#[derive(Debug, Clone, PartialEq)]
-enum Command {
-    Motion(Motion),
-    Stop,
-    Exit,
-    /// `WaitQueueTag(tag[, timeout_ms])`: the script's reply waits until the tag is done.
-    Wait(u8),
-    /// Accepted and without effect here (e.g. `ChangeBase("RobotBase")`).
-    NoOp,
-}
-
-/// Most replies remembered for de-duplicating resent requests.
-const MAX_REMEMBERED: usize = 64;
 
 /// The controller's state (see the module docs).
 #[derive(Debug, Clone)]
 pub struct ListenNode {
     name: String,
     active: bool,
+    paused: bool,
+    exit_pass: Option<bool>,
     pose: TmPose,
     joints_deg: Option<[f64; 6]>,
     queue: VecDeque<Motion>,
     tags: HashMap<u8, TagState>,
-    replies: VecDeque<(String, String, Packet)>,
     halted: bool,
-    held: Vec<(u8, Packet)>,
-    released: Vec<Packet>,
+    now_s: f64,
+    connections: HashMap<ConnId, Connection>,
+    scripts: VecDeque<BufferedScript>,
+    outbox: Vec<(ConnId, Packet)>,
 }
 
 impl ListenNode {
@@ -159,18 +109,21 @@ impl ListenNode {
         ListenNode {
             name: name.into(),
             active: true,
+            paused: false,
+            exit_pass: None,
             pose,
             joints_deg: None,
             queue: VecDeque::new(),
             tags: HashMap::new(),
-            replies: VecDeque::new(),
             halted: false,
-            held: Vec::new(),
-            released: Vec::new(),
+            now_s: 0.0,
+            connections: HashMap::new(),
+            scripts: VecDeque::new(),
+            outbox: Vec::new(),
         }
     }
 
-    /// The greeting the controller sends unprompted on entering the node: `0,<node>`.
+    /// The packet the controller sends unprompted on entering the node: `0,<node>`.
     #[must_use]
     pub fn greeting(&self) -> Packet {
         Packet::new(Header::Tmsct, format!("0,{}", self.name))
@@ -182,9 +135,24 @@ impl ListenNode {
         self.active
     }
 
-    /// Enters the Listen node again (after `ScriptExit()`): the operator restarted the flow.
+    /// Whether the project is paused (`Pause()`): the motion holds where it is.
+    #[must_use]
+    pub fn is_paused(&self) -> bool {
+        self.paused
+    }
+
+    /// The path the flow left the node by (`ScriptExit(1)`: `Some(true)`, pass), if it did.
+    #[must_use]
+    pub fn exit_path(&self) -> Option<bool> {
+        self.exit_pass
+    }
+
+    /// Enters the Listen node again (after `ScriptExit()` or a fault): the operator restarted
+    /// the flow.
     pub fn enter(&mut self) {
         self.active = true;
+        self.paused = false;
+        self.exit_pass = None;
     }
 
     /// The tool pose now.
@@ -193,11 +161,33 @@ impl ListenNode {
         &self.pose
     }
 
+    /// The joint angles now (degrees), when known.
+    #[must_use]
+    pub fn joints_deg(&self) -> Option<[f64; 6]> {
+        self.joints_deg
+    }
+
     /// Sets where the arm is (the emulator, as a motion runs): the tool pose and, if known, the
-    /// joint angles in degrees (then `Joint_Angle` can be read).
+    /// joint angles in degrees.
     pub fn set_state(&mut self, pose: TmPose, joints_deg: Option<[f64; 6]>) {
         self.pose = pose;
         self.joints_deg = joints_deg;
+    }
+
+    /// Tells the node the emulated time (s): held scripts whose timeout passed go on.
+    pub fn set_time(&mut self, now_s: f64) {
+        self.now_s = now_s;
+        self.run_scripts();
+    }
+
+    /// A client connected.
+    pub fn connect(&mut self, conn: ConnId) {
+        self.connections.entry(conn).or_default();
+    }
+
+    /// A client left: what the node remembered of it is forgotten (its scripts still run).
+    pub fn disconnect(&mut self, conn: ConnId) {
+        self.connections.remove(&conn);
     }
 
     /// Takes the next queued motion, to run it (a [`Motion::Tag`] is done by
@@ -206,32 +196,25 @@ impl ListenNode {
         self.queue.pop_front()
     }
 
-    /// Marks queue tag `tag` done; the push `01,<tag>,true` to send (tag in two digits, as the
-    /// manual's push for tag 1: `01,01,true`).
+    /// Marks queue tag `tag` done; the push `01,<tag>,true` to send to every client (tag in two
+    /// digits, as the manual's push for tag 1: `01,01,true`). Scripts held on it go on.
     pub fn complete_tag(&mut self, tag: u8) -> Packet {
         self.tags.insert(tag, TagState::Done);
-        self.release(|t| t == tag);
-        Packet::new(Header::Tmsta, format!("01,{tag:02},true"))
+        self.run_scripts();
+        StatusReply::QueueTag { tag: u32::from(tag), state: TagState::Done }.to_packet()
     }
 
-    /// Moves the held replies of the tags `which` picks to the released ones.
-    fn release(&mut self, which: impl Fn(u8) -> bool) {
-        let (go, stay): (Vec<_>, Vec<_>) = std::mem::take(&mut self.held).into_iter().partition(|(t, _)| which(*t));
-        self.held = stay;
-        self.released.extend(go.into_iter().map(|(_, p)| p));
-    }
-
-    /// The replies of scripts that waited in `WaitQueueTag` and may be sent now (their tag is
-    /// done, or the queue was cleared). Clients tell replies apart by id, so the emulator sends
-    /// them to every client of the Listen node.
-    pub fn take_released(&mut self) -> Vec<Packet> {
-        std::mem::take(&mut self.released)
+    /// The replies of scripts that finished after their packet was answered (held by a wait, or
+    /// buffered behind a held script), each with the connection to send it to.
+    pub fn take_outbox(&mut self) -> Vec<(ConnId, Packet)> {
+        std::mem::take(&mut self.outbox)
     }
 
     /// A motion failed (e.g. an unreachable pose): the project stops with an error, as TMflow's
-    /// does — the queue is cleared and the flow leaves the Listen node.
+    /// does — the queue is cleared, the scripts end and the flow leaves the Listen node.
     pub fn fault(&mut self) {
         self.clear_queue();
+        self.end_scripts();
         self.active = false;
     }
 
@@ -243,13 +226,20 @@ impl ListenNode {
                 *state = TagState::Unknown;
             }
         }
-        // WaitQueueTag on a cleared tag returns (with -1, "no such tag").
-        self.release(|_| true);
     }
 
-    /// Whether the motion was halted — `StopAndClearBuffer()`, `ScriptExit()` or a fault — since
-    /// the last call: the move being run must stop where the arm is (the emulator's world asks
-    /// before it advances the arm; the queue itself is already empty).
+    /// Ends the running script (its reply `OK`: it ran up to where it was ended) and drops the
+    /// buffered ones.
+    fn end_scripts(&mut self) {
+        if let Some(s) = self.scripts.pop_front() {
+            self.finish(s.conn, &s.id, ScriptOutcome::Ok { warnings: vec![] });
+        }
+        self.drop_buffered();
+    }
+
+    /// Whether the motion was halted — `StopAndClearBuffer()` or a fault — since the last call:
+    /// the move being run must stop where the arm is (the emulator's world asks before it
+    /// advances the arm; the queue itself is already empty).
     pub fn take_halt(&mut self) -> bool {
         std::mem::take(&mut self.halted)
     }
@@ -260,75 +250,206 @@ impl ListenNode {
         &self.queue
     }
 
-    /// The answer to one decoded packet (or to a codec error).
-    pub fn handle(&mut self, packet: Result<Packet, CodecError>) -> Vec<Packet> {
+    /// Scripts in the buffer (the running one first).
+    #[must_use]
+    pub fn buffered_scripts(&self) -> usize {
+        self.scripts.len()
+    }
+
+    /// The answer to one decoded packet (or to a codec error) from connection `conn`.
+    pub fn handle(&mut self, conn: ConnId, packet: Result<Packet, CodecError>) -> Vec<Packet> {
         let p = match packet {
             Ok(p) => p,
             Err(e) => return vec![Packet::new(Header::Cperr, e.cperr())],
         };
         match p.header {
-            Header::Tmsct => self.script(&p).into_iter().collect(),
+            Header::Tmsct => self.script(conn, &p).into_iter().collect(),
             Header::Tmsta => vec![self.status(&p)],
             Header::Tmsvr => vec![self.svr(&p)],
             Header::Cperr => vec![ProtocolError::Header.to_packet()],
         }
     }
 
-    /// The reply to a script, `None` while it waits in `WaitQueueTag` (then it comes out of
-    /// [`ListenNode::take_released`]).
-    fn script(&mut self, p: &Packet) -> Option<Packet> {
+    /// The reply to a script, `None` while it is held or buffered (then it comes out of
+    /// [`ListenNode::take_outbox`]).
+    fn script(&mut self, conn: ConnId, p: &Packet) -> Option<Packet> {
         let Ok(script) = Script::from_packet(p) else { return Some(ProtocolError::Data.to_packet()) };
-        if let Some((_, _, reply)) = self.replies.iter().find(|(id, s, _)| *id == script.id && *s == script.script) {
-            return Some(reply.clone());
+        let now = self.now_s;
+        let connection = self.connections.entry(conn).or_default();
+        if let Some(sent) = connection.sent.iter().find(|s| s.id == script.id && s.script == script.script) {
+            match &sent.reply {
+                // Pending: the resend is absorbed, the one reply comes when the script ends.
+                None => return None,
+                Some(reply) if now - sent.at_s <= RESEND_WINDOW_S => return Some(reply.clone()),
+                Some(_) => {}
+            }
         }
-        // Outside the Listen node every script is refused, the immediate commands too.
+        // Outside the Listen node every script is refused, the priority commands too.
         if !self.active {
             return Some(ProtocolError::NotInListenNode.to_packet());
         }
-        let mut commands = Vec::new();
-        let mut bad = Vec::new();
-        let mut pvt = false;
-        for (i, line) in script.script.split("\r\n").enumerate() {
-            match parse_line(line, &mut pvt) {
-                Some(c) => commands.push(c),
-                None => bad.push(u32::try_from(i + 1).unwrap_or(u32::MAX)),
+        let mut pvt = connection.pvt;
+        let commands = match crate::script_language::parse_script(&script.script, &mut pvt) {
+            Ok(c) => c,
+            Err(lines) => {
+                let reply = ScriptReply { id: script.id.clone(), outcome: ScriptOutcome::Error { lines } }.to_packet();
+                self.remember(conn, &script, Some(reply.clone()));
+                return Some(reply);
             }
-        }
-        let mut wait = None;
-        let outcome = if bad.is_empty() {
-            for c in commands {
-                match c {
-                    Command::Motion(m) => self.queue.push_back(m),
-                    Command::Stop => self.clear_queue(),
-                    Command::Exit => {
-                        self.clear_queue();
-                        self.active = false;
-                    }
-                    Command::Wait(t) => wait = Some(t),
-                    Command::NoOp => {}
-                }
-            }
-            for m in &self.queue {
-                if let Motion::Tag(t) = m {
-                    self.tags.insert(*t, TagState::Pending);
-                }
-            }
-            ScriptOutcome::Ok { warnings: vec![] }
-        } else {
-            ScriptOutcome::Error { lines: bad }
         };
-        let reply = ScriptReply { id: script.id.clone(), outcome }.to_packet();
-        self.replies.push_back((script.id, script.script, reply.clone()));
-        if self.replies.len() > MAX_REMEMBERED {
-            self.replies.pop_front();
+        let priority = !commands.is_empty() && commands.iter().all(Command::is_priority);
+        if !priority && self.scripts.len() >= MAX_BUFFERED_SCRIPTS {
+            tracing::warn!(id = %script.id, "script buffer full: script refused");
+            return Some(ScriptReply { id: script.id, outcome: ScriptOutcome::Error { lines: vec![1] } }.to_packet());
         }
-        match wait {
-            Some(t) if self.tags.get(&t) == Some(&TagState::Pending) => {
-                self.held.push((t, reply));
-                None
+        if let Some(c) = self.connections.get_mut(&conn) {
+            c.pvt = pvt;
+        }
+        if priority {
+            for c in commands {
+                self.priority(c);
             }
-            _ => Some(reply),
+            self.run_scripts();
+            let reply =
+                ScriptReply { id: script.id.clone(), outcome: ScriptOutcome::Ok { warnings: vec![] } }.to_packet();
+            self.remember(conn, &script, Some(reply.clone()));
+            return Some(reply);
         }
+        self.remember(conn, &script, None);
+        self.scripts.push_back(BufferedScript { conn, id: script.id.clone(), commands, next: 0, hold: None });
+        self.run_scripts();
+        // Finished at once: its reply is the answer to this packet.
+        let at = self.outbox.iter().rposition(|(c, r)| *c == conn && reply_id(r) == Some(script.id.as_str()))?;
+        Some(self.outbox.remove(at).1)
+    }
+
+    fn remember(&mut self, conn: ConnId, script: &Script, reply: Option<Packet>) {
+        let at_s = self.now_s;
+        let c = self.connections.entry(conn).or_default();
+        c.sent.retain(|s| !(s.id == script.id && s.script == script.script));
+        c.sent.push_back(Sent { id: script.id.clone(), script: script.script.clone(), reply, at_s });
+        while c.sent.len() > REMEMBERED_PER_CONNECTION {
+            c.sent.pop_front();
+        }
+    }
+
+    /// Sends a script's reply to its connection and remembers it for resends.
+    fn finish(&mut self, conn: ConnId, id: &str, outcome: ScriptOutcome) {
+        let reply = ScriptReply { id: id.to_string(), outcome }.to_packet();
+        let at_s = self.now_s;
+        if let Some(c) = self.connections.get_mut(&conn)
+            && let Some(sent) = c.sent.iter_mut().rev().find(|s| s.id == id && s.reply.is_none())
+        {
+            sent.reply = Some(reply.clone());
+            sent.at_s = at_s;
+        }
+        self.outbox.push((conn, reply));
+    }
+
+    /// A priority command in a packet of its own: the running script is the buffer's first.
+    fn priority(&mut self, c: Command) {
+        match c {
+            Command::Stop(mode) => {
+                self.clear_queue();
+                if mode != StopMode::Motion
+                    && let Some(s) = self.scripts.pop_front()
+                {
+                    // Ended where it was held: it ran up to there.
+                    self.finish(s.conn, &s.id, ScriptOutcome::Ok { warnings: vec![] });
+                }
+                if mode == StopMode::All {
+                    self.drop_buffered();
+                }
+            }
+            Command::Exit { pass } => {
+                if let Some(s) = self.scripts.pop_front() {
+                    self.finish(s.conn, &s.id, ScriptOutcome::Ok { warnings: vec![] });
+                }
+                self.leave(pass);
+            }
+            Command::Pause => self.paused = true,
+            Command::Resume => self.paused = false,
+            _ => {}
+        }
+    }
+
+    /// Runs the buffered scripts as far as they go: the first until it is held or ends, then
+    /// the next.
+    fn run_scripts(&mut self) {
+        while let Some(mut s) = self.scripts.pop_front() {
+            if let Some(h) = s.hold {
+                let pending = self.tags.get(&h.tag) == Some(&TagState::Pending);
+                let timed_out = h.deadline_s.is_some_and(|d| self.now_s >= d);
+                if pending && !timed_out {
+                    self.scripts.push_front(s);
+                    return;
+                }
+                s.hold = None;
+            }
+            let mut ended = false;
+            while s.hold.is_none() && !ended && s.next < s.commands.len() {
+                let c = s.commands[s.next].clone();
+                s.next += 1;
+                match c {
+                    Command::Motion(m) => self.push_motion(m),
+                    Command::TagAndWait(t) => {
+                        self.push_motion(Motion::Tag(t));
+                        s.hold = Some(Hold { tag: t, deadline_s: None });
+                    }
+                    Command::Wait { tag, timeout_ms } => {
+                        if self.tags.get(&tag) == Some(&TagState::Pending) && timeout_ms != Some(0) {
+                            #[allow(clippy::cast_precision_loss)]
+                            let deadline_s = timeout_ms.map(|ms| self.now_s + ms as f64 / 1000.0);
+                            s.hold = Some(Hold { tag, deadline_s });
+                        }
+                    }
+                    // Inside an ordinary script, the priority commands act when the script
+                    // reaches them; this script is the running one (not in the buffer now).
+                    Command::Stop(mode) => {
+                        self.clear_queue();
+                        ended = mode != StopMode::Motion;
+                        if mode == StopMode::All {
+                            self.drop_buffered();
+                        }
+                    }
+                    Command::Exit { pass } => {
+                        self.leave(pass);
+                        ended = true;
+                    }
+                    Command::Pause => self.paused = true,
+                    Command::Resume => self.paused = false,
+                    Command::PvtEnter { .. } | Command::PvtExit | Command::NoOp => {}
+                }
+            }
+            if s.hold.is_some() && !ended {
+                self.scripts.push_front(s);
+                return;
+            }
+            self.finish(s.conn, &s.id, ScriptOutcome::Ok { warnings: vec![] });
+        }
+    }
+
+    /// Drops the scripts waiting in the buffer (never run: `ERROR;1`).
+    fn drop_buffered(&mut self) {
+        for s in std::mem::take(&mut self.scripts) {
+            self.finish(s.conn, &s.id, ScriptOutcome::Error { lines: vec![1] });
+        }
+    }
+
+    /// `ScriptExit`: the buffered scripts are dropped and new ones refused at once; the motion
+    /// already queued finishes.
+    fn leave(&mut self, pass: bool) {
+        self.drop_buffered();
+        self.active = false;
+        self.paused = false;
+        self.exit_pass = Some(pass);
+    }
+
+    fn push_motion(&mut self, m: Motion) {
+        if let Motion::Tag(t) = m {
+            self.tags.insert(t, TagState::Pending);
+        }
+        self.queue.push_back(m);
     }
 
     fn status(&self, p: &Packet) -> Packet {
@@ -365,18 +486,32 @@ impl ListenNode {
         }
     }
 
-    /// Runs every queued motion: the tool ends at the last pose, each tag completes in order, and
-    /// the pushes `01,<tag>,true` (tag in two digits) are returned.
+    /// Runs every queued motion at once: the tool ends at the last target (joint targets through
+    /// the TM5-900's forward kinematics), each tag completes in order, and the pushes
+    /// `01,<tag>,true` are returned.
     pub fn complete_motions(&mut self) -> Vec<Packet> {
         let mut pushed = Vec::new();
         while let Some(m) = self.pop_motion() {
-            match m {
-                Motion::To(m) => self.pose = m.pose,
-                Motion::Relative(m) => self.pose = m.target(&self.pose),
-                Motion::Timed { pose, .. } => self.pose = pose,
+            let target = match m {
+                Motion::To(m) => m.target,
+                Motion::Relative(r) => r.resolve(&self.pose, &self.joints_deg.unwrap_or_default()).target,
+                Motion::Timed { target, .. } => target,
                 Motion::Tag(t) => {
                     pushed.push(self.complete_tag(t));
-                    pushed.extend(self.take_released());
+                    continue;
+                }
+            };
+            match target {
+                Target::Pose(pose) => self.pose = pose,
+                Target::Joints(j) => {
+                    let q = nalgebra::Vector6::from_iterator(j.iter().map(|d| d.to_radians()));
+                    let frame = grl_manifold::tm5::forward_pose(&q);
+                    let p = nalgebra::Vector3::new(frame[(0, 3)], frame[(1, 3)], frame[(2, 3)]);
+                    let r = frame.fixed_view::<3, 3>(0, 0).into_owned();
+                    let [a, b, c] = crate::pose::rxyz_from_rotation(&r).map(f64::to_degrees);
+                    self.pose =
+                        TmPose { position_mm: [p.x * 1000.0, p.y * 1000.0, p.z * 1000.0], rotation_deg: [a, b, c] };
+                    self.joints_deg = Some(j);
                 }
             }
         }
@@ -384,91 +519,7 @@ impl ListenNode {
     }
 }
 
-/// Speed, acceleration, blend and precise of a motion line (`args[7..11]` of 11), checked.
-fn motion_tail(args: &[&str]) -> Option<(f64, f64)> {
-    let v: Vec<f64> = args[7..10].iter().map(|a| a.parse().ok()).collect::<Option<_>>()?;
-    let (speed_percent, accel_ms, blend) = (v[0], v[1], v[2]);
-    let ok = speed_percent > 0.0
-        && speed_percent <= 100.0
-        && accel_ms.is_finite()
-        && accel_ms >= 0.0
-        && (0.0..=100.0).contains(&blend)
-        && matches!(args[10], "true" | "false");
-    ok.then_some((speed_percent, accel_ms))
-}
-
-/// Six finite numbers.
-fn six(args: &[&str]) -> Option<[f64; 6]> {
-    let v: Vec<f64> = args.iter().take(6).map(|a| a.parse().ok()).collect::<Option<_>>()?;
-    let v: [f64; 6] = v.try_into().ok()?;
-    v.iter().all(|x| x.is_finite()).then_some(v)
-}
-
-/// Longest PVT segment accepted (s).
-const MAX_PVT_SEGMENT_S: f64 = 60.0;
-
-/// One script line as a command, `None` for a line this controller does not know; `pvt` is
-/// whether the script is between `PVTEnter(1)` and `PVTExit()`.
-fn parse_line(line: &str, pvt: &mut bool) -> Option<Command> {
-    let line = line.trim();
-    if line.is_empty() {
-        return Some(Command::NoOp);
-    }
-    let (name, args) = line.strip_suffix(')')?.split_once('(')?;
-    let args: Vec<&str> = if args.trim().is_empty() { vec![] } else { args.split(',').map(str::trim).collect() };
-    match name.trim() {
-        "PTP" | "Line" if !*pvt => {
-            // PTP("CPP", x, y, z, Rx, Ry, Rz, speed %, accel ms, blend %, disable precise)
-            if args.first() != Some(&"\"CPP\"") || args.len() != 11 {
-                return None;
-            }
-            let pose = TmPose::from_values(six(&args[1..7])?);
-            let (speed_percent, accel_ms) = motion_tail(&args)?;
-            let path = if name.trim() == "PTP" { Path::Joint } else { Path::Line };
-            Some(Command::Motion(Motion::To(Move { pose, path, speed_percent, accel_ms })))
-        }
-        "Move_PTP" if !*pvt => {
-            let frame = match args.first() {
-                Some(&"\"CPP\"") => Frame::Base,
-                Some(&"\"TPP\"") => Frame::Tool,
-                _ => return None,
-            };
-            if args.len() != 11 {
-                return None;
-            }
-            let delta = six(&args[1..7])?;
-            let (speed_percent, accel_ms) = motion_tail(&args)?;
-            Some(Command::Motion(Motion::Relative(RelativeMove { frame, delta, speed_percent, accel_ms })))
-        }
-        "PVTEnter" if !*pvt && args == ["1"] => {
-            *pvt = true;
-            Some(Command::NoOp)
-        }
-        "PVTExit" if *pvt && args.is_empty() => {
-            *pvt = false;
-            Some(Command::NoOp)
-        }
-        "PVTPoint" if *pvt && args.len() == 13 => {
-            let pose = TmPose::from_values(six(&args[0..6])?);
-            six(&args[6..12])?;
-            let duration_s: f64 = args[12].parse().ok()?;
-            (duration_s > 0.0 && duration_s <= MAX_PVT_SEGMENT_S)
-                .then_some(Command::Motion(Motion::Timed { pose, duration_s }))
-        }
-        "QueueTag" => {
-            let tag: u8 = args.first()?.parse().ok()?;
-            (1..=MAX_QUEUE_TAG).contains(&tag).then_some(Command::Motion(Motion::Tag(tag)))
-        }
-        "StopAndClearBuffer" if args.is_empty() => Some(Command::Stop),
-        "ScriptExit" if args.is_empty() => Some(Command::Exit),
-        "WaitQueueTag" if !*pvt && (1..=2).contains(&args.len()) => {
-            let tag: u8 = args[0].parse().ok()?;
-            if let Some(timeout) = args.get(1) {
-                timeout.parse::<i64>().ok()?;
-            }
-            (1..=MAX_QUEUE_TAG).contains(&tag).then_some(Command::Wait(tag))
-        }
-        "ChangeBase" => Some(Command::NoOp),
-        _ => None,
-    }
+/// The id of a `TMSCT` reply.
+fn reply_id(p: &Packet) -> Option<&str> {
+    p.data.split_once(',').map(|(id, _)| id)
 }

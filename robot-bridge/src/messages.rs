@@ -217,7 +217,8 @@ pub enum StatusReply {
         /// The node's message (e.g. `Listen1`), empty when inactive.
         message: String,
     },
-    /// `01,<tag>,true|false|none` — also pushed unprompted when a tag completes.
+    /// `01,<tag>,true|false|none` (the tag in two digits) — also pushed unprompted when a tag
+    /// completes.
     QueueTag {
         /// The tag.
         tag: u32,
@@ -240,7 +241,9 @@ impl StatusReply {
         let data = match self {
             StatusReply::ListenNode { active: true, message } => format!("00,true,{message}"),
             StatusReply::ListenNode { active: false, .. } => "00,false,".to_string(),
-            StatusReply::QueueTag { tag, state } => format!("01,{tag},{}", state.as_str()),
+            // The tag in two digits, as the controller's push (`01,01,true`) and the manual's
+            // example write it; techmanpy reads `08` as the number 8 and `8` as a string.
+            StatusReply::QueueTag { tag, state } => format!("01,{tag:02},{}", state.as_str()),
             StatusReply::User { code, text } => format!("{code},{text}"),
         };
         Packet::new(Header::Tmsta, data)

@@ -29,7 +29,7 @@
 //! most [`MOTION_SUBSTEP_S`] at a time along the motion, so it feels the tilt as it changes.
 
 use crate::codec::Packet;
-use crate::listen_node::{ListenNode, Motion, Move, Path};
+use crate::listen_node::{ConnId, ListenNode, Motion, Move, Path, Speed, Target};
 use crate::plate::{Plate, PlateError};
 use crate::pose::TmPose;
 use grl_manifold::UnitQuat;
@@ -64,7 +64,8 @@ pub enum WorldError {
 /// The move being run.
 #[derive(Debug, Clone)]
 struct Running {
-    target: Move,
+    path: Path,
+    to_pose: TmPose,
     from_q: Vector6<f64>,
     to_q: Vector6<f64>,
     from_pose: TmPose,
@@ -87,9 +88,11 @@ pub struct Fault {
 /// What one [`World::advance`] / [`World::run_queue`] produced.
 #[derive(Debug, Default, Clone, PartialEq)]
 pub struct Events {
-    /// Packets to push to every Listen-node client (queue tags done, and the replies of scripts
-    /// that waited in `WaitQueueTag`).
+    /// Packets to push to every Listen-node client (queue tags done).
     pub pushes: Vec<Packet>,
+    /// Replies of scripts that finished after their packet was answered (held by a wait), each
+    /// for the connection that sent the script.
+    pub replies: Vec<(ConnId, Packet)>,
     /// Faults (the flow left the Listen node).
     pub faults: Vec<Fault>,
 }
@@ -232,14 +235,15 @@ impl World {
     /// reach faults the project (`false`).
     fn begin(&mut self, motion: &Motion, events: &mut Events) -> bool {
         let (m, fixed) = self.as_move(motion);
-        self.record_commanded(m.pose);
         match self.plan(&m, fixed) {
             Ok(r) => {
+                self.record_commanded(r.to_pose);
                 self.running = Some(r);
                 true
             }
-            Err(why) => {
-                events.faults.push(Fault { pose: m.pose, why });
+            Err((pose, why)) => {
+                self.record_commanded(pose);
+                events.faults.push(Fault { pose, why });
                 self.node.fault();
                 false
             }
@@ -253,7 +257,7 @@ impl World {
         let h = limit.min(MOTION_SUBSTEP_S).min((r.duration_s - r.elapsed_s).max(0.0));
         r.elapsed_s += h;
         if let Err(why) = self.follow() {
-            let pose = self.running.take().map(|r| r.target.pose).unwrap_or(*self.node.pose());
+            let pose = self.running.take().map_or(*self.node.pose(), |r| r.to_pose);
             events.faults.push(Fault { pose, why });
             self.node.fault();
             return None;
@@ -262,42 +266,79 @@ impl World {
         Some(h)
     }
 
-    /// A motion as an absolute move (a relative one from the pose now), with the fixed duration
-    /// of a PVT point.
+    /// A motion as an absolute move (a relative one from where the arm is now), with the fixed
+    /// duration of a PVT point.
     fn as_move(&self, motion: &Motion) -> (Move, Option<f64>) {
         match motion {
             Motion::To(m) => (*m, None),
-            Motion::Relative(r) => (r.resolve(self.node.pose()), None),
-            Motion::Timed { pose, duration_s } => {
-                (Move { pose: *pose, path: Path::Line, speed_percent: 100.0, accel_ms: 0.0 }, Some(*duration_s))
+            Motion::Relative(r) => (r.resolve(self.node.pose(), &joints_deg(&self.joints)), None),
+            Motion::Timed { target, duration_s } => {
+                let path = if matches!(target, Target::Joints(_)) { Path::Joint } else { Path::Line };
+                (Move { target: *target, path, speed: Speed::Percent(100.0), accel_ms: 0.0 }, Some(*duration_s))
             }
             // Tags are completed by the callers; never planned.
-            Motion::Tag(_) => {
-                (Move { pose: *self.node.pose(), path: Path::Joint, speed_percent: 100.0, accel_ms: 0.0 }, Some(0.0))
-            }
+            Motion::Tag(_) => (
+                Move {
+                    target: Target::Pose(*self.node.pose()),
+                    path: Path::Joint,
+                    speed: Speed::Percent(100.0),
+                    accel_ms: 0.0,
+                },
+                Some(0.0),
+            ),
         }
     }
 
-    fn plan(&self, m: &Move, fixed_duration_s: Option<f64>) -> Result<Running, String> {
+    /// Plans a move from where the arm is: its joints and pose at the end and its duration; the
+    /// pose it was sent to and why, when the arm cannot get there.
+    fn plan(&self, m: &Move, fixed_duration_s: Option<f64>) -> Result<Running, (TmPose, String)> {
         let from_pose = *self.node.pose();
-        let to_q =
-            tm5::inverse_pose(&m.pose.position_m(), &m.pose.rotation(), &self.joints).map_err(|e| e.to_string())?;
-        let from_orientation = from_pose.orientation().map_err(|e| e.to_string())?;
-        let to_orientation = m.pose.orientation().map_err(|e| e.to_string())?;
-        let frac = m.speed_percent / 100.0;
+        let (to_q, to_pose) = match m.target {
+            Target::Pose(pose) => {
+                let q = tm5::inverse_pose(&pose.position_m(), &pose.rotation(), &self.joints)
+                    .map_err(|e| (pose, e.to_string()))?;
+                (q, pose)
+            }
+            Target::Joints(deg) => {
+                let q = Vector6::from_iterator(deg.iter().map(|d| d.to_radians()));
+                let pose = pose_of(&q).map_err(|e| (from_pose, e))?;
+                if let Some(j) = (0..6).find(|&j| !(tm5::JOINT_LIMITS[j].0..=tm5::JOINT_LIMITS[j].1).contains(&q[j])) {
+                    let (lo, hi) = tm5::JOINT_LIMITS[j];
+                    return Err((
+                        pose,
+                        format!(
+                            "joint {} = {:.3}° is outside its limits [{:.1}°, {:.1}°]",
+                            j + 1,
+                            deg[j],
+                            lo.to_degrees(),
+                            hi.to_degrees()
+                        ),
+                    ));
+                }
+                (q, pose)
+            }
+        };
+        let from_orientation = from_pose.orientation().map_err(|e| (to_pose, e.to_string()))?;
+        let to_orientation = to_pose.orientation().map_err(|e| (to_pose, e.to_string()))?;
         let t_a = m.accel_ms / 1000.0;
-        let duration_s = match m.path {
-            Path::Joint => (0..6)
-                .map(|j| travel_time((to_q[j] - self.joints[j]).abs(), frac * tm5::MAX_JOINT_SPEED[j], t_a))
-                .fold(0.0, f64::max),
-            Path::Line => {
-                let d_mm = (m.pose.position_m() - from_pose.position_m()).norm() * 1000.0;
+        let duration_s = match (m.path, m.speed) {
+            (Path::Joint, speed) => {
+                let frac = match speed {
+                    Speed::Percent(p) => p / 100.0,
+                    Speed::MmPerS(v) => (v / MAX_LINEAR_SPEED_MM_S).min(1.0),
+                };
+                (0..6)
+                    .map(|j| travel_time((to_q[j] - self.joints[j]).abs(), frac * tm5::MAX_JOINT_SPEED[j], t_a))
+                    .fold(0.0, f64::max)
+            }
+            (Path::Line, speed) => {
+                let (linear, angular) = match speed {
+                    Speed::Percent(p) => (p / 100.0 * MAX_LINEAR_SPEED_MM_S, p / 100.0 * MAX_ANGULAR_SPEED_DEG_S),
+                    Speed::MmPerS(v) => (v, MAX_ANGULAR_SPEED_DEG_S),
+                };
+                let d_mm = (to_pose.position_m() - from_pose.position_m()).norm() * 1000.0;
                 let angle_deg = crate::envelope::rotation_angle_deg(&from_orientation, &to_orientation);
-                travel_time(d_mm, frac * MAX_LINEAR_SPEED_MM_S, t_a).max(travel_time(
-                    angle_deg,
-                    frac * MAX_ANGULAR_SPEED_DEG_S,
-                    t_a,
-                ))
+                travel_time(d_mm, linear, t_a).max(travel_time(angle_deg, angular, t_a))
             }
         };
         let (duration_s, t_a) = match fixed_duration_s {
@@ -306,7 +347,8 @@ impl World {
         };
         let ramp = if duration_s > 0.0 { (t_a / duration_s).min(0.5) } else { 0.0 };
         Ok(Running {
-            target: *m,
+            path: m.path,
+            to_pose,
             from_q: self.joints,
             to_q,
             from_pose,
@@ -325,24 +367,21 @@ impl World {
         let s = if r.duration_s > 0.0 { trapezoid(r.elapsed_s / r.duration_s, r.ramp) } else { 1.0 };
         let done = r.elapsed_s >= r.duration_s;
         if done {
-            let (pose, q) = (r.target.pose, r.to_q);
+            let (pose, q) = (r.to_pose, r.to_q);
             self.joints = q;
             self.node.set_state(pose, Some(joints_deg(&q)));
             self.running = None;
             return Ok(());
         }
-        match r.target.path {
+        match r.path {
             Path::Joint => {
                 let q = r.from_q + (r.to_q - r.from_q) * s;
-                let frame = tm5::forward_pose(&q);
-                let p = Vector3::new(frame[(0, 3)], frame[(1, 3)], frame[(2, 3)]);
-                let rot = frame.fixed_view::<3, 3>(0, 0).into_owned();
-                let q_unit = UnitQuat::from_rotation_matrix(&rot).map_err(|e| e.to_string())?;
+                let pose = pose_of(&q)?;
                 self.joints = q;
-                self.node.set_state(TmPose::from_position_orientation(p, &q_unit), Some(joints_deg(&q)));
+                self.node.set_state(pose, Some(joints_deg(&q)));
             }
             Path::Line => {
-                let p = r.from_pose.position_m() + (r.target.pose.position_m() - r.from_pose.position_m()) * s;
+                let p = r.from_pose.position_m() + (r.to_pose.position_m() - r.from_pose.position_m()) * s;
                 let q_unit = crate::envelope::toward(&r.from_orientation, &r.to_orientation, s);
                 let pose = TmPose::from_position_orientation(p, &q_unit);
                 let q = tm5::inverse_pose(&p, &pose.rotation(), &self.joints).map_err(|e| e.to_string())?;
@@ -367,7 +406,8 @@ impl World {
         let mut events = Events::default();
         let mut left = dt_s.max(0.0);
         while left > 0.0 {
-            if !self.start_next(&mut events) {
+            // Paused: the arm holds where it is, the ball rolls on.
+            if self.node.is_paused() || !self.start_next(&mut events) {
                 self.roll(left);
                 break;
             }
@@ -376,8 +416,10 @@ impl World {
             }
         }
         // Tags right after the last move complete at once.
-        self.start_next(&mut events);
-        events.pushes.extend(self.node.take_released());
+        if !self.node.is_paused() {
+            self.start_next(&mut events);
+        }
+        events.replies.extend(self.node.take_outbox());
         events
     }
 
@@ -386,7 +428,7 @@ impl World {
     pub fn run_queue(&mut self, dwell_s: f64) -> Events {
         self.halt_if_stopped();
         let mut events = Events::default();
-        loop {
+        while !self.node.is_paused() {
             while self.running.is_some() && self.substep(f64::INFINITY, &mut events).is_some() {}
             match self.node.pop_motion() {
                 None => break,
@@ -400,7 +442,7 @@ impl World {
                 }
             }
         }
-        events.pushes.extend(self.node.take_released());
+        events.replies.extend(self.node.take_outbox());
         events
     }
 
@@ -414,7 +456,17 @@ impl World {
             tracing::error!(%e, "ball simulation step refused");
         }
         self.time_s += dt_s;
+        self.node.set_time(self.time_s);
     }
+}
+
+/// The tool pose at joints `q` (forward kinematics).
+fn pose_of(q: &Vector6<f64>) -> Result<TmPose, String> {
+    let frame = tm5::forward_pose(q);
+    let p = Vector3::new(frame[(0, 3)], frame[(1, 3)], frame[(2, 3)]);
+    let rot = frame.fixed_view::<3, 3>(0, 0).into_owned();
+    let q_unit = UnitQuat::from_rotation_matrix(&rot).map_err(|e| e.to_string())?;
+    Ok(TmPose::from_position_orientation(p, &q_unit))
 }
 
 fn joints_deg(q: &Vector6<f64>) -> [f64; 6] {

@@ -41,7 +41,8 @@ async fn read_pose(slave: &mut Raw) -> TmPose {
 async fn the_manuals_exchanges_byte_for_byte_and_the_port_split() {
     let running = start(LOCKSTEP).await;
     let mut node = Raw::connect(running.listen_node_addr).await;
-    assert_eq!(node.read_one().await, GREETING, "greeting on connect");
+    // Not greeted on connecting: the controller greets when the flow enters the node.
+    node.assert_silent(Duration::from_millis(100)).await;
     let change_base = b"$TMSCT,25,1,ChangeBase(\"RobotBase\"),*08\r\n";
     assert_eq!(node.ask(change_base, 1).await, ["$TMSCT,4,1,OK,*5C"]);
     assert_eq!(node.ask(b"$TMSCT,25,1,ChangeBase(\"RobotBase\"),*09\r\n", 1).await, ["$CPERR,2,02,*4A"]);
@@ -100,7 +101,6 @@ async fn joint_angles_reproduce_the_tool_pose_by_forward_kinematics() {
 async fn a_packet_split_over_writes_gets_one_reply_and_two_in_one_write_get_two() {
     let running = start(LOCKSTEP).await;
     let mut node = Raw::connect(running.listen_node_addr).await;
-    assert_eq!(node.read_one().await, GREETING);
     let script = wire("TMSCT", "s7,ChangeBase(\"RobotBase\")");
     for piece in script.chunks(4) {
         node.write(piece).await;
@@ -111,7 +111,7 @@ async fn a_packet_split_over_writes_gets_one_reply_and_two_in_one_write_get_two(
 
     let mut both = STATUS_00.to_vec();
     both.extend(wire("TMSTA", "01,3"));
-    assert_eq!(node.ask(&both, 2).await, [ACTIVE.to_string(), frame("TMSTA", "01,3,none")]);
+    assert_eq!(node.ask(&both, 2).await, [ACTIVE.to_string(), frame("TMSTA", "01,03,none")]);
     node.assert_silent(Duration::from_millis(150)).await;
     running.shutdown().await;
 }
@@ -121,7 +121,6 @@ async fn after_script_exit_scripts_are_refused_until_enter() {
     let running = start(LOCKSTEP).await;
     let session = zenoh_session(&running).await;
     let mut node = Raw::connect(running.listen_node_addr).await;
-    assert_eq!(node.read_one().await, GREETING);
     assert_eq!(node.ask(&wire("TMSCT", "e1,ScriptExit()"), 1).await, [frame("TMSCT", "e1,OK")]);
     assert_eq!(node.ask(&wire("TMSCT", "e2,ChangeBase(\"RobotBase\")"), 1).await, [F1]);
     // A client connecting now is not greeted: the flow is not in the node.
@@ -132,6 +131,9 @@ async fn after_script_exit_scripts_are_refused_until_enter() {
     assert_eq!(control(&session, "enter", "").await, Ok("entered the Listen node".to_string()));
     assert_eq!(node.read_one().await, GREETING, "the greeting is pushed on re-entering");
     assert_eq!(late.read_one().await, GREETING);
+    // A client connecting while the flow is in the node is not greeted.
+    let mut later = Raw::connect(running.listen_node_addr).await;
+    later.assert_silent(Duration::from_millis(100)).await;
     assert_eq!(node.ask(&wire("TMSCT", "e3,ChangeBase(\"RobotBase\")"), 1).await, [frame("TMSCT", "e3,OK")]);
     assert_eq!(node.ask(STATUS_00, 1).await, [ACTIVE]);
     assert!(control(&session, "nonsense", "").await.is_err(), "an unknown control is an error reply");
@@ -144,7 +146,6 @@ async fn a_ptp_in_lockstep_ends_at_the_pose_sent_after_the_trapezoid_time() {
     let running = start(LOCKSTEP).await;
     let mut node = Raw::connect(running.listen_node_addr).await;
     let mut slave = Raw::connect(running.ethernet_slave_addr).await;
-    assert_eq!(node.read_one().await, GREETING);
     let start_pose = DEFAULT_START_POSE;
     let mut target = tilted(&start_pose, [0.6, 0.8, 0.0], 4.0);
     target.position_mm[0] += 3.0;
@@ -168,7 +169,7 @@ async fn a_ptp_in_lockstep_ends_at_the_pose_sent_after_the_trapezoid_time() {
     assert!(move_s > 0.05, "a real move: {move_s} s");
     let elapsed = running.true_state().time_s - t0;
     assert!((elapsed - (move_s + 0.3)).abs() < 1e-9, "{elapsed} s, expected {move_s} + 0.3 s");
-    assert_eq!(node.ask(&wire("TMSTA", "01,1"), 1).await, [frame("TMSTA", "01,1,true")]);
+    assert_eq!(node.ask(&wire("TMSTA", "01,1"), 1).await, [frame("TMSTA", "01,01,true")]);
     // The joints read back are the IK solution of the pose sent.
     let joints = read_item(&mut slave, "Joint_Angle").await;
     for j in 0..6 {
@@ -181,7 +182,6 @@ async fn a_ptp_in_lockstep_ends_at_the_pose_sent_after_the_trapezoid_time() {
 async fn in_realtime_the_tag_completes_no_earlier_than_the_move_time() {
     let running = start(REALTIME).await;
     let mut node = Raw::connect(running.listen_node_addr).await;
-    assert_eq!(node.read_one().await, GREETING);
     let target = tilted(&DEFAULT_START_POSE, [1.0, 0.0, 0.0], 5.0);
     let (speed, accel) = (8, 100);
     let q0 = start_joints(&DEFAULT_START_POSE);
@@ -191,7 +191,7 @@ async fn in_realtime_the_tag_completes_no_earlier_than_the_move_time() {
     let sent = Instant::now();
     let reply = node.ask(&wire("TMSCT", &format!("r1,{}", ptp_script(&target, speed, accel, 2))), 1).await;
     assert_eq!(reply, [frame("TMSCT", "r1,OK")], "the OK comes as soon as the motion is queued");
-    assert_eq!(node.ask(&wire("TMSTA", "01,2"), 1).await, [frame("TMSTA", "01,2,false")], "pending while moving");
+    assert_eq!(node.ask(&wire("TMSTA", "01,2"), 1).await, [frame("TMSTA", "01,02,false")], "pending while moving");
     let push = node.read_within(1, WAIT + Duration::from_secs_f64(2.0 * move_s)).await;
     let took = sent.elapsed().as_secs_f64();
     assert_eq!(push, [frame("TMSTA", "01,02,true")]);
@@ -203,7 +203,6 @@ async fn in_realtime_the_tag_completes_no_earlier_than_the_move_time() {
 async fn an_unreachable_pose_faults_the_project_and_its_tag_never_completes() {
     let running = start(LOCKSTEP).await;
     let mut node = Raw::connect(running.listen_node_addr).await;
-    assert_eq!(node.read_one().await, GREETING);
     let mut far = DEFAULT_START_POSE;
     far.position_mm[0] = 2000.0;
     let script = ptp_script(&far, 20, 200, 4);
@@ -211,7 +210,7 @@ async fn an_unreachable_pose_faults_the_project_and_its_tag_never_completes() {
     assert_eq!(node.ask(STATUS_00, 1).await, [INACTIVE], "the flow left the Listen node");
     let tag = node.ask(&wire("TMSTA", "01,4"), 1).await.remove(0);
     assert!(
-        [frame("TMSTA", "01,4,none"), frame("TMSTA", "01,4,false")].contains(&tag),
+        [frame("TMSTA", "01,04,none"), frame("TMSTA", "01,04,false")].contains(&tag),
         "the tag never completes: {tag}"
     );
     assert_eq!(node.ask(&wire("TMSCT", "u2,ChangeBase(\"RobotBase\")"), 1).await, [F1]);
@@ -229,18 +228,17 @@ async fn an_unreachable_pose_faults_the_project_and_its_tag_never_completes() {
 async fn stop_and_clear_buffer_clears_a_queued_motion_and_stops_the_arm() {
     let running = start(REALTIME).await;
     let mut node = Raw::connect(running.listen_node_addr).await;
-    assert_eq!(node.read_one().await, GREETING);
     let first = tilted(&DEFAULT_START_POSE, [1.0, 0.0, 0.0], 5.0);
     let second = tilted(&first, [0.0, 1.0, 0.0], 5.0);
     let text = format!("{}\r\n{}", ptp_script(&first, 1, 200, 5), ptp_script(&second, 1, 200, 6));
     assert_eq!(node.ask(&wire("TMSCT", &format!("q1,{text}")), 1).await, [frame("TMSCT", "q1,OK")]);
     tokio::time::sleep(Duration::from_millis(150)).await;
-    assert_eq!(node.ask(&wire("TMSTA", "01,5"), 1).await, [frame("TMSTA", "01,5,false")]);
+    assert_eq!(node.ask(&wire("TMSTA", "01,5"), 1).await, [frame("TMSTA", "01,05,false")]);
     assert!(running.true_state().moving);
     assert_eq!(node.ask(&wire("TMSCT", "q2,StopAndClearBuffer()"), 1).await, [frame("TMSCT", "q2,OK")]);
     for tag in [5, 6] {
         let reply = node.ask(&wire("TMSTA", &format!("01,{tag}")), 1).await;
-        assert_eq!(reply, [frame("TMSTA", &format!("01,{tag},none"))], "tag {tag} forgotten");
+        assert_eq!(reply, [frame("TMSTA", &format!("01,{tag:02},none"))], "tag {tag} forgotten");
     }
     // The arm stops where it is: no motion left and the pose holds.
     tokio::time::sleep(Duration::from_millis(50)).await;
@@ -259,7 +257,6 @@ async fn stop_and_clear_buffer_clears_a_queued_motion_and_stops_the_arm() {
 async fn wait_queue_tag_holds_the_reply_until_the_move_is_done() {
     let running = start(REALTIME).await;
     let mut node = Raw::connect(running.listen_node_addr).await;
-    assert_eq!(node.read_one().await, GREETING);
     let target = tilted(&DEFAULT_START_POSE, [0.0, 1.0, 0.0], 4.0);
     let (speed, accel) = (8, 100);
     let q0 = start_joints(&DEFAULT_START_POSE);
@@ -280,9 +277,8 @@ async fn wait_queue_tag_holds_the_reply_until_the_move_is_done() {
     node.write(&wire("TMSCT", &format!("w3,{script}"))).await;
     node.assert_silent(Duration::from_millis(200)).await;
     let mut other = Raw::connect(running.listen_node_addr).await;
-    assert_eq!(other.read_one().await, GREETING);
-    let stop = other.ask(&wire("TMSCT", "s1,StopAndClearBuffer()"), 2).await;
-    assert!(stop.contains(&frame("TMSCT", "s1,OK")) && stop.contains(&frame("TMSCT", "w3,OK")), "{stop:?}");
+    assert_eq!(other.ask(&wire("TMSCT", "s1,StopAndClearBuffer()"), 1).await, [frame("TMSCT", "s1,OK")]);
     assert_eq!(node.read_one().await, frame("TMSCT", "w3,OK"), "the waiting client gets its reply");
+    other.assert_silent(Duration::from_millis(100)).await;
     running.shutdown().await;
 }

@@ -21,12 +21,16 @@ pub const REALTIME: Clock = Clock::Realtime { time_scale: 1.0 };
 
 /// An emulator on 127.0.0.1 with ephemeral ports.
 pub async fn start(clock: Clock) -> RunningEmulator {
+    start_with(EmulatorConfig { clock, ..EmulatorConfig::default() }).await
+}
+
+/// An emulator with `config` on 127.0.0.1 with ephemeral ports.
+pub async fn start_with(config: EmulatorConfig) -> RunningEmulator {
     let config = EmulatorConfig {
         listen_node_addr: "127.0.0.1:0".into(),
         ethernet_slave_addr: "127.0.0.1:0".into(),
         zenoh_listen: vec!["tcp/127.0.0.1:0".into()],
-        clock,
-        ..EmulatorConfig::default()
+        ..config
     };
     tokio::time::timeout(Duration::from_secs(5), emulator::start(config))
         .await

@@ -1,10 +1,10 @@
 //! The asynchronous TM clients against the emulator, and against fake servers that misbehave:
 //! silent, closing, a bad checksum, a `CPERR`; connection errors and the backoff policy.
 
-use crate::support::{LOCKSTEP, REALTIME, pose_error, ptp_script, start, start_joints, tilted, wire};
+use crate::support::{LOCKSTEP, REALTIME, pose_error, ptp_script, start, start_joints, start_with, tilted, wire};
 use grl_manifold::tm5;
 use grl_robot_bridge::codec::CodecError;
-use grl_robot_bridge::emulator::DEFAULT_START_POSE;
+use grl_robot_bridge::emulator::{DEFAULT_START_POSE, EmulatorConfig};
 use grl_robot_bridge::messages::ProtocolError;
 use grl_robot_bridge::tm_client::{
     ConnectOptions, EthernetSlaveClient, ListenNodeClient, RobotError, backoff_delay, connect_with_backoff,
@@ -39,7 +39,9 @@ async fn listen_client(addr: std::net::SocketAddr) -> ListenNodeClient {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn scripts_run_fail_by_line_and_are_refused_outside_the_node() {
-    let running = start(LOCKSTEP).await;
+    // Greeted on connecting (as some controllers may): the client takes it on the way.
+    let running =
+        start_with(EmulatorConfig { clock: LOCKSTEP, greet_on_connect: true, ..EmulatorConfig::default() }).await;
     let mut c = listen_client(running.listen_node_addr).await;
     assert_eq!(bounded(c.run_script("ChangeBase(\"RobotBase\")")).await.unwrap(), Vec::<u32>::new());
     assert_eq!(c.greeting(), Some("Listen1"), "the greeting was taken on the way");

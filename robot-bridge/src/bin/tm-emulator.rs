@@ -79,6 +79,10 @@ struct Args {
     /// Seed of the camera noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Greet every new Listen-node connection with $TMSCT,9,0,Listen1,*4C (by default the
+    /// greeting goes only to the clients connected when the flow enters the node).
+    #[arg(long)]
+    greet_on_connect: bool,
 }
 
 #[tokio::main]
@@ -114,6 +118,7 @@ async fn main() -> anyhow::Result<()> {
         zenoh_listen: a.zenoh_listen,
         zenoh_connect: a.zenoh_connect,
         seed: a.seed,
+        greet_on_connect: a.greet_on_connect,
         ..EmulatorConfig::default()
     };
     let running = emulator::start(config).await.context("starting the emulator")?;
