@@ -17,11 +17,14 @@
 //!   `Resume()`) in a script of their own run at once, even while another script is held.
 //! - Replies go to the connection that sent the script ([`ConnId`]); queue-tag pushes
 //!   (`01,<tag>,true`) to every connection of the node.
-//! - **Script ids are per connection**: the identical packet resent on the same connection while
-//!   its reply is pending is absorbed (it is not run twice and gets one reply), and one resent
-//!   within [`RESEND_WINDOW_S`] after its reply is answered again from memory (a client that
-//!   missed the reply retries; techmanpy does). A new connection that reuses ids (every techmanpy
-//!   connection numbers from `SCTpy0`) is a new client: its scripts run.
+//! - **Script ids are per connection, and only pending ones are remembered**: the identical packet
+//!   resent on the same connection while its script is held or buffered is absorbed (it is not
+//!   run twice and gets one reply; techmanpy resends a request it has no answer to). Once
+//!   answered, the same id and script run again when sent again — the vendor's ROS driver reuses
+//!   fixed ids (`Tag`, `PTPJ`, `PvtTraj`) for every call — and a new connection that reuses ids
+//!   (every techmanpy connection numbers from `SCTpy0`) is a new client: its scripts run. The
+//!   sources do not say that a controller de-duplicates at all; absorbing a pending resend is the
+//!   one case where running it twice would move the arm twice for one request.
 //! - `TMSTA 00`: `00,true,<node>` / `00,false,`; `TMSTA 01,<tag>`: `01,<tag>,true|false|none`
 //!   with the tag in two digits (as the push and the manual's example: `01,08,true`); another
 //!   sub-command: `CPERR 04`.
@@ -42,29 +45,17 @@ use std::collections::{HashMap, VecDeque};
 /// Identifies a client connection of the Listen node.
 pub type ConnId = u64;
 
-/// How long after its reply an identical resent script is answered from memory (emulated s).
-pub const RESEND_WINDOW_S: f64 = 2.0;
-/// Scripts remembered per connection for resends.
-const REMEMBERED_PER_CONNECTION: usize = 16;
 /// Most scripts the script buffer holds (one running, the rest waiting); more are refused.
 pub const MAX_BUFFERED_SCRIPTS: usize = 64;
-
-/// A script remembered for resends.
-#[derive(Debug, Clone)]
-struct Sent {
-    id: String,
-    script: String,
-    /// `None` while the script is held or buffered.
-    reply: Option<Packet>,
-    at_s: f64,
-}
 
 /// What the node keeps per connection.
 #[derive(Debug, Clone, Default)]
 struct Connection {
     /// The PVT mode the connection's next script starts in (`Some(true)`: Cartesian).
     pvt: Option<bool>,
-    sent: VecDeque<Sent>,
+    /// `(id, script)` of the connection's scripts that are held or buffered (bounded by the
+    /// script buffer).
+    pending: Vec<(String, String)>,
 }
 
 /// Why a script is held.
@@ -274,15 +265,10 @@ impl ListenNode {
     /// [`ListenNode::take_outbox`]).
     fn script(&mut self, conn: ConnId, p: &Packet) -> Option<Packet> {
         let Ok(script) = Script::from_packet(p) else { return Some(ProtocolError::Data.to_packet()) };
-        let now = self.now_s;
         let connection = self.connections.entry(conn).or_default();
-        if let Some(sent) = connection.sent.iter().find(|s| s.id == script.id && s.script == script.script) {
-            match &sent.reply {
-                // Pending: the resend is absorbed, the one reply comes when the script ends.
-                None => return None,
-                Some(reply) if now - sent.at_s <= RESEND_WINDOW_S => return Some(reply.clone()),
-                Some(_) => {}
-            }
+        if connection.pending.iter().any(|(id, s)| *id == script.id && *s == script.script) {
+            // A resend of a pending script: absorbed, the one reply comes when the script ends.
+            return None;
         }
         // Outside the Listen node every script is refused, the priority commands too.
         if !self.active {
@@ -292,9 +278,7 @@ impl ListenNode {
         let commands = match crate::script_language::parse_script(&script.script, &mut pvt) {
             Ok(c) => c,
             Err(lines) => {
-                let reply = ScriptReply { id: script.id.clone(), outcome: ScriptOutcome::Error { lines } }.to_packet();
-                self.remember(conn, &script, Some(reply.clone()));
-                return Some(reply);
+                return Some(ScriptReply { id: script.id, outcome: ScriptOutcome::Error { lines } }.to_packet());
             }
         };
         let priority = !commands.is_empty() && commands.iter().all(Command::is_priority);
@@ -310,12 +294,11 @@ impl ListenNode {
                 self.priority(c);
             }
             self.run_scripts();
-            let reply =
-                ScriptReply { id: script.id.clone(), outcome: ScriptOutcome::Ok { warnings: vec![] } }.to_packet();
-            self.remember(conn, &script, Some(reply.clone()));
-            return Some(reply);
+            return Some(ScriptReply { id: script.id, outcome: ScriptOutcome::Ok { warnings: vec![] } }.to_packet());
         }
-        self.remember(conn, &script, None);
+        if let Some(c) = self.connections.get_mut(&conn) {
+            c.pending.push((script.id.clone(), script.script.clone()));
+        }
         self.scripts.push_back(BufferedScript { conn, id: script.id.clone(), commands, next: 0, hold: None });
         self.run_scripts();
         // Finished at once: its reply is the answer to this packet.
@@ -323,27 +306,14 @@ impl ListenNode {
         Some(self.outbox.remove(at).1)
     }
 
-    fn remember(&mut self, conn: ConnId, script: &Script, reply: Option<Packet>) {
-        let at_s = self.now_s;
-        let c = self.connections.entry(conn).or_default();
-        c.sent.retain(|s| !(s.id == script.id && s.script == script.script));
-        c.sent.push_back(Sent { id: script.id.clone(), script: script.script.clone(), reply, at_s });
-        while c.sent.len() > REMEMBERED_PER_CONNECTION {
-            c.sent.pop_front();
-        }
-    }
-
-    /// Sends a script's reply to its connection and remembers it for resends.
+    /// Sends a script's reply to its connection (it is no longer pending there).
     fn finish(&mut self, conn: ConnId, id: &str, outcome: ScriptOutcome) {
-        let reply = ScriptReply { id: id.to_string(), outcome }.to_packet();
-        let at_s = self.now_s;
         if let Some(c) = self.connections.get_mut(&conn)
-            && let Some(sent) = c.sent.iter_mut().rev().find(|s| s.id == id && s.reply.is_none())
+            && let Some(at) = c.pending.iter().position(|(i, _)| i == id)
         {
-            sent.reply = Some(reply.clone());
-            sent.at_s = at_s;
+            c.pending.remove(at);
         }
-        self.outbox.push((conn, reply));
+        self.outbox.push((conn, ScriptReply { id: id.to_string(), outcome }.to_packet()));
     }
 
     /// A priority command in a packet of its own: the running script is the buffer's first.

@@ -71,15 +71,14 @@ fn a_step_script_moves_the_tool_and_completes_its_tag() {
         "01,02,false",
         "pending until the move ends"
     );
-    // A resend of the same request on the same connection is answered again without queueing
-    // twice; the same id and script from another connection is another client's: it runs.
-    let resent = n.handle(1, Ok(Packet::new(Header::Tmsct, format!("s1,{text}"))));
-    assert_eq!(resent, reply);
-    assert_eq!(n.queued().len(), 2);
+    // The same id and script sent again after its reply runs again (drivers reuse fixed ids),
+    // from another connection too.
+    assert_eq!(n.handle(1, Ok(Packet::new(Header::Tmsct, format!("s1,{text}"))))[0].data, "s1,OK");
     assert_eq!(n.handle(2, Ok(Packet::new(Header::Tmsct, format!("s1,{text}"))))[0].data, "s1,OK");
-    assert_eq!(n.queued().len(), 4);
-    n.pop_motion();
-    n.pop_motion();
+    assert_eq!(n.queued().len(), 6);
+    for _ in 0..4 {
+        n.pop_motion();
+    }
     let pushed = n.complete_motions();
     assert_eq!(pushed, vec![Packet::new(Header::Tmsta, "01,02,true")], "pushed as the manual's `01,01,true`");
     assert_eq!(

@@ -1,5 +1,7 @@
 //! Tests of `grl-robot-bridge`, one binary:
 //! - `emulator`: the emulator over TCP byte for byte, motion in time against the trapezoid rule;
+//! - `conformance`: the emulator as another driver meets it (ids per connection, blocking tags and
+//!   timeouts, joint and line motion, pause and resume);
 //! - `safety`: whatever a (fake) server answers, every pose on the wire is inside the envelope;
 //! - `tm_client`: the async clients against the emulator and against misbehaving fake servers;
 //! - `support`: shared setup (emulator on ephemeral ports, a raw TCP client, framing by hand);
@@ -12,6 +14,7 @@
 //! - `pose`: TM's (Rx, Ry, Rz) ⇄ rotation matrices and quaternions, the gimbal lock.
 
 mod codec;
+mod conformance;
 mod emulator;
 mod envelope;
 mod fuzz;
