@@ -23,7 +23,8 @@
 //!   `--dry-run`; [`config`]: its TOML configuration;
 //! - [`listen_node`]: the controller's side as a state machine without I/O; [`world`]: that
 //!   state machine with the arm's motion in time and the [`plate`] (a ball rolling on the
-//!   tool's plate); [`emulator`]: the world behind TCP and Zenoh;
+//!   tool's plate); [`emulator`]: the world behind TCP and Zenoh, [`emulator_cli`]: its command
+//!   line;
 //! - [`pose`]: TM poses (mm, degrees, `R = Rz·Ry·Rx`) ⇄ positions in metres and unit
 //!   quaternions, through rotation matrices.
 //!
@@ -35,6 +36,7 @@ pub mod camera;
 pub mod codec;
 pub mod config;
 pub mod emulator;
+pub mod emulator_cli;
 pub mod envelope;
 pub mod listen_node;
 pub mod messages;

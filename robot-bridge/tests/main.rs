@@ -1,5 +1,6 @@
 //! Tests of `grl-robot-bridge`, one binary:
 //! - `emulator`: the emulator over TCP byte for byte, motion in time against the trapezoid rule;
+//! - `emulator_cli`: the `tm-emulator` command line (list options, comma and space forms);
 //! - `safety`: whatever a (fake) server answers, every pose on the wire is inside the envelope;
 //! - `tm_client`: the async clients against the emulator and against misbehaving fake servers;
 //! - `support`: shared setup (emulator on ephemeral ports, a raw TCP client, framing by hand);
@@ -13,6 +14,7 @@
 
 mod codec;
 mod emulator;
+mod emulator_cli;
 mod envelope;
 mod fuzz;
 mod listen_node;
