@@ -1,6 +1,8 @@
 //! The rollout worker: ball-in-a-hole episodes on the robot, against a G-RL server.
 //!
-//! One episode (the paper's section V): reset (home pose, ball at its start), then `steps` times
+//! One episode (the paper's section V): reset (home pose — reached in envelope-checked steps,
+//! the last one a joint move to the home joints, see [`home_joints_deg`] — ball at its start),
+//! then `steps` times
 //! — observe the state `[tool orientation ∈ S³ | ball position ∈ R²]`, `Act`, pass the action
 //! (a unit quaternion for the tool; the plate's position is held) through the safety
 //! [`Envelope`], send it as one `PTP` script ending in a queue tag, wait for the tag, let the
@@ -15,8 +17,9 @@
 //!   can still be reached), the episode is abandoned — nothing is reported, so the server's lease
 //!   hands its candidate out again — and the bridge waits (bounded backoff, logged) until what
 //!   was lost is back;
-//! - Ctrl-C: the current wait is cancelled, `StopAndClearBuffer()` and `ScriptExit()` are sent,
-//!   nothing is reported for the episode.
+//! - Ctrl-C: the current wait is cancelled — an episode's, or the wait for something lost —
+//!   `StopAndClearBuffer()` and `ScriptExit()` are sent, nothing is reported for the episode, and
+//!   [`EpisodeError::Interrupted`] is returned.
 
 use crate::camera::{Camera, CameraError, now_ns};
 use crate::config::{BridgeConfig, Method, Reset};
@@ -26,7 +29,7 @@ use crate::script::{self, MAX_QUEUE_TAG, MotionSettings};
 use crate::tm_client::{ConnectOptions, EthernetSlaveClient, ListenNodeClient, RobotError, connect_with_backoff};
 use grl_client::convert::{point_from_proto, point_to_proto};
 use grl_client::{ClientError, GrlClient};
-use grl_manifold::{ComponentPoint, UnitQuat};
+use grl_manifold::{ComponentPoint, UnitQuat, tm5};
 use grl_proto::v1 as pb;
 use serde::Serialize;
 use std::io::Write;
@@ -80,9 +83,80 @@ pub enum EpisodeError {
         /// The transport failure.
         source: ClientError,
     },
+    /// The home pose has no joint configuration the bridge can pin (it refuses to start).
+    #[error("home joints: {0}")]
+    HomeJoints(#[from] HomeJointsError),
     /// Ctrl-C.
     #[error("interrupted")]
     Interrupted,
+}
+
+/// Why the home pose's joints cannot be pinned.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum HomeJointsError {
+    /// The inverse kinematics found no configuration (out of reach, a singularity, a limit).
+    #[error("no TM5-900 configuration reaches the home pose {pose:?}: {source}")]
+    Unreachable {
+        /// The home pose (mm, degrees).
+        pose: [f64; 6],
+        /// Why.
+        source: tm5::IkError,
+    },
+    /// A joint of the solution is outside `tm5::JOINT_LIMITS`.
+    #[error("the home joints {joints_deg:?} put J{joint} outside its limits")]
+    JointLimit {
+        /// The joints (degrees).
+        joints_deg: [f64; 6],
+        /// 1-based.
+        joint: usize,
+    },
+    /// The solution's forward kinematics is not the home pose within 0.01 mm / 0.001°.
+    #[error("the home joints {joints_deg:?} put the tool {d_mm} mm and {d_deg}° away from the home pose {pose:?}")]
+    Mismatch {
+        /// The joints (degrees).
+        joints_deg: [f64; 6],
+        /// The home pose (mm, degrees).
+        pose: [f64; 6],
+        /// Position error (mm).
+        d_mm: f64,
+        /// Orientation error (degrees).
+        d_deg: f64,
+    },
+}
+
+/// Position tolerance of the home joints' forward kinematics against the home pose (mm).
+pub const HOME_JOINTS_TOLERANCE_MM: f64 = 0.01;
+/// Orientation tolerance of the same (degrees).
+pub const HOME_JOINTS_TOLERANCE_DEG: f64 = 0.001;
+
+/// The joints (degrees, J1 first) the reset's last move goes to: the TM5-900's configuration of
+/// `home`, solved once with `tm5::inverse_pose` seeded at `tm5::HOME`, inside
+/// `tm5::JOINT_LIMITS`, and checked by forward kinematics to be `home` within
+/// [`HOME_JOINTS_TOLERANCE_MM`] / [`HOME_JOINTS_TOLERANCE_DEG`].
+///
+/// Why joints: a `PTP("CPP", …)` to a Cartesian pose leaves the IK branch to the controller,
+/// which solves from wherever the arm is; the joint target pins the arm's configuration, so
+/// every episode starts from the same joints.
+///
+/// # Errors
+/// [`HomeJointsError`].
+pub fn home_joints_deg(home: &TmPose) -> Result<[f64; 6], HomeJointsError> {
+    let pose = home.values();
+    let q = tm5::inverse_pose(&home.position_m(), &home.rotation(), &nalgebra::Vector6::from(tm5::HOME))
+        .map_err(|source| HomeJointsError::Unreachable { pose, source })?;
+    let joints_deg: [f64; 6] = q.map(f64::to_degrees).into();
+    if let Some(i) = (0..6).find(|&i| !(tm5::JOINT_LIMITS[i].0..=tm5::JOINT_LIMITS[i].1).contains(&q[i])) {
+        return Err(HomeJointsError::JointLimit { joints_deg, joint: i + 1 });
+    }
+    let frame = tm5::forward_pose(&q);
+    let p = nalgebra::Vector3::new(frame[(0, 3)], frame[(1, 3)], frame[(2, 3)]);
+    let r = frame.fixed_view::<3, 3>(0, 0).into_owned();
+    let d_mm = (p - home.position_m()).norm() * 1000.0;
+    let d_deg = tm5::rotation_vector(&(home.rotation() * r.transpose())).norm().to_degrees();
+    if !(d_mm <= HOME_JOINTS_TOLERANCE_MM && d_deg <= HOME_JOINTS_TOLERANCE_DEG) {
+        return Err(HomeJointsError::Mismatch { joints_deg, pose, d_mm, d_deg });
+    }
+    Ok(joints_deg)
 }
 
 impl EpisodeError {
@@ -283,6 +357,11 @@ pub struct Bridge<C> {
     camera: Camera,
     zenoh: zenoh::Session,
     current: SafePose,
+    /// The reset's joint target; `None` once a controller refused `PTP("JPP", …)` (see
+    /// [`Bridge::move_home`]).
+    home_joints: Option<[f64; 6]>,
+    /// The last move was the joint move home (the arm is in the home configuration).
+    pinned_at_home: bool,
     next_tag: u8,
     record: Option<std::io::BufWriter<std::fs::File>>,
     interrupt: watch::Receiver<bool>,
@@ -389,6 +468,7 @@ impl<C: GrlClient> Bridge<C> {
         config.validate().map_err(|e| EpisodeError::Reset(e.to_string()))?;
         let envelope = Envelope::new(config.envelope_config().map_err(|e| EpisodeError::Reset(e.to_string()))?)?;
         let motion = config.motion_settings().map_err(|e| EpisodeError::Reset(e.to_string()))?;
+        let home_joints = home_joints_deg(envelope.home_at(config.task.home_mm)?.pose())?;
         let observed = robot.slave.tool_pose().await?;
         let current = envelope.admit(&observed)?;
         let record = if config.record.steps.is_empty() {
@@ -410,6 +490,8 @@ impl<C: GrlClient> Bridge<C> {
             camera,
             zenoh,
             current,
+            home_joints: Some(home_joints),
+            pinned_at_home: false,
             next_tag: 1,
             record,
             interrupt,
@@ -427,6 +509,12 @@ impl<C: GrlClient> Bridge<C> {
         &self.config
     }
 
+    /// The joints the reset's last move goes to (degrees), `None` if the controller refused the
+    /// joint move (the reset then ends with a move to the home pose).
+    pub fn home_joints(&self) -> Option<[f64; 6]> {
+        self.home_joints
+    }
+
     /// The last pose sent (or admitted at the start).
     pub fn current(&self) -> &SafePose {
         &self.current
@@ -442,9 +530,44 @@ impl<C: GrlClient> Bridge<C> {
     async fn move_to(&mut self, pose: &SafePose) -> Result<(), EpisodeError> {
         let tag = self.tag();
         let text = script::step(pose, tag, &self.motion).map_err(|e| EpisodeError::Protocol(e.to_string()))?;
+        self.pinned_at_home = false;
+        self.run_to(&text, tag, pose).await
+    }
+
+    /// The reset's last move: `PTP("JPP", …)` to the home joints, `home` being their pose (the
+    /// caller checked that the way there is inside the envelope's step limits). A controller
+    /// that does not know the joint move (a script error, e.g. an older emulator) gets the
+    /// Cartesian move to `home` instead, from then on, with a warning.
+    async fn move_home(&mut self, home: &SafePose) -> Result<(), EpisodeError> {
+        let Some(joints) = self.home_joints else { return self.move_to(home).await };
+        let tag = self.tag();
+        let text = script::joint_move(joints, tag, &self.motion).map_err(|e| EpisodeError::Protocol(e.to_string()))?;
+        match self.run_to(&text, tag, home).await {
+            Err(EpisodeError::Robot(RobotError::Script { lines, .. })) => {
+                tracing::warn!(
+                    ?lines,
+                    "the controller refused PTP(\"JPP\", …): resets end with PTP(\"CPP\", …) to the home pose, the arm's configuration is not pinned"
+                );
+                self.home_joints = None;
+                self.move_to(home).await
+            }
+            Err(e) => {
+                self.pinned_at_home = false;
+                Err(e)
+            }
+            Ok(()) => {
+                self.pinned_at_home = true;
+                Ok(())
+            }
+        }
+    }
+
+    /// Runs a motion script ending in `QueueTag(tag)` whose target is `pose`, waits for the tag
+    /// and checks that the robot is there.
+    async fn run_to(&mut self, text: &str, tag: u8, pose: &SafePose) -> Result<(), EpisodeError> {
         self.robot.listen.forget_tag(tag);
         let mut intr = self.interrupt.clone();
-        interruptible(&mut intr, self.robot.listen.run_script(&text)).await?;
+        interruptible(&mut intr, self.robot.listen.run_script(text)).await?;
         let limit = Duration::from_secs_f64(self.config.robot.move_timeout_s);
         interruptible(&mut intr, self.robot.listen.wait_tag(tag, limit)).await?;
         self.current = pose.clone();
@@ -471,8 +594,9 @@ impl<C: GrlClient> Bridge<C> {
         Ok([r.x, r.y])
     }
 
-    /// Back to home in envelope-checked steps (clamping only shortens the way), then the ball to
-    /// its start.
+    /// Back to home in envelope-checked steps (clamping only shortens the way), the last one a
+    /// joint move to the home joints ([`home_joints_deg`]; skipped when the arm is there
+    /// already), then the ball to its start.
     pub async fn reset(&mut self) -> Result<(), EpisodeError> {
         let home = self.envelope.home_at(self.config.task.home_mm)?;
         let clamp = Envelope::new(crate::envelope::EnvelopeConfig {
@@ -480,16 +604,29 @@ impl<C: GrlClient> Bridge<C> {
             ..self.envelope.config().clone()
         })?;
         let duration = self.config.motion.step_duration_s;
+        let at_home = |current: &SafePose| {
+            crate::envelope::rotation_angle_deg(current.orientation(), home.orientation()) < 1e-6
+                && (current.position_mm() - home.position_mm()).norm() < 1e-6
+        };
         for _ in 0..1000 {
-            let at_home = crate::envelope::rotation_angle_deg(self.current.orientation(), home.orientation()) < 1e-6
-                && (self.current.position_mm() - home.position_mm()).norm() < 1e-6;
-            if at_home {
+            if at_home(&self.current) || clamp.broken_limits(&self.current, home.pose(), duration).is_empty() {
                 break;
             }
             let Checked { pose, .. } = clamp.check(&self.current, home.pose(), duration)?;
-            let next =
-                if clamp.broken_limits(&self.current, home.pose(), duration).is_empty() { home.clone() } else { pose };
-            self.move_to(&next).await?;
+            self.move_to(&pose).await?;
+        }
+        let configured = self.pinned_at_home || self.home_joints.is_none();
+        if !(at_home(&self.current) && configured) {
+            // The last step, within every step limit like the others (the joint move's end pose
+            // is home; its path is joint-interpolated like every PTP's).
+            let broken = clamp.broken_limits(&self.current, home.pose(), duration);
+            if !broken.is_empty() {
+                return Err(EpisodeError::Reset(format!(
+                    "home not within one step after 1000 steps (limits {:?})",
+                    broken.iter().map(|l| l.name()).collect::<Vec<_>>()
+                )));
+            }
+            self.move_home(&home).await?;
         }
         match self.config.task.reset {
             Reset::Emulator => {
@@ -698,15 +835,10 @@ impl<C: GrlClient> Bridge<C> {
             if *self.interrupt.borrow() {
                 return false;
             }
-            let ok = match lost {
-                Lost::Busy if attempt == 0 => false,
-                Lost::Busy => true,
-                Lost::Server => self.client.echo(pb::EchoRequest::default()).await.is_ok(),
-                Lost::Camera => {
-                    let timeout = Duration::from_secs_f64(self.config.camera.timeout_s);
-                    self.camera.fresh_after(now_ns(), timeout).await.is_ok()
-                }
-                Lost::Robot => self.reconnect_robot().await.is_ok(),
+            let mut intr = self.interrupt.clone();
+            let ok = tokio::select! {
+                ok = self.is_back(lost, attempt) => ok,
+                () = interrupted(&mut intr) => return false,
             };
             if ok {
                 tracing::info!(?lost, "back; resuming");
@@ -721,6 +853,23 @@ impl<C: GrlClient> Bridge<C> {
             }
         }
         false
+    }
+
+    /// One check of [`Bridge::recover`].
+    async fn is_back(&mut self, lost: Lost, attempt: u32) -> bool {
+        match lost {
+            Lost::Busy => attempt > 0,
+            Lost::Server => self.client.echo(pb::EchoRequest::default()).await.is_ok(),
+            Lost::Camera => {
+                let timeout = Duration::from_secs_f64(self.config.camera.timeout_s);
+                self.camera.fresh_after(now_ns(), timeout).await.is_ok()
+            }
+            Lost::Robot => self.reconnect_robot().await.is_ok(),
+        }
+    }
+
+    fn is_interrupted(&self) -> bool {
+        *self.interrupt.borrow()
     }
 
     async fn reconnect_robot(&mut self) -> Result<(), EpisodeError> {
@@ -740,10 +889,13 @@ impl<C: GrlClient> Bridge<C> {
     }
 
     /// Runs `episodes` training episodes (abandoned ones are not counted), recovering from
-    /// losses; `on_episode` sees each completed one.
+    /// losses; `on_episode` sees each completed one. An interrupt — during an episode or while
+    /// waiting for what was lost — stops the motion and leaves the Listen node
+    /// ([`Bridge::shut_down`]).
     ///
     /// # Errors
-    /// The first error that waiting does not fix, or the last loss when recovery gave up.
+    /// [`EpisodeError::Interrupted`] after an interrupt; the first error that waiting does not
+    /// fix, or the last loss when recovery gave up.
     pub async fn train(
         &mut self,
         session_id: &str,
@@ -772,6 +924,10 @@ impl<C: GrlClient> Bridge<C> {
                     tracing::warn!(%e, "episode abandoned ({reported})");
                     match e.lost() {
                         Some(lost) if self.recover(lost).await => {}
+                        _ if self.is_interrupted() => {
+                            self.shut_down().await;
+                            return Err(EpisodeError::Interrupted);
+                        }
                         _ => return Err(e),
                     }
                 }
@@ -785,6 +941,8 @@ impl<C: GrlClient> Bridge<C> {
     /// Runs the greedy policy of `session` (θ = its learner's mean) `episodes` times through an
     /// external session with the same action space (closed afterwards), so the learner is not
     /// touched.
+    ///
+    /// An interrupt stops the motion and leaves the Listen node, as in [`Bridge::train`].
     ///
     /// # Errors
     /// [`EpisodeError`] of the first failed episode (evaluation does not recover).
@@ -818,6 +976,11 @@ impl<C: GrlClient> Bridge<C> {
             match self.episode(&eval_id, &policy).await {
                 Ok(o) => out.push(o),
                 Err(e) => {
+                    if matches!(e, EpisodeError::Interrupted) || self.is_interrupted() {
+                        self.shut_down().await;
+                        result = Err(EpisodeError::Interrupted);
+                        break;
+                    }
                     result = Err(e);
                     break;
                 }

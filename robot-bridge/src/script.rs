@@ -8,6 +8,9 @@
 //! shortest decimal form that reads back to the same `f64` (no exponent), so the pose the
 //! controller parses is the checked pose bit for bit: a pose clamped onto a limit of the
 //! envelope stays on it, where rounding to a few decimals could push it past (by ~10 µdeg).
+//!
+//! `PTP("JPP", J1, …, J6, speed %, acceleration ms, blend %, disable precise)`: a move to joint
+//! angles (degrees), same decimals — the reset's last move to home ([`joint_move`]).
 
 use crate::envelope::SafePose;
 
@@ -34,7 +37,7 @@ impl Default for MotionSettings {
 }
 
 /// Why a script cannot be written.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ScriptError {
     /// A queue tag outside 1..=15.
     #[error("queue tag {0} is outside 1..={MAX_QUEUE_TAG}")]
@@ -42,13 +45,17 @@ pub enum ScriptError {
     /// Speed outside 1..=100 % or blend over 100 %.
     #[error("motion setting {0} is out of range")]
     BadMotion(&'static str),
+    /// A joint angle that is not finite or outside the TM5-900's range (J1 is joint 1).
+    #[error("joint J{joint} at {angle_deg}° is not finite or outside its limits")]
+    BadJoint {
+        /// 1-based, as the controller counts.
+        joint: usize,
+        /// The angle asked for.
+        angle_deg: f64,
+    },
 }
 
-/// The script of one step: move to `pose`, then `QueueTag(tag)`.
-///
-/// # Errors
-/// [`ScriptError`] for a tag outside 1..=15 or settings out of range.
-pub fn step(pose: &SafePose, tag: u8, motion: &MotionSettings) -> Result<String, ScriptError> {
+fn check(tag: u8, motion: &MotionSettings) -> Result<(), ScriptError> {
     if tag == 0 || tag > MAX_QUEUE_TAG {
         return Err(ScriptError::BadTag(tag));
     }
@@ -58,9 +65,44 @@ pub fn step(pose: &SafePose, tag: u8, motion: &MotionSettings) -> Result<String,
     if motion.blend_percent > 100 {
         return Err(ScriptError::BadMotion("blend_percent"));
     }
+    Ok(())
+}
+
+/// The script of one step: move to `pose`, then `QueueTag(tag)`.
+///
+/// # Errors
+/// [`ScriptError`] for a tag outside 1..=15 or settings out of range.
+pub fn step(pose: &SafePose, tag: u8, motion: &MotionSettings) -> Result<String, ScriptError> {
+    check(tag, motion)?;
     let [x, y, z, a, b, c] = pose.pose().values();
     Ok(format!(
         "PTP(\"CPP\",{x},{y},{z},{a},{b},{c},{},{},{},{})\r\nQueueTag({tag})",
+        motion.speed_percent, motion.accel_ms, motion.blend_percent, motion.disable_precise
+    ))
+}
+
+/// A joint move: `PTP("JPP", J1, …, J6, …)` to `joints_deg` (degrees, J1 first), then
+/// `QueueTag(tag)`, the angles in the shortest decimals that read back to the same `f64`.
+///
+/// The bridge's reset ends with it: a `PTP("CPP", …)` to a Cartesian pose leaves the choice of
+/// the inverse-kinematics branch (shoulder, elbow, wrist flips; J1/J6 turns) to the controller,
+/// which solves from wherever the arm happens to be; a joint target pins the arm's
+/// configuration, so every episode starts from the same joints. The caller checks that the
+/// joints are the envelope's home pose (the pose does not pass through the envelope here).
+///
+/// # Errors
+/// [`ScriptError`] for a tag outside 1..=15, settings out of range, or a joint that is not
+/// finite or outside `grl_manifold::tm5::JOINT_LIMITS`.
+pub fn joint_move(joints_deg: [f64; 6], tag: u8, motion: &MotionSettings) -> Result<String, ScriptError> {
+    check(tag, motion)?;
+    for (i, (&angle_deg, &(lo, hi))) in joints_deg.iter().zip(&grl_manifold::tm5::JOINT_LIMITS).enumerate() {
+        if !angle_deg.is_finite() || !(lo.to_degrees()..=hi.to_degrees()).contains(&angle_deg) {
+            return Err(ScriptError::BadJoint { joint: i + 1, angle_deg });
+        }
+    }
+    let [a, b, c, d, e, f] = joints_deg;
+    Ok(format!(
+        "PTP(\"JPP\",{a},{b},{c},{d},{e},{f},{},{},{},{})\r\nQueueTag({tag})",
         motion.speed_percent, motion.accel_ms, motion.blend_percent, motion.disable_precise
     ))
 }

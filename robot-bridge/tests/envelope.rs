@@ -106,6 +106,50 @@ fn scripts_carry_the_checked_pose_and_a_queue_tag() {
     assert_eq!(script::step(&start, 1, &fast), Err(ScriptError::BadMotion("speed_percent")));
 }
 
+#[test]
+fn joint_moves_write_shortest_decimals_and_refuse_bad_joints() {
+    let m = MotionSettings::default();
+    let j = [0.1 + 0.2, -22.5, 91.67, -0.0, 90.0, 1e-7];
+    let s = script::joint_move(j, 4, &m).unwrap();
+    assert_eq!(s, "PTP(\"JPP\",0.30000000000000004,-22.5,91.67,-0,90,0.0000001,20,200,0,false)\r\nQueueTag(4)");
+    // Each angle reads back to the same f64.
+    let args: Vec<f64> =
+        s.split(['(', ')']).nth(1).unwrap().split(',').skip(1).take(6).map(|x| x.parse().unwrap()).collect();
+    assert_eq!(args, j.to_vec());
+    assert_eq!(script::joint_move(j, 0, &m), Err(ScriptError::BadTag(0)));
+    let blend = MotionSettings { blend_percent: 101, ..m };
+    assert_eq!(script::joint_move(j, 1, &blend), Err(ScriptError::BadMotion("blend_percent")));
+    let mut far = j;
+    far[2] = 156.0; // J3 ±155°
+    assert_eq!(script::joint_move(far, 1, &m), Err(ScriptError::BadJoint { joint: 3, angle_deg: 156.0 }));
+    let mut nan = j;
+    nan[5] = f64::NAN;
+    assert!(matches!(script::joint_move(nan, 1, &m), Err(ScriptError::BadJoint { joint: 6, .. })));
+}
+
+#[test]
+fn the_home_joints_are_the_home_pose_or_the_bridge_refuses_to_start() {
+    use grl_manifold::tm5;
+    use grl_robot_bridge::bridge::{HomeJointsError, home_joints_deg};
+    let home = grl_robot_bridge::config::BridgeConfig::default().home().unwrap();
+    let joints = home_joints_deg(&home).unwrap();
+    let q = nalgebra::Vector6::from(joints.map(f64::to_radians));
+    let frame = tm5::forward_pose(&q);
+    let p_mm = nalgebra::Vector3::new(frame[(0, 3)], frame[(1, 3)], frame[(2, 3)]) * 1000.0;
+    assert!((p_mm - nalgebra::Vector3::from(home.position_mm)).norm() < 0.01, "{p_mm:?}");
+    let r = frame.fixed_view::<3, 3>(0, 0).into_owned();
+    assert!(tm5::rotation_vector(&(home.rotation() * r.transpose())).norm().to_degrees() < 0.001);
+    for (i, (&(lo, hi), qi)) in tm5::JOINT_LIMITS.iter().zip(q.iter()).enumerate() {
+        assert!((lo..=hi).contains(qi), "J{}", i + 1);
+    }
+    assert!(script::joint_move(joints, 1, &MotionSettings::default()).is_ok());
+    // Out of reach (the TM5-900 reaches ~900 mm): refused, typed.
+    let far = TmPose { position_mm: [2000.0, 0.0, 400.0], ..home };
+    assert!(matches!(home_joints_deg(&far), Err(HomeJointsError::Unreachable { .. })), "{:?}", home_joints_deg(&far));
+    let nan = TmPose { position_mm: [f64::NAN, 0.0, 400.0], ..home };
+    assert!(home_joints_deg(&nan).is_err());
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(512))]
 

@@ -19,6 +19,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::VecDeque;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// A server whose `Act` answers the next quaternion of a list (home when it runs out).
@@ -29,6 +30,8 @@ struct FakeServer {
     reports: Mutex<Vec<ReportReturnRequest>>,
     /// What `ReportReturn` answers after taking the report (none: success).
     report_error: Mutex<Option<ClientError>>,
+    /// The server is gone: every call fails in the transport.
+    gone: AtomicBool,
 }
 
 impl FakeServer {
@@ -39,11 +42,16 @@ impl FakeServer {
             acts: Mutex::new(0),
             reports: Mutex::new(Vec::new()),
             report_error: Mutex::new(None),
+            gone: AtomicBool::new(false),
         }
     }
 
     fn queue(&self, actions: &[UnitQuat]) {
         self.actions.lock().unwrap().extend(actions.iter().copied());
+    }
+
+    fn check_there(&self) -> ClientResult<()> {
+        if self.gone.load(Ordering::SeqCst) { Err(ClientError::Transport("connection refused".into())) } else { Ok(()) }
     }
 }
 
@@ -73,6 +81,7 @@ impl GrlClient for FakeServer {
     }
 
     async fn act(&self, req: ActRequest) -> ClientResult<ActResponse> {
+        self.check_there()?;
         let q = self.actions.lock().unwrap().pop_front().unwrap_or(self.home);
         let n = {
             let mut acts = self.acts.lock().unwrap();
@@ -108,6 +117,7 @@ impl GrlClient for FakeServer {
     }
 
     async fn echo(&self, req: EchoRequest) -> ClientResult<EchoResponse> {
+        self.check_there()?;
         Ok(EchoResponse { payload: req.payload })
     }
 
@@ -210,6 +220,15 @@ fn config_for(running: &RunningEmulator) -> BridgeConfig {
 
 /// A bridge with a fake server against `running`.
 async fn bridge_on(config: &BridgeConfig, session: &zenoh::Session) -> Bridge<FakeServer> {
+    // Nobody interrupts: the sender is dropped at once.
+    bridge_with_interrupt(config, session).await.0
+}
+
+/// [`bridge_on`] with the sender of its interrupt flag (Ctrl-C).
+async fn bridge_with_interrupt(
+    config: &BridgeConfig,
+    session: &zenoh::Session,
+) -> (Bridge<FakeServer>, tokio::sync::watch::Sender<bool>) {
     let camera = Camera::subscribe(session, &ball_key("tm5")).await.expect("subscribe");
     let home = config.home().unwrap().orientation().unwrap();
     let robot = tokio::time::timeout(
@@ -219,11 +238,11 @@ async fn bridge_on(config: &BridgeConfig, session: &zenoh::Session) -> Bridge<Fa
     .await
     .expect("connect in time")
     .expect("connect");
-    // Nobody interrupts: the sender is dropped at once.
-    let (_, interrupted) = tokio::sync::watch::channel(false);
-    Bridge::new(FakeServer::new(home), config.clone(), robot, camera, session.clone(), interrupted)
+    let (interrupt, interrupted) = tokio::sync::watch::channel(false);
+    let bridge = Bridge::new(FakeServer::new(home), config.clone(), robot, camera, session.clone(), interrupted)
         .await
-        .expect("the bridge starts at the emulator's start pose")
+        .expect("the bridge starts at the emulator's start pose");
+    (bridge, interrupt)
 }
 
 async fn run(on_violation: OnViolationSetting, seed: u64, episodes: usize) -> Vec<EpisodeOutcome> {
@@ -342,4 +361,110 @@ async fn a_report_whose_answer_is_lost_may_have_been_counted() {
     drop(bridge);
     session.close().await.expect("close");
     running.shutdown().await;
+}
+
+/// Ctrl-C while the bridge waits for a lost server: the wait ends, `StopAndClearBuffer()` and
+/// `ScriptExit()` are sent (the flow leaves the Listen node), the result is `Interrupted` (exit
+/// 130) and nothing is reported.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ctrl_c_while_waiting_for_a_lost_server_leaves_the_listen_node() {
+    let running = start(LOCKSTEP).await;
+    let session = zenoh_session(&running).await;
+    let config = config_for(&running);
+    let (mut bridge, interrupt) = bridge_with_interrupt(&config, &session).await;
+    bridge.client().gone.store(true, Ordering::SeqCst);
+    assert!(running.true_state().listen_active);
+    let started = Instant::now();
+    let ctrl_c = tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        interrupt.send(true).expect("the bridge listens");
+        interrupt
+    });
+    let result = tokio::time::timeout(Duration::from_secs(10), bridge.train("fake", 3, |_| {}))
+        .await
+        .expect("train ends in time");
+    assert!(matches!(result, Err(EpisodeError::Interrupted)), "{result:?}");
+    assert!(started.elapsed() >= Duration::from_millis(600), "the bridge was waiting for the server, not giving up");
+    assert!(!running.true_state().listen_active, "ScriptExit() was sent: the flow left the Listen node");
+    assert!(!running.true_state().moving, "StopAndClearBuffer(): nothing runs or is queued");
+    assert!(bridge.client().reports.lock().unwrap().is_empty(), "nothing reported");
+    drop(ctrl_c.await.expect("the Ctrl-C task"));
+    drop(bridge);
+    session.close().await.expect("close");
+    running.shutdown().await;
+}
+
+/// Ctrl-C during a greedy evaluation leaves the Listen node too.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ctrl_c_during_an_evaluation_leaves_the_listen_node() {
+    let running = start(LOCKSTEP).await;
+    let session = zenoh_session(&running).await;
+    let config = config_for(&running);
+    let home = config.home().unwrap().orientation().unwrap();
+    let (mut bridge, interrupt) = bridge_with_interrupt(&config, &session).await;
+    let spec = grl_robot_bridge::bridge::session_spec(&config, &home);
+    // θ of the linear policy: (dim S³ × R² + 1) features × 3 tangent values.
+    let info =
+        SessionInfo { session_id: "fake".into(), spec: Some(spec), mean: vec![0.0; 18], action_dim: 3, ..info() };
+    interrupt.send(true).expect("the bridge listens");
+    let result = tokio::time::timeout(Duration::from_secs(10), bridge.evaluate(&info, 2)).await.expect("in time");
+    assert!(matches!(result, Err(EpisodeError::Interrupted)), "{result:?}");
+    assert!(!running.true_state().listen_active, "ScriptExit() was sent: the flow left the Listen node");
+    drop(bridge);
+    session.close().await.expect("close");
+    running.shutdown().await;
+}
+
+/// The reset ends with `PTP("JPP", …)` to the home joints: an arm at the home pose in another
+/// configuration (J6 a full turn away — the same tool pose) is brought back to the home joints,
+/// which a Cartesian `PTP("CPP", …)` to the pose it already has would not do.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs JPP in the emulator"]
+async fn the_reset_pins_the_home_joints() {
+    use grl_robot_bridge::tm_client::{ConnectOptions, ListenNodeClient};
+    let running = start(LOCKSTEP).await;
+    let session = zenoh_session(&running).await;
+    let config = config_for(&running);
+    let home_joints = grl_robot_bridge::bridge::home_joints_deg(&config.home().unwrap()).expect("home joints");
+    let start_joints = running.true_state().joints_deg;
+    for (a, b) in start_joints.iter().zip(&home_joints) {
+        assert!((a - b).abs() < 1e-3, "the emulator starts at the home joints: {start_joints:?} vs {home_joints:?}");
+    }
+    // Turn J6 by a full turn (inside its ±270°): same pose, other joints.
+    let mut turned = home_joints;
+    turned[5] += if turned[5] > 0.0 { -360.0 } else { 360.0 };
+    let [a, b, c, d, e, f] = turned;
+    let options = ConnectOptions::default();
+    let mut raw = ListenNodeClient::connect(&running.listen_node_addr.to_string(), &options).await.expect("connect");
+    raw.run_script(&format!("PTP(\"JPP\",{a},{b},{c},{d},{e},{f},50,200,0,false)\r\nQueueTag(9)"))
+        .await
+        .expect("the emulator runs PTP(\"JPP\", …)");
+    raw.wait_tag(9, WAIT).await.expect("the turn ends");
+    assert!((running.true_state().joints_deg[5] - turned[5]).abs() < 1e-3, "J6 turned");
+    drop(raw);
+    let mut bridge = bridge_on(&config, &session).await;
+    tokio::time::timeout(Duration::from_secs(5), bridge.reset()).await.expect("reset in time").expect("reset");
+    assert_eq!(bridge.home_joints(), Some(home_joints), "the joint move was not refused");
+    let state = running.true_state();
+    for (i, (a, b)) in state.joints_deg.iter().zip(&home_joints).enumerate() {
+        assert!((a - b).abs() < 1e-3, "J{}: {a}° after the reset, home {b}°", i + 1);
+    }
+    // An episode away from home and back: the same joints again.
+    let tilt = UnitQuat::from_axis_angle([1.0, 0.0, 0.0], 4f64.to_radians()).unwrap().mul(&home_quat(&config));
+    bridge.client().queue(&[tilt, tilt]);
+    tokio::time::timeout(Duration::from_secs(5), bridge.episode("fake", &Policy::Learner))
+        .await
+        .expect("in time")
+        .expect("episode");
+    tokio::time::timeout(Duration::from_secs(5), bridge.reset()).await.expect("reset in time").expect("reset");
+    for (a, b) in running.true_state().joints_deg.iter().zip(&home_joints) {
+        assert!((a - b).abs() < 1e-3, "after an episode: {a}° vs {b}°");
+    }
+    drop(bridge);
+    session.close().await.expect("close");
+    running.shutdown().await;
+}
+
+fn home_quat(config: &BridgeConfig) -> UnitQuat {
+    config.home().unwrap().orientation().unwrap()
 }

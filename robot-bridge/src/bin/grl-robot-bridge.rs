@@ -9,6 +9,7 @@ use grl_robot_bridge::camera::Camera;
 use grl_robot_bridge::config::{BridgeConfig, Transport};
 use std::path::PathBuf;
 use std::time::Duration;
+use tokio::sync::watch;
 
 /// A rollout worker for a Techman TM5-900: asks a G-RL server for the tool orientation of each
 /// step of a ball-in-a-hole rollout, passes it through the safety envelope, sends it to the
@@ -88,67 +89,118 @@ async fn main() -> std::process::ExitCode {
     }
 }
 
+/// Awaits `fut` unless Ctrl-C comes first ([`EpisodeError::Interrupted`]: exit 130). For the
+/// waits before the bridge runs (connecting to the server and the robot): nothing has been sent
+/// to the robot yet, so there is nothing to stop.
+async fn or_interrupted<T>(
+    stop: &mut watch::Receiver<bool>,
+    fut: impl std::future::Future<Output = anyhow::Result<T>>,
+) -> anyhow::Result<T> {
+    let interrupted = async {
+        if stop.wait_for(|v| *v).await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
+    tokio::select! {
+        r = fut => r,
+        () = interrupted => Err(EpisodeError::Interrupted.into()),
+    }
+}
+
 async fn run(args: Args) -> anyhow::Result<()> {
     let config = load(&args)?;
     if args.print_config {
         print!("{}", toml::to_string_pretty(&config)?);
         return Ok(());
     }
-    let timeout = Duration::from_secs_f64(config.server.call_timeout_s);
-    let security = config.server.security(args.token.as_deref(), args.token_file.as_deref())?;
-    match config.server.transport {
-        Transport::Grpc => {
-            let client = grl_client::grpc::GrpcClient::connect_with(&config.server.grpc, &security)
-                .await
-                .with_context(|| format!("connecting to the server at {}", config.server.grpc))?;
-            with_client(client, config, &args).await
-        }
-        Transport::Zenoh => {
-            let client = grl_client::zenoh::ZenohClient::connect_with(&config.server.zenoh, &security)
-                .await?
-                .with_timeout(timeout);
-            with_client(client, config, &args).await
-        }
-    }
-}
-
-async fn with_client<C: GrlClient>(client: C, config: BridgeConfig, args: &Args) -> anyhow::Result<()> {
-    let home = config.home()?.orientation().context("home orientation")?;
-    let session_id = if config.server.session_id.is_empty() {
-        let spec = bridge::session_spec(&config, &home);
-        let created = client.create_session(pb::CreateSessionRequest { spec: Some(spec) }).await?;
-        let id = created.session.map(|s| s.session_id).unwrap_or_default();
-        tracing::info!(session = %id, method = ?config.learner.method, algorithm = ?config.learner.algorithm, "session created");
-        id
-    } else {
-        client.get_session(pb::GetSessionRequest { session_id: config.server.session_id.clone() }).await?;
-        config.server.session_id.clone()
-    };
-    if args.dry_run {
-        for (t, s) in bridge::dry_run(&client, &config, &session_id).await?.iter().enumerate() {
-            println!("--- step {t}\n{}", s.replace("\r\n", "\n"));
-        }
-        return Ok(());
-    }
-    // The camera's endpoints may be tls/ too (the token is not used there).
-    let security = config.server.security(args.token.as_deref(), args.token_file.as_deref())?;
-    let zenoh = zenoh::open(grl_client::zenoh::client_config_with(&config.camera.zenoh, &security)?)
-        .await
-        .map_err(|e| anyhow::anyhow!("zenoh for the camera at {:?}: {e}", config.camera.zenoh))?;
-    let camera = Camera::subscribe(&zenoh, &config.camera_key()).await?;
-    let options = config.connect_options()?;
-    let robot = Robot::connect(&config.robot.listen_node, &config.robot.ethernet_slave, &options)
-        .await
-        .with_context(|| format!("connecting to the robot at {}", config.robot.listen_node))?;
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    // Ctrl-C is caught from here on, so that every wait — the connections too — ends with exit 130.
+    let (stop_tx, mut stop) = watch::channel(false);
     tokio::spawn(async move {
         if tokio::signal::ctrl_c().await.is_ok() {
             tracing::warn!("Ctrl-C: stopping the motion");
             let _ = stop_tx.send(true);
         }
     });
+    let timeout = Duration::from_secs_f64(config.server.call_timeout_s);
+    let security = config.server.security(args.token.as_deref(), args.token_file.as_deref())?;
+    match config.server.transport {
+        Transport::Grpc => {
+            let connect = async {
+                grl_client::grpc::GrpcClient::connect_with(&config.server.grpc, &security)
+                    .await
+                    .with_context(|| format!("connecting to the server at {}", config.server.grpc))
+            };
+            let client = or_interrupted(&mut stop, connect).await?;
+            with_client(client, config, &args, stop).await
+        }
+        Transport::Zenoh => {
+            let connect = async {
+                Ok::<_, anyhow::Error>(
+                    grl_client::zenoh::ZenohClient::connect_with(&config.server.zenoh, &security).await?,
+                )
+            };
+            let client = or_interrupted(&mut stop, connect).await?.with_timeout(timeout);
+            with_client(client, config, &args, stop).await
+        }
+    }
+}
+
+async fn with_client<C: GrlClient>(
+    client: C,
+    config: BridgeConfig,
+    args: &Args,
+    mut stop: watch::Receiver<bool>,
+) -> anyhow::Result<()> {
+    let home = config.home()?.orientation().context("home orientation")?;
+    let session_id = if config.server.session_id.is_empty() {
+        let spec = bridge::session_spec(&config, &home);
+        let create = async {
+            Ok::<_, anyhow::Error>(client.create_session(pb::CreateSessionRequest { spec: Some(spec) }).await?)
+        };
+        let created = or_interrupted(&mut stop, create).await?;
+        let id = created.session.map(|s| s.session_id).unwrap_or_default();
+        tracing::info!(session = %id, method = ?config.learner.method, algorithm = ?config.learner.algorithm, "session created");
+        id
+    } else {
+        let get = async {
+            Ok::<_, anyhow::Error>(
+                client.get_session(pb::GetSessionRequest { session_id: config.server.session_id.clone() }).await?,
+            )
+        };
+        or_interrupted(&mut stop, get).await?;
+        config.server.session_id.clone()
+    };
+    if args.dry_run {
+        let scripts = or_interrupted(&mut stop, async {
+            Ok::<_, anyhow::Error>(bridge::dry_run(&client, &config, &session_id).await?)
+        });
+        for (t, s) in scripts.await?.iter().enumerate() {
+            println!("--- step {t}\n{}", s.replace("\r\n", "\n"));
+        }
+        return Ok(());
+    }
+    // The camera's endpoints may be tls/ too (the token is not used there).
+    let security = config.server.security(args.token.as_deref(), args.token_file.as_deref())?;
+    let zenoh_config = grl_client::zenoh::client_config_with(&config.camera.zenoh, &security)?;
+    let open = async {
+        zenoh::open(zenoh_config)
+            .await
+            .map_err(|e| anyhow::anyhow!("zenoh for the camera at {:?}: {e}", config.camera.zenoh))
+    };
+    let zenoh = or_interrupted(&mut stop, open).await?;
+    let camera = or_interrupted(&mut stop, async {
+        Ok::<_, anyhow::Error>(Camera::subscribe(&zenoh, &config.camera_key()).await?)
+    })
+    .await?;
+    let options = config.connect_options()?;
+    let connect = async {
+        Robot::connect(&config.robot.listen_node, &config.robot.ethernet_slave, &options)
+            .await
+            .with_context(|| format!("connecting to the robot at {}", config.robot.listen_node))
+    };
+    let robot = or_interrupted(&mut stop, connect).await?;
     let episodes = args.episodes;
-    let mut bridge = Bridge::new(client, config, robot, camera, zenoh, stop_rx).await?;
+    let mut bridge = Bridge::new(client, config, robot, camera, zenoh, stop).await?;
     if args.evaluate > 0 {
         evaluate(&mut bridge, &session_id, args.evaluate, "before training").await?;
     }
