@@ -3,7 +3,8 @@
 # environment kept outside the clone (${GRL_VENV:-$HOME/.cache/grl-venv}, created if missing;
 # from nothing this downloads torch and the CUDA libraries PyPI's Linux torch wheel depends on,
 # ~2.5 minutes here) and builds its Rust extension, makes sure a grl-server binary exists, and
-# runs pytest against it (the tests start the server themselves on ephemeral loopback ports).
+# runs pytest against it (the tests start the server themselves on ephemeral loopback ports);
+# tm-emulator is built beside it for tests/test_tm_driver.py.
 # Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,8 +31,9 @@ echo "   ($(( $(date +%s) - start )) s)"
 
 if [ -z "${GRL_SERVER_BIN:-}" ]; then
   export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
-  echo "== cargo build -p grl-server --bin grl-server --profile test"
-  cargo build -p grl-server --bin grl-server --profile test --locked
+  # tm-emulator too: tests/test_tm_driver.py takes it from beside the server.
+  echo "== cargo build -p grl-server --bin grl-server -p grl-robot-bridge --bin tm-emulator --profile test"
+  cargo build -p grl-server --bin grl-server -p grl-robot-bridge --bin tm-emulator --profile test --locked
   export GRL_SERVER_BIN="$CARGO_TARGET_DIR/debug/grl-server"
 fi
 
