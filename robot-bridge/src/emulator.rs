@@ -416,6 +416,9 @@ async fn serve(mut stream: TcpStream, port: Port, shared: Arc<Shared>, mut stopp
     }
     loop {
         let out: Vec<u8> = tokio::select! {
+            // In this order: a tag's push before the reply of the script it released (both are
+            // published together).
+            biased;
             _ = stopped.changed() => break,
             push = pushes.recv(), if port == Port::ListenNode => match push {
                 Ok(p) => p.encode(),

@@ -96,8 +96,8 @@ async fn joint_ptp_reaches_its_joints_and_a_line_in_mm_per_s_takes_distance_over
     let text = format!("j1,PTP(\"JPP\",{},50,100,0,false)\r\nQueueTag(1)", joints.map(|x| x.to_string()).join(","));
     assert_eq!(node.ask(&wire("TMSCT", &text), 2).await, [frame("TMSCT", "j1,OK"), frame("TMSTA", "01,01,true")]);
     let state = running.true_state();
-    for j in 0..6 {
-        assert!((state.joints_deg[j] - joints[j]).abs() < 1e-9, "joint {j}: {} vs {}", state.joints_deg[j], joints[j]);
+    for (j, (got, want)) in state.joints_deg.iter().zip(joints).enumerate() {
+        assert!((got - want).abs() < 1e-9, "joint {j}: {got} vs {want}");
     }
     // 30 mm straight down at 100 mm/s, no ramp: 0.3 s.
     let from = TmPose::from_values(state.pose);

@@ -2,6 +2,7 @@
 //! - `emulator`: the emulator over TCP byte for byte, motion in time against the trapezoid rule;
 //! - `conformance`: the emulator as another driver meets it (ids per connection, blocking tags and
 //!   timeouts, joint and line motion, pause and resume);
+//! - `emulator_cli`: the `tm-emulator` command line (list options, comma and space forms);
 //! - `safety`: whatever a (fake) server answers, every pose on the wire is inside the envelope;
 //! - `tm_client`: the async clients against the emulator and against misbehaving fake servers;
 //! - `support`: shared setup (emulator on ephemeral ports, a raw TCP client, framing by hand);
@@ -16,6 +17,7 @@
 mod codec;
 mod conformance;
 mod emulator;
+mod emulator_cli;
 mod envelope;
 mod fuzz;
 mod listen_node;
