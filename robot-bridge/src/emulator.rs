@@ -5,8 +5,10 @@
 //! - **Port 5890 (Listen node)**: `TMSCT` / `TMSTA` answered by [`crate::listen_node`]; the
 //!   greeting `$TMSCT,9,0,Listen1,*4C` on connecting while the flow is in the node; queue-tag
 //!   pushes to every connected client; `TMSVR` here is a header error (`CPERR 03`).
-//! - **Port 5891 (Ethernet Slave)**: `TMSVR` reads of `Coord_Robot_Tool` and `Joint_Angle` in
-//!   string mode; other headers `CPERR 03`.
+//! - **Port 5891 (Ethernet Slave)**: `TMSVR` reads and writes answered by
+//!   [`crate::ethernet_slave`] from a [`SlaveSnapshot`] of the world (the tool pose, joints,
+//!   whether the flow is in the Listen node, whether a motion fault stopped it — until `enter`);
+//!   the digital outputs written are shared by every client; other headers `CPERR 03`.
 //! - **Clock** ([`Clock`]): `realtime` runs motions and the ball in wall time times `time_scale`;
 //!   `lockstep` runs each script's motions to their end at once and lets the ball roll a fixed
 //!   dwell after each queue tag, so a run depends only on the seed and what was sent.
@@ -23,6 +25,7 @@
 
 use crate::camera::{BallReading, CameraPublisher, ball_key, now_ns, peer_config};
 use crate::codec::{Decoder, Header, Packet};
+use crate::ethernet_slave::{EthernetSlave, SlaveSnapshot};
 use crate::messages::ProtocolError;
 use crate::plate::{Plate, PlateConfig};
 use crate::pose::TmPose;
@@ -173,6 +176,10 @@ struct Shared {
     camera_on: AtomicBool,
     clock: Clock,
     ball_start_m: [f64; 2],
+    /// The Ethernet Slave's own state (the digital outputs written to it).
+    slave: Mutex<EthernetSlave>,
+    /// A motion fault stopped the project, and the flow has not entered the Listen node since.
+    faulted: AtomicBool,
 }
 
 impl Shared {
@@ -181,12 +188,31 @@ impl Shared {
     }
 
     fn publish(&self, events: Events) {
+        if !events.faults.is_empty() {
+            self.faulted.store(true, Ordering::Relaxed);
+        }
         for f in events.faults {
             tracing::error!(pose = ?f.pose.values(), why = %f.why, "motion fault: the project stops (left the Listen node)");
         }
         for p in events.pushes {
             let _ = self.pushes.send(p);
         }
+    }
+
+    /// The Ethernet Slave's answer to one `TMSVR` packet, from the world as it is now.
+    fn slave_answer(&self, p: &Packet) -> Packet {
+        let robot = {
+            let w = self.lock();
+            SlaveSnapshot {
+                tool_pose: *w.node.pose(),
+                joints_deg: w.joints().map(f64::to_degrees).into(),
+                project_running: w.node.is_active(),
+                paused: false,
+                faulted: self.faulted.load(Ordering::Relaxed),
+                time_s: w.time_s(),
+            }
+        };
+        self.slave.lock().unwrap_or_else(std::sync::PoisonError::into_inner).answer(p, &robot)
     }
 
     fn true_state(&self) -> TrueState {
@@ -296,6 +322,8 @@ pub async fn start(config: EmulatorConfig) -> Result<RunningEmulator, EmulatorEr
         camera_on: AtomicBool::new(true),
         clock: config.clock,
         ball_start_m: config.ball_start_m,
+        slave: Mutex::new(EthernetSlave::new()),
+        faulted: AtomicBool::new(false),
     });
     let bind = |addr: String| async move {
         TcpListener::bind(&addr).await.map_err(|source| EmulatorError::Bind { addr, source })
@@ -408,12 +436,14 @@ async fn serve(mut stream: TcpStream, port: Port, shared: Arc<Shared>, mut stopp
 /// The replies to one packet on `port` (to the client that sent it); in lockstep, a script's
 /// motions run at once and their pushes go to every client.
 fn answer(shared: &Shared, port: Port, packet: Result<Packet, crate::codec::CodecError>) -> Vec<Packet> {
-    let wrong = match (&packet, port) {
-        (Ok(p), Port::ListenNode) => p.header == Header::Tmsvr,
-        (Ok(p), Port::EthernetSlave) => p.header != Header::Tmsvr,
-        (Err(_), _) => false,
-    };
-    if wrong {
+    if port == Port::EthernetSlave {
+        return vec![match packet {
+            Ok(p) if p.header == Header::Tmsvr => shared.slave_answer(&p),
+            Ok(_) => ProtocolError::Header.to_packet(),
+            Err(e) => Packet::new(Header::Cperr, e.cperr()),
+        }];
+    }
+    if matches!(&packet, Ok(p) if p.header == Header::Tmsvr) {
         return vec![ProtocolError::Header.to_packet()];
     }
     let is_script = matches!(&packet, Ok(p) if p.header == Header::Tmsct);
@@ -547,6 +577,7 @@ async fn control(session: zenoh::Session, robot: String, shared: Arc<Shared>) {
                 let greeting = {
                     let mut w = shared.lock();
                     w.node.enter();
+                    shared.faulted.store(false, Ordering::Relaxed);
                     w.node.greeting()
                 };
                 let _ = shared.pushes.send(greeting);

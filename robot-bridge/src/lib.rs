@@ -23,7 +23,9 @@
 //!   `--dry-run`; [`config`]: its TOML configuration;
 //! - [`listen_node`]: the controller's side as a state machine without I/O; [`world`]: that
 //!   state machine with the arm's motion in time and the [`plate`] (a ball rolling on the
-//!   tool's plate); [`emulator`]: the world behind TCP and Zenoh;
+//!   tool's plate); [`ethernet_slave`]: the controller's Ethernet Slave (`TMSVR` reads and
+//!   writes of its items) as a state machine without I/O; [`emulator`]: the world and the
+//!   Ethernet Slave behind TCP and Zenoh;
 //! - [`pose`]: TM poses (mm, degrees, `R = Rz·Ry·Rx`) ⇄ positions in metres and unit
 //!   quaternions, through rotation matrices.
 //!
@@ -36,6 +38,7 @@ pub mod codec;
 pub mod config;
 pub mod emulator;
 pub mod envelope;
+pub mod ethernet_slave;
 pub mod listen_node;
 pub mod messages;
 pub mod plate;

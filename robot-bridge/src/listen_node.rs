@@ -10,8 +10,7 @@
 //!   the same reply without running again (clients resend what got no answer).
 //! - `TMSTA 00`: `00,true,<node>` / `00,false,`; `TMSTA 01,<tag>`: `01,<tag>,true|false|none`;
 //!   another sub-command: `CPERR 04`. When a tag completes, `01,<tag>,true` is pushed unprompted.
-//! - `TMSVR <id>,12,<item>`: `Coord_Robot_Tool={x,y,z,Rx,Ry,Rz}`, `Joint_Angle={j1,…,j6}` (when the
-//!   joints are known, [`ListenNode::set_state`]); an unknown item: mode 0 `04,NotExist`.
+//! - `TMSVR`: `CPERR 03` — the Ethernet Slave ([`crate::ethernet_slave`]) answers it, on its port.
 //! - A packet the codec refuses: `CPERR 01`/`02`/`03`/`04` ([`crate::codec::CodecError::cperr`]).
 //!
 //! Scripts it runs: `PTP("CPP", …)`, `Line("CPP", …)`, `Move_PTP("CPP"|"TPP", …)` (relative),
@@ -25,9 +24,7 @@
 //! `StopAndClearBuffer()` empties the queue at once; `ScriptExit()` leaves the Listen node.
 
 use crate::codec::{CodecError, Header, Packet};
-use crate::messages::{
-    ProtocolError, Script, ScriptOutcome, ScriptReply, StatusReply, StatusRequest, SvrRead, SvrReply, TagState,
-};
+use crate::messages::{ProtocolError, Script, ScriptOutcome, ScriptReply, StatusReply, StatusRequest, TagState};
 use crate::pose::TmPose;
 use crate::script::MAX_QUEUE_TAG;
 use std::collections::{HashMap, VecDeque};
@@ -200,6 +197,12 @@ impl ListenNode {
         self.joints_deg = joints_deg;
     }
 
+    /// The joint angles in degrees, if known ([`ListenNode::set_state`]).
+    #[must_use]
+    pub fn joints_deg(&self) -> Option<[f64; 6]> {
+        self.joints_deg
+    }
+
     /// Takes the next queued motion, to run it (a [`Motion::Tag`] is done by
     /// [`ListenNode::complete_tag`]).
     pub fn pop_motion(&mut self) -> Option<Motion> {
@@ -269,8 +272,7 @@ impl ListenNode {
         match p.header {
             Header::Tmsct => self.script(&p).into_iter().collect(),
             Header::Tmsta => vec![self.status(&p)],
-            Header::Tmsvr => vec![self.svr(&p)],
-            Header::Cperr => vec![ProtocolError::Header.to_packet()],
+            Header::Tmsvr | Header::Cperr => vec![ProtocolError::Header.to_packet()],
         }
     }
 
@@ -340,26 +342,6 @@ impl ListenNode {
                 let state =
                     u8::try_from(tag).ok().and_then(|t| self.tags.get(&t)).copied().unwrap_or(TagState::Unknown);
                 StatusReply::QueueTag { tag, state }.to_packet()
-            }
-            Err(_) => ProtocolError::Data.to_packet(),
-        }
-    }
-
-    fn svr(&self, p: &Packet) -> Packet {
-        match SvrRead::from_packet(p) {
-            Ok(Some(read)) if read.item == "Coord_Robot_Tool" => {
-                SvrReply::Value { id: read.id, item: read.item, values: self.pose.values().to_vec() }.to_packet()
-            }
-            Ok(Some(read)) if read.item == "Joint_Angle" && self.joints_deg.is_some() => {
-                let values = self.joints_deg.map(|j| j.to_vec()).unwrap_or_default();
-                SvrReply::Value { id: read.id, item: read.item, values }.to_packet()
-            }
-            Ok(Some(read)) => {
-                SvrReply::Response { id: read.id, code: "04".into(), text: "NotExist".into() }.to_packet()
-            }
-            Ok(None) => {
-                let id = p.data.split(',').next().unwrap_or_default().to_string();
-                SvrReply::Response { id, code: "06".into(), text: "ModeError".into() }.to_packet()
             }
             Err(_) => ProtocolError::Data.to_packet(),
         }

@@ -1,6 +1,7 @@
 //! What the packets carry: scripts and their replies (`TMSCT`), status requests and replies
-//! (`TMSTA`), protocol errors (`CPERR`) and Ethernet Slave reads (`TMSVR`), each parsed from and
-//! written to a packet's `DATA` with typed errors.
+//! (`TMSTA`), protocol errors (`CPERR`) and Ethernet Slave reads, writes and responses (`TMSVR`,
+//! [`SvrMode`], [`SvrCode`]), each parsed from and written to a packet's `DATA` with typed
+//! errors.
 
 use crate::codec::{Header, Packet};
 use std::fmt;
@@ -344,6 +345,120 @@ impl ProtocolError {
 
 // ---------------------------------------------------------------------------------------------
 // TMSVR
+
+/// A `TMSVR` packet's mode, its second field (tmr_ros2's `TmSvrData::Mode`; techmanpy's
+/// `TMSVR_type`): what the content is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SvrMode {
+    /// `0`: a response, `<code>,<text>[;<errdata>]` ([`SvrCode`]).
+    Response,
+    /// `1`: binary values (write or reply).
+    Binary,
+    /// `2`: string values `item=value` (write or reply).
+    String,
+    /// `3`: JSON values (write or reply).
+    Json,
+    /// `11`: a read, replied in binary.
+    ReadBinary,
+    /// `12`: a read of item names, replied in string mode (techmanpy sees replies in mode 12).
+    ReadString,
+    /// `13`: a read, replied in JSON.
+    ReadJson,
+}
+
+impl SvrMode {
+    /// The mode as its number.
+    #[must_use]
+    pub fn number(self) -> u8 {
+        match self {
+            SvrMode::Response => 0,
+            SvrMode::Binary => 1,
+            SvrMode::String => 2,
+            SvrMode::Json => 3,
+            SvrMode::ReadBinary => 11,
+            SvrMode::ReadString => 12,
+            SvrMode::ReadJson => 13,
+        }
+    }
+
+    /// The mode written as `s` (decimal, no sign or leading zero); `None` for another number.
+    #[must_use]
+    pub fn parse(s: &str) -> Option<SvrMode> {
+        Some(match s {
+            "0" => SvrMode::Response,
+            "1" => SvrMode::Binary,
+            "2" => SvrMode::String,
+            "3" => SvrMode::Json,
+            "11" => SvrMode::ReadBinary,
+            "12" => SvrMode::ReadString,
+            "13" => SvrMode::ReadJson,
+            _ => return None,
+        })
+    }
+}
+
+/// The code of a mode-0 response, written as two hex digits with its text (techmanpy's
+/// `TMSVR_status`, whose descriptions are quoted here).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SvrCode {
+    /// `00 OK`: success.
+    Ok,
+    /// `01 NotSupport`: the communication format or mode is not supported.
+    NotSupport,
+    /// `02 WritePermission`: the connected client is not permitted to write.
+    WritePermission,
+    /// `03 InvalidData`: the communication format and the data content format are mismatched.
+    InvalidData,
+    /// `04 NotExist`: the item to write or read does not exist.
+    NotExist,
+    /// `05 ReadOnly`: unable to write to read-only items.
+    ReadOnly,
+    /// `06 ModeError`: can't write in the current control mode (try switching to auto mode).
+    ModeError,
+    /// `07 ValueError`: the value written mismatches the configured type or size.
+    ValueError,
+}
+
+impl SvrCode {
+    /// The two digits, e.g. `04`.
+    #[must_use]
+    pub fn code(self) -> &'static str {
+        match self {
+            SvrCode::Ok => "00",
+            SvrCode::NotSupport => "01",
+            SvrCode::WritePermission => "02",
+            SvrCode::InvalidData => "03",
+            SvrCode::NotExist => "04",
+            SvrCode::ReadOnly => "05",
+            SvrCode::ModeError => "06",
+            SvrCode::ValueError => "07",
+        }
+    }
+
+    /// The text after the code, e.g. `NotExist`.
+    #[must_use]
+    pub fn text(self) -> &'static str {
+        match self {
+            SvrCode::Ok => "OK",
+            SvrCode::NotSupport => "NotSupport",
+            SvrCode::WritePermission => "WritePermission",
+            SvrCode::InvalidData => "InvalidData",
+            SvrCode::NotExist => "NotExist",
+            SvrCode::ReadOnly => "ReadOnly",
+            SvrCode::ModeError => "ModeError",
+            SvrCode::ValueError => "ValueError",
+        }
+    }
+
+    /// The response's content: `<code>,<text>` and `;<errdata>` when there is some.
+    #[must_use]
+    pub fn content(self, errdata: Option<&str>) -> String {
+        match errdata {
+            Some(e) => format!("{},{};{e}", self.code(), self.text()),
+            None => format!("{},{}", self.code(), self.text()),
+        }
+    }
+}
 
 /// A read of one Ethernet Slave item in string mode: `DATA = <id>,12,<item>`.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -27,10 +27,8 @@ fn the_manuals_exchanges() {
     assert_eq!(send(&mut n, "$TMSCT,25,1,ChangeBase(\"RobotBase\"),*09"), ["$CPERR,2,02,*4A"]);
     assert_eq!(send(&mut n, "$TMSTA,2,00,*41"), ["$TMSTA,15,00,true,Listen1,*79"]);
     assert_eq!(send(&mut n, "$TMSTA,5,01,15,*6F"), ["$TMSTA,10,01,15,none,*7D"]);
-    assert_eq!(
-        send(&mut n, "$TMSVR,26,SVRpy0,12,Coord_Robot_Tool,*22"),
-        ["$TMSVR,56,SVRpy0,12,Coord_Robot_Tool={417.5,-122.3,343.9,180,0,90},*39"]
-    );
+    // TMSVR is the Ethernet Slave's (tests/ethernet_slave.rs): a header error here.
+    assert_eq!(send(&mut n, "$TMSVR,26,SVRpy0,12,Coord_Robot_Tool,*22"), ["$CPERR,2,03,*4B"]);
     assert_eq!(send(&mut n, "$TMSCT,15,99,ScriptExit(),*57"), ["$TMSCT,5,99,OK,*6C"]);
     assert!(!n.is_active());
     // Outside the node: F1 for scripts, status still answered.
@@ -46,10 +44,10 @@ fn errors_name_their_lines_and_run_nothing() {
     let reply = n.handle(Ok(p));
     assert_eq!(reply[0].data, "4,ERROR;2;3");
     assert!(n.queued().is_empty(), "nothing of a failed script runs");
-    // Unknown TMSTA sub-command: CPERR 04; a CPERR sent to the controller: 03; unknown item.
+    // Unknown TMSTA sub-command: CPERR 04; a CPERR or a TMSVR sent to the Listen node: 03.
     assert_eq!(n.handle(Ok(Packet::new(Header::Tmsta, "07")))[0].to_string(), "$CPERR,2,04,*4C");
     assert_eq!(n.handle(Ok(Packet::new(Header::Cperr, "00")))[0].data, "03");
-    assert_eq!(n.handle(Ok(Packet::new(Header::Tmsvr, "a,12,Nope")))[0].data, "a,0,04,NotExist");
+    assert_eq!(n.handle(Ok(Packet::new(Header::Tmsvr, "a,12,Nope")))[0].data, "03");
 }
 
 #[test]

@@ -5,6 +5,7 @@
 //! - `support`: shared setup (emulator on ephemeral ports, a raw TCP client, framing by hand);
 //! - `codec`: the framing against the manual's packets, property tests of the streaming decoder;
 //! - `envelope`: the safety envelope and the scripts it guards;
+//! - `ethernet_slave`: the emulator's Ethernet Slave over TCP — reads, writes, JSON, codes;
 //! - `fuzz`: property tests of the TOML configuration with random keys and values;
 //! - `listen_node`: the controller's replies packet by packet;
 //! - `messages`: scripts, status, protocol errors and Ethernet Slave reads, both ways;
@@ -14,6 +15,7 @@
 mod codec;
 mod emulator;
 mod envelope;
+mod ethernet_slave;
 mod fuzz;
 mod listen_node;
 mod messages;

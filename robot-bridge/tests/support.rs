@@ -92,6 +92,30 @@ impl Raw {
         out
     }
 
+    /// The next packet decoded by its `LEN` (its `DATA` may hold `\r\n`, as a multi-item
+    /// Ethernet Slave reply does), asserting its bytes are its canonical encoding.
+    pub async fn read_packet(&mut self) -> grl_robot_bridge::codec::Packet {
+        let deadline = tokio::time::Instant::now() + WAIT;
+        let mut chunk = [0u8; 4096];
+        loop {
+            let mut decoder = grl_robot_bridge::codec::Decoder::default();
+            decoder.push(&self.buf);
+            if let Some(p) = decoder.next_packet() {
+                let p = p.expect("a well-formed packet");
+                let bytes = p.encode();
+                assert_eq!(self.buf[..bytes.len()], bytes[..], "the packet's bytes are its encoding");
+                self.buf.drain(..bytes.len());
+                return p;
+            }
+            let read = tokio::time::timeout_at(deadline, self.stream.read(&mut chunk))
+                .await
+                .unwrap_or_else(|_| panic!("no whole packet within {WAIT:?}"));
+            let k = read.expect("read");
+            assert!(k > 0, "the emulator closed the connection");
+            self.buf.extend_from_slice(&chunk[..k]);
+        }
+    }
+
     /// The next `n` packets within [`WAIT`].
     pub async fn read(&mut self, n: usize) -> Vec<String> {
         self.read_within(n, WAIT).await
