@@ -34,7 +34,9 @@
 //! - Bounds: at most [`MAX_ITEMS`] items per request (else `03,InvalidData`); an item echoed in
 //!   errdata is cut to [`MAX_ERRDATA_BYTES`]; line lengths are bounded by the codec.
 //!
-//! The items ([`Item`]), read-only unless said:
+//! The items ([`Item`]), read-only unless said. All but `Coord_Base_Tool` and `Robot_Model`
+//! are in tmr_ros2's item map; those two come from a summary of the manual's item list and are
+//! unverified.
 //!
 //! | item | type | emulator value |
 //! |---|---|---|
