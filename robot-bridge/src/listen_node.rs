@@ -28,6 +28,7 @@
 //! - `TMSTA 00`: `00,true,<node>` / `00,false,`; `TMSTA 01,<tag>`: `01,<tag>,true|false|none`
 //!   with the tag in two digits (as the push and the manual's example: `01,08,true`); another
 //!   sub-command: `CPERR 04`.
+//! - `TMSVR`: `CPERR 03` — the Ethernet Slave ([`crate::ethernet_slave`]) answers it, on its port.
 //! - A packet the codec refuses: `CPERR 01`/`02`/`03`/`04` ([`crate::codec::CodecError::cperr`]).
 //!
 //! Motions are queued in order; [`ListenNode::complete_motions`] runs the whole queue at once,
@@ -35,9 +36,7 @@
 //! telling the node the emulated time ([`ListenNode::set_time`]) so that waits time out.
 
 use crate::codec::{CodecError, Header, Packet};
-use crate::messages::{
-    ProtocolError, Script, ScriptOutcome, ScriptReply, StatusReply, StatusRequest, SvrRead, SvrReply, TagState,
-};
+use crate::messages::{ProtocolError, Script, ScriptOutcome, ScriptReply, StatusReply, StatusRequest, TagState};
 use crate::pose::TmPose;
 pub use crate::script_language::{Command, Frame, Motion, Move, Path, RelativeMove, Speed, StopMode, Target};
 use std::collections::{HashMap, VecDeque};
@@ -256,8 +255,7 @@ impl ListenNode {
         match p.header {
             Header::Tmsct => self.script(conn, &p).into_iter().collect(),
             Header::Tmsta => vec![self.status(&p)],
-            Header::Tmsvr => vec![self.svr(&p)],
-            Header::Cperr => vec![ProtocolError::Header.to_packet()],
+            Header::Tmsvr | Header::Cperr => vec![ProtocolError::Header.to_packet()],
         }
     }
 
@@ -431,26 +429,6 @@ impl ListenNode {
                 let state =
                     u8::try_from(tag).ok().and_then(|t| self.tags.get(&t)).copied().unwrap_or(TagState::Unknown);
                 StatusReply::QueueTag { tag, state }.to_packet()
-            }
-            Err(_) => ProtocolError::Data.to_packet(),
-        }
-    }
-
-    fn svr(&self, p: &Packet) -> Packet {
-        match SvrRead::from_packet(p) {
-            Ok(Some(read)) if read.item == "Coord_Robot_Tool" => {
-                SvrReply::Value { id: read.id, item: read.item, values: self.pose.values().to_vec() }.to_packet()
-            }
-            Ok(Some(read)) if read.item == "Joint_Angle" && self.joints_deg.is_some() => {
-                let values = self.joints_deg.map(|j| j.to_vec()).unwrap_or_default();
-                SvrReply::Value { id: read.id, item: read.item, values }.to_packet()
-            }
-            Ok(Some(read)) => {
-                SvrReply::Response { id: read.id, code: "04".into(), text: "NotExist".into() }.to_packet()
-            }
-            Ok(None) => {
-                let id = p.data.split(',').next().unwrap_or_default().to_string();
-                SvrReply::Response { id, code: "06".into(), text: "ModeError".into() }.to_packet()
             }
             Err(_) => ProtocolError::Data.to_packet(),
         }

@@ -8,6 +8,7 @@
 //! - `support`: shared setup (emulator on ephemeral ports, a raw TCP client, framing by hand);
 //! - `codec`: the framing against the manual's packets, property tests of the streaming decoder;
 //! - `envelope`: the safety envelope and the scripts it guards;
+//! - `ethernet_slave`: the emulator's Ethernet Slave over TCP — reads, writes, JSON, codes;
 //! - `fuzz`: property tests of the TOML configuration with random keys and values;
 //! - `listen_node`: the controller's replies packet by packet;
 //! - `messages`: scripts, status, protocol errors and Ethernet Slave reads, both ways;
@@ -19,6 +20,7 @@ mod conformance;
 mod emulator;
 mod emulator_cli;
 mod envelope;
+mod ethernet_slave;
 mod fuzz;
 mod listen_node;
 mod messages;
