@@ -503,9 +503,11 @@ fn answer(shared: &Shared, port: Port, conn: ConnId, packet: Result<Packet, crat
     if let Ok(p) = &packet
         && is_script
     {
-        for word in ["StopAndClearBuffer", "ScriptExit", "Pause()", "Resume()"] {
-            if p.data.contains(word) {
-                tracing::info!(conn, "script with {word} received");
+        // The priority commands as written, e.g. `script StopAndClearBuffer() received`.
+        for word in ["StopAndClearBuffer(", "ScriptExit(", "Pause(", "Resume("] {
+            if let Some(at) = p.data.find(word) {
+                let call = p.data[at..].split_once(')').map_or(&p.data[at..], |(c, _)| c);
+                tracing::info!(conn, "script {call}) received");
             }
         }
     }
