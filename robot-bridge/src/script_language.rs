@@ -321,6 +321,16 @@ impl Args {
         Some(out)
     }
 
+    /// A name (`Some(true)`) or six values (`Some(false)`).
+    fn name_or_six(&mut self) -> Option<bool> {
+        if let Some(Arg::Str(_)) = self.args.get(self.at) {
+            self.at += 1;
+            Some(true)
+        } else {
+            self.six().map(|_| false)
+        }
+    }
+
     fn has_more(&self) -> bool {
         self.at < self.args.len()
     }
@@ -545,20 +555,13 @@ pub fn parse_line(line: &str, pvt: Option<bool>) -> Option<Command> {
         }
         "ChangeBase" => {
             // A base by name, or its pose.
-            if let Some(Arg::Str(_)) = a.args.first() {
-                a.next();
-            } else {
-                a.six()?;
-            }
+            a.name_or_six()?;
             a.end()?;
             Command::NoOp
         }
         "ChangeTCP" => {
             // A TCP by name, or its pose [, weight kg [, inertia (float[9])]].
-            if let Some(Arg::Str(_)) = a.args.first() {
-                a.next();
-            } else {
-                a.six()?;
+            if !a.name_or_six()? {
                 if a.has_more() {
                     (a.num()? >= 0.0).then_some(())?;
                 }
