@@ -112,13 +112,10 @@ impl GrpcClient {
     fn check_size(&self, op: &str, req: &impl Message) -> ClientResult<()> {
         let len = req.encoded_len();
         if len > self.max_message_bytes {
-            return Err(ClientError::Status {
-                code: code::RESOURCE_EXHAUSTED,
-                message: format!(
-                    "{op}: request of {len} bytes exceeds the client's limit of {}",
-                    self.max_message_bytes
-                ),
-            });
+            return Err(ClientError::status(
+                code::RESOURCE_EXHAUSTED,
+                format!("{op}: request of {len} bytes exceeds the client's limit of {}", self.max_message_bytes),
+            ));
         }
         Ok(())
     }
@@ -151,9 +148,14 @@ pub fn from_status(status: tonic::Status) -> ClientError {
     }
     let number = i32::from(status.code()) as u32;
     if status.code() == tonic::Code::OutOfRange && status.message().contains("message length too large") {
-        return ClientError::Status { code: code::RESOURCE_EXHAUSTED, message: status.message().to_string() };
+        return ClientError::status(code::RESOURCE_EXHAUSTED, status.message());
     }
-    ClientError::Status { code: number, message: status.message().to_string() }
+    // The detail comes as the encoded grl.v1.Error in `grpc-status-details-bin`.
+    let detail = (!status.details().is_empty())
+        .then(|| grl_proto::v1::Error::decode(status.details()).ok())
+        .flatten()
+        .and_then(|e| e.detail);
+    ClientError::Status { code: number, message: status.message().to_string(), detail }
 }
 
 macro_rules! unary {
@@ -252,7 +254,7 @@ mod tests {
     #[test]
     fn status_mapping() {
         let e = from_status(tonic::Status::invalid_argument("state part 0: not unit"));
-        assert_eq!(e, ClientError::Status { code: code::INVALID_ARGUMENT, message: "state part 0: not unit".into() });
+        assert_eq!(e, ClientError::status(code::INVALID_ARGUMENT, "state part 0: not unit"));
         let e = from_status(tonic::Status::unavailable("every candidate is in flight"));
         assert_eq!(e.code(), Some(code::UNAVAILABLE));
         let e = from_status(tonic::Status::out_of_range(

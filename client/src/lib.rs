@@ -69,8 +69,11 @@ pub enum ClientError {
     Status {
         /// gRPC status number (see [`code`]).
         code: u32,
-        /// The server's message.
+        /// The server's message, for people (it may be reworded).
         message: String,
+        /// What failed, for programs (`grl.v1.Error.detail`; on gRPC from
+        /// `grpc-status-details-bin`): match on this, never on the message.
+        detail: Option<Detail>,
     },
     /// The call did not reach the server or no answer came back.
     #[error("transport: {0}")]
@@ -80,7 +83,40 @@ pub enum ClientError {
     Decode(String),
 }
 
+/// The structured detail of a server error (`grl.v1.Error.detail`).
+pub use grl_proto::v1::error::Detail;
+
 impl ClientError {
+    /// A status without a detail.
+    #[must_use]
+    pub fn status(code: u32, message: impl Into<String>) -> ClientError {
+        ClientError::Status { code, message: message.into(), detail: None }
+    }
+
+    /// The error a server sent in its wire form.
+    #[must_use]
+    pub fn from_proto(e: grl_proto::v1::Error) -> ClientError {
+        ClientError::Status { code: e.code, message: e.message, detail: e.detail }
+    }
+
+    /// The structured detail, if the server sent one.
+    #[must_use]
+    pub fn detail(&self) -> Option<&Detail> {
+        match self {
+            ClientError::Status { detail, .. } => detail.as_ref(),
+            _ => None,
+        }
+    }
+
+    /// The failed candidate an `Act` reports (`FAILED_PRECONDITION` with `FailedCandidate`).
+    #[must_use]
+    pub fn failed_candidate(&self) -> Option<&grl_proto::v1::FailedCandidate> {
+        match self.detail() {
+            Some(Detail::FailedCandidate(f)) => Some(f),
+            _ => None,
+        }
+    }
+
     /// The gRPC status number, if the server answered with one.
     #[must_use]
     pub fn code(&self) -> Option<u32> {

@@ -174,7 +174,7 @@ impl<C: GrlClient> GrlClient for Retrying<C> {
             .await;
         let lost = lost.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner);
         match (result, lost) {
-            (Err(ClientError::Status { code: c, message }), Some(first)) if c == code::NOT_FOUND => {
+            (Err(ClientError::Status { code: c, message, .. }), Some(first)) if c == code::NOT_FOUND => {
                 Err(ClientError::Transport(format!(
                     "{first} (the answer was lost; a retry found the episode closed — {message} — so this report was \
                      most likely counted)"
@@ -242,7 +242,7 @@ mod tests {
         ClientError::Transport("connection reset".into())
     }
     fn status(c: u32) -> ClientError {
-        ClientError::Status { code: c, message: format!("code {c}") }
+        ClientError::status(c, format!("code {c}"))
     }
     fn client(outcomes: Vec<ClientResult<()>>, max_attempts: u32) -> Retrying<Scripted> {
         let policy = RetryPolicy {

@@ -229,10 +229,10 @@ impl ZenohClient {
             }
         }
         if answers.is_empty()
-            && let Some(ClientError::Status { code, message }) = refused
+            && let Some(ClientError::Status { code, message, detail }) = refused
         {
             let message = format!("{message} (unsigned reply: the server could not authenticate this client's token)");
-            answers.push(Err(ClientError::Status { code, message }));
+            answers.push(Err(ClientError::Status { code, message, detail }));
         }
         let known = op.is_per_session() && self.knows(session_id);
         if op.is_per_session() && !answers.is_empty() {
@@ -436,9 +436,7 @@ fn decode_reply<Resp: Message + Default>(key: &str, reply: Reply, signed: Option
                         bytes = std::borrow::Cow::Owned(body);
                     }
                     _ => {
-                        let error = grl_proto::v1::Error::decode(&*bytes)
-                            .ok()
-                            .map(|e| ClientError::Status { code: e.code, message: e.message });
+                        let error = grl_proto::v1::Error::decode(&*bytes).ok().map(ClientError::from_proto);
                         return Outcome::Unverified(error);
                     }
                 }
@@ -455,10 +453,8 @@ fn decode_reply<Resp: Message + Default>(key: &str, reply: Reply, signed: Option
                 ))));
             }
             match grl_proto::v1::Error::decode(&*bytes) {
-                Ok(e) if e.session_unknown && e.code == code::NOT_FOUND => {
-                    Outcome::NotHeld(ClientError::Status { code: e.code, message: e.message })
-                }
-                Ok(e) => Outcome::Answer(Err(ClientError::Status { code: e.code, message: e.message })),
+                Ok(e) if e.session_unknown && e.code == code::NOT_FOUND => Outcome::NotHeld(ClientError::from_proto(e)),
+                Ok(e) => Outcome::Answer(Err(ClientError::from_proto(e))),
                 Err(e) => Outcome::Answer(Err(ClientError::Decode(format!("error reply from {key}: {e}")))),
             }
         }
@@ -475,10 +471,9 @@ fn check_session_id(op: Op, id: &str) -> ClientResult<()> {
         None
     };
     match bad {
-        Some(why) => Err(ClientError::Status {
-            code: code::INVALID_ARGUMENT,
-            message: format!("{}: session_id '{id}' {why}", op.name()),
-        }),
+        Some(why) => {
+            Err(ClientError::status(code::INVALID_ARGUMENT, format!("{}: session_id '{id}' {why}", op.name())))
+        }
         None => Ok(()),
     }
 }

@@ -185,7 +185,7 @@ pub async fn act_scaling<C: GrlClient + 'static>(
                         match result.result {
                             Some(pb::act_result::Result::Response(r)) => w.advance(r),
                             Some(pb::act_result::Result::Error(e)) => {
-                                return Err(ClientError::Status { code: e.code, message: e.message });
+                                return Err(ClientError::from_proto(e));
                             }
                             None => return Err(ClientError::Decode("an ActBatch item without result".into())),
                         }

@@ -309,7 +309,7 @@ mod raw {
             Err(err) => {
                 let bytes = err.payload().to_bytes();
                 match grl_proto::v1::Error::decode(&*bytes) {
-                    Ok(e) => Err(ClientError::Status { code: e.code, message: e.message }),
+                    Ok(e) => Err(ClientError::from_proto(e)),
                     Err(e) => Err(ClientError::Decode(format!("error reply from {key}: {e}"))),
                 }
             }
@@ -340,7 +340,7 @@ fn outcome<T>(result: ClientResult<T>, started: Instant, accepted: &str) -> Outc
     let elapsed = started.elapsed();
     match result {
         Ok(_) => Outcome { code: None, message: format!("accepted: {accepted}"), elapsed },
-        Err(ClientError::Status { code, message }) => Outcome { code: Some(code), message, elapsed },
+        Err(ClientError::Status { code, message, .. }) => Outcome { code: Some(code), message, elapsed },
         Err(e) => Outcome { code: None, message: e.to_string(), elapsed },
     }
 }

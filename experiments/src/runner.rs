@@ -18,7 +18,7 @@
 //! exactly as in training.
 
 use crate::tasks::{LearnerKind, Method, Task, TaskError};
-use grl_client::{ClientError, GrlClient, code};
+use grl_client::{ClientError, Detail, GrlClient, code};
 use grl_manifold::ComponentPoint;
 use grl_proto::convert::{point_from_proto, point_to_proto};
 use grl_proto::v1 as pb;
@@ -162,13 +162,12 @@ async fn episode<C: GrlClient>(
                 Err(ClientError::Status { code: code::UNAVAILABLE, .. }) if t == 0 => {
                     tokio::time::sleep(Duration::from_millis(1)).await;
                 }
-                Err(ClientError::Status { code: code::FAILED_PRECONDITION, message })
-                    if grl_server::engine::is_action_not_formed(&message) =>
-                {
-                    return match grl_server::engine::parse_failed_candidate(&message) {
-                        Some((generation, candidate)) => Ok(Ended::Failed { generation, candidate }),
-                        None => Err(RunError::FinalActionNotFormed(message)),
-                    };
+                Err(e) if e.failed_candidate().is_some() => {
+                    let f = e.failed_candidate().expect("checked");
+                    return Ok(Ended::Failed { generation: f.generation, candidate: f.candidate });
+                }
+                Err(ClientError::Status { message, detail: Some(Detail::ActionNotFormed(_)), .. }) => {
+                    return Err(RunError::FinalActionNotFormed(message));
                 }
                 Err(e) => return Err(e.into()),
             }

@@ -89,12 +89,34 @@ pub struct ServiceError {
     pub code: Code,
     /// What was wrong, for people.
     pub message: String,
+    /// What was wrong, for programs (`grl.v1.Error.detail`): clients match on it, never on the
+    /// message's text.
+    pub detail: Option<Detail>,
 }
+
+/// The structured detail of an error (`grl.v1.Error.detail`).
+pub use grl_proto::v1::error::Detail;
 
 impl ServiceError {
     /// An error with code `code`.
     pub fn new(code: Code, message: impl Into<String>) -> Self {
-        ServiceError { code, message: message.into() }
+        ServiceError { code, message: message.into(), detail: None }
+    }
+
+    /// The same error with its structured detail.
+    #[must_use]
+    pub fn with_detail(mut self, detail: Detail) -> Self {
+        self.detail = Some(detail);
+        self
+    }
+
+    /// The failed candidate this error reports, if it is one (`Act`'s `FAILED_PRECONDITION`).
+    #[must_use]
+    pub fn failed_candidate(&self) -> Option<&grl_proto::v1::FailedCandidate> {
+        match &self.detail {
+            Some(Detail::FailedCandidate(f)) => Some(f),
+            _ => None,
+        }
     }
 
     /// `INVALID_ARGUMENT`.
@@ -110,13 +132,18 @@ impl ServiceError {
     /// The wire form, as carried by `ActBatch` results and Zenoh error replies.
     #[must_use]
     pub fn to_proto(&self) -> grl_proto::v1::Error {
-        grl_proto::v1::Error { code: self.code.number(), message: self.message.clone(), session_unknown: false }
+        grl_proto::v1::Error {
+            code: self.code.number(),
+            message: self.message.clone(),
+            session_unknown: false,
+            detail: self.detail.clone(),
+        }
     }
 
     /// Back from the wire form.
     #[must_use]
     pub fn from_proto(e: &grl_proto::v1::Error) -> Self {
-        ServiceError { code: Code::from_number(e.code), message: e.message.clone() }
+        ServiceError { code: Code::from_number(e.code), message: e.message.clone(), detail: e.detail.clone() }
     }
 }
 

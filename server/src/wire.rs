@@ -142,7 +142,11 @@ impl From<WireError> for crate::service::ServiceError {
     fn from(e: WireError) -> Self {
         use crate::service::{Code, ServiceError};
         match e {
-            WireError::TooMany { .. } | WireError::TooDeep { .. } => ServiceError::invalid(e.to_string()),
+            WireError::TooMany { ref field, limit, .. } => {
+                let detail = grl_proto::v1::InvalidField { path: field.clone(), limit: limit as u64 };
+                ServiceError::invalid(e.to_string()).with_detail(crate::service::Detail::InvalidField(detail))
+            }
+            WireError::TooDeep { .. } => ServiceError::invalid(e.to_string()),
             WireError::TooCostly { .. } => ServiceError::new(Code::ResourceExhausted, e.to_string()),
         }
     }

@@ -654,9 +654,10 @@ fn spd_attempt(e: &Engine, id: &str, steps: u32, positive: bool) -> Attempt {
             Err(err) => {
                 assert_eq!(err.code, Code::FailedPrecondition, "{}", err.message);
                 assert!(err.message.contains(&format!("session '{id}'")), "{}", err.message);
-                assert!(grl_server::engine::is_action_not_formed(&err.message), "{}", err.message);
                 assert!(err.message.contains(&format!("at step {t}")), "{}", err.message);
-                let (g, c) = grl_server::engine::parse_failed_candidate(&err.message).expect("names the candidate");
+                let failed = err.failed_candidate().expect("the detail names the candidate");
+                assert!(failed.reason.contains(&format!("at step {t}")), "{}", failed.reason);
+                let (g, c) = (failed.generation, failed.candidate);
                 if t > 0 {
                     assert_eq!((g, c), (generation, candidate), "the episode's own candidate failed");
                 }

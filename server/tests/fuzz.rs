@@ -248,7 +248,7 @@ fn snapshot(engine: &Engine) -> Vec<u8> {
 /// An `Act` that failed its candidate (its action cannot be formed): it changes the session by
 /// design (the candidate counts as finished, see `grl_server::engine`).
 fn failed_a_candidate(e: &ServiceError) -> bool {
-    e.code == Code::FailedPrecondition && grl_server::engine::parse_failed_candidate(&e.message).is_some()
+    e.code == Code::FailedPrecondition && e.failed_candidate().is_some()
 }
 
 /// Checks one dispatch result: a response that decodes as `op`'s, or a typed error that is not a

@@ -116,7 +116,7 @@ async fn bounded<F: Future<Output = ()>>(f: F) {
 
 fn status(e: ClientError) -> (u32, String) {
     match e {
-        ClientError::Status { code, message } => (code, message),
+        ClientError::Status { code, message, .. } => (code, message),
         other => panic!("expected a status, got {other:?}"),
     }
 }

@@ -178,7 +178,7 @@ async fn expired_episode_is_reissued<C: GrlClient + 'static>(c: Arc<C>) {
 /// Asserts that `r` is the server status `want` with a message containing `needle`.
 pub fn expect_status(r: Result<impl std::fmt::Debug, ClientError>, want: u32, needle: &str) {
     match r {
-        Err(ClientError::Status { code, message }) => {
+        Err(ClientError::Status { code, message, .. }) => {
             assert_eq!(code, want, "{message}");
             assert!(message.contains(needle), "'{message}' should mention '{needle}'");
         }
@@ -449,6 +449,51 @@ async fn client_mapped_steps_are_recorded_once<C: GrlClient + 'static>(c: Arc<C>
     );
 }
 
+/// An `Act` whose candidate's action cannot be formed answers `FAILED_PRECONDITION` with the
+/// `FailedCandidate` detail (generation, candidate, reason) on every transport — what a worker
+/// matches on, never the message's text.
+async fn failed_candidates_carry_their_detail<C: GrlClient + 'static>(c: Arc<C>) {
+    let spec = pb::SessionSpec {
+        name: "spd-unformable".into(),
+        action_space: vec![pb::ComponentSpec { manifold: Some(spd(2)), parameterization: None }],
+        policy: Some(spec::one_hot(1)),
+        learner: Some(spec::cmaes(25.0)),
+        seed: 3,
+        horizon: 1,
+    };
+    let s = create(&*c, spec).await;
+    let lambda = u64::from(s.status.as_ref().unwrap().generation_size);
+    let mut failed = Vec::new();
+    for attempt in 0..3 * lambda {
+        let req = pb::ActRequest { session_id: s.session_id.clone(), ..Default::default() };
+        match c.act(req).await {
+            Ok(r) => {
+                let ret = pb::ReportReturnRequest {
+                    session_id: s.session_id.clone(),
+                    episode_id: r.episode_id,
+                    episode_return: Some(0.0),
+                    ..Default::default()
+                };
+                c.report_return(ret).await.unwrap();
+            }
+            Err(e) => {
+                assert_eq!(e.code(), Some(code::FAILED_PRECONDITION), "{e}");
+                let f = e.failed_candidate().unwrap_or_else(|| panic!("no FailedCandidate detail: {e:?}"));
+                assert_eq!(f.generation, attempt / lambda, "{f:?}");
+                assert!(u64::from(f.candidate) < lambda, "{f:?}");
+                assert!(f.reason.contains("cannot be formed"), "{f:?}");
+                failed.push((f.generation, f.candidate));
+            }
+        }
+    }
+    assert!(!failed.is_empty(), "σ₀ = 25 on SPD(2) fails some candidates");
+    let mut unique = failed.clone();
+    unique.sort_unstable();
+    unique.dedup();
+    assert_eq!(unique.len(), failed.len(), "each failed candidate is reported once: {failed:?}");
+    assert_eq!(info(&*c, &s.session_id).await.status.unwrap().generation, 3);
+}
+
 macro_rules! three_transports {
     ($scenario:ident) => {
         mod $scenario {
@@ -488,6 +533,7 @@ three_transports!(bad_input_is_rejected);
 three_transports!(act_batch_reports_returns_first);
 three_transports!(limits_are_typed_errors);
 three_transports!(client_mapped_steps_are_recorded_once);
+three_transports!(failed_candidates_carry_their_detail);
 
 /// Garbage bytes and oversize messages on both wires get typed errors, and the server goes on.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

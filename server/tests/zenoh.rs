@@ -160,7 +160,7 @@ async fn round_trip_and_not_found() {
         assert_eq!(ckpt.path, "/nowhere/a.ckpt");
 
         let missing = client.get_session(GetSessionRequest { session_id: "nope".into() }).await.unwrap_err();
-        assert_eq!(missing, ClientError::Status { code: code::NOT_FOUND, message: "no session 'nope' on a".into() });
+        assert_eq!(missing, ClientError::status(code::NOT_FOUND, "no session 'nope' on a"));
         let closed = client.close_session(CloseSessionRequest { session_id: "s-1".into() }).await.unwrap();
         assert_eq!(closed.session.unwrap().session_id, "s-1");
         let again = client.close_session(CloseSessionRequest { session_id: "s-1".into() }).await.unwrap_err();
@@ -181,18 +181,12 @@ async fn error_code_and_message_survive() {
         let bad = ActRequest { session_id: "s-1".into(), episode_id: "bad".into(), ..Default::default() };
         assert_eq!(
             client.act(bad).await.unwrap_err(),
-            ClientError::Status {
-                code: code::INVALID_ARGUMENT,
-                message: "act: episode_id 'bad' is not an episode of this session".into()
-            }
+            ClientError::status(code::INVALID_ARGUMENT, "act: episode_id 'bad' is not an episode of this session")
         );
         let ret = client.report_return(ReportReturnRequest { session_id: "s-1".into(), ..Default::default() });
         assert_eq!(
             ret.await.unwrap_err(),
-            ClientError::Status {
-                code: code::FAILED_PRECONDITION,
-                message: "report_return: episode is still open".into()
-            }
+            ClientError::status(code::FAILED_PRECONDITION, "report_return: episode is still open")
         );
         // The key's session and the request's must agree.
         let req = ActRequest { session_id: "s-1".into(), ..Default::default() };
@@ -249,7 +243,7 @@ async fn oversize_requests_are_refused_and_the_server_goes_on() {
 
         let big = client.echo(EchoRequest { payload: vec![7; 4000] }).await.unwrap_err();
         match &big {
-            ClientError::Status { code, message } => {
+            ClientError::Status { code, message, .. } => {
                 assert_eq!(*code, code::RESOURCE_EXHAUSTED);
                 assert!(message.contains("exceeds the limit of 1024"), "{message}");
             }

@@ -244,3 +244,30 @@ def test_every_proto_status_code_has_its_exception_class():
         err = errors.status_error(number, "why")
         assert type(err) is not errors.StatusError and err.CODE == number, name
         assert str(err) == f"{name.removeprefix('STATUS_CODE_')}: why"
+
+
+def test_a_failed_candidate_carries_its_detail(client):
+    """An ``act`` whose candidate's action cannot be formed (CMA-ES with σ₀ = 25 on SPD(2)) raises
+    ``FailedPrecondition`` with the ``FailedCandidate`` detail — generation, candidate, reason —
+    over gRPC (``grpc-status-details-bin``) and Zenoh (the error payload) alike; it survives
+    pickling (a worker process raising it)."""
+    import pickle
+
+    info = client.create_session(spec.cmaes_session([spec.Component(spec.Spd(2))], 1, seed=3, sigma0=25.0, horizon=1))
+    lam = info.status.generation_size
+    failed = []
+    for attempt in range(3 * lam):
+        try:
+            r = client.act(session_id=info.session_id)
+        except g.FailedPrecondition as e:
+            f = e.failed_candidate
+            assert f is not None, e
+            assert (f.generation, f.candidate < lam) == (attempt // lam, True), f
+            assert "cannot be formed" in f.reason
+            assert pickle.loads(pickle.dumps(e)).failed_candidate == f
+            failed.append((f.generation, f.candidate))
+            continue
+        client.report_return(info.session_id, r.episode_id, 0.0)
+    assert failed, "σ₀ = 25 on SPD(2) fails some candidates"
+    assert len(set(failed)) == len(failed)
+    assert client.get_session(info.session_id).status.generation == 3

@@ -153,8 +153,8 @@ pub fn is_action_not_formed(message: &str) -> bool {
 }
 
 /// The message of the `FAILED_PRECONDITION` that `Act` answers when candidate `candidate` of
-/// generation `generation` of `session` fails (its action cannot be formed, `reason`).
-/// [`parse_failed_candidate`] reads the numbers back.
+/// generation `generation` of `session` fails (its action cannot be formed, `reason`) — for
+/// people; programs read the error's `FailedCandidate` detail.
 #[must_use]
 pub fn failed_candidate_message(session: &str, generation: u64, candidate: usize, reason: &str) -> String {
     format!(
@@ -162,16 +162,6 @@ pub fn failed_candidate_message(session: &str, generation: u64, candidate: usize
          (CMA-ES ranks it below every return, PoWER gives it no weight) and the next Act with an empty episode_id \
          gets the next candidate"
     )
-}
-
-/// `(generation, candidate)` from a [`failed_candidate_message`]; `None` for any other message.
-#[must_use]
-pub fn parse_failed_candidate(message: &str) -> Option<(u64, u32)> {
-    let rest = &message[message.find("': candidate ")? + "': candidate ".len()..];
-    let (candidate, rest) = rest.split_once(" of generation ")?;
-    let (generation, rest) = rest.split_once(' ')?;
-    rest.starts_with("failed: ").then_some(())?;
-    Some((generation.parse().ok()?, candidate.parse().ok()?))
 }
 
 fn now_ns() -> u64 {

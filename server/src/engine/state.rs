@@ -417,10 +417,12 @@ impl Engine {
             }
             // An external session's tangent action is finite but its action cannot be formed.
             Err(e) if s.is_external() && e.is_unformable() && x.iter().all(|v| v.is_finite()) => {
+                let detail = pb::ActionNotFormed { step, reason: e.to_string() };
                 return Err(ServiceError::new(
                     Code::FailedPrecondition,
                     format!("tangent_action: at step {step} the {}: {e}", super::ACTION_NOT_FORMED),
-                ));
+                )
+                .with_detail(crate::service::Detail::ActionNotFormed(detail)));
             }
             Err(e) => {
                 return Err(ServiceError::invalid(if s.is_external() {
@@ -457,7 +459,8 @@ impl Engine {
     /// A server-side candidate whose action at `step` cannot be formed (`e`,
     /// [`grl_actions::MappingError::is_unformable`]): it is journaled, its episode (if one was
     /// open) closed, its slot marked [`Slot::Failed`] — which may complete the generation
-    /// (`update`) — and the `Act` answers `FAILED_PRECONDITION` ([`super::failed_candidate_message`]).
+    /// (`update`) — and the `Act` answers `FAILED_PRECONDITION` ([`super::failed_candidate_message`],
+    /// with the detail `FailedCandidate`).
     /// Nothing changes if the journal cannot be written (`UNAVAILABLE`, as for a return).
     fn fail_candidate(
         &self,
@@ -479,11 +482,17 @@ impl Engine {
         }
         tracing::warn!(session = %s.id, generation, candidate, step, "candidate failed: {reason}");
         let message = super::failed_candidate_message(&s.id, generation, candidate, &reason);
+        let detail = pb::FailedCandidate {
+            generation,
+            candidate: u32::try_from(candidate).unwrap_or(u32::MAX),
+            reason: reason.clone(),
+        };
         match s.apply_failure(candidate, reason) {
             Ok(u) => *update = u,
             Err(err) => return err,
         }
         ServiceError::new(Code::FailedPrecondition, message)
+            .with_detail(crate::service::Detail::FailedCandidate(detail))
     }
 
     /// Returns the response, whether a generation completed, and the learner update to record.

@@ -119,7 +119,15 @@ pub fn install_crypto_provider() {
 /// `ServiceError` → `Status`, same code number and message.
 #[must_use]
 pub fn to_status(e: ServiceError) -> Status {
-    Status::new(tonic::Code::from_i32(i32::try_from(e.code.number()).unwrap_or(13)), e.message)
+    let code = tonic::Code::from_i32(i32::try_from(e.code.number()).unwrap_or(13));
+    match &e.detail {
+        // The detail travels as the encoded grl.v1.Error in `grpc-status-details-bin`.
+        Some(_) => {
+            let details = prost::Message::encode_to_vec(&e.to_proto());
+            Status::with_details(code, e.message, details.into())
+        }
+        None => Status::new(code, e.message),
+    }
 }
 
 /// Serves a [`GrlService`] as tonic's generated `grl.v1.GrlService` server trait.

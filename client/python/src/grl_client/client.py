@@ -188,7 +188,7 @@ def unwrap_result(result, op: str = "act_batch"):
     if which == "response":
         return result.response
     if which == "error":
-        raise errors.status_error(result.error.code, result.error.message, op)
+        raise errors.from_proto(result.error, op)
     raise errors.DecodeError(f"{op}: a {type(result).__name__} with neither response nor error")
 
 
@@ -267,7 +267,8 @@ class GrpcClient(Client):
         lowered = details.lower()
         if code == self._grpc.StatusCode.UNAVAILABLE and any(w in lowered for w in ("connect", "unreachable", "handshake", "ssl", "certificate")):
             return errors.TransportError(f"{op}: cannot reach {self.address}: {details}")
-        return errors.status_error(code.value[0], details, op)
+        bin_details = next((v for k, v in (e.trailing_metadata() or ()) if k == "grpc-status-details-bin"), None)
+        return errors.from_details(code.value[0], details, bin_details, op)
 
     def _call(self, op, session_id, request, response_type):
         self._count(op)
@@ -496,7 +497,7 @@ class ZenohClient(Client):
                         data = split[0]
                     try:
                         e = pb.Error.FromString(data)
-                        answer = errors.status_error(e.code, e.message, op)
+                        answer = errors.from_proto(e, op)
                         if e.session_unknown and e.code == errors.NOT_FOUND:
                             answer = _NotHeld(answer)
                     except Exception as ex:

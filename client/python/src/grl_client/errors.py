@@ -46,20 +46,32 @@ class DecodeError(GrlError):
 
 
 class StatusError(GrlError):
-    """The server refused the call with a status ``code`` and a ``message`` (unchanged)."""
+    """The server refused the call with a status ``code``, a ``message`` for people (unchanged;
+    it may be reworded between versions) and, where the server gives one, a ``detail`` for
+    programs: the message set in ``grl.v1.Error.detail`` (``FailedCandidate``, ``InvalidField``,
+    ``ActionNotFormed``), or ``None``. Match on the detail, never on the message's text."""
 
     #: The gRPC status code this class stands for (``None`` on the base class).
     CODE: int | None = None
 
-    def __init__(self, code: int, message: str, op: str = "") -> None:
+    def __init__(self, code: int, message: str, op: str = "", detail=None) -> None:
         self.code = int(code)
         self.message = message
         self.op = op
+        self.detail = detail
         super().__init__(f"{_CODE_NAMES.get(self.code, str(self.code))}: {message}")
 
+    @property
+    def failed_candidate(self):
+        """The ``FailedCandidate`` (generation, candidate, reason) of an ``act`` whose candidate
+        failed, else ``None``."""
+        return self.detail if isinstance(self.detail, _pb.FailedCandidate) else None
+
     def __reduce__(self):
-        # Picklable (e.g. raised in a multiprocessing worker): rebuilt from its parts.
-        return (type(self), (self.code, self.message, self.op))
+        # Picklable (e.g. raised in a multiprocessing worker): rebuilt from its parts, the detail
+        # as its message type's name and bytes (protobuf classes are not picklable by reference).
+        detail = None if self.detail is None else (type(self.detail).__name__, self.detail.SerializeToString())
+        return (_rebuild, (type(self), self.code, self.message, self.op, detail))
 
 
 class InvalidArgument(StatusError):
@@ -143,7 +155,31 @@ _BY_CODE = {
 }
 
 
-def status_error(code: int, message: str, op: str = "") -> StatusError:
+def _rebuild(cls, code: int, message: str, op: str, detail):
+    if detail is not None:
+        name, data = detail
+        detail = getattr(_pb, name).FromString(data)
+    return cls(code, message, op, detail)
+
+
+def status_error(code: int, message: str, op: str = "", detail=None) -> StatusError:
     """The typed exception for a server status ``code`` (``StatusError`` for other codes)."""
     cls = _BY_CODE.get(int(code), StatusError)
-    return cls(code, message, op)
+    return cls(code, message, op, detail)
+
+
+def from_proto(error, op: str = "") -> StatusError:
+    """The typed exception for a ``grl.v1.Error`` (its code, message and detail)."""
+    which = error.WhichOneof("detail")
+    return status_error(error.code, error.message, op, getattr(error, which) if which else None)
+
+
+def from_details(code: int, message: str, details: bytes | None, op: str = "") -> StatusError:
+    """The typed exception for a gRPC status whose ``grpc-status-details-bin`` holds an encoded
+    ``grl.v1.Error`` (the server sends it when the error has a detail)."""
+    if details:
+        try:
+            return from_proto(_pb.Error.FromString(details), op)
+        except Exception:  # noqa: BLE001 - not ours: the status without a detail
+            pass
+    return status_error(code, message, op)

@@ -371,7 +371,7 @@ class _Returns:
         lost = [
             i
             for i, r in enumerate(results)
-            if r.WhichOneof("result") == "error" and self._lost_episode(requests[i], errors.status_error(r.error.code, r.error.message, "act"))
+            if r.WhichOneof("result") == "error" and self._lost_episode(requests[i], errors.from_proto(r.error, "act"))
         ]
         if lost:
             for i, r in zip(lost, self.act_batch([_as_new_episode(requests[i]) for i in lost])):
