@@ -800,13 +800,19 @@ fn external_tangent_actions_that_cannot_be_formed_are_refused() {
     let act = |x: Vec<f64>| e.act(pb::ActRequest { session_id: id.clone(), tangent_action: x, ..Default::default() });
     let err = act(vec![0.0, 0.0, 60.0]).unwrap_err();
     assert_eq!(err.code, Code::FailedPrecondition, "{}", err.message);
-    assert!(err.message.starts_with("tangent_action: ") && grl_server::engine::is_action_not_formed(&err.message));
-    assert!(err.message.contains("ill-conditioned"), "{}", err.message);
+    assert!(err.message.starts_with("tangent_action: "), "{}", err.message);
+    match &err.detail {
+        Some(grl_server::service::Detail::ActionNotFormed(d)) => {
+            assert_eq!(d.step, 0);
+            assert!(d.reason.contains("ill-conditioned"), "{}", d.reason);
+        }
+        other => panic!("expected the ActionNotFormed detail, got {other:?}"),
+    }
     assert_eq!(info(&e, &id).open_episodes, 0);
     // A value that is not finite is the client's bad input, not an unformable action.
     let err = act(vec![0.0, f64::NAN, 0.0]).unwrap_err();
     assert_eq!(err.code, Code::InvalidArgument, "{}", err.message);
-    assert!(!grl_server::engine::is_action_not_formed(&err.message), "{}", err.message);
+    assert_eq!(err.detail, None, "{}", err.message);
     assert!(act(vec![0.0, 0.0, 6.0]).is_ok());
 }
 

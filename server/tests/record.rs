@@ -121,7 +121,12 @@ fn act(i: u32) -> Sample {
             generation: u64::from(i / 100),
             candidate: i % 10,
         }),
-        error: failed.then(|| pb::Error { code: 9, message: format!("episode {i} is closed"), session_unknown: false, detail: None }),
+        error: failed.then(|| pb::Error {
+            code: 9,
+            message: format!("episode {i} is closed"),
+            session_unknown: false,
+            detail: None,
+        }),
         time_unix_ns: T0 + u64::from(i),
         request_bytes: 0,
         client_mapped: None,
@@ -139,7 +144,12 @@ fn ret(i: u32) -> Sample {
         }),
         response: (!failed)
             .then(|| pb::ReportReturnResponse { status: Some(status(i)), generation_advanced: i % 10 == 9 }),
-        error: failed.then(|| pb::Error { code: 5, message: format!("no episode {i}"), session_unknown: false, detail: None }),
+        error: failed.then(|| pb::Error {
+            code: 5,
+            message: format!("no episode {i}"),
+            session_unknown: false,
+            detail: None,
+        }),
         time_unix_ns: T0 + u64::from(i),
         request_bytes: 0,
         client_mapped: None,

@@ -204,8 +204,16 @@ async fn grpc_checks_the_token_before_the_body() {
     let worker = GrpcClient::connect_with(&addr, &lab.client("certs", Some(WORKER))).await.unwrap();
     let too_many = || pb::ActBatchRequest { requests: vec![pb::ActRequest::default(); 4097], returns: vec![] };
     expect(anonymous.act_batch(too_many()).await, code::UNAUTHENTICATED, "Bearer");
+    let refused = worker.act_batch(too_many()).await;
+    // The refusal names the field and its limit for programs too (the InvalidField detail).
+    match refused.as_ref().err().and_then(grl_client::ClientError::detail) {
+        Some(grl_client::Detail::InvalidField(f)) => {
+            assert_eq!((f.path.as_str(), f.limit), ("requests + returns", 4096), "{f:?}");
+        }
+        other => panic!("expected the InvalidField detail, got {other:?}"),
+    }
     expect(
-        worker.act_batch(too_many()).await,
+        refused,
         code::INVALID_ARGUMENT,
         "ActBatch items (requests + returns) = 4097 exceeds the limit of 4096 (limits.max_batch_items)",
     );

@@ -143,14 +143,9 @@ pub struct Engine {
 }
 
 /// The phrase every `FAILED_PRECONDITION` of an `Act` whose action cannot be formed in floating
-/// point contains (a failed candidate, or an external session's tangent action).
+/// point contains, for people; programs read the error's detail (`FailedCandidate`,
+/// `ActionNotFormed`).
 pub const ACTION_NOT_FORMED: &str = "action cannot be formed";
-
-/// Whether an error message says that an `Act`'s action cannot be formed ([`ACTION_NOT_FORMED`]).
-#[must_use]
-pub fn is_action_not_formed(message: &str) -> bool {
-    message.contains(ACTION_NOT_FORMED)
-}
 
 /// The message of the `FAILED_PRECONDITION` that `Act` answers when candidate `candidate` of
 /// generation `generation` of `session` fails (its action cannot be formed, `reason`) — for
