@@ -159,7 +159,7 @@ pub fn from_status(status: tonic::Status) -> ClientError {
 }
 
 macro_rules! unary {
-    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
         impl GrlClient for GrpcClient {
             $(
                 async fn $name(&self, req: $req) -> ClientResult<$resp> {

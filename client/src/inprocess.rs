@@ -23,7 +23,7 @@ fn status(e: ServiceError) -> ClientError {
 }
 
 macro_rules! forward {
-    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
         impl GrlClient for InProcessClient {
             $(
                 async fn $name(&self, req: $req) -> ClientResult<$resp> {

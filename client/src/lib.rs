@@ -131,7 +131,7 @@ impl ClientError {
 pub type ClientResult<T> = Result<T, ClientError>;
 
 macro_rules! client_trait {
-    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
         /// One method per RPC (from [`grl_proto::for_each_rpc!`]); every transport implements it.
         pub trait GrlClient: Send + Sync {
             $(

@@ -3,7 +3,8 @@
 //! failover to a standby without being restarted.
 //!
 //! What is retried (after a [`ClientError::Transport`] error, or an `UNAVAILABLE` status, the
-//! server's "not now"):
+//! server's "not now") follows each RPC's `idempotency_level` in the proto
+//! ([`Op::retry_after_transport_error`]):
 //!
 //! | RPC | retried after | why it is safe |
 //! |---|---|---|
@@ -18,6 +19,7 @@
 //! workers that lost the same server do not come back in lockstep.
 
 use crate::{ClientError, ClientResult, GrlClient, code};
+use grl_proto::keys::Op;
 use grl_proto::v1::*;
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -62,6 +64,11 @@ enum Safety {
 }
 
 impl Safety {
+    /// What the proto says of `op` (`idempotency_level`, [`grl_proto::keys::Op::retry_after_transport_error`]).
+    fn of(op: grl_proto::keys::Op) -> Safety {
+        if op.retry_after_transport_error() { Safety::Idempotent } else { Safety::RefusedOnly }
+    }
+
     fn retries(self, e: &ClientError) -> bool {
         match e {
             ClientError::Transport(_) => self == Safety::Idempotent,
@@ -134,33 +141,33 @@ impl<C: GrlClient> Retrying<C> {
 
 impl<C: GrlClient> GrlClient for Retrying<C> {
     async fn create_session(&self, req: CreateSessionRequest) -> ClientResult<CreateSessionResponse> {
-        self.run("CreateSession", Safety::RefusedOnly, || self.inner.create_session(req.clone())).await
+        self.run("CreateSession", Safety::of(Op::CreateSession), || self.inner.create_session(req.clone())).await
     }
 
     async fn get_session(&self, req: GetSessionRequest) -> ClientResult<GetSessionResponse> {
-        self.run("GetSession", Safety::Idempotent, || self.inner.get_session(req.clone())).await
+        self.run("GetSession", Safety::of(Op::GetSession), || self.inner.get_session(req.clone())).await
     }
 
     async fn list_sessions(&self, req: ListSessionsRequest) -> ClientResult<ListSessionsResponse> {
-        self.run("ListSessions", Safety::Idempotent, || self.inner.list_sessions(req)).await
+        self.run("ListSessions", Safety::of(Op::ListSessions), || self.inner.list_sessions(req)).await
     }
 
     async fn close_session(&self, req: CloseSessionRequest) -> ClientResult<CloseSessionResponse> {
-        self.run("CloseSession", Safety::RefusedOnly, || self.inner.close_session(req.clone())).await
+        self.run("CloseSession", Safety::of(Op::CloseSession), || self.inner.close_session(req.clone())).await
     }
 
     async fn act(&self, req: ActRequest) -> ClientResult<ActResponse> {
-        self.run("Act", Safety::Idempotent, || self.inner.act(req.clone())).await
+        self.run("Act", Safety::of(Op::Act), || self.inner.act(req.clone())).await
     }
 
     async fn act_batch(&self, req: ActBatchRequest) -> ClientResult<ActBatchResponse> {
-        self.run("ActBatch", Safety::Idempotent, || self.inner.act_batch(req.clone())).await
+        self.run("ActBatch", Safety::of(Op::ActBatch), || self.inner.act_batch(req.clone())).await
     }
 
     async fn report_return(&self, req: ReportReturnRequest) -> ClientResult<ReportReturnResponse> {
         let lost = std::sync::Mutex::new(None::<String>);
         let result = self
-            .run("ReportReturn", Safety::Idempotent, || {
+            .run("ReportReturn", Safety::of(Op::ReportReturn), || {
                 let attempt = self.inner.report_return(req.clone());
                 let lost = &lost;
                 async move {
@@ -185,16 +192,16 @@ impl<C: GrlClient> GrlClient for Retrying<C> {
     }
 
     async fn checkpoint(&self, req: CheckpointRequest) -> ClientResult<CheckpointResponse> {
-        self.run("Checkpoint", Safety::Idempotent, || self.inner.checkpoint(req)).await
+        self.run("Checkpoint", Safety::of(Op::Checkpoint), || self.inner.checkpoint(req)).await
     }
 
     async fn echo(&self, req: EchoRequest) -> ClientResult<EchoResponse> {
-        self.run("Echo", Safety::Idempotent, || self.inner.echo(req.clone())).await
+        self.run("Echo", Safety::of(Op::Echo), || self.inner.echo(req.clone())).await
     }
 
     /// Idempotent: the server recognises a retried batch by its sender and sequence number.
     async fn record_steps(&self, req: RecordStepsRequest) -> ClientResult<RecordStepsResponse> {
-        self.run("RecordSteps", Safety::Idempotent, || self.inner.record_steps(req.clone())).await
+        self.run("RecordSteps", Safety::of(Op::RecordSteps), || self.inner.record_steps(req.clone())).await
     }
 }
 
@@ -226,7 +233,7 @@ mod tests {
     }
 
     macro_rules! scripted_impl {
-        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
             impl GrlClient for Scripted {
                 $(
                     async fn $name(&self, _req: $req) -> ClientResult<$resp> {

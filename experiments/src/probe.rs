@@ -249,7 +249,7 @@ mod wire_client {
     use grl_proto::v1::*;
 
     macro_rules! forward {
-        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
             impl GrlClient for Wire {
                 $(
                     async fn $name(&self, req: $req) -> ClientResult<$resp> {

@@ -143,7 +143,7 @@ struct Recording<C> {
 }
 
 macro_rules! recording {
-    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
         impl<C: GrlClient> GrlClient for Recording<C> {
             $(
                 async fn $name(&self, req: pb::$req) -> grl_client::ClientResult<pb::$resp> {

@@ -14,7 +14,7 @@
 pub const PREFIX: &str = "grl/v1";
 
 macro_rules! define_ops {
-    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
         /// One operation of the service (one per RPC, from [`crate::for_each_rpc!`]).
         #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
         pub enum Op {
@@ -58,7 +58,46 @@ macro_rules! define_ops {
                     $(Op::$op => run_is_blocking!($run),)*
                 }
             }
+
+            /// The least role that may call it when authentication is on (`(grl.v1.rpc).role`).
+            #[must_use]
+            pub fn min_role(self) -> crate::v1::Role {
+                match self {
+                    $(Op::$op => role_of!($role),)*
+                }
+            }
+
+            /// Whether a client may retry it after a transport error, when it does not know
+            /// whether the server did it (`idempotency_level` `IDEMPOTENT` or `NO_SIDE_EFFECTS`);
+            /// every RPC may be retried after `UNAVAILABLE` (the server refused: it did nothing).
+            #[must_use]
+            pub fn retry_after_transport_error(self) -> bool {
+                match self {
+                    $(Op::$op => retry_after_transport_error!($retry),)*
+                }
+            }
         }
+    };
+}
+
+macro_rules! role_of {
+    (worker) => {
+        crate::v1::Role::Worker
+    };
+    (admin) => {
+        crate::v1::Role::Admin
+    };
+}
+
+macro_rules! retry_after_transport_error {
+    (idempotent) => {
+        true
+    };
+    (no_side_effects) => {
+        true
+    };
+    (refused_only) => {
+        false
     };
 }
 
@@ -80,7 +119,7 @@ macro_rules! run_is_blocking {
     };
 }
 
-crate::for_each_rpc!(define_ops);
+for_each_rpc!(define_ops);
 
 impl Op {
     /// The operation with key segment `name`.

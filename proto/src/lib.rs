@@ -33,8 +33,11 @@ pub mod auth;
 pub mod code;
 #[cfg(feature = "manifold")]
 pub mod convert;
-pub mod keys;
+// Before `keys`: the generated `for_each_rpc!` is used by textual scope inside this crate (a
+// `macro_export` macro from `include!` cannot be named by its `crate::` path here).
+#[macro_use]
 pub mod rpc;
+pub mod keys;
 pub mod spec;
 
 /// The largest encoded request or response either transport accepts by default (4 MiB, gRPC's

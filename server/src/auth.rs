@@ -52,12 +52,13 @@ impl Role {
     }
 }
 
-/// The role an RPC needs (exhaustive, so a new RPC must be decided here).
+/// The role an RPC needs: its `(grl.v1.rpc).role` in the proto ([`Op::min_role`]).
 #[must_use]
 pub fn required_role(op: Op) -> Role {
-    match op {
-        Op::Act | Op::ActBatch | Op::ReportReturn | Op::RecordSteps | Op::GetSession | Op::Echo => Role::Worker,
-        Op::CreateSession | Op::ListSessions | Op::CloseSession | Op::Checkpoint => Role::Admin,
+    match op.min_role() {
+        grl_proto::v1::Role::Worker => Role::Worker,
+        // Admin, and (never generated: the build refuses it) unspecified.
+        _ => Role::Admin,
     }
 }
 
@@ -411,6 +412,32 @@ token = "admin-token-0123456789"
             let e = authorize(&worker, op).unwrap_err();
             assert_eq!(e.code, Code::PermissionDenied);
             assert!(e.message.contains("needs admin"), "{}", e.message);
+        }
+    }
+
+    /// docs/security.md's "Roles per RPC" table says what `required_role` does, for every RPC.
+    #[test]
+    fn the_documented_roles_are_the_code() {
+        let doc = include_str!("../../docs/security.md");
+        let table = doc.split("## Roles per RPC").nth(1).expect("the section");
+        let rows: Vec<(String, String)> = table
+            .lines()
+            .skip_while(|l| !l.starts_with("| `"))
+            .take_while(|l| l.starts_with("| `"))
+            .map(|l| {
+                let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+                (cells[1].trim_matches('`').to_string(), cells[2].to_string())
+            })
+            .collect();
+        let mut documented: Vec<&str> = rows.iter().map(|(rpc, _)| rpc.as_str()).collect();
+        documented.sort_unstable();
+        let mut all: Vec<&str> = Op::ALL.iter().map(|op| op.grpc_name()).collect();
+        all.sort_unstable();
+        assert_eq!(documented, all, "one row per RPC");
+        for (rpc, worker) in &rows {
+            let op = Op::ALL.into_iter().find(|op| op.grpc_name() == rpc).expect("an RPC");
+            let want = if required_role(op) == Role::Worker { "yes" } else { "no" };
+            assert_eq!(worker, want, "{rpc}: the table says worker = {worker}");
         }
     }
 

@@ -174,7 +174,7 @@ impl Health {
 pub type ServiceResult<T> = Result<T, ServiceError>;
 
 macro_rules! service_trait {
-    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
         /// The G-RL training service: one method per RPC of `grl.v1.GrlService` (from
         /// [`grl_proto::for_each_rpc!`]).
         pub trait GrlService: Send + Sync + 'static {

@@ -395,7 +395,7 @@ impl Schema {
 /// The gRPC method name of `op` (`ActBatch`), as the descriptor names it.
 fn op_method(op: Op) -> &'static str {
     macro_rules! methods {
-        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $variant:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $variant:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
             match op {
                 $(Op::$variant => stringify!($variant),)*
             }

@@ -81,7 +81,7 @@ struct Owners {
 }
 
 macro_rules! delegate {
-    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
         impl GrlService for Owners {
             $(
                 fn $name(&self, req: pb::$req) -> ServiceResult<pb::$resp> {

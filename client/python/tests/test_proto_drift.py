@@ -40,3 +40,29 @@ def test_descriptor_is_the_repo_proto():
     assert [m.name for m in pb.DESCRIPTOR.services_by_name["GrlService"].methods] == [
         "CreateSession", "GetSession", "ListSessions", "CloseSession", "Act", "ActBatch", "ReportReturn", "Checkpoint", "Echo", "RecordSteps",
     ]
+
+
+def test_rpc_options_are_the_documented_roles_and_retry_rules():
+    """The method options as protoc (grpcio-tools) compiled them — an independent compiler of the
+    proto the Rust build reads with protox — say what docs/security.md's role table says, and
+    the Python client's retry sets and Zenoh keys follow them."""
+    from grl_client import client, retry
+
+    pb = grl_client.pb
+    table = (REPO / "docs" / "security.md").read_text().split("## Roles per RPC")[1]
+    lines = table.splitlines()
+    first = next(i for i, line in enumerate(lines) if line.startswith("| `"))
+    rows = []
+    for line in lines[first:]:
+        if not line.startswith("| `"):
+            break
+        rows.append(line.split("|"))
+    documented = {cells[1].strip().strip("`"): cells[2].strip() for cells in rows}
+    roles = {name: rules.role for name, rules, _ in client.RPCS.values()}
+    assert set(documented) == set(roles), "one row per RPC"
+    for name, worker in documented.items():
+        assert worker == ("yes" if roles[name] == pb.ROLE_WORKER else "no"), name
+    assert retry.IDEMPOTENT | retry.REFUSED_ONLY | {"act_batch"} == set(client.RPCS)
+    assert retry.REFUSED_ONLY == {op for op, (_, _, level) in client.RPCS.items() if level == 0}
+    assert client.zenoh_key("act", "s1") == "grl/v1/sessions/s1/act"
+    assert client.zenoh_key("echo") == "grl/v1/echo"

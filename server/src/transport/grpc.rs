@@ -233,7 +233,7 @@ macro_rules! lane {
 /// The generated trait's impl, one method per RPC (from [`grl_proto::for_each_rpc!`]).
 /// (`async_trait` must see the expanded methods, so the macro emits the whole impl.)
 macro_rules! adapter_impl {
-    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
         #[tonic::async_trait]
         impl grl_service_server::GrlService for GrpcAdapter {
             $(

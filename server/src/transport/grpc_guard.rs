@@ -149,7 +149,7 @@ impl<S: NamedService> NamedService for Guard<S> {
 fn op_of(path: &str) -> Option<Op> {
     let method = path.strip_prefix('/')?.strip_prefix(crate::transport::grpc::SERVICE_NAME)?.strip_prefix('/')?;
     macro_rules! ops {
-        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
             match method {
                 $(stringify!($op) => Some(Op::$op),)*
                 _ => None,

@@ -123,7 +123,7 @@ pub fn dispatch_as(
         Ok(())
     };
     macro_rules! dispatch_op {
-        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident;)*) => {
+        ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
             match op {
                 $(Op::$op => {
                     #[allow(unused_mut)]

@@ -505,11 +505,12 @@ fn answer(
     let owner = who.map(|w| w.name).unwrap_or_default();
     match routed {
         Err(e) => respond(&query, &key, None, Err(e), signer.as_ref()),
-        Ok((Op::Checkpoint, session_id)) => {
+        // A call that may wait for the disk (the RPC list's `blocking`) on a blocking thread.
+        Ok((op, session_id)) if op.is_blocking() => {
             let service = Arc::clone(service);
             runtime.spawn_blocking(move || {
-                let result = dispatch_as(&*service, &owner, Op::Checkpoint, &session_id, &bytes, max_bytes);
-                respond(&query, &key, Some(Op::Checkpoint), result, signer.as_ref());
+                let result = dispatch_as(&*service, &owner, op, &session_id, &bytes, max_bytes);
+                respond(&query, &key, Some(op), result, signer.as_ref());
             });
         }
         Ok((op, session_id)) if service.pool().is_some() => {

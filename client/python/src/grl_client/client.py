@@ -41,7 +41,27 @@ _log = logging.getLogger(__name__)
 DEFAULT_TIMEOUT = 10.0
 
 PREFIX = "grl/v1"
-PER_SESSION_OPS = frozenset({"get_session", "close_session", "act", "report_return", "record_steps"})
+
+
+def _snake(name: str) -> str:
+    return re.sub(r"(?<!^)([A-Z])", r"_\1", name).lower()
+
+
+def _rpcs() -> dict:
+    """Every RPC of ``grl.v1.GrlService`` as ``{op: (gRPC name, RpcRules, idempotency level)}``,
+    read from the proto's descriptor (its method options are the one place these facts live, as
+    for the Rust crates)."""
+    out = {}
+    for method in pb.DESCRIPTOR.services_by_name["GrlService"].methods:
+        options = method.GetOptions()
+        out[_snake(method.name)] = (method.name, options.Extensions[pb.rpc], options.idempotency_level)
+    return out
+
+
+#: ``{op: (gRPC name, RpcRules, idempotency level)}`` for every RPC, from the proto.
+RPCS = _rpcs()
+#: The calls that name one session (Zenoh key ``grl/v1/sessions/<id>/<op>``): ``(grl.v1.rpc).per_session``.
+PER_SESSION_OPS = frozenset(op for op, (_, rules, _) in RPCS.items() if rules.per_session)
 
 
 def zenoh_key(op: str, session_id: str = "") -> str:
@@ -199,18 +219,7 @@ def unwrap_result(result, op: str = "act_batch"):
 class GrpcClient(Client):
     """A client over gRPC (``grl.v1.GrlService``) at ``address`` (``host:port``)."""
 
-    _METHODS = {
-        "create_session": "CreateSession",
-        "get_session": "GetSession",
-        "list_sessions": "ListSessions",
-        "close_session": "CloseSession",
-        "act": "Act",
-        "act_batch": "ActBatch",
-        "report_return": "ReportReturn",
-        "checkpoint": "Checkpoint",
-        "echo": "Echo",
-        "record_steps": "RecordSteps",
-    }
+    _METHODS = {op: grpc_name for op, (grpc_name, _, _) in RPCS.items()}
 
     def __init__(
         self,

@@ -37,14 +37,20 @@ import time
 from dataclasses import dataclass
 
 from . import errors
-from .client import Client
+from .client import RPCS, Client
 
 _log = logging.getLogger(__name__)
 
-#: Retried after a transport error or UNAVAILABLE.
-IDEMPOTENT = frozenset({"act", "get_session", "list_sessions", "checkpoint", "echo", "record_steps", "report_return"})
-#: Retried after UNAVAILABLE only.
-REFUSED_ONLY = frozenset({"create_session", "close_session"})
+def _retry_after_transport_error(level) -> bool:
+    # protobuf's MethodOptions.IdempotencyLevel: NO_SIDE_EFFECTS = 1, IDEMPOTENT = 2.
+    return level in (1, 2)
+
+
+#: Retried after a transport error or UNAVAILABLE: the proto's ``idempotency_level`` is
+#: ``IDEMPOTENT`` or ``NO_SIDE_EFFECTS`` (``act_batch`` only without returns, see above).
+IDEMPOTENT = frozenset(op for op, (_, _, level) in RPCS.items() if _retry_after_transport_error(level) and op != "act_batch")
+#: Retried after UNAVAILABLE only (``IDEMPOTENCY_UNKNOWN``).
+REFUSED_ONLY = frozenset(op for op, (_, _, level) in RPCS.items() if not _retry_after_transport_error(level))
 
 
 @dataclass(frozen=True)

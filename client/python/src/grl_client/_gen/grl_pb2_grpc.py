@@ -26,10 +26,7 @@ if _version_not_supported:
 
 
 class GrlServiceStub:
-    """---------------------------------------------------------------------------------------------
-    The service
-
-    """
+    """Missing associated documentation comment in .proto file."""
 
     def __init__(self, channel):
         """Constructor.
@@ -90,67 +87,75 @@ class GrlServiceStub:
 
 
 class GrlServiceServicer:
-    """---------------------------------------------------------------------------------------------
-    The service
-
-    """
+    """Missing associated documentation comment in .proto file."""
 
     def CreateSession(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """A new session from its spec.
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def GetSession(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """One session's info.
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def ListSessions(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """Every session's info.
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def CloseSession(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """Drops a session's state (it stays in the recording).
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def Act(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """One step of one episode (a repeated step answers the same response again).
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def ActBatch(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """Several returns and steps in one round trip, one result each.
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def ReportReturn(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """Closes an episode with its return (a retried report of a counted one is NOT_FOUND).
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def Checkpoint(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """Writes every session's state to the checkpoint file.
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def Echo(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """Returns the payload (the benchmark floor).
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def RecordSteps(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """Steps a client mapped itself, recorded as if they had been Acts (a retried batch is
+        recognised by its sender and sequence number).
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
@@ -217,10 +222,7 @@ def add_GrlServiceServicer_to_server(servicer, server):
 
  # This class is part of an EXPERIMENTAL API.
 class GrlService:
-    """---------------------------------------------------------------------------------------------
-    The service
-
-    """
+    """Missing associated documentation comment in .proto file."""
 
     @staticmethod
     def CreateSession(request,
