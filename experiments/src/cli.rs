@@ -317,13 +317,57 @@ async fn reproduce_with<C: GrlClient + 'static>(client: Arc<C>, args: &Reproduce
     Ok(())
 }
 
+/// The transport a command talks over (`--transport`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Transport {
+    /// gRPC (tonic).
+    Grpc,
+    /// Zenoh queries.
+    Zenoh,
+}
+
+/// The transports a command measures (`--transport`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Transports {
+    /// gRPC only.
+    Grpc,
+    /// Zenoh only.
+    Zenoh,
+    /// gRPC, then Zenoh.
+    Both,
+}
+
+impl Transports {
+    /// Whether gRPC is among them.
+    #[must_use]
+    pub fn grpc(self) -> bool {
+        matches!(self, Transports::Grpc | Transports::Both)
+    }
+
+    /// Whether Zenoh is among them.
+    #[must_use]
+    pub fn zenoh(self) -> bool {
+        matches!(self, Transports::Zenoh | Transports::Both)
+    }
+}
+
+impl std::fmt::Display for Transports {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Transports::Grpc => "grpc",
+            Transports::Zenoh => "zenoh",
+            Transports::Both => "both",
+        })
+    }
+}
+
 /// `grl-client load`: concurrent rollout workers against a server, with per-RPC latency and
 /// throughput, and two invariants checked at the end (see [`crate::load`]).
 #[derive(Debug, Clone, clap::Args)]
 pub struct LoadArgs {
-    /// grpc | zenoh.
-    #[arg(long, default_value = "grpc")]
-    pub transport: String,
+    /// The transport the workers talk over.
+    #[arg(long, value_enum, default_value = "grpc")]
+    pub transport: Transport,
     /// An external server's gRPC address (host:port); default: an embedded server.
     #[arg(long, value_name = "ADDR", conflicts_with = "zenoh_connect")]
     pub server: Option<String>,
@@ -424,11 +468,7 @@ pub async fn load(args: LoadArgs) -> Result<bool> {
         backoff: secs(args.backoff_ms / 1e3, "--backoff-ms")?,
         seed: args.seed,
     };
-    let zenoh = match args.transport.as_str() {
-        "grpc" => false,
-        "zenoh" => true,
-        other => anyhow::bail!("--transport must be grpc or zenoh, not '{other}'"),
-    };
+    let zenoh = args.transport == Transport::Zenoh;
     anyhow::ensure!(
         if zenoh { args.server.is_none() } else { args.zenoh_connect.is_none() },
         "--server is a gRPC address (--transport grpc), --zenoh-connect a Zenoh endpoint (--transport zenoh)"
@@ -526,4 +566,30 @@ async fn start_embedded(dir: &Path, lease: f64, checkpoints: bool) -> Result<grl
     options.config.sessions.lease_secs = lease;
     options.checkpoints = checkpoints;
     Ok(app::start(options).await?)
+}
+
+#[cfg(test)]
+mod transport_tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Load {
+        #[command(flatten)]
+        args: LoadArgs,
+    }
+
+    #[test]
+    fn transport_flags_are_typed_and_name_their_values() {
+        assert_eq!(Load::try_parse_from(["load"]).unwrap().args.transport, Transport::Grpc);
+        let zenoh = Load::try_parse_from(["load", "--transport", "zenoh"]).unwrap();
+        assert_eq!(zenoh.args.transport, Transport::Zenoh);
+        let err = Load::try_parse_from(["load", "--transport", "both"]).unwrap_err().to_string();
+        assert!(err.contains("possible values: grpc, zenoh"), "{err}");
+        for (t, grpc, zenoh) in
+            [(Transports::Grpc, true, false), (Transports::Zenoh, false, true), (Transports::Both, true, true)]
+        {
+            assert_eq!((t.grpc(), t.zenoh()), (grpc, zenoh), "{t}");
+        }
+    }
 }

@@ -628,9 +628,9 @@ pub struct ProbeArgs {
     /// Probe the server behind this Zenoh endpoint (e.g. tcp/127.0.0.1:7447); repeatable.
     #[arg(long)]
     pub zenoh_connect: Vec<String>,
-    /// Which transports: grpc, zenoh or both (of those given, or of the embedded server).
-    #[arg(long, default_value = "both")]
-    pub transport: String,
+    /// Which transports (of those given, or of the embedded server).
+    #[arg(long, value_enum, default_value = "both")]
+    pub transport: crate::cli::Transports,
     /// The server's `limits.max_sessions` (or `limits.max_sessions_per_owner`, if smaller) (the sessions probe creates sessions until refused,
     /// at most this many plus one, and closes them again).
     #[arg(long, default_value_t = ProbeLimits::default().max_sessions)]
@@ -648,19 +648,14 @@ pub struct ProbeArgs {
 /// or the server did not serve afterwards.
 ///
 /// # Errors
-/// A probe failed, the server was not reachable, or `--transport` is unknown.
+/// A probe failed, or the server was not reachable.
 pub async fn run(args: ProbeArgs) -> Result<()> {
     let limits = ProbeLimits {
         max_message_bytes: args.max_message_bytes,
         max_sessions: args.max_sessions,
         max_open_episodes: args.max_open_episodes,
     };
-    let (want_grpc, want_zenoh) = match args.transport.as_str() {
-        "both" => (true, true),
-        "grpc" => (true, false),
-        "zenoh" => (false, true),
-        other => anyhow::bail!("--transport must be grpc, zenoh or both, not '{other}'"),
-    };
+    let (want_grpc, want_zenoh) = (args.transport.grpc(), args.transport.zenoh());
     let remote = args.server.is_some() || !args.zenoh_connect.is_empty();
     let embedded = if remote {
         None

@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 use grl_client::grpc::GrpcClient;
 use grl_client::zenoh::ZenohClient;
 use grl_experiments::bench::{BenchPlan, TABLE_HEADER, echo_vs_act, format_row};
+use grl_experiments::cli::Transports;
 use std::process::ExitCode;
 use std::sync::Arc;
 
@@ -34,9 +35,9 @@ enum Command {
         /// Benchmark this Zenoh endpoint (e.g. tcp/127.0.0.1:7447) instead of an embedded server.
         #[arg(long)]
         zenoh: Option<String>,
-        /// Which transports: grpc, zenoh or both.
-        #[arg(long, default_value = "both")]
-        transport: String,
+        /// Which transports.
+        #[arg(long, value_enum, default_value = "both")]
+        transport: Transports,
         /// Sequential calls per operation for the latency percentiles.
         #[arg(long, default_value_t = 20_000)]
         requests: usize,
@@ -157,19 +158,14 @@ async fn main() -> Result<ExitCode> {
                     scaling.iter().all(|w| (1..=4096).contains(w)),
                     "--scaling takes worker counts in 1..=4096, not {scaling:?}"
                 );
-                scaling_bench(grpc, zenoh, &transport, &scaling, batch as usize, seconds).await?;
+                scaling_bench(grpc, zenoh, transport, &scaling, batch as usize, seconds).await?;
                 return Ok(ExitCode::SUCCESS);
             }
             if let Some(sink) = dashboard {
-                dashboard_bench(&transport, &sink, dashboard_actions_per_second, plan, rounds).await?;
+                dashboard_bench(transport, &sink, dashboard_actions_per_second, plan, rounds).await?;
                 return Ok(ExitCode::SUCCESS);
             }
-            let (want_grpc, want_zenoh) = match transport.as_str() {
-                "both" => (true, true),
-                "grpc" => (true, false),
-                "zenoh" => (false, true),
-                other => anyhow::bail!("--transport must be grpc, zenoh or both, not '{other}'"),
-            };
+            let (want_grpc, want_zenoh) = (transport.grpc(), transport.zenoh());
             let embedded = if grpc.is_none() || zenoh.is_none() { Some(embedded::start(None).await?) } else { None };
             println!("{TABLE_HEADER}");
             if want_grpc {
@@ -202,18 +198,13 @@ async fn main() -> Result<ExitCode> {
 async fn scaling_bench(
     grpc: Option<String>,
     zenoh: Option<String>,
-    transport: &str,
+    transport: Transports,
     workers: &[usize],
     batch: usize,
     seconds: f64,
 ) -> Result<()> {
     use grl_experiments::bench::{SCALING_TABLE_HEADER, act_scaling, format_scaling_row};
-    let (want_grpc, want_zenoh) = match transport {
-        "both" => (true, true),
-        "grpc" => (true, false),
-        "zenoh" => (false, true),
-        other => anyhow::bail!("--transport must be grpc, zenoh or both, not '{other}'"),
-    };
+    let (want_grpc, want_zenoh) = (transport.grpc(), transport.zenoh());
     let needs_embedded = (want_grpc && grpc.is_none()) || (want_zenoh && zenoh.is_none());
     let embedded = if needs_embedded { Some(embedded::start(None).await?) } else { None };
     let (warmup, window) = (std::time::Duration::from_secs(1), std::time::Duration::from_secs_f64(seconds));
@@ -259,7 +250,7 @@ async fn scaling_bench(
 /// `bench --dashboard`: Act throughput against an embedded server without a dashboard and one
 /// with the dashboard on `sink`, alternately, `rounds` times per transport; prints each round and
 /// the ratio of the median throughputs (on / off).
-async fn dashboard_bench(transport: &str, sink: &str, rate: f64, plan: BenchPlan, rounds: usize) -> Result<()> {
+async fn dashboard_bench(transport: Transports, sink: &str, rate: f64, plan: BenchPlan, rounds: usize) -> Result<()> {
     use grl_experiments::bench::{DASHBOARD_TABLE_HEADER, Measurement, act_only, format_dashboard_row};
     use grl_server::dashboard::{Dashboard, DashboardConfig};
     let temp = std::env::temp_dir().join(format!("grl-bench-dashboard-{}.rrd", std::process::id()));
@@ -274,10 +265,9 @@ async fn dashboard_bench(transport: &str, sink: &str, rate: f64, plan: BenchPlan
     let off = embedded::start(None).await?;
     let on = embedded::start(Some(dashboard.clone())).await?;
     let transports: Vec<&str> = match transport {
-        "both" => vec!["gRPC", "Zenoh"],
-        "grpc" => vec!["gRPC"],
-        "zenoh" => vec!["Zenoh"],
-        other => anyhow::bail!("--transport must be grpc, zenoh or both, not '{other}'"),
+        Transports::Both => vec!["gRPC", "Zenoh"],
+        Transports::Grpc => vec!["gRPC"],
+        Transports::Zenoh => vec!["Zenoh"],
     };
     println!("dashboard sink: {sink_name}");
     println!("{DASHBOARD_TABLE_HEADER}");
