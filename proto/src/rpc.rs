@@ -45,39 +45,16 @@ mod tests {
         );
     }
 
+    include!("../descriptor_subset.rs");
+
     /// The service's methods `(name, input, output)` read from the encoded descriptor set with
-    /// a minimal hand-written decoder of the three descriptor messages involved.
+    /// the minimal descriptor decoder build.rs uses.
     fn prost_types_free_descriptor() -> Vec<(String, String, String)> {
-        #[derive(Clone, PartialEq, Message)]
-        struct FileDescriptorSet {
-            #[prost(message, repeated, tag = "1")]
-            file: Vec<FileDescriptorProto>,
-        }
-        #[derive(Clone, PartialEq, Message)]
-        struct FileDescriptorProto {
-            #[prost(message, repeated, tag = "6")]
-            service: Vec<ServiceDescriptorProto>,
-        }
-        #[derive(Clone, PartialEq, Message)]
-        struct ServiceDescriptorProto {
-            #[prost(string, tag = "1")]
-            name: String,
-            #[prost(message, repeated, tag = "2")]
-            method: Vec<MethodDescriptorProto>,
-        }
-        #[derive(Clone, PartialEq, Message)]
-        struct MethodDescriptorProto {
-            #[prost(string, tag = "1")]
-            name: String,
-            #[prost(string, tag = "2")]
-            input_type: String,
-            #[prost(string, tag = "3")]
-            output_type: String,
-        }
         let set = FileDescriptorSet::decode(crate::FILE_DESCRIPTOR_SET).expect("descriptor set");
         let service = set
             .file
             .iter()
+            .filter(|f| f.package == "grl.v1")
             .flat_map(|f| &f.service)
             .find(|s| s.name == "GrlService")
             .expect("grl.v1.GrlService in the descriptor set");
