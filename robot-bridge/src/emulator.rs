@@ -193,8 +193,6 @@ struct Shared {
     ball_start_m: [f64; 2],
     /// The Ethernet Slave's own state (the digital outputs written to it).
     slave: Mutex<EthernetSlave>,
-    /// A motion fault stopped the project, and the flow has not entered the Listen node since.
-    faulted: AtomicBool,
 }
 
 impl Shared {
@@ -203,9 +201,6 @@ impl Shared {
     }
 
     fn publish(&self, events: Events) {
-        if !events.faults.is_empty() {
-            self.faulted.store(true, Ordering::Relaxed);
-        }
         for f in events.faults {
             tracing::error!(pose = ?f.pose.values(), why = %f.why, "motion fault: the project stops (left the Listen node)");
         }
@@ -237,7 +232,7 @@ impl Shared {
                 joints_deg: w.joints().map(f64::to_degrees).into(),
                 project_running: w.node.is_active(),
                 paused: w.node.is_paused(),
-                faulted: self.faulted.load(Ordering::Relaxed),
+                faulted: w.node.is_faulted(),
                 time_s: w.time_s(),
             }
         };
@@ -355,7 +350,6 @@ pub async fn start(config: EmulatorConfig) -> Result<RunningEmulator, EmulatorEr
         clock: config.clock,
         ball_start_m: config.ball_start_m,
         slave: Mutex::new(EthernetSlave::new()),
-        faulted: AtomicBool::new(false),
     });
     let bind = |addr: String| async move {
         TcpListener::bind(&addr).await.map_err(|source| EmulatorError::Bind { addr, source })
@@ -632,7 +626,6 @@ async fn control(session: zenoh::Session, robot: String, shared: Arc<Shared>) {
                 let greeting = {
                     let mut w = shared.lock();
                     w.node.enter();
-                    shared.faulted.store(false, Ordering::Relaxed);
                     w.node.greeting()
                 };
                 let _ = shared.pushes.send(greeting);

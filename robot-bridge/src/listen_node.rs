@@ -79,6 +79,8 @@ struct BufferedScript {
 pub struct ListenNode {
     name: String,
     active: bool,
+    /// A motion fault stopped the project (until [`ListenNode::enter`]).
+    faulted: bool,
     paused: bool,
     exit_pass: Option<bool>,
     pose: TmPose,
@@ -99,6 +101,7 @@ impl ListenNode {
         ListenNode {
             name: name.into(),
             active: true,
+            faulted: false,
             paused: false,
             exit_pass: None,
             pose,
@@ -125,6 +128,12 @@ impl ListenNode {
         self.active
     }
 
+    /// Whether a motion fault stopped the project (and the flow has not entered the node since).
+    #[must_use]
+    pub fn is_faulted(&self) -> bool {
+        self.faulted
+    }
+
     /// Whether the project is paused (`Pause()`): the motion holds where it is.
     #[must_use]
     pub fn is_paused(&self) -> bool {
@@ -141,6 +150,7 @@ impl ListenNode {
     /// the flow.
     pub fn enter(&mut self) {
         self.active = true;
+        self.faulted = false;
         self.paused = false;
         self.exit_pass = None;
     }
@@ -206,6 +216,7 @@ impl ListenNode {
         self.clear_queue();
         self.end_scripts();
         self.active = false;
+        self.faulted = true;
     }
 
     fn clear_queue(&mut self) {

@@ -394,6 +394,16 @@ fn line_format(f: &str, relative: bool) -> Option<(Frame, bool, bool)> {
     Some((frame, mm_s, radius))
 }
 
+/// A straight-line motion (`Line`, `PLine` and their `Move_` forms): to the pose `six`, or by the
+/// offset `six` in `frame` when `relative`.
+fn line_motion(relative: bool, frame: Frame, six: [f64; 6], speed: Speed, accel_ms: f64) -> Command {
+    Command::Motion(if relative {
+        Motion::Relative(RelativeMove { frame, delta: six, path: Path::Line, speed, accel_ms })
+    } else {
+        Motion::To(Move { target: Target::Pose(TmPose::from_values(six)), path: Path::Line, speed, accel_ms })
+    })
+}
+
 /// One script line as a command; `None` for a line this controller does not know or whose
 /// arguments are wrong. `pvt` is whether the line is inside `PVTEnter(…)`…`PVTExit()` and in
 /// which mode (`Some(true)`: Cartesian); the caller keeps it across lines and packets.
@@ -448,12 +458,7 @@ pub fn parse_line(line: &str, pvt: Option<bool>) -> Option<Command> {
             let six = a.six()?;
             let (speed, accel_ms) = tail(&mut a, mm_s, radius, true)?;
             a.end()?;
-            if relative {
-                Command::Motion(Motion::Relative(RelativeMove { frame, delta: six, path: Path::Line, speed, accel_ms }))
-            } else {
-                let target = Target::Pose(TmPose::from_values(six));
-                Command::Motion(Motion::To(Move { target, path: Path::Line, speed, accel_ms }))
-            }
+            line_motion(relative, frame, six, speed, accel_ms)
         }
         "PLine" | "Move_PLine" if !in_pvt => {
             let relative = name == "Move_PLine";
@@ -465,12 +470,7 @@ pub fn parse_line(line: &str, pvt: Option<bool>) -> Option<Command> {
             let six = a.six()?;
             let (speed, accel_ms) = tail(&mut a, true, false, false)?;
             a.end()?;
-            if relative {
-                Command::Motion(Motion::Relative(RelativeMove { frame, delta: six, path: Path::Line, speed, accel_ms }))
-            } else {
-                let target = Target::Pose(TmPose::from_values(six));
-                Command::Motion(Motion::To(Move { target, path: Path::Line, speed, accel_ms }))
-            }
+            line_motion(relative, frame, six, speed, accel_ms)
         }
         "PVTEnter" if !in_pvt => {
             let cartesian = match a.int()? {
