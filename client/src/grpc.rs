@@ -2,7 +2,7 @@
 //! bearer token ([`GrpcClient::connect_with`] and [`ClientSecurity`]).
 
 use crate::security::ClientSecurity;
-use crate::{ClientError, ClientResult, GrlClient, code};
+use crate::{ClientError, ClientResult, GrlClient, StatusCode};
 use grl_proto::prost::Message;
 use grl_proto::v1::grl_service_client::GrlServiceClient;
 use grl_proto::v1::*;
@@ -113,7 +113,7 @@ impl GrpcClient {
         let len = req.encoded_len();
         if len > self.max_message_bytes {
             return Err(ClientError::status(
-                code::RESOURCE_EXHAUSTED,
+                StatusCode::ResourceExhausted,
                 format!("{op}: request of {len} bytes exceeds the client's limit of {}", self.max_message_bytes),
             ));
         }
@@ -146,16 +146,15 @@ pub fn from_status(status: tonic::Status) -> ClientError {
     if let Some(source) = status.source() {
         return ClientError::Transport(format!("{:?}: {}: {}", status.code(), status.message(), error_chain(source)));
     }
-    let number = i32::from(status.code()) as u32;
     if status.code() == tonic::Code::OutOfRange && status.message().contains("message length too large") {
-        return ClientError::status(code::RESOURCE_EXHAUSTED, status.message());
+        return ClientError::status(StatusCode::ResourceExhausted, status.message());
     }
     // The detail comes as the encoded grl.v1.Error in `grpc-status-details-bin`.
     let detail = (!status.details().is_empty())
         .then(|| grl_proto::v1::Error::decode(status.details()).ok())
         .flatten()
         .and_then(|e| e.detail);
-    ClientError::Status { code: number, message: status.message().to_string(), detail }
+    ClientError::Status { code: status.code().into(), message: status.message().to_string(), detail }
 }
 
 macro_rules! unary {
@@ -254,13 +253,13 @@ mod tests {
     #[test]
     fn status_mapping() {
         let e = from_status(tonic::Status::invalid_argument("state part 0: not unit"));
-        assert_eq!(e, ClientError::status(code::INVALID_ARGUMENT, "state part 0: not unit"));
+        assert_eq!(e, ClientError::status(StatusCode::InvalidArgument, "state part 0: not unit"));
         let e = from_status(tonic::Status::unavailable("every candidate is in flight"));
-        assert_eq!(e.code(), Some(code::UNAVAILABLE));
+        assert_eq!(e.code(), Some(StatusCode::Unavailable));
         let e = from_status(tonic::Status::out_of_range(
             "Error, decoded message length too large: found 9 bytes, the limit is: 8 bytes",
         ));
-        assert_eq!(e.code(), Some(code::RESOURCE_EXHAUSTED));
+        assert_eq!(e.code(), Some(StatusCode::ResourceExhausted));
         let io = std::io::Error::new(std::io::ErrorKind::ConnectionReset, "reset by peer");
         let e = from_status(tonic::Status::from_error(Box::new(io)));
         assert!(matches!(&e, ClientError::Transport(m) if m.contains("reset by peer")), "{e:?}");
@@ -282,6 +281,6 @@ mod tests {
         let client = GrpcClient::new(channel).with_max_message_bytes(16);
         assert_eq!(client.max_message_bytes(), 16);
         let e = client.echo(EchoRequest { payload: vec![0; 64] }).await.unwrap_err();
-        assert_eq!(e.code(), Some(code::RESOURCE_EXHAUSTED), "{e:?}");
+        assert_eq!(e.code(), Some(StatusCode::ResourceExhausted), "{e:?}");
     }
 }

@@ -19,7 +19,7 @@ impl InProcessClient {
 }
 
 fn status(e: ServiceError) -> ClientError {
-    ClientError::Status { code: e.code.number(), message: e.message, detail: e.detail }
+    ClientError::Status { code: e.code, message: e.message, detail: e.detail }
 }
 
 macro_rules! forward {

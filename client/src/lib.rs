@@ -59,7 +59,7 @@ pub mod zenoh;
 
 #[cfg(feature = "manifold")]
 pub use grl_proto::convert;
-pub use grl_proto::{code, spec};
+pub use grl_proto::{StatusCode, spec};
 
 /// Why a call failed.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -67,8 +67,8 @@ pub enum ClientError {
     /// The server answered with an error status.
     #[error("server error {code}: {message}")]
     Status {
-        /// gRPC status number (see [`code`]).
-        code: u32,
+        /// The status code (gRPC's codes, [`StatusCode`]).
+        code: StatusCode,
         /// The server's message, for people (it may be reworded).
         message: String,
         /// What failed, for programs (`grl.v1.Error.detail`; on gRPC from
@@ -89,14 +89,14 @@ pub use grl_proto::v1::error::Detail;
 impl ClientError {
     /// A status without a detail.
     #[must_use]
-    pub fn status(code: u32, message: impl Into<String>) -> ClientError {
+    pub fn status(code: StatusCode, message: impl Into<String>) -> ClientError {
         ClientError::Status { code, message: message.into(), detail: None }
     }
 
     /// The error a server sent in its wire form.
     #[must_use]
     pub fn from_proto(e: grl_proto::v1::Error) -> ClientError {
-        ClientError::Status { code: e.code, message: e.message, detail: e.detail }
+        ClientError::Status { code: e.status_code(), message: e.message, detail: e.detail }
     }
 
     /// The structured detail, if the server sent one.
@@ -117,9 +117,9 @@ impl ClientError {
         }
     }
 
-    /// The gRPC status number, if the server answered with one.
+    /// The status code, if the server answered with one.
     #[must_use]
-    pub fn code(&self) -> Option<u32> {
+    pub fn code(&self) -> Option<StatusCode> {
         match self {
             ClientError::Status { code, .. } => Some(*code),
             _ => None,

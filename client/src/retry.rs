@@ -18,7 +18,7 @@
 //! wait before attempt k + 1 is drawn uniformly from ½…1½ × min(initial · 2^(k−1), max), so many
 //! workers that lost the same server do not come back in lockstep.
 
-use crate::{ClientError, ClientResult, GrlClient, code};
+use crate::{ClientError, ClientResult, GrlClient, StatusCode};
 use grl_proto::keys::Op;
 use grl_proto::v1::*;
 use std::future::Future;
@@ -72,7 +72,7 @@ impl Safety {
     fn retries(self, e: &ClientError) -> bool {
         match e {
             ClientError::Transport(_) => self == Safety::Idempotent,
-            ClientError::Status { code: c, .. } => *c == code::UNAVAILABLE,
+            ClientError::Status { code: c, .. } => *c == StatusCode::Unavailable,
             ClientError::Decode(_) => false,
         }
     }
@@ -181,7 +181,7 @@ impl<C: GrlClient> GrlClient for Retrying<C> {
             .await;
         let lost = lost.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner);
         match (result, lost) {
-            (Err(ClientError::Status { code: c, message, .. }), Some(first)) if c == code::NOT_FOUND => {
+            (Err(ClientError::Status { code: StatusCode::NotFound, message, .. }), Some(first)) => {
                 Err(ClientError::Transport(format!(
                     "{first} (the answer was lost; a retry found the episode closed — {message} — so this report was \
                      most likely counted)"
@@ -248,7 +248,7 @@ mod tests {
     fn transport() -> ClientError {
         ClientError::Transport("connection reset".into())
     }
-    fn status(c: u32) -> ClientError {
+    fn status(c: StatusCode) -> ClientError {
         ClientError::status(c, format!("code {c}"))
     }
     fn client(outcomes: Vec<ClientResult<()>>, max_attempts: u32) -> Retrying<Scripted> {
@@ -264,7 +264,7 @@ mod tests {
 
     #[tokio::test]
     async fn idempotent_calls_ride_out_transport_errors_and_unavailable() {
-        let c = client(vec![Err(transport()), Err(status(code::UNAVAILABLE)), Err(transport())], 8);
+        let c = client(vec![Err(transport()), Err(status(StatusCode::Unavailable)), Err(transport())], 8);
         c.act(ActRequest::default()).await.unwrap();
         assert_eq!(c.inner().calls(), 4, "three failures, then the success");
     }
@@ -279,7 +279,12 @@ mod tests {
 
     #[tokio::test]
     async fn other_errors_are_returned_at_once() {
-        for c_ in [code::INVALID_ARGUMENT, code::NOT_FOUND, code::RESOURCE_EXHAUSTED, code::UNAUTHENTICATED] {
+        for c_ in [
+            StatusCode::InvalidArgument,
+            StatusCode::NotFound,
+            StatusCode::ResourceExhausted,
+            StatusCode::Unauthenticated,
+        ] {
             let c = client(vec![Err(status(c_))], 8);
             assert_eq!(c.act(ActRequest::default()).await.unwrap_err().code(), Some(c_));
             assert_eq!(c.inner().calls(), 1, "code {c_} is not retried");
@@ -297,22 +302,25 @@ mod tests {
         let c = client(vec![Err(transport())], 8);
         assert!(c.close_session(CloseSessionRequest::default()).await.is_err());
         assert_eq!(c.inner().calls(), 1);
-        let c = client(vec![Err(status(code::UNAVAILABLE)), Err(status(code::UNAVAILABLE))], 8);
+        let c = client(vec![Err(status(StatusCode::Unavailable)), Err(status(StatusCode::Unavailable))], 8);
         c.create_session(CreateSessionRequest::default()).await.unwrap();
         assert_eq!(c.inner().calls(), 3);
     }
 
     #[tokio::test]
     async fn a_report_found_closed_after_a_lost_answer_stays_a_transport_error() {
-        let c = client(vec![Err(transport()), Err(status(code::NOT_FOUND))], 8);
+        let c = client(vec![Err(transport()), Err(status(StatusCode::NotFound))], 8);
         match c.report_return(ReportReturnRequest::default()).await {
             Err(ClientError::Transport(m)) => assert!(m.contains("most likely counted"), "{m}"),
             other => panic!("expected the ambiguous transport error, got {other:?}"),
         }
         assert_eq!(c.inner().calls(), 2);
         // Without a lost answer first, NOT_FOUND is the server's plain answer.
-        let c = client(vec![Err(status(code::NOT_FOUND))], 8);
-        assert_eq!(c.report_return(ReportReturnRequest::default()).await.unwrap_err().code(), Some(code::NOT_FOUND));
+        let c = client(vec![Err(status(StatusCode::NotFound))], 8);
+        assert_eq!(
+            c.report_return(ReportReturnRequest::default()).await.unwrap_err().code(),
+            Some(StatusCode::NotFound)
+        );
     }
 
     #[test]

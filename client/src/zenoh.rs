@@ -44,7 +44,7 @@
 //! (the server could not authenticate this client, so it could not sign), that is the error.
 
 use crate::security::ClientSecurity;
-use crate::{ClientError, ClientResult, GrlClient, code};
+use crate::{ClientError, ClientResult, GrlClient, StatusCode};
 use grl_proto::keys::{self, Op};
 use grl_proto::prost::Message;
 use grl_proto::v1::{
@@ -221,7 +221,7 @@ impl ZenohClient {
                 }
                 Outcome::Unverified(e) => {
                     tracing::debug!(key, error = ?e, "ignoring a zenoh reply without a valid MAC (not the server, or a server without this token)");
-                    if let Some(e) = e.filter(|e| e.code() == Some(code::UNAUTHENTICATED)) {
+                    if let Some(e) = e.filter(|e| e.code() == Some(StatusCode::Unauthenticated)) {
                         refused.get_or_insert(e);
                     }
                 }
@@ -317,7 +317,7 @@ impl<Resp> Gathered<Resp> {
         let mut not_found = None;
         for answer in self.answers {
             match answer {
-                Err(e) if e.code() == Some(code::NOT_FOUND) => {
+                Err(e) if e.code() == Some(StatusCode::NotFound) => {
                     not_found.get_or_insert(e);
                 }
                 other => return other,
@@ -363,16 +363,16 @@ fn merge_items<T: Default>(answers: Vec<Vec<T>>, not_found: impl Fn(&T) -> bool)
 
 /// An `ActBatch` step's `NOT_FOUND` from a server that does not hold its session.
 fn act_not_held(r: &ActResult) -> bool {
-    matches!(&r.result, Some(act_result::Result::Error(e)) if e.code == code::NOT_FOUND && e.session_unknown)
+    matches!(&r.result, Some(act_result::Result::Error(e)) if e.status_code() == StatusCode::NotFound && e.session_unknown)
 }
 
 /// An `ActBatch` return's `NOT_FOUND` from a server that does not hold its session.
 fn return_not_held(r: &ReturnResult) -> bool {
-    matches!(&r.result, Some(return_result::Result::Error(e)) if e.code == code::NOT_FOUND && e.session_unknown)
+    matches!(&r.result, Some(return_result::Result::Error(e)) if e.status_code() == StatusCode::NotFound && e.session_unknown)
 }
 
 fn is_not_found<T>(answer: &ClientResult<T>) -> bool {
-    matches!(answer, Err(e) if e.code() == Some(code::NOT_FOUND))
+    matches!(answer, Err(e) if e.code() == Some(StatusCode::NotFound))
 }
 
 /// What one reply means.
@@ -453,7 +453,9 @@ fn decode_reply<Resp: Message + Default>(key: &str, reply: Reply, signed: Option
                 ))));
             }
             match grl_proto::v1::Error::decode(&*bytes) {
-                Ok(e) if e.session_unknown && e.code == code::NOT_FOUND => Outcome::NotHeld(ClientError::from_proto(e)),
+                Ok(e) if e.session_unknown && e.status_code() == StatusCode::NotFound => {
+                    Outcome::NotHeld(ClientError::from_proto(e))
+                }
                 Ok(e) => Outcome::Answer(Err(ClientError::from_proto(e))),
                 Err(e) => Outcome::Answer(Err(ClientError::Decode(format!("error reply from {key}: {e}")))),
             }
@@ -472,7 +474,7 @@ fn check_session_id(op: Op, id: &str) -> ClientResult<()> {
     };
     match bad {
         Some(why) => {
-            Err(ClientError::status(code::INVALID_ARGUMENT, format!("{}: session_id '{id}' {why}", op.name())))
+            Err(ClientError::status(StatusCode::InvalidArgument, format!("{}: session_id '{id}' {why}", op.name())))
         }
         None => Ok(()),
     }
@@ -628,11 +630,11 @@ impl GrlClient for ZenohClient {
         Ok(ActBatchResponse {
             results: merge_items(
                 results,
-                |r| matches!(&r.result, Some(act_result::Result::Error(e)) if e.code == code::NOT_FOUND),
+                |r| matches!(&r.result, Some(act_result::Result::Error(e)) if e.status_code() == StatusCode::NotFound),
             ),
             returns: merge_items(
                 returns,
-                |r| matches!(&r.result, Some(return_result::Result::Error(e)) if e.code == code::NOT_FOUND),
+                |r| matches!(&r.result, Some(return_result::Result::Error(e)) if e.status_code() == StatusCode::NotFound),
             ),
         })
     }
@@ -672,7 +674,7 @@ mod tests {
         assert!(check_session_id(Op::Act, "s-1").is_ok());
         for bad in ["", "a/b", "*", "a$*", "x?y", "x#y"] {
             let e = check_session_id(Op::Act, bad).unwrap_err();
-            assert_eq!(e.code(), Some(code::INVALID_ARGUMENT), "{bad}");
+            assert_eq!(e.code(), Some(StatusCode::InvalidArgument), "{bad}");
         }
     }
 

@@ -22,7 +22,7 @@
 //!   a running server flushes its recording every second).
 
 use crate::tasks::{LearnerKind, Method, Task, TaskKind};
-use grl_client::{ClientError, GrlClient, code};
+use grl_client::{ClientError, GrlClient, StatusCode};
 use grl_manifold::ComponentPoint;
 use grl_proto::convert::{point_from_proto, point_to_proto};
 use grl_proto::v1 as pb;
@@ -282,9 +282,7 @@ impl RpcStats {
 #[must_use]
 pub fn error_label(e: &ClientError) -> String {
     match e {
-        ClientError::Status { code, .. } => {
-            code::name(*code).map_or_else(|| format!("code {code}"), std::string::ToString::to_string)
-        }
+        ClientError::Status { code, .. } => code.name().to_string(),
         ClientError::Transport(_) => "transport".into(),
         ClientError::Decode(_) => "decode".into(),
     }
@@ -511,7 +509,7 @@ async fn worker<C: GrlClient>(ctx: Arc<Ctx<C>>, index: usize) -> WorkerOutcome {
                 Ok(r) => break r,
                 Err(e) => {
                     let pause = match e.code() {
-                        Some(code::UNAVAILABLE) => {
+                        Some(StatusCode::Unavailable) => {
                             out.backoffs += 1;
                             jitter(&mut rng, ctx.settings.backoff)
                         }

@@ -11,7 +11,7 @@
 use anyhow::{Context, Result};
 use grl_client::grpc::GrpcClient;
 use grl_client::zenoh::ZenohClient;
-use grl_client::{ClientError, ClientResult, GrlClient, code, spec};
+use grl_client::{ClientError, ClientResult, GrlClient, StatusCode, spec};
 use grl_proto::keys::Op;
 use grl_proto::v1 as pb;
 use grl_server::convert::{
@@ -91,7 +91,7 @@ pub struct Probe {
     /// Short name for the table.
     pub name: &'static str,
     /// The expected status code.
-    pub code: u32,
+    pub code: StatusCode,
     /// Every one of these must be in the message (the field and the limit).
     pub expect: Vec<String>,
 }
@@ -100,10 +100,18 @@ pub struct Probe {
 #[must_use]
 pub fn probes(limits: &ProbeLimits) -> Vec<Probe> {
     let huge = u32::MAX;
-    let invalid =
-        |kind, name, expect: &[String]| Probe { kind, name, code: code::INVALID_ARGUMENT, expect: expect.to_vec() };
-    let exhausted =
-        |kind, name, expect: &[String]| Probe { kind, name, code: code::RESOURCE_EXHAUSTED, expect: expect.to_vec() };
+    let invalid = |kind, name, expect: &[String]| Probe {
+        kind,
+        name,
+        code: StatusCode::InvalidArgument,
+        expect: expect.to_vec(),
+    };
+    let exhausted = |kind, name, expect: &[String]| Probe {
+        kind,
+        name,
+        code: StatusCode::ResourceExhausted,
+        expect: expect.to_vec(),
+    };
     let params = policy_params_past_limit();
     vec![
         invalid(
@@ -321,7 +329,7 @@ mod raw {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Outcome {
     /// The status code (`None`: accepted, or no status at all).
-    pub code: Option<u32>,
+    pub code: Option<StatusCode>,
     /// The message (or what happened instead).
     pub message: String,
     /// From the first request of the probe to the refusal.
@@ -581,19 +589,10 @@ pub async fn run_all(wire: &Wire, limits: &ProbeLimits) -> Result<Vec<ProbeRow>>
 /// The table's header (markdown).
 pub const TABLE_HEADER: &str = "| probe | transport | code | ok | elapsed ms | message |\n|---|---|---|---|---:|---|";
 
-/// The name of a status code.
+/// The name of a status code (`-`: none).
 #[must_use]
-pub fn code_name(c: Option<u32>) -> &'static str {
-    match c {
-        None => "-",
-        Some(code::INVALID_ARGUMENT) => "INVALID_ARGUMENT",
-        Some(code::NOT_FOUND) => "NOT_FOUND",
-        Some(code::RESOURCE_EXHAUSTED) => "RESOURCE_EXHAUSTED",
-        Some(code::FAILED_PRECONDITION) => "FAILED_PRECONDITION",
-        Some(code::INTERNAL) => "INTERNAL",
-        Some(code::UNAVAILABLE) => "UNAVAILABLE",
-        Some(_) => "other",
-    }
+pub fn code_name(c: Option<StatusCode>) -> &'static str {
+    c.map_or("-", StatusCode::name)
 }
 
 /// One markdown row; `ok` is `yes` when the answer was the expected one and the server then

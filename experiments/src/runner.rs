@@ -18,7 +18,7 @@
 //! exactly as in training.
 
 use crate::tasks::{LearnerKind, Method, Task, TaskError};
-use grl_client::{ClientError, Detail, GrlClient, code};
+use grl_client::{ClientError, Detail, GrlClient, StatusCode};
 use grl_manifold::ComponentPoint;
 use grl_proto::convert::{point_from_proto, point_to_proto};
 use grl_proto::v1 as pb;
@@ -159,7 +159,7 @@ async fn episode<C: GrlClient>(
         let resp = loop {
             match client.act(req.clone()).await {
                 Ok(r) => break r,
-                Err(ClientError::Status { code: code::UNAVAILABLE, .. }) if t == 0 => {
+                Err(ClientError::Status { code: StatusCode::Unavailable, .. }) if t == 0 => {
                     tokio::time::sleep(Duration::from_millis(1)).await;
                 }
                 Err(e) if e.failed_candidate().is_some() => {

@@ -14,11 +14,11 @@
 pub const PREFIX: &str = "grl/v1";
 
 macro_rules! define_ops {
-    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
+    ($($(#[doc = $doc:literal])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
         /// One operation of the service (one per RPC, from [`crate::for_each_rpc!`]).
         #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
         pub enum Op {
-            $($(#[$doc])* $op,)*
+            $($(#[doc = $doc])* $op,)*
         }
 
         const COUNT: usize = [$($key),*].len();
@@ -49,6 +49,16 @@ macro_rules! define_ops {
                 match self {
                     $(Op::$op => stringify!($op),)*
                 }
+            }
+
+            /// The RPC's one-line description: the proto's comment on the method, after the
+            /// `` `Name`: `` prefix.
+            #[must_use]
+            pub fn summary(self) -> &'static str {
+                let doc = match self {
+                    $(Op::$op => concat!($($doc),*),)*
+                };
+                doc.split_once(": ").map_or(doc, |(_, rest)| rest)
             }
 
             /// Whether the call may wait for the disk, so a transport runs it on a blocking thread.
@@ -129,6 +139,30 @@ impl Op {
     }
 }
 
+/// The facts the proto's method options state about every RPC, as the markdown table that
+/// `docs/protocol.md` shows ("RPC rules"; a test compares the two).
+#[must_use]
+pub fn rpc_rules_table() -> String {
+    let mut table = String::from(
+        "| RPC | least role | Zenoh key | runs | retried after a transport error | does |\n|---|---|---|---|---|---|\n",
+    );
+    for op in Op::ALL {
+        let role = match op.min_role() {
+            crate::v1::Role::Admin => "admin",
+            _ => "worker",
+        };
+        let key = if op.is_per_session() {
+            format!("`{PREFIX}/sessions/<id>/{}`", op.name())
+        } else {
+            format!("`{PREFIX}/{}`", op.name())
+        };
+        let runs = if op.is_blocking() { "on a blocking thread" } else { "inline" };
+        let retry = if op.retry_after_transport_error() { "yes" } else { "no (only after `UNAVAILABLE`)" };
+        table.push_str(&format!("| `{}` | {role} | {key} | {runs} | {retry} | {} |\n", op.grpc_name(), op.summary()));
+    }
+    table
+}
+
 /// The key of `op`; `session_id` is used by per-session operations.
 #[must_use]
 pub fn key(op: Op, session_id: &str) -> String {
@@ -156,6 +190,48 @@ pub fn parse(key: &str) -> Option<(Op, String)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const RULES_BEGIN: &str = "<!-- rpc-rules: generated from the proto's method options by grl_proto::keys::rpc_rules_table; `GRL_BLESS=1 cargo test -p grl-proto` rewrites it -->";
+    const RULES_END: &str = "<!-- /rpc-rules -->";
+
+    /// `docs/protocol.md`'s RPC rules table is the one the proto's options give: a new RPC or a
+    /// changed option (role, retry safety, blocking, scope) changes authorization, the retry
+    /// rules, the Zenoh dispatch and this table together, and the test fails until the docs
+    /// say so. `GRL_BLESS=1` writes the generated table into the docs instead.
+    #[test]
+    fn the_documented_rpc_rules_are_the_proto_options() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/protocol.md");
+        let doc = std::fs::read_to_string(path).expect("docs/protocol.md");
+        let (before, rest) = doc.split_once(RULES_BEGIN).expect("the rpc-rules begin marker");
+        let (documented, after) = rest.split_once(RULES_END).expect("the rpc-rules end marker");
+        let generated = format!("\n{}", rpc_rules_table());
+        if std::env::var_os("GRL_BLESS").is_some() {
+            std::fs::write(path, format!("{before}{RULES_BEGIN}{generated}{RULES_END}{after}"))
+                .expect("write the docs");
+            return;
+        }
+        assert_eq!(
+            documented, generated,
+            "docs/protocol.md's RPC rules differ from the proto: run GRL_BLESS=1 cargo test -p grl-proto"
+        );
+    }
+
+    #[test]
+    fn the_rules_table_has_a_row_per_rpc_with_its_options() {
+        let table = rpc_rules_table();
+        let rows: Vec<&str> = table.lines().skip(2).collect();
+        assert_eq!(rows.len(), Op::ALL.len());
+        let row = |name: &str| *rows.iter().find(|r| r.starts_with(&format!("| `{name}` |"))).expect(name);
+        assert_eq!(
+            row("Checkpoint"),
+            "| `Checkpoint` | admin | `grl/v1/checkpoint` | on a blocking thread | yes | Writes every session's state to the checkpoint file. |"
+        );
+        assert!(row("Act").starts_with("| `Act` | worker | `grl/v1/sessions/<id>/act` | inline | yes |"));
+        assert!(
+            row("CreateSession")
+                .contains("| admin | `grl/v1/create_session` | inline | no (only after `UNAVAILABLE`) |")
+        );
+    }
 
     #[test]
     fn keys_round_trip() {

@@ -6,8 +6,8 @@
 //! [`FILE_DESCRIPTOR_SET`] is the encoded descriptor set used for gRPC reflection and as the
 //! MCAP schemas.
 //!
-//! [`code`] lists the status numbers the server answers with (gRPC's numbering; the Zenoh
-//! transport carries them in a [`v1::Error`]); [`spec`] builds the common parts of a
+//! [`StatusCode`] is the one status-code type (gRPC's codes; the Zenoh transport carries them in
+//! a [`v1::Error`]); [`spec`] builds the common parts of a
 //! `SessionSpec`; with the `manifold` feature, [`convert`] turns wire points into
 //! `grl-manifold` points and back, validated, for server and clients alike.
 //!
@@ -30,7 +30,8 @@ pub use prost;
 
 #[cfg(feature = "auth")]
 pub mod auth;
-pub mod code;
+mod code;
+pub use code::StatusCode;
 #[cfg(feature = "manifold")]
 pub mod convert;
 // Before `keys`: the generated `for_each_rpc!` is used by textual scope inside this crate (a

@@ -28,7 +28,7 @@ use crate::pose::TmPose;
 use crate::script::{self, MAX_QUEUE_TAG, MotionSettings};
 use crate::tm_client::{ConnectOptions, EthernetSlaveClient, ListenNodeClient, RobotError, connect_with_backoff};
 use grl_client::convert::{point_from_proto, point_to_proto};
-use grl_client::{ClientError, GrlClient};
+use grl_client::{ClientError, GrlClient, StatusCode};
 use grl_manifold::{ComponentPoint, UnitQuat, tm5};
 use grl_proto::v1 as pb;
 use serde::Serialize;
@@ -167,7 +167,7 @@ impl EpisodeError {
             EpisodeError::Server(ClientError::Transport(_)) | EpisodeError::ReportUnanswered { .. } => {
                 Some(Lost::Server)
             }
-            EpisodeError::Server(ClientError::Status { code, .. }) if *code == grl_client::code::UNAVAILABLE => {
+            EpisodeError::Server(ClientError::Status { code, .. }) if *code == StatusCode::Unavailable => {
                 Some(Lost::Busy)
             }
             EpisodeError::Robot(_) | EpisodeError::Drift { .. } => Some(Lost::Robot),

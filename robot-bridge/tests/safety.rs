@@ -60,7 +60,7 @@ fn info() -> SessionInfo {
 }
 
 fn unimplemented(what: &str) -> ClientError {
-    ClientError::status(grl_client::code::FAILED_PRECONDITION, format!("{what} is not faked"))
+    ClientError::status(StatusCode::FailedPrecondition, format!("{what} is not faked"))
 }
 
 impl GrlClient for FakeServer {
@@ -349,7 +349,7 @@ async fn a_report_whose_answer_is_lost_may_have_been_counted() {
         }
         other => panic!("expected ReportUnanswered, got {other:?}"),
     }
-    let refused = ClientError::status(grl_client::code::UNAVAILABLE, "draining");
+    let refused = ClientError::status(StatusCode::Unavailable, "draining");
     *bridge.client().report_error.lock().unwrap() = Some(refused);
     tokio::time::timeout(Duration::from_secs(5), bridge.reset()).await.expect("reset in time").expect("reset");
     match tokio::time::timeout(Duration::from_secs(5), bridge.episode("fake", &Policy::Learner)).await.expect("in time")

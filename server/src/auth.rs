@@ -17,7 +17,7 @@
 //! ([`grl_proto::auth`]) and the server MACs its replies. No or an unknown token is
 //! `UNAUTHENTICATED`, a role that may not call the RPC `PERMISSION_DENIED`.
 
-use crate::service::{Code, ServiceError, ServiceResult};
+use crate::service::{ServiceError, ServiceResult, StatusCode};
 use grl_proto::auth::{self as wire, RequestAuth};
 use grl_proto::keys::Op;
 use std::collections::HashMap;
@@ -324,7 +324,7 @@ pub fn authorize(who: &Identity, op: Op) -> ServiceResult<()> {
         Ok(())
     } else {
         Err(ServiceError::new(
-            Code::PermissionDenied,
+            StatusCode::PermissionDenied,
             format!(
                 "{}: '{}' has the role {}; this call needs {}",
                 op.grpc_name(),
@@ -337,7 +337,7 @@ pub fn authorize(who: &Identity, op: Op) -> ServiceResult<()> {
 }
 
 fn unauthenticated(message: impl Into<String>) -> ServiceError {
-    ServiceError::new(Code::Unauthenticated, message)
+    ServiceError::new(StatusCode::Unauthenticated, message)
 }
 
 /// Milliseconds since the Unix epoch (0 if the clock is before it).
@@ -393,7 +393,7 @@ token = "admin-token-0123456789"
         let who = store.authenticate_bearer(Some("Bearer worker-token-0123456789")).unwrap();
         assert_eq!(who, Identity { name: "robot-1".into(), role: Role::Worker });
         for bad in [None, Some("worker-token-0123456789"), Some("Basic abc"), Some("Bearer nope")] {
-            assert_eq!(store.authenticate_bearer(bad).unwrap_err().code, Code::Unauthenticated, "{bad:?}");
+            assert_eq!(store.authenticate_bearer(bad).unwrap_err().code, StatusCode::Unauthenticated, "{bad:?}");
         }
         assert!(!format!("{store:?}").contains("token-0123"), "Debug never shows tokens");
     }
@@ -410,7 +410,7 @@ token = "admin-token-0123456789"
         }
         for op in [Op::CreateSession, Op::CloseSession, Op::ListSessions, Op::Checkpoint] {
             let e = authorize(&worker, op).unwrap_err();
-            assert_eq!(e.code, Code::PermissionDenied);
+            assert_eq!(e.code, StatusCode::PermissionDenied);
             assert!(e.message.contains("needs admin"), "{}", e.message);
         }
     }
@@ -489,7 +489,7 @@ token = "admin-token-0123456789"
         assert_eq!((who.name.as_str(), t), ("robot-1", token));
         let fail = |auth: Option<&RequestAuth>, key: &str, payload: &[u8]| {
             let e = store.authenticate_zenoh(auth, key, payload, now).unwrap_err();
-            assert_eq!(e.code, Code::Unauthenticated);
+            assert_eq!(e.code, StatusCode::Unauthenticated);
             e.message
         };
         assert!(fail(None, "grl/v1/echo", b"x").contains("attachment"));

@@ -19,7 +19,7 @@
 //!   mean and per-dimension variances);
 //! - external: 0 (the worker's learner lives in the worker).
 
-use crate::service::{Code, ServiceError};
+use crate::service::{ServiceError, StatusCode};
 use grl_proto::v1 as pb;
 use serde::Deserialize;
 
@@ -237,7 +237,7 @@ impl Limits {
     ) -> Result<(), ServiceError> {
         if sessions >= self.max_sessions {
             return Err(ServiceError::new(
-                Code::ResourceExhausted,
+                StatusCode::ResourceExhausted,
                 format!("the server already has {sessions} sessions, the limit (limits.max_sessions)"),
             ));
         }
@@ -248,7 +248,7 @@ impl Limits {
                 format!("'{owner}'")
             };
             return Err(ServiceError::new(
-                Code::ResourceExhausted,
+                StatusCode::ResourceExhausted,
                 format!(
                     "{who} already hold {of_owner} sessions, the limit per owner (limits.max_sessions_per_owner); \
                      close one first"
@@ -257,7 +257,7 @@ impl Limits {
         }
         if held_bytes.saturating_add(bytes) > self.max_total_mib.saturating_mul(MIB) {
             return Err(ServiceError::new(
-                Code::ResourceExhausted,
+                StatusCode::ResourceExhausted,
                 format!(
                     "the sessions hold about {:.1} MiB of learner state; {:.1} MiB more exceeds the limit of {} MiB \
                      (limits.max_total_mib)",

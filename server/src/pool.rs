@@ -20,7 +20,7 @@
 //! however busy it is. Permits are released when the call's work ends, also when the caller
 //! went away (a cancelled gRPC call): work that runs is always counted.
 
-use crate::service::{Code, ServiceError, ServiceResult};
+use crate::service::{ServiceError, ServiceResult, StatusCode};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
@@ -171,7 +171,8 @@ impl ServicePool {
             None => ticket.permits().await?,
         };
         let task = tokio::task::spawn_blocking(move || execute(work, ticket, permits));
-        task.await.unwrap_or_else(|e| Err(ServiceError::new(Code::Internal, format!("the service call failed: {e}"))))
+        task.await
+            .unwrap_or_else(|e| Err(ServiceError::new(StatusCode::Internal, format!("the service call failed: {e}"))))
     }
 
     /// As [`ServicePool::run`], for a caller that is not async (a Zenoh callback): returns at
@@ -225,7 +226,7 @@ impl ServicePool {
                 tracing::warn!(refused, limit = self.max_queued, "service pool full: refusing calls");
             }
             return Err(ServiceError::new(
-                Code::ResourceExhausted,
+                StatusCode::ResourceExhausted,
                 format!(
                     "server busy: {} calls are already waiting or running (the limit, pool.max_queued_calls); retry later",
                     self.max_queued
@@ -289,14 +290,14 @@ fn execute<T>(work: impl FnOnce() -> ServiceResult<T>, ticket: Ticket, permits: 
             .or_else(|| panic.downcast_ref::<String>().cloned())
             .unwrap_or_else(|| "a panic".to_string());
         tracing::error!(panic = %message, "a service call panicked");
-        Err(ServiceError::new(Code::Internal, format!("the service call failed: {message}")))
+        Err(ServiceError::new(StatusCode::Internal, format!("the service call failed: {message}")))
     });
     drop((permits, ticket));
     result
 }
 
 async fn acquire(semaphore: Arc<Semaphore>) -> ServiceResult<OwnedSemaphorePermit> {
-    semaphore.acquire_owned().await.map_err(|_| ServiceError::new(Code::Internal, "the service pool is closed"))
+    semaphore.acquire_owned().await.map_err(|_| ServiceError::new(StatusCode::Internal, "the service pool is closed"))
 }
 
 #[cfg(test)]
@@ -372,7 +373,7 @@ mod tests {
             tokio::time::sleep(Duration::from_millis(1)).await;
         }
         let refused = pool.run(None, || Ok(0)).await.unwrap_err();
-        assert_eq!(refused.code, Code::ResourceExhausted);
+        assert_eq!(refused.code, StatusCode::ResourceExhausted);
         assert!(refused.message.contains("pool.max_queued_calls"), "{}", refused.message);
         assert_eq!(pool.stats().refused, 1);
         for _ in 0..3 {
@@ -390,7 +391,7 @@ mod tests {
     async fn a_panicking_call_is_internal_and_releases_its_permits() {
         let pool = pool(1, 1, 4);
         let err = pool.run(Some("A"), || -> ServiceResult<()> { panic!("boom") }).await.unwrap_err();
-        assert_eq!(err.code, Code::Internal);
+        assert_eq!(err.code, StatusCode::Internal);
         assert_eq!(pool.run(Some("A"), || Ok(2)).await.unwrap(), 2);
         assert_eq!(pool.stats(), PoolStats { admitted: 0, refused: 0, lanes: 0 });
     }
@@ -426,7 +427,7 @@ mod tests {
         pool.spawn(&runtime, Some("B"), || Ok(3), sender(&done_tx));
         assert_eq!(done_rx.recv().await.unwrap().unwrap(), 3, "B ran while A's lane was busy");
         pool.spawn(&runtime, None, || -> ServiceResult<i32> { panic!("boom") }, sender(&done_tx));
-        assert_eq!(done_rx.recv().await.unwrap().unwrap_err().code, Code::Internal);
+        assert_eq!(done_rx.recv().await.unwrap().unwrap_err().code, StatusCode::Internal);
         let (release_c, c) = blocked(6);
         let (release_d, d) = blocked(7);
         pool.spawn(&runtime, None, c, sender(&done_tx));
@@ -434,7 +435,7 @@ mod tests {
         assert_eq!(pool.stats().admitted, 4);
         pool.spawn(&runtime, None, || Ok(8), sender(&done_tx));
         let refused = done_rx.try_recv().expect("answered before spawn returned").unwrap_err();
-        assert_eq!(refused.code, Code::ResourceExhausted);
+        assert_eq!(refused.code, StatusCode::ResourceExhausted);
         for release in [release_a, release_c, release_d] {
             release.send(()).unwrap();
         }

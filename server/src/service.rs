@@ -6,61 +6,12 @@
 
 use grl_proto::v1::*;
 
-/// The kind of a [`ServiceError`], with gRPC's numbering.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Code {
-    /// 3: the request is malformed or its values are invalid (wrong dimension, NaN, a
-    /// non-unit quaternion, a non-SPD matrix, garbage bytes).
-    InvalidArgument,
-    /// 5: no such session or episode.
-    NotFound,
-    /// 7: the caller's role may not call this RPC (authentication is on).
-    PermissionDenied,
-    /// 8: a limit was reached (message size, number of sessions).
-    ResourceExhausted,
-    /// 9: the request is valid but not now (e.g. a step out of order).
-    FailedPrecondition,
-    /// 13: a server fault (I/O while checkpointing).
-    Internal,
-    /// 14: try again later (every candidate of the generation is in flight).
-    Unavailable,
-    /// 16: authentication is on and the call has no token or an unknown one.
-    Unauthenticated,
-}
-
-impl Code {
-    /// gRPC's number for the code.
-    #[must_use]
-    pub fn number(self) -> u32 {
-        use grl_proto::code;
-        match self {
-            Code::InvalidArgument => code::INVALID_ARGUMENT,
-            Code::NotFound => code::NOT_FOUND,
-            Code::ResourceExhausted => code::RESOURCE_EXHAUSTED,
-            Code::FailedPrecondition => code::FAILED_PRECONDITION,
-            Code::Internal => code::INTERNAL,
-            Code::Unavailable => code::UNAVAILABLE,
-            Code::PermissionDenied => code::PERMISSION_DENIED,
-            Code::Unauthenticated => code::UNAUTHENTICATED,
-        }
-    }
-
-    /// The code with gRPC number `n` (unknown numbers are `Internal`).
-    #[must_use]
-    pub fn from_number(n: u32) -> Code {
-        use grl_proto::code;
-        match n {
-            code::INVALID_ARGUMENT => Code::InvalidArgument,
-            code::NOT_FOUND => Code::NotFound,
-            code::RESOURCE_EXHAUSTED => Code::ResourceExhausted,
-            code::FAILED_PRECONDITION => Code::FailedPrecondition,
-            code::UNAVAILABLE => Code::Unavailable,
-            code::PERMISSION_DENIED => Code::PermissionDenied,
-            code::UNAUTHENTICATED => Code::Unauthenticated,
-            _ => Code::Internal,
-        }
-    }
-}
+/// The kind of a [`ServiceError`]: gRPC's status codes, the project's one status-code type. The
+/// server answers with `InvalidArgument` (malformed or invalid values), `NotFound` (no such
+/// session or episode), `PermissionDenied` (the caller's role may not call the RPC),
+/// `ResourceExhausted` (a limit), `FailedPrecondition` (valid, but not now), `Internal` (a server
+/// fault), `Unavailable` (try again later) and `Unauthenticated` (no or an unknown token).
+pub use grl_proto::StatusCode;
 
 /// The longest identifier (session, episode, sender id) an error message repeats in full, in
 /// bytes: a longer one is cut there and its length given, so that a hostile 100 KB id does not
@@ -86,7 +37,7 @@ pub fn shown_id(id: &str) -> std::borrow::Cow<'_, str> {
 #[error("{code:?}: {message}")]
 pub struct ServiceError {
     /// The kind of failure.
-    pub code: Code,
+    pub code: StatusCode,
     /// What was wrong, for people.
     pub message: String,
     /// What was wrong, for programs (`grl.v1.Error.detail`): clients match on it, never on the
@@ -99,7 +50,7 @@ pub use grl_proto::v1::error::Detail;
 
 impl ServiceError {
     /// An error with code `code`.
-    pub fn new(code: Code, message: impl Into<String>) -> Self {
+    pub fn new(code: StatusCode, message: impl Into<String>) -> Self {
         ServiceError { code, message: message.into(), detail: None }
     }
 
@@ -121,12 +72,12 @@ impl ServiceError {
 
     /// `INVALID_ARGUMENT`.
     pub fn invalid(message: impl Into<String>) -> Self {
-        Self::new(Code::InvalidArgument, message)
+        Self::new(StatusCode::InvalidArgument, message)
     }
 
     /// `NOT_FOUND`.
     pub fn not_found(message: impl Into<String>) -> Self {
-        Self::new(Code::NotFound, message)
+        Self::new(StatusCode::NotFound, message)
     }
 
     /// The wire form, as carried by `ActBatch` results and Zenoh error replies.
@@ -143,7 +94,7 @@ impl ServiceError {
     /// Back from the wire form.
     #[must_use]
     pub fn from_proto(e: &grl_proto::v1::Error) -> Self {
-        ServiceError { code: Code::from_number(e.code), message: e.message.clone(), detail: e.detail.clone() }
+        ServiceError { code: e.status_code(), message: e.message.clone(), detail: e.detail.clone() }
     }
 }
 

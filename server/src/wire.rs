@@ -140,14 +140,14 @@ pub enum WireError {
 
 impl From<WireError> for crate::service::ServiceError {
     fn from(e: WireError) -> Self {
-        use crate::service::{Code, ServiceError};
+        use crate::service::{ServiceError, StatusCode};
         match e {
             WireError::TooMany { ref field, limit, .. } => {
                 let detail = grl_proto::v1::InvalidField { path: field.clone(), limit: limit as u64 };
                 ServiceError::invalid(e.to_string()).with_detail(crate::service::Detail::InvalidField(detail))
             }
             WireError::TooDeep { .. } => ServiceError::invalid(e.to_string()),
-            WireError::TooCostly { .. } => ServiceError::new(Code::ResourceExhausted, e.to_string()),
+            WireError::TooCostly { .. } => ServiceError::new(StatusCode::ResourceExhausted, e.to_string()),
         }
     }
 }
@@ -736,7 +736,7 @@ mod tests {
         let err = check_request(Op::ActBatch, &hostile, &limits).unwrap_err();
         assert!(matches!(err, WireError::TooCostly { .. }), "{err}");
         let status = crate::service::ServiceError::from(err);
-        assert_eq!(status.code, crate::service::Code::ResourceExhausted);
+        assert_eq!(status.code, crate::service::StatusCode::ResourceExhausted);
 
         // A full batch of real first steps (an S³ state, a session id): accepted.
         let q = pb::ManifoldPoint {

@@ -2,7 +2,7 @@
 //! server and the transport tests start it.
 
 use grl_client::grpc::GrpcClient;
-use grl_client::{GrlClient, code, spec};
+use grl_client::{GrlClient, StatusCode, spec};
 use grl_proto::v1 as pb;
 use grl_server::app::{self, AppError, ServerOptions};
 
@@ -17,7 +17,7 @@ async fn loopback_server_serves_without_checkpoints_and_stops() {
     let created = client.create_session(pb::CreateSessionRequest { spec: Some(spec::wahba_cmaes("app", 3, 1)) }).await;
     assert!(created.is_ok(), "{created:?}");
     let err = client.checkpoint(pb::CheckpointRequest {}).await.unwrap_err();
-    assert_eq!(err.code(), Some(code::FAILED_PRECONDITION), "checkpoints are off: {err}");
+    assert_eq!(err.code(), Some(StatusCode::FailedPrecondition), "checkpoints are off: {err}");
     let summary = server.shutdown().await.unwrap();
     assert!(summary.recording.is_none() && summary.dashboard.is_none());
     assert!(client.echo(pb::EchoRequest { payload: vec![1] }).await.is_err(), "stopped");

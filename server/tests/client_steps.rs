@@ -10,7 +10,7 @@ use grl_server::limits::Limits;
 use grl_server::observer::{ClientSteps, EngineObserver, Refused};
 use grl_server::parameterization::ActionMap;
 use grl_server::record::{Recorder, RecorderConfig, Topic, read_recording};
-use grl_server::service::{Code, GrlService};
+use grl_server::service::{GrlService, StatusCode};
 use prost::Message;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -197,45 +197,49 @@ fn bad_batches_are_refused_whole_with_typed_errors_and_record_nothing() {
         change(&mut steps[1]);
         batch(&id, "s", 1, steps, vec![])
     };
-    let cases: Vec<(pb::RecordStepsRequest, Code, &str)> = vec![
+    let cases: Vec<(pb::RecordStepsRequest, StatusCode, &str)> = vec![
         (
             with(&|s| {
                 s.tangent_action.pop();
             }),
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "steps[1].tangent_action has 8 values",
         ),
-        (with(&|s| s.tangent_action[2] = f64::NAN), Code::InvalidArgument, "steps[1].tangent_action[2] is not finite"),
-        (with(&|s| s.action[0] = quat(2.0)), Code::InvalidArgument, "steps[1].action"),
+        (
+            with(&|s| s.tangent_action[2] = f64::NAN),
+            StatusCode::InvalidArgument,
+            "steps[1].tangent_action[2] is not finite",
+        ),
+        (with(&|s| s.action[0] = quat(2.0)), StatusCode::InvalidArgument, "steps[1].action"),
         (
             with(&|s| s.action[1] = spd(vec![1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0])),
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "steps[1].action",
         ),
-        (with(&|s| s.action.truncate(1)), Code::InvalidArgument, "steps[1].action"),
+        (with(&|s| s.action.truncate(1)), StatusCode::InvalidArgument, "steps[1].action"),
         (
             with(&|s| s.reference = vec![s.action[1].clone(), s.action[0].clone()]),
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "steps[1].reference",
         ),
-        (with(&|s| s.state = vec![quat(0.0)]), Code::InvalidArgument, "steps[1].state"),
-        (with(&|s| s.episode_id.clear()), Code::InvalidArgument, "steps[1].episode_id is empty"),
-        (with(&|s| s.episode_id = "e".repeat(257)), Code::InvalidArgument, "steps[1].episode_id = 257 bytes"),
-        (batch(&id, "", 1, good.clone(), vec![]), Code::InvalidArgument, "sender_id is empty"),
-        (batch(&id, "s", 0, good.clone(), vec![]), Code::InvalidArgument, "sequence must be at least 1"),
+        (with(&|s| s.state = vec![quat(0.0)]), StatusCode::InvalidArgument, "steps[1].state"),
+        (with(&|s| s.episode_id.clear()), StatusCode::InvalidArgument, "steps[1].episode_id is empty"),
+        (with(&|s| s.episode_id = "e".repeat(257)), StatusCode::InvalidArgument, "steps[1].episode_id = 257 bytes"),
+        (batch(&id, "", 1, good.clone(), vec![]), StatusCode::InvalidArgument, "sender_id is empty"),
+        (batch(&id, "s", 0, good.clone(), vec![]), StatusCode::InvalidArgument, "sequence must be at least 1"),
         (
             batch(&id, "s", 1, good.clone(), vec![finished("c-1", vec![1.0]); 4]),
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "RecordSteps items (steps + returns) = 7 exceeds the limit of 6 (limits.max_record_items)",
         ),
         (
             batch(&id, "s", 1, good.clone(), vec![finished("c-1", vec![1.0, f64::INFINITY])]),
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "returns[0].rewards[1] is not finite",
         ),
         (
             batch(&id, "s", 1, good.clone(), vec![finished("c-1", vec![])]),
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "returns[0].episode_return is missing",
         ),
         (
@@ -246,10 +250,10 @@ fn bad_batches_are_refused_whole_with_typed_errors_and_record_nothing() {
                 good.clone(),
                 vec![pb::ReportReturnRequest { session_id: "other".into(), ..finished("c-1", vec![1.0]) }],
             ),
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "returns[0].session_id 'other'",
         ),
-        (batch("nope", "s", 1, good.clone(), vec![]), Code::NotFound, "session 'nope' not found"),
+        (batch("nope", "s", 1, good.clone(), vec![]), StatusCode::NotFound, "session 'nope' not found"),
     ];
     let before = snapshot(&e);
     for (req, code, needle) in cases {
@@ -262,14 +266,14 @@ fn bad_batches_are_refused_whole_with_typed_errors_and_record_nothing() {
     // A server-side learner chooses its own actions.
     let cmaes = e.create_session(pb::CreateSessionRequest { spec: Some(cmaes_spec(1)) }).unwrap().session.unwrap();
     let err = e.record_steps(batch(&cmaes.session_id, "s", 1, vec![], vec![])).unwrap_err();
-    assert_eq!(err.code, Code::FailedPrecondition, "{err}");
+    assert_eq!(err.code, StatusCode::FailedPrecondition, "{err}");
     // Refusals did not consume sequence 1.
     let ok = e.record_steps(batch(&id, "s", 1, good.clone(), vec![])).unwrap();
     assert_eq!((ok.accepted_steps, ok.duplicate), (3, false));
     // Senders per session are bounded: a third one waits while the two are within their lease.
     e.record_steps(batch(&id, "t", 1, good.clone(), vec![])).unwrap();
     let err = e.record_steps(batch(&id, "u", 1, good, vec![])).unwrap_err();
-    assert_eq!(err.code, Code::ResourceExhausted, "{err}");
+    assert_eq!(err.code, StatusCode::ResourceExhausted, "{err}");
     assert!(err.message.contains("limits.max_senders_per_session"), "{err}");
     assert_eq!(*seen.0.lock().unwrap(), 2);
 }
@@ -292,7 +296,7 @@ fn a_full_recording_queue_refuses_batches_until_it_drains_and_loses_nothing() {
     let pause = recorder.pause_for_test();
     assert_eq!(e.record_steps(batch(&id, "s", 1, steps[..10].to_vec(), vec![])).unwrap().accepted_steps, 10);
     let err = e.record_steps(batch(&id, "s", 2, steps[10..].to_vec(), vec![finished("c-1", vec![1.0])])).unwrap_err();
-    assert_eq!(err.code, Code::Unavailable, "{err}");
+    assert_eq!(err.code, StatusCode::Unavailable, "{err}");
     assert!(err.message.contains("recording queue is full"), "{err}");
     assert_eq!(evaluations(&e, &id), 0, "a refused batch tells the learner nothing");
     drop(pause);
@@ -302,7 +306,7 @@ fn a_full_recording_queue_refuses_batches_until_it_drains_and_loses_nothing() {
         attempts += 1;
         match e.record_steps(batch(&id, "s", 2, steps[10..].to_vec(), vec![finished("c-1", vec![1.0])])) {
             Ok(r) => break r,
-            Err(err) if err.code == Code::Unavailable && attempts < 1000 => {
+            Err(err) if err.code == StatusCode::Unavailable && attempts < 1000 => {
                 std::thread::sleep(Duration::from_millis(10))
             }
             Err(err) => panic!("{err}"),

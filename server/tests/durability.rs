@@ -2,7 +2,7 @@
 //! writer, and a disk that fills (health NOT_SERVING, typed errors, recovery when space returns).
 
 use grl_client::grpc::GrpcClient;
-use grl_client::{GrlClient, code};
+use grl_client::{GrlClient, StatusCode};
 use grl_proto::v1 as pb;
 use grl_server::app::{self, ServerOptions};
 use grl_server::engine::{Engine, EngineConfig};
@@ -149,7 +149,7 @@ fn a_torn_journal_line_is_skipped_and_a_record_for_an_unknown_session_refuses_th
     )
     .unwrap();
     let refused = Engine::resume(cfg(), &path).err().expect("a resume that would lose a record");
-    assert_eq!(refused.code, grl_server::service::Code::FailedPrecondition, "{refused}");
+    assert_eq!(refused.code, StatusCode::FailedPrecondition, "{refused}");
     assert!(refused.message.contains("record 977") && refused.message.contains("nobody"), "{refused}");
 }
 
@@ -211,7 +211,7 @@ fn a_session_is_durable_from_its_creation_and_a_close_from_its_acknowledgement()
     assert_eq!(format!("{:?}", info(&second, &cmaes).status), format!("{:?}", cmaes_before.status));
     assert_eq!(info(&second, &cmaes).mean, cmaes_before.mean);
     let gone = second.get_session(pb::GetSessionRequest { session_id: closed.clone() }).unwrap_err();
-    assert_eq!(gone.code, grl_server::service::Code::NotFound, "the acknowledged close holds");
+    assert_eq!(gone.code, StatusCode::NotFound, "the acknowledged close holds");
     // The resumed session goes on like one that never stopped.
     let reference = Engine::new(EngineConfig::default());
     let r = create(&reference, cmaes_spec(4));
@@ -253,7 +253,7 @@ fn a_gap_in_a_sessions_chain_of_records_refuses_the_resume() {
     let lost: serde_json::Value = serde_json::from_str(lines[1]).unwrap();
     std::fs::write(&last, [lines[0], lines[2], lines[3]].join("\n") + "\n").unwrap();
     let refused = Engine::resume(cfg(), &path).err().expect("a resume with a gap");
-    assert_eq!(refused.code, grl_server::service::Code::FailedPrecondition, "{refused}");
+    assert_eq!(refused.code, StatusCode::FailedPrecondition, "{refused}");
     let after = lost["seq"].as_u64().unwrap();
     assert!(refused.message.contains(&format!("follows record {after}")), "{refused}");
 }
@@ -372,7 +372,7 @@ async fn a_full_disk_turns_health_not_serving_refuses_returns_and_heals_when_spa
         }
         assert!(accepted < 200, "a full disk never refused a return");
     };
-    assert_eq!(refused.code(), Some(code::UNAVAILABLE), "{refused}");
+    assert_eq!(refused.code(), Some(StatusCode::Unavailable), "{refused}");
     assert!(refused.to_string().contains("journal"), "{refused}");
     let evaluations = |c: &GrpcClient, id: String| {
         let c = c.clone();
@@ -393,7 +393,7 @@ async fn a_full_disk_turns_health_not_serving_refuses_returns_and_heals_when_spa
         "the refused return was not applied"
     );
     let failed = client.checkpoint(pb::CheckpointRequest {}).await.unwrap_err();
-    assert_eq!(failed.code(), Some(code::INTERNAL), "{failed}");
+    assert_eq!(failed.code(), Some(StatusCode::Internal), "{failed}");
     assert!(failed.to_string().to_lowercase().contains("space"), "{failed}");
     assert_eq!(grpc_health(channel.clone()).await, 2, "NOT_SERVING");
     assert!(!server.engine().health_now().is_serving());

@@ -7,7 +7,7 @@ use grl_proto::v1 as pb;
 use grl_server::convert::{point_from_proto, point_to_proto};
 use grl_server::engine::{Engine, EngineConfig};
 use grl_server::limits::Limits;
-use grl_server::service::{Code, GrlService};
+use grl_server::service::{GrlService, StatusCode};
 use prost::Message;
 use std::time::Duration;
 
@@ -87,7 +87,7 @@ fn concurrent_workers_train_one_session() {
                     // Retry while every candidate is in flight.
                     let first = e.act(pb::ActRequest { session_id: id.clone(), ..Default::default() });
                     match first {
-                        Err(err) if err.code == Code::Unavailable => std::thread::yield_now(),
+                        Err(err) if err.code == StatusCode::Unavailable => std::thread::yield_now(),
                         Err(err) => panic!("{err}"),
                         Ok(r0) => {
                             let t = targets();
@@ -141,9 +141,9 @@ fn steps_are_ordered_and_retries_are_idempotent() {
             ..Default::default()
         })
         .unwrap_err();
-    assert_eq!(skip.code, Code::FailedPrecondition, "{}", skip.message);
+    assert_eq!(skip.code, StatusCode::FailedPrecondition, "{}", skip.message);
     let late = e.act(pb::ActRequest { session_id: id.clone(), step: 1, ..Default::default() }).unwrap_err();
-    assert_eq!(late.code, Code::InvalidArgument, "{}", late.message);
+    assert_eq!(late.code, StatusCode::InvalidArgument, "{}", late.message);
 }
 
 #[test]
@@ -155,7 +155,7 @@ fn expired_episodes_hand_their_candidate_out_again() {
     let eps: Vec<pb::ActResponse> =
         (0..lambda).map(|_| e.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).unwrap()).collect();
     let full = e.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).unwrap_err();
-    assert_eq!(full.code, Code::Unavailable, "{}", full.message);
+    assert_eq!(full.code, StatusCode::Unavailable, "{}", full.message);
     std::thread::sleep(Duration::from_millis(300));
     let again = e.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).unwrap();
     let original = eps.iter().find(|r| r.candidate == again.candidate).unwrap();
@@ -169,7 +169,7 @@ fn expired_episodes_hand_their_candidate_out_again() {
             rewards: vec![],
         })
         .unwrap_err();
-    assert_eq!(stale.code, Code::NotFound, "{}", stale.message);
+    assert_eq!(stale.code, StatusCode::NotFound, "{}", stale.message);
 }
 
 #[test]
@@ -212,31 +212,31 @@ fn bad_input_is_rejected_and_changes_nothing() {
     let bad_q = pb::ManifoldPoint {
         point: Some(pb::manifold_point::Point::Quaternion(pb::Quaternion { w: 1.0, x: 0.5, y: 0.0, z: 0.0 })),
     };
-    let cases: Vec<(pb::ActRequest, Code, &str)> = vec![
-        (pb::ActRequest { session_id: "nope".into(), ..Default::default() }, Code::NotFound, "session 'nope'"),
+    let cases: Vec<(pb::ActRequest, StatusCode, &str)> = vec![
+        (pb::ActRequest { session_id: "nope".into(), ..Default::default() }, StatusCode::NotFound, "session 'nope'"),
         (
             pb::ActRequest { session_id: id.clone(), episode_id: "e-x".into(), step: 1, ..Default::default() },
-            Code::NotFound,
+            StatusCode::NotFound,
             "episode 'e-x'",
         ),
         (
             pb::ActRequest { session_id: id.clone(), state: vec![bad_q.clone()], ..Default::default() },
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "not unit",
         ),
         (
             pb::ActRequest { session_id: id.clone(), tangent_action: vec![0.1; 3], ..Default::default() },
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "only for external",
         ),
         (
             pb::ActRequest { session_id: id.clone(), discrete_state: Some(7), ..Default::default() },
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "out of range",
         ),
         (
             pb::ActRequest { session_id: id.clone(), reference: vec![bad_q.clone()], ..Default::default() },
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "reference[0]",
         ),
         (
@@ -245,7 +245,7 @@ fn bad_input_is_rejected_and_changes_nothing() {
                 reference: vec![point_to_proto(&ComponentPoint::Quat(UnitQuat::identity())); 2],
                 ..Default::default()
             },
-            Code::InvalidArgument,
+            StatusCode::InvalidArgument,
             "reference",
         ),
     ];
@@ -262,7 +262,7 @@ fn bad_input_is_rejected_and_changes_nothing() {
             rewards: vec![],
         })
         .unwrap_err();
-    assert_eq!(nan.code, Code::InvalidArgument);
+    assert_eq!(nan.code, StatusCode::InvalidArgument);
     let after = info(&e, &id);
     // Compare encodings: mean_return is NaN before the first generation.
     assert_eq!(after.encode_to_vec(), before.encode_to_vec(), "the session and its learner did not change");
@@ -274,7 +274,7 @@ fn bad_input_is_rejected_and_changes_nothing() {
         kind: Some(pb::parameterization::Kind::Cholesky(pb::Cholesky { base: None, floor: 0.0 })),
     });
     let err = e.create_session(pb::CreateSessionRequest { spec: Some(bad) }).unwrap_err();
-    assert_eq!(err.code, Code::InvalidArgument);
+    assert_eq!(err.code, StatusCode::InvalidArgument);
     assert!(err.message.contains("cholesky"), "{}", err.message);
     let mut non_spd = cmaes_spec(0);
     non_spd.action_space = vec![pb::ComponentSpec {
@@ -357,7 +357,10 @@ fn sessions_are_isolated() {
     assert_eq!(bi.mean, b.mean);
     assert_eq!(e.list_sessions(pb::ListSessionsRequest {}).unwrap().sessions.len(), 2);
     e.close_session(pb::CloseSessionRequest { session_id: a.session_id.clone() }).unwrap();
-    assert_eq!(e.get_session(pb::GetSessionRequest { session_id: a.session_id }).unwrap_err().code, Code::NotFound);
+    assert_eq!(
+        e.get_session(pb::GetSessionRequest { session_id: a.session_id }).unwrap_err().code,
+        StatusCode::NotFound
+    );
 }
 
 /// What an observer saw, in order, with owned copies of the typed points.
@@ -480,12 +483,12 @@ fn act_point_limit_comes_before_the_session_lookup() {
             let field = if state.is_empty() { "reference" } else { "state" };
             let req = pb::ActRequest { session_id: id.into(), state, reference, ..Default::default() };
             let err = e.act(req.clone()).unwrap_err();
-            assert_eq!(err.code, Code::InvalidArgument, "{id}: {}", err.message);
+            assert_eq!(err.code, StatusCode::InvalidArgument, "{id}: {}", err.message);
             assert_eq!(err.message, format!("{field} = 65 points exceeds the limit of 64 (limits.max_state_points)"));
             let batch = e.act_batch(pb::ActBatchRequest { requests: vec![req], returns: vec![] }).unwrap();
             match &batch.results[0].result {
                 Some(pb::act_result::Result::Error(item)) => {
-                    assert_eq!(item.code, Code::InvalidArgument.number(), "{id}: {}", item.message)
+                    assert_eq!(item.code, StatusCode::InvalidArgument.number(), "{id}: {}", item.message)
                 }
                 other => panic!("{id}: expected an item error, got {other:?}"),
             }
@@ -507,7 +510,7 @@ fn open_episodes_per_session_are_bounded_and_free_again_when_reported() {
     };
     let open: Vec<String> = (0..5).map(|_| act(&e).unwrap().episode_id).collect();
     let full = act(&e).unwrap_err();
-    assert_eq!(full.code, Code::ResourceExhausted, "{}", full.message);
+    assert_eq!(full.code, StatusCode::ResourceExhausted, "{}", full.message);
     assert!(full.message.contains("5 open episodes, the limit (limits.max_open_episodes)"), "{}", full.message);
     assert_eq!(info(&e, &id).open_episodes, 5, "the refused episode was not opened");
     report(&e, &id, &open[0], 1.0);
@@ -522,7 +525,7 @@ fn sessions_are_bounded_per_owner_and_in_all() {
         |owner: &str, seed| e.create_session_for(owner, pb::CreateSessionRequest { spec: Some(cmaes_spec(seed)) });
     let a: Vec<String> = (0..2).map(|k| as_owner("robot-a", k).unwrap().session.unwrap().session_id).collect();
     let third = as_owner("robot-a", 2).unwrap_err();
-    assert_eq!(third.code, Code::ResourceExhausted, "{}", third.message);
+    assert_eq!(third.code, StatusCode::ResourceExhausted, "{}", third.message);
     assert!(third.message.contains("'robot-a' already hold 2 sessions"), "{}", third.message);
     assert!(third.message.contains("limits.max_sessions_per_owner"), "{}", third.message);
     // Another owner is not affected, and anonymous callers (authentication off) are one owner.
@@ -536,7 +539,7 @@ fn sessions_are_bounded_per_owner_and_in_all() {
     as_owner("robot-a", 7).unwrap();
     as_owner("robot-c", 8).unwrap();
     let all = as_owner("robot-c", 9).unwrap_err();
-    assert_eq!(all.code, Code::ResourceExhausted);
+    assert_eq!(all.code, StatusCode::ResourceExhausted);
     assert!(all.message.contains("6 sessions, the limit (limits.max_sessions)"), "{}", all.message);
 }
 
@@ -547,14 +550,14 @@ fn learner_memory_is_bounded_per_session_and_in_all_before_allocation() {
     let limits = Limits { max_session_mib: 2, max_total_mib: 5, ..Limits::default() };
     let e = Engine::new(EngineConfig { limits, ..EngineConfig::default() });
     let one = e.create_session(pb::CreateSessionRequest { spec: Some(n300()) }).unwrap_err();
-    assert_eq!(one.code, Code::InvalidArgument, "{}", one.message);
+    assert_eq!(one.code, StatusCode::InvalidArgument, "{}", one.message);
     assert!(one.message.contains("limits.max_session_mib"), "{}", one.message);
     let limits = Limits { max_session_mib: 3, max_total_mib: 5, ..Limits::default() };
     let e = Engine::new(EngineConfig { limits, ..EngineConfig::default() });
     let first = create(&e, n300()).session_id;
     create(&e, n300());
     let third = e.create_session(pb::CreateSessionRequest { spec: Some(n300()) }).unwrap_err();
-    assert_eq!(third.code, Code::ResourceExhausted, "{}", third.message);
+    assert_eq!(third.code, StatusCode::ResourceExhausted, "{}", third.message);
     assert!(third.message.contains("limits.max_total_mib"), "{}", third.message);
     e.close_session(pb::CloseSessionRequest { session_id: first }).unwrap();
     create(&e, n300());
@@ -652,7 +655,7 @@ fn spd_attempt(e: &Engine, id: &str, steps: u32, positive: bool) -> Attempt {
                 dist += spd2.dist(&identity, &a);
             }
             Err(err) => {
-                assert_eq!(err.code, Code::FailedPrecondition, "{}", err.message);
+                assert_eq!(err.code, StatusCode::FailedPrecondition, "{}", err.message);
                 assert!(err.message.contains(&format!("session '{id}'")), "{}", err.message);
                 assert!(err.message.contains(&format!("at step {t}")), "{}", err.message);
                 let failed = err.failed_candidate().expect("the detail names the candidate");
@@ -757,7 +760,7 @@ fn failures_mid_episode_close_the_episode_and_survive_a_resume() {
     let next = first
         .act(pb::ActRequest { session_id: id.clone(), episode_id: episode.clone(), step, ..Default::default() })
         .unwrap_err();
-    assert_eq!(next.code, Code::NotFound, "{}", next.message);
+    assert_eq!(next.code, StatusCode::NotFound, "{}", next.message);
     let rep = first
         .report_return(pb::ReportReturnRequest {
             session_id: id.clone(),
@@ -766,7 +769,7 @@ fn failures_mid_episode_close_the_episode_and_survive_a_resume() {
             rewards: vec![],
         })
         .unwrap_err();
-    assert_eq!(rep.code, Code::NotFound, "{}", rep.message);
+    assert_eq!(rep.code, StatusCode::NotFound, "{}", rep.message);
     let total = done.len() + 25;
     drop(first);
     let second = Engine::resume(cfg(), &path).unwrap();
@@ -799,7 +802,7 @@ fn external_tangent_actions_that_cannot_be_formed_are_refused() {
     // Mandel (a, b, √2·c) = (0, 0, 60): eigenvalues ±42.4, condition number e^85.
     let act = |x: Vec<f64>| e.act(pb::ActRequest { session_id: id.clone(), tangent_action: x, ..Default::default() });
     let err = act(vec![0.0, 0.0, 60.0]).unwrap_err();
-    assert_eq!(err.code, Code::FailedPrecondition, "{}", err.message);
+    assert_eq!(err.code, StatusCode::FailedPrecondition, "{}", err.message);
     assert!(err.message.starts_with("tangent_action: "), "{}", err.message);
     match &err.detail {
         Some(grl_server::service::Detail::ActionNotFormed(d)) => {
@@ -811,7 +814,7 @@ fn external_tangent_actions_that_cannot_be_formed_are_refused() {
     assert_eq!(info(&e, &id).open_episodes, 0);
     // A value that is not finite is the client's bad input, not an unformable action.
     let err = act(vec![0.0, f64::NAN, 0.0]).unwrap_err();
-    assert_eq!(err.code, Code::InvalidArgument, "{}", err.message);
+    assert_eq!(err.code, StatusCode::InvalidArgument, "{}", err.message);
     assert_eq!(err.detail, None, "{}", err.message);
     assert!(act(vec![0.0, 0.0, 6.0]).is_ok());
 }
@@ -822,7 +825,7 @@ fn a_huge_identifier_is_cut_in_the_error_that_echoes_it() {
     let s = create(&e, external_s3_spd("ids", UnitQuat::identity()).0).session_id;
     let huge = "é".repeat(50_000); // 100 000 bytes, two per character: the cut must respect them
     let unknown = e.get_session(pb::GetSessionRequest { session_id: huge.clone() }).unwrap_err();
-    assert_eq!(unknown.code, Code::NotFound);
+    assert_eq!(unknown.code, StatusCode::NotFound);
     assert!(
         unknown.message.len() < 300,
         "{} bytes: {}",
@@ -838,7 +841,7 @@ fn a_huge_identifier_is_cut_in_the_error_that_echoes_it() {
             rewards: vec![],
         })
         .unwrap_err();
-    assert_eq!(episode.code, Code::NotFound);
+    assert_eq!(episode.code, StatusCode::NotFound);
     assert!(episode.message.len() < 300 && episode.message.contains(&s), "{} bytes", episode.message.len());
     // An id up to the bound is shown whole.
     let short = "x".repeat(grl_server::service::MAX_SHOWN_ID_BYTES);

@@ -29,7 +29,7 @@ use grl_proto::spec;
 use grl_proto::v1 as pb;
 use grl_server::config::{ConfigError, ServerConfig};
 use grl_server::engine::{Engine, EngineConfig};
-use grl_server::service::{Code, GrlService, ServiceError};
+use grl_server::service::{GrlService, ServiceError, StatusCode};
 use grl_server::transport::{DEFAULT_MAX_MESSAGE_BYTES, dispatch};
 use proptest::collection::vec;
 use proptest::prelude::*;
@@ -248,7 +248,7 @@ fn snapshot(engine: &Engine) -> Vec<u8> {
 /// An `Act` that failed its candidate (its action cannot be formed): it changes the session by
 /// design (the candidate counts as finished, see `grl_server::engine`).
 fn failed_a_candidate(e: &ServiceError) -> bool {
-    e.code == Code::FailedPrecondition && e.failed_candidate().is_some()
+    e.code == StatusCode::FailedPrecondition && e.failed_candidate().is_some()
 }
 
 /// Checks one dispatch result: a response that decodes as `op`'s, or a typed error that is not a
@@ -257,7 +257,7 @@ fn check_result(op: Op, result: &Result<Vec<u8>, ServiceError>) -> Result<Vec<St
     let bytes = match result {
         Ok(bytes) => bytes,
         Err(e) => {
-            prop_assert!(e.code != Code::Internal, "{op:?}: a server fault for client input: {e}");
+            prop_assert!(e.code != StatusCode::Internal, "{op:?}: a server fault for client input: {e}");
             prop_assert!(!e.message.is_empty(), "{op:?}: an error without a message: {e:?}");
             return Ok(Vec::new());
         }
@@ -284,7 +284,7 @@ fn check_result(op: Op, result: &Result<Vec<u8>, ServiceError>) -> Result<Vec<St
                 match item.result {
                     Some(pb::act_result::Result::Response(a)) => episodes.push(a.episode_id),
                     Some(pb::act_result::Result::Error(e)) => {
-                        prop_assert!(e.code != grl_proto::code::INTERNAL, "ActBatch item: a server fault: {e:?}");
+                        prop_assert!(e.status_code() != StatusCode::Internal, "ActBatch item: a server fault: {e:?}");
                     }
                     None => {
                         prop_assert!(false, "ActBatch item without a result");
@@ -333,7 +333,7 @@ fn still_serves(engine: &Engine) -> Result<(), TestCaseError> {
     let id = match create(engine, spec) {
         Ok(id) => id,
         // Full: close one session to make room, which must work.
-        Err(e) if e.code == Code::ResourceExhausted => {
+        Err(e) if e.code == StatusCode::ResourceExhausted => {
             let any = engine.list_sessions(pb::ListSessionsRequest {}).unwrap().sessions[0].session_id.clone();
             engine.close_session(pb::CloseSessionRequest { session_id: any }).map_err(|e| fail("close", &e))?;
             create(engine, spec_of(Kind::Wahba)).map_err(|e| fail("create after close", &e))?
@@ -487,7 +487,7 @@ fn raw_bytes_case((op, pick, key, bytes): (usize, usize, u8, Bytes)) -> Result<(
     // A tiny message limit refuses the same bytes with RESOURCE_EXHAUSTED when they exceed it.
     if bytes.len() > 4 {
         let r = dispatch(&f.engine, op, &key_session, &bytes, 4);
-        prop_assert!(matches!(&r, Err(e) if e.code == Code::ResourceExhausted), "{op:?} over the limit: {r:?}");
+        prop_assert!(matches!(&r, Err(e) if e.code == StatusCode::ResourceExhausted), "{op:?} over the limit: {r:?}");
     }
     still_serves(&f.engine)
 }
@@ -1096,14 +1096,16 @@ fn exercise(engine: &Engine, checkpoint_too: bool) -> Result<(), TestCaseError> 
         for _ in 0..=size {
             match run_episode(engine, kind.unwrap_or(Kind::Wahba), &id) {
                 Ok(()) => {}
-                Err(e) => prop_assert!(e.code != Code::Internal, "a resumed session answered a server fault: {e}"),
+                Err(e) => {
+                    prop_assert!(e.code != StatusCode::Internal, "a resumed session answered a server fault: {e}")
+                }
             }
         }
     }
     if checkpoint_too {
         match engine.write_checkpoint() {
             Ok(_) => {}
-            Err(e) => prop_assert!(e.code != Code::Internal, "checkpointing a resumed engine failed: {e}"),
+            Err(e) => prop_assert!(e.code != StatusCode::Internal, "checkpointing a resumed engine failed: {e}"),
         }
     }
     Ok(())
@@ -1117,7 +1119,7 @@ fn checkpoint_case(c: Corruption, dir: &Path) -> Result<(), TestCaseError> {
     match Engine::resume(config, &path) {
         Err(e) => {
             prop_assert!(
-                matches!(e.code, Code::InvalidArgument | Code::FailedPrecondition),
+                matches!(e.code, StatusCode::InvalidArgument | StatusCode::FailedPrecondition),
                 "a bad checkpoint is refused with a typed code, got {e}"
             );
             prop_assert!(!e.message.is_empty());

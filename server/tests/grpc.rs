@@ -2,9 +2,9 @@
 //! called through `grl_client::grpc::GrpcClient`, tonic-health's client and the reflection client.
 
 use grl_client::grpc::GrpcClient;
-use grl_client::{ClientError, GrlClient, code};
+use grl_client::{ClientError, GrlClient, StatusCode};
 use grl_proto::v1::*;
-use grl_server::service::{Code, GrlService, ServiceError, ServiceResult};
+use grl_server::service::{GrlService, ServiceError, ServiceResult};
 use grl_server::transport::grpc::{self, GrpcError};
 use std::future::Future;
 use std::net::SocketAddr;
@@ -39,7 +39,7 @@ impl GrlService for Fake {
         Ok(ListSessionsResponse::default())
     }
     fn close_session(&self, _: CloseSessionRequest) -> ServiceResult<CloseSessionResponse> {
-        Err(ServiceError::new(Code::FailedPrecondition, "close: episodes still running"))
+        Err(ServiceError::new(StatusCode::FailedPrecondition, "close: episodes still running"))
     }
     fn act(&self, req: ActRequest) -> ServiceResult<ActResponse> {
         Err(ServiceError::invalid(format!(
@@ -56,7 +56,7 @@ impl GrlService for Fake {
         Ok(ActBatchResponse { results, returns: vec![] })
     }
     fn report_return(&self, _: ReportReturnRequest) -> ServiceResult<ReportReturnResponse> {
-        Err(ServiceError::new(Code::Unavailable, "try again"))
+        Err(ServiceError::new(StatusCode::Unavailable, "try again"))
     }
     fn checkpoint(&self, _: CheckpointRequest) -> ServiceResult<CheckpointResponse> {
         // Blocking work is fine here: the adapter runs checkpoints on the blocking pool.
@@ -114,7 +114,7 @@ async fn bounded<F: Future<Output = ()>>(f: F) {
     tokio::time::timeout(Duration::from_secs(20), f).await.expect("test took longer than 20 s");
 }
 
-fn status(e: ClientError) -> (u32, String) {
+fn status(e: ClientError) -> (StatusCode, String) {
     match e {
         ClientError::Status { code, message, .. } => (code, message),
         other => panic!("expected a status, got {other:?}"),
@@ -166,16 +166,16 @@ async fn error_codes_and_messages_survive() {
         let (c, m) = status(client.act(ActRequest { step: 3, ..Default::default() }).await.unwrap_err());
         assert_eq!(
             (c, m.as_str()),
-            (code::INVALID_ARGUMENT, "state part 0: quaternion is not unit (‖q‖ − 1 = 1 ≫ 1e-6, step 3)")
+            (StatusCode::InvalidArgument, "state part 0: quaternion is not unit (‖q‖ − 1 = 1 ≫ 1e-6, step 3)")
         );
         let (c, m) = status(client.get_session(GetSessionRequest { session_id: "nope".into() }).await.unwrap_err());
-        assert_eq!((c, m.as_str()), (code::NOT_FOUND, "no session 'nope'"));
+        assert_eq!((c, m.as_str()), (StatusCode::NotFound, "no session 'nope'"));
         let (c, m) = status(client.close_session(CloseSessionRequest::default()).await.unwrap_err());
-        assert_eq!((c, m.as_str()), (code::FAILED_PRECONDITION, "close: episodes still running"));
+        assert_eq!((c, m.as_str()), (StatusCode::FailedPrecondition, "close: episodes still running"));
         let (c, _) = status(client.report_return(ReportReturnRequest::default()).await.unwrap_err());
-        assert_eq!(c, code::UNAVAILABLE);
+        assert_eq!(c, StatusCode::Unavailable);
         let (c, m) = status(client.create_session(CreateSessionRequest { spec: None }).await.unwrap_err());
-        assert_eq!((c, m.as_str()), (code::INVALID_ARGUMENT, "spec: missing"));
+        assert_eq!((c, m.as_str()), (StatusCode::InvalidArgument, "spec: missing"));
         // (The act message above is not ASCII: it survives grpc-message's percent-encoding.)
         // Per-item errors travel inside a successful ActBatch.
         let batch = client
@@ -185,7 +185,7 @@ async fn error_codes_and_messages_survive() {
         assert_eq!(batch.results.len(), 2);
         for r in batch.results {
             let Some(act_result::Result::Error(e)) = r.result else { panic!("expected an item error") };
-            assert_eq!(e.code, code::INVALID_ARGUMENT);
+            assert_eq!(e.status_code(), StatusCode::InvalidArgument);
         }
         // The connection is still fine after errors.
         assert_eq!(client.echo(EchoRequest { payload: vec![9] }).await.unwrap().payload, vec![9]);
@@ -203,7 +203,7 @@ async fn oversize_request_is_resource_exhausted_and_the_server_keeps_serving() {
         let client = server.client().await.with_max_message_bytes(8 * LIMIT);
         for _ in 0..3 {
             let (c, m) = status(client.echo(EchoRequest { payload: vec![0xAB; 2 * LIMIT] }).await.unwrap_err());
-            assert_eq!(c, code::RESOURCE_EXHAUSTED, "{m}");
+            assert_eq!(c, StatusCode::ResourceExhausted, "{m}");
             assert!(m.contains(&LIMIT.to_string()), "the message names the limit: {m}");
             // Same connection, next call is fine.
             let ok = client.echo(EchoRequest { payload: vec![1; LIMIT / 2] }).await.unwrap();
@@ -211,7 +211,7 @@ async fn oversize_request_is_resource_exhausted_and_the_server_keeps_serving() {
         }
         // A request well beyond HTTP/2's initial flow-control windows is refused the same way.
         let (c, m) = status(client.echo(EchoRequest { payload: vec![0; 7 * LIMIT] }).await.unwrap_err());
-        assert_eq!(c, code::RESOURCE_EXHAUSTED, "{m}");
+        assert_eq!(c, StatusCode::ResourceExhausted, "{m}");
         assert!(m.starts_with("/grl.v1.GrlService/Echo: request too large"), "{m}");
         // A fresh connection works too.
         let fresh = server.client().await;
@@ -219,7 +219,7 @@ async fn oversize_request_is_resource_exhausted_and_the_server_keeps_serving() {
         // The client's own limit refuses before sending.
         let small = server.client().await.with_max_message_bytes(100);
         let (c, m) = status(small.echo(EchoRequest { payload: vec![0; 200] }).await.unwrap_err());
-        assert_eq!(c, code::RESOURCE_EXHAUSTED, "{m}");
+        assert_eq!(c, StatusCode::ResourceExhausted, "{m}");
         server.stop().await;
     })
     .await;
@@ -268,7 +268,7 @@ async fn undecodable_request_is_invalid_argument() {
         // The handler's own errors are untouched, and the server goes on.
         let client = server.client().await;
         let (c, _) = status(client.act(ActRequest::default()).await.unwrap_err());
-        assert_eq!(c, code::INVALID_ARGUMENT);
+        assert_eq!(c, StatusCode::InvalidArgument);
         assert_eq!(client.echo(EchoRequest { payload: vec![3] }).await.unwrap().payload, vec![3]);
         server.stop().await;
     })
@@ -281,7 +281,7 @@ async fn default_limit_refuses_a_5_mib_request() {
         let server = Server::start(grl_server::transport::DEFAULT_MAX_MESSAGE_BYTES).await;
         let big = server.client().await.with_max_message_bytes(16 << 20);
         let (c, m) = status(big.echo(EchoRequest { payload: vec![7; 5 << 20] }).await.unwrap_err());
-        assert_eq!(c, code::RESOURCE_EXHAUSTED, "{m}");
+        assert_eq!(c, StatusCode::ResourceExhausted, "{m}");
         assert!(m.contains("4194304"), "{m}");
         // Just under the limit goes through, both ways.
         let under = vec![7; (4 << 20) - 64];
@@ -546,7 +546,7 @@ mod binary {
             let id = client.create_session(CreateSessionRequest { spec: Some(spec()) }).await.unwrap();
             let id = id.session.unwrap().session_id;
             let bad = client.get_session(GetSessionRequest { session_id: "no-such-session".into() }).await.unwrap_err();
-            assert_eq!(bad.code(), Some(code::NOT_FOUND), "{bad:?}");
+            assert_eq!(bad.code(), Some(StatusCode::NotFound), "{bad:?}");
             drop(client);
 
             let status = server.terminate();

@@ -6,7 +6,7 @@ use crate::transports::expect_status as expect;
 use grl_client::grpc::GrpcClient;
 use grl_client::security::ClientSecurity;
 use grl_client::zenoh::ZenohClient;
-use grl_client::{ClientError, GrlClient, code};
+use grl_client::{ClientError, GrlClient, StatusCode};
 use grl_proto::v1 as pb;
 use grl_server::app::{self, ServerOptions};
 use grl_server::auth::TokenStore;
@@ -137,11 +137,11 @@ async fn roles<C: GrlClient>(admin: &C, worker: &C) {
     worker.report_return(report).await.unwrap();
     let seen = worker.get_session(pb::GetSessionRequest { session_id: id.clone() }).await.unwrap();
     assert_eq!(seen.session.unwrap().session_id, id);
-    expect(worker.create_session(create_req()).await, code::PERMISSION_DENIED, "needs admin");
-    expect(worker.list_sessions(pb::ListSessionsRequest {}).await, code::PERMISSION_DENIED, "ListSessions");
+    expect(worker.create_session(create_req()).await, StatusCode::PermissionDenied, "needs admin");
+    expect(worker.list_sessions(pb::ListSessionsRequest {}).await, StatusCode::PermissionDenied, "ListSessions");
     expect(
         worker.close_session(pb::CloseSessionRequest { session_id: id.clone() }).await,
-        code::PERMISSION_DENIED,
+        StatusCode::PermissionDenied,
         "CloseSession",
     );
     assert_eq!(admin.list_sessions(pb::ListSessionsRequest {}).await.unwrap().sessions.len(), 1);
@@ -160,11 +160,11 @@ async fn grpc_tls_with_tokens_enforces_roles() {
     assert_eq!(*service.owners.lock().unwrap(), vec!["lab".to_string()], "sessions are created for the token's name");
 
     let anonymous = GrpcClient::connect_with(&addr, &lab.client("certs", None)).await.unwrap();
-    expect(anonymous.echo(pb::EchoRequest::default()).await, code::UNAUTHENTICATED, "Bearer");
+    expect(anonymous.echo(pb::EchoRequest::default()).await, StatusCode::Unauthenticated, "Bearer");
     let stranger = GrpcClient::connect_with(&addr, &lab.client("certs", Some("not-a-known-token-000"))).await.unwrap();
     expect(
         stranger.act(pb::ActRequest { session_id: "x".into(), ..Default::default() }).await,
-        code::UNAUTHENTICATED,
+        StatusCode::Unauthenticated,
         "unknown token",
     );
 
@@ -203,7 +203,7 @@ async fn grpc_checks_the_token_before_the_body() {
     let anonymous = GrpcClient::connect_with(&addr, &lab.client("certs", None)).await.unwrap();
     let worker = GrpcClient::connect_with(&addr, &lab.client("certs", Some(WORKER))).await.unwrap();
     let too_many = || pb::ActBatchRequest { requests: vec![pb::ActRequest::default(); 4097], returns: vec![] };
-    expect(anonymous.act_batch(too_many()).await, code::UNAUTHENTICATED, "Bearer");
+    expect(anonymous.act_batch(too_many()).await, StatusCode::Unauthenticated, "Bearer");
     let refused = worker.act_batch(too_many()).await;
     // The refusal names the field and its limit for programs too (the InvalidField detail).
     match refused.as_ref().err().and_then(grl_client::ClientError::detail) {
@@ -214,14 +214,14 @@ async fn grpc_checks_the_token_before_the_body() {
     }
     expect(
         refused,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "ActBatch items (requests + returns) = 4097 exceeds the limit of 4096 (limits.max_batch_items)",
     );
     let hostile = pb::CreateSessionRequest {
         spec: Some(pb::SessionSpec { action_space: vec![pb::ComponentSpec::default(); 65], ..Default::default() }),
     };
-    expect(worker.create_session(hostile.clone()).await, code::PERMISSION_DENIED, "admin");
-    expect(anonymous.create_session(hostile).await, code::UNAUTHENTICATED, "Bearer");
+    expect(worker.create_session(hostile.clone()).await, StatusCode::PermissionDenied, "admin");
+    expect(anonymous.create_session(hostile).await, StatusCode::Unauthenticated, "Bearer");
     worker.echo(pb::EchoRequest { payload: b"still up".to_vec() }).await.unwrap();
 }
 
@@ -299,11 +299,11 @@ async fn zenoh_tls_with_tokens_enforces_roles() {
     assert_eq!(*service.owners.lock().unwrap(), vec!["lab".to_string()]);
 
     let anonymous = zenoh_client(&locator, &lab.client("certs", None)).await;
-    expect(anonymous.echo(pb::EchoRequest::default()).await, code::UNAUTHENTICATED, "attachment");
+    expect(anonymous.echo(pb::EchoRequest::default()).await, StatusCode::Unauthenticated, "attachment");
     let stranger = zenoh_client(&locator, &lab.client("certs", Some("not-a-known-token-000"))).await;
     expect(
         stranger.get_session(pb::GetSessionRequest { session_id: "x".into() }).await,
-        code::UNAUTHENTICATED,
+        StatusCode::Unauthenticated,
         "unknown token",
     );
 

@@ -5,7 +5,7 @@ use grl_client::grpc::GrpcClient;
 use grl_client::inprocess::InProcessClient;
 use grl_client::spec::{self, spd, sphere3 as s3};
 use grl_client::zenoh::ZenohClient;
-use grl_client::{ClientError, GrlClient, code};
+use grl_client::{ClientError, GrlClient, StatusCode};
 use grl_manifold::{ComponentPoint, Manifold, UnitQuat};
 use grl_proto::v1 as pb;
 use grl_server::app::{self, RunningServer, ServerOptions};
@@ -63,7 +63,7 @@ async fn episode<C: GrlClient>(c: &C, id: &str) -> f64 {
     let first = loop {
         match c.act(pb::ActRequest { session_id: id.into(), ..Default::default() }).await {
             Ok(r) => break r,
-            Err(e) if e.code() == Some(code::UNAVAILABLE) => tokio::time::sleep(Duration::from_millis(2)).await,
+            Err(e) if e.code() == Some(StatusCode::Unavailable) => tokio::time::sleep(Duration::from_millis(2)).await,
             Err(e) => panic!("{e}"),
         }
     };
@@ -158,7 +158,7 @@ async fn expired_episode_is_reissued<C: GrlClient + 'static>(c: Arc<C>) {
         first.push(c.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).await.unwrap());
     }
     let err = c.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).await.unwrap_err();
-    assert_eq!(err.code(), Some(code::UNAVAILABLE), "{err}");
+    assert_eq!(err.code(), Some(StatusCode::Unavailable), "{err}");
     tokio::time::sleep(LEASE * 2).await;
     let again = c.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).await.unwrap();
     let original = first.iter().find(|r| r.candidate == again.candidate).unwrap();
@@ -172,11 +172,11 @@ async fn expired_episode_is_reissued<C: GrlClient + 'static>(c: Arc<C>) {
         })
         .await
         .unwrap_err();
-    assert_eq!(stale.code(), Some(code::NOT_FOUND), "{stale}");
+    assert_eq!(stale.code(), Some(StatusCode::NotFound), "{stale}");
 }
 
 /// Asserts that `r` is the server status `want` with a message containing `needle`.
-pub fn expect_status(r: Result<impl std::fmt::Debug, ClientError>, want: u32, needle: &str) {
+pub fn expect_status(r: Result<impl std::fmt::Debug, ClientError>, want: StatusCode, needle: &str) {
     match r {
         Err(ClientError::Status { code, message, .. }) => {
             assert_eq!(code, want, "{message}");
@@ -202,27 +202,27 @@ async fn bad_input_is_rejected<C: GrlClient + 'static>(c: Arc<C>) {
     };
     expect_status(
         act(pb::ActRequest { session_id: "nope".into(), ..Default::default() }).await,
-        code::NOT_FOUND,
+        StatusCode::NotFound,
         "nope",
     );
     expect_status(
         act(pb::ActRequest { session_id: id.clone(), episode_id: "e-x".into(), step: 1, ..Default::default() }).await,
-        code::NOT_FOUND,
+        StatusCode::NotFound,
         "e-x",
     );
     expect_status(
         act(pb::ActRequest { session_id: id.clone(), state: vec![q(1.0, 0.5)], ..Default::default() }).await,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "not unit",
     );
     expect_status(
         act(pb::ActRequest { session_id: id.clone(), state: vec![q(f64::NAN, 0.0)], ..Default::default() }).await,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "NaN",
     );
     expect_status(
         act(pb::ActRequest { session_id: id.clone(), tangent_action: vec![0.0; 3], ..Default::default() }).await,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "only for external",
     );
     expect_status(
@@ -233,7 +233,7 @@ async fn bad_input_is_rejected<C: GrlClient + 'static>(c: Arc<C>) {
             rewards: vec![],
         })
         .await,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "not finite",
     );
     // Wrong dimension of an external action, and a non-SPD base in a spec.
@@ -249,7 +249,7 @@ async fn bad_input_is_rejected<C: GrlClient + 'static>(c: Arc<C>) {
     expect_status(
         act(pb::ActRequest { session_id: ext.session_id.clone(), tangent_action: vec![0.0; 4], ..Default::default() })
             .await,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "expected 3 values, got 4",
     );
     let mut non_spd = cmaes_spec(0);
@@ -264,7 +264,7 @@ async fn bad_input_is_rejected<C: GrlClient + 'static>(c: Arc<C>) {
     }];
     expect_status(
         c.create_session(pb::CreateSessionRequest { spec: Some(non_spd) }).await,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "positive definite",
     );
     // Nothing changed, and the open episode still works to the end.
@@ -314,7 +314,7 @@ async fn act_batch_reports_returns_first<C: GrlClient + 'static>(c: Arc<C>) {
         .map(|r| match r.result.as_ref().unwrap() {
             pb::return_result::Result::Response(resp) => Some(resp.generation_advanced),
             pb::return_result::Result::Error(e) => {
-                assert_eq!(e.code, code::NOT_FOUND, "{e:?}");
+                assert_eq!(e.status_code(), StatusCode::NotFound, "{e:?}");
                 assert!(e.message.contains("no-such-episode"), "{e:?}");
                 None
             }
@@ -336,7 +336,7 @@ async fn act_batch_reports_returns_first<C: GrlClient + 'static>(c: Arc<C>) {
     assert!(matches!(only.returns[0].result, Some(pb::return_result::Result::Response(_))), "{only:?}");
     // It was reported: the episode is closed, a second report of it is NOT_FOUND.
     let again = c.report_return(report(&next.episode_id, 1.0)).await.unwrap_err();
-    assert_eq!(again.code(), Some(code::NOT_FOUND), "{again}");
+    assert_eq!(again.code(), Some(StatusCode::NotFound), "{again}");
 }
 
 /// Every size a request controls is bounded before anything is allocated: each probe gets a
@@ -353,7 +353,7 @@ async fn limits_are_typed_errors<C: GrlClient + 'static>(c: Arc<C>) {
     // The probes that aborted the process on allocation before these limits.
     expect_status(
         create_err(with(learner(cmaes(huge)))).await,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "population = 4294967295 exceeds the limit of 10000",
     );
     let power = |rollouts_per_generation, n_best| {
@@ -361,24 +361,24 @@ async fn limits_are_typed_errors<C: GrlClient + 'static>(c: Arc<C>) {
     };
     expect_status(
         create_err(with(learner(power(huge, 0)))).await,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "rollouts_per_generation = 4294967295",
     );
-    expect_status(create_err(with(learner(power(0, huge)))).await, code::INVALID_ARGUMENT, "n_best = 4294967295");
+    expect_status(create_err(with(learner(power(0, huge)))).await, StatusCode::InvalidArgument, "n_best = 4294967295");
     // Population × parameters: 10 000 candidates of 1 002 values is past the 4 194 304 bound.
     let wide = pb::SessionSpec { policy: Some(spec::one_hot(334)), ..with(learner(power(10_000, 0))) };
-    expect_status(create_err(wide).await, code::INVALID_ARGUMENT, "candidate values exceed the limit of 4194304");
+    expect_status(create_err(wide).await, StatusCode::InvalidArgument, "candidate values exceed the limit of 4194304");
     let named = pb::SessionSpec { name: "n".repeat(1000), ..cmaes_spec(1) };
     expect_status(
         create_err(named).await,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "spec.name = 1000 bytes exceeds the limit of 256 (limits.max_name_bytes)",
     );
     let batch = pb::ActBatchRequest {
         requests: vec![pb::ActRequest { session_id: "x".into(), ..Default::default() }; 4097],
         returns: vec![],
     };
-    expect_status(c.act_batch(batch).await, code::INVALID_ARGUMENT, "= 4097 exceeds the limit of 4096");
+    expect_status(c.act_batch(batch).await, StatusCode::InvalidArgument, "= 4097 exceeds the limit of 4096");
     let s = create(&*c, cmaes_spec(2)).await;
     let many_states = pb::ActRequest {
         session_id: s.session_id.clone(),
@@ -387,14 +387,14 @@ async fn limits_are_typed_errors<C: GrlClient + 'static>(c: Arc<C>) {
     };
     expect_status(
         c.act(many_states).await,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "state = 65 points exceeds the limit of 64 (limits.max_state_points)",
     );
     // CMA-ES's O(n³) decomposition bounds its parameters below the other learners'.
     let cmaes_wide = pb::SessionSpec { policy: Some(spec::one_hot(200)), ..with(learner(cmaes(0))) };
     expect_status(
         create_err(cmaes_wide).await,
-        code::INVALID_ARGUMENT,
+        StatusCode::InvalidArgument,
         "600 exceeds the limit of 512 (limits.max_cmaes_params)",
     );
     // Still serving, and the session works.
@@ -441,10 +441,10 @@ async fn client_mapped_steps_are_recorded_once<C: GrlClient + 'static>(c: Arc<C>
     assert_eq!((st.evaluations, st.best_return), (1, 2.0), "the return counted once");
     let mut bad = pb::RecordStepsRequest { sequence: 2, ..req.clone() };
     bad.steps[2].tangent_action.truncate(3);
-    expect_status(c.record_steps(bad).await, code::INVALID_ARGUMENT, "steps[2].tangent_action has 3 values");
+    expect_status(c.record_steps(bad).await, StatusCode::InvalidArgument, "steps[2].tangent_action has 3 values");
     expect_status(
         c.record_steps(pb::RecordStepsRequest { session_id: "missing".into(), ..req }).await,
-        code::NOT_FOUND,
+        StatusCode::NotFound,
         "session 'missing' not found",
     );
 }
@@ -477,7 +477,7 @@ async fn failed_candidates_carry_their_detail<C: GrlClient + 'static>(c: Arc<C>)
                 c.report_return(ret).await.unwrap();
             }
             Err(e) => {
-                assert_eq!(e.code(), Some(code::FAILED_PRECONDITION), "{e}");
+                assert_eq!(e.code(), Some(StatusCode::FailedPrecondition), "{e}");
                 let f = e.failed_candidate().unwrap_or_else(|| panic!("no FailedCandidate detail: {e:?}"));
                 assert_eq!(f.generation, attempt / lambda, "{f:?}");
                 assert!(u64::from(f.candidate) < lambda, "{f:?}");
@@ -548,14 +548,14 @@ async fn garbage_and_oversize_requests_over_grpc_and_zenoh() {
     let err = grl_client::grpc::raw::unary(&servers.grpc_addr, "/grl.v1.GrlService/Act", vec![0xff, 0xff, 0xff, 0x0f])
         .await
         .unwrap_err();
-    assert_eq!(err.code(), Some(code::INVALID_ARGUMENT), "{err}");
+    assert_eq!(err.code(), Some(StatusCode::InvalidArgument), "{err}");
     // Zenoh: the same garbage as a query payload.
     let key = grl_proto::keys::key(grl_proto::keys::Op::Act, &s.session_id);
     let replies = zenoh.session().get(key.as_str()).payload(vec![0xffu8, 0xff, 0xff, 0x0f]).await.unwrap();
     let reply = replies.recv_async().await.unwrap();
     let err_bytes = reply.result().expect_err("garbage must get an error reply").payload().to_bytes();
     let e = pb::Error::decode(err_bytes.as_ref()).unwrap();
-    assert_eq!(e.code, code::INVALID_ARGUMENT, "{}", e.message);
+    assert_eq!(e.status_code(), StatusCode::InvalidArgument, "{}", e.message);
 
     // Oversize: an ActBatch larger than the servers' limit.
     let big = pb::ActBatchRequest {
@@ -566,9 +566,9 @@ async fn garbage_and_oversize_requests_over_grpc_and_zenoh() {
     };
     assert!(big.encoded_len() > MAX_BYTES);
     let e = grpc.act_batch(big.clone()).await.unwrap_err();
-    assert_eq!(e.code(), Some(code::RESOURCE_EXHAUSTED), "{e}");
+    assert_eq!(e.code(), Some(StatusCode::ResourceExhausted), "{e}");
     let e = zenoh.act_batch(big).await.unwrap_err();
-    assert_eq!(e.code(), Some(code::RESOURCE_EXHAUSTED), "{e}");
+    assert_eq!(e.code(), Some(StatusCode::ResourceExhausted), "{e}");
 
     // Both transports still serve the untouched session.
     let after = info(&zenoh, &s.session_id).await;

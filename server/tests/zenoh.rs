@@ -3,7 +3,7 @@
 //! zenoh queries.
 
 use grl_client::zenoh::ZenohClient;
-use grl_client::{ClientError, GrlClient, code};
+use grl_client::{ClientError, GrlClient, StatusCode};
 use grl_proto::v1::*;
 use grl_server::service::{GrlService, ServiceError, ServiceResult};
 use grl_server::transport::zenoh::{ZenohServer, ZenohSettings, start};
@@ -86,7 +86,7 @@ impl GrlService for Fake {
     }
     fn report_return(&self, req: ReportReturnRequest) -> ServiceResult<ReportReturnResponse> {
         self.info(&req.session_id)?;
-        Err(ServiceError::new(grl_server::service::Code::FailedPrecondition, "report_return: episode is still open"))
+        Err(ServiceError::new(StatusCode::FailedPrecondition, "report_return: episode is still open"))
     }
     fn checkpoint(&self, _req: CheckpointRequest) -> ServiceResult<CheckpointResponse> {
         std::thread::sleep(Duration::from_millis(20));
@@ -160,11 +160,11 @@ async fn round_trip_and_not_found() {
         assert_eq!(ckpt.path, "/nowhere/a.ckpt");
 
         let missing = client.get_session(GetSessionRequest { session_id: "nope".into() }).await.unwrap_err();
-        assert_eq!(missing, ClientError::status(code::NOT_FOUND, "no session 'nope' on a"));
+        assert_eq!(missing, ClientError::status(StatusCode::NotFound, "no session 'nope' on a"));
         let closed = client.close_session(CloseSessionRequest { session_id: "s-1".into() }).await.unwrap();
         assert_eq!(closed.session.unwrap().session_id, "s-1");
         let again = client.close_session(CloseSessionRequest { session_id: "s-1".into() }).await.unwrap_err();
-        assert_eq!(again.code(), Some(code::NOT_FOUND));
+        assert_eq!(again.code(), Some(StatusCode::NotFound));
 
         client.close().await.unwrap();
         server.close().await.unwrap();
@@ -181,21 +181,21 @@ async fn error_code_and_message_survive() {
         let bad = ActRequest { session_id: "s-1".into(), episode_id: "bad".into(), ..Default::default() };
         assert_eq!(
             client.act(bad).await.unwrap_err(),
-            ClientError::status(code::INVALID_ARGUMENT, "act: episode_id 'bad' is not an episode of this session")
+            ClientError::status(StatusCode::InvalidArgument, "act: episode_id 'bad' is not an episode of this session")
         );
         let ret = client.report_return(ReportReturnRequest { session_id: "s-1".into(), ..Default::default() });
         assert_eq!(
             ret.await.unwrap_err(),
-            ClientError::status(code::FAILED_PRECONDITION, "report_return: episode is still open")
+            ClientError::status(StatusCode::FailedPrecondition, "report_return: episode is still open")
         );
         // The key's session and the request's must agree.
         let req = ActRequest { session_id: "s-1".into(), ..Default::default() };
         let err = raw_get(client.session(), "grl/v1/sessions/other/act", Some(req.encode_to_vec())).await.unwrap_err();
-        assert_eq!(err.code, code::INVALID_ARGUMENT);
+        assert_eq!(err.status_code(), StatusCode::InvalidArgument);
         assert!(err.message.contains("does not match"), "{}", err.message);
         // Ids that would make a wildcard key are refused before sending.
         let star = client.get_session(GetSessionRequest { session_id: "*".into() }).await.unwrap_err();
-        assert_eq!(star.code(), Some(code::INVALID_ARGUMENT));
+        assert_eq!(star.code(), Some(StatusCode::InvalidArgument));
 
         client.close().await.unwrap();
         server.close().await.unwrap();
@@ -211,12 +211,12 @@ async fn garbage_unknown_keys_and_empty_payloads() {
         let session = client.session();
 
         let garbage = raw_get(session, "grl/v1/sessions/x/act", Some(vec![0xff, 0xff, 0xff])).await.unwrap_err();
-        assert_eq!(garbage.code, code::INVALID_ARGUMENT);
+        assert_eq!(garbage.status_code(), StatusCode::InvalidArgument);
         assert!(garbage.message.contains("act: malformed request bytes"), "{}", garbage.message);
 
         for key in ["grl/v1/nope", "grl/v1/sessions/x/create_session", "grl/v1/sessions/x/act/more", "grl/v1/act"] {
             let err = raw_get(session, key, None).await.unwrap_err();
-            assert_eq!(err.code, code::INVALID_ARGUMENT, "{key}");
+            assert_eq!(err.status_code(), StatusCode::InvalidArgument, "{key}");
             assert!(err.message.contains(&format!("'{key}'")), "{key}: {}", err.message);
         }
 
@@ -244,7 +244,7 @@ async fn oversize_requests_are_refused_and_the_server_goes_on() {
         let big = client.echo(EchoRequest { payload: vec![7; 4000] }).await.unwrap_err();
         match &big {
             ClientError::Status { code, message, .. } => {
-                assert_eq!(*code, code::RESOURCE_EXHAUSTED);
+                assert_eq!(*code, StatusCode::ResourceExhausted);
                 assert!(message.contains("exceeds the limit of 1024"), "{message}");
             }
             other => panic!("expected RESOURCE_EXHAUSTED, got {other:?}"),
@@ -276,7 +276,7 @@ async fn two_servers_share_a_router() {
                     assert_eq!(r.session.unwrap().session_id, "b-1");
                     break;
                 }
-                Err(e) if e.code() == Some(code::NOT_FOUND) && tokio::time::Instant::now() < deadline => {
+                Err(e) if e.code() == Some(StatusCode::NotFound) && tokio::time::Instant::now() < deadline => {
                     tokio::time::sleep(Duration::from_millis(50)).await;
                 }
                 Err(e) => panic!("b-1 never found: {e}"),
@@ -285,9 +285,13 @@ async fn two_servers_share_a_router() {
         let a1 = client.get_session(GetSessionRequest { session_id: "a-1".into() }).await.unwrap();
         assert_eq!(a1.session.unwrap().session_id, "a-1");
         let err = client.act(ActRequest { session_id: "b-1".into(), episode_id: "bad".into(), ..Default::default() });
-        assert_eq!(err.await.unwrap_err().code(), Some(code::INVALID_ARGUMENT), "B's error wins over A's NOT_FOUND");
+        assert_eq!(
+            err.await.unwrap_err().code(),
+            Some(StatusCode::InvalidArgument),
+            "B's error wins over A's NOT_FOUND"
+        );
         let missing = client.get_session(GetSessionRequest { session_id: "c-1".into() }).await.unwrap_err();
-        assert_eq!(missing.code(), Some(code::NOT_FOUND));
+        assert_eq!(missing.code(), Some(StatusCode::NotFound));
 
         // A create keeps one session even if both servers saw it (the duplicates are closed).
         for _ in 0..3 {
@@ -310,14 +314,14 @@ async fn two_servers_share_a_router() {
             returns: vec![],
         };
         let results = client.act_batch(batch).await.unwrap().results;
-        let codes: Vec<u32> = results
+        let codes: Vec<StatusCode> = results
             .iter()
             .map(|r| match r.result.as_ref().unwrap() {
-                act_result::Result::Response(_) => 0,
-                act_result::Result::Error(e) => e.code,
+                act_result::Result::Response(_) => StatusCode::Ok,
+                act_result::Result::Error(e) => e.status_code(),
             })
             .collect();
-        assert_eq!(codes, vec![0, 0, code::NOT_FOUND, code::INVALID_ARGUMENT]);
+        assert_eq!(codes, vec![StatusCode::Ok, StatusCode::Ok, StatusCode::NotFound, StatusCode::InvalidArgument]);
         // Every server checkpoints.
         let ckpt = client.checkpoint(CheckpointRequest {}).await.unwrap();
         assert!(ckpt.path.contains("/nowhere/a.ckpt") && ckpt.path.contains("/nowhere/b.ckpt"), "{}", ckpt.path);
@@ -389,7 +393,7 @@ async fn a_known_session_whose_server_is_gone_fails_in_the_transport_not_with_no
         // A marks its NOT_FOUND as "not held here"; a session nobody was seen holding is
         // NOT_FOUND as before.
         let never = client.act(ActRequest { session_id: "zz-1".into(), ..Default::default() }).await.unwrap_err();
-        assert_eq!(never.code(), Some(code::NOT_FOUND), "{never}");
+        assert_eq!(never.code(), Some(StatusCode::NotFound), "{never}");
         // In a batch, both servers mark the item of a session they do not hold, and the item of
         // a session held nowhere stays a NOT_FOUND item; b-1's is B's answer.
         let batch = |ids: &[&str]| ActBatchRequest {
@@ -398,7 +402,7 @@ async fn a_known_session_whose_server_is_gone_fails_in_the_transport_not_with_no
         };
         let answered = client.act_batch(batch(&["zz-1", "b-1", "a-1"])).await.unwrap();
         match &answered.results[0].result {
-            Some(act_result::Result::Error(e)) => assert!(e.code == code::NOT_FOUND && e.session_unknown, "{e:?}"),
+            Some(act_result::Result::Error(e)) => assert!(e.status_code() == StatusCode::NotFound && e.session_unknown, "{e:?}"),
             other => panic!("expected a NOT_FOUND item, got {other:?}"),
         }
         for item in &answered.results[1..] {
@@ -420,12 +424,12 @@ async fn a_known_session_whose_server_is_gone_fails_in_the_transport_not_with_no
         );
         let own = client.act_batch(batch(&["a-1", "zz-1"])).await.unwrap();
         assert!(matches!(own.results[0].result, Some(act_result::Result::Response(_))));
-        assert!(matches!(&own.results[1].result, Some(act_result::Result::Error(e)) if e.code == code::NOT_FOUND));
+        assert!(matches!(&own.results[1].result, Some(act_result::Result::Error(e)) if e.status_code() == StatusCode::NotFound));
         // A's own session and a closed one behave as before.
         assert!(client.get_session(GetSessionRequest { session_id: "a-1".into() }).await.is_ok());
         client.close_session(CloseSessionRequest { session_id: "a-1".into() }).await.unwrap();
         let closed = client.get_session(GetSessionRequest { session_id: "a-1".into() }).await.unwrap_err();
-        assert_eq!(closed.code(), Some(code::NOT_FOUND), "a session this client closed is NOT_FOUND: {closed}");
+        assert_eq!(closed.code(), Some(StatusCode::NotFound), "a session this client closed is NOT_FOUND: {closed}");
         client.close().await.unwrap();
         a.close().await.unwrap();
     })

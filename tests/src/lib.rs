@@ -36,7 +36,7 @@ pub mod wan;
 
 use grl_client::grpc::GrpcClient;
 use grl_client::zenoh::ZenohClient;
-use grl_client::{ClientError, ClientResult, GrlClient, code};
+use grl_client::{ClientError, ClientResult, GrlClient, StatusCode};
 use grl_proto::v1 as pb;
 use std::ffi::OsString;
 use std::io::{BufRead, BufReader, Read};
@@ -651,7 +651,7 @@ pub async fn start_episode<C: GrlClient>(c: &C, session_id: &str) -> ClientResul
         calls += 1;
         match c.act(pb::ActRequest { session_id: session_id.into(), ..Default::default() }).await {
             Ok(r) => return Ok((r, calls)),
-            Err(e) if e.code() == Some(code::UNAVAILABLE) && Instant::now() < deadline => {
+            Err(e) if e.code() == Some(StatusCode::Unavailable) && Instant::now() < deadline => {
                 tokio::time::sleep(Duration::from_millis(2)).await;
             }
             Err(e) => return Err(e),
@@ -739,7 +739,7 @@ pub fn status_of(resp: &pb::ReportReturnResponse) -> &pb::LearnerStatus {
 }
 
 /// The error code of a failed call (panics on success or a transport failure).
-pub fn error_code<T: std::fmt::Debug>(result: ClientResult<T>) -> u32 {
+pub fn error_code<T: std::fmt::Debug>(result: ClientResult<T>) -> StatusCode {
     match result {
         Err(ClientError::Status { code, .. }) => code,
         other => panic!("expected a server error status, got {other:?}"),

@@ -232,18 +232,23 @@ def test_calls_are_counted(client):
 
 
 def test_every_proto_status_code_has_its_exception_class():
-    """The proto's StatusCode enum is the one list of server codes: each maps to its own
-    StatusError subclass, with the gRPC name in the message."""
+    """The proto's StatusCode enum is the one list of codes, gRPC's table: every code has its
+    gRPC name in the message, and each code the server sends maps to its own StatusError
+    subclass."""
     from grl_client import errors
     from grl_client._gen import grl_pb2
 
     codes = {v.number: v.name for v in grl_pb2.DESCRIPTOR.enum_types_by_name["StatusCode"].values}
     assert codes.pop(0) == "STATUS_CODE_OK"
-    assert sorted(codes) == [3, 5, 7, 8, 9, 13, 14, 16]
+    assert sorted(codes) == list(range(1, 17)), "gRPC's table (grpc/doc/statuscodes.md)"
+    server_codes = [3, 5, 7, 8, 9, 13, 14, 16]
     for number, name in codes.items():
         err = errors.status_error(number, "why")
-        assert type(err) is not errors.StatusError and err.CODE == number, name
         assert str(err) == f"{name.removeprefix('STATUS_CODE_')}: why"
+        if number in server_codes:
+            assert type(err) is not errors.StatusError and err.CODE == number, name
+        else:
+            assert type(err) is errors.StatusError, name
 
 
 def test_a_failed_candidate_carries_its_detail(client):

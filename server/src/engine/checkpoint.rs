@@ -5,7 +5,7 @@ use super::state::{Session, Slot};
 use super::{Engine, EngineConfig, lock};
 use crate::learner::{EpisodicLearner, Learner};
 use crate::observer::SessionChange;
-use crate::service::{Code, ServiceError, ServiceResult, shown_id};
+use crate::service::{ServiceError, ServiceResult, StatusCode, shown_id};
 use grl_proto::v1 as pb;
 use prost::Message;
 use serde::{Deserialize, Serialize};
@@ -62,7 +62,7 @@ impl Engine {
             }
             Err(e) => {
                 return Err(ServiceError::new(
-                    Code::FailedPrecondition,
+                    StatusCode::FailedPrecondition,
                     format!("cannot read checkpoint {}: {e}", from.display()),
                 ));
             }
@@ -263,7 +263,7 @@ impl Engine {
                 if unplaced.len() > 5 { "; …" } else { "" }
             );
             tracing::error!("{message}");
-            return Err(ServiceError::new(Code::FailedPrecondition, message));
+            return Err(ServiceError::new(StatusCode::FailedPrecondition, message));
         }
         if applied + in_checkpoint > 0 {
             tracing::info!(applied, in_checkpoint, "replayed the journal written after the checkpoint");
@@ -285,12 +285,15 @@ impl Engine {
 
     fn write_checkpoint_inner(&self) -> ServiceResult<pb::CheckpointResponse> {
         let Some(path) = &self.config.checkpoint_path else {
-            return Err(ServiceError::new(Code::FailedPrecondition, "checkpoints are disabled (no checkpoint path)"));
+            return Err(ServiceError::new(
+                StatusCode::FailedPrecondition,
+                "checkpoints are disabled (no checkpoint path)",
+            ));
         };
         let _guard = self.checkpoint_lock.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         if let Err(why) = self.check_fence() {
             return Err(ServiceError::new(
-                Code::FailedPrecondition,
+                StatusCode::FailedPrecondition,
                 format!("no checkpoint written: this server does not own its sessions any more ({why})"),
             ));
         }
@@ -314,7 +317,7 @@ impl Engine {
         let mut parts = Vec::with_capacity(sessions.len());
         for s in &sessions {
             let s = lock(s);
-            parts.push(serde_json::to_string(&*s).map_err(|e| ServiceError::new(Code::Internal, e.to_string()))?);
+            parts.push(serde_json::to_string(&*s).map_err(|e| ServiceError::new(StatusCode::Internal, e.to_string()))?);
         }
         // Read after every session's snapshot: at least every number a snapshot holds.
         let journal_seq = self.journal_seq.load(std::sync::atomic::Ordering::Relaxed);
@@ -323,7 +326,7 @@ impl Engine {
             parts.join(",")
         );
         let io = |e: std::io::Error| {
-            ServiceError::new(Code::Internal, format!("writing checkpoint {}: {e}", path.display()))
+            ServiceError::new(StatusCode::Internal, format!("writing checkpoint {}: {e}", path.display()))
         };
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(io)?;

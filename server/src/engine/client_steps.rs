@@ -24,7 +24,7 @@ use super::{Engine, invalid, now_ns};
 use crate::convert;
 use crate::learner::{EpisodicLearner, Learner};
 use crate::observer::{ClientStep, ClientSteps};
-use crate::service::{Code, ServiceError, ServiceResult, shown_id};
+use crate::service::{ServiceError, ServiceResult, StatusCode, shown_id};
 use grl_proto::v1 as pb;
 use std::time::Instant;
 
@@ -113,7 +113,7 @@ impl Engine {
         limits.check_record_batch(req.steps.len() + req.returns.len())?;
         if !s.is_external() {
             return Err(ServiceError::new(
-                Code::FailedPrecondition,
+                StatusCode::FailedPrecondition,
                 format!(
                     "session '{}' has a server-side learner, which chooses its actions: RecordSteps is for external sessions",
                     s.id
@@ -145,7 +145,7 @@ impl Engine {
                 Some((id, seen)) if now.duration_since(seen) > self.config.lease => Some(id),
                 _ => {
                     return Err(ServiceError::new(
-                        Code::ResourceExhausted,
+                        StatusCode::ResourceExhausted,
                         format!(
                             "session '{}' already has {} recording senders, the limit (limits.max_senders_per_session), \
                              all heard from within the lease ({:.1} s)",
@@ -181,7 +181,7 @@ impl Engine {
         for o in &self.config.observers {
             if let Err(refused) = o.client_steps(&observation) {
                 return Err(ServiceError::new(
-                    Code::Unavailable,
+                    StatusCode::Unavailable,
                     format!("{refused}; nothing of batch {} was recorded, retry it later", req.sequence),
                 ));
             }

@@ -46,7 +46,7 @@ use crate::limits::Limits;
 use crate::observer::{ActObservation, Acted, EngineObserver, ReturnObservation, Returned, SessionChange};
 use crate::parameterization::ActionMap;
 use crate::policy::{LinearPolicy, StateEncoder};
-use crate::service::{GrlService, ServiceError, ServiceResult, shown_id};
+use crate::service::{GrlService, ServiceError, ServiceResult, StatusCode, shown_id};
 use grl_manifold::Product;
 use grl_proto::v1 as pb;
 use prost::Message;
@@ -281,7 +281,7 @@ impl Engine {
         }
         let Some(j) = journal.as_mut() else {
             return Err(ServiceError::new(
-                crate::service::Code::Unavailable,
+                StatusCode::Unavailable,
                 format!("the journal is not open (see the server's log); the {what} was not applied, retry later"),
             ));
         };
@@ -299,7 +299,7 @@ impl Engine {
                 let message = format!("cannot append to the journal: {e}");
                 self.set_health(|h| h.journal = Some(message.clone()));
                 Err(ServiceError::new(
-                    crate::service::Code::Unavailable,
+                    StatusCode::Unavailable,
                     format!("{message}; the {what} was not applied, retry later"),
                 ))
             }
@@ -338,7 +338,7 @@ impl Engine {
         let mut record = journal::Record::new(journal::Event::Created, &s.id);
         record.state = Some(
             serde_json::to_value(&*s)
-                .map_err(|e| ServiceError::new(crate::service::Code::Internal, format!("session state: {e}")))?,
+                .map_err(|e| ServiceError::new(StatusCode::Internal, format!("session state: {e}")))?,
         );
         if let Some(seq) = self.journal_append(record, "session")? {
             s.journal_seq = seq;
@@ -483,7 +483,7 @@ impl GrlService for Engine {
     ) -> ServiceResult<pb::CreateSessionResponse> {
         if let Some(why) = self.fenced() {
             return Err(ServiceError::new(
-                crate::service::Code::Unavailable,
+                StatusCode::Unavailable,
                 format!("this server creates no sessions any more ({why}); retry to reach the new owner"),
             ));
         }

@@ -8,7 +8,7 @@ use crate::convert;
 use crate::learner::{EpisodicLearner, Learner, LearnerStatus};
 use crate::parameterization::{ActionMap, LocalBases};
 use crate::policy::{LinearPolicy, Observation, StateEncoder};
-use crate::service::{Code, ServiceError, ServiceResult, shown_id};
+use crate::service::{ServiceError, ServiceResult, StatusCode, shown_id};
 use grl_manifold::ComponentPoint;
 use grl_proto::v1 as pb;
 use prost::Message;
@@ -230,7 +230,7 @@ impl Session {
             .collect();
         self.learner
             .tell_outcomes(&outcomes)
-            .map_err(|e| ServiceError::new(Code::Internal, format!("learner update: {e}")))?;
+            .map_err(|e| ServiceError::new(StatusCode::Internal, format!("learner update: {e}")))?;
         self.reset_slots();
         Ok(Some(pb::LearnerUpdate {
             session_id: self.id.clone(),
@@ -324,7 +324,7 @@ impl Engine {
             }
             if s.episodes.len() >= self.config.limits.max_open_episodes {
                 return Err(ServiceError::new(
-                    Code::ResourceExhausted,
+                    StatusCode::ResourceExhausted,
                     format!(
                         "session has {} open episodes, the limit (limits.max_open_episodes): report their returns or let their lease ({:.1} s) expire",
                         s.episodes.len(),
@@ -337,7 +337,7 @@ impl Engine {
             } else {
                 let Some(c) = s.slots.iter().position(|x| *x == Slot::Pending) else {
                     return Err(ServiceError::new(
-                        Code::Unavailable,
+                        StatusCode::Unavailable,
                         format!(
                             "all {} candidates of generation {} are in flight; retry after a report (lease {:.1} s)",
                             s.slots.len(),
@@ -365,7 +365,7 @@ impl Engine {
             }
             if req.step != ep.next_step {
                 return Err(ServiceError::new(
-                    Code::FailedPrecondition,
+                    StatusCode::FailedPrecondition,
                     format!(
                         "episode '{}' expects step {}, got step {}",
                         shown_id(&req.episode_id),
@@ -419,7 +419,7 @@ impl Engine {
             Err(e) if s.is_external() && e.is_unformable() && x.iter().all(|v| v.is_finite()) => {
                 let detail = pb::ActionNotFormed { step, reason: e.to_string() };
                 return Err(ServiceError::new(
-                    Code::FailedPrecondition,
+                    StatusCode::FailedPrecondition,
                     format!("tangent_action: at step {step} the {}: {e}", super::ACTION_NOT_FORMED),
                 )
                 .with_detail(crate::service::Detail::ActionNotFormed(detail)));
@@ -491,7 +491,7 @@ impl Engine {
             Ok(u) => *update = u,
             Err(err) => return err,
         }
-        ServiceError::new(Code::FailedPrecondition, message)
+        ServiceError::new(StatusCode::FailedPrecondition, message)
             .with_detail(crate::service::Detail::FailedCandidate(detail))
     }
 

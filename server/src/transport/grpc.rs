@@ -119,7 +119,7 @@ pub fn install_crypto_provider() {
 /// `ServiceError` → `Status`, same code number and message.
 #[must_use]
 pub fn to_status(e: ServiceError) -> Status {
-    let code = tonic::Code::from_i32(i32::try_from(e.code.number()).unwrap_or(13));
+    let code = tonic::Code::from(e.code);
     match &e.detail {
         // The detail travels as the encoded grl.v1.Error in `grpc-status-details-bin`.
         Some(_) => {

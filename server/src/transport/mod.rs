@@ -1,7 +1,7 @@
 //! Transport adapters over one [`GrlService`]: gRPC (tonic), Zenoh (queryables), and the
 //! byte-level [`dispatch`] that both Zenoh and tests use.
 
-use crate::service::{GrlService, ServiceError, ServiceResult};
+use crate::service::{GrlService, ServiceError, ServiceResult, StatusCode};
 use grl_proto::keys::Op;
 use prost::Message;
 
@@ -77,7 +77,7 @@ pub fn act_batch_marked(
     let return_ids: Vec<String> = req.returns.iter().map(|r| r.session_id.clone()).collect();
     let mut resp = service.act_batch(req)?;
     let mark = |id: &str, e: &mut grl_proto::v1::Error| {
-        if e.code == crate::service::Code::NotFound.number() && service.holds_session(id) == Some(false) {
+        if e.status_code() == StatusCode::NotFound && service.holds_session(id) == Some(false) {
             e.session_unknown = true;
         }
     };
@@ -106,7 +106,7 @@ pub fn dispatch_as(
 ) -> ServiceResult<Vec<u8>> {
     if bytes.len() > max_bytes {
         return Err(ServiceError::new(
-            crate::service::Code::ResourceExhausted,
+            StatusCode::ResourceExhausted,
             format!("{}: request of {} bytes exceeds the limit of {max_bytes}", op.name(), bytes.len()),
         ));
     }

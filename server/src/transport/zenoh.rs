@@ -62,7 +62,7 @@
 //! `#[tokio::test(flavor = "multi_thread")]`).
 
 use crate::auth::TokenStore;
-use crate::service::{GrlService, ServiceError, ServiceResult};
+use crate::service::{GrlService, ServiceError, ServiceResult, StatusCode};
 use crate::transport::dispatch_as;
 use grl_proto::auth::{self as wire, RequestAuth};
 use grl_proto::keys::{self, Op};
@@ -492,7 +492,7 @@ fn answer(
         None => (None, None),
         Some(Ok((who, signer))) => (Some(who), Some(signer)),
         Some(Err(e)) => {
-            tracing::debug!(key, code = e.code.number(), message = %e.message, "zenoh query refused");
+            tracing::debug!(key, code = %e.code, message = %e.message, "zenoh query refused");
             return respond(&query, &key, None, Err(e), None);
         }
     };
@@ -548,7 +548,7 @@ fn mark_not_held(
 ) -> Result<Vec<u8>, Failure> {
     result.map_err(|error| {
         let not_held = op.is_per_session()
-            && error.code == crate::service::Code::NotFound
+            && error.code == StatusCode::NotFound
             && service.holds_session(session_id) == Some(false);
         Failure { error, not_held }
     })
@@ -577,7 +577,7 @@ fn authenticate(
         None => None,
         Some(a) => Some(
             RequestAuth::parse(&a.to_bytes())
-                .map_err(|e| ServiceError::new(crate::service::Code::Unauthenticated, e.to_string()))?,
+                .map_err(|e| ServiceError::new(StatusCode::Unauthenticated, e.to_string()))?,
         ),
     };
     let (who, token) = tokens.authenticate_zenoh(parsed.as_ref(), key, bytes, crate::auth::unix_ms())?;
@@ -635,8 +635,7 @@ fn respond(
             }
         }
         Err(Failure { error: e, not_held }) => {
-            let code = e.code.number();
-            tracing::debug!(key, op = op.map(Op::name), code, message = %e.message, not_held, "zenoh query failed");
+            tracing::debug!(key, op = op.map(Op::name), code = %e.code, message = %e.message, not_held, "zenoh query failed");
             let mut bytes = grl_proto::v1::Error { session_unknown: not_held, ..e.to_proto() }.encode_to_vec();
             if let Some(s) = signer {
                 let mac = wire::reply_mac(&s.token, false, &s.nonce, key, &bytes);
@@ -653,7 +652,7 @@ fn respond(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::service::Code;
+    use crate::service::StatusCode;
 
     #[test]
     fn default_settings_listen_nowhere_and_make_a_config_once_told_where() {
@@ -738,7 +737,7 @@ mod tests {
         assert_eq!(route("grl/v1/sessions/s1/act").unwrap(), (Op::Act, "s1".to_string()));
         assert_eq!(route("grl/v1/echo").unwrap(), (Op::Echo, String::new()));
         let e = route("grl/v1/nope").unwrap_err();
-        assert_eq!(e.code, Code::InvalidArgument);
+        assert_eq!(e.code, StatusCode::InvalidArgument);
         assert!(e.message.contains("'grl/v1/nope'"), "{}", e.message);
         assert!(route("grl/v1/sessions/*/act").unwrap_err().message.contains("wildcard"));
     }

@@ -12,7 +12,7 @@
 //!   is checked about generations and returns is spelled out on [`KillReport`].
 
 use grl_client::grpc::GrpcClient;
-use grl_client::{ClientError, GrlClient, code};
+use grl_client::{ClientError, GrlClient, StatusCode};
 use grl_proto::v1 as pb;
 use grl_tests::{
     ChildProcess, EXIT_TIMEOUT, ServerProcess, TARGETS, bounded, client_binary, create_session, get_session, report_id,
@@ -186,7 +186,7 @@ async fn worker(
     while !stop.load(Ordering::Relaxed) {
         let first = match c.act(pb::ActRequest { session_id: id.into(), ..Default::default() }).await {
             Ok(r) => r,
-            Err(e) if e.code() == Some(code::UNAVAILABLE) => {
+            Err(e) if e.code() == Some(StatusCode::Unavailable) => {
                 tokio::time::sleep(Duration::from_millis(2)).await;
                 continue;
             }

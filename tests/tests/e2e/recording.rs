@@ -2,7 +2,7 @@
 //! (which flushes it), and the next start finishes it so that the stock Python reader reads it
 //! in its default mode; after SIGTERM it is complete and holds every call.
 
-use grl_client::{GrlClient, code};
+use grl_client::{GrlClient, StatusCode};
 use grl_proto::v1 as pb;
 use grl_server::record::{Recording, Topic, read_recording};
 use grl_tests::{
@@ -115,9 +115,9 @@ async fn recording_survives_sigkill_and_closes_cleanly_on_sigterm() {
             step: 1,
             ..Default::default()
         };
-        assert_eq!(error_code(c.act(unknown).await), code::NOT_FOUND);
+        assert_eq!(error_code(c.act(unknown).await), StatusCode::NotFound);
         act_calls += 1;
-        assert_eq!(error_code(report_id(&c, &id, "no-such-episode", 1.0).await), code::NOT_FOUND);
+        assert_eq!(error_code(report_id(&c, &id, "no-such-episode", 1.0).await), StatusCode::NotFound);
         report_calls += 1;
 
         let status = server.terminate();

@@ -3,7 +3,7 @@
 //! and none is counted twice, so the final CMA-ES state equals an uninterrupted run's bit for bit.
 
 use grl_client::grpc::GrpcClient;
-use grl_client::{GrlClient, code};
+use grl_client::{GrlClient, StatusCode};
 use grl_proto::v1 as pb;
 use grl_server::record::{Topic, read_recording};
 use grl_tests::{
@@ -126,7 +126,7 @@ async fn kill_and_resume_loses_and_duplicates_nothing() {
         // Episodes of the killed process are gone: reporting them again changes nothing, so no
         // return counts twice.
         for (episode, ret) in journalled.iter().chain([&in_flight]).map(|r| (r.episode_id(), r.episode_return)) {
-            assert_eq!(error_code(report_id(&c, &id, episode, ret).await), code::NOT_FOUND, "{episode}");
+            assert_eq!(error_code(report_id(&c, &id, episode, ret).await), StatusCode::NotFound, "{episode}");
         }
         assert_eq!(get_session(&c, &id).await, resumed, "a rejected report changed the session");
 

@@ -22,7 +22,7 @@
 //!   a used path moves the earlier run aside instead of overwriting it.
 
 use grl_client::grpc::GrpcClient;
-use grl_client::{GrlClient, code};
+use grl_client::{GrlClient, StatusCode};
 use grl_proto::{spec, v1 as pb};
 use grl_tests::{ChildProcess, ServerProcess, bounded, error_code, server_binary};
 use rand::{Rng, SeedableRng};
@@ -229,7 +229,7 @@ async fn a_second_server_on_the_same_checkpoint_is_refused_naming_the_first() {
         assert_eq!(c.list_sessions(pb::ListSessionsRequest {}).await.unwrap().sessions.len(), 0);
         assert_eq!(
             error_code(c.get_session(pb::GetSessionRequest { session_id: session.clone() }).await),
-            code::NOT_FOUND
+            StatusCode::NotFound
         );
         assert_eq!(fresh.terminate().code(), Some(0));
         let aside: Vec<_> = std::fs::read_dir(dir.path())

@@ -11,24 +11,25 @@ from __future__ import annotations
 
 from ._gen import grl_pb2 as _pb
 
-# The codes the server answers with come from the proto's ``StatusCode`` enum (the list the Rust
-# crates use too); the other gRPC status codes
-# (https://grpc.github.io/grpc/core/md_doc_statuscodes.html) only come from gRPC itself.
+# gRPC's status codes, from the proto's ``StatusCode`` enum (the one list; the Rust crates'
+# ``grl_proto::StatusCode`` is the same enum). The server answers with eight of them, each with its
+# exception class below; the others come only from a gRPC stack itself.
 OK = _pb.STATUS_CODE_OK
-CANCELLED = 1
-UNKNOWN = 2
+CANCELLED = _pb.STATUS_CODE_CANCELLED
+UNKNOWN = _pb.STATUS_CODE_UNKNOWN
 INVALID_ARGUMENT = _pb.STATUS_CODE_INVALID_ARGUMENT
-DEADLINE_EXCEEDED = 4
+DEADLINE_EXCEEDED = _pb.STATUS_CODE_DEADLINE_EXCEEDED
 NOT_FOUND = _pb.STATUS_CODE_NOT_FOUND
-ALREADY_EXISTS = 6
+ALREADY_EXISTS = _pb.STATUS_CODE_ALREADY_EXISTS
 PERMISSION_DENIED = _pb.STATUS_CODE_PERMISSION_DENIED
 RESOURCE_EXHAUSTED = _pb.STATUS_CODE_RESOURCE_EXHAUSTED
 FAILED_PRECONDITION = _pb.STATUS_CODE_FAILED_PRECONDITION
-ABORTED = 10
-OUT_OF_RANGE = 11
-UNIMPLEMENTED = 12
+ABORTED = _pb.STATUS_CODE_ABORTED
+OUT_OF_RANGE = _pb.STATUS_CODE_OUT_OF_RANGE
+UNIMPLEMENTED = _pb.STATUS_CODE_UNIMPLEMENTED
 INTERNAL = _pb.STATUS_CODE_INTERNAL
 UNAVAILABLE = _pb.STATUS_CODE_UNAVAILABLE
+DATA_LOSS = _pb.STATUS_CODE_DATA_LOSS
 UNAUTHENTICATED = _pb.STATUS_CODE_UNAUTHENTICATED
 
 
@@ -122,23 +123,7 @@ class Unauthenticated(StatusError):
     CODE = UNAUTHENTICATED
 
 
-_CODE_NAMES = {
-    CANCELLED: "CANCELLED",
-    UNKNOWN: "UNKNOWN",
-    INVALID_ARGUMENT: "INVALID_ARGUMENT",
-    DEADLINE_EXCEEDED: "DEADLINE_EXCEEDED",
-    NOT_FOUND: "NOT_FOUND",
-    ALREADY_EXISTS: "ALREADY_EXISTS",
-    PERMISSION_DENIED: "PERMISSION_DENIED",
-    RESOURCE_EXHAUSTED: "RESOURCE_EXHAUSTED",
-    FAILED_PRECONDITION: "FAILED_PRECONDITION",
-    ABORTED: "ABORTED",
-    OUT_OF_RANGE: "OUT_OF_RANGE",
-    UNIMPLEMENTED: "UNIMPLEMENTED",
-    INTERNAL: "INTERNAL",
-    UNAVAILABLE: "UNAVAILABLE",
-    UNAUTHENTICATED: "UNAUTHENTICATED",
-}
+_CODE_NAMES = {v.number: v.name.removeprefix("STATUS_CODE_") for v in _pb.DESCRIPTOR.enum_types_by_name["StatusCode"].values}
 
 _BY_CODE = {
     cls.CODE: cls
