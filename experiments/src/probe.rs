@@ -4,8 +4,8 @@
 //!
 //! The list ([`probes`]) is the one definition shared by the tool and the end-to-end test
 //! (`tests/tests/e2e/probes.rs`); the limits are the server's public constants
-//! (`grl_server::convert`, `grl_server::engine::MAX_BATCH_ITEMS`: the defaults of the `[limits]`
-//! table) and the three that the probed server's configuration sets ([`ProbeLimits`]). The tool prints each probe's code, message and elapsed
+//! (`grl_server::convert`'s wire bounds and `grl_server::limits::Limits::DEFAULT`, the defaults of
+//! the `[limits]` table) and the three that the probed server's configuration sets ([`ProbeLimits`]). The tool prints each probe's code, message and elapsed
 //! time ([`format_row`]); the test asserts codes and messages only.
 
 use anyhow::{Context, Result};
@@ -14,12 +14,16 @@ use grl_client::zenoh::ZenohClient;
 use grl_client::{ClientError, ClientResult, GrlClient, StatusCode, spec};
 use grl_proto::keys::Op;
 use grl_proto::v1 as pb;
-use grl_server::convert::{
-    MAX_CANDIDATE_VALUES, MAX_COMPONENTS, MAX_EUCLIDEAN_DIM, MAX_FEATURES, MAX_N_BEST, MAX_NAME_BYTES,
-    MAX_POLICY_PARAMS, MAX_POPULATION, MAX_SPD_DIM,
-};
-use grl_server::engine::MAX_BATCH_ITEMS;
+use grl_server::convert::{MAX_COMPONENTS, MAX_EUCLIDEAN_DIM, MAX_FEATURES, MAX_SPD_DIM};
+use grl_server::limits::Limits;
 use std::time::{Duration, Instant};
+
+const MAX_CANDIDATE_VALUES: usize = Limits::DEFAULT.max_candidate_values;
+const MAX_N_BEST: usize = Limits::DEFAULT.max_n_best;
+const MAX_NAME_BYTES: usize = Limits::DEFAULT.max_name_bytes;
+const MAX_POLICY_PARAMS: usize = Limits::DEFAULT.max_policy_params;
+const MAX_POPULATION: usize = Limits::DEFAULT.max_population;
+const MAX_BATCH_ITEMS: usize = Limits::DEFAULT.max_batch_items;
 
 /// The limits a server's configuration sets, which the probes push past.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -36,7 +40,7 @@ pub struct ProbeLimits {
 impl Default for ProbeLimits {
     /// The server's defaults.
     fn default() -> Self {
-        let limits = grl_server::limits::Limits::default();
+        let limits = Limits::DEFAULT;
         ProbeLimits {
             max_message_bytes: grl_proto::DEFAULT_MAX_MESSAGE_BYTES,
             max_sessions: limits.max_sessions.min(limits.max_sessions_per_owner),

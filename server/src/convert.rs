@@ -16,18 +16,6 @@ pub use grl_proto::convert::{
 
 /// Most features of a policy.
 pub const MAX_FEATURES: u32 = 100_000;
-/// Default of `limits.max_policy_params`: most parameters a server-side learner may search over.
-pub const MAX_POLICY_PARAMS: usize = 4096;
-/// Default of `limits.max_population`: largest CMA-ES λ and PoWER `rollouts_per_generation`.
-pub const MAX_POPULATION: usize = 10_000;
-/// Default of `limits.max_n_best`: largest PoWER importance-sampling memory `n_best`.
-pub const MAX_N_BEST: usize = 10_000;
-/// Default of `limits.max_candidate_values`: most candidate values one learner holds at once, population × parameters (32 MiB of f64):
-/// with [`MAX_POLICY_PARAMS`] (a 128 MiB covariance at most) it bounds a session's memory before
-/// anything is allocated.
-pub const MAX_CANDIDATE_VALUES: usize = 1 << 22;
-/// Default of `limits.max_name_bytes`: longest `spec.name`, in bytes.
-pub const MAX_NAME_BYTES: usize = 256;
 
 fn spd_base(base: Option<&pb::SpdMatrix>, c: &Component, field: &str) -> Result<SpdMatrix, Invalid> {
     match base {

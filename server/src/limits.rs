@@ -10,15 +10,17 @@
 //! Each message names the field, its value and the limit (and the config key that sets it), e.g.
 //! ``spec.learner.cmaes.population = 4294967295 exceeds the limit of 10000 (limits.max_population)``.
 //!
-//! Memory is bounded with an estimate of the learner's state, the only part of a session whose
-//! size a request controls (the action map and the policy are at most `limits.max_policy_params`
-//! numbers): for `n` parameters and population `λ`,
-//! - CMA-ES: `8·(3n² + 2λn + 8n)` bytes (the covariance C, its eigenvectors B and one `n×n`
-//!   temporary of the update; the candidates and their steps; the mean, paths and eigenvalues);
-//! - PoWER: `8·(λn + n_best·n + 4n)` bytes (the candidates, the importance-sampling memory, the
-//!   mean and per-dimension variances);
-//! - external: 0 (the worker's learner lives in the worker).
+//! Memory is bounded with the learner's own estimate of its state, the only part of a session
+//! whose size a request controls (the action map and the policy are at most
+//! `limits.max_policy_params` numbers): [`Cmaes::memory_bytes`] (`8·(3n² + 2λn + 8n)` bytes for
+//! `n` parameters and population `λ`), [`Power::memory_bytes`] (`8·(λn + n_best·n + 4n)`), and 0
+//! for an external learner (it lives in the worker). A population left at 0 in the spec is the
+//! learner's default ([`Cmaes::default_population`], [`PowerSettings`]'s), as the learner will
+//! build it.
+//!
+//! Every default is in one place, [`Limits::DEFAULT`].
 
+use crate::learner::{Cmaes, Power, PowerSettings};
 use crate::service::{ServiceError, StatusCode};
 use grl_proto::v1 as pb;
 use serde::Deserialize;
@@ -67,25 +69,32 @@ pub struct Limits {
     pub max_senders_per_session: usize,
 }
 
+impl Limits {
+    /// The defaults of every limit (`[limits]` keys left out of the configuration).
+    pub const DEFAULT: Limits = Limits {
+        max_sessions: 1024,
+        max_sessions_per_owner: 256,
+        max_open_episodes: 65_536,
+        max_population: 10_000,
+        max_n_best: 10_000,
+        max_policy_params: 4096,
+        max_cmaes_params: 512,
+        // 4 M candidate values (32 MiB); with max_policy_params (a 128 MiB covariance at most) it
+        // bounds a session's memory before max_session_mib does.
+        max_candidate_values: 1 << 22,
+        max_session_mib: 256,
+        max_total_mib: 4096,
+        max_name_bytes: 256,
+        max_batch_items: 4096,
+        max_state_points: crate::convert::MAX_COMPONENTS,
+        max_record_items: 4096,
+        max_senders_per_session: 1024,
+    };
+}
+
 impl Default for Limits {
     fn default() -> Self {
-        Limits {
-            max_sessions: 1024,
-            max_sessions_per_owner: 256,
-            max_open_episodes: 65_536,
-            max_population: crate::convert::MAX_POPULATION,
-            max_n_best: crate::convert::MAX_N_BEST,
-            max_policy_params: crate::convert::MAX_POLICY_PARAMS,
-            max_cmaes_params: 512,
-            max_candidate_values: crate::convert::MAX_CANDIDATE_VALUES,
-            max_session_mib: 256,
-            max_total_mib: 4096,
-            max_name_bytes: crate::convert::MAX_NAME_BYTES,
-            max_batch_items: crate::engine::MAX_BATCH_ITEMS,
-            max_state_points: crate::convert::MAX_COMPONENTS,
-            max_record_items: crate::engine::MAX_BATCH_ITEMS,
-            max_senders_per_session: 1024,
-        }
+        Limits::DEFAULT
     }
 }
 
@@ -177,24 +186,23 @@ impl Limits {
                         "max_cmaes_params",
                     ));
                 }
-                let lambda = if c.population == 0 {
-                    4 + (3.0 * (dim.max(1) as f64).ln()).floor() as usize
-                } else {
-                    c.population as usize
-                };
+                let lambda = if c.population == 0 { Cmaes::default_population(dim) } else { c.population as usize };
                 self.check_population("spec.learner.cmaes.population", lambda, dim)?;
-                8usize.saturating_mul(
-                    3usize.saturating_mul(dim * dim).saturating_add(2 * lambda * dim).saturating_add(8 * dim),
-                )
+                Cmaes::memory_bytes(dim, lambda)
             }
             Some(Kind::Power(p)) => {
-                let lambda = if p.rollouts_per_generation == 0 { 10 } else { p.rollouts_per_generation as usize };
+                let defaults = PowerSettings::default();
+                let lambda = if p.rollouts_per_generation == 0 {
+                    defaults.rollouts_per_generation
+                } else {
+                    p.rollouts_per_generation as usize
+                };
                 self.check_population("spec.learner.power.rollouts_per_generation", lambda, dim)?;
                 if p.n_best as usize > self.max_n_best {
                     return Err(too_large("spec.learner.power.n_best", p.n_best, self.max_n_best, "max_n_best"));
                 }
-                let n_best = if p.n_best == 0 { 10 } else { p.n_best as usize };
-                8usize.saturating_mul((lambda + n_best + 4).saturating_mul(dim))
+                let n_best = if p.n_best == 0 { defaults.n_best } else { p.n_best as usize };
+                Power::memory_bytes(dim, lambda, n_best)
             }
         };
         if bytes > self.max_session_mib.saturating_mul(MIB) {

@@ -831,7 +831,7 @@ fn structured_case(calls: Vec<Call>) -> Result<(), TestCaseError> {
                 };
                 if *past_limit {
                     // One item past the limit in all.
-                    let requests = grl_server::engine::MAX_BATCH_ITEMS + 1 - r.returns.len();
+                    let requests = grl_server::limits::Limits::DEFAULT.max_batch_items + 1 - r.returns.len();
                     r.requests.resize(requests, pb::ActRequest::default());
                 }
                 (Op::ActBatch, String::new(), r.encode_to_vec())

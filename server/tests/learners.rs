@@ -607,3 +607,42 @@ fn a_generation_of_only_failures_keeps_the_learners_finite() {
     neg[3] = Some(-1.0);
     assert_eq!(p.tell_outcomes(&neg).unwrap_err(), LearnerError::NegativeReturn { index: 3, value: -1.0 });
 }
+
+// ---------------------------------------------------------------------------------------------
+// what each learner owns: its defaults, its return rule, its memory estimate
+
+#[test]
+fn cmaes_default_population_is_pycmas_popsize() {
+    // pycma's `popsize` default, 4 + int(3 * log(N)).
+    for (n, lambda) in [(1, 4), (2, 6), (3, 7), (10, 10), (16, 12), (100, 17), (512, 22)] {
+        assert_eq!(Cmaes::default_population(n), lambda, "n = {n}");
+        assert_eq!(CmaesParameters::default_for(n, None).unwrap().lambda, lambda, "n = {n}");
+    }
+}
+
+#[test]
+fn memory_estimates_count_the_state_and_saturate() {
+    // CMA-ES, n = 10, λ = 10: C, B and a temporary (3·100), candidates and steps (2·100), vectors (8·10).
+    assert_eq!(Cmaes::memory_bytes(10, 10), 8 * (300 + 200 + 80));
+    // PoWER, n = 5, λ = 10, n_best = 10: candidates 50, memory 50, mean and variances 20.
+    assert_eq!(Power::memory_bytes(5, 10, 10), 8 * (50 + 50 + 20));
+    assert_eq!(Cmaes::memory_bytes(usize::MAX, 2), usize::MAX);
+    assert_eq!(Power::memory_bytes(usize::MAX, 1, 1), usize::MAX);
+}
+
+#[test]
+fn return_rules_are_the_learners() {
+    let power = Learner::from(Power::new(3, &PowerSettings::default()).unwrap());
+    assert_eq!(power.check_return(0.0), Ok(()));
+    assert!(matches!(power.check_return(-1e-9), Err(LearnerError::ReturnRefused { value, .. }) if value == -1e-9));
+    assert_eq!(power.check_return(f64::NAN), Err(LearnerError::NonFiniteReturn { index: 0 }));
+    let cmaes = Learner::from(Cmaes::new(3, &CmaesSettings::default()).unwrap());
+    assert_eq!(cmaes.check_return(-1e9), Ok(()), "CMA-ES ranks returns: any finite value");
+    assert_eq!(cmaes.check_return(f64::INFINITY), Err(LearnerError::NonFiniteReturn { index: 0 }));
+    // The rule is the update's: a PoWER generation with a refused return is refused whole.
+    let mut p = Power::new(3, &PowerSettings::default()).unwrap();
+    let mut returns = vec![1.0; p.candidates().len()];
+    returns[3] = -1.0;
+    assert!(p.tell(&returns).is_err());
+    assert!(p.check_return(returns[3]).is_err());
+}

@@ -116,10 +116,9 @@ impl Engine {
         if s.slots.len() != s.learner.candidates().len() {
             return Err(bad(format!("{} slots for {} candidates", s.slots.len(), s.learner.candidates().len())));
         }
-        let power = matches!(s.learner, Learner::Power(_));
         for slot in &s.slots {
             if let Slot::Done { episode_return: r } = slot
-                && !(r.is_finite() && (!power || *r >= 0.0))
+                && s.learner.check_return(*r).is_err()
             {
                 return Err(bad(format!("a reported return of {r}")));
             }

@@ -56,9 +56,6 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard, RwLock};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-/// Most items (`requests` + `returns`) in one `ActBatch` by default (`limits.max_batch_items`).
-pub const MAX_BATCH_ITEMS: usize = 4096;
-
 /// How the engine behaves.
 #[derive(Clone)]
 pub struct EngineConfig {

@@ -500,9 +500,7 @@ impl Engine {
         s.expire(self.config.lease, Instant::now());
         s.last_active = Instant::now();
         let ret = return_value(req, "")?;
-        if matches!(s.learner, Learner::Power(_)) && ret < 0.0 {
-            return Err(ServiceError::invalid(format!("episode_return {ret} is negative; PoWER needs returns >= 0")));
-        }
+        s.learner.check_return(ret).map_err(|e| ServiceError::invalid(format!("episode_return: {e}")))?;
         let Some(ep) = s.episodes.get(&req.episode_id) else {
             return Err(ServiceError::not_found(format!(
                 "episode '{}' not found in session '{}' (unknown, already reported, or expired after its lease)",

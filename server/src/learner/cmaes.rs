@@ -96,10 +96,7 @@ impl CmaesParameters {
             return Err(LearnerError::InvalidSettings("dim must be at least 1".into()));
         }
         let nf = n as f64;
-        let lambda = match population {
-            Some(l) => l,
-            None => 4 + (3.0 * nf.ln()).floor() as usize,
-        };
+        let lambda = population.unwrap_or_else(|| Cmaes::default_population(n));
         if lambda < 2 {
             return Err(LearnerError::InvalidSettings(format!("population must be at least 2, got {lambda}")));
         }
@@ -239,6 +236,26 @@ impl TryFrom<CmaesState> for Cmaes {
 }
 
 impl Cmaes {
+    /// pycma's default population for `n` parameters: λ = 4 + ⌊3 ln n⌋ (n ≥ 1).
+    #[must_use]
+    pub fn default_population(n: usize) -> usize {
+        4 + (3.0 * (n.max(1) as f64).ln()).floor() as usize
+    }
+
+    /// The estimated memory of a CMA-ES over `dim` parameters with population `lambda`, in bytes:
+    /// `8·(3n² + 2λn + 8n)` (the covariance C, its eigenvectors B and one `n×n` temporary of the
+    /// update; the candidates and their steps; the mean, paths and eigenvalues). What
+    /// `crate::limits` bounds before a learner is built.
+    #[must_use]
+    pub fn memory_bytes(dim: usize, lambda: usize) -> usize {
+        8usize.saturating_mul(
+            3usize
+                .saturating_mul(dim.saturating_mul(dim))
+                .saturating_add(2usize.saturating_mul(lambda).saturating_mul(dim))
+                .saturating_add(8usize.saturating_mul(dim)),
+        )
+    }
+
     /// A new CMA-ES for θ of length `dim`; the first generation is sampled immediately.
     pub fn new(dim: usize, settings: &CmaesSettings) -> Result<Self, LearnerError> {
         let mean = super::initial_mean(settings.mean0.as_deref(), dim)?;

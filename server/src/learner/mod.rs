@@ -58,6 +58,14 @@ pub enum LearnerError {
         /// The negative value.
         value: f64,
     },
+    /// A return the learner's update cannot take ([`EpisodicLearner::check_return`]).
+    #[error("return {value} refused: {why}")]
+    ReturnRefused {
+        /// The refused return.
+        value: f64,
+        /// The learner's rule.
+        why: &'static str,
+    },
     /// Invalid settings, with a message naming the field.
     #[error("invalid learner settings: {0}")]
     InvalidSettings(String),
@@ -100,6 +108,12 @@ pub trait EpisodicLearner {
     /// As [`tell`](Self::tell), with `None` for a candidate whose rollout failed (see the module
     /// docs for how each learner scores it).
     fn tell_outcomes(&mut self, outcomes: &[Option<f64>]) -> Result<LearnerStatus, LearnerError>;
+    /// Whether `ret` may be reported as a return (before it is journaled or told): finite, and
+    /// whatever the learner's update needs of it (PoWER: `ret ≥ 0`). Reporting a return the rule
+    /// refuses makes [`tell_outcomes`](Self::tell_outcomes) fail.
+    fn check_return(&self, ret: f64) -> Result<(), LearnerError> {
+        check_finite(&[ret])
+    }
     /// Current distribution mean (the "greedy" policy).
     fn mean(&self) -> &DVector<f64>;
     /// Current status.
@@ -149,6 +163,9 @@ impl EpisodicLearner for Learner {
     }
     fn tell_outcomes(&mut self, outcomes: &[Option<f64>]) -> Result<LearnerStatus, LearnerError> {
         self.as_dyn_mut().tell_outcomes(outcomes)
+    }
+    fn check_return(&self, ret: f64) -> Result<(), LearnerError> {
+        self.as_dyn().check_return(ret)
     }
     fn mean(&self) -> &DVector<f64> {
         self.as_dyn().mean()

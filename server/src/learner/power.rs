@@ -142,6 +142,15 @@ impl TryFrom<PowerState> for Power {
 }
 
 impl Power {
+    /// The estimated memory of a PoWER learner over `dim` parameters with `rollouts` candidates
+    /// per generation and an importance-sampling memory of `n_best`, in bytes:
+    /// `8·(λn + n_best·n + 4n)` (the candidates, the memory of best rollouts, the mean and the
+    /// per-dimension variances). What `crate::limits` bounds before a learner is built.
+    #[must_use]
+    pub fn memory_bytes(dim: usize, rollouts: usize, n_best: usize) -> usize {
+        8usize.saturating_mul(rollouts.saturating_add(n_best).saturating_add(4).saturating_mul(dim))
+    }
+
     /// A new PoWER learner for θ of length `dim`; the first generation is sampled immediately.
     pub fn new(dim: usize, settings: &PowerSettings) -> Result<Self, LearnerError> {
         let mean = super::initial_mean(settings.mean0.as_deref(), dim)?;
@@ -217,6 +226,18 @@ impl EpisodicLearner for Power {
 
     fn candidates(&self) -> &[DVector<f64>] {
         &self.s.candidates
+    }
+
+    /// Returns weight the rollouts as improper probabilities: `R ≥ 0`.
+    fn check_return(&self, ret: f64) -> Result<(), LearnerError> {
+        super::check_finite(&[ret])?;
+        if ret < 0.0 {
+            return Err(LearnerError::ReturnRefused {
+                value: ret,
+                why: "PoWER needs returns >= 0 (they weight its rollouts as improper probabilities)",
+            });
+        }
+        Ok(())
     }
 
     /// A failed rollout (`None`) has return 0: no weight in the update, so it is left out of the
