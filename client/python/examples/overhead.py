@@ -26,6 +26,9 @@ import sys
 import time
 from pathlib import Path
 
+# local_server (starting a grl-server) is a development tool beside the package, in ../tools.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+
 
 def build(algo: str, config: str, client_for, n_envs: int, seed: int = 0):
     from stable_baselines3 import PPO, SAC
@@ -76,7 +79,7 @@ def main(argv=None) -> int:
     import torch
 
     from grl_client import GrpcClient, ZenohClient
-    from grl_client.server import LocalServer, find_binary
+    from local_server import LocalServer, find_binary
 
     import tempfile
 

@@ -32,6 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
+# local_server (starting a grl-server) is a development tool beside the package, in ../tools.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+
 
 def make(config: str, n_envs: int, client):
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -97,7 +100,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from grl_client import GrpcClient
-    from grl_client.server import LocalServer, find_binary
+    from local_server import LocalServer, find_binary
 
     configs = [(n, c) for n in (1, args.n_envs) for c in ("gpp-local", "grl-native", "grl-async")]
     times: dict = {c: [] for c in configs}

@@ -35,6 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
+# local_server (starting a grl-server) is a development tool beside the package, in ../tools.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+
 QUAT_CENTER = [0.5, 0.5, 0.5, 0.5]  # a 120° rotation about (1, 1, 1)/√3
 
 
@@ -145,7 +148,7 @@ def main(argv=None) -> int:
 
     security = {"tls_ca": args.tls_ca, "token": resolve_token(None, args.token_file)}
 
-    from grl_client.server import LocalServer
+    from local_server import LocalServer
 
     server = None
     url = args.server

@@ -4,7 +4,7 @@ ports (gRPC and Zenoh), and clients over both transports.
 The binary is ``$GRL_SERVER_BIN`` if set, else ``$CARGO_TARGET_DIR/debug/grl-server`` (default
 target dir ``<repo>/target``); ``scripts/test-python.sh`` builds it first. The server prints
 ``grl-server: gRPC listening on ADDR`` and ``grl-server: zenoh listening on EP`` on stdout;
-:class:`grl_client.server.LocalServer` waits (bounded) for both lines, and the fixture stops
+:class:`local_server.LocalServer` (``client/python/tools``) waits (bounded) for both lines, and the fixture stops
 the server with SIGTERM at the end and checks that it exits 0.
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from grl_client.server import LocalServer, find_binary
+from local_server import LocalServer, find_binary
 
 REPO = Path(__file__).resolve().parents[3]
 

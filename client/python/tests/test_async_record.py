@@ -15,7 +15,7 @@ import pytest
 
 from grl_client import GrpcClient, ZenohClient, envs, native, pb, spec, wrapper
 from grl_client.recorder import AsyncRecorder, SessionClosed, UndeliveredError
-from grl_client.server import LocalServer, find_binary
+from local_server import LocalServer, find_binary
 
 REPO = Path(__file__).resolve().parents[3]
 

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import pytest
 
-from grl_client.server import LocalServer, find_binary, stop_process
+from local_server import LocalServer, find_binary, stop_process
 
 REPO = Path(__file__).resolve().parents[3]
 PREFIX = f"grl-lab-py{os.getpid()}"

@@ -3,7 +3,7 @@
 from pathlib import Path
 
 import grl_client
-from grl_client import codegen
+import codegen
 
 REPO = Path(__file__).resolve().parents[3]
 COMMITTED = Path(grl_client.__file__).resolve().parent / "_gen"
@@ -17,7 +17,7 @@ def test_generated_code_matches_the_proto(tmp_path):
         committed = (COMMITTED / name).read_text()
         assert fresh == committed, (
             f"grl_client/_gen/{name} is out of date with proto/grl/v1/grl.proto; "
-            "regenerate with `python -m grl_client.codegen` in client/python"
+            "regenerate with `python tools/codegen.py` in client/python"
         )
 
 

@@ -13,7 +13,7 @@ import pytest
 from grl_client import GrpcClient, envs, errors, pb, spec, wrapper
 from grl_client.client import Client
 from grl_client.retry import Retrying, RetryPolicy
-from grl_client.server import LocalServer, find_binary
+from local_server import LocalServer, find_binary
 
 REPO = Path(__file__).resolve().parents[3]
 

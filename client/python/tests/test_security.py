@@ -10,7 +10,7 @@ import subprocess
 import pytest
 
 from grl_client import GrpcClient, PermissionDenied, TransportError, Unauthenticated, ZenohClient, auth, spec
-from grl_client.server import LocalServer, find_binary
+from local_server import LocalServer, find_binary
 
 from pathlib import Path
 

@@ -1,10 +1,11 @@
-"""Generates ``grl_client/_gen/grl_pb2.py`` and ``grl_pb2_grpc.py`` from ``proto/grl/v1/grl.proto``.
+"""Generates ``grl_client/_gen/grl_pb2.py`` and ``grl_pb2_grpc.py`` from ``proto/grl/v1/grl.proto``
+(a development tool: it is not part of the installed package).
 
 The generated modules are committed; ``tests/test_proto_drift.py`` regenerates them into a
 temporary directory with this same function and fails when they differ, so the Python code
 cannot drift from the wire contract. Regenerate after editing the proto with::
 
-    python -m grl_client.codegen            # from client/python, with grpcio-tools installed
+    python tools/codegen.py            # from client/python, with grpcio-tools installed
 
 protoc names the gRPC module's import of the messages after the proto's package path
 (``from grl.v1 import grl_pb2``); that line is rewritten into a relative import so that the
@@ -27,13 +28,18 @@ _ABSOLUTE_IMPORT = "from grl.v1 import grl_pb2 as grl_dot_v1_dot_grl__pb2"
 _RELATIVE_IMPORT = "from . import grl_pb2 as grl_dot_v1_dot_grl__pb2"
 
 
+#: ``client/python``, found from this file inside ``client/python/tools``.
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+
+
 def default_proto_root() -> Path:
-    """``<repo>/proto``, found from this file inside ``<repo>/client/python/src/grl_client``."""
-    return Path(__file__).resolve().parents[4] / "proto"
+    """``<repo>/proto``."""
+    return PACKAGE_ROOT.parents[1] / "proto"
 
 
 def default_out_dir() -> Path:
-    return Path(__file__).resolve().parent / "_gen"
+    """``client/python/src/grl_client/_gen``, where the committed modules live."""
+    return PACKAGE_ROOT / "src" / "grl_client" / "_gen"
 
 
 def generate(proto_root: Path, out_dir: Path) -> list[Path]:

@@ -1,5 +1,5 @@
-"""Starting a local ``grl-server`` binary as a child process (for tests, examples and
-benchmarks): ephemeral loopback ports for gRPC and Zenoh, read back from the lines the server
+"""Starting a local ``grl-server`` binary as a child process (a development tool for the tests,
+examples and benchmarks; not part of the installed package): ephemeral loopback ports for gRPC and Zenoh, read back from the lines the server
 prints on stdout (``grl-server: gRPC listening on ADDR``, ``grl-server: zenoh listening on
 EP``), bounded waits, SIGTERM on :meth:`LocalServer.stop` (also on ``with`` exit)."""
 
@@ -17,6 +17,10 @@ from pathlib import Path
 STARTUP_TIMEOUT = 60.0
 
 
+#: The repository, found from this file inside ``<repo>/client/python/tools``.
+REPO = Path(__file__).resolve().parents[3]
+
+
 def find_binary(repo: Path | None = None) -> Path:
     """``$GRL_SERVER_BIN``, else ``$CARGO_TARGET_DIR/debug/grl-server`` (``<repo>/target``
     when unset). Raises ``FileNotFoundError`` naming the path and the build command."""
@@ -26,7 +30,7 @@ def find_binary(repo: Path | None = None) -> Path:
         if not p.is_file():
             raise FileNotFoundError(f"GRL_SERVER_BIN={env} is not a file")
         return p
-    repo = repo or Path(__file__).resolve().parents[4]
+    repo = repo or REPO
     p = Path(os.environ.get("CARGO_TARGET_DIR", repo / "target")) / "debug" / "grl-server"
     if not p.is_file():
         raise FileNotFoundError(f"no grl-server binary at {p}: run `cargo build -p grl-server --profile test` or set GRL_SERVER_BIN")
