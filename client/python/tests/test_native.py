@@ -340,8 +340,7 @@ def test_map_record_maps_as_map_and_encodes_the_runtimes_step_record():
     alike over several steps), and record bytes that parse to the ``StepRecord`` the protobuf
     runtime builds from the learner values, those actions and the reference — every manifold
     kind, with and without a reference, step 0 and beyond."""
-    from grl_client import wire
-    from test_wire import runtime_step
+    from test_step_record import runtime_step
 
     rng = np.random.default_rng(11)
     kinds = [spec.Sphere3(), spec.Spd(2), spec.Spd(3), spec.Euclidean(3)]
@@ -360,7 +359,7 @@ def test_map_record_maps_as_map_and_encodes_the_runtimes_step_record():
             got = pb.StepRecord.FromString(record)
             assert got.time_unix_ns > 0
             assert got == runtime_step(ms, episode_id, step, x, values, reference, got.time_unix_ns)
-            assert record == wire.step_record(ms, episode_id, step, x, values, reference, got.time_unix_ns)
+            assert record == native.step_record(ms, episode_id, step, x, values, reference, got.time_unix_ns)
     # Multi-byte varints: the largest step (the record's time is always one).
     last = native.Mapper(comps)
     values, record = last.map_record(x, "e", 2**32 - 1, None)

@@ -8,7 +8,8 @@
 //! * [`LocalBases`] — the per-env local bases `L` (paper Algorithm 1: `L₀`, then
 //!   `L_{t+1} = a_t` for `previous_action`).
 //! * `ActionMap.map_record` — one env's mapping and, in the same call, the step's encoded
-//!   `StepRecord` for the asynchronous recorder ([`record`]).
+//!   `StepRecord` for the asynchronous recorder ([`record`]); `step_record` encodes a step
+//!   mapped elsewhere with the same encoder, the package's only one.
 //! * [`Manifold`] — S³, SPD(d) and Rⁿ: `exp`/`log` in intrinsic coordinates, distance and
 //!   parallel transport, batched over points.
 //!
@@ -119,6 +120,31 @@ fn point_rows(
     Ok((n, single, a.iter().copied().collect()))
 }
 
+/// One point per component of `comps` (a step's action or reference), flat in numpy order
+/// (`what` names it in errors): a wrong part count or shape is a `ValueError`.
+fn component_points(
+    parts: &[PyArrayLikeDyn<'_, f64, AllowTypeChange>],
+    comps: &[Component],
+    what: &str,
+) -> PyResult<Vec<Vec<f64>>> {
+    if parts.len() != comps.len() {
+        return Err(PyValueError::new_err(format!(
+            "{what}: {} parts for {} action components",
+            parts.len(),
+            comps.len()
+        )));
+    }
+    parts
+        .iter()
+        .zip(comps)
+        .enumerate()
+        .map(|(i, (p, c))| match point_rows(p, c, &format!("{what} part {i}"))? {
+            (1, true, v) => Ok(v),
+            (n, _, _) => Err(PyValueError::new_err(format!("{what} part {i}: one point, not {n}"))),
+        })
+        .collect()
+}
+
 /// Runs `f` with the GIL released when the batch is large.
 fn maybe_detach<T: Send>(py: Python<'_>, n: usize, f: impl FnOnce() -> T + Send) -> T {
     if n >= DETACH_MIN_BATCH { py.detach(f) } else { f() }
@@ -204,31 +230,6 @@ impl ActionMap {
             .map(|(c, v)| match batch {
                 Some(n) => batch_array(py, n, &point_shape(c), v),
                 None => Ok(PyArray1::from_vec(py, v).reshape(point_shape(c))?.into_any()),
-            })
-            .collect()
-    }
-
-    /// A step's reference, one flat point per component (`what` names it in errors).
-    fn reference_points(
-        &self,
-        parts: &[PyArrayLikeDyn<'_, f64, AllowTypeChange>],
-        what: &str,
-    ) -> PyResult<Vec<Vec<f64>>> {
-        let comps = self.components();
-        if parts.len() != comps.len() {
-            return Err(PyValueError::new_err(format!(
-                "{what}: {} parts for {} action components",
-                parts.len(),
-                comps.len()
-            )));
-        }
-        parts
-            .iter()
-            .zip(comps)
-            .enumerate()
-            .map(|(i, (p, c))| match point_rows(p, c, &format!("{what} part {i}"))? {
-                (1, true, v) => Ok(v),
-                (n, _, _) => Err(PyValueError::new_err(format!("{what} part {i}: one point, not {n}"))),
             })
             .collect()
     }
@@ -417,7 +418,7 @@ impl ActionMap {
         state: Option<Bound<'py, PyAny>>,
     ) -> PyResult<Recorded<'py, Bound<'py, pyo3::types::PyBytes>>> {
         let comps = self.components();
-        let reference = reference.map(|parts| self.reference_points(&parts, "reference")).transpose()?;
+        let reference = reference.map(|parts| component_points(&parts, comps, "reference")).transpose()?;
         let tangent: Vec<f64> = x.as_array().iter().copied().collect();
         let flat = self.map_one(&tangent, bases, env, state.as_ref())?;
         let bytes = record::step_record(comps, episode_id, step, &tangent, &flat, reference.as_deref(), time_unix_ns);
@@ -450,7 +451,9 @@ impl ActionMap {
                 .iter()
                 .enumerate()
                 .map(|(i, r)| {
-                    r.as_ref().map(|parts| self.reference_points(parts, &format!("env {i}: reference"))).transpose()
+                    r.as_ref()
+                        .map(|parts| component_points(parts, self.components(), &format!("env {i}: reference")))
+                        .transpose()
                 })
                 .collect::<PyResult<_>>()?,
         };
@@ -659,12 +662,39 @@ impl Manifold {
     }
 }
 
+/// One step mapped elsewhere as an encoded `grl.v1.StepRecord`, by the encoder of
+/// `ActionMap.map_record` ([`record`]): `manifolds` the action components' manifolds, `tangent`
+/// the learner values, `action` (and `reference`, or None) one point per manifold in numpy
+/// order. A part count other than the manifolds' or a part of the wrong shape is a `ValueError`;
+/// nothing else is checked here (the server checks what it records).
+#[pyfunction]
+#[pyo3(signature = (manifolds, episode_id, step, tangent, action, time_unix_ns, reference = None))]
+#[allow(clippy::too_many_arguments)]
+fn step_record<'py>(
+    py: Python<'py>,
+    manifolds: Vec<PyRef<'py, Manifold>>,
+    episode_id: &str,
+    step: u32,
+    tangent: PyArrayLike1<'py, f64, AllowTypeChange>,
+    action: Reference<'py>,
+    time_unix_ns: u64,
+    reference: Option<Reference<'py>>,
+) -> PyResult<Bound<'py, pyo3::types::PyBytes>> {
+    let comps: Vec<Component> = manifolds.iter().map(|m| m.c).collect();
+    let action = component_points(&action, &comps, "action")?;
+    let reference = reference.map(|parts| component_points(&parts, &comps, "reference")).transpose()?;
+    let tangent: Vec<f64> = tangent.as_array().iter().copied().collect();
+    let bytes = record::step_record(&comps, episode_id, step, &tangent, &action, reference.as_deref(), time_unix_ns);
+    Ok(pyo3::types::PyBytes::new(py, &bytes))
+}
+
 /// The extension module.
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<ActionMap>()?;
     m.add_class::<LocalBases>()?;
     m.add_class::<Manifold>()?;
+    m.add_function(wrap_pyfunction!(step_record, m)?)?;
     m.add("DETACH_MIN_BATCH", DETACH_MIN_BATCH)?;
     m.add("MAX_BATCH", MAX_BATCH)?;
     Ok(())

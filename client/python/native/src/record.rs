@@ -1,6 +1,7 @@
-//! One mapped step as a `grl.v1.StepRecord` (proto/grl/v1/grl.proto), encoded by hand in the same
-//! call that maps it: the extension links no protobuf runtime, and encoding the record in Python
-//! (`grl_client.wire`) costs more per step than the mapping itself.
+//! One mapped step as a `grl.v1.StepRecord` (proto/grl/v1/grl.proto): the package's one encoder of
+//! step records, written by hand so that a step is mapped and encoded in one call (the extension
+//! links no protobuf runtime; building the message with Python's protobuf runtime costs several
+//! times the mapping itself — docs/python.md).
 //!
 //! The encoding is protobuf's standard one (<https://protobuf.dev/programming-guides/encoding/>):
 //! each field a key `(field << 3) | wire_type` as a varint, then a varint (type 0), eight
@@ -14,9 +15,9 @@
 //!   (`SpdMatrix` 1 `dim`, 2 `entries` row-major), 3 `euclidean` (`Vector` 1 `values`).
 //!
 //! Tested from Python (the crate's own tests do not run: it links libpython only inside
-//! maturin's build): `tests/test_native.py` parses what this writes with the generated classes,
-//! compares it with the message the protobuf runtime builds from the same values and with
-//! `grl_client.wire`'s bytes.
+//! maturin's build): `tests/test_step_record.py` and `tests/test_native.py` parse what this writes
+//! with the generated classes and compare it with the message the protobuf runtime builds from the
+//! same values.
 
 use grl_manifold::Component;
 

@@ -10,7 +10,6 @@
   between an SB3 algorithm and an env whose action is a manifold point (needs ``[rl]``).
 * :mod:`grl_client.retry` — :class:`~grl_client.retry.Retrying`: any client with its retriable
   calls retried (jittered exponential backoff, bounded), to ride out restarts and failovers.
-* :mod:`grl_client.wire` — hand-written protobuf encoding of the recorder's messages.
 * :mod:`grl_client.recorder` — :class:`~grl_client.recorder.AsyncRecorder`: client-mapped steps
   streamed to the server in the background (``LocalMapWrapper(record="async")``).
 * :mod:`grl_client.envs` — the quaternion and SPD Wahba problems (needs ``[rl]``).

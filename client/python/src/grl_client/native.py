@@ -18,6 +18,7 @@ converted to the JSON the extension takes (:func:`config_json`) with the server'
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from typing import Sequence
@@ -25,7 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from ._gen import grl_pb2 as pb
-from .spec import Component
+from .spec import Component, Manifold, Spd, Sphere3
 
 try:
     from . import _native
@@ -123,16 +124,41 @@ def action_map(action_space: Sequence[pb.ComponentSpec] | Sequence[Component] | 
     return _require().ActionMap(config_json(action_space))
 
 
-def manifold(m) -> "object":
-    """The extension's manifold for a :mod:`grl_client.spec` manifold."""
-    from .spec import Spd, Sphere3
-
+@functools.lru_cache(maxsize=None)
+def manifold(m: Manifold) -> "object":
+    """The extension's manifold for a :mod:`grl_client.spec` manifold (one shared, immutable
+    object per manifold)."""
     n = _require()
     if isinstance(m, Sphere3):
         return n.Manifold.sphere3()
     if isinstance(m, Spd):
         return n.Manifold.spd(m.dim, "paper_isometry" if m.paper_transport else "parallel")
     return n.Manifold.euclidean(m.dim)
+
+
+def step_record(
+    manifolds: Sequence[Manifold],
+    episode_id: str,
+    step: int,
+    tangent_action,
+    action: Sequence,
+    reference: Sequence | None = None,
+    time_unix_ns: int | None = None,
+) -> bytes:
+    """A step mapped elsewhere as an encoded ``StepRecord``, by the extension's encoder — the
+    one :meth:`Mapper.map_record` uses, the package's only encoder of step records. ``action``
+    (and ``reference``, or None) one numpy value per manifold; ``time_unix_ns`` now when None.
+    A part count other than the manifolds' or a value of the wrong shape is a ``ValueError``."""
+    ref = None if reference is None else [np.asarray(r, dtype=np.float64) for r in reference]
+    return _require().step_record(
+        [manifold(m) for m in manifolds],
+        episode_id,
+        int(step),
+        np.asarray(tangent_action, dtype=np.float64).reshape(-1),
+        [np.asarray(a, dtype=np.float64) for a in action],
+        time.time_ns() if time_unix_ns is None else int(time_unix_ns),
+        ref,
+    )
 
 
 class Mapper:

@@ -47,9 +47,7 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Sequence
 
-import numpy as np
-
-from . import errors, wire
+from . import errors, native
 from ._gen import grl_pb2 as pb
 
 _log = logging.getLogger(__name__)
@@ -129,7 +127,7 @@ class AsyncRecorder:
     """Streams client-mapped steps of one session to the server (see the module docs).
 
     ``manifolds``: the session's action manifolds (:mod:`grl_client.spec`), to encode the
-    actions and references. ``batch_steps``: most items per ``RecordSteps`` (at most the
+    actions and references of :meth:`step`. ``batch_steps``: most items per ``RecordSteps`` (at most the
     server's ``limits.max_record_items``, 4096 by default). ``max_delay``: seconds an item
     waits for its batch to fill. ``max_pending``: the buffer's bound, in items. ``retry_for``:
     seconds a batch is retried before it is given up (reported undelivered). ``backoff``:
@@ -200,11 +198,10 @@ class AsyncRecorder:
     def step(self, episode_id: str, step: int, tangent_action, action: Sequence, reference: Sequence | None = None) -> None:
         """Queues one step: the learner values ``tangent_action``, the manifold ``action`` (one
         numpy value per component) and optionally the ``reference`` (one value per component).
-        The step is encoded at once (``grl_client.wire``; a value of the wrong shape is a
-        ``ValueError`` here). Blocks while the buffer is full (back-pressure); never waits for
-        the network otherwise."""
-        record = wire.step_record(self.manifolds, episode_id, int(step), tangent_action, action, reference, time.time_ns())
-        self._put(("step", record))
+        The step is encoded at once (:func:`grl_client.native.step_record`; a value of the wrong
+        shape is a ``ValueError`` here). Blocks while the buffer is full (back-pressure); never
+        waits for the network otherwise."""
+        self._put(("step", native.step_record(self.manifolds, episode_id, step, tangent_action, action, reference)))
 
     def step_encoded(self, record: bytes) -> None:
         """Queues one step already encoded as a ``StepRecord`` (e.g. by
@@ -220,7 +217,10 @@ class AsyncRecorder:
 
     def episode_end(self, episode_id: str, rewards: Sequence[float], episode_return: float | None = None) -> None:
         """Queues an episode's end: its per-step rewards (and its return; their sum when None)."""
-        self._put(("return", wire.report_return(episode_id, rewards, episode_return)))
+        end = pb.ReportReturnRequest(episode_id=episode_id, rewards=[float(r) for r in rewards])
+        if episode_return is not None:
+            end.episode_return = float(episode_return)
+        self._put(("return", end))
 
     def check(self) -> None:
         """Raises :class:`SessionClosed` once the server has said the session is gone."""
@@ -293,11 +293,16 @@ class AsyncRecorder:
             return items
 
     def _request(self, items) -> pb.RecordStepsRequest:
+        """The next ``RecordStepsRequest``: the items' encoded steps (parsed into it) and their
+        episode ends, in order."""
         self._sequence += 1
-        steps = [payload for kind, payload in items if kind == "step"]
-        returns = [payload for kind, payload in items if kind != "step"]
-        encoded = wire.record_steps_request(self.session_id, self.sender_id, self._sequence, steps, returns)
-        return pb.RecordStepsRequest.FromString(encoded)
+        req = pb.RecordStepsRequest(session_id=self.session_id, sender_id=self.sender_id, sequence=self._sequence)
+        for kind, payload in items:
+            if kind == "step":
+                req.steps.add().MergeFromString(payload)
+            else:
+                req.returns.append(payload)
+        return req
 
     def _send(self, req: pb.RecordStepsRequest) -> tuple[bool, str]:
         """Sends one batch with retries; ``(delivered, reason)``."""
