@@ -16,7 +16,8 @@ import time
 
 import numpy as np
 
-from grl_client import geometry as geo, native, spec
+from grl_client import native, spec
+from grl_client.rl import numpy_backend as npb
 
 
 def per_call_us(f, calls: int) -> float:
@@ -31,7 +32,7 @@ def main(argv=None) -> int:
     ap.add_argument("--calls", type=int, default=20000)
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args(argv)
-    p = geo.IDENTITY_QUAT
+    p = np.array([1.0, 0.0, 0.0, 0.0])
     rng = np.random.default_rng(0)
     x4 = rng.uniform(-1, 1, 4)
     x3 = x4[:3]
@@ -39,8 +40,8 @@ def main(argv=None) -> int:
     eight = native.Mapper([spec.Component(spec.Sphere3(), "grl")], 8)
     x8 = rng.uniform(-1, 1, (8, 3))
     cases = {
-        "gpp, numpy (1 env)": (lambda: geo.gpp(p, x4), 1),
-        "grl, numpy (1 env)": (lambda: geo.to_hemisphere(geo.sphere_exp_coords(p, x3), p), 1),
+        "gpp, numpy (1 env)": (lambda: npb.gpp(p, x4), 1),
+        "grl, numpy (1 env)": (lambda: npb.to_hemisphere(npb.sphere_exp_coords(p, x3), p), 1),
         "grl, native (1 env)": (lambda: one.map(x3), 1),
         "grl, native (8 envs, one map_batch)": (lambda: eight.map_batch(x8), 8),
     }

@@ -34,26 +34,26 @@ def build(algo: str, config: str, client_for, n_envs: int, seed: int = 0):
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from grl_client import bingham, envs, wrapper
+    from grl_client import bingham, envs, rl
 
     kind, _, transport = config.partition("-")  # gpp-local, grl-local, grl-native, grl-async, grl-grpc, grl-zenoh, bpp-local
     raw = lambda: envs.WahbaQuatEnv(n_vectors=100)  # noqa: E731
     if n_envs == 1:
         if transport in ("local", "native"):
-            env = wrapper.LocalMapWrapper(raw(), kind, backend="numpy" if transport == "local" else "native")
+            env = rl.LocalMapWrapper(raw(), kind, backend="numpy" if transport == "local" else "native")
         elif transport == "async":
-            env = wrapper.LocalMapWrapper(raw(), kind, backend="native", client=client_for("grpc"), record="async", seed=seed)
+            env = rl.LocalMapWrapper(raw(), kind, backend="native", client=client_for("grpc"), record="async", seed=seed)
         else:
-            env = wrapper.GrlActionWrapper(raw(), client_for(transport), kind)
+            env = rl.GrlActionWrapper(raw(), client_for(transport), kind)
     else:
         if transport == "local":
-            env = DummyVecEnv([lambda: wrapper.LocalMapWrapper(raw(), kind, backend="numpy")] * n_envs)
+            env = DummyVecEnv([lambda: rl.LocalMapWrapper(raw(), kind, backend="numpy")] * n_envs)
         elif transport == "native":
-            env = wrapper.LocalVecMapWrapper(DummyVecEnv([raw] * n_envs), kind)
+            env = rl.LocalVecMapWrapper(DummyVecEnv([raw] * n_envs), kind)
         elif transport == "async":
-            env = wrapper.LocalVecMapWrapper(DummyVecEnv([raw] * n_envs), kind, client=client_for("grpc"), record="async", seed=seed)
+            env = rl.LocalVecMapWrapper(DummyVecEnv([raw] * n_envs), kind, client=client_for("grpc"), record="async", seed=seed)
         else:
-            env = wrapper.GrlVecEnvWrapper(DummyVecEnv([raw] * n_envs), client_for(transport), kind)
+            env = rl.GrlVecEnvWrapper(DummyVecEnv([raw] * n_envs), client_for(transport), kind)
     net = dict(net_arch=[64, 64])
     if algo == "sac":
         policy = bingham.BinghamSACPolicy if kind == "bpp" else "MlpPolicy"

@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 def make(config: str, n_envs: int, client):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from grl_client import envs, wrapper
+    from grl_client import envs, rl
 
     kind, _, mode = config.partition("-")  # gpp-local, grl-native, grl-async
     # Three vectors: the env's own work (the same in every configuration) small, so that its
@@ -47,11 +47,11 @@ def make(config: str, n_envs: int, client):
     raw = lambda: envs.WahbaQuatEnv(n_vectors=3)  # noqa: E731
     if n_envs == 1:
         if mode == "local":
-            return wrapper.LocalMapWrapper(raw(), kind, backend="numpy")
-        return wrapper.LocalMapWrapper(raw(), kind, backend="native", **({"client": client, "record": "async"} if mode == "async" else {}))
+            return rl.LocalMapWrapper(raw(), kind, backend="numpy")
+        return rl.LocalMapWrapper(raw(), kind, backend="native", **({"client": client, "record": "async"} if mode == "async" else {}))
     if mode == "local":
-        return DummyVecEnv([lambda: wrapper.LocalMapWrapper(raw(), kind, backend="numpy")] * n_envs)
-    return wrapper.LocalVecMapWrapper(DummyVecEnv([raw] * n_envs), kind, **({"client": client, "record": "async"} if mode == "async" else {}))
+        return DummyVecEnv([lambda: rl.LocalMapWrapper(raw(), kind, backend="numpy")] * n_envs)
+    return rl.LocalVecMapWrapper(DummyVecEnv([raw] * n_envs), kind, **({"client": client, "record": "async"} if mode == "async" else {}))
 
 
 def cpu_us_per_env_step(config: str, n_envs: int, steps: int, client, seed: int) -> float:

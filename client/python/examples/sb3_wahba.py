@@ -6,7 +6,7 @@ Sec. V-A comparisons (Figs. "wahba100_sp" and "wahba100_spd").
   ``grl_client.bingham``; its quaternions recorded through a gpp session);
 * Wahba-SPD with ``grl`` and ``cholesky``.
 
-Every run is one SB3 model training on a :class:`grl_client.wrapper.GrlActionWrapper` (so
+Every run is one SB3 model training on a :class:`grl_client.rl.GrlActionWrapper` (so
 the server maps, records and dashboards every action), evaluated every ``--eval-every`` steps
 with the deterministic policy on ``--eval-episodes`` fixed episodes (the same for every method
 and seed). Results: one CSV per (env, algo, method) with columns
@@ -92,13 +92,13 @@ def run_one(job: dict) -> list[dict]:
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from grl_client import connect, wrapper
+    from grl_client import connect, rl
 
     torch.set_num_threads(1)
     client = connect(job["server"], **job["security"])
     param = job["method"]
-    env = wrapper.GrlActionWrapper(make_env(job["env"], job["n_vectors"], job["spread"]), client, param, seed=job["seed"], session_name=f"wahba-{job['env']} {job['algo']} {param} seed {job['seed']}")
-    ev = wrapper.GrlActionWrapper(make_env(job["env"], job["n_vectors"], job["spread"]), client, param, session_name=f"eval wahba-{job['env']} {job['algo']} {param} seed {job['seed']}")
+    env = rl.GrlActionWrapper(make_env(job["env"], job["n_vectors"], job["spread"]), client, param, seed=job["seed"], session_name=f"wahba-{job['env']} {job['algo']} {param} seed {job['seed']}")
+    ev = rl.GrlActionWrapper(make_env(job["env"], job["n_vectors"], job["spread"]), client, param, session_name=f"eval wahba-{job['env']} {job['algo']} {param} seed {job['seed']}")
     env.reset(seed=job["seed"])
     model = make_model(job["algo"], param, env, job["seed"])
     rows: list[dict] = []

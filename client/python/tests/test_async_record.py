@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from grl_client import GrpcClient, ZenohClient, envs, native, pb, spec, wrapper
+from grl_client import GrpcClient, ZenohClient, envs, native, pb, rl, spec
 from grl_client.recorder import AsyncRecorder, SessionClosed, UndeliveredError
 from local_server import LocalServer, find_binary
 
@@ -40,7 +40,7 @@ def read_records(record_dir: Path) -> tuple[list, list]:
     return acts, returns
 
 
-class Tape(wrapper.LocalMapWrapper):
+class Tape(rl.LocalMapWrapper):
     """The async wrapper, keeping what each step mapped (to compare with the recording)."""
 
     def __init__(self, *args, **kwargs) -> None:
@@ -263,7 +263,7 @@ def test_a_closed_session_reaches_the_wrapper_and_the_loss_is_reported(tmp_path)
 def test_a_server_that_never_answers_is_reported_not_silently_dropped(tmp_path):
     with recording_server(tmp_path, "srv") as server:
         client = GrpcClient(server.grpc_addr, timeout=1.0)
-        comps, _ = wrapper.make_components(envs.WahbaQuatEnv.action_manifolds, "grl")
+        comps, _ = rl.make_components(envs.WahbaQuatEnv.action_manifolds, "grl")
         info = client.create_session(spec.external_session(comps, name="gone"))
     # The server is gone for good.
     rec = AsyncRecorder(client, info.session_id, envs.WahbaQuatEnv.action_manifolds, retry_for=0.5, backoff=(0.01, 0.05))
@@ -278,14 +278,14 @@ def test_a_server_that_never_answers_is_reported_not_silently_dropped(tmp_path):
 
 
 def test_async_mode_refuses_a_session_that_does_not_fit(grpc_client):
-    comps, _ = wrapper.make_components(envs.WahbaQuatEnv.action_manifolds, "gpp")
+    comps, _ = rl.make_components(envs.WahbaQuatEnv.action_manifolds, "gpp")
     s = grpc_client.create_session(spec.external_session(comps, name="other"))
     with pytest.raises(ValueError, match="another action space"):
-        wrapper.LocalMapWrapper(envs.WahbaQuatEnv(), "grl", client=grpc_client, record="async", session_id=s.session_id)
+        rl.LocalMapWrapper(envs.WahbaQuatEnv(), "grl", client=grpc_client, record="async", session_id=s.session_id)
     with pytest.raises(ValueError, match="needs a client"):
-        wrapper.LocalMapWrapper(envs.WahbaQuatEnv(), "grl", record="async")
+        rl.LocalMapWrapper(envs.WahbaQuatEnv(), "grl", record="async")
     with pytest.raises(ValueError, match="record must be one of"):
-        wrapper.LocalMapWrapper(envs.WahbaQuatEnv(), "grl", record="sync")
+        rl.LocalMapWrapper(envs.WahbaQuatEnv(), "grl", record="sync")
 
 
 def test_the_vectorised_async_mode_records_every_sub_envs_step(tmp_path):
@@ -298,7 +298,7 @@ def test_the_vectorised_async_mode_records_every_sub_envs_step(tmp_path):
     with recording_server(tmp_path, "srv") as server:
         client = GrpcClient(server.grpc_addr)
         venv = DummyVecEnv([lambda: envs.WahbaSpdEnv(n_vectors=3)] * n)
-        env = wrapper.LocalVecMapWrapper(venv, "grl", client=client, record="async", recorder_options={"batch_steps": 64})
+        env = rl.LocalVecMapWrapper(venv, "grl", client=client, record="async", recorder_options={"batch_steps": 64})
         rng = np.random.default_rng(3)
         env.reset()
         taken = {}  # episode id -> (step, learner values, manifold action)

@@ -173,9 +173,9 @@ def test_rsample_is_differentiable_and_keeps_the_distribution():
 
 
 def _quat_env():
-    from grl_client import envs, wrapper
+    from grl_client import envs, rl
 
-    return wrapper.LocalMapWrapper(envs.WahbaQuatEnv(n_vectors=3), "bpp")
+    return rl.LocalMapWrapper(envs.WahbaQuatEnv(n_vectors=3), "bpp")
 
 
 def test_ppo_policy_gradients_flow():

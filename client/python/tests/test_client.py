@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import grl_client as g
-from grl_client import geometry as geo
 from grl_client import spec
+
+import reference_geometry as geo
 
 
 def external(client, *components, name="test"):

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from grl_client import envs, geometry as geo
+from grl_client import envs
+
+import reference_geometry as geo
 
 
 def davenport_q(y: np.ndarray, z: np.ndarray) -> np.ndarray:

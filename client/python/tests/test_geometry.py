@@ -1,4 +1,5 @@
-"""The numpy SPD exp (the ``LocalMapWrapper`` numpy backend's G-RL map) near the limit of
+"""The numpy SPD exp (:mod:`grl_client.rl.numpy_backend`, the ``LocalMapWrapper`` numpy
+backend's G-RL map) near the limit of
 float64: computed as the server does (the Gram matrix ``B Bᵀ``) and certified positive definite
 with the server's margin, so it refuses what the server refuses instead of returning an
 indefinite matrix; checked against the direct formula ``P^{1/2} expm(W) P^{1/2}`` and numpy's
@@ -9,7 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from grl_client import envs, geometry as geo
+from grl_client import envs
+
+import reference_geometry as geo
 
 
 def _rotation(rng, d):

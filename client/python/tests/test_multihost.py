@@ -116,10 +116,10 @@ session.close()
 WORKER = """
 import json, sys
 import numpy as np
-from grl_client import GrpcClient, ZenohClient, envs, wrapper
+from grl_client import GrpcClient, ZenohClient, envs, rl
 router, server = sys.argv[1], sys.argv[2]
 client = ZenohClient([router])
-env = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl")
+env = rl.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl")
 rng = np.random.default_rng(0)
 env.reset(seed=0)
 steps, finite = 0, True
@@ -200,10 +200,10 @@ class Logged:
 
 RETRYING_WORKER = """
 import json, os, sys
-from grl_client import Retrying, RetryPolicy, ZenohClient, envs, errors, spec, wrapper
+from grl_client import RetryPolicy, Retrying, ZenohClient, envs, errors, rl, spec
 router, progress, stop = sys.argv[1], sys.argv[2], sys.argv[3]
 client = Retrying(ZenohClient([router], timeout=1.0), RetryPolicy(max_attempts=60, initial_backoff=0.05, max_backoff=0.5))
-comps, _ = wrapper.make_components(envs.WahbaQuatEnv.action_manifolds, "grl")
+comps, _ = rl.make_components(envs.WahbaQuatEnv.action_manifolds, "grl")
 session = client.create_session(spec.external_session(comps, name="py-worker")).session_id
 counts = dict(session=session, acknowledged=0, unknown=0, lost=0, steps=0)
 while not os.path.exists(stop):

@@ -10,7 +10,9 @@ import zlib
 import numpy as np
 import pytest
 
-from grl_client import envs, geometry as geo, native, spec
+from grl_client import envs, native, spec
+
+import reference_geometry as geo
 from grl_client._gen import grl_pb2 as pb
 
 pytestmark = pytest.mark.skipif(not native.AVAILABLE, reason=f"extension not built: {native.IMPORT_ERROR}")
@@ -253,13 +255,13 @@ def test_manifold_bindings_agree_with_the_numpy_formulas():
 
 def test_local_map_wrapper_backends_agree():
     """The numpy fallback of :class:`LocalMapWrapper` agrees with the native one."""
-    from grl_client import wrapper
+    from grl_client import rl
 
     rng = np.random.default_rng(1)
     for env_fn, params in ((envs.WahbaQuatEnv, ("grl", "gpp", "bpp")), (envs.WahbaSpdEnv, ("grl", "cholesky"))):
         for name in params:
-            a = wrapper.LocalMapWrapper(env_fn(n_vectors=3), name, backend="native")
-            b = wrapper.LocalMapWrapper(env_fn(n_vectors=3), name, backend="numpy")
+            a = rl.LocalMapWrapper(env_fn(n_vectors=3), name, backend="native")
+            b = rl.LocalMapWrapper(env_fn(n_vectors=3), name, backend="numpy")
             for _ in range(20):
                 x = a.action_space.sample() if name != "bpp" else rng.standard_normal(4)
                 for u, w in zip(a.map(x), b.map(x)):
@@ -316,12 +318,12 @@ def test_local_vec_wrapper_equals_the_servers_act_batch(grpc_client, name):
     what ``GrlVecEnvWrapper`` gets from the server for the same actions."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from grl_client import wrapper
+    from grl_client import rl
     from grl_client.client import unwrap_result
 
     n = 4
-    local = wrapper.LocalVecMapWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=3)] * n), name)
-    remote = wrapper.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=3)] * n), grpc_client, name)
+    local = rl.LocalVecMapWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=3)] * n), name)
+    remote = rl.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=3)] * n), grpc_client, name)
     local.reset()
     remote.reset()
     rng = np.random.default_rng(6)

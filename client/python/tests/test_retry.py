@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from grl_client import GrpcClient, envs, errors, pb, spec, wrapper
+from grl_client import GrpcClient, envs, errors, pb, rl, spec
 from grl_client.client import Client
 from grl_client.retry import Retrying, RetryPolicy
 from local_server import LocalServer, find_binary
@@ -140,7 +140,7 @@ def test_a_worker_rides_out_a_server_restart_on_the_same_port(tmp_path):
     first = LocalServer(find_binary(REPO), workdir)
     port = first.grpc_addr.rsplit(":", 1)[1]
     client = Retrying(GrpcClient(first.grpc_addr, timeout=2.0), RetryPolicy(max_attempts=40, initial_backoff=0.02, max_backoff=0.3))
-    comps, _ = wrapper.make_components(envs.WahbaQuatEnv.action_manifolds, "grl")
+    comps, _ = rl.make_components(envs.WahbaQuatEnv.action_manifolds, "grl")
     session = client.create_session(spec.external_session(comps, name="restart")).session_id
     servers: dict = {}
 
@@ -196,7 +196,7 @@ def test_an_action_wrapper_with_on_lost_skip_trains_through_a_server_restart(tmp
     first = LocalServer(find_binary(REPO), workdir)
     port = first.grpc_addr.rsplit(":", 1)[1]
     client = Retrying(GrpcClient(first.grpc_addr, timeout=2.0), RetryPolicy(max_attempts=40, initial_backoff=0.02, max_backoff=0.3))
-    env = wrapper.GrlActionWrapper(Turns(n_vectors=3), client, "grl", report=report, on_lost="skip")
+    env = rl.GrlActionWrapper(Turns(n_vectors=3), client, "grl", report=report, on_lost="skip")
     servers: dict = {}
 
     thread = _restarter(first, workdir, port, servers)

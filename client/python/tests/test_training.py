@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from grl_client import envs, wrapper
+from grl_client import envs, rl
 
 CENTER = [0.5, 0.5, 0.5, 0.5]  # a 120° rotation about (1, 1, 1)
 
 
 def make_env(client):
-    return wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3, spread=0.3, center=CENTER), client, "grl")
+    return rl.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3, spread=0.3, center=CENTER), client, "grl")
 
 
 def mean_reward(model, env, episodes=100, seed=1234) -> float:

@@ -8,7 +8,9 @@ import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import grl_client as g
-from grl_client import envs, geometry as geo, spec, wrapper
+from grl_client import envs, rl, spec
+
+import reference_geometry as geo
 
 CENTER = np.array([0.5, 0.5, 0.5, 0.5])
 
@@ -59,7 +61,7 @@ class ProductEnv(gym.Env):
     ],
 )
 def test_action_space_is_the_intrinsic_dimension(grpc_client, env_fn, param, dim):
-    w = wrapper.GrlActionWrapper(env_fn(), grpc_client, param)
+    w = rl.GrlActionWrapper(env_fn(), grpc_client, param)
     assert w.action_space.shape == (dim,)
     assert grpc_client.get_session(w.session_id).action_dim == dim
     w.close()
@@ -67,7 +69,7 @@ def test_action_space_is_the_intrinsic_dimension(grpc_client, env_fn, param, dim
 
 @pytest.mark.parametrize("param", ["grl", "gpp", "bpp"])
 def test_quat_wrapper_actions_equal_the_servers_mapping(client, param):
-    env = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=5), client, param, bases=[CENTER], report="sync")
+    env = rl.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=5), client, param, bases=[CENTER], report="sync")
     name = "gpp" if param == "bpp" else param
     direct = client.create_session(spec.external_session([spec.Component(spec.Sphere3(), name, base=CENTER)])).session_id
     rng = np.random.default_rng(7)
@@ -100,7 +102,7 @@ def test_quat_wrapper_actions_equal_the_servers_mapping(client, param):
 @pytest.mark.parametrize("param", ["grl", "cholesky", "mandel"])
 def test_spd_wrapper_actions_equal_the_servers_mapping(client, param):
     base = np.array([[2.0, 0.3, 0.0], [0.3, 1.0, 0.1], [0.0, 0.1, 0.7]])
-    env = wrapper.GrlActionWrapper(envs.WahbaSpdEnv(n_vectors=5), client, param, bases=[base])
+    env = rl.GrlActionWrapper(envs.WahbaSpdEnv(n_vectors=5), client, param, bases=[base])
     direct = client.create_session(spec.external_session([spec.Component(spec.Spd(3), param, base=base)])).session_id
     env.reset(seed=1)
     for _ in range(4):
@@ -119,7 +121,7 @@ def test_spd_wrapper_actions_equal_the_servers_mapping(client, param):
 
 def test_product_env_and_observation_mapping(client):
     env = ProductEnv()
-    w = wrapper.GrlActionWrapper(env, client, "grl")
+    w = rl.GrlActionWrapper(env, client, "grl")
     assert w.observation_space.shape == (3 + 6 + 2,)
     obs, _ = w.reset(seed=0)
     raw = env.last_obs
@@ -149,7 +151,7 @@ def test_observation_mapper_round_trip_many_points():
     rng = np.random.default_rng(0)
     base_q = envs.random_quaternion(rng)
     base_s = envs.random_spd(rng)
-    m = wrapper.ObservationMapper([spec.Sphere3(), spec.Spd(3)], [base_q, base_s])
+    m = rl.ObservationMapper([spec.Sphere3(), spec.Spd(3)], [base_q, base_s])
     for _ in range(50):
         q = envs.random_quaternion(rng) * rng.choice([-1, 1])
         s = envs.random_spd(rng, log_eig_range=2.0)
@@ -163,7 +165,7 @@ def test_observation_mapper_round_trip_many_points():
 
 
 def test_bad_action_raises_the_typed_error(client):
-    w = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl")
+    w = rl.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl")
     w.reset(seed=0)
     with pytest.raises(g.InvalidArgument) as e:
         w.step(np.array([0.1, 0.2]))
@@ -176,7 +178,7 @@ def test_bad_action_raises_the_typed_error(client):
 def test_bad_reference_is_refused_by_the_server(client):
     env = envs.WahbaQuatEnv(n_vectors=3)
     env.reference = lambda: np.array([1.0, 1.0, 0.0, 0.0])  # not a unit quaternion
-    w = wrapper.GrlActionWrapper(env, client, "grl")
+    w = rl.GrlActionWrapper(env, client, "grl")
     w.reset(seed=0)
     with pytest.raises(g.InvalidArgument) as e:
         w.step(np.zeros(3))
@@ -187,7 +189,7 @@ def test_bad_reference_is_refused_by_the_server(client):
 @pytest.mark.parametrize("param,report", [("grl", "batched"), ("bpp", "batched"), ("grl", "async")])
 def test_vec_wrapper_one_request_per_vector_step(client, param, report):
     n, steps = 4, 10
-    venv = wrapper.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=5)] * n), client, param, report=report)
+    venv = rl.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=5)] * n), client, param, report=report)
     venv.seed(11)
     venv.reset()
     before = dict(client.calls)
@@ -225,7 +227,7 @@ def test_vec_wrapper_one_request_per_vector_step(client, param, report):
 
 
 def test_vec_wrapper_batched_returns_are_typed_errors(grpc_client):
-    venv = wrapper.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=5)] * 2), grpc_client, "grl")
+    venv = rl.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=5)] * 2), grpc_client, "grl")
     venv.reset()
     venv.step(np.zeros((2, 3), np.float32))
     grpc_client.close_session(venv.session_id)  # the pending returns' session is gone
@@ -233,17 +235,17 @@ def test_vec_wrapper_batched_returns_are_typed_errors(grpc_client):
         venv.flush()
     assert venv.session_id in e.value.message
     with pytest.raises(ValueError, match="report must be"):
-        wrapper.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=5)]), grpc_client, "grl", report="later")
+        rl.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaQuatEnv(n_vectors=5)]), grpc_client, "grl", report="later")
     venv.venv.close()
 
 
 def test_vec_wrapper_matches_the_single_env_wrapper(grpc_client):
     rng = np.random.default_rng(5)
     actions = rng.uniform(-1, 1, (3, 6)).astype(np.float32)
-    venv = wrapper.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaSpdEnv(n_vectors=4)] * 3), grpc_client, "grl")
+    venv = rl.GrlVecEnvWrapper(DummyVecEnv([lambda: envs.WahbaSpdEnv(n_vectors=4)] * 3), grpc_client, "grl")
     venv.reset()
     _, _, _, infos = venv.step(actions)
-    single = wrapper.GrlActionWrapper(envs.WahbaSpdEnv(n_vectors=4), grpc_client, "grl")
+    single = rl.GrlActionWrapper(envs.WahbaSpdEnv(n_vectors=4), grpc_client, "grl")
     single.reset(seed=0)
     for i in range(3):
         _, _, _, _, info = single.step(actions[i])
@@ -256,8 +258,8 @@ def test_vec_wrapper_matches_the_single_env_wrapper(grpc_client):
 def test_local_wrapper_is_the_same_mapping(grpc_client):
     rng = np.random.default_rng(2)
     for env_fn, param in [(envs.WahbaQuatEnv, "gpp"), (envs.WahbaQuatEnv, "grl"), (envs.WahbaQuatEnv, "bpp"), (envs.WahbaSpdEnv, "grl"), (envs.WahbaSpdEnv, "cholesky")]:
-        remote = wrapper.GrlActionWrapper(env_fn(n_vectors=3), grpc_client, param)
-        local = wrapper.LocalMapWrapper(env_fn(n_vectors=3), param)
+        remote = rl.GrlActionWrapper(env_fn(n_vectors=3), grpc_client, param)
+        local = rl.LocalMapWrapper(env_fn(n_vectors=3), param)
         assert remote.action_space == local.action_space
         remote.reset(seed=0)
         local.reset(seed=0)
@@ -274,16 +276,16 @@ def test_local_wrapper_is_the_same_mapping(grpc_client):
 
 def test_wrapper_refuses_bad_configuration(grpc_client):
     with pytest.raises(ValueError):
-        wrapper.GrlActionWrapper(envs.WahbaSpdEnv(), grpc_client, "gpp")
+        rl.GrlActionWrapper(envs.WahbaSpdEnv(), grpc_client, "gpp")
     with pytest.raises(ValueError):
-        wrapper.GrlActionWrapper(envs.WahbaSpdEnv(), grpc_client, "bpp")
+        rl.GrlActionWrapper(envs.WahbaSpdEnv(), grpc_client, "bpp")
     with pytest.raises(ValueError):
-        wrapper.GrlActionWrapper(gym.make("CartPole-v1"), grpc_client, "grl")
+        rl.GrlActionWrapper(gym.make("CartPole-v1"), grpc_client, "grl")
 
 
 @pytest.mark.parametrize("report", ["batched", "async"])
 def test_a_failed_background_report_is_raised(client, report):
-    w = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl", report=report)
+    w = rl.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl", report=report)
     w.reset(seed=0)
     w.step(np.zeros(3))  # a real episode, reported with the next step or in the background
     w._returns.finished(w.session_id, "no-such-episode", [1.0])
@@ -298,7 +300,7 @@ def test_a_failed_background_report_is_raised(client, report):
 
 def test_single_env_wrapper_one_round_trip_per_step(client):
     """Batched reports: each step is one ActBatch carrying the previous episode's return."""
-    w = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl")
+    w = rl.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl")
     before = dict(client.calls)
     calls = lambda op: client.calls[op] - before.get(op, 0)  # noqa: E731
     rewards = []
@@ -321,7 +323,7 @@ def test_a_batched_return_does_not_wait_for_a_step_that_never_comes(client):
     """An eval env's last return is sent alone after report_max_delay, well inside the lease."""
     import time
 
-    w = wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl", report_max_delay=0.2)
+    w = rl.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl", report_max_delay=0.2)
     w.reset(seed=3)
     _, r, terminated, _, _ = w.step(np.zeros(3))
     assert terminated
@@ -332,7 +334,7 @@ def test_a_batched_return_does_not_wait_for_a_step_that_never_comes(client):
     assert client.get_session(w.session_id).status.best_return == pytest.approx(r, abs=1e-12)
     w.close()
     with pytest.raises(ValueError, match="max_delay"):
-        wrapper.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl", report_max_delay=0)
+        rl.GrlActionWrapper(envs.WahbaQuatEnv(n_vectors=3), client, "grl", report_max_delay=0)
 
 
 def test_status_errors_survive_pickling():
@@ -350,7 +352,7 @@ def test_on_lost_skip_counts_lost_returns_and_starts_lost_episodes_again(client,
     server-side episode (the env's goes on), a return of an unknown episode is counted as lost;
     both are only counted, and every real episode is still counted once by the server.
     ``"raise"`` (default) raises the same step."""
-    w = wrapper.GrlActionWrapper(ProductEnv(), client, "grl", report=report, on_lost="skip")
+    w = rl.GrlActionWrapper(ProductEnv(), client, "grl", report=report, on_lost="skip")
     w.reset(seed=0)
     a = np.zeros(w.action_space.shape)
     w.step(a)
@@ -368,7 +370,7 @@ def test_on_lost_skip_counts_lost_returns_and_starts_lost_episodes_again(client,
     assert client.get_session(w.session_id).status.evaluations == 2
     w.close()
 
-    strict = wrapper.GrlActionWrapper(ProductEnv(), client, "grl", report=report)
+    strict = rl.GrlActionWrapper(ProductEnv(), client, "grl", report=report)
     strict.reset(seed=0)
     strict.step(a)
     strict._episode_id = "gone"
@@ -376,11 +378,11 @@ def test_on_lost_skip_counts_lost_returns_and_starts_lost_episodes_again(client,
         strict.step(a)
     strict.close()
     with pytest.raises(ValueError, match="on_lost must be"):
-        wrapper.GrlActionWrapper(ProductEnv(), client, "grl", on_lost="ignore")
+        rl.GrlActionWrapper(ProductEnv(), client, "grl", on_lost="ignore")
 
 
 def test_vec_wrapper_on_lost_skip_starts_only_the_lost_sub_episode_again(grpc_client):
-    venv = wrapper.GrlVecEnvWrapper(DummyVecEnv([ProductEnv] * 3), grpc_client, "grl", on_lost="skip")
+    venv = rl.GrlVecEnvWrapper(DummyVecEnv([ProductEnv] * 3), grpc_client, "grl", on_lost="skip")
     venv.reset()
     actions = np.zeros((3, venv.action_space.shape[0]), np.float32)
     venv.step(actions)

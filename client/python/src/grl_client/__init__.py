@@ -5,9 +5,13 @@
 * :mod:`grl_client.auth` — the token MACs of authenticated Zenoh calls (docs/security.md).
 * :mod:`grl_client.errors` — typed exceptions carrying the server's status code and message.
 * :mod:`grl_client.spec` — session specs and ``ManifoldPoint`` conversions.
-* :mod:`grl_client.geometry` — the server's geometry conventions in numpy.
-* :mod:`grl_client.wrapper` — Gymnasium / SB3 VecEnv wrappers putting the server's G-RL mapping
-  between an SB3 algorithm and an env whose action is a manifold point (needs ``[rl]``).
+* :mod:`grl_client.native` — the server's action maps and geometry in this process (the Rust
+  extension ``grl_client._native``), and the package's one encoder of step records.
+* :mod:`grl_client.geometry` — the server's geometry conventions (exp, log, distances), through
+  the extension.
+* :mod:`grl_client.rl` — Gymnasium / SB3 wrappers putting the server's G-RL mapping between an
+  SB3 algorithm and an env whose action is a manifold point, one family per module (needs
+  ``[rl]``; ``from grl_client import rl``).
 * :mod:`grl_client.retry` — :class:`~grl_client.retry.Retrying`: any client with its retriable
   calls retried (jittered exponential backoff, bounded), to ride out restarts and failovers.
 * :mod:`grl_client.recorder` — :class:`~grl_client.recorder.AsyncRecorder`: client-mapped steps

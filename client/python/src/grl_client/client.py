@@ -287,32 +287,8 @@ class GrpcClient(Client):
         except self._grpc.RpcError as e:
             raise self._error(op, e) from None
 
-    def report_return_future(self, session_id: str, episode_id: str, rewards: Sequence[float]) -> "GrpcFuture":
-        """``ReportReturn`` without waiting: gRPC's own threads carry it; ``result()`` gives the
-        response or raises the typed error (used by the wrappers' background reports)."""
-        self._count("report_return")
-        req = pb.ReportReturnRequest(session_id=session_id, episode_id=episode_id, rewards=[float(r) for r in rewards])
-        future = self._stub.ReportReturn.future(req, timeout=self.timeout, metadata=self._metadata)
-        return GrpcFuture(self, "report_return", future)
-
     def close(self) -> None:
         self._channel.close()
-
-
-class GrpcFuture:
-    """A pending gRPC call; ``result()`` returns its response or raises its typed error."""
-
-    def __init__(self, client: GrpcClient, op: str, future) -> None:
-        self._client, self._op, self._future = client, op, future
-
-    def done(self) -> bool:
-        return self._future.done()
-
-    def result(self):
-        try:
-            return self._future.result()
-        except self._client._grpc.RpcError as e:
-            raise self._client._error(self._op, e) from None
 
 
 # ---------------------------------------------------------------------------------------------

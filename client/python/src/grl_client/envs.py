@@ -15,16 +15,18 @@ whose action is a manifold point.
   ``f_k = W x_k + ε_k``; the observation is the ``x_k`` and ``f_k``; the action an SPD(3) matrix
   ``Ŵ``; the reward ``−d_AI(W, Ŵ) = −‖logm(W^{-1/2} Ŵ W^{-1/2})‖_F``.
 
-Both declare ``action_manifolds`` for :mod:`grl_client.wrapper` and give their target as
+Both declare ``action_manifolds`` for the wrappers of :mod:`grl_client.rl` and give their target as
 ``info["reference"]`` at reset and through ``reference()``, so the server's dashboard shows it
 beside the action. The optimal reward is 0; the observation determines the target up to noise
-(the least-squares solution, e.g. Davenport's q-method / a linear fit, is near-optimal).
+(the least-squares solution, e.g. Davenport's q-method / a linear fit, is near-optimal). The
+distances and the targets' exp are the server's own (:mod:`grl_client.geometry`).
 """
 
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from . import geometry as geo
 from .spec import Spd, Sphere3
@@ -78,10 +80,10 @@ class WahbaQuatEnv(gym.Env):
             self._target = random_quaternion(rng)
         else:
             c = random_unit_vectors(rng, 1)[0] * self.spread * rng.uniform() ** (1.0 / 3.0)
-            q = geo.sphere_exp_coords(self.center, c)
+            q = geo.exp_coords(Sphere3(), self.center, c)
             self._target = q if q[0] >= 0 else -q
         self._y = random_unit_vectors(rng, self.n_vectors)
-        self._z = self._y @ geo.quat_to_matrix(self._target).T + self.noise_std * rng.standard_normal((self.n_vectors, 3))
+        self._z = self._y @ Rotation.from_quat(self._target, scalar_first=True).as_matrix().T + self.noise_std * rng.standard_normal((self.n_vectors, 3))
         return self._obs(), {"reference": self._target.copy()}
 
     def step(self, action):
@@ -101,7 +103,8 @@ def random_spd(rng: np.random.Generator, d: int = 3, log_eig_range: float = 1.0,
     lam = rng.uniform(-log_eig_range, log_eig_range, d)
     w = (qm * np.exp(lam)) @ qm.T
     if center is not None:
-        r = geo.sym_fun(center, np.sqrt)
+        cw, cv = np.linalg.eigh(np.asarray(center, float))
+        r = (cv * np.sqrt(cw)) @ cv.T  # W₀^{1/2}
         w = r @ w @ r
     return 0.5 * (w + w.T)
 

@@ -1,6 +1,6 @@
 """Recording client-mapped steps on the server without waiting for it: :class:`AsyncRecorder`.
 
-A wrapper that maps actions in this process (:class:`~grl_client.wrapper.LocalMapWrapper` with
+A wrapper that maps actions in this process (:class:`~grl_client.rl.local.LocalMapWrapper` with
 ``record="async"``) hands each step to an :class:`AsyncRecorder`; one background thread sends
 them to the server in batches with ``RecordSteps`` (``grl.v1``; the server records and
 dashboards them exactly as ``Act`` s, marked ``ClientMapped``; docs/recording.md), so the step

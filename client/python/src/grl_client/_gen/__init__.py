@@ -1,1 +1,1 @@
-"""Generated protobuf and gRPC code of grl.v1 (do not edit; see grl_client.codegen)."""
+"""Generated protobuf and gRPC code of grl.v1 (do not edit; see client/python/tools/codegen.py)."""
