@@ -6,7 +6,7 @@ Sec. V-A comparisons (Figs. "wahba100_sp" and "wahba100_spd").
   ``grl_client.bingham``; its quaternions recorded through a gpp session);
 * Wahba-SPD with ``grl`` and ``cholesky``.
 
-Every run is one SB3 model training on a :class:`grl_client.wrapper.GrlActionWrapper` (so
+Every run is one SB3 model training on a :class:`grl_client.rl.GrlActionWrapper` (so
 the server maps, records and dashboards every action), evaluated every ``--eval-every`` steps
 with the deterministic policy on ``--eval-episodes`` fixed episodes (the same for every method
 and seed). Results: one CSV per (env, algo, method) with columns
@@ -34,6 +34,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+# local_server (starting a grl-server) is a development tool beside the package, in ../tools.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 
 QUAT_CENTER = [0.5, 0.5, 0.5, 0.5]  # a 120° rotation about (1, 1, 1)/√3
 
@@ -89,13 +92,13 @@ def run_one(job: dict) -> list[dict]:
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from grl_client import connect, wrapper
+    from grl_client import connect, rl
 
     torch.set_num_threads(1)
     client = connect(job["server"], **job["security"])
     param = job["method"]
-    env = wrapper.GrlActionWrapper(make_env(job["env"], job["n_vectors"], job["spread"]), client, param, seed=job["seed"], session_name=f"wahba-{job['env']} {job['algo']} {param} seed {job['seed']}")
-    ev = wrapper.GrlActionWrapper(make_env(job["env"], job["n_vectors"], job["spread"]), client, param, session_name=f"eval wahba-{job['env']} {job['algo']} {param} seed {job['seed']}")
+    env = rl.GrlActionWrapper(make_env(job["env"], job["n_vectors"], job["spread"]), client, param, seed=job["seed"], session_name=f"wahba-{job['env']} {job['algo']} {param} seed {job['seed']}")
+    ev = rl.GrlActionWrapper(make_env(job["env"], job["n_vectors"], job["spread"]), client, param, session_name=f"eval wahba-{job['env']} {job['algo']} {param} seed {job['seed']}")
     env.reset(seed=job["seed"])
     model = make_model(job["algo"], param, env, job["seed"])
     rows: list[dict] = []
@@ -145,7 +148,7 @@ def main(argv=None) -> int:
 
     security = {"tls_ca": args.tls_ca, "token": resolve_token(None, args.token_file)}
 
-    from grl_client.server import LocalServer
+    from local_server import LocalServer
 
     server = None
     url = args.server
