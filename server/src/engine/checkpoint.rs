@@ -1,7 +1,7 @@
 //! Checkpoints: every session to one JSON file, atomically, and back; the background writer
 //! that takes checkpoint requests off the request path and coalesces them.
 
-use super::state::{Session, Slot};
+use super::session::{Failure, Return, Session, Slot, Transition};
 use super::{Engine, EngineConfig, lock};
 use crate::learner::{EpisodicLearner, Learner};
 use crate::observer::SessionChange;
@@ -26,7 +26,7 @@ pub(super) struct CheckpointFile {
 }
 
 /// The version of the checkpoint file's layout.
-const CHECKPOINT_FORMAT: u32 = 1;
+pub(super) const CHECKPOINT_FORMAT: u32 = 1;
 
 impl Engine {
     /// An engine with the sessions of the checkpoint at `from` and of its journal, each where it
@@ -77,7 +77,7 @@ impl Engine {
                 map.insert(s.id.clone(), Arc::new(Mutex::new(s)));
             }
         }
-        engine.journal_seq.fetch_max(last_seq, std::sync::atomic::Ordering::Relaxed);
+        engine.durability.journal_seq.fetch_max(last_seq, std::sync::atomic::Ordering::Relaxed);
         engine.replay_journal(from)?;
         for s in engine.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner).values() {
             let s = lock(s);
@@ -94,7 +94,8 @@ impl Engine {
     fn check_resumed(&self, s: &mut Session) -> ServiceResult<()> {
         let bad = |what: String| ServiceError::invalid(format!("checkpoint session {}: {what}", s.id));
         let spec = pb::SessionSpec::decode(s.spec.as_slice()).map_err(|e| bad(format!("spec: {e}")))?;
-        let fresh = self.build_session(&spec, &s.owner).map_err(|e| bad(format!("spec: {}", e.message)))?;
+        let fresh = Session::from_spec(&spec, &s.owner, &self.config.limits)
+            .map_err(|e| bad(format!("spec: {}", e.message)))?;
         let kind = |l: &Learner| std::mem::discriminant(l);
         if kind(&s.learner) != kind(&fresh.learner)
             || s.learner.dim() != fresh.learner.dim()
@@ -124,8 +125,7 @@ impl Engine {
             }
         }
         s.map = fresh.map;
-        s.policy = fresh.policy;
-        s.encoder = fresh.encoder;
+        s.driver = fresh.driver;
         s.horizon = fresh.horizon;
         s.learner_bytes = fresh.learner_bytes;
         Ok(())
@@ -155,7 +155,7 @@ impl Engine {
         let mut unplaced: Vec<String> = Vec::new();
         let mut sessions = self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner);
         for r in &records {
-            self.journal_seq.fetch_max(r.seq, std::sync::atomic::Ordering::Relaxed);
+            self.durability.journal_seq.fetch_max(r.seq, std::sync::atomic::Ordering::Relaxed);
             let mut refuse = |why: String| {
                 unplaced.push(format!("record {} ({:?}, session {}): {why}", r.seq, r.event, shown_id(&r.session)))
             };
@@ -231,14 +231,25 @@ impl Engine {
                 ));
                 continue;
             }
-            let outcome = match (&r.failed, r.candidate) {
-                (Some(reason), Some(c)) => s.apply_failure(c, reason.clone()),
+            let transition = match (&r.failed, r.candidate) {
+                (Some(reason), Some(candidate)) => Transition::Failed(Failure {
+                    episode: (!r.episode.is_empty()).then(|| r.episode.clone()),
+                    candidate,
+                    generation: r.generation,
+                    reason: reason.clone(),
+                }),
                 (Some(_), None) => {
                     refuse("a failure without a candidate".into());
                     continue;
                 }
-                (None, _) => s.apply_return(r.candidate, r.episode_return),
+                (None, candidate) => Transition::Returned(Return {
+                    episode: r.episode.clone(),
+                    candidate,
+                    generation: r.generation,
+                    episode_return: r.episode_return,
+                }),
             };
+            let outcome = s.apply(&transition);
             // The live server moved the session's chain on before applying (and answered the
             // caller with the error if applying failed): so does the replay.
             s.journal_seq = r.seq;
@@ -276,8 +287,8 @@ impl Engine {
     pub fn write_checkpoint(&self) -> ServiceResult<pb::CheckpointResponse> {
         let result = self.write_checkpoint_inner();
         match &result {
-            Ok(_) => self.set_health(|h| h.checkpoint = None),
-            Err(e) => self.set_health(|h| h.checkpoint = Some(e.message.clone())),
+            Ok(_) => self.durability.set_health(|h| h.checkpoint = None),
+            Err(e) => self.durability.set_health(|h| h.checkpoint = Some(e.message.clone())),
         }
         result
     }
@@ -290,7 +301,7 @@ impl Engine {
             ));
         };
         let _guard = self.checkpoint_lock.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        if let Err(why) = self.check_fence() {
+        if let Err(why) = self.durability.check_fence() {
             return Err(ServiceError::new(
                 StatusCode::FailedPrecondition,
                 format!("no checkpoint written: this server does not own its sessions any more ({why})"),
@@ -300,7 +311,7 @@ impl Engine {
         // session is created or closed between the switch and the list of sessions taken below.
         let membership = self.membership.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let held_journal = {
-            let mut journal = self.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            let mut journal = self.durability.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             match journal.as_mut().map(super::journal::Journal::rotate) {
                 Some(Ok(index)) => Some(index),
                 Some(Err(e)) => {
@@ -319,7 +330,7 @@ impl Engine {
             parts.push(serde_json::to_string(&*s).map_err(|e| ServiceError::new(StatusCode::Internal, e.to_string()))?);
         }
         // Read after every session's snapshot: at least every number a snapshot holds.
-        let journal_seq = self.journal_seq.load(std::sync::atomic::Ordering::Relaxed);
+        let journal_seq = self.durability.journal_seq.load(std::sync::atomic::Ordering::Relaxed);
         let text = format!(
             "{{\"format\":{CHECKPOINT_FORMAT},\"journal_seq\":{journal_seq},\"sessions\":[{}]}}",
             parts.join(",")
@@ -332,77 +343,13 @@ impl Engine {
         }
         write_atomically(path, text.as_bytes()).map_err(io)?;
         if let Some(index) = held_journal {
-            let journal = self.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            let journal = self.durability.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             if let Some(j) = journal.as_ref() {
                 j.remove_through(index);
             }
         }
         tracing::debug!(path = %path.display(), sessions = sessions.len(), "checkpoint written");
         Ok(pb::CheckpointResponse { path: path.display().to_string(), sessions: sessions.len() as u32 })
-    }
-}
-
-impl Engine {
-    /// Closes every session that no `Act` or `ReportReturn` reached for longer than `idle`,
-    /// after saving each to `<checkpoint dir>/expired/<session id>.json` (a checkpoint of that
-    /// one session, which `--resume` takes). A session whose save fails stays open (and is
-    /// tried again next time); without checkpoints nothing is saved and the session is closed
-    /// with a warning. Returns the ids closed.
-    pub fn expire_idle_sessions(&self, idle: Duration) -> Vec<String> {
-        let now = Instant::now();
-        let candidates: Vec<(String, Arc<Mutex<Session>>)> = self
-            .sessions
-            .read()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .iter()
-            .filter(|(_, s)| now.duration_since(lock(s).last_active) > idle)
-            .map(|(id, s)| (id.clone(), Arc::clone(s)))
-            .collect();
-        let mut closed = Vec::new();
-        for (id, s) in candidates {
-            // The save, the close's journal record and the removal happen on one side of a
-            // checkpoint's journal switch (see `journal`).
-            let _closing = self.membership.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-            let mut session = lock(&s);
-            if now.duration_since(session.last_active) <= idle {
-                continue; // woke up meanwhile
-            }
-            let saved = match self.config.checkpoint_path.as_deref().and_then(Path::parent) {
-                None if self.config.checkpoint_path.is_none() => {
-                    tracing::warn!(session = %id, "idle session closed without a save: checkpoints are off");
-                    Ok(None)
-                }
-                dir => {
-                    let file = dir.unwrap_or(Path::new(".")).join("expired").join(format!("{id}.json"));
-                    serde_json::to_string(&*session)
-                        .map_err(std::io::Error::other)
-                        .and_then(|one| {
-                            std::fs::create_dir_all(file.parent().unwrap_or(Path::new(".")))?;
-                            let text = format!("{{\"format\":{CHECKPOINT_FORMAT},\"sessions\":[{one}]}}");
-                            write_atomically(&file, text.as_bytes())
-                        })
-                        .map(|()| Some(file))
-                }
-            };
-            let file = match saved {
-                Ok(file) => file,
-                Err(e) => {
-                    tracing::error!(session = %id, "idle session not closed: cannot save it: {e}");
-                    continue;
-                }
-            };
-            if let Err(e) = self.journal_closed(&mut session) {
-                tracing::error!(session = %id, "idle session not closed: {}", e.message);
-                continue;
-            }
-            let info = session.info();
-            drop(session);
-            self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner).remove(&id);
-            tracing::info!(session = %id, saved = ?file, "idle session expired and closed");
-            self.observe_session(SessionChange::Closed, &info);
-            closed.push(id);
-        }
-        closed
     }
 }
 
@@ -537,15 +484,15 @@ impl Engine {
     /// whether the journal can be written again, so that health heals without waiting for a
     /// call (one probe per [`WRITER_TICK`]).
     fn sync_journal(&self) {
-        let mut journal = self.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut journal = self.durability.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
         let Some(j) = journal.as_mut() else { return };
-        if self.health.borrow().journal.is_some() {
+        if self.durability.health.borrow().journal.is_some() {
             let probed = j.probe();
             drop(journal);
             match probed {
                 Ok(()) => {
                     tracing::info!("the journal can be written again");
-                    self.set_health(|h| h.journal = None);
+                    self.durability.set_health(|h| h.journal = None);
                 }
                 Err(e) => tracing::debug!("the journal still cannot be written: {e}"),
             }

@@ -19,7 +19,7 @@
 //! * Returns tell the session's (external) learner, as `ReportReturn` does; they are not
 //!   written to the return journal (the external learner's state is statistics only).
 
-use super::state::{ClientSender, Session, return_value};
+use super::session::{ClientSender, Session, return_value};
 use super::{Engine, invalid, now_ns};
 use crate::convert;
 use crate::learner::{EpisodicLearner, Learner};

@@ -33,25 +33,23 @@
 
 mod checkpoint;
 mod client_steps;
+mod durability;
+mod idle;
 mod journal;
-mod state;
+mod session;
 
 pub use checkpoint::{
     CheckpointLock, CheckpointLockError, CheckpointWriter, has_saved_state, set_aside, write_atomically,
 };
 pub use client_steps::MAX_CLIENT_ID_BYTES;
 
-use crate::convert::{self, Invalid};
+use crate::convert::Invalid;
 use crate::limits::Limits;
 use crate::observer::{ActObservation, Acted, EngineObserver, ReturnObservation, Returned, SessionChange};
-use crate::parameterization::ActionMap;
-use crate::policy::{LinearPolicy, StateEncoder};
 use crate::service::{GrlService, ServiceError, ServiceResult, StatusCode, shown_id};
-use grl_manifold::Product;
 use grl_proto::v1 as pb;
-use prost::Message;
-use state::{Reported, Session};
-use std::collections::{BTreeMap, HashMap};
+use session::{ActStep, ActedOwned, Failure, Session, StepContext, Transition};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard, RwLock};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -128,13 +126,8 @@ pub struct Engine {
     membership: Mutex<()>,
     /// Requests for the background checkpoint writer, when one runs.
     checkpoints: checkpoint::Requests,
-    /// The return journal beside the checkpoint (`None` without checkpoints, or when it cannot
-    /// be opened — then health says so).
-    journal: Mutex<Option<journal::Journal>>,
-    /// The last journal sequence number handed out.
-    journal_seq: std::sync::atomic::AtomicU64,
-    /// What keeps the engine from serving (checkpoint or journal failures).
-    health: tokio::sync::watch::Sender<crate::service::Health>,
+    /// The journal, the failover fence and the health ([`durability`]).
+    durability: durability::Durability,
     /// Where the transports run its calls.
     pool: crate::pool::ServicePool,
 }
@@ -172,57 +165,22 @@ impl Engine {
     /// An engine with no sessions.
     #[must_use]
     pub fn new(config: EngineConfig) -> Engine {
-        let engine = Engine {
+        Engine {
             sessions: RwLock::new(BTreeMap::new()),
             nonce: rand::random(),
             checkpoint_lock: Mutex::new(()),
             membership: Mutex::new(()),
             checkpoints: checkpoint::Requests::default(),
-            journal: Mutex::new(None),
-            journal_seq: std::sync::atomic::AtomicU64::new(0),
-            health: tokio::sync::watch::Sender::new(crate::service::Health::default()),
+            durability: durability::Durability::new(config.checkpoint_path.clone(), config.fence.clone()),
             pool: crate::pool::ServicePool::new(&config.pool),
             config,
-        };
-        if let Some(path) = &engine.config.checkpoint_path {
-            engine.open_journal(path);
         }
-        engine
-    }
-
-    fn open_journal(&self, checkpoint: &std::path::Path) {
-        if let Some(dir) = checkpoint.parent().filter(|d| !d.as_os_str().is_empty()) {
-            let _ = std::fs::create_dir_all(dir);
-        }
-        let opened = journal::Journal::open(checkpoint);
-        let error = opened
-            .as_ref()
-            .err()
-            .map(|e| format!("cannot open the return journal beside {}: {e}", checkpoint.display()));
-        if let Some(e) = &error {
-            tracing::error!("{e}");
-        }
-        *self.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = opened.ok();
-        self.set_health(|h| h.journal = error);
-    }
-
-    fn set_health(&self, change: impl FnOnce(&mut crate::service::Health)) {
-        self.health.send_if_modified(|h| {
-            let before = h.clone();
-            change(h);
-            if before.is_serving() && !h.is_serving() {
-                tracing::error!(?h, "the engine is NOT_SERVING");
-            } else if !before.is_serving() && h.is_serving() {
-                tracing::info!("the engine is SERVING again");
-            }
-            *h != before
-        });
     }
 
     /// The recording's write state (`crate::record::Recorder::health`), part of the engine's
     /// health: `Some(error)` while recorded messages are being lost.
     pub fn report_recording(&self, error: Option<String>) {
-        self.set_health(|h| h.recording = error);
+        self.durability.report_recording(error);
     }
 
     /// Whether this engine still holds its failover claim (always, outside a failover group):
@@ -234,12 +192,7 @@ impl Engine {
     ///
     /// Why the engine is fenced.
     pub fn check_fence(&self) -> Result<(), String> {
-        let Some(fence) = &self.config.fence else { return Ok(()) };
-        fence.check().inspect_err(|why| {
-            if self.health.borrow().fenced.is_none() {
-                self.set_health(|h| h.fenced = Some(why.clone()));
-            }
-        })
+        self.durability.check_fence()
     }
 
     /// The failover claim this engine serves under (e.g. `A (epoch 3)`), if any.
@@ -251,106 +204,13 @@ impl Engine {
     /// Why the engine is fenced (`None`: it serves). Reads no file.
     #[must_use]
     pub fn fenced(&self) -> Option<&str> {
-        self.config.fence.as_ref().and_then(|f| f.lost())
+        self.durability.fenced()
     }
 
     /// What keeps the engine from serving now (nothing: `is_serving()`).
     #[must_use]
     pub fn health_now(&self) -> crate::service::Health {
-        self.health.borrow().clone()
-    }
-
-    /// Appends `record` to the journal (when there is one) with the next sequence number and
-    /// returns that number; the change it describes (`what`: "return", "session", …) must be
-    /// applied only after this succeeds. `NOT_FOUND` once the failover claim is lost,
-    /// `UNAVAILABLE` when the journal cannot be written.
-    fn journal_append(&self, mut record: journal::Record, what: &str) -> ServiceResult<Option<u64>> {
-        if self.config.checkpoint_path.is_none() {
-            return Ok(None);
-        }
-        let mut journal = self.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        // Under the journal's lock: no append after the claim is seen lost (crate::failover).
-        if let Err(why) = self.check_fence() {
-            return Err(ServiceError::not_found(format!(
-                "session '{}' is not served here any more ({why}); the {what} was not applied",
-                shown_id(&record.session)
-            )));
-        }
-        let Some(j) = journal.as_mut() else {
-            return Err(ServiceError::new(
-                StatusCode::Unavailable,
-                format!("the journal is not open (see the server's log); the {what} was not applied, retry later"),
-            ));
-        };
-        record.seq = self.journal_seq.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-        match j.append(&record) {
-            Ok(()) => {
-                drop(journal);
-                if self.health.borrow().journal.is_some() {
-                    self.set_health(|h| h.journal = None);
-                }
-                Ok(Some(record.seq))
-            }
-            Err(e) => {
-                drop(journal);
-                let message = format!("cannot append to the journal: {e}");
-                self.set_health(|h| h.journal = Some(message.clone()));
-                Err(ServiceError::new(
-                    StatusCode::Unavailable,
-                    format!("{message}; the {what} was not applied, retry later"),
-                ))
-            }
-        }
-    }
-
-    /// Appends an accepted return (or, with `failed`, a failed candidate) of session `s` to the
-    /// journal and moves the session's `journal_seq` to it; see [`Engine::journal_append`].
-    fn journal_return(
-        &self,
-        s: &mut Session,
-        episode: &str,
-        candidate: Option<usize>,
-        generation: u64,
-        episode_return: f64,
-        failed: Option<&str>,
-    ) -> ServiceResult<()> {
-        let mut record = journal::Record::new(journal::Event::Return, &s.id);
-        record.prev = Some(s.journal_seq);
-        record.episode = episode.to_string();
-        record.candidate = candidate;
-        record.generation = generation;
-        record.episode_return = episode_return;
-        record.failed = failed.map(str::to_string);
-        if let Some(seq) = self.journal_append(record, if failed.is_some() { "failure" } else { "return" })? {
-            s.journal_seq = seq;
-        }
-        Ok(())
-    }
-
-    /// The journal record of session `s`'s creation (its whole state, as a checkpoint holds it).
-    fn journal_created(&self, s: &mut Session) -> ServiceResult<()> {
-        if self.config.checkpoint_path.is_none() {
-            return Ok(());
-        }
-        let mut record = journal::Record::new(journal::Event::Created, &s.id);
-        record.state = Some(
-            serde_json::to_value(&*s)
-                .map_err(|e| ServiceError::new(StatusCode::Internal, format!("session state: {e}")))?,
-        );
-        if let Some(seq) = self.journal_append(record, "session")? {
-            s.journal_seq = seq;
-        }
-        Ok(())
-    }
-
-    /// The journal record of session `s`'s close (by `CloseSession` or idle expiry).
-    fn journal_closed(&self, s: &mut Session) -> ServiceResult<()> {
-        let mut record = journal::Record::new(journal::Event::Closed, &s.id);
-        record.prev = Some(s.journal_seq);
-        if let Some(seq) = self.journal_append(record, "close")? {
-            s.journal_seq = seq;
-        }
-        Ok(())
+        self.durability.health_now()
     }
 
     /// Where checkpoints are written (`None`: checkpoints are off).
@@ -402,70 +262,78 @@ impl Engine {
             .ok_or_else(|| ServiceError::not_found(format!("session '{}' not found", shown_id(id))))
     }
 
-    /// Builds a session from its spec (no side effects): every limit is checked before the
-    /// learner is built.
-    fn build_session(&self, spec: &pb::SessionSpec, owner: &str) -> ServiceResult<Session> {
-        let limits = &self.config.limits;
-        limits.check_name(&spec.name)?;
-        if spec.action_space.is_empty() || spec.action_space.len() > convert::MAX_COMPONENTS {
-            return Err(ServiceError::invalid(format!(
-                "spec.action_space needs 1..={} components",
-                convert::MAX_COMPONENTS
-            )));
+    /// What a call's transition needs from outside its session, now.
+    fn step_context(&self) -> StepContext {
+        StepContext {
+            now: std::time::Instant::now(),
+            lease: self.config.lease,
+            max_open_episodes: self.config.limits.max_open_episodes,
+            nonce: self.nonce,
         }
-        let mut comps = Vec::new();
-        let mut params = Vec::new();
-        for (i, c) in spec.action_space.iter().enumerate() {
-            let field = format!("spec.action_space[{i}]");
-            let m = convert::manifold_from_proto(c.manifold.as_ref(), &format!("{field}.manifold")).map_err(invalid)?;
-            params.push(
-                convert::param_from_proto(&m, c.parameterization.as_ref(), &format!("{field}.parameterization"))
-                    .map_err(invalid)?,
-            );
-            comps.push(m);
-        }
-        let map = ActionMap::new(Product::new(comps), params)
-            .map_err(|e| ServiceError::invalid(format!("spec.action_space: {e}")))?;
-        let external =
-            matches!(spec.learner.as_ref().and_then(|l| l.kind.as_ref()), Some(pb::learner_spec::Kind::External(_)));
-        let (policy, encoder, dim) = if external {
-            (None, None, 0)
-        } else {
-            let (features, state) =
-                convert::features_from_proto(spec.policy.as_ref(), spec.horizon).map_err(invalid)?;
-            let policy = LinearPolicy::new(features, map.input_dim())
-                .map_err(|e| ServiceError::invalid(format!("spec.policy: {e}")))?;
-            limits.check_policy_params(policy.n_params())?;
-            let encoder = state
-                .map(|(space, base)| StateEncoder::new(space, base))
-                .transpose()
-                .map_err(|e| ServiceError::invalid(format!("spec.policy.state: {e}")))?;
-            let n = policy.n_params();
-            (Some(policy), encoder, n)
-        };
-        let learner_bytes = limits.check_learner(spec.learner.as_ref(), dim)?;
-        let learner = convert::learner_from_proto(spec.learner.as_ref(), dim, spec.seed).map_err(invalid)?;
-        let mut s = Session {
-            id: format!("{:016x}", rand::random::<u64>()),
-            spec: spec.encode_to_vec(),
-            map,
-            policy,
-            encoder,
-            learner,
-            horizon: spec.horizon,
-            slots: Vec::new(),
-            episodes_started: 0,
-            episodes: HashMap::new(),
-            deadlines: std::collections::BTreeSet::new(),
-            owner: owner.to_string(),
-            learner_bytes,
-            journal_seq: 0,
-            last_active: std::time::Instant::now(),
-            senders: HashMap::new(),
-        };
-        s.reset_slots();
-        Ok(s)
     }
+
+    /// An `Act` on locked session `s`; `update` receives the learner update when the call failed
+    /// a candidate and that completed the generation.
+    fn act_locked(
+        &self,
+        s: &mut Session,
+        req: &pb::ActRequest,
+        update: &mut Option<pb::LearnerUpdate>,
+    ) -> ServiceResult<ActedOwned> {
+        match s.act(req, &self.step_context())? {
+            ActStep::Acted(acted) => Ok(acted),
+            ActStep::Failed(f) => Err(self.fail_candidate(s, f, update)),
+        }
+    }
+
+    /// A server-side candidate whose action cannot be formed
+    /// ([`grl_actions::MappingError::is_unformable`]): the failure is journaled, then applied —
+    /// its episode (if one was open) closes and its slot is failed, which may complete the
+    /// generation (`update`) — and the `Act` answers `FAILED_PRECONDITION`
+    /// ([`failed_candidate_message`], with the detail `FailedCandidate`). Nothing changes if the
+    /// journal cannot be written (`UNAVAILABLE`, as for a return).
+    fn fail_candidate(&self, s: &mut Session, f: Failure, update: &mut Option<pb::LearnerUpdate>) -> ServiceError {
+        tracing::warn!(session = %s.id, generation = f.generation, candidate = f.candidate, "candidate failed: {}", f.reason);
+        let message = failed_candidate_message(&s.id, f.generation, f.candidate, &f.reason);
+        let detail = pb::FailedCandidate {
+            generation: f.generation,
+            candidate: u32::try_from(f.candidate).unwrap_or(u32::MAX),
+            reason: f.reason.clone(),
+        };
+        let t = Transition::Failed(f);
+        if let Err(err) = self.durability.transition(s, &t) {
+            return err;
+        }
+        match s.apply(&t) {
+            Ok(u) => *update = u,
+            Err(err) => return err,
+        }
+        ServiceError::new(StatusCode::FailedPrecondition, message)
+            .with_detail(crate::service::Detail::FailedCandidate(detail))
+    }
+
+    /// A `ReportReturn` on locked session `s`: the return is journaled, then applied.
+    fn report_locked(&self, s: &mut Session, req: &pb::ReportReturnRequest) -> ServiceResult<Reported> {
+        let r = s.report(req, &self.step_context())?;
+        let (candidate, generation, episode_return) = (r.candidate, r.generation, r.episode_return);
+        let t = Transition::Returned(r);
+        self.durability.transition(s, &t)?;
+        let update = s.apply(&t)?;
+        let advanced = update.is_some() || candidate.is_none();
+        let response = pb::ReportReturnResponse { status: Some(s.status()), generation_advanced: advanced };
+        Ok(Reported { response, update, generation, episode_return })
+    }
+}
+
+/// What an accepted `ReportReturn` did.
+struct Reported {
+    response: pb::ReportReturnResponse,
+    /// The learner update when the report completed a generation.
+    update: Option<pb::LearnerUpdate>,
+    /// The generation the episode rolled out.
+    generation: u64,
+    /// The return accepted: `episode_return`, else the sum of `rewards`.
+    episode_return: f64,
 }
 
 impl GrlService for Engine {
@@ -485,7 +353,7 @@ impl GrlService for Engine {
             ));
         }
         let spec = req.spec.ok_or_else(|| ServiceError::invalid("spec is missing"))?;
-        let mut session = self.build_session(&spec, owner)?;
+        let mut session = Session::from_spec(&spec, owner, &self.config.limits)?;
         let info = session.info();
         {
             // Creations take turns, so the counts below stay true until the insert; the sessions
@@ -503,7 +371,7 @@ impl GrlService for Engine {
             }
             self.config.limits.check_room(all.len(), of_owner, owner, held, session.learner_bytes)?;
             // Durable before it is acknowledged: a crash from here on resumes it.
-            self.journal_created(&mut session)?;
+            self.durability.created(&mut session)?;
             self.sessions
                 .write()
                 .unwrap_or_else(std::sync::PoisonError::into_inner)
@@ -536,7 +404,7 @@ impl GrlService for Engine {
         let info = {
             let mut s = lock(&s);
             // Durable before it is acknowledged: a crash from here on does not bring it back.
-            self.journal_closed(&mut s)?;
+            self.durability.closed(&mut s)?;
             s.info()
         };
         self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner).remove(&req.session_id);
@@ -548,8 +416,7 @@ impl GrlService for Engine {
     fn act(&self, req: pb::ActRequest) -> ServiceResult<pb::ActResponse> {
         let time = now_ns();
         let mut update = None;
-        let result = self
-            .check_act_points(&req)
+        let result = session::check_act_points(&self.config.limits, &req)
             .and_then(|()| self.session(&req.session_id))
             .and_then(|s| self.act_locked(&mut lock(&s), &req, &mut update));
         if !self.config.observers.is_empty() {
@@ -644,7 +511,7 @@ impl GrlService for Engine {
     }
 
     fn health(&self) -> Option<tokio::sync::watch::Receiver<crate::service::Health>> {
-        Some(self.health.subscribe())
+        Some(self.durability.health.subscribe())
     }
 
     fn pool(&self) -> Option<&crate::pool::ServicePool> {
