@@ -54,7 +54,7 @@ use grl_proto::v1::{
     RecordStepsResponse, ReportReturnRequest, ReportReturnResponse, ReturnResult,
 };
 use grl_proto::v1::{act_result, return_result};
-use std::str::FromStr;
+use grl_proto::zenoh_config::{Node, TlsFiles};
 use std::sync::Arc;
 use std::time::Duration;
 use zenoh::bytes::Encoding;
@@ -107,8 +107,8 @@ impl KnownSessions {
 impl ZenohClient {
     /// Opens a zenoh session in client mode connected to one of `endpoints` (a server in peer or
     /// router mode, or a zenoh router), e.g. `["tcp/127.0.0.1:7447"]`, with multicast scouting
-    /// off. Fails with [`ClientError::Transport`] if an endpoint is malformed (only `tcp/` is
-    /// compiled in) or none can be reached. Needs a multi-threaded tokio runtime.
+    /// off. Fails with [`ClientError::Transport`] if an endpoint is malformed ([`client_config`])
+    /// or none can be reached. Needs a multi-threaded tokio runtime.
     pub async fn connect(endpoints: &[String]) -> ClientResult<Self> {
         Self::connect_with(endpoints, &ClientSecurity::default()).await
     }
@@ -478,12 +478,14 @@ fn check_session_id(op: Op, id: &str) -> ClientResult<()> {
     }
 }
 
-/// The client-mode config [`ZenohClient::connect`] opens: connect to `endpoints`, no listening,
-/// no multicast scouting, no admin space. Public so that a worker can open its own session the
+/// The client-mode config [`ZenohClient::connect`] opens, made by the project's one builder
+/// ([`grl_proto::zenoh_config::Node::client`]): connect to `endpoints`, no listening, no
+/// multicast scouting, no admin space. Public so that a worker can open its own session the
 /// same way (e.g. a robot bridge subscribing to a camera).
 ///
 /// # Errors
-/// [`ClientError::Transport`] for no endpoint or a malformed one (only `tcp/` is compiled in).
+/// [`ClientError::Transport`] for no endpoint or a malformed one (`tcp/<host>:<port>`; `tls/`
+/// needs [`client_config_with`] and a CA).
 pub fn client_config(endpoints: &[String]) -> ClientResult<zenoh::Config> {
     client_config_with(endpoints, &ClientSecurity::default())
 }
@@ -496,63 +498,13 @@ pub fn client_config(endpoints: &[String]) -> ClientResult<zenoh::Config> {
 /// As [`client_config`]; also a `tls/` endpoint without a CA, and TLS without the `tls` feature.
 pub fn client_config_with(endpoints: &[String], security: &ClientSecurity) -> ClientResult<zenoh::Config> {
     security.check()?;
-    if endpoints.is_empty() {
-        return Err(ClientError::Transport("no zenoh endpoint given (e.g. tcp/127.0.0.1:7447)".into()));
-    }
-    let mut quoted = Vec::with_capacity(endpoints.len());
-    for endpoint in endpoints {
-        let bad = |why: String| ClientError::Transport(format!("bad zenoh endpoint '{endpoint}': {why}"));
-        if endpoint.chars().any(|c| c == '"' || c == '\\' || c.is_whitespace() || c.is_control()) {
-            return Err(bad("contains a quote, backslash, space or control character".into()));
-        }
-        let ep = zenoh::config::EndPoint::from_str(endpoint)
-            .map_err(|e| bad(format!("expected tcp/<host>:<port> ({e})")))?;
-        match ep.protocol().as_str() {
-            "tcp" => {}
-            "tls" if security.uses_tls() => {}
-            "tls" => return Err(bad("a tls/ endpoint needs the server's CA (--tls-ca)".into())),
-            other => {
-                return Err(bad(format!("protocol '{other}' is not compiled in; use tcp/<host>:<port> or tls/")));
-            }
-        }
-        let port = ep.address().as_str().rsplit_once(':').and_then(|(_, p)| p.parse::<u16>().ok());
-        if !matches!(port, Some(p) if p != 0) {
-            return Err(bad("expected tcp/<host>:<port> with a port in 1..=65535".into()));
-        }
-        quoted.push(format!("\"{endpoint}\""));
-    }
-    let mut config = zenoh::Config::default();
-    let settings = [
-        ("mode", "\"client\"".to_string()),
-        ("connect/endpoints", format!("[{}]", quoted.join(","))),
-        ("listen/endpoints", "[]".to_string()),
-        ("scouting/multicast/enabled", "false".to_string()),
-        ("adminspace/enabled", "false".to_string()),
-    ];
-    let mut tls = Vec::new();
-    let path = |p: &std::path::Path| -> ClientResult<String> {
-        match p.to_str() {
-            Some(t) if !t.is_empty() && !t.chars().any(|c| c == '"' || c == '\\' || c.is_control()) => {
-                Ok(format!("\"{t}\""))
-            }
-            _ => Err(ClientError::Transport(format!("unusable TLS file path {}", p.display()))),
-        }
-    };
-    if let Some(ca) = &security.ca {
-        tls.push(("transport/link/tls/root_ca_certificate", path(ca)?));
-        tls.push(("transport/link/tls/verify_name_on_connect", "true".to_string()));
-    }
-    if let (Some(cert), Some(key)) = (&security.cert, &security.key) {
-        tls.push(("transport/link/tls/connect_certificate", path(cert)?));
-        tls.push(("transport/link/tls/connect_private_key", path(key)?));
-        tls.push(("transport/link/tls/enable_mtls", "true".to_string()));
-    }
-    for (key, value) in settings.into_iter().chain(tls) {
-        config
-            .insert_json5(key, &value)
-            .map_err(|e| ClientError::Transport(format!("zenoh config {key} = {value}: {e}")))?;
-    }
-    Ok(config)
+    let tls = security.ca.as_ref().map(|ca| TlsFiles {
+        root_ca: Some(ca.clone()),
+        cert: security.cert.clone(),
+        key: security.key.clone(),
+        mutual: security.cert.is_some(),
+    });
+    Node { tls, ..Node::client(endpoints) }.config().map_err(|e| ClientError::Transport(e.to_string()))
 }
 
 impl GrlClient for ZenohClient {

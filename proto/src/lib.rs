@@ -9,7 +9,9 @@
 //! [`code`] lists the status numbers the server answers with (gRPC's numbering; the Zenoh
 //! transport carries them in a [`v1::Error`]); [`spec`] builds the common parts of a
 //! `SessionSpec`; with the `manifold` feature, [`convert`] turns wire points into
-//! `grl-manifold` points and back, validated, for server and clients alike.
+//! `grl-manifold` points and back, validated, for server and clients alike; with the `zenoh`
+//! feature, [`zenoh_config`] builds the `zenoh::Config` of every Zenoh node (server, client,
+//! camera) with one set of endpoint checks.
 //!
 //! Conventions (see the proto comments): quaternions are scalar-first `(w, x, y, z)`; SPD
 //! matrices are row-major; tangent coordinates are intrinsic coordinates at the
@@ -39,6 +41,8 @@ pub mod convert;
 pub mod rpc;
 pub mod keys;
 pub mod spec;
+#[cfg(feature = "zenoh")]
+pub mod zenoh_config;
 
 /// The largest encoded request or response either transport accepts by default (4 MiB, gRPC's
 /// customary limit); a server's `max_message_bytes` setting overrides it.

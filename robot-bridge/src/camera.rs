@@ -20,7 +20,6 @@
 //! frozen image pipeline or a lost link is an error, and the bridge stops the episode.
 
 use serde::{Deserialize, Serialize};
-use std::str::FromStr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -212,33 +211,12 @@ impl CameraPublisher {
 }
 
 /// A peer-mode config that listens on `listen` (e.g. `tcp/127.0.0.1:7448`) and connects to
-/// `connect`, scouting off — for a camera node or the emulator that others connect to.
+/// `connect`, scouting off — for a camera node or the emulator that others connect to; made by
+/// the project's one builder ([`grl_proto::zenoh_config::Node::peer`]).
 ///
 /// # Errors
-/// [`CameraError::Zenoh`] for a malformed endpoint (only `tcp/` is compiled in).
+/// [`CameraError::Zenoh`] for a malformed endpoint, or neither endpoints to listen on nor to
+/// connect to.
 pub fn peer_config(listen: &[String], connect: &[String]) -> Result<zenoh::Config, CameraError> {
-    let quote = |list: &[String]| -> Result<String, CameraError> {
-        let mut out = Vec::new();
-        for e in list {
-            let ep = zenoh::config::EndPoint::from_str(e)
-                .map_err(|err| CameraError::Zenoh(format!("bad endpoint '{e}': {err}")))?;
-            if ep.protocol().as_str() != "tcp" || e.contains(['"', '\\']) {
-                return Err(CameraError::Zenoh(format!("bad endpoint '{e}': use tcp/<host>:<port>")));
-            }
-            out.push(format!("\"{e}\""));
-        }
-        Ok(format!("[{}]", out.join(",")))
-    };
-    let mut config = zenoh::Config::default();
-    let settings = [
-        ("mode", "\"peer\"".to_string()),
-        ("listen/endpoints", quote(listen)?),
-        ("connect/endpoints", quote(connect)?),
-        ("scouting/multicast/enabled", "false".to_string()),
-        ("adminspace/enabled", "false".to_string()),
-    ];
-    for (key, value) in settings {
-        config.insert_json5(key, &value).map_err(|e| CameraError::Zenoh(format!("config {key} = {value}: {e}")))?;
-    }
-    Ok(config)
+    grl_proto::zenoh_config::Node::peer(listen, connect).config().map_err(|e| CameraError::Zenoh(e.to_string()))
 }

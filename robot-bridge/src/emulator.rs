@@ -34,6 +34,7 @@ use crate::messages::ProtocolError;
 use crate::plate::{Plate, PlateConfig};
 use crate::pose::TmPose;
 use crate::world::{Events, World, WorldError};
+use grl_proto::zenoh_config::resolve_port_zero;
 use nalgebra::Vector2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -305,17 +306,6 @@ impl RunningEmulator {
     }
 }
 
-/// Replaces a port 0 in `tcp/<host>:0` by a free port (zenoh needs a concrete one to report).
-fn resolve_zenoh_port(endpoint: &str) -> Result<String, EmulatorError> {
-    let Some(host) = endpoint.strip_prefix("tcp/").and_then(|a| a.strip_suffix(":0")) else {
-        return Ok(endpoint.to_string());
-    };
-    let l = std::net::TcpListener::bind((host, 0))
-        .map_err(|source| EmulatorError::Bind { addr: endpoint.to_string(), source })?;
-    let port = l.local_addr().map_err(|source| EmulatorError::Bind { addr: endpoint.to_string(), source })?.port();
-    Ok(format!("tcp/{host}:{port}"))
-}
-
 /// Starts the emulator (needs a multi-threaded tokio runtime).
 ///
 /// # Errors
@@ -363,7 +353,11 @@ pub async fn start(config: EmulatorConfig) -> Result<RunningEmulator, EmulatorEr
         .local_addr()
         .map_err(|source| EmulatorError::Bind { addr: config.ethernet_slave_addr.clone(), source })?;
 
-    let zenoh_locators = config.zenoh_listen.iter().map(|e| resolve_zenoh_port(e)).collect::<Result<Vec<_>, _>>()?;
+    let zenoh_locators = config
+        .zenoh_listen
+        .iter()
+        .map(|e| resolve_port_zero(e).map_err(|e| EmulatorError::Zenoh(e.to_string())))
+        .collect::<Result<Vec<_>, _>>()?;
     let zconfig =
         peer_config(&zenoh_locators, &config.zenoh_connect).map_err(|e| EmulatorError::Zenoh(e.to_string()))?;
     let session = zenoh::open(zconfig).await.map_err(|e| EmulatorError::Zenoh(e.to_string()))?;

@@ -34,8 +34,9 @@
 //!
 //! # Configuration and listening locators
 //!
-//! [`zenoh_config`] turns [`ZenohSettings`] into a `zenoh::Config`: the mode, the listen and
-//! connect endpoints (validated; only `tcp/` is compiled in), multicast scouting off unless asked
+//! [`zenoh_config`] turns [`ZenohSettings`] into a `zenoh::Config` through the project's one
+//! builder, [`grl_proto::zenoh_config`] (which the client and the robot bridge's camera use too):
+//! the mode, the listen and connect endpoints (validated: `tcp/` or `tls/`), multicast scouting off unless asked
 //! for, gossip only when connecting to someone, listening only where told (nowhere by default:
 //! an explicit empty list, since zenoh's own peer default is every interface), the accept limits
 //! ([`ZenohSettings::accept_timeout_ms`], [`ZenohSettings::accept_pending`],
@@ -45,9 +46,9 @@
 //!
 //! Zenoh's stable API does not tell which locators a session is bound to
 //! (`SessionInfo::locators` needs the `unstable` feature, and the admin space filters loopback
-//! addresses and is off by default). So [`start`] resolves a listen endpoint with port 0 itself:
-//! it binds a throw-away `std::net::TcpListener` to that address, reads the port the OS chose,
-//! closes it and gives zenoh the concrete port. [`ZenohServer::locators`] are the listen
+//! addresses and is off by default). So [`start`] resolves a listen endpoint with port 0 itself
+//! ([`resolve_port_zero`]): it binds a throw-away `std::net::TcpListener` to that address, reads
+//! the port the OS chose, closes it and gives zenoh the concrete port. [`ZenohServer::locators`] are the listen
 //! endpoints as given to zenoh. (Another process could take the port in between; zenoh's open then
 //! fails with a clear "address in use" error rather than binding elsewhere.)
 //!
@@ -66,211 +67,62 @@ use crate::service::{GrlService, ServiceError, ServiceResult};
 use crate::transport::dispatch_as;
 use grl_proto::auth::{self as wire, RequestAuth};
 use grl_proto::keys::{self, Op};
+use grl_proto::zenoh_config::{LinkLimits, Mode, Node, TlsFiles, resolve_port_zero};
 use prost::Message;
 use std::future::Future;
-use std::str::FromStr;
 use std::sync::Arc;
 use zenoh::bytes::Encoding;
-use zenoh::config::EndPoint;
 use zenoh::query::{Query, Queryable};
 
 pub use super::zenoh_settings::{ZenohError, ZenohSettings};
 
-/// The link protocols compiled into the build (`zenoh` with `transport_tcp` and
-/// `transport_tls`).
-const PROTOCOLS: [&str; 2] = ["tcp", "tls"];
-
-/// Checks one endpoint string; `listen` allows port 0.
-fn check_endpoint(field: &str, endpoint: &str, listen: bool) -> Result<EndPoint, ZenohError> {
-    let err = |why: String| ZenohError::Config(format!("zenoh {field} endpoint '{endpoint}': {why}"));
-    if endpoint.chars().any(|c| c == '"' || c == '\\' || c.is_whitespace() || c.is_control()) {
-        return Err(err("contains a quote, backslash, space or control character".into()));
-    }
-    let ep = EndPoint::from_str(endpoint).map_err(|e| err(format!("expected <protocol>/<host>:<port> ({e})")))?;
-    let protocol = ep.protocol().as_str().to_owned();
-    if !PROTOCOLS.contains(&protocol.as_str()) {
-        return Err(err(format!(
-            "protocol '{protocol}' is not compiled in; use tcp/<host>:<port> or tls/<host>:<port>, e.g. tcp/127.0.0.1:7447"
-        )));
-    }
-    let address = ep.address().as_str().to_owned();
-    let (host, port) =
-        address.rsplit_once(':').ok_or_else(|| err(format!("expected <host>:<port> after '{protocol}/'")))?;
-    if host.is_empty() || host == "[]" {
-        return Err(err("the host is empty".into()));
-    }
-    let port: u16 = port.parse().map_err(|_| err(format!("port '{port}' is not a number in 0..=65535")))?;
-    if port == 0 && !listen {
-        return Err(err("port 0 only makes sense for listening".into()));
-    }
-    Ok(ep)
-}
-
-/// A JSON5 string literal of an already checked value (no quotes or backslashes in it).
-fn json_str(s: &str) -> String {
-    format!("\"{s}\"")
-}
-
-/// A JSON5 list of checked strings.
-fn json_list(items: &[String]) -> String {
-    let quoted: Vec<String> = items.iter().map(|s| json_str(s)).collect();
-    format!("[{}]", quoted.join(","))
-}
-
-fn insert(config: &mut zenoh::Config, key: &str, value: &str) -> Result<(), ZenohError> {
-    config.insert_json5(key, value).map_err(|e| ZenohError::Config(format!("zenoh config {key} = {value}: {e}")))
-}
-
-/// Zenoh's per-message receive limit for a request limit of `max_message_bytes`.
-fn rx_limit(max_message_bytes: usize) -> usize {
-    max_message_bytes.saturating_mul(2).saturating_add(64 * 1024)
-}
-
-/// The `zenoh::Config` of `settings`: mode, listen and connect endpoints (validated), multicast
-/// scouting as asked (off by default), gossip only when connecting, admin space off, a
-/// receive limit of `2 × max_message_bytes + 64 KiB` per message, and the link lease
+/// The `zenoh::Config` of `settings`, made by the project's one builder
+/// ([`grl_proto::zenoh_config::Node`]): mode, listen and connect endpoints (validated),
+/// multicast scouting as asked (off by default), gossip only when connecting, admin space off,
+/// a receive limit of `2 × max_message_bytes + 64 KiB` per message, the link lease
 /// (`lease_ms`: how long the other nodes wait for this one before they drop its links and its
-/// liveliness tokens), and the accept limits (`accept_timeout_ms`, `accept_pending`,
+/// liveliness tokens), the accept limits (`accept_timeout_ms`, `accept_pending`,
 /// `max_sessions`: zenoh's `transport/unicast` keys, chosen so that idle connections cannot keep
-/// new clients out; see [`ZenohSettings`]). `enabled` is not consulted.
+/// new clients out; see [`ZenohSettings`]) and `[zenoh.tls]`. `enabled` is not consulted; in
+/// client mode the listen endpoints are ignored (with a warning).
 ///
 /// # Errors
 ///
-/// [`ZenohError::Config`] naming the setting: an unknown mode, an endpoint that is not
-/// `tcp/<host>:<port>`, port 0 in `connect`, client mode without a `connect` endpoint, a peer or
-/// router with neither `listen` nor `connect`, `max_message_bytes == 0`, a lease outside
-/// 100 ms ..= 1 h, an accept timeout outside 100 ms ..= 10 min, or a zero `accept_pending` or
-/// `max_sessions`.
+/// [`ZenohError::Settings`] naming the setting: an unknown mode, an endpoint that is not
+/// `tcp/<host>:<port>` or `tls/<host>:<port>`, port 0 in `connect`, client mode without a
+/// `connect` endpoint, a peer or router with neither `listen` nor `connect`,
+/// `max_message_bytes == 0`, a lease outside 100 ms ..= 1 h, an accept timeout outside
+/// 100 ms ..= 10 min, a zero `accept_pending` or `max_sessions`, `tls/` endpoints without the
+/// `[zenoh.tls]` files they need.
 pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, ZenohError> {
-    let mode = settings.mode.as_str();
-    if !matches!(mode, "peer" | "client" | "router") {
-        return Err(ZenohError::Config(format!("zenoh mode '{mode}': expected \"peer\", \"client\" or \"router\"")));
-    }
-    for endpoint in &settings.listen {
-        check_endpoint("listen", endpoint, true)?;
-    }
-    for endpoint in &settings.connect {
-        check_endpoint("connect", endpoint, false)?;
-    }
-    if settings.max_message_bytes == 0 {
-        return Err(ZenohError::Config("zenoh max_message_bytes must be positive".into()));
-    }
-    if !(100..=3_600_000).contains(&settings.lease_ms) {
-        return Err(ZenohError::Config(format!("zenoh lease_ms = {}: expected 100 to 3600000", settings.lease_ms)));
-    }
-    if !(100..=600_000).contains(&settings.accept_timeout_ms) {
-        return Err(ZenohError::Config(format!(
-            "zenoh accept_timeout_ms = {}: expected 100 to 600000",
-            settings.accept_timeout_ms
-        )));
-    }
-    if settings.accept_pending == 0 {
-        return Err(ZenohError::Config("zenoh accept_pending must be positive".into()));
-    }
-    if settings.max_sessions == 0 {
-        return Err(ZenohError::Config("zenoh max_sessions must be positive".into()));
-    }
-    let listen: &[String] = if mode == "client" {
-        if settings.connect.is_empty() {
-            return Err(ZenohError::Config(
-                "zenoh mode 'client' needs at least one connect endpoint (the router or peer to join)".into(),
-            ));
-        }
-        if !settings.listen.is_empty() {
-            tracing::warn!(listen = ?settings.listen, "zenoh client mode does not listen; listen endpoints ignored");
-        }
-        &[]
-    } else {
-        if settings.listen.is_empty() && settings.connect.is_empty() && !settings.multicast_scouting {
-            return Err(ZenohError::Config(format!(
-                "zenoh mode '{mode}' with no listen and no connect endpoints (and no multicast scouting) is unreachable"
-            )));
-        }
-        &settings.listen
-    };
-
-    let mut config = zenoh::Config::default();
-    apply_tls(&mut config, settings, listen)?;
-    insert(&mut config, "mode", &json_str(mode))?;
-    insert(&mut config, "listen/endpoints", &json_list(listen))?;
-    insert(&mut config, "listen/exit_on_failure", "true")?;
-    insert(&mut config, "connect/endpoints", &json_list(&settings.connect))?;
-    insert(&mut config, "scouting/multicast/enabled", if settings.multicast_scouting { "true" } else { "false" })?;
-    insert(&mut config, "scouting/gossip/enabled", if settings.connect.is_empty() { "false" } else { "true" })?;
-    insert(&mut config, "adminspace/enabled", "false")?;
-    insert(&mut config, "transport/link/rx/max_message_size", &rx_limit(settings.max_message_bytes).to_string())?;
-    insert(&mut config, "transport/link/tx/lease", &settings.lease_ms.to_string())?;
-    insert(&mut config, "transport/unicast/accept_timeout", &settings.accept_timeout_ms.to_string())?;
-    insert(&mut config, "transport/unicast/accept_pending", &settings.accept_pending.to_string())?;
-    insert(&mut config, "transport/unicast/max_sessions", &settings.max_sessions.to_string())?;
-    Ok(config)
+    Ok(node(settings)?.config()?)
 }
 
-/// A path as a JSON5 string, refusing characters that would need escaping.
-fn json_path(key: &str, path: &std::path::Path) -> Result<String, ZenohError> {
-    let text = path.to_str().ok_or_else(|| ZenohError::Config(format!("zenoh.tls.{key}: the path is not UTF-8")))?;
-    if text.is_empty() || text.chars().any(|c| c == '"' || c == '\\' || c.is_control()) {
-        return Err(ZenohError::Config(format!(
-            "zenoh.tls.{key} = '{text}': empty, or contains a quote, backslash or control character"
-        )));
+/// The node `settings` describe.
+fn node(settings: &ZenohSettings) -> Result<Node, ZenohError> {
+    let mode: Mode = settings.mode.parse()?;
+    if mode == Mode::Client && !settings.listen.is_empty() {
+        tracing::warn!(listen = ?settings.listen, "zenoh client mode does not listen; listen endpoints ignored");
     }
-    Ok(json_str(text))
-}
-
-/// zenoh's `transport/link/tls` settings from `[zenoh.tls]`, checking that every `tls/` endpoint
-/// has what it needs: listening needs `cert` and `key`, connecting needs `root_ca`, `client_auth`
-/// needs `root_ca`; `cert` and `key` come together.
-fn apply_tls(config: &mut zenoh::Config, settings: &ZenohSettings, listen: &[String]) -> Result<(), ZenohError> {
-    let is_tls = |e: &String| e.starts_with("tls/");
-    let (tls_listen, tls_connect) = (listen.iter().any(is_tls), settings.connect.iter().any(is_tls));
-    let Some(tls) = &settings.tls else {
-        if tls_listen || tls_connect {
-            return Err(ZenohError::Config("tls/ endpoints need a [zenoh.tls] table (cert, key, root_ca)".into()));
-        }
-        return Ok(());
-    };
-    if tls.cert.is_some() != tls.key.is_some() {
-        return Err(ZenohError::Config("zenoh.tls: cert and key go together".into()));
-    }
-    if tls_listen && tls.cert.is_none() {
-        return Err(ZenohError::Config("zenoh.tls: listening on a tls/ endpoint needs cert and key".into()));
-    }
-    if (tls_connect || tls.client_auth) && tls.root_ca.is_none() {
-        return Err(ZenohError::Config(
-            "zenoh.tls: root_ca is needed to connect to tls/ endpoints and for client_auth".into(),
-        ));
-    }
-    if let Some(ca) = &tls.root_ca {
-        insert(config, "transport/link/tls/root_ca_certificate", &json_path("root_ca", ca)?)?;
-    }
-    if let (Some(cert), Some(key)) = (&tls.cert, &tls.key) {
-        let (cert, key) = (json_path("cert", cert)?, json_path("key", key)?);
-        insert(config, "transport/link/tls/listen_certificate", &cert)?;
-        insert(config, "transport/link/tls/listen_private_key", &key)?;
-        insert(config, "transport/link/tls/connect_certificate", &cert)?;
-        insert(config, "transport/link/tls/connect_private_key", &key)?;
-    }
-    insert(config, "transport/link/tls/enable_mtls", if tls.client_auth { "true" } else { "false" })?;
-    insert(config, "transport/link/tls/verify_name_on_connect", "true")?;
-    Ok(())
-}
-
-/// `endpoint` with port 0 replaced by a port that was free a moment ago (see the module docs).
-fn resolve_port_zero(endpoint: &str) -> Result<String, ZenohError> {
-    let ep = check_endpoint("listen", endpoint, true)?;
-    let address = ep.address().as_str().to_owned();
-    let Some((host, "0")) = address.rsplit_once(':') else {
-        return Ok(endpoint.to_string());
-    };
-    let err = |why: String| ZenohError::Config(format!("zenoh listen endpoint '{endpoint}': {why}"));
-    let probe =
-        std::net::TcpListener::bind(address.as_str()).map_err(|e| err(format!("cannot bind {address}: {e}")))?;
-    let port = probe.local_addr().map_err(|e| err(format!("no local address: {e}")))?.port();
-    drop(probe);
-    let (protocol, _, metadata, config) = ep.split();
-    let resolved = EndPoint::new(protocol.as_str(), format!("{host}:{port}"), metadata.as_str(), config.as_str())
-        .map_err(|e| err(e.to_string()))?;
-    Ok(resolved.to_string())
+    Ok(Node {
+        mode,
+        listen: if mode == Mode::Client { Vec::new() } else { settings.listen.clone() },
+        connect: settings.connect.clone(),
+        multicast_scouting: settings.multicast_scouting,
+        tls: settings.tls.as_ref().map(|tls| TlsFiles {
+            root_ca: tls.root_ca.clone(),
+            cert: tls.cert.clone(),
+            key: tls.key.clone(),
+            mutual: tls.client_auth,
+        }),
+        limits: Some(LinkLimits {
+            max_message_bytes: settings.max_message_bytes,
+            lease_ms: settings.lease_ms,
+            accept_timeout_ms: settings.accept_timeout_ms,
+            accept_pending: settings.accept_pending,
+            max_sessions: settings.max_sessions,
+        }),
+    })
 }
 
 /// A running Zenoh transport: the open session and the task answering queries.
@@ -349,7 +201,7 @@ impl ZenohServer {
 ///
 /// # Errors
 ///
-/// [`ZenohError::Config`] for invalid settings, [`ZenohError::Open`] when zenoh cannot open the
+/// [`ZenohError::Settings`] for invalid settings, [`ZenohError::Open`] when zenoh cannot open the
 /// session (e.g. the listen port is taken), [`ZenohError::Declare`] when the queryable cannot be
 /// declared.
 pub async fn start(service: Arc<dyn GrlService>, settings: &ZenohSettings) -> Result<ZenohServer, ZenohError> {
@@ -398,7 +250,7 @@ impl OpenSession {
 ///
 /// # Errors
 ///
-/// [`ZenohError::Config`] for invalid settings, [`ZenohError::Open`] when zenoh cannot open the
+/// [`ZenohError::Settings`] for invalid settings, [`ZenohError::Open`] when zenoh cannot open the
 /// session (e.g. the listen port is taken).
 pub async fn open(settings: &ZenohSettings) -> Result<OpenSession, ZenohError> {
     let mut resolved = settings.clone();
@@ -694,7 +546,7 @@ mod tests {
             let mut s = ZenohSettings { listen: vec!["tcp/127.0.0.1:7447".into()], ..ZenohSettings::default() };
             f(&mut s);
             match zenoh_config(&s) {
-                Err(ZenohError::Config(m)) => m,
+                Err(e @ ZenohError::Settings(_)) => e.to_string(),
                 other => panic!("expected a config error, got {other:?}"),
             }
         };
@@ -723,14 +575,6 @@ mod tests {
         let c = zenoh_config(&s).unwrap();
         assert_eq!(c.get_json("listen/endpoints").unwrap(), "[]");
         assert_eq!(c.get_json("scouting/gossip/enabled").unwrap(), "true");
-    }
-
-    #[test]
-    fn port_zero_is_resolved() {
-        let e = resolve_port_zero("tcp/127.0.0.1:0").unwrap();
-        let port: u16 = e.rsplit_once(':').unwrap().1.parse().unwrap();
-        assert_ne!(port, 0);
-        assert_eq!(resolve_port_zero("tcp/127.0.0.1:7447").unwrap(), "tcp/127.0.0.1:7447");
     }
 
     #[test]

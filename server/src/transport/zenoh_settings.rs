@@ -98,10 +98,15 @@ impl ZenohSettings {
 /// Why the Zenoh transport could not be configured, started or stopped.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ZenohError {
-    /// A setting is invalid (unknown mode, malformed or unsupported endpoint, zero limit); the
-    /// message names the setting and the value.
+    /// The transport cannot be configured as asked (a server built without Zenoh, a standby
+    /// without it); the message says why.
     #[error("invalid zenoh settings: {0}")]
     Config(String),
+    /// A setting is invalid (unknown mode, malformed or unsupported endpoint, limit out of
+    /// range, TLS files missing); the error names the setting and the value.
+    #[cfg(feature = "zenoh")]
+    #[error("invalid zenoh settings: {0}")]
+    Settings(#[from] grl_proto::zenoh_config::ConfigError),
     /// Zenoh could not open the session (e.g. the listen address is in use).
     #[error("cannot open the zenoh session: {0}")]
     Open(String),
