@@ -1,6 +1,6 @@
 //! A whole server assembled from a [`ServerConfig`]: recorder, dashboard, engine, transports,
 //! periodic checkpoints and an orderly shutdown. The `grl-server` binary, the embedded server of
-//! `grl-client` (experiments) and the tests start servers only through this module.
+//! `grl` (experiments) and the tests start servers only through this module.
 //!
 //! Start-up order (each step fails with a typed [`AppError`] before the next begins):
 //! 0. security: refuse non-loopback listening without TLS and tokens unless `insecure`
@@ -33,6 +33,7 @@ use crate::service::{GrlService, ServiceError};
 use crate::transport::zenoh;
 use crate::transport::{ZenohError, grpc};
 use std::net::SocketAddr;
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -522,17 +523,10 @@ async fn assemble(
         let (engine, every, stop) = (Arc::clone(&engine), config.failover.check_interval(), stopped());
         tracing::info!("serving as {} of the failover group", fence.claim());
         transports.spawn(async move {
-            let watch = async {
-                let mut tick = tokio::time::interval(every);
-                tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-                loop {
-                    tick.tick().await;
-                    let engine = Arc::clone(&engine);
-                    if let Ok(Err(why)) = tokio::task::spawn_blocking(move || engine.check_fence()).await {
-                        return AppError::Fenced(why);
-                    }
-                }
-            };
+            let watch = periodically(Duration::ZERO, every, move || match engine.check_fence() {
+                Ok(()) => ControlFlow::Continue(()),
+                Err(why) => ControlFlow::Break(AppError::Fenced(why)),
+            });
             tokio::select! {
                 fenced = watch => Err(fenced),
                 () = stop => Ok(()),
@@ -547,15 +541,10 @@ async fn assemble(
     let periodic = (checkpoints && config.sessions.checkpoint_interval_secs > 0.0).then(|| {
         let (engine, had_sessions) = (Arc::clone(&engine), Arc::clone(&had_sessions));
         let every = Duration::from_secs_f64(config.sessions.checkpoint_interval_secs);
-        tokio::spawn(async move {
-            let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + every, every);
-            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-            loop {
-                tick.tick().await;
-                if had_sessions.load(Ordering::Relaxed) || any_sessions(&engine) {
-                    had_sessions.store(true, Ordering::Relaxed);
-                    engine.checkpoint_soon("periodic");
-                }
+        forever(every, every, move || {
+            if had_sessions.load(Ordering::Relaxed) || any_sessions(&engine) {
+                had_sessions.store(true, Ordering::Relaxed);
+                engine.checkpoint_soon("periodic");
             }
         })
     });
@@ -565,14 +554,8 @@ async fn assemble(
         let engine = Arc::clone(&engine);
         let idle = Duration::from_secs_f64(idle);
         let every = (idle / 4).clamp(Duration::from_millis(10), Duration::from_secs(30));
-        tokio::spawn(async move {
-            let mut tick = tokio::time::interval(every);
-            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-            loop {
-                tick.tick().await;
-                let engine = Arc::clone(&engine);
-                let _ = tokio::task::spawn_blocking(move || engine.expire_idle_sessions(idle)).await;
-            }
+        forever(Duration::ZERO, every, move || {
+            engine.expire_idle_sessions(idle);
         })
     });
 
@@ -605,6 +588,35 @@ async fn assemble(
         resumed,
         _checkpoint_lock: checkpoint_lock,
     })
+}
+
+/// Runs `job` on tokio's blocking pool every `period`, the first time after `first`, until it
+/// breaks with a value, which it returns (ticks missed while a run takes longer are delayed,
+/// not bunched). The server's periodic jobs — the failover fence check, the periodic
+/// checkpoint, the idle-session sweep — all run through it.
+async fn periodically<T: Send + 'static>(
+    first: Duration,
+    period: Duration,
+    job: impl Fn() -> ControlFlow<T> + Send + Sync + 'static,
+) -> T {
+    let job = Arc::new(job);
+    let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + first, period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tick.tick().await;
+        let job = Arc::clone(&job);
+        if let Ok(ControlFlow::Break(value)) = tokio::task::spawn_blocking(move || job()).await {
+            return value;
+        }
+    }
+}
+
+/// A background task running `job` [`periodically`] until it is aborted.
+fn forever(first: Duration, period: Duration, job: impl Fn() + Send + Sync + 'static) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(periodically(first, period, move || -> ControlFlow<()> {
+        job();
+        ControlFlow::Continue(())
+    }))
 }
 
 fn any_sessions(engine: &Engine) -> bool {
