@@ -11,6 +11,9 @@
 //! | `manifold` | [`convert`] | `grl-manifold`: typed points (unit quaternions, SPD matrices) |
 //! | `tls` | [`security::ClientSecurity`] | rustls (ring) for TLS; HMAC-SHA256 for Zenoh tokens |
 //!
+//! [`AnyClient`] is one type over whichever of them a program picks at run time (e.g. from a
+//! `--transport` flag), forwarding every call.
+//!
 //! [`retry::Retrying`] wraps any client and retries what may be retried (a step, a report, a
 //! read) with jittered exponential backoff after a transport error or `UNAVAILABLE`, so a worker
 //! rides out a server restart or a failover (with `grpc` or `zenoh`).
@@ -47,6 +50,7 @@
 use grl_proto::v1::*;
 use std::future::Future;
 
+mod any;
 #[cfg(feature = "grpc")]
 pub mod grpc;
 #[cfg(feature = "inprocess")]
@@ -57,6 +61,7 @@ pub mod security;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
 
+pub use any::AnyClient;
 #[cfg(feature = "manifold")]
 pub use grl_proto::convert;
 pub use grl_proto::{code, spec};
