@@ -178,7 +178,7 @@ macro_rules! unary {
 
 grl_proto::for_each_rpc!(unary);
 
-/// Raw bytes on the gRPC wire, for hostile clients and tests (`grl-client probe`, the transport
+/// Raw bytes on the gRPC wire, for hostile clients and tests (`grl probe`, the transport
 /// tests): what a broken or malicious client could send, which the typed client never does.
 pub mod raw {
     use crate::{ClientError, ClientResult};

@@ -9,9 +9,10 @@
 //! report reuses [`crate::report`]: a learning curve per learner (return vs rollout, mean ± std
 //! over seeds) and a figure of the ball's path on the plate under each final greedy policy.
 
+use crate::cli::Transport;
 use crate::report::{ExperimentKind, ExperimentResult, RunResult};
-use grl_client::GrlClient;
-use grl_client::grpc::GrpcClient;
+use crate::target::{Target, connect};
+use grl_client::{AnyClient, GrlClient};
 use grl_proto::v1 as pb;
 use grl_robot_bridge::bridge::{self, Bridge, EpisodeOutcome, Robot};
 use grl_robot_bridge::camera::{Camera, ball_key};
@@ -100,12 +101,12 @@ pub fn algorithm_name(a: Algorithm) -> &'static str {
     }
 }
 
-/// One run against the server at `grpc_addr`: its own emulator (seeded), bridge and session.
+/// One run with `client` (a client of its own): its own emulator (seeded), bridge and session.
 ///
 /// # Errors
 /// Anything that stops the run (the emulator cannot start, an episode fails).
 pub async fn run_one(
-    grpc_addr: &str,
+    client: AnyClient,
     settings: &BallSettings,
     algorithm: Algorithm,
     method: Method,
@@ -137,7 +138,6 @@ pub async fn run_one(
     config.camera.zenoh.clone_from(&emu.zenoh_locators);
     config.validate()?;
     let result = async {
-        let client = GrpcClient::connect(grpc_addr).await?;
         let home = config.home()?.orientation()?;
         let created = client
             .create_session(pb::CreateSessionRequest { spec: Some(bridge::session_spec(&config, &home)) })
@@ -231,7 +231,7 @@ fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
-/// `grl-client ball-in-a-hole`: the paper's real-robot experiment against the emulator.
+/// `grl ball-in-a-hole`: the paper's real-robot experiment against the emulator.
 #[derive(Debug, Clone, clap::Args)]
 pub struct BallArgs {
     /// Learner seeds, comma-separated (one run per seed, learner and method).
@@ -309,9 +309,8 @@ impl BallArgs {
 /// The first run that fails.
 pub async fn run_all(settings: &BallSettings, jobs: usize) -> anyhow::Result<(Vec<BallRun>, Duration)> {
     let started = Instant::now();
-    let server = grl_server::app::start(grl_server::app::ServerOptions::loopback()).await?;
-    let addr =
-        server.grpc_addr().ok_or_else(|| anyhow::anyhow!("the embedded server has no gRPC address"))?.to_string();
+    let options = Box::new(grl_server::app::ServerOptions::loopback());
+    let server = connect(Target::Embedded { transport: Transport::Grpc, options }).await?;
     let mut plan = Vec::new();
     for &a in &settings.algorithms {
         for &m in &settings.methods {
@@ -332,11 +331,13 @@ pub async fn run_all(settings: &BallSettings, jobs: usize) -> anyhow::Result<(Ve
     let semaphore = std::sync::Arc::new(tokio::sync::Semaphore::new(jobs.max(1)));
     let mut handles = Vec::new();
     for (a, m, seed) in plan {
-        let (settings, addr, bar, semaphore) = (settings.clone(), addr.clone(), bar.clone(), semaphore.clone());
+        // Each run its own gRPC connection, as a robot bridge process has.
+        let client = server.client_over(Transport::Grpc).await?;
+        let (settings, bar, semaphore) = (settings.clone(), bar.clone(), semaphore.clone());
         handles.push(tokio::spawn(async move {
             let _permit = semaphore.acquire_owned().await?;
             let tick = bar.clone();
-            let run = run_one(&addr, &settings, a, m, seed, move || tick.inc(1)).await?;
+            let run = run_one(client, &settings, a, m, seed, move || tick.inc(1)).await?;
             bar.println(format!(
                 "{} {} seed {seed}: greedy return {:.3} → {:.3}, success {:.0} % → {:.0} %, {:.1} s",
                 algorithm_name(a),
@@ -355,7 +356,7 @@ pub async fn run_all(settings: &BallSettings, jobs: usize) -> anyhow::Result<(Ve
         runs.push(h.await??);
     }
     bar.finish_and_clear();
-    let _ = server.shutdown().await;
+    let _ = server.close().await;
     Ok((runs, started.elapsed()))
 }
 

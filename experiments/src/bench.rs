@@ -1,4 +1,4 @@
-//! `grl-client bench`: round-trip latency and throughput of `Act` beside an empty `Echo` on the
+//! `grl bench`: round-trip latency and throughput of `Act` beside an empty `Echo` on the
 //! same transport, measured in the same run, so the ratio shows what the G-RL work and the
 //! session bookkeeping add over the transport's own floor; and [`act_scaling`], `Act` against
 //! `ActBatch` throughput for a number of concurrent callers (what a batch buys on a long link).
@@ -309,7 +309,7 @@ pub async fn echo_vs_act<C: GrlClient + 'static>(
 
 /// Measures `Act` alone on a fresh S³ G-RL session (as in [`echo_vs_act`]), each call with a
 /// per-step reference when `reference` is set: one side of the dashboard-on / dashboard-off
-/// comparison of `grl-client bench --dashboard`.
+/// comparison of `grl bench --dashboard`.
 pub async fn act_only<C: GrlClient + 'static>(
     c: Arc<C>,
     plan: BenchPlan,

@@ -1,18 +1,14 @@
-//! The `run`, `reproduce` and `load` subcommands of `grl-client` (the binary only parses and calls
-//! these).
+//! The `run`, `reproduce` and `load` subcommands of `grl` (the binary only parses and calls
+//! these), and the typed `--transport` flags.
 
 use crate::reproduce;
 use crate::runner::{self, RunSettings};
 use crate::study::{RunCache, SigmaChoice, StudySettings};
+use crate::target::{Target, connect};
 use crate::tasks::{LearnerKind, Method, Task, TaskKind};
 use anyhow::{Context, Result};
 use grl_client::GrlClient;
-use grl_client::grpc::GrpcClient;
-use grl_client::inprocess::InProcessClient;
 use grl_client::retry::{RetryPolicy, Retrying};
-use grl_client::zenoh::ZenohClient;
-use grl_server::dashboard::{Dashboard, DashboardConfig};
-use grl_server::engine::{Engine, EngineConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -71,9 +67,38 @@ impl ServerArgs {
         security.check()?;
         Ok(security)
     }
+
+    /// The server the flags name: `--grpc` or `--zenoh`, else one embedded in this process
+    /// (called in process, with `--dashboard`).
+    ///
+    /// # Errors
+    /// As [`ServerArgs::security`]; a `--dashboard` value that names no sink.
+    pub fn target(&self) -> Result<Target> {
+        let address = |transport, addr: &String| -> Result<Target> {
+            Ok(Target::Address { transport, addr: addr.clone(), security: self.security()? })
+        };
+        match (&self.grpc, &self.zenoh) {
+            (Some(addr), _) => address(Transport::Grpc, addr),
+            (None, Some(endpoint)) => address(Transport::Zenoh, endpoint),
+            (None, None) => Ok(Target::in_process(&self.dashboard, self.dashboard_actions_per_second)?),
+        }
+    }
+
+    /// Connects to [`ServerArgs::target`], runs `job` with the client, then shuts an embedded
+    /// server down (its dashboard finished: a saved `.rrd` is complete).
+    async fn with_client<F, Fut>(&self, job: F) -> Result<()>
+    where
+        F: FnOnce(Arc<grl_client::AnyClient>) -> Fut,
+        Fut: std::future::Future<Output = Result<()>>,
+    {
+        let connection = connect(self.target()?).await?;
+        let result = job(Arc::new(connection.client.clone())).await;
+        connection.close().await?;
+        result
+    }
 }
 
-/// `grl-client run`: one task, method and learner, over one or more seeds.
+/// `grl run`: one task, method and learner, over one or more seeds.
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
     /// wahba-quat | wahba-spd | track-quat | track-spd.
@@ -111,7 +136,7 @@ pub struct RunArgs {
     pub server: ServerArgs,
 }
 
-/// `grl-client reproduce`: the paper's PoWER and CMA-ES experiments as a study — σ₀ chosen per
+/// `grl reproduce`: the paper's PoWER and CMA-ES experiments as a study — σ₀ chosen per
 /// method on a separate task seed, then the evaluation runs, and the ablation groups (centre,
 /// spread, loop, local, transport, budget) that explain the results.
 #[derive(Debug, Clone, clap::Args)]
@@ -156,61 +181,18 @@ fn progress(total: u64, what: &str) -> ProgressBar {
     bar
 }
 
-/// The embedded server (with its dashboard when asked for) and a client of it.
 /// A per-rollout callback that advances `bar`.
 fn tick_of(bar: &ProgressBar) -> Arc<dyn Fn() + Send + Sync> {
     let bar = bar.clone();
     Arc::new(move || bar.inc(1))
 }
 
-fn embedded_client(server: &ServerArgs) -> Result<(Arc<InProcessClient>, Option<Dashboard>)> {
-    let mut config = DashboardConfig { actions_per_second: server.dashboard_actions_per_second, ..Default::default() };
-    config.apply_flag(&server.dashboard)?;
-    let dashboard = Dashboard::start(&config)?;
-    let mut engine_config = EngineConfig::default();
-    if let Some(d) = &dashboard {
-        engine_config = engine_config.observed_by(d.clone());
-    }
-    let engine = Engine::new(engine_config);
-    Ok((Arc::new(InProcessClient::new(Arc::new(engine))), dashboard))
-}
-
-/// Calls `$body` with `$client` bound to the client `$server` names.
-macro_rules! with_client {
-    ($server:expr, |$client:ident| $body:expr) => {{
-        let server: &ServerArgs = $server;
-        if let Some(addr) = &server.grpc {
-            let security = server.security()?;
-            let $client = Arc::new(
-                GrpcClient::connect_with(addr, &security).await.with_context(|| format!("connecting to {addr}"))?,
-            );
-            $body.await
-        } else if let Some(ep) = &server.zenoh {
-            let $client = Arc::new(
-                ZenohClient::connect_with(std::slice::from_ref(ep), &server.security()?)
-                    .await
-                    .with_context(|| format!("connecting to {ep}"))?,
-            );
-            $body.await
-        } else {
-            let ($client, dashboard) = embedded_client(server)?;
-            let result = $body.await;
-            if let Some(d) = dashboard {
-                // Drain the queue and flush the sink (a saved .rrd is complete).
-                let stats = d.finish();
-                tracing::info!(?stats, "dashboard finished");
-            }
-            result
-        }
-    }};
-}
-
-/// Runs `grl-client run`.
+/// Runs `grl run`.
 ///
 /// # Errors
 /// Bad settings, server errors, unwritable output.
 pub async fn run(args: RunArgs) -> Result<()> {
-    with_client!(&args.server.clone(), |client| run_with(client, &args))
+    args.server.with_client(|client| run_with(client, &args)).await
 }
 
 async fn run_with<C: GrlClient + 'static>(client: Arc<C>, args: &RunArgs) -> Result<()> {
@@ -263,12 +245,12 @@ fn write(path: &Path, text: &str) -> Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
-/// Runs `grl-client reproduce`.
+/// Runs `grl reproduce`.
 ///
 /// # Errors
 /// Server errors, unwritable output, an `--only` that matches nothing.
 pub async fn reproduce(args: ReproduceArgs) -> Result<()> {
-    with_client!(&args.server.clone(), |client| reproduce_with(client, &args))
+    args.server.with_client(|client| reproduce_with(client, &args)).await
 }
 
 async fn reproduce_with<C: GrlClient + 'static>(client: Arc<C>, args: &ReproduceArgs) -> Result<()> {
@@ -297,7 +279,7 @@ async fn reproduce_with<C: GrlClient + 'static>(client: Arc<C>, args: &Reproduce
     let results = reproduce::run_plan(client, &plan, &settings, &mut cache, tick, on_done).await?;
     bar.finish_and_clear();
     let wall = started.elapsed();
-    let mut command = String::from("grl-client reproduce");
+    let mut command = String::from("grl reproduce");
     if args.quick {
         command.push_str(" --quick");
     }
@@ -317,13 +299,29 @@ async fn reproduce_with<C: GrlClient + 'static>(client: Arc<C>, args: &Reproduce
     Ok(())
 }
 
-/// The transport a command talks over (`--transport`).
+/// The transport a command talks over (`--transport`: `grpc` or `zenoh`; in process only for
+/// an embedded server, never a flag value).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Transport {
     /// gRPC (tonic).
     Grpc,
     /// Zenoh queries.
     Zenoh,
+    /// Calls into an embedded server's engine, no encoding.
+    #[value(skip)]
+    InProcess,
+}
+
+impl Transport {
+    /// The name reports use: `gRPC`, `Zenoh`, `in-process`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Transport::Grpc => "gRPC",
+            Transport::Zenoh => "Zenoh",
+            Transport::InProcess => "in-process",
+        }
+    }
 }
 
 /// The transports a command measures (`--transport`).
@@ -361,7 +359,7 @@ impl std::fmt::Display for Transports {
     }
 }
 
-/// `grl-client load`: concurrent rollout workers against a server, with per-RPC latency and
+/// `grl load`: concurrent rollout workers against a server, with per-RPC latency and
 /// throughput, and two invariants checked at the end (see [`crate::load`]).
 #[derive(Debug, Clone, clap::Args)]
 pub struct LoadArgs {
@@ -443,7 +441,7 @@ pub struct LoadArgs {
     pub out: Option<PathBuf>,
 }
 
-/// Runs `grl-client load`; returns whether both checked invariants held.
+/// Runs `grl load`; returns whether both checked invariants held.
 ///
 /// # Errors
 /// Bad settings, an embedded server that cannot start, a server that cannot be reached or
@@ -477,14 +475,14 @@ pub async fn load(args: LoadArgs) -> Result<bool> {
     anyhow::ensure!(external || args.recording.is_none(), "--recording is the recording of an external server");
     let temp = if external || args.record_dir.is_some() { None } else { Some(tempfile::tempdir()?) };
     let record_dir = args.record_dir.clone().or_else(|| temp.as_ref().map(|t| t.path().to_path_buf()));
-    let embedded = match &record_dir {
-        Some(dir) if !external => Some(start_embedded(dir, args.lease, !args.no_checkpoints).await?),
-        _ => None,
+    let target = match (&args.server, &args.zenoh_connect, &record_dir) {
+        (Some(addr), _, _) | (None, Some(addr), _) => {
+            Target::Address { transport: args.transport, addr: addr.clone(), security: Default::default() }
+        }
+        (None, None, Some(dir)) => load_server(args.transport, dir, args.lease, !args.no_checkpoints)?,
+        (None, None, None) => anyhow::bail!("an embedded server needs a recording directory"),
     };
-    let grpc_addr =
-        args.server.clone().or_else(|| embedded.as_ref().and_then(|e| e.grpc_addr()).map(|a| a.to_string()));
-    let zenoh_ep =
-        args.zenoh_connect.clone().or_else(|| embedded.as_ref().and_then(|e| e.zenoh_locators().first().cloned()));
+    let connection = connect(target).await?;
     let bar = ProgressBar::new_spinner();
     bar.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}").expect("valid template"));
     bar.enable_steady_tick(Duration::from_millis(200));
@@ -493,26 +491,12 @@ pub async fn load(args: LoadArgs) -> Result<bool> {
         move |line: &str| bar.set_message(line.to_string())
     };
     let policy = RetryPolicy { max_attempts: args.tries, ..RetryPolicy::default() };
-    let run = if zenoh {
-        let ep = zenoh_ep.context("no Zenoh endpoint")?;
-        let client =
-            ZenohClient::connect(std::slice::from_ref(&ep)).await.with_context(|| format!("connecting to {ep}"))?;
-        load::run(Arc::new(Retrying::new(client, policy)), "Zenoh", &settings, tick).await
-    } else {
-        let addr = grpc_addr.context("no gRPC address")?;
-        let client = GrpcClient::connect(&addr).await.with_context(|| format!("connecting to {addr}"))?;
-        load::run(Arc::new(Retrying::new(client, policy)), "gRPC", &settings, tick).await
-    };
+    let client = Arc::new(Retrying::new(connection.client.clone(), policy));
+    let run = load::run(client, args.transport.name(), &settings, tick).await;
     bar.finish_and_clear();
-    let run = match (run, embedded) {
-        (Ok(run), Some(server)) => {
-            // Shut down first: the recording is then complete.
-            server.shutdown().await.context("shutting the embedded server down")?;
-            run
-        }
-        (Ok(run), None) => run,
-        (Err(e), _) => return Err(e.into()),
-    };
+    let run = run?;
+    // Shut an embedded server down first: its recording is then complete.
+    connection.close().await?;
     let returns = load::check_returns(&run);
     let recording = match (&args.recording, &record_dir, external) {
         (Some(dir), _, true) => {
@@ -535,13 +519,13 @@ pub async fn load(args: LoadArgs) -> Result<bool> {
     let ok = returns.ok && recording.as_ref().is_none_or(|r| r.ok);
     if !returns.ok {
         eprintln!(
-            "grl-client load: the returns invariant FAILED: {} ReportReturn acknowledged, the server counted {} more returns",
+            "grl load: the returns invariant FAILED: {} ReportReturn acknowledged, the server counted {} more returns",
             returns.acknowledged, returns.counted
         );
     }
     if let Some(r) = recording.as_ref().filter(|r| !r.ok) {
         eprintln!(
-            "grl-client load: the recording invariant FAILED: {} of {} acknowledged Acts and {} of {} acknowledged ReportReturns are not in the recording ({} / {} recorded){}",
+            "grl load: the recording invariant FAILED: {} of {} acknowledged Acts and {} of {} acknowledged ReportReturns are not in the recording ({} / {} recorded){}",
             r.acts_missing,
             r.acts_acknowledged,
             r.returns_missing,
@@ -554,18 +538,17 @@ pub async fn load(args: LoadArgs) -> Result<bool> {
     Ok(ok)
 }
 
-/// The embedded server of `load`: gRPC and Zenoh on loopback ephemeral ports, recording into
-/// `dir`, checkpoints (after every generation, as `grl-server` by default) to
-/// `dir/checkpoint.json` when asked.
-async fn start_embedded(dir: &Path, lease: f64, checkpoints: bool) -> Result<grl_server::app::RunningServer> {
-    use grl_server::app::{self, ServerOptions};
+/// The embedded server of `load`, reached over `transport`: gRPC and Zenoh on loopback
+/// ephemeral ports, recording into `dir`, checkpoints (after every generation, as `grl-server`
+/// by default) to `dir/checkpoint.json` when asked.
+fn load_server(transport: Transport, dir: &Path, lease: f64, checkpoints: bool) -> Result<Target> {
     anyhow::ensure!(lease.is_finite() && lease > 0.0, "--lease must be a positive number of seconds, not {lease}");
-    let mut options = ServerOptions::loopback();
+    let mut options = grl_server::app::ServerOptions::loopback();
     options.config.recording.enabled = true;
     options.config.recording.dir = dir.to_path_buf();
     options.config.sessions.lease_secs = lease;
     options.checkpoints = checkpoints;
-    Ok(app::start(options).await?)
+    Ok(Target::Embedded { transport, options: Box::new(options) })
 }
 
 #[cfg(test)]

@@ -1,4 +1,4 @@
-//! `grl-client probe`: a hostile client that pushes every limit of a server once, over gRPC and
+//! `grl probe`: a hostile client that pushes every limit of a server once, over gRPC and
 //! Zenoh, and checks that each is refused with its typed code and a message naming the field and
 //! the limit — and that the server still serves afterwards.
 //!
@@ -8,6 +8,8 @@
 //! table) and the three that the probed server's configuration sets ([`ProbeLimits`]). The tool prints each probe's code, message and elapsed
 //! time ([`format_row`]); the test asserts codes and messages only.
 
+use crate::cli::Transport;
+use crate::target::{Connection, Target, connect};
 use anyhow::{Context, Result};
 use grl_client::grpc::GrpcClient;
 use grl_client::zenoh::ZenohClient;
@@ -618,7 +620,7 @@ pub fn format_row(row: &ProbeRow) -> String {
     )
 }
 
-/// `grl-client probe`: every probe against a server over gRPC and/or Zenoh, as a table.
+/// `grl probe`: every probe against a server over gRPC and/or Zenoh, as a table.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ProbeArgs {
     /// Probe this gRPC server (host:port). Without --server and --zenoh-connect an embedded server
@@ -644,7 +646,7 @@ pub struct ProbeArgs {
     pub max_message_bytes: usize,
 }
 
-/// Runs `grl-client probe`: prints the table; fails when any probe was not answered as expected
+/// Runs `grl probe`: prints the table; fails when any probe was not answered as expected
 /// or the server did not serve afterwards.
 ///
 /// # Errors
@@ -666,13 +668,17 @@ pub async fn run(args: ProbeArgs) -> Result<()> {
         options.config.limits.max_open_episodes = limits.max_open_episodes;
         options.config.grpc.max_message_bytes = limits.max_message_bytes;
         options.config.zenoh.max_message_bytes = limits.max_message_bytes;
-        Some(grl_server::app::start(options).await?)
+        let target = Target::Embedded { transport: Transport::InProcess, options: Box::new(options) };
+        Some(connect(target).await?)
     };
-    let grpc_addr = match &embedded {
+    // The probes need the wire itself (raw bytes, a raised client limit): they reach the
+    // embedded server at its loopback addresses.
+    let server = embedded.as_ref().and_then(Connection::server);
+    let grpc_addr = match server {
         Some(e) => e.grpc_addr().map(|a| a.to_string()),
         None => args.server.clone(),
     };
-    let zenoh_endpoints = match &embedded {
+    let zenoh_endpoints = match server {
         Some(e) => e.zenoh_locators().to_vec(),
         None => args.zenoh_connect.clone(),
     };
@@ -697,7 +703,7 @@ pub async fn run(args: ProbeArgs) -> Result<()> {
         }
     }
     if let Some(e) = embedded {
-        e.shutdown().await?;
+        e.close().await?;
     }
     anyhow::ensure!(failed == 0, "{failed} probes were not answered as expected");
     Ok(())

@@ -1,4 +1,4 @@
-//! `grl-client reproduce`: the paper's PoWER and CMA-ES experiments (section V-A) as a study
+//! `grl reproduce`: the paper's PoWER and CMA-ES experiments (section V-A) as a study
 //! ([`crate::study`]): the main comparison with σ₀ chosen per method on a separate task seed,
 //! and the ablation groups that explain it.
 //!

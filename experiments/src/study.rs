@@ -1,4 +1,4 @@
-//! The fidelity study behind `grl-client reproduce`: the paper's PoWER / CMA-ES comparisons
+//! The fidelity study behind `grl reproduce`: the paper's PoWER / CMA-ES comparisons
 //! with a fair σ₀ per method, and the ablations that explain where G-RL wins, loses or ties.
 //!
 //! Every experiment is one task instance, one learner and one *condition* (a [`Setup`] of the

@@ -11,7 +11,7 @@
 //!   version verifies and lists with every expected entity.
 //! - `robot`: the robot bridge, the TM5 emulator and the server as real binaries; camera, server
 //!   and robot lost and back mid-run; Ctrl-C.
-//! - `faults`: `grl-client load` against the server with its invariants checked; load workers
+//! - `faults`: `grl load` against the server with its invariants checked; load workers
 //!   killed mid-episode (leases reissue their candidates); the server SIGKILLed under load and
 //!   resumed (no generation repeated, θ continues; returns lost since the last checkpoint counted).
 //! - `health`: `grpc.health.v1` reports the service SERVING; a bad config file fails the start.
@@ -28,7 +28,7 @@
 //!   sharing one checkpoint, and crashes at random moments of a new session's first second:
 //!   every acknowledged return (and session) is counted after each; a second server on a
 //!   checkpoint in use is refused.
-//! - `probes`: every limit pushed once over gRPC and Zenoh (`grl-client probe`'s list): typed
+//! - `probes`: every limit pushed once over gRPC and Zenoh (`grl probe`'s list): typed
 //!   codes naming the limit, and the server serves afterwards; floods of idle connections lock no
 //!   new Zenoh client out; at the open-file limit the gRPC accept loop waits instead of spinning
 //!   and recovers; the binary raises its open-file limit to the hard one.

@@ -1,21 +1,29 @@
-//! `grl-client`: command-line client of the G-RL training server.
+//! `grl`: the experiments' command line, a client of the G-RL training server (this binary was
+//! called `grl-client` before; that name is now only the Rust client crate's and the pip
+//! package's).
 //!
-//! `grl-client run` trains one method on one simulated task, `grl-client reproduce` runs the
-//! paper's PoWER/CMA-ES experiments (both in `grl_experiments::cli`), `grl-client bench` measures `Act`
-//! round trips against an empty `Echo` on gRPC and Zenoh. Without `--grpc` / `--zenoh` they use
-//! an embedded server in this process.
+//! `grl run` trains one method on one simulated task, `grl reproduce` runs the paper's
+//! PoWER/CMA-ES experiments (both in `grl_experiments::cli`), `grl bench` measures `Act` round
+//! trips against an empty `Echo` on gRPC and Zenoh. Without `--grpc` / `--zenoh` they use an
+//! embedded server in this process; every command reaches its server through
+//! `grl_experiments::connect`.
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use grl_client::grpc::GrpcClient;
-use grl_client::zenoh::ZenohClient;
+use grl_client::AnyClient;
 use grl_experiments::bench::{BenchPlan, TABLE_HEADER, echo_vs_act, format_row};
-use grl_experiments::cli::Transports;
+use grl_experiments::cli::{Transport, Transports};
+use grl_experiments::{Connection, Target, connect};
+use grl_server::app::ServerOptions;
 use std::process::ExitCode;
 use std::sync::Arc;
 
 #[derive(Parser)]
-#[command(name = "grl-client", version, about = "Client of the G-RL training server (gRPC and Zenoh).")]
+#[command(
+    name = "grl",
+    version,
+    about = "The G-RL experiments: train, reproduce, benchmark and load a G-RL training server (gRPC and Zenoh)."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -165,33 +173,52 @@ async fn main() -> Result<ExitCode> {
                 dashboard_bench(transport, &sink, dashboard_actions_per_second, plan, rounds).await?;
                 return Ok(ExitCode::SUCCESS);
             }
-            let (want_grpc, want_zenoh) = (transport.grpc(), transport.zenoh());
-            let embedded = if grpc.is_none() || zenoh.is_none() { Some(embedded::start(None).await?) } else { None };
             println!("{TABLE_HEADER}");
-            if want_grpc {
-                let addr = grpc
-                    .clone()
-                    .or_else(|| embedded.as_ref().map(|e| e.grpc_addr.clone()))
-                    .context("no gRPC address")?;
-                let c = Arc::new(GrpcClient::connect(&addr).await?);
-                let (echo, act) = echo_vs_act(c, plan).await?;
-                println!("{}", format_row("gRPC", &echo, &act));
+            let (clients, embedded) = bench_clients(grpc, zenoh, transport).await?;
+            for (name, client) in clients {
+                let (echo, act) = echo_vs_act(Arc::new(client), plan).await?;
+                println!("{}", format_row(name, &echo, &act));
             }
-            if want_zenoh {
-                let ep = zenoh
-                    .clone()
-                    .or_else(|| embedded.as_ref().map(|e| e.zenoh_endpoint.clone()))
-                    .context("no Zenoh endpoint")?;
-                let c = Arc::new(ZenohClient::connect(&[ep]).await?);
-                let (echo, act) = echo_vs_act(c.clone(), plan).await?;
-                println!("{}", format_row("Zenoh", &echo, &act));
-            }
-            if let Some(e) = embedded {
-                e.stop().await;
-            }
+            close(embedded).await;
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A client per transport of `transports`: to `grpc` / `zenoh` when given, else to one embedded
+/// server on loopback (recording off), which is returned too.
+async fn bench_clients(
+    grpc: Option<String>,
+    zenoh: Option<String>,
+    transports: Transports,
+) -> Result<(Vec<(&'static str, AnyClient)>, Option<Connection>)> {
+    let mut embedded: Option<Connection> = None;
+    let mut clients = Vec::new();
+    let wanted = [(Transport::Grpc, transports.grpc(), grpc), (Transport::Zenoh, transports.zenoh(), zenoh)];
+    for (transport, _, addr) in wanted.into_iter().filter(|(_, wanted, _)| *wanted) {
+        let client = match (addr, &embedded) {
+            (Some(addr), _) => connect(Target::Address { transport, addr, security: Default::default() }).await?.client,
+            (None, Some(server)) => server.client_over(transport).await?,
+            (None, None) => {
+                let options = Box::new(ServerOptions::loopback());
+                let server = connect(Target::Embedded { transport, options }).await?;
+                let client = server.client.clone();
+                embedded = Some(server);
+                client
+            }
+        };
+        clients.push((transport.name(), client));
+    }
+    Ok((clients, embedded))
+}
+
+/// Shuts an embedded server down, reporting a failure on stderr.
+async fn close(embedded: Option<Connection>) {
+    if let Some(e) = embedded
+        && let Err(e) = e.close().await
+    {
+        eprintln!("grl: embedded server: {e}");
+    }
 }
 
 /// `bench --scaling`: for each transport and worker count, Act then ActBatch rows.
@@ -204,46 +231,19 @@ async fn scaling_bench(
     seconds: f64,
 ) -> Result<()> {
     use grl_experiments::bench::{SCALING_TABLE_HEADER, act_scaling, format_scaling_row};
-    let (want_grpc, want_zenoh) = (transport.grpc(), transport.zenoh());
-    let needs_embedded = (want_grpc && grpc.is_none()) || (want_zenoh && zenoh.is_none());
-    let embedded = if needs_embedded { Some(embedded::start(None).await?) } else { None };
     let (warmup, window) = (std::time::Duration::from_secs(1), std::time::Duration::from_secs_f64(seconds));
+    let (clients, embedded) = bench_clients(grpc, zenoh, transport).await?;
     println!("{SCALING_TABLE_HEADER}");
-    async fn rows<C: grl_client::GrlClient + 'static>(
-        c: Arc<C>,
-        name: &str,
-        workers: &[usize],
-        batch: usize,
-        warmup: std::time::Duration,
-        window: std::time::Duration,
-    ) -> Result<()> {
+    let c = |client: &AnyClient| Arc::new(client.clone());
+    for (name, client) in &clients {
         for &w in workers {
             for b in [None, Some(batch)] {
-                let row = act_scaling(c.clone(), w, b, warmup, window).await?;
+                let row = act_scaling(c(client), w, b, warmup, window).await?;
                 println!("{}", format_scaling_row(name, &row));
             }
         }
-        Ok(())
     }
-    if want_grpc {
-        let addr =
-            grpc.clone().or_else(|| embedded.as_ref().map(|e| e.grpc_addr.clone())).context("no gRPC address")?;
-        let c = Arc::new(GrpcClient::connect(&addr).await.with_context(|| format!("connecting to {addr}"))?);
-        rows(c, "gRPC", workers, batch, warmup, window).await?;
-    }
-    if want_zenoh {
-        let ep = zenoh
-            .clone()
-            .or_else(|| embedded.as_ref().map(|e| e.zenoh_endpoint.clone()))
-            .context("no Zenoh endpoint")?;
-        let c = Arc::new(
-            ZenohClient::connect(std::slice::from_ref(&ep)).await.with_context(|| format!("connecting to {ep}"))?,
-        );
-        rows(c, "Zenoh", workers, batch, warmup, window).await?;
-    }
-    if let Some(e) = embedded {
-        e.stop().await;
-    }
+    close(embedded).await;
     Ok(())
 }
 
@@ -262,42 +262,32 @@ async fn dashboard_bench(transport: Transports, sink: &str, rate: f64, plan: Ben
     }
     let dashboard = Dashboard::start(&config)?.context("the dashboard sink is off: nothing to compare")?;
     let sink_name = config.resolve()?.to_string();
-    let off = embedded::start(None).await?;
-    let on = embedded::start(Some(dashboard.clone())).await?;
-    let transports: Vec<&str> = match transport {
-        Transports::Both => vec!["gRPC", "Zenoh"],
-        Transports::Grpc => vec!["gRPC"],
-        Transports::Zenoh => vec!["Zenoh"],
+    // Two embedded servers, reached anew over the measured transport in every round.
+    let embedded = |dashboard| {
+        let options = Box::new(ServerOptions { dashboard, ..ServerOptions::loopback() });
+        connect(Target::Embedded { transport: Transport::InProcess, options })
     };
+    let (off, on) = (embedded(None).await?, embedded(Some(dashboard.clone())).await?);
+    let transports = [(Transport::Grpc, transport.grpc()), (Transport::Zenoh, transport.zenoh())];
     println!("dashboard sink: {sink_name}");
     println!("{DASHBOARD_TABLE_HEADER}");
     let median = |v: &mut Vec<Measurement>| {
         v.sort_by(|a, b| a.throughput.total_cmp(&b.throughput));
         v[v.len() / 2]
     };
-    for t in transports {
+    for (t, _) in transports.into_iter().filter(|(_, wanted)| *wanted) {
         let (mut offs, mut ons) = (Vec::new(), Vec::new());
         for round in 0..rounds.max(1) {
             for (server, out) in [(&off, &mut offs), (&on, &mut ons)] {
-                let m = if t == "gRPC" {
-                    act_only(Arc::new(GrpcClient::connect(&server.grpc_addr).await?), plan, true).await?
-                } else {
-                    act_only(
-                        Arc::new(ZenohClient::connect(std::slice::from_ref(&server.zenoh_endpoint)).await?),
-                        plan,
-                        true,
-                    )
-                    .await?
-                };
-                out.push(m);
+                out.push(act_only(Arc::new(server.client_over(t).await?), plan, true).await?);
             }
-            println!("{}", format_dashboard_row(&format!("{t} #{}", round + 1), &offs[round], &ons[round]));
+            println!("{}", format_dashboard_row(&format!("{} #{}", t.name(), round + 1), &offs[round], &ons[round]));
         }
         let (o, n) = (median(&mut offs), median(&mut ons));
-        println!("{}", format_dashboard_row(&format!("{t} median"), &o, &n));
+        println!("{}", format_dashboard_row(&format!("{} median", t.name()), &o, &n));
     }
-    off.stop().await;
-    on.stop().await;
+    close(Some(off)).await;
+    close(Some(on)).await;
     let stats = tokio::task::spawn_blocking(move || dashboard.finish()).await?;
     println!(
         "dashboard: {} events logged, {} dropped (queue full), {} actions not drawn (at most {rate}/s per session{})",
@@ -310,32 +300,4 @@ async fn dashboard_bench(transport: Transports, sink: &str, rate: f64, plan: Ben
         let _ = std::fs::remove_file(&temp);
     }
     Ok(())
-}
-
-/// An embedded server on loopback ephemeral ports (recording off), as `grl_server::app` builds it.
-mod embedded {
-    use anyhow::{Context as _, Result};
-    use grl_server::app::{self, RunningServer, ServerOptions};
-
-    pub struct Embedded {
-        pub grpc_addr: String,
-        pub zenoh_endpoint: String,
-        server: RunningServer,
-    }
-
-    /// With the live dashboard when given.
-    pub async fn start(dashboard: Option<grl_server::dashboard::Dashboard>) -> Result<Embedded> {
-        let server = app::start(ServerOptions { dashboard, ..ServerOptions::loopback() }).await?;
-        let grpc_addr = server.grpc_addr().context("the embedded server has no gRPC address")?.to_string();
-        let zenoh_endpoint = server.zenoh_locators().first().cloned().unwrap_or_default();
-        Ok(Embedded { grpc_addr, zenoh_endpoint, server })
-    }
-
-    impl Embedded {
-        pub async fn stop(self) {
-            if let Err(e) = self.server.shutdown().await {
-                eprintln!("grl-client: embedded server: {e}");
-            }
-        }
-    }
 }

@@ -1,7 +1,7 @@
 //! # Experiment reports: figures, CSVs, statistics and the results table
 //!
 //! Turns finished experiments ([`ExperimentResult`]: one task, size and learner, several
-//! parameterizations × seeds) into files, as `grl-client reproduce` writes them:
+//! parameterizations × seeds) into files, as `grl reproduce` writes them:
 //!
 //! - `<id>.png` — the learning curve: x = rollouts, y = return; every run's per-rollout returns
 //!   smoothed by a trailing moving average of [`stats::smoothing_window`] rollouts (10, or 1 % of

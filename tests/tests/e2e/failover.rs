@@ -1,7 +1,7 @@
 //! Failover on real network namespaces (`grl_tests::netns::Lab`; skipped without root): a
 //! primary and a standby `grl-server` share a checkpoint directory (the "shared volume": both
 //! namespaces see the machine's filesystem), a third server is the Zenoh router, and
-//! `grl-client load` workers on two other hosts train one session through the router.
+//! `grl load` workers on two other hosts train one session through the router.
 //!
 //! - `the_standby_takes_over_when_the_primary_host_dies`: mid-run the primary's host loses its
 //!   link and every process (a power cut: no TCP close reaches anyone). The standby sees the
@@ -18,7 +18,7 @@
 
 use super::multihost::{assert_returns_counted, errors, finish, lab, load_on, session_of};
 use grl_tests::netns::Lab;
-use grl_tests::{ChildProcess, client_binary, server_binary};
+use grl_tests::{ChildProcess, grl_binary, server_binary};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -62,7 +62,7 @@ fn router(lab: &Lab, dir: &Path) -> (ChildProcess, String) {
     (process, endpoint)
 }
 
-/// `grl-client load` on `host` training `session` through the router until `generation`, with
+/// `grl load` on `host` training `session` through the router until `generation`, with
 /// retries (a call that fails in the transport or with UNAVAILABLE is tried again).
 fn trainer(lab: &Lab, host: &str, router: &str, session: &str, generation: u64) -> (ChildProcess, String) {
     let args: Vec<String> = [
@@ -88,7 +88,7 @@ fn trainer(lab: &Lab, host: &str, router: &str, session: &str, generation: u64) 
     .iter()
     .map(|s| (*s).to_string())
     .collect();
-    let mut cmd = lab.command(host, &client_binary());
+    let mut cmd = lab.command(host, &grl_binary());
     cmd.args(&args).env("RUST_LOG", "warn");
     (ChildProcess::start(cmd, None), format!("{args:?}"))
 }

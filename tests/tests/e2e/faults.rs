@@ -1,10 +1,10 @@
 //! Faults under load, with the real binaries on loopback:
 //!
-//! - `load_tool_invariants_hold_over_both_transports`: `grl-client load` (16 workers, 2 s per
+//! - `load_tool_invariants_hold_over_both_transports`: `grl load` (16 workers, 2 s per
 //!   transport) against a real `grl-server`; the tool's two invariants (the server counted every
 //!   acknowledged return; every acknowledged Act and ReportReturn is in the MCAP recording) hold,
 //!   and the only errors are `UNAVAILABLE` starts.
-//! - `killed_workers_leases_reissue_candidates`: a `grl-client load` process SIGKILLed with
+//! - `killed_workers_leases_reissue_candidates`: a `grl load` process SIGKILLed with
 //!   episodes in flight; their candidates are handed out again when the 2 s lease expires and a
 //!   second load process trains the session three generations further.
 //! - `server_killed_under_load_resumes_without_repeating_a_generation`: `grl-server` SIGKILLed
@@ -15,7 +15,7 @@ use grl_client::grpc::GrpcClient;
 use grl_client::{ClientError, GrlClient, code};
 use grl_proto::v1 as pb;
 use grl_tests::{
-    ChildProcess, EXIT_TIMEOUT, ServerProcess, TARGETS, bounded, client_binary, create_session, get_session, report_id,
+    ChildProcess, EXIT_TIMEOUT, ServerProcess, TARGETS, bounded, create_session, get_session, grl_binary, report_id,
     run_with_timeout, step_reward, wahba_cmaes_spec,
 };
 use std::collections::{BTreeMap, BTreeSet};
@@ -30,14 +30,14 @@ fn held(info: &pb::SessionInfo) -> u64 {
     s.evaluations + u64::from(s.generation_size - s.pending)
 }
 
-/// The JSON object `grl-client load --json` printed (its last stdout line).
+/// The JSON object `grl load --json` printed (its last stdout line).
 fn load_json(stdout: &str) -> serde_json::Value {
     let line = stdout.lines().last().unwrap_or_default();
-    serde_json::from_str(line).unwrap_or_else(|e| panic!("grl-client load printed no JSON ({e}):\n{stdout}"))
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("grl load printed no JSON ({e}):\n{stdout}"))
 }
 
 fn load_command(args: &[&str]) -> Command {
-    let mut cmd = Command::new(client_binary());
+    let mut cmd = Command::new(grl_binary());
     cmd.arg("load").args(args).env("RUST_LOG", "warn");
     cmd
 }
@@ -69,7 +69,7 @@ fn load_tool_invariants_hold_over_both_transports() {
         let out = run_with_timeout(load_command(&args), Duration::from_secs(60));
         assert!(
             out.status.success(),
-            "grl-client load over {transport} failed ({})\n{}\n{}",
+            "grl load over {transport} failed ({})\n{}\n{}",
             out.status,
             out.stdout,
             out.stderr
@@ -116,7 +116,7 @@ fn killed_workers_leases_reissue_candidates() {
             .iter()
             .map(|s| s.to_string())
             .collect();
-    let mut first = ChildProcess::spawn(&client_binary(), &args, server.dir());
+    let mut first = ChildProcess::spawn(&grl_binary(), &args, server.dir());
     let deadline = Instant::now() + Duration::from_secs(30);
     // Killed mid-generation: at a generation's end every episode is closed until the workers'
     // next starts (they back off after UNAVAILABLE), so the kill waits for open episodes.

@@ -17,7 +17,7 @@
 //!   third; the bridge's transport is Zenoh, so each step crosses the router.
 
 use grl_tests::netns::{Lab, LabError};
-use grl_tests::{ChildProcess, ServerProcess, client_binary, server_binary};
+use grl_tests::{ChildProcess, ServerProcess, grl_binary, server_binary};
 use std::time::{Duration, Instant};
 
 /// The lab, or `None` (and a message) where namespaces are not available.
@@ -46,9 +46,9 @@ pub(super) fn server_with_lease(lab: &Lab, host: &str, lease: &str, zenoh: &[&st
     ServerProcess::spawn_command(lab.command(host, &server_binary()), &args)
 }
 
-/// `grl-client load ARGS --json` on `host`, its report once it exits (bounded by `timeout`).
+/// `grl load ARGS --json` on `host`, its report once it exits (bounded by `timeout`).
 pub(super) fn load_on(lab: &Lab, host: &str, args: &[&str], timeout: Duration) -> serde_json::Value {
-    let mut cmd = lab.command(host, &client_binary());
+    let mut cmd = lab.command(host, &grl_binary());
     cmd.arg("load").args(args).arg("--json").env("RUST_LOG", "warn");
     let mut process = ChildProcess::start(cmd, None);
     finish(&mut process, host, &format!("{args:?}"), timeout)
@@ -60,7 +60,7 @@ pub(super) fn finish(process: &mut ChildProcess, host: &str, args: &str, timeout
     let out = process.stdout();
     assert!(
         status.is_some_and(|s| s.success()),
-        "grl-client load {args} on {host} failed ({status:?})\n{out}\n{}",
+        "grl load {args} on {host} failed ({status:?})\n{out}\n{}",
         process.stderr()
     );
     let line = out.lines().last().unwrap_or_default();
@@ -131,7 +131,7 @@ fn sharded_sessions_train_through_a_router_from_other_hosts() {
             .collect()
     };
     let spawn = |host: &str, args: &[String]| {
-        let mut cmd = lab.command(host, &client_binary());
+        let mut cmd = lab.command(host, &grl_binary());
         cmd.arg("load").args(args).arg("--json").env("RUST_LOG", "warn");
         ChildProcess::start(cmd, None)
     };
@@ -178,7 +178,7 @@ fn a_worker_cut_off_longer_than_the_lease_trains_on_after_the_link_heals() {
         "--duration",
         "120",
     ];
-    let mut cmd = lab.command("worker", &client_binary());
+    let mut cmd = lab.command("worker", &grl_binary());
     cmd.arg("load").args(args).arg("--json").env("RUST_LOG", "warn");
     let mut worker = ChildProcess::start(cmd, None);
     std::thread::sleep(Duration::from_millis(1500));

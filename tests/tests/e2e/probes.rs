@@ -1,5 +1,5 @@
 //! Hostile probes of every limit against the real binary, over gRPC and Zenoh: the probe list of
-//! `grl-client probe` (`grl_experiments::probe`), each answered with its typed code
+//! `grl probe` (`grl_experiments::probe`), each answered with its typed code
 //! (`INVALID_ARGUMENT` / `RESOURCE_EXHAUSTED`) and a message naming the field and the limit, and
 //! after each one the server still trains a whole episode; at the end the health service still
 //! reports SERVING. The server is started with small `limits.max_sessions` and

@@ -20,7 +20,7 @@
 use super::multihost::{assert_returns_counted, errors, finish, lab, load_on, server_with_lease, session_of};
 use grl_tests::netns::{Lab, LabError};
 use grl_tests::wan::{Impairment, WanLink, run_in};
-use grl_tests::{ChildProcess, client_binary, run_with_timeout};
+use grl_tests::{ChildProcess, grl_binary, run_with_timeout};
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream, UdpSocket};
 use std::time::{Duration, Instant};
@@ -186,7 +186,7 @@ fn training_across_a_100_ms_lossy_link_loses_nothing_and_counts_nothing_twice() 
     );
     let spawn = |host: &str, transport: &[&str]| {
         let args: Vec<&str> = transport.iter().copied().chain(common.split_whitespace()).collect();
-        let mut cmd = lab.command(host, &client_binary());
+        let mut cmd = lab.command(host, &grl_binary());
         cmd.arg("load").args(&args).arg("--json").env("RUST_LOG", "warn");
         (ChildProcess::start(cmd, None), format!("{args:?}"))
     };
@@ -253,7 +253,7 @@ fn training_through_a_restarted_router_completes_with_bounded_retries() {
     .split_whitespace()
     .map(String::from)
     .collect();
-    let mut cmd = lab.command("worker", &client_binary());
+    let mut cmd = lab.command("worker", &grl_binary());
     cmd.arg("load").args(&args).arg("--json").env("RUST_LOG", "warn,grl_client::retry=debug");
     let mut worker = ChildProcess::start(cmd, None);
     std::thread::sleep(Duration::from_millis(1500));
@@ -282,7 +282,7 @@ fn training_through_a_restarted_router_completes_with_bounded_retries() {
     }
 }
 
-/// The benchmark of docs/deployment.md ("Across a link with delay"): `grl-client bench
+/// The benchmark of docs/deployment.md ("Across a link with delay"): `grl bench
 /// --scaling 1,8,64` from one host to a server on another, first on the plain lab network,
 /// then with 5 ms added to every round trip. `GRL_BENCH_SECONDS` sets the seconds per row
 /// (default 5).
@@ -300,12 +300,12 @@ fn act_throughput_across_a_5_ms_link() {
     let grpc = format!("{}:50051", lab.host("server").addr);
     let seconds = std::env::var("GRL_BENCH_SECONDS").unwrap_or_else(|_| "5".into());
     let bench = || {
-        let mut cmd = lab.command("worker", &client_binary());
+        let mut cmd = lab.command("worker", &grl_binary());
         cmd.args(["bench", "--scaling", "1,8,64", "--batch", "16", "--seconds", &seconds])
             .args(["--grpc", &grpc, "--zenoh", &endpoint])
             .env("RUST_LOG", "warn");
         let out = run_with_timeout(cmd, Duration::from_secs(900));
-        assert!(out.status.success(), "grl-client bench failed:\n{}\n{}", out.stdout, out.stderr);
+        assert!(out.status.success(), "grl bench failed:\n{}\n{}", out.stdout, out.stderr);
         out.stdout
     };
     let direct = bench();
