@@ -1,0 +1,196 @@
+//! What a task asks of the server: the session spec of a method and learner — the action space
+//! (centred at P), the policy's features, the learner with its σ₀.
+
+use super::{Centre, GrlLocal, LearnerKind, Method, Task, TaskError, TaskKind, frechet_mean};
+use grl_manifold::{Component, ComponentPoint, Manifold, SpdMatrix, SpdTransport, UnitQuat};
+use grl_proto::convert::point_to_proto;
+use grl_proto::spec;
+use grl_proto::v1 as pb;
+use nalgebra::DMatrix;
+
+impl Task {
+    /// The centre P of every method: the start of a trajectory, the identity for Wahba
+    /// (`None`: the server's default, the identity), or the targets' Fréchet mean.
+    fn centre(&self) -> Option<pb::ManifoldPoint> {
+        match self.setup.centre {
+            Centre::Default => self.start.as_ref().map(point_to_proto),
+            Centre::FrechetMean => Some(point_to_proto(&self.centre_point())),
+        }
+    }
+
+    /// The centre P as a point (see [`Setup::centre`]).
+    #[must_use]
+    pub fn centre_point(&self) -> ComponentPoint {
+        match self.setup.centre {
+            Centre::FrechetMean => frechet_mean(&self.manifold(), &self.targets),
+            Centre::Default => self.start.clone().unwrap_or_else(|| match self.manifold() {
+                Component::Sphere3(_) => ComponentPoint::Quat(UnitQuat::identity()),
+                _ => ComponentPoint::Spd(SpdMatrix::try_new(DMatrix::identity(3, 3)).expect("I is SPD")),
+            }),
+        }
+    }
+
+    /// The action space with `method`'s parameterization.
+    ///
+    /// # Errors
+    /// [`TaskError::UnsupportedMethod`].
+    pub fn action_space(&self, method: Method) -> Result<Vec<pb::ComponentSpec>, TaskError> {
+        if !self.kind.methods().contains(&method) {
+            return Err(TaskError::UnsupportedMethod {
+                task: self.kind,
+                method,
+                supported: self.kind.methods().iter().map(|m| m.name()).collect::<Vec<_>>().join(", "),
+            });
+        }
+        use pb::parameterization::Kind;
+        let centre = self.centre();
+        let mut manifold = match self.kind {
+            TaskKind::WahbaQuat | TaskKind::TrackQuat => spec::sphere3(),
+            TaskKind::WahbaSpd | TaskKind::TrackSpd => spec::spd(3),
+        };
+        if method == Method::Grl
+            && self.setup.spd_transport == SpdTransport::PaperIsometry
+            && let Some(pb::manifold_spec::Kind::Spd(s)) = manifold.kind.as_mut()
+        {
+            s.transport = pb::SpdTransport::PaperIsometry as i32;
+        }
+        let quat_centre = || match centre.as_ref().and_then(|p| p.point.clone()) {
+            Some(pb::manifold_point::Point::Quaternion(q)) => Some(q),
+            _ => None,
+        };
+        let spd_centre = || match centre.as_ref().and_then(|p| p.point.clone()) {
+            Some(pb::manifold_point::Point::Spd(m)) => Some(m),
+            _ => None,
+        };
+        let kind = match method {
+            Method::Grl => {
+                let local = if self.kind.is_tracking() && self.setup.grl_local == GrlLocal::PreviousAction {
+                    // L₀ is where the trajectory starts, wherever P is.
+                    let initial = self.start.as_ref().map(point_to_proto);
+                    pb::local_base::Kind::PreviousAction(pb::PreviousActionBase { initial })
+                } else {
+                    pb::local_base::Kind::Fixed(pb::FixedBase {})
+                };
+                Kind::Grl(pb::Grl { base: centre.clone(), local: Some(pb::LocalBase { kind: Some(local) }) })
+            }
+            Method::Gpp => Kind::Gpp(pb::Gpp { base: quat_centre() }),
+            Method::Cholesky => Kind::Cholesky(pb::Cholesky { base: spd_centre(), floor: 0.0 }),
+            Method::Mandel => Kind::Mandel(pb::Mandel { base: spd_centre(), floor: 0.0 }),
+        };
+        Ok(vec![pb::ComponentSpec {
+            manifold: Some(manifold),
+            parameterization: Some(pb::Parameterization { kind: Some(kind) }),
+        }])
+    }
+
+    /// The policy: a table over the targets (Wahba); for tracking, normalised Gaussian time
+    /// features (one basis function per five steps, at least 5), concatenated with the current
+    /// state's tangent coordinates at P when [`Setup::state_feedback`] (see
+    /// `grl_server::policy::Features::StateRbfTime`).
+    #[must_use]
+    pub fn policy(&self) -> pb::PolicySpec {
+        if !self.kind.is_tracking() {
+            return spec::one_hot(self.horizon() as u32);
+        }
+        let time = pb::RbfTime { n: self.time_basis() as u32, width: 0.0 };
+        if self.setup.state_feedback {
+            let state_space = match self.kind {
+                TaskKind::TrackQuat => spec::sphere3(),
+                _ => spec::spd(3),
+            };
+            let base = vec![point_to_proto(&self.centre_point())];
+            pb::PolicySpec {
+                features: Some(pb::policy_spec::Features::State(pb::StateFeatures {
+                    state_space: vec![state_space],
+                    base,
+                    time: Some(time),
+                })),
+            }
+        } else {
+            pb::PolicySpec { features: Some(pb::policy_spec::Features::RbfTime(time)) }
+        }
+    }
+
+    /// Number of time basis functions of a tracking policy: one per five steps, at least 5.
+    fn time_basis(&self) -> usize {
+        (self.horizon() / 5).max(5)
+    }
+
+    /// Number of policy parameters of `method` (features × learner values per step).
+    #[must_use]
+    pub fn policy_params(&self, method: Method) -> usize {
+        let manifold_dim = self.manifold().dim();
+        let values = if method == Method::Gpp { 4 } else { manifold_dim };
+        let features = if !self.kind.is_tracking() {
+            self.horizon()
+        } else if self.setup.state_feedback {
+            self.time_basis() + manifold_dim
+        } else {
+            self.time_basis()
+        };
+        features * values
+    }
+
+    /// The initial exploration step size σ₀, the same for every method of the task: 0.3 for the
+    /// Wahba problems (targets anywhere), 0.03 for tracking. With L = previous action G-RL's
+    /// values are per-step increments of about 0.01–0.05; at σ₀ = 0.1 its CMA-ES mean ended
+    /// below the zero policy on track-quat, at 0.03 every method learns.
+    #[must_use]
+    pub fn sigma0(&self) -> f64 {
+        if self.kind.is_tracking() { 0.03 } else { 0.3 }
+    }
+
+    /// The session that trains `method` with `learner` on this task.
+    ///
+    /// # Errors
+    /// [`TaskError::UnsupportedMethod`].
+    pub fn session_spec(&self, method: Method, learner: LearnerKind, seed: u64) -> Result<pb::SessionSpec, TaskError> {
+        self.session_spec_with_sigma0(method, learner, seed, self.sigma0())
+    }
+
+    /// [`Task::session_spec`] with another initial exploration step size.
+    ///
+    /// # Errors
+    /// [`TaskError::UnsupportedMethod`].
+    pub fn session_spec_with_sigma0(
+        &self,
+        method: Method,
+        learner: LearnerKind,
+        seed: u64,
+        sigma0: f64,
+    ) -> Result<pb::SessionSpec, TaskError> {
+        let factor = self.setup.population_factor.max(1);
+        let learner = match learner {
+            LearnerKind::Cmaes => {
+                let mut l = spec::cmaes(sigma0);
+                if factor > 1
+                    && let Some(pb::learner_spec::Kind::Cmaes(c)) = l.kind.as_mut()
+                {
+                    // pycma's default λ = 4 + ⌊3 ln n⌋, times the factor.
+                    let n = self.policy_params(method) as f64;
+                    c.population = factor * (4 + (3.0 * n.ln()).floor() as u32);
+                }
+                l
+            }
+            LearnerKind::Power => {
+                let d = grl_server::learner::PowerSettings::default();
+                let rollouts_per_generation = if factor > 1 { factor * d.rollouts_per_generation as u32 } else { 0 };
+                pb::LearnerSpec {
+                    kind: Some(pb::learner_spec::Kind::Power(pb::PowerSpec {
+                        sigma0,
+                        rollouts_per_generation,
+                        ..Default::default()
+                    })),
+                }
+            }
+        };
+        Ok(pb::SessionSpec {
+            name: format!("{}-{}-{}-{}", self.kind, self.size, method, self.seed),
+            action_space: self.action_space(method)?,
+            policy: Some(self.policy()),
+            learner: Some(learner),
+            seed,
+            horizon: self.horizon() as u32,
+        })
+    }
+}
