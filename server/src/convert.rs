@@ -1,14 +1,14 @@
 //! Between the wire types of `grl-proto` and the library types, with validation: every failure
 //! is a message that names the field, turned into `INVALID_ARGUMENT` by the engine.
 
-use crate::learner::{Cmaes, CmaesSettings, External, Learner, Power, PowerSettings};
 use crate::parameterization::{ComponentParam, DEFAULT_SPD_FLOOR, LocalBase, origin};
 use crate::policy::Features;
 use grl_manifold::{Component, ComponentPoint, Product, SpdMatrix, UnitQuat};
 use grl_proto::v1 as pb;
 
 // Points and manifolds convert in `grl-proto` (shared with the clients); the server's own specs
-// (parameterizations, policies, learners) convert here.
+// (parameterizations, policies) convert here; a learner kind converts in its own module
+// (`crate::learner::Learner::from_spec`).
 pub use grl_proto::convert::{
     Invalid, MAX_COMPONENTS, MAX_EUCLIDEAN_DIM, MAX_SPD_DIM, manifold_from_proto, point_from_proto, point_to_proto,
     product_point_from_proto,
@@ -159,45 +159,4 @@ fn rbf_time_from_proto(r: &pb::RbfTime, horizon: u32, field: &str) -> Result<(us
         return Err(Invalid::from(format!("{field}.width must be positive and finite, got {}", r.width)));
     }
     Ok((r.n as usize, width))
-}
-
-fn mean0(v: &[f64]) -> Option<Vec<f64>> {
-    (!v.is_empty()).then(|| v.to_vec())
-}
-
-/// A wire learner → a learner over `dim` parameters. Its sizes must have passed
-/// [`crate::limits::Limits::check_learner`] first: this allocates what the spec asks for.
-pub fn learner_from_proto(l: Option<&pb::LearnerSpec>, dim: usize, seed: u64) -> Result<Learner, Invalid> {
-    use pb::learner_spec::Kind;
-    let err = |e: crate::learner::LearnerError| Invalid::from(format!("spec.learner: {e}"));
-    match l.and_then(|l| l.kind.as_ref()) {
-        None => Err("spec.learner: no learner given (cmaes, power or external)".into()),
-        Some(Kind::External(_)) => Ok(Learner::External(External::new())),
-        Some(Kind::Cmaes(c)) => {
-            let settings = CmaesSettings {
-                mean0: mean0(&c.mean0),
-                sigma0: if c.sigma0 == 0.0 { CmaesSettings::default().sigma0 } else { c.sigma0 },
-                population: (c.population != 0).then_some(c.population as usize),
-                seed,
-            };
-            Cmaes::new(dim, &settings).map(Learner::Cmaes).map_err(err)
-        }
-        Some(Kind::Power(p)) => {
-            let d = PowerSettings::default();
-            let settings = PowerSettings {
-                mean0: mean0(&p.mean0),
-                sigma0: if p.sigma0 == 0.0 { d.sigma0 } else { p.sigma0 },
-                rollouts_per_generation: if p.rollouts_per_generation == 0 {
-                    d.rollouts_per_generation
-                } else {
-                    p.rollouts_per_generation as usize
-                },
-                n_best: if p.n_best == 0 { d.n_best } else { p.n_best as usize },
-                variance_update: !p.fixed_variance,
-                min_sigma: if p.min_sigma == 0.0 { d.min_sigma } else { p.min_sigma },
-                seed,
-            };
-            Power::new(dim, &settings).map(Learner::Power).map_err(err)
-        }
-    }
 }

@@ -10,19 +10,18 @@
 //! Each message names the field, its value and the limit (and the config key that sets it), e.g.
 //! ``spec.learner.cmaes.population = 4294967295 exceeds the limit of 10000 (limits.max_population)``.
 //!
-//! Memory is bounded with the learner's own estimate of its state, the only part of a session
-//! whose size a request controls (the action map and the policy are at most
-//! `limits.max_policy_params` numbers): [`Cmaes::memory_bytes`] (`8·(3n² + 2λn + 8n)` bytes for
-//! `n` parameters and population `λ`), [`Power::memory_bytes`] (`8·(λn + n_best·n + 4n)`), and 0
-//! for an external learner (it lives in the worker). A population left at 0 in the spec is the
-//! learner's default ([`Cmaes::default_population`], [`PowerSettings`]'s), as the learner will
-//! build it.
+//! A learner's sizes are checked by the learner itself ([`crate::learner::Learner::from_spec`]
+//! calls each kind's check with these limits, before anything is allocated): its population
+//! with its own default, its own limits (`max_cmaes_params`, `max_n_best`) and its memory
+//! estimate (the only part of a session whose size a request controls; the action map and the
+//! policy are at most `limits.max_policy_params` numbers) within `max_session_mib`:
+//! [`crate::learner::Cmaes::memory_bytes`] (`8·(3n² + 2λn + 8n)` bytes for `n` parameters and
+//! population `λ`), [`crate::learner::Power::memory_bytes`] (`8·(λn + n_best·n + 4n)`), and 0 for
+//! an external learner (it lives in the worker).
 //!
 //! Every default is in one place, [`Limits::DEFAULT`].
 
-use crate::learner::{Cmaes, Power, PowerSettings};
 use crate::service::{ServiceError, StatusCode};
-use grl_proto::v1 as pb;
 use serde::Deserialize;
 
 /// The limits (`[limits]` in the config; every key optional). The defaults admit every session
@@ -168,55 +167,23 @@ impl Limits {
         Ok(())
     }
 
-    /// The learner of a spec over `dim` parameters within every limit; returns its estimated
-    /// memory in bytes (see the module docs). Nothing is allocated.
+    /// A count `value` of `field` within `limit` (`limits.key`).
     ///
     /// # Errors
-    /// `INVALID_ARGUMENT` naming the field and the limit.
-    pub fn check_learner(&self, learner: Option<&pb::LearnerSpec>, dim: usize) -> Result<usize, ServiceError> {
-        use pb::learner_spec::Kind;
-        let bytes = match learner.and_then(|l| l.kind.as_ref()) {
-            None | Some(Kind::External(_)) => 0,
-            Some(Kind::Cmaes(c)) => {
-                if dim > self.max_cmaes_params {
-                    return Err(too_large(
-                        "spec.learner.cmaes: policy parameters",
-                        dim,
-                        self.max_cmaes_params,
-                        "max_cmaes_params",
-                    ));
-                }
-                let lambda = if c.population == 0 { Cmaes::default_population(dim) } else { c.population as usize };
-                self.check_population("spec.learner.cmaes.population", lambda, dim)?;
-                Cmaes::memory_bytes(dim, lambda)
-            }
-            Some(Kind::Power(p)) => {
-                let defaults = PowerSettings::default();
-                let lambda = if p.rollouts_per_generation == 0 {
-                    defaults.rollouts_per_generation
-                } else {
-                    p.rollouts_per_generation as usize
-                };
-                self.check_population("spec.learner.power.rollouts_per_generation", lambda, dim)?;
-                if p.n_best as usize > self.max_n_best {
-                    return Err(too_large("spec.learner.power.n_best", p.n_best, self.max_n_best, "max_n_best"));
-                }
-                let n_best = if p.n_best == 0 { defaults.n_best } else { p.n_best as usize };
-                Power::memory_bytes(dim, lambda, n_best)
-            }
-        };
-        if bytes > self.max_session_mib.saturating_mul(MIB) {
-            return Err(ServiceError::invalid(format!(
-                "spec.learner needs about {:.1} MiB for {dim} parameters, more than the limit of {} MiB \
-                 per session (limits.max_session_mib)",
-                bytes as f64 / MIB as f64,
-                self.max_session_mib
-            )));
+    /// `INVALID_ARGUMENT` naming the field, the value and the limit.
+    pub fn check_at_most(field: &str, value: usize, limit: usize, key: &str) -> Result<(), ServiceError> {
+        if value > limit {
+            return Err(too_large(field, value, limit, key));
         }
-        Ok(bytes)
+        Ok(())
     }
 
-    fn check_population(&self, field: &str, n: usize, dim: usize) -> Result<(), ServiceError> {
+    /// A population of `n` candidates over `dim` parameters within `max_population` and
+    /// `max_candidate_values`.
+    ///
+    /// # Errors
+    /// `INVALID_ARGUMENT` naming `field` and the limit.
+    pub fn check_population(&self, field: &str, n: usize, dim: usize) -> Result<(), ServiceError> {
         if n > self.max_population {
             return Err(too_large(field, n, self.max_population, "max_population"));
         }
@@ -226,6 +193,22 @@ impl Limits {
                 "{field} = {n} × {dim} parameters = {values} candidate values exceed the limit of {} \
                  (limits.max_candidate_values)",
                 self.max_candidate_values
+            )));
+        }
+        Ok(())
+    }
+
+    /// A learner's estimated memory of `bytes` for `dim` parameters within `max_session_mib`.
+    ///
+    /// # Errors
+    /// `INVALID_ARGUMENT` naming `spec.learner` and the limit.
+    pub fn check_learner_memory(&self, bytes: usize, dim: usize) -> Result<(), ServiceError> {
+        if bytes > self.max_session_mib.saturating_mul(MIB) {
+            return Err(ServiceError::invalid(format!(
+                "spec.learner needs about {:.1} MiB for {dim} parameters, more than the limit of {} MiB \
+                 per session (limits.max_session_mib)",
+                bytes as f64 / MIB as f64,
+                self.max_session_mib
             )));
         }
         Ok(())

@@ -265,8 +265,7 @@ impl Session {
             let n = policy.n_params();
             (Driver::Learned { policy, encoder }, n)
         };
-        let learner_bytes = limits.check_learner(spec.learner.as_ref(), dim)?;
-        let learner = convert::learner_from_proto(spec.learner.as_ref(), dim, spec.seed).map_err(invalid)?;
+        let (learner, learner_bytes) = Learner::from_spec(spec.learner.as_ref(), dim, spec.seed, limits)?;
         let mut s = Session {
             id: format!("{:016x}", rand::random::<u64>()),
             spec: spec.encode_to_vec(),

@@ -28,6 +28,9 @@
 //! C is kept ≤ 10¹⁴ by adding a multiple of I, and σ is kept within [1e-300, 1e300].
 
 use super::{EpisodicLearner, LearnerError, LearnerStatus, Stats, check_outcomes, exact};
+use crate::limits::Limits;
+use crate::service::ServiceError;
+use grl_proto::v1 as pb;
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -235,7 +238,31 @@ impl TryFrom<CmaesState> for Cmaes {
     }
 }
 
+/// A CMA-ES spec's sizes over `dim` parameters within `limits` (`max_cmaes_params`, the
+/// population with its default); its estimated memory in bytes ([`Cmaes::memory_bytes`]).
+pub(super) fn check_spec(c: &pb::CmaesSpec, dim: usize, limits: &Limits) -> Result<usize, ServiceError> {
+    Limits::check_at_most("spec.learner.cmaes: policy parameters", dim, limits.max_cmaes_params, "max_cmaes_params")?;
+    let lambda = if c.population == 0 { Cmaes::default_population(dim) } else { c.population as usize };
+    limits.check_population("spec.learner.cmaes.population", lambda, dim)?;
+    Ok(Cmaes::memory_bytes(dim, lambda))
+}
+
 impl Cmaes {
+    /// The CMA-ES a spec asks for over `dim` parameters (0 = the default: σ₀ 0.3, pycma's
+    /// population), seeded with `seed`; its sizes must have passed [`check_spec`].
+    ///
+    /// # Errors
+    /// Settings the learner refuses (see [`Cmaes::new`]).
+    pub fn from_spec(c: &pb::CmaesSpec, dim: usize, seed: u64) -> Result<Cmaes, LearnerError> {
+        let settings = CmaesSettings {
+            mean0: super::spec_mean0(&c.mean0),
+            sigma0: if c.sigma0 == 0.0 { CmaesSettings::default().sigma0 } else { c.sigma0 },
+            population: (c.population != 0).then_some(c.population as usize),
+            seed,
+        };
+        Cmaes::new(dim, &settings)
+    }
+
     /// pycma's default population for `n` parameters: λ = 4 + ⌊3 ln n⌋ (n ≥ 1).
     #[must_use]
     pub fn default_population(n: usize) -> usize {

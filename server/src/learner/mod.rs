@@ -22,6 +22,9 @@
 //! strings (e.g. `"0.1"`, `"-3.5e-12"`, `"-inf"`), and the generator's 128-bit word position as a
 //! decimal string.
 
+use crate::limits::Limits;
+use crate::service::ServiceError;
+use grl_proto::v1 as pb;
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
@@ -135,6 +138,39 @@ pub enum Learner {
 }
 
 impl Learner {
+    /// The learner a spec asks for over `dim` parameters, seeded with `seed`, and its estimated
+    /// memory in bytes. Its sizes are checked against `limits` first — each kind's own check:
+    /// its population with its default, its own limits, its memory estimate within
+    /// `limits.max_session_mib` — so nothing is allocated for a spec that is refused. The one
+    /// place a learner kind of the proto meets its implementation.
+    ///
+    /// # Errors
+    /// `INVALID_ARGUMENT` naming the field (a limit, or a setting the learner refuses).
+    pub fn from_spec(
+        spec: Option<&pb::LearnerSpec>,
+        dim: usize,
+        seed: u64,
+        limits: &Limits,
+    ) -> Result<(Learner, usize), ServiceError> {
+        use pb::learner_spec::Kind;
+        let kind = spec
+            .and_then(|l| l.kind.as_ref())
+            .ok_or_else(|| ServiceError::invalid("spec.learner: no learner given (cmaes, power or external)"))?;
+        let bytes = match kind {
+            Kind::External(_) => 0,
+            Kind::Cmaes(c) => cmaes::check_spec(c, dim, limits)?,
+            Kind::Power(p) => power::check_spec(p, dim, limits)?,
+        };
+        limits.check_learner_memory(bytes, dim)?;
+        let learner = match kind {
+            Kind::External(_) => Ok(Learner::External(External::new())),
+            Kind::Cmaes(c) => Cmaes::from_spec(c, dim, seed).map(Learner::Cmaes),
+            Kind::Power(p) => Power::from_spec(p, dim, seed).map(Learner::Power),
+        };
+        let learner = learner.map_err(|e| ServiceError::invalid(format!("spec.learner: {e}")))?;
+        Ok((learner, bytes))
+    }
+
     /// The inner learner as a trait object.
     pub fn as_dyn(&self) -> &dyn EpisodicLearner {
         match self {
@@ -210,6 +246,11 @@ fn check_finite(returns: &[f64]) -> Result<(), LearnerError> {
         Some(index) => Err(LearnerError::NonFiniteReturn { index }),
         None => Ok(()),
     }
+}
+
+/// A spec's `mean0` (empty: none, the learner starts at zeros).
+fn spec_mean0(v: &[f64]) -> Option<Vec<f64>> {
+    (!v.is_empty()).then(|| v.to_vec())
 }
 
 /// Validates an optional initial mean against `dim` and returns it (zeros if `None`).

@@ -26,6 +26,9 @@
 //! numerically the weights R_j / max_j R_j are used, which is the same update without overflow.
 
 use super::{EpisodicLearner, LearnerError, LearnerStatus, Stats, check_outcomes, exact};
+use crate::limits::Limits;
+use crate::service::ServiceError;
+use grl_proto::v1 as pb;
 use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -141,7 +144,45 @@ impl TryFrom<PowerState> for Power {
     }
 }
 
+/// A PoWER spec's sizes over `dim` parameters within `limits` (the rollouts per generation with
+/// their default, `max_n_best`); its estimated memory in bytes ([`Power::memory_bytes`]).
+pub(super) fn check_spec(p: &pb::PowerSpec, dim: usize, limits: &Limits) -> Result<usize, ServiceError> {
+    let defaults = PowerSettings::default();
+    let rollouts = if p.rollouts_per_generation == 0 {
+        defaults.rollouts_per_generation
+    } else {
+        p.rollouts_per_generation as usize
+    };
+    limits.check_population("spec.learner.power.rollouts_per_generation", rollouts, dim)?;
+    Limits::check_at_most("spec.learner.power.n_best", p.n_best as usize, limits.max_n_best, "max_n_best")?;
+    let n_best = if p.n_best == 0 { defaults.n_best } else { p.n_best as usize };
+    Ok(Power::memory_bytes(dim, rollouts, n_best))
+}
+
 impl Power {
+    /// The PoWER learner a spec asks for over `dim` parameters (0 = the default of
+    /// [`PowerSettings`]), seeded with `seed`; its sizes must have passed [`check_spec`].
+    ///
+    /// # Errors
+    /// Settings the learner refuses (see [`Power::new`]).
+    pub fn from_spec(p: &pb::PowerSpec, dim: usize, seed: u64) -> Result<Power, LearnerError> {
+        let d = PowerSettings::default();
+        let settings = PowerSettings {
+            mean0: super::spec_mean0(&p.mean0),
+            sigma0: if p.sigma0 == 0.0 { d.sigma0 } else { p.sigma0 },
+            rollouts_per_generation: if p.rollouts_per_generation == 0 {
+                d.rollouts_per_generation
+            } else {
+                p.rollouts_per_generation as usize
+            },
+            n_best: if p.n_best == 0 { d.n_best } else { p.n_best as usize },
+            variance_update: !p.fixed_variance,
+            min_sigma: if p.min_sigma == 0.0 { d.min_sigma } else { p.min_sigma },
+            seed,
+        };
+        Power::new(dim, &settings)
+    }
+
     /// The estimated memory of a PoWER learner over `dim` parameters with `rollouts` candidates
     /// per generation and an importance-sampling memory of `n_best`, in bytes:
     /// `8·(λn + n_best·n + 4n)` (the candidates, the memory of best rollouts, the mean and the
