@@ -27,6 +27,7 @@ use crate::config::ServerConfig;
 use crate::dashboard::{Dashboard, DashboardError, DashboardStats};
 use crate::engine::{CheckpointLock, Engine, EngineConfig, set_aside};
 use crate::observer::EngineObserver;
+use crate::pool::ServicePool;
 use crate::record::{RecordError, RecordSummary, Recorder, RecorderConfig};
 use crate::service::{GrlService, ServiceError};
 #[cfg(feature = "zenoh")]
@@ -449,7 +450,6 @@ async fn assemble(
         checkpoint_path,
         checkpoint_on_generation: config.sessions.checkpoint_on_generation,
         limits: config.limits.clone(),
-        pool: config.pool.clone(),
         observers,
         fence: fence.clone(),
     };
@@ -464,6 +464,8 @@ async fn assemble(
     };
     let engine = Arc::new(engine);
     let service: Arc<dyn GrlService> = engine.clone();
+    // The pool every transport runs the engine's calls on (`[pool]`): owned here, handed to each.
+    let served = crate::transport::Served::on_pool(Arc::clone(&service), Arc::new(ServicePool::new(&config.pool)));
     let had_sessions = Arc::new(AtomicBool::new(resume.is_some()));
 
     let (stop, stop_rx) = watch::channel(false);
@@ -496,7 +498,7 @@ async fn assemble(
             Some(open) => open,
             None => zenoh::open(&config.zenoh).await?,
         };
-        let mut zenoh_server = zenoh::serve_on(open, Arc::clone(&service), tokens).await?;
+        let mut zenoh_server = zenoh::serve_on(open, served.clone(), tokens).await?;
         if let Some(name) = config.failover.name.as_deref().filter(|_| fence.is_some()) {
             zenoh_server.declare_token(&crate::failover::token_key(name)).await?;
         }
@@ -510,10 +512,10 @@ async fn assemble(
     let mut grpc_addr = None;
     if let Some(listener) = listeners.grpc {
         grpc_addr = listener.local_addr().ok();
-        let (service, max, stop) = (Arc::clone(&service), config.grpc.max_message_bytes, stopped());
+        let (served, max, stop) = (served.clone(), config.grpc.max_message_bytes, stopped());
         let security = listeners.security;
         transports.spawn(async move {
-            grpc::serve_secured(service, listener, max, security, stop).await.map_err(AppError::from)
+            grpc::serve_secured(served, listener, max, security, stop).await.map_err(AppError::from)
         });
     }
 

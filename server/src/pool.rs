@@ -1,5 +1,7 @@
 //! The service pool: where the transports run service calls, so that no call runs on a
-//! transport thread and one slow session cannot take every thread (`[pool]` in the config).
+//! transport thread and one slow session cannot take every thread (`[pool]` in the config). The
+//! app owns one pool and hands it to every transport with the service
+//! ([`crate::transport::Served`]); the service knows nothing of it.
 //!
 //! A call passes three gates, in this order:
 //!

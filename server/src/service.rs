@@ -1,8 +1,8 @@
 //! The service: one trait with one method per RPC, implemented once ([`crate::engine::Engine`])
 //! and served by thin transport adapters (`transport::grpc`, `transport::zenoh`, and in-process
 //! calls). Methods are synchronous — each is microseconds of CPU work under a per-session lock —
-//! and the adapters run them on the service's [`crate::pool::ServicePool`], never on a transport
-//! thread.
+//! and the adapters run them on the [`crate::pool::ServicePool`] the app hands them with the
+//! service ([`crate::transport::Served`]), never on a transport thread.
 
 use grl_proto::v1::*;
 
@@ -162,12 +162,6 @@ macro_rules! service_trait {
             /// check a request's repeated fields against them before decoding it
             /// ([`crate::wire`]). `None`: the defaults.
             fn limits(&self) -> Option<&crate::limits::Limits> {
-                None
-            }
-
-            /// The pool the transports run this service's calls on (`crate::pool`); `None`: the
-            /// calls are cheap and run where they arrive (test services).
-            fn pool(&self) -> Option<&crate::pool::ServicePool> {
                 None
             }
         }

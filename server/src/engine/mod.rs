@@ -66,8 +66,6 @@ pub struct EngineConfig {
     pub checkpoint_on_generation: bool,
     /// Every size a request controls (sessions, open episodes, populations, memory, …).
     pub limits: Limits,
-    /// How many calls the transports run at a time, per session and waiting (`[pool]`).
-    pub pool: crate::pool::PoolConfig,
     /// Who is told about every call, in this order (the MCAP recorder, the dashboard, …).
     pub observers: Vec<Arc<dyn EngineObserver>>,
     /// The failover claim this engine serves under (`crate::failover`): checked before every
@@ -92,7 +90,6 @@ impl std::fmt::Debug for EngineConfig {
             .field("checkpoint_path", &self.checkpoint_path)
             .field("checkpoint_on_generation", &self.checkpoint_on_generation)
             .field("limits", &self.limits)
-            .field("pool", &self.pool)
             .field("observers", &self.observers.len())
             .field("fence", &self.fence.as_ref().map(|f| f.claim().to_string()))
             .finish()
@@ -106,7 +103,6 @@ impl Default for EngineConfig {
             checkpoint_path: None,
             checkpoint_on_generation: false,
             limits: Limits::default(),
-            pool: crate::pool::PoolConfig::default(),
             observers: Vec::new(),
             fence: None,
         }
@@ -128,8 +124,6 @@ pub struct Engine {
     checkpoints: checkpoint::Requests,
     /// The journal, the failover fence and the health ([`durability`]).
     durability: durability::Durability,
-    /// Where the transports run its calls.
-    pool: crate::pool::ServicePool,
 }
 
 /// The phrase every `FAILED_PRECONDITION` of an `Act` whose action cannot be formed in floating
@@ -172,7 +166,6 @@ impl Engine {
             membership: Mutex::new(()),
             checkpoints: checkpoint::Requests::default(),
             durability: durability::Durability::new(config.checkpoint_path.clone(), config.fence.clone()),
-            pool: crate::pool::ServicePool::new(&config.pool),
             config,
         }
     }
@@ -512,10 +505,6 @@ impl GrlService for Engine {
 
     fn health(&self) -> Option<tokio::sync::watch::Receiver<crate::service::Health>> {
         Some(self.durability.health.subscribe())
-    }
-
-    fn pool(&self) -> Option<&crate::pool::ServicePool> {
-        Some(&self.pool)
     }
 
     fn limits(&self) -> Option<&Limits> {

@@ -25,8 +25,8 @@ use crate::auth::TokenStore;
 use crate::config::GrpcTlsConfig;
 use crate::limits::Limits;
 use crate::service::{GrlService, ServiceError};
-use crate::transport::call_as;
 use crate::transport::grpc_guard::{BODY_TIMEOUT, BodyBudget, Caller, Guard};
+use crate::transport::{Served, call_as};
 use grl_proto::keys::Op;
 use grl_proto::v1::grl_service_server::{self, GrlServiceServer};
 use grl_proto::v1::*;
@@ -134,13 +134,15 @@ pub fn to_status(e: ServiceError) -> Status {
 #[derive(Clone)]
 pub struct GrpcAdapter {
     service: Arc<dyn GrlService>,
+    pool: Option<Arc<crate::pool::ServicePool>>,
     tokens: Option<Arc<TokenStore>>,
 }
 
 impl GrpcAdapter {
-    /// An adapter over `service` (no authentication).
-    pub fn new(service: Arc<dyn GrlService>) -> Self {
-        GrpcAdapter { service, tokens: None }
+    /// An adapter over a served service (no authentication): its calls run on its pool.
+    pub fn new(served: impl Into<Served>) -> Self {
+        let Served { service, pool } = served.into();
+        GrpcAdapter { service, pool, tokens: None }
     }
 
     /// With `tokens`, every call must carry a bearer token whose role allows it.
@@ -194,12 +196,12 @@ impl GrpcAdapter {
     }
 }
 
-/// Runs one service call: `inline` ones on the service's pool ([`crate::pool`]; on the async
-/// thread for a service without one), `blocking` ones (they wait for the disk, and hold no
+/// Runs one service call: `inline` ones on the pool it is served with ([`crate::pool`]; on the
+/// async thread for a service without one), `blocking` ones (they wait for the disk, and hold no
 /// session) on tokio's blocking pool.
 macro_rules! adapter_call {
-    (inline, $service:expr, $name:ident, $owner:expr, $req:expr, $lane:expr) => {{
-        let result = match $service.pool() {
+    (inline, $service:expr, $pool:expr, $name:ident, $owner:expr, $req:expr, $lane:expr) => {{
+        let result = match &$pool {
             Some(pool) => {
                 let service = Arc::clone(&$service);
                 let (owner, req) = ($owner, $req);
@@ -209,8 +211,8 @@ macro_rules! adapter_call {
         };
         result.map(Response::new).map_err(to_status)
     }};
-    (blocking, $service:expr, $name:ident, $owner:expr, $req:expr, $lane:expr) => {{
-        let _ = $lane;
+    (blocking, $service:expr, $pool:expr, $name:ident, $owner:expr, $req:expr, $lane:expr) => {{
+        let _ = ($lane, &$pool);
         let service = Arc::clone(&$service);
         let (owner, req) = ($owner, $req);
         match tokio::task::spawn_blocking(move || call_as!($name, service, &owner, req)).await {
@@ -241,7 +243,7 @@ macro_rules! adapter_impl {
                     let owner = self.authorize(Op::$op, &request)?;
                     let request = request.into_inner();
                     let lane = lane!($scope, request);
-                    adapter_call!($run, self.service, $name, owner, request, lane.as_deref())
+                    adapter_call!($run, self.service, self.pool, $name, owner, request, lane.as_deref())
                 }
             )*
         }
@@ -366,13 +368,13 @@ impl Http2Limits {
 /// [`GrpcError::Bind`] when `addr` cannot be bound (e.g. the port is in use); otherwise as
 /// [`serve_with_listener`].
 pub async fn serve(
-    service: Arc<dyn GrlService>,
+    served: impl Into<Served>,
     addr: SocketAddr,
     max_message_bytes: usize,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), GrpcError> {
     let listener = tokio::net::TcpListener::bind(addr).await.map_err(|source| GrpcError::Bind { addr, source })?;
-    serve_with_listener(service, listener, max_message_bytes, shutdown).await
+    serve_with_listener(served, listener, max_message_bytes, shutdown).await
 }
 
 /// Serves `service` on an already-bound `listener` until `shutdown` completes: `grl.v1.GrlService`
@@ -387,12 +389,12 @@ pub async fn serve(
 /// [`GrpcError::Reflection`] if the descriptor set is unusable, [`GrpcError::Serve`] if the server
 /// fails while running.
 pub async fn serve_with_listener(
-    service: Arc<dyn GrlService>,
+    served: impl Into<Served>,
     listener: tokio::net::TcpListener,
     max_message_bytes: usize,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), GrpcError> {
-    serve_secured(service, listener, max_message_bytes, GrpcSecurity::default(), shutdown).await
+    serve_secured(served, listener, max_message_bytes, GrpcSecurity::default(), shutdown).await
 }
 
 /// As [`serve_with_listener`], with TLS and/or token authentication ([`GrpcSecurity`]).
@@ -402,13 +404,15 @@ pub async fn serve_with_listener(
 /// As [`serve_with_listener`]; [`GrpcError::Serve`] also for a certificate or key that does not
 /// parse.
 pub async fn serve_secured(
-    service: Arc<dyn GrlService>,
+    served: impl Into<Served>,
     listener: tokio::net::TcpListener,
     max_message_bytes: usize,
     security: GrpcSecurity,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), GrpcError> {
     let local = listener.local_addr().map_or_else(|_| "?".to_string(), |a| a.to_string());
+    let served = served.into();
+    let service = Arc::clone(&served.service);
     let limits = service.limits().cloned().unwrap_or_default();
     let (health, health_service) = tonic_health::server::health_reporter();
     health.set_service_status(SERVICE_NAME, tonic_health::ServingStatus::Serving).await;
@@ -468,7 +472,7 @@ pub async fn serve_secured(
         .add_service(health_service)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
-        .add_service(GrpcAdapter::new(service).with_tokens(security.tokens).into_server(max_message_bytes, limits))
+        .add_service(GrpcAdapter::new(served).with_tokens(security.tokens).into_server(max_message_bytes, limits))
         .serve_with_incoming_shutdown(incoming, shutdown)
         .await?;
     Ok(())

@@ -4,6 +4,7 @@
 use crate::service::{GrlService, ServiceError, ServiceResult, StatusCode};
 use grl_proto::keys::Op;
 use prost::Message;
+use std::sync::Arc;
 
 pub mod accept;
 pub mod grpc;
@@ -15,6 +16,39 @@ mod zenoh_settings;
 pub use zenoh_settings::{ZenohError, ZenohSettings, ZenohTlsSettings};
 
 pub use grl_proto::DEFAULT_MAX_MESSAGE_BYTES;
+
+/// What a transport serves: the service, and the pool its calls run on ([`crate::pool`]), which
+/// the app owns and hands to every transport of the server (`crate::app::start`). Without a pool
+/// the calls run where they arrive: only for test services, whose calls are cheap.
+#[derive(Clone)]
+pub struct Served {
+    /// The service every call goes to.
+    pub service: Arc<dyn GrlService>,
+    /// Where the calls run (`None`: on the transport's own thread).
+    pub pool: Option<Arc<crate::pool::ServicePool>>,
+}
+
+impl Served {
+    /// `service`, its calls run on `pool`.
+    #[must_use]
+    pub fn on_pool(service: Arc<dyn GrlService>, pool: Arc<crate::pool::ServicePool>) -> Served {
+        Served { service, pool: Some(pool) }
+    }
+}
+
+impl From<Arc<dyn GrlService>> for Served {
+    /// A service whose calls run where they arrive (no pool).
+    fn from(service: Arc<dyn GrlService>) -> Served {
+        Served { service, pool: None }
+    }
+}
+
+impl<S: GrlService> From<Arc<S>> for Served {
+    /// A service whose calls run where they arrive (no pool).
+    fn from(service: Arc<S>) -> Served {
+        Served { service, pool: None }
+    }
+}
 
 /// Decodes the request of `op` once [`crate::wire::check_request`] has bounded what decoding it
 /// costs (the service's limits, or the defaults).

@@ -64,7 +64,7 @@
 
 use crate::auth::TokenStore;
 use crate::service::{GrlService, ServiceError, ServiceResult, StatusCode};
-use crate::transport::dispatch_as;
+use crate::transport::{Served, dispatch_as};
 use grl_proto::auth::{self as wire, RequestAuth};
 use grl_proto::keys::{self, Op};
 use grl_proto::zenoh_config::{LinkLimits, Mode, Node, TlsFiles, resolve_port_zero};
@@ -204,8 +204,8 @@ impl ZenohServer {
 /// [`ZenohError::Settings`] for invalid settings, [`ZenohError::Open`] when zenoh cannot open the
 /// session (e.g. the listen port is taken), [`ZenohError::Declare`] when the queryable cannot be
 /// declared.
-pub async fn start(service: Arc<dyn GrlService>, settings: &ZenohSettings) -> Result<ZenohServer, ZenohError> {
-    start_with_auth(service, settings, None).await
+pub async fn start(served: impl Into<Served>, settings: &ZenohSettings) -> Result<ZenohServer, ZenohError> {
+    start_with_auth(served, settings, None).await
 }
 
 /// As [`start`]; with `tokens`, every query must carry a `grl-auth1` attachment made with one of
@@ -216,11 +216,11 @@ pub async fn start(service: Arc<dyn GrlService>, settings: &ZenohSettings) -> Re
 ///
 /// As [`start`].
 pub async fn start_with_auth(
-    service: Arc<dyn GrlService>,
+    served: impl Into<Served>,
     settings: &ZenohSettings,
     tokens: Option<Arc<TokenStore>>,
 ) -> Result<ZenohServer, ZenohError> {
-    serve_on(open(settings).await?, service, tokens).await
+    serve_on(open(settings).await?, served, tokens).await
 }
 
 /// A zenoh session opened for `settings` that answers no query yet ([`serve_on`] makes it
@@ -272,17 +272,18 @@ pub async fn open(settings: &ZenohSettings) -> Result<OpenSession, ZenohError> {
 /// [`ZenohError::Declare`] when the queryable cannot be declared (the session is closed then).
 pub async fn serve_on(
     open: OpenSession,
-    service: Arc<dyn GrlService>,
+    served: impl Into<Served>,
     tokens: Option<Arc<TokenStore>>,
 ) -> Result<ZenohServer, ZenohError> {
+    let served = served.into();
     let (session, locators, resolved) = (&open.session, &open.locators, &open.settings);
     let key = format!("{}/**", keys::PREFIX);
     // Zenoh's callback (on zenoh's own threads) authenticates and routes a query; the call runs
-    // on the service's pool, checkpoints (file I/O) on tokio's blocking pool ("Where calls run").
+    // on the pool it is served with, checkpoints (file I/O) on tokio's blocking pool ("Where calls run").
     let runtime = tokio::runtime::Handle::current();
     let max_bytes = resolved.max_message_bytes;
     let authenticated = tokens.is_some();
-    let handler = move |query: Query| answer(&service, tokens.as_deref(), &runtime, query, max_bytes);
+    let handler = move |query: Query| answer(&served, tokens.as_deref(), &runtime, query, max_bytes);
     let queryable = match session.declare_queryable(key.as_str()).complete(true).callback(handler).await {
         Ok(q) => q,
         Err(e) => {
@@ -309,7 +310,7 @@ pub async fn serve_on(
 ///
 /// As [`start`] and [`ZenohServer::close`].
 pub async fn serve(
-    service: Arc<dyn GrlService>,
+    served: impl Into<Served>,
     settings: &ZenohSettings,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ZenohError> {
@@ -318,7 +319,7 @@ pub async fn serve(
         shutdown.await;
         return Ok(());
     }
-    let server = start(service, settings).await?;
+    let server = start(served, settings).await?;
     shutdown.await;
     server.close().await
 }
@@ -332,12 +333,13 @@ struct Signer {
 /// Answers one query (called by zenoh for every query on `grl/v1/**`): authenticates it when
 /// `tokens` is set, routes it, and replies.
 fn answer(
-    service: &Arc<dyn GrlService>,
+    served: &Served,
     tokens: Option<&TokenStore>,
     runtime: &tokio::runtime::Handle,
     query: Query,
     max_bytes: usize,
 ) {
+    let service = &served.service;
     let key = query.key_expr().as_str().to_owned();
     let bytes = payload(&query).unwrap_or_default();
     let (who, signer) = match tokens.map(|t| authenticate(t, &query, &key, &bytes)) {
@@ -365,10 +367,10 @@ fn answer(
                 respond(&query, &key, Some(op), result, signer.as_ref());
             });
         }
-        Ok((op, session_id)) if service.pool().is_some() => {
-            // Off the Zenoh callback thread: on the service's pool, in the session's lane; the
+        Ok((op, session_id)) if served.pool.is_some() => {
+            // Off the Zenoh callback thread: on the pool it is served with, in the session's lane; the
             // reply is sent from the thread that ran the call.
-            let Some(pool) = service.pool() else { return };
+            let Some(pool) = &served.pool else { return };
             let (work_service, answer_service) = (Arc::clone(service), Arc::clone(service));
             let (lane, work_id) = (session_id.clone(), session_id.clone());
             pool.spawn(
