@@ -2,7 +2,7 @@
 
 use anyhow::{Context, bail};
 use clap::Parser;
-use grl_client::GrlClient;
+use grl_client::{AnyClient, GrlClient};
 use grl_proto::v1 as pb;
 use grl_robot_bridge::bridge::{self, Bridge, EpisodeError, Robot};
 use grl_robot_bridge::camera::Camera;
@@ -123,26 +123,23 @@ async fn run(args: Args) -> anyhow::Result<()> {
     });
     let timeout = Duration::from_secs_f64(config.server.call_timeout_s);
     let security = config.server.security(args.token.as_deref(), args.token_file.as_deref())?;
-    match config.server.transport {
-        Transport::Grpc => {
-            let connect = async {
+    // One client type whatever the transport: every call below is forwarded to it.
+    let connect = async {
+        Ok::<_, anyhow::Error>(match config.server.transport {
+            Transport::Grpc => AnyClient::Grpc(
                 grl_client::grpc::GrpcClient::connect_with(&config.server.grpc, &security)
                     .await
-                    .with_context(|| format!("connecting to the server at {}", config.server.grpc))
-            };
-            let client = or_interrupted(&mut stop, connect).await?;
-            with_client(client, config, &args, stop).await
-        }
-        Transport::Zenoh => {
-            let connect = async {
-                Ok::<_, anyhow::Error>(
-                    grl_client::zenoh::ZenohClient::connect_with(&config.server.zenoh, &security).await?,
-                )
-            };
-            let client = or_interrupted(&mut stop, connect).await?.with_timeout(timeout);
-            with_client(client, config, &args, stop).await
-        }
-    }
+                    .with_context(|| format!("connecting to the server at {}", config.server.grpc))?,
+            ),
+            Transport::Zenoh => AnyClient::Zenoh(
+                grl_client::zenoh::ZenohClient::connect_with(&config.server.zenoh, &security)
+                    .await?
+                    .with_timeout(timeout),
+            ),
+        })
+    };
+    let client = or_interrupted(&mut stop, connect).await?;
+    with_client(client, config, &args, stop).await
 }
 
 async fn with_client<C: GrlClient>(
