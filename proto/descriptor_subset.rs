@@ -52,6 +52,8 @@ struct RpcRules {
     per_session: bool,
     #[prost(bool, tag = "3")]
     blocking: bool,
+    #[prost(string, tag = "4")]
+    role_reason: String,
 }
 #[derive(Clone, PartialEq, Message)]
 struct SourceCodeInfo {

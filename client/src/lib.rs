@@ -144,6 +144,31 @@ macro_rules! client_trait {
                 fn $name(&self, req: $req) -> impl Future<Output = ClientResult<$resp>> + Send;
             )*
         }
+
+        /// A client that implements only some RPCs: every method it does not define fails with
+        /// `UNIMPLEMENTED`, and every `PartialClient` is a [`GrlClient`]. For test doubles, so
+        /// that a new RPC needs no edit there (the transports implement [`GrlClient`] itself,
+        /// where a missing method is a compile error).
+        pub trait PartialClient: Send + Sync {
+            $(
+                $(#[$doc])*
+                fn $name(&self, req: $req) -> impl Future<Output = ClientResult<$resp>> + Send {
+                    let _ = req;
+                    std::future::ready(Err(ClientError::status(
+                        StatusCode::Unimplemented,
+                        concat!(stringify!($op), " is not implemented by this client"),
+                    )))
+                }
+            )*
+        }
+
+        impl<T: PartialClient> GrlClient for T {
+            $(
+                fn $name(&self, req: $req) -> impl Future<Output = ClientResult<$resp>> + Send {
+                    PartialClient::$name(self, req)
+                }
+            )*
+        }
     };
 }
 

@@ -4,14 +4,16 @@
 //!
 //! What is retried (after a [`ClientError::Transport`] error, or an `UNAVAILABLE` status, the
 //! server's "not now") follows each RPC's `idempotency_level` in the proto
-//! ([`Op::retry_after_transport_error`]):
-//!
-//! | RPC | retried after | why it is safe |
-//! |---|---|---|
-//! | `Act` / `ActBatch` | transport, `UNAVAILABLE` | a step repeats the episode's last step: the server answers the same response again. A lost *start* (empty episode id) may have bound a candidate that nobody reports; the server's episode lease hands it out again |
-//! | `ReportReturn` | transport, `UNAVAILABLE` | a report that was counted but whose answer was lost is answered `NOT_FOUND` ("already reported") on the retry; that outcome is returned as the original transport error (the report was most likely counted — it is not known for sure) |
-//! | `GetSession`, `ListSessions`, `Echo`, `Checkpoint` | transport, `UNAVAILABLE` | they change nothing (a checkpoint written twice is the same checkpoint) |
-//! | `CreateSession`, `CloseSession` | `UNAVAILABLE` only | after a transport error the server may have done it: a retry could create a second session or report a closed one as missing |
+//! ([`Op::retry_after_transport_error`]; `docs/protocol.md`'s RPC table, generated from the
+//! proto, lists it per RPC): `NO_SIDE_EFFECTS` and `IDEMPOTENT` calls after either, because doing
+//! them twice is harmless (a repeated `Act` step answers the same response again; a retried
+//! `RecordSteps` batch is recognised by its sender and sequence; a checkpoint written twice is the
+//! same checkpoint); `IDEMPOTENCY_UNKNOWN` calls (`CreateSession`, `CloseSession`) only after
+//! `UNAVAILABLE`, because after a transport error the server may have done it. A lost *start* of
+//! an episode (empty episode id) may have bound a candidate that nobody reports; the server's
+//! episode lease hands it out again. A `ReportReturn` that was counted but whose answer was lost is
+//! answered `NOT_FOUND` ("already reported") on the retry; that outcome is returned as the
+//! original transport error, saying the report was most likely counted.
 //!
 //! Every other error (invalid arguments, `NOT_FOUND`, `RESOURCE_EXHAUSTED`, authentication, a
 //! malformed reply) is returned at once. Attempts are bounded ([`RetryPolicy::max_attempts`]); the
@@ -139,36 +141,18 @@ impl<C: GrlClient> Retrying<C> {
     }
 }
 
-impl<C: GrlClient> GrlClient for Retrying<C> {
-    async fn create_session(&self, req: CreateSessionRequest) -> ClientResult<CreateSessionResponse> {
-        self.run("CreateSession", Safety::of(Op::CreateSession), || self.inner.create_session(req.clone())).await
-    }
-
-    async fn get_session(&self, req: GetSessionRequest) -> ClientResult<GetSessionResponse> {
-        self.run("GetSession", Safety::of(Op::GetSession), || self.inner.get_session(req.clone())).await
-    }
-
-    async fn list_sessions(&self, req: ListSessionsRequest) -> ClientResult<ListSessionsResponse> {
-        self.run("ListSessions", Safety::of(Op::ListSessions), || self.inner.list_sessions(req)).await
-    }
-
-    async fn close_session(&self, req: CloseSessionRequest) -> ClientResult<CloseSessionResponse> {
-        self.run("CloseSession", Safety::of(Op::CloseSession), || self.inner.close_session(req.clone())).await
-    }
-
-    async fn act(&self, req: ActRequest) -> ClientResult<ActResponse> {
-        self.run("Act", Safety::of(Op::Act), || self.inner.act(req.clone())).await
-    }
-
-    async fn act_batch(&self, req: ActBatchRequest) -> ClientResult<ActBatchResponse> {
-        self.run("ActBatch", Safety::of(Op::ActBatch), || self.inner.act_batch(req.clone())).await
-    }
-
-    async fn report_return(&self, req: ReportReturnRequest) -> ClientResult<ReportReturnResponse> {
+impl<C: GrlClient> Retrying<C> {
+    /// [`Retrying::run`] under `op`'s retry rule ([`Safety::of`]), then [`settle_lost_answer`]
+    /// when an earlier attempt lost its answer.
+    async fn call<T, F, Fut>(&self, op: Op, mut call: F) -> ClientResult<T>
+    where
+        F: FnMut() -> Fut,
+        Fut: Future<Output = ClientResult<T>>,
+    {
         let lost = std::sync::Mutex::new(None::<String>);
         let result = self
-            .run("ReportReturn", Safety::of(Op::ReportReturn), || {
-                let attempt = self.inner.report_return(req.clone());
+            .run(op.grpc_name(), Safety::of(op), || {
+                let attempt = call();
                 let lost = &lost;
                 async move {
                     let result = attempt.await;
@@ -179,31 +163,41 @@ impl<C: GrlClient> GrlClient for Retrying<C> {
                 }
             })
             .await;
-        let lost = lost.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner);
-        match (result, lost) {
-            (Err(ClientError::Status { code: StatusCode::NotFound, message, .. }), Some(first)) => {
-                Err(ClientError::Transport(format!(
-                    "{first} (the answer was lost; a retry found the episode closed — {message} — so this report was \
-                     most likely counted)"
-                )))
-            }
-            (result, _) => result,
-        }
-    }
-
-    async fn checkpoint(&self, req: CheckpointRequest) -> ClientResult<CheckpointResponse> {
-        self.run("Checkpoint", Safety::of(Op::Checkpoint), || self.inner.checkpoint(req)).await
-    }
-
-    async fn echo(&self, req: EchoRequest) -> ClientResult<EchoResponse> {
-        self.run("Echo", Safety::of(Op::Echo), || self.inner.echo(req.clone())).await
-    }
-
-    /// Idempotent: the server recognises a retried batch by its sender and sequence number.
-    async fn record_steps(&self, req: RecordStepsRequest) -> ClientResult<RecordStepsResponse> {
-        self.run("RecordSteps", Safety::of(Op::RecordSteps), || self.inner.record_steps(req.clone())).await
+        settle_lost_answer(op, result, lost.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner))
     }
 }
+
+/// The outcome of a retried call whose earlier attempt lost its answer (`lost`, the first
+/// transport error). `ReportReturn`: a retry that finds the episode closed (`NOT_FOUND`) means the
+/// lost attempt was most likely counted, so the caller gets the transport error with that said,
+/// not a `NOT_FOUND` it would take for a rejected report. Every other call: the result as it is.
+fn settle_lost_answer<T>(op: Op, result: ClientResult<T>, lost: Option<String>) -> ClientResult<T> {
+    match (op, result, lost) {
+        (Op::ReportReturn, Err(ClientError::Status { code: StatusCode::NotFound, message, .. }), Some(first)) => {
+            Err(ClientError::Transport(format!(
+                "{first} (the answer was lost; a retry found the episode closed — {message} — so this report was \
+                 most likely counted)"
+            )))
+        }
+        (_, result, _) => result,
+    }
+}
+
+macro_rules! retrying_client {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
+        /// Every RPC under its retry rule (from [`grl_proto::for_each_rpc!`]).
+        #[allow(clippy::clone_on_copy)] // some requests are `Copy`; the expansion is uniform
+        impl<C: GrlClient> GrlClient for Retrying<C> {
+            $(
+                async fn $name(&self, req: $req) -> ClientResult<$resp> {
+                    self.call(Op::$op, || self.inner.$name(req.clone())).await
+                }
+            )*
+        }
+    };
+}
+
+grl_proto::for_each_rpc!(retrying_client);
 
 #[cfg(test)]
 mod tests {

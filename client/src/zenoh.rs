@@ -509,57 +509,64 @@ pub fn client_config_with(endpoints: &[String], security: &ClientSecurity) -> Cl
     Node { tls, ..Node::client(endpoints) }.config().map_err(|e| ClientError::Transport(e.to_string()))
 }
 
-impl GrlClient for ZenohClient {
+/// How a session-less call reaches the servers and merges their answers (see the module docs):
+/// each global RPC says it here, so a new one is a compile error until it does. Per-session
+/// calls all follow [`ZenohClient::first`].
+trait GlobalCall: Message + Sized {
+    /// The call's response.
+    type Response;
+    /// Sends the call through `client`.
+    fn call(self, client: &ZenohClient) -> impl Future<Output = ClientResult<Self::Response>> + Send;
+}
+
+impl GlobalCall for CreateSessionRequest {
+    type Response = CreateSessionResponse;
+
     /// Goes to one server where zenoh can tell (`BestMatching` on complete queryables); if
     /// several still create a session, the first success is kept and the others are closed.
-    async fn create_session(&self, req: CreateSessionRequest) -> ClientResult<CreateSessionResponse> {
+    async fn call(self, client: &ZenohClient) -> ClientResult<CreateSessionResponse> {
+        let req = &self;
         let gathered: Gathered<CreateSessionResponse> =
-            self.gather(Op::CreateSession, "", &req, QueryTarget::BestMatching, |_| false).await?;
+            client.gather(Op::CreateSession, "", req, QueryTarget::BestMatching, |_| false).await?;
         let mut created = gathered.successes()?.into_iter();
         let kept = created.next().ok_or_else(|| ClientError::Transport("create_session: no answer".into()))?;
         if let Some(s) = &kept.session {
-            self.known.lock().unwrap_or_else(std::sync::PoisonError::into_inner).insert(&s.session_id);
+            client.known.lock().unwrap_or_else(std::sync::PoisonError::into_inner).insert(&s.session_id);
         }
         for extra in created.filter_map(|r| r.session.map(|s| s.session_id)) {
             tracing::debug!(session = %extra, "closing a duplicate session created by a second server");
-            if let Err(e) = self.close_session(CloseSessionRequest { session_id: extra.clone() }).await {
+            if let Err(e) = client.close_session(CloseSessionRequest { session_id: extra.clone() }).await {
                 tracing::warn!(session = %extra, error = %e, "cannot close a duplicate session");
             }
         }
         Ok(kept)
     }
+}
 
-    async fn get_session(&self, req: GetSessionRequest) -> ClientResult<GetSessionResponse> {
-        self.first(Op::GetSession, &req.session_id, &req).await
-    }
+impl GlobalCall for ListSessionsRequest {
+    type Response = ListSessionsResponse;
 
     /// The sessions of every server that answers.
-    async fn list_sessions(&self, req: ListSessionsRequest) -> ClientResult<ListSessionsResponse> {
+    async fn call(self, client: &ZenohClient) -> ClientResult<ListSessionsResponse> {
+        let req = &self;
         let lists: Vec<ListSessionsResponse> =
-            self.gather(Op::ListSessions, "", &req, QueryTarget::All, |_| false).await?.successes()?;
+            client.gather(Op::ListSessions, "", req, QueryTarget::All, |_| false).await?.successes()?;
         let mut seen = std::collections::HashSet::new();
         let sessions =
             lists.into_iter().flat_map(|l| l.sessions).filter(|s| seen.insert(s.session_id.clone())).collect();
         Ok(ListSessionsResponse { sessions })
     }
+}
 
-    async fn close_session(&self, req: CloseSessionRequest) -> ClientResult<CloseSessionResponse> {
-        let closed = self.first(Op::CloseSession, &req.session_id, &req).await;
-        if closed.is_ok() {
-            self.known.lock().unwrap_or_else(std::sync::PoisonError::into_inner).remove(&req.session_id);
-        }
-        closed
-    }
-
-    async fn act(&self, req: ActRequest) -> ClientResult<ActResponse> {
-        self.first(Op::Act, &req.session_id, &req).await
-    }
+impl GlobalCall for ActBatchRequest {
+    type Response = ActBatchResponse;
 
     /// Every server sees the batch; item `i` is the first result for it that is not `NOT_FOUND`
     /// (that of the server holding its session).
-    async fn act_batch(&self, req: ActBatchRequest) -> ClientResult<ActBatchResponse> {
+    async fn call(self, client: &ZenohClient) -> ClientResult<ActBatchResponse> {
+        let req = &self;
         let gathered: Gathered<ActBatchResponse> =
-            self.gather(Op::ActBatch, "", &req, QueryTarget::All, |_| false).await?;
+            client.gather(Op::ActBatch, "", req, QueryTarget::All, |_| false).await?;
         let key = gathered.key.clone();
         let batches = gathered.successes()?;
         let (n, m) = (req.requests.len(), req.returns.len());
@@ -573,10 +580,10 @@ impl GrlClient for ZenohClient {
         let act_ids = req.requests.iter().map(|r| r.session_id.as_str());
         let return_ids = req.returns.iter().map(|r| r.session_id.as_str());
         for (i, id) in act_ids.enumerate() {
-            self.check_batch_item(&key, id, batches.iter().all(|b| act_not_held(&b.results[i])))?;
+            client.check_batch_item(&key, id, batches.iter().all(|b| act_not_held(&b.results[i])))?;
         }
         for (i, id) in return_ids.enumerate() {
-            self.check_batch_item(&key, id, batches.iter().all(|b| return_not_held(&b.returns[i])))?;
+            client.check_batch_item(&key, id, batches.iter().all(|b| return_not_held(&b.returns[i])))?;
         }
         let (results, returns): (Vec<_>, Vec<_>) = batches.into_iter().map(|b| (b.results, b.returns)).unzip();
         Ok(ActBatchResponse {
@@ -590,16 +597,17 @@ impl GrlClient for ZenohClient {
             ),
         })
     }
+}
 
-    async fn report_return(&self, req: ReportReturnRequest) -> ClientResult<ReportReturnResponse> {
-        self.first(Op::ReportReturn, &req.session_id, &req).await
-    }
+impl GlobalCall for CheckpointRequest {
+    type Response = CheckpointResponse;
 
     /// Every server writes its checkpoint; any failure is returned, else `sessions` is the total
     /// and `path` the servers' paths joined with `"; "`.
-    async fn checkpoint(&self, req: CheckpointRequest) -> ClientResult<CheckpointResponse> {
+    async fn call(self, client: &ZenohClient) -> ClientResult<CheckpointResponse> {
+        let req = &self;
         let mut gathered: Gathered<CheckpointResponse> =
-            self.gather(Op::Checkpoint, "", &req, QueryTarget::All, |_| false).await?;
+            client.gather(Op::Checkpoint, "", req, QueryTarget::All, |_| false).await?;
         if let Some(i) = gathered.answers.iter().position(|a| a.is_err() && !is_not_found(a)) {
             return gathered.answers.swap_remove(i);
         }
@@ -607,15 +615,46 @@ impl GrlClient for ZenohClient {
         let paths: Vec<&str> = done.iter().map(|c| c.path.as_str()).collect();
         Ok(CheckpointResponse { path: paths.join("; "), sessions: done.iter().map(|c| c.sessions).sum() })
     }
+}
 
-    async fn echo(&self, req: EchoRequest) -> ClientResult<EchoResponse> {
-        self.first(Op::Echo, "", &req).await
-    }
+impl GlobalCall for EchoRequest {
+    type Response = EchoResponse;
 
-    async fn record_steps(&self, req: RecordStepsRequest) -> ClientResult<RecordStepsResponse> {
-        self.first(Op::RecordSteps, &req.session_id, &req).await
+    /// The first server's answer.
+    async fn call(self, client: &ZenohClient) -> ClientResult<EchoResponse> {
+        client.first(Op::Echo, "", &self).await
     }
 }
+
+/// A per-session call: [`ZenohClient::first`]; a closed session is forgotten.
+macro_rules! zenoh_call {
+    (session, $client:ident, $op:ident, $req:ident) => {{
+        let answer = $client.first(Op::$op, &$req.session_id, &$req).await;
+        if Op::$op == Op::CloseSession && answer.is_ok() {
+            $client.known.lock().unwrap_or_else(std::sync::PoisonError::into_inner).remove(&$req.session_id);
+        }
+        answer
+    }};
+    (global, $client:ident, $op:ident, $req:ident) => {
+        GlobalCall::call($req, $client).await
+    };
+}
+
+macro_rules! zenoh_client {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
+        /// Every RPC (from [`grl_proto::for_each_rpc!`]): per-session ones through
+        /// [`ZenohClient::first`], global ones by their [`GlobalCall`].
+        impl GrlClient for ZenohClient {
+            $(
+                async fn $name(&self, req: $req) -> ClientResult<$resp> {
+                    zenoh_call!($scope, self, $op, req)
+                }
+            )*
+        }
+    };
+}
+
+grl_proto::for_each_rpc!(zenoh_client);
 
 #[cfg(test)]
 mod tests {

@@ -155,32 +155,11 @@ macro_rules! recording {
     };
 }
 
-trait References {
-    fn references(&self) -> &[pb::ManifoldPoint] {
-        &[]
+/// Keeps the references of an `Act` (every other request has none).
+fn record(to: &std::sync::Mutex<Vec<pb::ManifoldPoint>>, req: &dyn std::any::Any) {
+    if let Some(act) = req.downcast_ref::<pb::ActRequest>() {
+        to.lock().unwrap().extend_from_slice(&act.reference);
     }
-}
-macro_rules! no_references {
-    ($($t:ident),*) => { $(impl References for pb::$t {})* };
-}
-no_references!(
-    CreateSessionRequest,
-    GetSessionRequest,
-    ListSessionsRequest,
-    CloseSessionRequest,
-    ActBatchRequest,
-    ReportReturnRequest,
-    CheckpointRequest,
-    EchoRequest,
-    RecordStepsRequest
-);
-impl References for pb::ActRequest {
-    fn references(&self) -> &[pb::ManifoldPoint] {
-        &self.reference
-    }
-}
-fn record(to: &std::sync::Mutex<Vec<pb::ManifoldPoint>>, req: &impl References) {
-    to.lock().unwrap().extend_from_slice(req.references());
 }
 grl_proto::for_each_rpc!(recording);
 

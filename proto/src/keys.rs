@@ -137,6 +137,32 @@ impl Op {
     pub fn from_name(name: &str) -> Option<Op> {
         Op::ALL.into_iter().find(|op| op.name() == name)
     }
+
+    /// Why the call needs its role (`(grl.v1.rpc).role_reason`; the build refuses a method
+    /// without one).
+    #[must_use]
+    pub fn role_reason(self) -> &'static str {
+        crate::rpc::ROLE_REASONS.iter().find(|(name, _)| *name == self.grpc_name()).map_or("", |(_, why)| why)
+    }
+}
+
+/// The tables of the docs that are generated from the proto's method options: the file (from
+/// the repository's root), its begin and end markers' name, and the table.
+#[must_use]
+pub fn generated_doc_tables() -> [(&'static str, &'static str, String); 2] {
+    [("docs/protocol.md", "rpc-rules", rpc_rules_table()), ("docs/security.md", "rpc-roles", rpc_roles_table())]
+}
+
+/// Who may call every RPC and why, as the markdown table `docs/security.md` shows ("Roles per
+/// RPC"): `(grl.v1.rpc).role` and `role_reason`.
+#[must_use]
+pub fn rpc_roles_table() -> String {
+    let mut table = String::from("| RPC | worker | admin | why |\n|---|---|---|---|\n");
+    for op in Op::ALL {
+        let worker = if op.min_role() == crate::v1::Role::Worker { "yes" } else { "no" };
+        table.push_str(&format!("| `{}` | {worker} | yes | {} |\n", op.grpc_name(), op.role_reason()));
+    }
+    table
 }
 
 /// The facts the proto's method options state about every RPC, as the markdown table that
@@ -191,29 +217,43 @@ pub fn parse(key: &str) -> Option<(Op, String)> {
 mod tests {
     use super::*;
 
-    const RULES_BEGIN: &str = "<!-- rpc-rules: generated from the proto's method options by grl_proto::keys::rpc_rules_table; `GRL_BLESS=1 cargo test -p grl-proto` rewrites it -->";
-    const RULES_END: &str = "<!-- /rpc-rules -->";
-
-    /// `docs/protocol.md`'s RPC rules table is the one the proto's options give: a new RPC or a
-    /// changed option (role, retry safety, blocking, scope) changes authorization, the retry
-    /// rules, the Zenoh dispatch and this table together, and the test fails until the docs
-    /// say so. `GRL_BLESS=1` writes the generated table into the docs instead.
+    /// The docs' generated tables are the ones the proto's options give: a new RPC or a changed
+    /// option (role, retry safety, blocking, scope, the comment) changes authorization, the
+    /// retry rules, the Zenoh dispatch and these tables together, and the test fails until the
+    /// docs say so. `GRL_BLESS=1` writes the generated tables into the docs instead.
     #[test]
     fn the_documented_rpc_rules_are_the_proto_options() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/protocol.md");
-        let doc = std::fs::read_to_string(path).expect("docs/protocol.md");
-        let (before, rest) = doc.split_once(RULES_BEGIN).expect("the rpc-rules begin marker");
-        let (documented, after) = rest.split_once(RULES_END).expect("the rpc-rules end marker");
-        let generated = format!("\n{}", rpc_rules_table());
-        if std::env::var_os("GRL_BLESS").is_some() {
-            std::fs::write(path, format!("{before}{RULES_BEGIN}{generated}{RULES_END}{after}"))
-                .expect("write the docs");
-            return;
+        for (file, name, table) in generated_doc_tables() {
+            let path = format!("{}/../{file}", env!("CARGO_MANIFEST_DIR"));
+            let doc = std::fs::read_to_string(&path).expect(file);
+            let begin = format!(
+                "<!-- {name}: generated from the proto's method options by grl_proto::keys; \
+                 `GRL_BLESS=1 cargo test -p grl-proto` rewrites it -->"
+            );
+            let end = format!("<!-- /{name} -->");
+            let (before, rest) = doc.split_once(&begin).unwrap_or_else(|| panic!("{file}: the marker {begin}"));
+            let (documented, after) = rest.split_once(&end).unwrap_or_else(|| panic!("{file}: the marker {end}"));
+            let generated = format!("\n{table}");
+            if std::env::var_os("GRL_BLESS").is_some() {
+                std::fs::write(&path, format!("{before}{begin}{generated}{end}{after}")).expect("write the docs");
+                continue;
+            }
+            assert_eq!(
+                documented, generated,
+                "{file}'s {name} table differs from the proto: run GRL_BLESS=1 cargo test -p grl-proto"
+            );
         }
-        assert_eq!(
-            documented, generated,
-            "docs/protocol.md's RPC rules differ from the proto: run GRL_BLESS=1 cargo test -p grl-proto"
-        );
+    }
+
+    #[test]
+    fn every_rpc_says_why_it_needs_its_role() {
+        assert_eq!(crate::rpc::ROLE_REASONS.len(), Op::ALL.len());
+        for op in Op::ALL {
+            assert!(!op.role_reason().is_empty(), "{op:?}");
+        }
+        let table = rpc_roles_table();
+        assert!(table.contains("| `Act` | yes | yes | the rollout itself |"), "{table}");
+        assert!(table.contains("| `Checkpoint` | no | yes | writes to the server's disk |"), "{table}");
     }
 
     #[test]
@@ -224,7 +264,7 @@ mod tests {
         let row = |name: &str| *rows.iter().find(|r| r.starts_with(&format!("| `{name}` |"))).expect(name);
         assert_eq!(
             row("Checkpoint"),
-            "| `Checkpoint` | admin | `grl/v1/checkpoint` | on a blocking thread | yes | Writes every session's state to the checkpoint file. |"
+            "| `Checkpoint` | admin | `grl/v1/checkpoint` | on a blocking thread | yes | Writes every session's state to the checkpoint file (and flushes the recording). |"
         );
         assert!(row("Act").starts_with("| `Act` | worker | `grl/v1/sessions/<id>/act` | inline | yes |"));
         assert!(

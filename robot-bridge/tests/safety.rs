@@ -5,7 +5,7 @@
 //! with plain arithmetic — not with `Envelope::check`.
 
 use crate::support::{LOCKSTEP, WAIT, start, zenoh_session};
-use grl_client::{ClientError, ClientResult, GrlClient};
+use grl_client::{ClientError, ClientResult, PartialClient};
 use grl_manifold::UnitQuat;
 use grl_proto::v1::*;
 use grl_robot_bridge::bridge::{Bridge, EpisodeError, EpisodeOutcome, Lost, Policy, Robot};
@@ -59,21 +59,14 @@ fn info() -> SessionInfo {
     SessionInfo { session_id: "fake".into(), ..Default::default() }
 }
 
-fn unimplemented(what: &str) -> ClientError {
-    ClientError::status(StatusCode::FailedPrecondition, format!("{what} is not faked"))
-}
-
-impl GrlClient for FakeServer {
+/// The RPCs the bridge calls; the others answer `UNIMPLEMENTED`.
+impl PartialClient for FakeServer {
     async fn create_session(&self, _req: CreateSessionRequest) -> ClientResult<CreateSessionResponse> {
         Ok(CreateSessionResponse { session: Some(info()) })
     }
 
     async fn get_session(&self, _req: GetSessionRequest) -> ClientResult<GetSessionResponse> {
         Ok(GetSessionResponse { session: Some(info()) })
-    }
-
-    async fn list_sessions(&self, _req: ListSessionsRequest) -> ClientResult<ListSessionsResponse> {
-        Err(unimplemented("ListSessions"))
     }
 
     async fn close_session(&self, _req: CloseSessionRequest) -> ClientResult<CloseSessionResponse> {
@@ -100,10 +93,6 @@ impl GrlClient for FakeServer {
         })
     }
 
-    async fn act_batch(&self, _req: ActBatchRequest) -> ClientResult<ActBatchResponse> {
-        Err(unimplemented("ActBatch"))
-    }
-
     async fn report_return(&self, req: ReportReturnRequest) -> ClientResult<ReportReturnResponse> {
         self.reports.lock().unwrap().push(req);
         match self.report_error.lock().unwrap().clone() {
@@ -112,17 +101,9 @@ impl GrlClient for FakeServer {
         }
     }
 
-    async fn checkpoint(&self, _req: CheckpointRequest) -> ClientResult<CheckpointResponse> {
-        Err(unimplemented("Checkpoint"))
-    }
-
     async fn echo(&self, req: EchoRequest) -> ClientResult<EchoResponse> {
         self.check_there()?;
         Ok(EchoResponse { payload: req.payload })
-    }
-
-    async fn record_steps(&self, _req: RecordStepsRequest) -> ClientResult<RecordStepsResponse> {
-        Err(unimplemented("RecordSteps"))
     }
 }
 

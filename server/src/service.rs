@@ -165,6 +165,66 @@ macro_rules! service_trait {
                 None
             }
         }
+
+        /// A service that implements only some RPCs: every method it does not define answers
+        /// `UNIMPLEMENTED`, and every `PartialService` is a [`GrlService`]. For test doubles and
+        /// adapters that serve part of the protocol, so that a new RPC needs no edit there (the
+        /// engine implements [`GrlService`] itself, where a missing method is a compile error).
+        pub trait PartialService: Send + Sync + 'static {
+            $(
+                $(#[$doc])*
+                fn $name(&self, req: $req) -> ServiceResult<$resp> {
+                    let _ = req;
+                    Err(ServiceError::new(StatusCode::Unimplemented, concat!(stringify!($op), " is not served here")))
+                }
+            )*
+
+            /// As [`GrlService::create_session_for`].
+            fn create_session_for(&self, owner: &str, req: CreateSessionRequest) -> ServiceResult<CreateSessionResponse> {
+                let _ = owner;
+                self.create_session(req)
+            }
+
+            /// As [`GrlService::health`].
+            fn health(&self) -> Option<tokio::sync::watch::Receiver<Health>> {
+                None
+            }
+
+            /// As [`GrlService::holds_session`].
+            fn holds_session(&self, id: &str) -> Option<bool> {
+                let _ = id;
+                None
+            }
+
+            /// As [`GrlService::limits`].
+            fn limits(&self) -> Option<&crate::limits::Limits> {
+                None
+            }
+        }
+
+        impl<T: PartialService> GrlService for T {
+            $(
+                fn $name(&self, req: $req) -> ServiceResult<$resp> {
+                    PartialService::$name(self, req)
+                }
+            )*
+
+            fn create_session_for(&self, owner: &str, req: CreateSessionRequest) -> ServiceResult<CreateSessionResponse> {
+                PartialService::create_session_for(self, owner, req)
+            }
+
+            fn health(&self) -> Option<tokio::sync::watch::Receiver<Health>> {
+                PartialService::health(self)
+            }
+
+            fn holds_session(&self, id: &str) -> Option<bool> {
+                PartialService::holds_session(self, id)
+            }
+
+            fn limits(&self) -> Option<&crate::limits::Limits> {
+                PartialService::limits(self)
+            }
+        }
     };
 }
 

@@ -4,7 +4,7 @@
 use grl_client::grpc::GrpcClient;
 use grl_client::{ClientError, GrlClient, StatusCode};
 use grl_proto::v1::*;
-use grl_server::service::{GrlService, ServiceError, ServiceResult};
+use grl_server::service::{GrlService, PartialService, ServiceError, ServiceResult};
 use grl_server::transport::grpc::{self, GrpcError};
 use std::future::Future;
 use std::net::SocketAddr;
@@ -21,7 +21,7 @@ struct Fake {
     checkpoints: AtomicUsize,
 }
 
-impl GrlService for Fake {
+impl PartialService for Fake {
     fn create_session(&self, req: CreateSessionRequest) -> ServiceResult<CreateSessionResponse> {
         let spec = req.spec.ok_or_else(|| ServiceError::invalid("spec: missing"))?;
         Ok(CreateSessionResponse {
@@ -51,7 +51,9 @@ impl GrlService for Fake {
         let results = req
             .requests
             .into_iter()
-            .map(|r| ActResult { result: Some(act_result::Result::Error(self.act(r).unwrap_err().to_proto())) })
+            .map(|r| ActResult {
+                result: Some(act_result::Result::Error(PartialService::act(self, r).unwrap_err().to_proto())),
+            })
             .collect();
         Ok(ActBatchResponse { results, returns: vec![] })
     }

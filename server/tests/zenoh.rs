@@ -5,7 +5,7 @@
 use grl_client::zenoh::ZenohClient;
 use grl_client::{ClientError, GrlClient, StatusCode};
 use grl_proto::v1::*;
-use grl_server::service::{GrlService, ServiceError, ServiceResult};
+use grl_server::service::{PartialService, ServiceError, ServiceResult};
 use grl_server::transport::zenoh::{ZenohServer, ZenohSettings, start};
 use prost::Message;
 use std::collections::HashSet;
@@ -43,7 +43,7 @@ impl Fake {
     }
 }
 
-impl GrlService for Fake {
+impl PartialService for Fake {
     fn create_session(&self, _req: CreateSessionRequest) -> ServiceResult<CreateSessionResponse> {
         let n = self.created.fetch_add(1, Ordering::SeqCst);
         let id = format!("{}-new-{n}", self.prefix);
@@ -76,7 +76,7 @@ impl GrlService for Fake {
             .requests
             .into_iter()
             .map(|r| ActResult {
-                result: Some(match self.act(r) {
+                result: Some(match PartialService::act(self, r) {
                     Ok(resp) => act_result::Result::Response(resp),
                     Err(e) => act_result::Result::Error(e.to_proto()),
                 }),

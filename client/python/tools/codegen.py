@@ -1,15 +1,14 @@
-"""Generates ``grl_client/_gen/grl_pb2.py`` and ``grl_pb2_grpc.py`` from ``proto/grl/v1/grl.proto``
-(a development tool: it is not part of the installed package).
+"""Generates ``grl_client/_gen/grl_pb2.py`` from ``proto/grl/v1/grl.proto`` (a development tool:
+it is not part of the installed package).
 
-The generated modules are committed; ``tests/test_proto_drift.py`` regenerates them into a
-temporary directory with this same function and fails when they differ, so the Python code
+The generated module is committed; ``tests/test_proto_drift.py`` regenerates it into a
+temporary directory with this same function and fails when it differs, so the Python code
 cannot drift from the wire contract. Regenerate after editing the proto with::
 
     python tools/codegen.py            # from client/python, with grpcio-tools installed
 
-protoc names the gRPC module's import of the messages after the proto's package path
-(``from grl.v1 import grl_pb2``); that line is rewritten into a relative import so that the
-code lives inside ``grl_client._gen`` instead of claiming a top-level ``grl`` package.
+No gRPC stub module is generated: ``grl_client.client.GrpcClient`` calls each method by the
+path and message types the descriptor names, so a new RPC changes this one file only.
 """
 
 from __future__ import annotations
@@ -22,10 +21,7 @@ from pathlib import Path
 #: The proto file, relative to the proto root (it is registered under this name).
 PROTO_FILE = "grl/v1/grl.proto"
 #: The generated files, relative to the output directory.
-GENERATED = ("grl_pb2.py", "grl_pb2_grpc.py")
-
-_ABSOLUTE_IMPORT = "from grl.v1 import grl_pb2 as grl_dot_v1_dot_grl__pb2"
-_RELATIVE_IMPORT = "from . import grl_pb2 as grl_dot_v1_dot_grl__pb2"
+GENERATED = ("grl_pb2.py",)
 
 
 #: ``client/python``, found from this file inside ``client/python/tools``.
@@ -43,8 +39,8 @@ def default_out_dir() -> Path:
 
 
 def generate(proto_root: Path, out_dir: Path) -> list[Path]:
-    """Runs grpcio-tools' protoc on ``proto_root/grl/v1/grl.proto`` and writes the two modules
-    into ``out_dir``. Returns their paths. Raises ``RuntimeError`` when protoc fails."""
+    """Runs grpcio-tools' protoc on ``proto_root/grl/v1/grl.proto`` and writes the generated
+    module into ``out_dir``. Returns its path in a list. Raises ``RuntimeError`` when protoc fails."""
     from grpc_tools import protoc  # only needed for generation
     import grpc_tools
 
@@ -59,7 +55,6 @@ def generate(proto_root: Path, out_dir: Path) -> list[Path]:
             f"-I{proto_root}",
             f"-I{include}",
             f"--python_out={tmp}",
-            f"--grpc_python_out={tmp}",
             PROTO_FILE,
         ]
         rc = protoc.main(args)
@@ -69,13 +64,8 @@ def generate(proto_root: Path, out_dir: Path) -> list[Path]:
         written = []
         for name in GENERATED:
             src = Path(tmp) / "grl" / "v1" / name
-            text = src.read_text()
-            if name == "grl_pb2_grpc.py":
-                if _ABSOLUTE_IMPORT not in text:
-                    raise RuntimeError(f"unexpected import line in generated {name}")
-                text = text.replace(_ABSOLUTE_IMPORT, _RELATIVE_IMPORT)
             dst = out_dir / name
-            dst.write_text(text)
+            dst.write_text(src.read_text())
             written.append(dst)
     return written
 

@@ -8,8 +8,8 @@ answer within ``timeout`` raises :class:`~grl_client.errors.TransportError`.
 
 Zenoh mirrors the Rust ``grl_client::zenoh::ZenohClient``: a client-mode zenoh session connected
 to the given endpoints with multicast scouting off; each call is a ``get`` on
-``grl/v1/<op>`` (session-less ops) or ``grl/v1/sessions/<session_id>/<op>`` (``act``,
-``report_return``, ``get_session``, ``close_session``, ``record_steps``) whose payload is the encoded request. A
+``grl/v1/<op>`` (session-less ops) or ``grl/v1/sessions/<session_id>/<op>`` (the ops whose
+``(grl.v1.rpc).per_session`` option is set, :data:`PER_SESSION_OPS`) whose payload is the encoded request. A
 success reply carries the encoded response; an error reply an encoded ``grl.v1.Error``. When
 several servers share a router: per-session ops keep the first reply that is not ``NOT_FOUND``;
 ``create_session`` keeps the first success and closes duplicates; ``list_sessions``,
@@ -47,12 +47,15 @@ def _snake(name: str) -> str:
     return re.sub(r"(?<!^)([A-Z])", r"_\1", name).lower()
 
 
+_SERVICE = pb.DESCRIPTOR.services_by_name["GrlService"]
+
+
 def _rpcs() -> dict:
     """Every RPC of ``grl.v1.GrlService`` as ``{op: (gRPC name, RpcRules, idempotency level)}``,
     read from the proto's descriptor (its method options are the one place these facts live, as
     for the Rust crates)."""
     out = {}
-    for method in pb.DESCRIPTOR.services_by_name["GrlService"].methods:
+    for method in _SERVICE.methods:
         options = method.GetOptions()
         out[_snake(method.name)] = (method.name, options.Extensions[pb.rpc], options.idempotency_level)
     return out
@@ -60,6 +63,10 @@ def _rpcs() -> dict:
 
 #: ``{op: (gRPC name, RpcRules, idempotency level)}`` for every RPC, from the proto.
 RPCS = _rpcs()
+#: ``{op: (request class, response class)}`` for every RPC, from the proto.
+MESSAGES = {
+    _snake(m.name): (getattr(pb, m.input_type.name), getattr(pb, m.output_type.name)) for m in _SERVICE.methods
+}
 #: The calls that name one session (Zenoh key ``grl/v1/sessions/<id>/<op>``): ``(grl.v1.rpc).per_session``.
 PER_SESSION_OPS = frozenset(op for op, (_, rules, _) in RPCS.items() if rules.per_session)
 
@@ -130,6 +137,19 @@ class Client:
         self.close()
 
     # -- operations ----------------------------------------------------------------------
+    def call(self, op: str, request):
+        """Any RPC by its snake-case name (``"act"``, ``"record_steps"``, ...) with its request
+        message; returns its response message. Every RPC is also a method of the same name: the
+        ones below have friendlier signatures, the others (generated from the proto, see
+        :func:`_generated_method`) take the request, or its fields as keywords."""
+        if op not in MESSAGES:
+            raise ValueError(f"{op!r} is not an RPC of grl.v1.GrlService (one of {', '.join(RPCS)})")
+        request_type, response_type = MESSAGES[op]
+        if not isinstance(request, request_type):
+            raise TypeError(f"{op}: the request is a {type(request).__name__}, not a {request_type.__name__}")
+        session_id = request.session_id if op in PER_SESSION_OPS else ""
+        return self._call(op, session_id, request, response_type)
+
     def create_session(self, spec: pb.SessionSpec) -> pb.SessionInfo:
         """Creates a session; returns its info (``session_id``, ``action_dim``, ...)."""
         return self._call("create_session", "", pb.CreateSessionRequest(spec=spec), pb.CreateSessionResponse).session
@@ -187,18 +207,37 @@ class Client:
         req = return_request(session_id, episode_id, episode_return, rewards)
         return self._call("report_return", session_id, req, pb.ReportReturnResponse)
 
-    def checkpoint(self) -> pb.CheckpointResponse:
-        return self._call("checkpoint", "", pb.CheckpointRequest(), pb.CheckpointResponse)
-
     def echo(self, payload: bytes = b"") -> bytes:
         """An empty round trip (the benchmark floor)."""
         return self._call("echo", "", pb.EchoRequest(payload=payload), pb.EchoResponse).payload
 
-    def record_steps(self, request: pb.RecordStepsRequest) -> pb.RecordStepsResponse:
-        """Steps (and finished episodes) this client mapped itself, recorded by the server as if
-        they had been ``Act`` s (external sessions; see :class:`grl_client.recorder.AsyncRecorder`).
-        Idempotent per ``(sender_id, sequence)``: a retried batch is answered ``duplicate``."""
-        return self._call("record_steps", request.session_id, request, pb.RecordStepsResponse)
+
+def _generated_method(op: str):
+    """``Client.<op>(request=None, **fields)``: the RPC ``op`` with its request message (or one
+    built from ``fields``), returning its response message — for every RPC without a hand-written
+    method, so that a new RPC in the proto is callable from Python without an edit here."""
+    grpc_name, rules, _ = RPCS[op]
+    request_type, response_type = MESSAGES[op]
+
+    def method(self, request=None, **fields):
+        if request is None:
+            request = request_type(**fields)
+        elif fields:
+            raise TypeError(f"{op}: give the request or its fields, not both")
+        return self.call(op, request)
+
+    method.__name__ = method.__qualname__ = op
+    method.__doc__ = (
+        f"``{grpc_name}`` (generated from the proto): takes a ``{request_type.__name__}`` (or its fields "
+        f"as keywords), returns a ``{response_type.__name__}``; least role "
+        f"{pb.Role.Name(rules.role).removeprefix('ROLE_').lower()}."
+    )
+    return method
+
+
+for _op in RPCS:
+    if not hasattr(Client, _op):
+        setattr(Client, _op, _generated_method(_op))
 
 
 def unwrap_result(result, op: str = "act_batch"):
@@ -219,8 +258,6 @@ def unwrap_result(result, op: str = "act_batch"):
 class GrpcClient(Client):
     """A client over gRPC (``grl.v1.GrlService``) at ``address`` (``host:port``)."""
 
-    _METHODS = {op: grpc_name for op, (grpc_name, _, _) in RPCS.items()}
-
     def __init__(
         self,
         address: str,
@@ -234,8 +271,6 @@ class GrpcClient(Client):
         token: str | None = None,
     ) -> None:
         import grpc
-
-        from ._gen import grl_pb2_grpc
 
         super().__init__()
         self._grpc = grpc
@@ -265,7 +300,16 @@ class GrpcClient(Client):
         else:
             self._channel = grpc.insecure_channel(address, options=options)
         self._metadata = (("authorization", f"Bearer {token}"),) if token else None
-        self._stub = grl_pb2_grpc.GrlServiceStub(self._channel)
+        # One callable per RPC, by the path and message types the descriptor names (no
+        # generated stub module: a new RPC needs nothing here).
+        self._methods = {
+            op: self._channel.unary_unary(
+                f"/{_SERVICE.full_name}/{grpc_name}",
+                request_serializer=lambda m: m.SerializeToString(),
+                response_deserializer=MESSAGES[op][1].FromString,
+            )
+            for op, (grpc_name, _, _) in RPCS.items()
+        }
 
     def _error(self, op: str, e) -> errors.GrlError:
         """The typed exception for a ``grpc.RpcError`` (a ``grpc.Call`` with code/details)."""
@@ -281,7 +325,7 @@ class GrpcClient(Client):
 
     def _call(self, op, session_id, request, response_type):
         self._count(op)
-        method = getattr(self._stub, self._METHODS[op])
+        method = self._methods[op]
         try:
             return method(request, timeout=self.timeout, metadata=self._metadata)
         except self._grpc.RpcError as e:

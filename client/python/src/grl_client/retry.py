@@ -1,26 +1,18 @@
 """Retrying calls that may be retried, with jittered exponential backoff: :class:`Retrying`
 wraps any :class:`~grl_client.client.Client` and is one itself, so a worker (a Gymnasium
 wrapper, an SB3 run) rides out a server restart, a lost link or a failover to a standby server
-without being restarted. The same rules as the Rust client's ``grl_client::retry``:
+without being restarted. The same rules as the Rust client's ``grl_client::retry``.
 
-============================================  ============================  ==========================================
-call                                          retried after                 why it is safe
-============================================  ============================  ==========================================
-``act``, ``act_batch`` (steps only)           transport error, UNAVAILABLE  a step repeats the episode's last step: the
-                                                                            server answers the same response again; a
-                                                                            lost start's candidate is handed out again
-                                                                            by the episode lease
-``report_return``                             transport error, UNAVAILABLE  a report counted but whose answer was lost
-                                                                            is ``NOT_FOUND`` on the retry: raised as
-                                                                            the original transport error (most likely
-                                                                            counted — not known for sure)
-``get_session``, ``list_sessions``,           transport error, UNAVAILABLE  they change nothing (``record_steps`` is
-``checkpoint``, ``echo``, ``record_steps``                                  idempotent per sender and sequence)
-``create_session``, ``close_session``,        UNAVAILABLE only              after a transport error the server may have
-``act_batch`` carrying returns                                              done it (a second session; a return
-                                                                            counted twice is refused, but its answer
-                                                                            would hide that the first one counted)
-============================================  ============================  ==========================================
+What is retried follows each RPC's ``idempotency_level`` in the proto (the RPC table of
+docs/protocol.md, generated from it, lists it per RPC): ``NO_SIDE_EFFECTS`` and ``IDEMPOTENT``
+calls after a transport error or ``UNAVAILABLE`` (doing them twice is harmless: a repeated step
+answers the same response again, a lost start's candidate is handed out again by the episode
+lease, a retried ``record_steps`` batch is recognised by its sender and sequence),
+``IDEMPOTENCY_UNKNOWN`` ones (``create_session``, ``close_session``) only after ``UNAVAILABLE``
+(after a transport error the server may have done it), and so is an ``act_batch`` carrying
+returns (a return counted twice is refused, but the answer would hide that the first one
+counted). A ``report_return`` counted but whose answer was lost is ``NOT_FOUND`` on the retry: it
+is raised as the original transport error (most likely counted — not known for sure).
 
 Every other error (invalid arguments, ``NOT_FOUND``, ``RESOURCE_EXHAUSTED``, authentication, a
 malformed answer) is raised at once. Tries are bounded (:attr:`RetryPolicy.max_attempts`); the
