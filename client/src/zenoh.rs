@@ -47,12 +47,8 @@ use crate::security::ClientSecurity;
 use crate::{ClientError, ClientResult, GrlClient, StatusCode};
 use grl_proto::keys::{self, Op};
 use grl_proto::prost::Message;
-use grl_proto::v1::{
-    ActBatchRequest, ActBatchResponse, ActRequest, ActResponse, ActResult, CheckpointRequest, CheckpointResponse,
-    CloseSessionRequest, CloseSessionResponse, CreateSessionRequest, CreateSessionResponse, EchoRequest, EchoResponse,
-    GetSessionRequest, GetSessionResponse, ListSessionsRequest, ListSessionsResponse, RecordStepsRequest,
-    RecordStepsResponse, ReportReturnRequest, ReportReturnResponse, ReturnResult,
-};
+// Every request and response type: the RPC list's expansion below names them unqualified.
+use grl_proto::v1::*;
 use grl_proto::v1::{act_result, return_result};
 use grl_proto::zenoh_config::{Node, TlsFiles};
 use std::sync::Arc;

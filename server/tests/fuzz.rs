@@ -265,18 +265,6 @@ fn check_result(op: Op, result: &Result<Vec<u8>, ServiceError>) -> Result<Vec<St
     let undecodable = |e: prost::DecodeError| TestCaseError::fail(format!("{op:?}: the response does not decode: {e}"));
     let mut episodes = Vec::new();
     match op {
-        Op::CreateSession => {
-            let _ = pb::CreateSessionResponse::decode(bytes.as_slice()).map_err(undecodable)?;
-        }
-        Op::GetSession => {
-            let _ = pb::GetSessionResponse::decode(bytes.as_slice()).map_err(undecodable)?;
-        }
-        Op::ListSessions => {
-            let _ = pb::ListSessionsResponse::decode(bytes.as_slice()).map_err(undecodable)?;
-        }
-        Op::CloseSession => {
-            let _ = pb::CloseSessionResponse::decode(bytes.as_slice()).map_err(undecodable)?;
-        }
         Op::Act => episodes.push(pb::ActResponse::decode(bytes.as_slice()).map_err(undecodable)?.episode_id),
         Op::ActBatch => {
             let r = pb::ActBatchResponse::decode(bytes.as_slice()).map_err(undecodable)?;
@@ -292,18 +280,8 @@ fn check_result(op: Op, result: &Result<Vec<u8>, ServiceError>) -> Result<Vec<St
                 }
             }
         }
-        Op::ReportReturn => {
-            let _ = pb::ReportReturnResponse::decode(bytes.as_slice()).map_err(undecodable)?;
-        }
-        Op::Checkpoint => {
-            let _ = pb::CheckpointResponse::decode(bytes.as_slice()).map_err(undecodable)?;
-        }
-        Op::Echo => {
-            let _ = pb::EchoResponse::decode(bytes.as_slice()).map_err(undecodable)?;
-        }
-        Op::RecordSteps => {
-            let _ = pb::RecordStepsResponse::decode(bytes.as_slice()).map_err(undecodable)?;
-        }
+        // Every other RPC: its response decodes.
+        _ => response_decodes(op, bytes).map_err(undecodable)?,
     }
     Ok(episodes)
 }
@@ -406,9 +384,6 @@ fn valid_bytes(f: &Fixture, op: Op, pick: usize) -> Vec<u8> {
     let episode = &f.episodes[pick % f.episodes.len()];
     match op {
         Op::CreateSession => pb::CreateSessionRequest { spec: Some(spec_of(*kind)) }.encode_to_vec(),
-        Op::GetSession => pb::GetSessionRequest { session_id: id.clone() }.encode_to_vec(),
-        Op::ListSessions => pb::ListSessionsRequest {}.encode_to_vec(),
-        Op::CloseSession => pb::CloseSessionRequest { session_id: id.clone() }.encode_to_vec(),
         Op::Act => valid_act(*kind, id, episode, 1).encode_to_vec(),
         Op::ActBatch => pb::ActBatchRequest {
             requests: vec![valid_act(*kind, id, "", 0), valid_act(*kind, id, episode, 1)],
@@ -427,7 +402,6 @@ fn valid_bytes(f: &Fixture, op: Op, pick: usize) -> Vec<u8> {
             rewards: vec![0.25, 0.5],
         }
         .encode_to_vec(),
-        Op::Checkpoint => pb::CheckpointRequest {}.encode_to_vec(),
         Op::Echo => pb::EchoRequest { payload: b"fuzz".to_vec() }.encode_to_vec(),
         // A client-mapped step of the external session's action space (S³ × SPD(3)); other
         // sessions refuse it (not external).
@@ -457,8 +431,40 @@ fn valid_bytes(f: &Fixture, op: Op, pick: usize) -> Vec<u8> {
             }],
         }
         .encode_to_vec(),
+        // Every other RPC: the request naming the fixture's session (when it names one).
+        _ => plain_request(op, id),
     }
 }
+
+/// `plain_request` (a request with only its session id set, for per-session RPCs, else the
+/// empty request) and `response_decodes` (the op's response type decodes `bytes`), for every RPC
+/// (from the RPC list): an RPC the fuzzer has no richer case for is fuzzed all the same.
+macro_rules! generic_cases {
+    ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
+        fn plain_request(op: Op, session_id: &str) -> Vec<u8> {
+            match op {
+                $(Op::$op => plain_request!($scope, $req, session_id),)*
+            }
+        }
+
+        fn response_decodes(op: Op, bytes: &[u8]) -> Result<(), prost::DecodeError> {
+            match op {
+                $(Op::$op => pb::$resp::decode(bytes).map(drop),)*
+            }
+        }
+    };
+}
+macro_rules! plain_request {
+    (session, $req:ident, $id:ident) => {{
+        #[allow(clippy::needless_update)] // some requests have no other field
+        let req = pb::$req { session_id: $id.to_string(), ..Default::default() };
+        req.encode_to_vec()
+    }};
+    (global, $req:ident, $id:ident) => {
+        pb::$req::default().encode_to_vec()
+    };
+}
+grl_proto::for_each_rpc!(generic_cases);
 
 fn raw_case() -> impl Strategy<Value = (usize, usize, u8, Bytes)> {
     let bytes = prop_oneof![
