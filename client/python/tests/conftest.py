@@ -11,6 +11,7 @@ the server with SIGTERM at the end and checks that it exits 0.
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -26,6 +27,22 @@ try:
     torch.set_num_threads(1)
 except ImportError:  # pragma: no cover
     pass
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _contained_temp_dir(tmp_path_factory):
+    """What the libraries under test write to the temp directory (SB3's logger makes a folder per
+    model, in this process and in the example scripts the tests run) goes under pytest's own
+    temp directory, which pytest prunes, instead of piling up in /tmp."""
+    inside = str(tmp_path_factory.mktemp("tmp"))
+    before = (os.environ.get("TMPDIR"), tempfile.tempdir)
+    os.environ["TMPDIR"], tempfile.tempdir = inside, inside
+    yield
+    if before[0] is None:
+        os.environ.pop("TMPDIR", None)
+    else:
+        os.environ["TMPDIR"] = before[0]
+    tempfile.tempdir = before[1]
 
 
 @pytest.fixture(scope="session")
