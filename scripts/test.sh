@@ -99,4 +99,18 @@ target_dir="${CARGO_TARGET_DIR:-$PWD/target}"
 export GRL_SERVER_BIN="${GRL_SERVER_BIN:-$target_dir/debug/grl-server}"
 stage "Python package tests"
 bash scripts/test-python.sh
+
+# The README's main job as a newcomer runs it: grl-experiments alone, without the Rerun
+# dashboard (its own feature set, so this also proves that build compiles and passes clippy),
+# the quick study into a temporary directory.
+stage "README main job: reproduce --quick (no dashboard build)"
+quick="$(mktemp -d)"
+cargo run --profile test --locked -p grl-experiments -- reproduce --quick --out "$quick" > "$quick.log" 2>&1 ||
+  { tail -n 40 "$quick.log" >&2; exit 1; }
+tail -n 1 "$quick.log" | sed 's/^/   /'
+test -s "$quick/results.md" && test "$(find "$quick" -name '*.csv' | wc -l)" -ge 20
+rm -rf "$quick" "$quick.log"
+# In this build (and only here) a dashboard is refused with how to build one.
+cargo test --profile test --locked -p grl-experiments --test integration -- connect::a_dashboard_needs 2>&1 |
+  grep -E '^test |^test result' | sed 's/^/   /'
 report_timings

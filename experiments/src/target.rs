@@ -47,9 +47,17 @@ impl Target {
         options.config.zenoh.enabled = false;
         options.config.dashboard.actions_per_second = actions_per_second;
         options.config.dashboard.apply_flag(dashboard).map_err(AppError::from)?;
+        let sink = options.config.dashboard.resolve().map_err(AppError::from)?;
+        if !grl_server::dashboard::BUILT && sink != grl_server::dashboard::DashboardSink::Off {
+            return Err(ConnectError::DashboardNotBuilt);
+        }
         Ok(Target::Embedded { transport: Transport::InProcess, options: Box::new(options) })
     }
 }
+
+/// What a dashboard asked of a build without one says.
+pub const DASHBOARD_NOT_BUILT: &str = "this grl was built without the live Rerun dashboard: rebuild it with \
+     `cargo run --profile test -p grl-experiments --features dashboard -- …` (or leave out --dashboard)";
 
 /// Why a command could not reach its server.
 #[derive(Debug, thiserror::Error)]
@@ -64,6 +72,9 @@ pub enum ConnectError {
     /// reached over another of its transports).
     #[error("the server is not embedded: connect to its other transport's address instead")]
     NotEmbedded,
+    /// A dashboard was asked of a `grl` built without the `dashboard` feature.
+    #[error("{DASHBOARD_NOT_BUILT}")]
+    DashboardNotBuilt,
     /// An address was given for the in-process transport, which reaches embedded servers only.
     #[error("the in-process transport has no address ({0}): it reaches an embedded server only")]
     InProcessAddress(String),

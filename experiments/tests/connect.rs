@@ -83,3 +83,19 @@ async fn what_cannot_be_reached_is_a_typed_error() {
     assert!(matches!(connect(address(Transport::InProcess, "x")).await, Err(ConnectError::InProcessAddress(_))));
     assert!(matches!(Target::in_process("nowhere", 0.0), Err(ConnectError::Start(_))), "a sink that is none");
 }
+
+/// A dashboard sink needs a build with the dashboard: without the `dashboard` feature the
+/// embedded server is refused with the command that turns it on; `off` always works.
+#[test]
+fn a_dashboard_needs_a_build_with_the_dashboard() {
+    assert!(Target::in_process("off", 0.0).is_ok());
+    let asked = Target::in_process("spawn", 0.0);
+    if grl_server::dashboard::BUILT {
+        assert!(asked.is_ok(), "{:?}", asked.err());
+    } else {
+        let e = asked.expect_err("refused without the dashboard feature");
+        assert!(matches!(e, ConnectError::DashboardNotBuilt), "{e}");
+        assert!(e.to_string().contains("--features dashboard"), "{e}");
+    }
+    assert!(Target::in_process("no-such-sink", 0.0).is_err());
+}

@@ -250,9 +250,13 @@ async fn scaling_bench(
 /// `bench --dashboard`: Act throughput against an embedded server without a dashboard and one
 /// with the dashboard on `sink`, alternately, `rounds` times per transport; prints each round and
 /// the ratio of the median throughputs (on / off).
+// Without grl-server's `dashboard` feature `Dashboard` is uninhabited, so everything after its
+// start is unreachable there (and refused first, with how to build it).
+#[allow(unreachable_code, unused_variables)]
 async fn dashboard_bench(transport: Transports, sink: &str, rate: f64, plan: BenchPlan, rounds: usize) -> Result<()> {
     use grl_experiments::bench::{DASHBOARD_TABLE_HEADER, Measurement, act_only, format_dashboard_row};
     use grl_server::dashboard::{Dashboard, DashboardConfig};
+    anyhow::ensure!(grl_server::dashboard::BUILT, grl_experiments::target::DASHBOARD_NOT_BUILT);
     let temp = std::env::temp_dir().join(format!("grl-bench-dashboard-{}.rrd", std::process::id()));
     let mut config = DashboardConfig { actions_per_second: rate, ..Default::default() };
     if sink == "save-temp" {

@@ -68,6 +68,10 @@ pub use handle::{ActDrawing, Dashboard, Event};
 pub use logger::{EllipsoidPose, entity, quaternion_to_rerun, spd_ellipsoid};
 pub use sampler::{ActionSampler, DEFAULT_ACTIONS_PER_SECOND};
 
+/// Whether this build has the dashboard (the `dashboard` feature, which links rerun); without it
+/// only the sink `off` is accepted.
+pub const BUILT: bool = cfg!(feature = "dashboard");
+
 /// The Rerun application id of the server's recording.
 pub const APPLICATION_ID: &str = "grl-server";
 /// The viewer's default gRPC port (Rerun's own default).
