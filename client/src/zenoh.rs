@@ -521,9 +521,8 @@ impl GlobalCall for CreateSessionRequest {
     /// Goes to one server where zenoh can tell (`BestMatching` on complete queryables); if
     /// several still create a session, the first success is kept and the others are closed.
     async fn call(self, client: &ZenohClient) -> ClientResult<CreateSessionResponse> {
-        let req = &self;
         let gathered: Gathered<CreateSessionResponse> =
-            client.gather(Op::CreateSession, "", req, QueryTarget::BestMatching, |_| false).await?;
+            client.gather(Op::CreateSession, "", &self, QueryTarget::BestMatching, |_| false).await?;
         let mut created = gathered.successes()?.into_iter();
         let kept = created.next().ok_or_else(|| ClientError::Transport("create_session: no answer".into()))?;
         if let Some(s) = &kept.session {
@@ -544,9 +543,8 @@ impl GlobalCall for ListSessionsRequest {
 
     /// The sessions of every server that answers.
     async fn call(self, client: &ZenohClient) -> ClientResult<ListSessionsResponse> {
-        let req = &self;
         let lists: Vec<ListSessionsResponse> =
-            client.gather(Op::ListSessions, "", req, QueryTarget::All, |_| false).await?.successes()?;
+            client.gather(Op::ListSessions, "", &self, QueryTarget::All, |_| false).await?.successes()?;
         let mut seen = std::collections::HashSet::new();
         let sessions =
             lists.into_iter().flat_map(|l| l.sessions).filter(|s| seen.insert(s.session_id.clone())).collect();
@@ -560,12 +558,11 @@ impl GlobalCall for ActBatchRequest {
     /// Every server sees the batch; item `i` is the first result for it that is not `NOT_FOUND`
     /// (that of the server holding its session).
     async fn call(self, client: &ZenohClient) -> ClientResult<ActBatchResponse> {
-        let req = &self;
         let gathered: Gathered<ActBatchResponse> =
-            client.gather(Op::ActBatch, "", req, QueryTarget::All, |_| false).await?;
+            client.gather(Op::ActBatch, "", &self, QueryTarget::All, |_| false).await?;
         let key = gathered.key.clone();
         let batches = gathered.successes()?;
-        let (n, m) = (req.requests.len(), req.returns.len());
+        let (n, m) = (self.requests.len(), self.returns.len());
         if let Some(bad) = batches.iter().find(|b| b.results.len() != n || b.returns.len() != m) {
             return Err(ClientError::Decode(format!(
                 "reply from {key}: {} results for {n} requests and {} for {m} returns",
@@ -573,8 +570,8 @@ impl GlobalCall for ActBatchRequest {
                 bad.returns.len()
             )));
         }
-        let act_ids = req.requests.iter().map(|r| r.session_id.as_str());
-        let return_ids = req.returns.iter().map(|r| r.session_id.as_str());
+        let act_ids = self.requests.iter().map(|r| r.session_id.as_str());
+        let return_ids = self.returns.iter().map(|r| r.session_id.as_str());
         for (i, id) in act_ids.enumerate() {
             client.check_batch_item(&key, id, batches.iter().all(|b| act_not_held(&b.results[i])))?;
         }
@@ -601,9 +598,8 @@ impl GlobalCall for CheckpointRequest {
     /// Every server writes its checkpoint; any failure is returned, else `sessions` is the total
     /// and `path` the servers' paths joined with `"; "`.
     async fn call(self, client: &ZenohClient) -> ClientResult<CheckpointResponse> {
-        let req = &self;
         let mut gathered: Gathered<CheckpointResponse> =
-            client.gather(Op::Checkpoint, "", req, QueryTarget::All, |_| false).await?;
+            client.gather(Op::Checkpoint, "", &self, QueryTarget::All, |_| false).await?;
         if let Some(i) = gathered.answers.iter().position(|a| a.is_err() && !is_not_found(a)) {
             return gathered.answers.swap_remove(i);
         }
