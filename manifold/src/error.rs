@@ -30,6 +30,27 @@ pub enum ManifoldError {
         /// The allowed deviation of the norm from 1.
         tolerance: f64,
     },
+    /// A vector that should be a unit vector (a point of a sphere Sⁿ, e.g. a direction on S²)
+    /// whose norm is further from 1 than the tolerance.
+    #[error("{what} is not unit: norm {norm} (tolerance {tolerance})")]
+    NotUnitVector {
+        /// What was being read (e.g. "S^2 point").
+        what: &'static str,
+        /// The Euclidean norm of the vector.
+        norm: f64,
+        /// The allowed deviation of the norm from 1.
+        tolerance: f64,
+    },
+    /// A manifold asked for with a dimension it does not have (e.g. the sphere S⁰).
+    #[error("{what}: dimension {got} is not supported (the smallest is {min})")]
+    InvalidDimension {
+        /// The manifold (e.g. "sphere S^n").
+        what: &'static str,
+        /// The dimension that was asked for.
+        got: usize,
+        /// The smallest dimension it supports.
+        min: usize,
+    },
     /// A matrix that is not symmetric within tolerance.
     #[error("matrix is not symmetric: max |A - Aᵀ| = {asymmetry}")]
     NotSymmetric {

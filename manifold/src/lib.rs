@@ -18,16 +18,17 @@
 //! | manifold | point type | ambient tangent | coordinates |
 //! |---|---|---|---|
 //! | [`Sphere3`] (unit quaternions) | [`UnitQuat`], scalar-first `(w, x, y, z)` | `Vector4` ⟂ q | 3: basis `q ⊗ i, q ⊗ j, q ⊗ k` |
+//! | [`Sphere`] Sⁿ, n ≥ 1 (S¹ angles, S² directions, …) | [`UnitVector`] of length n + 1 | `DVector` ⟂ x | n: frame `E_i(x) = Γ_{o→x}(e_i)`, o = e₀ |
 //! | [`Spd`] (affine-invariant metric) | [`SpdMatrix`] | symmetric `DMatrix` | d(d+1)/2: Mandel of `Σ^{-1/2} V Σ^{-1/2}` |
 //! | [`Euclidean`] | `DVector` | `DVector` | n: the vector itself |
 //! | [`Product`] of [`Component`]s | `Vec<ComponentPoint>` | `Vec<ComponentTangent>` | concatenation |
 //!
 //! ## Invariants
 //!
-//! Points are valid by construction: [`UnitQuat::try_new`] and [`SpdMatrix::try_new`] return a
-//! typed [`ManifoldError`] for NaN/∞, a non-unit quaternion beyond tolerance, an asymmetric or
-//! non-positive-definite matrix. Operations keep their results on the manifold (quaternions are
-//! re-normalised, SPD results re-symmetrised) and report a `log` at the antipode of S³, an
+//! Points are valid by construction: [`UnitQuat::try_new`], [`UnitVector::try_new`] and
+//! [`SpdMatrix::try_new`] return a typed [`ManifoldError`] for NaN/∞, a non-unit quaternion or
+//! vector beyond tolerance, an asymmetric or non-positive-definite matrix. Operations keep their results on the manifold (quaternions are
+//! re-normalised, SPD results re-symmetrised) and report a `log` at the antipode of a sphere, an
 //! overflowing SPD `exp`, or an SPD `exp` too ill-conditioned to be a positive-definite `f64`
 //! matrix ([`certify_spd`]) as an error rather than a NaN or an indefinite matrix. One generic test suite
 //! (`tests/manifold_laws.rs`) checks, for every manifold and for a product, that
@@ -57,6 +58,7 @@ mod linalg;
 mod product;
 mod spd;
 mod sphere;
+mod sphere_n;
 pub mod tm5;
 pub mod vectorize;
 
@@ -65,6 +67,7 @@ pub use euclidean::Euclidean;
 pub use product::{Component, ComponentPoint, ComponentTangent, Product};
 pub use spd::{Spd, SpdMatrix, SpdTransport, certify_spd, cholesky_margin};
 pub use sphere::{Sphere3, UNIT_NORM_TOLERANCE, UnitQuat};
+pub use sphere_n::{Sphere, UnitVector};
 
 use nalgebra::DVector;
 use rand::RngCore;

@@ -223,10 +223,45 @@ fn hamilton(a: &Vector4<f64>, b: &Vector4<f64>) -> Vector4<f64> {
 /// finite.
 fn exp_unchecked(base: &UnitQuat, v: &Vector4<f64>) -> UnitQuat {
     let n = v.norm();
-    let (s, c) = n.sin_cos();
-    let sinc = if n < 1e-4 { 1.0 - n * n / 6.0 + n.powi(4) / 120.0 } else { s / n };
+    let (c, sinc) = cos_sinc(n);
     let q = base.0 * c + v * sinc;
     UnitQuat(q * (1.0 / q.norm()))
+}
+
+/// The factor `θ / sin θ` of a sphere's log `Log_x(y) = u θ / sin θ`, given `c = xᵀy = cos θ` and
+/// `s = ‖u‖ = ‖y − c x‖ = sin θ`, with `θ = atan2(s, c)` (1 when `s < 1e-12`, its limit);
+/// [`ManifoldError::Antipodal`] when `c < 0` and `s < 1e-9`.
+#[inline]
+pub(crate) fn log_scale(c: f64, s: f64) -> Result<f64, ManifoldError> {
+    if c < 0.0 && s < ANTIPODAL_TOLERANCE {
+        return Err(ManifoldError::Antipodal);
+    }
+    Ok(if s < 1e-12 { 1.0 } else { s.atan2(c) / s })
+}
+
+/// `1 + cos θ`, the denominator of a sphere's transport, given `c = cos θ = xᵀy`: `1 + c` for
+/// `c ≥ 0`, else `sin²θ / (1 − c)` with `sin θ = ‖y − c x‖` from `sin` (no cancellation near the
+/// antipode); [`ManifoldError::Antipodal`] when `sin θ < 1e-9` there.
+#[inline]
+pub(crate) fn one_plus_cos(c: f64, sin: impl FnOnce() -> f64) -> Result<f64, ManifoldError> {
+    if c >= 0.0 {
+        return Ok(1.0 + c);
+    }
+    let s = sin();
+    if s < ANTIPODAL_TOLERANCE {
+        return Err(ManifoldError::Antipodal);
+    }
+    Ok(s * s / (1.0 - c))
+}
+
+/// `(cos t, sin t / t)` for `t ≥ 0`, with `sin t / t = 1 − t²/6 + t⁴/120` below `t = 1e-4`
+/// (the next term, `t⁶/5040`, is below 1e-27 there): the two factors of a sphere's exponential
+/// map `Exp_x(v) = x cos‖v‖ + v sin‖v‖/‖v‖`.
+#[inline]
+pub(crate) fn cos_sinc(t: f64) -> (f64, f64) {
+    let (s, c) = t.sin_cos();
+    let sinc = if t < 1e-4 { 1.0 - t * t / 6.0 + t.powi(4) / 120.0 } else { s / t };
+    (c, sinc)
 }
 
 /// The 3-sphere of unit quaternions with the metric induced by R⁴.
@@ -288,14 +323,7 @@ impl Manifold for Sphere3 {
     fn log(&self, base: &UnitQuat, y: &UnitQuat) -> Result<Vector4<f64>, ManifoldError> {
         let c = base.0.dot(&y.0);
         let u = y.0 - base.0 * c;
-        let s = u.norm();
-        if c < 0.0 && s < ANTIPODAL_TOLERANCE {
-            return Err(ManifoldError::Antipodal);
-        }
-        let theta = s.atan2(c);
-        // θ / sin θ → 1 as θ → 0; here s = sin θ.
-        let scale = if s < 1e-12 { 1.0 } else { theta / s };
-        Ok(u * scale)
+        Ok(u * log_scale(c, u.norm())?)
     }
 
     /// `d(x, y) = arccos(xᵀy)` (paper eq. (14)), computed as `atan2(‖y − (xᵀy)x‖, xᵀy)`.
@@ -318,15 +346,7 @@ impl Manifold for Sphere3 {
     /// the result at `θ = π − 1e-6`, against a reference); this form is accurate to `ε/sin θ`.
     fn transport(&self, from: &UnitQuat, to: &UnitQuat, v: &Vector4<f64>) -> Result<Vector4<f64>, ManifoldError> {
         let c = from.0.dot(&to.0);
-        let denom = if c >= 0.0 {
-            1.0 + c
-        } else {
-            let s = (to.0 - from.0 * c).norm();
-            if s < ANTIPODAL_TOLERANCE {
-                return Err(ManifoldError::Antipodal);
-            }
-            s * s / (1.0 - c)
-        };
+        let denom = one_plus_cos(c, || (to.0 - from.0 * c).norm())?;
         Ok(v - (from.0 + to.0) * (to.0.dot(v) / denom))
     }
 

@@ -5,11 +5,13 @@
 //! - `geometry`
 //! - `manifold_laws`
 //! - `reference_values`
+//! - `sphere_n`
 //! - `tm5_pose`
 //! - `vectorize_and_errors`
 
 mod geometry;
 mod manifold_laws;
 mod reference_values;
+mod sphere_n;
 mod tm5_pose;
 mod vectorize_and_errors;

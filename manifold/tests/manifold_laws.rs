@@ -11,7 +11,7 @@
 //!   their size, since SPD tangents scale with the base);
 //! * `TOL_TANGENT = 1e-9 · max(1, ‖v‖)`: normal component of a vector that should be tangent.
 
-use grl_manifold::{Component, Euclidean, Manifold, Product, Spd, Sphere3, UnitQuat};
+use grl_manifold::{Component, Euclidean, Manifold, Product, Spd, Sphere, Sphere3, UnitQuat};
 use nalgebra::DVector;
 use proptest::prelude::*;
 use rand::SeedableRng;
@@ -227,6 +227,10 @@ macro_rules! manifold_laws {
 }
 
 manifold_laws!(sphere3, Sphere3, 0.8);
+manifold_laws!(sphere1, Sphere::S1, 0.8);
+manifold_laws!(sphere2, Sphere::S2, 0.8);
+manifold_laws!(sphere3_generic, Sphere::new(3).unwrap(), 0.8);
+manifold_laws!(sphere5, Sphere::new(5).unwrap(), 0.8);
 manifold_laws!(spd2, Spd::new(2), 0.8);
 manifold_laws!(spd3, Spd::new(3), 0.8);
 manifold_laws!(euclidean5, Euclidean::new(5), 1.0);

@@ -26,6 +26,10 @@
 //!   eigen-solver's error on the whitened `Σ^{-1/2} W Σ^{-1/2}` is relative to its largest
 //!   eigenvalue, which dominates the Frobenius norms compared here — hence a linear factor κ
 //!   (the observed worst case is ≈ 8 κ ε, for `log` at κ = 1e3).
+//! * **Sⁿ** (`Sphere`, n = 1, 2, 3, 5, 7; `reference/sphere_n_values.json`), absolute error of
+//!   every entry `≤ 1e-12`, or `S3_ABS · κ` with the same κ as S³ where that is larger (the
+//!   `π − 1e-3` cases: 1e-11; observed 2e-12). The reference is the 50-digit value on the stored
+//!   inputs, and the script's independent float64 route agrees with it to below 1e-11 (checked).
 //! * **Mandel**: `≤ 4ε` relative — it is a permutation and a product by √2, exact up to one
 //!   rounding (plus one ulp of JSON parsing, which serde_json does not guarantee to round
 //!   correctly without its `float_roundtrip` feature).
@@ -34,7 +38,7 @@
 //!   nalgebra order their operations differently.
 
 use grl_manifold::vectorize::{cholesky_upper, mandel};
-use grl_manifold::{Manifold, Spd, SpdMatrix, SpdTransport, Sphere3, UnitQuat};
+use grl_manifold::{Manifold, Spd, SpdMatrix, SpdTransport, Sphere, Sphere3, UnitQuat, UnitVector};
 use nalgebra::{DMatrix, DVector, Vector4};
 use serde::Deserialize;
 use std::collections::BTreeMap;
@@ -50,6 +54,13 @@ const MANDEL_REL: f64 = 4.0 * EPS;
 const CHOL_REL: f64 = 20.0 * EPS;
 
 static REFERENCE_JSON: &str = include_str!("reference/reference_values.json");
+/// Sⁿ for n = 1, 2, 3, 5, 7, by `tests/reference/make_sphere_reference.py` (numpy, checked
+/// against 50-digit mpmath); `tests/reference/check_geomstats.py` compares geomstats'
+/// `Hypersphere` with the same file.
+static SPHERE_N_JSON: &str = include_str!("reference/sphere_n_values.json");
+/// Sⁿ absolute tolerance (every quantity), or `S3_ABS · κ` where that is larger (only the
+/// near-antipodal cases, κ = 1e3: 1e-11).
+const SPHERE_N_ABS: f64 = 1e-12;
 
 #[derive(Deserialize)]
 struct Reference {
@@ -90,6 +101,35 @@ struct SpdCase {
     cholesky_sigma: Vec<f64>,
     cholesky_w: Vec<f64>,
     scipy_vs_mpmath: f64,
+}
+
+#[derive(Deserialize)]
+struct SphereNReference {
+    versions: BTreeMap<String, String>,
+    sphere_n: Vec<SphereNCase>,
+}
+
+#[derive(Deserialize)]
+struct SphereNCase {
+    name: String,
+    n: usize,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    v: Vec<f64>,
+    c: Vec<f64>,
+    angle_xy: f64,
+    exp: Vec<f64>,
+    log: Vec<f64>,
+    dist: f64,
+    transport: Vec<f64>,
+    coords: Vec<f64>,
+    grl_map: Vec<f64>,
+    numpy_vs_mpmath: f64,
+}
+
+fn max_abs(ours: &[f64], reference: &[f64]) -> f64 {
+    assert_eq!(ours.len(), reference.len(), "length");
+    ours.iter().zip(reference).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
 }
 
 fn reference() -> Reference {
@@ -258,4 +298,55 @@ fn reference_transports_differ_only_for_non_commuting_cases() {
     let r2 = std::f64::consts::SQRT_2;
     let want = DVector::from_vec(vec![s(0, 0), s(1, 1), s(2, 2), r2 * s(1, 2), r2 * s(0, 2), r2 * s(0, 1)]);
     assert!(rel_err(want.as_slice(), &c.mandel_sigma) <= MANDEL_REL);
+}
+
+fn sphere_n_reference() -> SphereNReference {
+    serde_json::from_str(SPHERE_N_JSON).expect("sphere_n_values.json parses")
+}
+
+#[test]
+fn sphere_n_reference_has_expected_cases() {
+    let r = sphere_n_reference();
+    for lib in ["numpy", "mpmath"] {
+        assert!(r.versions.contains_key(lib), "reference does not record the {lib} version");
+    }
+    for n in [1, 2, 3, 5, 7] {
+        let cases: Vec<&SphereNCase> = r.sphere_n.iter().filter(|c| c.n == n).collect();
+        assert!(cases.len() >= 5, "too few S^{n} cases");
+        assert!(cases.iter().any(|c| c.angle_xy < 1e-5), "S^{n}: no near-identity case");
+        assert!(cases.iter().any(|c| c.angle_xy > std::f64::consts::PI - 1e-2), "S^{n}: no near-antipodal case");
+        assert!(cases.iter().any(|c| c.x[0] < -0.99), "S^{n}: no case near the frame's singular point -o");
+    }
+    // the two independent routes of the script (float64 numpy, 50-digit mpmath) agree
+    for c in &r.sphere_n {
+        assert!(c.numpy_vs_mpmath < 1e-11, "{}: reference routes disagree ({:e})", c.name, c.numpy_vs_mpmath);
+    }
+}
+
+/// exp, log, dist, transport, the frame's coordinates and the fused G-RL map of `Sphere` (n = 1,
+/// 2, 3, 5, 7) against the reference, at 1e-12 absolute (`S3_ABS · κ` near the antipode).
+#[test]
+fn sphere_n_matches_reference() {
+    let mut report = Report::default();
+    for c in sphere_n_reference().sphere_n {
+        let m = Sphere::new(c.n).unwrap();
+        let x = m.point(&c.x).unwrap();
+        let y = m.point(&c.y).unwrap();
+        let v = DVector::from_vec(c.v.clone());
+        let n = &c.name;
+        // as for S³ (module docs): beyond π/2, log and transport are conditioned by 1/sin ∠(x, y)
+        let kappa = if c.angle_xy > std::f64::consts::FRAC_PI_2 { 1.0 / c.angle_xy.sin() } else { 1.0 };
+        let tol = SPHERE_N_ABS.max(S3_ABS * kappa);
+        let abs = |ours: &UnitVector, r: &[f64]| max_abs(ours.as_slice(), r);
+
+        report.check("S^n exp", n, abs(&m.exp(&x, &v).unwrap(), &c.exp), tol);
+        report.check("S^n log", n, max_abs(m.log(&x, &y).unwrap().as_slice(), &c.log), tol);
+        report.check("S^n dist", n, (m.dist(&x, &y) - c.dist).abs(), tol);
+        report.check("S^n transport", n, max_abs(m.transport(&x, &y, &v).unwrap().as_slice(), &c.transport), tol);
+        report.check("S^n coords", n, max_abs(m.to_coords(&x, &v).as_slice(), &c.coords), tol);
+        report.check("S^n grl_map (fused)", n, abs(&m.exp_transported_coords(&x, &y, &c.c).unwrap(), &c.grl_map), tol);
+        let composed = m.exp(&y, &m.transport(&x, &y, &m.from_coords(&x, &c.c).unwrap()).unwrap()).unwrap();
+        report.check("S^n grl_map (composed)", n, abs(&composed, &c.grl_map), tol);
+    }
+    report.finish();
 }
