@@ -54,6 +54,7 @@
 
 mod error;
 mod euclidean;
+mod lie;
 mod linalg;
 mod product;
 mod spd;
@@ -64,6 +65,7 @@ pub mod vectorize;
 
 pub use error::ManifoldError;
 pub use euclidean::Euclidean;
+pub use lie::LieGroup;
 pub use product::{Component, ComponentPoint, ComponentTangent, Product};
 pub use spd::{Spd, SpdMatrix, SpdTransport, certify_spd, cholesky_margin};
 pub use sphere::{Sphere3, UNIT_NORM_TOLERANCE, UnitQuat};

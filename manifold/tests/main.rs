@@ -3,6 +3,7 @@
 //! One test binary for the crate (every binary links the whole dependency tree); each module
 //! is one topic:
 //! - `geometry`
+//! - `lie_maps`
 //! - `manifold_laws`
 //! - `reference_values`
 //! - `sphere_n`
@@ -10,6 +11,7 @@
 //! - `vectorize_and_errors`
 
 mod geometry;
+mod lie_maps;
 mod manifold_laws;
 mod reference_values;
 mod sphere_n;
