@@ -1,9 +1,10 @@
-//! Criterion benchmarks of the manifold kernels: S³ exp/log/transport, SPD(3)
-//! exp/log/transport/dist, and the fused G-RL map `exp_transported_coords` (coordinates at P →
-//! transport to L → exp at L). Run with `cargo bench -p grl-manifold`.
+//! Criterion benchmarks of the manifold kernels: S³ exp/log/transport, the generic Sⁿ
+//! (`Sphere`) at n = 2 and 5, SPD(3) exp/log/transport/dist, and the fused G-RL map
+//! `exp_transported_coords` (coordinates at P → transport to L → exp at L); for S³ also its
+//! left- and right-translated local maps. Run with `cargo bench -p grl-manifold`.
 
 use criterion::{Criterion, black_box, criterion_group, criterion_main};
-use grl_manifold::{Manifold, Spd, Sphere3};
+use grl_manifold::{LieGroup, Manifold, Spd, Sphere, Sphere3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -20,7 +21,34 @@ fn sphere(c: &mut Criterion) {
     g.bench_function("dist", |b| b.iter(|| m.dist(black_box(&x), black_box(&y))));
     let c = [0.1, -0.2, 0.3];
     g.bench_function("grl_map", |b| b.iter(|| m.exp_transported_coords(black_box(&x), black_box(&y), black_box(&c))));
+    g.bench_function("left_translated_map", |b| b.iter(|| m.left_translated_exp(black_box(&y), black_box(&c))));
+    g.bench_function("right_translated_map", |b| {
+        b.iter(|| m.right_translated_exp(black_box(&x), black_box(&y), black_box(&c)))
+    });
     g.finish();
+}
+
+/// The generic sphere at n = 2 (directions) and n = 5, the same kernels as S³.
+fn sphere_n(c: &mut Criterion) {
+    for n in [2, 5] {
+        let m = Sphere::new(n).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let x = m.random_point(&mut rng);
+        // on x's hemisphere, as the S³ bench's y
+        let y = m.random_point(&mut rng);
+        let y = if x.as_vector().dot(y.as_vector()) < 0.0 { y.antipode() } else { y };
+        let v = m.random_tangent(&x, 0.5, &mut rng);
+        let coords: Vec<f64> = (0..n).map(|i| 0.1 * (i as f64 + 1.0) * if i % 2 == 0 { 1.0 } else { -1.0 }).collect();
+        let mut g = c.benchmark_group(format!("s{n}"));
+        g.bench_function("exp", |b| b.iter(|| m.exp(black_box(&x), black_box(&v))));
+        g.bench_function("log", |b| b.iter(|| m.log(black_box(&x), black_box(&y))));
+        g.bench_function("transport", |b| b.iter(|| m.transport(black_box(&x), black_box(&y), black_box(&v))));
+        g.bench_function("dist", |b| b.iter(|| m.dist(black_box(&x), black_box(&y))));
+        g.bench_function("grl_map", |b| {
+            b.iter(|| m.exp_transported_coords(black_box(&x), black_box(&y), black_box(&coords)))
+        });
+        g.finish();
+    }
 }
 
 fn spd3(c: &mut Criterion) {
@@ -44,5 +72,5 @@ fn spd3(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, sphere, spd3);
+criterion_group!(benches, sphere, sphere_n, spd3);
 criterion_main!(benches);

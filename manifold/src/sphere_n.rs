@@ -321,23 +321,34 @@ fn sin_between(x: &[f64], y: &[f64], c: f64) -> f64 {
 /// `v ← v − (yᵀv)/(1 + xᵀy) (x + y)`, in place, with `1 + xᵀy` from `one_plus_cos` (no
 /// cancellation near the antipode; `Antipodal` there).
 fn transport_in_place(x: &[f64], y: &[f64], v: &mut [f64]) -> Result<(), ManifoldError> {
-    let c: f64 = x.iter().zip(y).map(|(a, b)| a * b).sum();
+    let c = dot(x, y);
     let denom = one_plus_cos(c, || sin_between(x, y, c))?;
-    let k = y.iter().zip(v.iter()).map(|(a, b)| a * b).sum::<f64>() / denom;
+    let k = dot(y, v) / denom;
     for ((vi, &xi), &yi) in v.iter_mut().zip(x).zip(y) {
         *vi -= k * (xi + yi);
     }
     Ok(())
 }
 
-/// `v ← Exp_x(v) = x cos‖v‖ + v sin‖v‖/‖v‖`, re-normalised, in place; `v` must be finite.
-fn exp_in_place(x: &[f64], v: &mut DVector<f64>) {
-    let (c, sinc) = cos_sinc(v.norm());
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(s, t)| s * t).sum()
+}
+
+fn norm(v: &[f64]) -> f64 {
+    dot(v, v).sqrt()
+}
+
+/// `v ← Exp_x(v) = x cos t + v sin t / t` for `t = ‖v‖` (given, so that the fused map can pass
+/// `‖c‖`, equal by isometry, without waiting for v), re-normalised, in place; `v` must be finite.
+fn exp_in_place(x: &[f64], v: &mut [f64], t: f64) {
+    let (c, sinc) = cos_sinc(t);
     for (vi, &xi) in v.iter_mut().zip(x) {
         *vi = xi * c + *vi * sinc;
     }
-    let n = v.norm();
-    *v /= n;
+    let k = 1.0 / norm(v);
+    for vi in v.iter_mut() {
+        *vi *= k;
+    }
 }
 
 impl Manifold for Sphere {
@@ -354,7 +365,7 @@ impl Manifold for Sphere {
         self.check_point(base)?;
         self.check_tangent(v)?;
         let mut out = v.clone();
-        exp_in_place(base.as_slice(), &mut out);
+        exp_in_place(base.as_slice(), out.as_mut_slice(), v.norm());
         Ok(UnitVector(out))
     }
 
@@ -412,7 +423,8 @@ impl Manifold for Sphere {
         let mut w = DVector::zeros(self.n + 1);
         frame_apply(from.as_slice(), coords, w.as_mut_slice());
         transport_in_place(from.as_slice(), to.as_slice(), w.as_mut_slice())?;
-        exp_in_place(to.as_slice(), &mut w);
+        // ‖Γ(Σ cᵢ Eᵢ)‖ = ‖c‖: the frame is orthonormal and transport an isometry
+        exp_in_place(to.as_slice(), w.as_mut_slice(), norm(coords));
         Ok(UnitVector(w))
     }
 

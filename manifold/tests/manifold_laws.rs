@@ -231,6 +231,7 @@ manifold_laws!(sphere1, Sphere::S1, 0.8);
 manifold_laws!(sphere2, Sphere::S2, 0.8);
 manifold_laws!(sphere3_generic, Sphere::new(3).unwrap(), 0.8);
 manifold_laws!(sphere5, Sphere::new(5).unwrap(), 0.8);
+manifold_laws!(sphere9, Sphere::new(9).unwrap(), 0.8);
 manifold_laws!(spd2, Spd::new(2), 0.8);
 manifold_laws!(spd3, Spd::new(3), 0.8);
 manifold_laws!(euclidean5, Euclidean::new(5), 1.0);

@@ -185,7 +185,7 @@ fn uv(q: &UnitQuat) -> UnitVector {
     UnitVector::try_from_slice(&q.to_array()).unwrap()
 }
 
-fn v4(v: &DVector<f64>) -> Vector4<f64> {
+fn v4(v: &[f64]) -> Vector4<f64> {
     Vector4::new(v[0], v[1], v[2], v[3])
 }
 
@@ -213,10 +213,11 @@ fn generic_s3_agrees_with_sphere3() {
         // near the antipode log and transport are conditioned by 1/sin∠(p, l)
         let kappa = 1.0 / q.dist(&p, &l).sin().max(1e-3);
         let errs = [
-            (q.exp(&p, &v).unwrap().as_vector() - v4(g.exp(&uv(&p), &vg).unwrap().as_vector())).amax(),
-            (q.log(&p, &l).unwrap() - v4(&g.log(&uv(&p), &uv(&l)).unwrap())).amax() / kappa,
+            (q.exp(&p, &v).unwrap().as_vector() - v4(g.exp(&uv(&p), &vg).unwrap().as_slice())).amax(),
+            (q.log(&p, &l).unwrap() - v4(g.log(&uv(&p), &uv(&l)).unwrap().as_slice())).amax() / kappa,
             (q.dist(&p, &l) - g.dist(&uv(&p), &uv(&l))).abs(),
-            (q.transport(&p, &l, &v).unwrap() - v4(&g.transport(&uv(&p), &uv(&l), &vg).unwrap())).amax() / kappa,
+            (q.transport(&p, &l, &v).unwrap() - v4(g.transport(&uv(&p), &uv(&l), &vg).unwrap().as_slice())).amax()
+                / kappa,
             (q.to_coords(&p, &v)
                 - basis_change(&p) * nalgebra::Vector3::from_column_slice(g.to_coords(&uv(&p), &vg).as_slice()))
             .amax(),
@@ -225,7 +226,7 @@ fn generic_s3_agrees_with_sphere3() {
                 let cq = basis_change(&p) * nalgebra::Vector3::from_column_slice(c.as_slice());
                 let a = q.exp_transported_coords(&p, &l, cq.as_slice()).unwrap();
                 let b = g.exp_transported_coords(&uv(&p), &uv(&l), c.as_slice()).unwrap();
-                (a.as_vector() - v4(b.as_vector())).amax() / kappa
+                (a.as_vector() - v4(b.as_slice())).amax() / kappa
             },
         ];
         for (w, e) in worst.iter_mut().zip(errs) {
