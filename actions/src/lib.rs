@@ -19,6 +19,13 @@
 //! (eq. (9)). L is [`LocalBase::Fixed`] (L = P), [`LocalBase::PreviousAction`] (L₀ given, then
 //! `L_{t+1} = a_t`) or [`LocalBase::State`] (L = the matching part of the current state).
 //!
+//! **Local maps** ([`LocalMap`], per component, [`ActionMap::with_local_map`]): how the
+//! coordinates are applied at L. [`LocalMap::Transport`] is the paper's map above and the
+//! default; on a Lie group (S³) [`LocalMap::LeftTranslation`] gives `a = L ⊗ Exp(c)` (c a
+//! body-frame increment) and [`LocalMap::RightTranslation`] `a = Exp(Ad_P c) ⊗ L` (c, given in
+//! P's frame, a world-frame increment). All three agree at L = P (docs/geometry.md, "Lie-group
+//! local maps").
+//!
 //! **Baselines**, all centred at the same base P so that a zero learner output gives P under
 //! every parameterization (a fair common start):
 //! * GPP (normalisation): `q = (P + x)/‖P + x‖`;
@@ -30,7 +37,7 @@
 //! the paper learns on one hemisphere (§IV-A).
 
 use grl_manifold::vectorize::{cholesky_upper, inverse_mandel, nearest_spd, sym_dim, upper_from_vec};
-use grl_manifold::{Component, ComponentPoint, Manifold, ManifoldError, Product, SpdMatrix, UnitQuat};
+use grl_manifold::{Component, ComponentPoint, LieGroup, Manifold, ManifoldError, Product, SpdMatrix, UnitQuat};
 use nalgebra::{DMatrix, DVector, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -115,6 +122,56 @@ pub enum LocalBase {
     },
 }
 
+/// How a G-RL component applies the learner's coordinates c (intrinsic coordinates at P, the
+/// tangent `v = Σ cᵢ eᵢ(P)`) at its local base L.
+///
+/// On S³ (coordinates: half a rotation vector, `Exp(c) = (cos‖c‖, sin‖c‖ ĉ)`):
+/// * [`LocalMap::Transport`]: `a = Exp_L(Γ_{P→L}(v))`, the paper's eqs. (8)–(9);
+/// * [`LocalMap::LeftTranslation`]: `a = L ⊗ Exp(c)` — c is an increment in L's body frame;
+/// * [`LocalMap::RightTranslation`]: `a = Exp(Ad_P c) ⊗ L` — `Ad_P c = R(P) c` is the
+///   world-frame (space) velocity of v, applied as a world-frame increment.
+///
+/// At L = P all three are `P ⊗ Exp(c) = Exp_P(v)`. For L ≠ P all three steps have length ‖c‖
+/// (`d(L, a) = ‖c‖`); in L's body frame they are `c`, `Ad_h c` with `h = (L⁻¹ ⊗ P)^{1/2}`, and
+/// `Ad_{L⁻¹⊗P} c` — transport turns the step's axis half as far as right translation does
+/// (docs/geometry.md, "Lie-group local maps").
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LocalMap {
+    /// `Exp_L(Γ_{P→L}(v))` (the default; every manifold).
+    #[default]
+    Transport,
+    /// `L · Exp(c)`, body frame (Lie-group components: S³).
+    LeftTranslation,
+    /// `Exp(Ad_P c) · L`, space frame (Lie-group components: S³).
+    RightTranslation,
+}
+
+impl LocalMap {
+    /// Whether this is the default, [`LocalMap::Transport`].
+    #[must_use]
+    pub fn is_transport(&self) -> bool {
+        *self == LocalMap::Transport
+    }
+
+    /// The name used in messages (and in serialisation).
+    #[must_use]
+    pub fn name(&self) -> &'static str {
+        match self {
+            LocalMap::Transport => "transport",
+            LocalMap::LeftTranslation => "left_translation",
+            LocalMap::RightTranslation => "right_translation",
+        }
+    }
+
+    /// Whether this local map applies to `component`: transport to every G-RL component, the
+    /// translations only to Lie groups whose coordinates are left-trivialised (S³).
+    #[must_use]
+    pub fn applies_to(&self, component: &Component) -> bool {
+        self.is_transport() || matches!(component, Component::Sphere3(_))
+    }
+}
+
 /// How one component maps learner values to a point.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
@@ -174,10 +231,24 @@ pub fn origin(component: &Component) -> ComponentPoint {
 /// Precomputed per-component data that does not change during a session.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 enum Prepared {
-    Grl { base: ComponentPoint, local: LocalBase },
-    Gpp { base: UnitQuat },
-    Cholesky { base_factor: DMatrix<f64>, floor: f64 },
-    Mandel { base: DMatrix<f64>, floor: f64 },
+    Grl {
+        base: ComponentPoint,
+        local: LocalBase,
+        /// Not serialised when it is the default, so that maps without it serialise as before.
+        #[serde(default, skip_serializing_if = "LocalMap::is_transport")]
+        map: LocalMap,
+    },
+    Gpp {
+        base: UnitQuat,
+    },
+    Cholesky {
+        base_factor: DMatrix<f64>,
+        floor: f64,
+    },
+    Mandel {
+        base: DMatrix<f64>,
+        floor: f64,
+    },
     Passthrough,
 }
 
@@ -222,7 +293,7 @@ impl ActionMap {
                     if let LocalBase::PreviousAction { initial: Some(l0) } = &local {
                         c.check_point(l0).map_err(|e| config_err(i, format!("initial local base: {e}")))?;
                     }
-                    (Prepared::Grl { base, local }, c.dim())
+                    (Prepared::Grl { base, local, map: LocalMap::Transport }, c.dim())
                 }
                 (Component::Sphere3(_), ComponentParam::Gpp { base }) => (Prepared::Gpp { base }, 4),
                 (Component::Spd(s), ComponentParam::Cholesky { base, floor }) => {
@@ -256,6 +327,40 @@ impl ActionMap {
         Self::new(space, params)
     }
 
+    /// Sets the [`LocalMap`] of G-RL component `component` (it is [`LocalMap::Transport`]
+    /// unless set).
+    ///
+    /// # Errors
+    ///
+    /// [`MappingError::InvalidConfig`] when there is no such component, it is not a G-RL
+    /// component, or the map does not apply to its manifold (the translations need S³).
+    pub fn with_local_map(mut self, component: usize, map: LocalMap) -> Result<Self, MappingError> {
+        let c =
+            *self.space.components().get(component).ok_or_else(|| {
+                config_err(component, format!("no such component (the space has {})", self.params.len()))
+            })?;
+        let Some(Prepared::Grl { map: m, .. }) = self.params.get_mut(component) else {
+            return Err(config_err(component, format!("local map {} applies only to grl components", map.name())));
+        };
+        if !map.applies_to(&c) {
+            return Err(config_err(
+                component,
+                format!("local map {} needs a Lie group (S^3), not a {}", map.name(), c.point_kind()),
+            ));
+        }
+        *m = map;
+        Ok(self)
+    }
+
+    /// The [`LocalMap`] of component `component`, `None` if it is not a G-RL component.
+    #[must_use]
+    pub fn local_map(&self, component: usize) -> Option<LocalMap> {
+        match self.params.get(component)? {
+            Prepared::Grl { map, .. } => Some(*map),
+            _ => None,
+        }
+    }
+
     /// The action space.
     #[must_use]
     pub fn space(&self) -> &Product {
@@ -275,8 +380,8 @@ impl ActionMap {
             self.params
                 .iter()
                 .map(|p| match p {
-                    Prepared::Grl { base, local: LocalBase::Fixed } => Some(base.clone()),
-                    Prepared::Grl { base, local: LocalBase::PreviousAction { initial } } => {
+                    Prepared::Grl { base, local: LocalBase::Fixed, .. } => Some(base.clone()),
+                    Prepared::Grl { base, local: LocalBase::PreviousAction { initial }, .. } => {
                         Some(initial.clone().unwrap_or_else(|| base.clone()))
                     }
                     _ => None,
@@ -307,12 +412,12 @@ impl ActionMap {
             let xi = &x[self.offsets[i]..self.offsets[i + 1]];
             let geo = |source| MappingError::Manifold { component: i, source };
             let a = match p {
-                Prepared::Grl { base, local } => {
+                Prepared::Grl { base, local, map } => {
                     let l = match local {
                         LocalBase::State { state_index } => state_part(i, *state_index, c, state)?,
                         _ => bases.0[i].as_ref().expect("grl components always have a local base"),
                     };
-                    grl_map(c, base, l, xi).map_err(geo)?
+                    grl_map(c, base, l, xi, *map).map_err(geo)?
                 }
                 Prepared::Gpp { base } => {
                     let v = base.as_vector() + Vector4::new(xi[0], xi[1], xi[2], xi[3]);
@@ -348,8 +453,10 @@ impl ActionMap {
     }
 
     /// The G-RL inverse for a component's *target*: the learner values that map to `target`
-    /// from the local base `l` (`Γ_{L→P}(Log_L(target))` in P's coordinates). Used to express
-    /// states and to check the mapping; `None` for non-G-RL components.
+    /// from the local base `l` — `Γ_{L→P}(Log_L(target))` in P's coordinates for
+    /// [`LocalMap::Transport`], `Log(L⁻¹ · target)` for [`LocalMap::LeftTranslation`],
+    /// `Ad_{P⁻¹} Log(target · L⁻¹)` for [`LocalMap::RightTranslation`]. Used to express states
+    /// and to check the mapping; `None` for non-G-RL components.
     pub fn grl_coords_of(
         &self,
         component: usize,
@@ -357,21 +464,64 @@ impl ActionMap {
         target: &ComponentPoint,
     ) -> Option<Result<DVector<f64>, MappingError>> {
         let c = self.space.components().get(component)?;
-        let Prepared::Grl { base, .. } = self.params.get(component)? else {
+        let Prepared::Grl { base, map, .. } = self.params.get(component)? else {
             return None;
         };
         let geo = |source| MappingError::Manifold { component, source };
-        Some((|| {
-            let v = c.log(l, target).map_err(geo)?;
-            let back = c.transport(l, base, &v).map_err(geo)?;
-            Ok(c.to_coords(base, &back))
-        })())
+        Some(match (map, c, base, l, target) {
+            (LocalMap::Transport, ..) => (|| {
+                let v = c.log(l, target).map_err(geo)?;
+                let back = c.transport(l, base, &v).map_err(geo)?;
+                Ok(c.to_coords(base, &back))
+            })(),
+            (LocalMap::LeftTranslation, Component::Sphere3(m), _, ComponentPoint::Quat(l), ComponentPoint::Quat(t)) => {
+                m.log_group(&m.compose(&m.inverse(l), t)).map_err(geo)
+            }
+            (
+                LocalMap::RightTranslation,
+                Component::Sphere3(m),
+                ComponentPoint::Quat(p),
+                ComponentPoint::Quat(l),
+                ComponentPoint::Quat(t),
+            ) => m
+                .log_group(&m.compose(t, &m.inverse(l)))
+                .and_then(|w| m.adjoint(&m.inverse(p), w.as_slice()))
+                .map_err(geo),
+            (map, c, ..) => Err(geo(translation_mismatch(*map, c))),
+        })
     }
 }
 
-/// `Exp_L(Γ_{P→L}(from_coords_P(x)))`, quaternions flipped to L's hemisphere.
-fn grl_map(c: &Component, p: &ComponentPoint, l: &ComponentPoint, x: &[f64]) -> Result<ComponentPoint, ManifoldError> {
-    let a = c.exp_transported_coords(p, l, x)?;
+/// The error for a translated local map on points that are not quaternions (the map was
+/// checked against its component when it was set, and points against the component, so only a
+/// point of another kind gets here).
+fn translation_mismatch(map: LocalMap, c: &Component) -> ManifoldError {
+    ManifoldError::ComponentMismatch {
+        index: 0,
+        expected: if map.applies_to(c) { "quaternion" } else { "Lie group component (S^3)" },
+        got: c.point_kind(),
+    }
+}
+
+/// The G-RL map with the local map `map` ([`LocalMap`]): `Exp_L(Γ_{P→L}(from_coords_P(x)))`,
+/// `L ⊗ Exp(x)` or `Exp(Ad_P x) ⊗ L`; quaternions flipped to L's hemisphere.
+fn grl_map(
+    c: &Component,
+    p: &ComponentPoint,
+    l: &ComponentPoint,
+    x: &[f64],
+    map: LocalMap,
+) -> Result<ComponentPoint, ManifoldError> {
+    let a = match (map, c, p, l) {
+        (LocalMap::Transport, ..) => c.exp_transported_coords(p, l, x)?,
+        (LocalMap::LeftTranslation, Component::Sphere3(m), _, ComponentPoint::Quat(lq)) => {
+            ComponentPoint::Quat(m.left_translated_exp(lq, x)?)
+        }
+        (LocalMap::RightTranslation, Component::Sphere3(m), ComponentPoint::Quat(pq), ComponentPoint::Quat(lq)) => {
+            ComponentPoint::Quat(m.right_translated_exp(pq, lq, x)?)
+        }
+        (map, c, ..) => return Err(translation_mismatch(map, c)),
+    };
     Ok(match (a, l) {
         (ComponentPoint::Quat(q), ComponentPoint::Quat(lq)) => ComponentPoint::Quat(q.to_hemisphere_of(lq)),
         (a, _) => a,

@@ -1,0 +1,221 @@
+//! The local maps of a G-RL component ([`LocalMap`]): the default (transport) changes nothing,
+//! left and right translation compute `L ⊗ Exp(c)` and `Exp(Ad_P c) ⊗ L` — checked against
+//! quaternion products built here (`Exp(c)` from the axis and angle, `Ad_P` as conjugation
+//! `P ⊗ Exp(c) ⊗ P*`) —, all three agree at L = P, `grl_coords_of` inverts each, and a map that
+//! does not apply is refused with a typed error.
+
+use grl_actions::{ActionMap, ComponentParam, LocalBase, LocalMap, MappingError};
+use grl_manifold::{Component, ComponentPoint, Manifold, Product, Spd, SpdMatrix, Sphere3, UnitQuat};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// S³ × SPD(3), G-RL on both, base P and local base `local` for the quaternion.
+fn s3_spd_map(p: UnitQuat, local: LocalBase) -> ActionMap {
+    ActionMap::new(
+        Product::new(vec![Component::Sphere3(Sphere3), Component::Spd(Spd::new(3))]),
+        vec![
+            ComponentParam::Grl { base: ComponentPoint::Quat(p), local },
+            ComponentParam::Grl {
+                base: ComponentPoint::Spd(SpdMatrix::identity(3)),
+                local: LocalBase::PreviousAction { initial: None },
+            },
+        ],
+    )
+    .unwrap()
+}
+
+fn quat(a: &ComponentPoint) -> UnitQuat {
+    match a {
+        ComponentPoint::Quat(q) => *q,
+        other => panic!("not a quaternion: {other:?}"),
+    }
+}
+
+/// `Exp(c) = (cos‖c‖, sin‖c‖ ĉ)`: the rotation of angle 2‖c‖ about ĉ.
+fn exp_c(c: &[f64]) -> UnitQuat {
+    let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+    UnitQuat::from_axis_angle([c[0], c[1], c[2]], 2.0 * n).unwrap()
+}
+
+fn random_input(rng: &mut ChaCha8Rng, scale: f64) -> Vec<f64> {
+    (0..9).map(|_| rng.random_range(-scale..scale)).collect()
+}
+
+/// Without `with_local_map` every G-RL component is `Transport`, the map serialises without a
+/// `map` key (as before the option existed), setting `Transport` explicitly changes nothing,
+/// and the actions are bit for bit `Exp_L(Γ_{P→L}(v))` flipped to L's hemisphere.
+#[test]
+fn default_local_map_is_transport_and_changes_nothing() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let p = Sphere3.random_point(&mut rng);
+    let l0 = Sphere3.random_point(&mut rng);
+    let map = s3_spd_map(p, LocalBase::PreviousAction { initial: Some(ComponentPoint::Quat(l0)) });
+    assert_eq!(map.local_map(0), Some(LocalMap::Transport));
+    assert_eq!(map.local_map(1), Some(LocalMap::Transport));
+    let json = serde_json::to_string(&map).unwrap();
+    assert!(!json.contains("\"map\""), "a default map serialises a map key: {json}");
+    let explicit = map.clone().with_local_map(0, LocalMap::Transport).unwrap();
+    assert_eq!(explicit, map);
+    assert_eq!(serde_json::to_string(&explicit).unwrap(), json);
+    // read back (quaternions are re-normalised on reading, so compare the local maps)
+    let back: ActionMap = serde_json::from_str(&json).unwrap();
+    assert_eq!((back.local_map(0), back.local_map(1)), (Some(LocalMap::Transport), Some(LocalMap::Transport)));
+
+    let mut bases = map.start_episode();
+    let mut l = l0;
+    for _ in 0..50 {
+        let x = random_input(&mut rng, 1.0);
+        let a = map.map(&x, &mut bases, None).unwrap();
+        let want = Sphere3.exp_transported_coords(&p, &l, &x[..3]).unwrap().to_hemisphere_of(&l);
+        assert_eq!(quat(&a[0]).to_array(), want.to_array(), "the default map is not the paper's, bit for bit");
+        l = quat(&a[0]);
+    }
+}
+
+/// Left translation: `a_t = L_t ⊗ Exp(c_t)` with `L_{t+1} = a_t` (body-frame increments), and
+/// with a `state` local base L is the state part.
+#[test]
+fn left_translation_applies_body_frame_increments() {
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let p = Sphere3.random_point(&mut rng);
+    let l0 = Sphere3.random_point(&mut rng);
+    let map = s3_spd_map(p, LocalBase::PreviousAction { initial: Some(ComponentPoint::Quat(l0)) })
+        .with_local_map(0, LocalMap::LeftTranslation)
+        .unwrap();
+    assert_eq!(map.local_map(0), Some(LocalMap::LeftTranslation));
+    let mut bases = map.start_episode();
+    let mut l = l0;
+    for _ in 0..50 {
+        let x = random_input(&mut rng, 1.0);
+        let a = quat(&map.map(&x, &mut bases, None).unwrap()[0]);
+        let want = l.mul(&exp_c(&x[..3])).to_hemisphere_of(&l);
+        assert!(a.antipodal_dist(&want) < 1e-12 && a.as_vector().dot(l.as_vector()) >= 0.0);
+        l = a;
+    }
+    // the local base from the state
+    let map = s3_spd_map(p, LocalBase::State { state_index: 1 }).with_local_map(0, LocalMap::LeftTranslation).unwrap();
+    let s = Sphere3.random_point(&mut rng);
+    let state = [ComponentPoint::Spd(SpdMatrix::identity(3)), ComponentPoint::Quat(s)];
+    let x = random_input(&mut rng, 0.5);
+    let a = quat(&map.map(&x, &mut map.start_episode(), Some(&state)).unwrap()[0]);
+    assert!(a.antipodal_dist(&s.mul(&exp_c(&x[..3]))) < 1e-12);
+}
+
+/// Right translation: `a = Exp(Ad_P c) ⊗ L = (P ⊗ Exp(c) ⊗ P*) ⊗ L` (world-frame increments).
+#[test]
+fn right_translation_applies_world_frame_increments() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for _ in 0..50 {
+        let p = Sphere3.random_point(&mut rng);
+        let l = Sphere3.random_point(&mut rng);
+        let map = s3_spd_map(p, LocalBase::PreviousAction { initial: Some(ComponentPoint::Quat(l)) })
+            .with_local_map(0, LocalMap::RightTranslation)
+            .unwrap();
+        let x = random_input(&mut rng, 1.0);
+        let a = quat(&map.map(&x, &mut map.start_episode(), None).unwrap()[0]);
+        let world = p.mul(&exp_c(&x[..3])).mul(&p.conjugate());
+        assert!(a.antipodal_dist(&world.mul(&l)) < 1e-12);
+    }
+}
+
+/// With L = P (a fixed local base) the three local maps give the same action, `Exp_P(v)`; with
+/// L ≠ P they differ, and their steps from L all have length ‖c‖.
+#[test]
+fn local_maps_agree_at_l_equal_p_and_differ_elsewhere() {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let maps = [LocalMap::Transport, LocalMap::LeftTranslation, LocalMap::RightTranslation];
+    for _ in 0..50 {
+        let p = Sphere3.random_point(&mut rng);
+        let x = random_input(&mut rng, 0.9);
+        let acts: Vec<UnitQuat> = maps
+            .iter()
+            .map(|&m| {
+                let map = s3_spd_map(p, LocalBase::Fixed).with_local_map(0, m).unwrap();
+                quat(&map.map(&x, &mut map.start_episode(), None).unwrap()[0])
+            })
+            .collect();
+        for a in &acts[1..] {
+            assert!(a.antipodal_dist(&acts[0]) < 1e-12, "at L = P the local maps differ");
+        }
+        let l = Sphere3.random_point(&mut rng).to_hemisphere_of(&p);
+        let acts: Vec<UnitQuat> = maps
+            .iter()
+            .map(|&m| {
+                let map = s3_spd_map(p, LocalBase::PreviousAction { initial: Some(ComponentPoint::Quat(l)) })
+                    .with_local_map(0, m)
+                    .unwrap();
+                quat(&map.map(&x, &mut map.start_episode(), None).unwrap()[0])
+            })
+            .collect();
+        let c = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
+        for a in &acts {
+            // the action is flipped to L's hemisphere, so its step from L is min(‖c‖, π − ‖c‖)
+            let step = Sphere3.dist(&l, a);
+            assert!((step - c.min(std::f64::consts::PI - c)).abs() < 1e-12, "step {step} vs ‖c‖ {c}");
+        }
+        if Sphere3.dist(&p, &l) > 0.1 {
+            assert!(acts[0].antipodal_dist(&acts[1]) > 1e-6 || acts[0].antipodal_dist(&acts[2]) > 1e-6);
+        }
+    }
+}
+
+/// `grl_coords_of` inverts each local map (for ‖c‖ < π/2, where the hemisphere flip does not act).
+#[test]
+fn grl_coords_of_inverts_every_local_map() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for m in [LocalMap::Transport, LocalMap::LeftTranslation, LocalMap::RightTranslation] {
+        for _ in 0..50 {
+            let p = Sphere3.random_point(&mut rng);
+            let l = Sphere3.random_point(&mut rng).to_hemisphere_of(&p);
+            let map = s3_spd_map(p, LocalBase::PreviousAction { initial: Some(ComponentPoint::Quat(l)) })
+                .with_local_map(0, m)
+                .unwrap();
+            let x = random_input(&mut rng, 0.8);
+            let a = map.map(&x, &mut map.start_episode(), None).unwrap();
+            let back = map.grl_coords_of(0, &ComponentPoint::Quat(l), &a[0]).unwrap().unwrap();
+            let err = (0..3).map(|i| (back[i] - x[i]).abs()).fold(0.0, f64::max);
+            assert!(err < 1e-10, "{m:?}: coords {back} vs {:?}", &x[..3]);
+        }
+    }
+}
+
+/// A translated map is serialised by name and read back.
+#[test]
+fn translated_maps_serialise_by_name() {
+    let map = s3_spd_map(UnitQuat::identity(), LocalBase::Fixed).with_local_map(0, LocalMap::RightTranslation).unwrap();
+    let json = serde_json::to_string(&map).unwrap();
+    assert!(json.contains(r#""map":"right_translation""#), "{json}");
+    let back: ActionMap = serde_json::from_str(&json).unwrap();
+    assert_eq!(back.local_map(0), Some(LocalMap::RightTranslation));
+    assert_eq!(back, map);
+}
+
+/// A local map that does not apply is a typed configuration error naming the component.
+#[test]
+fn inapplicable_local_maps_are_refused() {
+    let map = s3_spd_map(UnitQuat::identity(), LocalBase::Fixed);
+    let refuse = |r: Result<ActionMap, MappingError>| match r {
+        Err(MappingError::InvalidConfig { component, message }) => (component, message),
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(
+        refuse(map.clone().with_local_map(1, LocalMap::LeftTranslation)),
+        (1, "local map left_translation needs a Lie group (S^3), not a SPD matrix".to_string())
+    );
+    assert_eq!(
+        refuse(map.clone().with_local_map(7, LocalMap::Transport)),
+        (7, "no such component (the space has 2)".into())
+    );
+    // transport applies to SPD as to every G-RL component
+    assert_eq!(map.clone().with_local_map(1, LocalMap::Transport).unwrap(), map);
+    let gpp = ActionMap::new(
+        Product::new(vec![Component::Sphere3(Sphere3)]),
+        vec![ComponentParam::Gpp { base: UnitQuat::identity() }],
+    )
+    .unwrap();
+    assert_eq!(
+        refuse(gpp.clone().with_local_map(0, LocalMap::RightTranslation)),
+        (0, "local map right_translation applies only to grl components".into())
+    );
+    assert_eq!(gpp.local_map(0), None);
+}
