@@ -42,7 +42,7 @@ pub enum ManifoldError {
         tolerance: f64,
     },
     /// A manifold asked for with a dimension it does not have (e.g. the sphere S⁰).
-    #[error("{what}: dimension {got} is not supported (the smallest is {min})")]
+    #[error("{what}: dimension {got} is not supported (it must be from {min} to {max})")]
     InvalidDimension {
         /// The manifold (e.g. "sphere S^n").
         what: &'static str,
@@ -50,6 +50,8 @@ pub enum ManifoldError {
         got: usize,
         /// The smallest dimension it supports.
         min: usize,
+        /// The largest dimension it supports.
+        max: usize,
     },
     /// A matrix that is not symmetric within tolerance.
     #[error("matrix is not symmetric: max |A - Aᵀ| = {asymmetry}")]

@@ -196,13 +196,19 @@ impl Sphere {
     ///
     /// # Errors
     ///
-    /// [`ManifoldError::InvalidDimension`] for n = 0 (S⁰ is two points, with no tangent space).
+    /// [`ManifoldError::InvalidDimension`] for n = 0 (S⁰ is two points, with no tangent space)
+    /// and above [`Sphere::MAX_N`].
     pub fn new(n: usize) -> Result<Self, ManifoldError> {
-        if n == 0 {
-            return Err(ManifoldError::InvalidDimension { what: "sphere S^n", got: n, min: 1 });
+        if n == 0 || n > Self::MAX_N {
+            return Err(ManifoldError::InvalidDimension { what: "sphere S^n", got: n, min: 1, max: Self::MAX_N });
         }
         Ok(Sphere { n })
     }
+
+    /// The largest n: a point's n + 1 entries of 8 bytes must fit one allocation (at most
+    /// `isize::MAX` bytes). Any practical limit is lower and belongs to the caller (e.g. a size
+    /// limit on the wire).
+    pub const MAX_N: usize = isize::MAX as usize / 8 - 1;
 
     /// n.
     #[must_use]

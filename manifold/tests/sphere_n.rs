@@ -247,7 +247,13 @@ fn bad_input_is_a_typed_error() {
     let s2 = Sphere::S2;
     let x = s2.origin();
     // S⁰ does not exist as a manifold with a tangent space
-    assert_eq!(Sphere::new(0), Err(ManifoldError::InvalidDimension { what: "sphere S^n", got: 0, min: 1 }));
+    let max = Sphere::MAX_N;
+    assert_eq!(Sphere::new(0), Err(ManifoldError::InvalidDimension { what: "sphere S^n", got: 0, min: 1, max }));
+    assert_eq!(
+        Sphere::new(usize::MAX),
+        Err(ManifoldError::InvalidDimension { what: "sphere S^n", got: usize::MAX, min: 1, max })
+    );
+    assert_eq!(Sphere::new(max).map(|s| s.ambient_dim()), Ok(max + 1));
     // a non-unit direction
     match s2.point(&[0.0, 0.0, 2.0]) {
         Err(e @ ManifoldError::NotUnitVector { what: "S^n point", norm, .. }) => {
@@ -260,6 +266,9 @@ fn bad_input_is_a_typed_error() {
         UnitVector::new_normalize(DVector::zeros(3)),
         Err(ManifoldError::NotUnitVector { norm: 0.0, .. })
     ));
+    for empty in [UnitVector::new_normalize(DVector::zeros(0)), UnitVector::try_from_slice(&[])] {
+        assert!(matches!(empty, Err(ManifoldError::NotUnitVector { norm: 0.0, .. })), "{empty:?}");
+    }
     // inside the tolerance a direction is re-normalised; any length is accepted by new_normalize
     let p = s2.point(&[0.0, 0.0, 1.0 + 5e-7]).unwrap();
     assert_eq!(p.as_slice(), &[0.0, 0.0, 1.0]);
