@@ -6,8 +6,10 @@
 //! - `report`
 //! - `runner`
 //! - `tasks`
+//! - `verdicts`
 
 mod connect;
 mod report;
 mod runner;
 mod tasks;
+mod verdicts;

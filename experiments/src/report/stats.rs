@@ -1,5 +1,7 @@
 //! Summary statistics for experiment results: mean and sample standard deviation, Welch's
-//! unequal-variance t-test, trailing moving averages and "rollouts to reach a threshold".
+//! unequal-variance t-test (two- and one-sided), Schuirmann's TOST equivalence test, Holm's
+//! multiplicity adjustment, the verdict they give, trailing moving averages and "rollouts to
+//! reach a threshold".
 //!
 //! The Student-t distribution function is computed from the regularized incomplete beta
 //! function, `P(|T| ≥ |t|) = I_{ν/(ν+t²)}(ν/2, 1/2)` (Abramowitz & Stegun 26.5.27 / 26.7.1), which
@@ -65,15 +67,9 @@ pub struct WelchTest {
 #[must_use]
 pub fn welch_t_test(a: &[f64], b: &[f64]) -> WelchTest {
     let nan = WelchTest { t: f64::NAN, df: f64::NAN, p_two_sided: f64::NAN };
-    if a.len() < 2 || b.len() < 2 || a.iter().chain(b).any(|x| !x.is_finite()) {
+    let Some((diff, se2, df)) = welch_parts(a, b) else {
         return nan;
-    }
-    let (ma, sa) = mean_std(a);
-    let (mb, sb) = mean_std(b);
-    let (na, nb) = (a.len() as f64, b.len() as f64);
-    let (va, vb) = (sa * sa / na, sb * sb / nb);
-    let se2 = va + vb;
-    let diff = ma - mb;
+    };
     if se2 == 0.0 {
         if diff == 0.0 {
             return nan;
@@ -81,8 +77,191 @@ pub fn welch_t_test(a: &[f64], b: &[f64]) -> WelchTest {
         return WelchTest { t: diff.signum() * f64::INFINITY, df: f64::NAN, p_two_sided: 0.0 };
     }
     let t = diff / se2.sqrt();
-    let df = se2 * se2 / (va * va / (na - 1.0) + vb * vb / (nb - 1.0));
     WelchTest { t, df, p_two_sided: student_t_two_sided_p(t, df) }
+}
+
+/// The alternative hypothesis of a one-sided test of `mean(a) − mean(b)` against a value `θ₀`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Alternative {
+    /// `H₁: mean(a) − mean(b) > θ₀`; `p = P(T_ν ≥ t)` (scipy's `alternative="greater"`).
+    Greater,
+    /// `H₁: mean(a) − mean(b) < θ₀`; `p = P(T_ν ≤ t)` (scipy's `alternative="less"`).
+    Less,
+}
+
+/// Result of [`welch_one_sided`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OneSidedTest {
+    /// `t = (mean_a − mean_b − θ₀) / sqrt(s_a²/n_a + s_b²/n_b)`.
+    pub t: f64,
+    /// Welch–Satterthwaite degrees of freedom (as [`WelchTest::df`]).
+    pub df: f64,
+    /// The one-sided p-value of [`Alternative`].
+    pub p: f64,
+}
+
+/// Welch's one-sided t-test of `H₀: mean(a) − mean(b) = θ₀` (`theta0`) against `alternative`:
+/// `t = (x̄_a − x̄_b − θ₀) / sqrt(s_a²/n_a + s_b²/n_b)` with Welch–Satterthwaite ν, and
+/// `p = 1 − F_ν(t)` (greater) or `F_ν(t)` (less). With `θ₀ = 0` it is
+/// `scipy.stats.ttest_ind(a, b, equal_var=False, alternative=…)`; with `θ₀ ≠ 0` it is that test of
+/// `a − θ₀` against `b` (Welch 1947, *Biometrika* 34:28–35).
+///
+/// Edge cases: fewer than 2 values in a sample, a non-finite value or a non-finite `θ₀`: every
+/// field NaN. Both variances zero: `ν` is NaN, `t = ±∞` and `p` is 0 or 1 when
+/// `x̄_a − x̄_b ≠ θ₀` (a deterministic difference), NaN when it equals `θ₀`.
+#[must_use]
+pub fn welch_one_sided(a: &[f64], b: &[f64], theta0: f64, alternative: Alternative) -> OneSidedTest {
+    let nan = OneSidedTest { t: f64::NAN, df: f64::NAN, p: f64::NAN };
+    let Some((diff, se2, df)) = welch_parts(a, b) else {
+        return nan;
+    };
+    if !theta0.is_finite() {
+        return nan;
+    }
+    let d = diff - theta0;
+    if se2 == 0.0 {
+        if d == 0.0 {
+            return nan;
+        }
+        let t = d.signum() * f64::INFINITY;
+        let above = d > 0.0;
+        let p = if above == (alternative == Alternative::Greater) { 0.0 } else { 1.0 };
+        return OneSidedTest { t, df: f64::NAN, p };
+    }
+    let t = d / se2.sqrt();
+    // P(T ≥ t) = F_ν(−t) by symmetry; both from the two-sided tail (no 1 − x cancellation).
+    let p = match alternative {
+        Alternative::Greater => student_t_cdf(-t, df),
+        Alternative::Less => student_t_cdf(t, df),
+    };
+    OneSidedTest { t, df, p }
+}
+
+/// `(x̄_a − x̄_b, s_a²/n_a + s_b²/n_b, ν)`; `None` for fewer than 2 values or a non-finite one.
+/// `ν` is NaN when both variances are zero.
+fn welch_parts(a: &[f64], b: &[f64]) -> Option<(f64, f64, f64)> {
+    if a.len() < 2 || b.len() < 2 || a.iter().chain(b).any(|x| !x.is_finite()) {
+        return None;
+    }
+    let (ma, sa) = mean_std(a);
+    let (mb, sb) = mean_std(b);
+    let (na, nb) = (a.len() as f64, b.len() as f64);
+    let (va, vb) = (sa * sa / na, sb * sb / nb);
+    let se2 = va + vb;
+    let df = if se2 == 0.0 { f64::NAN } else { se2 * se2 / (va * va / (na - 1.0) + vb * vb / (nb - 1.0)) };
+    Some((ma - mb, se2, df))
+}
+
+/// Why an equivalence test cannot be run.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum EquivalenceError {
+    /// The margin δ must be a finite number > 0.
+    #[error("the equivalence margin must be finite and positive, not {0}")]
+    Margin(f64),
+}
+
+/// Result of [`tost_welch`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tost {
+    /// The margin δ: equivalence means `−δ < mean(a) − mean(b) < δ`.
+    pub margin: f64,
+    /// The test of `H₀: Δ ≤ −δ` against `Δ > −δ` (Welch, [`Alternative::Greater`], `θ₀ = −δ`).
+    pub lower: OneSidedTest,
+    /// The test of `H₀: Δ ≥ δ` against `Δ < δ` (Welch, [`Alternative::Less`], `θ₀ = δ`).
+    pub upper: OneSidedTest,
+    /// `max(p_lower, p_upper)`: equivalence is shown at level α when `p < α` (NaN if either is).
+    pub p: f64,
+}
+
+/// Schuirmann's two one-sided tests (TOST) of equivalence of two means within `±margin`, each a
+/// Welch t-test ([`welch_one_sided`]): `H₀: |Δ| ≥ δ` is rejected at level α when both
+/// `H₀₁: Δ ≤ −δ` and `H₀₂: Δ ≥ δ` are, so `p = max(p₁, p₂)` (D. J. Schuirmann, "A comparison of the
+/// two one-sided tests procedure and the power approach for assessing the equivalence of average
+/// bioavailability", *J. Pharmacokinet. Biopharm.* 15:657–680, 1987; the unequal-variance form
+/// as statsmodels' `ttost_ind(a, b, −δ, δ, usevar="unequal")`). Rejecting at α = 0.05 is the
+/// same as the 90 % Welch interval of Δ lying inside (−δ, δ).
+///
+/// # Errors
+/// [`EquivalenceError::Margin`] for a margin that is not finite and positive.
+pub fn tost_welch(a: &[f64], b: &[f64], margin: f64) -> Result<Tost, EquivalenceError> {
+    if !(margin.is_finite() && margin > 0.0) {
+        return Err(EquivalenceError::Margin(margin));
+    }
+    let lower = welch_one_sided(a, b, -margin, Alternative::Greater);
+    let upper = welch_one_sided(a, b, margin, Alternative::Less);
+    let p = if lower.p.is_nan() || upper.p.is_nan() { f64::NAN } else { lower.p.max(upper.p) };
+    Ok(Tost { margin, lower, upper, p })
+}
+
+/// Holm's step-down adjustment of a family of p-values (S. Holm, "A simple sequentially
+/// rejective multiple test procedure", *Scand. J. Statist.* 6:65–70, 1979; adjusted p-values as
+/// in S. P. Wright, "Adjusted P-values for simultaneous inference", *Biometrics* 48:1005–1013,
+/// 1992): with the p-values sorted `p₍₁₎ ≤ … ≤ p₍ₘ₎`,
+/// `p̃₍ᵢ₎ = min(1, max_{j ≤ i} (m − j + 1) p₍ⱼ₎)` — monotone in the order of the raw values and
+/// capped at 1; rejecting `p̃ < α` controls the family-wise error rate at α. Returned in the
+/// input's order (statsmodels' `multipletests(p, method="holm")[1]`).
+///
+/// An undefined (NaN) p-value stays NaN and still counts in m (the family is the tests asked,
+/// not the ones that could be computed: the conservative choice); NaNs sort after every number.
+#[must_use]
+pub fn holm_adjust(p: &[f64]) -> Vec<f64> {
+    let m = p.len();
+    let mut order: Vec<usize> = (0..m).filter(|&i| !p[i].is_nan()).collect();
+    order.sort_by(|&i, &j| p[i].total_cmp(&p[j]));
+    let mut out = vec![f64::NAN; m];
+    let mut running = 0.0f64;
+    for (rank, &i) in order.iter().enumerate() {
+        running = running.max(((m - rank) as f64 * p[i]).min(1.0));
+        out[i] = running;
+    }
+    out
+}
+
+/// The verdict on one comparison `Δ = G-RL − baseline`, in this order: a difference significant
+/// after the family's multiplicity adjustment wins or loses by its sign; else equivalence shown by
+/// TOST within the margin; else undecided (neither a difference nor equivalence is shown — not a
+/// tie).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Verdict {
+    /// Adjusted p < α and Δ > 0.
+    Win,
+    /// Adjusted p < α and Δ < 0.
+    Loss,
+    /// Not a significant difference, and TOST p < α: |Δ| < δ shown.
+    Equivalent,
+    /// Neither.
+    Undecided,
+}
+
+impl Verdict {
+    /// Every verdict, in table order.
+    pub const ALL: [Verdict; 4] = [Verdict::Win, Verdict::Loss, Verdict::Equivalent, Verdict::Undecided];
+
+    /// Decides from `Δ`, the adjusted two-sided p and the TOST p at level `alpha` (NaN p-values
+    /// reject nothing).
+    #[must_use]
+    pub fn decide(delta: f64, p_adjusted: f64, p_tost: f64, alpha: f64) -> Verdict {
+        if p_adjusted < alpha && delta > 0.0 {
+            Verdict::Win
+        } else if p_adjusted < alpha && delta < 0.0 {
+            Verdict::Loss
+        } else if p_tost < alpha {
+            Verdict::Equivalent
+        } else {
+            Verdict::Undecided
+        }
+    }
+
+    /// The word the tables print: "wins", "loses", "equivalent", "undecided".
+    #[must_use]
+    pub fn word(self) -> &'static str {
+        match self {
+            Verdict::Win => "wins",
+            Verdict::Loss => "loses",
+            Verdict::Equivalent => "equivalent",
+            Verdict::Undecided => "undecided",
+        }
+    }
 }
 
 /// Two-sided tail probability of Student's t with `df` degrees of freedom:
