@@ -3,12 +3,14 @@
 //! One test binary for the crate (every binary links the whole dependency tree); each module
 //! is one topic:
 //! - `connect`
+//! - `docs_links`
 //! - `report`
 //! - `runner`
 //! - `tasks`
 //! - `verdicts`
 
 mod connect;
+mod docs_links;
 mod report;
 mod runner;
 mod tasks;
