@@ -13,6 +13,12 @@
 //!    (`StudySettings::task_seed`) with the evaluation seeds. When a Welch p of G-RL against a
 //!    baseline lies in (0.01, 0.2) — too close to call with 5 seeds — every method gets the
 //!    `extra_seeds` too (10 in all).
+//! 3. **Verdicts** ([`family`]): the comparisons of one group's table are one family; each gets
+//!    Welch's two-sided p, that p Holm-adjusted over the family, and a TOST p of equivalence
+//!    within ±δ, δ = 1 % of the task's maximum return ([`EQUIVALENCE_FRACTION`]); G-RL wins or
+//!    loses when the adjusted p < 0.05, else is equivalent when the TOST p < 0.05, else undecided.
+//!    [`load_group`] reads a finished group back from its CSVs, so that a study can be
+//!    re-analysed without training ([`crate::reproduce::reanalyse`]).
 //!
 //! A rollout whose action cannot be formed in floating point (an SPD action too ill-conditioned
 //! for `f64`) is failed by the server and scored by the learner; in the learning curve it counts
@@ -621,6 +627,61 @@ async fn evaluate<C: GrlClient + 'static>(
     Ok(())
 }
 
+/// The level of every test of the study's tables (two-sided difference after Holm, TOST).
+pub const ALPHA: f64 = 0.05;
+
+/// The equivalence margin as a fraction of the task's maximum return: δ = 0.01 · max, fixed
+/// before the re-analysis. The maximum return is [`Task::max_return`] (a perfect policy: every
+/// reward e⁰ = 1, so the number of steps or targets): δ = 0.1 on quaternion Wahba 10, 0.03 on SPD
+/// Wahba 3, 0.5 on the tracking tasks (T = 50).
+pub const EQUIVALENCE_FRACTION: f64 = 0.01;
+
+/// What a group's table needs of one experiment: its plan, every method's final returns and σ₀.
+/// Built from a finished [`StudyResult`] ([`TableExperiment::from_result`]) or from the CSVs a
+/// study wrote ([`load_group`]), so that both give the same table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TableExperiment {
+    /// What was run (group, condition, task, size, learner).
+    pub plan: StudyExperiment,
+    /// The methods, G-RL first.
+    pub methods: Vec<String>,
+    /// The final return of every seed, per method (in `methods` order).
+    pub finals: Vec<Vec<f64>>,
+    /// The σ₀ each method was evaluated with (NaN when unknown).
+    pub sigma0: Vec<f64>,
+    /// σ₀ values passed over because their final policy failed, per method.
+    pub failed: Vec<Vec<f64>>,
+    /// A perfect policy's return ([`Task::max_return`]).
+    pub max_return: f64,
+}
+
+impl TableExperiment {
+    /// The table's view of a finished experiment.
+    #[must_use]
+    pub fn from_result(r: &StudyResult) -> TableExperiment {
+        let methods = r.result.methods.clone();
+        let selection = |m: &String| r.selections.iter().find(|s| s.method.name() == m);
+        TableExperiment {
+            plan: r.plan.clone(),
+            finals: methods.iter().map(|m| r.result.runs_of(m).map(|x| x.final_return).collect()).collect(),
+            sigma0: methods.iter().map(|m| selection(m).map_or(f64::NAN, |s| s.sigma0)).collect(),
+            failed: methods.iter().map(|m| selection(m).map_or_else(Vec::new, |s| s.failed.clone())).collect(),
+            max_return: r.result.max_return,
+            methods,
+        }
+    }
+
+    /// The σ₀ cell of method `i`: `0.03`, or `0.01 (failed: [0.03])` after a fallback.
+    fn sigma_label(&self, i: usize) -> String {
+        let s = self.sigma0.get(i).copied().unwrap_or(f64::NAN);
+        let s = if s.is_nan() { "n/a".to_string() } else { s.to_string() };
+        match self.failed.get(i) {
+            Some(f) if !f.is_empty() => format!("{s} (failed: {f:?})"),
+            _ => s,
+        }
+    }
+}
+
 /// One comparison of G-RL against a baseline in one experiment.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Comparison {
@@ -636,13 +697,23 @@ pub struct Comparison {
     pub diff: stats::MeanDifference,
     /// Welch's two-sided p.
     pub p: f64,
+    /// `p` after Holm's adjustment over the comparisons of the group's table (the family;
+    /// [`stats::holm_adjust`]). Equal to `p` until [`family`] sets it.
+    pub p_holm: f64,
+    /// The equivalence margin δ = [`EQUIVALENCE_FRACTION`] · the task's maximum return.
+    pub margin: f64,
+    /// The TOST p of `|Δ| < δ` ([`stats::tost_welch`]); NaN when the margin is not positive.
+    pub p_tost: f64,
+    /// Win or loss by `p_holm`, else equivalent by `p_tost`, else undecided ([`stats::Verdict`]).
+    pub verdict: stats::Verdict,
 }
 
 impl Comparison {
-    /// "wins" when the 95 % interval of G-RL − baseline lies above 0, "loses" when below,
-    /// "ties" otherwise.
+    /// The unadjusted reading: "wins" when the 95 % interval of G-RL − baseline lies above 0
+    /// (raw p < 0.05 with Δ > 0), "loses" when below, "ties" otherwise. Kept to count the raw
+    /// criterion; the tables' verdict is [`Comparison::verdict`].
     #[must_use]
-    pub fn verdict(&self) -> &'static str {
+    pub fn raw_verdict(&self) -> &'static str {
         if self.diff.lo > 0.0 {
             "wins"
         } else if self.diff.hi < 0.0 {
@@ -653,57 +724,156 @@ impl Comparison {
     }
 }
 
-/// G-RL against every baseline of an experiment.
+/// G-RL against every baseline of one experiment, each on its own (`p_holm = p`, the verdict
+/// from the raw p); [`family`] adjusts a whole table.
 #[must_use]
-pub fn comparisons(exp: &ExperimentResult) -> Vec<Comparison> {
-    let finals = |m: &str| exp.runs_of(m).map(|r| r.final_return).collect::<Vec<_>>();
-    let grl = finals(&exp.methods[0]);
+pub fn comparisons(exp: &TableExperiment) -> Vec<Comparison> {
+    let margin = EQUIVALENCE_FRACTION * exp.max_return;
+    let grl = &exp.finals[0];
     exp.methods[1..]
         .iter()
-        .map(|m| {
-            let other = finals(m);
+        .zip(&exp.finals[1..])
+        .map(|(m, other)| {
+            let diff = stats::welch_difference_ci(grl, other, 0.95);
+            let p = stats::welch_t_test(grl, other).p_two_sided;
+            let p_tost = stats::tost_welch(grl, other, margin).map_or(f64::NAN, |t| t.p);
             Comparison {
                 baseline: m.clone(),
                 n: (grl.len(), other.len()),
-                grl: stats::mean_std(&grl),
-                other: stats::mean_std(&other),
-                diff: stats::welch_difference_ci(&grl, &other, 0.95),
-                p: stats::welch_t_test(&grl, &other).p_two_sided,
+                grl: stats::mean_std(grl),
+                other: stats::mean_std(other),
+                diff,
+                p,
+                p_holm: p,
+                margin,
+                p_tost,
+                verdict: stats::Verdict::decide(diff.delta, p, p_tost, ALPHA),
             }
         })
         .collect()
+}
+
+/// The comparisons of a group's table as one family: every experiment's [`comparisons`], their
+/// p-values Holm-adjusted together ([`stats::holm_adjust`]) and each verdict decided from the
+/// adjusted p and the TOST p at [`ALPHA`].
+#[must_use]
+pub fn family(exps: &[TableExperiment]) -> Vec<Vec<Comparison>> {
+    let mut out: Vec<Vec<Comparison>> = exps.iter().map(comparisons).collect();
+    let raw: Vec<f64> = out.iter().flatten().map(|c| c.p).collect();
+    let adjusted = stats::holm_adjust(&raw);
+    for (c, p) in out.iter_mut().flatten().zip(adjusted) {
+        c.p_holm = p;
+        c.verdict = stats::Verdict::decide(c.diff.delta, p, c.p_tost, ALPHA);
+    }
+    out
+}
+
+/// How a family's comparisons fall under each criterion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FamilyCounts {
+    /// Comparisons in the family.
+    pub tests: usize,
+    /// Raw p < α (the 95 % interval excludes 0) with Δ > 0.
+    pub raw_wins: usize,
+    /// Raw p ≥ α.
+    pub raw_ties: usize,
+    /// Raw p < α with Δ < 0.
+    pub raw_losses: usize,
+    /// Holm-adjusted p < α with Δ > 0.
+    pub wins: usize,
+    /// Holm-adjusted p < α with Δ < 0.
+    pub losses: usize,
+    /// Not significant after Holm, TOST p < α.
+    pub equivalent: usize,
+    /// Neither.
+    pub undecided: usize,
+    /// Of the raw ties, those shown equivalent.
+    pub raw_ties_equivalent: usize,
+    /// Mean G-RL ≤ mean baseline (the first reproduction's "disagrees with the paper's direction").
+    pub direction_fails: usize,
+}
+
+impl FamilyCounts {
+    /// Counts a family ([`family`]).
+    #[must_use]
+    pub fn of(family: &[Vec<Comparison>]) -> FamilyCounts {
+        let mut k = FamilyCounts::default();
+        for c in family.iter().flatten() {
+            k.tests += 1;
+            let raw = c.raw_verdict();
+            match raw {
+                "wins" => k.raw_wins += 1,
+                "loses" => k.raw_losses += 1,
+                _ => k.raw_ties += 1,
+            }
+            match c.verdict {
+                stats::Verdict::Win => k.wins += 1,
+                stats::Verdict::Loss => k.losses += 1,
+                stats::Verdict::Equivalent => k.equivalent += 1,
+                stats::Verdict::Undecided => k.undecided += 1,
+            }
+            if raw == "ties" && c.verdict == stats::Verdict::Equivalent {
+                k.raw_ties_equivalent += 1;
+            }
+            if c.grl.0 <= c.other.0 {
+                k.direction_fails += 1;
+            }
+        }
+        k
+    }
+
+    /// One sentence per criterion, printed under every table.
+    #[must_use]
+    pub fn markdown(&self) -> String {
+        let n = |k: usize, one: &str, many: &str| format!("{k} {}", if k == 1 { one } else { many });
+        format!(
+            "{} in this family. Raw p < {ALPHA}: {}, {}, {} not significant. Holm-adjusted over the family: **{}, \
+             {}, {} not significant** — of these, **{} equivalent** within ±{} % of the maximum return (TOST p < \
+             {ALPHA}; {} of the {} not significant by raw p) and **{} undecided**. G-RL's mean is not above the \
+             baseline's in {} of {}.\n",
+            n(self.tests, "comparison", "comparisons"),
+            n(self.raw_wins, "win", "wins"),
+            n(self.raw_losses, "loss", "losses"),
+            self.raw_ties,
+            n(self.wins, "win", "wins"),
+            n(self.losses, "loss", "losses"),
+            self.tests - self.wins - self.losses,
+            self.equivalent,
+            EQUIVALENCE_FRACTION * 100.0,
+            self.raw_ties_equivalent,
+            self.raw_ties,
+            self.undecided,
+            self.direction_fails,
+            self.tests,
+        )
+    }
 }
 
 fn f3(x: f64) -> String {
     if x.is_finite() { format!("{x:.3}") } else { "n/a".into() }
 }
 
-/// The markdown table of a group: one row per experiment × baseline.
+/// The markdown table of a group (one row per experiment × baseline, the group's comparisons one
+/// Holm family), followed by the counts under each criterion ([`FamilyCounts::markdown`]).
 #[must_use]
-pub fn group_table(results: &[&StudyResult]) -> String {
+pub fn group_table(exps: &[TableExperiment]) -> String {
     let mut s = String::new();
-    s.push_str("| experiment | condition | baseline | σ₀ G-RL / baseline | G-RL | baseline | n | Δ = G-RL − baseline [95 % CI] | p | G-RL |\n");
-    s.push_str("|---|---|---|---|---:|---:|---:|---|---:|:---:|\n");
-    for r in results {
-        let sigma = |m: &str| {
-            r.selections.iter().find(|s| s.method.name() == m).map_or("n/a".to_string(), |s| {
-                if s.failed.is_empty() {
-                    s.sigma0.to_string()
-                } else {
-                    format!("{} (failed: {:?})", s.sigma0, s.failed)
-                }
-            })
-        };
-        for c in comparisons(&r.result) {
+    s.push_str("| experiment | condition | baseline | σ₀ G-RL / baseline | G-RL | baseline | n | Δ = G-RL − baseline [95 % CI] | δ | p | Holm p | TOST p | G-RL |\n");
+    s.push_str("|---|---|---|---|---:|---:|---:|---|---:|---:|---:|---:|:---:|\n");
+    let fam = family(exps);
+    for (e, cmp) in exps.iter().zip(&fam) {
+        let title = e.plan.title();
+        for (k, c) in cmp.iter().enumerate() {
+            let word = c.verdict.word();
             let _ = writeln!(
                 s,
-                "| {} (`{}`) | {} | {} | {} / {} | {} ± {} | {} ± {} | {} | {} [{}, {}] | {} | {} |",
-                r.result.title.split(" [").next().unwrap_or(&r.result.title),
-                r.result.id,
-                r.plan.condition.label,
+                "| {} (`{}`) | {} | {} | {} / {} | {} ± {} | {} ± {} | {} | {} [{}, {}] | {} | {} | {} | {} | {} |",
+                title.split(" [").next().unwrap_or(&title),
+                e.plan.id(),
+                e.plan.condition.label,
                 report::method_label(&c.baseline),
-                sigma(&r.result.methods[0]),
-                sigma(&c.baseline),
+                e.sigma_label(0),
+                e.sigma_label(k + 1),
                 f3(c.grl.0),
                 f3(c.grl.1),
                 f3(c.other.0),
@@ -712,46 +882,63 @@ pub fn group_table(results: &[&StudyResult]) -> String {
                 f3(c.diff.delta),
                 f3(c.diff.lo),
                 f3(c.diff.hi),
+                // δ to 9 digits: 0.01 · 3 prints as 0.03, not 0.030000000000000002.
+                (c.margin * 1e9).round() / 1e9,
                 report::format_p(c.p),
-                if c.verdict() == "loses" { "**loses**" } else { c.verdict() },
+                report::format_p(c.p_holm),
+                report::format_p(c.p_tost),
+                if matches!(c.verdict, stats::Verdict::Win | stats::Verdict::Loss) {
+                    format!("**{word}**")
+                } else {
+                    word.to_string()
+                },
             );
         }
     }
+    s.push('\n');
+    s.push_str(&FamilyCounts::of(&fam).markdown());
     s
 }
 
-/// `summary.csv`: one row per experiment × method.
-pub const SUMMARY_HEADER: &str =
-    "group,condition,id,task,size,learner,method,sigma0,n,final_mean,final_std,delta_vs_grl,ci_lo,ci_hi,p";
+/// `summary.csv`: one row per experiment × method (the comparison columns empty on G-RL's rows).
+pub const SUMMARY_HEADER: &str = "group,condition,id,task,size,learner,method,sigma0,n,final_mean,final_std,delta_vs_grl,ci_lo,ci_hi,p,p_holm,margin,p_tost,verdict";
 
-fn summary_rows(r: &StudyResult) -> Vec<String> {
-    let cmp = comparisons(&r.result);
-    r.result
-        .methods
-        .iter()
-        .enumerate()
-        .map(|(i, m)| {
-            let finals: Vec<f64> = r.result.runs_of(m).map(|x| x.final_return).collect();
-            let (mean, std) = stats::mean_std(&finals);
-            let sigma = r.selections.iter().find(|s| s.method.name() == m).map_or(f64::NAN, |s| s.sigma0);
-            let (d, lo, hi, p) = if i == 0 {
-                (String::new(), String::new(), String::new(), String::new())
+fn summary_rows(exps: &[TableExperiment]) -> Vec<String> {
+    let fam = family(exps);
+    let mut rows = Vec::new();
+    for (e, cmp) in exps.iter().zip(&fam) {
+        for (i, m) in e.methods.iter().enumerate() {
+            let (mean, std) = stats::mean_std(&e.finals[i]);
+            let tail = if i == 0 {
+                ",,,,,,,".to_string()
             } else {
                 let c = &cmp[i - 1];
-                (c.diff.delta.to_string(), c.diff.lo.to_string(), c.diff.hi.to_string(), c.p.to_string())
+                format!(
+                    "{},{},{},{},{},{},{},{}",
+                    c.diff.delta,
+                    c.diff.lo,
+                    c.diff.hi,
+                    c.p,
+                    c.p_holm,
+                    c.margin,
+                    c.p_tost,
+                    c.verdict.word()
+                )
             };
-            format!(
-                "{},{},{},{},{},{},{m},{sigma},{},{mean},{std},{d},{lo},{hi},{p}",
-                r.plan.group.name(),
-                r.plan.condition.label,
-                r.result.id,
-                r.plan.task,
-                r.plan.size,
-                r.plan.learner,
-                finals.len()
-            )
-        })
-        .collect()
+            rows.push(format!(
+                "{},{},{},{},{},{},{m},{},{},{mean},{std},{tail}",
+                e.plan.group.name(),
+                e.plan.condition.label,
+                e.plan.id(),
+                e.plan.task,
+                e.plan.size,
+                e.plan.learner,
+                e.sigma0[i],
+                e.finals[i].len(),
+            ));
+        }
+    }
+    rows
 }
 
 /// `sigma0.csv`: every selection score.
@@ -774,17 +961,17 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> report::ReportError + '_ {
 
 /// Writes a group: every experiment's files (as [`report::write_experiment`]; the per-rollout
 /// `-returns.csv` only in the main group, the learning curves are in the PNGs), `<group>.png`
-/// (final return per condition and method, one panel per task and learner), `<group>.md` (the
-/// table) and `<group>-summary.csv`, `<group>-sigma0.csv`. Returns the paths written.
+/// (final return per condition and method, one panel per task and learner), `<group>-sigma0.csv`
+/// and the tables ([`write_group_tables`]). Returns the paths written.
 ///
 /// # Errors
 /// [`report::ReportError`].
 pub fn write_group(dir: &Path, group: Group, results: &[&StudyResult]) -> Result<Vec<PathBuf>, report::ReportError> {
-    let dir = dir.join(group.name());
-    std::fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+    let gdir = dir.join(group.name());
+    std::fs::create_dir_all(&gdir).map_err(io_err(&gdir))?;
     let mut written = Vec::new();
     for r in results {
-        let files = report::write_experiment(&dir, &r.result)?;
+        let files = report::write_experiment(&gdir, &r.result)?;
         for f in files {
             if group != Group::Main && f.to_string_lossy().ends_with("-returns.csv") {
                 std::fs::remove_file(&f).map_err(io_err(&f))?;
@@ -793,35 +980,172 @@ pub fn write_group(dir: &Path, group: Group, results: &[&StudyResult]) -> Result
             }
         }
     }
-    let csv = |name: String, header: &str, rows: Vec<String>| -> Result<PathBuf, report::ReportError> {
-        let path = dir.join(name);
-        let mut body = format!("{header}\n");
-        for row in rows {
-            body.push_str(&row);
-            body.push('\n');
-        }
-        std::fs::write(&path, body).map_err(io_err(&path))?;
-        Ok(path)
-    };
-    written.push(csv(
-        format!("{}-summary.csv", group.name()),
-        SUMMARY_HEADER,
-        results.iter().flat_map(|r| summary_rows(r)).collect(),
-    )?);
-    written.push(csv(
-        format!("{}-sigma0.csv", group.name()),
-        SIGMA_HEADER,
-        results.iter().flat_map(|r| sigma_rows(r)).collect(),
-    )?);
-    let png = dir.join(format!("{}.png", group.name()));
+    let path = gdir.join(format!("{}-sigma0.csv", group.name()));
+    write_lines(&path, SIGMA_HEADER, results.iter().flat_map(|r| sigma_rows(r)))?;
+    written.push(path);
+    let png = gdir.join(format!("{}.png", group.name()));
     report::plot::conditions_png(&png, group.question(), &panels(results))?;
     written.push(png);
-    let md = dir.join(format!("{}.md", group.name()));
-    let text =
-        format!("# {}\n\n![{}]({}.png)\n\n{}", group.question(), group.name(), group.name(), group_table(results));
-    std::fs::write(&md, text).map_err(io_err(&md))?;
-    written.push(md);
+    let exps: Vec<TableExperiment> = results.iter().map(|r| TableExperiment::from_result(r)).collect();
+    written.extend(write_group_tables(dir, group, &exps)?);
     Ok(written)
+}
+
+/// Writes a group's tables from its experiments: `<group>/<group>.md` (the table under the
+/// group's figure) and `<group>/<group>-summary.csv`. [`write_group`] calls it after a run, the
+/// re-analysis ([`crate::reproduce::reanalyse`]) on the CSVs of a finished study.
+///
+/// # Errors
+/// [`report::ReportError::Io`].
+pub fn write_group_tables(
+    dir: &Path,
+    group: Group,
+    exps: &[TableExperiment],
+) -> Result<Vec<PathBuf>, report::ReportError> {
+    let gdir = dir.join(group.name());
+    std::fs::create_dir_all(&gdir).map_err(io_err(&gdir))?;
+    let csv = gdir.join(format!("{}-summary.csv", group.name()));
+    write_lines(&csv, SUMMARY_HEADER, summary_rows(exps).into_iter())?;
+    let md = gdir.join(format!("{}.md", group.name()));
+    let text = format!("# {}\n\n![{}]({}.png)\n\n{}", group.question(), group.name(), group.name(), group_table(exps));
+    std::fs::write(&md, text).map_err(io_err(&md))?;
+    Ok(vec![csv, md])
+}
+
+fn write_lines(path: &Path, header: &str, rows: impl Iterator<Item = String>) -> Result<(), report::ReportError> {
+    let mut body = format!("{header}\n");
+    for row in rows {
+        body.push_str(&row);
+        body.push('\n');
+    }
+    std::fs::write(path, body).map_err(io_err(path))
+}
+
+/// The experiments of a study's `group` from the CSVs it wrote under `dir/<group>/`: the rows
+/// of `<group>-summary.csv` (experiments and methods in their order, σ₀), every experiment's
+/// `<id>-final.csv` (the final return of each seed) and `<group>-sigma0.csv` (a σ₀ passed over
+/// after a failed final policy: a grid value that scored higher in the selection than the σ₀
+/// evaluated, since the fallback takes the next best). The plan of each id is looked up among
+/// the group's experiments (full and reduced), its maximum return from its task instance.
+///
+/// # Errors
+/// [`report::ReportError::Io`] for a file that cannot be read, [`report::ReportError::Csv`] for
+/// a malformed row, an id of no plan, or a method without final returns.
+pub fn load_group(dir: &Path, group: Group) -> Result<Vec<TableExperiment>, report::ReportError> {
+    let gdir = dir.join(group.name());
+    let summary_path = gdir.join(format!("{}-summary.csv", group.name()));
+    let summary = read_csv(&summary_path)?;
+    let plans: Vec<StudyExperiment> = group_plan(group, false).into_iter().chain(group_plan(group, true)).collect();
+    let mut exps: Vec<TableExperiment> = Vec::new();
+    for (line, row) in summary.rows.iter().enumerate() {
+        let bad = |what: String| report::ReportError::Csv { path: summary_path.clone(), line: line + 2, what };
+        let id = summary.get(row, "id").map_err(&bad)?;
+        let method = summary.get(row, "method").map_err(&bad)?.to_string();
+        let sigma0: f64 = summary.get(row, "sigma0").map_err(&bad)?.parse().map_err(|e| bad(format!("sigma0: {e}")))?;
+        if exps.last().is_none_or(|e| e.plan.id() != id) {
+            let plan = plans
+                .iter()
+                .find(|p| p.id() == id)
+                .ok_or_else(|| bad(format!("no experiment of group {} has the id {id:?}", group.name())))?;
+            let task = plan.task_instance(0).map_err(|e| bad(format!("{id}: {e}")))?;
+            exps.push(TableExperiment {
+                plan: plan.clone(),
+                methods: vec![],
+                finals: vec![],
+                sigma0: vec![],
+                failed: vec![],
+                max_return: task.max_return(),
+            });
+        }
+        let e = exps.last_mut().expect("pushed above");
+        e.methods.push(method);
+        e.sigma0.push(sigma0);
+    }
+    let sigma_path = gdir.join(format!("{}-sigma0.csv", group.name()));
+    let scores = if sigma_path.exists() { Some(read_csv(&sigma_path)?) } else { None };
+    for e in &mut exps {
+        let id = e.plan.id();
+        e.finals = read_finals(&gdir.join(format!("{id}-final.csv")), &e.methods)?;
+        e.failed = vec![Vec::new(); e.methods.len()];
+        if let Some(scores) = &scores {
+            for (i, m) in e.methods.iter().enumerate() {
+                let mut grid: Vec<(f64, f64)> = Vec::new();
+                for (line, row) in scores.rows.iter().enumerate() {
+                    let bad =
+                        |what: String| report::ReportError::Csv { path: sigma_path.clone(), line: line + 2, what };
+                    if scores.get(row, "id").map_err(&bad)? != id || scores.get(row, "method").map_err(&bad)? != m {
+                        continue;
+                    }
+                    let num = |col: &str| -> Result<f64, report::ReportError> {
+                        scores.get(row, col).map_err(&bad)?.parse().map_err(|err| bad(format!("{col}: {err}")))
+                    };
+                    grid.push((num("sigma0")?, num("selection_mean_final_return")?));
+                }
+                let chosen = grid.iter().find(|g| g.0 == e.sigma0[i]).map(|g| g.1);
+                if let Some(score) = chosen {
+                    e.failed[i] = grid.iter().filter(|g| g.1.is_finite() && g.1 > score).map(|g| g.0).collect();
+                }
+            }
+        }
+    }
+    Ok(exps)
+}
+
+/// The final return of every seed per method (in `methods` order) from an `<id>-final.csv`
+/// (`method,seed,final_return`, as [`report::write_experiment`] writes it).
+///
+/// # Errors
+/// [`report::ReportError::Io`]; [`report::ReportError::Csv`] for a malformed row, a method not
+/// in `methods`, or a method without rows.
+pub fn read_finals(path: &Path, methods: &[String]) -> Result<Vec<Vec<f64>>, report::ReportError> {
+    let csv = read_csv(path)?;
+    let mut finals = vec![Vec::new(); methods.len()];
+    for (line, row) in csv.rows.iter().enumerate() {
+        let bad = |what: String| report::ReportError::Csv { path: path.to_path_buf(), line: line + 2, what };
+        let method = csv.get(row, "method").map_err(&bad)?;
+        let value: f64 =
+            csv.get(row, "final_return").map_err(&bad)?.parse().map_err(|err| bad(format!("final_return: {err}")))?;
+        let i = methods
+            .iter()
+            .position(|m| m == method)
+            .ok_or_else(|| bad(format!("method {method:?} is not one of {methods:?}")))?;
+        finals[i].push(value);
+    }
+    if let Some(i) = finals.iter().position(Vec::is_empty) {
+        return Err(report::ReportError::Csv {
+            path: path.to_path_buf(),
+            line: 0,
+            what: format!("method {:?} has no final returns", methods[i]),
+        });
+    }
+    Ok(finals)
+}
+
+/// A CSV file with a header line and comma-separated cells without quoting (as the study
+/// writes them).
+struct Csv {
+    header: Vec<String>,
+    rows: Vec<Vec<String>>,
+}
+
+impl Csv {
+    fn get<'a>(&self, row: &'a [String], col: &str) -> Result<&'a str, String> {
+        let i = self.header.iter().position(|h| h == col).ok_or_else(|| format!("no column {col:?}"))?;
+        row.get(i).map(String::as_str).ok_or_else(|| format!("no cell in column {col:?}"))
+    }
+}
+
+fn read_csv(path: &Path) -> Result<Csv, report::ReportError> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .ok_or_else(|| report::ReportError::Csv { path: path.to_path_buf(), line: 1, what: "empty file".into() })?
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let rows = lines.filter(|l| !l.is_empty()).map(|l| l.split(',').map(str::to_string).collect()).collect();
+    Ok(Csv { header, rows })
 }
 
 /// One panel per (learner, task, size): the final return of each method under each condition.

@@ -1,10 +1,16 @@
 //! Tests of the study's verdicts: the one-sided Welch test, TOST and Holm against scipy /
 //! statsmodels values on fixed inputs (the script that made them is
-//! `tests/reference/stats_reference.py`) and the verdict rule.
+//! `tests/reference/stats_reference.py`), the verdict rule, and the re-analysis of a study
+//! directory from its CSVs.
 
 use grl_experiments::report::stats::{
     Alternative, EquivalenceError, Verdict, holm_adjust, tost_welch, welch_difference_ci, welch_one_sided,
 };
+use grl_experiments::report::{ExperimentResult, ReportError, RunResult};
+use grl_experiments::reproduce::{reanalyse, write_results};
+use grl_experiments::study::{self, FamilyCounts, Group, Selection, StudyResult};
+use grl_experiments::tasks::Method;
+use std::path::{Path, PathBuf};
 
 fn rel_close(got: f64, want: f64, rel: f64) -> bool {
     (got - want).abs() <= rel * want.abs().max(1e-300)
@@ -184,4 +190,292 @@ fn verdict_rule_significance_then_equivalence() {
     assert_eq!(Verdict::decide(0.0, 0.0, 1.0, 0.05), Verdict::Undecided);
     let words: Vec<&str> = Verdict::ALL.iter().map(|v| v.word()).collect();
     assert_eq!(words, ["wins", "loses", "equivalent", "undecided"]);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Re-analysis of a finished study from its CSVs
+// ---------------------------------------------------------------------------------------------
+
+fn results_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/results")
+}
+
+/// Copies the CSVs (and the results pages) of `from` into `to`: everything the re-analysis
+/// reads, not the figures.
+fn copy_csvs(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("mkdir");
+    for entry in std::fs::read_dir(from).expect("a committed results folder") {
+        let p = entry.expect("an entry").path();
+        let name = p.file_name().expect("a name").to_string_lossy().to_string();
+        if name.ends_with("-final.csv") || name.ends_with("-summary.csv") || name.ends_with("-sigma0.csv") {
+            std::fs::copy(&p, to.join(&name)).expect("copy");
+        }
+    }
+}
+
+fn summary_rows(path: &Path) -> Vec<std::collections::HashMap<String, String>> {
+    let text = std::fs::read_to_string(path).expect("a summary CSV");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
+    lines.map(|l| header.iter().map(|h| h.to_string()).zip(l.split(',').map(str::to_string)).collect()).collect()
+}
+
+/// The main group of the committed full study, per comparison: (id, baseline, raw p, Holm p,
+/// TOST p with δ = 1 % of the maximum return, verdict), from
+/// `tests/reference/study_reference.py docs/results/study-full main` (scipy / statsmodels).
+const MAIN_STATSMODELS: &[(&str, &str, f64, f64, f64, &str)] = &[
+    ("cmaes-wahba-quat-10", "gpp", 0.6387343697671533, 1.0, 0.14601853073783388, "undecided"),
+    ("power-wahba-quat-10", "gpp", 0.4535961307221304, 1.0, 0.6854085456900617, "undecided"),
+    ("cmaes-wahba-quat-12", "gpp", 0.021500810650299552, 0.4085154023556915, 0.03637709209869849, "equivalent"),
+    ("power-wahba-quat-12", "gpp", 0.5192177097954034, 1.0, 0.6377115936618161, "undecided"),
+    ("cmaes-wahba-quat-14", "gpp", 0.9823972136890903, 1.0, 0.1760845238767859, "undecided"),
+    ("power-wahba-quat-14", "gpp", 0.6921647969998457, 1.0, 0.5224835635601551, "undecided"),
+    ("cmaes-wahba-quat-16", "gpp", 0.9113935717984221, 1.0, 0.164781833087538, "undecided"),
+    ("power-wahba-quat-16", "gpp", 0.4677051560730885, 1.0, 0.5927446982196471, "undecided"),
+    ("cmaes-wahba-spd-3", "cholesky", 0.2167058295697405, 1.0, 0.007082812098581689, "equivalent"),
+    ("cmaes-wahba-spd-3", "mandel", 0.23337994572455392, 1.0, 0.7226706302423945, "undecided"),
+    ("power-wahba-spd-3", "cholesky", 0.04870222978743961, 0.876640136173913, 0.9499785774958062, "undecided"),
+    ("power-wahba-spd-3", "mandel", 0.00037677221414178757, 0.010172849781828265, 0.9996162237781411, "wins"),
+    ("cmaes-wahba-spd-6", "cholesky", 0.9532999049809472, 1.0, 0.18357894885700965, "undecided"),
+    ("cmaes-wahba-spd-6", "mandel", 0.08363263287388878, 1.0, 0.8394002335896121, "undecided"),
+    ("power-wahba-spd-6", "cholesky", 0.7752357333139408, 1.0, 0.47101998024289693, "undecided"),
+    ("power-wahba-spd-6", "mandel", 0.0048492455120162075, 0.10183415575234035, 0.9930478251099597, "undecided"),
+    ("cmaes-wahba-spd-9", "cholesky", 0.21508883441104945, 1.0, 0.7447249961011617, "undecided"),
+    ("cmaes-wahba-spd-9", "mandel", 0.4009034430168521, 1.0, 0.606114583051274, "undecided"),
+    ("power-wahba-spd-9", "cholesky", 0.0004492534256509652, 0.011680589066925096, 0.9989437594494537, "loses"),
+    ("power-wahba-spd-9", "mandel", 0.001056046035783141, 0.026401150894578524, 0.9966884740801366, "wins"),
+    ("cmaes-wahba-spd-12", "cholesky", 0.47599507642662464, 1.0, 0.4174129467798811, "undecided"),
+    ("cmaes-wahba-spd-12", "mandel", 0.0016178747528452122, 0.03559324456259467, 0.991276163264597, "wins"),
+    ("power-wahba-spd-12", "cholesky", 0.15001913575950368, 1.0, 0.8305676953774463, "undecided"),
+    ("power-wahba-spd-12", "mandel", 0.007427728833310646, 0.1485545766662129, 0.9921386257505767, "undecided"),
+    ("cmaes-track-quat-50", "gpp", 0.0013153184554117198, 0.030252324474469558, 0.79538802890739, "loses"),
+    ("power-track-quat-50", "gpp", 2.534938542285565e-05, 0.0007351321772628138, 0.9998532608554312, "wins"),
+    ("cmaes-track-spd-50", "cholesky", 0.8703028324730698, 1.0, 0.18562484140239896, "undecided"),
+    ("cmaes-track-spd-50", "mandel", 4.149693045230396e-05, 0.0011619140526645108, 0.9998206355097443, "wins"),
+    ("power-track-spd-50", "cholesky", 0.001140871677464509, 0.02738092025914822, 0.9981125718000299, "wins"),
+    ("power-track-spd-50", "mandel", 1.850332315443109e-12, 5.550996946329327e-11, 0.9999999999974942, "wins"),
+];
+
+#[test]
+fn reanalysis_of_the_committed_main_group_matches_statsmodels() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    copy_csvs(&results_dir().join("study-full/main"), &tmp.path().join("main"));
+    std::fs::copy(results_dir().join("study-full/results-main.md"), tmp.path().join("results-main.md")).expect("copy");
+    let r = reanalyse(tmp.path()).expect("the committed CSVs re-analyse");
+    assert_eq!(r.counts.len(), 1);
+    let (name, counts) = &r.counts[0];
+    assert_eq!(name, "main");
+    // The same counts as the reference script: raw 11 / 17 / 2, Holm 7 wins, 2 losses, 2
+    // equivalent (1 of the raw ties), 19 undecided; G-RL's mean not above the baseline's in 9.
+    let want = FamilyCounts {
+        tests: 30,
+        raw_wins: 11,
+        raw_ties: 17,
+        raw_losses: 2,
+        wins: 7,
+        losses: 2,
+        equivalent: 2,
+        undecided: 19,
+        raw_ties_equivalent: 1,
+        direction_fails: 9,
+    };
+    assert_eq!(*counts, want);
+    let rows: Vec<_> =
+        summary_rows(&tmp.path().join("main/main-summary.csv")).into_iter().filter(|r| r["method"] != "grl").collect();
+    assert_eq!(rows.len(), MAIN_STATSMODELS.len());
+    for (row, &(id, baseline, p, holm, tost, verdict)) in rows.iter().zip(MAIN_STATSMODELS) {
+        assert_eq!((row["id"].as_str(), row["method"].as_str()), (id, baseline));
+        let num = |k: &str| row[k].parse::<f64>().expect("a number");
+        assert!(rel_close(num("p"), p, 1e-8), "{id} {baseline}: p {} vs scipy {p}", row["p"]);
+        assert!(rel_close(num("p_holm"), holm, 1e-8), "{id} {baseline}: Holm {} vs statsmodels {holm}", row["p_holm"]);
+        assert!(rel_close(num("p_tost"), tost, 1e-8), "{id} {baseline}: TOST {} vs statsmodels {tost}", row["p_tost"]);
+        assert_eq!(row["verdict"], verdict, "{id} {baseline}");
+    }
+    // The page keeps its provenance and carries the counts.
+    let page = std::fs::read_to_string(tmp.path().join("results-main.md")).expect("rewritten");
+    assert!(page.contains("Produced by `grl reproduce --only main`"), "{page}");
+    assert!(page.contains("| Holm p | TOST p |"), "{page}");
+    assert!(page.contains("Raw p < 0.05: 11 wins, 2 losses, 17 not significant."), "{page}");
+    assert!(page.contains("**7 wins, 2 losses, 21 not significant** — of these, **2 equivalent**"), "{page}");
+    assert!(page.contains("(TOST p < 0.05; 1 of the 17 not significant by raw p) and **19 undecided**"), "{page}");
+}
+
+#[test]
+fn the_committed_tables_are_what_the_reanalysis_writes() {
+    // docs/results/study-full and study were regenerated by `grl report --from`: running it again
+    // changes nothing.
+    for study in ["study-full", "study"] {
+        let src = results_dir().join(study);
+        let tmp = tempfile::tempdir().expect("a temporary directory");
+        for g in Group::ALL {
+            copy_csvs(&src.join(g.name()), &tmp.path().join(g.name()));
+            let page = format!("results-{}.md", g.name());
+            std::fs::copy(src.join(&page), tmp.path().join(&page)).expect("copy");
+        }
+        reanalyse(tmp.path()).expect("re-analyses");
+        for g in Group::ALL {
+            for file in [
+                format!("results-{}.md", g.name()),
+                format!("{0}/{0}.md", g.name()),
+                format!("{0}/{0}-summary.csv", g.name()),
+            ] {
+                let committed = std::fs::read_to_string(src.join(&file)).expect("committed");
+                let again = std::fs::read_to_string(tmp.path().join(&file)).expect("rewritten");
+                assert!(
+                    committed == again,
+                    "{study}/{file} differs from its re-analysis (run `grl report --from docs/results/{study}`)"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_fallback_sigma_is_recovered_from_the_selection_scores() {
+    // The reduced study's PoWER manipulability tracking fell back from σ₀ = 0.03 to 0.01.
+    let exps = study::load_group(&results_dir().join("study"), Group::Main).expect("the reduced study loads");
+    let e = exps.iter().find(|e| e.plan.id() == "power-track-spd-50").expect("the experiment");
+    assert_eq!(e.methods, ["grl", "cholesky", "mandel"]);
+    assert_eq!(e.sigma0, [0.01, 0.1, 0.03]);
+    assert_eq!(e.failed, [vec![0.03], vec![], vec![]]);
+    assert_eq!(e.max_return, 50.0);
+    assert!(study::group_table(&exps).contains("| 0.01 (failed: [0.03]) / 0.1 |"));
+}
+
+#[test]
+fn the_first_reproduction_under_the_same_criteria() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    copy_csvs(&results_dir().join("power-cmaes"), tmp.path());
+    let r = reanalyse(tmp.path()).expect("the first reproduction re-analyses");
+    // From tests/reference/study_reference.py docs/results/power-cmaes: the 11 "disagreements"
+    // were the direction; raw p gives 8 / 19 / 3, Holm 3 wins and 3 losses.
+    let want = FamilyCounts {
+        tests: 30,
+        raw_wins: 8,
+        raw_ties: 19,
+        raw_losses: 3,
+        wins: 3,
+        losses: 3,
+        equivalent: 1,
+        undecided: 23,
+        raw_ties_equivalent: 1,
+        direction_fails: 11,
+    };
+    assert_eq!(r.counts, [("first reproduction".to_string(), want)]);
+    let md = std::fs::read_to_string(tmp.path().join("verdicts.md")).expect("written");
+    assert!(md.contains("(`cmaes-track-quat-50`) | main | GPP | 0.03 / 0.03 |"), "{md}");
+    assert!(md.contains("**loses**"), "{md}");
+    let committed = std::fs::read_to_string(results_dir().join("power-cmaes/verdicts.md")).expect("committed");
+    assert!(committed == md, "power-cmaes/verdicts.md differs from its re-analysis");
+}
+
+fn run(method: &str, seed: u64, final_return: f64) -> RunResult {
+    RunResult {
+        method: method.into(),
+        seed,
+        returns: vec![final_return * 0.5, final_return],
+        final_return,
+        final_actions: vec![],
+        final_errors: vec![],
+    }
+}
+
+#[test]
+fn reproduce_writes_the_tables_the_reanalysis_rewrites() {
+    // A finished main-group experiment (quaternion Wahba 10) as `grl reproduce` writes it …
+    let plan = study::group_plan(Group::Main, true).into_iter().next().expect("a plan");
+    assert_eq!(plan.id(), "cmaes-wahba-quat-10");
+    let grl = [9.95, 9.96, 9.94, 9.97, 9.955];
+    let gpp = [9.90, 9.93, 9.91, 9.92, 9.925];
+    let mut runs: Vec<RunResult> = grl.iter().enumerate().map(|(s, &f)| run("grl", s as u64, f)).collect();
+    runs.extend(gpp.iter().enumerate().map(|(s, &f)| run("gpp", s as u64, f)));
+    let result = ExperimentResult {
+        id: plan.id(),
+        title: plan.title(),
+        kind: grl_experiments::report::ExperimentKind::Wahba,
+        learner: "CMA-ES".into(),
+        task: "wahba-quat".into(),
+        size: 10,
+        targets: vec![],
+        path: vec![],
+        max_return: 10.0,
+        methods: vec!["grl".into(), "gpp".into()],
+        runs,
+    };
+    let selection = |method, sigma0| Selection {
+        method,
+        sigma0,
+        scores: vec![(0.1, 9.0), (0.3, 9.5), (1.0, 8.0)],
+        task_seed: 1,
+        failed: vec![],
+    };
+    let r = StudyResult {
+        plan,
+        result,
+        selections: vec![selection(Method::Grl, 0.3), selection(Method::Gpp, 0.3)],
+        extended: false,
+    };
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    write_results(tmp.path(), std::slice::from_ref(&r), "Produced by a test.").expect("written");
+    let page = std::fs::read_to_string(tmp.path().join("results.md")).expect("results.md");
+    // … has the new columns: Δ = 0.038, δ = 0.1, one test (Holm p = p).
+    let row = page.lines().find(|l| l.contains("(`cmaes-wahba-quat-10`)")).expect("a row");
+    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    // scipy.stats.ttest_ind(grl, gpp, equal_var=False).confidence_interval(): [0.02104, 0.05496].
+    assert_eq!(cells[8], "0.038 [0.021, 0.055]", "{row}");
+    assert_eq!(cells[9], "0.1", "{row}");
+    assert_eq!(cells[10], cells[11], "{row}");
+    // Welch p of these samples (scipy.stats.ttest_ind(equal_var=False)): 8.67e-4; TOST with
+    // δ = 0.1: 1.54e-5 — a win that is also inside the margin; the difference test decides.
+    assert_eq!(cells[10], "8.67e-4", "{row}");
+    assert_eq!(cells[12], "1.54e-5", "{row}");
+    assert_eq!(cells[13], "**wins**", "{row}");
+    let summary = std::fs::read_to_string(tmp.path().join("main/main-summary.csv")).expect("summary");
+    assert!(summary.starts_with(study::SUMMARY_HEADER), "{summary}");
+    // … and the re-analysis of those files writes the same pages.
+    let md = std::fs::read_to_string(tmp.path().join("main/main.md")).expect("main.md");
+    reanalyse(tmp.path()).expect("re-analyses");
+    assert_eq!(std::fs::read_to_string(tmp.path().join("results.md")).expect("rewritten"), page);
+    assert_eq!(std::fs::read_to_string(tmp.path().join("main/main.md")).expect("rewritten"), md);
+    assert_eq!(std::fs::read_to_string(tmp.path().join("main/main-summary.csv")).expect("rewritten"), summary);
+}
+
+#[test]
+fn bad_study_files_are_typed_errors() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    // Nothing to re-analyse.
+    assert!(matches!(reanalyse(tmp.path()), Err(ReportError::Empty { .. })));
+    // A results page without its notes.
+    copy_csvs(&results_dir().join("study-full/centre"), &tmp.path().join("centre"));
+    std::fs::write(tmp.path().join("results-centre.md"), "# an old page\n").expect("write");
+    assert!(matches!(reanalyse(tmp.path()), Err(ReportError::MissingNotes { .. })));
+    std::fs::remove_file(tmp.path().join("results-centre.md")).expect("rm");
+    assert!(reanalyse(tmp.path()).is_ok());
+    // A method in a final CSV that the summary does not list.
+    let finals = tmp.path().join("centre/centre-identity-cmaes-wahba-quat-10-final.csv");
+    let text = std::fs::read_to_string(&finals).expect("read");
+    std::fs::write(&finals, format!("{text}bpp,0,1.0\n")).expect("write");
+    match reanalyse(tmp.path()) {
+        Err(ReportError::Csv { path, what, .. }) => {
+            assert_eq!(path, finals);
+            assert!(what.contains("\"bpp\""), "{what}");
+        }
+        other => panic!("{other:?}"),
+    }
+    std::fs::write(&finals, text).expect("write");
+    // An id of no plan in the summary.
+    let summary = tmp.path().join("centre/centre-summary.csv");
+    let text = std::fs::read_to_string(&summary).expect("read");
+    std::fs::write(
+        &summary,
+        text.replacen("centre-identity-cmaes-wahba-quat-10", "centre-nowhere-cmaes-wahba-quat-10", 1),
+    )
+    .expect("write");
+    match reanalyse(tmp.path()) {
+        Err(ReportError::Csv { line, what, .. }) => {
+            assert_eq!(line, 2);
+            assert!(what.contains("centre-nowhere"), "{what}");
+        }
+        other => panic!("{other:?}"),
+    }
 }

@@ -94,6 +94,9 @@ enum Command {
     /// 3–12) and both tracking tasks, 5 seeds each; writes a PNG per experiment, the CSVs and
     /// results.md (final return mean ± std, rollouts to 90 %, Welch p-values).
     Reproduce(grl_experiments::cli::ReproduceArgs),
+    /// Re-analyse a finished study from its CSVs, without training: rewrites its tables with
+    /// raw, Holm-adjusted and TOST p-values and the verdicts (win, loss, equivalent, undecided).
+    Report(grl_experiments::reproduce::ReportArgs),
     /// The paper's ball-in-a-hole experiment on the TM5-900 emulator: PoWER and CMA-ES, G-RL
     /// (L = previous action) vs GPP, state = [tool orientation | ball position], 5 seeds. Each run
     /// starts its own emulator (lockstep clock, deterministic) and robot bridge against one
@@ -129,6 +132,7 @@ async fn main() -> Result<ExitCode> {
     match cli.command {
         Command::Run(args) => grl_experiments::cli::run(args).await?,
         Command::Reproduce(args) => grl_experiments::cli::reproduce(args).await?,
+        Command::Report(args) => grl_experiments::reproduce::report(&args)?,
         Command::Load(args) => {
             if !grl_experiments::cli::load(args).await? {
                 return Ok(ExitCode::FAILURE);

@@ -109,6 +109,24 @@ pub enum ReportError {
         /// What is missing.
         what: String,
     },
+    /// A CSV file of a finished study cannot be read back (a missing column or cell, a number
+    /// that does not parse, an experiment id of no plan, a method without values).
+    #[error("{path}:{line}: {what}")]
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// The 1-based line (0: the file as a whole).
+        line: usize,
+        /// What is wrong.
+        what: String,
+    },
+    /// A results file to be rewritten has no notes paragraph (the one starting with
+    /// "Produced by"), so its provenance would be lost.
+    #[error("{path}: no notes paragraph (\"Produced by …\") to keep")]
+    MissingNotes {
+        /// The results file.
+        path: PathBuf,
+    },
     /// The input contradicts itself (mismatched lengths, an unknown method, a NaN, a target of
     /// the wrong kind …).
     #[error("experiment {id:?}: inconsistent input: {what}")]
