@@ -144,6 +144,12 @@ impl ServicePool {
         }
     }
 
+    /// The most calls admitted at once (`max_queued_calls`).
+    #[must_use]
+    pub fn max_queued(&self) -> usize {
+        self.max_queued
+    }
+
     /// The pool's counters now.
     #[must_use]
     pub fn stats(&self) -> PoolStats {

@@ -78,6 +78,9 @@ impl Engine {
             }
         }
         engine.durability.journal_seq.fetch_max(last_seq, std::sync::atomic::Ordering::Relaxed);
+        // What the checkpoint holds, and the journal found on disk: already written and synced.
+        engine.counters.checkpointed_seq.store(file.journal_seq, std::sync::atomic::Ordering::Relaxed);
+        engine.counters.synced_seq.store(last_seq, std::sync::atomic::Ordering::Relaxed);
         engine.replay_journal(from)?;
         for s in engine.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner).values() {
             let s = lock(s);
@@ -288,7 +291,12 @@ impl Engine {
         let result = self.write_checkpoint_inner();
         match &result {
             Ok(_) => self.durability.set_health(|h| h.checkpoint = None),
-            Err(e) => self.durability.set_health(|h| h.checkpoint = Some(e.message.clone())),
+            Err(e) => {
+                if self.config.checkpoint_path.is_some() {
+                    self.counters.checkpoint_failures.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+                self.durability.set_health(|h| h.checkpoint = Some(e.message.clone()));
+            }
         }
         result
     }
@@ -342,6 +350,7 @@ impl Engine {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
         write_atomically(path, text.as_bytes()).map_err(io)?;
+        self.counters.checkpointed(journal_seq);
         if let Some(index) = held_journal {
             let journal = self.durability.journal.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             if let Some(j) = journal.as_ref() {
@@ -498,8 +507,13 @@ impl Engine {
             }
             return;
         }
-        if let Err(e) = j.sync() {
-            tracing::warn!("cannot fsync the journal: {e}");
+        // Under the journal's lock: every record up to `seq` is written, so the sync makes it durable.
+        let seq = self.durability.journal_seq.load(std::sync::atomic::Ordering::Relaxed);
+        match j.sync() {
+            Ok(()) => {
+                self.counters.synced_seq.fetch_max(seq, std::sync::atomic::Ordering::Relaxed);
+            }
+            Err(e) => tracing::warn!("cannot fsync the journal: {e}"),
         }
     }
 }

@@ -37,11 +37,13 @@ mod durability;
 mod idle;
 mod journal;
 mod session;
+mod stats;
 
 pub use checkpoint::{
     CheckpointLock, CheckpointLockError, CheckpointWriter, has_saved_state, set_aside, write_atomically,
 };
 pub use client_steps::MAX_CLIENT_ID_BYTES;
+pub use stats::{CheckpointStats, EngineStats, FenceStats, JournalStats, SessionStats};
 
 use crate::convert::Invalid;
 use crate::limits::Limits;
@@ -124,6 +126,8 @@ pub struct Engine {
     checkpoints: checkpoint::Requests,
     /// The journal, the failover fence and the health ([`durability`]).
     durability: durability::Durability,
+    /// The counters of [`Engine::stats`] that no session holds.
+    counters: stats::Counters,
 }
 
 /// The phrase every `FAILED_PRECONDITION` of an `Act` whose action cannot be formed in floating
@@ -166,6 +170,7 @@ impl Engine {
             membership: Mutex::new(()),
             checkpoints: checkpoint::Requests::default(),
             durability: durability::Durability::new(config.checkpoint_path.clone(), config.fence.clone()),
+            counters: stats::Counters::default(),
             config,
         }
     }
@@ -273,7 +278,9 @@ impl Engine {
         req: &pb::ActRequest,
         update: &mut Option<pb::LearnerUpdate>,
     ) -> ServiceResult<ActedOwned> {
-        match s.act(req, &self.step_context())? {
+        let step = s.act(req, &self.step_context());
+        self.counters.take_expired(s);
+        match step? {
             ActStep::Acted(acted) => Ok(acted),
             ActStep::Failed(f) => Err(self.fail_candidate(s, f, update)),
         }
@@ -307,7 +314,9 @@ impl Engine {
 
     /// A `ReportReturn` on locked session `s`: the return is journaled, then applied.
     fn report_locked(&self, s: &mut Session, req: &pb::ReportReturnRequest) -> ServiceResult<Reported> {
-        let r = s.report(req, &self.step_context())?;
+        let r = s.report(req, &self.step_context());
+        self.counters.take_expired(s);
+        let r = r?;
         let (candidate, generation, episode_return) = (r.candidate, r.generation, r.episode_return);
         let t = Transition::Returned(r);
         self.durability.transition(s, &t)?;

@@ -215,6 +215,10 @@ pub(super) struct Session {
     /// The clients recording steps with `RecordSteps`, by sender id (idempotent retries).
     #[serde(skip)]
     pub(super) senders: HashMap<String, ClientSender>,
+    /// Episodes expired by [`Session::expire`] since the engine last took the count (the
+    /// engine's `leases_expired` metric).
+    #[serde(skip)]
+    pub(super) leases_expired: u64,
 }
 
 /// Running slots are saved as `Pending`: their episodes do not survive a restart.
@@ -275,6 +279,7 @@ impl Session {
             horizon: spec.horizon,
             slots: Vec::new(),
             episodes_started: 0,
+            leases_expired: 0,
             episodes: HashMap::new(),
             deadlines: BTreeSet::new(),
             owner: owner.to_string(),
@@ -420,6 +425,7 @@ impl Session {
         }
         for id in expired {
             if let Some(ep) = self.episodes.remove(&id) {
+                self.leases_expired += 1;
                 tracing::info!(session = %self.id, episode = %id, "episode expired after its lease; candidate handed out again");
                 if let Some(c) = ep.candidate {
                     if matches!(&self.slots[c], Slot::Running { episode } if *episode == id) {

@@ -85,6 +85,15 @@ impl Shared {
         }
     }
 
+    pub(super) fn queue(&self) -> RecorderQueue {
+        RecorderQueue {
+            queued_bytes: self.queued_bytes.load(Ordering::Relaxed),
+            max_queue_bytes: self.max_queue_bytes,
+            messages: self.messages.load(Ordering::Relaxed),
+            dropped: self.dropped.load(Ordering::Relaxed),
+        }
+    }
+
     pub(super) fn drop_messages(&self, n: u64) {
         self.dropped.fetch_add(n, Ordering::Relaxed);
     }
@@ -272,6 +281,12 @@ impl Recorder {
             unsent -= c;
         }
         Ok(())
+    }
+
+    /// The queue to the writer thread and the message counts now (atomic reads, no lock).
+    #[must_use]
+    pub fn queue(&self) -> RecorderQueue {
+        self.inner.shared.queue()
     }
 
     /// The recording's write state: `Some(error)` while writing fails (a full disk; messages

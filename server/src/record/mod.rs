@@ -190,6 +190,19 @@ pub struct RecordSummary {
     pub dropped_queue_full: u64,
 }
 
+/// The recorder's queue and message counts at one moment ([`Recorder::queue`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RecorderQueue {
+    /// Bytes of recorded messages waiting for the writer thread.
+    pub queued_bytes: u64,
+    /// The most bytes that may wait (`recording.max_queue_mib`).
+    pub max_queue_bytes: u64,
+    /// Messages written to complete chunks so far.
+    pub messages: u64,
+    /// Messages lost so far (refused by the full queue, or to an I/O error).
+    pub dropped: u64,
+}
+
 /// Errors of the recorder and of [`read_recording`].
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
