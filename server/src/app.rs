@@ -10,11 +10,12 @@
 //! 2. failover (`crate::failover`, with `[failover] name`): claim the owner file as the
 //!    primary, or — as a standby — open Zenoh and wait, serving nothing, until the primary is
 //!    gone and this server owns its sessions, then resume them from the shared checkpoint;
-//! 3. bind the gRPC listener — a port in use is reported before the recording starts;
+//! 3. bind the gRPC listener and the metrics endpoint's — a port in use is reported before the
+//!    recording starts;
 //!    start the MCAP recorder and the dashboard;
 //! 4. build the engine, new or resumed from a checkpoint;
-//! 5. start Zenoh (and declare the failover token), then gRPC, then the periodic checkpoint
-//!    task and, in a failover group, the owner-file check ([`AppError::Fenced`] once another
+//! 5. start Zenoh (and declare the failover token), the metrics endpoint, then gRPC, then the
+//!    periodic checkpoint task and, in a failover group, the owner-file check ([`AppError::Fenced`] once another
 //!    server owns the sessions).
 //!
 //! [`RunningServer::shutdown`] stops the transports (in-flight calls finish, at most
@@ -104,6 +105,9 @@ pub enum AppError {
     /// The gRPC transport failed while serving.
     #[error("gRPC: {0}")]
     Grpc(#[from] grpc::GrpcError),
+    /// The metrics endpoint could not be bound.
+    #[error("{0}")]
+    Metrics(#[from] crate::metrics::http::MetricsError),
     /// A listen address is reachable from other machines without TLS and tokens, and
     /// `insecure` is off (checked before anything is bound).
     #[error("refusing to start: {0}")]
@@ -176,6 +180,7 @@ impl ServerOptions {
 pub struct RunningServer {
     engine: Arc<Engine>,
     grpc_addr: Option<SocketAddr>,
+    metrics_addr: Option<SocketAddr>,
     zenoh_locators: Vec<String>,
     recorder: Option<Recorder>,
     record_dir: PathBuf,
@@ -265,6 +270,10 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
     } else {
         None
     };
+    let metrics_listener = match config.metrics.listen {
+        Some(addr) => Some(crate::metrics::http::bind(addr).await?),
+        None => None,
+    };
 
     let recorder = if config.recording.enabled {
         create_dir(&config.recording.dir, "recording")?;
@@ -293,7 +302,7 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
         },
     };
 
-    let listeners = Listeners { grpc: grpc_listener, security };
+    let listeners = Listeners { grpc: grpc_listener, metrics: metrics_listener, security };
     let parts =
         Parts { checkpoint_path, checkpoint_lock, recorder: recorder.clone(), dashboard: dashboard.clone(), takeover };
     match assemble(&config, resume.as_deref(), listeners, parts).await {
@@ -381,6 +390,8 @@ async fn failover_role(config: &ServerConfig, checkpoint: Option<&Path>) -> Resu
 /// The transports' listener and security settings, made before anything else starts.
 struct Listeners {
     grpc: Option<tokio::net::TcpListener>,
+    /// The metrics endpoint's (`[metrics] listen`).
+    metrics: Option<tokio::net::TcpListener>,
     security: grpc::GrpcSecurity,
 }
 
@@ -464,8 +475,12 @@ async fn assemble(
     };
     let engine = Arc::new(engine);
     let service: Arc<dyn GrlService> = engine.clone();
-    // The pool every transport runs the engine's calls on (`[pool]`): owned here, handed to each.
-    let served = crate::transport::Served::on_pool(Arc::clone(&service), Arc::new(ServicePool::new(&config.pool)));
+    // The pool every transport runs the engine's calls on (`[pool]`): owned here, handed to each,
+    // with the RPC counters of the metrics endpoint when it is on.
+    let pool = Arc::new(ServicePool::new(&config.pool));
+    let rpc_metrics = listeners.metrics.is_some().then(|| Arc::new(crate::metrics::RpcMetrics::new()));
+    let served =
+        crate::transport::Served::on_pool(Arc::clone(&service), Arc::clone(&pool)).with_metrics(rpc_metrics.clone());
     let had_sessions = Arc::new(AtomicBool::new(resume.is_some()));
 
     let (stop, stop_rx) = watch::channel(false);
@@ -507,6 +522,17 @@ async fn assemble(
         transports.spawn(async move {
             stop.await;
             zenoh_server.close().await.map_err(AppError::from)
+        });
+    }
+    let mut metrics_addr = None;
+    if let (Some(listener), Some(rpc)) = (listeners.metrics, rpc_metrics) {
+        metrics_addr = listener.local_addr().ok();
+        let sources = crate::metrics::Sources { rpc, engine: Arc::clone(&engine), pool, recorder: recorder.clone() };
+        let registry = Arc::new(crate::metrics::registry(sources));
+        let stop = stopped();
+        transports.spawn(async move {
+            crate::metrics::http::serve(listener, registry, stop).await;
+            Ok(())
         });
     }
     let mut grpc_addr = None;
@@ -578,6 +604,7 @@ async fn assemble(
     Ok(RunningServer {
         engine,
         grpc_addr,
+        metrics_addr,
         zenoh_locators,
         recorder,
         record_dir: config.recording.dir.clone(),
@@ -665,6 +692,12 @@ impl RunningServer {
     #[must_use]
     pub fn grpc_addr(&self) -> Option<SocketAddr> {
         self.grpc_addr
+    }
+
+    /// The bound address of the metrics endpoint (`None`: it is off).
+    #[must_use]
+    pub fn metrics_addr(&self) -> Option<SocketAddr> {
+        self.metrics_addr
     }
 
     /// The Zenoh endpoints this server listens on (real ports).

@@ -79,6 +79,9 @@
 //! max_queued_calls = 4096            # waiting or running; more = RESOURCE_EXHAUSTED
 //! max_running_per_session = 0        # 0 = threads / 2: a slow session keeps the rest free
 //!
+//! [metrics]                          # crate::metrics: the Prometheus endpoint
+//! # listen = "127.0.0.1:9464"        # serve /metrics there; absent = no endpoint
+//!
 //! [dashboard]                        # live Rerun dashboard (crate::dashboard)
 //! sink = "off"                       # off | spawn | connect | serve | save
 //! url = "rerun+http://127.0.0.1:9876/proxy"
@@ -111,6 +114,8 @@ pub struct ServerConfig {
     pub limits: Limits,
     /// `[pool]`: how many service calls run and wait at a time.
     pub pool: crate::pool::PoolConfig,
+    /// `[metrics]`: the Prometheus endpoint (off unless `listen` is set).
+    pub metrics: crate::metrics::MetricsConfig,
     /// The live Rerun dashboard.
     pub dashboard: DashboardConfig,
     /// Token authentication.
@@ -135,6 +140,7 @@ impl Default for ServerConfig {
             sessions: SessionsConfig::default(),
             limits: Limits::default(),
             pool: crate::pool::PoolConfig::default(),
+            metrics: crate::metrics::MetricsConfig::default(),
             dashboard: DashboardConfig::default(),
             auth: AuthConfig::default(),
             failover: crate::failover::FailoverConfig::default(),
@@ -523,6 +529,11 @@ impl ServerConfig {
             parts.join(" and ")
         };
         let mut exposed = Vec::new();
+        if let Some(addr) = self.metrics.listen.filter(|a| !a.ip().is_loopback()) {
+            // Plain HTTP without authentication: it shows every session's id and progress.
+            exposed
+                .push((format!("metrics {addr}"), "TLS and authentication (the metrics endpoint has neither)".into()));
+        }
         if self.grpc.enabled && !self.grpc.listen.ip().is_loopback() {
             exposed.push((format!("gRPC {}", self.grpc.listen), missing(self.grpc.tls.is_some(), "[grpc.tls]")));
         }
@@ -649,6 +660,9 @@ checkpoint_on_generation = false
 [limits]
 max_sessions = 16
 max_population = 50
+
+[metrics]
+listen = "127.0.0.1:9464"
 "#;
 
     #[test]
@@ -675,6 +689,8 @@ max_population = 50
         assert_eq!(c.checkpoint_path(), PathBuf::from("/var/lib/grl/ckpt.json"));
         assert_eq!(c.sessions.checkpoint_interval_secs, 0.0);
         assert!(!c.sessions.checkpoint_on_generation);
+        assert_eq!(c.metrics.listen, Some("127.0.0.1:9464".parse().unwrap()));
+        assert_eq!(ServerConfig::default().metrics.listen, None, "no metrics endpoint unless asked for");
     }
 
     #[test]
@@ -733,6 +749,12 @@ max_population = 50
         assert!(c.check_exposure().is_err());
         c.insecure = true;
         assert!(c.check_exposure().is_ok(), "insecure accepts the risk");
+        let mut metrics = ServerConfig::default();
+        metrics.metrics.listen = Some("0.0.0.0:9464".parse().unwrap());
+        let e = metrics.check_exposure().unwrap_err().to_string();
+        assert!(e.contains("metrics 0.0.0.0:9464") && e.contains("has neither"), "{e}");
+        metrics.metrics.listen = Some("127.0.0.1:9464".parse().unwrap());
+        assert!(metrics.check_exposure().is_ok(), "loopback metrics need nothing");
         let mut off = ServerConfig::default();
         off.grpc.enabled = false;
         off.zenoh.enabled = false;
@@ -794,6 +816,9 @@ max_population = 50
             ("[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\naccept_timeout_ms = 10\n", "accept_timeout_ms = 10"),
             ("[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\naccept_pending = 0\n", "accept_pending"),
             ("[zenoh]\nconnect = [\"tcp/10.0.0.5:7447\"]\nmax_sessions = 0\n", "max_sessions"),
+            ("[metrics]\nlisten = \"localhost:9464\"\n", "listen"),
+            ("[metrics]\nport = 9464\n", "unknown field `port`"),
+            ("[metrics]\nlisten = \"198.18.0.1:9464\"\n", "metrics 198.18.0.1:9464 is reachable"),
         ] {
             let shown = ServerConfig::parse(text).unwrap_err().to_string();
             assert!(shown.contains(needle), "{text:?} -> {shown}");

@@ -27,6 +27,7 @@ pub mod failover;
 pub mod fdlimit;
 pub mod learner;
 pub mod limits;
+pub mod metrics;
 pub mod observer;
 pub mod parameterization;
 pub mod policy;

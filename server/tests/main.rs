@@ -11,6 +11,7 @@
 //! - `grl_vs_gpp`
 //! - `grpc`
 //! - `learners`
+//! - `metrics`: the `/metrics` endpoint scraped while clients call the server
 //! - `parameterization`
 //! - `policy`
 //! - `record`
@@ -28,6 +29,7 @@ mod fuzz;
 mod grl_vs_gpp;
 mod grpc;
 mod learners;
+mod metrics;
 mod parameterization;
 mod policy;
 mod record;

@@ -61,6 +61,10 @@ override it. Each listening endpoint is printed to stdout as
 stderr. SIGINT/SIGTERM stops accepting, writes a final checkpoint, closes the recording and
 exits 0 (a second signal exits at once).
 
+Metrics: --metrics 127.0.0.1:9464 serves the Prometheus text format at /metrics (RPC counts
+and latency by transport and code, sessions, generations, returns, open episodes, pool and
+recorder queues, journal and checkpoint lag, health, failover); off by default.
+
 Dashboard: --dashboard SINK streams every session live to the Rerun viewer (returns and the
 generation's mean/best/sigma as time series, actions as 3-D frames / ellipsoids / points
 beside the client's reference, the session log). SINK is one of
@@ -82,7 +86,8 @@ struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
 
-    /// TOML config file (keys: log, [grpc], [zenoh], [recording], [sessions], [dashboard]).
+    /// TOML config file (keys: log, [grpc], [zenoh], [recording], [sessions], [limits], [pool],
+    /// [metrics], [dashboard], [auth], [failover]).
     #[arg(long, short = 'c', value_name = "FILE", env = "GRL_SERVER_CONFIG")]
     config: Option<PathBuf>,
 
@@ -160,6 +165,13 @@ struct Cli {
     /// (config `[dashboard] actions_per_second`, default 60).
     #[arg(long, value_name = "RATE")]
     dashboard_actions_per_second: Option<f64>,
+
+    /// Serve Prometheus metrics at http://ADDR/metrics (config `[metrics] listen`; off by
+    /// default; port 0 picks a free port, printed). Plain HTTP without authentication: a
+    /// non-loopback address is refused unless --insecure. Metrics and alert rules:
+    /// docs/operations.md.
+    #[arg(long, value_name = "ADDR")]
+    metrics: Option<SocketAddr>,
 
     /// Token file for authentication (config `[auth] tokens`; TOML `[[token]]` entries with
     /// name, role = worker|admin, token; must not be readable by other users).
@@ -297,6 +309,9 @@ impl Cli {
         if let Some(tokens) = &self.tokens {
             c.auth.tokens = Some(tokens.clone());
         }
+        if let Some(addr) = self.metrics {
+            c.metrics.listen = Some(addr);
+        }
         if self.insecure {
             c.insecure = true;
         }
@@ -412,6 +427,9 @@ async fn run(cli: Cli, config: ServerConfig) -> anyhow::Result<()> {
         }
     } else if config.zenoh.enabled {
         println!("grl-server: zenoh not served (no --zenoh-listen or --zenoh-connect)");
+    }
+    if let Some(addr) = server.metrics_addr() {
+        println!("grl-server: metrics listening on http://{addr}/metrics");
     }
     if let Some(addr) = server.grpc_addr() {
         println!("grl-server: gRPC listening on {addr}");

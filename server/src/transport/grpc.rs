@@ -136,13 +136,14 @@ pub struct GrpcAdapter {
     service: Arc<dyn GrlService>,
     pool: Option<Arc<crate::pool::ServicePool>>,
     tokens: Option<Arc<TokenStore>>,
+    metrics: Option<Arc<crate::metrics::RpcMetrics>>,
 }
 
 impl GrpcAdapter {
     /// An adapter over a served service (no authentication): its calls run on its pool.
     pub fn new(served: impl Into<Served>) -> Self {
-        let Served { service, pool } = served.into();
-        GrpcAdapter { service, pool, tokens: None }
+        let Served { service, pool, metrics } = served.into();
+        GrpcAdapter { service, pool, tokens: None, metrics }
     }
 
     /// With `tokens`, every call must carry a bearer token whose role allows it.
@@ -240,10 +241,19 @@ macro_rules! adapter_impl {
         impl grl_service_server::GrlService for GrpcAdapter {
             $(
                 async fn $name(&self, request: Request<$req>) -> Result<Response<$resp>, Status> {
-                    let owner = self.authorize(Op::$op, &request)?;
-                    let request = request.into_inner();
-                    let lane = lane!($scope, request);
-                    adapter_call!($run, self.service, self.pool, $name, owner, request, lane.as_deref())
+                    let started = std::time::Instant::now();
+                    let answer: Result<Response<$resp>, Status> = async {
+                        let owner = self.authorize(Op::$op, &request)?;
+                        let request = request.into_inner();
+                        let lane = lane!($scope, request);
+                        adapter_call!($run, self.service, self.pool, $name, owner, request, lane.as_deref())
+                    }
+                    .await;
+                    if let Some(metrics) = &self.metrics {
+                        let code = answer.as_ref().map_or_else(|s| grl_proto::StatusCode::from_number(s.code() as u32), |_| grl_proto::StatusCode::Ok);
+                        metrics.observe(crate::metrics::Transport::Grpc, Some(Op::$op), code, started.elapsed());
+                    }
+                    answer
                 }
             )*
         }

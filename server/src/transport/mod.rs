@@ -17,36 +17,46 @@ pub use zenoh_settings::{ZenohError, ZenohSettings, ZenohTlsSettings};
 
 pub use grl_proto::DEFAULT_MAX_MESSAGE_BYTES;
 
-/// What a transport serves: the service, and the pool its calls run on ([`crate::pool`]), which
-/// the app owns and hands to every transport of the server (`crate::app::start`). Without a pool
-/// the calls run where they arrive: only for test services, whose calls are cheap.
+/// What a transport serves: the service, the pool its calls run on ([`crate::pool`]), which
+/// the app owns and hands to every transport of the server (`crate::app::start`), and the
+/// counters every answered call goes into ([`crate::metrics`]). Without a pool the calls run
+/// where they arrive: only for test services, whose calls are cheap.
 #[derive(Clone)]
 pub struct Served {
     /// The service every call goes to.
     pub service: Arc<dyn GrlService>,
     /// Where the calls run (`None`: on the transport's own thread).
     pub pool: Option<Arc<crate::pool::ServicePool>>,
+    /// Where each answered call is counted (`None`: the metrics endpoint is off).
+    pub metrics: Option<Arc<crate::metrics::RpcMetrics>>,
 }
 
 impl Served {
     /// `service`, its calls run on `pool`.
     #[must_use]
     pub fn on_pool(service: Arc<dyn GrlService>, pool: Arc<crate::pool::ServicePool>) -> Served {
-        Served { service, pool: Some(pool) }
+        Served { service, pool: Some(pool), metrics: None }
+    }
+
+    /// These calls counted in `metrics` too.
+    #[must_use]
+    pub fn with_metrics(mut self, metrics: Option<Arc<crate::metrics::RpcMetrics>>) -> Served {
+        self.metrics = metrics;
+        self
     }
 }
 
 impl From<Arc<dyn GrlService>> for Served {
     /// A service whose calls run where they arrive (no pool).
     fn from(service: Arc<dyn GrlService>) -> Served {
-        Served { service, pool: None }
+        Served { service, pool: None, metrics: None }
     }
 }
 
 impl<S: GrlService> From<Arc<S>> for Served {
     /// A service whose calls run where they arrive (no pool).
     fn from(service: Arc<S>) -> Served {
-        Served { service, pool: None }
+        Served { service, pool: None, metrics: None }
     }
 }
 

@@ -71,6 +71,7 @@ use grl_proto::zenoh_config::{LinkLimits, Mode, Node, TlsFiles, resolve_port_zer
 use prost::Message;
 use std::future::Future;
 use std::sync::Arc;
+use std::time::Instant;
 use zenoh::bytes::Encoding;
 use zenoh::query::{Query, Queryable};
 
@@ -340,6 +341,8 @@ fn answer(
     max_bytes: usize,
 ) {
     let service = &served.service;
+    let started = Instant::now();
+    let metrics = served.metrics.clone();
     let key = query.key_expr().as_str().to_owned();
     let bytes = payload(&query).unwrap_or_default();
     let (who, signer) = match tokens.map(|t| authenticate(t, &query, &key, &bytes)) {
@@ -347,7 +350,7 @@ fn answer(
         Some(Ok((who, signer))) => (Some(who), Some(signer)),
         Some(Err(e)) => {
             tracing::debug!(key, code = %e.code, message = %e.message, "zenoh query refused");
-            return respond(&query, &key, None, Err(e), None);
+            return respond(&query, &key, None, Err(e), None, Counted::new(metrics.as_deref(), started));
         }
     };
     let routed = route(&key).and_then(|(op, id)| {
@@ -358,13 +361,13 @@ fn answer(
     });
     let owner = who.map(|w| w.name).unwrap_or_default();
     match routed {
-        Err(e) => respond(&query, &key, None, Err(e), signer.as_ref()),
+        Err(e) => respond(&query, &key, None, Err(e), signer.as_ref(), Counted::new(metrics.as_deref(), started)),
         // A call that may wait for the disk (the RPC list's `blocking`) on a blocking thread.
         Ok((op, session_id)) if op.is_blocking() => {
             let service = Arc::clone(service);
             runtime.spawn_blocking(move || {
                 let result = dispatch_as(&*service, &owner, op, &session_id, &bytes, max_bytes);
-                respond(&query, &key, Some(op), result, signer.as_ref());
+                respond(&query, &key, Some(op), result, signer.as_ref(), Counted::new(metrics.as_deref(), started));
             });
         }
         Ok((op, session_id)) if served.pool.is_some() => {
@@ -379,14 +382,14 @@ fn answer(
                 move || dispatch_as(&*work_service, &owner, op, &work_id, &bytes, max_bytes),
                 move |result| {
                     let result = mark_not_held(&*answer_service, op, &session_id, result);
-                    respond(&query, &key, Some(op), result, signer.as_ref());
+                    respond(&query, &key, Some(op), result, signer.as_ref(), Counted::new(metrics.as_deref(), started));
                 },
             );
         }
         Ok((op, session_id)) => {
             let result = dispatch_as(&**service, &owner, op, &session_id, &bytes, max_bytes);
             let result = mark_not_held(&**service, op, &session_id, result);
-            respond(&query, &key, Some(op), result, signer.as_ref());
+            respond(&query, &key, Some(op), result, signer.as_ref(), Counted::new(metrics.as_deref(), started));
         }
     }
 }
@@ -468,17 +471,35 @@ fn payload(query: &Query) -> Option<Vec<u8>> {
     query.payload().map(|p| p.to_bytes().into_owned())
 }
 
+/// Where an answered query is counted ([`crate::metrics`]), and when it arrived.
+struct Counted<'a> {
+    metrics: Option<&'a crate::metrics::RpcMetrics>,
+    started: Instant,
+}
+
+impl<'a> Counted<'a> {
+    fn new(metrics: Option<&'a crate::metrics::RpcMetrics>, started: Instant) -> Self {
+        Counted { metrics, started }
+    }
+}
+
 /// Sends the reply (or the error reply) of one query, with its MAC when `signer` is set (see
-/// [`grl_proto::auth`]).
+/// [`grl_proto::auth`]), and counts it.
 fn respond(
     query: &Query,
     key: &str,
     op: Option<Op>,
     result: Result<Vec<u8>, impl Into<Failure>>,
     signer: Option<&Signer>,
+    counted: Counted<'_>,
 ) {
     use zenoh::Wait;
-    let sent = match result.map_err(Into::into) {
+    let result = result.map_err(Into::into);
+    if let Some(m) = counted.metrics {
+        let code = result.as_ref().map_or_else(|f| f.error.code, |_| StatusCode::Ok);
+        m.observe(crate::metrics::Transport::Zenoh, op, code, counted.started.elapsed());
+    }
+    let sent = match result {
         Ok(bytes) => {
             tracing::debug!(key, op = op.map(Op::name), bytes = bytes.len(), "zenoh query answered");
             let mac = signer.map(|s| wire::reply_attachment(&wire::reply_mac(&s.token, true, &s.nonce, key, &bytes)));

@@ -1,0 +1,209 @@
+//! The `/metrics` endpoint of a whole server (`grl_server::metrics`): scraped over loopback HTTP
+//! while real clients call it over gRPC and Zenoh; its counters are the calls made, its gauges
+//! the sessions' state; other paths, methods and oversized requests are refused.
+
+use grl_client::grpc::GrpcClient;
+use grl_client::zenoh::ZenohClient;
+use grl_client::{GrlClient, spec};
+use grl_proto::v1 as pb;
+use grl_server::app::{self, AppError, ServerOptions};
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+/// One HTTP exchange: sends `request` as is, returns the status code, the headers (lower-case
+/// names) and the body.
+async fn http(addr: SocketAddr, request: &[u8]) -> (u16, HashMap<String, String>, String) {
+    let mut stream = tokio::net::TcpStream::connect(addr).await.unwrap();
+    stream.write_all(request).await.unwrap();
+    let mut bytes = Vec::new();
+    stream.read_to_end(&mut bytes).await.unwrap();
+    let text = String::from_utf8(bytes).unwrap();
+    let (head, body) = text.split_once("\r\n\r\n").expect("a head and a body");
+    let mut lines = head.split("\r\n");
+    let status = lines.next().unwrap();
+    let code = status.split(' ').nth(1).unwrap().parse().unwrap();
+    assert!(status.starts_with("HTTP/1.1 "), "{status}");
+    let headers = lines
+        .map(|l| {
+            let (k, v) = l.split_once(':').unwrap();
+            (k.trim().to_ascii_lowercase(), v.trim().to_string())
+        })
+        .collect();
+    (code, headers, body.to_string())
+}
+
+/// The samples of an exposition: `name{labels}` (as written) → value.
+fn samples(body: &str) -> HashMap<String, f64> {
+    body.lines()
+        .filter(|l| !l.starts_with('#') && !l.is_empty())
+        .map(|l| {
+            let (series, value) = l.rsplit_once(' ').unwrap_or_else(|| panic!("not a sample: {l}"));
+            let value = match value {
+                "+Inf" => f64::INFINITY,
+                "-Inf" => f64::NEG_INFINITY,
+                v => v.parse().unwrap_or_else(|_| panic!("not a value: {l}")),
+            };
+            (series.to_string(), value)
+        })
+        .collect()
+}
+
+async fn scrape(addr: SocketAddr) -> HashMap<String, f64> {
+    let (code, headers, body) = http(addr, b"GET /metrics HTTP/1.1\r\nHost: test\r\n\r\n").await;
+    assert_eq!(code, 200, "{body}");
+    assert_eq!(headers["content-type"], "text/plain; version=0.0.4; charset=utf-8");
+    assert_eq!(headers["content-length"].parse::<usize>().unwrap(), body.len());
+    samples(&body)
+}
+
+/// One episode of one step over `client`, returning `ret`.
+async fn episode(client: &impl GrlClient, id: &str, ret: f64) {
+    let act = pb::ActRequest { session_id: id.to_string(), ..Default::default() };
+    let episode_id = client.act(act).await.unwrap().episode_id;
+    let report = pb::ReportReturnRequest {
+        session_id: id.to_string(),
+        episode_id,
+        episode_return: Some(ret),
+        ..Default::default()
+    };
+    client.report_return(report).await.unwrap();
+}
+
+fn rpc(transport: &str, rpc: &str, code: &str) -> String {
+    format!("{{transport=\"{transport}\",rpc=\"{rpc}\",code=\"{code}\"}}")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_counters_are_the_calls_made_and_the_gauges_the_sessions() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut options = ServerOptions::loopback();
+    options.checkpoints = true;
+    options.config.sessions.checkpoint_path = Some(dir.path().join("checkpoint.json"));
+    options.config.recording.enabled = true;
+    options.config.recording.dir = dir.path().join("rec");
+    options.config.metrics.listen = Some("127.0.0.1:0".parse().unwrap());
+    let server = app::start(options).await.unwrap();
+    let addr = server.metrics_addr().expect("the endpoint is on");
+    assert!(addr.ip().is_loopback() && addr.port() != 0, "{addr}");
+
+    let before = scrape(addr).await;
+    assert_eq!(before["grl_sessions"], 0.0);
+    assert!(!before.keys().any(|k| k.starts_with("grl_rpc_")), "no call yet: no RPC series");
+    assert_eq!(before["grl_health_serving"], 1.0);
+
+    let grpc = GrpcClient::connect(&server.grpc_addr().unwrap().to_string()).await.unwrap();
+    let zenoh = ZenohClient::connect(server.zenoh_locators()).await.unwrap();
+    let created = grpc.create_session(pb::CreateSessionRequest { spec: Some(spec::wahba_cmaes("m\"1", 4, 3)) });
+    let id = created.await.unwrap().session.unwrap().session_id;
+    // 12 parameters: CMA-ES's λ = 4 + ⌊3 ln 12⌋ = 11 candidates per generation.
+    let (episodes, lambda) = (25u64, 11u64);
+    for i in 0..episodes {
+        if i % 5 == 4 {
+            episode(&zenoh, &id, i as f64).await;
+        } else {
+            episode(&grpc, &id, i as f64).await;
+        }
+    }
+    // Two episodes left open, and a call that fails.
+    for _ in 0..2 {
+        grpc.act(pb::ActRequest { session_id: id.clone(), ..Default::default() }).await.unwrap();
+    }
+    let missing = grpc.act(pb::ActRequest { session_id: "nope".into(), ..Default::default() }).await;
+    assert!(missing.is_err());
+
+    let s = scrape(addr).await;
+    let (over_zenoh, over_grpc) = (episodes / 5, episodes - episodes / 5);
+    for (transport, n) in [("grpc", over_grpc), ("zenoh", over_zenoh)] {
+        let ret = rpc(transport, "ReportReturn", "OK");
+        assert_eq!(s[&format!("grl_rpc_handled_total{ret}")], n as f64, "{transport}");
+        assert_eq!(s[&format!("grl_rpc_duration_seconds_count{ret}")], n as f64, "{transport}");
+    }
+    let act = rpc("grpc", "Act", "OK");
+    assert_eq!(s[&format!("grl_rpc_handled_total{act}")], (over_grpc + 2) as f64);
+    let inf = "grl_rpc_duration_seconds_bucket{transport=\"grpc\",rpc=\"Act\",code=\"OK\",le=\"+Inf\"}";
+    assert_eq!(s[inf], (over_grpc + 2) as f64, "the +Inf bucket holds every call");
+    assert!(s[&format!("grl_rpc_duration_seconds_sum{act}")] > 0.0);
+    assert_eq!(s[&format!("grl_rpc_handled_total{}", rpc("grpc", "Act", "NOT_FOUND"))], 1.0);
+    assert_eq!(s[&format!("grl_rpc_handled_total{}", rpc("grpc", "CreateSession", "OK"))], 1.0);
+
+    let session = format!("{{session=\"{id}\"}}");
+    assert_eq!(s["grl_sessions"], 1.0);
+    assert_eq!(s["grl_open_episodes"], 2.0);
+    assert_eq!(s[&format!("grl_session_open_episodes{session}")], 2.0);
+    assert_eq!(s[&format!("grl_session_generation{session}")], (episodes / lambda) as f64);
+    assert_eq!(s[&format!("grl_session_evaluations{session}")], ((episodes / lambda) * lambda) as f64);
+    assert_eq!(s[&format!("grl_session_episodes_started_total{session}")], (episodes + 2) as f64);
+    assert_eq!(s[&format!("grl_session_generation_size{session}")], lambda as f64);
+    assert_eq!(s[&format!("grl_session_best_return{session}")], (lambda * 2 - 1) as f64, "the best of 2 generations");
+    let info = format!("grl_session_info{{session=\"{id}\",name=\"m\\\"1\",learner=\"cmaes\"}}");
+    assert_eq!(s[&info], 1.0, "the name's quote is escaped");
+    // Every acknowledged return (and the creation) is in the journal.
+    assert!(s["grl_journal_seq"] >= (episodes + 1) as f64, "{}", s["grl_journal_seq"]);
+    assert!(s["grl_checkpoint_lag_records"] <= s["grl_journal_seq"]);
+
+    assert_eq!(s["grl_recorder_queue_limit_bytes"], (64 << 20) as f64);
+    assert!(s["grl_recorder_messages_written_total"] >= 0.0);
+
+    // Every metric the server exports is in the operator's table.
+    let (_, _, body) = http(addr, b"GET /metrics HTTP/1.1\r\n\r\n").await;
+    let docs = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/operations.md")).unwrap();
+    let families: Vec<&str> = body.lines().filter_map(|l| l.strip_prefix("# TYPE ")?.split(' ').next()).collect();
+    assert!(families.len() > 30, "{families:?}");
+    for name in families {
+        assert!(docs.contains(&format!("`{name}`")), "{name} is not in docs/operations.md's metrics table");
+    }
+
+    grpc.close_session(pb::CloseSessionRequest { session_id: id.clone() }).await.unwrap();
+    let after = scrape(addr).await;
+    assert_eq!(after["grl_sessions"], 0.0);
+    assert!(!after.keys().any(|k| k.contains(&id)), "a closed session's series are gone");
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn other_paths_methods_and_oversized_requests_are_refused() {
+    let mut options = ServerOptions::loopback();
+    options.config.zenoh.enabled = false;
+    options.config.metrics.listen = Some("127.0.0.1:0".parse().unwrap());
+    let server = app::start(options).await.unwrap();
+    let addr = server.metrics_addr().unwrap();
+
+    let (code, _, _) = http(addr, b"GET / HTTP/1.1\r\n\r\n").await;
+    assert_eq!(code, 404);
+    let (code, _, _) = http(addr, b"GET /metricsx HTTP/1.1\r\n\r\n").await;
+    assert_eq!(code, 404);
+    let (code, headers, _) = http(addr, b"DELETE /metrics HTTP/1.1\r\n\r\n").await;
+    assert_eq!((code, headers["allow"].as_str()), (405, "GET, HEAD"));
+    let (code, _, _) = http(addr, b"POST /metrics HTTP/1.1\r\nContent-Length: 3\r\n\r\nabc").await;
+    assert_eq!(code, 405);
+    let (code, _, _) = http(addr, b"GET /metrics HTTP/1.1\r\nContent-Length: 3\r\n\r\nabc").await;
+    assert_eq!(code, 413);
+    let (code, _, _) = http(addr, b"hello\r\n\r\n").await;
+    assert_eq!(code, 400);
+    let mut huge = b"GET /metrics HTTP/1.1\r\nX-Filler: ".to_vec();
+    huge.extend(std::iter::repeat_n(b'a', 64 * 1024));
+    huge.extend_from_slice(b"\r\n\r\n");
+    let (code, _, _) = http(addr, &huge).await;
+    assert_eq!(code, 431, "a head over the limit is refused, not read");
+
+    let (code, headers, body) = http(addr, b"HEAD /metrics?x=1 HTTP/1.0\r\n\r\n").await;
+    assert_eq!(code, 200);
+    assert!(body.is_empty(), "HEAD has no body");
+    assert!(headers["content-length"].parse::<usize>().unwrap() > 0);
+    // Still serving after all that.
+    assert_eq!(scrape(addr).await["grl_sessions"], 0.0);
+    server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_the_setting_there_is_no_endpoint_and_a_taken_port_fails_the_start() {
+    let server = app::start(ServerOptions::loopback()).await.unwrap();
+    assert_eq!(server.metrics_addr(), None);
+    server.shutdown().await.unwrap();
+
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let mut options = ServerOptions::loopback();
+    options.config.metrics.listen = Some(taken.local_addr().unwrap());
+    assert!(matches!(app::start(options).await, Err(AppError::Metrics(_))));
+}
