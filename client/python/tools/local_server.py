@@ -89,6 +89,9 @@ class LocalServer:
         threading.Thread(target=pump, daemon=True).start()
         self.grpc_addr: str | None = None
         self.zenoh_endpoint: str | None = None
+        #: ``HOST:PORT`` of the ``/metrics`` endpoint when started with ``--metrics`` (it is
+        #: printed before the gRPC line).
+        self.metrics_addr: str | None = None
         deadline = time.monotonic() + STARTUP_TIMEOUT
         while self.grpc_addr is None or self.zenoh_endpoint is None:
             try:
@@ -102,6 +105,8 @@ class LocalServer:
                 self.grpc_addr = m.group(1)
             elif m := re.match(r"grl-server: zenoh listening on (\S+)", line):
                 self.zenoh_endpoint = m.group(1)
+            elif m := re.match(r"grl-server: metrics listening on http://(\S+)/metrics", line):
+                self.metrics_addr = m.group(1)
 
     @property
     def grpc_url(self) -> str:
