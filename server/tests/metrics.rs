@@ -142,6 +142,17 @@ async fn the_counters_are_the_calls_made_and_the_gauges_the_sessions() {
     assert!(s["grl_journal_seq"] >= (episodes + 1) as f64, "{}", s["grl_journal_seq"]);
     assert!(s["grl_checkpoint_lag_records"] <= s["grl_journal_seq"]);
 
+    // A checkpoint holds every journal record; the next return is one record behind it.
+    grpc.checkpoint(pb::CheckpointRequest {}).await.unwrap();
+    let c = scrape(addr).await;
+    assert_eq!(c["grl_checkpoint_lag_records"], 0.0);
+    assert_eq!(c["grl_journal_unsynced_records"], 0.0, "what a checkpoint holds is durable");
+    assert!(c["grl_checkpoint_last_success_timestamp_seconds"] > 1.6e9);
+    assert_eq!(c["grl_checkpoint_failures_total"], 0.0);
+    episode(&grpc, &id, 0.5).await;
+    let c = scrape(addr).await;
+    assert_eq!(c["grl_checkpoint_lag_records"], 1.0);
+    assert_eq!(c["grl_journal_seq"], s["grl_journal_seq"] + 1.0);
     assert_eq!(s["grl_recorder_queue_limit_bytes"], (64 << 20) as f64);
     assert!(s["grl_recorder_messages_written_total"] >= 0.0);
 
@@ -159,6 +170,62 @@ async fn the_counters_are_the_calls_made_and_the_gauges_the_sessions() {
     assert_eq!(after["grl_sessions"], 0.0);
     assert!(!after.keys().any(|k| k.contains(&id)), "a closed session's series are gone");
     server.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_expired_lease_is_counted_and_its_episode_no_longer_open() {
+    let mut options = ServerOptions::loopback();
+    options.config.zenoh.enabled = false;
+    options.config.sessions.lease_secs = 0.05;
+    options.config.metrics.listen = Some("127.0.0.1:0".parse().unwrap());
+    let server = app::start(options).await.unwrap();
+    let addr = server.metrics_addr().unwrap();
+    let grpc = GrpcClient::connect(&server.grpc_addr().unwrap().to_string()).await.unwrap();
+    let created = grpc.create_session(pb::CreateSessionRequest { spec: Some(spec::wahba_cmaes("lease", 4, 1)) });
+    let id = created.await.unwrap().session.unwrap().session_id;
+    let act = || pb::ActRequest { session_id: id.clone(), ..Default::default() };
+    grpc.act(act()).await.unwrap();
+    assert_eq!(scrape(addr).await["grl_open_episodes"], 1.0);
+    // Past the lease, the next call of the session expires the silent episode.
+    tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    grpc.act(act()).await.unwrap();
+    let s = scrape(addr).await;
+    assert_eq!(s["grl_episode_leases_expired_total"], 1.0);
+    assert_eq!(s["grl_open_episodes"], 1.0, "the new episode only");
+    server.shutdown().await.unwrap();
+}
+
+/// The collector without HTTP: a failover claim, and the fence once another server claims.
+#[test]
+fn a_fenced_engine_says_so_and_shows_no_sessions() {
+    use grl_server::engine::{Engine, EngineConfig};
+    use grl_server::failover::{Fence, OwnerFile};
+    use grl_server::metrics::{self, RpcMetrics, Sources};
+    use grl_server::service::GrlService;
+    use std::sync::Arc;
+
+    let dir = tempfile::tempdir().unwrap();
+    let file = OwnerFile::beside(&dir.path().join("checkpoint.json"));
+    let a = file.claim("A", None).unwrap();
+    let fence = Arc::new(Fence::new(file.clone(), a.clone()));
+    let engine = Arc::new(Engine::new(EngineConfig { fence: Some(fence), ..EngineConfig::default() }));
+    engine.create_session(pb::CreateSessionRequest { spec: Some(spec::wahba_cmaes("f", 2, 1)) }).unwrap();
+    let pool = Arc::new(grl_server::pool::ServicePool::new(&grl_server::pool::PoolConfig::default()));
+    let sources = Sources { rpc: Arc::new(RpcMetrics::new()), engine: Arc::clone(&engine), pool, recorder: None };
+    let registry = metrics::registry(sources);
+    let s = samples(&metrics::render(&registry).unwrap());
+    assert_eq!(s["grl_failover_fenced"], 0.0);
+    assert_eq!(s["grl_failover_epoch{owner=\"A\"}"], 1.0);
+    assert_eq!((s["grl_sessions"], s["grl_health_serving"]), (1.0, 1.0));
+    assert!(!s.contains_key("grl_journal_seq"), "no checkpoints, no journal series");
+
+    file.claim("B", Some(&a)).unwrap();
+    assert!(engine.check_fence().is_err());
+    let s = samples(&metrics::render(&registry).unwrap());
+    assert_eq!(s["grl_failover_fenced"], 1.0);
+    assert_eq!(s["grl_health_failing{duty=\"fenced\"}"], 1.0);
+    assert_eq!(s["grl_health_failing{duty=\"journal\"}"], 0.0);
+    assert_eq!((s["grl_sessions"], s["grl_health_serving"]), (0.0, 0.0), "a fenced server serves no session");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
