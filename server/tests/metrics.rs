@@ -195,6 +195,56 @@ async fn an_expired_lease_is_counted_and_its_episode_no_longer_open() {
     server.shutdown().await.unwrap();
 }
 
+/// Calls the gRPC body guard refuses before the adapter sees them (no token, a role that may not
+/// call, a batch over its limit, found in the bytes) are counted like the others.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn calls_refused_before_the_handler_are_counted_too() {
+    const WORKER: &str = "worker-token-0123456789abcdef";
+    let dir = tempfile::tempdir().unwrap();
+    let tokens = dir.path().join("tokens.toml");
+    std::fs::write(&tokens, format!("[[token]]\nname = \"robot\"\nrole = \"worker\"\ntoken = \"{WORKER}\"\n")).unwrap();
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt as _;
+        std::fs::set_permissions(&tokens, std::fs::Permissions::from_mode(0o600)).unwrap();
+    }
+    let mut options = ServerOptions::loopback();
+    options.config.zenoh.enabled = false;
+    options.config.auth.tokens = Some(tokens);
+    options.config.metrics.listen = Some("127.0.0.1:0".parse().unwrap());
+    let server = app::start(options).await.unwrap();
+    let (addr, grpc) = (server.metrics_addr().unwrap(), server.grpc_addr().unwrap().to_string());
+
+    let anonymous = GrpcClient::connect(&grpc).await.unwrap();
+    let err = anonymous.act(pb::ActRequest { session_id: "s".into(), ..Default::default() }).await.unwrap_err();
+    assert_eq!(err.code(), Some(grl_client::StatusCode::Unauthenticated), "{err}");
+    let security = grl_client::security::ClientSecurity::default().with_token(WORKER);
+    let worker = GrpcClient::connect_with(&grpc, &security).await.unwrap();
+    let err = worker.create_session(pb::CreateSessionRequest { spec: Some(spec::wahba_cmaes("w", 2, 1)) }).await;
+    assert_eq!(err.unwrap_err().code(), Some(grl_client::StatusCode::PermissionDenied));
+    let item = pb::ActRequest { session_id: "s".into(), ..Default::default() };
+    let batch = pb::ActBatchRequest { requests: vec![item; 4097], returns: Vec::new() };
+    let err = worker.act_batch(batch).await.unwrap_err();
+    assert_eq!(err.code(), Some(grl_client::StatusCode::InvalidArgument), "{err}");
+    let err = worker.act(pb::ActRequest { session_id: "s".into(), ..Default::default() }).await.unwrap_err();
+    assert_eq!(err.code(), Some(grl_client::StatusCode::NotFound), "answered by the engine");
+
+    let s = scrape(addr).await;
+    for (rpc_, code) in [
+        ("Act", "UNAUTHENTICATED"),
+        ("CreateSession", "PERMISSION_DENIED"),
+        ("ActBatch", "INVALID_ARGUMENT"),
+        ("Act", "NOT_FOUND"),
+    ] {
+        let series = rpc("grpc", rpc_, code);
+        assert_eq!(s[&format!("grl_rpc_handled_total{series}")], 1.0, "{rpc_} {code}");
+        assert_eq!(s[&format!("grl_rpc_duration_seconds_count{series}")], 1.0, "{rpc_} {code}");
+    }
+    let total: f64 = s.iter().filter(|(k, _)| k.starts_with("grl_rpc_handled_total")).map(|(_, v)| v).sum();
+    assert_eq!(total, 4.0, "each call counted once");
+    server.shutdown().await.unwrap();
+}
+
 /// The collector without HTTP: a failover claim, and the fence once another server claims.
 #[test]
 fn a_fenced_engine_says_so_and_shows_no_sessions() {

@@ -5,8 +5,10 @@
 //! # What is measured where
 //!
 //! - **RPCs** ([`RpcMetrics`]): each transport counts every call it answers, by transport, RPC
-//!   and status code, with its latency (from the call's arrival at the adapter to its answer:
-//!   authorization, the pool's queue and the engine's work). An update is three relaxed atomic
+//!   and status code, with its latency (from the call's arrival to its answer: authorization,
+//!   the pool's queue and the engine's work). On gRPC the adapter counts the calls it answers,
+//!   and the body guard and the status-code rewrite the calls refused before it (so each call is
+//!   counted once); on Zenoh every reply is counted where it is sent. An update is three relaxed atomic
 //!   additions into fixed arrays — no lock, no allocation, no hashing — so the hot path pays
 //!   nothing else; series that never saw a call are not exported.
 //! - **Everything else** is read when scraped ([`ServerCollector`]): the engine's sessions
@@ -348,7 +350,7 @@ fn encode_rpcs(e: &mut DescriptorEncoder<'_>, rpc: &RpcMetrics) -> Fmt {
     }
     let mut m = e.encode_descriptor(
         "grl_rpc_duration_seconds",
-        "RPC latency from arrival at the transport's adapter to the answer, by transport, RPC and status code",
+        "RPC latency from arrival at the transport to the answer, by transport, RPC and status code",
         None,
         MetricType::Histogram,
     )?;

@@ -25,7 +25,7 @@ use crate::auth::TokenStore;
 use crate::config::GrpcTlsConfig;
 use crate::limits::Limits;
 use crate::service::{GrlService, ServiceError};
-use crate::transport::grpc_guard::{BODY_TIMEOUT, BodyBudget, Caller, Guard};
+use crate::transport::grpc_guard::{Arrived, BODY_TIMEOUT, BodyBudget, Caller, Guard};
 use crate::transport::{Served, call_as};
 use grl_proto::keys::Op;
 use grl_proto::v1::grl_service_server::{self, GrlServiceServer};
@@ -180,12 +180,13 @@ impl GrpcAdapter {
         max_message_bytes: usize,
         limits: Limits,
     ) -> Guard<GrlStatusCodes<GrlServiceServer<GrpcAdapter>>> {
-        let tokens = self.tokens.clone();
+        let (tokens, metrics) = (self.tokens.clone(), self.metrics.clone());
         let server = GrlStatusCodes::new(
             GrlServiceServer::new(self)
                 .max_decoding_message_size(max_message_bytes)
                 .max_encoding_message_size(max_message_bytes),
-        );
+        )
+        .with_metrics(metrics.clone());
         Guard::new(
             server,
             tokens,
@@ -194,6 +195,7 @@ impl GrpcAdapter {
             BodyBudget::for_max_message(max_message_bytes),
             BODY_TIMEOUT,
         )
+        .with_metrics(metrics)
     }
 }
 
@@ -241,7 +243,7 @@ macro_rules! adapter_impl {
         impl grl_service_server::GrlService for GrpcAdapter {
             $(
                 async fn $name(&self, request: Request<$req>) -> Result<Response<$resp>, Status> {
-                    let started = std::time::Instant::now();
+                    let started = request.extensions().get::<Arrived>().map_or_else(std::time::Instant::now, |a| a.0);
                     let answer: Result<Response<$resp>, Status> = async {
                         let owner = self.authorize(Op::$op, &request)?;
                         let request = request.into_inner();
@@ -277,12 +279,22 @@ grl_proto::for_each_rpc!(adapter_impl);
 #[derive(Debug, Clone)]
 pub struct GrlStatusCodes<S> {
     inner: S,
+    /// Where the refusals it rewrites are counted (tonic refused them before the adapter, which
+    /// counts the calls it answers, saw them).
+    metrics: Option<Arc<crate::metrics::RpcMetrics>>,
 }
 
 impl<S> GrlStatusCodes<S> {
     /// Wraps `inner`.
     pub fn new(inner: S) -> Self {
-        GrlStatusCodes { inner }
+        GrlStatusCodes { inner, metrics: None }
+    }
+
+    /// The refusals it rewrites counted in `metrics` ([`crate::metrics`]).
+    #[must_use]
+    pub fn with_metrics(mut self, metrics: Option<Arc<crate::metrics::RpcMetrics>>) -> Self {
+        self.metrics = metrics;
+        self
     }
 }
 
@@ -306,6 +318,7 @@ where
 
     fn call(&mut self, req: HttpRequest<B>) -> Self::Future {
         let path = req.uri().path().to_string();
+        let (metrics, started) = (self.metrics.clone(), std::time::Instant::now());
         let fut = self.inner.call(req);
         Box::pin(async move {
             let mut response = fut.await?;
@@ -328,6 +341,11 @@ where
                 _ => None,
             };
             if let Some(status) = rewritten {
+                if let Some(m) = &metrics {
+                    let code = grl_proto::StatusCode::from_number(status.code() as u32);
+                    let op = crate::transport::grpc_guard::op_of(&path);
+                    m.observe(crate::metrics::Transport::Grpc, op, code, started.elapsed());
+                }
                 headers.remove("grpc-message");
                 headers.remove("grpc-status-details-bin");
                 // Only fails for a message that cannot be percent-encoded, which ours can.

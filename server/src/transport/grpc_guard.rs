@@ -62,6 +62,11 @@ const PREFIX: usize = 5;
 #[derive(Debug, Clone)]
 pub struct Caller(pub String);
 
+/// When [`Guard`] received a call's headers, put into its extensions: the adapter measures the
+/// call's latency from it ([`crate::metrics`]), so the time its body took is part of it.
+#[derive(Debug, Clone, Copy)]
+pub struct Arrived(pub std::time::Instant);
+
 /// The server-wide budget of request-body bytes received but not yet decoded: every byte a body
 /// holds is taken from it as it arrives and given back when the call ends. What hostile streams
 /// can hold is the budget, however many there are. Small messages ([`SMALL_MESSAGE_BYTES`]) draw
@@ -123,6 +128,9 @@ pub struct Guard<S> {
     max_message_bytes: usize,
     budget: BodyBudget,
     body_timeout: Duration,
+    /// Where the calls this guard refuses are counted (the others reach the adapter, which
+    /// counts them).
+    metrics: Option<Arc<crate::metrics::RpcMetrics>>,
 }
 
 impl<S> Guard<S> {
@@ -137,7 +145,14 @@ impl<S> Guard<S> {
         budget: BodyBudget,
         body_timeout: Duration,
     ) -> Self {
-        Guard { inner, tokens, limits: Arc::new(limits), max_message_bytes, budget, body_timeout }
+        Guard { inner, tokens, limits: Arc::new(limits), max_message_bytes, budget, body_timeout, metrics: None }
+    }
+
+    /// The calls this guard refuses counted in `metrics` ([`crate::metrics`]).
+    #[must_use]
+    pub fn with_metrics(mut self, metrics: Option<Arc<crate::metrics::RpcMetrics>>) -> Self {
+        self.metrics = metrics;
+        self
     }
 }
 
@@ -146,7 +161,7 @@ impl<S: NamedService> NamedService for Guard<S> {
 }
 
 /// The `grl.v1` operation of a request path (`/grl.v1.GrlService/Act`), if it is one.
-fn op_of(path: &str) -> Option<Op> {
+pub(crate) fn op_of(path: &str) -> Option<Op> {
     let method = path.strip_prefix('/')?.strip_prefix(crate::transport::grpc::SERVICE_NAME)?.strip_prefix('/')?;
     macro_rules! ops {
         ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
@@ -267,8 +282,17 @@ where
         let mut inner = std::mem::replace(&mut self.inner, clone);
         let (tokens, limits, budget) = (self.tokens.clone(), Arc::clone(&self.limits), self.budget.clone());
         let (max, timeout) = (self.max_message_bytes, self.body_timeout);
+        let (metrics, started) = (self.metrics.clone(), std::time::Instant::now());
         Box::pin(async move {
             let path = req.uri().path().to_string();
+            // A refusal, counted as the adapter counts the calls it answers.
+            let refuse = |status: Status| {
+                if let Some(m) = &metrics {
+                    let code = grl_proto::StatusCode::from_number(status.code() as u32);
+                    m.observe(crate::metrics::Transport::Grpc, Some(op), code, started.elapsed());
+                }
+                refuse(status)
+            };
             let caller = match &tokens {
                 None => String::new(),
                 Some(tokens) => {
@@ -302,6 +326,7 @@ where
                 return Ok(refuse(to_status(e.into())));
             }
             parts.extensions.insert(Caller(caller));
+            parts.extensions.insert(Arrived(started));
             let Received { bytes, held } = received;
             let req = HttpRequest::from_parts(parts, tonic::body::Body::new(Whole(Some(Bytes::from(bytes)))));
             let response = inner.call(req).await;
