@@ -6,16 +6,18 @@
 //! 0. security: refuse non-loopback listening without TLS and tokens unless `insecure`
 //!    ([`AppError::Exposed`], before anything is bound), load the token file and the gRPC TLS
 //!    files (docs/security.md);
-//! 1. create the checkpoint directory (warn if a checkpoint exists and is not being resumed);
+//! 1. start the metrics endpoint, when configured (`crate::metrics::Endpoint`: it serves the
+//!    engine's metrics once step 4 made the engine, and until then — a standby waiting in step
+//!    2 — says the server does not serve yet);
+//!    create the checkpoint directory (warn if a checkpoint exists and is not being resumed);
 //! 2. failover (`crate::failover`, with `[failover] name`): claim the owner file as the
 //!    primary, or — as a standby — open Zenoh and wait, serving nothing, until the primary is
 //!    gone and this server owns its sessions, then resume them from the shared checkpoint;
-//! 3. bind the gRPC listener and the metrics endpoint's — a port in use is reported before the
-//!    recording starts;
+//! 3. bind the gRPC listener — a port in use is reported before the recording starts;
 //!    start the MCAP recorder and the dashboard;
 //! 4. build the engine, new or resumed from a checkpoint;
-//! 5. start Zenoh (and declare the failover token), the metrics endpoint, then gRPC, then the
-//!    periodic checkpoint task and, in a failover group, the owner-file check ([`AppError::Fenced`] once another
+//! 5. start Zenoh (and declare the failover token), then gRPC, then the periodic checkpoint
+//!    task and, in a failover group, the owner-file check ([`AppError::Fenced`] once another
 //!    server owns the sessions).
 //!
 //! [`RunningServer::shutdown`] stops the transports (in-flight calls finish, at most
@@ -180,7 +182,7 @@ impl ServerOptions {
 pub struct RunningServer {
     engine: Arc<Engine>,
     grpc_addr: Option<SocketAddr>,
-    metrics_addr: Option<SocketAddr>,
+    metrics: Option<crate::metrics::Endpoint>,
     zenoh_locators: Vec<String>,
     recorder: Option<Recorder>,
     record_dir: PathBuf,
@@ -234,6 +236,11 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
     let ServerOptions { config, mut resume, dashboard, checkpoints } = options;
     let security = security(&config)?;
     config.failover.validate(checkpoints, config.zenoh.serves())?;
+    // From here on, so that a standby shows it stands by while it waits (step 2).
+    let metrics = match config.metrics.listen {
+        Some(addr) => Some(crate::metrics::Endpoint::start(addr, config.failover.standby_for.clone()).await?),
+        None => None,
+    };
 
     let checkpoint_path = checkpoints.then(|| config.checkpoint_path());
     if let Some(parent) = checkpoint_path.as_deref().and_then(Path::parent) {
@@ -245,7 +252,8 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
         Some(p) => Some(CheckpointLock::acquire(p, config.failover.name.is_some())?),
         None => None,
     };
-    let takeover = failover_role(&config, checkpoint_path.as_deref()).await?;
+    let primary_alive = metrics.as_ref().map_or_else(Default::default, crate::metrics::Endpoint::primary_alive);
+    let takeover = failover_role(&config, checkpoint_path.as_deref(), primary_alive).await?;
     if let Some(t) = takeover.as_ref().filter(|t| t.took_over) {
         resume = t.resume.clone();
     }
@@ -269,10 +277,6 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
         Some(tokio::net::TcpListener::bind(addr).await.map_err(|source| AppError::Bind { addr, source })?)
     } else {
         None
-    };
-    let metrics_listener = match config.metrics.listen {
-        Some(addr) => Some(crate::metrics::http::bind(addr).await?),
-        None => None,
     };
 
     let recorder = if config.recording.enabled {
@@ -302,9 +306,15 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
         },
     };
 
-    let listeners = Listeners { grpc: grpc_listener, metrics: metrics_listener, security };
-    let parts =
-        Parts { checkpoint_path, checkpoint_lock, recorder: recorder.clone(), dashboard: dashboard.clone(), takeover };
+    let listeners = Listeners { grpc: grpc_listener, security };
+    let parts = Parts {
+        checkpoint_path,
+        checkpoint_lock,
+        recorder: recorder.clone(),
+        dashboard: dashboard.clone(),
+        takeover,
+        metrics,
+    };
     match assemble(&config, resume.as_deref(), listeners, parts).await {
         Ok(server) => Ok(server),
         Err(e) => {
@@ -330,7 +340,11 @@ struct Takeover {
 
 /// Step 2 of the start-up (see the module docs); `None` outside a failover group. A standby
 /// returns only once it owns the sessions (cancel the future to stop standing by).
-async fn failover_role(config: &ServerConfig, checkpoint: Option<&Path>) -> Result<Option<Takeover>, AppError> {
+async fn failover_role(
+    config: &ServerConfig,
+    checkpoint: Option<&Path>,
+    primary_alive: Arc<AtomicBool>,
+) -> Result<Option<Takeover>, AppError> {
     use crate::failover::Role;
     let Some(checkpoint) = checkpoint.filter(|_| config.failover.name.is_some()) else { return Ok(None) };
     let role = {
@@ -366,7 +380,8 @@ async fn failover_role(config: &ServerConfig, checkpoint: Option<&Path>) -> Resu
                 }
             };
             let watch_on = watcher.as_ref().unwrap_or(&open).session();
-            let fence = crate::failover::await_takeover(watch_on, &config.failover, checkpoint, &of).await?;
+            let fence =
+                crate::failover::await_takeover(watch_on, &config.failover, checkpoint, &of, &primary_alive).await?;
             if let Some(w) = watcher {
                 let _ = w.session().close().await;
             }
@@ -390,8 +405,6 @@ async fn failover_role(config: &ServerConfig, checkpoint: Option<&Path>) -> Resu
 /// The transports' listener and security settings, made before anything else starts.
 struct Listeners {
     grpc: Option<tokio::net::TcpListener>,
-    /// The metrics endpoint's (`[metrics] listen`).
-    metrics: Option<tokio::net::TcpListener>,
     security: grpc::GrpcSecurity,
 }
 
@@ -433,6 +446,8 @@ struct Parts {
     recorder: Option<Recorder>,
     dashboard: Option<Dashboard>,
     takeover: Option<Takeover>,
+    /// The metrics endpoint, started before the failover step (`[metrics] listen`).
+    metrics: Option<crate::metrics::Endpoint>,
 }
 
 async fn assemble(
@@ -441,7 +456,7 @@ async fn assemble(
     listeners: Listeners,
     parts: Parts,
 ) -> Result<RunningServer, AppError> {
-    let Parts { checkpoint_path, checkpoint_lock, recorder, dashboard, takeover } = parts;
+    let Parts { checkpoint_path, checkpoint_lock, recorder, dashboard, takeover, metrics } = parts;
     #[cfg(feature = "zenoh")]
     let (fence, zenoh_open) = match takeover {
         Some(t) => (Some(t.fence), t.zenoh),
@@ -478,9 +493,11 @@ async fn assemble(
     // The pool every transport runs the engine's calls on (`[pool]`): owned here, handed to each,
     // with the RPC counters of the metrics endpoint when it is on.
     let pool = Arc::new(ServicePool::new(&config.pool));
-    let rpc_metrics = listeners.metrics.is_some().then(|| Arc::new(crate::metrics::RpcMetrics::new()));
-    let served =
-        crate::transport::Served::on_pool(Arc::clone(&service), Arc::clone(&pool)).with_metrics(rpc_metrics.clone());
+    let served = crate::transport::Served::on_pool(Arc::clone(&service), Arc::clone(&pool))
+        .with_metrics(metrics.as_ref().map(crate::metrics::Endpoint::rpc));
+    if let Some(m) = &metrics {
+        m.attach(Arc::clone(&engine), pool, recorder.clone());
+    }
     let had_sessions = Arc::new(AtomicBool::new(resume.is_some()));
 
     let (stop, stop_rx) = watch::channel(false);
@@ -522,17 +539,6 @@ async fn assemble(
         transports.spawn(async move {
             stop.await;
             zenoh_server.close().await.map_err(AppError::from)
-        });
-    }
-    let mut metrics_addr = None;
-    if let (Some(listener), Some(rpc)) = (listeners.metrics, rpc_metrics) {
-        metrics_addr = listener.local_addr().ok();
-        let sources = crate::metrics::Sources { rpc, engine: Arc::clone(&engine), pool, recorder: recorder.clone() };
-        let registry = Arc::new(crate::metrics::registry(sources));
-        let stop = stopped();
-        transports.spawn(async move {
-            crate::metrics::http::serve(listener, registry, stop).await;
-            Ok(())
         });
     }
     let mut grpc_addr = None;
@@ -604,7 +610,7 @@ async fn assemble(
     Ok(RunningServer {
         engine,
         grpc_addr,
-        metrics_addr,
+        metrics,
         zenoh_locators,
         recorder,
         record_dir: config.recording.dir.clone(),
@@ -697,7 +703,7 @@ impl RunningServer {
     /// The bound address of the metrics endpoint (`None`: it is off).
     #[must_use]
     pub fn metrics_addr(&self) -> Option<SocketAddr> {
-        self.metrics_addr
+        self.metrics.as_ref().map(crate::metrics::Endpoint::addr)
     }
 
     /// The Zenoh endpoints this server listens on (real ports).
@@ -760,6 +766,9 @@ impl RunningServer {
         if tokio::time::timeout(DRAIN_TIMEOUT, drain).await.is_err() {
             tracing::warn!("transports did not stop within {DRAIN_TIMEOUT:?}; continuing shutdown");
             transports.abort_all();
+        }
+        if let Some(m) = self.metrics.take() {
+            m.stop().await;
         }
         if let Some(w) = self.writer.take() {
             let _ = tokio::task::spawn_blocking(move || w.stop()).await;

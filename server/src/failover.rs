@@ -423,7 +423,9 @@ mod watch {
     }
 
     /// Stands by for `of` (see the module docs) until this server owns the sessions of
-    /// `checkpoint`; returns its claim. Cancel-safe (dropping the future stops watching).
+    /// `checkpoint`; returns its claim. `primary_alive` follows whether the watched server's
+    /// token is seen (the metrics' `grl_failover_primary_alive`). Cancel-safe (dropping the
+    /// future stops watching).
     ///
     /// # Errors
     ///
@@ -433,7 +435,9 @@ mod watch {
         config: &FailoverConfig,
         checkpoint: &std::path::Path,
         of: &str,
+        primary_alive: &std::sync::atomic::AtomicBool,
     ) -> Result<Fence, FailoverError> {
+        use std::sync::atomic::Ordering::Relaxed;
         let name = config.name.clone().unwrap_or_default();
         let file = OwnerFile::beside(checkpoint);
         let grace = config.takeover_grace();
@@ -450,6 +454,7 @@ mod watch {
                     tokio::time::sleep(poll).await;
                 }
                 tracing::info!("server {of} is alive");
+                primary_alive.store(true, Relaxed);
                 loop {
                     tokio::time::sleep(poll).await;
                     if !alive(session, &key, poll).await? {
@@ -457,6 +462,7 @@ mod watch {
                     }
                 }
                 tracing::warn!("server {of}'s token is gone; confirming for {grace:?}");
+                primary_alive.store(false, Relaxed);
                 tokio::time::sleep(grace).await;
                 if alive(session, &key, grace).await? {
                     tracing::info!("server {of} is back (a reconnection); standing by");

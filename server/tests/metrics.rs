@@ -49,6 +49,18 @@ fn samples(body: &str) -> HashMap<String, f64> {
         .collect()
 }
 
+/// Checks that every metric `addr` exports now is in the operator's table
+/// (docs/operations.md); returns how many there are.
+async fn documented(addr: SocketAddr) -> usize {
+    let (_, _, body) = http(addr, b"GET /metrics HTTP/1.1\r\n\r\n").await;
+    let docs = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/operations.md")).unwrap();
+    let families: Vec<&str> = body.lines().filter_map(|l| l.strip_prefix("# TYPE ")?.split(' ').next()).collect();
+    for name in &families {
+        assert!(docs.contains(&format!("`{name}`")), "{name} is not in docs/operations.md's metrics table");
+    }
+    families.len()
+}
+
 async fn scrape(addr: SocketAddr) -> HashMap<String, f64> {
     let (code, headers, body) = http(addr, b"GET /metrics HTTP/1.1\r\nHost: test\r\n\r\n").await;
     assert_eq!(code, 200, "{body}");
@@ -156,14 +168,7 @@ async fn the_counters_are_the_calls_made_and_the_gauges_the_sessions() {
     assert_eq!(s["grl_recorder_queue_limit_bytes"], (64 << 20) as f64);
     assert!(s["grl_recorder_messages_written_total"] >= 0.0);
 
-    // Every metric the server exports is in the operator's table.
-    let (_, _, body) = http(addr, b"GET /metrics HTTP/1.1\r\n\r\n").await;
-    let docs = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/operations.md")).unwrap();
-    let families: Vec<&str> = body.lines().filter_map(|l| l.strip_prefix("# TYPE ")?.split(' ').next()).collect();
-    assert!(families.len() > 30, "{families:?}");
-    for name in families {
-        assert!(docs.contains(&format!("`{name}`")), "{name} is not in docs/operations.md's metrics table");
-    }
+    assert!(documented(addr).await > 30);
 
     grpc.close_session(pb::CloseSessionRequest { session_id: id.clone() }).await.unwrap();
     let after = scrape(addr).await;
@@ -243,6 +248,76 @@ async fn calls_refused_before_the_handler_are_counted_too() {
     let total: f64 = s.iter().filter(|(k, _)| k.starts_with("grl_rpc_handled_total")).map(|(_, v)| v).sum();
     assert_eq!(total, 4.0, "each call counted once");
     server.shutdown().await.unwrap();
+}
+
+/// A failover group in one process: the standby's endpoint says it stands by (and serves
+/// nothing) while the primary runs, and shows the sessions it took over once the primary is gone.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_standby_says_it_waits_and_then_serves_what_it_took_over() {
+    let dir = tempfile::tempdir().unwrap();
+    // The group meets on a router (a standby that reaches nobody does not take over).
+    let mut r = ServerOptions::loopback();
+    r.config.grpc.enabled = false;
+    r.config.zenoh.mode = "router".into();
+    r.config.zenoh.lease_ms = 1000;
+    let router = app::start(r).await.unwrap();
+    let member = |name: &str| {
+        let mut o = ServerOptions::loopback();
+        o.config.zenoh.connect = router.zenoh_locators().to_vec();
+        o.config.zenoh.lease_ms = 1000;
+        o.checkpoints = true;
+        o.config.sessions.checkpoint_path = Some(dir.path().join("checkpoint.json"));
+        o.config.failover.name = Some(name.into());
+        o.config.failover.check_interval_ms = 50;
+        o.config.failover.takeover_grace_ms = 200;
+        o.config.metrics.listen = Some("127.0.0.1:0".parse().unwrap());
+        o
+    };
+    let primary = app::start(member("A")).await.unwrap();
+    let grpc = GrpcClient::connect(&primary.grpc_addr().unwrap().to_string()).await.unwrap();
+    let created = grpc.create_session(pb::CreateSessionRequest { spec: Some(spec::wahba_cmaes("kept", 2, 1)) });
+    let id = created.await.unwrap().session.unwrap().session_id;
+    assert_eq!(scrape(primary.metrics_addr().unwrap()).await["grl_failover_epoch{owner=\"A\"}"], 1.0);
+
+    // The standby's metrics port must be known before its start returns: a free one, found now.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap();
+    let mut b = member("B");
+    b.config.failover.standby_for = Some("A".into());
+    b.config.metrics.listen = Some(port);
+    let standby = tokio::spawn(app::start(b));
+    // Until it sees A (its Zenoh may take a while to open), then A goes: a standby that never
+    // saw its primary does not take over.
+    let alive = "grl_failover_primary_alive{of=\"A\"}";
+    let mut waiting = None;
+    for _ in 0..800 {
+        if let Ok(stream) = tokio::net::TcpStream::connect(port).await {
+            drop(stream);
+            let s = scrape(port).await;
+            if s[alive] == 1.0 {
+                waiting = Some(s);
+                break;
+            }
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(25)).await;
+    }
+    let waiting = waiting.expect("the standby's endpoint came up and saw A");
+    assert_eq!(waiting["grl_failover_standby{of=\"A\"}"], 1.0);
+    assert_eq!(waiting["grl_health_serving"], 0.0);
+    assert!(!waiting.contains_key("grl_sessions"), "a standby holds no session: {waiting:?}");
+    assert!(!standby.is_finished(), "it waits while A runs");
+    assert_eq!(documented(port).await, 3);
+
+    primary.shutdown().await.unwrap();
+    let standby = tokio::time::timeout(std::time::Duration::from_secs(60), standby).await.unwrap().unwrap().unwrap();
+    assert_eq!(standby.metrics_addr(), Some(port));
+    let s = scrape(port).await;
+    assert_eq!(s["grl_failover_standby{of=\"A\"}"], 0.0);
+    assert_eq!(s["grl_failover_epoch{owner=\"B\"}"], 2.0);
+    assert_eq!((s["grl_failover_fenced"], s["grl_health_serving"]), (0.0, 1.0));
+    assert_eq!(s[&format!("grl_session_generation{{session=\"{id}\"}}")], 0.0, "A's session, resumed");
+    documented(port).await;
+    standby.shutdown().await.unwrap();
+    router.shutdown().await.unwrap();
 }
 
 /// The collector without HTTP: a failover claim, and the fence once another server claims.

@@ -41,8 +41,8 @@ use prometheus_client::metrics::counter::ConstCounter;
 use prometheus_client::metrics::gauge::ConstGauge;
 use prometheus_client::registry::Registry;
 use std::net::SocketAddr;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 /// The content type of the exposition (the Prometheus text format, version 0.0.4).
@@ -215,9 +215,16 @@ pub struct Sources {
 
 /// The [`Collector`] that encodes every metric of the server at each scrape (see the module
 /// docs). Its `encode` locks each session briefly ([`Engine::stats`]): call it off the async
-/// threads.
+/// threads. Before the engine exists (a standby waiting for its primary, a server still
+/// starting) it says only that: `grl_health_serving 0` and, for a standby,
+/// `grl_failover_standby{of} 1`.
 pub struct ServerCollector {
-    sources: Sources,
+    /// Set once the engine exists.
+    sources: Arc<OnceLock<Sources>>,
+    /// The primary this server stands by for (`[failover] standby_for`).
+    standby_for: Option<String>,
+    /// Whether that primary's token is seen, while standing by.
+    primary_alive: Arc<AtomicBool>,
 }
 
 impl std::fmt::Debug for ServerCollector {
@@ -229,9 +236,99 @@ impl std::fmt::Debug for ServerCollector {
 /// The registry of a server's metrics: one [`ServerCollector`] over `sources`.
 #[must_use]
 pub fn registry(sources: Sources) -> Registry {
+    collector_registry(ServerCollector {
+        sources: Arc::new(OnceLock::from(sources)),
+        standby_for: None,
+        primary_alive: Arc::default(),
+    })
+}
+
+fn collector_registry(collector: ServerCollector) -> Registry {
     let mut registry = Registry::default();
-    registry.register_collector(Box::new(ServerCollector { sources }));
+    registry.register_collector(Box::new(collector));
     registry
+}
+
+/// A running `/metrics` endpoint. It listens from the start of the server's start-up, before the
+/// engine exists — so a standby of a failover group shows that it stands by while it waits — and
+/// serves the engine's metrics once [`Endpoint::attach`] hands them over. Dropping it stops it.
+pub struct Endpoint {
+    addr: SocketAddr,
+    rpc: Arc<RpcMetrics>,
+    sources: Arc<OnceLock<Sources>>,
+    primary_alive: Arc<AtomicBool>,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl std::fmt::Debug for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Endpoint").field("addr", &self.addr).finish_non_exhaustive()
+    }
+}
+
+impl Endpoint {
+    /// Binds `addr` and serves (see [`http`]); `standby_for`: the primary this server stands by
+    /// for, if it does.
+    ///
+    /// # Errors
+    ///
+    /// [`http::MetricsError::Bind`] when the address cannot be bound.
+    pub async fn start(addr: SocketAddr, standby_for: Option<String>) -> Result<Endpoint, http::MetricsError> {
+        let listener = http::bind(addr).await?;
+        let addr = listener.local_addr().map_err(|source| http::MetricsError::Bind { addr, source })?;
+        let (rpc, sources) = (Arc::new(RpcMetrics::new()), Arc::new(OnceLock::new()));
+        let primary_alive = Arc::new(AtomicBool::new(false));
+        let collector =
+            ServerCollector { sources: Arc::clone(&sources), standby_for, primary_alive: Arc::clone(&primary_alive) };
+        let registry = Arc::new(collector_registry(collector));
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let task = tokio::spawn(http::serve(listener, registry, async move {
+            let _ = stopped.await;
+        }));
+        Ok(Endpoint { addr, rpc, sources, primary_alive, stop: Some(stop), task: Some(task) })
+    }
+
+    /// The bound address (the real port when port 0 was asked for).
+    #[must_use]
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// The RPC counters the transports update.
+    #[must_use]
+    pub fn rpc(&self) -> Arc<RpcMetrics> {
+        Arc::clone(&self.rpc)
+    }
+
+    /// What a standby sets while it sees its primary's token (`grl_failover_primary_alive`).
+    #[must_use]
+    pub fn primary_alive(&self) -> Arc<AtomicBool> {
+        Arc::clone(&self.primary_alive)
+    }
+
+    /// Serves the metrics of this engine, pool and recorder from now on (the first call counts).
+    pub fn attach(&self, engine: Arc<Engine>, pool: Arc<ServicePool>, recorder: Option<Recorder>) {
+        let _ = self.sources.set(Sources { rpc: Arc::clone(&self.rpc), engine, pool, recorder });
+    }
+
+    /// Stops accepting and waits for the accept loop to end.
+    pub async fn stop(mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(task) = self.task.take() {
+            let _ = task.await;
+        }
+    }
+}
+
+impl Drop for Endpoint {
+    fn drop(&mut self) {
+        if let Some(task) = self.task.take() {
+            task.abort();
+        }
+    }
 }
 
 /// The exposition of `registry` now (Prometheus text format 0.0.4; [`CONTENT_TYPE`]).
@@ -283,9 +380,32 @@ fn per_session<N: prometheus_client::encoding::EncodeGaugeValue>(
     Ok(())
 }
 
+/// `grl_failover_standby{of}` of a standby: 1 while it waits, 0 once it serves.
+fn standby(e: &mut DescriptorEncoder<'_>, of: Option<&str>, waiting: bool) -> Fmt {
+    let Some(of) = of else { return Ok(()) };
+    let help = "1 while this standby waits for its primary (it serves nothing), 0 once it took over";
+    let mut m = e.encode_descriptor("grl_failover_standby", help, None, MetricType::Gauge)?;
+    ConstGauge::new(i64::from(waiting)).encode(m.encode_family(&[("of", of)])?)
+}
+
 impl Collector for ServerCollector {
     fn encode(&self, mut e: DescriptorEncoder<'_>) -> Result<(), std::fmt::Error> {
-        let Sources { rpc, engine, pool, recorder } = &self.sources;
+        let Some(Sources { rpc, engine, pool, recorder }) = self.sources.get() else {
+            standby(&mut e, self.standby_for.as_deref(), true)?;
+            if let Some(of) = self.standby_for.as_deref() {
+                let help = "1 while this standby sees its primary's liveliness token, else 0";
+                let mut m = e.encode_descriptor("grl_failover_primary_alive", help, None, MetricType::Gauge)?;
+                let alive = self.primary_alive.load(Ordering::Relaxed);
+                ConstGauge::new(i64::from(alive)).encode(m.encode_family(&[("of", of)])?)?;
+            }
+            return gauge(
+                &mut e,
+                "grl_health_serving",
+                "1 while the engine serves (grpc.health.v1 SERVING), else 0",
+                0,
+            );
+        };
+        standby(&mut e, self.standby_for.as_deref(), false)?;
         encode_rpcs(&mut e, rpc)?;
         let stats = engine.stats();
         encode_sessions(&mut e, &stats)?;
