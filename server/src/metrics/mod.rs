@@ -200,6 +200,12 @@ struct RpcSeries {
     sum: f64,
 }
 
+impl RpcSeries {
+    fn labels(&self) -> [(&'static str, &'static str); 3] {
+        [("transport", self.transport), ("rpc", self.rpc), ("code", self.code)]
+    }
+}
+
 /// What a scrape reads besides the RPC counters: the engine, the pool, the recorder.
 #[derive(Clone)]
 pub struct Sources {
@@ -355,6 +361,12 @@ fn gauge<N: prometheus_client::encoding::EncodeGaugeValue>(
     g.encode(e.encode_descriptor(name, help, None, g.metric_type())?)
 }
 
+/// A gauge with one series of labels `labels`.
+fn labelled_gauge(e: &mut DescriptorEncoder<'_>, name: &str, help: &str, labels: &[(&str, &str)], value: i64) -> Fmt {
+    let mut m = e.encode_descriptor(name, help, None, MetricType::Gauge)?;
+    ConstGauge::new(value).encode(m.encode_family(&labels)?)
+}
+
 /// A counter without labels (the encoder appends `_total`).
 fn counter(e: &mut DescriptorEncoder<'_>, name: &str, help: &str, value: u64) -> Fmt {
     let c = ConstCounter::new(value);
@@ -384,8 +396,7 @@ fn per_session<N: prometheus_client::encoding::EncodeGaugeValue>(
 fn standby(e: &mut DescriptorEncoder<'_>, of: Option<&str>, waiting: bool) -> Fmt {
     let Some(of) = of else { return Ok(()) };
     let help = "1 while this standby waits for its primary (it serves nothing), 0 once it took over";
-    let mut m = e.encode_descriptor("grl_failover_standby", help, None, MetricType::Gauge)?;
-    ConstGauge::new(i64::from(waiting)).encode(m.encode_family(&[("of", of)])?)
+    labelled_gauge(e, "grl_failover_standby", help, &[("of", of)], i64::from(waiting))
 }
 
 impl Collector for ServerCollector {
@@ -394,9 +405,8 @@ impl Collector for ServerCollector {
             standby(&mut e, self.standby_for.as_deref(), true)?;
             if let Some(of) = self.standby_for.as_deref() {
                 let help = "1 while this standby sees its primary's liveliness token, else 0";
-                let mut m = e.encode_descriptor("grl_failover_primary_alive", help, None, MetricType::Gauge)?;
-                let alive = self.primary_alive.load(Ordering::Relaxed);
-                ConstGauge::new(i64::from(alive)).encode(m.encode_family(&[("of", of)])?)?;
+                let alive = i64::from(self.primary_alive.load(Ordering::Relaxed));
+                labelled_gauge(&mut e, "grl_failover_primary_alive", help, &[("of", of)], alive)?;
             }
             return gauge(
                 &mut e,
@@ -464,8 +474,7 @@ fn encode_rpcs(e: &mut DescriptorEncoder<'_>, rpc: &RpcMetrics) -> Fmt {
             MetricType::Counter,
         )?;
         for s in &series {
-            let labels = [("transport", s.transport), ("rpc", s.rpc), ("code", s.code)];
-            ConstCounter::new(s.count).encode(m.encode_family(&labels)?)?;
+            ConstCounter::new(s.count).encode(m.encode_family(&s.labels())?)?;
         }
     }
     let mut m = e.encode_descriptor(
@@ -475,10 +484,9 @@ fn encode_rpcs(e: &mut DescriptorEncoder<'_>, rpc: &RpcMetrics) -> Fmt {
         MetricType::Histogram,
     )?;
     for s in &series {
-        let labels = [("transport", s.transport), ("rpc", s.rpc), ("code", s.code)];
         let buckets: Vec<(f64, u64)> =
             LATENCY_BUCKETS.iter().copied().chain([f64::INFINITY]).zip(s.buckets.iter().copied()).collect();
-        m.encode_family(&labels)?
+        m.encode_family(&s.labels())?
             .encode_histogram::<prometheus_client::encoding::NoLabelSet>(s.sum, s.count, &buckets, None)?;
     }
     Ok(())
@@ -605,13 +613,9 @@ fn encode_durability(e: &mut DescriptorEncoder<'_>, stats: &EngineStats) -> Fmt 
             "1 once another server took this server's sessions over (it serves nothing), else 0",
             i64::from(f.fenced),
         )?;
-        let mut m = e.encode_descriptor(
-            "grl_failover_epoch",
-            "The epoch of the failover claim this server serves under",
-            None,
-            MetricType::Gauge,
-        )?;
-        ConstGauge::new(f.epoch).encode(m.encode_family(&[("owner", f.owner.as_str())])?)?;
+        let help = "The epoch of the failover claim this server serves under";
+        let epoch = i64::try_from(f.epoch).unwrap_or(i64::MAX);
+        labelled_gauge(e, "grl_failover_epoch", help, &[("owner", f.owner.as_str())], epoch)?;
     }
     Ok(())
 }
