@@ -396,9 +396,12 @@ async fn failover_role(
             Ok(Some(Takeover { fence: Arc::new(fence), took_over: true, resume, zenoh: Some(open) }))
         }
         #[cfg(not(feature = "zenoh"))]
-        Role::Standby { .. } => Err(AppError::Zenoh(ZenohError::Config(
-            "a failover standby needs the zenoh transport, which this grl-server was built without".into(),
-        ))),
+        Role::Standby { .. } => {
+            let _ = primary_alive; // only a standby watching over Zenoh sets it
+            Err(AppError::Zenoh(ZenohError::Config(
+                "a failover standby needs the zenoh transport, which this grl-server was built without".into(),
+            )))
+        }
     }
 }
 
