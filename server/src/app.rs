@@ -6,7 +6,10 @@
 //! 0. security: refuse non-loopback listening without TLS and tokens unless `insecure`
 //!    ([`AppError::Exposed`], before anything is bound), load the token file and the gRPC TLS
 //!    files (docs/security.md);
-//! 1. create the checkpoint directory (warn if a checkpoint exists and is not being resumed);
+//! 1. start the metrics endpoint, when configured (`crate::metrics::Endpoint`: it serves the
+//!    engine's metrics once step 4 made the engine, and until then — a standby waiting in step
+//!    2 — says the server does not serve yet);
+//!    create the checkpoint directory (warn if a checkpoint exists and is not being resumed);
 //! 2. failover (`crate::failover`, with `[failover] name`): claim the owner file as the
 //!    primary, or — as a standby — open Zenoh and wait, serving nothing, until the primary is
 //!    gone and this server owns its sessions, then resume them from the shared checkpoint;
@@ -104,6 +107,9 @@ pub enum AppError {
     /// The gRPC transport failed while serving.
     #[error("gRPC: {0}")]
     Grpc(#[from] grpc::GrpcError),
+    /// The metrics endpoint could not be bound.
+    #[error("{0}")]
+    Metrics(#[from] crate::metrics::http::MetricsError),
     /// A listen address is reachable from other machines without TLS and tokens, and
     /// `insecure` is off (checked before anything is bound).
     #[error("refusing to start: {0}")]
@@ -176,6 +182,7 @@ impl ServerOptions {
 pub struct RunningServer {
     engine: Arc<Engine>,
     grpc_addr: Option<SocketAddr>,
+    metrics: Option<crate::metrics::Endpoint>,
     zenoh_locators: Vec<String>,
     recorder: Option<Recorder>,
     record_dir: PathBuf,
@@ -229,6 +236,11 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
     let ServerOptions { config, mut resume, dashboard, checkpoints } = options;
     let security = security(&config)?;
     config.failover.validate(checkpoints, config.zenoh.serves())?;
+    // From here on, so that a standby shows it stands by while it waits (step 2).
+    let metrics = match config.metrics.listen {
+        Some(addr) => Some(crate::metrics::Endpoint::start(addr, config.failover.standby_for.clone()).await?),
+        None => None,
+    };
 
     let checkpoint_path = checkpoints.then(|| config.checkpoint_path());
     if let Some(parent) = checkpoint_path.as_deref().and_then(Path::parent) {
@@ -240,7 +252,8 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
         Some(p) => Some(CheckpointLock::acquire(p, config.failover.name.is_some())?),
         None => None,
     };
-    let takeover = failover_role(&config, checkpoint_path.as_deref()).await?;
+    let primary_alive = metrics.as_ref().map_or_else(Default::default, crate::metrics::Endpoint::primary_alive);
+    let takeover = failover_role(&config, checkpoint_path.as_deref(), primary_alive).await?;
     if let Some(t) = takeover.as_ref().filter(|t| t.took_over) {
         resume = t.resume.clone();
     }
@@ -294,8 +307,14 @@ pub async fn start(options: ServerOptions) -> Result<RunningServer, AppError> {
     };
 
     let listeners = Listeners { grpc: grpc_listener, security };
-    let parts =
-        Parts { checkpoint_path, checkpoint_lock, recorder: recorder.clone(), dashboard: dashboard.clone(), takeover };
+    let parts = Parts {
+        checkpoint_path,
+        checkpoint_lock,
+        recorder: recorder.clone(),
+        dashboard: dashboard.clone(),
+        takeover,
+        metrics,
+    };
     match assemble(&config, resume.as_deref(), listeners, parts).await {
         Ok(server) => Ok(server),
         Err(e) => {
@@ -321,7 +340,11 @@ struct Takeover {
 
 /// Step 2 of the start-up (see the module docs); `None` outside a failover group. A standby
 /// returns only once it owns the sessions (cancel the future to stop standing by).
-async fn failover_role(config: &ServerConfig, checkpoint: Option<&Path>) -> Result<Option<Takeover>, AppError> {
+async fn failover_role(
+    config: &ServerConfig,
+    checkpoint: Option<&Path>,
+    primary_alive: Arc<AtomicBool>,
+) -> Result<Option<Takeover>, AppError> {
     use crate::failover::Role;
     let Some(checkpoint) = checkpoint.filter(|_| config.failover.name.is_some()) else { return Ok(None) };
     let role = {
@@ -357,7 +380,8 @@ async fn failover_role(config: &ServerConfig, checkpoint: Option<&Path>) -> Resu
                 }
             };
             let watch_on = watcher.as_ref().unwrap_or(&open).session();
-            let fence = crate::failover::await_takeover(watch_on, &config.failover, checkpoint, &of).await?;
+            let fence =
+                crate::failover::await_takeover(watch_on, &config.failover, checkpoint, &of, &primary_alive).await?;
             if let Some(w) = watcher {
                 let _ = w.session().close().await;
             }
@@ -372,9 +396,12 @@ async fn failover_role(config: &ServerConfig, checkpoint: Option<&Path>) -> Resu
             Ok(Some(Takeover { fence: Arc::new(fence), took_over: true, resume, zenoh: Some(open) }))
         }
         #[cfg(not(feature = "zenoh"))]
-        Role::Standby { .. } => Err(AppError::Zenoh(ZenohError::Config(
-            "a failover standby needs the zenoh transport, which this grl-server was built without".into(),
-        ))),
+        Role::Standby { .. } => {
+            let _ = primary_alive; // only a standby watching over Zenoh sets it
+            Err(AppError::Zenoh(ZenohError::Config(
+                "a failover standby needs the zenoh transport, which this grl-server was built without".into(),
+            )))
+        }
     }
 }
 
@@ -422,6 +449,8 @@ struct Parts {
     recorder: Option<Recorder>,
     dashboard: Option<Dashboard>,
     takeover: Option<Takeover>,
+    /// The metrics endpoint, started before the failover step (`[metrics] listen`).
+    metrics: Option<crate::metrics::Endpoint>,
 }
 
 async fn assemble(
@@ -430,7 +459,7 @@ async fn assemble(
     listeners: Listeners,
     parts: Parts,
 ) -> Result<RunningServer, AppError> {
-    let Parts { checkpoint_path, checkpoint_lock, recorder, dashboard, takeover } = parts;
+    let Parts { checkpoint_path, checkpoint_lock, recorder, dashboard, takeover, metrics } = parts;
     #[cfg(feature = "zenoh")]
     let (fence, zenoh_open) = match takeover {
         Some(t) => (Some(t.fence), t.zenoh),
@@ -464,8 +493,14 @@ async fn assemble(
     };
     let engine = Arc::new(engine);
     let service: Arc<dyn GrlService> = engine.clone();
-    // The pool every transport runs the engine's calls on (`[pool]`): owned here, handed to each.
-    let served = crate::transport::Served::on_pool(Arc::clone(&service), Arc::new(ServicePool::new(&config.pool)));
+    // The pool every transport runs the engine's calls on (`[pool]`): owned here, handed to each,
+    // with the RPC counters of the metrics endpoint when it is on.
+    let pool = Arc::new(ServicePool::new(&config.pool));
+    let served = crate::transport::Served::on_pool(Arc::clone(&service), Arc::clone(&pool))
+        .with_metrics(metrics.as_ref().map(crate::metrics::Endpoint::rpc));
+    if let Some(m) = &metrics {
+        m.attach(Arc::clone(&engine), pool, recorder.clone());
+    }
     let had_sessions = Arc::new(AtomicBool::new(resume.is_some()));
 
     let (stop, stop_rx) = watch::channel(false);
@@ -578,6 +613,7 @@ async fn assemble(
     Ok(RunningServer {
         engine,
         grpc_addr,
+        metrics,
         zenoh_locators,
         recorder,
         record_dir: config.recording.dir.clone(),
@@ -667,6 +703,12 @@ impl RunningServer {
         self.grpc_addr
     }
 
+    /// The bound address of the metrics endpoint (`None`: it is off).
+    #[must_use]
+    pub fn metrics_addr(&self) -> Option<SocketAddr> {
+        self.metrics.as_ref().map(crate::metrics::Endpoint::addr)
+    }
+
     /// The Zenoh endpoints this server listens on (real ports).
     #[must_use]
     pub fn zenoh_locators(&self) -> &[String] {
@@ -727,6 +769,9 @@ impl RunningServer {
         if tokio::time::timeout(DRAIN_TIMEOUT, drain).await.is_err() {
             tracing::warn!("transports did not stop within {DRAIN_TIMEOUT:?}; continuing shutdown");
             transports.abort_all();
+        }
+        if let Some(m) = self.metrics.take() {
+            m.stop().await;
         }
         if let Some(w) = self.writer.take() {
             let _ = tokio::task::spawn_blocking(move || w.stop()).await;
