@@ -36,6 +36,13 @@ if [ -z "${GRL_SERVER_BIN:-}" ]; then
   cargo build -p grl-server --bin grl-server -p grl-robot-bridge --bin tm-emulator --profile test --locked
   export GRL_SERVER_BIN="$CARGO_TARGET_DIR/debug/grl-server"
 fi
+if [ -z "${GRL_ROS2_CDR_BIN:-}" ]; then
+  export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
+  # tests/test_ros2_wire.py checks grl-ros2's CDR and type hashes with rosbags through it.
+  echo "== cargo build -p grl-ros2 --example ros2-cdr --profile test"
+  cargo build -p grl-ros2 --example ros2-cdr --profile test --locked
+  export GRL_ROS2_CDR_BIN="$CARGO_TARGET_DIR/debug/examples/ros2-cdr"
+fi
 
 echo "== pytest (client/python, server $GRL_SERVER_BIN)"
 cd client/python
