@@ -6,11 +6,15 @@
 //! * `ros2-cdr decode DIR`: decodes each `{file, type}` of `DIR/cases.json` (written by the other
 //!   side), writing `DIR/decoded.json` (`[{file, value}]`) and the re-encoding `<file>.re.cdr`;
 //!   a file that does not decode is reported as `{file, error}`;
-//! * `ros2-cdr hashes`: `{type name: RIHS01 hash}` for every message, on stdout.
+//! * `ros2-cdr hashes`: `{type name: RIHS01 hash}` for every message, on stdout;
+//! * `ros2-cdr attachment SEQ TIMESTAMP_NS GID_HEX`: the rmw_zenoh attachment, hex, on stdout;
+//!   `ros2-cdr attachment-decode HEX`: `{sequence_number, source_timestamp_ns, source_gid}` or
+//!   `{error}`.
 
 use std::path::Path;
 
 use grl_ros2::Message;
+use grl_ros2::keys::Attachment;
 use grl_ros2::msgs::{builtin_interfaces::*, geometry_msgs::*, grl_msgs::*, sensor_msgs::*, std_msgs::*, tf2_msgs::*};
 use serde_json::{Value, json};
 
@@ -328,6 +332,42 @@ fn hashes() -> Value {
     Value::Object(map)
 }
 
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn unhex(s: &str) -> std::io::Result<Vec<u8>> {
+    let bad = || std::io::Error::other(format!("{s:?} is not hex"));
+    if s.len() % 2 != 0 {
+        return Err(bad());
+    }
+    (0..s.len())
+        .step_by(2)
+        .map(|i| s.get(i..i + 2).and_then(|d| u8::from_str_radix(d, 16).ok()).ok_or_else(bad))
+        .collect()
+}
+
+fn attachment(seq: &str, ts: &str, gid: &str) -> std::io::Result<String> {
+    let bad = |what: &str| std::io::Error::other(format!("bad {what}"));
+    let a = Attachment {
+        sequence_number: seq.parse().map_err(|_| bad("SEQ"))?,
+        source_timestamp_ns: ts.parse().map_err(|_| bad("TIMESTAMP_NS"))?,
+        source_gid: unhex(gid)?.try_into().map_err(|_| bad("GID (16 bytes)"))?,
+    };
+    Ok(hex(&a.encode()))
+}
+
+fn attachment_decode(h: &str) -> std::io::Result<Value> {
+    Ok(match Attachment::decode(&unhex(h)?) {
+        Ok(a) => json!({
+            "sequence_number": a.sequence_number,
+            "source_timestamp_ns": a.source_timestamp_ns,
+            "source_gid": hex(&a.source_gid),
+        }),
+        Err(e) => json!({ "error": e.to_string() }),
+    })
+}
+
 fn main() -> std::process::ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -341,7 +381,11 @@ fn main() -> std::process::ExitCode {
             println!("{}", hashes());
             Ok(())
         }
-        _ => Err(std::io::Error::other("usage: ros2-cdr encode DIR N SEED | decode DIR | hashes")),
+        ["attachment", seq, ts, gid] => attachment(seq, ts, gid).map(|h| println!("{h}")),
+        ["attachment-decode", h] => attachment_decode(h).map(|v| println!("{v}")),
+        _ => Err(std::io::Error::other(
+            "usage: ros2-cdr encode DIR N SEED | decode DIR | hashes | attachment SEQ TS GID_HEX | attachment-decode HEX",
+        )),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -6,10 +6,11 @@
 //!   section "Topic and Service name mapping to Zenoh key expressions"):
 //!   `<domain_id>/<fully_qualified_name without its leading '/'>/<dds type name>/<RIHS01 hash>`;
 //!   e.g. `0/chatter/std_msgs::msg::dds_::String_/RIHS01_df66…1a18`.
-//! * [`KeyLayout::Ros2DdsBridge`] — `zenoh-bridge-ros2dds` (and zenoh-plugin-ros2dds), which
-//!   routes a ROS 2 topic under its bare name: the fully qualified name without its leading `/`
-//!   (e.g. `chatter`, `robot1/chatter`); the bridge's own `namespace` setting, if any, is a
-//!   prefix it adds and strips itself.
+//! * [`KeyLayout::Ros2DdsBridge`] — `zenoh-bridge-ros2dds` (and zenoh-plugin-ros2dds, its
+//!   `ros2_name_to_key_expr`), which routes a ROS 2 topic under its bare name: the fully
+//!   qualified name without its leading `/` (e.g. `chatter`, `robot1/chatter`). A bridge
+//!   configured with a `namespace` puts that namespace (without its `/`) in front; to reach the
+//!   ROS graph behind such a bridge as `/ns/topic`, give the topic as `/ns/topic`.
 //!
 //! Discovery under rmw_zenoh is by liveliness tokens (design.md, section "Graph Cache"), see
 //! [`node_token`] and [`endpoint_token`]; each published sample carries an [`Attachment`]

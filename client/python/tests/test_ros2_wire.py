@@ -218,3 +218,26 @@ def test_type_hashes_match_rosbags(store):
     # The value rmw_zenoh's design document shows for std_msgs/msg/String.
     assert hashes["std_msgs/msg/String"] == (
         "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18")
+
+
+def test_attachments_match_the_zenoh_ext_serializer():
+    """rmw_zenoh writes its attachment with zenoh-ext's serializer (int64, int64, the 16-byte GID
+    as a sequence); eclipse-zenoh's ``zenoh.ext`` is that serializer's Python binding."""
+    from zenoh import ZBytes
+    from zenoh.ext import Int64, UInt8, z_deserialize, z_serialize
+
+    rng = random.Random(7)
+    cases = [(1, 1_700_000_000_123_456_789, bytes(range(16))), (-(2**63), 2**63 - 1, b"\xff" * 16)]
+    cases += [(rng.getrandbits(64) - 2**63, rng.getrandbits(64) - 2**63, rng.randbytes(16))
+              for _ in range(20)]
+    for seq, ts, gid in cases:
+        ours = bytes.fromhex(_run("attachment", str(seq), str(ts), gid.hex()).strip())
+        theirs = z_serialize((Int64(seq), Int64(ts), [UInt8(b) for b in gid])).to_bytes()
+        assert ours == theirs
+        s, t, g = z_deserialize(tuple[Int64, Int64, list[UInt8]], ZBytes(ours))
+        assert (int(s), int(t), bytes(int(b) for b in g)) == (seq, ts, gid)
+        back = json.loads(_run("attachment-decode", theirs.hex()))
+        assert back == {"sequence_number": seq, "source_timestamp_ns": ts, "source_gid": gid.hex()}
+    # A GID of another length (zenoh-ext would write it; rmw_zenoh's is always 16) is refused.
+    other = z_serialize((Int64(1), Int64(2), [UInt8(0)] * 8)).to_bytes()
+    assert "error" in json.loads(_run("attachment-decode", other.hex()))
