@@ -166,3 +166,44 @@ fn time_from_nanos() {
     assert_eq!(Time::from_nanos(1_700_000_000_123_456_789), Time { sec: 1_700_000_000, nanosec: 123_456_789 });
     assert_eq!(Time::from_nanos(-1), Time { sec: -1, nanosec: 999_999_999 });
 }
+
+#[test]
+fn mutated_input_never_panics_and_what_decodes_re_encodes_to_itself() {
+    // splitmix64, fixed seed: byte flips, overwritten length fields, cuts and extensions.
+    let mut state = 0x5eed_u64;
+    let mut next = move || {
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    };
+    let mut decoded = 0;
+    for (bytes, kind) in samples() {
+        for _ in 0..3000 {
+            let mut b = bytes.clone();
+            for _ in 0..1 + next() % 3 {
+                let i = (next() as usize) % b.len();
+                match next() % 4 {
+                    0 => b[i] = next() as u8,
+                    1 => b[i] ^= 1 << (next() % 8),
+                    2 => b.truncate(i.max(4)),
+                    _ => b.extend(std::iter::repeat_n(next() as u8, (next() % 9) as usize)),
+                }
+            }
+            let again = |b: &[u8]| -> Option<Vec<u8>> {
+                match kind {
+                    "tf" => TFMessage::from_cdr(b).ok().map(|m| m.to_cdr()),
+                    "episode" => EpisodeReturn::from_cdr(b).ok().map(|m| m.to_cdr()),
+                    _ => LearnerStatus::from_cdr(b).ok().map(|m| m.to_cdr()),
+                }
+            };
+            if let Some(re) = again(&b) {
+                decoded += 1;
+                assert_eq!(again(&re).as_deref(), Some(&re[..]), "{kind}: {b:?}");
+            }
+        }
+    }
+    // Some mutations (inside doubles, padding) still decode: the property was exercised.
+    assert!(decoded > 100, "{decoded}");
+}
