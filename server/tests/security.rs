@@ -281,6 +281,21 @@ async fn serve_zenoh(lab: &Lab, service: Arc<Owners>) -> (zenoh_transport::Zenoh
     (server, locator)
 }
 
+/// Echoes until the server answers through the router: its queryable's declaration reaches the
+/// router asynchronously, so a query sent at once may find no queryable there (bounded: 10 s).
+async fn answered_through_the_router(client: &ZenohClient) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        match client.echo(pb::EchoRequest::default()).await {
+            Ok(_) => return,
+            Err(_) if std::time::Instant::now() < deadline => {
+                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            }
+            Err(e) => panic!("the server never answered through the router: {e}"),
+        }
+    }
+}
+
 async fn zenoh_client(locator: &str, security: &ClientSecurity) -> ZenohClient {
     ZenohClient::connect_with(&[locator.to_string()], security)
         .await
@@ -342,6 +357,7 @@ async fn a_rogue_zenoh_queryable_cannot_answer_for_the_server() {
     let server = zenoh_transport::start_with_auth(dyn_service, &server_settings, Some(lab.tokens())).await.unwrap();
 
     let admin = zenoh_client(&locator, &lab.client("certs", Some(ADMIN))).await;
+    answered_through_the_router(&admin).await;
     let id = admin.create_session(create_req()).await.unwrap().session.unwrap().session_id;
     // The server answers reads late, so the rogue's made-up answer always arrives first.
     service.slow_reads.store(true, std::sync::atomic::Ordering::SeqCst);
