@@ -9,9 +9,15 @@
 //!
 //! | component | parameterizations | learner values |
 //! |---|---|---|
-//! | S³ | [`ComponentParam::Grl`], [`ComponentParam::Gpp`] | 3 (grl), 4 (gpp) |
+//! | S³ | [`ComponentParam::Grl`], [`ComponentParam::Gpp`] (= [`ComponentParam::Normalize`]) | 3 (grl), 4 (gpp) |
 //! | SPD(d) | [`ComponentParam::Grl`], [`ComponentParam::Cholesky`], [`ComponentParam::Mandel`] | d(d+1)/2 |
 //! | Rⁿ | [`ComponentParam::Passthrough`] | n |
+//! | any other registered kind | [`ComponentParam::Grl`]; [`ComponentParam::Normalize`] where the kind has a normalisation | its dim; its point's value count |
+//!
+//! What a kind offers comes from its registration (`grl_manifold::Kind`): the origin, whether
+//! it is a vector space (passthrough), its normalisation, its Lie-group steps and the
+//! representative an action is returned as (S³'s hemisphere); nothing here names a kind except
+//! SPD's own vectorisation baselines.
 //!
 //! **G-RL** (paper Algorithm 1, lines 6–10): the learner's values are intrinsic coordinates of
 //! a tangent vector `a_P ∈ T_P M` at the fixed parameterization base P; it is parallel-transported
@@ -37,8 +43,8 @@
 //! the paper learns on one hemisphere (§IV-A).
 
 use grl_manifold::vectorize::{cholesky_upper, inverse_mandel, nearest_spd, sym_dim, upper_from_vec};
-use grl_manifold::{Component, ComponentPoint, LieGroup, Manifold, ManifoldError, Product, SpdMatrix, UnitQuat};
-use nalgebra::{DMatrix, DVector, Vector4};
+use grl_manifold::{Component, ComponentPoint, Manifold, ManifoldError, Product, SpdMatrix, UnitQuat};
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 /// Default eigenvalue floor of the Cholesky and Mandel baselines.
@@ -168,7 +174,7 @@ impl LocalMap {
     /// translations only to Lie groups whose coordinates are left-trivialised (S³).
     #[must_use]
     pub fn applies_to(&self, component: &Component) -> bool {
-        self.is_transport() || matches!(component, Component::Sphere3(_))
+        self.is_transport() || component.is_lie_group()
     }
 }
 
@@ -187,6 +193,13 @@ pub enum ComponentParam {
     Gpp {
         /// The centre P.
         base: UnitQuat,
+    },
+    /// The normalisation baseline of any kind that has one (S³ — where it is [`ComponentParam::Gpp`]
+    /// —, Sⁿ): `π(P + x)`, the point nearest to `P + x` in the flat values' space, as many
+    /// values as a point has (`grl_manifold::Kind::normalized`).
+    Normalize {
+        /// The centre P.
+        base: ComponentPoint,
     },
     /// SPD only: `Σ = (U_P + X)ᵀ(U_P + X) + floor·I`.
     Cholesky {
@@ -211,21 +224,19 @@ impl ComponentParam {
     /// with the given local base.
     #[must_use]
     pub fn grl_at_origin(component: &Component, local: LocalBase) -> Self {
-        match component {
-            Component::Euclidean(_) => ComponentParam::Passthrough,
-            c => ComponentParam::Grl { base: origin(c), local },
+        if component.is_vector_space() {
+            ComponentParam::Passthrough
+        } else {
+            ComponentParam::Grl { base: component.origin(), local }
         }
     }
 }
 
-/// The natural origin of a component: identity quaternion, identity matrix, zero vector.
+/// The natural origin of a component (identity quaternion, identity matrix, zero vector, e₀):
+/// `grl_manifold::Kind::origin`.
 #[must_use]
 pub fn origin(component: &Component) -> ComponentPoint {
-    match component {
-        Component::Sphere3(_) => ComponentPoint::Quat(UnitQuat::identity()),
-        Component::Spd(s) => ComponentPoint::Spd(SpdMatrix::identity(s.d())),
-        Component::Euclidean(e) => ComponentPoint::Vector(DVector::zeros(e.dim())),
-    }
+    component.origin()
 }
 
 /// Precomputed per-component data that does not change during a session.
@@ -240,6 +251,9 @@ enum Prepared {
     },
     Gpp {
         base: UnitQuat,
+    },
+    Normalize {
+        base: ComponentPoint,
     },
     Cholesky {
         base_factor: DMatrix<f64>,
@@ -288,7 +302,7 @@ impl ActionMap {
         let mut offsets = vec![0];
         for (i, (c, p)) in comps.iter().zip(params).enumerate() {
             let (prep, width) = match (c, p) {
-                (c @ (Component::Sphere3(_) | Component::Spd(_)), ComponentParam::Grl { base, local }) => {
+                (c, ComponentParam::Grl { base, local }) if !c.is_vector_space() => {
                     c.check_point(&base).map_err(|e| config_err(i, format!("base P: {e}")))?;
                     if let LocalBase::PreviousAction { initial: Some(l0) } = &local {
                         c.check_point(l0).map_err(|e| config_err(i, format!("initial local base: {e}")))?;
@@ -296,6 +310,10 @@ impl ActionMap {
                     (Prepared::Grl { base, local, map: LocalMap::Transport }, c.dim())
                 }
                 (Component::Sphere3(_), ComponentParam::Gpp { base }) => (Prepared::Gpp { base }, 4),
+                (c, ComponentParam::Normalize { base }) if c.normalized_len().is_some() => {
+                    c.check_point(&base).map_err(|e| config_err(i, format!("normalize base P: {e}")))?;
+                    (Prepared::Normalize { base }, c.point_len())
+                }
                 (Component::Spd(s), ComponentParam::Cholesky { base, floor }) => {
                     check_spd_base(i, s.d(), &base, floor)?;
                     let f = cholesky_upper(&base);
@@ -306,7 +324,7 @@ impl ActionMap {
                     check_spd_base(i, s.d(), &base, floor)?;
                     (Prepared::Mandel { base: base.matrix().clone(), floor }, sym_dim(s.d()))
                 }
-                (Component::Euclidean(e), ComponentParam::Passthrough) => (Prepared::Passthrough, e.dim()),
+                (c, ComponentParam::Passthrough) if c.is_vector_space() => (Prepared::Passthrough, c.dim()),
                 (c, p) => {
                     return Err(config_err(
                         i,
@@ -357,6 +375,15 @@ impl ActionMap {
     pub fn local_map(&self, component: usize) -> Option<LocalMap> {
         match self.params.get(component)? {
             Prepared::Grl { map, .. } => Some(*map),
+            _ => None,
+        }
+    }
+
+    /// The state part a [`LocalBase::State`] component reads, `None` for other components.
+    #[must_use]
+    pub fn state_index(&self, component: usize) -> Option<usize> {
+        match self.params.get(component)? {
+            Prepared::Grl { local: LocalBase::State { state_index }, .. } => Some(*state_index),
             _ => None,
         }
     }
@@ -419,11 +446,8 @@ impl ActionMap {
                     };
                     grl_map(c, base, l, xi, *map).map_err(geo)?
                 }
-                Prepared::Gpp { base } => {
-                    let v = base.as_vector() + Vector4::new(xi[0], xi[1], xi[2], xi[3]);
-                    let q = UnitQuat::new_normalize(v).unwrap_or(*base);
-                    ComponentPoint::Quat(q.to_hemisphere_of(base))
-                }
+                Prepared::Gpp { base } => normalized(c, &ComponentPoint::Quat(*base), xi).map_err(geo)?,
+                Prepared::Normalize { base } => normalized(c, base, xi).map_err(geo)?,
                 Prepared::Cholesky { base_factor, floor } => {
                     let d = base_factor.nrows();
                     let u = base_factor + upper_from_vec(xi, d).map_err(geo)?;
@@ -468,26 +492,19 @@ impl ActionMap {
             return None;
         };
         let geo = |source| MappingError::Manifold { component, source };
-        Some(match (map, c, base, l, target) {
-            (LocalMap::Transport, ..) => (|| {
+        Some(match map {
+            LocalMap::Transport => (|| {
                 let v = c.log(l, target).map_err(geo)?;
                 let back = c.transport(l, base, &v).map_err(geo)?;
                 Ok(c.to_coords(base, &back))
             })(),
-            (LocalMap::LeftTranslation, Component::Sphere3(m), _, ComponentPoint::Quat(l), ComponentPoint::Quat(t)) => {
-                m.log_group(&m.compose(&m.inverse(l), t)).map_err(geo)
+            LocalMap::LeftTranslation => {
+                c.left_translated_log(l, target).unwrap_or_else(|| Err(translation_mismatch(*map, c))).map_err(geo)
             }
-            (
-                LocalMap::RightTranslation,
-                Component::Sphere3(m),
-                ComponentPoint::Quat(p),
-                ComponentPoint::Quat(l),
-                ComponentPoint::Quat(t),
-            ) => m
-                .log_group(&m.compose(t, &m.inverse(l)))
-                .and_then(|w| m.adjoint(&m.inverse(p), w.as_slice()))
+            LocalMap::RightTranslation => c
+                .right_translated_log(base, l, target)
+                .unwrap_or_else(|| Err(translation_mismatch(*map, c)))
                 .map_err(geo),
-            (map, c, ..) => Err(geo(translation_mismatch(*map, c))),
         })
     }
 }
@@ -498,7 +515,7 @@ impl ActionMap {
 fn translation_mismatch(map: LocalMap, c: &Component) -> ManifoldError {
     ManifoldError::ComponentMismatch {
         index: 0,
-        expected: if map.applies_to(c) { "quaternion" } else { "Lie group component (S^3)" },
+        expected: if map.applies_to(c) { c.point_kind() } else { "Lie group component (S^3)" },
         got: c.point_kind(),
     }
 }
@@ -512,20 +529,25 @@ fn grl_map(
     x: &[f64],
     map: LocalMap,
 ) -> Result<ComponentPoint, ManifoldError> {
-    let a = match (map, c, p, l) {
-        (LocalMap::Transport, ..) => c.exp_transported_coords(p, l, x)?,
-        (LocalMap::LeftTranslation, Component::Sphere3(m), _, ComponentPoint::Quat(lq)) => {
-            ComponentPoint::Quat(m.left_translated_exp(lq, x)?)
+    let a = match map {
+        LocalMap::Transport => c.exp_transported_coords(p, l, x)?,
+        LocalMap::LeftTranslation => {
+            c.left_translated_exp(l, x).unwrap_or_else(|| Err(translation_mismatch(map, c)))?
         }
-        (LocalMap::RightTranslation, Component::Sphere3(m), ComponentPoint::Quat(pq), ComponentPoint::Quat(lq)) => {
-            ComponentPoint::Quat(m.right_translated_exp(pq, lq, x)?)
+        LocalMap::RightTranslation => {
+            c.right_translated_exp(p, l, x).unwrap_or_else(|| Err(translation_mismatch(map, c)))?
         }
-        (map, c, ..) => return Err(translation_mismatch(map, c)),
     };
-    Ok(match (a, l) {
-        (ComponentPoint::Quat(q), ComponentPoint::Quat(lq)) => ComponentPoint::Quat(q.to_hemisphere_of(lq)),
-        (a, _) => a,
-    })
+    Ok(c.near(a, l))
+}
+
+/// The normalisation baseline of `c` at `centre` (its kind was checked when the map was built).
+fn normalized(c: &Component, centre: &ComponentPoint, x: &[f64]) -> Result<ComponentPoint, ManifoldError> {
+    c.normalized(centre, x).unwrap_or(Err(ManifoldError::ComponentMismatch {
+        index: 0,
+        expected: "kind with a normalisation baseline",
+        got: c.point_kind(),
+    }))
 }
 
 fn state_part<'a>(
@@ -570,6 +592,7 @@ fn param_name(p: &ComponentParam) -> &'static str {
     match p {
         ComponentParam::Grl { .. } => "grl",
         ComponentParam::Gpp { .. } => "gpp",
+        ComponentParam::Normalize { .. } => "normalize",
         ComponentParam::Cholesky { .. } => "cholesky",
         ComponentParam::Mandel { .. } => "mandel",
         ComponentParam::Passthrough => "passthrough",

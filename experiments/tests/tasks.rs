@@ -23,11 +23,7 @@ fn all_tasks() -> Vec<Task> {
 }
 
 fn component(p: &ComponentPoint) -> Component {
-    match p {
-        ComponentPoint::Quat(_) => Component::Sphere3(Sphere3),
-        ComponentPoint::Spd(m) => Component::Spd(Spd::new(m.d())),
-        ComponentPoint::Vector(v) => Component::Euclidean(grl_manifold::Euclidean::new(v.len())),
-    }
+    p.component()
 }
 
 #[test]
@@ -270,7 +266,7 @@ fn every_study_setup_makes_sessions_the_server_accepts_and_the_zero_policy_acts_
                     };
                     assert_eq!(population, default * setup.population_factor as usize, "{kind} {learner} {setup:?}");
                     // G-RL's transport is the paper's isometry only where asked, and only for G-RL.
-                    let transport = match spec.action_space[0].manifold.as_ref().and_then(|m| m.kind) {
+                    let transport = match spec.action_space[0].manifold.as_ref().and_then(|m| m.kind.clone()) {
                         Some(pb::manifold_spec::Kind::Spd(s)) => s.transport,
                         _ => 0,
                     };

@@ -105,6 +105,22 @@ pub enum ManifoldError {
         /// The bound it must exceed ([`crate::cholesky_margin`]).
         margin: f64,
     },
+    /// Wire parameters a manifold kind does not take (a wrong count, a size out of range).
+    #[error("manifold {kind}: {message}")]
+    InvalidParams {
+        /// The kind's wire name ([`crate::Kind::NAME`]).
+        kind: &'static str,
+        /// What is wrong, with the accepted range.
+        message: String,
+    },
+    /// A manifold name that no registered kind has ([`crate::registry`]).
+    #[error("unknown manifold '{name}' (registered: {registered})")]
+    UnknownKind {
+        /// The name given.
+        name: String,
+        /// The registered names, comma-separated.
+        registered: String,
+    },
     /// A product-manifold point or tangent whose parts do not match the components.
     #[error("component {index}: expected a {expected}, got a {got}")]
     ComponentMismatch {

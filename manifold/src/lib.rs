@@ -53,23 +53,31 @@
 #![deny(missing_docs)]
 
 mod error;
-mod euclidean;
+mod kind;
 mod lie;
 mod linalg;
 mod product;
-mod spd;
-mod sphere;
-mod sphere_n;
+pub mod registry;
 pub mod tm5;
 pub mod vectorize;
 
+// One folder per manifold kind: its math (`mod.rs`) and its registration (`kind.rs`).
+mod euclidean;
+mod spd;
+mod sphere3;
+mod sphere_n;
+
 pub use error::ManifoldError;
 pub use euclidean::Euclidean;
+pub use euclidean::kind::MAX_EUCLIDEAN_DIM;
+pub use kind::Kind;
 pub use lie::LieGroup;
-pub use product::{Component, ComponentPoint, ComponentTangent, Product};
+pub use product::Product;
+pub use registry::{Component, ComponentPoint, ComponentTangent, KIND_NAMES, KIND_PARAMS};
+pub use spd::kind::MAX_SPD_DIM;
 pub use spd::{Spd, SpdMatrix, SpdTransport, certify_spd, cholesky_margin};
-pub use sphere::{Sphere3, UNIT_NORM_TOLERANCE, UnitQuat};
 pub use sphere_n::{Sphere, UnitVector};
+pub use sphere3::{Sphere3, UNIT_NORM_TOLERANCE, UnitQuat};
 
 use nalgebra::DVector;
 use rand::RngCore;

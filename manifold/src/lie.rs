@@ -22,7 +22,7 @@
 //! separately) or SE(3) implements it the same way.
 
 use crate::error::{ensure_finite, ensure_len};
-use crate::sphere::cos_sinc;
+use crate::sphere3::cos_sinc;
 use crate::{Euclidean, Manifold, ManifoldError, Sphere3, UnitQuat};
 use nalgebra::{DVector, Vector3, Vector4};
 

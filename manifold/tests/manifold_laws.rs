@@ -279,3 +279,84 @@ fn sphere_transport_matches_paper_formula() {
         assert!((a - b).amax() < 1e-10, "seed {seed}: {a} vs {b}");
     }
 }
+
+/// Every registered kind (`grl_manifold::registry`) obeys the laws, through the run-time
+/// [`Component`] dispatch, at the instances the kind registers: a new kind is checked without
+/// a line in this file.
+#[test]
+fn every_registered_kind_obeys_the_laws() {
+    let instances = Component::law_instances();
+    let names: std::collections::BTreeSet<_> = instances.iter().map(|(c, _)| c.name()).collect();
+    assert_eq!(names.len(), grl_manifold::KIND_NAMES.len(), "a kind registers no law instance: {names:?}");
+    for (c, scale) in instances {
+        let laws = Laws { m: c, scale };
+        for seed in 0..16 {
+            laws.all(seed);
+        }
+    }
+}
+
+/// The registry's wire round trips for every registered instance: `from_named(name, params)`
+/// gives the component back, a point's flat values give the point back (through the component
+/// and self-described by the kind's name), and the shape's product is the value count.
+#[test]
+fn every_registered_kind_round_trips_its_wire_form() {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    for (c, _) in Component::law_instances() {
+        assert_eq!(Component::from_named(c.name(), &c.params()).unwrap(), c, "{}", c.name());
+        let p = c.random_point(&mut rng);
+        let values = p.values();
+        assert_eq!(values.len(), c.point_shape().iter().product::<usize>(), "{}", c.name());
+        // Equal up to the constructor's re-normalisation / symmetrisation (a few ulps).
+        let back = c.point_from_values(&values).unwrap().values();
+        let err = back.iter().zip(&values).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(err < 1e-14 * values.iter().fold(1.0_f64, |m, v| m.max(v.abs())), "{}: {err:e}", c.name());
+        let named = grl_manifold::ComponentPoint::from_named_values(c.name(), &values).unwrap();
+        c.check_point(&named).unwrap();
+        assert!(c.dist(&named, &p) < 1e-12, "{}", c.name());
+        assert_eq!(p.manifold_name(), c.name());
+        // The origin is a point of the component, and the distance a task measures is 0 there.
+        let o = c.origin();
+        c.validate_point(&o).unwrap();
+        assert_eq!(o.task_distance(&o), Some(0.0), "{}", c.name());
+        // A value count of another size is refused with a typed error, never a panic.
+        assert!(c.point_from_values(&values[..values.len() - 1]).is_err(), "{}", c.name());
+    }
+}
+
+/// Names and parameters outside the registry are typed errors naming what is accepted.
+#[test]
+fn unknown_kinds_and_bad_parameters_are_typed_errors() {
+    use grl_manifold::ManifoldError;
+    match Component::from_named("torus", &[2]) {
+        Err(ManifoldError::UnknownKind { name, registered }) => {
+            assert_eq!(name, "torus");
+            for n in grl_manifold::KIND_NAMES {
+                assert!(registered.contains(n), "{registered}");
+            }
+        }
+        other => panic!("{other:?}"),
+    }
+    // A long name is cut in the message (the wire bounds it, the error does not repeat it whole).
+    let long = "x".repeat(10_000);
+    let e = Component::from_named(&long, &[]).unwrap_err().to_string();
+    assert!(e.len() < 400, "{}", e.len());
+    for (name, params) in [
+        ("spd", vec![]),
+        ("spd", vec![0]),
+        ("spd", vec![33]),
+        ("spd", vec![3, 7]),
+        ("euclidean", vec![4097]),
+        ("sphere3", vec![1]),
+    ] {
+        assert!(
+            matches!(Component::from_named(name, &params), Err(ManifoldError::InvalidParams { .. })),
+            "{name} {params:?}"
+        );
+    }
+    // Self-described points bound their size before building anything.
+    assert!(grl_manifold::ComponentPoint::from_named_values("spd", &vec![0.0; 33 * 33]).is_err());
+    assert!(grl_manifold::ComponentPoint::from_named_values("spd", &[1.0, 0.0, 0.0]).is_err());
+    assert!(grl_manifold::ComponentPoint::from_named_values("euclidean", &[f64::NAN]).is_err());
+    assert!(grl_manifold::ComponentPoint::from_named_values("sphere3", &[2.0, 0.0, 0.0, 0.0]).is_err());
+}

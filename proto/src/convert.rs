@@ -4,7 +4,10 @@
 //! points, so both sides convert the same way.
 //!
 //! Layouts: a quaternion is scalar-first `(w, x, y, z)`; an SPD matrix is its `dim × dim` entries
-//! in row-major order; a Euclidean point is its values.
+//! in row-major order; a Euclidean point is its values. Every registered manifold kind
+//! (`grl_manifold::registry`) is also reachable by name — `NamedManifold { name, params }` and
+//! `NamedPoint { manifold, values }` — through the kind's own registration, so a new kind needs
+//! no change here.
 
 use crate::v1 as pb;
 use grl_manifold::{
@@ -12,12 +15,16 @@ use grl_manifold::{
 };
 use nalgebra::DVector;
 
-/// Largest SPD matrix size a session may use.
-pub const MAX_SPD_DIM: u32 = 32;
-/// Largest Euclidean component.
-pub const MAX_EUCLIDEAN_DIM: u32 = 4096;
+/// Largest Euclidean component (the Euclidean kind's limit).
+pub use grl_manifold::MAX_EUCLIDEAN_DIM;
+/// Largest SPD matrix size a session may use (the SPD kind's limit).
+pub use grl_manifold::MAX_SPD_DIM;
 /// Most components in an action or state space.
 pub const MAX_COMPONENTS: usize = 64;
+/// Longest kind name a named manifold or point may carry.
+pub const MAX_KIND_NAME_BYTES: usize = 64;
+/// Most parameters of a named manifold.
+pub const MAX_KIND_PARAMS: usize = 8;
 
 /// Why a wire value cannot be used; the message names the field (e.g. `state[0]: quaternion is
 /// not unit: norm 2 (tolerance 0.000001)`).
@@ -108,8 +115,22 @@ pub fn point_from_proto(p: &pb::ManifoldPoint, field: &str) -> Result<ComponentP
             }
             Ok(ComponentPoint::Vector(DVector::from_column_slice(&v.values)))
         }
+        Some(pb::manifold_point::Point::Named(n)) => {
+            check_kind_name(&n.manifold, field)?;
+            ComponentPoint::from_named_values(&n.manifold, &n.values).map_err(manifold(field))
+        }
         None => Err(Invalid::Missing { field: field.into(), what: "point" }),
     }
+}
+
+fn check_kind_name(name: &str, field: &str) -> Result<(), Invalid> {
+    if name.len() > MAX_KIND_NAME_BYTES {
+        return Err(Invalid::from(format!(
+            "{field}: a manifold name has at most {MAX_KIND_NAME_BYTES} bytes, got {}",
+            name.len()
+        )));
+    }
+    Ok(())
 }
 
 /// A library point → a wire point.
@@ -127,6 +148,11 @@ pub fn point_to_proto(p: &ComponentPoint) -> pb::ManifoldPoint {
             pb::manifold_point::Point::Spd(pb::SpdMatrix { dim: d as u32, entries })
         }
         ComponentPoint::Vector(v) => pb::manifold_point::Point::Euclidean(pb::Vector { values: v.as_slice().to_vec() }),
+        // Every other registered kind is self-described by name.
+        #[allow(unreachable_patterns)]
+        p => {
+            pb::manifold_point::Point::Named(pb::NamedPoint { manifold: p.manifold_name().into(), values: p.values() })
+        }
     };
     pb::ManifoldPoint { point: Some(point) }
 }
@@ -180,6 +206,37 @@ pub fn manifold_from_proto(m: Option<&pb::ManifoldSpec>, field: &str) -> Result<
             }
             Ok(Component::Euclidean(Euclidean::new(e.dim as usize)))
         }
+        Some(pb::manifold_spec::Kind::Named(n)) => {
+            check_kind_name(&n.name, field)?;
+            if n.params.len() > MAX_KIND_PARAMS {
+                return Err(Invalid::from(format!(
+                    "{field}: a named manifold has at most {MAX_KIND_PARAMS} parameters, got {}",
+                    n.params.len()
+                )));
+            }
+            Component::from_named(&n.name, &n.params).map_err(manifold(field))
+        }
         None => Err(Invalid::Missing { field: field.into(), what: "manifold" }),
     }
+}
+
+/// A component → its wire manifold: the message of its own for S³, SPD(d) and Rⁿ, a
+/// [`pb::NamedManifold`] for every other kind.
+#[must_use]
+pub fn manifold_to_proto(c: &Component) -> pb::ManifoldSpec {
+    use pb::manifold_spec::Kind;
+    let kind = match c {
+        Component::Sphere3(_) => Kind::Sphere3(pb::Sphere3 {}),
+        Component::Spd(s) => Kind::Spd(pb::Spd {
+            dim: s.d() as u32,
+            transport: match s.transport_kind() {
+                SpdTransport::Parallel => pb::SpdTransport::Parallel,
+                SpdTransport::PaperIsometry => pb::SpdTransport::PaperIsometry,
+            } as i32,
+        }),
+        Component::Euclidean(e) => Kind::Euclidean(pb::Euclidean { dim: grl_manifold::Manifold::dim(e) as u32 }),
+        #[allow(unreachable_patterns)]
+        c => Kind::Named(pb::NamedManifold { name: c.name().into(), params: c.params() }),
+    };
+    pb::ManifoldSpec { kind: Some(kind) }
 }

@@ -15,6 +15,14 @@ pub fn spd(d: u32) -> pb::ManifoldSpec {
     pb::ManifoldSpec { kind: Some(pb::manifold_spec::Kind::Spd(pb::Spd { dim: d, transport: 0 })) }
 }
 
+/// Any registered manifold kind by name and parameters (e.g. `named("sphere", &[2])` for S²).
+#[must_use]
+pub fn named(name: &str, params: &[u32]) -> pb::ManifoldSpec {
+    pb::ManifoldSpec {
+        kind: Some(pb::manifold_spec::Kind::Named(pb::NamedManifold { name: name.into(), params: params.to_vec() })),
+    }
+}
+
 /// G-RL at the origin with the local base following the previous action (`initial`: L₀, the
 /// origin when `None`).
 #[must_use]
@@ -25,6 +33,7 @@ pub fn grl_previous_action(initial: Option<pb::ManifoldPoint>) -> pb::Parameteri
             local: Some(pb::LocalBase {
                 kind: Some(pb::local_base::Kind::PreviousAction(pb::PreviousActionBase { initial })),
             }),
+            local_map: 0,
         })),
     }
 }

@@ -400,10 +400,14 @@ pub fn session_spec(config: &BridgeConfig, home: &UnitQuat) -> pb::SessionSpec {
                 local: Some(pb::LocalBase {
                     kind: Some(pb::local_base::Kind::PreviousAction(pb::PreviousActionBase { initial: None })),
                 }),
+                local_map: 0,
             })),
         },
         Method::Gpp => pb::Parameterization {
-            kind: Some(pb::parameterization::Kind::Gpp(pb::Gpp { base: Some(pb::Quaternion { w, x, y, z }) })),
+            kind: Some(pb::parameterization::Kind::Gpp(pb::Gpp {
+                base: Some(pb::Quaternion { w, x, y, z }),
+                centre: None,
+            })),
         },
     };
     let hole = pb::ManifoldPoint {

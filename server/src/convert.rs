@@ -1,9 +1,53 @@
 //! Between the wire types of `grl-proto` and the library types, with validation: every failure
 //! is a message that names the field, turned into `INVALID_ARGUMENT` by the engine.
 
-use crate::parameterization::{ComponentParam, DEFAULT_SPD_FLOOR, LocalBase, origin};
+use crate::parameterization::{ActionMap, ComponentParam, DEFAULT_SPD_FLOOR, LocalBase, LocalMap, origin};
 use crate::policy::Features;
 use grl_manifold::{Component, ComponentPoint, Product, SpdMatrix, UnitQuat};
+
+/// A wire action space → its action map: every component's manifold and parameterization
+/// (with the G-RL local map), checked together by [`ActionMap::new`]. Errors name the field
+/// (`spec.action_space[i]…`).
+pub fn action_map_from_proto(space: &[pb::ComponentSpec]) -> Result<ActionMap, Invalid> {
+    if space.is_empty() || space.len() > MAX_COMPONENTS {
+        return Err(Invalid::from(format!("spec.action_space needs 1..={MAX_COMPONENTS} components")));
+    }
+    let mut comps = Vec::with_capacity(space.len());
+    let mut params = Vec::with_capacity(space.len());
+    let mut maps = Vec::new();
+    for (i, c) in space.iter().enumerate() {
+        let field = format!("spec.action_space[{i}]");
+        let m = manifold_from_proto(c.manifold.as_ref(), &format!("{field}.manifold"))?;
+        let pfield = format!("{field}.parameterization");
+        params.push(param_from_proto(&m, c.parameterization.as_ref(), &pfield)?);
+        let map = local_map_from_proto(c.parameterization.as_ref(), &pfield)?;
+        if !map.is_transport() {
+            maps.push((i, map));
+        }
+        comps.push(m);
+    }
+    let mut map = ActionMap::new(Product::new(comps), params).map_err(|e| format!("spec.action_space: {e}"))?;
+    for (i, m) in maps {
+        map = map
+            .with_local_map(i, m)
+            .map_err(|e| format!("spec.action_space[{i}].parameterization.grl.local_map: {e}"))?;
+    }
+    Ok(map)
+}
+
+/// The G-RL local map of a wire parameterization ([`LocalMap::Transport`] when it is not G-RL or
+/// the field is absent).
+fn local_map_from_proto(p: Option<&pb::Parameterization>, field: &str) -> Result<LocalMap, Invalid> {
+    let Some(pb::parameterization::Kind::Grl(g)) = p.and_then(|p| p.kind.as_ref()) else {
+        return Ok(LocalMap::Transport);
+    };
+    match pb::LocalMap::try_from(g.local_map) {
+        Ok(pb::LocalMap::Transport) => Ok(LocalMap::Transport),
+        Ok(pb::LocalMap::LeftTranslation) => Ok(LocalMap::LeftTranslation),
+        Ok(pb::LocalMap::RightTranslation) => Ok(LocalMap::RightTranslation),
+        Err(_) => Err(Invalid::from(format!("{field}.grl.local_map: unknown local map {}", g.local_map))),
+    }
+}
 use grl_proto::v1 as pb;
 
 // Points and manifolds convert in `grl-proto` (shared with the clients); the server's own specs
@@ -70,17 +114,19 @@ pub fn param_from_proto(
                 },
                 Some(pb::local_base::Kind::State(s)) => LocalBase::State { state_index: s.state_index as usize },
             };
-            if matches!(c, Component::Euclidean(_)) {
-                ComponentParam::Passthrough
-            } else {
-                ComponentParam::Grl { base, local }
-            }
+            if c.is_vector_space() { ComponentParam::Passthrough } else { ComponentParam::Grl { base, local } }
         }
-        Kind::Gpp(g) => ComponentParam::Gpp {
-            base: match &g.base {
-                Some(q) => UnitQuat::try_new(q.w, q.x, q.y, q.z)
-                    .map_err(|e| Invalid::from(format!("{field}.gpp.base: {e}")))?,
-                None => UnitQuat::identity(),
+        Kind::Gpp(g) => match &g.centre {
+            Some(p) => ComponentParam::Normalize { base: point_from_proto(p, &format!("{field}.gpp.centre"))? },
+            None if g.base.is_none() && !matches!(c, Component::Sphere3(_)) => {
+                ComponentParam::Normalize { base: c.origin() }
+            }
+            None => ComponentParam::Gpp {
+                base: match &g.base {
+                    Some(q) => UnitQuat::try_new(q.w, q.x, q.y, q.z)
+                        .map_err(|e| Invalid::from(format!("{field}.gpp.base: {e}")))?,
+                    None => UnitQuat::identity(),
+                },
             },
         },
         Kind::Cholesky(ch) => ComponentParam::Cholesky {

@@ -559,8 +559,20 @@ fn point() -> impl Strategy<Value = pb::ManifoldPoint> {
         1 => identity_spd.prop_map(Point::Spd),
         1 => spd.prop_map(Point::Spd),
         1 => small_vec(hostile_f64(), 6).prop_map(|values| Point::Euclidean(pb::Vector { values })),
+        // Self-described points of any registered kind name (and some that are not).
+        2 => (kind_name(), small_vec(hostile_f64(), 10))
+            .prop_map(|(manifold, values)| Point::Named(pb::NamedPoint { manifold, values })),
     ];
     proptest::option::weighted(0.95, point).prop_map(|point| pb::ManifoldPoint { point })
+}
+
+/// A manifold kind name: the registered ones, and others (unknown, empty, long).
+fn kind_name() -> impl Strategy<Value = String> {
+    prop_oneof![
+        4 => proptest::sample::select(grl_manifold::KIND_NAMES).prop_map(str::to_string),
+        1 => "[a-z0-9]{0,8}",
+        1 => Just("s".repeat(100)),
+    ]
 }
 
 fn manifold() -> impl Strategy<Value = pb::ManifoldSpec> {
@@ -569,6 +581,8 @@ fn manifold() -> impl Strategy<Value = pb::ManifoldSpec> {
         3 => Just(M::Sphere3(pb::Sphere3 {})),
         2 => (hostile_u32(), 0..3i32).prop_map(|(dim, transport)| M::Spd(pb::Spd { dim, transport })),
         2 => hostile_u32().prop_map(|dim| M::Euclidean(pb::Euclidean { dim })),
+        3 => (kind_name(), small_vec(hostile_u32(), 10))
+            .prop_map(|(name, params)| M::Named(pb::NamedManifold { name, params })),
     ];
     proptest::option::weighted(0.95, kind).prop_map(|kind| pb::ManifoldSpec { kind })
 }
@@ -585,9 +599,16 @@ fn parameterization() -> impl Strategy<Value = Option<pb::Parameterization>> {
     .prop_map(|kind| kind.map(|kind| pb::LocalBase { kind: Some(kind) }));
     let spd = || (hostile_u32(), small_vec(hostile_f64(), 9)).prop_map(|(dim, entries)| pb::SpdMatrix { dim, entries });
     let kind = prop_oneof![
-        (proptest::option::of(point()), local).prop_map(|(base, local)| P::Grl(pb::Grl { base, local })),
-        proptest::option::of((hostile_f64(), hostile_f64(), hostile_f64(), hostile_f64()))
-            .prop_map(|q| P::Gpp(pb::Gpp { base: q.map(|(w, x, y, z)| pb::Quaternion { w, x, y, z }) })),
+        (proptest::option::of(point()), local, prop_oneof![4 => 0..3i32, 1 => Just(i32::MAX)])
+            .prop_map(|(base, local, local_map)| P::Grl(pb::Grl { base, local, local_map })),
+        (
+            proptest::option::of((hostile_f64(), hostile_f64(), hostile_f64(), hostile_f64())),
+            proptest::option::of(point())
+        )
+            .prop_map(|(q, centre)| P::Gpp(pb::Gpp {
+                base: q.map(|(w, x, y, z)| pb::Quaternion { w, x, y, z }),
+                centre
+            })),
         (proptest::option::of(spd()), hostile_f64())
             .prop_map(|(base, floor)| P::Cholesky(pb::Cholesky { base, floor })),
         (proptest::option::of(spd()), hostile_f64()).prop_map(|(base, floor)| P::Mandel(pb::Mandel { base, floor })),

@@ -34,6 +34,7 @@ pub fn wahba_cmaes_spec(name: &str, seed: u64) -> pb::SessionSpec {
     let grl = pb::Grl {
         base: Some(identity),
         local: Some(pb::LocalBase { kind: Some(pb::local_base::Kind::Fixed(pb::FixedBase {})) }),
+        local_map: 0,
     };
     pb::SessionSpec {
         name: name.into(),

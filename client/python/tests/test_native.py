@@ -20,10 +20,10 @@ pytestmark = pytest.mark.skipif(not native.AVAILABLE, reason=f"extension not bui
 SPD_PARAMS = ("grl", "cholesky", "mandel")
 
 
-def _component(m, name, base=None, local="fixed", initial=None, floor=0.0) -> pb.ComponentSpec:
+def _component(m, name, base=None, local="fixed", initial=None, floor=0.0, local_map="transport") -> pb.ComponentSpec:
     """A ``ComponentSpec`` (with ``previous_action.initial`` when given, which
     :class:`spec.Component` does not expose)."""
-    c = spec.Component(m, name, base=base, local=local, floor=floor).to_proto()
+    c = spec.Component(m, name, base=base, local=local, floor=floor, local_map=local_map).to_proto()
     if initial is not None:
         c.parameterization.grl.local.previous_action.initial.CopyFrom(spec.to_point(m, initial))
     return c
@@ -34,15 +34,18 @@ def _random_point(m, rng):
         return envs.random_quaternion(rng) * rng.choice([-1.0, 1.0])
     if isinstance(m, spec.Spd):
         return envs.random_spd(rng, m.dim, log_eig_range=1.0)
+    if isinstance(m, spec.Named) and m.name == "sphere":
+        v = rng.standard_normal(m.params[0] + 1)
+        return v / np.linalg.norm(v)
     return rng.standard_normal(m.dim)
 
 
-def _random_case(rng, m, name, local):
+def _random_case(rng, m, name, local, local_map="transport"):
     """A component with a random base (and a random initial L for previous_action)."""
     base = None if rng.random() < 0.25 else _random_point(m, rng)
     initial = _random_point(m, rng) if local == "previous_action" and rng.random() < 0.5 else None
     floor = float(rng.choice([0.0, 1e-3])) if name in ("cholesky", "mandel") else 0.0
-    return _component(m, name, base=base, local=local, initial=initial, floor=floor)
+    return _component(m, name, base=base, local=local, initial=initial, floor=floor, local_map=local_map)
 
 
 def _external(comps, name="native-identity") -> pb.SessionSpec:
@@ -102,6 +105,30 @@ def test_bit_identical_to_the_servers_act(client, m, name, local):
         _run_episodes(client, [_random_case(rng, m, name, local)], rng)
 
 
+@pytest.mark.parametrize("local_map", ["left_translation", "right_translation"])
+def test_translated_local_maps_are_bit_identical_to_the_servers_act(client, local_map):
+    """The body-frame (L·Exp(c)) and space-frame (Exp(Ad_P c)·L) steps of S³ through the
+    server's ``Act`` and the extension agree exactly; the body-frame step is the quaternion
+    product L ⊗ Exp(c) computed here with numpy (Exp(c) = (cos‖c‖, sin‖c‖ ĉ))."""
+    rng = np.random.default_rng(zlib.crc32(local_map.encode()))
+    for _ in range(3):
+        _run_episodes(client, [_random_case(rng, spec.Sphere3(), "grl", "previous_action", local_map)], rng)
+    if local_map == "left_translation":
+        m = native.action_map([_component(spec.Sphere3(), "grl", local="previous_action", local_map=local_map)])
+        bases = m.start_episode(1)
+        l = bases.get(0, 0)
+        for _ in range(5):
+            c = rng.uniform(-0.4, 0.4, 3)
+            a = m.map(c, bases)[0]
+            n = np.linalg.norm(c)
+            e = np.concatenate([[np.cos(n)], np.sin(n) * c / n])
+            w1, v1, w2, v2 = l[0], l[1:], e[0], e[1:]
+            expected = np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
+            expected *= np.sign(expected @ l) or 1.0  # returned on L's hemisphere
+            np.testing.assert_allclose(a, expected, atol=1e-12)
+            l = a
+
+
 @pytest.mark.parametrize("local", ["fixed", "previous_action"])
 def test_bit_identical_on_a_product_space(grpc_client, local):
     rng = np.random.default_rng(11)
@@ -112,6 +139,7 @@ def test_bit_identical_on_a_product_space(grpc_client, local):
             _random_case(rng, spec.Sphere3(), "gpp", "fixed"),
             _random_case(rng, spec.Spd(2), "cholesky", "fixed"),
             _random_case(rng, spec.Euclidean(2), "passthrough", "fixed"),
+            _random_case(rng, spec.Sphere3(), "grl", local, "left_translation"),
         ]
         _run_episodes(grpc_client, comps, rng, episodes=2, steps=6)
 

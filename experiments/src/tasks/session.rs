@@ -2,11 +2,10 @@
 //! (centred at P), the policy's features, the learner with its σ₀.
 
 use super::{Centre, GrlLocal, LearnerKind, Method, Task, TaskError, TaskKind, frechet_mean};
-use grl_manifold::{Component, ComponentPoint, Manifold, SpdMatrix, SpdTransport, UnitQuat};
+use grl_manifold::{ComponentPoint, Manifold, SpdTransport};
 use grl_proto::convert::point_to_proto;
 use grl_proto::spec;
 use grl_proto::v1 as pb;
-use nalgebra::DMatrix;
 
 impl Task {
     /// The centre P of every method: the start of a trajectory, the identity for Wahba
@@ -23,10 +22,7 @@ impl Task {
     pub fn centre_point(&self) -> ComponentPoint {
         match self.setup.centre {
             Centre::FrechetMean => frechet_mean(&self.manifold(), &self.targets),
-            Centre::Default => self.start.clone().unwrap_or_else(|| match self.manifold() {
-                Component::Sphere3(_) => ComponentPoint::Quat(UnitQuat::identity()),
-                _ => ComponentPoint::Spd(SpdMatrix::try_new(DMatrix::identity(3, 3)).expect("I is SPD")),
-            }),
+            Centre::Default => self.start.clone().unwrap_or_else(|| self.manifold().origin()),
         }
     }
 
@@ -71,9 +67,13 @@ impl Task {
                 } else {
                     pb::local_base::Kind::Fixed(pb::FixedBase {})
                 };
-                Kind::Grl(pb::Grl { base: centre.clone(), local: Some(pb::LocalBase { kind: Some(local) }) })
+                Kind::Grl(pb::Grl {
+                    base: centre.clone(),
+                    local: Some(pb::LocalBase { kind: Some(local) }),
+                    local_map: 0,
+                })
             }
-            Method::Gpp => Kind::Gpp(pb::Gpp { base: quat_centre() }),
+            Method::Gpp => Kind::Gpp(pb::Gpp { base: quat_centre(), centre: None }),
             Method::Cholesky => Kind::Cholesky(pb::Cholesky { base: spd_centre(), floor: 0.0 }),
             Method::Mandel => Kind::Mandel(pb::Mandel { base: spd_centre(), floor: 0.0 }),
         };

@@ -3,8 +3,8 @@
 //! observations say).
 
 use super::WahbaObservation;
-use grl_manifold::{Component, ComponentPoint, Manifold, SpdMatrix, UnitQuat};
-use nalgebra::{DMatrix, Matrix3, Vector3};
+use grl_manifold::{Component, ComponentPoint, Manifold, UnitQuat};
+use nalgebra::{Matrix3, Vector3};
 
 /// The Fréchet (Karcher) mean `argmin_m Σᵢ d(m, xᵢ)²` by the fixed-point iteration
 /// `m ← Exp_m(mean_i Log_m(xᵢ))` (Karcher 1977; Pennec 2006), from the first point — on S³
@@ -13,13 +13,7 @@ use nalgebra::{DMatrix, Matrix3, Vector3};
 /// stopping when the step is below 1e-12. An empty list gives the identity.
 #[must_use]
 pub fn frechet_mean(space: &Component, points: &[ComponentPoint]) -> ComponentPoint {
-    let identity = match space {
-        Component::Sphere3(_) => ComponentPoint::Quat(UnitQuat::identity()),
-        Component::Spd(s) => {
-            ComponentPoint::Spd(SpdMatrix::try_new(DMatrix::identity(s.d(), s.d())).expect("I is SPD"))
-        }
-        Component::Euclidean(e) => ComponentPoint::Vector(nalgebra::DVector::zeros(e.dim())),
-    };
+    let identity = space.origin();
     if points.is_empty() {
         return identity;
     }

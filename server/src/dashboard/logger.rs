@@ -252,6 +252,18 @@ impl Logger<'_> {
                 let pts = rerun::Points3D::new([pt]).with_colors([color]).with_radii([radius]);
                 self.rec.log(path.to_string(), &pts)
             }
+            // Every other registered kind, from its flat values: three values (a direction on
+            // S², a point of R³) as an arrow from `at`, any other count as scalars.
+            #[allow(unreachable_patterns)]
+            p => match p.values().as_slice() {
+                &[x, y, z] => {
+                    let arrow = rerun::Arrows3D::from_vectors([[x as f32, y as f32, z as f32]])
+                        .with_origins([at])
+                        .with_colors([color]);
+                    self.rec.log(path.to_string(), &arrow)
+                }
+                values => self.rec.log(format!("{path}/values"), &rerun::Scalars::new(values.to_vec())),
+            },
         };
         if let Err(e) = result {
             self.warn(path, e);

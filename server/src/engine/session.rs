@@ -24,7 +24,7 @@ use crate::limits::Limits;
 use crate::parameterization::{ActionMap, LocalBases};
 use crate::policy::{LinearPolicy, Observation, StateEncoder};
 use crate::service::{ServiceError, ServiceResult, StatusCode, shown_id};
-use grl_manifold::{ComponentPoint, Product};
+use grl_manifold::ComponentPoint;
 use grl_proto::v1 as pb;
 use prost::Message;
 use serde::{Deserialize, Serialize};
@@ -233,25 +233,7 @@ impl Session {
     /// the learner is built.
     pub(super) fn from_spec(spec: &pb::SessionSpec, owner: &str, limits: &Limits) -> ServiceResult<Session> {
         limits.check_name(&spec.name)?;
-        if spec.action_space.is_empty() || spec.action_space.len() > convert::MAX_COMPONENTS {
-            return Err(ServiceError::invalid(format!(
-                "spec.action_space needs 1..={} components",
-                convert::MAX_COMPONENTS
-            )));
-        }
-        let mut comps = Vec::new();
-        let mut params = Vec::new();
-        for (i, c) in spec.action_space.iter().enumerate() {
-            let field = format!("spec.action_space[{i}]");
-            let m = convert::manifold_from_proto(c.manifold.as_ref(), &format!("{field}.manifold")).map_err(invalid)?;
-            params.push(
-                convert::param_from_proto(&m, c.parameterization.as_ref(), &format!("{field}.parameterization"))
-                    .map_err(invalid)?,
-            );
-            comps.push(m);
-        }
-        let map = ActionMap::new(Product::new(comps), params)
-            .map_err(|e| ServiceError::invalid(format!("spec.action_space: {e}")))?;
+        let map = convert::action_map_from_proto(&spec.action_space).map_err(invalid)?;
         let external =
             matches!(spec.learner.as_ref().and_then(|l| l.kind.as_ref()), Some(pb::learner_spec::Kind::External(_)));
         let (driver, dim) = if external {

@@ -11,17 +11,16 @@
 //!   "parameterization": {"kind": "cholesky", "base": null, "floor": 0}},
 //!  {"manifold": {"kind": "euclidean", "dim": 2}, "parameterization": {"kind": "passthrough"}}]
 //! ```
-//! Points are flat lists in numpy order: `(w, x, y, z)`, SPD matrices row-major.
+//! Points are flat lists in numpy order: `(w, x, y, z)`, SPD matrices row-major. Any
+//! registered manifold kind is also accepted by its name and wire parameters —
+//! `{"kind": "sphere", "params": [2]}` — as the server accepts a `NamedManifold`; a G-RL
+//! parameterization may name its `"local_map"` (`transport`, `left_translation`,
+//! `right_translation`), and `gpp` is the normalisation baseline of any kind that has one.
 
-use grl_actions::{ComponentParam, DEFAULT_SPD_FLOOR, LocalBase, origin};
-use grl_manifold::{Component, ComponentPoint, Euclidean, Product, Spd, SpdMatrix, SpdTransport, Sphere3, UnitQuat};
-use nalgebra::DVector;
+use grl_actions::{ActionMap, ComponentParam, DEFAULT_SPD_FLOOR, LocalBase, LocalMap};
+use grl_manifold::{Component, ComponentPoint, Product, SpdMatrix, SpdTransport, UnitQuat};
 use serde::Deserialize;
 
-/// Largest SPD(d), as the server's wire conversion allows.
-pub const MAX_SPD_DIM: usize = 32;
-/// Largest Rⁿ, likewise.
-pub const MAX_EUCLIDEAN_DIM: usize = 4096;
 /// Most components of an action space, likewise.
 pub const MAX_COMPONENTS: usize = 64;
 /// Longest configuration text accepted.
@@ -34,18 +33,35 @@ struct ComponentConfig {
     parameterization: ParamConfig,
 }
 
+/// A manifold: `{"kind": NAME, "params": [...]}` for any registered kind, or the short forms
+/// `{"kind": "sphere3"}`, `{"kind": "spd", "dim": d, "transport": ...}`,
+/// `{"kind": "euclidean", "dim": n}`.
 #[derive(Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-enum ManifoldConfig {
-    Sphere3,
-    Spd {
-        dim: usize,
-        #[serde(default)]
-        transport: SpdTransport,
-    },
-    Euclidean {
-        dim: usize,
-    },
+#[serde(deny_unknown_fields)]
+struct ManifoldConfig {
+    kind: String,
+    #[serde(default)]
+    params: Option<Vec<u32>>,
+    #[serde(default)]
+    dim: Option<u32>,
+    #[serde(default)]
+    transport: Option<SpdTransport>,
+}
+
+impl ManifoldConfig {
+    fn component(&self) -> Result<Component, String> {
+        let params = match (&self.params, self.kind.as_str(), self.dim) {
+            (Some(p), ..) if self.dim.is_none() && self.transport.is_none() => p.clone(),
+            (Some(_), ..) => return Err("give either params or dim/transport, not both".into()),
+            (None, "spd", Some(d)) => {
+                vec![d, if self.transport.unwrap_or_default() == SpdTransport::Parallel { 0 } else { 1 }]
+            }
+            (None, _, Some(d)) if self.transport.is_none() => vec![d],
+            (None, _, None) if self.transport.is_none() => vec![],
+            _ => return Err(format!("{}: transport applies only to spd", self.kind)),
+        };
+        Component::from_named(&self.kind, &params).map_err(|e| e.to_string())
+    }
 }
 
 #[derive(Deserialize)]
@@ -56,6 +72,8 @@ enum ParamConfig {
         base: Option<Vec<f64>>,
         #[serde(default)]
         local: LocalConfig,
+        #[serde(default)]
+        local_map: LocalMap,
     },
     Gpp {
         #[serde(default)]
@@ -92,42 +110,30 @@ enum LocalConfig {
 
 /// SPD(d) with the named transport (`parallel` or `paper_isometry`), d in 1..=32.
 pub fn spd_component(d: usize, transport: &str) -> Result<Component, String> {
-    if d == 0 || d > MAX_SPD_DIM {
-        return Err(format!("SPD dimension must be in 1..={MAX_SPD_DIM}, got {d}"));
-    }
     let t = match transport {
-        "parallel" => SpdTransport::Parallel,
-        "paper_isometry" => SpdTransport::PaperIsometry,
+        "parallel" => 0,
+        "paper_isometry" => 1,
         other => return Err(format!("unknown SPD transport '{other}'; expected parallel or paper_isometry")),
     };
-    Ok(Component::Spd(Spd::with_transport(d, t)))
+    named_component("spd", &[u32::try_from(d).unwrap_or(u32::MAX), t])
 }
 
 /// Rⁿ, n in 1..=4096.
 pub fn euclidean_component(n: usize) -> Result<Component, String> {
-    if n == 0 || n > MAX_EUCLIDEAN_DIM {
-        return Err(format!("Euclidean dimension must be in 1..={MAX_EUCLIDEAN_DIM}, got {n}"));
-    }
-    Ok(Component::Euclidean(Euclidean::new(n)))
+    named_component("euclidean", &[u32::try_from(n).unwrap_or(u32::MAX)])
+}
+
+/// Any registered kind by name and wire parameters (`grl_manifold::Component::from_named`).
+pub fn named_component(name: &str, params: &[u32]) -> Result<Component, String> {
+    Component::from_named(name, params).map_err(|e| e.to_string())
 }
 
 /// A point of `c` from flat values, checked as the server's `point_from_proto` checks a wire
-/// point: quaternions within the unit tolerance (re-normalised), SPD matrices square, finite,
-/// symmetric and positive definite (symmetrised), vectors finite; sizes must match `c`.
+/// point (the kind's own constructor: quaternions and unit vectors within the unit tolerance and
+/// re-normalised, SPD matrices square, finite, symmetric and positive definite, vectors finite);
+/// sizes must match `c`.
 pub fn point_of(c: &Component, values: &[f64]) -> Result<ComponentPoint, String> {
-    let p = match c {
-        Component::Sphere3(_) => UnitQuat::try_from_slice(values).map(ComponentPoint::Quat),
-        Component::Spd(s) => SpdMatrix::try_from_row_major(s.d(), values).map(ComponentPoint::Spd),
-        Component::Euclidean(_) => {
-            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-                return Err(format!("value #{i} is not finite"));
-            }
-            Ok(ComponentPoint::Vector(DVector::from_column_slice(values)))
-        }
-    }
-    .map_err(|e| e.to_string())?;
-    c.check_point(&p).map_err(|e| e.to_string())?;
-    Ok(p)
+    c.point_from_values(values).map_err(|e| e.to_string())
 }
 
 fn floor_or_default(floor: f64) -> Result<f64, String> {
@@ -153,13 +159,13 @@ fn spd_base(c: &Component, base: Option<&[f64]>) -> Result<SpdMatrix, String> {
 fn param(c: &Component, p: ParamConfig) -> Result<ComponentParam, String> {
     let point = |v: Option<Vec<f64>>, what: &str| -> Result<ComponentPoint, String> {
         match v {
-            None => Ok(origin(c)),
+            None => Ok(c.origin()),
             Some(v) => point_of(c, &v).map_err(|e| format!("{what}: {e}")),
         }
     };
     Ok(match p {
-        ParamConfig::Grl { base, local } => {
-            if matches!(c, Component::Euclidean(_)) {
+        ParamConfig::Grl { base, local, .. } => {
+            if c.is_vector_space() {
                 return Ok(ComponentParam::Passthrough);
             }
             let base = point(base, "grl.base")?;
@@ -179,12 +185,13 @@ fn param(c: &Component, p: ParamConfig) -> Result<ComponentParam, String> {
             };
             ComponentParam::Grl { base, local }
         }
-        ParamConfig::Gpp { base } => ComponentParam::Gpp {
+        ParamConfig::Gpp { base } if matches!(c, Component::Sphere3(_)) => ComponentParam::Gpp {
             base: match base {
                 None => UnitQuat::identity(),
                 Some(v) => UnitQuat::try_from_slice(&v).map_err(|e| format!("gpp.base: {e}"))?,
             },
         },
+        ParamConfig::Gpp { base } => ComponentParam::Normalize { base: point(base, "gpp.base")? },
         ParamConfig::Cholesky { base, floor } => ComponentParam::Cholesky {
             base: spd_base(c, base.as_deref()).map_err(|e| format!("cholesky.base: {e}"))?,
             floor: floor_or_default(floor).map_err(|e| format!("cholesky.floor: {e}"))?,
@@ -197,8 +204,10 @@ fn param(c: &Component, p: ParamConfig) -> Result<ComponentParam, String> {
     })
 }
 
-/// The action space and its parameterizations from the JSON configuration.
-pub fn parse(text: &str) -> Result<(Product, Vec<ComponentParam>), String> {
+/// The action map from the JSON configuration, built as the server builds a session's
+/// (`grl_server::convert::action_map_from_proto`): the parameterizations checked against their
+/// components, then the G-RL local maps set.
+pub fn parse(text: &str) -> Result<ActionMap, String> {
     if text.len() > MAX_CONFIG_BYTES {
         return Err(format!("the configuration has {} bytes, more than {MAX_CONFIG_BYTES}", text.len()));
     }
@@ -209,18 +218,20 @@ pub fn parse(text: &str) -> Result<(Product, Vec<ComponentParam>), String> {
     }
     let mut space = Vec::with_capacity(comps.len());
     let mut params = Vec::with_capacity(comps.len());
+    let mut maps = Vec::new();
     for (i, cc) in comps.into_iter().enumerate() {
-        let c = match cc.manifold {
-            ManifoldConfig::Sphere3 => Ok(Component::Sphere3(Sphere3)),
-            ManifoldConfig::Spd { dim, transport } => {
-                let name = if transport == SpdTransport::Parallel { "parallel" } else { "paper_isometry" };
-                spd_component(dim, name)
-            }
-            ManifoldConfig::Euclidean { dim } => euclidean_component(dim),
+        let c = cc.manifold.component().map_err(|e| format!("component {i}: {e}"))?;
+        if let ParamConfig::Grl { local_map, .. } = &cc.parameterization
+            && !local_map.is_transport()
+        {
+            maps.push((i, *local_map));
         }
-        .map_err(|e| format!("component {i}: {e}"))?;
         params.push(param(&c, cc.parameterization).map_err(|e| format!("component {i}: {e}"))?);
         space.push(c);
     }
-    Ok((Product::new(space), params))
+    let mut map = ActionMap::new(Product::new(space), params).map_err(|e| e.to_string())?;
+    for (i, m) in maps {
+        map = map.with_local_map(i, m).map_err(|e| e.to_string())?;
+    }
+    Ok(map)
 }

@@ -20,7 +20,7 @@
 mod config;
 mod record;
 
-use grl_actions::{ActionMap as Map, LocalBase, LocalBases as Bases, MappingError};
+use grl_actions::{ActionMap as Map, LocalBases as Bases, MappingError};
 use grl_manifold::{Component, ComponentPoint, Manifold as _, ManifoldError};
 use numpy::prelude::*;
 use numpy::{AllowTypeChange, PyArray1, PyArrayLike1, PyArrayLike2, PyArrayLikeDyn};
@@ -44,29 +44,19 @@ fn value_error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
 
-/// The numpy shape of one point of `c`.
+/// The numpy shape of one point of `c` (the kind's `grl_manifold::Kind::point_shape`).
 fn point_shape(c: &Component) -> Vec<usize> {
-    match c {
-        Component::Sphere3(_) => vec![4],
-        Component::Spd(s) => vec![s.d(), s.d()],
-        Component::Euclidean(e) => vec![e.dim()],
-    }
+    c.point_shape()
 }
 
 fn point_len(c: &Component) -> usize {
-    point_shape(c).iter().product()
+    c.point_len()
 }
 
-/// A point's values in numpy order: `(w, x, y, z)`, SPD row-major, vectors as they are.
+/// A point's values in numpy order (`grl_manifold::Kind::write_values`): `(w, x, y, z)`, SPD
+/// row-major, vectors as they are.
 fn write_point(p: &ComponentPoint, out: &mut Vec<f64>) {
-    match p {
-        ComponentPoint::Quat(q) => out.extend_from_slice(&q.to_array()),
-        ComponentPoint::Spd(s) => {
-            let (d, m) = (s.d(), s.matrix());
-            out.extend((0..d * d).map(|k| m[(k / d, k % d)]));
-        }
-        ComponentPoint::Vector(v) => out.extend_from_slice(v.as_slice()),
-    }
+    p.write_values(out);
 }
 
 /// `values` (flat, numpy order) as a point of `c`, checked as the server checks a wire point.
@@ -171,11 +161,7 @@ impl LocalBases {
             .map(|p| {
                 let mut v = Vec::new();
                 write_point(p, &mut v);
-                let shape = match p {
-                    ComponentPoint::Quat(_) => vec![4],
-                    ComponentPoint::Spd(s) => vec![s.d(), s.d()],
-                    ComponentPoint::Vector(x) => vec![x.len()],
-                };
+                let shape = p.shape();
                 Ok(PyArray1::from_vec(py, v).reshape(shape)?.into_any())
             })
             .transpose()
@@ -316,18 +302,9 @@ fn env_error(n: usize, i: usize, e: &MappingError) -> String {
 impl ActionMap {
     #[new]
     fn new(config: &str) -> PyResult<Self> {
-        let (space, params) = config::parse(config).map_err(value_error)?;
-        let state_parts = params
-            .iter()
-            .enumerate()
-            .filter_map(|(i, p)| match p {
-                grl_actions::ComponentParam::Grl { local: LocalBase::State { state_index }, .. } => {
-                    Some((i, *state_index))
-                }
-                _ => None,
-            })
-            .collect();
-        let map = Map::new(space, params).map_err(value_error)?;
+        let map = config::parse(config).map_err(value_error)?;
+        let state_parts =
+            (0..map.space().components().len()).filter_map(|i| map.state_index(i).map(|s| (i, s))).collect();
         Ok(ActionMap { map, state_parts })
     }
 
@@ -571,10 +548,42 @@ impl Manifold {
         Ok(Manifold { c: config::euclidean_component(n).map_err(value_error)? })
     }
 
+    /// Any registered kind by name and wire parameters, e.g. `Manifold.named("sphere", [2])`
+    /// for S² (`Manifold.kinds()` lists them).
+    #[staticmethod]
+    #[pyo3(signature = (name, params = Vec::new()))]
+    fn named(name: &str, params: Vec<u32>) -> PyResult<Self> {
+        Ok(Manifold { c: config::named_component(name, &params).map_err(value_error)? })
+    }
+
+    /// The registered kinds: `[(name, what its parameters are), …]`.
+    #[staticmethod]
+    fn kinds() -> Vec<(&'static str, &'static str)> {
+        grl_manifold::KIND_PARAMS.to_vec()
+    }
+
+    /// The kind's name (`"sphere3"`, `"spd"`, …) and wire parameters.
+    #[getter]
+    fn kind(&self) -> (&'static str, Vec<u32>) {
+        (self.c.name(), self.c.params())
+    }
+
     /// Intrinsic dimension (coordinates per tangent vector).
     #[getter]
     fn dim(&self) -> usize {
         self.c.dim()
+    }
+
+    /// The numpy shape of one point (`(4,)`, `(d, d)`, `(n,)`, `(n + 1,)`).
+    #[getter]
+    fn point_shape(&self) -> Vec<usize> {
+        self.c.point_shape()
+    }
+
+    /// The kind's origin (identity quaternion, identity matrix, zeros, e₀).
+    #[getter]
+    fn origin<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.points_out(py, 1, true, self.c.origin().values())
     }
 
     /// `Exp_base` of tangent vectors given by their coordinates at `base`: `(k,)` or `(n, k)`.

@@ -78,6 +78,13 @@ fn point(c: &Component, values: &[f64]) -> Vec<u8> {
             packed_doubles(&mut inner, 1, values);
             3
         }
+        // Every other registered kind as a self-described `NamedPoint` (field 4).
+        #[allow(unreachable_patterns)]
+        c => {
+            len_field(&mut inner, 1, c.name().as_bytes());
+            packed_doubles(&mut inner, 2, values);
+            4
+        }
     };
     let mut out = Vec::with_capacity(inner.len() + 4);
     len_field(&mut out, field, &inner);

@@ -26,7 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from ._gen import grl_pb2 as pb
-from .spec import Component, Manifold, Spd, Sphere3
+from .spec import Component, Manifold, Named, Spd, Sphere3
 
 try:
     from . import _native
@@ -50,9 +50,17 @@ def _require():
     return _native
 
 
+_POINT_OF = {"sphere3": "quaternion", "spd": "spd", "euclidean": "euclidean"}
+
+
 def _point_values(p: pb.ManifoldPoint, manifold: str, field: str) -> list[float]:
+    """A wire point's flat values; ``manifold`` is the component's kind name."""
     which = p.WhichOneof("point")
-    if which != {"sphere3": "quaternion", "spd": "spd", "euclidean": "euclidean"}[manifold]:
+    if which == "named":
+        if p.named.manifold != manifold:
+            raise ValueError(f"{field}: a {p.named.manifold} point for a {manifold} component")
+        return list(p.named.values)
+    if which != _POINT_OF.get(manifold):
         raise ValueError(f"{field}: a {which} point for a {manifold} component")
     if which == "quaternion":
         q = p.quaternion
@@ -72,6 +80,9 @@ def _component_json(c: pb.ComponentSpec, i: int) -> dict:
     elif mk == "spd":
         t = "paper_isometry" if c.manifold.spd.transport == pb.SPD_TRANSPORT_PAPER_ISOMETRY else "parallel"
         manifold = {"kind": "spd", "dim": c.manifold.spd.dim, "transport": t}
+    elif mk == "named":
+        manifold = {"kind": c.manifold.named.name, "params": list(c.manifold.named.params)}
+        mk = c.manifold.named.name
     else:
         manifold = {"kind": "euclidean", "dim": c.manifold.euclidean.dim}
     pk = c.parameterization.WhichOneof("kind") if c.HasField("parameterization") else None
@@ -92,9 +103,20 @@ def _component_json(c: pb.ComponentSpec, i: int) -> dict:
             param["local"] = {"kind": "state", "state_index": g.local.state.state_index}
         else:
             param["local"] = {"kind": "fixed"}
+        local_map = {
+            pb.LOCAL_MAP_TRANSPORT: "transport",
+            pb.LOCAL_MAP_LEFT_TRANSLATION: "left_translation",
+            pb.LOCAL_MAP_RIGHT_TRANSLATION: "right_translation",
+        }.get(g.local_map)
+        if local_map is None:
+            raise ValueError(f"{field}.grl.local_map: unknown local map {g.local_map}")
+        if local_map != "transport":
+            param["local_map"] = local_map
     elif pk == "gpp":
         param = {"kind": "gpp"}
-        if c.parameterization.gpp.HasField("base"):
+        if c.parameterization.gpp.HasField("centre"):
+            param["base"] = _point_values(c.parameterization.gpp.centre, mk, f"{field}.gpp.centre")
+        elif c.parameterization.gpp.HasField("base"):
             q = c.parameterization.gpp.base
             param["base"] = [q.w, q.x, q.y, q.z]
     elif pk in ("cholesky", "mandel"):
@@ -133,6 +155,8 @@ def manifold(m: Manifold) -> "object":
         return n.Manifold.sphere3()
     if isinstance(m, Spd):
         return n.Manifold.spd(m.dim, "paper_isometry" if m.paper_transport else "parallel")
+    if isinstance(m, Named):
+        return n.Manifold.named(m.name, [int(p) for p in m.params])
     return n.Manifold.euclidean(m.dim)
 
 

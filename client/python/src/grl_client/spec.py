@@ -11,7 +11,15 @@ manifold        name         learner values per step          action
 ``Spd(d)``      ``cholesky`` d(d+1)/2 (upper triangle)        ``(U_P + X)ᵀ(U_P + X) + floor·I``
 ``Spd(d)``      ``mandel``   d(d+1)/2                         ``nearest_spd(P + mandel⁻¹(x))``
 ``Euclidean(n)`` ``passthrough`` n                            ``x``
+``Named(..)``   ``grl``      the kind's dimension             ``Exp_L(Γ_{P→L}(v_P))``
+``Named(..)``   ``gpp``      a point's value count            ``normalise(P + x)`` (kinds that have it)
 ==============  ===========  ==============================  =====================================
+
+``Named(name, params)`` is any manifold kind the server registers, by its wire name and
+parameters — ``manifold("sphere", 2)`` is S², directions as unit 3-vectors (docs/geometry.md,
+"Manifold kinds"); its dimension, point shape and origin come from the native extension, which
+maps with the same registry. A G-RL component may set ``local_map`` to ``"left_translation"``
+(body frame, ``L·Exp(c)``) or ``"right_translation"`` (space frame) on Lie-group kinds (S³).
 
 (README "Parameterizations"; every one is centred at the same base P, the identity by default.)
 """
@@ -70,21 +78,62 @@ class Euclidean:
         return pb.ManifoldSpec(euclidean=pb.Euclidean(dim=self.dim))
 
 
-Manifold = Union[Sphere3, Spd, Euclidean]
+@dataclass(frozen=True)
+class Named:
+    """Any registered manifold kind by wire name and parameters, e.g. ``Named("sphere", (2,))``."""
+
+    name: str
+    params: tuple = ()
+
+    def _native(self):
+        from ._native import Manifold as NativeManifold  # the same registry as the server's
+
+        return NativeManifold.named(self.name, [int(p) for p in self.params])
+
+    @property
+    def intrinsic_dim(self) -> int:
+        return int(self._native().dim)
+
+    @property
+    def point_shape(self) -> tuple:
+        return tuple(self._native().point_shape)
+
+    def to_proto(self) -> pb.ManifoldSpec:
+        return pb.ManifoldSpec(named=pb.NamedManifold(name=self.name, params=[int(p) for p in self.params]))
+
+
+def manifold(name: str, *params: int) -> Named:
+    """A registered manifold kind by name: ``manifold("sphere", 2)`` is S²."""
+    return Named(name, tuple(int(p) for p in params))
+
+
+Manifold = Union[Sphere3, Spd, Euclidean, Named]
+
+LOCAL_MAPS = {
+    "transport": pb.LOCAL_MAP_TRANSPORT,
+    "left_translation": pb.LOCAL_MAP_LEFT_TRANSLATION,
+    "right_translation": pb.LOCAL_MAP_RIGHT_TRANSLATION,
+}
 
 
 def origin(m: Manifold) -> np.ndarray:
-    """The identity quaternion, the identity matrix, or zeros."""
+    """The identity quaternion, the identity matrix, zeros, or a named kind's origin."""
     if isinstance(m, Sphere3):
         return np.array([1.0, 0.0, 0.0, 0.0])
     if isinstance(m, Spd):
         return np.eye(m.dim)
+    if isinstance(m, Named):
+        return np.asarray(m._native().origin, dtype=float)
     return np.zeros(m.dim)
 
 
 def to_point(m: Manifold, value) -> pb.ManifoldPoint:
     """A ``ManifoldPoint`` of ``m`` from a numpy value ((4,), (d, d) or (n,))."""
     v = np.asarray(value, dtype=float)
+    if isinstance(m, Named):
+        if v.shape != m.point_shape:
+            raise ValueError(f"a {m.name}{list(m.params)} point has shape {m.point_shape}, got {v.shape}")
+        return pb.ManifoldPoint(named=pb.NamedPoint(manifold=m.name, values=v.reshape(-1).tolist()))
     if isinstance(m, Sphere3):
         if v.shape != (4,):
             raise ValueError(f"a quaternion has shape (4,), got {v.shape}")
@@ -109,6 +158,9 @@ def from_point(p: pb.ManifoldPoint) -> np.ndarray:
         return np.array(p.spd.entries, dtype=float).reshape(d, d)
     if which == "euclidean":
         return np.array(p.euclidean.values, dtype=float)
+    if which == "named":
+        # The flat values (a named kind's point shape is that of its manifold: see Named).
+        return np.array(p.named.values, dtype=float)
     raise ValueError("an empty ManifoldPoint")
 
 
@@ -124,6 +176,8 @@ class Component:
     local: str = "fixed"
     #: For ``cholesky`` / ``mandel`` (the server's 1e-6 when 0).
     floor: float = 0.0
+    #: For ``grl``: ``"transport"`` (the paper), ``"left_translation"`` or ``"right_translation"``.
+    local_map: str = "transport"
 
     def __post_init__(self) -> None:
         name = self.parameterization
@@ -134,16 +188,24 @@ class Component:
             Sphere3: ("grl", "gpp"),
             Spd: ("grl", "cholesky", "mandel"),
             Euclidean: ("passthrough",),
+            # The server checks whether a named kind has a normalisation baseline.
+            Named: ("grl", "gpp"),
         }[type(m)]
         if name not in ok:
             raise ValueError(f"parameterization '{name}' does not fit {m}; expected one of {ok}")
         if self.local not in ("fixed", "previous_action"):
             raise ValueError(f"unknown local base '{self.local}'; expected fixed or previous_action")
+        if self.local_map not in LOCAL_MAPS:
+            raise ValueError(f"unknown local map '{self.local_map}'; expected one of {tuple(LOCAL_MAPS)}")
+        if self.local_map != "transport" and name != "grl":
+            raise ValueError(f"local map '{self.local_map}' applies only to grl components")
 
     @property
     def learner_dim(self) -> int:
         """Learner values per step."""
         if self.parameterization == "gpp":
+            if isinstance(self.manifold, Named):
+                return int(np.prod(self.manifold.point_shape))
             return 4
         return self.manifold.intrinsic_dim
 
@@ -163,11 +225,14 @@ class Component:
                 g.local.previous_action.SetInParent()
             else:
                 g.local.fixed.SetInParent()
+            g.local_map = LOCAL_MAPS[self.local_map]
             param.grl.CopyFrom(g)
         elif name == "gpp":
             g = pb.Gpp()
-            if base is not None:
+            if base is not None and base.WhichOneof("point") == "quaternion":
                 g.base.CopyFrom(base.quaternion)
+            elif base is not None:
+                g.centre.CopyFrom(base)
             param.gpp.CopyFrom(g)
         elif name == "cholesky":
             c = pb.Cholesky(floor=self.floor)

@@ -39,7 +39,7 @@
 //! discontinuity the topology forces.
 
 use crate::error::{ensure_finite, ensure_len};
-use crate::sphere::{cos_sinc, log_scale, one_plus_cos};
+use crate::sphere3::{cos_sinc, log_scale, one_plus_cos};
 use crate::{Manifold, ManifoldError, UNIT_NORM_TOLERANCE};
 use nalgebra::{DMatrix, DVector};
 use rand::RngCore;

@@ -3,6 +3,8 @@
 //! Formulas are those of the paper (§IV-A, eqs. (13)–(16)), which match Absil et al.,
 //! *Optimization Algorithms on Matrix Manifolds* (2008), and geomstats' `Hypersphere`.
 
+pub(crate) mod kind;
+
 use crate::error::{ensure_finite, ensure_len};
 use crate::{Manifold, ManifoldError};
 use nalgebra::Vector4;

@@ -4,6 +4,8 @@
 //! (IJCV 2006) and the paper §IV-B, eqs. (17)–(20); every matrix function is evaluated through a
 //! symmetric eigendecomposition (see `linalg`).
 
+pub(crate) mod kind;
+
 use crate::error::{ensure_finite, ensure_len};
 use crate::linalg::{asymmetry, congruence, sym_apply, sym_eigen, sym_fn, symmetrize};
 use crate::vectorize::{inverse_mandel, sym_dim, write_mandel};

@@ -1,5 +1,7 @@
 //! Rⁿ, the flat manifold: every operation is vector arithmetic.
 
+pub(crate) mod kind;
+
 use crate::error::{ensure_finite, ensure_len};
 use crate::{Manifold, ManifoldError};
 use nalgebra::DVector;
