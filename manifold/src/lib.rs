@@ -76,6 +76,7 @@ pub use product::Product;
 pub use registry::{Component, ComponentPoint, ComponentTangent, KIND_NAMES, KIND_PARAMS};
 pub use spd::kind::MAX_SPD_DIM;
 pub use spd::{Spd, SpdMatrix, SpdTransport, certify_spd, cholesky_margin};
+pub use sphere_n::kind::MAX_SPHERE_N;
 pub use sphere_n::{Sphere, UnitVector};
 pub use sphere3::{Sphere3, UNIT_NORM_TOLERANCE, UnitQuat};
 

@@ -10,7 +10,7 @@
 //! fallback for the others.
 
 use crate::kind::Kind;
-use crate::{Euclidean, Manifold, ManifoldError, Spd, SpdMatrix, Sphere3, UnitQuat};
+use crate::{Euclidean, Manifold, ManifoldError, Spd, SpdMatrix, Sphere, Sphere3, UnitQuat, UnitVector};
 use nalgebra::{DMatrix, DVector, Vector4};
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
@@ -476,4 +476,6 @@ component_kinds! {
     Spd(Spd), point Spd(SpdMatrix), tangent DMatrix<f64>;
     /// Rⁿ.
     Euclidean(Euclidean), point Vector(DVector<f64>), tangent DVector<f64>;
+    /// The sphere Sⁿ, n ≥ 1 (S²: directions).
+    Sphere(Sphere), point UnitVector(UnitVector), tangent DVector<f64>;
 }

@@ -70,6 +70,12 @@ CASES = [
     (spec.Spd(3), "mandel", "fixed"),
     (spec.Spd(4), "mandel", "fixed"),
     (spec.Euclidean(3), "passthrough", "fixed"),
+    # Kinds reached by name through the registry: S² (directions), S¹, S⁵.
+    (spec.manifold("sphere", 2), "grl", "fixed"),
+    (spec.manifold("sphere", 2), "grl", "previous_action"),
+    (spec.manifold("sphere", 2), "gpp", "fixed"),
+    (spec.manifold("sphere", 1), "grl", "previous_action"),
+    (spec.manifold("sphere", 5), "grl", "previous_action"),
 ]
 
 
@@ -129,6 +135,31 @@ def test_translated_local_maps_are_bit_identical_to_the_servers_act(client, loca
             l = a
 
 
+def test_named_kinds_refuse_bad_points_with_the_component_named(grpc_client):
+    """A non-unit direction, a NaN and a wrong size are INVALID_ARGUMENT naming the field,
+    from the server, and ValueErrors from the extension."""
+    from grl_client.errors import GrlError
+
+    s2 = spec.manifold("sphere", 2)
+    for bad, what in [([0.0, 0.0, 2.0], "not unit"), ([0.0, np.nan, 1.0], "NaN"), ([0.0, 1.0], "expected")]:
+        c = pb.ComponentSpec(manifold=s2.to_proto())
+        c.parameterization.grl.base.named.manifold = "sphere"
+        c.parameterization.grl.base.named.values.extend(bad)
+        with pytest.raises(GrlError) as e:
+            grpc_client.create_session(_external([c]))
+        assert "action_space[0]" in str(e.value) and "base" in str(e.value), str(e.value)
+        with pytest.raises(ValueError):
+            native.action_map([c])
+    with pytest.raises(GrlError, match="unknown manifold 'torus'"):
+        grpc_client.create_session(_external([pb.ComponentSpec(manifold=spec.manifold("torus", 2).to_proto())]))
+    # A translated local map needs a Lie group: refused for S² by both.
+    c = _component(s2, "grl", local_map="left_translation")
+    with pytest.raises(GrlError, match="Lie group"):
+        grpc_client.create_session(_external([c]))
+    with pytest.raises(ValueError, match="Lie group"):
+        native.action_map([c])
+
+
 @pytest.mark.parametrize("local", ["fixed", "previous_action"])
 def test_bit_identical_on_a_product_space(grpc_client, local):
     rng = np.random.default_rng(11)
@@ -139,6 +170,7 @@ def test_bit_identical_on_a_product_space(grpc_client, local):
             _random_case(rng, spec.Sphere3(), "gpp", "fixed"),
             _random_case(rng, spec.Spd(2), "cholesky", "fixed"),
             _random_case(rng, spec.Euclidean(2), "passthrough", "fixed"),
+            _random_case(rng, spec.manifold("sphere", 2), "grl", local),
             _random_case(rng, spec.Sphere3(), "grl", local, "left_translation"),
         ]
         _run_episodes(grpc_client, comps, rng, episodes=2, steps=6)

@@ -38,6 +38,8 @@
 //! `E_1(−o) = −e_1`, `E_i(−o) = e_i` for i ≥ 2 — a valid orthonormal basis, but it is the
 //! discontinuity the topology forces.
 
+pub(crate) mod kind;
+
 use crate::error::{ensure_finite, ensure_len};
 use crate::sphere3::{cos_sinc, log_scale, one_plus_cos};
 use crate::{Manifold, ManifoldError, UNIT_NORM_TOLERANCE};
