@@ -27,6 +27,9 @@ from ._gen import grl_pb2 as pb
 
 PARAMETERIZATIONS = ("grl", "gpp", "cholesky", "mandel", "passthrough")
 
+#: The local bases of ``grl``: L = P, L = the previous action, L = a part of the Act's state.
+LOCAL_BASES = ("fixed", "previous_action", "state")
+
 
 @dataclass(frozen=True)
 class Sphere3:
@@ -120,10 +123,13 @@ class Component:
     parameterization: str = "grl"
     #: The base P (numpy value); the origin when None.
     base: object = None
-    #: For ``grl``: ``"fixed"`` (L = P) or ``"previous_action"`` (L follows the rollout).
+    #: For ``grl``: ``"fixed"`` (L = P), ``"previous_action"`` (L follows the rollout) or
+    #: ``"state"`` (L = part ``state_index`` of each Act's state, e.g. the current rotation).
     local: str = "fixed"
     #: For ``cholesky`` / ``mandel`` (the server's 1e-6 when 0).
     floor: float = 0.0
+    #: For ``local="state"``: which part of the Act request's state is L.
+    state_index: int = 0
 
     def __post_init__(self) -> None:
         name = self.parameterization
@@ -137,8 +143,10 @@ class Component:
         }[type(m)]
         if name not in ok:
             raise ValueError(f"parameterization '{name}' does not fit {m}; expected one of {ok}")
-        if self.local not in ("fixed", "previous_action"):
-            raise ValueError(f"unknown local base '{self.local}'; expected fixed or previous_action")
+        if self.local not in LOCAL_BASES:
+            raise ValueError(f"unknown local base '{self.local}'; expected one of {LOCAL_BASES}")
+        if not (isinstance(self.state_index, (int, np.integer)) and 0 <= self.state_index < 2**32):
+            raise ValueError(f"state_index must be an integer in [0, 2^32), not {self.state_index!r}")
 
     @property
     def learner_dim(self) -> int:
@@ -161,6 +169,8 @@ class Component:
                 g.base.CopyFrom(base)
             if self.local == "previous_action":
                 g.local.previous_action.SetInParent()
+            elif self.local == "state":
+                g.local.state.state_index = int(self.state_index)
             else:
                 g.local.fixed.SetInParent()
             param.grl.CopyFrom(g)

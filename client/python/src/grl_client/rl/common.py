@@ -12,6 +12,11 @@ The parameterization ``"bpp"`` is for policies that output quaternions themselve
 policy, :mod:`grl_client.bingham`): the action space is ``Box(-1, 1, (4,))``, the action is
 normalised to ``q`` and mapped as ``gpp`` with ``x = q − P``, so ``normalise(P + x)`` is ``q``
 exactly.
+
+A ``grl`` part with ``local="state"`` reads its local base L from the env's state: the wrappers
+send ``info["state"]`` of the env's last ``reset`` / ``step`` (one value per state part, e.g.
+``[q_t]`` for the current rotation) as each ``Act``'s ``state`` (or the native mapping's
+``state=``), so L is the state the action is taken in.
 """
 
 from __future__ import annotations
@@ -50,7 +55,8 @@ class WrapperConfig:
 
     ``parameterization``: ``grl``, ``gpp``, ``cholesky``, ``mandel`` (one name, or one per action
     part; Rⁿ parts are passthrough) or ``bpp``. ``bases``: the parameterization base per part
-    (origins when None). ``action_bound``: half-width of the exposed Box (one value or one per
+    (origins when None). ``local``: the ``grl`` parts' local base (``fixed``, ``previous_action``,
+    ``state`` — reading state part 0, … in part order —; one name or one per part). ``action_bound``: half-width of the exposed Box (one value or one per
     learner value; :data:`DEFAULT_BOUND` when None). ``session_id``: an existing external session
     to use instead of creating one named ``session_name`` with ``seed``.
 
@@ -61,6 +67,7 @@ class WrapperConfig:
 
     parameterization: str | tuple[str, ...] = "grl"
     bases: tuple | None = None
+    local: str | tuple[str, ...] = "fixed"
     action_bound: float | tuple[float, ...] | None = None
     session_id: str | None = None
     session_name: str = ""
@@ -84,7 +91,7 @@ class WrapperConfig:
             raise ValueError(f"backend must be one of {', '.join(LOCAL_BACKENDS)}, not {self.backend!r}")
         if self.record not in RECORD_MODES:
             raise ValueError(f"record must be one of {RECORD_MODES}, not {self.record!r}")
-        for name in ("parameterization", "bases", "action_bound", "observation_bases"):  # sequences kept as tuples
+        for name in ("parameterization", "bases", "local", "action_bound", "observation_bases"):  # sequences kept as tuples
             value = getattr(self, name)
             if isinstance(value, list) or (isinstance(value, np.ndarray) and value.ndim > 0):
                 object.__setattr__(self, name, tuple(value))
@@ -92,7 +99,7 @@ class WrapperConfig:
 
     def components(self, manifolds: Sequence) -> tuple[list[Component], bool]:
         """The components for an env's ``action_manifolds`` and whether the policy is ``bpp``."""
-        return make_components(manifolds, self.parameterization, self.bases)
+        return make_components(manifolds, self.parameterization, self.bases, self.local)
 
     def action_space(self, comps: Sequence[Component], bpp: bool) -> gym.spaces.Box:
         """The ``Box`` the learner acts in: the learner dimension of ``comps``, half-widths
@@ -122,21 +129,58 @@ def _bound(c: Component, bpp: bool) -> float:
     return DEFAULT_BOUND[c.parameterization]
 
 
-def make_components(manifolds: Sequence, parameterization: str | Sequence[str], bases=None) -> tuple[list[Component], bool]:
+def make_components(manifolds: Sequence, parameterization: str | Sequence[str], bases=None, local: str | Sequence[str] = "fixed") -> tuple[list[Component], bool]:
     """Components for ``manifolds`` with ``parameterization`` (one name for every manifold part,
-    or one per part). Returns ``(components, bpp)``."""
+    or one per part) and the ``grl`` parts' ``local`` base (one name or one per part; the
+    ``state`` parts read state parts 0, 1, … in order). Returns ``(components, bpp)``."""
     names = [parameterization] * len(manifolds) if isinstance(parameterization, str) else list(parameterization)
     if len(names) != len(manifolds):
         raise ValueError(f"{len(names)} parameterizations for {len(manifolds)} action parts")
+    locals_ = [local] * len(manifolds) if isinstance(local, str) else list(local)
+    if len(locals_) != len(manifolds):
+        raise ValueError(f"{len(locals_)} local bases for {len(manifolds)} action parts")
     bases = [None] * len(manifolds) if bases is None else list(bases)
     bpp = any(n == "bpp" for n in names)
     if bpp and not (len(manifolds) == 1 and isinstance(manifolds[0], Sphere3)):
         raise ValueError("'bpp' needs a single S^3 action part")
     comps = []
-    for m, n, b in zip(manifolds, names, bases):
+    n_state = 0
+    for m, n, b, lk in zip(manifolds, names, bases, locals_):
         n = "gpp" if n == "bpp" else default_parameterization(m, n)
-        comps.append(Component(m, n, base=b))
+        if n != "grl":
+            comps.append(Component(m, n, base=b))
+        elif lk == "state":
+            comps.append(Component(m, n, base=b, local="state", state_index=n_state))
+            n_state += 1
+        else:
+            comps.append(Component(m, n, base=b, local=lk))
     return comps, bpp
+
+
+def needs_state(comps: Sequence[Component]) -> bool:
+    """Whether a ``grl`` part reads its local base from the state (``local="state"``)."""
+    return any(c.parameterization == "grl" and c.local == "state" for c in comps)
+
+
+def state_values(comps: Sequence[Component], info: dict | None, what: str = "the env") -> list | None:
+    """The state parts the ``state`` local bases read, from an env's ``info["state"]`` (one value
+    per part); ``None`` when no part reads the state. ``ValueError`` when the env gives none."""
+    if not needs_state(comps):
+        return None
+    state = (info or {}).get("state")
+    n = 1 + max(c.state_index for c in comps if c.parameterization == "grl" and c.local == "state")
+    if state is None or len(state) < n:
+        raise ValueError(f"a 'state' local base needs {what}'s info['state'] with {n} part(s), got {state!r}")
+    return [np.asarray(v, float) for v in state]
+
+
+def state_points(comps: Sequence[Component], values: list | None) -> list:
+    """State parts as ``ManifoldPoint`` s for an ``Act`` (each on the manifold of the part that
+    reads it); empty when no part reads the state."""
+    if values is None:
+        return []
+    by_index = {c.state_index: c.manifold for c in comps if c.parameterization == "grl" and c.local == "state"}
+    return [to_point(by_index[i], v) for i, v in enumerate(values) if i in by_index]
 
 
 def env_manifolds(env: gym.Env) -> list:

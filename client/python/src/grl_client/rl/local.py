@@ -36,7 +36,18 @@ from .. import native
 from ..client import Client
 from ..recorder import AsyncRecorder, UndeliveredError
 from . import numpy_backend
-from .common import WrapperConfig, env_action, env_label, env_manifolds, env_reference, learner_values, reference_values, reset_reference
+from .common import (
+    WrapperConfig,
+    env_action,
+    env_label,
+    env_manifolds,
+    env_reference,
+    learner_values,
+    needs_state,
+    reference_values,
+    reset_reference,
+    state_values,
+)
 
 
 class _Recording:
@@ -103,11 +114,13 @@ class LocalMapWrapper(_Recording, gym.Wrapper):
         session_name: str = "",
         seed: int = 0,
         recorder_options: dict | None = None,
+        local: str | Sequence[str] = "fixed",
     ) -> None:
         super().__init__(env)
         self.config = WrapperConfig(
             parameterization=parameterization, bases=bases, action_bound=action_bound, session_id=session_id,
             session_name=session_name, seed=seed, backend=backend, record=record, recorder_options=recorder_options,
+            local=local,
         )
         cfg = self.config
         manifolds = env_manifolds(env)
@@ -124,6 +137,8 @@ class LocalMapWrapper(_Recording, gym.Wrapper):
         elif self.backend == "native":
             self._mapper = native.Mapper(self.components)
         else:
+            if needs_state(self.components):
+                raise ValueError("a 'state' local base is mapped by the native backend only")
             numpy_backend.check(self.components)
             self._mapper = None
         self.action_space = cfg.action_space(self.components, self.bpp)
@@ -132,11 +147,13 @@ class LocalMapWrapper(_Recording, gym.Wrapper):
         self._step = 0
         self._rewards: list[float] = []
         self._reference = None
+        self._state = None
 
     def reset(self, **kwargs):
         if self._mapper is not None:
             self._mapper.reset()
         obs, info = self.env.reset(**kwargs)
+        self._state = state_values(self.components, info)
         if self.recorder is not None:
             self._episodes += 1
             self._episode_id = f"{self.recorder.sender_id}-{self._episodes}"
@@ -151,7 +168,9 @@ class LocalMapWrapper(_Recording, gym.Wrapper):
     def map(self, action) -> list[np.ndarray]:
         """The manifold action (one value per component) of a policy action."""
         x = self.learner_values(action)
-        return self._mapper.map(x) if self._mapper is not None else numpy_backend.map_action(self.components, x)
+        if self._mapper is None:
+            return numpy_backend.map_action(self.components, x)
+        return self._mapper.map(x, state=self._state)
 
     def step(self, action):
         rec = self.recorder
@@ -162,11 +181,13 @@ class LocalMapWrapper(_Recording, gym.Wrapper):
             if not self._episode_id:
                 raise RuntimeError("call reset() before step()")
             x = self.learner_values(action)
-            values, record = self._mapper.map_record(x, self._episode_id, self._step, reference_values(self.components, self._reference))
+            values, record = self._mapper.map_record(x, self._episode_id, self._step, reference_values(self.components, self._reference), state=self._state)
             rec.step_encoded(record)
         obs, reward, terminated, truncated, info = self.env.step(env_action(values))
         info = dict(info)
         info["manifold_action"] = env_action(values)
+        if not (terminated or truncated):
+            self._state = state_values(self.components, info)
         if rec is not None:
             self._rewards.append(float(reward))
             self._step += 1
@@ -202,10 +223,12 @@ class LocalVecMapWrapper(_Recording, VecEnvWrapper):
         session_name: str = "",
         seed: int = 0,
         recorder_options: dict | None = None,
+        local: str | Sequence[str] = "fixed",
     ) -> None:
         self.config = WrapperConfig(
             parameterization=parameterization, bases=bases, action_bound=action_bound, session_id=session_id,
             session_name=session_name, seed=seed, backend="native", record=record, recorder_options=recorder_options,
+            local=local,
         )
         cfg = self.config
         manifolds = venv.get_attr("action_manifolds", [0])[0]
@@ -226,6 +249,12 @@ class LocalVecMapWrapper(_Recording, VecEnvWrapper):
         self._steps = [0] * n
         self._rewards: list[list[float]] = [[] for _ in range(n)]
         self._refs: list[Any] = [None] * n
+        self._states: list[Any] = [None] * n
+        self._needs_state = needs_state(comps)
+
+    def _reset_state(self, i: int):
+        infos = getattr(self.venv, "reset_infos", None)
+        return state_values(self.components, infos[i] if infos and i < len(infos) else None, f"sub-env {i}")
 
     def _new_episode(self, i: int) -> None:
         self._episodes += 1
@@ -236,6 +265,7 @@ class LocalVecMapWrapper(_Recording, VecEnvWrapper):
     def reset(self):
         self.mapper.reset()
         obs = self.venv.reset()
+        self._states = [self._reset_state(i) for i in range(self.num_envs)]
         if self.recorder is not None:
             for i in range(self.num_envs):
                 self._new_episode(i)
@@ -243,7 +273,10 @@ class LocalVecMapWrapper(_Recording, VecEnvWrapper):
 
     def map(self, actions) -> list[np.ndarray]:
         """Per component, the ``(num_envs, *shape)`` manifold actions of the learner's actions."""
-        return self.mapper.map_batch(self._values(actions))
+        return self.mapper.map_batch(self._values(actions), state=self._state_arg())
+
+    def _state_arg(self):
+        return self._states if self._needs_state else None
 
     def _values(self, actions) -> np.ndarray:
         acts = np.asarray(actions, np.float64).reshape(self.num_envs, -1)
@@ -255,13 +288,13 @@ class LocalVecMapWrapper(_Recording, VecEnvWrapper):
         rec = self.recorder
         values = self._values(actions)
         if rec is None:
-            parts = self.mapper.map_batch(values)
+            parts = self.mapper.map_batch(values, state=self._state_arg())
         else:  # mapped and encoded in one native call
             rec.check()
             if not all(self._episode_ids):
                 raise RuntimeError("call reset() before step()")
             refs = [reference_values(self.components, r) for r in self._refs]
-            parts, records = self.mapper.map_batch_record(values, self._episode_ids, self._steps, refs)
+            parts, records = self.mapper.map_batch_record(values, self._episode_ids, self._steps, refs, state=self._state_arg())
             rec.steps_encoded(records)
         self._last_manifold_actions = [env_action([p[i] for p in parts]) for i in range(self.num_envs)]
         if len(parts) == 1:
@@ -279,11 +312,14 @@ class LocalVecMapWrapper(_Recording, VecEnvWrapper):
                 self._steps[i] += 1
             if dones[i]:
                 self.mapper.reset(i)
+                self._states[i] = self._reset_state(i)
                 if rec is not None:
                     rec.episode_end(self._episode_ids[i], self._rewards[i])
                     self._new_episode(i)
-            elif rec is not None:
-                self._refs[i] = infos[i].get("reference")
+            else:
+                self._states[i] = state_values(self.components, infos[i], f"sub-env {i}")
+                if rec is not None:
+                    self._refs[i] = infos[i].get("reference")
         return obs, rewards, dones, infos
 
     def close(self, raise_on_loss: bool = True) -> None:

@@ -23,7 +23,18 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from ..client import Client, act_request
 from ..spec import from_point
-from .common import WrapperConfig, env_action, env_label, env_manifolds, env_reference, learner_values, reference_points, reset_reference
+from .common import (
+    WrapperConfig,
+    env_action,
+    env_label,
+    env_manifolds,
+    env_reference,
+    learner_values,
+    reference_points,
+    reset_reference,
+    state_points,
+    state_values,
+)
 from .observation import ObservationMapper
 from .returns import Returns
 
@@ -74,12 +85,13 @@ class GrlActionWrapper(_Reporting, gym.Wrapper):
         session_id: str | None = None,
         observation_bases=None,
         on_lost: str = "raise",
+        local: str | Sequence[str] = "fixed",
     ) -> None:
         super().__init__(env)
         self.config = WrapperConfig(
             parameterization=parameterization, bases=bases, action_bound=action_bound, session_id=session_id,
             session_name=session_name, seed=seed, report=report, report_max_delay=report_max_delay,
-            on_lost=on_lost, observation_bases=observation_bases,
+            on_lost=on_lost, observation_bases=observation_bases, local=local,
         )
         cfg = self.config
         self.components, self.bpp = cfg.components(env_manifolds(env))
@@ -95,6 +107,7 @@ class GrlActionWrapper(_Reporting, gym.Wrapper):
         self._step = 0
         self._rewards: list[float] = []
         self._reference = None
+        self._state = None
         self.last_response = None
 
     def _obs(self, obs):
@@ -104,6 +117,7 @@ class GrlActionWrapper(_Reporting, gym.Wrapper):
         obs, info = self.env.reset(**kwargs)
         self._episode_id, self._step, self._rewards = "", 0, []
         self._reference = env_reference(self.env, info)
+        self._state = state_values(self.components, info)
         return self._obs(obs), info
 
     def learner_values(self, action) -> np.ndarray:
@@ -116,6 +130,7 @@ class GrlActionWrapper(_Reporting, gym.Wrapper):
             self._episode_id,
             self._step,
             tangent_action=self.learner_values(action),
+            state=state_points(self.components, self._state),
             reference=reference_points(self.components, self._reference),
         )
         resp = self._returns.act(req)
@@ -134,6 +149,7 @@ class GrlActionWrapper(_Reporting, gym.Wrapper):
             self._episode_id, self._rewards = "", []
         else:
             self._reference = env_reference(self.env, info)
+            self._state = state_values(self.components, info)
         return self._obs(obs), reward, terminated, truncated, info
 
     def close(self) -> None:
@@ -162,10 +178,12 @@ class GrlVecEnvWrapper(_Reporting, VecEnvWrapper):
         report_max_delay: float = 1.0,
         session_id: str | None = None,
         on_lost: str = "raise",
+        local: str | Sequence[str] = "fixed",
     ) -> None:
         self.config = WrapperConfig(
             parameterization=parameterization, bases=bases, action_bound=action_bound, session_id=session_id,
             session_name=session_name, seed=seed, report=report, report_max_delay=report_max_delay, on_lost=on_lost,
+            local=local,
         )
         cfg = self.config
         comps, bpp = cfg.components(venv.get_attr("action_manifolds", [0])[0])
@@ -179,13 +197,19 @@ class GrlVecEnvWrapper(_Reporting, VecEnvWrapper):
         self._steps = [0] * n
         self._rewards: list[list[float]] = [[] for _ in range(n)]
         self._refs: list[Any] = [None] * n
+        self._states: list[Any] = [None] * n
         self._last_manifold_actions: list = []
+
+    def _reset_state(self, i: int):
+        infos = getattr(self.venv, "reset_infos", None)
+        return state_values(self.components, infos[i] if infos and i < len(infos) else None, f"sub-env {i}")
 
     def reset(self):
         obs = self.venv.reset()
         n = self.num_envs
         self._episode_ids, self._steps, self._rewards = [""] * n, [0] * n, [[] for _ in range(n)]
         self._refs = [reset_reference(self.venv, i) for i in range(n)]
+        self._states = [self._reset_state(i) for i in range(n)]
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -194,6 +218,7 @@ class GrlVecEnvWrapper(_Reporting, VecEnvWrapper):
             act_request(
                 self.session_id, self._episode_ids[i], self._steps[i],
                 tangent_action=learner_values(self.components, self.bpp, acts[i]),
+                state=state_points(self.components, self._states[i]),
                 reference=reference_points(self.components, self._refs[i]),
             )
             for i in range(self.num_envs)
@@ -220,8 +245,10 @@ class GrlVecEnvWrapper(_Reporting, VecEnvWrapper):
                 self._returns.finished(self.session_id, self._episode_ids[i], self._rewards[i])
                 self._episode_ids[i], self._steps[i], self._rewards[i] = "", 0, []
                 self._refs[i] = reset_reference(self.venv, i)
+                self._states[i] = self._reset_state(i)
             else:
                 self._refs[i] = infos[i].get("reference")
+                self._states[i] = state_values(self.components, infos[i], f"sub-env {i}")
         return obs, rewards, dones, infos
 
     def close(self) -> None:
