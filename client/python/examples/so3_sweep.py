@@ -412,9 +412,12 @@ def run_cell(cell: Cell, budget: dict, mapping: dict, out: Path, abort_after_fir
     model = make_model(rep, cell.algo, cell.reward, venv, cell.seed, hp)
     tmp = out / "cells" / f"{cell.key}.csv.tmp"
     rows: list[list] = []
+    eval_cpu = [0.0]
 
     def record(step: int) -> None:
+        c0 = time.process_time()
         m, s, ok = evaluate(model, eval_venv, budget["eval_episodes"])
+        eval_cpu[0] += time.process_time() - c0
         rows.append([cell.rep, cell.algo, cell.reward, cell.seed, step, repr(m), repr(s), repr(ok)])
         with open(tmp, "w", newline="") as f:  # partial progress; renamed only when the cell is done
             csv.writer(f).writerows([CSV_COLUMNS, *rows])
@@ -437,7 +440,10 @@ def run_cell(cell: Cell, budget: dict, mapping: dict, out: Path, abort_after_fir
     model.learn(total_timesteps=total, callback=Every(), progress_bar=False)
     if not rows or rows[-1][4] != model.num_timesteps:
         record(model.num_timesteps)
-    cost = dict(cell=cell.key, steps=model.num_timesteps, wall_s=round(time.perf_counter() - wall0, 3), cpu_s=round(time.process_time() - cpu0, 3))
+    cost = dict(
+        cell=cell.key, steps=model.num_timesteps, wall_s=round(time.perf_counter() - wall0, 3), cpu_s=round(time.process_time() - cpu0, 3),
+        eval_cpu_s=round(eval_cpu[0], 3), evals=len(rows), gradient_steps=int(getattr(model, "_n_updates", 0)),
+    )
     srv1 = server_cpu(mapping)
     cost["server_cpu_s"] = None if srv0 is None or srv1 is None else round(srv1 - srv0, 3)
     for v in (venv, eval_venv):
@@ -472,6 +478,34 @@ def cells_of(args) -> list[Cell]:
     return [Cell(rep, a, r, s) for a, r in pairs for rep in args.reps for s in args.seeds]
 
 
+def summary(out: Path) -> str:
+    """A markdown table of a sweep's finished cells: per (algorithm, reward, representation) the
+    final evaluation return and success, mean ± sd over seeds, and the mean cost per cell."""
+    curves: dict = {}
+    for path in sorted((out / "cells").glob("*.csv")):
+        with open(path) as f:
+            rows = list(csv.DictReader(f))
+        if rows:
+            last = rows[-1]
+            key = (last["algorithm"], last["reward"], last["representation"])
+            curves.setdefault(key, []).append((float(last["eval_return_mean"]), float(last["eval_success"]), int(last["step"])))
+    cost: dict = {}
+    if (out / "timing.csv").exists():
+        with open(out / "timing.csv") as f:
+            for r in csv.DictReader(f):
+                rep, algo, reward, _ = r["cell"].split("__")
+                cost.setdefault((algo, reward, rep), []).append((float(r["cpu_s"]), float(r["wall_s"])))
+    lines = ["| algorithm | reward | representation | seeds | steps | final return (mean ± sd) | success | CPU s / cell | wall s / cell |", "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    for key in sorted(curves):
+        v = np.array(curves[key])
+        c = np.array(cost.get(key, [(np.nan, np.nan)]))
+        lines.append(
+            f"| {key[0]} | {key[1]} | {key[2]} | {len(v)} | {int(v[:, 2].max())} | {v[:, 0].mean():.2f} ± {v[:, 0].std(ddof=1) if len(v) > 1 else 0:.2f} "
+            f"| {v[:, 1].mean():.2f} | {np.nanmean(c[:, 0]):.1f} | {np.nanmean(c[:, 1]):.1f} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True)
@@ -484,7 +518,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-episodes", type=int, default=64, help="their n_eval_steps / 50 (SAC/TD3: 3200 steps)")
     p.add_argument("--backend", choices=["server", "native"], default="server")
     p.add_argument("--server", help="grpc://HOST:PORT or zenoh://tcp/HOST:PORT of a running server (else one is started)")
+    p.add_argument("--summary", action="store_true", help="print the table of the finished cells in --out and exit")
     args = p.parse_args(argv)
+    if args.summary:
+        print(summary(args.out))
+        return 0
     if not (0 < args.steps_scale <= 10) or not (0 < args.eval_episodes <= 10_000):
         raise SystemExit("--steps-scale must be in (0, 10] and --eval-episodes in [1, 10000]")
     cells = cells_of(args)
@@ -525,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             new = not timing.exists()
             with open(timing, "a", newline="") as f:
-                w = csv.DictWriter(f, ["cell", "steps", "wall_s", "cpu_s", "server_cpu_s", "backend", "machine"])
+                w = csv.DictWriter(f, ["cell", "steps", "wall_s", "cpu_s", "eval_cpu_s", "evals", "gradient_steps", "server_cpu_s", "backend", "machine"])
                 if new:
                     w.writeheader()
                 w.writerow({**cost, "backend": args.backend, "machine": f"{platform.machine()} {os.cpu_count()} cpus"})

@@ -306,5 +306,7 @@ def test_an_interrupted_sweep_finishes_with_the_same_csvs(server, tmp_path):
         rows = (whole / "cells" / name).read_text().splitlines()
         assert rows[0].startswith("representation,algorithm,reward,seed,step") and len(rows) >= 3
     assert not list((broken / "cells").glob("*.tmp"))
+    table = so3_sweep.summary(broken)  # one row per (algorithm, reward, representation)
+    assert table.count("\n") == 5 and "| td3 | sparse | matrix | 1 |" in table and "| ppo | dense | grl-state | 1 |" in table
     r = subprocess.run([sys.executable, str(EXAMPLES / "so3_sweep.py"), "--out", str(broken), "--steps-scale", "0.5", "--seeds", "0"], capture_output=True, text=True)
     assert r.returncode != 0 and "another budget" in r.stderr
