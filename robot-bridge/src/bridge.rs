@@ -25,7 +25,9 @@ use crate::camera::{Camera, CameraError, now_ns};
 use crate::config::{BridgeConfig, Method, Reset};
 use crate::envelope::{Checked, Envelope, Limit, OnViolation, SafePose, Violation};
 use crate::pose::TmPose;
-use crate::script::{self, MAX_QUEUE_TAG, MotionSettings};
+use crate::robot::{RobotBackend, Tm5};
+use crate::script::{self, MAX_QUEUE_TAG};
+use crate::telemetry::Telemetry;
 use crate::tm_client::{ConnectOptions, EthernetSlaveClient, ListenNodeClient, RobotError, connect_with_backoff};
 use grl_client::convert::{point_from_proto, point_to_proto};
 use grl_client::{ClientError, GrlClient, StatusCode};
@@ -50,6 +52,9 @@ pub enum EpisodeError {
     /// The robot failed or is unreachable.
     #[error("robot: {0}")]
     Robot(#[from] RobotError),
+    /// The ROS 2 arm failed, is unreachable, or its pose is stale.
+    #[error("ROS 2 arm: {0}")]
+    Ros2(#[from] crate::ros2_robot::ArmError),
     /// No fresh camera reading.
     #[error("camera: {0}")]
     Camera(#[from] CameraError),
@@ -170,7 +175,7 @@ impl EpisodeError {
             EpisodeError::Server(ClientError::Status { code, .. }) if *code == StatusCode::Unavailable => {
                 Some(Lost::Busy)
             }
-            EpisodeError::Robot(_) | EpisodeError::Drift { .. } => Some(Lost::Robot),
+            EpisodeError::Robot(_) | EpisodeError::Ros2(_) | EpisodeError::Drift { .. } => Some(Lost::Robot),
             EpisodeError::Camera(CameraError::Stale { .. }) | EpisodeError::NoEmulator(_) => Some(Lost::Camera),
             _ => None,
         }
@@ -347,13 +352,13 @@ impl GreedyPolicy {
     }
 }
 
-/// The bridge (see the module docs).
-pub struct Bridge<C> {
+/// The bridge (see the module docs): the episode loop over any [`RobotBackend`] (the TM5-900's
+/// [`Tm5`] unless told otherwise).
+pub struct Bridge<C, R = Tm5> {
     client: C,
     config: BridgeConfig,
     envelope: Envelope,
-    motion: MotionSettings,
-    robot: Robot,
+    robot: R,
     camera: Camera,
     zenoh: zenoh::Session,
     current: SafePose,
@@ -361,13 +366,13 @@ pub struct Bridge<C> {
     home_joints: [f64; 6],
     /// The last move was the joint move home (the arm is in the home configuration).
     pinned_at_home: bool,
-    next_tag: u8,
     record: Option<std::io::BufWriter<std::fs::File>>,
     interrupt: watch::Receiver<bool>,
     stdin_lines: Option<tokio::sync::mpsc::Receiver<()>>,
+    telemetry: Option<Telemetry>,
 }
 
-impl<C> std::fmt::Debug for Bridge<C> {
+impl<C, R> std::fmt::Debug for Bridge<C, R> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Bridge").field("robot", &self.config.robot.name).finish_non_exhaustive()
     }
@@ -451,24 +456,54 @@ pub fn session_spec(config: &BridgeConfig, home: &UnitQuat) -> pb::SessionSpec {
     }
 }
 
-impl<C: GrlClient> Bridge<C> {
-    /// A bridge over connected parts; the robot must be inside the envelope (tilt and box).
+impl<C: GrlClient> Bridge<C, Tm5> {
+    /// A bridge over a connected TM5-900 (the [`Tm5`] backend); the robot must be inside the
+    /// envelope (tilt and box).
     ///
     /// # Errors
     /// [`EpisodeError`] if the configuration, the robot's pose or the record file is refused.
     pub async fn new(
         client: C,
         config: BridgeConfig,
-        mut robot: Robot,
+        robot: Robot,
         camera: Camera,
         zenoh: zenoh::Session,
         interrupt: watch::Receiver<bool>,
-    ) -> Result<Bridge<C>, EpisodeError> {
+    ) -> Result<Bridge<C, Tm5>, EpisodeError> {
+        let motion = config.motion_settings().map_err(|e| EpisodeError::Reset(e.to_string()))?;
+        let options = config.connect_options().map_err(|e| EpisodeError::Reset(e.to_string()))?;
+        let move_timeout = crate::config::seconds("robot.move_timeout_s", config.robot.move_timeout_s)
+            .map_err(|e| EpisodeError::Reset(e.to_string()))?;
+        let backend = Tm5::new(
+            robot,
+            motion,
+            move_timeout,
+            config.robot.listen_node.clone(),
+            config.robot.ethernet_slave.clone(),
+            options,
+        );
+        Bridge::with_backend(client, config, backend, camera, zenoh, interrupt).await
+    }
+}
+
+impl<C: GrlClient, R: RobotBackend> Bridge<C, R> {
+    /// A bridge over any connected robot backend; the robot must be inside the envelope (tilt
+    /// and box).
+    ///
+    /// # Errors
+    /// [`EpisodeError`] if the configuration, the robot's pose or the record file is refused.
+    pub async fn with_backend(
+        client: C,
+        config: BridgeConfig,
+        mut robot: R,
+        camera: Camera,
+        zenoh: zenoh::Session,
+        interrupt: watch::Receiver<bool>,
+    ) -> Result<Bridge<C, R>, EpisodeError> {
         config.validate().map_err(|e| EpisodeError::Reset(e.to_string()))?;
         let envelope = Envelope::new(config.envelope_config().map_err(|e| EpisodeError::Reset(e.to_string()))?)?;
-        let motion = config.motion_settings().map_err(|e| EpisodeError::Reset(e.to_string()))?;
         let home_joints = home_joints_deg(envelope.home_at(config.task.home_mm)?.pose())?;
-        let observed = robot.slave.tool_pose().await?;
+        let observed = robot.tool_pose().await?;
         let current = envelope.admit(&observed)?;
         let record = if config.record.steps.is_empty() {
             None
@@ -484,18 +519,29 @@ impl<C: GrlClient> Bridge<C> {
             client,
             config,
             envelope,
-            motion,
             robot,
             camera,
             zenoh,
             current,
             home_joints,
             pinned_at_home: false,
-            next_tag: 1,
             record,
             interrupt,
             stdin_lines: None,
+            telemetry: None,
         })
+    }
+
+    /// Publishes what the bridge sees on ROS 2 topics ([`Telemetry`]) from now on.
+    #[must_use]
+    pub fn with_telemetry(mut self, telemetry: Telemetry) -> Self {
+        self.telemetry = Some(telemetry);
+        self
+    }
+
+    /// The robot backend.
+    pub fn robot(&self) -> &R {
+        &self.robot
     }
 
     /// The server client.
@@ -518,48 +564,32 @@ impl<C: GrlClient> Bridge<C> {
         &self.current
     }
 
-    fn tag(&mut self) -> u8 {
-        let t = self.next_tag;
-        self.next_tag = if t >= MAX_QUEUE_TAG { 1 } else { t + 1 };
-        t
-    }
-
     /// Sends one checked pose and waits until the robot is there.
     async fn move_to(&mut self, pose: &SafePose) -> Result<(), EpisodeError> {
-        let tag = self.tag();
-        let text = script::step(pose, tag, &self.motion).map_err(|e| EpisodeError::Protocol(e.to_string()))?;
         self.pinned_at_home = false;
-        self.run_to(&text, tag, pose).await
-    }
-
-    /// The reset's last move: `PTP("JPP", …)` to the home joints, `home` being their pose (the
-    /// caller checked that the way there is inside the envelope's step limits).
-    async fn move_home(&mut self, home: &SafePose) -> Result<(), EpisodeError> {
-        let tag = self.tag();
-        let text = script::joint_move(self.home_joints, tag, &self.motion)
-            .map_err(|e| EpisodeError::Protocol(e.to_string()))?;
-        match self.run_to(&text, tag, home).await {
-            Err(e) => {
-                self.pinned_at_home = false;
-                Err(e)
-            }
-            Ok(()) => {
-                self.pinned_at_home = true;
-                Ok(())
-            }
-        }
-    }
-
-    /// Runs a motion script ending in `QueueTag(tag)` whose target is `pose`, waits for the tag
-    /// and checks that the robot is there.
-    async fn run_to(&mut self, text: &str, tag: u8, pose: &SafePose) -> Result<(), EpisodeError> {
-        self.robot.listen.forget_tag(tag);
         let mut intr = self.interrupt.clone();
-        interruptible(&mut intr, self.robot.listen.run_script(text)).await?;
-        let limit = Duration::from_secs_f64(self.config.robot.move_timeout_s);
-        interruptible(&mut intr, self.robot.listen.wait_tag(tag, limit)).await?;
+        let got = interruptible(&mut intr, self.robot.move_to(pose)).await?;
+        self.arrived(pose, &got).await
+    }
+
+    /// The reset's last move to the home joints, `home` being their pose (the caller checked
+    /// that the way there is inside the envelope's step limits).
+    async fn move_home(&mut self, home: &SafePose) -> Result<(), EpisodeError> {
+        self.pinned_at_home = false;
+        let mut intr = self.interrupt.clone();
+        let got = interruptible(&mut intr, self.robot.move_home(home, self.home_joints)).await?;
+        self.arrived(home, &got).await?;
+        self.pinned_at_home = true;
+        Ok(())
+    }
+
+    /// After a move to `pose`: the robot, read back at `got`, must be there.
+    async fn arrived(&mut self, pose: &SafePose, got: &TmPose) -> Result<(), EpisodeError> {
         self.current = pose.clone();
-        let got = interruptible(&mut intr, self.robot.slave.tool_pose()).await?;
+        if let Some(t) = &self.telemetry {
+            let joints = if t.wants_joints() { self.robot.joints_rad().await } else { None };
+            t.robot(got, joints.as_deref()).await;
+        }
         let sent = pose.pose();
         let d_mm = (got.position_m() - sent.position_m()).norm() * 1000.0;
         let d_deg = got
@@ -579,6 +609,9 @@ impl<C: GrlClient> Bridge<C> {
         let timeout = settle + Duration::from_secs_f64(self.config.camera.timeout_s);
         let mut intr = self.interrupt.clone();
         let r = interruptible(&mut intr, self.camera.fresh_after(after, timeout)).await?;
+        if let Some(t) = &self.telemetry {
+            t.ball([r.x, r.y], r.stamp_ns).await;
+        }
         Ok([r.x, r.y])
     }
 
@@ -732,6 +765,9 @@ impl<C: GrlClient> Bridge<C> {
                 Err(Violation::Outside { limits }) => (None, limits, true),
                 Err(e) => return Err(e.into()),
             };
+            if let Some(tm) = &self.telemetry {
+                tm.actions(&asked, sent.as_ref().map(SafePose::pose)).await;
+            }
             if !clamped.is_empty() {
                 tracing::info!(step = t, refused, limits = ?clamped.iter().map(|l: &Limit| l.name()).collect::<Vec<_>>(), "action outside the envelope");
                 if refused {
@@ -793,25 +829,15 @@ impl<C: GrlClient> Bridge<C> {
         })
     }
 
-    /// Stops the motion (best effort, twice if the first is lost in a half-written packet).
+    /// Stops the motion (best effort; the TM5: `StopAndClearBuffer()`, twice if the first is
+    /// lost in a half-written packet).
     pub async fn stop_motion(&mut self) {
-        for _ in 0..2 {
-            match self.robot.listen.stop().await {
-                Ok(()) => {
-                    tracing::info!("StopAndClearBuffer(): motion stopped, queue cleared");
-                    return;
-                }
-                Err(e) => tracing::warn!(%e, "StopAndClearBuffer() not confirmed"),
-            }
-        }
+        self.robot.stop().await;
     }
 
-    /// Ctrl-C: stop, leave the Listen node.
+    /// Ctrl-C: stop, leave the robot's command mode (the TM5: the Listen node).
     pub async fn shut_down(&mut self) {
-        self.stop_motion().await;
-        if let Err(e) = self.robot.listen.exit().await {
-            tracing::warn!(%e, "ScriptExit() not confirmed");
-        }
+        self.robot.shut_down().await;
     }
 
     /// After an abandoned episode: waits (bounded backoff) until what was lost is back. Returns
@@ -860,18 +886,10 @@ impl<C: GrlClient> Bridge<C> {
     }
 
     async fn reconnect_robot(&mut self) -> Result<(), EpisodeError> {
-        let options = ConnectOptions { max_attempts: 1, ..self.config.connect_options().unwrap_or_default() };
-        let mut robot =
-            Robot::connect(&self.config.robot.listen_node, &self.config.robot.ethernet_slave, &options).await?;
-        // Stop first: whatever was queued before the loss must not run.
-        let (active, _) = robot.listen.listen_node_status().await?;
-        if !active {
-            return Err(RobotError::Protocol(crate::messages::ProtocolError::NotInListenNode).into());
-        }
-        robot.listen.stop().await?;
-        let observed = robot.slave.tool_pose().await?;
+        // The backend stops first: whatever was queued before the loss must not run.
+        let observed = self.robot.reconnect().await?;
         self.current = self.envelope.admit(&observed)?;
-        self.robot = robot;
+        self.pinned_at_home = false;
         Ok(())
     }
 
@@ -924,7 +942,7 @@ impl<C: GrlClient> Bridge<C> {
     }
 }
 
-impl<C: GrlClient> Bridge<C> {
+impl<C: GrlClient, R: RobotBackend> Bridge<C, R> {
     /// Runs the greedy policy of `session` (θ = its learner's mean) `episodes` times through an
     /// external session with the same action space (closed afterwards), so the learner is not
     /// touched.

@@ -103,10 +103,23 @@ fn invalid(key: &'static str, value: impl std::fmt::Display, why: &'static str) 
     ConfigError::Invalid { key, value: value.to_string(), why }
 }
 
+/// Which robot backend the bridge drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// A Techman TM5-900 (Listen node and Ethernet Slave over TCP).
+    #[default]
+    Tm5,
+    /// Any ROS 2 arm with a Cartesian pose interface, over Zenoh (`[ros2]`).
+    Ros2,
+}
+
 /// The robot's connection.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RobotSection {
+    /// `tm5` or `ros2`.
+    pub backend: Backend,
     /// Name in Zenoh keys.
     pub name: String,
     /// Listen node `host:port`.
@@ -124,6 +137,7 @@ pub struct RobotSection {
 impl Default for RobotSection {
     fn default() -> Self {
         RobotSection {
+            backend: Backend::Tm5,
             name: "tm5".into(),
             listen_node: "127.0.0.1:5890".into(),
             ethernet_slave: "127.0.0.1:5891".into(),
@@ -420,6 +434,131 @@ impl Default for RecordSection {
     }
 }
 
+/// Where ROS 2 topics go: rmw_zenoh's key layout or zenoh-bridge-ros2dds'.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LayoutSetting {
+    /// `<domain>/<topic>/<type>/<hash>`, with liveliness tokens (rmw_zenoh_cpp).
+    #[default]
+    RmwZenoh,
+    /// The bare topic name (zenoh-bridge-ros2dds).
+    DdsBridge,
+}
+
+/// Where a ROS 2 arm reports its tool pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeedbackSetting {
+    /// `/tf`: the transform `base_frame` → `tool_frame` (one hop).
+    #[default]
+    Tf,
+    /// A `geometry_msgs/PoseStamped` topic (`pose_topic`) in `base_frame`.
+    Pose,
+}
+
+/// ROS 2 over Zenoh: the ROS 2 arm backend and the bridge's own topics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Ros2Section {
+    /// Publish the bridge's topics (tool pose, `/joint_states`, `/tf`, the ball, the commanded
+    /// and the clamped action). Off by default.
+    pub publish: bool,
+    /// Zenoh endpoints to connect to (rmw_zenoh's router listens on tcp/localhost:7447).
+    pub zenoh: Vec<String>,
+    /// `ROS_DOMAIN_ID` (0..=232).
+    pub domain_id: u32,
+    /// `rmw_zenoh` or `dds_bridge`.
+    pub layout: LayoutSetting,
+    /// The bridge node's namespace (`/` or `/name`).
+    pub namespace: String,
+    /// The bridge node's name.
+    pub node: String,
+    /// The robot's base frame (the frame of the poses sent and read).
+    pub base_frame: String,
+    /// The tool frame (the plate).
+    pub tool_frame: String,
+    /// The arm's target-pose topic (`geometry_msgs/PoseStamped`).
+    pub command_topic: String,
+    /// `tf` or `pose`.
+    pub feedback: FeedbackSetting,
+    /// The reached-pose topic when `feedback = "pose"`.
+    pub pose_topic: String,
+    /// No pose reading within this: the arm is lost (s).
+    pub stale_s: f64,
+}
+
+impl Default for Ros2Section {
+    fn default() -> Self {
+        Ros2Section {
+            publish: false,
+            zenoh: vec!["tcp/127.0.0.1:7447".into()],
+            domain_id: 0,
+            layout: LayoutSetting::RmwZenoh,
+            namespace: "/".into(),
+            node: "grl_bridge".into(),
+            base_frame: "base".into(),
+            tool_frame: "tool".into(),
+            command_topic: "/target_pose".into(),
+            feedback: FeedbackSetting::Tf,
+            pose_topic: "/tool_pose".into(),
+            stale_s: 0.5,
+        }
+    }
+}
+
+impl Ros2Section {
+    /// The key layout.
+    #[must_use]
+    pub fn key_layout(&self) -> grl_ros2::keys::KeyLayout {
+        match self.layout {
+            LayoutSetting::RmwZenoh => grl_ros2::keys::KeyLayout::RmwZenoh { domain_id: self.domain_id },
+            LayoutSetting::DdsBridge => grl_ros2::keys::KeyLayout::Ros2DdsBridge,
+        }
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        use grl_ros2::keys::{NodeInfo, node_token, topic_key};
+        if self.domain_id > crate::ros2_node::MAX_DOMAIN_ID {
+            return Err(invalid("ros2.domain_id", self.domain_id, "must be in 0..=232"));
+        }
+        let node = NodeInfo {
+            domain_id: self.domain_id,
+            zid: "0".into(),
+            node_id: 0,
+            enclave: String::new(),
+            namespace: self.namespace.clone(),
+            name: self.node.clone(),
+        };
+        if node_token(&node).is_err() {
+            return Err(invalid(
+                "ros2.namespace / ros2.node",
+                format!("{} {}", self.namespace, self.node),
+                "must be a ROS 2 namespace and node name",
+            ));
+        }
+        let hash = grl_ros2::TypeHash([0; 32]);
+        for (key, topic) in [("ros2.command_topic", &self.command_topic), ("ros2.pose_topic", &self.pose_topic)] {
+            if topic_key(self.key_layout(), topic, "geometry_msgs::msg::dds_::PoseStamped_", &hash).is_err() {
+                return Err(invalid(key, topic, "must be a fully qualified ROS 2 topic name"));
+            }
+        }
+        for (key, frame) in [("ros2.base_frame", &self.base_frame), ("ros2.tool_frame", &self.tool_frame)] {
+            if frame.is_empty() || frame.len() > 256 || frame.chars().any(char::is_whitespace) {
+                return Err(invalid(key, frame, "must be a frame name (1..=256 characters, no spaces)"));
+            }
+        }
+        if self.base_frame == self.tool_frame {
+            return Err(invalid("ros2.tool_frame", &self.tool_frame, "must differ from ros2.base_frame"));
+        }
+        for e in &self.zenoh {
+            grl_proto::zenoh_config::check_endpoint(grl_proto::zenoh_config::Side::Connect, e)
+                .map_err(|_| invalid("ros2.zenoh", e, "must be a tcp/ or tls/ endpoint host:port"))?;
+        }
+        seconds("ros2.stale_s", self.stale_s)?;
+        Ok(())
+    }
+}
+
 /// The whole configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -440,13 +579,15 @@ pub struct BridgeConfig {
     pub envelope: EnvelopeSection,
     /// `[record]`.
     pub record: RecordSection,
+    /// `[ros2]`.
+    pub ros2: Ros2Section,
 }
 
 fn positive(key: &'static str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 { Ok(()) } else { Err(invalid(key, v, "must be positive and finite")) }
 }
 
-fn seconds(key: &'static str, v: f64) -> Result<Duration, ConfigError> {
+pub(crate) fn seconds(key: &'static str, v: f64) -> Result<Duration, ConfigError> {
     positive(key, v)?;
     if v > 3600.0 {
         return Err(invalid(key, v, "must be at most 3600 s"));
@@ -474,6 +615,7 @@ impl BridgeConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.connect_options()?;
         seconds("robot.move_timeout_s", self.robot.move_timeout_s)?;
+        self.ros2.validate()?;
         seconds("server.call_timeout_s", self.server.call_timeout_s)?;
         seconds("camera.timeout_s", self.camera.timeout_s)?;
         if !(self.camera.settle_s.is_finite() && (0.0..=60.0).contains(&self.camera.settle_s)) {

@@ -24,7 +24,12 @@
 //!   `grl/robot/<robot>/emulator/<op>`: `place` (payload `{"x":…,"y":…}`, empty = the start
 //!   position) puts the ball down at rest; `camera` (`on`/`off`) starts or stops the camera;
 //!   `enter` puts the flow back into the Listen node (as an operator restarting the project);
+//!   `feedback` (`on`/`off`) starts or stops the ROS 2 simulator's pose publications;
 //!   `state` answers the true state as JSON ([`TrueState`]).
+
+pub mod ros2;
+
+pub use ros2::Ros2Sim;
 
 use crate::camera::{BallReading, CameraPublisher, ball_key, now_ns, peer_config};
 use crate::codec::{Decoder, Header, Packet};
@@ -114,6 +119,9 @@ pub struct EmulatorConfig {
     /// driver that reads its first packet as a reply (techmanpy's status client) breaks on an
     /// unprompted greeting.
     pub greet_on_connect: bool,
+    /// The ROS 2 arm simulator ([`ros2`]): the arm also behind ROS 2 topics on the Zenoh
+    /// session (off: `None`).
+    pub ros2: Option<Ros2Sim>,
 }
 
 impl Default for EmulatorConfig {
@@ -132,6 +140,7 @@ impl Default for EmulatorConfig {
             zenoh_connect: vec![],
             seed: 0,
             greet_on_connect: false,
+            ros2: None,
         }
     }
 }
@@ -190,6 +199,8 @@ struct Shared {
     next_conn: AtomicU64,
     greet_on_connect: bool,
     camera_on: AtomicBool,
+    /// The ROS 2 simulator publishes the arm's pose and joints.
+    feedback_on: AtomicBool,
     clock: Clock,
     ball_start_m: [f64; 2],
     /// The Ethernet Slave's own state (the digital outputs written to it).
@@ -337,6 +348,7 @@ pub async fn start(config: EmulatorConfig) -> Result<RunningEmulator, EmulatorEr
         next_conn: AtomicU64::new(1),
         greet_on_connect: config.greet_on_connect,
         camera_on: AtomicBool::new(true),
+        feedback_on: AtomicBool::new(true),
         clock: config.clock,
         ball_start_m: config.ball_start_m,
         slave: Mutex::new(EthernetSlave::new()),
@@ -375,6 +387,12 @@ pub async fn start(config: EmulatorConfig) -> Result<RunningEmulator, EmulatorEr
         .map_err(|e| EmulatorError::Zenoh(e.to_string()))?;
     tasks.push(tokio::spawn(camera(Arc::clone(&shared), publisher, cam, config.seed)));
     tasks.push(tokio::spawn(control(session.clone(), config.robot.clone(), Arc::clone(&shared))));
+    if let Some(sim) = config.ros2.clone() {
+        let more = ros2::start(session.clone(), sim, Arc::clone(&shared))
+            .await
+            .map_err(|e| EmulatorError::Zenoh(e.to_string()))?;
+        tasks.extend(more);
+    }
     tracing::info!(
         %listen_node_addr, %ethernet_slave_addr, zenoh = ?zenoh_locators, robot = %config.robot, clock = ?config.clock,
         "tm-emulator running (Listen node active)"
@@ -616,6 +634,17 @@ async fn control(session: zenoh::Session, robot: String, shared: Arc<Shared>) {
                 }
                 _ => Err("payload must be on or off".into()),
             },
+            "feedback" => match payload.as_slice() {
+                b"on" => {
+                    shared.feedback_on.store(true, Ordering::Relaxed);
+                    Ok("feedback on".into())
+                }
+                b"off" => {
+                    shared.feedback_on.store(false, Ordering::Relaxed);
+                    Ok("feedback off".into())
+                }
+                _ => Err("payload must be on or off".into()),
+            },
             "enter" => {
                 let greeting = {
                     let mut w = shared.lock();
@@ -626,7 +655,7 @@ async fn control(session: zenoh::Session, robot: String, shared: Arc<Shared>) {
                 Ok("entered the Listen node".into())
             }
             "state" => serde_json::to_string(&shared.true_state()).map_err(|e| e.to_string()),
-            other => Err(format!("unknown control '{other}': place, camera, enter, state")),
+            other => Err(format!("unknown control '{other}': place, camera, feedback, enter, state")),
         };
         let sent = match result {
             Ok(text) => query.reply(query.key_expr().clone(), text).await,

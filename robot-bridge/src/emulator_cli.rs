@@ -93,6 +93,29 @@ pub struct Args {
     /// greeting goes only to the clients connected when the flow enters the node).
     #[arg(long)]
     pub greet_on_connect: bool,
+    /// Also be a ROS 2 arm over Zenoh: targets as geometry_msgs/PoseStamped on --ros2-command,
+    /// the tool pose on /tf and --ros2-pose, the joints on /joint_states (rmw_zenoh keys and
+    /// liveliness tokens; the ROS 2 arm simulator).
+    #[arg(long)]
+    pub ros2: bool,
+    /// ROS_DOMAIN_ID of the ROS 2 topics.
+    #[arg(long, default_value_t = 0)]
+    pub ros2_domain_id: u32,
+    /// Use zenoh-bridge-ros2dds' key layout (bare topic names, no tokens) instead of rmw_zenoh's.
+    #[arg(long)]
+    pub ros2_dds_bridge: bool,
+    /// The target-pose topic.
+    #[arg(long, default_value = "/target_pose")]
+    pub ros2_command: String,
+    /// The tool-pose topic.
+    #[arg(long, default_value = "/tool_pose")]
+    pub ros2_pose: String,
+    /// The base and tool frames, BASE,TOOL.
+    #[arg(long, value_delimiter = ',', num_args = 2, default_values_t = ["base".to_string(), "tool".to_string()])]
+    pub ros2_frames: Vec<String>,
+    /// ROS 2 feedback publications per second (wall time).
+    #[arg(long, default_value_t = 100.0)]
+    pub ros2_rate: f64,
 }
 
 /// A list option with the wrong number of values.
@@ -142,6 +165,19 @@ impl Args {
             zenoh_connect: self.zenoh_connect.clone(),
             seed: self.seed,
             greet_on_connect: self.greet_on_connect,
+            ros2: self.ros2.then(|| emulator::Ros2Sim {
+                layout: if self.ros2_dds_bridge {
+                    grl_ros2::keys::KeyLayout::Ros2DdsBridge
+                } else {
+                    grl_ros2::keys::KeyLayout::RmwZenoh { domain_id: self.ros2_domain_id }
+                },
+                command_topic: self.ros2_command.clone(),
+                pose_topic: self.ros2_pose.clone(),
+                base_frame: self.ros2_frames.first().cloned().unwrap_or_else(|| "base".into()),
+                tool_frame: self.ros2_frames.get(1).cloned().unwrap_or_else(|| "tool".into()),
+                rate_hz: self.ros2_rate,
+                ..emulator::Ros2Sim::default()
+            }),
             ..EmulatorConfig::default()
         })
     }

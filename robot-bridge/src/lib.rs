@@ -26,6 +26,11 @@
 //!   tool's plate); [`ethernet_slave`]: the controller's Ethernet Slave (`TMSVR` reads and
 //!   writes of its items) as a state machine without I/O; [`emulator`]: the world and the
 //!   Ethernet Slave behind TCP and Zenoh, [`emulator_cli`]: its command line;
+//! - [`robot`]: the robot seam — the [`robot::RobotBackend`] trait the episode loop drives, and
+//!   its TM5-900 backend [`robot::Tm5`]; [`ros2_robot`]: the ROS 2 arm backend (a target
+//!   `PoseStamped` out, the reached pose from `/tf` or a pose topic in); [`ros2_node`]: a ROS 2
+//!   node over Zenoh as rmw_zenoh makes one (keys, attachments, liveliness tokens);
+//!   [`telemetry`]: the bridge's own ROS 2 topics;
 //! - [`pose`]: TM poses (mm, degrees, `R = Rz·Ry·Rx`) ⇄ positions in metres and unit
 //!   quaternions, through rotation matrices.
 //!
@@ -44,7 +49,11 @@ pub mod listen_node;
 pub mod messages;
 pub mod plate;
 pub mod pose;
+pub mod robot;
+pub mod ros2_node;
+pub mod ros2_robot;
 pub mod script;
 pub mod script_language;
+pub mod telemetry;
 pub mod tm_client;
 pub mod world;

@@ -3,6 +3,8 @@
 //! - `conformance`: the emulator as another driver meets it (ids per connection, blocking tags and
 //!   timeouts, joint and line motion, pause and resume);
 //! - `emulator_cli`: the `tm-emulator` command line (list options, comma and space forms);
+//! - `ros2_arm`: the ROS 2 arm backend against the emulator's ROS 2 arm simulator over Zenoh —
+//!   the envelope on the wire, a stale pose as a loss, Ctrl-C; the bridge's own topics decoded;
 //! - `safety`: whatever a (fake) server answers, every pose on the wire is inside the envelope;
 //! - `tm_client`: the async clients against the emulator and against misbehaving fake servers;
 //! - `support`: shared setup (emulator on ephemeral ports, a raw TCP client, framing by hand);
@@ -26,6 +28,7 @@ mod listen_node;
 mod messages;
 mod plate;
 mod pose;
+mod ros2_arm;
 mod safety;
 mod support;
 mod tm_client;

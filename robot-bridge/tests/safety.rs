@@ -23,19 +23,19 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// A server whose `Act` answers the next quaternion of a list (home when it runs out).
-struct FakeServer {
+pub(crate) struct FakeServer {
     home: UnitQuat,
-    actions: Mutex<VecDeque<UnitQuat>>,
-    acts: Mutex<u32>,
-    reports: Mutex<Vec<ReportReturnRequest>>,
+    pub(crate) actions: Mutex<VecDeque<UnitQuat>>,
+    pub(crate) acts: Mutex<u32>,
+    pub(crate) reports: Mutex<Vec<ReportReturnRequest>>,
     /// What `ReportReturn` answers after taking the report (none: success).
-    report_error: Mutex<Option<ClientError>>,
+    pub(crate) report_error: Mutex<Option<ClientError>>,
     /// The server is gone: every call fails in the transport.
-    gone: AtomicBool,
+    pub(crate) gone: AtomicBool,
 }
 
 impl FakeServer {
-    fn new(home: UnitQuat) -> FakeServer {
+    pub(crate) fn new(home: UnitQuat) -> FakeServer {
         FakeServer {
             home,
             actions: Mutex::new(VecDeque::new()),
@@ -46,7 +46,7 @@ impl FakeServer {
         }
     }
 
-    fn queue(&self, actions: &[UnitQuat]) {
+    pub(crate) fn queue(&self, actions: &[UnitQuat]) {
         self.actions.lock().unwrap().extend(actions.iter().copied());
     }
 
@@ -108,7 +108,7 @@ impl PartialClient for FakeServer {
 }
 
 /// A uniformly random unit quaternion (normalised Gaussian 4-vector).
-fn random_quat(rng: &mut ChaCha8Rng) -> UnitQuat {
+pub(crate) fn random_quat(rng: &mut ChaCha8Rng) -> UnitQuat {
     loop {
         let v = Vector4::from_fn(|_, _| {
             // Box–Muller: two uniforms to one standard normal.
@@ -128,7 +128,7 @@ fn random_axis(rng: &mut ChaCha8Rng) -> [f64; 3] {
 }
 
 /// One episode's actions: a mix of the nasty cases, chosen by the seed.
-fn actions(rng: &mut ChaCha8Rng, home: &UnitQuat, steps: usize) -> Vec<UnitQuat> {
+pub(crate) fn actions(rng: &mut ChaCha8Rng, home: &UnitQuat, steps: usize) -> Vec<UnitQuat> {
     let wild = random_quat(rng);
     let kind = rng.random_range(0..3);
     (0..steps)
@@ -149,7 +149,7 @@ fn actions(rng: &mut ChaCha8Rng, home: &UnitQuat, steps: usize) -> Vec<UnitQuat>
 }
 
 /// Checks every commanded move against the configured envelope, from the start pose.
-fn assert_on_the_wire_inside(config: &BridgeConfig, start: &TmPose, commanded: &[TmPose]) {
+pub(crate) fn assert_on_the_wire_inside(config: &BridgeConfig, start: &TmPose, commanded: &[TmPose]) {
     let e = &config.envelope;
     let home = config.home().unwrap().orientation().unwrap();
     let dt = config.motion.step_duration_s;
@@ -173,7 +173,7 @@ fn assert_on_the_wire_inside(config: &BridgeConfig, start: &TmPose, commanded: &
     }
 }
 
-fn assert_consistent(outcome: &EpisodeOutcome, steps: u32, report: &ReportReturnRequest) {
+pub(crate) fn assert_consistent(outcome: &EpisodeOutcome, steps: u32, report: &ReportReturnRequest) {
     assert_eq!(outcome.rewards.len(), steps as usize);
     assert_eq!(outcome.ball_path.len(), steps as usize + 1, "the start and one reading per step");
     for r in &outcome.rewards {

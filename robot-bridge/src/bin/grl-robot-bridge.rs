@@ -6,7 +6,11 @@ use grl_client::{AnyClient, GrlClient};
 use grl_proto::v1 as pb;
 use grl_robot_bridge::bridge::{self, Bridge, EpisodeError, Robot};
 use grl_robot_bridge::camera::Camera;
-use grl_robot_bridge::config::{BridgeConfig, Transport};
+use grl_robot_bridge::config::{Backend, BridgeConfig, FeedbackSetting, Transport};
+use grl_robot_bridge::robot::RobotBackend;
+use grl_robot_bridge::ros2_node::Node;
+use grl_robot_bridge::ros2_robot::{ArmSettings, Feedback, Ros2Arm};
+use grl_robot_bridge::telemetry::Telemetry;
 use std::path::PathBuf;
 use std::time::Duration;
 use tokio::sync::watch;
@@ -189,21 +193,80 @@ async fn with_client<C: GrlClient>(
         Ok::<_, anyhow::Error>(Camera::subscribe(&zenoh, &config.camera_key()).await?)
     })
     .await?;
-    let options = config.connect_options()?;
-    let connect = async {
-        Robot::connect(&config.robot.listen_node, &config.robot.ethernet_slave, &options)
-            .await
-            .with_context(|| format!("connecting to the robot at {}", config.robot.listen_node))
+    // ROS 2 over Zenoh: the arm backend and/or the bridge's own topics.
+    let node = if config.robot.backend == Backend::Ros2 || config.ros2.publish {
+        let r = &config.ros2;
+        let zconfig = grl_client::zenoh::client_config_with(&r.zenoh, &security)?;
+        let open = async {
+            let session =
+                zenoh::open(zconfig).await.map_err(|e| anyhow::anyhow!("zenoh for ROS 2 at {:?}: {e}", r.zenoh))?;
+            Ok::<_, anyhow::Error>(Node::open(session, r.key_layout(), &r.namespace, &r.node).await?)
+        };
+        Some(or_interrupted(&mut stop, open).await?)
+    } else {
+        None
     };
-    let robot = or_interrupted(&mut stop, connect).await?;
+    let telemetry = match (&node, config.ros2.publish) {
+        (Some(node), true) => {
+            let r = &config.ros2;
+            let arm_topics = config.robot.backend == Backend::Tm5;
+            let t = Telemetry::open(node.clone(), &r.base_frame, &r.tool_frame, arm_topics).await?;
+            tracing::info!(domain_id = r.domain_id, layout = ?r.layout, "publishing on ROS 2");
+            Some(t)
+        }
+        _ => None,
+    };
     let episodes = args.episodes;
-    let mut bridge = Bridge::new(client, config, robot, camera, zenoh, stop).await?;
+    match (config.robot.backend, node) {
+        (Backend::Ros2, Some(node)) => {
+            let r = &config.ros2;
+            let settings = ArmSettings {
+                command_topic: r.command_topic.clone(),
+                feedback: match r.feedback {
+                    FeedbackSetting::Tf => Feedback::Tf,
+                    FeedbackSetting::Pose => Feedback::Pose(r.pose_topic.clone()),
+                },
+                base_frame: r.base_frame.clone(),
+                tool_frame: r.tool_frame.clone(),
+                stale: Duration::from_secs_f64(r.stale_s),
+                move_timeout: Duration::from_secs_f64(config.robot.move_timeout_s),
+            };
+            let arm = or_interrupted(&mut stop, async { Ok(Ros2Arm::open(node, settings).await?) }).await?;
+            let bridge = Bridge::with_backend(client, config, arm, camera, zenoh, stop).await?;
+            drive(bridge, telemetry, args, &session_id, episodes).await
+        }
+        _ => {
+            let options = config.connect_options()?;
+            let connect = async {
+                Robot::connect(&config.robot.listen_node, &config.robot.ethernet_slave, &options)
+                    .await
+                    .with_context(|| format!("connecting to the robot at {}", config.robot.listen_node))
+            };
+            let robot = or_interrupted(&mut stop, connect).await?;
+            let bridge = Bridge::new(client, config, robot, camera, zenoh, stop).await?;
+            drive(bridge, telemetry, args, &session_id, episodes).await
+        }
+    }
+}
+
+/// Training (and the evaluations around it) with either backend.
+async fn drive<C: GrlClient, R: RobotBackend>(
+    bridge: Bridge<C, R>,
+    telemetry: Option<Telemetry>,
+    args: &Args,
+    session_id: &str,
+    episodes: u64,
+) -> anyhow::Result<()> {
+    let mut bridge = match telemetry {
+        Some(t) => bridge.with_telemetry(t),
+        None => bridge,
+    };
     if args.evaluate > 0 {
-        evaluate(&mut bridge, &session_id, args.evaluate, "before training").await?;
+        evaluate(&mut bridge, session_id, args.evaluate, "before training").await?;
     }
     let started = std::time::Instant::now();
     let done = bridge
-        .train(&session_id, episodes, |o| {
+        .train(session_id, episodes, |o| {
             tracing::info!(
                 generation = o.generation,
                 candidate = o.candidate,
@@ -221,13 +284,18 @@ async fn with_client<C: GrlClient>(
         .await?;
     tracing::info!("{done} episodes in {:.1} s", started.elapsed().as_secs_f64());
     if args.evaluate > 0 {
-        evaluate(&mut bridge, &session_id, args.evaluate, "after training").await?;
+        evaluate(&mut bridge, session_id, args.evaluate, "after training").await?;
     }
     Ok(())
 }
 
 /// Runs the greedy policy of the session `n` times and prints one summary line.
-async fn evaluate<C: GrlClient>(bridge: &mut Bridge<C>, session_id: &str, n: u32, when: &str) -> anyhow::Result<()> {
+async fn evaluate<C: GrlClient, R: RobotBackend>(
+    bridge: &mut Bridge<C, R>,
+    session_id: &str,
+    n: u32,
+    when: &str,
+) -> anyhow::Result<()> {
     let info = bridge
         .client()
         .get_session(pb::GetSessionRequest { session_id: session_id.to_string() })

@@ -258,3 +258,171 @@ fn power_learns_ball_in_a_hole_through_the_real_binaries_over_5_seeds() {
     assert!(s1 >= s0 + 40.0, "success {s0} % → {s1} % (before {before:?}, after {after:?})");
     assert!(r1 >= r0 + 0.3, "mean return {r0} → {r1} (before {before:?}, after {after:?})");
 }
+
+// ---------------------------------------------------------------------------------------------
+// The ROS 2 arm backend: `tm-emulator --ros2` is a ROS 2 arm (targets as PoseStamped, the pose
+// on /tf) over Zenoh with rmw_zenoh's keys; the bridge's ROS 2 session connects to its peer on
+// an ephemeral loopback port.
+
+/// The bridge configuration of the ROS 2 backend against the emulator on `ports`.
+fn ros2_config(ports: &Ports, grpc: &str, extra: &str) -> String {
+    format!(
+        "[robot]\nbackend = \"ros2\"\nmove_timeout_s = 5.0\n[server]\ngrpc = \"{grpc}\"\n\
+         [camera]\nzenoh = [\"tcp/127.0.0.1:{z}\"]\nsettle_s = 0.02\n\
+         [ros2]\nzenoh = [\"tcp/127.0.0.1:{z}\"]\ndomain_id = 5\nstale_s = 0.5\n{extra}",
+        z = ports.zenoh
+    )
+}
+
+const ROS2_ARM: &[&str] = &["--ros2", "--ros2-domain-id", "5"];
+
+fn with_ros2<'a>(clock: &[&'a str]) -> Vec<&'a str> {
+    clock.iter().copied().chain(ROS2_ARM.iter().copied()).collect()
+}
+
+#[test]
+fn power_learns_ball_in_a_hole_on_the_ros2_arm_simulator() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let server = ServerProcess::spawn(&["--no-zenoh", "--no-record"]);
+    let mut runs = Vec::new();
+    for seed in 0..3u64 {
+        let ports = Ports { listen_node: free_port(), slave: free_port(), zenoh: free_port() };
+        let seed_flag = seed.to_string();
+        let emu = emulator(
+            &ports,
+            dir.path(),
+            &with_ros2(&["--clock", "lockstep", "--camera-rate", "200", "--seed", &seed_flag]),
+        );
+        let config = ros2_config(
+            &ports,
+            &server.grpc_addr(),
+            &format!("[learner]\nalgorithm = \"power\"\nseed = {seed}\n[record]\nsteps = \"\"\n"),
+        )
+        .replace("settle_s = 0.02", "settle_s = 0.0");
+        let path = dir.path().join(format!("bridge-ros2-{seed}.toml"));
+        std::fs::write(&path, config).expect("write the config");
+        let args = vec![
+            "--config".to_string(),
+            path.display().to_string(),
+            "--episodes".into(),
+            "300".into(),
+            "--evaluate".into(),
+            "2".into(),
+        ];
+        runs.push((emu, ChildProcess::spawn(&bridge_binary(), &args, dir.path())));
+    }
+    let (mut before, mut after) = (Vec::new(), Vec::new());
+    for (_emu, bridge) in &mut runs {
+        let status = bridge.wait_timeout(Duration::from_secs(400)).expect("the bridge finishes");
+        assert!(status.success(), "bridge exit {status}\n{}", bridge.output());
+        assert!(bridge.stderr().contains("ROS 2 arm backend"), "{}", bridge.output());
+        before.push(greedy_line(&bridge.stdout(), "before training"));
+        after.push(greedy_line(&bridge.stdout(), "after training"));
+    }
+    let mean = |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| v.iter().map(f).sum::<f64>() / v.len() as f64;
+    let (s0, r0) = (mean(&before, |x| x.0), mean(&before, |x| x.1));
+    let (s1, r1) = (mean(&after, |x| x.0), mean(&after, |x| x.1));
+    eprintln!("ROS 2 arm, greedy over 3 seeds: success {s0:.0} % → {s1:.0} %, return {r0:.3} → {r1:.3}");
+    assert!(s1 >= s0 + 40.0, "success {s0} % → {s1} % (before {before:?}, after {after:?})");
+    assert!(r1 >= r0 + 0.3, "mean return {r0} → {r1} (before {before:?}, after {after:?})");
+}
+
+#[test]
+fn the_ros2_backend_abandons_and_recovers_when_the_pose_goes_stale_or_the_arm_dies() {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let server = ServerProcess::spawn(&["--no-zenoh", "--no-record", "--lease", "2"]);
+    let ports = Ports { listen_node: free_port(), slave: free_port(), zenoh: free_port() };
+    let mut emu = emulator(&ports, dir.path(), &with_ros2(REALTIME));
+    let config =
+        ros2_config(&ports, &server.grpc_addr(), "[task]\nsteps = 4\n[learner]\nrollouts_per_generation = 5\n");
+    let config_path = dir.path().join("bridge.toml");
+    std::fs::write(&config_path, config).expect("write the config");
+    let episodes = 12;
+    let args =
+        vec!["--config".to_string(), config_path.display().to_string(), "--episodes".into(), episodes.to_string()];
+    let mut bridge = ChildProcess::spawn(&bridge_binary(), &args, dir.path());
+    bridge.wait_count(EPISODE, 2, WAIT);
+
+    // 1. The pose goes stale (the arm stops reporting it): abandoned as a lost arm, then resumed.
+    rt.block_on(control(ports.zenoh, "feedback", "off"));
+    bridge.wait_count(ABANDONED, 1, WAIT);
+    assert!(bridge.stderr().contains("no pose reading"), "the abandon names the stale pose\n{}", bridge.output());
+    let done = bridge.count(EPISODE);
+    rt.block_on(control(ports.zenoh, "feedback", "on"));
+    bridge.wait_count(EPISODE, done + 2, WAIT);
+
+    // 2. The arm dies and comes back (a fresh simulator on the same ports).
+    emu.kill_hard();
+    bridge.wait_count(ABANDONED, 2, WAIT);
+    let emu2 = emulator(&ports, dir.path(), &with_ros2(REALTIME));
+    let done = bridge.count(EPISODE);
+    bridge.wait_count(EPISODE, done + 2, WAIT);
+
+    let status = bridge.wait_timeout(Duration::from_secs(180)).expect("the bridge finishes");
+    assert!(status.success(), "bridge exit {status}\n{}", bridge.output());
+    assert_eq!(bridge.count(EPISODE), episodes, "completed episodes\n{}", bridge.output());
+    std::thread::sleep(Duration::from_secs(3));
+    let info = rt.block_on(async {
+        let client = server.grpc().await;
+        client.list_sessions(pb::ListSessionsRequest {}).await.expect("list").sessions.into_iter().next().expect("one")
+    });
+    let s = info.status.expect("status");
+    let reported = s.generation * u64::from(s.generation_size) + u64::from(s.generation_size - s.pending)
+        - u64::from(info.open_episodes);
+    assert!(
+        reported == episodes as u64 || reported == episodes as u64 + 1,
+        "the server counted {reported} returns, the bridge acknowledged {episodes}"
+    );
+    drop(emu2);
+}
+
+#[test]
+fn ctrl_c_holds_the_ros2_arm_and_reports_nothing_more() {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let server = ServerProcess::spawn(&["--no-zenoh", "--no-record"]);
+    let ports = Ports { listen_node: free_port(), slave: free_port(), zenoh: free_port() };
+    let mut emu = emulator(&ports, dir.path(), &with_ros2(REALTIME));
+    let config_path = dir.path().join("bridge.toml");
+    std::fs::write(&config_path, ros2_config(&ports, &server.grpc_addr(), "")).expect("write the config");
+    let args = vec!["--config".to_string(), config_path.display().to_string(), "--episodes".into(), "1000".into()];
+    let mut bridge = ChildProcess::spawn(&bridge_binary(), &args, dir.path());
+    bridge.wait_count(EPISODE, 2, WAIT);
+    let targets = emu.count("ROS 2 target received");
+    bridge.signal("INT");
+    let status = bridge.wait_timeout(Duration::from_secs(30)).expect("the bridge exits after Ctrl-C");
+    assert_eq!(status.code(), Some(130), "exit code after Ctrl-C\n{}", bridge.output());
+    assert!(bridge.stderr().contains("holding at the last pose sent"), "{}", bridge.output());
+    // The hold reached the arm, and the arm stands still.
+    emu.wait_count("ROS 2 target received", targets + 1, WAIT);
+    let state = rt.block_on(async {
+        let config = grl_client::zenoh::client_config(&[format!("tcp/127.0.0.1:{}", ports.zenoh)]).expect("config");
+        let session = zenoh::open(config).await.expect("zenoh");
+        // Let the hold's motion (if any) end: the state is read until the arm stops, bounded.
+        for _ in 0..50 {
+            let replies = session.get("grl/robot/tm5/emulator/state").timeout(Duration::from_secs(5)).await.expect("q");
+            let reply = bounded("state", Duration::from_secs(10), replies.recv_async()).await.expect("a reply");
+            let bytes = reply.result().expect("state").payload().to_bytes().into_owned();
+            let state = serde_json::from_slice::<serde_json::Value>(&bytes).expect("JSON state");
+            if state["moving"] == serde_json::Value::Bool(false) {
+                return state;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        panic!("the arm kept moving after Ctrl-C");
+    });
+    assert_eq!(state["listen_active"], serde_json::Value::Bool(true), "no fault: {state}");
+    let info = rt.block_on(async {
+        let client = server.grpc().await;
+        client.list_sessions(pb::ListSessionsRequest {}).await.expect("list").sessions.into_iter().next().expect("one")
+    });
+    let s = info.status.expect("status");
+    let reported = s.generation * u64::from(s.generation_size) + u64::from(s.generation_size - s.pending)
+        - u64::from(info.open_episodes);
+    let completed = bridge.count(EPISODE) as u64;
+    assert!(
+        reported == completed || reported == completed + 1,
+        "server counted {reported}, bridge completed {completed}"
+    );
+}
