@@ -235,3 +235,16 @@ async fn the_graph_shows_both_nodes_and_their_topics() {
     session.close().await.expect("close");
     running.shutdown().await;
 }
+
+/// The loop's futures stay `Send` with either backend (the experiment runs bridges on spawned
+/// tasks): a compile-time check.
+#[allow(dead_code)]
+fn the_episode_loop_is_send_with_both_backends(
+    tm5: &mut Bridge<FakeServer, grl_robot_bridge::robot::Tm5>,
+    ros2: &mut Bridge<FakeServer, Ros2Arm>,
+) {
+    fn send<T: Send>(_: &T) {}
+    send(&tm5.train("s", 1, |_| {}));
+    send(&ros2.train("s", 1, |_| {}));
+    send(&ros2.reset());
+}
