@@ -277,7 +277,9 @@ fn ros2_config(ports: &Ports, grpc: &str, extra: &str) -> String {
 const ROS2_ARM: &[&str] = &["--ros2", "--ros2-domain-id", "5"];
 
 fn with_ros2<'a>(clock: &[&'a str]) -> Vec<&'a str> {
-    clock.iter().copied().chain(ROS2_ARM.iter().copied()).collect()
+    let mut args = clock.to_vec();
+    args.extend_from_slice(ROS2_ARM);
+    args
 }
 
 #[test]
