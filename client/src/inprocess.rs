@@ -22,12 +22,23 @@ fn status(e: ServiceError) -> ClientError {
     ClientError::Status { code: e.code, message: e.message, detail: e.detail }
 }
 
+/// One call: `act` through [`grl_server::waiting::act_waiting`] (a start with `wait_ms` waits
+/// in the caller's future, as it would in a transport's), every other call directly.
+macro_rules! call {
+    (act, $service:expr, $req:expr) => {
+        grl_server::waiting::act_waiting(&*$service, $req, |r| std::future::ready($service.act(r))).await
+    };
+    ($name:ident, $service:expr, $req:expr) => {
+        $service.$name($req)
+    };
+}
+
 macro_rules! forward {
     ($($(#[$doc:meta])* $name:ident($req:ident) -> $resp:ident, $op:ident, $key:literal, $scope:ident, $run:ident, $role:ident, $retry:ident;)*) => {
         impl GrlClient for InProcessClient {
             $(
                 async fn $name(&self, req: $req) -> ClientResult<$resp> {
-                    self.service.$name(req).map_err(status)
+                    call!($name, self.service, req).map_err(status)
                 }
             )*
         }

@@ -18,7 +18,11 @@
 //! Every other error (invalid arguments, `NOT_FOUND`, `RESOURCE_EXHAUSTED`, authentication, a
 //! malformed reply) is returned at once. Attempts are bounded ([`RetryPolicy::max_attempts`]); the
 //! wait before attempt k + 1 is drawn uniformly from ½…1½ × min(initial · 2^(k−1), max), so many
-//! workers that lost the same server do not come back in lockstep.
+//! workers that lost the same server do not come back in lockstep — except after a refusal that
+//! says when to come back (`UNAVAILABLE` with a `RetryAfter` detail: an `Act` start while every
+//! candidate is in flight): then the wait is drawn from 1…1½ × min(retry-after, max), never
+//! earlier than the server said. (A start that sets `ActRequest.wait_ms` is not refused while
+//! the server can wait for it.)
 
 use crate::{ClientError, ClientResult, GrlClient, StatusCode};
 use grl_proto::keys::Op;
@@ -117,6 +121,15 @@ impl<C: GrlClient> Retrying<C> {
         self.policy.mean_backoff(attempt).mul_f64(0.5 + self.uniform())
     }
 
+    /// The wait after failed attempt `attempt` that failed with `e`: after the server's
+    /// retry-after `t`, 1…1½ × min(t, max_backoff); else [`Retrying::backoff`].
+    fn wait_after(&self, attempt: u32, e: &ClientError) -> Duration {
+        match retry_after(e) {
+            Some(t) => t.min(self.policy.max_backoff).mul_f64(1.0 + 0.5 * self.uniform()),
+            None => self.backoff(attempt),
+        }
+    }
+
     /// Runs `call` until it succeeds, fails in a way `safety` does not retry, or the attempts
     /// are used up (the last error is returned).
     async fn run<T, F, Fut>(&self, what: &str, safety: Safety, mut call: F) -> ClientResult<T>
@@ -130,7 +143,7 @@ impl<C: GrlClient> Retrying<C> {
             match call().await {
                 Ok(v) => return Ok(v),
                 Err(e) if attempt < attempts && safety.retries(&e) => {
-                    let wait = self.backoff(attempt);
+                    let wait = self.wait_after(attempt, &e);
                     tracing::debug!(rpc = what, attempt, error = %e, ?wait, "retrying");
                     (self.sleep)(wait).await;
                     attempt += 1;
@@ -164,6 +177,17 @@ impl<C: GrlClient> Retrying<C> {
             })
             .await;
         settle_lost_answer(op, result, lost.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner))
+    }
+}
+
+/// The server's retry-after of a refusal (`UNAVAILABLE` with a `RetryAfter` detail).
+#[must_use]
+pub fn retry_after(e: &ClientError) -> Option<Duration> {
+    match e {
+        ClientError::Status { code: StatusCode::Unavailable, detail: Some(error::Detail::RetryAfter(r)), .. } => {
+            Some(Duration::from_millis(u64::from(r.millis)))
+        }
+        _ => None,
     }
 }
 
@@ -314,6 +338,54 @@ mod tests {
         assert_eq!(
             c.report_return(ReportReturnRequest::default()).await.unwrap_err().code(),
             Some(StatusCode::NotFound)
+        );
+    }
+
+    #[test]
+    fn a_retry_after_is_honoured_never_early_and_capped_at_the_max_backoff() {
+        let policy = RetryPolicy {
+            max_attempts: 4,
+            initial_backoff: Duration::from_millis(50),
+            max_backoff: Duration::from_secs(2),
+        };
+        let c = Retrying::new(Scripted::default(), policy);
+        let refusal = |millis| ClientError::Status {
+            code: StatusCode::Unavailable,
+            message: "all candidates in flight".into(),
+            detail: Some(error::Detail::RetryAfter(RetryAfter { millis })),
+        };
+        assert_eq!(retry_after(&refusal(300)), Some(Duration::from_millis(300)));
+        assert_eq!(retry_after(&status(StatusCode::Unavailable)), None, "no detail: no hint");
+        for _ in 0..500 {
+            let w = c.wait_after(1, &refusal(300)).as_secs_f64();
+            assert!((0.3..0.45).contains(&w), "within 1…1½ of the hint, not the 25–75 ms backoff: {w}");
+            let w = c.wait_after(1, &refusal(60_000)).as_secs_f64();
+            assert!((2.0..3.0).contains(&w), "capped at max_backoff: {w}");
+            let w = c.wait_after(1, &status(StatusCode::Unavailable)).as_secs_f64();
+            assert!((0.025..0.075).contains(&w), "no hint: the backoff: {w}");
+        }
+    }
+
+    #[tokio::test]
+    async fn a_refused_start_is_retried_after_the_hint() {
+        let refusal = ClientError::Status {
+            code: StatusCode::Unavailable,
+            message: "all candidates in flight".into(),
+            detail: Some(error::Detail::RetryAfter(RetryAfter { millis: 7 })),
+        };
+        let mut c = client(vec![Err(refusal.clone()), Err(refusal)], 8);
+        static WAITS: Mutex<Vec<Duration>> = Mutex::new(Vec::new());
+        c.sleep = |d| {
+            WAITS.lock().unwrap().push(d);
+            Box::pin(std::future::ready(()))
+        };
+        c.act(ActRequest::default()).await.unwrap();
+        assert_eq!(c.inner().calls(), 3);
+        let waits = WAITS.lock().unwrap().clone();
+        assert_eq!(waits.len(), 2);
+        assert!(
+            waits.iter().all(|w| (Duration::from_millis(7)..Duration::from_micros(10_500)).contains(w)),
+            "{waits:?}"
         );
     }
 

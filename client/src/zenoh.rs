@@ -173,7 +173,7 @@ impl ZenohClient {
     /// Sends one query for `op` and collects its decoded replies in arrival order, until the
     /// reply stream ends (every reached server has answered), the timeout passes, or `enough`
     /// says the last reply settles the call.
-    async fn gather<Req: Message, Resp: Message + Default>(
+    async fn gather<Req: Message + 'static, Resp: Message + Default>(
         &self,
         op: Op,
         session_id: &str,
@@ -185,6 +185,8 @@ impl ZenohClient {
             check_session_id(op, session_id)?;
         }
         let key = keys::key(op, session_id);
+        // An `Act` start that may wait for a candidate waits that much longer for its reply.
+        let timeout = self.timeout + start_wait(req);
         let payload = req.encode_to_vec();
         let auth = self.sign(&key, &payload)?;
         let mut query = self
@@ -194,14 +196,14 @@ impl ZenohClient {
             .encoding(Encoding::APPLICATION_PROTOBUF)
             .target(target)
             .consolidation(ConsolidationMode::None)
-            .timeout(self.timeout);
+            .timeout(timeout);
         if let Some(auth) = &auth {
             query = query.attachment(auth.attachment.clone());
         }
         let replies = query.await.map_err(|e| ClientError::Transport(format!("cannot query {key}: {e}")))?;
         // Zenoh ends the stream itself after its timeout; the deadline only guards against a
         // stream that never ends.
-        let deadline = tokio::time::Instant::now() + self.timeout + Duration::from_secs(1);
+        let deadline = tokio::time::Instant::now() + timeout + Duration::from_secs(1);
         let mut answers = Vec::new();
         let mut not_held = Vec::new();
         let mut refused = None;
@@ -234,7 +236,7 @@ impl ZenohClient {
         if op.is_per_session() && !answers.is_empty() {
             self.known.lock().unwrap_or_else(std::sync::PoisonError::into_inner).insert(session_id);
         }
-        Ok(Gathered { key, timeout: self.timeout, answers, not_held, known })
+        Ok(Gathered { key, timeout, answers, not_held, known })
     }
 
     /// One `ActBatch` item of session `id`: when no server that answered holds it (`not_held`),
@@ -280,7 +282,7 @@ impl ZenohClient {
     }
 
     /// A per-session call or `echo`: the first useful answer (see [`Gathered::choose`]).
-    async fn first<Req: Message, Resp: Message + Default>(
+    async fn first<Req: Message + 'static, Resp: Message + Default>(
         &self,
         op: Op,
         session_id: &str,
@@ -456,6 +458,15 @@ fn decode_reply<Resp: Message + Default>(key: &str, reply: Reply, signed: Option
                 Err(e) => Outcome::Answer(Err(ClientError::Decode(format!("error reply from {key}: {e}")))),
             }
         }
+    }
+}
+
+/// How much longer than its timeout a call waits for its reply: an `Act` start's `wait_ms` (the
+/// server may wait that long for a candidate before it answers); nothing for other calls.
+fn start_wait<Req: 'static>(req: &Req) -> Duration {
+    match (req as &dyn std::any::Any).downcast_ref::<ActRequest>() {
+        Some(act) if act.episode_id.is_empty() => Duration::from_millis(u64::from(act.wait_ms)),
+        _ => Duration::ZERO,
     }
 }
 

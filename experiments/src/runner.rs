@@ -155,6 +155,7 @@ async fn episode<C: GrlClient>(
             tangent_action: tangent(t, state.as_ref())?,
             discrete_state: None,
             reference: vec![point_to_proto(&task.targets[t])],
+            wait_ms: 0,
         };
         let resp = loop {
             match client.act(req.clone()).await {

@@ -8,6 +8,8 @@
 //! - `runner`
 //! - `tasks`
 //! - `verdicts`
+//! - `waiting`: `Act` starts that wait for a candidate (`wait_ms`) on an embedded server, over the
+//!   three transports
 
 mod connect;
 mod docs_links;
@@ -15,3 +17,4 @@ mod report;
 mod runner;
 mod tasks;
 mod verdicts;
+mod waiting;

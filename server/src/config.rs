@@ -67,6 +67,8 @@
 //! max_state_points = 64
 //! max_record_items = 4096           # steps + returns of one RecordSteps batch
 //! max_senders_per_session = 1024    # RecordSteps senders remembered per session
+//! max_act_wait_ms = 30000           # longest an Act start waits for a candidate (wait_ms)
+//! max_waiting_starts = 4096         # Act starts of one session waiting at once
 //!
 //! [failover]                         # crate::failover (docs/deployment.md, "Failover")
 //! # name = "lab-a"                   # this server's name; none = no failover

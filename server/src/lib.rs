@@ -35,4 +35,5 @@ pub mod pool;
 pub mod record;
 pub mod service;
 pub mod transport;
+pub mod waiting;
 pub mod wire;

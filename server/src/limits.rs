@@ -66,6 +66,12 @@ pub struct Limits {
     /// idempotent retries; a new sender beyond it replaces one quiet for a lease, else waits
     /// (`RESOURCE_EXHAUSTED`).
     pub max_senders_per_session: usize,
+    /// Longest an `Act` start may wait for a pending candidate (`ActRequest.wait_ms` is capped
+    /// here), in milliseconds ([`crate::waiting`]).
+    pub max_act_wait_ms: usize,
+    /// Most `Act` starts of one session waiting for a candidate at once; one more is answered
+    /// at once (`UNAVAILABLE` with its retry-after) instead of waiting.
+    pub max_waiting_starts: usize,
 }
 
 impl Limits {
@@ -88,6 +94,8 @@ impl Limits {
         max_state_points: crate::convert::MAX_COMPONENTS,
         max_record_items: 4096,
         max_senders_per_session: 1024,
+        max_act_wait_ms: 30_000,
+        max_waiting_starts: 4096,
     };
 }
 
@@ -98,6 +106,9 @@ impl Default for Limits {
 }
 
 const MIB: usize = 1 << 20;
+
+/// The largest `limits.max_act_wait_ms` a configuration may set (ten minutes).
+pub const MAX_ACT_WAIT_MS: usize = 600_000;
 
 fn too_large(field: &str, value: impl std::fmt::Display, limit: usize, key: &str) -> ServiceError {
     ServiceError::invalid(format!("{field} = {value} exceeds the limit of {limit} (limits.{key})"))
@@ -125,6 +136,7 @@ impl Limits {
             ("max_state_points", self.max_state_points),
             ("max_record_items", self.max_record_items),
             ("max_senders_per_session", self.max_senders_per_session),
+            ("max_waiting_starts", self.max_waiting_starts),
         ];
         if let Some((key, _)) = positive.iter().find(|(_, v)| *v == 0) {
             return Err(format!("limits.{key} must be at least 1"));
@@ -134,6 +146,12 @@ impl Limits {
                 "limits.max_state_points = {} exceeds the wire format's bound of {}",
                 self.max_state_points,
                 crate::convert::MAX_COMPONENTS
+            ));
+        }
+        if self.max_act_wait_ms > MAX_ACT_WAIT_MS {
+            return Err(format!(
+                "limits.max_act_wait_ms = {} exceeds {MAX_ACT_WAIT_MS} (ten minutes)",
+                self.max_act_wait_ms
             ));
         }
         if self.max_session_mib > self.max_total_mib {

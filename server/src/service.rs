@@ -164,6 +164,14 @@ macro_rules! service_trait {
             fn limits(&self) -> Option<&crate::limits::Limits> {
                 None
             }
+
+            /// A registration for an `Act` start of session `session_id` that waits for a
+            /// candidate ([`crate::waiting`]); `None`: it cannot wait (no such session, too
+            /// many starts wait already, or a service without candidates), so it is tried once.
+            fn start_waiter(&self, session_id: &str) -> Option<crate::waiting::StartWaiter> {
+                let _ = session_id;
+                None
+            }
         }
 
         /// A service that implements only some RPCs: every method it does not define answers
@@ -200,6 +208,12 @@ macro_rules! service_trait {
             fn limits(&self) -> Option<&crate::limits::Limits> {
                 None
             }
+
+            /// As [`GrlService::start_waiter`].
+            fn start_waiter(&self, session_id: &str) -> Option<crate::waiting::StartWaiter> {
+                let _ = session_id;
+                None
+            }
         }
 
         impl<T: PartialService> GrlService for T {
@@ -223,6 +237,10 @@ macro_rules! service_trait {
 
             fn limits(&self) -> Option<&crate::limits::Limits> {
                 PartialService::limits(self)
+            }
+
+            fn start_waiter(&self, session_id: &str) -> Option<crate::waiting::StartWaiter> {
+                PartialService::start_waiter(self, session_id)
             }
         }
     };

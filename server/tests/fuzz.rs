@@ -781,6 +781,7 @@ fn act_of(g: &ActGen, known: &Known) -> pb::ActRequest {
         tangent_action: g.tangent.clone(),
         discrete_state: g.discrete,
         reference: g.reference.clone(),
+        wait_ms: 0,
     }
 }
 

@@ -112,6 +112,7 @@ fn act(i: u32) -> Sample {
             tangent_action: vec![],
             discrete_state: (i % 2 == 0).then_some(i % 7),
             reference: vec![q.clone()],
+            wait_ms: 0,
         }),
         response: (!failed).then(|| pb::ActResponse {
             episode_id: format!("episode-{}", i / 20),

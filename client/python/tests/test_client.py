@@ -277,3 +277,31 @@ def test_a_failed_candidate_carries_its_detail(client):
     assert failed, "σ₀ = 25 on SPD(2) fails some candidates"
     assert len(set(failed)) == len(failed)
     assert client.get_session(info.session_id).status.generation == 3
+
+
+def test_a_start_waits_for_the_next_generation_or_is_refused_with_a_hint(client):
+    """With every candidate in flight, a start without ``wait_ms`` raises ``Unavailable`` with the
+    server's ``retry_after``; a start with ``wait_ms`` is answered once the generation's last
+    return arrives, with a candidate of the next generation; one whose wait passes raises the
+    refusal (over gRPC and Zenoh, whose call timeouts grow by the wait)."""
+    import threading
+
+    info = client.create_session(spec.cmaes_session([spec.Component(spec.Sphere3())], 1, seed=4, horizon=1))
+    sid, lam = info.session_id, info.status.generation_size
+    running = [client.act(session_id=sid) for _ in range(lam)]
+    with pytest.raises(g.Unavailable) as refused:
+        client.act(session_id=sid)
+    assert refused.value.retry_after is not None and refused.value.retry_after >= 0.001, refused.value
+    answer = {}
+    waiter = threading.Thread(target=lambda: answer.update(r=client.act(session_id=sid, wait_ms=30_000)))
+    waiter.start()
+    for r in running:
+        assert "r" not in answer, "answered before the generation turned"
+        client.report_return(sid, r.episode_id, 1.0)
+    waiter.join(timeout=60)
+    assert answer["r"].generation == 1 and answer["r"].step == 0
+    for _ in range(lam - 1):
+        client.act(session_id=sid)
+    with pytest.raises(g.Unavailable) as passed:
+        client.act(session_id=sid, wait_ms=100)
+    assert passed.value.retry_after is not None

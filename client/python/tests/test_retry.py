@@ -104,6 +104,18 @@ def test_a_report_found_closed_after_a_lost_answer_is_a_transport_error():
         c.report_return("s", "e", 1.0)
 
 
+def test_a_refusal_with_a_retry_after_is_retried_after_it_never_earlier():
+    def refused(millis):
+        return errors.status_error(errors.UNAVAILABLE, "all candidates in flight", "act", pb.RetryAfter(millis=millis))
+
+    assert refused(300).retry_after == 0.3 and status(errors.UNAVAILABLE).retry_after is None
+    c, waits = retrying([refused(300), refused(300), refused(60_000)])
+    c.act(session_id="s")
+    assert c.inner.ops == ["act"] * 4 and len(waits) == 3
+    assert all(0.3 <= w <= 0.45 for w in waits[:2]), waits  # not the 25-75 ms first backoff
+    assert 2.0 <= waits[2] <= 3.0, waits  # capped at max_backoff
+
+
 def test_backoff_doubles_to_the_cap_with_jitter_in_half_to_one_and_a_half():
     policy = RetryPolicy(max_attempts=20, initial_backoff=0.05, max_backoff=2.0)
     assert [policy.mean_backoff(k) for k in (1, 2, 3, 6, 7, 12)] == [0.05, 0.1, 0.2, 1.6, 2.0, 2.0]

@@ -66,6 +66,7 @@ impl Engine {
             let info = session.info();
             drop(session);
             self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner).remove(&id);
+            self.waits_closed(&id);
             tracing::info!(session = %id, saved = ?file, "idle session expired and closed");
             self.observe_session(SessionChange::Closed, &info);
             closed.push(id);

@@ -128,6 +128,9 @@ pub struct Engine {
     durability: durability::Durability,
     /// The counters of [`Engine::stats`] that no session holds.
     counters: stats::Counters,
+    /// The `Act` starts waiting for a candidate, by session ([`crate::waiting`]); an entry is
+    /// made by the first start that waits and goes with its session.
+    waits: Mutex<std::collections::HashMap<String, Arc<crate::waiting::StartWaits>>>,
 }
 
 /// The phrase every `FAILED_PRECONDITION` of an `Act` whose action cannot be formed in floating
@@ -171,6 +174,7 @@ impl Engine {
             checkpoints: checkpoint::Requests::default(),
             durability: durability::Durability::new(config.checkpoint_path.clone(), config.fence.clone()),
             counters: stats::Counters::default(),
+            waits: Mutex::new(std::collections::HashMap::new()),
             config,
         }
     }
@@ -217,9 +221,38 @@ impl Engine {
         self.config.checkpoint_path.as_deref()
     }
 
+    /// `n` candidates of session `id` became pending (a new generation, expired leases): wakes
+    /// up to `n` of its waiting starts ([`crate::waiting`]).
+    fn candidates_freed(&self, id: &str, n: usize) {
+        if n == 0 {
+            return;
+        }
+        let waits = self.waits.lock().unwrap_or_else(std::sync::PoisonError::into_inner).get(id).cloned();
+        if let Some(w) = waits {
+            w.freed(n);
+        }
+    }
+
+    /// Session `id` is gone: its waiting starts are woken (they are answered `NOT_FOUND`) and
+    /// its entry dropped.
+    fn waits_closed(&self, id: &str) {
+        let waits = self.waits.lock().unwrap_or_else(std::sync::PoisonError::into_inner).remove(id);
+        if let Some(w) = waits {
+            w.closed();
+        }
+    }
+
+    /// `Act` starts waiting for a candidate now, over all sessions ([`crate::waiting`]).
+    #[must_use]
+    pub fn waiting_starts(&self) -> usize {
+        self.waits.lock().unwrap_or_else(std::sync::PoisonError::into_inner).values().map(|w| w.waiting()).sum()
+    }
+
     /// A call (a return, or an `Act` that failed the last candidate) completed a generation:
-    /// logs it, tells the observers and, when configured, checkpoints.
+    /// logs it, wakes the starts waiting for its candidates, tells the observers and, when
+    /// configured, checkpoints.
     fn generation_completed(&self, u: &pb::LearnerUpdate) {
+        self.candidates_freed(&u.session_id, u.status.as_ref().map_or(0, |s| s.generation_size as usize));
         tracing::info!(
             session = %u.session_id,
             generation = u.status.as_ref().map_or(0, |s| s.generation),
@@ -279,7 +312,8 @@ impl Engine {
         update: &mut Option<pb::LearnerUpdate>,
     ) -> ServiceResult<ActedOwned> {
         let step = s.act(req, &self.step_context());
-        self.counters.take_expired(s);
+        let expired = self.counters.take_expired(s);
+        self.candidates_freed(&s.id, expired);
         match step? {
             ActStep::Acted(acted) => Ok(acted),
             ActStep::Failed(f) => Err(self.fail_candidate(s, f, update)),
@@ -315,7 +349,8 @@ impl Engine {
     /// A `ReportReturn` on locked session `s`: the return is journaled, then applied.
     fn report_locked(&self, s: &mut Session, req: &pb::ReportReturnRequest) -> ServiceResult<Reported> {
         let r = s.report(req, &self.step_context());
-        self.counters.take_expired(s);
+        let expired = self.counters.take_expired(s);
+        self.candidates_freed(&s.id, expired);
         let r = r?;
         let (candidate, generation, episode_return) = (r.candidate, r.generation, r.episode_return);
         let t = Transition::Returned(r);
@@ -410,6 +445,7 @@ impl GrlService for Engine {
             s.info()
         };
         self.sessions.write().unwrap_or_else(std::sync::PoisonError::into_inner).remove(&req.session_id);
+        self.waits_closed(&req.session_id);
         tracing::info!(session = %info.session_id, "session closed");
         self.observe_session(SessionChange::Closed, &info);
         Ok(pb::CloseSessionResponse { session: Some(info) })
@@ -518,6 +554,27 @@ impl GrlService for Engine {
 
     fn limits(&self) -> Option<&Limits> {
         Some(&self.config.limits)
+    }
+
+    fn start_waiter(&self, session_id: &str) -> Option<crate::waiting::StartWaiter> {
+        if self.fenced().is_some() {
+            return None;
+        }
+        // Under the map's read lock, so that a close (which removes the session under its write
+        // lock, then the entry) cannot leave an entry of a session that is gone.
+        let sessions = self.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner);
+        if !sessions.contains_key(session_id) {
+            return None;
+        }
+        let waits = Arc::clone(
+            self.waits
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .entry(session_id.to_string())
+                .or_default(),
+        );
+        drop(sessions);
+        waits.join(self.config.limits.max_waiting_starts, self.config.lease)
     }
 
     fn holds_session(&self, id: &str) -> Option<bool> {

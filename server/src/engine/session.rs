@@ -169,6 +169,8 @@ pub(super) struct Episode {
     pub(super) next_step: u32,
     pub(super) last: Option<pb::ActResponse>,
     pub(super) last_seen: Instant,
+    /// When its first step was answered (the episode times behind the retry-after hint).
+    pub(super) started: Instant,
 }
 
 /// A client that records steps with `RecordSteps` (not checkpointed).
@@ -219,7 +221,19 @@ pub(super) struct Session {
     /// engine's `leases_expired` metric).
     #[serde(skip)]
     pub(super) leases_expired: u64,
+    /// The mean time from an episode's start to its return, in seconds: an exponentially
+    /// weighted mean over the returns of this run ([`EPISODE_TIME_WEIGHT`]; `None` before the
+    /// first). What the retry-after hint of a refused start is computed from ([`Session::retry_after`]).
+    #[serde(skip)]
+    pub(super) episode_time: Option<f64>,
 }
+
+/// The weight of the newest return in [`Session::episode_time`]'s moving mean
+/// (`m ← m + w·(d − m)`): about the last 1/w = 16 episodes count.
+pub(super) const EPISODE_TIME_WEIGHT: f64 = 1.0 / 16.0;
+
+/// The retry-after hint before any episode of this run returned.
+pub(super) const FIRST_RETRY_AFTER: Duration = Duration::from_millis(50);
 
 /// Running slots are saved as `Pending`: their episodes do not survive a restart.
 pub(super) fn running_as_pending<S: serde::Serializer>(slots: &[Slot], ser: S) -> Result<S::Ok, S::Error> {
@@ -280,6 +294,7 @@ impl Session {
             slots: Vec::new(),
             episodes_started: 0,
             leases_expired: 0,
+            episode_time: None,
             episodes: HashMap::new(),
             deadlines: BTreeSet::new(),
             owner: owner.to_string(),
@@ -364,7 +379,9 @@ impl Session {
     pub(super) fn apply(&mut self, t: &Transition) -> ServiceResult<Option<pb::LearnerUpdate>> {
         match t {
             Transition::Returned(r) => {
-                self.close_episode(&r.episode);
+                if let Some(ep) = self.close_episode(&r.episode) {
+                    self.time_episode(ep.started.elapsed());
+                }
                 let Some(c) = r.candidate else {
                     self.learner
                         .tell(&[r.episode_return])
@@ -486,9 +503,9 @@ impl Session {
                     .map_err(invalid)?,
             )
         };
-        let (episode_id, candidate, mut bases, step) = if req.episode_id.is_empty() {
+        let (episode_id, candidate, mut bases, step, started) = if req.episode_id.is_empty() {
             let candidate = self.open_episode(req, ctx)?;
-            (None, candidate, self.map.start_episode(), 0)
+            (None, candidate, self.map.start_episode(), 0, ctx.now)
         } else {
             let ep = self.episodes.get(&req.episode_id).ok_or_else(|| self.episode_not_found(&req.episode_id))?;
             if let Some(last) = ep.last.clone()
@@ -508,7 +525,7 @@ impl Session {
                     ),
                 ));
             }
-            (Some(req.episode_id.clone()), ep.candidate, ep.bases.clone(), ep.next_step)
+            (Some(req.episode_id.clone()), ep.candidate, ep.bases.clone(), ep.next_step, ep.started)
         };
         let x = self.learner_values(req, candidate, step, state.as_deref())?;
         let action = match self.map.map(&x, &mut bases, state.as_deref()) {
@@ -558,7 +575,14 @@ impl Session {
         };
         self.put_episode(
             episode_id,
-            Episode { candidate, bases, next_step: step + 1, last: Some(response.clone()), last_seen: ctx.now },
+            Episode {
+                candidate,
+                bases,
+                next_step: step + 1,
+                last: Some(response.clone()),
+                last_seen: ctx.now,
+                started,
+            },
         );
         Ok(ActStep::Acted(ActedOwned { response, action: Some(action), reference }))
     }
@@ -584,16 +608,58 @@ impl Session {
         }
         match self.slots.iter().position(|x| *x == Slot::Pending) {
             Some(c) => Ok(Some(c)),
-            None => Err(ServiceError::new(
-                StatusCode::Unavailable,
-                format!(
-                    "all {} candidates of generation {} are in flight; retry after a report (lease {:.1} s)",
-                    self.slots.len(),
-                    self.learner.status().generation,
-                    ctx.lease.as_secs_f64()
-                ),
-            )),
+            None => {
+                let after = self.retry_after(ctx);
+                let millis = u32::try_from(after.as_millis()).unwrap_or(u32::MAX).max(1);
+                Err(ServiceError::new(
+                    StatusCode::Unavailable,
+                    format!(
+                        "all {} candidates of generation {} are in flight; retry in about {millis} ms (when the \
+                         generation's last return is expected; lease {:.1} s), or wait with wait_ms",
+                        self.slots.len(),
+                        self.learner.status().generation,
+                        ctx.lease.as_secs_f64()
+                    ),
+                )
+                .with_detail(crate::service::Detail::RetryAfter(pb::RetryAfter { millis })))
+            }
         }
+    }
+
+    /// An episode of this run returned after `took`: folded into [`Session::episode_time`].
+    fn time_episode(&mut self, took: Duration) {
+        let d = took.as_secs_f64();
+        self.episode_time = Some(match self.episode_time {
+            Some(m) => m + EPISODE_TIME_WEIGHT * (d - m),
+            None => d,
+        });
+    }
+
+    /// When a refused start should try again: the next generation starts with the last return
+    /// of this one, expected from the youngest running episode, so
+    /// `t = max(1 ms, m − a_youngest)` with `m` the mean episode time ([`Session::episode_time`])
+    /// and `a_youngest` the age of the youngest running episode, capped at what is left of the
+    /// lease of the oldest one (an expiry hands a candidate back then) and at the lease.
+    /// [`FIRST_RETRY_AFTER`] before any return of this run.
+    pub(super) fn retry_after(&self, ctx: &StepContext) -> Duration {
+        let running = self.slots.iter().filter_map(|x| match x {
+            Slot::Running { episode } => self.episodes.get(episode),
+            _ => None,
+        });
+        let (mut youngest, mut oldest_seen) = (None::<Instant>, None::<Instant>);
+        for ep in running {
+            youngest = Some(youngest.map_or(ep.started, |y| y.max(ep.started)));
+            oldest_seen = Some(oldest_seen.map_or(ep.last_seen, |o| o.min(ep.last_seen)));
+        }
+        let expected = match (self.episode_time, youngest) {
+            (Some(m), Some(y)) => {
+                Duration::try_from_secs_f64(m).unwrap_or(ctx.lease).saturating_sub(ctx.now.saturating_duration_since(y))
+            }
+            _ => FIRST_RETRY_AFTER,
+        };
+        let lease_left =
+            oldest_seen.map_or(ctx.lease, |o| ctx.lease.saturating_sub(ctx.now.saturating_duration_since(o)));
+        expected.min(lease_left).min(ctx.lease).max(Duration::from_millis(1))
     }
 
     /// The learner values of a step: the client's `tangent_action` (external sessions), else the

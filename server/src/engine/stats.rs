@@ -110,11 +110,12 @@ pub(super) struct Counters {
 
 impl Counters {
     /// Moves the episodes session `s` expired during its last call into the engine's count.
-    pub(super) fn take_expired(&self, s: &mut Session) {
+    pub(super) fn take_expired(&self, s: &mut Session) -> usize {
         let n = std::mem::take(&mut s.leases_expired);
         if n > 0 {
             self.leases_expired.fetch_add(n, Ordering::Relaxed);
         }
+        usize::try_from(n).unwrap_or(usize::MAX)
     }
 
     /// A checkpoint holding every journal record up to `seq` was written.

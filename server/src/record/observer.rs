@@ -135,6 +135,7 @@ pub fn client_step_records(batch: &ClientSteps<'_>) -> (Vec<pb::ActRecord>, Vec<
                 tangent_action: st.tangent_action.clone(),
                 discrete_state: None,
                 reference: st.reference.clone(),
+                wait_ms: 0,
             }),
             response: Some(pb::ActResponse {
                 episode_id: st.episode_id.clone(),

@@ -3,7 +3,8 @@
 //!
 //! Every handler runs its call on the service's [`crate::pool::ServicePool`] (in its session's
 //! lane), never on the async thread; `Checkpoint`, which waits for the disk, runs on tokio's
-//! blocking pool. A [`ServiceError`] becomes a
+//! blocking pool. An `Act` start with `wait_ms` waits for a candidate in the handler's future,
+//! between attempts on the pool ([`crate::waiting`]): a client that goes away drops it. A [`ServiceError`] becomes a
 //! [`tonic::Status`] with the same code number and message. Requests larger than the configured
 //! limit are refused with `RESOURCE_EXHAUSTED` and undecodable ones with `INVALID_ARGUMENT`, as
 //! on Zenoh (tonic itself says `OUT_OF_RANGE` and `INTERNAL`; see [`GrlStatusCodes`]), and the
@@ -203,6 +204,24 @@ impl GrpcAdapter {
 /// async thread for a service without one), `blocking` ones (they wait for the disk, and hold no
 /// session) on tokio's blocking pool.
 macro_rules! adapter_call {
+    // `Act`: a start with `wait_ms` waits here, between attempts on the pool ([`crate::waiting`]).
+    (inline, $service:expr, $pool:expr, act, $owner:expr, $req:expr, $lane:expr) => {{
+        let _ = ($owner, $lane);
+        let result = crate::waiting::act_waiting(&*$service, $req, |req| {
+            let (service, pool) = (Arc::clone(&$service), $pool.clone());
+            async move {
+                match pool {
+                    Some(pool) => {
+                        let lane = req.session_id.clone();
+                        pool.run(Some(&lane), move || service.act(req)).await
+                    }
+                    None => service.act(req),
+                }
+            }
+        })
+        .await;
+        result.map(Response::new).map_err(to_status)
+    }};
     (inline, $service:expr, $pool:expr, $name:ident, $owner:expr, $req:expr, $lane:expr) => {{
         let result = match &$pool {
             Some(pool) => {

@@ -75,6 +75,20 @@ fn decode<M: Message + Default>(service: &dyn GrlService, op: Op, bytes: &[u8]) 
     M::decode(bytes).map_err(|e| ServiceError::invalid(format!("{}: malformed request bytes: {e}", op.name())))
 }
 
+/// How long the encoded request `bytes` of `op` may wait for a candidate: an `Act` start's
+/// `wait_ms` capped by the service's limits ([`crate::waiting::wait_of`]); zero for every other
+/// call and for bytes that do not decode (the call itself then answers why).
+#[must_use]
+pub fn start_wait_of(service: &dyn GrlService, op: Op, bytes: &[u8], max_bytes: usize) -> std::time::Duration {
+    if op != Op::Act || bytes.len() > max_bytes {
+        return std::time::Duration::ZERO;
+    }
+    match decode::<grl_proto::v1::ActRequest>(service, op, bytes) {
+        Ok(req) => crate::waiting::wait_of(&req, service.limits().unwrap_or(&crate::limits::Limits::DEFAULT)),
+        Err(_) => std::time::Duration::ZERO,
+    }
+}
+
 /// Decodes a request for `op`, calls the service, and encodes the response. `session_id` (from a
 /// per-session key) must match the request's own `session_id` when both are set; an empty request
 /// id is filled from the key. (`dispatch_as` with no owner.)

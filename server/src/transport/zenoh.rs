@@ -57,7 +57,9 @@
 //! Zenoh calls the queryable's callback on its own threads. The callback only authenticates and
 //! routes the query; the call itself runs on the service's [`crate::pool::ServicePool`] (in the
 //! lane of the key's session), and the reply is sent from there, so a slow call never holds a
-//! Zenoh thread. `checkpoint` runs on tokio's blocking pool.
+//! Zenoh thread. `checkpoint` runs on tokio's blocking pool. An `act` start with `wait_ms`
+//! waits for a candidate in a task on the runtime, between attempts on the pool
+//! ([`crate::waiting`]); a Zenoh query cannot be cancelled, so its wait ends at its deadline.
 //!
 //! Zenoh needs a multi-threaded tokio runtime (`#[tokio::main]`, or
 //! `#[tokio::test(flavor = "multi_thread")]`).
@@ -360,6 +362,10 @@ fn answer(
         Ok((op, id))
     });
     let owner = who.map(|w| w.name).unwrap_or_default();
+    let wait = match &routed {
+        Ok((op, _)) if served.pool.is_some() => super::start_wait_of(&**service, *op, &bytes, max_bytes),
+        _ => std::time::Duration::ZERO,
+    };
     match routed {
         Err(e) => respond(&query, &key, None, Err(e), signer.as_ref(), Counted::new(metrics.as_deref(), started)),
         // A call that may wait for the disk (the RPC list's `blocking`) on a blocking thread.
@@ -368,6 +374,29 @@ fn answer(
             runtime.spawn_blocking(move || {
                 let result = dispatch_as(&*service, &owner, op, &session_id, &bytes, max_bytes);
                 respond(&query, &key, Some(op), result, signer.as_ref(), Counted::new(metrics.as_deref(), started));
+            });
+        }
+        // An `Act` start that may wait for a candidate: in a task on the runtime, each attempt on
+        // the pool, the reply sent from a blocking thread ([`crate::waiting`]).
+        Ok((op, session_id)) if !wait.is_zero() => {
+            let Some(pool) = served.pool.clone() else { return };
+            let service = Arc::clone(service);
+            let bytes = Arc::new(bytes);
+            runtime.spawn(async move {
+                let result = crate::waiting::wait_for_candidate(&*service, &session_id, wait, || {
+                    let (service, pool, bytes) = (Arc::clone(&service), Arc::clone(&pool), Arc::clone(&bytes));
+                    let (owner, id) = (owner.clone(), session_id.clone());
+                    async move {
+                        let lane = id.clone();
+                        pool.run(Some(&lane), move || dispatch_as(&*service, &owner, op, &id, &bytes, max_bytes)).await
+                    }
+                })
+                .await;
+                let answered = tokio::task::spawn_blocking(move || {
+                    let result = mark_not_held(&*service, op, &session_id, result);
+                    respond(&query, &key, Some(op), result, signer.as_ref(), Counted::new(metrics.as_deref(), started));
+                });
+                drop(answered);
             });
         }
         Ok((op, session_id)) if served.pool.is_some() => {

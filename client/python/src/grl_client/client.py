@@ -86,9 +86,12 @@ def act_request(
     state: Sequence[pb.ManifoldPoint] | None = None,
     discrete_state: int | None = None,
     reference: Sequence[pb.ManifoldPoint] | None = None,
+    wait_ms: int = 0,
 ) -> pb.ActRequest:
-    """An ``ActRequest`` from plain values (``tangent_action`` as floats)."""
-    req = pb.ActRequest(session_id=session_id, episode_id=episode_id, step=int(step))
+    """An ``ActRequest`` from plain values (``tangent_action`` as floats). ``wait_ms``: a start
+    (no ``episode_id``) may wait that long on the server for a candidate while every one is in
+    flight, instead of raising ``Unavailable`` at once."""
+    req = pb.ActRequest(session_id=session_id, episode_id=episode_id, step=int(step), wait_ms=int(wait_ms))
     if tangent_action is not None:
         req.tangent_action.extend(float(v) for v in tangent_action)
     if state:
@@ -327,12 +330,20 @@ class GrpcClient(Client):
         self._count(op)
         method = self._methods[op]
         try:
-            return method(request, timeout=self.timeout, metadata=self._metadata)
+            return method(request, timeout=self.timeout + start_wait(op, request), metadata=self._metadata)
         except self._grpc.RpcError as e:
             raise self._error(op, e) from None
 
     def close(self) -> None:
         self._channel.close()
+
+
+def start_wait(op: str, request) -> float:
+    """How much longer than its timeout a call waits for its answer, in seconds: an ``act``
+    start's ``wait_ms`` (the server may wait that long for a candidate before it answers)."""
+    if op == "act" and not request.episode_id:
+        return request.wait_ms / 1000.0
+    return 0.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -484,7 +495,7 @@ class ZenohClient(Client):
                 encoding=self._encoding,
                 target=target,
                 consolidation=zenoh.ConsolidationMode.NONE,
-                timeout=self.timeout,
+                timeout=self.timeout + start_wait(op, request),
                 **extra,
             )
         except Exception as e:

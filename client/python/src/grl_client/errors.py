@@ -50,7 +50,7 @@ class StatusError(GrlError):
     """The server refused the call with a status ``code``, a ``message`` for people (unchanged;
     it may be reworded between versions) and, where the server gives one, a ``detail`` for
     programs: the message set in ``grl.v1.Error.detail`` (``FailedCandidate``, ``InvalidField``,
-    ``ActionNotFormed``), or ``None``. Match on the detail, never on the message's text."""
+    ``ActionNotFormed``, ``RetryAfter``), or ``None``. Match on the detail, never on the message's text."""
 
     #: The gRPC status code this class stands for (``None`` on the base class).
     CODE: int | None = None
@@ -61,6 +61,15 @@ class StatusError(GrlError):
         self.op = op
         self.detail = detail
         super().__init__(f"{_CODE_NAMES.get(self.code, str(self.code))}: {message}")
+
+    @property
+    def retry_after(self) -> float | None:
+        """When the server expects the refused call to succeed, in seconds (``UNAVAILABLE`` of
+        an ``act`` start while every candidate is in flight: the ``RetryAfter`` detail), else
+        ``None``."""
+        if isinstance(self.detail, _pb.RetryAfter):
+            return self.detail.millis / 1000.0
+        return None
 
     @property
     def failed_candidate(self):

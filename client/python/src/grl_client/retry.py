@@ -17,7 +17,11 @@ is raised as the original transport error (most likely counted — not known for
 Every other error (invalid arguments, ``NOT_FOUND``, ``RESOURCE_EXHAUSTED``, authentication, a
 malformed answer) is raised at once. Tries are bounded (:attr:`RetryPolicy.max_attempts`); the
 wait after failed try k is uniform in ½…1½ × min(initial · 2^(k−1), max), so many workers that
-lost the same server do not come back in lockstep.
+lost the same server do not come back in lockstep — except after a refusal that says when to
+come back (``UNAVAILABLE`` with a ``RetryAfter`` detail: an ``act`` start while every candidate
+is in flight, :attr:`~grl_client.errors.StatusError.retry_after`): then the wait is uniform in
+1…1½ × min(retry-after, max), never earlier than the server said. (A start with
+``ActRequest.wait_ms`` is not refused while the server can wait for it.)
 """
 
 from __future__ import annotations
@@ -82,10 +86,14 @@ class Retrying(Client):
     def close(self) -> None:
         self.inner.close()
 
-    def backoff(self, attempt: int) -> float:
-        """The wait after failed try ``attempt``: uniform in ½…1½ of its mean."""
+    def backoff(self, attempt: int, error: errors.GrlError | None = None) -> float:
+        """The wait after failed try ``attempt``: uniform in ½…1½ of its mean; after a refusal
+        with the server's retry-after ``t`` (``error``), uniform in 1…1½ × min(t, max_backoff)."""
         with self._rng_lock:
             u = self._rng.random()
+        hint = getattr(error, "retry_after", None)
+        if hint is not None:
+            return min(hint, self.policy.max_backoff) * (1.0 + 0.5 * u)
         return self.policy.mean_backoff(attempt) * (0.5 + u)
 
     def _retriable(self, op: str, request, e: errors.GrlError) -> bool:
@@ -116,7 +124,7 @@ class Retrying(Client):
                     raise
                 if isinstance(e, errors.TransportError):
                     lost_answer = e
-                wait = self.backoff(attempt)
+                wait = self.backoff(attempt, e)
                 _log.info("grl %s failed (%s); try %d of %d in %.0f ms", op, e, attempt + 1, self.policy.max_attempts, wait * 1e3)
                 self.retries += 1
                 self._sleep(wait)
