@@ -421,9 +421,20 @@ pub struct LoadArgs {
     /// Milliseconds each worker waits before every step after the first (environment time).
     #[arg(long, value_name = "MS", default_value_t = 0.0)]
     pub think_ms: f64,
-    /// Mean backoff in milliseconds after UNAVAILABLE (uniform jitter ±50 %).
+    /// Mean backoff in milliseconds after UNAVAILABLE without the server's retry-after
+    /// (uniform jitter ±50 %).
     #[arg(long, value_name = "MS", default_value_t = 2.0)]
     pub backoff_ms: f64,
+    /// How long a start may wait on the server for a candidate (`ActRequest.wait_ms`, capped by
+    /// the server's `limits.max_act_wait_ms`); 0 = poll: every start refused while all
+    /// candidates are in flight, retried after the server's retry-after.
+    #[arg(long, value_name = "MS", default_value_t = 10_000)]
+    pub wait_ms: u32,
+    /// Client connections the workers share (worker i uses connection i mod N); 0 = one per 64
+    /// workers (a gRPC connection carries at most 100 calls at once: the server's HTTP/2
+    /// `max_concurrent_streams`, which waiting starts would otherwise fill).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub connections: usize,
     /// Tries per call in all (`grl_client::retry::Retrying`): after a transport error or
     /// UNAVAILABLE a call is tried again with jittered exponential backoff (50 ms doubling to
     /// 2 s), so workers ride out a server restart, a router restart or a failover to a standby.
@@ -464,6 +475,7 @@ pub async fn load(args: LoadArgs) -> Result<bool> {
         until_generation: args.until_generation,
         think: secs(args.think_ms / 1e3, "--think-ms")?,
         backoff: secs(args.backoff_ms / 1e3, "--backoff-ms")?,
+        wait_ms: args.wait_ms,
         seed: args.seed,
     };
     let zenoh = args.transport == Transport::Zenoh;
@@ -491,8 +503,26 @@ pub async fn load(args: LoadArgs) -> Result<bool> {
         move |line: &str| bar.set_message(line.to_string())
     };
     let policy = RetryPolicy { max_attempts: args.tries, ..RetryPolicy::default() };
-    let client = Arc::new(Retrying::new(connection.client.clone(), policy));
-    let run = load::run(client, args.transport.name(), &settings, tick).await;
+    let n = if args.connections == 0 { args.workers.div_ceil(64).max(1) } else { args.connections };
+    let mut clients = vec![Arc::new(Retrying::new(connection.client.clone(), policy))];
+    // Keeps the extra connections to an external server open for the run.
+    let mut extra = Vec::new();
+    for _ in 1..n {
+        let client = match (&args.server, &args.zenoh_connect) {
+            (Some(addr), _) | (None, Some(addr)) => {
+                let target =
+                    Target::Address { transport: args.transport, addr: addr.clone(), security: Default::default() };
+                let other = connect(target).await?;
+                let client = other.client.clone();
+                extra.push(other);
+                client
+            }
+            (None, None) => connection.client_over(args.transport).await?,
+        };
+        clients.push(Arc::new(Retrying::new(client, policy)));
+    }
+    let run = load::run(clients, args.transport.name(), &settings, tick).await;
+    drop(extra);
     bar.finish_and_clear();
     let run = run?;
     // Shut an embedded server down first: its recording is then complete.

@@ -1,10 +1,12 @@
 //! `grl load`: a load generator that also checks what the server did with the load.
 //!
-//! `W` concurrent rollout workers (tokio tasks sharing one client) loop over `S` training
+//! `W` concurrent rollout workers (tokio tasks sharing a few clients) loop over `S` training
 //! sessions — *start an episode (`Act` with an empty episode id) → `Act` each further step →
 //! `ReportReturn`* — for a duration, a number of episodes, or until every session has completed a
-//! number of generations. A start answered `UNAVAILABLE` (every candidate of the generation in
-//! flight) waits a short jittered backoff and asks again; any other failure abandons the
+//! number of generations. A start waits on the server for a candidate (`ActRequest.wait_ms`,
+//! `--wait-ms`, default 10 s, never past the run's end); a start answered `UNAVAILABLE` anyway
+//! (no waiting, or the wait passed) comes back after the server's retry-after (1…1½ × it, at most
+//! 2 s; without one a short jittered backoff) and asks again; any other failure abandons the
 //! episode (its lease hands the candidate out again) and starts the next one. Every call is
 //! timed into a log-bucket histogram per RPC (p50/p99/max) and every error counted by code.
 //!
@@ -40,6 +42,36 @@ pub use check::{RecordingCheck, ReturnsCheck, check_recording, check_recording_w
 pub use histogram::Histogram;
 pub use report::{json, markdown};
 pub use run::{held_returns, run};
+
+impl LoadRun {
+    /// Calls refused because every candidate was in flight (starts answered `UNAVAILABLE`).
+    #[must_use]
+    pub fn refused(&self) -> u64 {
+        self.stats.get(&Rpc::ActStart).and_then(|s| s.errors.get("UNAVAILABLE")).copied().unwrap_or(0)
+    }
+
+    /// [`LoadRun::refused`] as a share of all calls.
+    #[must_use]
+    pub fn refused_share(&self) -> f64 {
+        let total: u64 = self.stats.values().map(RpcStats::calls).sum();
+        if total == 0 { 0.0 } else { self.refused() as f64 / total as f64 }
+    }
+
+    /// As [`LoadRun::refused_share`], without the starts refused at the run's end
+    /// ([`LoadRun::refused_at_end`]).
+    #[must_use]
+    pub fn refused_share_before_end(&self) -> f64 {
+        let total: u64 = self.stats.values().map(RpcStats::calls).sum();
+        let refused = self.refused().saturating_sub(self.refused_at_end);
+        if total == 0 { 0.0 } else { refused as f64 / total as f64 }
+    }
+
+    /// How evenly the workers got episodes.
+    #[must_use]
+    pub fn spread(&self) -> Spread {
+        Spread::of(&self.per_worker)
+    }
+}
 
 /// Why a load run could not run (an invariant that fails is a result, not an error).
 #[derive(Debug, thiserror::Error)]
@@ -124,8 +156,11 @@ pub struct LoadSettings {
     pub until_generation: Option<u64>,
     /// A pause before each step after the first (the simulated environment's time).
     pub think: Duration,
-    /// The mean backoff after `UNAVAILABLE` (uniform in ½…1½ of it).
+    /// The mean backoff after `UNAVAILABLE` without a retry-after (uniform in ½…1½ of it).
     pub backoff: Duration,
+    /// How long a start may wait on the server for a candidate (`ActRequest.wait_ms`); 0 = no
+    /// waiting (refused starts are retried after the server's retry-after).
+    pub wait_ms: u32,
     /// Seed of the sessions (learner seed i = seed + i) and of the workers' jitter.
     pub seed: u64,
 }
@@ -221,6 +256,41 @@ struct WorkerOutcome {
     stats: HashMap<Rpc, RpcStats>,
     ledger: Vec<EpisodeLedger>,
     backoffs: u64,
+    refused_at_end: u64,
+}
+
+/// How evenly the workers got episodes: the episodes each reported, summarised.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Spread {
+    /// The fewest episodes a worker reported.
+    pub min: u64,
+    /// The median worker's.
+    pub median: u64,
+    /// The most.
+    pub max: u64,
+    /// The coefficient of variation σ/μ over the workers (0: all equal).
+    pub cv: f64,
+}
+
+impl Spread {
+    /// The spread of `counts` (one per worker).
+    #[must_use]
+    pub fn of(counts: &[u64]) -> Spread {
+        if counts.is_empty() {
+            return Spread::default();
+        }
+        let mut sorted = counts.to_vec();
+        sorted.sort_unstable();
+        let n = sorted.len() as f64;
+        let mean = sorted.iter().sum::<u64>() as f64 / n;
+        let var = sorted.iter().map(|&c| (c as f64 - mean).powi(2)).sum::<f64>() / n;
+        Spread {
+            min: sorted[0],
+            median: sorted[sorted.len() / 2],
+            max: sorted[sorted.len() - 1],
+            cv: if mean > 0.0 { var.sqrt() / mean } else { 0.0 },
+        }
+    }
 }
 
 /// A session of the run: id, learner and the returns the server held at the start and end.
@@ -257,6 +327,11 @@ pub struct LoadRun {
     pub ledger: Vec<EpisodeLedger>,
     /// Backoffs after `UNAVAILABLE`.
     pub backoffs: u64,
+    /// Starts refused at the run's end: their wait was cut to the run's end (`--duration`)
+    /// and passed there.
+    pub refused_at_end: u64,
+    /// Episodes reported by each worker, in worker order.
+    pub per_worker: Vec<u64>,
     /// Wall time of the load (workers started → all stopped).
     pub elapsed: Duration,
 }

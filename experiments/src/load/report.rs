@@ -51,6 +51,7 @@ pub fn markdown(run: &LoadRun, returns: &ReturnsCheck, recording: Option<&Record
     }
     let total: u64 = run.stats.values().map(RpcStats::calls).sum();
     let episodes = run.ledger.iter().filter(|e| e.returned).count();
+    let spread = run.spread();
     let _ = writeln!(
         s,
         "\n{total} calls ({:.0}/s), {episodes} episodes reported ({:.0}/s), {} backoffs after UNAVAILABLE, {} episodes abandoned\n",
@@ -58,6 +59,19 @@ pub fn markdown(run: &LoadRun, returns: &ReturnsCheck, recording: Option<&Record
         episodes as f64 / secs,
         run.backoffs,
         run.ledger.iter().filter(|e| !e.returned).count()
+    );
+    let _ = writeln!(
+        s,
+        "starts waited up to {} ms; refused (UNAVAILABLE starts): {} = {:.2} % of all calls ({} at the run's end, where the waits are cut: {:.2} % before it); episodes per worker: min {} / median {} / max {}, σ/μ {:.3}\n",
+        run.settings.wait_ms,
+        run.refused(),
+        100.0 * run.refused_share(),
+        run.refused_at_end,
+        100.0 * run.refused_share_before_end(),
+        spread.min,
+        spread.median,
+        spread.max,
+        spread.cv
     );
     s.push_str("| session | learner | generations | returns held (start → end) | open episodes at end |\n|---|---|---:|---:|---:|\n");
     for x in &run.sessions {
@@ -138,6 +152,17 @@ pub fn json(run: &LoadRun, returns: &ReturnsCheck, recording: Option<&RecordingC
         "episodes_reported": returns.acknowledged,
         "episodes_abandoned": run.ledger.iter().filter(|e| !e.returned).count(),
         "backoffs": run.backoffs,
+        "wait_ms": run.settings.wait_ms,
+        "refused": run.refused(),
+        "refused_share": run.refused_share(),
+        "refused_at_end": run.refused_at_end,
+        "refused_share_before_end": run.refused_share_before_end(),
+        "episodes_per_worker": {
+            "min": run.spread().min,
+            "median": run.spread().median,
+            "max": run.spread().max,
+            "cv": run.spread().cv,
+        },
         "sessions": run.sessions.iter().map(|s| serde_json::json!({
             "id": s.id,
             "learner": s.learner.map(LearnerKind::name),

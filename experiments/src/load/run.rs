@@ -40,7 +40,8 @@ fn learner_of(spec: Option<&pb::SessionSpec>) -> Option<LearnerKind> {
 
 /// Shared state of the workers.
 struct Ctx<C> {
-    client: Arc<C>,
+    /// The clients; worker i calls through client i mod their number.
+    clients: Vec<Arc<C>>,
     task: Task,
     sessions: Vec<String>,
     settings: LoadSettings,
@@ -56,6 +57,14 @@ struct Ctx<C> {
 }
 
 impl<C> Ctx<C> {
+    /// How long a start may wait on the server: `wait_ms`, but not past the run's end.
+    fn start_wait_ms(&self) -> u32 {
+        let left = self.deadline.map_or(u32::MAX, |d| {
+            u32::try_from(d.saturating_duration_since(Instant::now()).as_millis()).unwrap_or(u32::MAX)
+        });
+        self.settings.wait_ms.min(left)
+    }
+
     /// Whether a worker of session `s` should start another episode.
     fn may_start(&self, s: usize) -> bool {
         if self.stop.load(Ordering::Relaxed) || self.deadline.is_some_and(|d| Instant::now() >= d) {
@@ -110,6 +119,7 @@ async fn worker<C: GrlClient>(ctx: Arc<Ctx<C>>, index: usize) -> WorkerOutcome {
     let session_id = &ctx.sessions[s];
     let task = &ctx.task;
     let (calls, errors) = (&ctx.calls, &ctx.errors);
+    let client = &ctx.clients[index % ctx.clients.len()];
     let request = |episode_id: &str, t: usize, previous: Option<&ComponentPoint>| pb::ActRequest {
         session_id: session_id.clone(),
         episode_id: episode_id.to_string(),
@@ -118,6 +128,8 @@ async fn worker<C: GrlClient>(ctx: Arc<Ctx<C>>, index: usize) -> WorkerOutcome {
         tangent_action: vec![],
         discrete_state: None,
         reference: vec![point_to_proto(&task.targets[t])],
+        // A start waits on the server for a candidate (later steps ignore it).
+        wait_ms: if episode_id.is_empty() { ctx.start_wait_ms() } else { 0 },
     };
     'episodes: while ctx.may_start(s) {
         if let Some(budget) = ctx.settings.episodes
@@ -127,11 +139,19 @@ async fn worker<C: GrlClient>(ctx: Arc<Ctx<C>>, index: usize) -> WorkerOutcome {
         }
         // Start, backing off while every candidate is in flight.
         let first = loop {
-            match timed(&mut out, Rpc::ActStart, calls, errors, ctx.client.act(request("", 0, None))).await {
+            match timed(&mut out, Rpc::ActStart, calls, errors, client.act(request("", 0, None))).await {
                 Ok(r) => break r,
                 Err(e) => {
-                    let pause = match e.code() {
-                        Some(StatusCode::Unavailable) => {
+                    let pause = match (e.code(), grl_client::retry::retry_after(&e)) {
+                        // When the server expects a candidate: 1…1½ × its hint (at most 2 s).
+                        (_, Some(hint)) => {
+                            out.backoffs += 1;
+                            if ctx.deadline.is_some_and(|d| Instant::now() >= d) {
+                                out.refused_at_end += 1;
+                            }
+                            hint.min(Duration::from_secs(2)).mul_f64(rng.random_range(1.0..1.5))
+                        }
+                        (Some(StatusCode::Unavailable), None) => {
                             out.backoffs += 1;
                             jitter(&mut rng, ctx.settings.backoff)
                         }
@@ -161,7 +181,7 @@ async fn worker<C: GrlClient>(ctx: Arc<Ctx<C>>, index: usize) -> WorkerOutcome {
                 tokio::time::sleep(ctx.settings.think).await;
             }
             let req = request(&ledger.episode_id, t, previous.as_ref());
-            match timed(&mut out, Rpc::ActStep, calls, errors, ctx.client.act(req)).await {
+            match timed(&mut out, Rpc::ActStep, calls, errors, client.act(req)).await {
                 Ok(r) => {
                     ledger.acked_steps += 1;
                     let a = one_point(&r);
@@ -182,7 +202,7 @@ async fn worker<C: GrlClient>(ctx: Arc<Ctx<C>>, index: usize) -> WorkerOutcome {
                 episode_return: Some(ret),
                 rewards: vec![],
             };
-            match timed(&mut out, Rpc::ReportReturn, calls, errors, ctx.client.report_return(req)).await {
+            match timed(&mut out, Rpc::ReportReturn, calls, errors, client.report_return(req)).await {
                 Ok(r) => {
                     ledger.returned = true;
                     ctx.episodes_done.fetch_add(1, Ordering::Relaxed);
@@ -205,15 +225,16 @@ async fn worker<C: GrlClient>(ctx: Arc<Ctx<C>>, index: usize) -> WorkerOutcome {
 /// How often the progress line is logged.
 const PROGRESS_EVERY: Duration = Duration::from_secs(2);
 
-/// Runs the load on `client` (the sessions are created, or attached, through it) and returns
-/// what it measured; `progress` is called every two seconds with a one-line summary. Check the
+/// Runs the load on `clients` (worker i calls through client i mod their number — each gRPC
+/// client is one HTTP/2 connection, whose streams the server bounds; the sessions are created,
+/// or attached, through the first) and returns what it measured; `progress` is called every two seconds with a one-line summary. Check the
 /// invariants with [`check_returns`] and [`check_recording`].
 ///
 /// # Errors
 /// Bad settings, or a failure creating or inspecting the sessions (failures of the load's own
 /// calls are counted, not returned).
 pub async fn run<C: GrlClient + 'static>(
-    client: Arc<C>,
+    clients: Vec<Arc<C>>,
     transport: &str,
     settings: &LoadSettings,
     progress: impl Fn(&str) + Send + Sync + 'static,
@@ -227,6 +248,9 @@ pub async fn run<C: GrlClient + 'static>(
     if settings.attach.is_empty() && settings.sessions == 0 {
         return Err(LoadError::Setting("--sessions must be at least 1".into()));
     }
+    let Some(client) = clients.first().cloned() else {
+        return Err(LoadError::Setting("no client to run the load through".into()));
+    };
     let task = Task::generate(settings.task, settings.size, settings.seed)?;
     let mut sessions = Vec::new();
     if settings.attach.is_empty() {
@@ -264,7 +288,7 @@ pub async fn run<C: GrlClient + 'static>(
         }
     }
     let ctx = Arc::new(Ctx {
-        client: client.clone(),
+        clients,
         task,
         sessions: sessions.iter().map(|s| s.id.clone()).collect(),
         settings: settings.clone(),
@@ -301,18 +325,22 @@ pub async fn run<C: GrlClient + 'static>(
     };
     let mut workers = tokio::task::JoinSet::new();
     for i in 0..settings.workers {
-        workers.spawn(worker(ctx.clone(), i));
+        let ctx = ctx.clone();
+        workers.spawn(async move { (i, worker(ctx, i).await) });
     }
     let mut stats: BTreeMap<Rpc, RpcStats> = Rpc::ALL.iter().map(|r| (*r, RpcStats::default())).collect();
-    let (mut ledger, mut backoffs) = (Vec::new(), 0);
+    let (mut ledger, mut backoffs, mut refused_at_end) = (Vec::new(), 0, 0);
+    let mut per_worker = vec![0u64; settings.workers];
     while let Some(done) = workers.join_next().await {
         match done {
-            Ok(out) => {
+            Ok((index, out)) => {
+                per_worker[index] = out.ledger.iter().filter(|e| e.returned).count() as u64;
                 for (rpc, s) in &out.stats {
                     stats.entry(*rpc).or_default().merge(s);
                 }
                 ledger.extend(out.ledger);
                 backoffs += out.backoffs;
+                refused_at_end += out.refused_at_end;
             }
             Err(e) => {
                 reporter.abort();
@@ -336,6 +364,8 @@ pub async fn run<C: GrlClient + 'static>(
         stats,
         ledger,
         backoffs,
+        refused_at_end,
+        per_worker,
         elapsed,
     })
 }

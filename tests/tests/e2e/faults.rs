@@ -135,9 +135,22 @@ fn killed_workers_leases_reissue_candidates() {
     let generation = at_kill.status.unwrap().generation;
 
     // A second load process: the killed episodes hold their candidates until the lease expires,
-    // so its starts wait (UNAVAILABLE), then the candidates are reissued and training goes on.
+    // so its starts are refused (UNAVAILABLE: it polls, `--wait-ms 0`), then the candidates are
+    // reissued and training goes on.
     let target = (generation + 3).to_string();
-    let args = ["--server", &addr, "--session", &id, "--workers", "8", "--until-generation", &target, "--json"];
+    let args = [
+        "--server",
+        &addr,
+        "--session",
+        &id,
+        "--workers",
+        "8",
+        "--until-generation",
+        &target,
+        "--wait-ms",
+        "0",
+        "--json",
+    ];
     let out = run_with_timeout(load_command(&args), Duration::from_secs(60));
     assert!(out.status.success(), "the second load process failed ({})\n{}\n{}", out.status, out.stdout, out.stderr);
     let report = load_json(&out.stdout);
