@@ -371,8 +371,9 @@ mod tests {
         let refusal = ClientError::Status {
             code: StatusCode::Unavailable,
             message: "all candidates in flight".into(),
-            detail: Some(error::Detail::RetryAfter(RetryAfter { millis: 7 })),
+            detail: Some(error::Detail::RetryAfter(RetryAfter { millis: 3 })),
         };
+        // The test policy's max backoff is 4 ms: a 3 ms hint is used as it is.
         let mut c = client(vec![Err(refusal.clone()), Err(refusal)], 8);
         static WAITS: Mutex<Vec<Duration>> = Mutex::new(Vec::new());
         c.sleep = |d| {
@@ -384,7 +385,7 @@ mod tests {
         let waits = WAITS.lock().unwrap().clone();
         assert_eq!(waits.len(), 2);
         assert!(
-            waits.iter().all(|w| (Duration::from_millis(7)..Duration::from_micros(10_500)).contains(w)),
+            waits.iter().all(|w| (Duration::from_millis(3)..Duration::from_micros(4_500)).contains(w)),
             "{waits:?}"
         );
     }
