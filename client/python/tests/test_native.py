@@ -390,3 +390,171 @@ def test_map_record_maps_as_map_and_encodes_the_runtimes_step_record():
         m.map_record(np.zeros(3), "e", 0, [np.eye(3)])
     with pytest.raises(ValueError, match="2 parts for 1"):
         m.map_record(np.zeros(3), "e", 0, [np.ones(4), np.ones(4)])
+
+
+# -- in place (map_into, map_batch_into) ----------------------------------------------------
+
+
+def _product_case(rng):
+    """Every point kind and both local-base policies in one action space."""
+    return [
+        _random_case(rng, spec.Sphere3(), "grl", "previous_action"),
+        _random_case(rng, spec.Spd(3), "grl", "previous_action"),
+        _random_case(rng, spec.Sphere3(), "gpp", "fixed"),
+        _random_case(rng, spec.Spd(2), "cholesky", "fixed"),
+        _random_case(rng, spec.Spd(3), "grl", "fixed"),
+        _random_case(rng, spec.Euclidean(2), "passthrough", "fixed"),
+    ]
+
+
+def _flat(action) -> np.ndarray:
+    return np.concatenate([np.asarray(a).reshape(-1) for a in action])
+
+
+def test_in_place_maps_are_bit_identical_to_act_act_batch_and_the_allocating_maps(grpc_client):
+    """``map_into`` and ``map_batch_into`` write exactly what ``Act`` / ``ActBatch`` answer and
+    what ``map`` / ``map_batch`` return, step after step (the local bases advance alike), for a
+    product of every point kind; the views of :meth:`Mapper.views` show the same values."""
+    from grl_client.client import act_request, unwrap_result
+
+    rng = np.random.default_rng(33)
+    comps = _product_case(rng)
+    session = grpc_client.create_session(_external(comps, "native-in-place"))
+    n = 5
+    into = native.Mapper.for_session(grpc_client, session.session_id, n)
+    batch_into, plain = native.Mapper(comps, n), native.Mapper(comps, n)
+    assert into.map_.action_len == 4 + 9 + 4 + 4 + 9 + 2
+    one = into.out_array(batch=False)
+    rows = batch_into.out_array()
+    parts = batch_into.views(rows)
+    assert [p.shape for p in parts] == [(n, 4), (n, 3, 3), (n, 4), (n, 2, 2), (n, 3, 3), (n, 2)]
+    episode_ids = [""] * n
+    for t in range(6):
+        x = rng.uniform(-1.5, 1.5, (n, into.input_dim))
+        results = grpc_client.act_batch([act_request(session.session_id, episode_ids[i], t, tangent_action=x[i]) for i in range(n)])
+        batch_into.map_batch_into(x, rows)
+        allocated = plain.map_batch(x)
+        for i, r in enumerate(results):
+            resp = unwrap_result(r)
+            episode_ids[i] = resp.episode_id
+            want = _flat([spec.from_point(p) for p in resp.action])
+            into.map_into(x[i], one, env=i)
+            np.testing.assert_array_equal(one, want)
+            np.testing.assert_array_equal(rows[i], want)
+            np.testing.assert_array_equal(_flat([a[i] for a in allocated]), want)
+            for view, a in zip(parts, allocated):
+                np.testing.assert_array_equal(view[i], a[i])
+    for i in range(n):  # L ← the last action, in all three
+        for c in (0, 1):
+            np.testing.assert_array_equal(into.bases.get(i, c), batch_into.bases.get(i, c))
+            np.testing.assert_array_equal(plain.bases.get(i, c), batch_into.bases.get(i, c))
+    grpc_client.close_session(session.session_id)
+
+
+def test_in_place_batches_of_every_size_equal_the_per_call_map():
+    """Batches of 1 (mapped in place), 8 and DETACH_MIN_BATCH × 2 (mapped with the GIL released,
+    through a scratch buffer) equal row-by-row ``map_into``; non-contiguous ``x`` (a strided
+    view, a Fortran-order array) reads as its copy; ``x`` sharing ``out``'s memory maps the
+    values it held before the call; ``out`` may have a one-component map's point shape."""
+    rng = np.random.default_rng(4)
+    m = native.action_map([spec.Component(spec.Spd(3), "grl", local="previous_action")])
+    for n in (1, 8, native._native.DETACH_MIN_BATCH * 2):
+        x = rng.uniform(-1, 1, (n, 6))
+        batch, single = m.start_episode(n), m.start_episode(n)
+        out = np.empty((n, 3, 3))  # the point shape: n rows of 9 values
+        for _ in range(3):
+            m.map_batch_into(x, batch, out)
+            row = np.empty(9)
+            for i in range(n):
+                m.map_into(x[i], single, row, env=i)
+                np.testing.assert_array_equal(out[i].reshape(-1), row)
+    wide = rng.uniform(-1, 1, (4, 12))
+    strided, fortran = wide[:, ::2], np.asfortranarray(wide[:, :6])
+    assert not strided.flags.c_contiguous and not fortran.flags.c_contiguous
+    for x in (strided, fortran):
+        a, b = np.empty((4, 9)), np.empty((4, 9))
+        m.map_batch_into(x, m.start_episode(4), a)
+        m.map_batch_into(np.ascontiguousarray(x), m.start_episode(4), b)
+        np.testing.assert_array_equal(a, b)
+        one, want = np.empty(9), np.empty(9)
+        m.map_into(x[1], m.start_episode(1), one)
+        m.map_into(np.ascontiguousarray(x[1]), m.start_episode(1), want)
+        np.testing.assert_array_equal(one, want)
+    shared = np.zeros(9)
+    shared[:6] = wide[0, :6]
+    want = np.empty(9)
+    m.map_into(shared[:6].copy(), m.start_episode(1), want)
+    m.map_into(shared[:6], m.start_episode(1), shared)  # x is the first 6 values of out
+    np.testing.assert_array_equal(shared, want)
+
+
+def test_in_place_bad_input_is_a_typed_error_and_changes_nothing():
+    m = native.action_map([spec.Component(spec.Sphere3(), "grl", local="previous_action"), spec.Component(spec.Spd(2), "grl")])
+    assert (m.input_dim, m.action_len) == (6, 8)
+    bases = m.start_episode(3)
+    out = np.full((3, 8), 7.0)
+    m.map_batch_into(np.full((3, 6), 0.2), bases, out)
+    before = [bases.get(i, 0).copy() for i in range(3)]
+    snapshot = out.copy()
+    one = np.full(8, 7.0)
+
+    def unchanged():
+        np.testing.assert_array_equal(out, snapshot)
+        np.testing.assert_array_equal(one, np.full(8, 7.0))
+        for i in range(3):
+            np.testing.assert_array_equal(bases.get(i, 0), before[i])
+
+    x = np.full((3, 6), 0.1)
+    x[2, 1] = np.nan
+    with pytest.raises(ValueError, match="env 2: .*not finite"):  # all or nothing: no env moves
+        m.map_batch_into(x, bases, out)
+    with pytest.raises(ValueError, match="not finite"):
+        m.map_into(x[2], bases, one, env=2)
+    with pytest.raises(ValueError, match="not finite"):
+        m.map_into(np.array([0.0, np.inf, 0, 0, 0, 0]), bases, one)
+    unchanged()
+    # Types: no silent conversion.
+    for bad in (np.zeros((3, 6), dtype=np.float32), np.zeros((3, 6), dtype=np.int64), [[0.0] * 6] * 3):
+        with pytest.raises(TypeError, match="x: expected a float64 numpy array"):
+            m.map_batch_into(bad, bases, out)
+    with pytest.raises(TypeError, match="out: expected a float64 numpy array, got a numpy array of dtype float32"):
+        m.map_batch_into(np.zeros((3, 6)), bases, np.zeros((3, 8), dtype=np.float32))
+    with pytest.raises(TypeError, match="out: expected a float64 numpy array, got list"):
+        m.map_into(np.zeros(6), bases, [0.0] * 8)
+    with pytest.raises(TypeError):
+        m.map_into(np.zeros(6), None, one)
+    # Shapes.
+    with pytest.raises(ValueError, match=r"x: expected shape \(6,\), got \(7,\)"):
+        m.map_into(np.zeros(7), bases, one)
+    with pytest.raises(ValueError, match=r"x: expected shape \(6,\), got \(1, 6\)"):
+        m.map_into(np.zeros((1, 6)), bases, one)
+    with pytest.raises(ValueError, match=r"x: expected shape \(3, 6\) for 3 envs, got \(2, 6\)"):
+        m.map_batch_into(np.zeros((2, 6)), bases, out)
+    with pytest.raises(ValueError, match=r"x: expected shape \(3, 6\)"):
+        m.map_batch_into(np.zeros(18), bases, out)
+    with pytest.raises(ValueError, match="out: expected 8 values, got shape"):
+        m.map_into(np.zeros(6), bases, np.zeros(9))
+    with pytest.raises(ValueError, match=r"out: expected shape \(3, 8\)"):
+        m.map_batch_into(np.zeros((3, 6)), bases, np.zeros((8, 3)))
+    with pytest.raises(ValueError, match=r"out: expected shape \(3, 8\)"):
+        m.map_batch_into(np.zeros((3, 6)), bases, np.zeros(24))
+    # Read-only and non-contiguous destinations.
+    readonly = np.zeros((3, 8))
+    readonly.flags.writeable = False
+    with pytest.raises(ValueError, match="out: the array is read-only"):
+        m.map_batch_into(np.zeros((3, 6)), bases, readonly)
+    with pytest.raises(ValueError, match="read-only"):
+        m.map_into(np.zeros(6), bases, np.broadcast_to(np.zeros(8), (8,)))
+    with pytest.raises(ValueError, match="not C-contiguous"):
+        m.map_batch_into(np.zeros((3, 6)), bases, np.zeros((3, 16))[:, ::2])
+    with pytest.raises(ValueError, match="not C-contiguous"):
+        m.map_batch_into(np.zeros((3, 6)), bases, np.asfortranarray(np.zeros((3, 8))))
+    with pytest.raises(IndexError):
+        m.map_into(np.zeros(6), bases, one, env=3)
+    unchanged()
+    # A failure of the map itself (an SPD exp too ill-conditioned to form) in one env.
+    x = np.zeros((3, 6))
+    x[1, 3:] = [800.0, -800.0, 0.0]
+    with pytest.raises(ValueError, match="env 1: "):
+        m.map_batch_into(x, bases, out)
+    unchanged()

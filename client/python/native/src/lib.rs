@@ -18,6 +18,7 @@
 //! at least [`DETACH_MIN_BATCH`] rows), so other Python threads run while a large batch maps.
 
 mod config;
+mod inplace;
 mod record;
 
 use grl_actions::{ActionMap as Map, LocalBase, LocalBases as Bases, MappingError};
@@ -192,6 +193,10 @@ pub struct ActionMap {
     map: Map,
     /// Which components take `L` from the state, and from which state part.
     state_parts: Vec<(usize, usize)>,
+    /// Values of each component's point in a flat action ([`inplace`]).
+    point_lens: Vec<usize>,
+    /// Values of one flat action: the sum of `point_lens`.
+    action_len: usize,
 }
 
 impl ActionMap {
@@ -328,7 +333,9 @@ impl ActionMap {
             })
             .collect();
         let map = Map::new(space, params).map_err(value_error)?;
-        Ok(ActionMap { map, state_parts })
+        let point_lens: Vec<usize> = map.space().components().iter().map(point_len).collect();
+        let action_len = point_lens.iter().sum();
+        Ok(ActionMap { map, state_parts, point_lens, action_len })
     }
 
     /// Learner values per action.
@@ -341,6 +348,13 @@ impl ActionMap {
     #[getter]
     fn shapes(&self) -> Vec<Vec<usize>> {
         self.components().iter().map(point_shape).collect()
+    }
+
+    /// Values of one flat action (the components' points one after the other, numpy order):
+    /// the row width of `map_batch_into`'s `out`.
+    #[getter]
+    fn action_len(&self) -> usize {
+        self.action_len
     }
 
     /// Whether some component reads its local base from the state (then `map_batch` needs it).
@@ -397,6 +411,45 @@ impl ActionMap {
         let values: Vec<f64> = x.as_array().iter().copied().collect();
         let out = self.map_one(&values, bases, env, state.as_ref())?;
         self.actions_out(py, None, out)
+    }
+
+    /// Maps one learner output `x` (float64, `(input_dim,)`) for env `env` of `bases` into
+    /// `out` (float64, writeable, C-contiguous, `action_len` values: the flat action), creating
+    /// no Python object; the in-place counterpart of `map` ([`inplace`]). Bad arrays are a
+    /// `TypeError` (not float64 numpy arrays) or `ValueError`; on any error nothing changes.
+    #[pyo3(signature = (x, bases, out, env = 0, state = None))]
+    fn map_into(
+        &self,
+        x: &Bound<'_, PyAny>,
+        bases: PyRefMut<'_, LocalBases>,
+        out: &Bound<'_, PyAny>,
+        env: usize,
+        state: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<()> {
+        inplace::map_into(self, x, bases, out, env, state)
+    }
+
+    /// `map_batch` into `out`: `x` (float64, `(n, input_dim)`, one row per env of `bases`) into
+    /// `out` (float64, writeable, C-contiguous, `n` rows of `action_len` values), creating no
+    /// Python object; all or nothing (on error neither the bases nor `out` change).
+    #[pyo3(signature = (x, bases, out, state = None))]
+    fn map_batch_into(
+        &self,
+        py: Python<'_>,
+        x: &Bound<'_, PyAny>,
+        bases: PyRefMut<'_, LocalBases>,
+        out: &Bound<'_, PyAny>,
+        state: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<()> {
+        inplace::map_batch_into(py, self, x, bases, out, state)
+    }
+
+    /// The floor of the Python boundary's benchmark: nanoseconds per Rust
+    /// `grl_actions::ActionMap::map` call, `calls` calls in a Rust loop cycling through the
+    /// rows of `x` (`(rows, input_dim)`) on one env from `L₀` — what `calls` calls of
+    /// `map_into` compute (`examples/boundary_cost.py`).
+    fn bench_map_ns(&self, x: &Bound<'_, PyAny>, calls: usize) -> PyResult<f64> {
+        inplace::bench_map_ns(self, x, calls)
     }
 
     /// As `map`, and the step's encoded `grl.v1.StepRecord` (`episode_id`, `step`,

@@ -183,6 +183,36 @@ class Mapper:
     def map_batch(self, x, state=None) -> list[np.ndarray]:
         return self.map_.map_batch(np.asarray(x, dtype=np.float64).reshape(len(self.bases), -1), self.bases, state)
 
+    def out_array(self, batch: bool = True) -> np.ndarray:
+        """A fresh float64 array for :meth:`map_batch_into` (``(n_envs, action_len)``, or
+        ``(action_len,)`` for :meth:`map_into` when ``batch`` is false): allocate it once, map
+        into it every step."""
+        n = self.map_.action_len
+        return np.empty((len(self.bases), n) if batch else n)
+
+    def views(self, out: np.ndarray) -> list[np.ndarray]:
+        """Per-component views of a flat-action array from :meth:`out_array` (no copy):
+        ``(…, 4)`` quaternions, ``(…, d, d)`` SPD matrices, ``(…, m)`` vectors. Made once, they
+        show every later :meth:`map_into` / :meth:`map_batch_into` into ``out``."""
+        lead, at, parts = out.shape[:-1], 0, []
+        for s in self.shapes:
+            k = int(np.prod(s))
+            parts.append(out[..., at : at + k].reshape(lead + s))
+            at += k
+        return parts
+
+    def map_into(self, x: np.ndarray, out: np.ndarray, env: int = 0, state=None) -> None:
+        """As :meth:`map`, written into ``out`` (float64, ``action_len`` values: the
+        components' points one after the other) instead of new arrays; ``x`` a float64 array
+        ``(input_dim,)``. Nothing is converted: another dtype is a ``TypeError``, a wrong shape,
+        a read-only or non-contiguous ``out`` a ``ValueError``; on an error nothing changes."""
+        self.map_.map_into(x, self.bases, out, env, state)
+
+    def map_batch_into(self, x: np.ndarray, out: np.ndarray, state=None) -> None:
+        """As :meth:`map_batch`, written into ``out`` (float64 ``(n_envs, action_len)``, e.g.
+        :meth:`out_array`); ``x`` a float64 array ``(n_envs, input_dim)``. All or nothing."""
+        self.map_.map_batch_into(x, self.bases, out, state)
+
     def map_record(self, x, episode_id: str, step: int, reference=None, env: int = 0, state=None) -> tuple[list[np.ndarray], bytes]:
         """As :meth:`map`, and the step's encoded ``StepRecord`` (``x`` as its tangent action,
         the actions, ``reference`` — one value per component, or None — and the current time),
