@@ -361,3 +361,168 @@ pub fn format_row(transport: &str, echo: &Measurement, act: &Measurement) -> Str
 
 /// The table's header.
 pub const TABLE_HEADER: &str = "| transport | echo p50 µs | echo p99 µs | echo calls/s | act p50 µs | act p99 µs | act calls/s | p50 ratio | p99 ratio | throughput ratio |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|";
+
+/// Measures `Echo` alone (empty payload), as in [`echo_vs_act`]: one side of the comparison
+/// with the [`plain_tonic`] floor.
+///
+/// # Errors
+/// The first failed call.
+pub async fn echo_only<C: GrlClient + 'static>(c: Arc<C>, plan: BenchPlan) -> ClientResult<Measurement> {
+    measure(&c, plan, Call::Echo, "", false).await
+}
+
+/// The header of [`format_floor_row`]'s table.
+pub const FLOOR_TABLE_HEADER: &str = "| round | plain tonic echo p50 µs | p99 µs | calls/s | server echo p50 µs | p99 µs | calls/s | p50 ratio | p99 ratio | throughput ratio |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|";
+
+/// One line of the floor comparison: the plain tonic server's `Echo` and the G-RL server's, and
+/// the ratios server / plain (latency) and plain / server (throughput): 1 = no cost over tonic.
+#[must_use]
+pub fn format_floor_row(label: &str, plain: &Measurement, server: &Measurement) -> String {
+    let us = |d: Duration| d.as_secs_f64() * 1e6;
+    format!(
+        "| {label:<8} | {:>8.1} | {:>8.1} | {:>10.0} | {:>8.1} | {:>8.1} | {:>10.0} | {:>5.2}× | {:>5.2}× | {:>5.2}× |",
+        us(plain.p50),
+        us(plain.p99),
+        plain.throughput,
+        us(server.p50),
+        us(server.p99),
+        server.throughput,
+        us(server.p50) / us(plain.p50),
+        us(server.p99) / us(plain.p99),
+        plain.throughput / server.throughput,
+    )
+}
+
+/// The element-wise median of measurements (p50, p99 and throughput each their own median; the
+/// upper one of an even count); zero durations and throughput for none.
+#[must_use]
+pub fn median_measurement(ms: &[Measurement]) -> Measurement {
+    if ms.is_empty() {
+        return Measurement { p50: Duration::ZERO, p99: Duration::ZERO, throughput: 0.0 };
+    }
+    let mid = ms.len() / 2;
+    let mut p50: Vec<Duration> = ms.iter().map(|m| m.p50).collect();
+    let mut p99: Vec<Duration> = ms.iter().map(|m| m.p99).collect();
+    let mut tp: Vec<f64> = ms.iter().map(|m| m.throughput).collect();
+    p50.sort_unstable();
+    p99.sort_unstable();
+    tp.sort_by(f64::total_cmp);
+    Measurement { p50: p50[mid], p99: p99[mid], throughput: tp[mid] }
+}
+
+/// The floor of the gRPC rows: a minimal `grl.v1.GrlService` server made of the same tonic the
+/// G-RL server is built with and nothing else — one hand-routed method, `Echo`, answered in
+/// place on tonic's async thread (what tonic's generated server does for a handler that returns
+/// at once: the route match, a boxed future, the prost codec), every other path `UNIMPLEMENTED`;
+/// no guard, no status rewriting, no pool, no metrics, no health or reflection, default HTTP/2
+/// settings, `TCP_NODELAY` on (as the G-RL server). `grl bench` measures it beside the server's
+/// own `Echo` in the same run, with the same client, so their ratio is what the server's shared
+/// call path costs over tonic's.
+pub mod plain_tonic {
+    use grl_proto::v1::{EchoRequest, EchoResponse, grl_service_server::SERVICE_NAME};
+    use std::convert::Infallible;
+    use std::net::SocketAddr;
+    use std::task::{Context, Poll};
+    use tonic::codegen::{Body, BoxFuture, Service, StdError, http};
+
+    /// The method path the floor answers.
+    pub const ECHO_PATH: &str = "/grl.v1.GrlService/Echo";
+
+    /// The tonic service: `Echo` only.
+    #[derive(Debug, Clone, Copy, Default)]
+    pub struct PlainEcho;
+
+    struct EchoMethod;
+
+    impl tonic::server::UnaryService<EchoRequest> for EchoMethod {
+        type Response = EchoResponse;
+        type Future = std::future::Ready<Result<tonic::Response<EchoResponse>, tonic::Status>>;
+
+        fn call(&mut self, request: tonic::Request<EchoRequest>) -> Self::Future {
+            std::future::ready(Ok(tonic::Response::new(EchoResponse { payload: request.into_inner().payload })))
+        }
+    }
+
+    impl<B> Service<http::Request<B>> for PlainEcho
+    where
+        B: Body + Send + 'static,
+        B::Error: Into<StdError> + Send + 'static,
+    {
+        type Response = http::Response<tonic::body::Body>;
+        type Error = Infallible;
+        type Future = BoxFuture<Self::Response, Self::Error>;
+
+        fn poll_ready(&mut self, _cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+            Poll::Ready(Ok(()))
+        }
+
+        fn call(&mut self, req: http::Request<B>) -> Self::Future {
+            if req.uri().path() == ECHO_PATH {
+                Box::pin(async move {
+                    let mut grpc = tonic::server::Grpc::new(tonic_prost::ProstCodec::default());
+                    Ok(grpc.unary(EchoMethod, req).await)
+                })
+            } else {
+                let path = req.uri().path().to_string();
+                Box::pin(async move { Ok(tonic::Status::unimplemented(format!("{path}: not served")).into_http()) })
+            }
+        }
+    }
+
+    impl tonic::server::NamedService for PlainEcho {
+        const NAME: &'static str = SERVICE_NAME;
+    }
+
+    /// Why the floor server stopped with an error.
+    #[derive(Debug, thiserror::Error)]
+    pub enum PlainTonicError {
+        /// tonic's server failed while serving.
+        #[error("plain tonic server: {0}")]
+        Serve(#[from] tonic::transport::Error),
+        /// Its task panicked or was cancelled.
+        #[error("plain tonic server task: {0}")]
+        Task(#[from] tokio::task::JoinError),
+    }
+
+    /// A running floor server: its address, and a handle that stops it.
+    #[derive(Debug)]
+    pub struct PlainTonic {
+        /// Where it listens (127.0.0.1, an ephemeral port).
+        pub addr: SocketAddr,
+        stop: Option<tokio::sync::oneshot::Sender<()>>,
+        task: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+    }
+
+    impl PlainTonic {
+        /// Binds 127.0.0.1:0 and serves [`PlainEcho`] on a tokio task of the current runtime.
+        ///
+        /// # Errors
+        /// The port could not be bound.
+        pub async fn start() -> std::io::Result<Self> {
+            let listener = tokio::net::TcpListener::bind((std::net::Ipv4Addr::LOCALHOST, 0)).await?;
+            let addr = listener.local_addr()?;
+            let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
+            let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+            let task =
+                tokio::spawn(tonic::transport::Server::builder().add_service(PlainEcho).serve_with_incoming_shutdown(
+                    incoming,
+                    async {
+                        let _ = stopped.await;
+                    },
+                ));
+            Ok(PlainTonic { addr, stop: Some(stop), task })
+        }
+
+        /// Stops the server and waits for it.
+        ///
+        /// # Errors
+        /// The server failed while running, or its task panicked.
+        pub async fn stop(mut self) -> Result<(), PlainTonicError> {
+            if let Some(stop) = self.stop.take() {
+                let _ = stop.send(());
+            }
+            (&mut self.task).await??;
+            Ok(())
+        }
+    }
+}

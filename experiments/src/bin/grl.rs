@@ -83,6 +83,12 @@ enum Command {
         /// With --scaling: seconds measured per row (after one second of warm-up).
         #[arg(long, default_value_t = 5.0)]
         seconds: f64,
+        /// Rounds of the plain-tonic floor after the Echo / Act table (gRPC only): in each round
+        /// Echo on a minimal tonic server of this binary (127.0.0.1, ephemeral port), then on
+        /// the G-RL server, with the same client and plan; prints each round, the medians and
+        /// the ratios server / plain tonic. 0 skips it.
+        #[arg(long, default_value_t = 3)]
+        floor_rounds: usize,
     },
     /// Train one method on one simulated task (wahba-quat, wahba-spd, track-quat, track-spd) and
     /// write every rollout's return and per-step distance as CSV.
@@ -159,6 +165,7 @@ async fn main() -> Result<ExitCode> {
             scaling,
             batch,
             seconds,
+            floor_rounds,
         } => {
             let plan = BenchPlan { requests, warmup, concurrency, throughput_requests };
             if !scaling.is_empty() {
@@ -179,9 +186,14 @@ async fn main() -> Result<ExitCode> {
             }
             println!("{TABLE_HEADER}");
             let (clients, embedded) = bench_clients(grpc, zenoh, transport).await?;
-            for (name, client) in clients {
-                let (echo, act) = echo_vs_act(Arc::new(client), plan).await?;
+            for (name, client) in &clients {
+                let (echo, act) = echo_vs_act(Arc::new(client.clone()), plan).await?;
                 println!("{}", format_row(name, &echo, &act));
+            }
+            if let Some((_, grpc)) = clients.iter().find(|(name, _)| *name == Transport::Grpc.name())
+                && floor_rounds > 0
+            {
+                floor_bench(grpc, plan, floor_rounds).await?;
             }
             close(embedded).await;
         }
@@ -214,6 +226,33 @@ async fn bench_clients(
         clients.push((transport.name(), client));
     }
     Ok((clients, embedded))
+}
+
+/// `bench`'s plain-tonic floor: `rounds` rounds of Echo on a minimal tonic server of this
+/// binary, then on the G-RL server (`server`), each with its own client of the same kind;
+/// prints every round and the medians with the server / plain ratios.
+async fn floor_bench(server: &AnyClient, plan: BenchPlan, rounds: usize) -> Result<()> {
+    use grl_experiments::bench::{FLOOR_TABLE_HEADER, echo_only, format_floor_row, median_measurement, plain_tonic};
+    let plain = plain_tonic::PlainTonic::start().await.context("starting the plain tonic server")?;
+    let floor = connect(Target::Address {
+        transport: Transport::Grpc,
+        addr: plain.addr.to_string(),
+        security: Default::default(),
+    })
+    .await?
+    .client;
+    println!();
+    println!("plain tonic floor (gRPC Echo; ratio = G-RL server / plain tonic, same client and plan):");
+    println!("{FLOOR_TABLE_HEADER}");
+    let (mut plains, mut servers) = (Vec::new(), Vec::new());
+    for round in 0..rounds {
+        plains.push(echo_only(Arc::new(floor.clone()), plan).await?);
+        servers.push(echo_only(Arc::new(server.clone()), plan).await?);
+        println!("{}", format_floor_row(&format!("#{}", round + 1), &plains[round], &servers[round]));
+    }
+    println!("{}", format_floor_row("median", &median_measurement(&plains), &median_measurement(&servers)));
+    plain.stop().await?;
+    Ok(())
 }
 
 /// Shuts an embedded server down, reporting a failure on stderr.
