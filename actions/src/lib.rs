@@ -592,7 +592,8 @@ fn param_name(p: &ComponentParam) -> &'static str {
     match p {
         ComponentParam::Grl { .. } => "grl",
         ComponentParam::Gpp { .. } => "gpp",
-        ComponentParam::Normalize { .. } => "normalize",
+        // The wire and Python name of the normalisation baseline on every kind.
+        ComponentParam::Normalize { .. } => "gpp",
         ComponentParam::Cholesky { .. } => "cholesky",
         ComponentParam::Mandel { .. } => "mandel",
         ComponentParam::Passthrough => "passthrough",

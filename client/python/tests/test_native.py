@@ -147,7 +147,8 @@ def test_named_kinds_refuse_bad_points_with_the_component_named(grpc_client):
         c.parameterization.grl.base.named.values.extend(bad)
         with pytest.raises(GrlError) as e:
             grpc_client.create_session(_external([c]))
-        assert "action_space[0]" in str(e.value) and "base" in str(e.value), str(e.value)
+        # the field (action_space[0]…base) or, for a point of another size, the component
+        assert ("action_space[0]" in str(e.value) or "component 0" in str(e.value)) and "base" in str(e.value), str(e.value)
         with pytest.raises(ValueError):
             native.action_map([c])
     with pytest.raises(GrlError, match="unknown manifold 'torus'"):
@@ -335,14 +336,18 @@ def test_bad_configurations_are_value_errors():
     n = native._native
     with pytest.raises(ValueError, match="components"):
         n.ActionMap("[]")
-    with pytest.raises(ValueError, match="configuration"):
+    with pytest.raises(ValueError, match="unknown manifold 'torus' \\(registered: sphere3, spd, euclidean"):
         n.ActionMap('[{"manifold": {"kind": "torus"}, "parameterization": {"kind": "grl"}}]')
+    with pytest.raises(ValueError, match="configuration"):
+        n.ActionMap('[{"manifold": {"kind": "spd", "size": 3}, "parameterization": {"kind": "grl"}}]')
     with pytest.raises(ValueError, match="SPD base needs an SPD component"):
         n.ActionMap('[{"manifold": {"kind": "sphere3"}, "parameterization": {"kind": "cholesky"}}]')
     with pytest.raises(ValueError, match="gpp does not apply to a SPD"):
         native.action_map([pb.ComponentSpec(manifold=spec.Spd(2).to_proto(), parameterization=pb.Parameterization(gpp=pb.Gpp()))])
-    with pytest.raises(ValueError, match="SPD dimension"):
+    with pytest.raises(ValueError, match="d must be in 1..=32, got 1000"):
         n.ActionMap('[{"manifold": {"kind": "spd", "dim": 1000}, "parameterization": {"kind": "grl"}}]')
+    with pytest.raises(ValueError, match="n must be in 1..=1023, got 0"):
+        n.ActionMap('[{"manifold": {"kind": "sphere", "params": [0]}, "parameterization": {"kind": "grl"}}]')
     with pytest.raises(ValueError, match="floor"):
         n.ActionMap('[{"manifold": {"kind": "spd", "dim": 2}, "parameterization": {"kind": "mandel", "floor": -1}}]')
     with pytest.raises(ValueError, match="norm"):

@@ -290,9 +290,9 @@ def test_an_interrupted_sweep_finishes_with_the_same_csvs(server, tmp_path):
     whole, broken = tmp_path / "whole", tmp_path / "broken"
     r = _sweep(whole, server)
     assert r.returncode == 0, r.stderr
-    assert "skip grl-state" not in r.stdout and "skip body__ppo__dense__s0" in r.stdout
+    assert "skip" not in r.stdout, r.stdout  # the body-frame row runs too (local_map="left_translation")
     names = sorted(p.name for p in (whole / "cells").glob("*.csv"))
-    assert names == sorted(f"{rep}__{a}__s0.csv" for rep in ("grl-state", "matrix") for a in ("ppo__dense", "td3__sparse"))
+    assert names == sorted(f"{rep}__{a}__s0.csv" for rep in ("grl-state", "matrix", "body") for a in ("ppo__dense", "td3__sparse"))
     # a crash in the middle of the second cell run (after its first evaluation)
     r = _sweep(broken, server, {"GRL_SO3_SWEEP_ABORT_AFTER": "1"})
     assert r.returncode == 3
@@ -300,13 +300,13 @@ def test_an_interrupted_sweep_finishes_with_the_same_csvs(server, tmp_path):
     assert len(done) == 1 and list((broken / "cells").glob("*.csv.tmp"))
     r = _sweep(broken, server)
     assert r.returncode == 0, r.stderr
-    assert "6 cells, 1 done, 5 to run" in r.stdout  # the body cells are skipped, never done
+    assert "6 cells, 1 done, 5 to run" in r.stdout
     for name in names:
         assert filecmp.cmp(whole / "cells" / name, broken / "cells" / name, shallow=False), name
         rows = (whole / "cells" / name).read_text().splitlines()
         assert rows[0].startswith("representation,algorithm,reward,seed,step") and len(rows) >= 3
     assert not list((broken / "cells").glob("*.tmp"))
     table = so3_sweep.summary(broken)  # one row per (algorithm, reward, representation)
-    assert table.count("\n") == 5 and "| td3 | sparse | matrix | 1 |" in table and "| ppo | dense | grl-state | 1 |" in table
+    assert table.count("\n") == 7 and "| td3 | sparse | matrix | 1 |" in table and "| ppo | dense | body | 1 |" in table and "| ppo | dense | grl-state | 1 |" in table
     r = subprocess.run([sys.executable, str(EXAMPLES / "so3_sweep.py"), "--out", str(broken), "--steps-scale", "0.5", "--seeds", "0"], capture_output=True, text=True)
     assert r.returncode != 0 and "another budget" in r.stderr

@@ -297,7 +297,7 @@ fn power_learns_ball_in_a_hole_on_the_ros2_arm_simulator() {
         );
         let config = ros2_config(
             &ports,
-            &server.grpc_addr(),
+            server.grpc_addr(),
             &format!("[learner]\nalgorithm = \"power\"\nseed = {seed}\n[record]\nsteps = \"\"\n"),
         )
         .replace("settle_s = 0.02", "settle_s = 0.0");
@@ -336,8 +336,7 @@ fn the_ros2_backend_abandons_and_recovers_when_the_pose_goes_stale_or_the_arm_di
     let server = ServerProcess::spawn(&["--no-zenoh", "--no-record", "--lease", "2"]);
     let ports = Ports { listen_node: free_port(), slave: free_port(), zenoh: free_port() };
     let mut emu = emulator(&ports, dir.path(), &with_ros2(REALTIME));
-    let config =
-        ros2_config(&ports, &server.grpc_addr(), "[task]\nsteps = 4\n[learner]\nrollouts_per_generation = 5\n");
+    let config = ros2_config(&ports, server.grpc_addr(), "[task]\nsteps = 4\n[learner]\nrollouts_per_generation = 5\n");
     let config_path = dir.path().join("bridge.toml");
     std::fs::write(&config_path, config).expect("write the config");
     let episodes = 12;
@@ -387,7 +386,7 @@ fn ctrl_c_holds_the_ros2_arm_and_reports_nothing_more() {
     let ports = Ports { listen_node: free_port(), slave: free_port(), zenoh: free_port() };
     let mut emu = emulator(&ports, dir.path(), &with_ros2(REALTIME));
     let config_path = dir.path().join("bridge.toml");
-    std::fs::write(&config_path, ros2_config(&ports, &server.grpc_addr(), "")).expect("write the config");
+    std::fs::write(&config_path, ros2_config(&ports, server.grpc_addr(), "")).expect("write the config");
     let args = vec!["--config".to_string(), config_path.display().to_string(), "--episodes".into(), "1000".into()];
     let mut bridge = ChildProcess::spawn(&bridge_binary(), &args, dir.path());
     bridge.wait_count(EPISODE, 2, WAIT);
