@@ -158,11 +158,7 @@ pub(crate) fn map_into(
     check_out(out, None, m.action_len)?;
     let n_envs = bases.envs.len();
     let b = bases.envs.get_mut(env).ok_or_else(|| PyIndexError::new_err(format!("env {env} of {n_envs}")))?;
-    let st = match (state, !m.state_parts.is_empty()) {
-        (_, false) => None,
-        (None, true) => return Err(PyValueError::new_err("a component's local base is 'state': pass state")),
-        (Some(s), true) => Some(m.state_points(s)?),
-    };
+    let st = m.env_state(state)?;
     let mut stack = [0.0; STACK_INPUT];
     let mut heap = Vec::new();
     let values = input_buffer(k, &mut stack, &mut heap);
@@ -196,18 +192,7 @@ pub(crate) fn map_batch_into(
     }
     let width = m.action_len;
     check_out(out, Some(n), width)?;
-    let states = match (state, !m.state_parts.is_empty()) {
-        (_, false) => None,
-        (None, true) => {
-            return Err(PyValueError::new_err("a component's local base is 'state': pass state (one per env)"));
-        }
-        (Some(s), true) => {
-            if s.len()? != n {
-                return Err(PyValueError::new_err(format!("state has {} entries for {n} envs", s.len()?)));
-            }
-            Some((0..n).map(|i| m.state_points(&s.get_item(i)?)).collect::<PyResult<Vec<_>>>()?)
-        }
-    };
+    let states = m.batch_states(state, n)?;
     if n == 1 {
         // One env: `ActionMap::map` is all or nothing by itself, so it maps in place and
         // writes `out` only on success, as `map_into` (no snapshot, no scratch).

@@ -190,6 +190,30 @@ impl ActionMap {
         self.map.space().components()
     }
 
+    /// One env's state parts, if some component reads its local base from the state (`None`
+    /// otherwise; an error when it does and no state is given).
+    fn env_state(&self, state: Option<&Bound<'_, PyAny>>) -> PyResult<Option<Vec<ComponentPoint>>> {
+        match (state, !self.state_parts.is_empty()) {
+            (_, false) => Ok(None),
+            (None, true) => Err(PyValueError::new_err("a component's local base is 'state': pass state")),
+            (Some(s), true) => Ok(Some(self.state_points(s)?)),
+        }
+    }
+
+    /// The state parts of each of `n` envs (`state` one entry per env), as [`Self::env_state`].
+    fn batch_states(&self, state: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Option<Vec<Vec<ComponentPoint>>>> {
+        match (state, !self.state_parts.is_empty()) {
+            (_, false) => Ok(None),
+            (None, true) => Err(PyValueError::new_err("a component's local base is 'state': pass state (one per env)")),
+            (Some(s), true) => {
+                if s.len()? != n {
+                    return Err(PyValueError::new_err(format!("state has {} entries for {n} envs", s.len()?)));
+                }
+                Ok(Some((0..n).map(|i| self.state_points(&s.get_item(i)?)).collect::<PyResult<Vec<_>>>()?))
+            }
+        }
+    }
+
     /// The state parts the `state` components read, converted by each reader's manifold.
     fn state_points(&self, state: &Bound<'_, PyAny>) -> PyResult<Vec<ComponentPoint>> {
         let len = self.state_parts.iter().map(|&(_, s)| s + 1).max().unwrap_or(0);
@@ -237,18 +261,7 @@ impl ActionMap {
         if n != bases.envs.len() {
             return Err(PyValueError::new_err(format!("x has {n} rows for {} envs", bases.envs.len())));
         }
-        let states = match (state, self.needs_state()) {
-            (_, false) => None,
-            (None, true) => {
-                return Err(PyValueError::new_err("a component's local base is 'state': pass state (one per env)"));
-            }
-            (Some(s), true) => {
-                if s.len()? != n {
-                    return Err(PyValueError::new_err(format!("state has {} entries for {n} envs", s.len()?)));
-                }
-                Some((0..n).map(|i| self.state_points(&s.get_item(i)?)).collect::<PyResult<Vec<_>>>()?)
-            }
-        };
+        let states = self.batch_states(state, n)?;
         let envs = &mut bases.envs;
         maybe_detach(py, n, || self.map_rows(n, values, envs, states.as_deref())).map_err(value_error)
     }
@@ -263,13 +276,7 @@ impl ActionMap {
     ) -> PyResult<Vec<Vec<f64>>> {
         let n_envs = bases.envs.len();
         let b = bases.envs.get_mut(env).ok_or_else(|| PyIndexError::new_err(format!("env {env} of {n_envs}")))?;
-        let st = match (state, self.needs_state()) {
-            (_, false) => None,
-            (None, true) => {
-                return Err(PyValueError::new_err("a component's local base is 'state': pass state"));
-            }
-            (Some(s), true) => Some(vec![self.state_points(s)?]),
-        };
+        let st = self.env_state(state)?.map(|s| vec![s]);
         self.map_rows(1, values, std::slice::from_mut(b), st.as_deref()).map_err(value_error)
     }
 
