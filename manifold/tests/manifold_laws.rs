@@ -102,6 +102,12 @@ impl<M: Manifold> Laws<M> {
     /// `Γ_{x→y}(log(x, y)) = −log(y, x)`.
     fn transport_of_log(&self, seed: u64) {
         let (_, x, y) = self.points(seed);
+        // The law holds away from the cut locus: within 1e-3 of it (x and y nearly antipodal on a
+        // sphere) log's conditioning 1/sin d(x, y) exceeds 1e3 and the two sides differ by more
+        // than rounding (a random pair of S¹ lands there about once in a few thousand).
+        if self.m.dist(&x, &y) > self.m.injectivity_radius() - 1e-3 {
+            return;
+        }
         let t = self.m.transport(&x, &y, &self.m.log(&x, &y).unwrap()).unwrap();
         let back = self.m.to_coords(&y, &self.m.log(&y, &x).unwrap());
         assert_coords_close(&self.m.to_coords(&y, &t), &(-back), "transport(log(x,y)) vs -log(y,x)");
