@@ -19,7 +19,7 @@
 //!    shares it, nor on a Zenoh callback thread).
 //!
 //! The health service and the transports' own I/O never pass through the pool, so they answer
-//! however busy it is. Permits are released when the call's work ends, also when the caller
+//! however busy it is; nor does `Echo` over gRPC ([`answered_by_transport`]). Permits are released when the call's work ends, also when the caller
 //! went away (a cancelled gRPC call): work that runs is always counted.
 
 use crate::service::{ServiceError, ServiceResult, StatusCode};
@@ -72,6 +72,18 @@ impl PoolConfig {
 struct Lane {
     running: Arc<Semaphore>,
     users: usize,
+}
+
+/// Whether the gRPC transport answers `op` on its own async thread instead of on the pool: only
+/// `Echo`, which does no work (the payload comes back) — the pool's thread hop (a
+/// `spawn_blocking` and the wake-up of the waiting task) costs several times the whole call, and
+/// an `Echo` that queued behind busy threads would no longer measure the transport it exists to
+/// measure. Every [`crate::service::GrlService::echo`] must therefore return at once, without
+/// blocking or locking (the engine's returns its request's payload). Every other call runs on
+/// the pool as the module docs say.
+#[must_use]
+pub const fn answered_by_transport(op: grl_proto::keys::Op) -> bool {
+    matches!(op, grl_proto::keys::Op::Echo)
 }
 
 /// Counters of a pool, for logs and tests.

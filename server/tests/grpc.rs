@@ -401,6 +401,99 @@ async fn serve_binds_reports_bind_errors_and_stops_on_shutdown() {
     .await;
 }
 
+/// A service that records where each call ran and holds `Act` until released.
+struct Gate {
+    /// (call, thread it ran on), in the order they ran.
+    ran: std::sync::Mutex<Vec<(&'static str, std::thread::ThreadId)>>,
+    entered: tokio::sync::mpsc::UnboundedSender<()>,
+    release: std::sync::Mutex<std::sync::mpsc::Receiver<()>>,
+}
+
+impl Gate {
+    fn note(&self, call: &'static str) {
+        self.ran.lock().unwrap().push((call, std::thread::current().id()));
+    }
+}
+
+impl PartialService for Gate {
+    fn act(&self, _: ActRequest) -> ServiceResult<ActResponse> {
+        self.note("act");
+        self.entered.send(()).unwrap();
+        // Blocks its thread, as a long learner update under a session lock would.
+        self.release.lock().unwrap().recv().unwrap();
+        self.note("act done");
+        Ok(ActResponse::default())
+    }
+    fn list_sessions(&self, _: ListSessionsRequest) -> ServiceResult<ListSessionsResponse> {
+        self.note("list");
+        Ok(ListSessionsResponse::default())
+    }
+    fn echo(&self, req: EchoRequest) -> ServiceResult<EchoResponse> {
+        self.note("echo");
+        Ok(EchoResponse { payload: req.payload })
+    }
+}
+
+/// The pool's guarantee over gRPC: on a one-thread pool, a call that blocks runs off the async
+/// thread (the test's own thread: a current-thread runtime), and the next pooled call waits for
+/// the pool's thread instead of running on the async thread; `Echo`, which does no work, is
+/// answered on the async thread meanwhile, without the pool.
+#[tokio::test]
+async fn pooled_calls_run_off_the_async_thread_and_echo_is_answered_in_place() {
+    bounded(async {
+        let (entered, mut entered_rx) = tokio::sync::mpsc::unbounded_channel();
+        let (release, release_rx) = std::sync::mpsc::channel();
+        let gate = Arc::new(Gate { ran: Default::default(), entered, release: std::sync::Mutex::new(release_rx) });
+        let pool = Arc::new(grl_server::pool::ServicePool::new(&grl_server::pool::PoolConfig {
+            threads: 1,
+            max_queued_calls: 16,
+            max_running_per_session: 1,
+        }));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (stop, stopped) = oneshot::channel::<()>();
+        let served = grl_server::transport::Served::on_pool(gate.clone() as Arc<dyn GrlService>, pool.clone());
+        let task = tokio::spawn(grpc::serve_with_listener(served, listener, 1 << 20, async {
+            let _ = stopped.await;
+        }));
+        let client = connect_retrying(addr).await;
+        let async_thread = std::thread::current().id();
+
+        let act = tokio::spawn({
+            let c = client.clone();
+            async move { c.act(ActRequest { session_id: "s".into(), ..Default::default() }).await }
+        });
+        entered_rx.recv().await.unwrap(); // Act holds the pool's only thread now.
+        let echo = client.echo(EchoRequest { payload: b"in place".to_vec() }).await.unwrap();
+        assert_eq!(echo.payload, b"in place");
+        let list = tokio::spawn({
+            let c = client.clone();
+            async move { c.list_sessions(ListSessionsRequest {}).await }
+        });
+        while pool.stats().admitted < 2 {
+            tokio::time::sleep(Duration::from_millis(1)).await; // until ListSessions waits in the pool
+        }
+        release.send(()).unwrap();
+        act.await.unwrap().unwrap();
+        list.await.unwrap().unwrap();
+
+        let ran = gate.ran.lock().unwrap().clone();
+        let order: Vec<&str> = ran.iter().map(|(call, _)| *call).collect();
+        assert_eq!(order, ["act", "echo", "act done", "list"], "ListSessions waited for the pool's thread");
+        for (call, thread) in &ran {
+            if *call == "echo" {
+                assert_eq!(*thread, async_thread, "Echo is answered on the transport's thread");
+            } else {
+                assert_ne!(*thread, async_thread, "{call} ran on the async thread");
+            }
+        }
+        assert_eq!(pool.stats().admitted, 0);
+        let _ = stop.send(());
+        task.await.unwrap().unwrap();
+    })
+    .await;
+}
+
 async fn connect_retrying(addr: SocketAddr) -> GrpcClient {
     for _ in 0..100 {
         if let Ok(c) = GrpcClient::connect(&addr.to_string()).await {

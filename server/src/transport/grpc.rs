@@ -2,9 +2,11 @@
 //! reflection (v1 and v1alpha) so that `grpcurl -plaintext 127.0.0.1:50051 list` works.
 //!
 //! Every handler runs its call on the service's [`crate::pool::ServicePool`] (in its session's
-//! lane), never on the async thread; `Checkpoint`, which waits for the disk, runs on tokio's
-//! blocking pool. An `Act` start with `wait_ms` waits for a candidate in the handler's future,
-//! between attempts on the pool ([`crate::waiting`]): a client that goes away drops it. A [`ServiceError`] becomes a
+//! lane), never on the async thread — except `Echo`, which does no work and is answered in place
+//! ([`crate::pool::answered_by_transport`]); `Checkpoint`, which waits for the disk, runs on
+//! tokio's blocking pool. An `Act` start with `wait_ms` waits for a candidate in the handler's
+//! future, between attempts on the pool ([`crate::waiting`]): a client that goes away drops it.
+//! A [`ServiceError`] becomes a
 //! [`tonic::Status`] with the same code number and message. Requests larger than the configured
 //! limit are refused with `RESOURCE_EXHAUSTED` and undecodable ones with `INVALID_ARGUMENT`, as
 //! on Zenoh (tonic itself says `OUT_OF_RANGE` and `INTERNAL`; see [`GrlStatusCodes`]), and the
@@ -201,11 +203,12 @@ impl GrpcAdapter {
 }
 
 /// Runs one service call: `inline` ones on the pool it is served with ([`crate::pool`]; on the
-/// async thread for a service without one), `blocking` ones (they wait for the disk, and hold no
-/// session) on tokio's blocking pool.
+/// async thread for a service without one, and for the calls the pool lets the transports answer
+/// themselves, [`crate::pool::answered_by_transport`]), `blocking` ones (they wait for the disk,
+/// and hold no session) on tokio's blocking pool.
 macro_rules! adapter_call {
     // `Act`: a start with `wait_ms` waits here, between attempts on the pool ([`crate::waiting`]).
-    (inline, $service:expr, $pool:expr, act, $owner:expr, $req:expr, $lane:expr) => {{
+    (inline, $service:expr, $pool:expr, act, $op:ident, $owner:expr, $req:expr, $lane:expr) => {{
         let _ = ($owner, $lane);
         let result = crate::waiting::act_waiting(&*$service, $req, |req| {
             let (service, pool) = (Arc::clone(&$service), $pool.clone());
@@ -222,18 +225,18 @@ macro_rules! adapter_call {
         .await;
         result.map(Response::new).map_err(to_status)
     }};
-    (inline, $service:expr, $pool:expr, $name:ident, $owner:expr, $req:expr, $lane:expr) => {{
+    (inline, $service:expr, $pool:expr, $name:ident, $op:ident, $owner:expr, $req:expr, $lane:expr) => {{
         let result = match &$pool {
-            Some(pool) => {
+            Some(pool) if !crate::pool::answered_by_transport(Op::$op) => {
                 let service = Arc::clone(&$service);
                 let (owner, req) = ($owner, $req);
                 pool.run($lane, move || call_as!($name, service, &owner, req)).await
             }
-            None => call_as!($name, $service, &$owner, $req),
+            _ => call_as!($name, $service, &$owner, $req),
         };
         result.map(Response::new).map_err(to_status)
     }};
-    (blocking, $service:expr, $pool:expr, $name:ident, $owner:expr, $req:expr, $lane:expr) => {{
+    (blocking, $service:expr, $pool:expr, $name:ident, $op:ident, $owner:expr, $req:expr, $lane:expr) => {{
         let _ = ($lane, &$pool);
         let service = Arc::clone(&$service);
         let (owner, req) = ($owner, $req);
@@ -267,7 +270,7 @@ macro_rules! adapter_impl {
                         let owner = self.authorize(Op::$op, &request)?;
                         let request = request.into_inner();
                         let lane = lane!($scope, request);
-                        adapter_call!($run, self.service, self.pool, $name, owner, request, lane.as_deref())
+                        adapter_call!($run, self.service, self.pool, $name, $op, owner, request, lane.as_deref())
                     }
                     .await;
                     if let Some(metrics) = &self.metrics {
@@ -336,10 +339,12 @@ where
     }
 
     fn call(&mut self, req: HttpRequest<B>) -> Self::Future {
-        let path = req.uri().path().to_string();
+        // The path only for a rewritten message (a `Uri` clone shares its bytes, no allocation).
+        let uri = req.uri().clone();
         let (metrics, started) = (self.metrics.clone(), std::time::Instant::now());
         let fut = self.inner.call(req);
         Box::pin(async move {
+            let path = uri.path();
             let mut response = fut.await?;
             let headers = response.headers_mut();
             let code = headers.get("grpc-status").map(|v| v.as_bytes().to_vec());

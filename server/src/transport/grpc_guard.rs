@@ -9,8 +9,10 @@
 //!    costs the server its headers and nothing more. The identity travels to the handler in the
 //!    request's extensions ([`Caller`]);
 //! 2. **reads the body** within [`BODY_TIMEOUT`] and the server-wide [`BodyBudget`] of bytes held
-//!    by bodies not yet decoded (small messages have a budget of their own): a body that stalls is answered `DEADLINE_EXCEEDED` when the time
-//!    is up, one that would take the budget beyond its size `RESOURCE_EXHAUSTED` at once (it may
+//!    by bodies not yet decoded (small messages have a budget of their own): a body that stalls
+//!    is answered `DEADLINE_EXCEEDED` when the time is up (the timer is set only for a body that
+//!    is not all there with its headers; the usual small call, whose one data frame came with
+//!    them, needs none, and its frame is handed on without a copy), one that would take the budget beyond its size `RESOURCE_EXHAUSTED` at once (it may
 //!    succeed later); a message whose length prefix exceeds `max_message_bytes` is refused from the
 //!    prefix, before its bytes are read;
 //! 3. **pre-scans** the message ([`crate::wire::check_request`]): repeated fields beyond their
@@ -57,13 +59,14 @@ pub const SMALL_BUDGET_BYTES: usize = 8 << 20;
 /// The 5-byte prefix of a gRPC message: a compression flag and a big-endian length.
 const PREFIX: usize = 5;
 
-/// The authenticated caller of a call, put into its extensions by [`Guard`] (`""` when
-/// authentication is off).
+/// The authenticated caller of a call, put into its extensions by [`Guard`] when authentication
+/// is on (without it the adapter takes the caller as `""`).
 #[derive(Debug, Clone)]
 pub struct Caller(pub String);
 
-/// When [`Guard`] received a call's headers, put into its extensions: the adapter measures the
-/// call's latency from it ([`crate::metrics`]), so the time its body took is part of it.
+/// When [`Guard`] received a call's headers, put into its extensions when metrics are on: the
+/// adapter measures the call's latency from it ([`crate::metrics`]), so the time its body took
+/// is part of it.
 #[derive(Debug, Clone, Copy)]
 pub struct Arrived(pub std::time::Instant);
 
@@ -181,7 +184,7 @@ fn refuse<RB: Default>(status: Status) -> HttpResponse<RB> {
 
 /// A body read in full, with the budget it holds.
 struct Received {
-    bytes: Vec<u8>,
+    bytes: Bytes,
     held: Vec<OwnedSemaphorePermit>,
 }
 
@@ -193,13 +196,22 @@ where
     B::Error: std::fmt::Display,
 {
     let mut bytes: Vec<u8> = Vec::new();
-    let mut held = Vec::new();
+    let mut held = Vec::with_capacity(1);
     let mut expected: Option<usize> = None;
     while let Some(frame) = std::future::poll_fn(|cx| Pin::new(&mut body).poll_frame(cx)).await {
         let frame = frame.map_err(|e| Status::cancelled(format!("{path}: the request body failed: {e}")))?;
         let Ok(data) = frame.into_data() else { continue };
         if data.is_empty() {
             continue;
+        }
+        // The usual unary call: the whole message in the first data frame, handed on as it is
+        // (no copy), once its prefix is checked as below.
+        if bytes.is_empty() && expected.is_none() && data.len() >= PREFIX {
+            let len = u32::from_be_bytes([data[1], data[2], data[3], data[4]]) as usize;
+            if len <= max && data.len() == PREFIX + len {
+                held.push(budget.take(path, Some(len), data.len())?);
+                return Ok(Received { bytes: data, held });
+            }
         }
         if expected.is_none() && bytes.len() + data.len() >= PREFIX {
             let mut prefix = [0u8; PREFIX];
@@ -230,7 +242,7 @@ where
             break;
         }
     }
-    Ok(Received { bytes, held })
+    Ok(Received { bytes: Bytes::from(bytes), held })
 }
 
 /// The whole of a body read by [`read_body`], handed to tonic.
@@ -284,7 +296,8 @@ where
         let (max, timeout) = (self.max_message_bytes, self.body_timeout);
         let (metrics, started) = (self.metrics.clone(), std::time::Instant::now());
         Box::pin(async move {
-            let path = req.uri().path().to_string();
+            let uri = req.uri().clone();
+            let path = uri.path();
             // A refusal, counted as the adapter counts the calls it answers.
             let refuse = |status: Status| {
                 if let Some(m) = &metrics {
@@ -294,8 +307,8 @@ where
                 refuse(status)
             };
             let caller = match &tokens {
-                None => String::new(),
-                Some(tokens) => {
+                None => None,
+                Some(tokens) => Some({
                     let header = req.headers().get("authorization").map(|v| v.to_str().unwrap_or_default());
                     let who = match tokens.authenticate_bearer(header) {
                         Ok(who) => who,
@@ -305,10 +318,18 @@ where
                         return Ok(refuse(to_status(e)));
                     }
                     who.name
-                }
+                }),
             };
             let (mut parts, body) = req.into_parts();
-            let received = match tokio::time::timeout(timeout, read_body(body, &path, max, &budget)).await {
+            // The body of a small call is usually here with its headers: read at once, it needs
+            // no timer; one that is not gets `timeout` from now.
+            let mut read = std::pin::pin!(read_body(body, path, max, &budget));
+            let first = std::future::poll_fn(|cx| Poll::Ready(read.as_mut().poll(cx))).await;
+            let read = match first {
+                Poll::Ready(done) => Ok(done),
+                Poll::Pending => tokio::time::timeout(timeout, read).await,
+            };
+            let received = match read {
                 Ok(Ok(received)) => received,
                 Ok(Err(status)) => return Ok(refuse(status)),
                 Err(_) => {
@@ -325,10 +346,16 @@ where
             {
                 return Ok(refuse(to_status(e.into())));
             }
-            parts.extensions.insert(Caller(caller));
-            parts.extensions.insert(Arrived(started));
+            // Only what the adapter reads (each insert allocates): without authentication it
+            // finds no caller and takes `""`, without metrics it measures nothing.
+            if let Some(caller) = caller {
+                parts.extensions.insert(Caller(caller));
+            }
+            if metrics.is_some() {
+                parts.extensions.insert(Arrived(started));
+            }
             let Received { bytes, held } = received;
-            let req = HttpRequest::from_parts(parts, tonic::body::Body::new(Whole(Some(Bytes::from(bytes)))));
+            let req = HttpRequest::from_parts(parts, tonic::body::Body::new(Whole(Some(bytes))));
             let response = inner.call(req).await;
             // The budget is given back once the call is done: its bytes were decoded meanwhile.
             drop(held);
@@ -340,6 +367,104 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::sync::Mutex;
+
+    /// A body of the given frames, then (`stall`) one that never ends.
+    struct Frames {
+        frames: std::collections::VecDeque<Bytes>,
+        stall: bool,
+    }
+
+    impl http_body::Body for Frames {
+        type Data = Bytes;
+        type Error = Infallible;
+
+        fn poll_frame(
+            mut self: Pin<&mut Self>,
+            _cx: &mut Context<'_>,
+        ) -> Poll<Option<Result<http_body::Frame<Bytes>, Infallible>>> {
+            match self.frames.pop_front() {
+                Some(b) => Poll::Ready(Some(Ok(http_body::Frame::data(b)))),
+                None if self.stall => Poll::Pending,
+                None => Poll::Ready(None),
+            }
+        }
+    }
+
+    /// The guarded service: keeps the bodies it is handed (read in full) and answers 200.
+    #[derive(Clone, Default)]
+    struct Keep(Arc<Mutex<Vec<Vec<u8>>>>);
+
+    impl Service<HttpRequest<tonic::body::Body>> for Keep {
+        type Response = HttpResponse<tonic::body::Body>;
+        type Error = Infallible;
+        type Future = BoxFuture<Self::Response, Self::Error>;
+
+        fn poll_ready(&mut self, _cx: &mut Context<'_>) -> Poll<Result<(), Infallible>> {
+            Poll::Ready(Ok(()))
+        }
+
+        fn call(&mut self, req: HttpRequest<tonic::body::Body>) -> Self::Future {
+            let kept = Arc::clone(&self.0);
+            Box::pin(async move {
+                let mut body = req.into_body();
+                let mut all = Vec::new();
+                while let Some(frame) = std::future::poll_fn(|cx| Pin::new(&mut body).poll_frame(cx)).await {
+                    if let Ok(data) = frame.expect("the guard's body does not fail").into_data() {
+                        all.extend_from_slice(&data);
+                    }
+                }
+                kept.lock().unwrap().push(all);
+                Ok(HttpResponse::new(tonic::body::Body::default()))
+            })
+        }
+    }
+
+    /// An `Echo` request with `payload`, framed as gRPC sends it.
+    fn echo_message(payload: &[u8]) -> Vec<u8> {
+        let body = prost::Message::encode_to_vec(&grl_proto::v1::EchoRequest { payload: payload.to_vec() });
+        let mut framed = vec![0];
+        framed.extend_from_slice(&(body.len() as u32).to_be_bytes());
+        framed.extend_from_slice(&body);
+        framed
+    }
+
+    async fn call(guard: &mut Guard<Keep>, frames: Vec<Vec<u8>>, stall: bool) -> HttpResponse<tonic::body::Body> {
+        let body = Frames { frames: frames.into_iter().map(Bytes::from).collect(), stall };
+        let req = HttpRequest::builder()
+            .uri("/grl.v1.GrlService/Echo")
+            .body(tonic::body::Body::new(body))
+            .expect("a valid request");
+        guard.call(req).await.unwrap()
+    }
+
+    /// A body that is all there at once (one frame, the usual call), one split over frames, and
+    /// one whose rest never comes (answered `DEADLINE_EXCEEDED` when the body timeout is up,
+    /// without reaching the service) — the first needs no timer, the others go through it.
+    #[tokio::test]
+    async fn bodies_are_handed_on_whole_and_a_stalled_one_times_out() {
+        let keep = Keep::default();
+        let timeout = Duration::from_millis(20);
+        let mut guard = Guard::new(keep.clone(), None, Limits::default(), 1 << 20, BodyBudget::new(1 << 20), timeout);
+        let message = echo_message(b"whole");
+        let ok = call(&mut guard, vec![message.clone()], false).await;
+        assert_eq!(ok.status(), 200);
+        let split = echo_message(b"split over three frames");
+        let parts = vec![split[..3].to_vec(), split[3..9].to_vec(), split[9..].to_vec()];
+        assert_eq!(call(&mut guard, parts, false).await.status(), 200);
+        assert_eq!(*keep.0.lock().unwrap(), vec![message, split.clone()]);
+
+        let stalled = call(&mut guard, vec![split[..8].to_vec()], true).await;
+        let status = Status::from_header_map(stalled.headers()).expect("a trailers-only status");
+        assert_eq!(status.code(), tonic::Code::DeadlineExceeded, "{}", status.message());
+        assert!(
+            status.message().contains("/grl.v1.GrlService/Echo: the request body did not arrive"),
+            "{}",
+            status.message()
+        );
+        assert_eq!(keep.0.lock().unwrap().len(), 2, "the stalled call never reached the service");
+        assert_eq!(guard.budget.small.available_permits(), SMALL_BUDGET_BYTES, "every body's budget is back");
+    }
 
     #[test]
     fn paths_name_their_operation() {
