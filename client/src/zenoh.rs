@@ -9,9 +9,14 @@
 //! Several servers may share a router; each call picks or merges the replies of the servers it
 //! reaches (this is the routing rule, see also `grl_server::transport::zenoh`):
 //!
-//! - `get_session`, `close_session`, `act`, `report_return` (target `All`): the first reply that
-//!   is not `NOT_FOUND` — the server holding the session — returned as soon as it arrives; else
-//!   `NOT_FOUND`. A server that does not hold the session marks its `NOT_FOUND` as such
+//! - `get_session`, `close_session`, `act`, `report_return` (target `BestMatching`: zenoh routes
+//!   the query to the session's owner alone, through the complete queryable the owner declares
+//!   for it; with no owner, to every server): the first reply that is not `NOT_FOUND` — the
+//!   server holding the session — returned as soon as it arrives; else `NOT_FOUND`. When only
+//!   the server it was routed to says it no longer holds the session (`Error.session_moved`: a
+//!   fenced owner whose queryable is still declared, a session closed through another
+//!   transport), or the only replies did not verify (a rogue queryable was routed to), the
+//!   query is sent once more with target `All`, to every server. A server that does not hold the session marks its `NOT_FOUND` as such
 //!   (`Error.session_unknown`). When every reply says so for a session this client has seen a
 //!   server hold (it created it, or a holder answered), the holder did not answer: the call
 //!   fails with [`ClientError::Transport`] (its outcome is unknown — the holder may be down,
@@ -207,9 +212,15 @@ impl ZenohClient {
         let mut answers = Vec::new();
         let mut not_held = Vec::new();
         let mut refused = None;
+        let mut timed_out = false;
+        let mut moved = false;
+        let mut unverified = false;
         while let Ok(Ok(reply)) = tokio::time::timeout_at(deadline, replies.recv_async()).await {
             match decode_reply::<Resp>(&key, reply, auth.as_ref()) {
-                Outcome::NotHeld(e) => not_held.push(e),
+                Outcome::NotHeld(e, stale) => {
+                    moved |= stale;
+                    not_held.push(e);
+                }
                 Outcome::Answer(answer) => {
                     let settled = enough(&answer);
                     answers.push(answer);
@@ -218,12 +229,16 @@ impl ZenohClient {
                     }
                 }
                 Outcome::Unverified(e) => {
+                    unverified = true;
                     tracing::debug!(key, error = ?e, "ignoring a zenoh reply without a valid MAC (not the server, or a server without this token)");
                     if let Some(e) = e.filter(|e| e.code() == Some(StatusCode::Unauthenticated)) {
                         refused.get_or_insert(e);
                     }
                 }
-                Outcome::TimedOut => break,
+                Outcome::TimedOut => {
+                    timed_out = true;
+                    break;
+                }
             }
         }
         if answers.is_empty()
@@ -236,7 +251,7 @@ impl ZenohClient {
         if op.is_per_session() && !answers.is_empty() {
             self.known.lock().unwrap_or_else(std::sync::PoisonError::into_inner).insert(session_id);
         }
-        Ok(Gathered { key, timeout, answers, not_held, known })
+        Ok(Gathered { key, timeout, answers, not_held, known, timed_out, moved, unverified })
     }
 
     /// One `ActBatch` item of session `id`: when no server that answered holds it (`not_held`),
@@ -288,8 +303,18 @@ impl ZenohClient {
         session_id: &str,
         req: &Req,
     ) -> ClientResult<Resp> {
-        let target = if op.is_per_session() { QueryTarget::All } else { QueryTarget::BestMatching };
-        self.gather(op, session_id, req, target, |a| !is_not_found(a)).await?.choose()
+        let settled = |a: &ClientResult<Resp>| !is_not_found(a);
+        let gathered = self.gather(op, session_id, req, QueryTarget::BestMatching, settled).await?;
+        // Routed to the owner alone (its complete queryable), or, when no server declares the
+        // session, to every server. The server it was routed to no longer holds it (a fenced
+        // owner still declared, a close through another transport), or the only replies were not
+        // the server's (a rogue queryable routed to instead): ask every server once more.
+        let stale = gathered.moved || gathered.unverified;
+        if op.is_per_session() && gathered.answers.is_empty() && stale && !gathered.timed_out {
+            tracing::debug!(key = gathered.key, "no holder answered the owner-routed query; asking every server");
+            return self.gather(op, session_id, req, QueryTarget::All, settled).await?.choose();
+        }
+        gathered.choose()
     }
 }
 
@@ -303,6 +328,13 @@ struct Gathered<Resp> {
     not_held: Vec<ClientError>,
     /// A server was seen holding the session before this call.
     known: bool,
+    /// The query's timeout passed before every reached server had answered.
+    timed_out: bool,
+    /// A server that was routed the query as the session's owner no longer holds it
+    /// (`Error.session_moved`).
+    moved: bool,
+    /// A reply was ignored because its MAC did not verify (not the server's).
+    unverified: bool,
 }
 
 impl<Resp> Gathered<Resp> {
@@ -381,8 +413,9 @@ enum Outcome<T> {
     Unverified(Option<ClientError>),
     /// Zenoh's own timeout marker.
     TimedOut,
-    /// `NOT_FOUND` from a server that does not hold the session (`Error.session_unknown`).
-    NotHeld(ClientError),
+    /// `NOT_FOUND` from a server that does not hold the session (`Error.session_unknown`), and
+    /// whether it was routed the query as the session's owner (`Error.session_moved`).
+    NotHeld(ClientError, bool),
 }
 
 /// The token and nonce of a signed query, to verify its replies with.
@@ -452,7 +485,8 @@ fn decode_reply<Resp: Message + Default>(key: &str, reply: Reply, signed: Option
             }
             match grl_proto::v1::Error::decode(&*bytes) {
                 Ok(e) if e.session_unknown && e.status_code() == StatusCode::NotFound => {
-                    Outcome::NotHeld(ClientError::from_proto(e))
+                    let moved = e.session_moved;
+                    Outcome::NotHeld(ClientError::from_proto(e), moved)
                 }
                 Ok(e) => Outcome::Answer(Err(ClientError::from_proto(e))),
                 Err(e) => Outcome::Answer(Err(ClientError::Decode(format!("error reply from {key}: {e}")))),

@@ -59,13 +59,13 @@ async fn create_s3_session<C: GrlClient>(c: &C) -> ClientResult<String> {
 
 /// What a bench worker calls.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Call {
+pub(crate) enum Call {
     Echo,
     Act,
 }
 
 /// One worker: for `Act`, its own long episode, each call the next step.
-struct Worker {
+pub(crate) struct Worker {
     call: Call,
     session: String,
     episode: String,
@@ -75,7 +75,7 @@ struct Worker {
 }
 
 impl Worker {
-    fn new(call: Call, session: &str) -> Self {
+    pub(crate) fn new(call: Call, session: &str) -> Self {
         Worker { call, session: session.to_string(), episode: String::new(), step: 0, reference: false }
     }
 
@@ -98,7 +98,7 @@ impl Worker {
         self.step += 1;
     }
 
-    async fn call<C: GrlClient>(&mut self, c: &C) -> ClientResult<()> {
+    pub(crate) async fn call<C: GrlClient>(&mut self, c: &C) -> ClientResult<()> {
         if self.call == Call::Echo {
             return c.echo(pb::EchoRequest { payload: Vec::new() }).await.map(|_| ());
         }
@@ -253,7 +253,7 @@ fn bench_reference(step: u32) -> pb::ManifoldPoint {
     }
 }
 
-fn percentile(sorted: &[Duration], p: f64) -> Duration {
+pub(crate) fn percentile(sorted: &[Duration], p: f64) -> Duration {
     sorted[((sorted.len() as f64 - 1.0) * p).round() as usize]
 }
 

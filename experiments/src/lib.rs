@@ -27,6 +27,7 @@ pub mod load;
 pub mod probe;
 pub mod report;
 pub mod reproduce;
+pub mod routing;
 pub mod runner;
 pub mod study;
 pub mod target;

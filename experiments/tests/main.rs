@@ -5,6 +5,7 @@
 //! - `connect`
 //! - `docs_links`
 //! - `report`
+//! - `routing`: owner-routed sessions with several real engines behind one Zenoh router
 //! - `runner`
 //! - `tasks`
 //! - `verdicts`
@@ -14,6 +15,7 @@
 mod connect;
 mod docs_links;
 mod report;
+mod routing;
 mod runner;
 mod tasks;
 mod verdicts;

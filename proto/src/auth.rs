@@ -287,7 +287,13 @@ mod tests {
 
     #[test]
     fn error_macs_ride_in_a_skipped_field() {
-        let error = crate::v1::Error { code: 16, message: "no token".into(), session_unknown: false, detail: None };
+        let error = crate::v1::Error {
+            code: 16,
+            message: "no token".into(),
+            session_unknown: false,
+            session_moved: false,
+            detail: None,
+        };
         let mut bytes = error.encode_to_vec();
         let mac = [9u8; MAC_BYTES];
         append_error_mac(&mut bytes, &mac);

@@ -87,6 +87,7 @@ impl ServiceError {
             code: self.code.number(),
             message: self.message.clone(),
             session_unknown: false,
+            session_moved: false,
             detail: self.detail.clone(),
         }
     }
@@ -158,6 +159,14 @@ macro_rules! service_trait {
                 None
             }
 
+            /// The ids of the sessions this service holds now (none once it is fenced); `None`:
+            /// it cannot tell. The Zenoh transport declares a queryable for each, so that a
+            /// session's queries are routed to its owner alone (`transport::zenoh`, "Owner-routed
+            /// sessions").
+            fn held_sessions(&self) -> Option<Vec<String>> {
+                None
+            }
+
             /// The limits the service applies to requests ([`crate::limits`]): the transports
             /// check a request's repeated fields against them before decoding it
             /// ([`crate::wire`]). `None`: the defaults.
@@ -204,6 +213,11 @@ macro_rules! service_trait {
                 None
             }
 
+            /// As [`GrlService::held_sessions`].
+            fn held_sessions(&self) -> Option<Vec<String>> {
+                None
+            }
+
             /// As [`GrlService::limits`].
             fn limits(&self) -> Option<&crate::limits::Limits> {
                 None
@@ -233,6 +247,10 @@ macro_rules! service_trait {
 
             fn holds_session(&self, id: &str) -> Option<bool> {
                 PartialService::holds_session(self, id)
+            }
+
+            fn held_sessions(&self) -> Option<Vec<String>> {
+                PartialService::held_sessions(self)
             }
 
             fn limits(&self) -> Option<&crate::limits::Limits> {

@@ -362,8 +362,10 @@ async fn a_rogue_zenoh_queryable_cannot_answer_for_the_server() {
     // The server answers reads late, so the rogue's made-up answer always arrives first.
     service.slow_reads.store(true, std::sync::atomic::Ordering::SeqCst);
 
-    // The rogue joins the same network and answers every per-session query at once with a
-    // made-up session (it sees the query and its attachment, but not the token).
+    // The rogue joins the same network and answers every query under grl/v1 at once with a
+    // made-up session (it sees the query and its attachment, but not the token). Its queryable is
+    // complete, so owner routing may pick it instead of the session's owner: the client ignores
+    // its unsigned replies and asks every server once more.
     let rogue_security = lab.client("certs", None);
     let rogue =
         zenoh::open(grl_client::zenoh::client_config_with(std::slice::from_ref(&locator), &rogue_security).unwrap())
@@ -380,7 +382,7 @@ async fn a_rogue_zenoh_queryable_cannot_answer_for_the_server() {
     let answered = Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let count = Arc::clone(&answered);
     let _queryable = rogue
-        .declare_queryable("grl/v1/sessions/**")
+        .declare_queryable("grl/v1/**")
         .complete(true)
         .callback(move |query| {
             use zenoh::Wait;
@@ -401,6 +403,9 @@ async fn a_rogue_zenoh_queryable_cannot_answer_for_the_server() {
         let got = admin.get_session(pb::GetSessionRequest { session_id: id.clone() }).await.unwrap();
         assert_eq!(got.session.unwrap().spec.unwrap().name, "sec", "the server's answer, never the rogue's");
     }
+    // A query to every server reaches the rogue for sure.
+    let listed = admin.list_sessions(pb::ListSessionsRequest {}).await.unwrap();
+    assert!(listed.sessions.iter().any(|s| s.session_id == id && s.spec.as_ref().is_some_and(|sp| sp.name == "sec")));
     assert!(answered.load(std::sync::atomic::Ordering::SeqCst) > 0, "the rogue did see (and answer) the queries");
     rogue.close().await.unwrap();
     admin.close().await.unwrap();

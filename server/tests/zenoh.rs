@@ -23,6 +23,8 @@ struct Fake {
     prefix: &'static str,
     sessions: Mutex<HashSet<String>>,
     created: AtomicUsize,
+    /// Calls of `act` that reached this server (answered or not).
+    acts: AtomicUsize,
 }
 
 impl Fake {
@@ -31,6 +33,7 @@ impl Fake {
             prefix,
             sessions: Mutex::new(sessions.iter().map(|s| s.to_string()).collect()),
             created: AtomicUsize::new(0),
+            acts: AtomicUsize::new(0),
         })
     }
 
@@ -65,6 +68,7 @@ impl PartialService for Fake {
         Ok(CloseSessionResponse { session: Some(info) })
     }
     fn act(&self, req: ActRequest) -> ServiceResult<ActResponse> {
+        self.acts.fetch_add(1, Ordering::SeqCst);
         self.info(&req.session_id)?;
         if req.episode_id == "bad" {
             return Err(ServiceError::invalid("act: episode_id 'bad' is not an episode of this session"));
@@ -97,6 +101,9 @@ impl PartialService for Fake {
     }
     fn holds_session(&self, id: &str) -> Option<bool> {
         Some(self.sessions.lock().unwrap().contains(id))
+    }
+    fn held_sessions(&self) -> Option<Vec<String>> {
+        Some(self.sessions.lock().unwrap().iter().cloned().collect())
     }
 
     fn record_steps(&self, req: RecordStepsRequest) -> ServiceResult<RecordStepsResponse> {
@@ -331,6 +338,156 @@ async fn two_servers_share_a_router() {
         a.close().await.unwrap();
     })
     .await;
+}
+
+/// Waits until `client` reaches session `id` (its server's queryables reached the router).
+async fn until_reached(client: &ZenohClient, id: &str) {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    while client.get_session(GetSessionRequest { session_id: id.into() }).await.is_err() {
+        assert!(tokio::time::Instant::now() < deadline, "{id} never reached");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// How many `act` calls reached each fake (and resets the counts).
+fn acts_reached(fakes: &[&Arc<Fake>]) -> Vec<usize> {
+    fakes.iter().map(|f| f.acts.swap(0, Ordering::SeqCst)).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_query_reaches_only_its_owner() {
+    bounded(async {
+        // A bare router (no service), and A, B and C peers behind it; the client talks to the
+        // router. (Owner routing picks among complete queryables per Zenoh region: a server that
+        // is itself the router holds its queryables in the router's local region, apart from its
+        // peers — see `two_servers_share_a_router` for that layout.)
+        let router =
+            grl_server::transport::zenoh::open(&ZenohSettings { mode: "router".into(), ..settings() }).await.unwrap();
+        let (fa, fb, fc) = (Fake::new("a", &["a-1"]), Fake::new("b", &["b-1"]), Fake::new("c", &["c-1"]));
+        let peer =
+            || ZenohSettings { mode: "peer".into(), connect: router.locators().to_vec(), listen: vec![], ..settings() };
+        let a = start(Arc::clone(&fa), &peer()).await.unwrap();
+        let b = start(Arc::clone(&fb), &peer()).await.unwrap();
+        let c = start(Arc::clone(&fc), &peer()).await.unwrap();
+        assert_eq!(
+            [a.routed_sessions(), b.routed_sessions(), c.routed_sessions()],
+            [1, 1, 1],
+            "held sessions routed at start"
+        );
+        let client = ZenohClient::connect(router.locators()).await.unwrap().with_timeout(Duration::from_secs(5));
+        for id in ["a-1", "b-1", "c-1"] {
+            until_reached(&client, id).await;
+        }
+        let fakes = [&fa, &fb, &fc];
+        acts_reached(&fakes);
+        let act = |id: &str| ActRequest { session_id: id.into(), episode_id: "e".into(), ..Default::default() };
+        // Each session's calls reach its owner and no one else.
+        for (i, id) in ["a-1", "b-1", "c-1"].into_iter().enumerate() {
+            for _ in 0..20 {
+                client.act(act(id)).await.unwrap();
+            }
+            let mut expected = vec![0; 3];
+            expected[i] = 20;
+            assert_eq!(acts_reached(&fakes), expected, "deliveries of {id}'s acts (a, b, c)");
+        }
+        // A session no one holds: every server's fallback says NOT_FOUND (asked once by
+        // owner routing, once more by the client's retry to every server).
+        let missing = client.act(act("zz-1")).await.unwrap_err();
+        assert_eq!(missing.code(), Some(StatusCode::NotFound), "{missing}");
+        for (name, n) in ["a", "b", "c"].iter().zip(acts_reached(&fakes)) {
+            assert!((1..=2).contains(&n), "server {name} saw {n} queries of an unheld session");
+        }
+        // A session created over Zenoh is routed to its server before the creator's first call.
+        let created = client.create_session(CreateSessionRequest::default()).await.unwrap().session.unwrap().session_id;
+        client.act(act(&created)).await.unwrap();
+        let reached = acts_reached(&fakes);
+        assert_eq!(reached.iter().sum::<usize>(), 1, "one delivery for {created}: {reached:?}");
+        // Closed over Zenoh: no longer routed; NOT_FOUND.
+        client.close_session(CloseSessionRequest { session_id: created.clone() }).await.unwrap();
+        assert_eq!([a.routed_sessions(), b.routed_sessions(), c.routed_sessions()], [1, 1, 1]);
+        assert_eq!(client.act(act(&created)).await.unwrap_err().code(), Some(StatusCode::NotFound));
+        acts_reached(&fakes);
+
+        // A session B starts holding by another way (gRPC, in process): answered at once through
+        // B's fallback, routed to B alone once the reconciler declared it.
+        fb.sessions.lock().unwrap().insert("b-2".into());
+        client.act(act("b-2")).await.unwrap();
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+        while b.routed_sessions() < 2 {
+            assert!(tokio::time::Instant::now() < deadline, "b-2 never declared");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        acts_reached(&fakes);
+        client.act(act("b-2")).await.unwrap();
+        assert_eq!(acts_reached(&fakes), vec![0, 1, 0], "b-2 routed to B alone");
+        // ... and B stops holding it (closed elsewhere, or fenced): undeclared by the reconciler.
+        fb.sessions.lock().unwrap().remove("b-2");
+        while b.routed_sessions() > 1 {
+            assert!(tokio::time::Instant::now() < deadline, "b-2 never undeclared");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+
+        client.close().await.unwrap();
+        c.close().await.unwrap();
+        b.close().await.unwrap();
+        a.close().await.unwrap();
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_resumed_session_is_routed_to_the_server_that_resumed_it() {
+    use grl_server::engine::{Engine, EngineConfig};
+    use grl_server::service::GrlService;
+    bounded(async {
+        let dir = tempfile::tempdir().unwrap();
+        let config = EngineConfig { checkpoint_path: Some(dir.path().join("grl.ckpt")), ..EngineConfig::default() };
+        // A router with no service; server 1 holds a session, checkpoints and stops.
+        let router =
+            grl_server::transport::zenoh::open(&ZenohSettings { mode: "router".into(), ..settings() }).await.unwrap();
+        let peer =
+            ZenohSettings { mode: "peer".into(), connect: router.locators().to_vec(), ..ZenohSettings::default() };
+        let first = Arc::new(Engine::new(config.clone()));
+        let spec = s3_external_spec();
+        let id = first
+            .create_session_for("", CreateSessionRequest { spec: Some(spec) })
+            .unwrap()
+            .session
+            .unwrap()
+            .session_id;
+        first.checkpoint(CheckpointRequest {}).unwrap();
+        let server = start(Arc::clone(&first), &peer).await.unwrap();
+        assert_eq!(server.routed_sessions(), 1);
+        let client = ZenohClient::connect(router.locators()).await.unwrap().with_timeout(Duration::from_secs(5));
+        until_reached(&client, &id).await;
+        server.close().await.unwrap();
+        drop(first);
+        // Server 2 resumes the checkpoint: the session is routed to it from its first query on.
+        let resumed = Arc::new(Engine::resume(config, &dir.path().join("grl.ckpt")).unwrap());
+        let server = start(Arc::clone(&resumed), &peer).await.unwrap();
+        assert_eq!(server.routed_sessions(), 1, "the resumed session is declared before anything is answered");
+        until_reached(&client, &id).await;
+        let got = client.get_session(GetSessionRequest { session_id: id.clone() }).await.unwrap();
+        assert_eq!(got.session.unwrap().session_id, id);
+        client.close().await.unwrap();
+        server.close().await.unwrap();
+    })
+    .await;
+}
+
+/// A session spec the engine accepts: one S³ component, G-RL, an external learner.
+fn s3_external_spec() -> SessionSpec {
+    use grl_proto::spec;
+    SessionSpec {
+        name: "routed".into(),
+        action_space: vec![ComponentSpec {
+            manifold: Some(spec::sphere3()),
+            parameterization: Some(spec::grl_previous_action(None)),
+        }],
+        learner: Some(spec::external()),
+        ..Default::default()
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

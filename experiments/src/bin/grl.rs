@@ -89,6 +89,14 @@ enum Command {
         /// the ratios server / plain tonic. 0 skips it.
         #[arg(long, default_value_t = 3)]
         floor_rounds: usize,
+        /// Instead of Echo vs Act: Act over Zenoh with each of these numbers of servers
+        /// (comma-separated, e.g. 1,2,4,8) behind one Zenoh router on loopback, one session per
+        /// server, --requests sequential calls spread over the sessions (after --warmup):
+        /// p50/p99 and the queries the servers answered per call (1 when each call reaches its
+        /// session's owner alone). The table of docs/deployment.md ("Several servers behind one
+        /// router").
+        #[arg(long, value_name = "N,N,...", value_delimiter = ',', conflicts_with_all = ["dashboard", "scaling"])]
+        routing: Vec<usize>,
     },
     /// Train one method on one simulated task (wahba-quat, wahba-spd, track-quat, track-spd) and
     /// write every rollout's return and per-step distance as CSV.
@@ -166,8 +174,17 @@ async fn main() -> Result<ExitCode> {
             batch,
             seconds,
             floor_rounds,
+            routing,
         } => {
             let plan = BenchPlan { requests, warmup, concurrency, throughput_requests };
+            if !routing.is_empty() {
+                use grl_experiments::routing::{ROUTING_TABLE_HEADER, format_routing_row, routing_row};
+                println!("{ROUTING_TABLE_HEADER}");
+                for servers in routing {
+                    println!("{}", format_routing_row(&routing_row(servers, requests, warmup).await?));
+                }
+                return Ok(ExitCode::SUCCESS);
+            }
             if !scaling.is_empty() {
                 anyhow::ensure!(
                     seconds.is_finite() && seconds > 0.0 && seconds <= 3600.0,

@@ -583,4 +583,11 @@ impl GrlService for Engine {
                 && self.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner).contains_key(id),
         )
     }
+
+    fn held_sessions(&self) -> Option<Vec<String>> {
+        if self.fenced().is_some() {
+            return Some(Vec::new());
+        }
+        Some(self.sessions.read().unwrap_or_else(std::sync::PoisonError::into_inner).keys().cloned().collect())
+    }
 }

@@ -367,7 +367,7 @@ where
             if let Some(status) = rewritten {
                 if let Some(m) = &metrics {
                     let code = grl_proto::StatusCode::from_number(status.code() as u32);
-                    let op = crate::transport::grpc_guard::op_of(&path);
+                    let op = crate::transport::grpc_guard::op_of(path);
                     m.observe(crate::metrics::Transport::Grpc, op, code, started.elapsed());
                 }
                 headers.remove("grpc-message");

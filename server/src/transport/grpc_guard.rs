@@ -367,6 +367,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use http_body::Body as _;
     use std::sync::Mutex;
 
     /// A body of the given frames, then (`stall`) one that never ends.

@@ -11,6 +11,8 @@ pub mod grpc;
 pub mod grpc_guard;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
+#[cfg(feature = "zenoh")]
+pub mod zenoh_routes;
 mod zenoh_settings;
 
 pub use zenoh_settings::{ZenohError, ZenohSettings, ZenohTlsSettings};

@@ -1,5 +1,6 @@
-//! The Zenoh transport: one queryable on `grl/v1/**` answering the operations of
-//! [`grl_proto::keys`] with the same protobuf bytes as gRPC.
+//! The Zenoh transport: queryables under `grl/v1` (one per held session, one for the
+//! session-less operations, one fallback) answering the operations of [`grl_proto::keys`] with
+//! the same protobuf bytes as gRPC.
 //!
 //! # Keys and payloads
 //!
@@ -14,23 +15,44 @@
 //! key; a payload over [`ZenohSettings::max_message_bytes`] gets `RESOURCE_EXHAUSTED`. Nothing
 //! a peer sends can panic the server.
 //!
-//! # Several servers on one router
+//! # Owner-routed sessions, several servers on one router
 //!
-//! Every server declares the same queryable, `grl/v1/**`, marked *complete*, and answers every
-//! query it receives — the servers that do not hold a session answer its per-session queries
-//! with `NOT_FOUND`. Servers never stay silent, so a client never waits out its timeout because
-//! of routing. The client (`grl-client`'s `ZenohClient`) then applies one rule: **the first reply
-//! that is not `NOT_FOUND` wins** (the server that holds the session), and `NOT_FOUND` is the
-//! answer only when every server says so. Per-session operations are queried with
-//! `QueryTarget::All` and no consolidation, and return as soon as the winning reply arrives;
-//! with one server this is exactly gRPC's behaviour.
+//! A server declares three kinds of queryables ([`super::zenoh_routes`]):
 //!
-//! Session-less operations: `echo` and `create_session` use `BestMatching`, which with complete
-//! queryables reaches one server per zenoh routing region (zenoh 1.10 applies it per region, so
-//! two servers can still both see a `create_session`; the client keeps the first session and
-//! closes the others). `list_sessions`, `act_batch` and `checkpoint` go to every server and the
-//! client merges the replies (all sessions; per item the first result that is not `NOT_FOUND`;
-//! every server's checkpoint). Session ids are random, so they do not collide across servers.
+//! * `grl/v1/sessions/<id>/*`, *complete*, for each session it holds — declared before the reply
+//!   of the `create_session` that made it (or at start for resumed sessions, or within
+//!   [`RECONCILE_INTERVAL`] of a session made over another transport), undeclared before the
+//!   reply of its `close_session` (or within the interval of an expiry, a close over another
+//!   transport, or the fence that ends this server's claim);
+//! * `grl/v1/*`, *complete*, for the session-less operations;
+//! * `grl/v1/**`, *not complete*: the fallback, which answers only what no other queryable of
+//!   this server answers — per-session queries of sessions it has no queryable for
+//!   (`NOT_FOUND` marked `session_unknown` when it does not hold them) and keys that name no
+//!   operation (`INVALID_ARGUMENT`).
+//!
+//! Clients query a session's key with `QueryTarget::BestMatching`: zenoh routes it to the
+//! nearest complete queryable whose key includes the query's key — the owner's — and to no one
+//! else, so a per-session call costs one delivery and one reply however many servers share the
+//! router. When no server holds the session, no complete queryable matches and zenoh hands the
+//! query to every fallback, each answering `NOT_FOUND`. The client (`grl-client`'s
+//! `ZenohClient`, and the Python client) keeps the rule it had when every query went to every
+//! server — the first reply that is not `NOT_FOUND` wins, `NOT_FOUND` only when every server
+//! says so — and, when only servers that do not hold the session answered (a fenced owner whose
+//! queryables are still declared, a query that raced its session's declaration), asks once more
+//! with `QueryTarget::All`.
+//!
+//! Zenoh (1.10) chooses among complete queryables per routing region (a router's peers, its
+//! clients, and its own local session are three regions): the routing is one delivery per call
+//! when the servers all attach to one router the same way and the router holds no sessions;
+//! a server that is itself the router costs one extra delivery per call in the other region.
+//!
+//! Session-less operations: `echo` and `create_session` use `BestMatching`, which reaches one
+//! server per zenoh routing region (zenoh 1.10 applies it per region, so two servers can still
+//! both see a `create_session`; the client keeps the first session and closes the others): the
+//! session is placed on the server nearest to the client that asked. `list_sessions`,
+//! `act_batch` and `checkpoint` go to every server and the client merges the replies (all
+//! sessions; per item the first result that is not `NOT_FOUND`; every server's checkpoint).
+//! Session ids are random, so they do not collide across servers.
 //!
 //! # Configuration and listening locators
 //!
@@ -72,11 +94,12 @@ use grl_proto::keys::{self, Op};
 use grl_proto::zenoh_config::{LinkLimits, Mode, Node, TlsFiles, resolve_port_zero};
 use prost::Message;
 use std::future::Future;
-use std::sync::Arc;
+use std::sync::{Arc, Weak};
 use std::time::Instant;
 use zenoh::bytes::Encoding;
 use zenoh::query::{Query, Queryable};
 
+use super::zenoh_routes::{Entry, Handler, Routes};
 pub use super::zenoh_settings::{ZenohError, ZenohSettings};
 
 /// The `zenoh::Config` of `settings`, made by the project's one builder
@@ -133,7 +156,12 @@ fn node(settings: &ZenohSettings) -> Result<Node, ZenohError> {
 pub struct ZenohServer {
     /// The session and the endpoints it listens on.
     open: OpenSession,
-    queryable: Option<Queryable<()>>,
+    /// The global queryable (`grl/v1/*`) and the fallback (`grl/v1/**`).
+    queryables: Vec<Queryable<()>>,
+    /// The per-session queryables ("Owner-routed sessions").
+    routes: Arc<Routes>,
+    /// The task that keeps `routes` in step with the service's sessions.
+    reconciler: tokio::task::JoinHandle<()>,
     /// The failover liveliness token (`crate::failover::token_key`), when declared.
     token: Option<zenoh::liveliness::LivelinessToken>,
 }
@@ -150,6 +178,13 @@ impl ZenohServer {
     #[must_use]
     pub fn locators(&self) -> &[String] {
         self.open.locators()
+    }
+
+    /// How many sessions this server has declared a queryable for (those its queries are routed
+    /// to it alone for; "Owner-routed sessions").
+    #[must_use]
+    pub fn routed_sessions(&self) -> usize {
+        self.routes.count()
     }
 
     /// Declares the liveliness token `key` (a failover group's `grl/v1/servers/<name>`), held
@@ -188,10 +223,15 @@ impl ZenohServer {
     /// [`ZenohError::Close`] when zenoh fails to close the session.
     pub async fn close(mut self) -> Result<(), ZenohError> {
         self.withdraw_token().await;
-        if let Some(q) = self.queryable.take() {
+        self.reconciler.abort();
+        for q in std::mem::take(&mut self.queryables) {
             if let Err(e) = q.undeclare().await {
                 tracing::debug!(error = %e, "undeclaring the zenoh queryable");
             }
+        }
+        let routes = Arc::clone(&self.routes);
+        if let Err(e) = tokio::task::spawn_blocking(move || routes.clear()).await {
+            tracing::debug!(error = %e, "undeclaring the session queryables");
         }
         self.open.session.close().await.map_err(|e| ZenohError::Close(e.to_string()))?;
         tracing::info!("zenoh transport closed");
@@ -199,8 +239,14 @@ impl ZenohServer {
     }
 }
 
-/// Opens a zenoh session for `settings` (ignoring `enabled`), declares the queryable on
-/// `grl/v1/**` and answers queries with `service` until [`ZenohServer::close`].
+impl Drop for ZenohServer {
+    fn drop(&mut self) {
+        self.reconciler.abort();
+    }
+}
+
+/// Opens a zenoh session for `settings` (ignoring `enabled`), declares the queryables under
+/// `grl/v1` ([module docs](self)) and answers queries with `service` until [`ZenohServer::close`].
 ///
 /// # Errors
 ///
@@ -266,7 +312,7 @@ pub async fn open(settings: &ZenohSettings) -> Result<OpenSession, ZenohError> {
     Ok(OpenSession { session, locators, settings: resolved })
 }
 
-/// Declares the queryable on `grl/v1/**` of an [`OpenSession`] and answers queries with
+/// Declares the queryables under `grl/v1` of an [`OpenSession`] and answers queries with
 /// `service` (authenticated with `tokens`, as [`start_with_auth`] says) until
 /// [`ZenohServer::close`].
 ///
@@ -280,29 +326,130 @@ pub async fn serve_on(
 ) -> Result<ZenohServer, ZenohError> {
     let served = served.into();
     let (session, locators, resolved) = (&open.session, &open.locators, &open.settings);
-    let key = format!("{}/**", keys::PREFIX);
     // Zenoh's callback (on zenoh's own threads) authenticates and routes a query; the call runs
     // on the pool it is served with, checkpoints (file I/O) on tokio's blocking pool ("Where calls run").
     let runtime = tokio::runtime::Handle::current();
     let max_bytes = resolved.max_message_bytes;
     let authenticated = tokens.is_some();
-    let handler = move |query: Query| answer(&served, tokens.as_deref(), &runtime, query, max_bytes);
-    let queryable = match session.declare_queryable(key.as_str()).complete(true).callback(handler).await {
-        Ok(q) => q,
-        Err(e) => {
-            let _ = session.close().await;
-            return Err(ZenohError::Declare { key, message: e.to_string() });
-        }
+    let service = Arc::clone(&served.service);
+    let max_declared = service.limits().map_or(crate::limits::Limits::default().max_sessions, |l| l.max_sessions);
+    let routes = Arc::new_cyclic(|routes: &Weak<Routes>| {
+        let routes = routes.clone();
+        let handler: Handler = Arc::new(move |query: Query, entry: Entry| {
+            answer(&served, tokens.as_deref(), &runtime, &routes, query, entry, max_bytes);
+        });
+        Routes::new(session.clone(), handler, max_declared)
+    });
+    // The sessions held now (resumed ones) are routed here before anything is answered.
+    let held = service.held_sessions();
+    if let Some(held) = held {
+        let r = Arc::clone(&routes);
+        let _ = tokio::task::spawn_blocking(move || r.reconcile(&held)).await;
+    }
+    let mut queryables = Vec::new();
+    let globals = format!("{}/*", keys::PREFIX);
+    let fallback_key = format!("{}/**", keys::PREFIX);
+    let handler = routes.handler();
+    let fallback_routes = Arc::downgrade(&routes);
+    let fallback_handler = routes.handler();
+    let declared = async {
+        queryables.push(
+            session
+                .declare_queryable(globals.as_str())
+                .complete(true)
+                .callback(move |q| handler(q, Entry::Shared))
+                .await?,
+        );
+        queryables.push(
+            session
+                .declare_queryable(fallback_key.as_str())
+                .complete(false)
+                .callback(move |q| fallback(&fallback_routes, &fallback_handler, q))
+                .await?,
+        );
+        Ok::<_, zenoh::Error>(())
     };
+    if let Err(e) = declared.await {
+        routes.clear();
+        let _ = session.close().await;
+        return Err(ZenohError::Declare { key: fallback_key, message: e.to_string() });
+    }
+    let reconciler = tokio::spawn(reconcile_periodically(service, Arc::downgrade(&routes)));
     tracing::info!(
         mode = %resolved.mode,
         locators = ?locators,
         connect = ?resolved.connect,
         zid = %session.zid(),
         authenticated,
-        "zenoh transport serving {key}"
+        sessions = routes.count(),
+        "zenoh transport serving {globals}, {fallback_key} and one queryable per held session"
     );
-    Ok(ZenohServer { open, queryable: Some(queryable), token: None })
+    Ok(ZenohServer { open, queryables, routes, reconciler, token: None })
+}
+
+/// How often the session queryables are brought in step with the service's sessions (those
+/// created or closed by another transport, expired, or gone with a fence).
+pub const RECONCILE_INTERVAL: std::time::Duration = std::time::Duration::from_millis(200);
+
+async fn reconcile_periodically(service: Arc<dyn GrlService>, routes: Weak<Routes>) {
+    let mut tick = tokio::time::interval(RECONCILE_INTERVAL);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tick.tick().await;
+        let Some(routes) = routes.upgrade() else { return };
+        let service = Arc::clone(&service);
+        // Declarations block briefly: off the async thread.
+        let done = tokio::task::spawn_blocking(move || {
+            if let Some(held) = service.held_sessions() {
+                routes.reconcile(&held);
+            }
+        })
+        .await;
+        if done.is_err() {
+            return;
+        }
+    }
+}
+
+/// The fallback queryable's callback (`grl/v1/**`, not complete): answers what no other
+/// queryable of this server answers — per-session queries of sessions without a queryable here
+/// (`NOT_FOUND` when this server does not hold them; the call itself when it holds one not yet
+/// declared) and keys that name no operation — and stays silent for the rest, which this
+/// server's global or session queryable answers (zenoh hands a query to every matching queryable
+/// of a session).
+fn fallback(routes: &Weak<Routes>, handler: &Handler, query: Query) {
+    let key = query.key_expr().as_str();
+    if !key.contains('*') && !key.contains('$') {
+        let rest = key.strip_prefix(keys::PREFIX).and_then(|r| r.strip_prefix('/')).unwrap_or("");
+        let chunks: Vec<&str> = rest.split('/').collect();
+        let answered_elsewhere = match chunks.as_slice() {
+            [_op] => true,
+            ["sessions", id, _op] => routes.upgrade().is_some_and(|r| r.is_declared(id)),
+            _ => false,
+        };
+        if answered_elsewhere {
+            return;
+        }
+    }
+    handler(query, Entry::Shared);
+}
+
+/// Keeps the session queryables in step with a call that made or ended a session, before its
+/// reply is sent: a session created over Zenoh is routed to this server before its creator
+/// learns its id, a closed one no longer is.
+fn follow_membership(routes: &Weak<Routes>, op: Op, session_id: &str, result: &ServiceResult<Vec<u8>>) {
+    let (Some(routes), Ok(bytes)) = (routes.upgrade(), result) else { return };
+    match op {
+        Op::CreateSession => {
+            if let Some(info) =
+                grl_proto::v1::CreateSessionResponse::decode(bytes.as_slice()).ok().and_then(|r| r.session)
+            {
+                routes.declare(&info.session_id);
+            }
+        }
+        Op::CloseSession => routes.undeclare(session_id),
+        _ => {}
+    }
 }
 
 /// Serves Zenoh until `shutdown` resolves, then closes the session. When `settings.enabled` is
@@ -333,13 +480,15 @@ struct Signer {
     nonce: [u8; wire::NONCE_BYTES],
 }
 
-/// Answers one query (called by zenoh for every query on `grl/v1/**`): authenticates it when
-/// `tokens` is set, routes it, and replies.
+/// Answers one query (the callback of every queryable; the fallback's only for what no other
+/// answers): authenticates it when `tokens` is set, routes it, and replies.
 fn answer(
     served: &Served,
     tokens: Option<&TokenStore>,
     runtime: &tokio::runtime::Handle,
+    routes: &Weak<Routes>,
     query: Query,
+    entry: Entry,
     max_bytes: usize,
 ) {
     let service = &served.service;
@@ -393,7 +542,7 @@ fn answer(
                 })
                 .await;
                 let answered = tokio::task::spawn_blocking(move || {
-                    let result = mark_not_held(&*service, op, &session_id, result);
+                    let result = mark_not_held(&*service, op, &session_id, entry, result);
                     respond(&query, &key, Some(op), result, signer.as_ref(), Counted::new(metrics.as_deref(), started));
                 });
                 drop(answered);
@@ -405,19 +554,22 @@ fn answer(
             let Some(pool) = &served.pool else { return };
             let (work_service, answer_service) = (Arc::clone(service), Arc::clone(service));
             let (lane, work_id) = (session_id.clone(), session_id.clone());
+            let routes = routes.clone();
             pool.spawn(
                 runtime,
                 Some(&lane),
                 move || dispatch_as(&*work_service, &owner, op, &work_id, &bytes, max_bytes),
                 move |result| {
-                    let result = mark_not_held(&*answer_service, op, &session_id, result);
+                    follow_membership(&routes, op, &session_id, &result);
+                    let result = mark_not_held(&*answer_service, op, &session_id, entry, result);
                     respond(&query, &key, Some(op), result, signer.as_ref(), Counted::new(metrics.as_deref(), started));
                 },
             );
         }
         Ok((op, session_id)) => {
             let result = dispatch_as(&**service, &owner, op, &session_id, &bytes, max_bytes);
-            let result = mark_not_held(&**service, op, &session_id, result);
+            follow_membership(routes, op, &session_id, &result);
+            let result = mark_not_held(&**service, op, &session_id, entry, result);
             respond(&query, &key, Some(op), result, signer.as_ref(), Counted::new(metrics.as_deref(), started));
         }
     }
@@ -425,30 +577,34 @@ fn answer(
 
 /// A call's outcome as the reply carries it: a `NOT_FOUND` of a per-session call whose session
 /// this server does not hold is marked `session_unknown` (another server may hold it; see
-/// "Several servers on one router").
+/// "Owner-routed sessions"), and `session_moved` too when the query came through the session's
+/// own queryable (a stale route: the client asks every server).
 fn mark_not_held(
     service: &dyn GrlService,
     op: Op,
     session_id: &str,
+    entry: Entry,
     result: ServiceResult<Vec<u8>>,
 ) -> Result<Vec<u8>, Failure> {
     result.map_err(|error| {
         let not_held = op.is_per_session()
             && error.code == StatusCode::NotFound
             && service.holds_session(session_id) == Some(false);
-        Failure { error, not_held }
+        Failure { error, not_held, moved: not_held && entry == Entry::Session }
     })
 }
 
-/// A failed call and whether its session is held elsewhere (if anywhere).
+/// A failed call, whether its session is held elsewhere (if anywhere), and whether it was routed
+/// here as the session's owner.
 struct Failure {
     error: ServiceError,
     not_held: bool,
+    moved: bool,
 }
 
 impl From<ServiceError> for Failure {
     fn from(error: ServiceError) -> Self {
-        Failure { error, not_held: false }
+        Failure { error, not_held: false, moved: false }
     }
 }
 
@@ -538,9 +694,10 @@ fn respond(
                 None => reply.wait(),
             }
         }
-        Err(Failure { error: e, not_held }) => {
+        Err(Failure { error: e, not_held, moved }) => {
             tracing::debug!(key, op = op.map(Op::name), code = %e.code, message = %e.message, not_held, "zenoh query failed");
-            let mut bytes = grl_proto::v1::Error { session_unknown: not_held, ..e.to_proto() }.encode_to_vec();
+            let mut bytes = grl_proto::v1::Error { session_unknown: not_held, session_moved: moved, ..e.to_proto() }
+                .encode_to_vec();
             if let Some(s) = signer {
                 let mac = wire::reply_mac(&s.token, false, &s.nonce, key, &bytes);
                 wire::append_error_mac(&mut bytes, &mac);

@@ -387,10 +387,12 @@ class _NotHeld:
     """A ``NOT_FOUND`` from a server that says it does not hold the session
     (``Error.session_unknown``): not an answer about the session itself."""
 
-    __slots__ = ("error",)
+    __slots__ = ("error", "moved")
 
-    def __init__(self, error: Exception) -> None:
+    def __init__(self, error: Exception, moved: bool = False) -> None:
         self.error = error
+        #: ``Error.session_moved``: the server was routed the query as the session's owner.
+        self.moved = moved
 
 
 #: Session ids a Zenoh client remembers having seen held, at most.
@@ -472,16 +474,19 @@ class ZenohClient(Client):
         except Exception:  # already closed
             pass
 
-    def _gather(self, op: str, session_id: str, request, response_type, target, enough) -> tuple[str, list]:
+    def _gather(self, op: str, session_id: str, request, response_type, target, enough, counted: bool = True) -> tuple[str, list, bool, bool]:
         """Sends one query and collects the decoded answers (a response or a StatusError /
-        DecodeError) until the stream ends, or ``enough(answer)`` settles the call."""
+        DecodeError) until the stream ends, or ``enough(answer)`` settles the call; returns the
+        key, the answers, whether the query timed out and whether a reply was ignored because its
+        MAC did not verify."""
         zenoh = self._zenoh
         if op in PER_SESSION_OPS:
             if not session_id or _BAD_SESSION_ID.search(session_id):
                 why = "is empty" if not session_id else "contains one of / * $ ? #"
                 raise errors.InvalidArgument(errors.INVALID_ARGUMENT, f"{op}: session_id '{session_id}' {why}", op)
         key = zenoh_key(op, session_id)
-        self._count(op)
+        if counted:
+            self._count(op)
         payload = request.SerializeToString()
         extra = {}
         nonce = b""
@@ -502,6 +507,8 @@ class ZenohClient(Client):
             raise errors.TransportError(f"cannot query {key}: {e}") from None
         answers: list = []
         refused = None
+        timed_out = False
+        unverified = False
         for reply in replies:
             ok = reply.ok
             if ok is not None:
@@ -510,6 +517,7 @@ class ZenohClient(Client):
                     mac = auth.parse_reply_attachment(ok.attachment.to_bytes() if ok.attachment is not None else None)
                     if not auth.verify_reply(self._token, True, nonce, key, data, mac):
                         _log.debug("ignoring a zenoh reply on %s without a valid MAC", key)
+                        unverified = True
                         continue
                 try:
                     answer = response_type.FromString(data)
@@ -520,6 +528,7 @@ class ZenohClient(Client):
                 data = err.payload.to_bytes()
                 if str(err.encoding) != str(self._encoding):
                     if data == b"Timeout":
+                        timed_out = True
                         break
                     answer = errors.DecodeError(f"error reply from {key} is not a G-RL error ({err.encoding}): {data!r}")
                 else:
@@ -527,6 +536,7 @@ class ZenohClient(Client):
                         split = auth.split_error_mac(data)
                         if split is None or not auth.verify_reply(self._token, False, nonce, key, split[0], split[1]):
                             _log.debug("ignoring a zenoh error reply on %s without a valid MAC", key)
+                            unverified = True
                             try:
                                 e = pb.Error.FromString(data)
                                 if e.code == errors.UNAUTHENTICATED and refused is None:
@@ -539,7 +549,7 @@ class ZenohClient(Client):
                         e = pb.Error.FromString(data)
                         answer = errors.from_proto(e, op)
                         if e.session_unknown and e.code == errors.NOT_FOUND:
-                            answer = _NotHeld(answer)
+                            answer = _NotHeld(answer, moved=e.session_moved)
                     except Exception as ex:
                         answer = errors.DecodeError(f"error reply from {key}: {ex}")
             answers.append(answer)
@@ -547,7 +557,7 @@ class ZenohClient(Client):
                 break
         if not answers and refused is not None:
             answers.append(refused)
-        return key, answers
+        return key, answers, timed_out, unverified
 
     def _choose(self, key: str, answers: list, known: bool = False):
         """The first answer that is not NOT_FOUND; else the first NOT_FOUND of a holder; else,
@@ -581,7 +591,7 @@ class ZenohClient(Client):
     def _call(self, op, session_id, request, response_type):
         T = self._zenoh.QueryTarget
         if op == "create_session":
-            key, answers = self._gather(op, "", request, response_type, T.BEST_MATCHING, lambda a: False)
+            key, answers, _, _ = self._gather(op, "", request, response_type, T.BEST_MATCHING, lambda a: False)
             created = self._successes(key, answers)
             for extra in created[1:]:
                 try:
@@ -591,7 +601,7 @@ class ZenohClient(Client):
             self._remember(created[0].session.session_id)
             return created[0]
         if op == "list_sessions":
-            key, answers = self._gather(op, "", request, response_type, T.ALL, lambda a: False)
+            key, answers, _, _ = self._gather(op, "", request, response_type, T.ALL, lambda a: False)
             seen, merged = set(), []
             for lst in self._successes(key, answers):
                 for s in lst.sessions:
@@ -600,7 +610,7 @@ class ZenohClient(Client):
                         merged.append(s)
             return pb.ListSessionsResponse(sessions=merged)
         if op == "act_batch":
-            key, answers = self._gather(op, "", request, response_type, T.ALL, lambda a: False)
+            key, answers, _, _ = self._gather(op, "", request, response_type, T.ALL, lambda a: False)
             batches = self._successes(key, answers)
             n, m = len(request.requests), len(request.returns)
             if any(len(b.results) != n or len(b.returns) != m for b in batches):
@@ -618,15 +628,24 @@ class ZenohClient(Client):
                 returns=_merge_items([b.returns for b in batches]),
             )
         if op == "checkpoint":
-            key, answers = self._gather(op, "", request, response_type, T.ALL, lambda a: False)
+            key, answers, _, _ = self._gather(op, "", request, response_type, T.ALL, lambda a: False)
             for a in answers:
                 if isinstance(a, Exception) and not isinstance(a, errors.NotFound):
                     raise a
             done = self._successes(key, answers)
             return pb.CheckpointResponse(path="; ".join(c.path for c in done), sessions=sum(c.sessions for c in done))
-        target = T.ALL if op in PER_SESSION_OPS else T.BEST_MATCHING
-        key, answers = self._gather(op, session_id, request, response_type, target, lambda a: not isinstance(a, errors.NotFound))
+        # Per-session calls: routed by zenoh to the session's owner alone (the complete queryable
+        # it declares for the session), or to every server when none declares it. When the
+        # server it was routed to no longer holds the session (session_moved: a fenced owner
+        # still declared, a close through another transport), or the only replies were not the
+        # server's (a rogue queryable was routed to), ask every server once more.
+        settled = lambda a: not isinstance(a, errors.NotFound)  # noqa: E731
         per_session = op in PER_SESSION_OPS
+        key, answers, timed_out, unverified = self._gather(op, session_id, request, response_type, T.BEST_MATCHING, settled)
+        moved = any(isinstance(a, _NotHeld) and a.moved for a in answers)
+        if per_session and not timed_out and all(isinstance(a, _NotHeld) for a in answers) and (moved or unverified):
+            _log.debug("no holder answered the owner-routed query on %s; asking every server", key)
+            key, answers, _, _ = self._gather(op, session_id, request, response_type, T.ALL, settled, counted=False)
         known = per_session and session_id in self._known
         if per_session and any(not isinstance(a, _NotHeld) for a in answers):
             self._remember(session_id)
