@@ -4,10 +4,11 @@
 //! (IJCV 2006) and the paper §IV-B, eqs. (17)–(20); every matrix function is evaluated through a
 //! symmetric eigendecomposition (see `linalg`).
 
+mod fixed;
 pub(crate) mod kind;
 
 use crate::error::{ensure_finite, ensure_len};
-use crate::linalg::{asymmetry, congruence, sym_apply, sym_eigen, sym_fn, symmetrize};
+use crate::linalg::{asymmetry, congruence, sym_apply, sym_eigen, sym_eigenvalues, sym_fn, symmetrize};
 use crate::vectorize::{inverse_mandel, sym_dim, write_mandel};
 use crate::{Manifold, ManifoldError};
 use nalgebra::DMatrix;
@@ -274,7 +275,7 @@ pub fn certify_spd(a: DMatrix<f64>, what: &'static str) -> Result<SpdMatrix, Man
     let d = a.nrows();
     let s: Vec<f64> = a.diagonal().iter().map(|x| 1.0 / x.sqrt()).collect();
     let h = DMatrix::from_fn(d, d, |i, j| if i == j { 1.0 } else { a[(i, j)] * s[i] * s[j] });
-    let scaled_min_eigenvalue = sym_eigen(&h).0.min();
+    let scaled_min_eigenvalue = sym_eigenvalues(&h).min();
     let margin = cholesky_margin(d);
     let refused = ManifoldError::NotRepresentable { what, scaled_min_eigenvalue, margin };
     if scaled_min_eigenvalue.is_nan() || scaled_min_eigenvalue <= margin {
@@ -301,6 +302,29 @@ fn exp_whitened(g: &DMatrix<f64>, white: &DMatrix<f64>) -> Result<SpdMatrix, Man
     certify_spd(symmetrize(&(&b * b.transpose())), "SPD exp")
 }
 
+/// The heap path of [`Manifold::exp_transported_coords`] for [`Spd`] (every d; the stack path
+/// `fixed::grl_map` computes the same for d ≤ 4): `G expm(Ŵ) Gᵀ` with `G = P^{1/2}` when `same`
+/// (L = P), else `G = P^{1/2} M^{1/2}`, `M = P^{-1/2} L P^{-1/2}`.
+fn exp_transported_coords_dyn(
+    from: &SpdMatrix,
+    to: &SpdMatrix,
+    coords: &[f64],
+    d: usize,
+    same: bool,
+) -> Result<SpdMatrix, ManifoldError> {
+    let white = inverse_mandel(coords, d)?;
+    if same {
+        return exp_whitened(from.sqrt(), &white);
+    }
+    let (vals, vecs) = sym_eigen(&congruence(from.inv_sqrt(), to.matrix()));
+    // G = P^{1/2} M^{1/2} = (P^{1/2} U) √Λ Uᵀ.
+    let mut pu = from.sqrt() * &vecs;
+    for (j, l) in vals.iter().enumerate() {
+        pu.column_mut(j).scale_mut(l.max(0.0).sqrt());
+    }
+    exp_whitened(&(pu * vecs.transpose()), &white)
+}
+
 impl Manifold for Spd {
     type Point = SpdMatrix;
     type Tangent = DMatrix<f64>;
@@ -322,6 +346,9 @@ impl Manifold for Spd {
     /// `Exp_L(E V Eᵀ) = G expm(Ŵ) Gᵀ` with `G = P^{1/2} M^{1/2}`, because `L^{-1/2} E P^{1/2}` is
     /// orthogonal. Two eigendecompositions (M and Ŵ) instead of four, and L's own square roots
     /// are never needed; the result is certified as [`Manifold::exp`]'s ([`certify_spd`]).
+    /// For d ≤ 4 it runs on stack matrices (`SMatrix`, no allocation but the result's), the same
+    /// formulas and the same Jacobi eigensolver as the heap path of every other d; the result's
+    /// square roots are computed on first use.
     fn exp_transported_coords(
         &self,
         from: &SpdMatrix,
@@ -333,17 +360,17 @@ impl Manifold for Spd {
             let w = self.transport(from, to, &v)?;
             return self.exp(to, &w);
         }
-        let white = inverse_mandel(coords, self.d)?;
-        if from.matrix == to.matrix {
-            return exp_whitened(from.sqrt(), &white);
+        let same = from.matrix == to.matrix;
+        if from.d() == self.d && to.d() == self.d {
+            let to = if same { None } else { Some(to) };
+            match self.d {
+                2 => return fixed::grl_map::<2>(from, to, coords),
+                3 => return fixed::grl_map::<3>(from, to, coords),
+                4 => return fixed::grl_map::<4>(from, to, coords),
+                _ => {}
+            }
         }
-        let (vals, vecs) = sym_eigen(&congruence(from.inv_sqrt(), to.matrix()));
-        // G = P^{1/2} M^{1/2} = (P^{1/2} U) √Λ Uᵀ.
-        let mut pu = from.sqrt() * &vecs;
-        for (j, l) in vals.iter().enumerate() {
-            pu.column_mut(j).scale_mut(l.max(0.0).sqrt());
-        }
-        exp_whitened(&(pu * vecs.transpose()), &white)
+        exp_transported_coords_dyn(from, to, coords, self.d, same)
     }
 
     /// `Log_Σ(W) = Σ^{1/2} logm(Σ^{-1/2} W Σ^{-1/2}) Σ^{1/2}` (paper eq. (18)).
@@ -396,7 +423,7 @@ impl Manifold for Spd {
         if asym != 0.0 {
             return Err(ManifoldError::NotSymmetric { asymmetry: asym });
         }
-        let min = sym_eigen(&p.matrix).0.min();
+        let min = sym_eigenvalues(&p.matrix).min();
         if min.is_nan() || min <= 0.0 {
             return Err(ManifoldError::NotPositiveDefinite { min_eigenvalue: min });
         }
