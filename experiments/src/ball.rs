@@ -5,9 +5,14 @@
 //! protocol, gRPC) and Zenoh (the camera), exactly as the separate binaries do.
 //!
 //! A run evaluates the initial greedy policy (θ = 0: the plate stays level), trains for
-//! `rollouts` episodes, and evaluates the final greedy policy (θ = the learner's mean). The
-//! report reuses [`crate::report`]: a learning curve per learner (return vs rollout, mean ± std
-//! over seeds) and a figure of the ball's path on the plate under each final greedy policy.
+//! `rollouts` episodes, evaluating the greedy policy (θ = the learner's mean) every
+//! `eval_every` episodes and at the end. The camera is the emulator's [`CameraSim`]: the
+//! `realistic` preset (noise, latency, lost frames) or the `clean` one. The report reuses
+//! [`crate::report`]: the greedy learning curve per learner (mean and 95 % t-interval of the
+//! mean over seeds, in the paper's form), the training-return curve (mean ± std), the ball's
+//! path on the plate under each final greedy policy, per-seed CSVs, and the comparison of the
+//! methods: final success (a seed succeeds when most of its final greedy episodes end in the
+//! hole) by Fisher's exact test, final greedy return by a permutation test and Welch's t-test.
 
 use crate::cli::Transport;
 use crate::report::{ExperimentKind, ExperimentResult, RunResult};
@@ -39,10 +44,24 @@ pub struct BallSettings {
     pub bridge: BridgeConfig,
     /// Seconds the ball rolls after each step (the emulator's lockstep dwell).
     pub dwell_s: f64,
-    /// Camera noise (m).
-    pub camera_noise_m: f64,
+    /// The camera.
+    pub camera: CameraSim,
+    /// The camera's name in reports (`realistic`, `clean`, `custom`).
+    pub camera_name: String,
+    /// Training episodes between two greedy evaluations (0: only before and after training).
+    pub eval_every: u64,
     /// The plate.
     pub plate: PlateConfig,
+    /// σ₀ of one method, overriding the bridge's `[learner] sigma0` for it.
+    pub sigma0_of: Vec<(Method, f64)>,
+}
+
+impl BallSettings {
+    /// The σ₀ method `m` learns with.
+    #[must_use]
+    pub fn sigma0(&self, m: Method) -> f64 {
+        self.sigma0_of.iter().find(|(x, _)| *x == m).map_or(self.bridge.learner.sigma0, |(_, s)| *s)
+    }
 }
 
 impl Default for BallSettings {
@@ -58,8 +77,11 @@ impl Default for BallSettings {
             methods: vec![Method::Grl, Method::Gpp],
             bridge,
             dwell_s: 0.3,
-            camera_noise_m: 0.001,
+            camera: CameraSim::realistic(),
+            camera_name: "realistic".into(),
+            eval_every: 40,
             plate: PlateConfig::default(),
+            sigma0_of: vec![],
         }
     }
 }
@@ -79,6 +101,9 @@ pub struct BallRun {
     pub initial: Vec<EpisodeOutcome>,
     /// The final greedy policy's episodes.
     pub final_eval: Vec<EpisodeOutcome>,
+    /// The greedy policy's learning curve: `(training episodes so far, mean greedy return,
+    /// fraction of greedy episodes in the hole)`, from 0 (the initial policy) to `rollouts`.
+    pub curve: Vec<(u64, f64, f64)>,
     /// Wall time of the run.
     pub elapsed: Duration,
 }
@@ -117,6 +142,7 @@ pub async fn run_one(
     let mut config = settings.bridge.clone();
     config.robot.name = format!("tm5-{}-{}-{seed}", method_name(method), algorithm_name(algorithm).to_lowercase());
     config.learner.method = method;
+    config.learner.sigma0 = settings.sigma0(method);
     config.learner.algorithm = algorithm;
     config.learner.seed = seed;
     let emu = emulator::start(EmulatorConfig {
@@ -128,7 +154,7 @@ pub async fn run_one(
         plate: settings.plate.clone(),
         ball_start_m: config.task.ball_start_m,
         start_pose: config.home()?,
-        camera: CameraSim { rate_hz: 200.0, noise_m: settings.camera_noise_m, latency_s: 0.0 },
+        camera: settings.camera,
         seed,
         ..EmulatorConfig::default()
     })
@@ -152,26 +178,35 @@ pub async fn run_one(
         let (_stop, interrupt) = tokio::sync::watch::channel(false);
         let mut b = Bridge::new(client, config.clone(), robot, camera, zenoh, interrupt).await?;
         let initial = b.evaluate(&session, settings.eval_episodes).await?;
+        let mut curve = vec![(0, mean_return(&initial), success_rate(&initial))];
         let mut returns = Vec::new();
-        b.train(&session.session_id, settings.rollouts, |o| {
-            returns.push(o.episode_return);
-            on_episode();
-        })
-        .await?;
-        let info = b
-            .client()
-            .get_session(pb::GetSessionRequest { session_id: session.session_id.clone() })
-            .await?
-            .session
-            .ok_or_else(|| anyhow::anyhow!("GetSession returned no session"))?;
-        let final_eval = b.evaluate(&info, settings.eval_episodes).await?;
+        let mut final_eval = initial.clone();
+        let chunk = if settings.eval_every == 0 { settings.rollouts } else { settings.eval_every };
+        let mut done = 0;
+        while done < settings.rollouts {
+            let n = chunk.min(settings.rollouts - done);
+            b.train(&session.session_id, n, |o| {
+                returns.push(o.episode_return);
+                on_episode();
+            })
+            .await?;
+            done += n;
+            let info = b
+                .client()
+                .get_session(pb::GetSessionRequest { session_id: session.session_id.clone() })
+                .await?
+                .session
+                .ok_or_else(|| anyhow::anyhow!("GetSession returned no session"))?;
+            final_eval = b.evaluate(&info, settings.eval_episodes).await?;
+            curve.push((done, mean_return(&final_eval), success_rate(&final_eval)));
+        }
         let _ = b.client().close_session(pb::CloseSessionRequest { session_id: session.session_id }).await;
-        anyhow::Ok((returns, initial, final_eval))
+        anyhow::Ok((returns, initial, final_eval, curve))
     }
     .await;
     emu.shutdown().await;
-    let (returns, initial, final_eval) = result?;
-    Ok(BallRun { method, algorithm, seed, returns, initial, final_eval, elapsed: started.elapsed() })
+    let (returns, initial, final_eval, curve) = result?;
+    Ok(BallRun { method, algorithm, seed, returns, initial, final_eval, curve, elapsed: started.elapsed() })
 }
 
 /// Mean of the greedy episodes' returns.
@@ -184,6 +219,12 @@ pub fn mean_return(eval: &[EpisodeOutcome]) -> f64 {
 #[must_use]
 pub fn success_rate(eval: &[EpisodeOutcome]) -> f64 {
     if eval.is_empty() { f64::NAN } else { eval.iter().filter(|o| o.success).count() as f64 / eval.len() as f64 }
+}
+
+/// Whether a seed succeeded: more than half of its final greedy episodes ended in the hole.
+#[must_use]
+pub fn seed_succeeded(run: &BallRun) -> bool {
+    success_rate(&run.final_eval) > 0.5
 }
 
 /// The runs of one learner as a report experiment (learning-curve layout; the "errors" of the
@@ -240,9 +281,31 @@ pub struct BallArgs {
     /// Training episodes per run.
     #[arg(long, default_value_t = 400)]
     pub rollouts: u64,
-    /// Greedy-policy evaluations before and after training.
+    /// Greedy-policy episodes per evaluation.
     #[arg(long, default_value_t = 3)]
     pub eval_episodes: u32,
+    /// Training episodes between two greedy evaluations (the greedy learning curve; 0: only
+    /// before and after training).
+    #[arg(long, default_value_t = 40)]
+    pub eval_every: u64,
+    /// The emulated camera: `realistic` (30 fps, 3 mm noise, 2 frames of latency, 3 % of frames
+    /// lost) or `clean` (1 mm noise, no latency, no losses); see docs/robot-bridge.md.
+    #[arg(long, value_enum, default_value = "realistic")]
+    pub camera: CameraPreset,
+    /// σ₀ of the learner for every method (overrides the config's `[learner] sigma0`).
+    #[arg(long)]
+    pub sigma0: Option<f64>,
+    /// σ₀ of G-RL alone (overrides --sigma0 for it).
+    #[arg(long)]
+    pub sigma0_grl: Option<f64>,
+    /// σ₀ of GPP alone (overrides --sigma0 for it).
+    #[arg(long)]
+    pub sigma0_gpp: Option<f64>,
+    /// Where the ball starts, x,y in metres (overrides the config's `[task] ball_start_m`), e.g.
+    /// another position to choose σ₀ on.
+    // `num_args` counts the tokens before they are split at the commas: one token `x,y` or two.
+    #[arg(long, value_delimiter = ',', num_args = 1..=2, allow_negative_numbers = true, value_name = "X,Y")]
+    pub ball_start: Option<Vec<f64>>,
     /// Learners, comma-separated: power, cmaes.
     #[arg(long, value_delimiter = ',', default_value = "power,cmaes")]
     pub learners: Vec<String>,
@@ -259,6 +322,26 @@ pub struct BallArgs {
     /// Output directory: figures, CSVs and results.md.
     #[arg(long, default_value = "results/ball-in-a-hole")]
     pub out: std::path::PathBuf,
+}
+
+/// The camera presets of `grl ball-in-a-hole --camera`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CameraPreset {
+    /// [`CameraSim::realistic`].
+    Realistic,
+    /// [`CameraSim::clean`].
+    Clean,
+}
+
+impl CameraPreset {
+    /// The preset's settings and name.
+    #[must_use]
+    pub fn sim(self) -> (CameraSim, &'static str) {
+        match self {
+            CameraPreset::Realistic => (CameraSim::realistic(), "realistic"),
+            CameraPreset::Clean => (CameraSim::clean(), "clean"),
+        }
+    }
 }
 
 fn parse_algorithm(s: &str) -> anyhow::Result<Algorithm> {
@@ -293,6 +376,31 @@ impl BallArgs {
         s.seeds.clone_from(&self.seeds);
         s.rollouts = self.rollouts;
         s.eval_episodes = self.eval_episodes;
+        s.eval_every = self.eval_every;
+        let (camera, name) = self.camera.sim();
+        s.camera = camera;
+        s.camera_name = name.into();
+        if let Some(sigma0) = self.sigma0 {
+            s.bridge.learner.sigma0 = sigma0;
+        }
+        for (m, v) in [(Method::Grl, self.sigma0_grl), (Method::Gpp, self.sigma0_gpp)] {
+            if let Some(v) = v {
+                if !(v.is_finite() && v > 0.0) {
+                    anyhow::bail!("σ₀ of {} = {v}: must be finite and positive", method_name(m));
+                }
+                s.sigma0_of.push((m, v));
+            }
+        }
+        if let Some(start) = &self.ball_start {
+            match *start.as_slice() {
+                [x, y] if x.is_finite() && y.is_finite() && x.hypot(y) < s.plate.rim_limit_m() => {
+                    s.bridge.task.ball_start_m = [x, y];
+                }
+                [x, y] => anyhow::bail!("--ball-start {x},{y}: not on the plate (rim at {} m)", s.plate.rim_limit_m()),
+                _ => anyhow::bail!("--ball-start takes x,y"),
+            }
+        }
+        s.bridge.validate()?;
         s.algorithms = self.learners.iter().map(|l| parse_algorithm(l)).collect::<anyhow::Result<_>>()?;
         s.methods = self.methods.iter().map(|m| parse_method(m)).collect::<anyhow::Result<_>>()?;
         if s.seeds.is_empty() || s.algorithms.is_empty() || s.methods.is_empty() {
@@ -360,7 +468,56 @@ pub async fn run_all(settings: &BallSettings, jobs: usize) -> anyhow::Result<(Ve
     Ok((runs, started.elapsed()))
 }
 
+/// Mean and the two-sided 95 % Student-t interval of the mean of `xs`:
+/// `x̄ ± t_{0.975, n−1} s / √n` (the band is the mean alone for one value).
+#[must_use]
+pub fn mean_ci95(xs: &[f64]) -> (f64, f64, f64) {
+    let (m, s) = crate::report::stats::mean_std(xs);
+    if xs.len() < 2 || !s.is_finite() {
+        return (m, m, m);
+    }
+    let h = crate::report::stats::student_t_quantile(0.975, xs.len() as f64 - 1.0) * s / (xs.len() as f64).sqrt();
+    (m, m - h, m + h)
+}
+
+/// The greedy learning curve of `runs` (one learner and method): at each evaluation point, the
+/// mean greedy return and its 95 % interval over seeds ([`mean_ci95`]); points where not every
+/// run was evaluated are left out.
+#[must_use]
+pub fn greedy_band(runs: &[&BallRun]) -> crate::report::plot::BandCurve {
+    let mut c = crate::report::plot::BandCurve {
+        method: String::new(),
+        label: String::new(),
+        x: vec![],
+        mean: vec![],
+        lo: vec![],
+        hi: vec![],
+    };
+    let Some(first) = runs.first() else { return c };
+    for (k, &(episodes, _, _)) in first.curve.iter().enumerate() {
+        let col: Vec<f64> =
+            runs.iter().filter_map(|r| r.curve.get(k).filter(|p| p.0 == episodes).map(|p| p.1)).collect();
+        if col.len() != runs.len() {
+            continue;
+        }
+        let (m, lo, hi) = mean_ci95(&col);
+        c.x.push(episodes as f64);
+        c.mean.push(m);
+        c.lo.push(lo);
+        c.hi.push(hi);
+    }
+    c
+}
+
 /// Writes the figures, CSVs and `results.md` of the runs into `out`; returns the markdown.
+///
+/// Files: `runs.csv` (one row per run: before / after greedy return and success, whether the
+/// seed succeeded, best training return, wall time), `greedy-curve.csv` (every evaluation of
+/// every run), per learner `<learner>-greedy.png` (the greedy learning curve of every method,
+/// mean and 95 % interval over seeds), `<learner>-grl-greedy.png` (G-RL alone, the paper's
+/// figure), the training-return curve and CSVs of [`crate::report::write_experiment`], and
+/// `<learner>-ball-in-a-hole-plate.png` (the ball's path under the median seed's final greedy
+/// policy).
 ///
 /// # Errors
 /// I/O and drawing errors.
@@ -370,60 +527,120 @@ pub fn write_report(
     runs: &[BallRun],
     wall: Duration,
 ) -> anyhow::Result<String> {
-    use crate::report::plot::{PlatePath, plate_paths_png};
-    use crate::report::stats::{mean_std, welch_t_test};
+    use crate::report::plot::{PlatePath, band_curves_png, plate_paths_png};
+    use crate::report::stats::{fisher_exact_two_sided, mean_std, permutation_test, welch_t_test};
     use std::fmt::Write;
     std::fs::create_dir_all(out)?;
     let task = &settings.bridge.task;
+    let cam = settings.camera;
+    let mut runs_csv = String::from(
+        "learner,method,seed,camera,sigma0,greedy_return_before,greedy_return_after,success_before,success_after,\
+         seed_succeeded,best_training_return,wall_s\n",
+    );
+    let mut curve_csv = String::from("learner,method,seed,camera,episodes,greedy_return,success_rate\n");
+    for r in runs {
+        let best = r.returns.iter().copied().fold(f64::NAN, f64::max);
+        let _ = writeln!(
+            runs_csv,
+            "{},{},{},{},{},{},{},{},{},{},{},{:.3}",
+            algorithm_name(r.algorithm),
+            method_name(r.method),
+            r.seed,
+            settings.camera_name,
+            settings.sigma0(r.method),
+            mean_return(&r.initial),
+            mean_return(&r.final_eval),
+            success_rate(&r.initial),
+            success_rate(&r.final_eval),
+            seed_succeeded(r),
+            best,
+            r.elapsed.as_secs_f64()
+        );
+        for &(e, ret, succ) in &r.curve {
+            let _ = writeln!(
+                curve_csv,
+                "{},{},{},{},{e},{ret},{succ}",
+                algorithm_name(r.algorithm),
+                method_name(r.method),
+                r.seed,
+                settings.camera_name
+            );
+        }
+    }
+    std::fs::write(out.join("runs.csv"), runs_csv)?;
+    std::fs::write(out.join("greedy-curve.csv"), curve_csv)?;
     let mut md = String::new();
-    let _ = writeln!(md, "# Ball in a hole on the TM5-900 emulator\n");
+    let _ = writeln!(md, "# Ball in a hole on the TM5-900 emulator ({} camera)\n", settings.camera_name);
     let _ = writeln!(
         md,
-        "{} seeds × {} training episodes of {} steps per run; greedy policy evaluated {} times before and after \
-         training; emulator lockstep clock (dwell {} s), camera noise {} mm; wall time {:.0} s.\n",
+        "{} seeds × {} training episodes of {} steps per run, σ₀ = {}, ball start {:?} m; greedy policy \
+         evaluated {} times before training and every {} episodes; emulator lockstep clock (dwell {} s); \
+         camera {} ({} fps, noise {} mm, latency {:.1} ms, {} % of frames lost); wall time {:.0} s.\n",
         settings.seeds.len(),
         settings.rollouts,
         task.steps,
+        settings
+            .methods
+            .iter()
+            .map(|&m| format!("{} ({})", settings.sigma0(m), method_name(m)))
+            .collect::<Vec<_>>()
+            .join(", "),
+        task.ball_start_m,
         settings.eval_episodes,
+        if settings.eval_every == 0 { settings.rollouts } else { settings.eval_every },
         settings.dwell_s,
-        settings.camera_noise_m * 1000.0,
+        settings.camera_name,
+        cam.rate_hz,
+        cam.noise_m * 1000.0,
+        cam.latency_s * 1000.0,
+        cam.drop_rate * 100.0,
         wall.as_secs_f64()
     );
     let _ = writeln!(
         md,
-        "| learner | method | greedy return before | greedy return after | success before | success after | \
-         best training return | p (after, vs GPP) |\n|---|---|---|---|---|---|---|---|"
+        "| learner | method | greedy return before | greedy return after (95 % CI) | seeds succeeded | \
+         best training return |\n|---|---|---|---|---|---|"
     );
+    let mut tests = String::new();
     for &a in &settings.algorithms {
         let exp = experiment(runs, a, &settings.methods, task.steps, task.hole_m);
         crate::report::write_experiment(out, &exp)?;
-        let finals = |m: Method| -> Vec<f64> {
-            runs.iter().filter(|r| r.algorithm == a && r.method == m).map(|r| mean_return(&r.final_eval)).collect()
-        };
-        let gpp = finals(Method::Gpp);
         let mut paths = Vec::new();
+        let mut bands = Vec::new();
         for &m in &settings.methods {
             let mine: Vec<&BallRun> = runs.iter().filter(|r| r.algorithm == a && r.method == m).collect();
             let before: Vec<f64> = mine.iter().map(|r| mean_return(&r.initial)).collect();
             let after: Vec<f64> = mine.iter().map(|r| mean_return(&r.final_eval)).collect();
-            let sb: Vec<f64> = mine.iter().map(|r| success_rate(&r.initial)).collect();
-            let sa: Vec<f64> = mine.iter().map(|r| success_rate(&r.final_eval)).collect();
+            let wins = mine.iter().filter(|r| seed_succeeded(r)).count();
             let best: Vec<f64> = mine.iter().map(|r| r.returns.iter().copied().fold(f64::NAN, f64::max)).collect();
-            let ((b, bs), (f, fs)) = (mean_std(&before), mean_std(&after));
-            let p = if m == Method::Gpp || gpp.len() < 2 || after.len() < 2 {
-                "—".to_string()
-            } else {
-                crate::report::format_p(welch_t_test(&after, &gpp).p_two_sided)
-            };
+            let ((b, bs), (f, lo, hi)) = (mean_std(&before), mean_ci95(&after));
             let _ = writeln!(
                 md,
-                "| {} | {} | {b:.3} ± {bs:.3} | {f:.3} ± {fs:.3} | {:.0} % | {:.0} % | {:.3} | {p} |",
+                "| {} | {} | {b:.3} ± {bs:.3} | {f:.3} [{lo:.3}, {hi:.3}] | {wins} / {} | {:.3} |",
                 algorithm_name(a),
                 crate::report::method_label(method_name(m)),
-                mean_std(&sb).0 * 100.0,
-                mean_std(&sa).0 * 100.0,
+                mine.len(),
                 mean_std(&best).0,
             );
+            let mut band = greedy_band(&mine);
+            band.method = method_name(m).into();
+            band.label =
+                format!("{} (mean, 95 % CI over {} seeds)", crate::report::method_label(method_name(m)), mine.len());
+            if m == Method::Grl && !band.x.is_empty() {
+                band_curves_png(
+                    &out.join(format!("{}-grl-greedy.png", algorithm_name(a).to_lowercase().replace('-', ""))),
+                    &format!(
+                        "{} with G-RL, ball in a hole: greedy policy ({} camera)",
+                        algorithm_name(a),
+                        settings.camera_name
+                    ),
+                    ("training episodes", "greedy return (terminal reward)"),
+                    (0.0, 1.05),
+                    Some(1.0),
+                    std::slice::from_ref(&band),
+                )?;
+            }
+            bands.push(band);
             // The ball's path under the final greedy policy of the median seed.
             let mut sorted: Vec<&&BallRun> = mine.iter().collect();
             sorted.sort_by(|x, y| mean_return(&x.final_eval).total_cmp(&mean_return(&y.final_eval)));
@@ -442,6 +659,44 @@ pub fn write_report(
                 });
             }
         }
+        if bands.iter().any(|b| !b.x.is_empty()) {
+            band_curves_png(
+                &out.join(format!("{}-greedy.png", algorithm_name(a).to_lowercase().replace('-', ""))),
+                &format!("{}, ball in a hole: greedy policy ({} camera)", algorithm_name(a), settings.camera_name),
+                ("training episodes", "greedy return (terminal reward)"),
+                (0.0, 1.05),
+                Some(1.0),
+                &bands,
+            )?;
+        }
+        // G-RL against each other method: success (Fisher), return (permutation, Welch).
+        let of = |m: Method| -> Vec<&BallRun> { runs.iter().filter(|r| r.algorithm == a && r.method == m).collect() };
+        let grl = of(Method::Grl);
+        for &m in settings.methods.iter().filter(|&&m| m != Method::Grl) {
+            let other = of(m);
+            if grl.is_empty() || other.is_empty() {
+                continue;
+            }
+            let wins = |rs: &[&BallRun]| rs.iter().filter(|r| seed_succeeded(r)).count() as u64;
+            let finals = |rs: &[&BallRun]| -> Vec<f64> { rs.iter().map(|r| mean_return(&r.final_eval)).collect() };
+            let (wg, wo) = (wins(&grl), wins(&other));
+            let fisher = fisher_exact_two_sided(wg, grl.len() as u64, wo, other.len() as u64)?;
+            let perm = permutation_test(&finals(&grl), &finals(&other), 100_000, 0);
+            let welch = welch_t_test(&finals(&grl), &finals(&other));
+            let _ = writeln!(
+                tests,
+                "| {} | G-RL vs {} | {wg} / {} vs {wo} / {} | {} | {:+.3} | {} ({}) | {} |",
+                algorithm_name(a),
+                crate::report::method_label(method_name(m)),
+                grl.len(),
+                other.len(),
+                crate::report::format_p(fisher),
+                perm.difference,
+                crate::report::format_p(perm.p_two_sided),
+                if perm.exact { "exact" } else { "100 000 resamples" },
+                crate::report::format_p(welch.p_two_sided),
+            );
+        }
         let rim = settings.plate.plate_radius_m - settings.plate.ball_radius_m;
         plate_paths_png(
             &out.join(format!("{}-plate.png", exp.id)),
@@ -451,6 +706,16 @@ pub fn write_report(
             settings.plate.hole_radius_m,
             &paths,
         )?;
+    }
+    if !tests.is_empty() {
+        let _ = writeln!(
+            md,
+            "\nFinal greedy policy, G-RL against the baseline: seeds succeeded (more than half of the final \
+             greedy episodes in the hole) with Fisher's exact test; greedy return difference (mean G-RL − mean \
+             baseline) with a permutation test and Welch's t-test (two-sided p).\n\n\
+             | learner | comparison | seeds succeeded | Fisher p | Δ greedy return | permutation p | Welch p |\n\
+             |---|---|---|---|---|---|---|\n{tests}"
+        );
     }
     let _ = writeln!(md, "\nPer-run wall time: {}", {
         let (m, s) = mean_std(&runs.iter().map(|r| r.elapsed.as_secs_f64()).collect::<Vec<_>>());

@@ -2,6 +2,7 @@
 //!
 //! One test binary for the crate (every binary links the whole dependency tree); each module
 //! is one topic:
+//! - `ball`: `grl ball-in-a-hole`'s arguments (camera presets, σ₀ per method, ball start)
 //! - `connect`
 //! - `docs_links`
 //! - `report`
@@ -11,6 +12,7 @@
 //! - `waiting`: `Act` starts that wait for a candidate (`wait_ms`) on an embedded server, over the
 //!   three transports
 
+mod ball;
 mod connect;
 mod docs_links;
 mod report;

@@ -4,8 +4,9 @@
 
 use grl_experiments::report::plot::shadow_ellipse;
 use grl_experiments::report::stats::{
-    ln_gamma, mean_std, moving_average, regularized_incomplete_beta, rollouts_to_reach, rollouts_to_reach_with_window,
-    smoothing_window, student_t_cdf, student_t_quantile, student_t_two_sided_p, welch_difference_ci, welch_t_test,
+    FisherError, MAX_EXACT_SPLITS, fisher_exact_two_sided, ln_gamma, mean_std, moving_average, permutation_test,
+    regularized_incomplete_beta, rollouts_to_reach, rollouts_to_reach_with_window, smoothing_window, student_t_cdf,
+    student_t_quantile, student_t_two_sided_p, welch_difference_ci, welch_t_test,
 };
 use grl_experiments::report::{
     ExperimentKind, ExperimentResult, ReportError, RunResult, format_p, results_markdown, summarize, write_experiment,
@@ -776,4 +777,144 @@ fn measure_write_time_of_a_large_experiment() {
     let bytes: u64 = files.iter().map(|f| std::fs::metadata(f).unwrap().len()).sum();
     println!("write_experiment: 2 methods x 5 seeds x {rollouts} rollouts, {steps} steps: {secs:.3} s, {bytes} bytes");
     assert_eq!(files.len(), 5);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Fisher's exact test and the permutation test (ball in a hole)
+// ---------------------------------------------------------------------------------------------
+
+// Made by experiments/tests/reference/ball_stats_reference.py (scipy 1.17.1, numpy 2.4.6):
+// `scipy.stats.fisher_exact` and the exact `scipy.stats.permutation_test` of the mean difference.
+const FISHER_SCIPY: &[(u64, u64, u64, u64, f64)] = &[
+    (3, 5, 2, 5, 1.0),
+    (4, 5, 5, 5, 1.0),
+    (24, 30, 12, 30, 0.0033299492896598022),
+    (0, 10, 6, 10, 0.010835913312693497),
+    (7, 12, 3, 15, 0.05675057208237987),
+    (30, 30, 0, 30, 1.6911233892144735e-17),
+    (1, 40, 2, 40, 1.0),
+    (16, 40, 32, 40, 0.000518578810011807),
+];
+#[allow(clippy::type_complexity)]
+const PERMUTATION_SCIPY: &[(&str, &[f64], &[f64], f64)] = &[
+    ("bimodal_5_5", &[0.98, 0.95, 0.11, 0.97, 0.1], &[0.12, 0.96, 0.09, 0.11, 0.99], 0.8253968253968254),
+    ("shift_6_4", &[1.2, 1.5, 1.1, 1.9, 1.4, 1.6], &[0.4, 0.9, 0.7, 0.3], 0.009523809523809525),
+    ("ties_4_4", &[1.0, 1.0, 2.0, 3.0], &[1.0, 2.0, 2.0, 0.0], 0.7142857142857143),
+    (
+        "n8_8",
+        &[0.61, 0.95, 0.12, 0.88, 0.97, 0.1, 0.93, 0.9],
+        &[0.11, 0.35, 0.96, 0.08, 0.12, 0.94, 0.1, 0.41],
+        0.13752913752913754,
+    ),
+    (
+        "n11_11",
+        &[0.61, 0.95, 0.12, 0.88, 0.97, 0.1, 0.93, 0.9, 0.13, 0.96, 0.92],
+        &[0.11, 0.35, 0.96, 0.08, 0.12, 0.94, 0.1, 0.41, 0.95, 0.09, 0.14],
+        0.08853581918597399,
+    ),
+];
+
+#[test]
+fn fisher_exact_matches_scipy() {
+    for &(a, na, b, nb, p) in FISHER_SCIPY {
+        let got = fisher_exact_two_sided(a, na, b, nb).expect("valid counts");
+        assert!(rel_close(got, p, 1e-9), "{a}/{na} vs {b}/{nb}: p {got:e} vs scipy {p:e}");
+        // The test is symmetric in the groups and in success / failure.
+        let swapped = fisher_exact_two_sided(b, nb, a, na).expect("valid counts");
+        let flipped = fisher_exact_two_sided(na - a, na, nb - b, nb).expect("valid counts");
+        assert!(rel_close(swapped, got, 1e-12) && rel_close(flipped, got, 1e-12), "{a}/{na} vs {b}/{nb}");
+    }
+}
+
+#[test]
+fn fisher_exact_refuses_impossible_counts() {
+    assert_eq!(fisher_exact_two_sided(6, 5, 1, 5), Err(FisherError::Counts { successes: 6, trials: 5 }));
+    assert_eq!(fisher_exact_two_sided(1, 5, 0, 0), Err(FisherError::Counts { successes: 0, trials: 0 }));
+}
+
+#[test]
+fn the_exact_permutation_test_matches_scipy() {
+    for &(name, a, b, p) in PERMUTATION_SCIPY {
+        let splits: f64 = (0..a.len()).map(|i| (a.len() + b.len() - i) as f64 / (i + 1) as f64).product();
+        if splits > MAX_EXACT_SPLITS as f64 {
+            continue;
+        }
+        let t = permutation_test(a, b, 0, 0);
+        assert!(t.exact, "{name}: {splits} splits are enumerated");
+        let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+        assert!((t.difference - (mean(a) - mean(b))).abs() < 1e-12, "{name}");
+        assert!(rel_close(t.p_two_sided, p, 1e-9), "{name}: p {} vs scipy {p}", t.p_two_sided);
+    }
+}
+
+#[test]
+fn the_sampled_permutation_test_is_within_its_error_of_the_exact_p() {
+    let &(name, a, b, p) = PERMUTATION_SCIPY.iter().find(|c| c.0 == "n11_11").expect("the sampled case");
+    let r = 100_000;
+    let t = permutation_test(a, b, r, 7);
+    assert!(!t.exact, "{name}: 705 432 splits are more than are enumerated");
+    // Each one-sided tail is a binomial proportion; p = 2 min(...) has at most twice its error.
+    let sigma = 2.0 * (p / 2.0 * (1.0 - p / 2.0) / r as f64).sqrt();
+    assert!((t.p_two_sided - p).abs() < 6.0 * sigma, "{name}: sampled p {} vs exact {p} (σ {sigma:e})", t.p_two_sided);
+    // The same seed, the same p; no resamples when sampling is needed: NaN.
+    assert_eq!(permutation_test(a, b, r, 7), t);
+    assert!(permutation_test(a, b, 0, 7).p_two_sided.is_nan());
+}
+
+#[test]
+fn the_permutation_test_of_empty_or_non_finite_samples_is_nan() {
+    assert!(permutation_test(&[], &[1.0, 2.0], 100, 0).p_two_sided.is_nan());
+    assert!(permutation_test(&[1.0, f64::NAN], &[1.0, 2.0], 100, 0).p_two_sided.is_nan());
+    // Identical constant samples: every split ties, p = 1.
+    assert_eq!(permutation_test(&[0.5, 0.5], &[0.5, 0.5, 0.5], 0, 0).p_two_sided, 1.0);
+}
+
+#[test]
+fn a_band_curve_figure_is_drawn_and_bad_curves_are_refused() {
+    use grl_experiments::ball::mean_ci95;
+    use grl_experiments::report::plot::{BandCurve, band_curves_png};
+    // The 95 % interval of the mean: x̄ ± t_{0.975, n−1} s/√n, t_{0.975, 4} = 2.7764451051977934
+    // (scipy.stats.t.ppf(0.975, 4)).
+    let xs = [0.1, 0.9, 0.95, 0.2, 0.85];
+    let (m, lo, hi) = mean_ci95(&xs);
+    let (mm, s) = mean_std(&xs);
+    let h = 2.776_445_105_197_793_4 * s / 5f64.sqrt();
+    assert!((m - mm).abs() < 1e-15 && (lo - (mm - h)).abs() < 1e-9 && (hi - (mm + h)).abs() < 1e-9, "{m} {lo} {hi}");
+    assert_eq!(mean_ci95(&[0.4]), (0.4, 0.4, 0.4));
+
+    let dir = tempfile::tempdir().unwrap();
+    let curve = |method: &str, shift: f64| BandCurve {
+        method: method.into(),
+        label: method.into(),
+        x: vec![0.0, 40.0, 80.0],
+        mean: vec![0.1 + shift, 0.5 + shift, 0.8 + shift],
+        lo: vec![0.05 + shift, 0.4 + shift, 0.7 + shift],
+        hi: vec![0.15 + shift, 0.6 + shift, 0.9 + shift],
+    };
+    let path = dir.path().join("greedy.png");
+    band_curves_png(
+        &path,
+        "t",
+        ("episodes", "return"),
+        (0.0, 1.05),
+        Some(1.0),
+        &[curve("grl", 0.0), curve("gpp", 0.05)],
+    )
+    .expect("drawn");
+    let png = Png::read(&path);
+    assert_eq!((png.width, png.height), (1200, 800));
+    // Not a blank canvas: some pixels are coloured.
+    assert!(png.rgb.chunks(3).any(|p| p[0] != p[1] || p[1] != p[2]), "no colour drawn");
+
+    let mut short = curve("grl", 0.0);
+    short.hi.pop();
+    let err = band_curves_png(&path, "t", ("x", "y"), (0.0, 1.0), None, &[short]).expect_err("refused");
+    assert!(matches!(err, ReportError::Inconsistent { .. }), "{err}");
+    let mut nan = curve("grl", 0.0);
+    nan.mean[1] = f64::NAN;
+    let err = band_curves_png(&path, "t", ("x", "y"), (0.0, 1.0), None, &[nan]).expect_err("refused");
+    assert!(matches!(err, ReportError::Inconsistent { .. }), "{err}");
+    let empty = BandCurve { x: vec![], mean: vec![], lo: vec![], hi: vec![], ..curve("grl", 0.0) };
+    let err = band_curves_png(&path, "t", ("x", "y"), (0.0, 1.0), None, &[empty]).expect_err("refused");
+    assert!(matches!(err, ReportError::Empty { .. }), "{err}");
 }

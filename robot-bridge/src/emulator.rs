@@ -15,11 +15,17 @@
 //! - **Clock** ([`Clock`]): `realtime` runs motions and the ball in wall time times `time_scale`;
 //!   `lockstep` runs each script's motions to their end at once and lets the ball roll a fixed
 //!   dwell after each queue tag, so a run depends only on the seed and what was sent.
-//! - **Camera**: readings of the ball ([`crate::camera`]) on `grl/robot/<robot>/ball` at
-//!   `rate_hz` (wall time), with Gaussian noise of `noise_m` per axis (seeded) and, in realtime,
-//!   `latency_s` (emulated) between capture and publication. In lockstep the noise sample is
-//!   drawn once per change of the world, so whichever reading the bridge takes, the run is the
-//!   same.
+//! - **Camera** ([`CameraSim`]): readings of the ball ([`crate::camera`]) on
+//!   `grl/robot/<robot>/ball`, with Gaussian noise of `noise_m` per axis (seeded), a latency
+//!   `latency_s` and frames lost with probability `drop_rate`. In realtime, frames are taken at
+//!   `rate_hz` (wall time), each lost with `drop_rate` (its `seq` is skipped), and published
+//!   `latency_s` (emulated) after capture. In lockstep the world stands still between scripts,
+//!   so a reading is published every [`LOCKSTEP_PUBLISH_S`] of wall time and shows what a
+//!   pipeline with that latency delivers at the moment the bridge looks
+//!   ([`CameraSim::lockstep_frame`]): the ball where it was `latency_s` before the world's
+//!   current time, or — when that frame was lost — one frame period `1 / rate_hz` earlier per
+//!   frame lost in a row (the pipeline still holds its last frame). Noise and losses are drawn
+//!   once per change of the world, so whichever reading the bridge takes, the run is the same.
 //! - **Control** (test and reset hooks a robot does not have), Zenoh queries on
 //!   `grl/robot/<robot>/emulator/<op>`: `place` (payload `{"x":…,"y":…}`, empty = the start
 //!   position) puts the ball down at rest; `camera` (`on`/`off`) starts or stops the camera;
@@ -69,20 +75,109 @@ pub enum Clock {
     },
 }
 
-/// The camera's behaviour.
+/// The camera's behaviour (module docs: how each clock uses it).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CameraSim {
-    /// Readings per wall second.
+    /// Frames per second: wall time in realtime; in lockstep, the frame period `1 / rate_hz`
+    /// (emulated) by which a lost frame leaves an older one.
     pub rate_hz: f64,
     /// Standard deviation of the position noise per axis (m).
     pub noise_m: f64,
-    /// Capture-to-publication delay in emulated seconds (realtime clock only).
+    /// Capture-to-delivery delay in emulated seconds (realtime: to publication; lockstep: the
+    /// age of the ball position shown).
     pub latency_s: f64,
+    /// Probability that a frame is lost, independently per frame, in `[0, 0.5]`.
+    pub drop_rate: f64,
 }
 
+/// Wall seconds between two publications of the lockstep camera.
+pub const LOCKSTEP_PUBLISH_S: f64 = 0.005;
+/// Most frames lost in a row in lockstep (a camera losing more is a stopped camera; with
+/// `drop_rate ≤ 0.5` this happens at most once in `2¹⁰` looks).
+pub const MAX_DROPS_IN_A_ROW: u32 = 10;
+
 impl Default for CameraSim {
+    /// The emulator's historical camera (50 Hz, 1 mm, 30 ms in realtime, no losses).
     fn default() -> Self {
-        CameraSim { rate_hz: 50.0, noise_m: 0.001, latency_s: 0.03 }
+        CameraSim { rate_hz: 50.0, noise_m: 0.001, latency_s: 0.03, drop_rate: 0.0 }
+    }
+}
+
+/// What the lockstep camera shows at one look ([`CameraSim::lockstep_frame`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LockstepFrame {
+    /// How long before the world's current time the frame shown was taken (s):
+    /// `latency_s + dropped / rate_hz`.
+    pub age_s: f64,
+    /// Frames lost in a row before the one shown.
+    pub dropped: u32,
+    /// The noise added to the true position (m).
+    pub noise_m: [f64; 2],
+}
+
+impl CameraSim {
+    /// A clean camera: 1 mm of noise, no latency, no losses (the ball-in-a-hole experiment's
+    /// camera before the vision model; 200 frames per second).
+    #[must_use]
+    pub const fn clean() -> CameraSim {
+        CameraSim { rate_hz: 200.0, noise_m: 0.001, latency_s: 0.0, drop_rate: 0.0 }
+    }
+
+    /// A reasoned default for a vision system as the paper's (not a measurement): a 30 fps USB
+    /// camera with a detection pipeline — 3 mm of noise per axis (a few pixels on a plate
+    /// about 0.3 m wide seen at 640 px), 2 frames (≈ 67 ms) from exposure to the estimate
+    /// (exposure, USB transfer, detection), 3 % of the frames lost (detection failures, USB
+    /// hiccups). See docs/robot-bridge.md.
+    #[must_use]
+    pub const fn realistic() -> CameraSim {
+        CameraSim { rate_hz: 30.0, noise_m: 0.003, latency_s: 2.0 / 30.0, drop_rate: 0.03 }
+    }
+
+    /// The longest age a lockstep frame can have: `latency_s + MAX_DROPS_IN_A_ROW / rate_hz`.
+    #[must_use]
+    pub fn max_age_s(&self) -> f64 {
+        self.latency_s + f64::from(MAX_DROPS_IN_A_ROW) / self.rate_hz
+    }
+
+    /// Checks the settings: `rate_hz ∈ (0, 1000]`, `noise_m ≥ 0`, `latency_s ∈ [0, 10]`,
+    /// `drop_rate ∈ [0, 0.5]`, all finite.
+    ///
+    /// # Errors
+    /// A message naming the setting.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 1000.0) {
+            return Err(format!("camera rate_hz = {}: must be in (0, 1000]", self.rate_hz));
+        }
+        if !(self.noise_m.is_finite() && self.noise_m >= 0.0) {
+            return Err(format!("camera noise_m = {}: must be finite and ≥ 0", self.noise_m));
+        }
+        if !(self.latency_s.is_finite() && (0.0..=10.0).contains(&self.latency_s)) {
+            return Err(format!("camera latency_s = {}: must be in [0, 10]", self.latency_s));
+        }
+        if !(self.drop_rate.is_finite() && (0.0..=0.5).contains(&self.drop_rate)) {
+            return Err(format!("camera drop_rate = {}: must be in [0, 0.5]", self.drop_rate));
+        }
+        Ok(())
+    }
+
+    /// The lockstep camera's look at the world's `version` (module docs): from a generator
+    /// seeded by `seed` and `version`, the noise `(n_x, n_y) ~ N(0, noise_m²)` is drawn first,
+    /// then, while `u < drop_rate` (`u ~ U[0, 1)`, at most [`MAX_DROPS_IN_A_ROW`] times), one
+    /// more frame counts as lost. The frame shown is `latency_s + dropped / rate_hz` old, so the
+    /// number lost is geometric: `P(dropped ≥ k) = drop_rate^k`.
+    #[must_use]
+    pub fn lockstep_frame(&self, seed: u64, version: u64) -> LockstepFrame {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ version.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let normal = rand_distr::Normal::new(0.0, self.noise_m.max(0.0))
+            .unwrap_or_else(|_| rand_distr::Normal::new(0.0, 0.0).expect("zero"));
+        let noise_m = [rng.sample(normal), rng.sample(normal)];
+        let mut dropped = 0;
+        if self.drop_rate > 0.0 {
+            while dropped < MAX_DROPS_IN_A_ROW && rng.random::<f64>() < self.drop_rate {
+                dropped += 1;
+            }
+        }
+        LockstepFrame { age_s: self.latency_s + f64::from(dropped) / self.rate_hz, dropped, noise_m }
     }
 }
 
@@ -111,7 +206,7 @@ pub struct EmulatorConfig {
     pub zenoh_listen: Vec<String>,
     /// Zenoh endpoints to connect to (a router), may be empty.
     pub zenoh_connect: Vec<String>,
-    /// Seed of the camera noise.
+    /// Seed of the camera noise and lost frames.
     pub seed: u64,
     /// Greet every new Listen-node connection with `0,<node>` while the flow is in the node.
     /// Off by default: the controller sends the greeting when the flow *enters* the node, and
@@ -332,14 +427,13 @@ pub async fn start(config: EmulatorConfig) -> Result<RunningEmulator, EmulatorEr
         _ => {}
     }
     let cam = config.camera;
-    if !(cam.rate_hz.is_finite() && cam.rate_hz > 0.0 && cam.rate_hz <= 1000.0) {
-        return Err(EmulatorError::Config(format!("camera rate_hz = {}: must be in (0, 1000]", cam.rate_hz)));
-    }
-    if !(cam.noise_m.is_finite() && cam.noise_m >= 0.0 && cam.latency_s.is_finite() && cam.latency_s >= 0.0) {
-        return Err(EmulatorError::Config("camera noise_m and latency_s must be finite and ≥ 0".into()));
-    }
+    cam.validate().map_err(EmulatorError::Config)?;
     let plate = Plate::new(config.plate.clone(), Vector2::from(config.ball_start_m)).map_err(WorldError::Plate)?;
-    let world = World::new(&config.node_name, config.start_pose, plate)?;
+    let mut world = World::new(&config.node_name, config.start_pose, plate)?;
+    if matches!(config.clock, Clock::Lockstep { .. }) && (cam.latency_s > 0.0 || cam.drop_rate > 0.0) {
+        // Twice the oldest frame the camera can show: the history never runs short.
+        world.keep_ball_history(2.0 * cam.max_age_s());
+    }
     let (pushes, _) = broadcast::channel(64);
     let shared = Arc::new(Shared {
         world: Mutex::new(world),
@@ -550,9 +644,15 @@ async fn tick(shared: Arc<Shared>, time_scale: f64) {
     }
 }
 
-/// The camera: captures the ball at `rate_hz`, publishes after the latency.
+/// The camera (module docs): in realtime, captures the ball at `rate_hz`, loses frames with
+/// `drop_rate`, publishes after the latency; in lockstep, publishes every
+/// [`LOCKSTEP_PUBLISH_S`] what [`CameraSim::lockstep_frame`] says the camera shows.
 async fn camera(shared: Arc<Shared>, publisher: CameraPublisher, cam: CameraSim, seed: u64) {
-    let mut interval = tokio::time::interval(Duration::from_secs_f64(1.0 / cam.rate_hz));
+    let period = match shared.clock {
+        Clock::Lockstep { .. } => LOCKSTEP_PUBLISH_S,
+        Clock::Realtime { .. } => 1.0 / cam.rate_hz,
+    };
+    let mut interval = tokio::time::interval(Duration::from_secs_f64(period));
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut stream_rng = ChaCha8Rng::seed_from_u64(seed);
     let mut seq = 0u64;
@@ -565,24 +665,29 @@ async fn camera(shared: Arc<Shared>, publisher: CameraPublisher, cam: CameraSim,
             in_flight.clear();
             continue;
         }
-        let (p, version, time_s) = {
-            let w = shared.lock();
-            (w.plate.state().position_m, w.version(), w.time_s())
-        };
-        let (nx, ny) = match shared.clock {
-            Clock::Lockstep { .. } => {
-                let mut rng = ChaCha8Rng::seed_from_u64(seed ^ version.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-                (rng.sample(normal), rng.sample(normal))
-            }
-            Clock::Realtime { .. } => (stream_rng.sample(normal), stream_rng.sample(normal)),
-        };
         seq += 1;
-        let reading = BallReading { x: p.x + nx, y: p.y + ny, stamp_ns: now_ns(), seq };
-        let due = match shared.clock {
-            Clock::Lockstep { .. } => time_s,
-            Clock::Realtime { .. } => time_s + cam.latency_s,
+        let (reading, due, time_s) = {
+            let w = shared.lock();
+            let time_s = w.time_s();
+            match shared.clock {
+                Clock::Lockstep { .. } => {
+                    let f = cam.lockstep_frame(seed, w.version());
+                    let p = w.ball_at(time_s - f.age_s);
+                    let reading = BallReading { x: p.x + f.noise_m[0], y: p.y + f.noise_m[1], stamp_ns: now_ns(), seq };
+                    (Some(reading), time_s, time_s)
+                }
+                Clock::Realtime { .. } => {
+                    let p = w.plate.state().position_m;
+                    let (nx, ny) = (stream_rng.sample(normal), stream_rng.sample(normal));
+                    let lost = cam.drop_rate > 0.0 && stream_rng.random::<f64>() < cam.drop_rate;
+                    let reading = BallReading { x: p.x + nx, y: p.y + ny, stamp_ns: now_ns(), seq };
+                    ((!lost).then_some(reading), time_s + cam.latency_s, time_s)
+                }
+            }
         };
-        in_flight.push_back((due, reading));
+        if let Some(r) = reading {
+            in_flight.push_back((due, r));
+        }
         while in_flight.front().is_some_and(|(due, _)| *due <= time_s) {
             if let Some((_, r)) = in_flight.pop_front()
                 && let Err(e) = publisher.put(&r).await

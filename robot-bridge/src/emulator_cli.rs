@@ -21,6 +21,29 @@ pub enum ClockArg {
     Lockstep,
 }
 
+/// The camera preset (`--camera`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CameraArg {
+    /// The emulator's historical camera ([`CameraSim::default`]).
+    Default,
+    /// [`CameraSim::clean`].
+    Clean,
+    /// [`CameraSim::realistic`].
+    Realistic,
+}
+
+impl CameraArg {
+    /// The preset's settings.
+    #[must_use]
+    pub fn sim(self) -> CameraSim {
+        match self {
+            CameraArg::Default => CameraSim::default(),
+            CameraArg::Clean => CameraSim::clean(),
+            CameraArg::Realistic => CameraSim::realistic(),
+        }
+    }
+}
+
 /// The ball (`--ball`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum BallArg {
@@ -62,15 +85,26 @@ pub struct Args {
     /// Seconds the ball rolls after each queue tag (lockstep clock).
     #[arg(long, default_value_t = 0.3)]
     pub dwell: f64,
-    /// Camera readings per second (wall time).
-    #[arg(long, default_value_t = 50.0)]
-    pub camera_rate: f64,
+    /// The camera's preset: `default` (50 Hz, 1 mm, 30 ms in realtime, no losses), `clean`
+    /// (200 Hz, 1 mm, no latency, no losses) or `realistic` (a 30 fps vision system: 3 mm,
+    /// 2 frames of latency, 3 % of frames lost; docs/robot-bridge.md). The options below
+    /// override single values of it.
+    #[arg(long, value_enum, default_value = "default")]
+    pub camera: CameraArg,
+    /// Camera frames per second (realtime: wall time; lockstep: the frame period a lost frame
+    /// falls back by).
+    #[arg(long)]
+    pub camera_rate: Option<f64>,
     /// Camera noise, standard deviation per axis in metres.
-    #[arg(long, default_value_t = 0.001)]
-    pub camera_noise: f64,
-    /// Capture-to-publication latency in emulated seconds (realtime clock).
-    #[arg(long, default_value_t = 0.03)]
-    pub camera_latency: f64,
+    #[arg(long)]
+    pub camera_noise: Option<f64>,
+    /// Capture-to-delivery latency in emulated seconds (realtime: to publication; lockstep: the
+    /// age of the position shown).
+    #[arg(long)]
+    pub camera_latency: Option<f64>,
+    /// Probability that a camera frame is lost, in [0, 0.5].
+    #[arg(long)]
+    pub camera_drop: Option<f64>,
     /// The ball.
     #[arg(long, value_enum, default_value = "shell")]
     pub ball: BallArg,
@@ -86,7 +120,7 @@ pub struct Args {
     #[arg(long, value_delimiter = ',', num_args = 1..=6, allow_negative_numbers = true,
           value_name = "X,Y,Z,RX,RY,RZ", default_values_t = emulator::DEFAULT_START_POSE.values())]
     pub start_pose: Vec<f64>,
-    /// Seed of the camera noise.
+    /// Seed of the camera noise and lost frames.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Greet every new Listen-node connection with $TMSCT,9,0,Listen1,*4C (by default the
@@ -135,6 +169,18 @@ fn exactly<const N: usize>(option: &'static str, v: &[f64]) -> Result<[f64; N], 
 }
 
 impl Args {
+    /// The camera: the preset with the single values given overriding it.
+    #[must_use]
+    pub fn camera_sim(&self) -> CameraSim {
+        let preset = self.camera.sim();
+        CameraSim {
+            rate_hz: self.camera_rate.unwrap_or(preset.rate_hz),
+            noise_m: self.camera_noise.unwrap_or(preset.noise_m),
+            latency_s: self.camera_latency.unwrap_or(preset.latency_s),
+            drop_rate: self.camera_drop.unwrap_or(preset.drop_rate),
+        }
+    }
+
     /// The emulator's configuration.
     ///
     /// # Errors
@@ -160,7 +206,7 @@ impl Args {
             clock,
             plate,
             ball_start_m: exactly::<2>("ball-start", &self.ball_start)?,
-            camera: CameraSim { rate_hz: self.camera_rate, noise_m: self.camera_noise, latency_s: self.camera_latency },
+            camera: self.camera_sim(),
             zenoh_listen: self.zenoh_listen.clone(),
             zenoh_connect: self.zenoh_connect.clone(),
             seed: self.seed,

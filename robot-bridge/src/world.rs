@@ -109,6 +109,44 @@ pub struct World {
     time_s: f64,
     version: u64,
     commanded: Vec<TmPose>,
+    history: BallHistory,
+}
+
+/// The ball's recent path in emulated time, for a camera whose picture lags
+/// ([`World::ball_at`]): `(time, position)` after every roll of at most [`MOTION_SUBSTEP_S`],
+/// kept for `window_s` (0: nothing is kept and rolls are not split, as without a camera lag).
+#[derive(Debug, Clone, Default)]
+struct BallHistory {
+    window_s: f64,
+    samples: std::collections::VecDeque<(f64, Vector2<f64>)>,
+}
+
+impl BallHistory {
+    fn record(&mut self, time_s: f64, position: Vector2<f64>) {
+        if self.window_s <= 0.0 {
+            return;
+        }
+        self.samples.push_back((time_s, position));
+        // Keep one sample at or before the window's start, so any time in it can be looked up.
+        while self.samples.len() > 2 && self.samples[1].0 <= time_s - self.window_s {
+            self.samples.pop_front();
+        }
+    }
+
+    /// Linear interpolation between the samples around `t`; before the first sample, the first.
+    fn at(&self, t: f64) -> Option<Vector2<f64>> {
+        let first = self.samples.front()?;
+        if t <= first.0 {
+            return Some(first.1);
+        }
+        let i = self.samples.partition_point(|(ti, _)| *ti <= t);
+        if i >= self.samples.len() {
+            return self.samples.back().map(|s| s.1);
+        }
+        let ((t0, p0), (t1, p1)) = (self.samples[i - 1], self.samples[i]);
+        let w = if t1 > t0 { (t - t0) / (t1 - t0) } else { 1.0 };
+        Some(p0 + (p1 - p0) * w)
+    }
 }
 
 fn rotation_of(pose: &TmPose) -> nalgebra::Matrix3<f64> {
@@ -160,13 +198,43 @@ impl World {
                 .map_err(|e| WorldError::Unreachable { pose: start.values(), why: e.to_string() })?;
         let mut node = ListenNode::new(node_name, start);
         node.set_state(start, Some(joints_deg(&joints)));
-        Ok(World { node, plate, joints, running: None, time_s: 0.0, version: 0, commanded: Vec::new() })
+        Ok(World {
+            node,
+            plate,
+            joints,
+            running: None,
+            time_s: 0.0,
+            version: 0,
+            commanded: Vec::new(),
+            history: BallHistory::default(),
+        })
     }
 
     /// Emulated seconds since the start.
     #[must_use]
     pub fn time_s(&self) -> f64 {
         self.time_s
+    }
+
+    /// Keeps the ball's path of the last `window_s` emulated seconds for [`World::ball_at`]
+    /// (a camera with a latency); `0` keeps nothing. Non-finite or negative: `0`.
+    pub fn keep_ball_history(&mut self, window_s: f64) {
+        self.history.window_s = if window_s.is_finite() { window_s.max(0.0) } else { 0.0 };
+        self.history.samples.clear();
+        self.history.record(self.time_s, self.plate.state().position_m);
+    }
+
+    /// Where the ball was at emulated time `t_s`: linearly interpolated between the positions
+    /// recorded after each roll (at most [`MOTION_SUBSTEP_S`] apart), the oldest kept one before
+    /// the history (a ball placed is taken to have been there), the current one after now or
+    /// without a history ([`World::keep_ball_history`]).
+    #[must_use]
+    pub fn ball_at(&self, t_s: f64) -> Vector2<f64> {
+        let now = self.plate.state().position_m;
+        if t_s >= self.time_s {
+            return now;
+        }
+        self.history.at(t_s).unwrap_or(now)
     }
 
     /// Counts the changes of the world the lockstep clock makes (a new camera noise sample each).
@@ -212,6 +280,9 @@ impl World {
     pub fn place_ball(&mut self, position_m: Vector2<f64>) -> Result<(), PlateError> {
         self.plate.place(position_m)?;
         self.version += 1;
+        // The ball was put down: no path before it.
+        self.history.samples.clear();
+        self.history.record(self.time_s, self.plate.state().position_m);
         Ok(())
     }
 
@@ -447,15 +518,25 @@ impl World {
     }
 
     /// Rolls the ball for `dt_s` under the current tool orientation.
+    /// With a ball history kept, in pieces of at most [`MOTION_SUBSTEP_S`], each recorded.
     fn roll(&mut self, dt_s: f64) {
         if dt_s <= 0.0 {
             return;
         }
         let rotation = self.node.pose().rotation();
-        if let Err(e) = self.plate.step(&rotation, dt_s) {
-            tracing::error!(%e, "ball simulation step refused");
+        let pieces = if self.history.window_s > 0.0 {
+            (dt_s / MOTION_SUBSTEP_S * (1.0 - 1e-12)).ceil().max(1.0) as u64
+        } else {
+            1
+        };
+        let h = dt_s / pieces as f64;
+        for _ in 0..pieces {
+            if let Err(e) = self.plate.step(&rotation, h) {
+                tracing::error!(%e, "ball simulation step refused");
+            }
+            self.time_s += h;
+            self.history.record(self.time_s, self.plate.state().position_m);
         }
-        self.time_s += dt_s;
         self.node.set_time(self.time_s);
     }
 }

@@ -2,6 +2,8 @@
 //! - `emulator`: the emulator over TCP byte for byte, motion in time against the trapezoid rule;
 //! - `conformance`: the emulator as another driver meets it (ids per connection, blocking tags and
 //!   timeouts, joint and line motion, pause and resume);
+//! - `camera_sim`: the emulator's camera model — lost frames, latency and noise against their
+//!   settings, presets, refused settings;
 //! - `emulator_cli`: the `tm-emulator` command line (list options, comma and space forms);
 //! - `ros2_arm`: the ROS 2 arm backend against the emulator's ROS 2 arm simulator over Zenoh —
 //!   the envelope on the wire, a stale pose as a loss, Ctrl-C; the bridge's own topics decoded;
@@ -17,6 +19,7 @@
 //! - `plate`: the ball on the plate against closed forms, the rim, the hole, refused inputs;
 //! - `pose`: TM's (Rx, Ry, Rz) ⇄ rotation matrices and quaternions, the gimbal lock.
 
+mod camera_sim;
 mod codec;
 mod conformance;
 mod emulator;

@@ -104,10 +104,13 @@ enum Command {
     /// raw, Holm-adjusted and TOST p-values and the verdicts (win, loss, equivalent, undecided).
     Report(grl_experiments::reproduce::ReportArgs),
     /// The paper's ball-in-a-hole experiment on the TM5-900 emulator: PoWER and CMA-ES, G-RL
-    /// (L = previous action) vs GPP, state = [tool orientation | ball position], 5 seeds. Each run
-    /// starts its own emulator (lockstep clock, deterministic) and robot bridge against one
-    /// embedded server, over real loopback TCP and Zenoh; writes learning curves, the ball's path
-    /// under the final greedy policy, CSVs and results.md.
+    /// (L = previous action) vs GPP, state = [tool orientation | ball position], 5 seeds by
+    /// default, a realistic camera (noise, latency, lost frames) or a clean one. Each run starts
+    /// its own emulator (lockstep clock, deterministic) and robot bridge against one embedded
+    /// server, over real loopback TCP and Zenoh; writes the greedy policy's learning curve (mean
+    /// and 95 % interval over seeds), the training curves, the ball's path under the final
+    /// greedy policy, per-seed CSVs and results.md (Fisher's exact test of the successes, a
+    /// permutation test of the returns).
     BallInAHole(grl_experiments::ball::BallArgs),
     /// Load generator: W concurrent rollout workers over gRPC or Zenoh on S sessions (CMA-ES /
     /// PoWER on a simulated task) for a duration, a number of episodes or generations; per-RPC

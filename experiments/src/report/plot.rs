@@ -556,6 +556,103 @@ pub fn plate_paths_png(
     })
 }
 
+/// One curve of a [`band_curves_png`] figure: a line through `(x, mean)` with the band
+/// `[lo, hi]` shaded, in its method's colour.
+#[derive(Debug, Clone)]
+pub struct BandCurve {
+    /// Method label ("grl", "gpp", …), for the colour.
+    pub method: String,
+    /// Legend text.
+    pub label: String,
+    /// Abscissae, increasing.
+    pub x: Vec<f64>,
+    /// The line.
+    pub mean: Vec<f64>,
+    /// The band's lower edge.
+    pub lo: Vec<f64>,
+    /// The band's upper edge.
+    pub hi: Vec<f64>,
+}
+
+/// A learning-curve figure (1200×800) of curves given at a few points each — e.g. the greedy
+/// policy evaluated every k episodes, mean and a confidence band over seeds — in the layout of
+/// [`learning_curve_png`]: `x_desc` / `y_desc` on the axes, y from `y_range`, a dotted line at
+/// `y_max` when given.
+///
+/// # Errors
+/// [`ReportError::Empty`] without points, [`ReportError::Inconsistent`] for curves whose
+/// vectors differ in length or hold a non-finite value; I/O and drawing errors.
+pub fn band_curves_png(
+    path: &Path,
+    title: &str,
+    (x_desc, y_desc): (&str, &str),
+    y_range: (f64, f64),
+    y_max: Option<f64>,
+    curves: &[BandCurve],
+) -> Result<(), ReportError> {
+    let id = path.display().to_string();
+    if curves.iter().all(|c| c.x.is_empty()) {
+        return Err(ReportError::Empty { id, what: "no curve points".into() });
+    }
+    let consistent = curves.iter().all(|c| {
+        let n = c.x.len();
+        c.mean.len() == n
+            && c.lo.len() == n
+            && c.hi.len() == n
+            && c.x.iter().chain(&c.mean).chain(&c.lo).chain(&c.hi).all(|v| v.is_finite())
+    });
+    if !consistent {
+        return Err(ReportError::Inconsistent { id, what: "curve vectors of different lengths or non-finite".into() });
+    }
+    let x_hi = curves.iter().flat_map(|c| c.x.iter().copied()).fold(f64::NEG_INFINITY, f64::max);
+    let x_lo = curves.iter().flat_map(|c| c.x.iter().copied()).fold(f64::INFINITY, f64::min);
+    let (x_lo, x_hi) = padded(x_lo, x_hi);
+    render(path, CURVE_SIZE, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, (FONT, 28))
+            .margin(20)
+            .x_label_area_size(60)
+            .y_label_area_size(90)
+            .build_cartesian_2d(x_lo..x_hi, y_range.0..y_range.1)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .axis_desc_style((FONT, 22))
+            .label_style((FONT, 18))
+            .light_line_style(RGBColor(240, 240, 240))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .x_label_formatter(&|x| tick(*x))
+            .y_label_formatter(&|y| tick(*y))
+            .draw()?;
+        for (i, c) in curves.iter().enumerate() {
+            let color = method_color(&c.method, i);
+            let upper = c.x.iter().zip(&c.hi).map(|(x, y)| (*x, *y));
+            let lower = c.x.iter().zip(&c.lo).map(|(x, y)| (*x, *y)).rev();
+            chart.draw_series(std::iter::once(Polygon::new(
+                upper.chain(lower).collect::<Vec<_>>(),
+                color.mix(0.18).filled(),
+            )))?;
+        }
+        for (i, c) in curves.iter().enumerate() {
+            let color = method_color(&c.method, i);
+            let pts: Vec<(f64, f64)> = c.x.iter().zip(&c.mean).map(|(x, y)| (*x, *y)).collect();
+            chart
+                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], color.stroke_width(3)));
+            chart.draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 4, color.filled())))?;
+        }
+        if let Some(m) = y_max {
+            chart
+                .draw_series(DashedLineSeries::new(vec![(x_lo, m), (x_hi, m)], 2, 5, BLACK.stroke_width(2)))?
+                .label("max return")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], BLACK.stroke_width(1)));
+        }
+        draw_legend(&mut chart, SeriesLabelPosition::LowerRight)
+    })
+}
+
 /// One panel of a condition figure ([`conditions_png`]): one task and learner, the final return
 /// of each method under each condition of a study group.
 #[derive(Debug, Clone, PartialEq)]

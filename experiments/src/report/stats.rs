@@ -1,7 +1,8 @@
 //! Summary statistics for experiment results: mean and sample standard deviation, Welch's
 //! unequal-variance t-test (two- and one-sided), Schuirmann's TOST equivalence test, Holm's
 //! multiplicity adjustment, the verdict they give, trailing moving averages and "rollouts to
-//! reach a threshold".
+//! reach a threshold"; for success counts and bimodal returns, Fisher's exact test of two
+//! proportions and a permutation test of a difference of means.
 //!
 //! The Student-t distribution function is computed from the regularized incomplete beta
 //! function, `P(|T| ≥ |t|) = I_{ν/(ν+t²)}(ν/2, 1/2)` (Abramowitz & Stegun 26.5.27 / 26.7.1), which
@@ -496,6 +497,129 @@ pub fn rollouts_to_reach_with_window(curve: &[f64], threshold: f64, window: usiz
         return None;
     }
     moving_average(curve, window).iter().position(|&s| s >= threshold).map(|i| i + 1)
+}
+
+/// Why Fisher's exact test cannot be run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum FisherError {
+    /// More successes than trials in a group, or an empty group.
+    #[error("a group has {successes} successes of {trials} trials: need 0 ≤ successes ≤ trials and trials > 0")]
+    Counts {
+        /// The successes given.
+        successes: u64,
+        /// The trials given.
+        trials: u64,
+    },
+}
+
+/// Fisher's exact test of the 2 × 2 table `[[a, n_a − a], [b, n_b − b]]` (successes `a` of
+/// `n_a` against `b` of `n_b`), two-sided: with the margins fixed, the count `X` of group A's
+/// successes is hypergeometric, `P(X = k) = C(n_a, k) C(n_b, s − k) / C(n_a + n_b, s)` with
+/// `s = a + b`, and `p = Σ_k P(X = k)` over the tables no more likely than the observed one,
+/// `P(X = k) ≤ P(X = a) (1 + 10⁻⁷)` (the relative tolerance of R's `fisher.test`; R. A. Fisher,
+/// *Statistical Methods for Research Workers*, 1934, §21.02; as `scipy.stats.fisher_exact`).
+/// The probabilities are computed from `ln Γ` ([`ln_gamma`]).
+///
+/// # Errors
+/// [`FisherError::Counts`] for `a > n_a`, `b > n_b` or an empty group.
+pub fn fisher_exact_two_sided(a: u64, n_a: u64, b: u64, n_b: u64) -> Result<f64, FisherError> {
+    for (successes, trials) in [(a, n_a), (b, n_b)] {
+        if successes > trials || trials == 0 {
+            return Err(FisherError::Counts { successes, trials });
+        }
+    }
+    let ln_choose =
+        |n: u64, k: u64| ln_gamma(n as f64 + 1.0) - ln_gamma(k as f64 + 1.0) - ln_gamma((n - k) as f64 + 1.0);
+    let s = a + b;
+    let ln_total = ln_choose(n_a + n_b, s);
+    let pmf = |k: u64| (ln_choose(n_a, k) + ln_choose(n_b, s - k) - ln_total).exp();
+    let (lo, hi) = (s.saturating_sub(n_b), s.min(n_a));
+    let observed = pmf(a) * (1.0 + 1e-7);
+    let p: f64 = (lo..=hi).map(pmf).filter(|&q| q <= observed).sum();
+    Ok(p.min(1.0))
+}
+
+/// Result of [`permutation_test`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PermutationTest {
+    /// The observed statistic `mean(a) − mean(b)`.
+    pub difference: f64,
+    /// The two-sided p-value.
+    pub p_two_sided: f64,
+    /// Whether every split was enumerated (else `resamples` random ones were drawn).
+    pub exact: bool,
+}
+
+/// Most splits [`permutation_test`] enumerates; beyond, it samples.
+pub const MAX_EXACT_SPLITS: u64 = 200_000;
+
+/// A two-sample permutation test of `d = mean(a) − mean(b)`: under `H₀` (both samples from one
+/// distribution) every split of the pooled values into groups of `n_a` and `n_b` is as likely.
+/// With `d*` the statistic of a split, `p_≤ = P(d* ≤ d)`, `p_≥ = P(d* ≥ d)` (ties within
+/// `10⁻¹⁴ |d|`), and `p = min(1, 2 min(p_≤, p_≥))` — the definition of
+/// `scipy.stats.permutation_test(…, permutation_type="independent", alternative="two-sided")`.
+/// When `C(n_a + n_b, n_a) ≤` [`MAX_EXACT_SPLITS`] every split is enumerated (the observed one
+/// included); otherwise `resamples` random splits (a seeded ChaCha8 generator) are drawn and
+/// each of `p_≤`, `p_≥` is `(1 + count) / (1 + resamples)` (Phipson & Smyth, "Permutation
+/// p-values should never be zero", *Stat. Appl. Genet. Mol. Biol.* 9, 2010).
+///
+/// Fewer than one value in a group, a non-finite value or `resamples = 0` when sampling is
+/// needed: every field NaN (`exact` false).
+#[must_use]
+pub fn permutation_test(a: &[f64], b: &[f64], resamples: u64, seed: u64) -> PermutationTest {
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
+    let nan = PermutationTest { difference: f64::NAN, p_two_sided: f64::NAN, exact: false };
+    if a.is_empty() || b.is_empty() || !a.iter().chain(b).all(|x| x.is_finite()) {
+        return nan;
+    }
+    let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len() as f64;
+    let observed = mean(a) - mean(b);
+    let pooled: Vec<f64> = a.iter().chain(b).copied().collect();
+    let (n_a, n) = (a.len(), pooled.len());
+    let total: f64 = pooled.iter().sum();
+    // d* from the sum of group A: mean_a − (total − sum_a) / n_b.
+    let stat = |sum_a: f64| sum_a / n_a as f64 - (total - sum_a) / (n - n_a) as f64;
+    let gamma = 1e-14 * observed.abs();
+    let (mut le, mut ge, mut count) = (0u64, 0u64, 0u64);
+    let mut tally = |d: f64| {
+        count += 1;
+        if d <= observed + gamma {
+            le += 1;
+        }
+        if d >= observed - gamma {
+            ge += 1;
+        }
+    };
+    let splits = (0..n_a as u64).try_fold(1u64, |c, i| c.checked_mul(n as u64 - i).map(|x| x / (i + 1)));
+    let exact = splits.is_some_and(|c| c <= MAX_EXACT_SPLITS);
+    if exact {
+        // Every n_a-subset of the pooled indices, in lexicographic order.
+        let mut idx: Vec<usize> = (0..n_a).collect();
+        loop {
+            tally(stat(idx.iter().map(|&i| pooled[i]).sum()));
+            let Some(i) = (0..n_a).rev().find(|&i| idx[i] != i + n - n_a) else { break };
+            idx[i] += 1;
+            for j in i + 1..n_a {
+                idx[j] = idx[j - 1] + 1;
+            }
+        }
+        let (le, ge, count) = (le as f64, ge as f64, count as f64);
+        let p = (2.0 * (le / count).min(ge / count)).min(1.0);
+        return PermutationTest { difference: observed, p_two_sided: p, exact: true };
+    }
+    if resamples == 0 {
+        return nan;
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut shuffled = pooled.clone();
+    for _ in 0..resamples {
+        shuffled.shuffle(&mut rng);
+        tally(stat(shuffled[..n_a].iter().sum()));
+    }
+    let r = resamples as f64;
+    let p = (2.0 * ((1.0 + le as f64) / (1.0 + r)).min((1.0 + ge as f64) / (1.0 + r))).min(1.0);
+    PermutationTest { difference: observed, p_two_sided: p, exact: false }
 }
 
 #[cfg(test)]
