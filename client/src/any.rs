@@ -32,6 +32,18 @@ impl AnyClient {
             AnyClient::InProcess(_) => "in-process",
         }
     }
+
+    /// The engine of an in-process client made of one (its typed API); `None` for every other
+    /// client.
+    #[cfg(feature = "inprocess")]
+    #[must_use]
+    pub fn in_process_engine(&self) -> Option<&std::sync::Arc<grl_server::engine::Engine>> {
+        match self {
+            AnyClient::InProcess(c) => c.engine(),
+            #[allow(unreachable_patterns)]
+            _ => None,
+        }
+    }
 }
 
 impl std::fmt::Debug for AnyClient {

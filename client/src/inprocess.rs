@@ -1,7 +1,14 @@
 //! The in-process transport: the server library runs inside the client.
+//!
+//! Every RPC of [`GrlClient`] calls the service directly with the protobuf messages as Rust
+//! values (no network, no encoding). A client made of the engine itself
+//! ([`InProcessClient::of_engine`]) also hands it out ([`InProcessClient::engine`]), so that a
+//! caller in the same process can use the engine's typed API (`Engine::act_typed`,
+//! `Engine::report_typed`: batches of steps in typed points, no message per step).
 
 use crate::{ClientError, ClientResult, GrlClient};
 use grl_proto::v1::*;
+use grl_server::engine::Engine;
 use grl_server::service::{GrlService, ServiceError};
 use std::sync::Arc;
 
@@ -9,16 +16,30 @@ use std::sync::Arc;
 #[derive(Clone)]
 pub struct InProcessClient {
     service: Arc<dyn GrlService>,
+    engine: Option<Arc<Engine>>,
 }
 
 impl InProcessClient {
     /// A client of `service`.
     pub fn new(service: Arc<dyn GrlService>) -> Self {
-        InProcessClient { service }
+        InProcessClient { service, engine: None }
+    }
+
+    /// A client of `engine` that also offers its typed API ([`InProcessClient::engine`]).
+    pub fn of_engine(engine: Arc<Engine>) -> Self {
+        InProcessClient { service: engine.clone(), engine: Some(engine) }
+    }
+
+    /// The engine, when the client was made of one ([`InProcessClient::of_engine`]).
+    #[must_use]
+    pub fn engine(&self) -> Option<&Arc<Engine>> {
+        self.engine.as_ref()
     }
 }
 
-fn status(e: ServiceError) -> ClientError {
+/// A service error as the client's error (the same code, message and detail).
+#[must_use]
+pub fn status(e: ServiceError) -> ClientError {
     ClientError::Status { code: e.code, message: e.message, detail: e.detail }
 }
 

@@ -131,6 +131,16 @@ pub struct RunArgs {
     /// Directory for returns.csv and errors.csv.
     #[arg(long, default_value = "runs")]
     pub out: PathBuf,
+    /// Drive the embedded server with one Act per step and one ReportReturn per episode (the
+    /// protobuf messages, `--workers` concurrent workers) instead of its typed in-process API
+    /// (every candidate of a generation stepped in one batch); the same results bit for bit.
+    /// Servers at an address are always driven that way.
+    #[arg(long)]
+    pub rpc_steps: bool,
+    /// Also write the task's targets to this JSON file (a list of points' values, e.g.
+    /// `[w, x, y, z]`; the floor loop `client/python/examples/pycma_wahba_floor.py` reads it).
+    #[arg(long, value_name = "FILE")]
+    pub targets_out: Option<PathBuf>,
     /// The server to train on.
     #[command(flatten)]
     pub server: ServerArgs,
@@ -195,11 +205,15 @@ pub async fn run(args: RunArgs) -> Result<()> {
     args.server.with_client(|client| run_with(client, &args)).await
 }
 
-async fn run_with<C: GrlClient + 'static>(client: Arc<C>, args: &RunArgs) -> Result<()> {
+async fn run_with(client: Arc<grl_client::AnyClient>, args: &RunArgs) -> Result<()> {
     let size = args.size.unwrap_or(args.task.default_size());
     let task = Arc::new(Task::generate(args.task, size, args.task_seed)?);
     task.action_space(args.method)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    if let Some(path) = &args.targets_out {
+        let values: Vec<Vec<f64>> = task.targets.iter().map(grl_manifold::ComponentPoint::values).collect();
+        write(path, &serde_json::to_string(&values)?)?;
+    }
     let bar =
         progress((args.rollouts * args.seeds.len()) as u64, &format!("{} {} {}", args.task, args.method, args.learner));
     let tick = tick_of(&bar);
@@ -216,7 +230,7 @@ async fn run_with<C: GrlClient + 'static>(client: Arc<C>, args: &RunArgs) -> Res
             record_errors: true,
             sigma0: args.sigma0,
         };
-        let outcome = runner::run(client.clone(), task.clone(), &settings, tick.clone()).await?;
+        let outcome = runner::run_any(client.clone(), task.clone(), &settings, tick.clone(), args.rpc_steps).await?;
         runner::returns_rows(&mut returns, &task, &settings, &outcome);
         runner::error_rows(&mut errors, &task, &settings, &outcome);
         summary.push(format!(

@@ -18,12 +18,15 @@
 //! exactly as in training.
 
 use crate::tasks::{LearnerKind, Method, Task, TaskError};
+use grl_client::inprocess::{self, InProcessClient};
 use grl_client::{ClientError, Detail, GrlClient, StatusCode};
 use grl_manifold::ComponentPoint;
 use grl_proto::convert::{point_from_proto, point_to_proto};
 use grl_proto::v1 as pb;
 use grl_server::convert::features_from_proto;
+use grl_server::engine::{Engine, TypedAct, TypedReturn};
 use grl_server::policy::{LinearPolicy, Observation, StateEncoder};
+use grl_server::service::GrlService;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -105,6 +108,8 @@ pub struct RunOutcome {
     pub final_policy: Evaluation,
     /// The learner's status at the end.
     pub status: pb::LearnerStatus,
+    /// The learner's mean θ at the end (the greedy policy's parameters).
+    pub mean: Vec<f64>,
     /// Wall time of the training loop.
     pub elapsed: Duration,
 }
@@ -208,6 +213,63 @@ pub async fn run<C: GrlClient + 'static>(
     settings: &RunSettings,
     on_rollout: Arc<dyn Fn() + Send + Sync>,
 ) -> Result<RunOutcome, RunError> {
+    run_with_steps(client, task, settings, on_rollout, Steps::Rpc).await
+}
+
+/// [`run`] on `client`, through the engine's typed in-process API when the client is an
+/// in-process client of an engine and `rpc_steps` is false ([`run_in_process`]), else with one
+/// `Act` per step ([`run`]). Both give the same outcome bit for bit.
+///
+/// # Errors
+/// As [`run`].
+pub async fn run_any(
+    client: Arc<grl_client::AnyClient>,
+    task: Arc<Task>,
+    settings: &RunSettings,
+    on_rollout: Arc<dyn Fn() + Send + Sync>,
+    rpc_steps: bool,
+) -> Result<RunOutcome, RunError> {
+    let steps = match client.in_process_engine() {
+        Some(engine) if !rpc_steps => Steps::Typed(engine.clone()),
+        _ => Steps::Rpc,
+    };
+    run_with_steps(client, task, settings, on_rollout, steps).await
+}
+
+/// [`run`] on an engine in this process through its typed API: every generation's candidates
+/// are rolled out together, one `Engine::act_typed` batch per step and one
+/// `Engine::report_typed` batch per generation, in typed points (the session's creation, the
+/// greedy evaluation and the close are ordinary calls). `settings.workers` does not apply: one
+/// loop drives all candidates. The same session code answers as for [`run`], which hands out
+/// the same candidates, so the outcome is the same bit for bit.
+///
+/// # Errors
+/// As [`run`].
+pub async fn run_in_process(
+    engine: Arc<Engine>,
+    task: Arc<Task>,
+    settings: &RunSettings,
+    on_rollout: Arc<dyn Fn() + Send + Sync>,
+) -> Result<RunOutcome, RunError> {
+    let client = Arc::new(InProcessClient::of_engine(engine.clone()));
+    run_with_steps(client, task, settings, on_rollout, Steps::Typed(engine)).await
+}
+
+/// How a run's training steps reach the server.
+enum Steps {
+    /// One `Act` per step and one `ReportReturn` per episode, through the client.
+    Rpc,
+    /// The engine's typed batches.
+    Typed(Arc<Engine>),
+}
+
+async fn run_with_steps<C: GrlClient + 'static>(
+    client: Arc<C>,
+    task: Arc<Task>,
+    settings: &RunSettings,
+    on_rollout: Arc<dyn Fn() + Send + Sync>,
+    steps: Steps,
+) -> Result<RunOutcome, RunError> {
     if settings.rollouts == 0 || settings.workers == 0 {
         return Err(RunError::Setting(format!(
             "rollouts ({}) and workers ({}) must be at least 1",
@@ -222,7 +284,15 @@ pub async fn run<C: GrlClient + 'static>(
         .session
         .ok_or_else(|| RunError::Protocol("CreateSession returned no session".into()))?;
     let session_id = info.session_id.clone();
-    let result = train(&client, &task, settings, &session_id, on_rollout).await;
+    let result = match steps {
+        Steps::Rpc => train(&client, &task, settings, &session_id, on_rollout).await,
+        Steps::Typed(engine) => {
+            let (task, settings, id) = (task.clone(), settings.clone(), session_id.clone());
+            tokio::task::spawn_blocking(move || train_typed(&engine, &task, &settings, &id, &*on_rollout))
+                .await
+                .unwrap_or_else(|e| Err(RunError::Protocol(format!("the training loop failed: {e}"))))
+        }
+    };
     let outcome = match result {
         Ok((rollouts, elapsed)) => finish(&client, &task, &spec, &session_id, rollouts, elapsed).await,
         Err(e) => Err(e),
@@ -283,6 +353,131 @@ async fn train<C: GrlClient + 'static>(
     Ok((rollouts, started.elapsed()))
 }
 
+/// One episode of a typed generation.
+struct TypedEpisode {
+    id: String,
+    generation: u64,
+    candidate: u32,
+    ret: f64,
+    errors: Vec<f64>,
+    previous: Option<ComponentPoint>,
+    failed: bool,
+}
+
+/// The training loop of [`run_in_process`]: generation by generation, every pending candidate
+/// (at most what is left of the budget) starts an episode, then all of them step together,
+/// then their returns are reported in one batch. Rewards are computed as in [`episode`].
+fn train_typed(
+    engine: &Engine,
+    task: &Task,
+    settings: &RunSettings,
+    session_id: &str,
+    on_rollout: &(dyn Fn() + Send + Sync),
+) -> Result<(Vec<Rollout>, Duration), RunError> {
+    let started = Instant::now();
+    let batch_error = |e: grl_server::service::ServiceError| RunError::Client(inprocess::status(e));
+    let mut generation_size = engine
+        .get_session(pb::GetSessionRequest { session_id: session_id.to_string() })
+        .map_err(batch_error)?
+        .session
+        .and_then(|s| s.status)
+        .map_or(0, |s| s.generation_size as usize);
+    if generation_size == 0 {
+        return Err(RunError::Protocol("the session has no candidates to roll out".into()));
+    }
+    let mut rollouts = Vec::with_capacity(settings.rollouts);
+    let horizon = task.horizon();
+    while rollouts.len() < settings.rollouts {
+        let n = generation_size.min(settings.rollouts - rollouts.len());
+        let mut episodes: Vec<TypedEpisode> = (0..n)
+            .map(|_| TypedEpisode {
+                id: String::new(),
+                generation: 0,
+                candidate: 0,
+                ret: 0.0,
+                errors: Vec::with_capacity(if settings.record_errors { horizon } else { 0 }),
+                previous: None,
+                failed: false,
+            })
+            .collect();
+        for t in 0..horizon {
+            let states: Vec<Option<ComponentPoint>> =
+                episodes.iter().map(|e| if e.failed { None } else { task.state_at(t, e.previous.as_ref()) }).collect();
+            let live: Vec<usize> = (0..n).filter(|&i| !episodes[i].failed).collect();
+            if live.is_empty() {
+                break;
+            }
+            let steps: Vec<TypedAct<'_>> = live
+                .iter()
+                .map(|&i| TypedAct {
+                    episode_id: &episodes[i].id,
+                    step: t as u32,
+                    state: states[i].as_ref().map(std::slice::from_ref),
+                    reference: Some(std::slice::from_ref(&task.targets[t])),
+                    ..TypedAct::default()
+                })
+                .collect();
+            let answers = engine.act_typed(session_id, &steps).map_err(batch_error)?;
+            drop(steps);
+            for (&i, answer) in live.iter().zip(answers) {
+                let ep = &mut episodes[i];
+                let acted = match answer {
+                    Ok(a) => a,
+                    Err(e) => {
+                        if let Some(f) = e.failed_candidate() {
+                            tracing::warn!(session = %session_id, generation = f.generation, candidate = f.candidate, "rollout failed: its action cannot be formed");
+                            (ep.generation, ep.candidate, ep.failed) = (f.generation, f.candidate, true);
+                            continue;
+                        }
+                        return Err(RunError::Client(inprocess::status(e)));
+                    }
+                };
+                let a = match <[ComponentPoint; 1]>::try_from(acted.action) {
+                    Ok([a]) => a,
+                    Err(other) => {
+                        return Err(RunError::Protocol(format!("expected one action component, got {}", other.len())));
+                    }
+                };
+                let d = task.distance(t, &a)?;
+                ep.ret += (-d).exp();
+                if settings.record_errors {
+                    ep.errors.push(d);
+                }
+                if t == 0 {
+                    (ep.id, ep.generation, ep.candidate) = (acted.episode_id, acted.generation, acted.candidate);
+                }
+                ep.previous = Some(a);
+            }
+        }
+        let returns: Vec<TypedReturn<'_>> = episodes
+            .iter()
+            .filter(|e| !e.failed)
+            .map(|e| TypedReturn { episode_id: &e.id, episode_return: e.ret })
+            .collect();
+        let reported = engine.report_typed(session_id, &returns).map_err(batch_error)?;
+        drop(returns);
+        for r in reported {
+            let r = r.map_err(|e| RunError::Client(inprocess::status(e)))?;
+            if let Some(status) = r.status {
+                generation_size = (status.generation_size as usize).max(1);
+            }
+        }
+        for e in episodes {
+            let (episode_return, errors) = if e.failed { (0.0, vec![]) } else { (e.ret, e.errors) };
+            rollouts.push(Rollout {
+                generation: e.generation,
+                candidate: e.candidate,
+                episode_return,
+                errors,
+                failed: e.failed,
+            });
+            on_rollout();
+        }
+    }
+    rollouts.sort_by_key(|r| (r.generation, r.candidate));
+    Ok((rollouts, started.elapsed()))
+}
+
 async fn finish<C: GrlClient + 'static>(
     client: &Arc<C>,
     task: &Task,
@@ -302,6 +497,7 @@ async fn finish<C: GrlClient + 'static>(
         rollouts,
         final_policy,
         status: info.status.unwrap_or_default(),
+        mean: info.mean.clone(),
         elapsed,
     })
 }

@@ -122,7 +122,7 @@ pub async fn connect(target: Target) -> Result<Connection, ConnectError> {
 /// A client of the embedded `server` over `transport`.
 async fn client_of(server: &RunningServer, transport: Transport) -> Result<AnyClient, ConnectError> {
     let addr = match transport {
-        Transport::InProcess => return Ok(InProcessClient::new(server.service()).into()),
+        Transport::InProcess => return Ok(InProcessClient::of_engine(server.engine().clone()).into()),
         Transport::Grpc => server.grpc_addr().map(|a| a.to_string()),
         Transport::Zenoh => server.zenoh_locators().first().cloned(),
     };

@@ -66,6 +66,64 @@ async fn a_run_spends_its_budget_and_is_the_same_for_any_number_of_workers() {
     assert!(returns.lines().all(|l| l.split(',').count() == runner::RETURNS_HEADER.split(',').count()));
 }
 
+/// `f64`s compared by their bits (so −0.0 ≠ 0.0 and NaN = NaN of the same payload).
+fn bits(v: &[f64]) -> Vec<u64> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+/// Every number of two outcomes, bit for bit: each rollout's generation, candidate, return,
+/// distances and failure; the greedy episode's actions, distances and return; the final mean
+/// and the learner's status.
+fn assert_same_outcome(a: &runner::RunOutcome, b: &runner::RunOutcome, what: &str) {
+    assert_eq!(a.rollouts.len(), b.rollouts.len(), "{what}");
+    for (i, (x, y)) in a.rollouts.iter().zip(&b.rollouts).enumerate() {
+        assert_eq!((x.generation, x.candidate, x.failed), (y.generation, y.candidate, y.failed), "{what}: rollout {i}");
+        assert_eq!(x.episode_return.to_bits(), y.episode_return.to_bits(), "{what}: rollout {i}");
+        assert_eq!(bits(&x.errors), bits(&y.errors), "{what}: rollout {i}");
+    }
+    let (fa, fb) = (&a.final_policy, &b.final_policy);
+    assert_eq!(fa.episode_return.to_bits(), fb.episode_return.to_bits(), "{what}: greedy return");
+    assert_eq!(bits(&fa.errors), bits(&fb.errors), "{what}: greedy distances");
+    assert_eq!(fa.actions.len(), fb.actions.len(), "{what}");
+    for (p, q) in fa.actions.iter().zip(&fb.actions) {
+        assert_eq!(bits(&p.values()), bits(&q.values()), "{what}: greedy action");
+    }
+    assert_eq!(bits(&a.mean), bits(&b.mean), "{what}: final mean");
+    assert!(!a.mean.is_empty(), "{what}: the final mean is reported");
+    assert_eq!(a.status, b.status, "{what}: learner status");
+}
+
+/// The typed in-process path (`run_in_process`: every candidate of a generation stepped in
+/// one `act_typed` batch) and the protobuf path (`run`: one `Act` per step from concurrent
+/// workers) give the same outcome bit for bit: open-loop and state-feedback tasks, CMA-ES and
+/// PoWER, a budget that ends inside a generation, and candidates that fail.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_typed_in_process_path_gives_the_protobuf_paths_results_bit_for_bit() {
+    let tick = Arc::new(|| {}) as Arc<dyn Fn() + Send + Sync>;
+    let cases = [
+        (TaskKind::WahbaQuat, 6, Method::Gpp, LearnerKind::Cmaes, 150, None),
+        (TaskKind::WahbaQuat, 5, Method::Grl, LearnerKind::Power, 90, None),
+        (TaskKind::TrackQuat, 10, Method::Grl, LearnerKind::Cmaes, 70, None),
+        // σ₀ = 8 on SPD(3): some candidates' actions cannot be formed (the mean's can).
+        (TaskKind::WahbaSpd, 2, Method::Grl, LearnerKind::Cmaes, 60, Some(8.0)),
+    ];
+    let mut failures = 0;
+    for (kind, size, method, learner, rollouts, sigma0) in cases {
+        let task = Arc::new(Task::generate(kind, size, 3).unwrap());
+        for seed in [1, 2] {
+            let what = format!("{kind} {method} {learner} seed {seed}");
+            let s = RunSettings { method, learner, seed, rollouts, workers: 2, record_errors: true, sigma0 };
+            let rpc = runner::run(client(), task.clone(), &s, tick.clone()).await.unwrap();
+            let engine = Arc::new(Engine::new(EngineConfig::default()));
+            let typed = runner::run_in_process(engine, task.clone(), &s, tick.clone()).await.unwrap();
+            assert_eq!(rpc.rollouts.len(), rollouts, "{what}");
+            assert_same_outcome(&rpc, &typed, &what);
+            failures += typed.rollouts.iter().filter(|r| r.failed).count();
+        }
+    }
+    assert!(failures > 0, "the SPD case must fail some candidates to test that path");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_settings_fail_before_training() {
     let task = Arc::new(Task::generate(TaskKind::WahbaQuat, 4, 0).unwrap());

@@ -38,19 +38,21 @@ mod idle;
 mod journal;
 mod session;
 mod stats;
+mod typed;
 
 pub use checkpoint::{
     CheckpointLock, CheckpointLockError, CheckpointWriter, has_saved_state, set_aside, write_atomically,
 };
 pub use client_steps::MAX_CLIENT_ID_BYTES;
 pub use stats::{CheckpointStats, EngineStats, FenceStats, JournalStats, SessionStats};
+pub use typed::{TypedAct, TypedActed, TypedReturn, wire_point};
 
 use crate::convert::Invalid;
 use crate::limits::Limits;
 use crate::observer::{ActObservation, Acted, EngineObserver, ReturnObservation, Returned, SessionChange};
 use crate::service::{GrlService, ServiceError, ServiceResult, StatusCode, shown_id};
 use grl_proto::v1 as pb;
-use session::{ActStep, ActedOwned, Failure, Session, StepContext, Transition};
+use session::{ActInput, ActStep, ActedOwned, Failure, Session, StepContext, Transition};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard, RwLock};
@@ -308,10 +310,11 @@ impl Engine {
     fn act_locked(
         &self,
         s: &mut Session,
-        req: &pb::ActRequest,
+        req: &ActInput<'_>,
+        ctx: &StepContext,
         update: &mut Option<pb::LearnerUpdate>,
     ) -> ServiceResult<ActedOwned> {
-        let step = s.act(req, &self.step_context());
+        let step = s.act_typed(req, ctx);
         let expired = self.counters.take_expired(s);
         self.candidates_freed(&s.id, expired);
         match step? {
@@ -454,19 +457,25 @@ impl GrlService for Engine {
     fn act(&self, req: pb::ActRequest) -> ServiceResult<pb::ActResponse> {
         let time = now_ns();
         let mut update = None;
+        let mut reference = None;
         let result = session::check_act_points(&self.config.limits, &req)
             .and_then(|()| self.session(&req.session_id))
-            .and_then(|s| self.act_locked(&mut lock(&s), &req, &mut update));
+            .and_then(|s| {
+                let mut s = lock(&s);
+                let points = s.decode_points(&req)?;
+                reference = points.reference;
+                let input = ActInput::of_request(&req, points.state.as_deref());
+                self.act_locked(&mut s, &input, &self.step_context(), &mut update)
+            });
+        let result = result.map(|a| (a.response(), a));
         if !self.config.observers.is_empty() {
             let observation = ActObservation {
                 time_unix_ns: time,
                 request: &req,
                 outcome: match &result {
-                    Ok(a) => Ok(Acted {
-                        response: &a.response,
-                        action: a.action.as_deref(),
-                        reference: a.reference.as_deref(),
-                    }),
+                    Ok((response, a)) => {
+                        Ok(Acted { response, action: a.new_action(), reference: reference.as_deref() })
+                    }
                     Err(e) => Err(e),
                 },
             };
@@ -477,7 +486,7 @@ impl GrlService for Engine {
         if let Some(u) = &update {
             self.generation_completed(u);
         }
-        result.map(|a| a.response)
+        result.map(|(response, _)| response)
     }
 
     fn act_batch(&self, req: pb::ActBatchRequest) -> ServiceResult<pb::ActBatchResponse> {

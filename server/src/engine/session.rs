@@ -151,13 +151,83 @@ impl Slot {
     }
 }
 
-/// What an accepted `Act` did: the response and the typed points the observers see.
+/// An `Act` in typed form: what [`Session::act_typed`] takes — from a decoded `ActRequest`
+/// ([`Session::act`]) or from the engine's typed in-process API (`Engine::act_typed`).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct ActInput<'a> {
+    /// The episode; empty starts a new one.
+    pub(super) episode_id: &'a str,
+    pub(super) step: u32,
+    /// The state, validated points (`None`: the request gave none).
+    pub(super) state: Option<&'a [ComponentPoint]>,
+    /// External sessions: the client's learner values.
+    pub(super) tangent_action: &'a [f64],
+    pub(super) discrete_state: Option<u32>,
+}
+
+/// An `Act` request's decoded points ([`Session::decode_points`]).
+#[derive(Debug)]
+pub(super) struct DecodedPoints {
+    pub(super) state: Option<Vec<ComponentPoint>>,
+    /// Checked against the session's action space; for the observers.
+    pub(super) reference: Option<Vec<ComponentPoint>>,
+}
+
+impl<'a> ActInput<'a> {
+    /// The input of request `req` with its decoded `state`.
+    pub(super) fn of_request(req: &'a pb::ActRequest, state: Option<&'a [ComponentPoint]>) -> ActInput<'a> {
+        ActInput {
+            episode_id: &req.episode_id,
+            step: req.step,
+            state,
+            tangent_action: &req.tangent_action,
+            discrete_state: req.discrete_state,
+        }
+    }
+}
+
+/// What a step answered, in typed form: kept as the episode's last step (a repeated step gets
+/// it again) and turned into an `ActResponse` only by the protobuf path
+/// ([`ActedOwned::response`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct StepAnswer {
+    pub(super) step: u32,
+    /// The manifold action, one point per component.
+    pub(super) action: Vec<ComponentPoint>,
+    /// The learner values the action was mapped from.
+    pub(super) tangent_action: Vec<f64>,
+    pub(super) generation: u64,
+    /// The candidate rolled out (`None` in an external session).
+    pub(super) candidate: Option<usize>,
+}
+
+/// What an accepted `Act` did.
 #[derive(Debug)]
 pub(super) struct ActedOwned {
-    pub(super) response: pb::ActResponse,
-    /// `None` when the call repeated the episode's last step.
-    pub(super) action: Option<Vec<ComponentPoint>>,
-    pub(super) reference: Option<Vec<ComponentPoint>>,
+    pub(super) episode_id: String,
+    pub(super) answer: StepAnswer,
+    /// The call repeated the episode's last step: nothing new happened.
+    pub(super) repeated: bool,
+}
+
+impl ActedOwned {
+    /// The `ActResponse` of the protobuf path.
+    pub(super) fn response(&self) -> pb::ActResponse {
+        let a = &self.answer;
+        pb::ActResponse {
+            episode_id: self.episode_id.clone(),
+            step: a.step,
+            action: a.action.iter().map(convert::point_to_proto).collect(),
+            tangent_action: a.tangent_action.clone(),
+            generation: a.generation,
+            candidate: a.candidate.map_or(0, |c| c as u32),
+        }
+    }
+
+    /// The new action (`None` when the call repeated the last step), for the observers.
+    pub(super) fn new_action(&self) -> Option<&[ComponentPoint]> {
+        (!self.repeated).then_some(self.answer.action.as_slice())
+    }
 }
 
 /// A running episode (not checkpointed).
@@ -167,7 +237,7 @@ pub(super) struct Episode {
     pub(super) candidate: Option<usize>,
     pub(super) bases: LocalBases,
     pub(super) next_step: u32,
-    pub(super) last: Option<pb::ActResponse>,
+    pub(super) last: Option<StepAnswer>,
     pub(super) last_seen: Instant,
     /// When its first step was answered (the episode times behind the retry-after hint).
     pub(super) started: Instant,
@@ -464,14 +534,9 @@ pub(super) fn check_act_points(limits: &Limits, req: &pb::ActRequest) -> Service
 }
 
 impl Session {
-    /// The transition of an `Act` (its point counts passed [`check_act_points`]): a new episode
-    /// on a pending candidate (empty `episode_id`, step 0), the next step of an open one, or its
-    /// last step again (the same response, nothing changes). See the module docs for what
-    /// comes back.
-    pub(super) fn act(&mut self, req: &pb::ActRequest, ctx: &StepContext) -> ServiceResult<ActStep> {
-        self.expire(ctx.lease, ctx.now);
-        self.last_active = ctx.now;
-        // Validate everything first; commit only at the end.
+    /// An `Act` request's points, decoded and validated: the state (each point on its own) and
+    /// the reference (a point of the session's action space). Nothing changes.
+    pub(super) fn decode_points(&self, req: &pb::ActRequest) -> ServiceResult<DecodedPoints> {
         let state = if req.state.is_empty() {
             None
         } else {
@@ -485,32 +550,56 @@ impl Session {
                     .map_err(invalid)?,
             )
         };
+        Ok(DecodedPoints { state, reference })
+    }
+
+    /// The transition of an `Act` request (its point counts passed [`check_act_points`]): its
+    /// points decoded ([`Session::decode_points`]), then [`Session::act_typed`].
+    #[cfg(test)]
+    pub(super) fn act(&mut self, req: &pb::ActRequest, ctx: &StepContext) -> ServiceResult<ActStep> {
+        let points = self.decode_points(req)?;
+        self.act_typed(&ActInput::of_request(req, points.state.as_deref()), ctx)
+    }
+
+    /// The transition of an `Act` with validated points: a new episode on a pending candidate
+    /// (empty `episode_id`, step 0), the next step of an open one, or its last step again (the
+    /// same answer, nothing changes). See the module docs for what comes back. The one
+    /// implementation behind both the protobuf `Act` and the typed in-process API.
+    pub(super) fn act_typed(&mut self, req: &ActInput<'_>, ctx: &StepContext) -> ServiceResult<ActStep> {
+        self.expire(ctx.lease, ctx.now);
+        self.last_active = ctx.now;
+        let state = req.state;
         let (episode_id, candidate, mut bases, step, started) = if req.episode_id.is_empty() {
-            let candidate = self.open_episode(req, ctx)?;
+            let candidate = self.open_episode(req.step, ctx)?;
             (None, candidate, self.map.start_episode(), 0, ctx.now)
         } else {
-            let ep = self.episodes.get(&req.episode_id).ok_or_else(|| self.episode_not_found(&req.episode_id))?;
-            if let Some(last) = ep.last.clone()
+            let ep = self.episodes.get(req.episode_id).ok_or_else(|| self.episode_not_found(req.episode_id))?;
+            if let Some(last) = &ep.last
                 && last.step == req.step
             {
-                self.touch_episode(&req.episode_id, ctx.now);
-                return Ok(ActStep::Acted(ActedOwned { response: last, action: None, reference }));
+                let answer = last.clone();
+                self.touch_episode(req.episode_id, ctx.now);
+                return Ok(ActStep::Acted(ActedOwned {
+                    episode_id: req.episode_id.to_string(),
+                    answer,
+                    repeated: true,
+                }));
             }
             if req.step != ep.next_step {
                 return Err(ServiceError::new(
                     StatusCode::FailedPrecondition,
                     format!(
                         "episode '{}' expects step {}, got step {}",
-                        shown_id(&req.episode_id),
+                        shown_id(req.episode_id),
                         ep.next_step,
                         req.step
                     ),
                 ));
             }
-            (Some(req.episode_id.clone()), ep.candidate, ep.bases.clone(), ep.next_step, ep.started)
+            (Some(req.episode_id.to_string()), ep.candidate, ep.bases.clone(), ep.next_step, ep.started)
         };
-        let x = self.learner_values(req, candidate, step, state.as_deref())?;
-        let action = match self.map.map(&x, &mut bases, state.as_deref()) {
+        let x = self.learner_values(req, candidate, step, state)?;
+        let action = match self.map.map(&x, &mut bases, state) {
             Ok(a) => a,
             // The candidate's own action cannot be formed (not the client's input): it fails.
             Err(e) if e.is_unformable() && candidate.is_some() => {
@@ -547,33 +636,29 @@ impl Session {
         if let Some(c) = candidate {
             self.slots[c] = Slot::Running { episode: episode_id.clone() };
         }
-        let response = pb::ActResponse {
-            episode_id: episode_id.clone(),
-            step,
-            action: action.iter().map(convert::point_to_proto).collect(),
-            tangent_action: x,
-            generation: self.learner.status().generation,
-            candidate: candidate.map_or(0, |c| c as u32),
-        };
-        self.put_episode(
-            episode_id,
-            Episode {
-                candidate,
-                bases,
-                next_step: step + 1,
-                last: Some(response.clone()),
-                last_seen: ctx.now,
-                started,
-            },
-        );
-        Ok(ActStep::Acted(ActedOwned { response, action: Some(action), reference }))
+        let answer =
+            StepAnswer { step, action, tangent_action: x, generation: self.learner.status().generation, candidate };
+        let last = Some(answer.clone());
+        if let Some(ep) = self.episodes.get_mut(&episode_id) {
+            // The next step of an open episode: updated in place.
+            ep.bases = bases;
+            ep.next_step = step + 1;
+            ep.last = last;
+            self.touch_episode(&episode_id, ctx.now);
+        } else {
+            self.put_episode(
+                episode_id.clone(),
+                Episode { candidate, bases, next_step: step + 1, last, last_seen: ctx.now, started },
+            );
+        }
+        Ok(ActStep::Acted(ActedOwned { episode_id, answer, repeated: false }))
     }
 
     /// The candidate a new episode rolls out (`None` in an external session); refused at a step
     /// other than 0, past `max_open_episodes`, or when every candidate is in flight.
-    fn open_episode(&self, req: &pb::ActRequest, ctx: &StepContext) -> ServiceResult<Option<usize>> {
-        if req.step != 0 {
-            return Err(ServiceError::invalid(format!("a new episode starts at step 0, got step {}", req.step)));
+    fn open_episode(&self, step: u32, ctx: &StepContext) -> ServiceResult<Option<usize>> {
+        if step != 0 {
+            return Err(ServiceError::invalid(format!("a new episode starts at step 0, got step {step}")));
         }
         if self.episodes.len() >= ctx.max_open_episodes {
             return Err(ServiceError::new(
@@ -648,13 +733,13 @@ impl Session {
     /// policy at the candidate θ.
     fn learner_values(
         &self,
-        req: &pb::ActRequest,
+        req: &ActInput<'_>,
         candidate: Option<usize>,
         step: u32,
         state: Option<&[ComponentPoint]>,
     ) -> ServiceResult<Vec<f64>> {
         let (policy, encoder, c) = match (&self.driver, candidate) {
-            (Driver::External, _) => return Ok(req.tangent_action.clone()),
+            (Driver::External, _) => return Ok(req.tangent_action.to_vec()),
             (Driver::Learned { policy, encoder }, Some(c)) => (policy, encoder, c),
             (Driver::Learned { .. }, None) => {
                 return Err(ServiceError::new(StatusCode::Internal, "a learned session's episode without a candidate"));
@@ -785,18 +870,18 @@ mod tests {
         let mut s = wahba(3);
         let now = Instant::now();
         let first = acted(act(&mut s, "", 0, now));
-        let ep = first.response.episode_id.clone();
+        let ep = first.response().episode_id.clone();
         assert_eq!(ep, format!("{}-00000007-1", s.id), "the id carries the run's nonce");
-        assert_eq!((first.response.step, first.response.candidate, first.response.generation), (0, 0, 0));
-        assert!(first.action.is_some());
+        assert_eq!((first.response().step, first.response().candidate, first.response().generation), (0, 0, 0));
+        assert!(first.new_action().is_some());
         assert_eq!(s.slots[0], Slot::Running { episode: ep.clone() });
         let second = acted(act(&mut s, &ep, 1, now));
-        assert_eq!(second.response.step, 1);
+        assert_eq!(second.response().step, 1);
         // The last step again: the same response, no new action, nothing changes.
         let before = snapshot(&s);
         let again = acted(act(&mut s, &ep, 1, now));
-        assert_eq!(again.response, second.response);
-        assert!(again.action.is_none());
+        assert_eq!(again.response(), second.response());
+        assert!(again.new_action().is_none());
         assert_eq!(snapshot(&s), before);
         // Out of order: refused, nothing changes.
         let e = act(&mut s, &ep, 3, now).unwrap_err();
@@ -813,7 +898,7 @@ mod tests {
         let now = Instant::now();
         let lambda = s.slots.len();
         for c in 0..lambda {
-            assert_eq!(acted(act(&mut s, "", 0, now)).response.candidate as usize, c);
+            assert_eq!(acted(act(&mut s, "", 0, now)).response().candidate as usize, c);
         }
         let before = snapshot(&s);
         assert_eq!(act(&mut s, "", 0, now).unwrap_err().code, StatusCode::Unavailable);
@@ -837,7 +922,7 @@ mod tests {
         let mut s = wahba(1);
         let now = Instant::now();
         let lambda = s.slots.len();
-        let episodes: Vec<String> = (0..lambda).map(|_| acted(act(&mut s, "", 0, now)).response.episode_id).collect();
+        let episodes: Vec<String> = (0..lambda).map(|_| acted(act(&mut s, "", 0, now)).response().episode_id).collect();
         for (c, ep) in episodes.iter().enumerate() {
             let before = snapshot(&s);
             let r = report(&mut s, ep, -(c as f64)).unwrap();
@@ -892,12 +977,12 @@ mod tests {
     fn an_episode_past_its_lease_hands_its_candidate_back() {
         let mut s = wahba(2);
         let t0 = Instant::now();
-        let ep = acted(act(&mut s, "", 0, t0)).response.episode_id;
+        let ep = acted(act(&mut s, "", 0, t0)).response().episode_id;
         // Within the lease the next episode gets the next candidate; past it, candidate 0 again.
-        assert_eq!(acted(act(&mut s, "", 0, t0 + LEASE / 2)).response.candidate, 1);
+        assert_eq!(acted(act(&mut s, "", 0, t0 + LEASE / 2)).response().candidate, 1);
         let late = t0 + LEASE + Duration::from_secs(1);
         let next = acted(act(&mut s, "", 0, late));
-        assert_eq!(next.response.candidate, 0, "the expired episode's candidate");
+        assert_eq!(next.response().candidate, 0, "the expired episode's candidate");
         assert!(!s.episodes.contains_key(&ep));
         assert_eq!(act(&mut s, &ep, 1, late).unwrap_err().code, StatusCode::NotFound);
     }
@@ -908,12 +993,12 @@ mod tests {
         let req =
             pb::ActRequest { session_id: s.id.clone(), tangent_action: vec![0.2, 0.0, 0.0], ..Default::default() };
         let a = acted(s.act(&req, &ctx(Instant::now())));
-        assert_eq!(a.response.tangent_action, vec![0.2, 0.0, 0.0]);
-        let ComponentPoint::Quat(q) = &a.action.as_ref().unwrap()[0] else { panic!("an S³ point") };
+        assert_eq!(a.response().tangent_action, vec![0.2, 0.0, 0.0]);
+        let ComponentPoint::Quat(q) = &a.new_action().unwrap()[0] else { panic!("an S³ point") };
         // Exp at the identity of a tangent vector of length 0.2 (orthonormal coordinates): a point
         // at arc length 0.2 on S³ from the identity, i.e. w = cos 0.2.
         assert!((q.w() - 0.2f64.cos()).abs() < 1e-12, "{q:?}");
-        let r = report(&mut s, &a.response.episode_id, 3.5).unwrap();
+        let r = report(&mut s, &a.response().episode_id, 3.5).unwrap();
         assert_eq!(r.candidate, None);
         assert_eq!(s.apply(&Transition::Returned(r)).unwrap(), None, "no generation to complete");
         assert_eq!(s.learner.status().evaluations, 1);
@@ -924,7 +1009,7 @@ mod tests {
     fn refused_calls_change_nothing() {
         let mut s = wahba(2);
         let now = Instant::now();
-        let ep = acted(act(&mut s, "", 0, now)).response.episode_id;
+        let ep = acted(act(&mut s, "", 0, now)).response().episode_id;
         let before = snapshot(&s);
         let id = s.id.clone();
         let bad = [
@@ -961,7 +1046,7 @@ mod tests {
             ..spec::wahba_cmaes("p", 1, 2)
         };
         let mut s = Session::from_spec(&spec, "", &Limits::DEFAULT).unwrap();
-        let ep = acted(act(&mut s, "", 0, Instant::now())).response.episode_id;
+        let ep = acted(act(&mut s, "", 0, Instant::now())).response().episode_id;
         let before = snapshot(&s);
         let e = report(&mut s, &ep, -0.5).unwrap_err();
         assert_eq!(e.code, StatusCode::InvalidArgument);
