@@ -122,7 +122,8 @@ pub struct RunArgs {
     /// Rollouts (episodes) per run.
     #[arg(long, default_value_t = 1000)]
     pub rollouts: usize,
-    /// Concurrent rollout workers.
+    /// Concurrent rollout workers (with --rpc-steps or a server at an address; the typed
+    /// in-process path steps every candidate of a generation in one batch).
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
     /// Initial exploration step size σ₀ (default: the task's, 0.3 Wahba, 0.03 tracking).

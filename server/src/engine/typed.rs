@@ -371,7 +371,8 @@ mod tests {
                         rewards: vec![],
                     })
                     .unwrap();
-                assert_eq!(mine, theirs);
+                // Debug forms: before the first update the mean return is NaN on both.
+                assert_eq!(format!("{mine:?}"), format!("{theirs:?}"));
             }
             assert_eq!(mean(&typed, &b), mean(&rpc, &a), "generation {generation}: the learners agree");
         }
