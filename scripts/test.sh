@@ -110,7 +110,13 @@ cargo run --profile test --locked -p grl-experiments -- reproduce --quick --out 
 tail -n 1 "$quick.log" | sed 's/^/   /'
 test -s "$quick/results.md" && test "$(find "$quick" -name '*.csv' | wc -l)" -ge 20
 rm -rf "$quick" "$quick.log"
-# In this build (and only here) a dashboard is refused with how to build one.
-cargo test --profile test --locked -p grl-experiments --test integration -- connect::a_dashboard_needs 2>&1 |
-  grep -E '^test |^test result' | sed 's/^/   /'
+mkdir -p "$quick"
+# In this build (and only here) a dashboard is refused with how to build one: asked of the binary
+# just built (compiling this feature set's test binary too would add minutes to a cold run;
+# the same refusal is the unit test `connect::a_dashboard_needs_a_build_with_the_dashboard`).
+refused="$("$target_dir/debug/grl" run --task wahba-quat --size 2 --method grl --learner cmaes --seeds 1 \
+  --rollouts 10 --out "$quick" --dashboard spawn 2>&1)" && { echo "a build without the dashboard started one" >&2; exit 1; }
+grep -q -- '--features dashboard' <<<"$refused" || { printf '%s\n' "$refused" >&2; exit 1; }
+echo "   without the dashboard feature, --dashboard spawn is refused with how to build one"
+rm -rf "$quick"
 report_timings

@@ -476,6 +476,67 @@ async fn a_resumed_session_is_routed_to_the_server_that_resumed_it() {
     .await;
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_moves_with_its_owner_on_failover() {
+    use grl_server::engine::{Engine, EngineConfig};
+    use grl_server::failover::{Fence, OwnerFile};
+    use grl_server::service::GrlService;
+    bounded(async {
+        let dir = tempfile::tempdir().unwrap();
+        let checkpoint = dir.path().join("grl.ckpt");
+        let file = OwnerFile::beside(&checkpoint);
+        let router =
+            grl_server::transport::zenoh::open(&ZenohSettings { mode: "router".into(), ..settings() }).await.unwrap();
+        let peer =
+            ZenohSettings { mode: "peer".into(), connect: router.locators().to_vec(), ..ZenohSettings::default() };
+        // A holds the claim and the session.
+        let claim_a = file.claim("A", None).unwrap();
+        let config = |fence: Fence| EngineConfig {
+            checkpoint_path: Some(checkpoint.clone()),
+            fence: Some(Arc::new(fence)),
+            ..EngineConfig::default()
+        };
+        let a_engine = Arc::new(Engine::new(config(Fence::new(file.clone(), claim_a.clone()))));
+        let id = a_engine
+            .create_session(CreateSessionRequest { spec: Some(s3_external_spec()) })
+            .unwrap()
+            .session
+            .unwrap()
+            .session_id;
+        a_engine.checkpoint(CheckpointRequest {}).unwrap();
+        let a = start(Arc::clone(&a_engine), &peer).await.unwrap();
+        let client = ZenohClient::connect(router.locators()).await.unwrap().with_timeout(Duration::from_secs(5));
+        until_reached(&client, &id).await;
+        // B takes over: claims the owner file, resumes the checkpoint and serves; A sees the
+        // claim (its next check) and is fenced.
+        let claim_b = file.claim("B", Some(&claim_a)).unwrap();
+        let b_engine = Arc::new(Engine::resume(config(Fence::new(file.clone(), claim_b)), &checkpoint).unwrap());
+        let b = start(Arc::clone(&b_engine), &peer).await.unwrap();
+        assert_eq!(b.routed_sessions(), 1, "the standby declares what it takes over before it answers");
+        assert!(a_engine.check_fence().is_err(), "A is fenced");
+        // Every call is answered by B, while A's queryable is still declared (the client asks
+        // every server once more when A says the session moved) and after A undeclared it.
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+        let mut calls = 0;
+        while a.routed_sessions() > 0 || calls < 20 {
+            assert!(tokio::time::Instant::now() < deadline, "A never undeclared its fenced session");
+            let got = client.get_session(GetSessionRequest { session_id: id.clone() }).await;
+            assert!(got.is_ok(), "call {calls} after the takeover: {got:?}");
+            calls += 1;
+        }
+        let fresh = ZenohClient::connect(router.locators()).await.unwrap().with_timeout(Duration::from_secs(5));
+        assert_eq!(
+            fresh.get_session(GetSessionRequest { session_id: id.clone() }).await.unwrap().session.unwrap().session_id,
+            id
+        );
+        fresh.close().await.unwrap();
+        client.close().await.unwrap();
+        b.close().await.unwrap();
+        a.close().await.unwrap();
+    })
+    .await;
+}
+
 /// A session spec the engine accepts: one S³ component, G-RL, an external learner.
 fn s3_external_spec() -> SessionSpec {
     use grl_proto::spec;
