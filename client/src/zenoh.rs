@@ -15,8 +15,9 @@
 //!   server holding the session — returned as soon as it arrives; else `NOT_FOUND`. When only
 //!   the server it was routed to says it no longer holds the session (`Error.session_moved`: a
 //!   fenced owner whose queryable is still declared, a session closed through another
-//!   transport), or the only replies did not verify (a rogue queryable was routed to), the
-//!   query is sent once more with target `All`, to every server. A server that does not hold the session marks its `NOT_FOUND` as such
+//!   transport), the only replies did not verify (a rogue queryable was routed to), or no holder
+//!   answered a session this client has seen held (a declaration in flight), the query is sent
+//!   once more with target `All`, to every server. A server that does not hold the session marks its `NOT_FOUND` as such
 //!   (`Error.session_unknown`). When every reply says so for a session this client has seen a
 //!   server hold (it created it, or a holder answered), the holder did not answer: the call
 //!   fails with [`ClientError::Transport`] (its outcome is unknown — the holder may be down,
@@ -309,7 +310,9 @@ impl ZenohClient {
         // session, to every server. The server it was routed to no longer holds it (a fenced
         // owner still declared, a close through another transport), or the only replies were not
         // the server's (a rogue queryable routed to instead): ask every server once more.
-        let stale = gathered.moved || gathered.unverified;
+        // Or the session is one this client saw held and no holder answered: its declaration may
+        // have been in flight (a query that raced it reaches no answering queryable).
+        let stale = gathered.moved || gathered.unverified || gathered.known;
         if op.is_per_session() && gathered.answers.is_empty() && stale && !gathered.timed_out {
             tracing::debug!(key = gathered.key, "no holder answered the owner-routed query; asking every server");
             return self.gather(op, session_id, req, QueryTarget::All, settled).await?.choose();

@@ -37,8 +37,9 @@
 //! query to every fallback, each answering `NOT_FOUND`. The client (`grl-client`'s
 //! `ZenohClient`, and the Python client) keeps the rule it had when every query went to every
 //! server — the first reply that is not `NOT_FOUND` wins, `NOT_FOUND` only when every server
-//! says so — and, when only servers that do not hold the session answered (a fenced owner whose
-//! queryables are still declared, a query that raced its session's declaration), asks once more
+//! says so — and, when only servers that do not hold the session answered and the one routed to
+//! said it moved (`Error.session_moved`: a fenced owner whose queryables are still declared) or
+//! the client has seen the session held (a query that raced its declaration), asks once more
 //! with `QueryTarget::All`.
 //!
 //! Zenoh (1.10) chooses among complete queryables per routing region (a router's peers, its

@@ -637,13 +637,15 @@ class ZenohClient(Client):
         # Per-session calls: routed by zenoh to the session's owner alone (the complete queryable
         # it declares for the session), or to every server when none declares it. When the
         # server it was routed to no longer holds the session (session_moved: a fenced owner
-        # still declared, a close through another transport), or the only replies were not the
-        # server's (a rogue queryable was routed to), ask every server once more.
+        # still declared, a close through another transport), the only replies were not the
+        # server's (a rogue queryable was routed to), or no holder answered a session this client
+        # saw held (its declaration in flight), ask every server once more.
         settled = lambda a: not isinstance(a, errors.NotFound)  # noqa: E731
         per_session = op in PER_SESSION_OPS
         key, answers, timed_out, unverified = self._gather(op, session_id, request, response_type, T.BEST_MATCHING, settled)
         moved = any(isinstance(a, _NotHeld) and a.moved for a in answers)
-        if per_session and not timed_out and all(isinstance(a, _NotHeld) for a in answers) and (moved or unverified):
+        seen_held = per_session and session_id in self._known
+        if per_session and not timed_out and all(isinstance(a, _NotHeld) for a in answers) and (moved or unverified or seen_held):
             _log.debug("no holder answered the owner-routed query on %s; asking every server", key)
             key, answers, _, _ = self._gather(op, session_id, request, response_type, T.ALL, settled, counted=False)
         known = per_session and session_id in self._known
